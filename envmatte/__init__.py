@@ -1,0 +1,1 @@
+"""Shared contracts of the environment-matting lab system (the error hierarchy)."""

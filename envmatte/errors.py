@@ -1,0 +1,60 @@
+"""The project's one exception hierarchy.
+
+Every error a technician can meet derives from :class:`EnvMatteError`, and its
+message says what to check or do next. Lower-level errors (``OSError``,
+``zipfile.BadZipFile``, ``ValueError`` from numpy...) are translated at the
+boundary with ``raise ... from exc`` so callers catch these classes only::
+
+    EnvMatteError
+    ├── UsageError              a bad argument or option value
+    ├── PatternError            an unknown or inconsistent pattern sequence
+    ├── FileFormatError         a file that cannot be read as what it claims
+    │   ├── MatteFormatError    an environment-matte file (.npz)
+    │   ├── SessionFormatError  a session directory or its manifest
+    │   │   └── MissingFrameError   a frame the manifest lists is absent
+    │   └── ImageReadError      an image file (PNG, TIFF, JPEG)
+    ├── ExtractionError         photographs that cannot yield a matte
+    └── SimulationError         an unknown scene or impossible virtual rig
+"""
+
+from __future__ import annotations
+
+
+class EnvMatteError(Exception):
+    """Base class of every error this project raises on purpose."""
+
+
+class UsageError(EnvMatteError):
+    """An argument or option has a value the operation cannot use."""
+
+
+class PatternError(EnvMatteError):
+    """A pattern sequence is unknown, inconsistent or asks for the impossible."""
+
+
+class FileFormatError(EnvMatteError):
+    """A file exists but is not a valid instance of the format it claims."""
+
+
+class MatteFormatError(FileFormatError):
+    """An environment-matte file is corrupt, truncated or of another format."""
+
+
+class SessionFormatError(FileFormatError):
+    """A session directory or its manifest is incomplete or inconsistent."""
+
+
+class MissingFrameError(SessionFormatError):
+    """A frame listed in a session manifest is not on disk."""
+
+
+class ImageReadError(FileFormatError):
+    """An image file is missing, unreadable, or of an unexpected shape."""
+
+
+class ExtractionError(EnvMatteError):
+    """The photographs of a face cannot be turned into an environment matte."""
+
+
+class SimulationError(EnvMatteError):
+    """The virtual rig was asked for a scene or set-up it cannot build."""
