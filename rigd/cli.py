@@ -1,0 +1,186 @@
+"""``rigctl``: the technicians' command line.
+
+Every command reports failures as one clear line (``rigctl: error: ...``)
+with exit status 1; usage mistakes exit with status 2 (argparse).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import sys
+from pathlib import Path
+from typing import Callable, Iterator, Sequence
+
+from tqdm import tqdm
+
+from envmatte.atomic import atomic_write_text
+from envmatte.errors import EnvMatteError, UsageError
+from envmatte.images import read_float_image, to_uint8, write_png
+from extraction.patterns import PatternSequence
+
+
+@contextlib.contextmanager
+def _progress_bar(desc: str, unit: str) -> Iterator[Callable[[int, int], None]]:
+    """A ``progress(done, total)`` callback drawing a terminal bar on stderr."""
+    bar = tqdm(desc=desc, unit=unit, file=sys.stderr, dynamic_ncols=True)
+
+    def update(done: int, total: int) -> None:
+        bar.total = total
+        bar.n = done
+        bar.refresh()
+
+    try:
+        yield update
+    finally:
+        bar.close()
+
+
+def _cmd_patterns_export(args: argparse.Namespace) -> None:
+    sequence = PatternSequence(args.resolution, levels=args.levels or 0)
+    out = Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+    for pattern in sequence:
+        write_png(out / f"{pattern.name}.png", to_uint8(sequence.render(pattern)))
+    atomic_write_text(out / "sequence.json", sequence.to_json() + "\n")
+    print(f"wrote {len(sequence)} patterns ({sequence.levels} levels per axis) and sequence.json to {out}")
+
+
+def _cmd_simulate(args: argparse.Namespace) -> None:
+    from drivers.virtual.camera import VirtualCamera
+    from drivers.virtual.rig import VirtualRig
+    from drivers.virtual.scenes import SCENES, scene_names
+    from rigd.simulate import simulate_session
+
+    if args.list:
+        for name in scene_names():
+            print(f"{name:16s} {SCENES[name].description}")
+        return
+    if not args.scene or not args.output:
+        raise UsageError("simulate needs --scene NAME and -o SESSION_DIR (or --list)")
+    faces = tuple(f.strip() for f in args.faces.split(",") if f.strip())
+    camera = VirtualCamera(noise=args.noise, gamma=args.gamma, seed=args.seed)
+    rig = VirtualRig(args.scene, resolution=args.resolution, spp=args.spp, faces=faces, camera=camera, seed=args.seed)
+    sequence = PatternSequence(args.resolution, levels=args.levels or 0)
+    print(f"tracing {args.scene} at {args.resolution}x{args.resolution}, {args.spp} rays per pixel...", file=sys.stderr)
+    rig.transport  # build the light transport before the progress bar starts
+    with _progress_bar("capturing", "frame") as progress:
+        session = simulate_session(rig, args.output, sequence=sequence, progress=progress)
+    print(f"session with {len(session.manifest.frames)} frames written to {session.root}")
+
+
+def _cmd_extract(args: argparse.Namespace) -> None:
+    from extraction.matte import save_matte
+    from extraction.settings import ExtractionSettings
+    from rigd.extract import extract_session
+    from rigd.session import Session
+
+    session = Session.open(args.session)
+    settings = ExtractionSettings(coarse_cells=args.coarse_cells, depth=args.depth)
+    with _progress_bar("extracting", "tile") as progress:
+        matte = extract_session(session, settings, progress=progress)
+    out = Path(args.output) if args.output else session.root / "matte.npz"
+    save_matte(matte, out)
+    print(f"environment matte ({', '.join(matte.faces)}) written to {out}")
+
+
+def _face_images(args: argparse.Namespace) -> dict[str, Path]:
+    images = {"back": args.background, "left": args.left, "right": args.right}
+    for spec in args.face or ():
+        name, sep, path = spec.partition("=")
+        if not sep or not name or not path:
+            raise UsageError(f"--face expects NAME=IMAGE, got {spec!r}")
+        images[name] = path
+    return {name: Path(p) for name, p in images.items() if p is not None}
+
+
+def _cmd_composite(args: argparse.Namespace) -> None:
+    from compositing.composite import composite
+    from extraction.matte import load_matte
+
+    matte = load_matte(args.matte)
+    textures = {}
+    for name, path in _face_images(args).items():
+        if name not in matte.faces:
+            raise UsageError(
+                f"the matte {args.matte} has no face {name!r} for {path}; it has: {', '.join(matte.faces)}"
+            )
+        textures[name] = read_float_image(path)
+    image = composite(matte, textures)
+    write_png(args.output, to_uint8(image))
+    print(f"composite written to {args.output}")
+
+
+def _cmd_backgrounds(args: argparse.Namespace) -> None:
+    from drivers.virtual.backgrounds import BACKGROUNDS, background
+
+    out = Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+    for name, (_, description) in BACKGROUNDS.items():
+        write_png(out / f"{name}.png", to_uint8(background(name, args.resolution)))
+        print(f"{name}.png  {description}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="rigctl", description="Environment-matting rig control.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    patterns = sub.add_parser("patterns", help="the capture pattern sequence")
+    psub = patterns.add_subparsers(dest="patterns_command", required=True, metavar="ACTION")
+    export = psub.add_parser("export", help="write every pattern as PNG plus sequence.json")
+    export.add_argument("--resolution", type=int, default=512, help="texels per side (default 512)")
+    export.add_argument("--levels", type=int, help="Gray-code levels per axis (default: one-texel resolution)")
+    export.add_argument("-o", "--output", required=True, help="output directory")
+    export.set_defaults(func=_cmd_patterns_export)
+
+    sim = sub.add_parser("simulate", help="capture a whole session on the virtual rig")
+    sim.add_argument("--list", action="store_true", help="list the scenes and exit")
+    sim.add_argument("--scene", help="scene name (see --list)")
+    sim.add_argument("-o", "--output", help="new session directory")
+    sim.add_argument("--resolution", type=int, default=128, help="camera pixels = texels per side (default 128)")
+    sim.add_argument("--levels", type=int, help="Gray-code levels per axis (default: one-texel resolution)")
+    sim.add_argument("--spp", type=int, default=16, help="rays per camera pixel (default 16)")
+    sim.add_argument("--faces", default="back,left,right", help="monitors, backdrop first (default back,left,right)")
+    sim.add_argument("--noise", type=float, default=0.002, help="camera noise, linear units (default 0.002)")
+    sim.add_argument("--gamma", type=float, default=2.2, help="camera response exponent (default 2.2)")
+    sim.add_argument("--seed", type=int, default=0)
+    sim.set_defaults(func=_cmd_simulate)
+
+    ext = sub.add_parser("extract", help="extract the environment matte of a session")
+    ext.add_argument("session", help="session directory")
+    ext.add_argument("-o", "--output", help="matte file (default SESSION/matte.npz)")
+    ext.add_argument("--coarse-cells", type=int, default=16, help="cells of the exhaustive coarse search")
+    ext.add_argument("--depth", type=int, help="refinement levels (default: down to one texel)")
+    ext.set_defaults(func=_cmd_extract)
+
+    comp = sub.add_parser("composite", help="composite a matte over new images")
+    comp.add_argument("matte", help="environment matte file (.npz)")
+    comp.add_argument("--background", required=True, help="image for the backdrop face")
+    comp.add_argument("--left", help="image for the left sidedrop")
+    comp.add_argument("--right", help="image for the right sidedrop")
+    comp.add_argument("--face", action="append", metavar="NAME=IMAGE", help="image for any other face")
+    comp.add_argument("-o", "--output", required=True, help="output PNG")
+    comp.set_defaults(func=_cmd_composite)
+
+    bgs = sub.add_parser("backgrounds", help="write the virtual rig's test backgrounds as PNG")
+    bgs.add_argument("--resolution", type=int, default=512)
+    bgs.add_argument("-o", "--output", required=True, help="output directory")
+    bgs.set_defaults(func=_cmd_backgrounds)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        args.func(args)
+    except EnvMatteError as exc:
+        print(f"rigctl: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("rigctl: interrupted; what was stored is kept", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

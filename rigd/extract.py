@@ -1,0 +1,63 @@
+"""From a stored session to an environment matte: read, verify, linearise, extract."""
+
+from __future__ import annotations
+
+from concurrent.futures import Executor
+from typing import Callable
+
+import numpy as np
+
+from calibration.photometry import linearize
+from extraction.extract import FacePhotos, extract_matte
+from extraction.matte import EnvironmentMatte
+from extraction.settings import ExtractionSettings
+from rigd.session import Session
+
+
+def face_photos(session: Session) -> list[FacePhotos]:
+    """Every face's photographs as linear float32 images, the backdrop first.
+
+    Raises
+    ------
+    MissingFrameError
+        Naming the first frame a complete session would have and this lacks.
+    """
+    missing = session.missing_frames()
+    if missing:
+        face, pass_, pattern = missing[0]
+        session.read_frame(face, pass_, pattern)  # raises, naming the frame
+    response = session.manifest.response
+
+    def load(face: str, pass_: str) -> dict[str, np.ndarray]:
+        return {
+            p.name: linearize(session.read_frame(face, pass_, p.name), response)
+            for p in session.sequence
+        }
+
+    return [
+        FacePhotos(
+            name=face.name,
+            objects=load(face.name, "object"),
+            references=load(face.name, "reference") if face.role == "backdrop" else None,
+        )
+        for face in session.faces
+    ]
+
+
+def extract_session(
+    session: Session,
+    settings: ExtractionSettings | None = None,
+    *,
+    progress: Callable[[int, int], None] | None = None,
+    executor: Executor | None = None,
+) -> EnvironmentMatte:
+    """The environment matte of a complete session."""
+    matte = extract_matte(
+        session.sequence,
+        face_photos(session),
+        settings or ExtractionSettings(),
+        progress=progress,
+        executor=executor,
+    )
+    matte.meta["session"] = {"path": str(session.root), "rig": session.manifest.rig}
+    return matte

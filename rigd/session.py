@@ -1,0 +1,238 @@
+"""The session directory: every photograph of a capture, and the manifest that says what each is.
+
+Layout (documented for technicians in ``docs/session-format.md``)::
+
+    SESSION/
+      manifest.json                      what was captured, how, and checksums
+      back/reference/solid-0.png         backdrop alone, pattern solid-0
+      back/object/stripe-x-8.png         object in front of the backdrop
+      left/object/solid-0.png            object, the left sidedrop lit
+
+A frame is written (atomically) before the manifest that lists it, and the
+manifest is rewritten atomically after each frame, so after a crash the
+manifest lists only complete frames and nothing captured is lost.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Iterator, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from calibration.photometry import Response
+from envmatte.atomic import atomic_write_text
+from envmatte.errors import (
+    EnvMatteError,
+    MissingFrameError,
+    SessionFormatError,
+)
+from envmatte.images import decode_image, write_png
+from extraction.patterns import PatternSequence
+
+FORMAT = "envmatte-session"
+VERSION = 1
+MANIFEST = "manifest.json"
+Pass = Literal["reference", "object"]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", populate_by_name=True)
+
+
+class FaceEntry(_Strict):
+    """A monitor of the rig: the backdrop (seen by the camera) or a sidedrop (not seen)."""
+
+    name: str = Field(pattern=r"^[a-z][a-z0-9-]*$")
+    role: Literal["backdrop", "sidedrop"]
+
+
+class FrameEntry(_Strict):
+    """One stored photograph."""
+
+    face: str
+    pass_: Pass = Field(alias="pass")
+    pattern: str
+    path: str
+    sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+
+
+class Manifest(_Strict):
+    """``manifest.json``: the contract between a rig (or a renderer) and extraction."""
+
+    format: Literal["envmatte-session"] = FORMAT
+    version: Literal[1] = VERSION
+    created: str
+    #: "texture": photographs are already in the backdrop's texture frame
+    #: (pixel (i, j) sees backdrop cell (i, j)); raw camera frames needing
+    #: registration are not accepted yet.
+    frame: Literal["texture"] = "texture"
+    response: Response
+    sequence: dict[str, Any]
+    faces: list[FaceEntry]
+    frames: list[FrameEntry] = []
+    rig: dict[str, Any] = {}
+
+
+def frame_path(face: str, pass_: Pass, pattern: str) -> str:
+    """Relative path of a frame inside the session directory."""
+    return f"{face}/{pass_}/{pattern}.png"
+
+
+def _validation_message(path: Path, exc: ValidationError) -> str:
+    lines = []
+    for err in exc.errors():
+        where = ".".join(str(p) for p in err["loc"]) or "(top level)"
+        lines.append(f"  {where}: {err['msg']}")
+    return f"{path} is not a valid session manifest:\n" + "\n".join(lines)
+
+
+class Session:
+    """A session directory opened for reading or for adding frames."""
+
+    def __init__(self, root: Path, manifest: Manifest, sequence: PatternSequence) -> None:
+        self.root = root
+        self.manifest = manifest
+        self.sequence = sequence
+        self._frames = {(f.face, f.pass_, f.pattern): f for f in manifest.frames}
+
+    # -- creating and opening --------------------------------------------------
+
+    @classmethod
+    def create(
+        cls,
+        root: str | os.PathLike,
+        *,
+        sequence: PatternSequence,
+        faces: list[FaceEntry],
+        response: Response,
+        rig: dict[str, Any] | None = None,
+    ) -> "Session":
+        """Start a new session in ``root`` (created; must not hold a session already)."""
+        root = Path(root)
+        if (root / MANIFEST).exists():
+            raise SessionFormatError(
+                f"{root} already holds a session; choose a new directory (nothing was overwritten)"
+            )
+        if not faces or faces[0].role != "backdrop" or any(f.role != "sidedrop" for f in faces[1:]):
+            raise SessionFormatError("a session needs the backdrop face first, then sidedrops only")
+        root.mkdir(parents=True, exist_ok=True)
+        manifest = Manifest(
+            created=datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            response=response,
+            sequence=sequence.to_dict(),
+            faces=faces,
+            rig=rig or {},
+        )
+        session = cls(root, manifest, sequence)
+        session._write_manifest()
+        return session
+
+    @classmethod
+    def open(cls, root: str | os.PathLike) -> "Session":
+        """Open an existing session, validating its manifest."""
+        root = Path(root)
+        path = root / MANIFEST
+        try:
+            text = path.read_text(encoding="utf-8")
+        except FileNotFoundError:
+            raise SessionFormatError(
+                f"{root} is not a session directory: {MANIFEST} is missing"
+            ) from None
+        except OSError as exc:
+            raise SessionFormatError(f"{path} cannot be read: {exc.strerror}") from exc
+        try:
+            manifest = Manifest.model_validate_json(text)
+        except ValidationError as exc:
+            raise SessionFormatError(_validation_message(path, exc)) from exc
+        try:
+            sequence = PatternSequence.from_dict(manifest.sequence)
+        except EnvMatteError as exc:
+            raise SessionFormatError(f"{path}: field 'sequence': {exc}") from exc
+        names = [f.name for f in manifest.faces]
+        if not names or manifest.faces[0].role != "backdrop":
+            raise SessionFormatError(f"{path}: field 'faces' must start with the backdrop face")
+        known = {p.name for p in sequence}
+        for i, frame in enumerate(manifest.frames):
+            if frame.face not in names or frame.pattern not in known:
+                raise SessionFormatError(
+                    f"{path}: frames[{i}] names face {frame.face!r} / pattern {frame.pattern!r}, "
+                    "which the manifest's faces and sequence do not have"
+                )
+        return cls(root, manifest, sequence)
+
+    # -- what a complete session holds ----------------------------------------
+
+    @property
+    def faces(self) -> list[FaceEntry]:
+        return self.manifest.faces
+
+    @property
+    def backdrop(self) -> str:
+        return self.manifest.faces[0].name
+
+    def expected_frames(self) -> Iterator[tuple[str, Pass, str]]:
+        """Every (face, pass, pattern) of a complete session, in capture order."""
+        for pass_ in ("reference", "object"):
+            for face in self.faces:
+                if pass_ == "reference" and face.role == "sidedrop":
+                    continue  # the camera cannot see a sidedrop
+                for pattern in self.sequence:
+                    yield face.name, pass_, pattern.name
+
+    def has_frame(self, face: str, pass_: Pass, pattern: str) -> bool:
+        return (face, pass_, pattern) in self._frames
+
+    def missing_frames(self) -> list[tuple[str, Pass, str]]:
+        return [key for key in self.expected_frames() if key not in self._frames]
+
+    # -- frames ----------------------------------------------------------------
+
+    def add_frame(self, face: str, pass_: Pass, pattern: str, image: np.ndarray) -> FrameEntry:
+        """Store a photograph, then list it in the manifest (both atomically)."""
+        rel = frame_path(face, pass_, pattern)
+        dest = self.root / rel
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        digest = write_png(dest, image)
+        entry = FrameEntry(face=face, pass_=pass_, pattern=pattern, path=rel, sha256=digest)
+        self._frames[(face, pass_, pattern)] = entry
+        self.manifest.frames = list(self._frames.values())
+        self._write_manifest()
+        return entry
+
+    def read_frame(self, face: str, pass_: Pass, pattern: str) -> np.ndarray:
+        """A stored photograph, checked against its checksum.
+
+        Returns
+        -------
+        ndarray of shape (H, W, 3), uint8 or uint16
+        """
+        entry = self._frames.get((face, pass_, pattern))
+        if entry is None:
+            raise MissingFrameError(
+                f"session {self.root} has no {pass_} frame of pattern {pattern!r} on face {face!r} "
+                f"(expected {frame_path(face, pass_, pattern)}); resume the capture to take it"
+            )
+        path = self.root / entry.path
+        try:
+            data = path.read_bytes()
+        except FileNotFoundError:
+            raise MissingFrameError(
+                f"frame {path} is listed in the manifest but missing on disk; "
+                "restore it from a backup or capture it again"
+            ) from None
+        if hashlib.sha256(data).hexdigest() != entry.sha256:
+            raise SessionFormatError(
+                f"frame {path} does not match its checksum in {MANIFEST} (damaged after capture); "
+                "restore it from a backup or capture it again"
+            )
+        return decode_image(data, name=f"frame {path}")
+
+    def _write_manifest(self) -> None:
+        text = json.dumps(self.manifest.model_dump(mode="json", by_alias=True), indent=2)
+        atomic_write_text(self.root / MANIFEST, text + "\n")

@@ -1,0 +1,52 @@
+"""Run a capture plan on the virtual rig, storing a session exactly as a real rig would."""
+
+from __future__ import annotations
+
+import os
+from typing import Callable
+
+import numpy as np
+
+from drivers.virtual.rig import VirtualRig
+from extraction.patterns import PatternSequence
+from rigd.plan import Capture, Prompt, Show, capture_plan
+from rigd.session import FaceEntry, Session
+
+
+def simulate_session(
+    rig: VirtualRig,
+    root: str | os.PathLike,
+    *,
+    sequence: PatternSequence,
+    progress: Callable[[int, int], None] | None = None,
+) -> Session:
+    """Capture a whole session of ``rig``'s scene into the new directory ``root``.
+
+    The virtual operator places and removes the object when prompted; every
+    ``Capture`` goes through the virtual camera (noise, response, 16 bits).
+    """
+    faces = [FaceEntry(name=f, role="backdrop" if i == 0 else "sidedrop") for i, f in enumerate(rig.faces)]
+    session = Session.create(
+        root,
+        sequence=sequence,
+        faces=faces,
+        response=rig.camera.response,
+        rig=rig.describe(),
+    )
+    plan = list(capture_plan(sequence, [(f.name, f.role) for f in faces]))
+    total = sum(isinstance(c, Capture) for c in plan)
+    done = 0
+    shown: dict[str, np.ndarray] = {}
+    object_present = False
+    for command in plan:
+        if isinstance(command, Prompt):
+            object_present = command.object_present
+        elif isinstance(command, Show):
+            shown = {command.face: sequence.render(command.pattern)}
+        elif isinstance(command, Capture):
+            photo = rig.photograph(shown, with_object=object_present)
+            session.add_frame(command.face, command.pass_, command.pattern, photo)
+            done += 1
+            if progress is not None:
+                progress(done, total)
+    return session

@@ -1,0 +1,96 @@
+import json
+
+import numpy as np
+import pytest
+
+from envmatte.errors import MissingFrameError, SessionFormatError
+from extraction.patterns import PatternSequence
+from rigd.session import MANIFEST, FaceEntry, Session
+
+FACES = [FaceEntry(name="back", role="backdrop"), FaceEntry(name="left", role="sidedrop")]
+
+
+def _new(root, resolution=8):
+    return Session.create(
+        root,
+        sequence=PatternSequence(resolution),
+        faces=FACES,
+        response={"kind": "gamma", "gamma": 2.2, "white": 65535},
+        rig={"kind": "test"},
+    )
+
+
+def _image(seed, shape=(4, 5, 3)):
+    return np.random.default_rng(seed).integers(0, 65535, shape, dtype=np.uint16)
+
+
+def test_a_complete_session_lists_reference_and_object_frames(tmp_path):
+    session = _new(tmp_path / "s")
+    frames = list(session.expected_frames())
+    assert len(frames) == 3 * len(session.sequence)  # back: reference + object; left: object only
+    assert frames[0] == ("back", "reference", "solid-0")
+    assert ("left", "reference", "solid-0") not in frames
+    assert session.missing_frames() == frames
+
+
+def test_frames_round_trip_with_checksums(tmp_path):
+    session = _new(tmp_path / "s")
+    img = _image(0)
+    entry = session.add_frame("back", "reference", "solid-0", img)
+    assert entry.path == "back/reference/solid-0.png"
+    again = Session.open(tmp_path / "s")
+    np.testing.assert_array_equal(again.read_frame("back", "reference", "solid-0"), img)
+    assert again.has_frame("back", "reference", "solid-0")
+    assert len(again.missing_frames()) == 3 * len(again.sequence) - 1
+    manifest = json.loads((tmp_path / "s" / MANIFEST).read_text())
+    assert manifest["frames"][0]["pass"] == "reference"
+
+
+def test_an_existing_session_is_never_overwritten(tmp_path):
+    _new(tmp_path / "s")
+    with pytest.raises(SessionFormatError, match="already holds a session"):
+        _new(tmp_path / "s")
+
+
+def test_missing_and_damaged_frames_are_named(tmp_path):
+    session = _new(tmp_path / "s")
+    session.add_frame("back", "object", "solid-1", _image(1))
+    with pytest.raises(MissingFrameError, match="stripe-x-2.*back"):
+        session.read_frame("back", "object", "stripe-x-2")
+    path = tmp_path / "s" / "back/object/solid-1.png"
+    data = bytearray(path.read_bytes())
+    data[-20] ^= 0x55
+    path.write_bytes(bytes(data))
+    with pytest.raises(SessionFormatError, match="solid-1.png does not match its checksum"):
+        Session.open(tmp_path / "s").read_frame("back", "object", "solid-1")
+    path.unlink()
+    with pytest.raises(MissingFrameError, match="missing on disk"):
+        Session.open(tmp_path / "s").read_frame("back", "object", "solid-1")
+
+
+@pytest.mark.parametrize(
+    "edit, field",
+    [
+        (lambda m: m.update(respnse=m.pop("response")), "respnse"),
+        (lambda m: m["faces"][0].update(role="front"), "faces.0.role"),
+        (lambda m: m["response"].update(kind="sigmoid"), "response"),
+        (lambda m: m.update(version=7), "version"),
+        (lambda m: m["sequence"].update(resolution=1), "sequence"),
+    ],
+)
+def test_a_broken_manifest_names_the_field(tmp_path, edit, field):
+    _new(tmp_path / "s")
+    path = tmp_path / "s" / MANIFEST
+    manifest = json.loads(path.read_text())
+    edit(manifest)
+    path.write_text(json.dumps(manifest))
+    with pytest.raises(SessionFormatError, match=f"(?s){MANIFEST}.*{field}"):
+        Session.open(tmp_path / "s")
+
+
+def test_not_a_session(tmp_path):
+    with pytest.raises(SessionFormatError, match="manifest.json is missing"):
+        Session.open(tmp_path)
+    (tmp_path / MANIFEST).write_text("{ not json")
+    with pytest.raises(SessionFormatError, match="not a valid session manifest"):
+        Session.open(tmp_path)
