@@ -1,0 +1,12 @@
+"""Environment compositing: placing a matted object into new surroundings.
+
+Equation (1) of Zongker et al. 1999 (section 4) with box-filtered texture
+look-ups through summed-area tables:
+
+* :class:`~compositing.composite.Compositor`, :func:`~compositing.composite.composite`
+  and :func:`~compositing.composite.alpha_composite` (the traditional
+  baseline) in :mod:`compositing.composite`;
+* :func:`~compositing.sat.summed_area_table`, :func:`~compositing.sat.box_mean`
+  and the rectangle -> texel rule :func:`~compositing.sat.texel_bounds` in
+  :mod:`compositing.sat`.
+"""

@@ -49,15 +49,23 @@ def _cmd_patterns_export(args: argparse.Namespace) -> None:
 def _cmd_simulate(args: argparse.Namespace) -> None:
     from drivers.virtual.camera import VirtualCamera
     from drivers.virtual.rig import VirtualRig
-    from drivers.virtual.scenes import SCENES, scene_names
-    from rigd.simulate import simulate_session
+    from drivers.virtual.scenes import build_scene, scene_names
 
     if args.list:
         for name in scene_names():
-            print(f"{name:16s} {SCENES[name].description}")
+            print(f"{name:16s} {build_scene(name).description}")
         return
     if not args.scene or not args.output:
         raise UsageError("simulate needs --scene NAME and -o SESSION_DIR (or --list)")
+    _simulate(args, args.output)
+
+
+def _simulate(args: argparse.Namespace, output: str | Path):
+    """Trace the scene and capture a session; returns the rig and the session."""
+    from drivers.virtual.camera import VirtualCamera
+    from drivers.virtual.rig import VirtualRig
+    from rigd.simulate import simulate_session
+
     faces = tuple(f.strip() for f in args.faces.split(",") if f.strip())
     camera = VirtualCamera(noise=args.noise, gamma=args.gamma, seed=args.seed)
     rig = VirtualRig(args.scene, resolution=args.resolution, spp=args.spp, faces=faces, camera=camera, seed=args.seed)
@@ -65,23 +73,29 @@ def _cmd_simulate(args: argparse.Namespace) -> None:
     print(f"tracing {args.scene} at {args.resolution}x{args.resolution}, {args.spp} rays per pixel...", file=sys.stderr)
     rig.transport  # build the light transport before the progress bar starts
     with _progress_bar("capturing", "frame") as progress:
-        session = simulate_session(rig, args.output, sequence=sequence, progress=progress)
+        session = simulate_session(rig, output, sequence=sequence, progress=progress)
     print(f"session with {len(session.manifest.frames)} frames written to {session.root}")
+    return rig, session
 
 
 def _cmd_extract(args: argparse.Namespace) -> None:
-    from extraction.matte import save_matte
-    from extraction.settings import ExtractionSettings
-    from rigd.extract import extract_session
     from rigd.session import Session
 
     session = Session.open(args.session)
+    _extract(args, session, Path(args.output) if args.output else session.root / "matte.npz")
+
+
+def _extract(args: argparse.Namespace, session, out: Path):
+    from extraction.matte import save_matte
+    from extraction.settings import ExtractionSettings
+    from rigd.extract import extract_session
+
     settings = ExtractionSettings(coarse_cells=args.coarse_cells, depth=args.depth)
     with _progress_bar("extracting", "tile") as progress:
         matte = extract_session(session, settings, progress=progress)
-    out = Path(args.output) if args.output else session.root / "matte.npz"
     save_matte(matte, out)
     print(f"environment matte ({', '.join(matte.faces)}) written to {out}")
+    return matte
 
 
 def _face_images(args: argparse.Namespace) -> dict[str, Path]:
@@ -121,6 +135,40 @@ def _cmd_backgrounds(args: argparse.Namespace) -> None:
         print(f"{name}.png  {description}")
 
 
+def _cmd_demo(args: argparse.Namespace) -> None:
+    from rigd.evaluate import comparison_sheet, score
+    from rigd.extract import face_photos
+
+    out = Path(args.output)
+    if (out / "session").exists():
+        raise UsageError(f"{out / 'session'} exists; give the demo a new directory (nothing was overwritten)")
+    rig, session = _simulate(args, out / "session")
+    matte = _extract(args, session, out / "matte.npz")
+    scores, images = score(rig, matte, face_photos(session)[0])
+    print(f"\nPSNR over the object's pixels against the ray-traced ground truth ({args.scene}):")
+    print(f"{'background':12s} {'env. matte':>11s} {'alpha only':>11s}")
+    for s, (name, parts) in zip(scores, images.items()):
+        write_png(out / f"composite-{name}.png", to_uint8(parts["matte"]))
+        print(f"{s.background:12s} {s.matte_db:9.1f} dB {s.alpha_db:8.1f} dB")
+    write_png(out / "comparison.png", to_uint8(comparison_sheet(images)))
+    print(f"\n{out / 'comparison.png'}: per background, alpha composite | environment matte | ground truth")
+
+
+def _add_simulation_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--resolution", type=int, default=128, help="camera pixels = texels per side (default 128)")
+    p.add_argument("--levels", type=int, help="Gray-code levels per axis (default: one-texel resolution)")
+    p.add_argument("--spp", type=int, default=16, help="rays per camera pixel (default 16)")
+    p.add_argument("--faces", default="back,left,right", help="monitors, backdrop first (default back,left,right)")
+    p.add_argument("--noise", type=float, default=0.002, help="camera noise, linear units (default 0.002)")
+    p.add_argument("--gamma", type=float, default=2.2, help="camera response exponent (default 2.2)")
+    p.add_argument("--seed", type=int, default=0)
+
+
+def _add_extraction_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--coarse-cells", type=int, default=16, help="cells of the exhaustive coarse search")
+    p.add_argument("--depth", type=int, help="refinement levels (default: down to one texel)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="rigctl", description="Environment-matting rig control.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -137,20 +185,13 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--list", action="store_true", help="list the scenes and exit")
     sim.add_argument("--scene", help="scene name (see --list)")
     sim.add_argument("-o", "--output", help="new session directory")
-    sim.add_argument("--resolution", type=int, default=128, help="camera pixels = texels per side (default 128)")
-    sim.add_argument("--levels", type=int, help="Gray-code levels per axis (default: one-texel resolution)")
-    sim.add_argument("--spp", type=int, default=16, help="rays per camera pixel (default 16)")
-    sim.add_argument("--faces", default="back,left,right", help="monitors, backdrop first (default back,left,right)")
-    sim.add_argument("--noise", type=float, default=0.002, help="camera noise, linear units (default 0.002)")
-    sim.add_argument("--gamma", type=float, default=2.2, help="camera response exponent (default 2.2)")
-    sim.add_argument("--seed", type=int, default=0)
+    _add_simulation_options(sim)
     sim.set_defaults(func=_cmd_simulate)
 
     ext = sub.add_parser("extract", help="extract the environment matte of a session")
     ext.add_argument("session", help="session directory")
     ext.add_argument("-o", "--output", help="matte file (default SESSION/matte.npz)")
-    ext.add_argument("--coarse-cells", type=int, default=16, help="cells of the exhaustive coarse search")
-    ext.add_argument("--depth", type=int, help="refinement levels (default: down to one texel)")
+    _add_extraction_options(ext)
     ext.set_defaults(func=_cmd_extract)
 
     comp = sub.add_parser("composite", help="composite a matte over new images")
@@ -161,6 +202,13 @@ def build_parser() -> argparse.ArgumentParser:
     comp.add_argument("--face", action="append", metavar="NAME=IMAGE", help="image for any other face")
     comp.add_argument("-o", "--output", required=True, help="output PNG")
     comp.set_defaults(func=_cmd_composite)
+
+    demo = sub.add_parser("demo", help="the main job on the virtual rig: simulate, extract, composite, compare")
+    demo.add_argument("-o", "--output", required=True, help="new output directory")
+    demo.add_argument("--scene", default="glass-sphere", help="scene name (default glass-sphere)")
+    _add_simulation_options(demo)
+    _add_extraction_options(demo)
+    demo.set_defaults(func=_cmd_demo)
 
     bgs = sub.add_parser("backgrounds", help="write the virtual rig's test backgrounds as PNG")
     bgs.add_argument("--resolution", type=int, default=512)

@@ -31,7 +31,13 @@ def simulate_session(
         sequence=sequence,
         faces=faces,
         response=rig.camera.response,
-        rig=rig.describe(),
+        rig={
+            "kind": "virtual",
+            "scene": rig.scene.name,
+            "spp": rig.spp,
+            "seed": rig.seed,
+            "camera": {"noise": rig.camera.noise, "gamma": rig.camera.gamma, "bit_depth": rig.camera.bit_depth},
+        },
     )
     plan = list(capture_plan(sequence, [(f.name, f.role) for f in faces]))
     total = sum(isinstance(c, Capture) for c in plan)

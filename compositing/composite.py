@@ -1,0 +1,329 @@
+"""Environment compositing: equation (1) of Zongker et al. 1999, section 4.
+
+Each output pixel is::
+
+    C = F + (1 - alpha) B + sum_i R_i M(T_i, A_i)
+
+where ``M(T_i, A_i)`` is the mean of face ``i``'s texture over the pixel's
+rectangle ``A_i`` and ``B`` is the mean of the backdrop texture (the matte's
+first face, ``"back"``) over the pixel's own cell
+``[j/W, (j+1)/W) x [i/H, (i+1)/H)``: the backdrop seen directly through the
+uncovered part of the pixel. Rectangles and cells become texels by the one
+rule of :func:`compositing.sat.texel_bounds`; means come from summed-area
+tables, so textures may have any resolution (higher than the matte's for
+objects that magnify, section 4).
+
+:class:`Compositor` does the per-matte work once and then composites frame
+after frame; :func:`composite` is the one-shot form and
+:func:`alpha_composite` the traditional ``F + (1 - alpha) B`` baseline of the
+paper's comparisons.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit, prange
+
+from compositing.sat import box_mean, summed_area_table, texel_bounds
+from envmatte.errors import UsageError
+from extraction.matte import EnvironmentMatte
+
+
+class _Boxes(NamedTuple):
+    """Weighted box sums one pass adds to the image, one per listed pixel."""
+
+    pixel: np.ndarray  # (n,) flat pixel index, each at most once
+    corners: np.ndarray  # (n, 3) flat table index of (r0, c0), of (r1, c1), and c1 - c0
+    weight: np.ndarray  # (n, 3) float32 colour coefficient / box area
+
+
+class Compositor:
+    """Composites one environment matte over textures of fixed sizes.
+
+    Parameters
+    ----------
+    matte : EnvironmentMatte
+        The matte, ``H x W`` with faces ``matte.faces`` (backdrop first).
+    texture_shapes : Mapping[str, tuple[int, int]]
+        ``(Ht, Wt)`` of each face's texture, any resolution. A face left out
+        is dark and can be given no texture.
+
+    Raises
+    ------
+    UsageError
+        Naming the face, if it is not in the matte or its shape is not two
+        positive ints.
+
+    Notes
+    -----
+    Construction lists, per face, the box means its pixels need: one for each
+    pixel with a nonzero ``R`` and a non-empty rectangle, as table corners and
+    ``R`` over the box's area; the backdrop also gets one box per pixel with
+    ``alpha < 1``, its own cell weighted by ``1 - alpha``. A frame then costs
+    one summed-area table per texture and four look-ups per listed box, so a
+    sparse matte costs in proportion to what it uses. Faces are gathered one
+    after another, each pass reading a single table at random: one pass per
+    pixel over all tables at once measured half as fast (the look-ups are
+    bound by memory latency, so the smaller working set wins).
+
+    Examples
+    --------
+    >>> H, W = 2, 3
+    >>> matte = EnvironmentMatte(
+    ...     F=np.zeros((H, W, 3), np.float32), alpha=np.ones((H, W), np.float32),
+    ...     R=np.full((1, H, W, 3), 0.5, np.float32),
+    ...     A=np.tile(np.float32([0, 1, 0, 1]), (1, H, W, 1)),
+    ...     residual=np.zeros((1, H, W), np.float32), faces=("back",))
+    >>> compositor = Compositor(matte, {"back": (4, 4)})
+    >>> compositor({"back": np.full((4, 4, 3), 2.0)})[0, 0].tolist()
+    [1.0, 1.0, 1.0]
+    """
+
+    def __init__(self, matte: EnvironmentMatte, texture_shapes: Mapping[str, tuple[int, int]]):
+        self.matte = matte
+        self.texture_shapes = {face: _checked_shape(matte, face, s) for face, s in texture_shapes.items()}
+        h, w = matte.shape
+        self._F = np.ascontiguousarray(matte.F.reshape(h * w, 3))
+        self._reflections = {
+            face: _face_boxes(matte, face, shape) for face, shape in self.texture_shapes.items()
+        }
+        back = matte.faces[0]
+        # Only used with a backdrop table, which needs the backdrop's shape.
+        self._background = (
+            _background_boxes(matte.alpha, self.texture_shapes[back])
+            if back in self.texture_shapes
+            else None
+        )
+
+    def __call__(self, textures: Mapping[str, np.ndarray]) -> np.ndarray:
+        """Composite over one frame's textures.
+
+        Parameters
+        ----------
+        textures : Mapping[str, ndarray (Ht, Wt, 3)]
+            One texture per face, of the shape given at construction, any real
+            numeric dtype, in the units of ``F`` (``uint8`` is not rescaled).
+            A face left out is dark.
+
+        Returns
+        -------
+        ndarray, shape (H, W, 3), float32
+            ``C`` of equation (1).
+
+        Raises
+        ------
+        UsageError
+            Naming the face, if a texture is for a face the matte lacks or
+            that had no shape at construction, has the wrong shape, or is not
+            a real 3-channel image.
+        """
+        out = self._F.copy()
+        back = self.matte.faces[0]
+        for face, table in self._tables(textures).items():
+            _gather(out, table, *self._reflections[face])
+            if face == back:
+                _gather(out, table, *self._background)
+        return out.reshape(*self.matte.shape, 3)
+
+    def contributions(
+        self, textures: Mapping[str, np.ndarray]
+    ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """The terms of equation (1) one by one, as in the paper's figure 7.
+
+        Parameters
+        ----------
+        textures : Mapping[str, ndarray (Ht, Wt, 3)]
+            As for calling the compositor.
+
+        Returns
+        -------
+        base : ndarray, shape (H, W, 3), float32
+            ``F + (1 - alpha) B``: foreground and uncovered backdrop.
+        faces : dict[str, ndarray (H, W, 3) float32]
+            ``R_i M(T_i, A_i)`` for each face given a texture. ``base`` plus
+            all of these is the composite.
+
+        Raises
+        ------
+        UsageError
+            As for calling the compositor.
+        """
+        shape = (*self.matte.shape, 3)
+        tables = self._tables(textures)
+        base = self._F.copy()
+        back = self.matte.faces[0]
+        if back in tables:
+            _gather(base, tables[back], *self._background)
+        faces = {}
+        for face, table in tables.items():
+            faces[face] = np.zeros_like(self._F)
+            _gather(faces[face], table, *self._reflections[face])
+            faces[face] = faces[face].reshape(shape)
+        return base.reshape(shape), faces
+
+    def _tables(self, textures: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Checked textures -> their summed-area tables as (texels, 3) float64."""
+        tables = {}
+        for face, image in textures.items():
+            shape = _texture_shape(face, image)
+            want = self.texture_shapes.get(face)
+            if want is None:
+                _require_face(self.matte, face)
+                raise UsageError(
+                    f"no texture shape was given for face {face!r} when this compositor was "
+                    f"built; build it with {face!r} in texture_shapes"
+                )
+            if shape != want:
+                raise UsageError(
+                    f"the texture for face {face!r} is {shape[0]} x {shape[1]} but this "
+                    f"compositor was built for {want[0]} x {want[1]}"
+                )
+            tables[face] = summed_area_table(image).reshape(-1, 3)
+        return tables
+
+
+def composite(matte: EnvironmentMatte, textures: Mapping[str, np.ndarray]) -> np.ndarray:
+    """Composite a matte over textures once (equation 1).
+
+    Parameters
+    ----------
+    matte : EnvironmentMatte
+        The matte, ``H x W``.
+    textures : Mapping[str, ndarray (Ht, Wt, 3)]
+        One texture per face, any resolution; a face left out is dark.
+
+    Returns
+    -------
+    ndarray, shape (H, W, 3), float32
+        The composite. For many frames over one matte build a
+        :class:`Compositor` instead, which does the per-matte work once.
+
+    Raises
+    ------
+    UsageError
+        Naming the face, as for :class:`Compositor`.
+    """
+    shapes = {face: _texture_shape(face, image) for face, image in textures.items()}
+    return Compositor(matte, shapes)(textures)
+
+
+def alpha_composite(F: np.ndarray, alpha: np.ndarray, background: np.ndarray) -> np.ndarray:
+    """Traditional matte composite ``F + (1 - alpha) B``.
+
+    Parameters
+    ----------
+    F : ndarray, shape (H, W, 3)
+        Foreground colour.
+    alpha : ndarray, shape (H, W)
+        Coverage (or, for a traditional matte, opacity) in [0, 1].
+    background : ndarray, shape (Hb, Wb, 3)
+        Background texture, any resolution; ``B`` is its mean over each
+        pixel's cell by the same rule as :class:`Compositor`.
+
+    Returns
+    -------
+    ndarray, shape (H, W, 3), float32
+
+    Raises
+    ------
+    UsageError
+        If the shapes do not match.
+    """
+    F = np.asarray(F)
+    alpha = np.asarray(alpha)
+    if F.ndim != 3 or F.shape[2] != 3 or alpha.shape != F.shape[:2]:
+        raise UsageError(
+            f"alpha_composite needs F (H, W, 3) and alpha (H, W), got {F.shape} and {alpha.shape}"
+        )
+    (r0, r1), (c0, c1) = _cells(alpha.shape, _texture_shape("background", background))
+    B = box_mean(summed_area_table(background), r0[:, None], r1[:, None], c0, c1)
+    return (F + (1 - alpha[..., None]) * B).astype(np.float32)
+
+
+def _texture_shape(face: str, image: np.ndarray) -> tuple[int, int]:
+    """``(Ht, Wt)`` of a face's texture, checking it is a real RGB image."""
+    image = np.asarray(image)
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype.kind not in "uif":
+        raise UsageError(
+            f"the texture for face {face!r} must be a real (Ht, Wt, 3) image, "
+            f"got shape {image.shape} and dtype {image.dtype}"
+        )
+    if image.shape[0] == 0 or image.shape[1] == 0:
+        raise UsageError(f"the texture for face {face!r} is empty ({image.shape})")
+    return image.shape[0], image.shape[1]
+
+
+def _require_face(matte: EnvironmentMatte, face: str) -> None:
+    if face not in matte.faces:
+        raise UsageError(f"this matte has no face {face!r}; it has: {', '.join(matte.faces)}")
+
+
+def _checked_shape(matte: EnvironmentMatte, face: str, shape) -> tuple[int, int]:
+    _require_face(matte, face)
+    try:
+        ht, wt = (int(s) for s in shape)
+    except (TypeError, ValueError):
+        raise UsageError(f"the texture shape for face {face!r} must be (Ht, Wt), got {shape!r}") from None
+    if ht <= 0 or wt <= 0:
+        raise UsageError(f"the texture shape for face {face!r} must be positive, got {shape!r}")
+    return ht, wt
+
+
+def _cells(shape: tuple[int, int], texture_shape: tuple[int, int]):
+    """Texel rows ``(r0, r1)`` of each pixel row and columns ``(c0, c1)`` of
+    each pixel column: the pixel cells on the texture, by the rectangle rule."""
+    return tuple(
+        texel_bounds(np.arange(n) / n, np.arange(1, n + 1) / n, nt)
+        for n, nt in zip(shape, texture_shape)
+    )
+
+
+def _face_boxes(matte: EnvironmentMatte, face: str, shape: tuple[int, int]) -> _Boxes:
+    """Boxes of the pixels that use this face, weighted by their ``R``."""
+    i = matte.faces.index(face)
+    R = matte.R[i].reshape(-1, 3)
+    l, r, t, b = matte.A[i].reshape(-1, 4).T
+    pixel = np.flatnonzero(np.any(R != 0, axis=1) & (r > l) & (b > t))
+    ht, wt = shape
+    rows = texel_bounds(t[pixel], b[pixel], ht)
+    cols = texel_bounds(l[pixel], r[pixel], wt)
+    return _boxes(pixel, rows, cols, R[pixel], shape)
+
+
+def _background_boxes(alpha: np.ndarray, shape: tuple[int, int]) -> _Boxes:
+    """Own-cell boxes of the pixels not fully covered, weighted by ``1 - alpha``."""
+    (r0, r1), (c0, c1) = _cells(alpha.shape, shape)
+    pixel = np.flatnonzero(alpha < 1)
+    y, x = np.divmod(pixel, alpha.shape[1])
+    weight = np.repeat(1 - alpha.reshape(-1, 1)[pixel], 3, axis=1)
+    return _boxes(pixel, (r0[y], r1[y]), (c0[x], c1[x]), weight, shape)
+
+
+def _boxes(pixel, rows, cols, coefficient, shape: tuple[int, int]) -> _Boxes:
+    """Boxes ``rows x cols`` of a table, weighted by ``coefficient / area``."""
+    (r0, r1), (c0, c1) = rows, cols
+    ht, wt = shape
+    stride = wt + 1
+    # int32 indices stream faster; only a table or image past 2**31 needs int64.
+    index = np.int32 if max((ht + 1) * stride, pixel.max(initial=0) + 1) < 2**31 else np.int64
+    corners = np.stack([r0 * stride + c0, r1 * stride + c1, c1 - c0], axis=1).astype(index)
+    area = (r1 - r0) * (c1 - c0)
+    weight = (coefficient / area[:, None]).astype(np.float32)
+    return _Boxes(pixel.astype(index), corners, weight)
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def _gather(out, table, pixel, corners, weight):
+    # out[pixel[k]] += weight[k] * (sum over box k of the table's image).
+    # A box is its first and last table corners and its width: the other two
+    # corners follow. Pixels within one list are distinct, so the parallel
+    # loop has no write conflicts.
+    for k in prange(pixel.shape[0]):
+        p = pixel[k]
+        a, d, w = corners[k, 0], corners[k, 1], corners[k, 2]
+        for ch in range(3):
+            box = table[d, ch] - table[d - w, ch] - table[a + w, ch] + table[a, ch]
+            out[p, ch] += weight[k, ch] * box

@@ -1,0 +1,179 @@
+"""Summed-area tables and box means over texture maps (Crow 1984).
+
+Environment compositing needs, per pixel and face, the mean of a texture over
+an axis-aligned rectangle (the operator ``M(T, A)`` of Zongker et al. 1999,
+section 2). A summed-area table makes each mean four look-ups whatever the
+rectangle's size, which is what lets glossy or translucent pixels (large
+rectangles) composite as fast as sharp ones (one texel).
+
+The rectangle -> texel rule
+---------------------------
+A rectangle of the matte is given in texture fractions, columns
+``l <= x < r`` and rows ``t <= y < b`` of the unit square. On a texture of
+``n`` texels along an axis, texel ``k`` covers ``[k/n, (k+1)/n)`` and has its
+centre at ``(k + 1/2)/n``; the rectangle takes the texels whose centres lie in
+``[lo, hi)``, and never fewer than one::
+
+    k0 = clip(ceil(lo*n - 1/2), 0, n - 1)
+    k1 = clip(ceil(hi*n - 1/2), k0 + 1, n)
+
+that is, rounding to the nearest texel boundary with ties going down, so a
+boundary exactly on a texel centre keeps the half-open sense of the rectangle.
+:func:`texel_bounds` is the one implementation of this rule; the compositor
+uses it for every face rectangle and for the pixel cells through which the
+backdrop is seen directly.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import get_num_threads, njit, prange
+
+from envmatte.errors import UsageError
+
+
+def texel_bounds(lo: np.ndarray, hi: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Half-open texel range ``[k0, k1)`` of the fractions ``[lo, hi)``.
+
+    Parameters
+    ----------
+    lo, hi : array_like of float, same shape
+        Rectangle edges along one axis, as fractions of the texture
+        (``l, r`` for columns or ``t, b`` for rows).
+    n : int
+        Texels along that axis.
+
+    Returns
+    -------
+    k0, k1 : ndarray of int64, shape of ``lo``
+        ``0 <= k0 < k1 <= n``: the texels whose centres lie in ``[lo, hi)``,
+        at least one (see the module documentation).
+
+    Examples
+    --------
+    >>> k0, k1 = texel_bounds([0.0, 0.25, 0.5, 0.6], [1.0, 0.25, 0.75, 0.6], 4)
+    >>> k0.tolist(), k1.tolist()
+    ([0, 1, 2, 2], [4, 2, 3, 3])
+    """
+    # float64 before scaling: float32 fractions times n would round first.
+    k0 = np.clip(np.ceil(np.asarray(lo, np.float64) * n - 0.5), 0, n - 1).astype(np.int64)
+    k1 = np.clip(np.ceil(np.asarray(hi, np.float64) * n - 0.5), k0 + 1, n).astype(np.int64)
+    return k0, k1
+
+
+def summed_area_table(image: np.ndarray, *, dtype: np.dtype | type = np.float64) -> np.ndarray:
+    r"""Summed-area table of an image, with a zero first row and column.
+
+    .. math::
+
+        S[y, x] = \sum_{y' < y} \sum_{x' < x} T[y', x'],
+        \qquad
+        \sum_{y = r_0}^{r_1 - 1} \sum_{x = c_0}^{c_1 - 1} T[y, x]
+        = S[r_1, c_1] - S[r_0, c_1] - S[r_1, c_0] + S[r_0, c_0]
+
+    Parameters
+    ----------
+    image : ndarray, shape (Ht, Wt, C) or (Ht, Wt)
+        Texture of any real numeric dtype (``uint8`` values are summed as
+        they are, not rescaled).
+    dtype : numpy dtype, keyword-only
+        Dtype of the table. Keep the default ``float64``: in ``float32`` the
+        table's large totals swamp small boxes (a 512 x 512 texture already
+        loses about three digits).
+
+    Returns
+    -------
+    ndarray, shape (Ht + 1, Wt + 1, C) or (Ht + 1, Wt + 1)
+        ``S`` above; ``S[0, :]`` and ``S[:, 0]`` are zero.
+
+    Raises
+    ------
+    UsageError
+        If ``image`` is not 2- or 3-dimensional or not real numeric.
+
+    References
+    ----------
+    F. C. Crow, "Summed-area tables for texture mapping", Computer Graphics
+    (Proc. SIGGRAPH 84) 18(3), 207-212, 1984.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> T = rng.random((5, 7, 3))
+    >>> S = summed_area_table(T)
+    >>> S.shape
+    (6, 8, 3)
+    >>> bool(np.allclose(S[4, 6] - S[1, 6] - S[4, 2] + S[1, 2],
+    ...                  T[1:4, 2:6].sum(axis=(0, 1))))
+    True
+    """
+    image = np.asarray(image)
+    if image.ndim not in (2, 3) or image.dtype.kind not in "uif":
+        raise UsageError(
+            f"a summed-area table needs a real numeric (H, W) or (H, W, C) image, "
+            f"got shape {image.shape} and dtype {image.dtype}"
+        )
+    if image.dtype == np.float16:  # numba has no half-precision arithmetic
+        image = image.astype(np.float32)
+    planes = image if image.ndim == 3 else image[..., None]
+    out = np.empty((planes.shape[0] + 1, planes.shape[1] + 1, planes.shape[2]), dtype)
+    _fill_sat(planes, out, 4 * get_num_threads())
+    return out if image.ndim == 3 else out[..., 0]
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def _fill_sat(image, out, blocks):
+    # Two parallel passes, as a single running pass cannot be split between
+    # cores: prefix sums along each row, then down blocks of columns.
+    h, w, c = image.shape
+    out[0, :, :] = 0
+    for i in prange(h):
+        out[i + 1, 0, :] = 0
+        for k in range(c):
+            run = out[i + 1, 0, k]  # a zero of the table's dtype
+            for j in range(w):
+                run += image[i, j, k]
+                out[i + 1, j + 1, k] = run
+    for block in prange(blocks):
+        for i in range(1, h + 1):
+            for j in range(1 + block * w // blocks, 1 + (block + 1) * w // blocks):
+                for k in range(c):
+                    out[i, j, k] += out[i - 1, j, k]
+
+
+def box_mean(
+    sat: np.ndarray, r0: np.ndarray, r1: np.ndarray, c0: np.ndarray, c1: np.ndarray
+) -> np.ndarray:
+    """Means of the image over boxes, from its summed-area table.
+
+    Parameters
+    ----------
+    sat : ndarray, shape (Ht + 1, Wt + 1, C) or (Ht + 1, Wt + 1)
+        Table from :func:`summed_area_table`.
+    r0, r1, c0, c1 : array_like of int, broadcastable to one shape ``S``
+        Half-open boxes: rows ``r0 <= y < r1``, columns ``c0 <= x < c1``,
+        with ``0 <= r0 < r1 <= Ht`` and ``0 <= c0 < c1 <= Wt``.
+
+    Returns
+    -------
+    ndarray of float64, shape ``S + (C,)`` (``S`` for a 2-D table)
+        Mean of the image over each box.
+
+    Raises
+    ------
+    UsageError
+        If a box is empty or reaches outside the image.
+
+    Examples
+    --------
+    >>> T = np.arange(12.0).reshape(3, 4)
+    >>> box_mean(summed_area_table(T), [0, 1], [3, 2], [0, 2], [4, 4]).tolist()
+    [5.5, 6.5]
+    """
+    r0, r1, c0, c1 = np.broadcast_arrays(*(np.asarray(k, np.intp) for k in (r0, r1, c0, c1)))
+    h, w = sat.shape[0] - 1, sat.shape[1] - 1
+    if np.any((r0 < 0) | (r1 <= r0) | (r1 > h) | (c0 < 0) | (c1 <= c0) | (c1 > w)):
+        raise UsageError(f"box_mean needs non-empty boxes inside the {h} x {w} image")
+    total = sat[r1, c1] - sat[r0, c1] - sat[r1, c0] + sat[r0, c0]
+    area = ((r1 - r0) * (c1 - c0)).astype(np.float64)
+    return total / (area[..., None] if sat.ndim == 3 else area)

@@ -1,0 +1,116 @@
+"""Accuracy on the virtual rig: composites against the simulator's ground truth.
+
+The ground truth is the ray-traced light transport of the scene shown new
+environments that were never displayed during capture; the environment-matte
+composite and the traditional alpha composite (``F + (1 - alpha) B`` from the
+same two solid photographs) are both scored by PSNR over the object's pixels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Mapping
+
+import numpy as np
+
+from compositing.composite import alpha_composite, composite
+from drivers.virtual.backgrounds import BACKGROUNDS, background
+from drivers.virtual.rig import VirtualRig
+from extraction.alpha import alpha_only
+from extraction.extract import FacePhotos
+from extraction.matte import EnvironmentMatte
+from extraction.settings import ExtractionSettings
+
+
+def psnr(image: np.ndarray, truth: np.ndarray, mask: np.ndarray) -> float:
+    """Peak signal-to-noise ratio in dB over ``mask``, peak 1.
+
+    Parameters
+    ----------
+    image, truth : ndarray of shape (H, W, 3)
+    mask : ndarray of shape (H, W), bool
+    """
+    err = (np.asarray(image, np.float64) - np.asarray(truth, np.float64))[mask]
+    mse = float(np.mean(err**2)) if err.size else 0.0
+    return float("inf") if mse == 0 else 10.0 * np.log10(1.0 / mse)
+
+
+def environments(faces: tuple[str, ...], resolution: int) -> dict[str, dict[str, np.ndarray]]:
+    """New environments, one per background: it goes on the backdrop, the next ones on the sidedrops."""
+    names = list(BACKGROUNDS)
+    images = {name: background(name, resolution) for name in names}
+    return {
+        name: {face: images[names[(k + i) % len(names)]] for i, face in enumerate(faces)}
+        for k, name in enumerate(names)
+    }
+
+
+@dataclass(frozen=True)
+class Score:
+    """PSNR (dB over the object's pixels) of one scene over one environment."""
+
+    background: str
+    matte_db: float
+    alpha_db: float
+
+    @property
+    def gain_db(self) -> float:
+        return self.matte_db - self.alpha_db
+
+
+def object_mask(rig: VirtualRig) -> np.ndarray:
+    """Pixels where any traced ray met the object, ``(H, W) bool``."""
+    return rig.transport.coverage > 0
+
+
+def score(
+    rig: VirtualRig,
+    matte: EnvironmentMatte,
+    backdrop: FacePhotos,
+    *,
+    guard: float = ExtractionSettings().guard,
+) -> tuple[list[Score], dict[str, dict[str, np.ndarray]]]:
+    """Score ``matte`` of ``rig``'s scene over every test environment.
+
+    Returns
+    -------
+    scores : list of Score
+    images : dict of background name to {"alpha", "matte", "truth"} images
+    """
+    F_a, alpha_a = alpha_only(
+        backdrop.objects["solid-0"],
+        backdrop.objects["solid-1"],
+        backdrop.references["solid-0"],
+        backdrop.references["solid-1"],
+        guard=guard,
+    )
+    mask = object_mask(rig)
+    scores, images = [], {}
+    for name, env in environments(rig.faces, rig.texture_resolution).items():
+        truth = rig.ground_truth(env)
+        ours = composite(matte, env)
+        theirs = alpha_composite(F_a, alpha_a, env[rig.faces[0]])
+        scores.append(Score(name, psnr(ours, truth, mask), psnr(theirs, truth, mask)))
+        images[name] = {"alpha": theirs, "matte": ours, "truth": truth}
+    return scores, images
+
+
+def comparison_sheet(images: Mapping[str, Mapping[str, np.ndarray]]) -> np.ndarray:
+    """Rows of (alpha composite | environment-matte composite | ground truth), one per background.
+
+    Returns
+    -------
+    ndarray of shape (rows * H + gaps, 3 * W + gaps, 3), float32
+    """
+    gap = 4
+    rows = []
+    for parts in images.values():
+        tiles = [parts["alpha"], parts["matte"], parts["truth"]]
+        h = tiles[0].shape[0]
+        spacer = np.ones((h, gap, 3), np.float32)
+        rows.append(np.concatenate([tiles[0], spacer, tiles[1], spacer, tiles[2]], axis=1))
+    width = rows[0].shape[1]
+    out = []
+    for row in rows:
+        out += [row, np.ones((gap, width, 3), np.float32)]
+    return np.clip(np.concatenate(out[:-1], axis=0), 0, 1).astype(np.float32)

@@ -1,0 +1,222 @@
+"""Environment compositing (equation 1) against brute-force box averages."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from compositing.composite import Compositor, alpha_composite, composite
+from envmatte.errors import UsageError
+from extraction.matte import EnvironmentMatte
+
+FACES = ("back", "left", "right")
+H, W = 9, 11
+
+
+def random_matte(rng: np.random.Generator, faces=FACES, shape=(H, W)) -> EnvironmentMatte:
+    """A matte with every kind of rectangle: random, under one texel, full
+    width or height, the whole face, empty; some R and alpha exactly 0 or 1."""
+    m, (h, w) = len(faces), shape
+    lo = rng.random((m, h, w, 2))
+    hi = lo + rng.random((m, h, w, 2)) * (1 - lo)
+    kind = rng.integers(0, 7, (m, h, w))
+    hi[kind == 1] = lo[kind == 1] + 1e-3  # under one texel
+    lo[kind == 2, 0], hi[kind == 2, 0] = 0, 1  # full width
+    lo[kind == 3, 1], hi[kind == 3, 1] = 0, 1  # full height
+    lo[kind == 4], hi[kind == 4] = 0, 1  # the whole face
+    hi[kind == 5, 0] = lo[kind == 5, 0]  # empty: no width
+    hi[kind == 6, 1] = lo[kind == 6, 1]  # empty: no height
+    hi = np.minimum(hi, 1)
+    A = np.stack([lo[..., 0], hi[..., 0], lo[..., 1], hi[..., 1]], axis=-1).astype(np.float32)
+    A[..., 1] = np.maximum(A[..., 1], A[..., 0])
+    A[..., 3] = np.maximum(A[..., 3], A[..., 2])
+    R = rng.random((m, h, w, 3)).astype(np.float32)
+    R[rng.random((m, h, w)) < 0.2] = 0
+    alpha = rng.random((h, w)).astype(np.float32)
+    alpha[rng.random((h, w)) < 0.2] = 1
+    alpha[rng.random((h, w)) < 0.1] = 0
+    return EnvironmentMatte(
+        F=rng.random((h, w, 3)).astype(np.float32),
+        alpha=alpha,
+        R=R,
+        A=A,
+        residual=np.zeros((m, h, w), np.float32),
+        faces=faces,
+    )
+
+
+def random_texture(rng: np.random.Generator, shape, dtype) -> np.ndarray:
+    scale = 255 if np.dtype(dtype).kind == "u" else 1
+    return (rng.random((*shape, 3)) * scale).astype(dtype)
+
+
+def _texels(lo: float, hi: float, n: int) -> tuple[int, int]:
+    k0 = min(max(math.ceil(lo * n - 0.5), 0), n - 1)
+    return k0, min(max(math.ceil(hi * n - 0.5), k0 + 1), n)
+
+
+def _mean(T: np.ndarray, l: float, r: float, t: float, b: float) -> np.ndarray:
+    r0, r1 = _texels(t, b, T.shape[0])
+    c0, c1 = _texels(l, r, T.shape[1])
+    return T[r0:r1, c0:c1].astype(np.float64).mean(axis=(0, 1))
+
+
+def brute_force(matte: EnvironmentMatte, textures) -> np.ndarray:
+    """Equation (1), one pixel at a time."""
+    h, w = matte.shape
+    C = matte.F.astype(np.float64)
+    for y in range(h):
+        for x in range(w):
+            if "back" in textures:
+                C[y, x] += (1 - float(matte.alpha[y, x])) * _mean(
+                    textures["back"], x / w, (x + 1) / w, y / h, (y + 1) / h
+                )
+            for i, face in enumerate(matte.faces):
+                l, r, t, b = (float(v) for v in matte.A[i, y, x])
+                if face in textures and np.any(matte.R[i, y, x] != 0) and r > l and b > t:
+                    C[y, x] += matte.R[i, y, x] * _mean(textures[face], l, r, t, b)
+    return C
+
+
+RATIOS = {"1x": (1.0, 1.0), "2x": (2.0, 2.0), "non-integer": (1.7, 2.3), "smaller": (0.6, 0.45)}
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64, np.uint8])
+@pytest.mark.parametrize("ratio", RATIOS, ids=list(RATIOS))
+def test_composite_equals_brute_force(ratio, dtype) -> None:
+    rng = np.random.default_rng(list(RATIOS).index(ratio))
+    matte = random_matte(rng)
+    sy, sx = RATIOS[ratio]
+    # Faces of different sizes in one matte, around the ratio under test.
+    shapes = {f: (max(1, round(H * sy)) + k, max(1, round(W * sx)) + 2 * k) for k, f in enumerate(FACES)}
+    compositor = Compositor(matte, shapes)
+    for _ in range(2):  # one compositor, frame after frame
+        textures = {f: random_texture(rng, s, dtype) for f, s in shapes.items()}
+        got = compositor(textures)
+        assert got.shape == (H, W, 3) and got.dtype == np.float32
+        want = brute_force(matte, textures)
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(composite(matte, textures), want, rtol=1e-5, atol=1e-5)
+
+
+def test_faces_without_textures_are_dark() -> None:
+    rng = np.random.default_rng(10)
+    matte = random_matte(rng)
+    textures = {"left": random_texture(rng, (20, 30), np.float32)}
+    np.testing.assert_allclose(composite(matte, textures), brute_force(matte, textures), rtol=1e-5, atol=1e-6)
+    zeros = {f: np.zeros((5, 5, 3)) for f in ("back", "right")}
+    np.testing.assert_array_equal(composite(matte, textures), composite(matte, {**textures, **zeros}))
+    np.testing.assert_array_equal(composite(matte, {}), matte.F)
+
+
+def test_pixels_with_zero_R_or_empty_rectangles_ignore_the_face() -> None:
+    rng = np.random.default_rng(11)
+    matte = random_matte(rng)
+    i = matte.faces.index("left")
+    unused = np.all(matte.R[i] == 0, axis=-1) | (matte.A[i, ..., 1] <= matte.A[i, ..., 0]) | (
+        matte.A[i, ..., 3] <= matte.A[i, ..., 2]
+    )
+    assert unused.any() and not unused.all()
+    compositor = Compositor(matte, {f: (18, 22) for f in FACES})
+    textures = {f: random_texture(rng, (18, 22), np.float32) for f in FACES}
+    before = compositor(textures)
+    after = compositor({**textures, "left": textures["left"] * 3 + 1})
+    np.testing.assert_array_equal(before[unused], after[unused])
+    assert np.all(np.any(before[~unused] != after[~unused], axis=-1))
+
+
+def test_contributions_add_up_to_the_composite() -> None:
+    rng = np.random.default_rng(12)
+    matte = random_matte(rng)
+    compositor = Compositor(matte, {f: (14, 17) for f in FACES})
+    textures = {f: random_texture(rng, (14, 17), np.float64) for f in ("back", "right")}
+    base, faces = compositor.contributions(textures)
+    assert list(faces) == ["back", "right"]
+    no_faces = replace(matte, R=np.zeros_like(matte.R))
+    faces_only = replace(matte, F=np.zeros_like(matte.F), alpha=np.ones_like(matte.alpha))
+    close = {"rtol": 1e-5, "atol": 1e-6}
+    np.testing.assert_allclose(base, brute_force(no_faces, {"back": textures["back"]}), **close)
+    for face in faces:
+        np.testing.assert_allclose(faces[face], brute_force(faces_only, {face: textures[face]}), **close)
+    np.testing.assert_allclose(base + sum(faces.values()), compositor(textures), **close)
+
+
+def test_alpha_composite_is_the_matting_equation() -> None:
+    rng = np.random.default_rng(13)
+    F = rng.random((H, W, 3)).astype(np.float32)
+    alpha = rng.random((H, W)).astype(np.float32)
+    background = rng.random((H, W, 3)).astype(np.float32)
+    got = alpha_composite(F, alpha, background)
+    assert got.dtype == np.float32
+    np.testing.assert_allclose(got, F + (1 - alpha[..., None]) * background, rtol=1e-6)
+    # At twice the resolution B is the mean of each pixel's 2 x 2 texels.
+    big = rng.random((2 * H, 2 * W, 3))
+    B = big.reshape(H, 2, W, 2, 3).mean(axis=(1, 3))
+    np.testing.assert_allclose(alpha_composite(F, alpha, big), F + (1 - alpha[..., None]) * B, rtol=1e-6)
+
+
+def test_alpha_composite_matches_the_compositor_background_term() -> None:
+    rng = np.random.default_rng(14)
+    matte = random_matte(rng, faces=("back",))
+    matte = replace(matte, R=np.zeros_like(matte.R))
+    back = random_texture(rng, (20, 17), np.uint8)
+    np.testing.assert_allclose(
+        composite(matte, {"back": back}), alpha_composite(matte.F, matte.alpha, back), rtol=1e-6
+    )
+
+
+@pytest.fixture
+def compositor() -> Compositor:
+    return Compositor(random_matte(np.random.default_rng(15)), {"back": (9, 11), "left": (18, 22)})
+
+
+@pytest.mark.parametrize(
+    ("textures", "face"),
+    [
+        ({"top": np.zeros((9, 11, 3))}, "top"),  # a face the matte lacks
+        ({"right": np.zeros((9, 11, 3))}, "right"),  # no texture shape given for it
+        ({"left": np.zeros((22, 18, 3))}, "left"),  # wrong shape
+        ({"left": np.zeros((18, 22, 4))}, "left"),  # not 3 channels
+        ({"left": np.zeros((18, 22))}, "left"),  # grey
+        ({"back": np.zeros((9, 11, 3), complex)}, "back"),  # not real
+    ],
+)
+def test_bad_textures_raise_naming_the_face(compositor, textures, face) -> None:
+    with pytest.raises(UsageError, match=repr(face)):
+        compositor(textures)
+    with pytest.raises(UsageError, match=repr(face)):
+        compositor.contributions(textures)
+
+
+@pytest.mark.parametrize(
+    ("shapes", "face"),
+    [({"top": (4, 4)}, "top"), ({"left": (4,)}, "left"), ({"left": (0, 4)}, "left"), ({"back": None}, "back")],
+)
+def test_bad_texture_shapes_raise_naming_the_face(shapes, face) -> None:
+    with pytest.raises(UsageError, match=repr(face)):
+        Compositor(random_matte(np.random.default_rng(16)), shapes)
+
+
+@pytest.mark.parametrize(
+    "textures", [{"left": np.zeros((4, 4, 2))}, {"left": np.zeros((0, 4, 3))}, {"up": np.zeros((4, 4, 3))}]
+)
+def test_composite_bad_textures_raise_naming_the_face(textures) -> None:
+    (face,) = textures
+    with pytest.raises(UsageError, match=repr(face)):
+        composite(random_matte(np.random.default_rng(17)), textures)
+
+
+@pytest.mark.parametrize(
+    ("F", "alpha", "background"),
+    [
+        (np.zeros((4, 5, 3)), np.zeros((5, 4)), np.zeros((4, 5, 3))),
+        (np.zeros((4, 5)), np.zeros((4, 5)), np.zeros((4, 5, 3))),
+        (np.zeros((4, 5, 3)), np.zeros((4, 5)), np.zeros((4, 5))),
+    ],
+)
+def test_alpha_composite_rejects_bad_shapes(F, alpha, background) -> None:
+    with pytest.raises(UsageError):
+        alpha_composite(F, alpha, background)

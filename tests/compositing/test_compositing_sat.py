@@ -1,0 +1,87 @@
+"""Summed-area tables, box means and the rectangle -> texel rule."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from compositing.sat import box_mean, summed_area_table, texel_bounds
+from envmatte.errors import UsageError
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64, np.uint8, np.int16])
+@pytest.mark.parametrize("shape", [(1, 1, 3), (5, 7, 3), (9, 4, 2), (6, 5)])
+def test_table_equals_brute_force_sums(shape, dtype) -> None:
+    rng = np.random.default_rng(sum(shape))
+    T = (rng.random(shape) * 100).astype(dtype)
+    S = summed_area_table(T)
+    assert S.shape == (shape[0] + 1, shape[1] + 1) + shape[2:]
+    assert S.dtype == np.float64
+    for y in range(shape[0] + 1):
+        for x in range(shape[1] + 1):
+            np.testing.assert_allclose(S[y, x], T[:y, :x].astype(np.float64).sum(axis=(0, 1)), rtol=1e-12)
+
+
+def test_table_dtype_option() -> None:
+    T = np.arange(12, dtype=np.uint8).reshape(3, 4)
+    S = summed_area_table(T, dtype=np.int64)
+    assert S.dtype == np.int64 and S[-1, -1] == 66 and S[2, 3] == T[:2, :3].sum()
+
+
+@pytest.mark.parametrize(
+    "bad", [np.zeros(5), np.zeros((2, 2, 2, 2)), np.zeros((3, 3), complex), np.zeros((2, 2), bool)]
+)
+def test_table_rejects_bad_images(bad) -> None:
+    with pytest.raises(UsageError):
+        summed_area_table(bad)
+
+
+def test_box_mean_equals_slices() -> None:
+    rng = np.random.default_rng(3)
+    T = rng.random((11, 8, 3))
+    S = summed_area_table(T)
+    r0 = rng.integers(0, 11, 50)
+    r1 = r0 + 1 + rng.integers(0, 11 - r0)
+    c0 = rng.integers(0, 8, 50)
+    c1 = c0 + 1 + rng.integers(0, 8 - c0)
+    got = box_mean(S, r0, r1, c0, c1)
+    want = [T[a:b, c:d].mean(axis=(0, 1)) for a, b, c, d in zip(r0, r1, c0, c1)]
+    np.testing.assert_allclose(got, want, rtol=1e-12)
+    # Bounds broadcast: rows against columns give a grid of means.
+    assert box_mean(S, r0[:5, None], r1[:5, None], c0[:4], c1[:4]).shape == (5, 4, 3)
+    assert box_mean(summed_area_table(T[..., 0]), 0, 11, 0, 8) == pytest.approx(T[..., 0].mean())
+
+
+@pytest.mark.parametrize("box", [(2, 2, 0, 1), (0, 1, 3, 2), (-1, 1, 0, 1), (0, 5, 0, 1), (0, 1, 0, 9)])
+def test_box_mean_rejects_empty_or_outside_boxes(box) -> None:
+    with pytest.raises(UsageError, match="non-empty boxes"):
+        box_mean(summed_area_table(np.ones((4, 8, 3))), *box)
+
+
+def _centres_rule(lo: float, hi: float, n: int) -> tuple[int, int]:
+    """The texels whose centres lie in [lo, hi), at least one, clipped."""
+    inside = [k for k in range(n) if lo <= (k + 0.5) / n < hi]
+    if inside:
+        return inside[0], inside[-1] + 1
+    k0 = min(max(math.ceil(lo * n - 0.5), 0), n - 1)
+    return k0, k0 + 1
+
+
+def test_texel_bounds_takes_the_texels_whose_centres_lie_inside() -> None:
+    rng = np.random.default_rng(4)
+    for n in (1, 2, 5, 16, 33):
+        lo = np.concatenate([rng.random(200), np.arange(2 * n + 1) / (2 * n), [0.0, 1.0]])
+        hi = np.clip(lo + rng.random(lo.size) * rng.choice([0.0, 0.01, 0.3, 1.0], lo.size), 0, 1)
+        k0, k1 = texel_bounds(lo, hi, n)
+        assert [(a, b) for a, b in zip(k0.tolist(), k1.tolist())] == [
+            _centres_rule(a, b, n) for a, b in zip(lo.tolist(), hi.tolist())
+        ]
+
+
+def test_texel_bounds_of_float32_fractions_scale_in_float64() -> None:
+    # float32(0.3) * 5 is 1.5000001 in float64 but exactly 1.5 in float32,
+    # and ties go down: the float64 product decides.
+    k0, _ = texel_bounds(np.float32([0.3]), np.float32([1.0]), 5)
+    assert k0.tolist() == [2]
