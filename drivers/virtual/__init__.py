@@ -1,0 +1,21 @@
+"""Physically based virtual rig: mock capture hardware that traces rays.
+
+See :mod:`drivers.virtual.geometry` for the geometry contract and
+:mod:`drivers.virtual.rig` for the entry point.
+"""
+
+from drivers.virtual.camera import VirtualCamera
+from drivers.virtual.rig import VirtualRig
+from drivers.virtual.scenes import SCENES, Scene, build_scene, scene_names
+from drivers.virtual.transport import LightTransport, build_transport
+
+__all__ = [
+    "SCENES",
+    "LightTransport",
+    "Scene",
+    "VirtualCamera",
+    "VirtualRig",
+    "build_scene",
+    "build_transport",
+    "scene_names",
+]
