@@ -137,14 +137,14 @@ def _cmd_backgrounds(args: argparse.Namespace) -> None:
 
 def _cmd_demo(args: argparse.Namespace) -> None:
     from rigd.evaluate import comparison_sheet, score
-    from rigd.extract import face_photos
+    from rigd.extract import alpha_baseline
 
     out = Path(args.output)
     if (out / "session").exists():
         raise UsageError(f"{out / 'session'} exists; give the demo a new directory (nothing was overwritten)")
     rig, session = _simulate(args, out / "session")
     matte = _extract(args, session, out / "matte.npz")
-    scores, images = score(rig, matte, face_photos(session)[0])
+    scores, images = score(rig, matte, alpha_baseline(session))
     print(f"\nPSNR over the object's pixels against the ray-traced ground truth ({args.scene}):")
     print(f"{'background':12s} {'env. matte':>11s} {'alpha only':>11s}")
     for s, (name, parts) in zip(scores, images.items()):

@@ -16,8 +16,6 @@ import numpy as np
 from compositing.composite import alpha_composite, composite
 from drivers.virtual.backgrounds import BACKGROUNDS, background
 from drivers.virtual.rig import VirtualRig
-from extraction.alpha import alpha_only
-from extraction.extract import FacePhotos
 from extraction.matte import EnvironmentMatte
 from extraction.settings import ExtractionSettings
 
@@ -66,24 +64,22 @@ def object_mask(rig: VirtualRig) -> np.ndarray:
 def score(
     rig: VirtualRig,
     matte: EnvironmentMatte,
-    backdrop: FacePhotos,
-    *,
-    guard: float = ExtractionSettings().guard,
+    baseline: tuple[np.ndarray, np.ndarray],
 ) -> tuple[list[Score], dict[str, dict[str, np.ndarray]]]:
     """Score ``matte`` of ``rig``'s scene over every test environment.
+
+    Parameters
+    ----------
+    baseline : (F, alpha)
+        The traditional alpha matte from the same photographs, ``(H, W, 3)``
+        and ``(H, W)``.
 
     Returns
     -------
     scores : list of Score
     images : dict of background name to {"alpha", "matte", "truth"} images
     """
-    F_a, alpha_a = alpha_only(
-        backdrop.objects["solid-0"],
-        backdrop.objects["solid-1"],
-        backdrop.references["solid-0"],
-        backdrop.references["solid-1"],
-        guard=guard,
-    )
+    F_a, alpha_a = baseline
     mask = object_mask(rig)
     scores, images = [], {}
     for name, env in environments(rig.faces, rig.texture_resolution).items():
@@ -114,3 +110,50 @@ def comparison_sheet(images: Mapping[str, Mapping[str, np.ndarray]]) -> np.ndarr
     for row in rows:
         out += [row, np.ones((gap, width, 3), np.float32)]
     return np.clip(np.concatenate(out[:-1], axis=0), 0, 1).astype(np.float32)
+
+
+def evaluate_scene(
+    scene: str,
+    root,
+    *,
+    resolution: int = 64,
+    spp: int = 16,
+    levels: int = 0,
+    settings: ExtractionSettings | None = None,
+    seed: int = 0,
+):
+    """Capture ``scene`` on the virtual rig into ``root``, extract it and score it.
+
+    Goes the whole way a real session goes: the capture plan, 16-bit PNG
+    frames through a gamma camera, checksums, linearisation, extraction.
+
+    Returns
+    -------
+    scores : list of Score
+    matte : EnvironmentMatte
+    rig : VirtualRig
+    """
+    from drivers.virtual.camera import VirtualCamera
+    from extraction.patterns import PatternSequence
+    from rigd.extract import alpha_baseline, extract_session
+    from rigd.simulate import simulate_session
+
+    rig = VirtualRig(scene, resolution=resolution, spp=spp, camera=VirtualCamera(gamma=2.2, seed=seed), seed=seed)
+    session = simulate_session(rig, root, sequence=PatternSequence(resolution, levels=levels))
+    matte = extract_session(session, settings)
+    scores, _ = score(rig, matte, alpha_baseline(session))
+    return scores, matte, rig
+
+
+def accuracy_table(results: Mapping[str, list[Score]]) -> str:
+    """Markdown table of PSNR per scene and background, matte against alpha-only."""
+    names = [s.background for s in next(iter(results.values()))]
+    head = "| scene | " + " | ".join(f"{n} (matte / alpha)" for n in names) + " | worst gain |"
+    rule = "|---|" + "---|" * (len(names) + 1)
+    rows = [
+        f"| {scene} | "
+        + " | ".join(f"{s.matte_db:.1f} / {s.alpha_db:.1f}" for s in scores)
+        + f" | {min(s.gain_db for s in scores):+.1f} dB |"
+        for scene, scores in results.items()
+    ]
+    return "\n".join([head, rule, *rows])

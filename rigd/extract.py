@@ -8,6 +8,7 @@ from typing import Callable
 import numpy as np
 
 from calibration.photometry import linearize
+from extraction.alpha import alpha_only
 from extraction.extract import FacePhotos, extract_matte
 from extraction.matte import EnvironmentMatte
 from extraction.settings import ExtractionSettings
@@ -42,6 +43,29 @@ def face_photos(session: Session) -> list[FacePhotos]:
         )
         for face in session.faces
     ]
+
+
+def alpha_baseline(session: Session, *, guard: float = ExtractionSettings().guard) -> tuple[np.ndarray, np.ndarray]:
+    """The traditional alpha matte ``(F, alpha)`` from the backdrop's two solid frames.
+
+    Returns
+    -------
+    F : ndarray of shape (H, W, 3), float32
+    alpha : ndarray of shape (H, W), float32
+    """
+    response = session.manifest.response
+    back = session.backdrop
+
+    def solid(pass_: str, name: str) -> np.ndarray:
+        return linearize(session.read_frame(back, pass_, name), response)
+
+    return alpha_only(
+        solid("object", "solid-0"),
+        solid("object", "solid-1"),
+        solid("reference", "solid-0"),
+        solid("reference", "solid-1"),
+        guard=guard,
+    )
 
 
 def extract_session(

@@ -1,0 +1,82 @@
+"""Accuracy of the whole chain against the ray-traced ground truth.
+
+Each scene is captured on the virtual rig (16-bit frames through a gamma
+camera, stored and read back), extracted, and composited over new
+environments that were never shown during capture; the ground truth is the
+simulator's own light transport shown those environments. The traditional
+alpha matte from the same photographs is the baseline.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from drivers.virtual.backgrounds import SMOOTH
+from drivers.virtual.scenes import scene_names
+from rigd.evaluate import evaluate_scene, object_mask
+
+from .conftest import ACCURACY
+
+REFRACTIVE = ("glass-sphere", "magnifier", "glass-cylinder", "tinted-glasses", "rough-glass")
+RESOLUTION = 64
+
+
+@pytest.fixture(scope="module")
+def evaluated(tmp_path_factory):
+    """``evaluated(scene) -> (scores, matte, rig)``, each scene captured and extracted once."""
+    cache = {}
+
+    def run(scene: str):
+        if scene not in cache:
+            scores, matte, rig = evaluate_scene(scene, tmp_path_factory.mktemp(scene), resolution=RESOLUTION, spp=16)
+            ACCURACY[scene] = scores
+            cache[scene] = scores, matte, rig
+        return cache[scene]
+
+    return run
+
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.mark.parametrize("scene", scene_names())
+def test_every_scene_is_scored_over_smooth_and_high_frequency_backgrounds(evaluated, scene):
+    scores, _, _ = evaluated(scene)
+    names = {s.background for s in scores}
+    assert set(SMOOTH) <= names and "checker" in names
+    assert all(np.isfinite(s.matte_db) and np.isfinite(s.alpha_db) for s in scores)
+
+
+@pytest.mark.parametrize("scene", REFRACTIVE + ("mirror",))
+def test_environment_matte_beats_alpha_by_6_db_on_refracting_and_reflecting_scenes(evaluated, scene):
+    scores, _, _ = evaluated(scene)
+    for s in scores:
+        assert s.gain_db >= 6.0, f"{scene} over {s.background}: {s.matte_db:.1f} dB vs alpha {s.alpha_db:.1f} dB"
+
+
+def test_glass_sphere_reaches_30_db_over_smooth_backgrounds(evaluated):
+    scores, _, _ = evaluated("glass-sphere")
+    for s in scores:
+        if s.background in SMOOTH:
+            assert s.matte_db >= 30.0, f"{s.background}: {s.matte_db:.1f} dB"
+
+
+def test_opaque_diffuse_object_comes_out_as_plain_alpha(evaluated):
+    scores, matte, rig = evaluated("diffuse")
+    inside = object_mask(rig)
+    R = np.abs(matte.R).max(axis=-1)  # (m, H, W)
+    assert np.quantile(R[:, inside], 0.99) < 0.05, "more than 1% of the object's pixels carry R >= 0.05"
+    assert R[:, inside].mean() < 0.01
+    # and the matte is then as good as the plain alpha composite
+    for s in scores:
+        assert s.matte_db >= s.alpha_db - 1.0, f"{s.background}: {s.matte_db:.1f} dB vs alpha {s.alpha_db:.1f} dB"
+
+
+def test_mirror_pixels_take_their_light_from_the_left_sidedrop(evaluated):
+    _, matte, rig = evaluated("mirror")
+    solid = rig.transport.coverage > 0.99
+    left = matte.R[matte.face_index("left")].mean(axis=-1)
+    back = matte.R[matte.face_index("back")].mean(axis=-1)
+    assert np.median(left[solid]) > 0.8
+    assert np.median(back[solid]) < 0.02
