@@ -1,0 +1,327 @@
+"""The area extents: one-dimensional interval search (Zongker et al. 1999, section 3.3).
+
+Stripes that vary along one axis make the rectangle search separable: the
+vertical stripes (``stripe-x-*``) find a pixel's columns ``[l, r)`` and the
+horizontal ones its rows ``[t, b)``. Along one axis of ``n`` photograph
+pixels, for a pixel with reflectance ``R`` and, per stripe photograph ``j``,
+the colour ``d^j`` left once the foreground and the directly seen backdrop
+are taken away, the search minimises over intervals ``[lo, hi)``::
+
+    E(lo, hi) = sum_j || d^j - R * M(T^j, [lo, hi)) ||^2
+
+where ``M`` is the mean of the texture profile ``T^j`` (the reference
+photograph of stripe ``j`` averaged over the other axis) over the interval.
+
+Cost
+----
+Expanding the square, with prefix sums ``P^j_c`` of the profiles::
+
+    E = sum ||d||^2 - 2 (G[hi] - G[lo]) / (hi - lo) + sum_c R_c^2 Q_c(lo, hi)
+    G[x] = sum_{j,c} R_c d^j_c P^j_c[x]
+    Q_c(lo, hi) = sum_j mean^j_c(lo, hi)^2
+
+``Q`` is the same for every pixel (one ``(n + 1, n + 1, 3)`` table), so a
+candidate interval costs O(1) once ``G`` is known at its two ends.
+
+Search
+------
+First an exhaustive search over every interval whose ends lie on a coarse
+grid, then levels that halve the grid step and try each end within two steps
+of its best value so far (the previous step either side), down to one pixel.
+A small beam (the :data:`BEAM` best distinct intervals) is carried from level
+to level, since with noise the coarse best is not always in the basin of the
+global one.
+
+The coarse cells are power-of-two blocks of texels, the blocks on which the
+Gray-code stripes of the coarsest bits are constant: every coarse interval is
+then one the coarse stripes can tell apart from its neighbours, and each
+level's step matches the next finer bit. On noiseless box data this search
+finds the planted interval exactly for every width from one texel to the
+whole axis (``tests/extraction/test_intervals.py`` checks many thousand);
+an evenly divided grid that ignores the stripes does not.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+#: Distinct candidate intervals carried from one level to the next.
+BEAM = 2
+#: Each end tries this many steps either side of its best value so far.
+WINDOW = 2
+
+
+def profiles(references: Sequence[np.ndarray], axis: str) -> np.ndarray:
+    """Texture profiles ``T^j`` of one axis: reference photographs averaged across it.
+
+    Parameters
+    ----------
+    references : sequence of (H, W, 3) float32
+        Reference photographs of the stripe patterns of ``axis``.
+    axis : {"x", "y"}
+        ``"x"`` (vertical stripes) averages over rows, ``"y"`` over columns.
+
+    Returns
+    -------
+    (J, n, 3) float64
+        ``n = W`` for ``"x"``, ``H`` for ``"y"``.
+    """
+    across = 0 if axis == "x" else 1
+    return np.stack([np.mean(ref, axis=across, dtype=np.float64) for ref in references])
+
+
+def prefix_sums(profile: np.ndarray) -> np.ndarray:
+    """Prefix sums of texture profiles, one row per interval end.
+
+    Parameters
+    ----------
+    profile : (J, n, 3) float
+        From :func:`profiles`.
+
+    Returns
+    -------
+    (n + 1, J * 3) float64
+        Row ``x`` holds the sums over pixels ``< x``; column ``3 j + c`` is
+        photograph ``j``, channel ``c``. Row 0 is zero.
+    """
+    J, n, _ = profile.shape
+    table = np.zeros((n + 1, J * 3))
+    table[1:] = np.cumsum(profile, axis=1, dtype=np.float64).transpose(1, 0, 2).reshape(n, J * 3)
+    return table
+
+
+@dataclass(frozen=True)
+class AxisGrid:
+    """Where the multiresolution search looks along one axis.
+
+    Attributes
+    ----------
+    coarse : (k,) int64
+        Interval ends of the exhaustive coarse search, from 0 to ``n``.
+    offsets : (levels, 2 * WINDOW + 1) int64
+        Per refinement level, the shifts tried at each end of an interval.
+    """
+
+    coarse: np.ndarray
+    offsets: np.ndarray
+
+
+def axis_grid(n: int, *, texels: int, coarse_cells: int, depth: int | None) -> AxisGrid:
+    """The coarse grid and refinement steps for an axis of ``n`` pixels.
+
+    Parameters
+    ----------
+    n : int
+        Photograph pixels along the axis.
+    texels : int
+        Pattern texels along the axis (the sequence's resolution); pixel
+        ``k`` shows texels ``[k texels / n, (k + 1) texels / n)``.
+    coarse_cells : int
+        At most this many coarse cells; a cell is the smallest power-of-two
+        block of texels that keeps within it.
+    depth : int or None
+        Refinement levels after the coarse search; ``None`` goes on until
+        the step is one pixel.
+
+    Returns
+    -------
+    AxisGrid
+
+    Examples
+    --------
+    >>> grid = axis_grid(512, texels=512, coarse_cells=16, depth=None)
+    >>> grid.coarse[:3].tolist(), len(grid.coarse), grid.offsets[:, -1].tolist()
+    ([0, 32, 64], 17, [32, 16, 8, 4, 2])
+    """
+    block = 2 ** max(0, math.ceil(math.log2(texels / coarse_cells)))
+    step = max(block * n / texels, 1.0)
+    coarse = np.unique(np.minimum(np.round(np.arange(math.ceil(n / step) + 1) * step), n)).astype(np.int64)
+    shifts = np.arange(-WINDOW, WINDOW + 1)
+    levels = []
+    while step > 1 and (depth is None or len(levels) < depth):
+        step = max(step / 2, 1.0)
+        levels.append(np.round(shifts * step))
+    offsets = np.array(levels, dtype=np.int64).reshape(len(levels), len(shifts))
+    return AxisGrid(coarse=coarse, offsets=offsets)
+
+
+@njit(cache=True, nogil=True)
+def mean_table(prefix: np.ndarray) -> np.ndarray:
+    """``Q_c(lo, hi) = sum_j mean^j_c(lo, hi)^2`` for every interval.
+
+    Parameters
+    ----------
+    prefix : (n + 1, J * 3) float64
+        From :func:`prefix_sums`.
+
+    Returns
+    -------
+    (n + 1, n + 1, 3) float64
+        Entry ``[lo, hi]`` for ``lo < hi``; 0 elsewhere.
+    """
+    n1, k = prefix.shape
+    table = np.zeros((n1, n1, 3))
+    for lo in range(n1):
+        for hi in range(lo + 1, n1):
+            inv = 1.0 / (hi - lo)
+            for i in range(k):
+                m = (prefix[hi, i] - prefix[lo, i]) * inv
+                table[lo, hi, i % 3] += m * m
+    return table
+
+
+@njit(cache=True, nogil=True, fastmath=True)
+def _end_sum(w: np.ndarray, prefix: np.ndarray, x: int) -> float:
+    """``G[x]``: the pixel's weights against the prefix sums at ``x``.
+
+    ``fastmath`` lets the sum be reordered into vector lanes; the error it
+    adds is far below the gaps between candidate energies.
+    """
+    g = 0.0
+    for i in range(w.shape[0]):
+        g += w[i] * prefix[x, i]
+    return g
+
+
+@njit(cache=True, nogil=True)
+def _keep(blo, bhi, be, lo, hi, e):
+    """Insert ``[lo, hi)`` of energy ``e`` into the sorted beam, if distinct and good enough."""
+    size = be.shape[0]
+    if e >= be[size - 1]:
+        return
+    for k in range(size):
+        if blo[k] == lo and bhi[k] == hi:
+            return
+    k = size - 1
+    while k > 0 and be[k - 1] > e:
+        blo[k], bhi[k], be[k] = blo[k - 1], bhi[k - 1], be[k - 1]
+        k -= 1
+    blo[k], bhi[k], be[k] = lo, hi, e
+
+
+@njit(cache=True, nogil=True)
+def _search(d, R, prefix, table, coarse, offsets, beam, lo_out, hi_out, e_out):
+    """The multiresolution search of every pixel; see :func:`search`."""
+    npix, k = d.shape
+    n = prefix.shape[0] - 1
+    nc = coarse.shape[0]
+    levels, nshift = offsets.shape
+    w = np.empty(k)
+    g_coarse = np.empty(nc)
+    xlo = np.empty(nshift, np.int64)
+    xhi = np.empty(nshift, np.int64)
+    glo = np.empty(nshift)
+    ghi = np.empty(nshift)
+    blo = np.empty(beam, np.int64)
+    bhi = np.empty(beam, np.int64)
+    be = np.empty(beam)
+    clo = np.empty(beam, np.int64)
+    chi = np.empty(beam, np.int64)
+    for p in range(npix):
+        dd = 0.0
+        for i in range(k):
+            w[i] = R[p, i % 3] * d[p, i]
+            dd += d[p, i] * d[p, i]
+        r0, r1, r2 = R[p, 0] ** 2, R[p, 1] ** 2, R[p, 2] ** 2
+        be[:] = np.inf
+        blo[:] = -1
+        bhi[:] = -1
+        for a in range(nc):
+            g_coarse[a] = _end_sum(w, prefix, coarse[a])
+        for a in range(nc):
+            for b in range(a + 1, nc):
+                lo, hi = coarse[a], coarse[b]
+                q = table[lo, hi]
+                e = dd - 2.0 * (g_coarse[b] - g_coarse[a]) / (hi - lo) + r0 * q[0] + r1 * q[1] + r2 * q[2]
+                _keep(blo, bhi, be, lo, hi, e)
+        for level in range(levels):
+            clo[:] = blo
+            chi[:] = bhi
+            centres = 0
+            for c in range(beam):
+                if clo[c] >= 0:
+                    centres += 1
+            be[:] = np.inf
+            blo[:] = -1
+            bhi[:] = -1
+            for c in range(centres):
+                for s in range(nshift):
+                    xlo[s] = min(max(clo[c] + offsets[level, s], 0), n)
+                    xhi[s] = min(max(chi[c] + offsets[level, s], 0), n)
+                    glo[s] = _end_sum(w, prefix, xlo[s])
+                    ghi[s] = _end_sum(w, prefix, xhi[s])
+                for a in range(nshift):
+                    for b in range(nshift):
+                        lo, hi = xlo[a], xhi[b]
+                        if lo < hi:
+                            q = table[lo, hi]
+                            e = dd - 2.0 * (ghi[b] - glo[a]) / (hi - lo) + r0 * q[0] + r1 * q[1] + r2 * q[2]
+                            _keep(blo, bhi, be, lo, hi, e)
+        lo, hi = blo[0], bhi[0]
+        # The expanded form cancels large terms; report the error summed directly.
+        inv = 1.0 / (hi - lo)
+        e = 0.0
+        for i in range(k):
+            r = d[p, i] - R[p, i % 3] * (prefix[hi, i] - prefix[lo, i]) * inv
+            e += r * r
+        lo_out[p], hi_out[p], e_out[p] = lo, hi, e
+
+
+def search(
+    d: np.ndarray, R: np.ndarray, prefix: np.ndarray, table: np.ndarray, grid: AxisGrid
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Best interval ``[lo, hi)`` of one axis for each pixel.
+
+    Parameters
+    ----------
+    d : (P, J, 3) float
+        Per pixel and stripe photograph, ``d^j`` (see the module notes).
+    R : (P, 3) float
+        Reflectance coefficient per pixel.
+    prefix : (n + 1, J * 3) float64
+        From :func:`prefix_sums`.
+    table : (n + 1, n + 1, 3) float64
+        From :func:`mean_table` of ``prefix``.
+    grid : AxisGrid
+        From :func:`axis_grid`.
+
+    Returns
+    -------
+    lo, hi : (P,) int64
+        The interval, ``0 <= lo < hi <= n``, in photograph pixels.
+    error : (P,) float64
+        ``E(lo, hi)``, summed over the photographs.
+    """
+    npix, J, _ = d.shape
+    lo = np.empty(npix, np.int64)
+    hi = np.empty(npix, np.int64)
+    error = np.empty(npix)
+    flat = np.ascontiguousarray(d, dtype=np.float64).reshape(npix, J * 3)
+    R = np.ascontiguousarray(R, dtype=np.float64)
+    _search(flat, R, prefix, table, grid.coarse, grid.offsets, BEAM, lo, hi, error)
+    return lo, hi, error
+
+
+def interval_error(d: np.ndarray, R: np.ndarray, prefix: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """``E(lo, hi)`` of given intervals, summed directly.
+
+    Parameters
+    ----------
+    d : (P, J, 3) float
+    R : (P, 3) float
+    prefix : (n + 1, J * 3) float64
+    lo, hi : (P,) int
+        An empty interval (``lo == hi``) explains nothing: ``E = sum ||d||^2``.
+
+    Returns
+    -------
+    (P,) float64
+    """
+    width = (hi - lo)[:, None]
+    means = np.divide(prefix[hi] - prefix[lo], width, out=np.zeros((len(lo), prefix.shape[1])), where=width > 0)
+    return np.sum((d - R[:, None, :] * means.reshape(d.shape)) ** 2, axis=(1, 2))

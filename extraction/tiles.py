@@ -1,0 +1,274 @@
+"""The per-pixel solve of one face over a tile of pixels (Zongker et al. 1999, sections 3.2-3.4).
+
+:func:`solve_tile` is a pure function of plain arrays (:class:`FaceSetup`,
+shared by every tile of a face, and :class:`PixelTile`), so tiles can be
+mapped over any ``concurrent.futures.Executor`` or a cluster.
+
+One model for both kinds of face
+--------------------------------
+Per channel, with ``q = (C - C') / (S - S')`` (:mod:`extraction.coefficients`)
+and ``beta = 1 - alpha`` over the backdrop (``S = B``, the reference solids)::
+
+    R = q - beta                      (2)
+    F = C - (beta + R) S              (3)
+
+so the colour the rectangle must explain in stripe photograph ``j`` is::
+
+    d^j = C^j - F - beta B^j = C^j - C + (beta + R) S - beta B^j
+
+Over a sidedrop the term ``(1 - alpha) B_1`` does not vary with the pattern:
+the first sidedrop equation gives ``F + (1 - alpha) B_1 = C - R S`` from the
+sidedrop's own solid photographs, so ``d^j = C^j - C + R S`` with ``R = q``:
+the same expression with ``beta = 0``. This needs no photograph of the dark
+backdrop ``B_1`` and no assumption that it is black, and is exactly
+consistent with how ``R`` was solved; ``alpha`` and ``F`` come from the
+backdrop.
+
+In both cases the photograph of the first solid is fitted exactly (it
+defines ``F``) and the second leaves ``(C' - C) + (beta + R)(S - S')``,
+which is 0 wherever the channel is solved; the stripe photographs of each
+axis go to :func:`extraction.intervals.search`.
+
+Giving each pixel no more model than it needs
+---------------------------------------------
+Where ``|R| < r_min`` in every channel the face gets ``R = 0`` and no
+rectangle (no search). Among candidate ``alpha`` whose errors tie (to
+rounding) the one with the least ``|R|^2`` wins.
+
+A boundary pixel whose backdrop rectangle comes out as its own cell sees
+the backdrop straight through, twice over: ``(1 - alpha) B + R M(T, cell)``
+is ``(1 - alpha + R) B``, the same for every ``(alpha + s, R + s)``, in the
+photographs and in any composite. Noise, not the scene, then picks among
+the nine ``alpha`` (an opaque edge comes out as, say, ``alpha = 1/4`` with
+``R = 0.6`` of its own cell). Such a pixel is moved along that line to the
+least ``|R|^2``, ``s = -mean(R)`` (within ``0 <= alpha <= 1``), and the
+``r_min`` rule applied again: an opaque or grey edge becomes a plain
+``alpha`` with no environment, a coloured one keeps only the colour
+``alpha`` cannot carry. Its ``alpha`` is then off the nine-step grid.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from extraction.coefficients import backdrop_reflectance, color_ratio
+from extraction.intervals import AxisGrid, interval_error, mean_table, search
+
+#: Errors (mean squared, per photograph) closer than this count as a tie.
+TIE = 1e-9
+
+
+@dataclass(frozen=True)
+class AxisSetup:
+    """One axis of the search: the texture profiles' prefix sums and the grid.
+
+    Attributes
+    ----------
+    prefix : (n + 1, J * 3) float64
+        :func:`extraction.intervals.prefix_sums` of the backdrop's reference
+        photographs of this axis' stripes.
+    grid : AxisGrid
+    """
+
+    prefix: np.ndarray
+    grid: AxisGrid
+
+
+@dataclass(frozen=True)
+class FaceSetup:
+    """What every tile of one face shares.
+
+    Attributes
+    ----------
+    axes : (AxisSetup, AxisSetup)
+        The ``x`` (columns) and ``y`` (rows) axes.
+    backdrop : bool
+        True for the backdrop, where ``(1 - alpha) B^j`` varies with the
+        pattern; False for a sidedrop.
+    alphas : (k,) float64
+        Candidate ``alpha`` of boundary pixels, ending with 1.
+    guard, r_min : float
+        As in :class:`extraction.settings.ExtractionSettings`.
+    photos : int
+        Photographs per face, ``n``, for the mean residual.
+    """
+
+    axes: tuple[AxisSetup, AxisSetup]
+    backdrop: bool
+    alphas: np.ndarray
+    guard: float
+    r_min: float
+    photos: int
+
+
+@dataclass(frozen=True)
+class PixelTile:
+    """The photographs of one face at ``P`` pixels.
+
+    Attributes
+    ----------
+    C, C2 : (P, 3) float32
+        The object over the first and second solid (``solid-0``, ``solid-1``).
+    S, S2 : (P, 3) float32
+        The backdrop's reference photographs of the solids.
+    objects : ((P, Jx, 3), (P, Jy, 3)) float32
+        The object over the ``x`` and ``y`` stripes, the coarsest first.
+    references : ((P, Jx, 3), (P, Jy, 3)) float32 or None
+        The backdrop's reference photographs of the stripes; None for a
+        sidedrop, whose model does not use them.
+    boundary : (P,) bool
+        Pixels whose ``alpha`` is searched; the others have ``alpha = 1``.
+    pixel : (P, 2) int64
+        Column and row of each pixel, to know its own cell.
+    """
+
+    C: np.ndarray
+    C2: np.ndarray
+    S: np.ndarray
+    S2: np.ndarray
+    objects: tuple[np.ndarray, np.ndarray]
+    references: tuple[np.ndarray, np.ndarray] | None
+    boundary: np.ndarray
+    pixel: np.ndarray
+
+
+@dataclass(frozen=True)
+class TileResult:
+    """The solve of one tile.
+
+    Attributes
+    ----------
+    alpha : (P,) float32
+    R : (P, 3) float32
+    bounds : (P, 4) int64
+        ``(lo_x, hi_x, lo_y, hi_y)`` in photograph pixels; all 0 where the
+        face has no rectangle.
+    residual : (P,) float32
+        Mean squared error per photograph at the optimum.
+    """
+
+    alpha: np.ndarray
+    R: np.ndarray
+    bounds: np.ndarray
+    residual: np.ndarray
+
+
+def solve_tile(setup: FaceSetup, tile: PixelTile) -> TileResult:
+    """Best ``alpha``, ``R`` and rectangle of every pixel of a tile.
+
+    Parameters
+    ----------
+    setup : FaceSetup
+    tile : PixelTile
+
+    Returns
+    -------
+    TileResult
+    """
+    q, solved = color_ratio(tile.C, tile.C2, tile.S, tile.S2, guard=setup.guard)
+    alpha, R, bounds, error = _search(setup, tile, q, solved)
+    if setup.backdrop:
+        _fold_own_cells(setup, tile, solved, alpha, R, bounds, error)
+    return TileResult(
+        alpha=alpha.astype(np.float32),
+        R=R.astype(np.float32),
+        bounds=bounds,
+        residual=(error / setup.photos).astype(np.float32),
+    )
+
+
+def _search(
+    setup: FaceSetup, tile: PixelTile, q: np.ndarray, solved: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Each pixel's best ``alpha`` of the grid (1 off the boundary), with its ``R``, rectangle and error."""
+    tables = [mean_table(axis.prefix) for axis in setup.axes]
+    npix = len(q)
+    best_e = np.full(npix, np.inf)
+    best_r2 = np.zeros(npix)
+    alpha = np.ones(npix)
+    R = np.zeros((npix, 3))
+    bounds = np.zeros((npix, 4), np.int64)
+    tol = TIE * setup.photos
+    for a in setup.alphas if setup.backdrop else setup.alphas[-1:]:
+        rows = np.flatnonzero(tile.boundary | (a == 1.0)) if setup.backdrop else np.arange(npix)
+        r = backdrop_reflectance(q[rows], solved[rows], a) if setup.backdrop else q[rows]
+        none = np.all(np.abs(r) < setup.r_min, axis=1)
+        r[none] = 0.0
+        e, offsets = _offsets(setup, tile, rows, np.full(len(rows), a), r)
+        box = np.zeros((len(rows), 4), np.int64)
+        look = np.flatnonzero(~none)
+        for k, (axis, table, d) in enumerate(zip(setup.axes, tables, offsets)):
+            e_axis = np.sum(d**2, axis=(1, 2))
+            lo, hi, e_look = search(d[look], r[look], axis.prefix, table, axis.grid)
+            box[look, 2 * k], box[look, 2 * k + 1], e_axis[look] = lo, hi, e_look
+            e += e_axis
+        r2 = np.sum(r**2, axis=1)
+        better = (e < best_e[rows] - tol) | ((e <= best_e[rows] + tol) & (r2 < best_r2[rows]))
+        take = rows[better]
+        best_e[take], best_r2[take], alpha[take] = e[better], r2[better], a
+        R[take], bounds[take] = r[better], box[better]
+    return alpha, R, bounds, best_e
+
+
+def _fold_own_cells(
+    setup: FaceSetup,
+    tile: PixelTile,
+    solved: np.ndarray,
+    alpha: np.ndarray,
+    R: np.ndarray,
+    bounds: np.ndarray,
+    error: np.ndarray,
+) -> None:
+    """Boundary pixels that see their own cell: the least ``R`` of the equivalent models, in place.
+
+    See the module notes; ``error`` is recomputed for the folded model.
+    """
+    x, y = tile.pixel.T
+    own = np.all(bounds == np.stack([x, x + 1, y, y + 1], axis=1), axis=1)
+    rows = np.flatnonzero(tile.boundary & own & np.all(solved, axis=1))
+    shift = np.clip(-R[rows].mean(axis=1), -alpha[rows], 1.0 - alpha[rows])
+    alpha[rows] += shift
+    r = R[rows] + shift[:, None]
+    none = np.all(np.abs(r) < setup.r_min, axis=1)
+    r[none] = 0.0
+    bounds[rows[none]] = 0
+    e, offsets = _offsets(setup, tile, rows, alpha[rows], r)
+    for k, (axis, d) in enumerate(zip(setup.axes, offsets)):
+        e += interval_error(d, r, axis.prefix, bounds[rows, 2 * k], bounds[rows, 2 * k + 1])
+    R[rows], error[rows] = r, e
+
+
+def _offsets(
+    setup: FaceSetup, tile: PixelTile, rows: np.ndarray, alpha: np.ndarray, R: np.ndarray
+) -> tuple[np.ndarray, list[np.ndarray]]:
+    """What the model leaves unexplained at ``rows`` before the rectangle (module notes).
+
+    Parameters
+    ----------
+    rows : (n,) int
+        Pixels of the tile.
+    alpha : (n,) float
+    R : (n, 3) float
+        The face's reflectance coefficient there.
+
+    Returns
+    -------
+    error : (n,) float64
+        Squared error left in the photograph of the second solid.
+    offsets : [(n, Jx, 3), (n, Jy, 3)] float64
+        ``d^j`` of the stripe photographs of each axis.
+    """
+    beta = (1.0 - alpha) if setup.backdrop else np.zeros(len(rows))
+    C = tile.C[rows].astype(np.float64)
+    S = tile.S[rows].astype(np.float64)
+    u = R + beta[:, None]
+    error = np.sum((tile.C2[rows] - C + u * (S - tile.S2[rows])) ** 2, axis=1)
+    offsets = []
+    for k in range(2):
+        d = tile.objects[k][rows] - C[:, None] + (u * S)[:, None]
+        if setup.backdrop:
+            d -= beta[:, None, None] * tile.references[k][rows]
+        offsets.append(d)
+    return error, offsets

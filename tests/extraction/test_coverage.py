@@ -1,0 +1,66 @@
+"""Coarse coverage and the three pixel classes of section 3.1."""
+
+import numpy as np
+from scipy import ndimage
+
+from extraction.coverage import BACKGROUND, BOUNDARY, FOREGROUND, classify, covered
+
+
+def _disk(n=41, radius=12.0):
+    y, x = np.mgrid[:n, :n]
+    return (x - n // 2) ** 2 + (y - n // 2) ** 2 <= radius**2
+
+
+def test_a_pixel_is_covered_if_any_pattern_differs_in_any_channel():
+    ref = np.zeros((4, 4, 3), np.float32)
+    obj_a, obj_b = ref.copy(), ref.copy()
+    obj_a[1, 1, 2] = 0.031
+    obj_b[2, 3, 0] = -0.5
+    obj_b[0, 0, 1] = 0.029  # below eps
+    mask = covered([(ref, obj_a), (ref, obj_b)], eps=0.03)
+    assert mask.tolist() == [[False] * 4, [False, True, False, False], [False, False, False, True], [False] * 4]
+
+
+def test_disk_classes_are_open_close_with_the_trimmed_silhouette_put_back():
+    disk = _disk()
+    labels = classify(disk)
+    assert labels.dtype == np.uint8
+    box = np.ones((5, 5), bool)
+    opened = ndimage.binary_closing(ndimage.binary_opening(disk, box), box)
+    assert 0 < np.sum(disk & ~opened) <= 12  # the open alone trims the pixelated disk's four tips
+    assert np.array_equal(labels != BACKGROUND, disk)  # they are put back
+    assert np.array_equal(labels == FOREGROUND, ndimage.binary_erosion(disk, box))
+    # The band is two pixels wide: a boundary pixel is within two pixels
+    # (Chebyshev) of the background, a foreground pixel farther.
+    y, x = np.nonzero(~disk)
+    for label, near in ((BOUNDARY, True), (FOREGROUND, False)):
+        for i, j in zip(*np.nonzero(labels == label)):
+            assert (np.min(np.maximum(np.abs(y - i), np.abs(x - j))) <= 2) == near
+    assert labels[20, 7:12].tolist() == [BACKGROUND, BOUNDARY, BOUNDARY, BOUNDARY, FOREGROUND]
+
+
+def test_a_thin_spike_on_the_silhouette_is_kept_but_a_lone_one_is_not():
+    disk = _disk()
+    spiky = disk.copy()
+    spiky[20, 3:8] = True  # a one-pixel-wide spike out of the left edge
+    spiky[2, 2:6] = True  # a lone line far from the disk
+    labels = classify(spiky)
+    # The open cuts the spike back to the disk's own edge (column 9 of row 20);
+    # what lies within the box's reach of that (two pixels) is put back.
+    assert labels[20, 7] == labels[20, 8] == BOUNDARY
+    assert np.all(labels[20, 3:7] == BACKGROUND) and np.all(labels[2] == BACKGROUND)
+
+
+def test_specks_and_holes_are_cleaned():
+    disk = _disk()
+    noisy = disk.copy()
+    noisy[2, 2] = True  # a stray covered speck
+    noisy[20, 20] = False  # a stray hole
+    noisy[3, 30:32] = True  # a two-pixel speck
+    labels = classify(noisy)
+    assert np.array_equal(labels, classify(disk))
+
+
+def test_a_fully_covered_image_is_all_foreground_and_an_empty_one_all_background():
+    assert np.all(classify(np.ones((16, 16), bool)) == FOREGROUND)
+    assert np.all(classify(np.zeros((16, 16), bool)) == BACKGROUND)
