@@ -90,7 +90,7 @@ def _extract(args: argparse.Namespace, session, out: Path):
     from extraction.settings import ExtractionSettings
     from rigd.extract import extract_session
 
-    settings = ExtractionSettings(coarse_cells=args.coarse_cells, depth=args.depth)
+    settings = ExtractionSettings(eps=args.eps, coarse_cells=args.coarse_cells, depth=args.depth)
     with _progress_bar("extracting", "tile") as progress:
         matte = extract_session(session, settings, progress=progress)
     save_matte(matte, out)
@@ -165,6 +165,7 @@ def _add_simulation_options(p: argparse.ArgumentParser) -> None:
 
 
 def _add_extraction_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--eps", type=float, default=0.03, help="coverage threshold, linear units; keep it above the camera noise (default 0.03)")
     p.add_argument("--coarse-cells", type=int, default=16, help="cells of the exhaustive coarse search")
     p.add_argument("--depth", type=int, help="refinement levels (default: down to one texel)")
 
