@@ -35,6 +35,32 @@ are smooth, `checker` is high-frequency (32 x 32 squares).
 """
 
 
+FAILURES = """## Where the methods fail
+
+- **Alpha-only** cannot bend light: through glass it shows the background
+  behind the object, dimmed, so it loses 10 to 40 dB wherever the object
+  refracts or reflects, and everything on a sidedrop (the mirror).
+- **The box model** is exact for a pixel whose footprint on a monitor is a
+  uniform rectangle. Rough glass scatters each pixel over a wide, peaked,
+  non-rectangular lobe: the rectangle is the least-squares box, and the
+  composites stay near 30 dB however many stripe levels are used (see the
+  chart in [performance.md](performance.md)).
+- **High-frequency backgrounds** (`checker`) expose any footprint mismatch;
+  a rectangle cannot be narrower than one photograph pixel, while the glass
+  sphere magnifies about 6x, so its pixels' true footprints are a sixth of
+  the rectangle found. The paper's remedy, storing textures at higher
+  resolution than the backdrop, needs sub-texel rectangles that the stripe
+  patterns cannot resolve.
+- **Pixels that see two regions** (the sphere's rim: a Fresnel reflection
+  and a refraction at once; the paper's figure 9) get one rectangle. The
+  per-pixel residual flags them: the tenth of the object's pixels with the
+  highest residual composite with 2 to 18 times the squared error of the
+  better half (`test_residual_flags_the_pixels_where_the_box_model_fails`).
+- **The opaque diffuse object** is plain alpha: no pixel keeps a face
+  coefficient, and the composite equals the alpha composite to within 0.3 dB.
+"""
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--resolution", type=int, nargs="+", default=[64, 128])
@@ -60,6 +86,7 @@ def main() -> None:
                 "",
             ]
             print(table)
+    parts.append(FAILURES)
     atomic_write_text(args.output, "\n".join(parts))
     print(f"wrote {args.output}")
 

@@ -80,3 +80,18 @@ def test_mirror_pixels_take_their_light_from_the_left_sidedrop(evaluated):
     back = matte.R[matte.face_index("back")].mean(axis=-1)
     assert np.median(left[solid]) > 0.8
     assert np.median(back[solid]) < 0.02
+
+
+@pytest.mark.parametrize("scene", ("glass-sphere", "magnifier", "mirror", "tinted-glasses", "rough-glass"))
+def test_residual_flags_the_pixels_where_the_box_model_fails(evaluated, scene):
+    """The confidence map is worth keeping: high-residual pixels composite worst."""
+    from compositing.composite import composite
+    from rigd.evaluate import environments
+
+    _, matte, rig = evaluated(scene)
+    mask = object_mask(rig)
+    env = environments(rig.faces, rig.texture_resolution)["blobs"]
+    error = ((composite(matte, env) - rig.ground_truth(env)) ** 2).mean(axis=-1)[mask]
+    order = np.argsort(matte.residual.sum(axis=0)[mask])
+    worst, best = order[-len(order) // 10 :], order[: len(order) // 2]
+    assert error[worst].mean() > 1.5 * error[best].mean()
