@@ -14,7 +14,14 @@ boundary with ``raise ... from exc`` so callers catch these classes only::
     │   │   └── MissingFrameError   a frame the manifest lists is absent
     │   └── ImageReadError      an image file (PNG, TIFF, JPEG)
     ├── ExtractionError         photographs that cannot yield a matte
-    └── SimulationError         an unknown scene or impossible virtual rig
+    ├── SimulationError         an unknown scene or impossible virtual rig
+    ├── ProfileError            a rig profile (YAML) that does not validate
+    ├── StateError              an illegal transition of the capture state machine
+    ├── DaemonError             rigd cannot be reached, or refused a request
+    └── DeviceError             a device failed; ``device`` names it
+        ├── DeviceTimeout       it did not answer in time
+        ├── DevicesUnavailable  several devices failed to open; lists each
+        └── DriverNotFound      no driver of that name is installed
 """
 
 from __future__ import annotations
@@ -58,3 +65,42 @@ class ExtractionError(EnvMatteError):
 
 class SimulationError(EnvMatteError):
     """The virtual rig was asked for a scene or set-up it cannot build."""
+
+
+class ProfileError(EnvMatteError):
+    """A rig profile is missing, malformed, or fails validation (file, line and field named)."""
+
+
+class StateError(EnvMatteError):
+    """The capture state machine was asked for a transition its table does not allow."""
+
+
+class DaemonError(EnvMatteError):
+    """rigd is not running, cannot be reached, or refused the request."""
+
+
+class DeviceError(EnvMatteError):
+    """A device failed. ``device`` is its name as the profile gives it."""
+
+    def __init__(self, device: str, message: str) -> None:
+        super().__init__(f"{device}: {message}")
+        self.device = device
+        self.reason = message
+
+
+class DeviceTimeout(DeviceError):
+    """A device did not answer within its timeout."""
+
+
+class DriverNotFound(DeviceError):
+    """A profile names a driver that no installed package provides."""
+
+
+class DevicesUnavailable(DeviceError):
+    """Several devices failed to open; ``failures`` maps each name to its error."""
+
+    def __init__(self, failures: dict[str, Exception]) -> None:
+        lines = "\n".join(f"  {name}: {getattr(exc, 'reason', exc)}" for name, exc in failures.items())
+        EnvMatteError.__init__(self, f"{len(failures)} device(s) could not be opened:\n{lines}")
+        self.device = ", ".join(failures)
+        self.failures = failures

@@ -18,6 +18,7 @@ from envmatte.atomic import atomic_write_text
 from envmatte.errors import EnvMatteError, UsageError
 from envmatte.images import read_float_image, to_uint8, write_png
 from extraction.patterns import PatternSequence
+from rigd import cli_profile, cli_session
 
 
 @contextlib.contextmanager
@@ -215,6 +216,8 @@ def build_parser() -> argparse.ArgumentParser:
     bgs.add_argument("--resolution", type=int, default=512)
     bgs.add_argument("-o", "--output", required=True, help="output directory")
     bgs.set_defaults(func=_cmd_backgrounds)
+    cli_profile.register(sub)
+    cli_session.register(sub)
     return parser
 
 

@@ -1,0 +1,5 @@
+"""Placeholder until the cli_session commands land (this session)."""
+
+
+def register(sub) -> None:
+    return None
