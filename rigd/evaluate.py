@@ -8,6 +8,7 @@ same two solid photographs) are both scored by PSNR over the object's pixels.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from typing import Mapping
 
@@ -15,9 +16,13 @@ import numpy as np
 
 from compositing.composite import alpha_composite, composite
 from drivers.virtual.backgrounds import BACKGROUNDS, background
+from drivers.virtual.camera import VirtualCamera
 from drivers.virtual.rig import VirtualRig
 from extraction.matte import EnvironmentMatte
+from extraction.patterns import PatternSequence
 from extraction.settings import ExtractionSettings
+from rigd.extract import alpha_baseline, extract_session
+from rigd.simulate import simulate_session
 
 
 def psnr(image: np.ndarray, truth: np.ndarray, mask: np.ndarray) -> float:
@@ -114,7 +119,7 @@ def comparison_sheet(images: Mapping[str, Mapping[str, np.ndarray]]) -> np.ndarr
 
 def evaluate_scene(
     scene: str,
-    root,
+    root: str | os.PathLike,
     *,
     resolution: int = 64,
     spp: int = 16,
@@ -133,11 +138,6 @@ def evaluate_scene(
     matte : EnvironmentMatte
     rig : VirtualRig
     """
-    from drivers.virtual.camera import VirtualCamera
-    from extraction.patterns import PatternSequence
-    from rigd.extract import alpha_baseline, extract_session
-    from rigd.simulate import simulate_session
-
     rig = VirtualRig(scene, resolution=resolution, spp=spp, camera=VirtualCamera(gamma=2.2, seed=seed), seed=seed)
     session = simulate_session(rig, root, sequence=PatternSequence(resolution, levels=levels))
     matte = extract_session(session, settings)
