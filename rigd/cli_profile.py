@@ -1,5 +1,33 @@
-"""Placeholder until the cli_profile commands land (this session)."""
+"""``rigctl profile``: validate a rig profile, or print its JSON schema.
+
+Errors are raised as :class:`~envmatte.errors.ProfileError`; ``rigctl``'s
+``main`` prints them as ``rigctl: error: FILE:LINE: FIELD: MESSAGE``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from rigd.profile import load_profile, profile_schema
+
+
+def _cmd_check(args: argparse.Namespace) -> None:
+    profile = load_profile(args.file)
+    roles = ", ".join(m.role for m in profile.monitors)
+    print(f"{args.file}: ok ({len(profile.monitors)} monitors: {roles}; camera {profile.camera.driver})")
+
+
+def _cmd_schema(args: argparse.Namespace) -> None:
+    print(json.dumps(profile_schema(), indent=2))
 
 
 def register(sub) -> None:
-    return None
+    """Add the ``profile`` command to ``rigctl``'s subparsers ``sub``."""
+    profile = sub.add_parser("profile", help="rig profiles: check one, or print the JSON schema")
+    psub = profile.add_subparsers(dest="profile_command", required=True, metavar="ACTION")
+    check = psub.add_parser("check", help="validate a profile (no device is opened)")
+    check.add_argument("file", metavar="FILE", help="profile YAML, e.g. configs/lab-3monitor.yaml")
+    check.set_defaults(func=_cmd_check)
+    schema = psub.add_parser("schema", help="print the profile JSON schema, for editors")
+    schema.set_defaults(func=_cmd_schema)

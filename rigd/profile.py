@@ -1,19 +1,44 @@
 """Rig profiles: what a rig is made of and how a session runs on it, validated.
 
-A profile is a YAML file (``configs/*.yaml``) loaded into :class:`RigProfile`.
-Every model forbids unknown keys, so a misspelt key fails with its name.
+A profile is a YAML file (``configs/*.yaml``) loaded into :class:`RigProfile`
+by :func:`load_profile`; :func:`default_profile` is the virtual rig shipped
+with the package. Every model forbids unknown keys, so a misspelt key fails
+with its name. Validation never opens a device: a lab profile checks on any
+machine. Every failure is a :class:`~envmatte.errors.ProfileError` naming the
+file, the line and the field, one line per problem::
+
+    configs/x.yaml:12: monitors.1.resolution: Input should be a valid tuple
 """
 
 from __future__ import annotations
 
+import difflib
+import typing
+from importlib import resources
 from pathlib import Path
-from typing import Any, Literal, Optional
+from typing import Annotated, Any, Literal, Optional
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+import yaml
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PositiveInt,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+)
 
+from envmatte.errors import ProfileError
 from extraction.patterns import BLACK, GREEN, MAGENTA, WHITE, full_levels
 
-Color = tuple[float, float, float]
+# Pattern colours are linear RGB in [0, 1]; 0-255 values would be a silent mistake.
+Unit = Annotated[float, Field(ge=0.0, le=1.0)]
+Color = tuple[Unit, Unit, Unit]
+
+#: The embedded default inside the package: a symlink to ``configs/virtual.yaml``
+#: in the source tree (the one source of truth), a copy of it in a built wheel.
+DEFAULT_RESOURCE = "default_profile.yaml"
 
 
 class _Strict(BaseModel):
@@ -23,7 +48,10 @@ class _Strict(BaseModel):
 class DriverConfig(_Strict):
     """A device: the registered driver's name and its own settings."""
 
-    driver: str = Field(description="driver name in the 'envmatte.drivers' entry-point group, e.g. 'virtual'")
+    driver: str = Field(
+        description="driver name, registered in its kind's entry-point group (envmatte.cameras, "
+        "envmatte.displays, envmatte.stages, envmatte.buttons), e.g. 'virtual'",
+    )
     settings: dict[str, Any] = Field(default_factory=dict, description="passed to the driver as keyword arguments")
 
 
@@ -33,10 +61,22 @@ class MonitorConfig(DriverConfig):
     role: str = Field(pattern=r"^[a-z][a-z0-9-]*$", description="face name: back, left, right, ...")
     match: Optional[str] = Field(None, description="physical monitor, matched by name (substring)")
     position: Optional[tuple[int, int]] = Field(None, description="fallback: the monitor's desktop position (x, y)")
-    resolution: tuple[int, int] = Field(description="monitor mode (width, height) in pixels")
+    resolution: tuple[PositiveInt, PositiveInt] = Field(description="monitor mode (width, height) in pixels")
     region: Optional[tuple[int, int, int, int]] = Field(
         None, description="pattern region (x, y, width, height) within the monitor; default the largest centred square"
     )
+
+    @field_validator("region")
+    @classmethod
+    def _region_on_screen(cls, region, info: ValidationInfo):
+        # ``resolution`` is declared first, so it is in ``info.data`` when it validated.
+        if region is None or "resolution" not in info.data:
+            return region
+        x, y, w, h = region
+        width, height = info.data["resolution"]
+        if w <= 0 or h <= 0 or x < 0 or y < 0 or x + w > width or y + h > height:
+            raise ValueError(f"region {list(region)} does not fit a {width}x{height} monitor")
+        return region
 
 
 class CameraConfig(DriverConfig):
@@ -53,20 +93,21 @@ class TimingConfig(_Strict):
 class PatternConfig(_Strict):
     resolution: int = Field(512, ge=2, description="pattern texels per side")
     levels: int = Field(0, ge=0, description="Gray-code levels per axis; 0 = one-texel resolution")
-    solid_colors: tuple[Color, Color] = (WHITE, BLACK)
-    stripe_colors: tuple[Color, Color] = (MAGENTA, GREEN)
+    solid_colors: tuple[Color, Color] = Field((WHITE, BLACK), description="the two solid backdrops, linear RGB")
+    stripe_colors: tuple[Color, Color] = Field((MAGENTA, GREEN), description="the two stripe colours, linear RGB")
 
-    @model_validator(mode="after")
-    def _levels_fit(self) -> "PatternConfig":
-        if self.levels > full_levels(self.resolution):
-            raise ValueError(
-                f"levels {self.levels} exceeds the {full_levels(self.resolution)} a resolution of {self.resolution} has"
-            )
-        return self
+    @field_validator("levels")
+    @classmethod
+    def _levels_fit(cls, levels: int, info: ValidationInfo) -> int:
+        # A field (not model) validator, so the error points at the ``levels:`` line.
+        resolution = info.data.get("resolution")
+        if resolution is not None and levels > full_levels(resolution):
+            raise ValueError(f"levels {levels} exceeds the {full_levels(resolution)} a resolution of {resolution} has")
+        return levels
 
 
 class StageConfig(DriverConfig):
-    depths_mm: list[float] = Field(description="backdrop positions to capture at, in millimetres")
+    depths_mm: list[float] = Field(min_length=1, description="backdrop positions to capture at, in millimetres")
 
 
 class ButtonConfig(DriverConfig):
@@ -81,11 +122,13 @@ class ExtractionPoolConfig(_Strict):
     coarse_cells: int = Field(16, ge=1)
     depth: Optional[int] = Field(None, ge=0)
 
-    @model_validator(mode="after")
-    def _dask_needs_address_or_local(self) -> "ExtractionPoolConfig":
-        if self.address is not None and self.executor != "dask":
+    @field_validator("address")
+    @classmethod
+    def _address_needs_dask(cls, address: Optional[str], info: ValidationInfo) -> Optional[str]:
+        # dask without an address starts a local cluster; an address means nothing elsewhere.
+        if address is not None and info.data.get("executor", "dask") != "dask":
             raise ValueError("address is only used with executor: dask")
-        return self
+        return address
 
 
 class StorageConfig(_Strict):
@@ -96,7 +139,7 @@ class StorageConfig(_Strict):
 class RigProfile(_Strict):
     """A whole rig."""
 
-    name: str
+    name: str = Field(min_length=1, description="the rig's name, recorded in every session")
     monitors: list[MonitorConfig] = Field(min_length=1)
     camera: CameraConfig
     timing: TimingConfig = TimingConfig()
@@ -111,7 +154,163 @@ class RigProfile(_Strict):
     def _backdrop_first_and_unique(cls, monitors: list[MonitorConfig]) -> list[MonitorConfig]:
         roles = [m.role for m in monitors]
         if roles[0] != "back":
-            raise ValueError("the first monitor must have role 'back' (the backdrop the camera sees)")
-        if len(set(roles)) != len(roles):
-            raise ValueError(f"monitor roles must be distinct, got {roles}")
+            raise ValueError(f"the first monitor must have role 'back' (the backdrop the camera sees), got {roles[0]!r}")
+        twice = sorted({r for r in roles if roles.count(r) > 1})
+        if twice:
+            raise ValueError(f"monitor roles must be distinct; {', '.join(map(repr, twice))} appears more than once")
         return monitors
+
+
+def load_profile(path: str | Path) -> RigProfile:
+    """Read and validate a rig profile; no device is opened.
+
+    Parameters
+    ----------
+    path : str or Path
+        A YAML file such as ``configs/lab-3monitor.yaml``.
+
+    Returns
+    -------
+    RigProfile
+
+    Raises
+    ------
+    ProfileError
+        The file is missing, unreadable, empty, not YAML, not a mapping, or
+        fails validation; the message names the file, line and field.
+    """
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ProfileError(f"{path}: no such profile file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ProfileError(f"{path}: cannot read the profile: {getattr(exc, 'strerror', None) or exc}") from exc
+    return _parse(text, str(path))
+
+
+def default_profile() -> RigProfile:
+    """The embedded default: the virtual rig of ``configs/virtual.yaml``, no hardware.
+
+    Read as package data, so it loads from a wheel as well as a source tree.
+    """
+    resource = resources.files("rigd") / DEFAULT_RESOURCE
+    return _parse(resource.read_text(encoding="utf-8"), f"{resource} (the embedded default profile)")
+
+
+def profile_schema() -> dict[str, Any]:
+    """The JSON schema of a profile, for editors (e.g. yaml-language-server)."""
+    return {"$schema": "https://json-schema.org/draft/2020-12/schema", **RigProfile.model_json_schema()}
+
+
+def _parse(text: str, source: str) -> RigProfile:
+    """Validate profile ``text``; ``source`` names it in error messages."""
+    loader = None
+    try:
+        # Compose first and construct from the same nodes: the nodes keep the line numbers.
+        loader = yaml.SafeLoader(text)
+        root = loader.get_single_node()
+        data = loader.construct_document(root) if root is not None else None
+    except yaml.MarkedYAMLError as exc:
+        raise ProfileError(f"{source}{_yaml_problem(exc)}") from None
+    except yaml.reader.ReaderError as exc:  # a control character: an offset, not a mark
+        line = text.count("\n", 0, exc.position) + 1
+        raise ProfileError(f"{source}:{line}: not valid YAML: character #x{exc.character:02x}: {exc.reason}") from None
+    finally:
+        if loader is not None:
+            loader.dispose()
+    if root is None:
+        raise ProfileError(f"{source}: the profile is empty; it needs at least name, monitors and camera")
+    if not isinstance(data, dict):
+        raise ProfileError(
+            f"{source}:{root.start_mark.line + 1}: a profile is a mapping of keys (name:, monitors:, camera: ...), "
+            f"not a {type(data).__name__}"
+        )
+    _refuse_duplicate_keys(root, source)
+    try:
+        return RigProfile.model_validate(data)
+    except ValidationError as exc:
+        problems = sorted((_line_of(root, e["loc"]), _describe(e)) for e in exc.errors())
+        raise ProfileError("\n".join(f"{source}:{line}: {what}" for line, what in problems)) from None
+
+
+def _yaml_problem(exc: yaml.MarkedYAMLError) -> str:
+    """``:LINE: not valid YAML: ...`` for a syntax error, without PyYAML's multi-line excerpt."""
+    mark = exc.problem_mark or exc.context_mark
+    where = f":{mark.line + 1}" if mark else ""
+    context = exc.context or ""
+    if context and exc.context_mark and mark is not exc.context_mark:
+        context += f" (from line {exc.context_mark.line + 1})"
+    return f"{where}: not valid YAML: {', '.join(filter(None, (context, exc.problem)))}"
+
+
+def _refuse_duplicate_keys(root: yaml.Node, source: str) -> None:
+    # YAML lets a repeated key silently replace the first (two ``camera:`` blocks): refuse it.
+    stack, seen_nodes = [(root, ())], set()
+    while stack:
+        node, loc = stack.pop()
+        if id(node) in seen_nodes:  # anchors and aliases share nodes
+            continue
+        seen_nodes.add(id(node))
+        if isinstance(node, yaml.MappingNode):
+            first: dict[str, int] = {}
+            for key, value in node.value:
+                name = key.value if isinstance(key, yaml.ScalarNode) else None
+                if name is not None and name in first:
+                    raise ProfileError(
+                        f"{source}:{key.start_mark.line + 1}: {_dotted(loc + (name,))}: duplicate key "
+                        f"(first given on line {first[name]})"
+                    )
+                first[name] = key.start_mark.line + 1
+                stack.append((value, loc + (name,)))
+        elif isinstance(node, yaml.SequenceNode):
+            stack.extend((item, loc + (i,)) for i, item in enumerate(node.value))
+
+
+def _line_of(root: yaml.Node, loc: tuple) -> int:
+    """1-based line of the node at pydantic ``loc``, or of its nearest parent in the file."""
+    node, line = root, root.start_mark.line
+    for part in loc:
+        if isinstance(node, yaml.MappingNode):
+            pair = next((kv for kv in node.value if isinstance(kv[0], yaml.ScalarNode) and kv[0].value == str(part)), None)
+            if pair is None:  # e.g. a missing key: point at its parent
+                break
+            line, node = pair[0].start_mark.line, pair[1]  # the key's line, where the value may start
+        elif isinstance(node, yaml.SequenceNode) and isinstance(part, int) and 0 <= part < len(node.value):
+            node = node.value[part]
+            line = node.start_mark.line
+        else:
+            break
+    return line + 1
+
+
+def _describe(error: dict) -> str:
+    """``field.path: message`` for one pydantic error, in the technician's words."""
+    loc, msg = error["loc"], error["msg"]
+    if error["type"] == "extra_forbidden":
+        known = _known_keys(loc[:-1])
+        close = difflib.get_close_matches(str(loc[-1]), known, n=1)
+        msg = f"unknown key, did you mean {close[0]!r}?" if close else f"unknown key; expected one of: {', '.join(known)}"
+    elif error["type"] == "value_error":
+        msg = msg.removeprefix("Value error, ")
+    return f"{_dotted(loc)}: {msg}" if loc else msg
+
+
+def _known_keys(loc: tuple) -> list[str]:
+    """Field names of the model found at ``loc`` from :class:`RigProfile`."""
+    tp: Any = RigProfile
+    for part in (*loc, None):
+        # Unwrap Optional[X] and list[X] down to X.
+        while not (isinstance(tp, type) and issubclass(tp, BaseModel)):
+            args = [a for a in typing.get_args(tp) if a is not type(None)]
+            if not args:
+                return []
+            tp = args[0]
+        if isinstance(part, str):
+            if part not in tp.model_fields:
+                return []
+            tp = tp.model_fields[part].annotation
+    return list(tp.model_fields)
+
+
+def _dotted(loc: tuple) -> str:
+    return ".".join(str(part) for part in loc)

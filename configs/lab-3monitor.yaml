@@ -1,0 +1,83 @@
+# The lab rig: a backdrop and two sidedrops, a PTP camera over USB, a GRBL
+# linear stage under the backdrop and a USB foot pedal.
+#
+# `rigctl profile check configs/lab-3monitor.yaml` validates it on any machine:
+# no device is opened until a session starts. `rigctl profile schema` documents
+# every key.
+#
+# monitors     backdrop first. `match` picks the physical monitor by (a substring
+#              of) its name as the desktop reports it; `position` is the fallback
+#              when names are ambiguous, as with three identical models.
+#   region     [x, y, width, height] of the pattern within the monitor: a
+#              centred 1024x1024 square of the 1920x1200 mode, so a 512-texel
+#              pattern shows each texel as 2x2 pixels.
+# camera       settings applied before every session: ISO, shutter (a fraction
+#              as a string), aperture (f-number); usb_vendor/usb_product pick the
+#              camera when several are attached (optional).
+# stage        depths_mm: the backdrop positions captured, in millimetres from home.
+# button       a USB HID foot pedal: its ids and which bit of which report byte
+#              is the press.
+
+name: lab-3monitor
+
+monitors:
+  - role: back
+    driver: glfw
+    match: "DELL U2415"
+    position: [1920, 0]
+    resolution: [1920, 1200]
+    region: [448, 88, 1024, 1024]
+  - role: left
+    driver: glfw
+    match: "DELL U2415"
+    position: [0, 0]
+    resolution: [1920, 1200]
+    region: [448, 88, 1024, 1024]
+  - role: right
+    driver: glfw
+    match: "DELL U2415"
+    position: [3840, 0]
+    resolution: [1920, 1200]
+    region: [448, 88, 1024, 1024]
+
+camera:
+  driver: ptp
+  settings:
+    iso: 100
+    shutter: "1/30"
+    aperture: 8.0
+    # usb_vendor: 0x04a9   # optional: which camera, when several are attached
+    # usb_product: 0x32d9
+
+patterns:
+  resolution: 512
+
+stage:
+  driver: grbl
+  settings:
+    port: /dev/ttyUSB0
+    baud: 115200
+  depths_mm: [0, 40]
+
+button:
+  driver: hid
+  settings:
+    vendor_id: 0x0c45
+    product_id: 0x7403
+    report:
+      length: 8      # bytes per input report
+      byte: 2        # the byte holding the pedal state
+      mask: 0x01     # the bit that is set while pressed
+
+timing:
+  settle_s: 0.2
+  capture_timeout_s: 10.0
+  retries: 2
+  prompt_timeout_s: 3600.0
+
+extraction:
+  executor: process
+  workers: 2
+
+storage:
+  root: /srv/envmatte/sessions

@@ -1,0 +1,75 @@
+# The virtual rig: the embedded default profile (rigd.profile.default_profile()).
+#
+# No hardware: every device is simulated by drivers/virtual, so a whole capture
+# session runs on any machine (CI, a laptop). `rigctl profile schema` prints the
+# schema of every key; the virtual drivers read the settings below.
+#
+# monitors            the faces, backdrop first. `driver: virtual` is a simulated
+#                     monitor; `role` names the face the ray tracer renders
+#                     (back = backdrop behind the object, left/right = sidedrops).
+#   resolution        [width, height]: the same square as the patterns, so each
+#                     texel is one monitor pixel (no region: the whole square).
+# camera              `driver: virtual`: the ray-traced camera of the virtual rig.
+#   scene             the object in the rig, a name from `rigctl simulate --list`.
+#   resolution        camera pixels per side (a square image); must equal
+#                     patterns.resolution (one camera pixel per texel).
+#   spp               rays traced per camera pixel (anti-aliasing, roughness).
+#   noise             standard deviation of the read noise, linear units [0, 1];
+#                     keep it well below extraction.eps.
+#   gamma             the sensor's response exponent (1 = linear); calibration
+#                     linearises it.
+#   trigger_s         simulated latencies in seconds, slept by the driver so that
+#   exposure_s        the capture engine's overlap of download and display is
+#   download_s        exercised without slowing the tests.
+# patterns            texture resolution (texels per side) of every pattern;
+#                     levels 0 = Gray-code down to one texel.
+# button              `driver: virtual`: a virtual operator who confirms every
+#                     prompt at once (placing or removing the object as asked).
+# timing              short: nothing physical must settle, the operator is instant.
+# stage               none: the virtual backdrop stays at one depth.
+# extraction          two worker processes.
+# storage.root        sessions are stored under ./sessions.
+
+name: virtual
+
+monitors:
+  - role: back
+    driver: virtual
+    resolution: [128, 128]
+  - role: left
+    driver: virtual
+    resolution: [128, 128]
+  - role: right
+    driver: virtual
+    resolution: [128, 128]
+
+camera:
+  driver: virtual
+  settings:
+    scene: glass-sphere
+    resolution: 128
+    spp: 16
+    noise: 0.002
+    gamma: 2.2
+    trigger_s: 0.0
+    exposure_s: 0.01
+    download_s: 0.01
+
+patterns:
+  resolution: 128
+
+button:
+  driver: virtual
+
+timing:
+  settle_s: 0.0
+  capture_timeout_s: 5.0
+  retries: 1
+  prompt_timeout_s: 5.0
+
+extraction:
+  executor: process
+  workers: 2
+
+storage:
+  root: sessions
