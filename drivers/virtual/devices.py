@@ -1,0 +1,735 @@
+"""The virtual rig as devices: displays, camera, stage and operator behind the protocols.
+
+virtual displays -> :class:`VirtualWorld` -> virtual camera. The devices of
+one rig share one world (kept in ``DriverContext.shared``): what every
+monitor shows now, whether the object is in the rig, and the ray-traced
+:class:`~drivers.virtual.rig.VirtualRig` that photographs it. A
+session run on these devices stores the same photographs as
+:func:`rigd.simulate.simulate_session` on a ``VirtualRig`` of the same
+settings, so the capture engine is tested against physics, not a mock.
+
+Settings (the ``settings`` of each device in the rig profile; unknown keys
+are refused, so a misspelt key fails with its name):
+
+camera (``driver: virtual``) - also defines the world
+    ``scene`` ("glass-sphere"), ``resolution`` (128: camera pixels per side,
+    and the monitors' texels per side, so the profile's
+    ``patterns.resolution`` must equal it), ``spp`` (16), ``noise`` (0.002),
+    ``gamma`` (2.2), ``bit_depth`` (16), ``exposure`` (1.0, linear gain),
+    ``seed`` (0); latencies ``trigger_s`` (0: shutter lag before the
+    exposure), ``exposure_s`` (0: the exposure itself), ``download_s`` (0);
+    ``faults``: ``fail_open`` (message), ``timeout_on`` (trigger indices),
+    ``corrupt_on`` (trigger indices), ``hang_after`` (count).
+display
+    ``show_s`` (0: from ``show``/``blank`` until the image is on screen);
+    ``faults``: ``fail_open``. Its face is the monitor's ``role`` (``back``,
+    ``left`` or ``right``).
+stage
+    ``speed_mm_s`` (20), ``min_mm`` (0), ``max_mm`` (300) soft limits,
+    ``home_mm`` (0), ``start_mm`` (``home_mm``: position at power-on),
+    ``require_home`` (false: true refuses moves until ``home``);
+    ``faults``: ``fail_open``.
+button (the virtual operator)
+    ``delay_s`` (0: time to place or remove the object), ``confirm``
+    (true; false: never confirms, every prompt times out);
+    ``faults``: ``fail_open``.
+
+Faults are counted per trigger: the first ``trigger`` after ``open`` is
+index 0, and every call counts, a failed one or a retry included.
+
+- ``timeout_on: [k]``: trigger ``k`` waits out its timeout, then raises
+  :class:`~envmatte.errors.DeviceTimeout`.
+- ``corrupt_on: [k]``: the photograph of trigger ``k`` downloads truncated,
+  as a transfer cut short: only its first ``H // 2`` rows, ``(H // 2, W, 3)
+  uint16``, while ``Exposure.meta["shape"]`` says ``(H, W, 3)``. The store
+  must refuse a frame whose shape differs from the camera's.
+- ``hang_after: n``: triggers ``0 .. n-1`` work; from trigger ``n`` on, the
+  camera stops answering: every ``trigger`` and ``download`` waits out its
+  timeout and raises ``DeviceTimeout`` until ``close`` and ``open`` (a
+  power cycle), after which counting starts again.
+- ``fail_open: "message"``: ``open`` raises :class:`~envmatte.errors.DeviceError`
+  with that message.
+
+A call whose configured latency exceeds its ``timeout`` also waits out the
+timeout and raises ``DeviceTimeout``. Timeouts really wait, as a real
+device would: tests should pass small timeouts.
+
+Thread safety: the engine may download frame k in a worker thread while it
+shows frame k + 1. A trigger renders what the monitors show at the start of
+its exposure (after ``trigger_s``) and keeps that photograph, so what is
+shown later never leaks into it; downloads run beside triggers, triggers
+one at a time.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from typing import Any, Mapping, Optional, TypeVar
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from drivers.protocols import Exposure
+from drivers.registry import DriverContext
+from drivers.virtual.camera import VirtualCamera
+from drivers.virtual.geometry import FACES
+from drivers.virtual.rig import VirtualRig
+from drivers.virtual.scenes import scene_names
+from envmatte.errors import DeviceError, DeviceTimeout
+
+#: Where the world lives in ``DriverContext.shared``.
+WORLD_KEY = "drivers.virtual.world"
+#: Events kept in :attr:`VirtualWorld.events` (a daemon runs for weeks).
+EVENTS_KEPT = 10_000
+
+
+# --- settings ---------------------------------------------------------------
+
+
+class _Settings(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class OpenFaults(_Settings):
+    """Faults every virtual device can inject."""
+
+    fail_open: Optional[str] = Field(None, description="open() raises DeviceError with this message")
+
+
+class CameraFaults(OpenFaults):
+    timeout_on: frozenset[int] = Field(frozenset(), description="trigger indices that time out")
+    corrupt_on: frozenset[int] = Field(frozenset(), description="trigger indices whose photograph downloads truncated")
+    hang_after: Optional[int] = Field(None, ge=0, description="triggers answered before the camera hangs")
+
+
+class CameraSettings(_Settings):
+    """The virtual camera, and the world it photographs."""
+
+    scene: str = "glass-sphere"
+    resolution: int = Field(128, ge=2, description="camera pixels per side = monitor texels per side")
+    spp: int = Field(16, ge=1)
+    noise: float = Field(0.002, ge=0)
+    gamma: float = Field(2.2, gt=0)
+    bit_depth: int = Field(16, ge=1, le=16)
+    exposure: float = Field(1.0, gt=0, description="linear gain before clipping")
+    seed: int = 0
+    trigger_s: float = Field(0.0, ge=0)
+    exposure_s: float = Field(0.0, ge=0)
+    download_s: float = Field(0.0, ge=0)
+    faults: CameraFaults = CameraFaults()
+
+    @model_validator(mode="after")
+    def _known_scene(self) -> "CameraSettings":
+        if self.scene not in scene_names():
+            raise ValueError(f"unknown scene {self.scene!r}; scenes are {', '.join(scene_names())}")
+        return self
+
+
+#: Camera settings configure() may change on an open camera; the rest define the world.
+_ADJUSTABLE = frozenset({"exposure", "trigger_s", "exposure_s", "download_s"})
+
+
+class DisplaySettings(_Settings):
+    show_s: float = Field(0.0, ge=0)
+    faults: OpenFaults = OpenFaults()
+    # open_rig passes the monitor's own profile fields; only its role matters here.
+    monitor: dict[str, Any] = Field(default_factory=dict)
+
+
+class StageSettings(_Settings):
+    speed_mm_s: float = Field(20.0, gt=0)
+    min_mm: float = 0.0
+    max_mm: float = 300.0
+    home_mm: float = 0.0
+    start_mm: Optional[float] = None
+    require_home: bool = False
+    faults: OpenFaults = OpenFaults()
+
+    @model_validator(mode="after")
+    def _inside_limits(self) -> "StageSettings":
+        for key in ("home_mm", "start_mm"):
+            value = getattr(self, key)
+            if value is not None and not self.min_mm <= value <= self.max_mm:
+                raise ValueError(f"{key} {value} lies outside the soft limits [{self.min_mm}, {self.max_mm}]")
+        return self
+
+
+class OperatorSettings(_Settings):
+    delay_s: float = Field(0.0, ge=0)
+    confirm: bool = True
+    faults: OpenFaults = OpenFaults()
+
+
+_S = TypeVar("_S", bound=_Settings)
+
+
+def _parse(model: type[_S], name: str, what: str, settings: Mapping[str, Any]) -> _S:
+    """Validate settings, translating pydantic's error into one line a technician can act on."""
+    try:
+        return model.model_validate(dict(settings))
+    except ValidationError as exc:
+        problems = "; ".join(
+            f"{'.'.join(str(p) for p in e['loc']) or 'settings'}: {e['msg']}" for e in exc.errors()
+        )
+        raise DeviceError(
+            name,
+            f"bad settings for the virtual {what}: {problems} (known settings: {', '.join(model.model_fields)}); "
+            "correct them in the rig profile",
+        ) from exc
+
+
+def _sleep_until(deadline: float) -> None:
+    remaining = deadline - time.monotonic()
+    if remaining > 0:
+        time.sleep(remaining)
+
+
+# --- the world --------------------------------------------------------------
+
+
+class VirtualWorld:
+    """What every virtual device of one rig shares.
+
+    Created empty by the first virtual device of a :class:`DriverContext`
+    (:meth:`of`); the virtual camera's settings then define it
+    (:meth:`configure`), and the camera's ``open`` traces its rig with the
+    faces of the displays created so far.
+
+    Attributes
+    ----------
+    settings : CameraSettings or None
+        None until a virtual camera is created.
+    rig : VirtualRig or None
+        None until the camera is first opened.
+    events : deque of (monotonic time, device name, action)
+        What the devices did, the last :data:`EVENTS_KEPT`; for tests and
+        benchmarks (``("camera", "trigger 3")``, ``("back monitor", "show")``...).
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        # The sensor's noise generator is not thread-safe: one render at a time.
+        self._render_lock = threading.Lock()
+        self._screens: dict[str, np.ndarray] = {}
+        self._object_present = False
+        self._faces: dict[str, str] = {}
+        self.settings: CameraSettings | None = None
+        self.camera_name: str | None = None
+        self.sensor: VirtualCamera | None = None
+        self.rig: VirtualRig | None = None
+        self.events: deque[tuple[float, str, str]] = deque(maxlen=EVENTS_KEPT)
+
+    @classmethod
+    def of(cls, context: DriverContext) -> "VirtualWorld":
+        """The world of a rig, created on first use."""
+        return context.shared.setdefault(WORLD_KEY, cls())
+
+    def record(self, device: str, action: str) -> None:
+        self.events.append((time.monotonic(), device, action))
+
+    def configure(self, camera: str, settings: CameraSettings) -> None:
+        """Define the world from the virtual camera's settings (once)."""
+        with self._lock:
+            if self.settings is not None:
+                raise DeviceError(
+                    camera,
+                    f"this rig already has a virtual camera ({self.camera_name!r}); a virtual rig has one camera",
+                )
+            self.sensor = VirtualCamera(
+                noise=settings.noise,
+                gamma=settings.gamma,
+                bit_depth=settings.bit_depth,
+                exposure=settings.exposure,
+                seed=settings.seed,
+            )
+            self.settings = settings
+            self.camera_name = camera
+
+    def add_face(self, face: str, display: str) -> None:
+        """Put a monitor into the rig; it must come before the camera traces the rig."""
+        with self._lock:
+            if face not in FACES:
+                raise DeviceError(
+                    display, f"the virtual rig has monitors {', '.join(FACES)}, not {face!r}; correct the monitor's role"
+                )
+            if face in self._faces:
+                raise DeviceError(display, f"the {face} monitor is already driven by {self._faces[face]!r}")
+            if self.rig is not None:
+                raise DeviceError(
+                    display,
+                    "the virtual camera was opened before this display was created, so its rig has no "
+                    f"{face} monitor; create every device before opening any (open_rig does)",
+                )
+            self._faces[face] = display
+
+    def require_configured(self, device: str) -> CameraSettings:
+        settings = self.settings
+        if settings is None:
+            raise DeviceError(
+                device,
+                "a virtual display needs the virtual camera of the same rig (it renders what the display shows); "
+                "set the camera's driver to 'virtual', or see the camera's own error if it has one",
+            )
+        return settings
+
+    @property
+    def texture_resolution(self) -> int:
+        """Texels per monitor side, ``N`` (the camera's ``resolution``)."""
+        return self.require_configured("virtual rig").resolution
+
+    @property
+    def object_present(self) -> bool:
+        with self._lock:
+            return self._object_present
+
+    @object_present.setter
+    def object_present(self, value: bool) -> None:
+        with self._lock:
+            self._object_present = bool(value)
+
+    def post(self, face: str, image: np.ndarray | None) -> None:
+        """What a monitor shows from now on; None is dark."""
+        with self._lock:
+            if image is None:
+                self._screens.pop(face, None)
+            else:
+                self._screens[face] = image
+
+    def shown(self) -> dict[str, np.ndarray]:
+        """What the monitors show now, face -> read-only image (dark faces left out)."""
+        with self._lock:
+            return dict(self._screens)
+
+    def build_rig(self) -> VirtualRig:
+        """Trace the rig's light transport (once), with the faces created so far."""
+        settings = self.require_configured(self.camera_name or "camera")
+        with self._lock:
+            if self.rig is None:
+                faces = tuple(f for f in FACES if f in self._faces) or ("back",)
+                rig = VirtualRig(
+                    settings.scene,
+                    resolution=settings.resolution,
+                    texture_resolution=settings.resolution,
+                    spp=settings.spp,
+                    faces=faces,
+                    camera=self.sensor,
+                    seed=settings.seed,
+                )
+                # Trace both now, so the first trigger takes as long as any other.
+                rig.transport, rig.empty  # noqa: B018
+                self.rig = rig
+            return self.rig
+
+    def photograph(self) -> tuple[np.ndarray, bool, tuple[str, ...]]:
+        """A photograph of what is shown now: (image, object present, faces lit)."""
+        rig = self.build_rig()
+        with self._lock:
+            screens = dict(self._screens)
+            present = self._object_present
+        with self._render_lock:
+            return rig.photograph(screens, with_object=present), present, tuple(sorted(screens))
+
+
+# --- devices ----------------------------------------------------------------
+
+
+class _VirtualDevice:
+    """Open/close bookkeeping shared by the virtual devices."""
+
+    what = "device"
+
+    def __init__(self, name: str, world: VirtualWorld, faults: OpenFaults) -> None:
+        self.name = name
+        self.world = world
+        self._fail_open = faults.fail_open
+        self._is_open = False
+
+    def open(self) -> None:
+        if self._fail_open is not None:
+            self.world.record(self.name, "open failed")
+            raise DeviceError(self.name, self._fail_open)
+        self._opened()
+        self._is_open = True
+        self.world.record(self.name, "open")
+
+    def close(self) -> None:
+        if self._is_open:
+            self._is_open = False
+            self._closed()
+            self.world.record(self.name, "close")
+
+    @property
+    def is_open(self) -> bool:
+        return self._is_open
+
+    def _opened(self) -> None:
+        """Subclass hook: work done by open()."""
+
+    def _closed(self) -> None:
+        """Subclass hook: work done by close()."""
+
+    def _require_open(self) -> None:
+        if not self._is_open:
+            raise DeviceError(self.name, f"the virtual {self.what} is not open; open() it first")
+
+    def _time_out(self, timeout: float, why: str) -> None:
+        """Wait out the caller's timeout, as a silent device makes it, then raise."""
+        time.sleep(max(0.0, timeout))
+        raise DeviceTimeout(self.name, f"no answer within {timeout:g} s: {why}")
+
+
+class VirtualDisplay(_VirtualDevice):
+    """A monitor of the virtual rig: what it shows lights the virtual camera's photographs.
+
+    Parameters
+    ----------
+    name : str
+        Device name, e.g. ``"back monitor"``.
+    world : VirtualWorld
+    face : str
+        ``back``, ``left`` or ``right``.
+    settings : DisplaySettings
+    """
+
+    what = "display"
+
+    def __init__(self, name: str, world: VirtualWorld, face: str, settings: DisplaySettings) -> None:
+        super().__init__(name, world, settings.faults)
+        self.face = face
+        self.show_s = settings.show_s
+        world.add_face(face, name)
+
+    def _opened(self) -> None:
+        self.world.require_configured(self.name)
+        self.world.post(self.face, None)
+
+    def _closed(self) -> None:
+        self.world.post(self.face, None)
+
+    @property
+    def resolution(self) -> tuple[int, int]:
+        """``(N, N)``: the pattern region is the virtual monitor's texture."""
+        n = self.world.require_configured(self.name).resolution
+        return (n, n)
+
+    def show(self, image: np.ndarray) -> None:
+        """Show ``(N, N, 3)`` float linear RGB in [0, 1]; returns ``show_s`` later, once it is on screen.
+
+        Raises
+        ------
+        DeviceError
+            For an image of another shape, a non-float type or values outside [0, 1].
+        """
+        self._require_open()
+        texels = self._checked(image)
+        time.sleep(self.show_s)
+        self.world.post(self.face, texels)
+        self.world.record(self.name, "show")
+
+    def blank(self) -> None:
+        """Show black (``show_s`` later)."""
+        self._require_open()
+        time.sleep(self.show_s)
+        self.world.post(self.face, None)
+        self.world.record(self.name, "blank")
+
+    def _checked(self, image: np.ndarray) -> np.ndarray:
+        n = self.world.require_configured(self.name).resolution
+        array = np.asarray(image)
+        if array.shape != (n, n, 3):
+            raise DeviceError(
+                self.name,
+                f"cannot show an image of shape {array.shape}: the virtual monitors have {n}x{n} texels, "
+                f"so show() takes ({n}, {n}, 3); make the profile's patterns.resolution equal the virtual "
+                f"camera's 'resolution' setting ({n})",
+            )
+        if not np.issubdtype(array.dtype, np.floating):
+            raise DeviceError(
+                self.name, f"show() takes float linear RGB in [0, 1], got {array.dtype}; divide by the white level first"
+            )
+        if not (array.min() >= 0.0 and array.max() <= 1.0):  # also False for NaN
+            raise DeviceError(self.name, "show() takes linear RGB in [0, 1]; the image has values outside (or NaN)")
+        # A private read-only copy: the caller may reuse its buffer for the next pattern.
+        texels = array.astype(np.float32, copy=True)
+        texels.flags.writeable = False
+        return texels
+
+
+class VirtualCameraDevice(_VirtualDevice):
+    """The virtual rig's camera: photographs what the world shows at trigger time.
+
+    Parameters
+    ----------
+    name : str
+    world : VirtualWorld
+        Configured from ``settings`` by this constructor.
+    settings : CameraSettings
+    """
+
+    what = "camera"
+
+    def __init__(self, name: str, world: VirtualWorld, settings: CameraSettings) -> None:
+        super().__init__(name, world, settings.faults)
+        world.configure(name, settings)
+        self.settings = settings
+        self.faults = settings.faults
+        self._trigger_lock = threading.Lock()  # one exposure at a time
+        self._lock = threading.Lock()  # frames, count and hang, shared with downloads
+        self._frames: dict[int, np.ndarray] = {}
+        self._count = 0
+        self._hung = False
+
+    def _opened(self) -> None:
+        self.world.build_rig()
+        with self._lock:
+            self._frames.clear()
+            self._count = 0
+            self._hung = False
+
+    def _closed(self) -> None:
+        with self._lock:
+            self._frames.clear()
+
+    @property
+    def response(self) -> Mapping[str, Any]:
+        """The virtual sensor's response, ``{"kind": "gamma", "gamma": g, "white": w}``."""
+        return self.world.sensor.response
+
+    def configure(self, settings: Mapping[str, Any]) -> None:
+        """Change ``exposure`` or a latency; the other camera settings may only repeat their value.
+
+        So the engine may pass the profile's whole camera ``settings``.
+
+        Raises
+        ------
+        DeviceError
+            For an unknown key, a bad value, or a change to a setting that defines the world.
+        """
+        merged = _parse(CameraSettings, self.name, "camera", {**self.settings.model_dump(), **settings})
+        fixed = [k for k in settings if k not in _ADJUSTABLE and getattr(merged, k) != getattr(self.settings, k)]
+        if fixed:
+            raise DeviceError(
+                self.name,
+                f"cannot change {', '.join(fixed)} of an existing virtual camera (only {', '.join(sorted(_ADJUSTABLE))}); "
+                "edit the rig profile and restart the daemon",
+            )
+        with self._trigger_lock:
+            self.settings = merged
+            self.world.sensor.exposure = merged.exposure
+
+    def trigger(self, *, timeout: float) -> Exposure:
+        """Expose: after ``trigger_s``, photograph what is shown; return ``exposure_s`` later.
+
+        Raises
+        ------
+        DeviceTimeout
+            For an injected timeout or hang, or latencies longer than ``timeout``.
+        """
+        self._require_open()
+        with self._trigger_lock:
+            s = self.settings
+            with self._lock:
+                index = self._count
+                self._count += 1
+                if self.faults.hang_after is not None and index >= self.faults.hang_after:
+                    self._hung = True
+                hung = self._hung
+            self.world.record(self.name, f"trigger {index}")
+            if hung:
+                self._time_out(
+                    timeout,
+                    f"trigger {index}: the camera stopped answering (injected fault hang_after={self.faults.hang_after}); "
+                    "close and open it, as a power cycle would",
+                )
+            if index in self.faults.timeout_on:
+                self._time_out(timeout, f"trigger {index} (injected fault timeout_on)")
+            if s.trigger_s + s.exposure_s > timeout:
+                self._time_out(
+                    timeout,
+                    f"trigger {index}: its latency (trigger_s + exposure_s = {s.trigger_s + s.exposure_s:g} s) "
+                    "exceeds the timeout; raise timing.capture_timeout_s",
+                )
+            time.sleep(s.trigger_s)
+            start = time.monotonic()
+            photo, present, lit = self.world.photograph()
+            _sleep_until(start + s.exposure_s)
+            with self._lock:
+                self._frames[index] = photo
+        return Exposure(
+            camera=self.name,
+            handle=index,
+            meta={"index": index, "shape": photo.shape, "dtype": str(photo.dtype), "object_present": present, "lit": lit},
+        )
+
+    def download(self, exposure: Exposure, *, timeout: float) -> np.ndarray:
+        """The photograph of ``exposure``, ``(H, W, 3) uint16``, ``download_s`` later; once per exposure.
+
+        A ``corrupt_on`` exposure comes back truncated to ``(H // 2, W, 3)``.
+
+        Raises
+        ------
+        DeviceTimeout
+            When the camera hangs or ``download_s`` exceeds ``timeout``.
+        DeviceError
+            For an exposure this camera does not hold.
+        """
+        self._require_open()
+        index = exposure.handle
+        with self._lock:
+            hung = self._hung
+            photo = self._frames.get(index) if exposure.camera == self.name else None
+        if hung:
+            self._time_out(timeout, f"download {index}: the camera stopped answering; close and open it")
+        if photo is None:
+            raise DeviceError(
+                self.name,
+                f"holds no exposure {index!r} from {exposure.camera!r}: it was downloaded already, taken by "
+                "another camera, or taken before the camera was reopened; trigger again",
+            )
+        if self.settings.download_s > timeout:
+            self._time_out(timeout, f"download {index} takes download_s = {self.settings.download_s:g} s")
+        time.sleep(self.settings.download_s)
+        with self._lock:
+            self._frames.pop(index, None)
+        self.world.record(self.name, f"download {index}")
+        if index in self.faults.corrupt_on:
+            return photo[: photo.shape[0] // 2].copy()
+        return photo
+
+
+class VirtualStage(_VirtualDevice):
+    """A linear stage that takes ``distance / speed_mm_s`` seconds per move, within soft limits."""
+
+    what = "stage"
+
+    def __init__(self, name: str, world: VirtualWorld, settings: StageSettings) -> None:
+        super().__init__(name, world, settings.faults)
+        self.settings = settings
+        start = settings.home_mm if settings.start_mm is None else settings.start_mm
+        self._lock = threading.Lock()
+        self._move_lock = threading.Lock()  # one move at a time
+        # The current move: from, to, start time, end time (a stationary stage has t0 == t1).
+        self._motion = (start, start, 0.0, 0.0)
+        self.homed = False
+
+    def position(self) -> float:
+        """Current position in millimetres (between the ends while moving)."""
+        with self._lock:
+            return self._at(time.monotonic())
+
+    def _at(self, now: float) -> float:
+        p0, p1, t0, t1 = self._motion
+        if now >= t1:
+            return p1
+        return p0 + (p1 - p0) * (now - t0) / (t1 - t0)
+
+    def home(self, *, timeout: float) -> None:
+        """Move to ``home_mm`` and mark the stage homed."""
+        self._require_open()
+        self._travel(self.settings.home_mm, timeout, "homing")
+        self.homed = True
+
+    def move_to(self, position_mm: float, *, timeout: float) -> None:
+        """Absolute move; returns once the stage is at ``position_mm``.
+
+        Raises
+        ------
+        DeviceError
+            Outside the soft limits, or before ``home`` when ``require_home`` is set.
+        DeviceTimeout
+            When the move takes longer than ``timeout`` (the stage stops where it got to).
+        """
+        self._require_open()
+        s = self.settings
+        if not s.min_mm <= position_mm <= s.max_mm:
+            raise DeviceError(
+                self.name,
+                f"{position_mm} mm lies outside the soft limits [{s.min_mm}, {s.max_mm}] mm; "
+                "correct stage.depths_mm in the profile",
+            )
+        if s.require_home and not self.homed:
+            raise DeviceError(self.name, "the stage has not been homed since it was opened; home() it first")
+        self._travel(float(position_mm), timeout, "the move")
+
+    def _travel(self, target: float, timeout: float, what: str) -> None:
+        with self._move_lock:
+            now = time.monotonic()
+            with self._lock:
+                origin = self._at(now)
+                duration = abs(target - origin) / self.settings.speed_mm_s
+                self._motion = (origin, target, now, now + duration)
+            self.world.record(self.name, f"{what} to {target:g} mm")
+            if duration > timeout:
+                time.sleep(max(0.0, timeout))
+                with self._lock:
+                    stopped = self._at(now + timeout)
+                    self._motion = (stopped, stopped, 0.0, 0.0)
+                raise DeviceTimeout(
+                    self.name,
+                    f"{what} to {target:g} mm takes {duration:.2f} s at {self.settings.speed_mm_s:g} mm/s, longer than "
+                    f"the {timeout:g} s timeout; stopped at {stopped:.2f} mm",
+                )
+            _sleep_until(now + duration)
+
+    def _opened(self) -> None:
+        self.homed = False
+
+
+class VirtualOperator(_VirtualDevice):
+    """The operator at the rig: places or removes the object when prompted, then confirms."""
+
+    what = "button"
+
+    def __init__(self, name: str, world: VirtualWorld, settings: OperatorSettings) -> None:
+        super().__init__(name, world, settings.faults)
+        self.settings = settings
+        self.messages: list[str] = []
+
+    def wait_confirm(self, message: str, *, object_present: bool, timeout: float) -> bool:
+        """After ``delay_s``, leave the object in the rig or not as asked, and confirm (True).
+
+        Returns False, after ``timeout``, when ``confirm`` is false or ``delay_s`` exceeds ``timeout``;
+        the object is then left as it was.
+        """
+        self._require_open()
+        self.messages.append(message)
+        self.world.record(self.name, f"prompt object_present={object_present}")
+        s = self.settings
+        if not s.confirm or s.delay_s > timeout:
+            time.sleep(max(0.0, timeout))
+            return False
+        time.sleep(s.delay_s)
+        self.world.object_present = object_present
+        self.world.record(self.name, "confirm")
+        return True
+
+
+# --- factories (the entry points in pyproject.toml) --------------------------
+
+
+def create_camera(name: str, settings: Mapping[str, Any], context: DriverContext) -> VirtualCameraDevice:
+    """Entry point ``envmatte.cameras: virtual``; defines the rig's virtual world."""
+    return VirtualCameraDevice(name, VirtualWorld.of(context), _parse(CameraSettings, name, "camera", settings))
+
+
+def create_display(name: str, settings: Mapping[str, Any], context: DriverContext) -> VirtualDisplay:
+    """Entry point ``envmatte.displays: virtual``.
+
+    The face is ``settings["monitor"]["role"]`` (open_rig passes it); a display
+    created by hand without it takes its face from ``name``.
+    """
+    parsed = _parse(DisplaySettings, name, "display", settings)
+    face = str(parsed.monitor.get("role", name))
+    return VirtualDisplay(name, VirtualWorld.of(context), face, parsed)
+
+
+def create_stage(name: str, settings: Mapping[str, Any], context: DriverContext) -> VirtualStage:
+    """Entry point ``envmatte.stages: virtual``."""
+    return VirtualStage(name, VirtualWorld.of(context), _parse(StageSettings, name, "stage", settings))
+
+
+def create_button(name: str, settings: Mapping[str, Any], context: DriverContext) -> VirtualOperator:
+    """Entry point ``envmatte.buttons: virtual``: the virtual operator."""
+    return VirtualOperator(name, VirtualWorld.of(context), _parse(OperatorSettings, name, "button", settings))
