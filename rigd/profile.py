@@ -52,7 +52,7 @@ class DriverConfig(_Strict):
         description="driver name, registered in its kind's entry-point group (envmatte.cameras, "
         "envmatte.displays, envmatte.stages, envmatte.buttons), e.g. 'virtual'",
     )
-    settings: dict[str, Any] = Field(default_factory=dict, description="passed to the driver as keyword arguments")
+    settings: dict[str, Any] = Field(default_factory=dict, description="the driver's own settings, given to its factory as a dict")
 
 
 class MonitorConfig(DriverConfig):
