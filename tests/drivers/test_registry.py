@@ -20,7 +20,7 @@ TINY_CAMERA = {"scene": "glass-sphere", "resolution": 16, "spp": 2, "noise": 0.0
 EXAMPLE_SETTINGS = {
     ("camera", "virtual"): TINY_CAMERA,
     ("display", "virtual"): {"monitor": {"role": "back"}},
-    ("display", "glfw"): {"monitor": {"role": "back", "resolution": (64, 64)}},
+    ("display", "glfw"): {"monitor": {"role": "back", "resolution": (64, 64), "position": (0, 0)}},
 }
 
 
