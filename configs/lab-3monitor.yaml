@@ -6,8 +6,9 @@
 # every key.
 #
 # monitors     backdrop first. `match` picks the physical monitor by (a substring
-#              of) its name as the desktop reports it; `position` is the fallback
-#              when names are ambiguous, as with three identical models.
+#              of) its name as GLFW reports it: on X11 the connector (DP-1,
+#              HDMI-0; `xrandr --listmonitors` shows them); `position` is the
+#              fallback when names are ambiguous or change.
 #   region     [x, y, width, height] of the pattern within the monitor: a
 #              centred 1024x1024 square of the 1920x1200 mode, so a 512-texel
 #              pattern shows each texel as 2x2 pixels.
@@ -23,19 +24,19 @@ name: lab-3monitor
 monitors:
   - role: back
     driver: glfw
-    match: "DELL U2415"
+    match: "DP-2"
     position: [1920, 0]
     resolution: [1920, 1200]
     region: [448, 88, 1024, 1024]
   - role: left
     driver: glfw
-    match: "DELL U2415"
+    match: "DP-1"
     position: [0, 0]
     resolution: [1920, 1200]
     region: [448, 88, 1024, 1024]
   - role: right
     driver: glfw
-    match: "DELL U2415"
+    match: "DP-3"
     position: [3840, 0]
     resolution: [1920, 1200]
     region: [448, 88, 1024, 1024]
