@@ -68,7 +68,7 @@ def test_lab_profile_validates_without_its_hardware():
     profile = load_profile(CONFIGS / "lab-3monitor.yaml")
     assert [m.role for m in profile.monitors] == ["back", "left", "right"]
     for monitor in profile.monitors:
-        assert monitor.driver == "glfw" and "DELL U2415" in monitor.match and monitor.position is not None
+        assert monitor.driver == "glfw" and monitor.match.startswith("DP-") and monitor.position is not None
         assert monitor.resolution == (1920, 1200) and monitor.region == (448, 88, 1024, 1024)  # centred
     assert profile.camera.driver == "ptp"
     assert profile.camera.settings == {"iso": 100, "shutter": "1/30", "aperture": 8.0}
