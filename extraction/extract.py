@@ -14,6 +14,12 @@ The four stages of section 3, per call of :func:`extract_matte`:
 Background pixels get ``alpha = 0``, ``F = 0``, and ``R = 0`` with no
 rectangle for every face. Their residual is that of this empty model: the
 backdrop's ``C^j = B^j``, and a sidedrop's constant ``C^j = C``.
+
+Per face: stages 1 and 2 need only the backdrop, and a sidedrop's solve
+only its own object photographs besides, so a rig may call
+:func:`prepare` once the backdrop is photographed, :func:`solve_face` as
+each face's photographs arrive, and :func:`assemble` at the end;
+:func:`extract_matte` is the three in one call.
 """
 
 from __future__ import annotations
@@ -61,6 +67,230 @@ class FacePhotos:
     references: Mapping[str, np.ndarray] | None = None
 
 
+@dataclass(frozen=True)
+class Preparation:
+    """What every face's solve shares, from the backdrop's photographs alone.
+
+    Made by :func:`prepare` as soon as the backdrop's reference and object
+    passes exist, so a rig can solve the backdrop (and later each sidedrop,
+    :func:`solve_face`) while it is still photographing the other faces.
+
+    Attributes
+    ----------
+    sequence : PatternSequence
+    settings : ExtractionSettings
+    backdrop : FacePhotos
+        The backdrop's photographs, checked, as float32.
+    labels : (H, W) int
+        Background / boundary / foreground classes (section 3.1).
+    axes : (AxisSetup, AxisSetup)
+        Texture profiles (prefix sums) and search grids, x then y.
+    alphas : (k,) float64
+    chunks : list of (P,) int64
+        The covered pixels' flat indices, one array per tile.
+    seconds : float
+        Time :func:`prepare` took.
+    """
+
+    sequence: PatternSequence
+    settings: ExtractionSettings
+    backdrop: FacePhotos
+    labels: np.ndarray
+    axes: tuple[AxisSetup, AxisSetup]
+    alphas: np.ndarray
+    chunks: list[np.ndarray]
+    seconds: float
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.labels.shape
+
+    def setup(self, backdrop: bool) -> FaceSetup:
+        """The :class:`FaceSetup` of the backdrop (True) or of any sidedrop (False)."""
+        s = self.settings
+        return FaceSetup(
+            axes=self.axes, backdrop=backdrop, alphas=self.alphas, guard=s.guard, r_min=s.r_min,
+            photos=len(self.sequence),
+        )
+
+
+@dataclass(frozen=True)
+class FaceSolution:
+    """One face of the matte, solved: full-image arrays ready to assemble.
+
+    Attributes
+    ----------
+    name : str
+    alpha : (H*W,) float32 or None
+        The backdrop's coverage; None for a sidedrop (alpha is the backdrop's).
+    R : (H*W, 3) float32
+    A : (H*W, 4) float32
+        Rectangles as texture fractions.
+    residual : (H*W,) float32
+        Including the empty model's residual on background pixels.
+    tiles : int
+    seconds : float
+    """
+
+    name: str
+    alpha: np.ndarray | None
+    R: np.ndarray
+    A: np.ndarray
+    residual: np.ndarray
+    tiles: int
+    seconds: float
+
+
+def prepare(
+    sequence: PatternSequence, backdrop: FacePhotos, settings: ExtractionSettings = ExtractionSettings()
+) -> Preparation:
+    """Coverage, classes, texture profiles and tiles from the backdrop's photographs (stages 1 and 2).
+
+    Raises
+    ------
+    ExtractionError
+        As :func:`extract_matte`, for the backdrop's photographs.
+    """
+    start = time.perf_counter()
+    back = _checked(sequence, [backdrop])[0]
+    refs = back.references
+    labels = classify(covered(((refs[p.name], back.objects[p.name]) for p in sequence), eps=settings.eps))
+    axes = tuple(
+        AxisSetup(
+            prefix=prefix_sums(profiles([refs[p.name] for p in sequence.stripes(axis)], axis)),
+            grid=axis_grid(n, texels=sequence.resolution, coarse_cells=settings.coarse_cells, depth=settings.depth),
+        )
+        for axis, n in zip("xy", (labels.shape[1], labels.shape[0]))
+    )
+    pixels = np.flatnonzero(labels.ravel() != BACKGROUND)
+    return Preparation(
+        sequence=sequence,
+        settings=settings,
+        backdrop=back,
+        labels=labels,
+        axes=axes,
+        alphas=np.linspace(0.0, 1.0, settings.alpha_steps + 1),
+        chunks=[pixels[i : i + TILE_PIXELS] for i in range(0, len(pixels), TILE_PIXELS)],
+        seconds=time.perf_counter() - start,
+    )
+
+
+def _face_tasks(prep: Preparation, face: FacePhotos, backdrop: bool) -> list[tuple[FaceSetup, PixelTile]]:
+    """The (setup, tile) arguments of :func:`solve_tile` for every tile of one face."""
+    setup = prep.setup(backdrop)
+    boundary = prep.labels.ravel() == BOUNDARY
+    refs = prep.backdrop.references
+    return [
+        (setup, _tile(prep.sequence, face.objects, refs, chunk, boundary[chunk] if backdrop else None))
+        for chunk in prep.chunks
+    ]
+
+
+def _checked_face(prep: Preparation, face: FacePhotos) -> tuple[FacePhotos, bool]:
+    """``face`` checked against the backdrop of ``prep``; True if it is the backdrop.
+
+    The backdrop's photographs were checked by :func:`prepare`; a face of
+    that name means ``prep.backdrop`` itself (no second copy).
+    """
+    if face.name == prep.backdrop.name:
+        return prep.backdrop, True
+    return _checked(prep.sequence, [prep.backdrop, face])[1], False
+
+
+def solve_face(
+    prep: Preparation,
+    face: FacePhotos,
+    *,
+    progress: Callable[[int, int], None] | None = None,
+    executor: concurrent.futures.Executor | None = None,
+) -> FaceSolution:
+    """Solve one face (stage 3) over ``executor``: the backdrop (by name: ``prep.backdrop``) or a sidedrop.
+
+    A sidedrop needs only its own object photographs and ``prep``; so faces
+    can be solved one by one as their photographs arrive, and
+    :func:`assemble` joins them.
+
+    Raises
+    ------
+    ExtractionError
+        If a photograph of ``face`` is missing, of another shape than the
+        backdrop's, not floating point or not finite.
+    """
+    start = time.perf_counter()
+    face, backdrop = _checked_face(prep, face)
+    tasks = _face_tasks(prep, face, backdrop)
+    results = _run(tasks, executor, progress)
+    return _solution(prep, face, backdrop, results, time.perf_counter() - start)
+
+
+def _solution(
+    prep: Preparation, face: FacePhotos, backdrop: bool, results: list[TileResult], seconds: float
+) -> FaceSolution:
+    """Scatter one face's tile results into full-image arrays."""
+    h, w = prep.shape
+    alpha = np.zeros(h * w, np.float32) if backdrop else None
+    R = np.zeros((h * w, 3), np.float32)
+    A = np.zeros((h * w, 4), np.float32)
+    residual = np.zeros(h * w, np.float32)
+    scale = np.float64([w, w, h, h])
+    for chunk, result in zip(prep.chunks, results):
+        if backdrop:
+            alpha[chunk] = result.alpha
+        R[chunk] = result.R
+        A[chunk] = result.bounds / scale
+        residual[chunk] = result.residual
+    back = prep.labels.ravel() == BACKGROUND
+    objects = face.objects
+    # The empty model: the backdrop seen straight through, or a sidedrop's constant C.
+    seen = prep.backdrop.references if backdrop else {p.name: objects["solid-0"] for p in prep.sequence}
+    residual[back] = np.mean(
+        [np.sum((objects[p.name] - seen[p.name]).reshape(-1, 3)[back] ** 2, axis=1) for p in prep.sequence], axis=0
+    )
+    return FaceSolution(face.name, alpha, R, A, residual, len(results), seconds)
+
+
+def assemble(prep: Preparation, solutions: Sequence[FaceSolution]) -> EnvironmentMatte:
+    """The matte from the solved faces, the backdrop first; ``F`` by equation (3) (stage 4).
+
+    Raises
+    ------
+    ExtractionError
+        If the first solution is not the backdrop's or a face is given twice.
+    """
+    if not solutions or solutions[0].alpha is None or solutions[0].name != prep.backdrop.name:
+        raise ExtractionError(f"assemble needs the backdrop {prep.backdrop.name!r}'s solution first")
+    names = [s.name for s in solutions]
+    if len(set(names)) != len(names) or any(s.alpha is not None for s in solutions[1:]):
+        raise ExtractionError(f"assemble needs one backdrop then distinct sidedrops, got {names}")
+    h, w = prep.shape
+    alpha = solutions[0].alpha
+    back = prep.labels.ravel() == BACKGROUND
+    refs = prep.backdrop.references
+    F = foreground(
+        prep.backdrop.objects["solid-0"].reshape(-1, 3), refs["solid-0"].reshape(-1, 3), alpha, solutions[0].R
+    )
+    F[back] = 0.0
+    m = len(solutions)
+    matte = EnvironmentMatte(
+        F=F.reshape(h, w, 3),
+        alpha=alpha.reshape(h, w),
+        R=np.stack([s.R for s in solutions]).reshape(m, h, w, 3),
+        A=np.stack([s.A for s in solutions]).reshape(m, h, w, 4),
+        residual=np.stack([s.residual for s in solutions]).reshape(m, h, w),
+        faces=tuple(names),
+    )
+    matte.meta.update(
+        settings=prep.settings.to_dict(),
+        pixels={
+            "covered": int(sum(len(c) for c in prep.chunks)),
+            "boundary": int(np.sum(prep.labels == BOUNDARY)),
+            "total": int(prep.labels.size),
+        },
+        tiles=int(sum(s.tiles for s in solutions)),
+    )
+    return matte
+
+
 def extract_matte(
     sequence: PatternSequence,
     faces: Sequence[FacePhotos],
@@ -70,6 +300,9 @@ def extract_matte(
     executor: concurrent.futures.Executor | None = None,
 ) -> EnvironmentMatte:
     """The environment matte of an object from its photographs.
+
+    :func:`prepare`, :func:`solve_face` for every face and :func:`assemble`
+    in one call, with every face's tiles submitted at once.
 
     Parameters
     ----------
@@ -99,38 +332,19 @@ def extract_matte(
     """
     start = time.perf_counter()
     images = _checked(sequence, faces)
-    refs = images[0].references
-    labels = classify(covered(((refs[p.name], images[0].objects[p.name]) for p in sequence), eps=settings.eps))
-    axes = tuple(
-        AxisSetup(
-            prefix=prefix_sums(profiles([refs[p.name] for p in sequence.stripes(axis)], axis)),
-            grid=axis_grid(n, texels=sequence.resolution, coarse_cells=settings.coarse_cells, depth=settings.depth),
-        )
-        for axis, n in zip("xy", (labels.shape[1], labels.shape[0]))
-    )
-    alphas = np.linspace(0.0, 1.0, settings.alpha_steps + 1)
-    setups = [
-        FaceSetup(
-            axes=axes, backdrop=i == 0, alphas=alphas, guard=settings.guard, r_min=settings.r_min, photos=len(sequence)
-        )
-        for i in range(len(images))
-    ]
-    pixels = np.flatnonzero(labels.ravel() != BACKGROUND)
-    chunks = [pixels[i : i + TILE_PIXELS] for i in range(0, len(pixels), TILE_PIXELS)]
-    tasks = [(f, chunk) for f in range(len(images)) for chunk in chunks]
-    boundary = labels.ravel() == BOUNDARY
+    prep = prepare(sequence, images[0], settings)
+    # Every face's tiles at once (not face by face), so a pool stays busy.
+    per_face = [_face_tasks(prep, face, i == 0) for i, face in enumerate([prep.backdrop, *images[1:]])]
     prepared = time.perf_counter()
-
-    def arguments(f: int, chunk: np.ndarray) -> tuple[FaceSetup, PixelTile]:
-        return setups[f], _tile(sequence, images[f].objects, refs, chunk, boundary[chunk] if f == 0 else None)
-
-    results = _run(tasks, arguments, executor, progress)
+    results = _run([task for tasks in per_face for task in tasks], executor, progress)
     solved = time.perf_counter()
-    matte = _assemble(sequence, images, labels, tasks, results)
+    n = len(prep.chunks)
+    solutions = [
+        _solution(prep, face, i == 0, results[i * n : (i + 1) * n], 0.0)
+        for i, face in enumerate([prep.backdrop, *images[1:]])
+    ]
+    matte = assemble(prep, solutions)
     matte.meta.update(
-        settings=settings.to_dict(),
-        pixels={"covered": int(len(pixels)), "boundary": int(boundary.sum()), "total": int(labels.size)},
-        tiles=len(tasks),
         seconds={
             "prepare": prepared - start,
             "solve": solved - prepared,
@@ -141,8 +355,7 @@ def extract_matte(
 
 
 def _run(
-    tasks: list[tuple[int, np.ndarray]],
-    arguments: Callable[[int, np.ndarray], tuple[FaceSetup, PixelTile]],
+    tasks: list[tuple[FaceSetup, PixelTile]],
     executor: concurrent.futures.Executor | None,
     progress: Callable[[int, int], None] | None,
 ) -> list[TileResult]:
@@ -153,10 +366,10 @@ def _run(
     results: list[TileResult | None] = [None] * total
     if executor is None:
         for i, task in enumerate(tasks):
-            results[i] = solve_tile(*arguments(*task))
+            results[i] = solve_tile(*task)
             report(i + 1, total)
         return results
-    futures = {executor.submit(solve_tile, *arguments(*task)): i for i, task in enumerate(tasks)}
+    futures = {executor.submit(solve_tile, *task): i for i, task in enumerate(tasks)}
     for done, future in enumerate(concurrent.futures.as_completed(futures), 1):
         results[futures[future]] = future.result()
         report(done, total)
@@ -189,48 +402,6 @@ def _tile(
         references=None if boundary is None else stripes(refs),
         boundary=np.zeros(len(chunk), bool) if boundary is None else boundary,
         pixel=np.stack([chunk % width, chunk // width], axis=1),
-    )
-
-
-def _assemble(
-    sequence: PatternSequence,
-    images: list[FacePhotos],
-    labels: np.ndarray,
-    tasks: list[tuple[int, np.ndarray]],
-    results: list[TileResult],
-) -> EnvironmentMatte:
-    """Scatter tile results into the matte's arrays; ``F`` by equation (3)."""
-    h, w = labels.shape
-    m = len(images)
-    alpha = np.zeros(h * w, np.float32)
-    R = np.zeros((m, h * w, 3), np.float32)
-    A = np.zeros((m, h * w, 4), np.float32)
-    residual = np.zeros((m, h * w), np.float32)
-    scale = np.float64([w, w, h, h])
-    for (f, chunk), result in zip(tasks, results):
-        if f == 0:
-            alpha[chunk] = result.alpha
-        R[f, chunk] = result.R
-        A[f, chunk] = result.bounds / scale
-        residual[f, chunk] = result.residual
-    back = labels.ravel() == BACKGROUND
-    refs = images[0].references
-    for f, face in enumerate(images):
-        objects = face.objects
-        # The empty model: the backdrop seen straight through, or a sidedrop's constant C.
-        seen = refs if f == 0 else {p.name: objects["solid-0"] for p in sequence}
-        residual[f, back] = np.mean(
-            [np.sum((objects[p.name] - seen[p.name]).reshape(-1, 3)[back] ** 2, axis=1) for p in sequence], axis=0
-        )
-    F = foreground(images[0].objects["solid-0"].reshape(-1, 3), refs["solid-0"].reshape(-1, 3), alpha, R[0])
-    F[back] = 0.0
-    return EnvironmentMatte(
-        F=F.reshape(h, w, 3),
-        alpha=alpha.reshape(h, w),
-        R=R.reshape(m, h, w, 3),
-        A=A.reshape(m, h, w, 4),
-        residual=residual.reshape(m, h, w),
-        faces=tuple(face.name for face in images),
     )
 
 

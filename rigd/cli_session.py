@@ -1,5 +1,182 @@
-"""Placeholder until the cli_session commands land (this session)."""
+"""``rigctl start-session``, ``rigctl resume`` and ``rigctl sessions``: capture sessions from the command line.
+
+The engine runs in this process (the daemon comes later). A profile
+without a button asks the operator on the terminal (Enter confirms).
+"""
+
+from __future__ import annotations
+
+import argparse
+import select
+import sys
+import threading
+from pathlib import Path
+
+from tqdm import tqdm
+
+from envmatte.errors import EnvMatteError, UsageError
+from rigd.engine import Confirmations, SessionResult, Status, dry_run, full_plan, plan_summary
+from rigd.plan import describe
+from rigd.states import State
+
+
+def _profile(path: str | None):
+    from rigd.profile import default_profile, load_profile
+
+    return load_profile(path) if path else default_profile()
+
+
+class TerminalConfirmations(Confirmations):
+    """Prompts on stderr, confirmed by pressing Enter on stdin (within the prompt timeout)."""
+
+    def wait_confirm(self, message: str, *, object_present: bool, timeout: float) -> bool:
+        print(f"\n{message} Press Enter when done.", file=sys.stderr, flush=True)
+        try:
+            ready, _, _ = select.select([sys.stdin], [], [], timeout)
+        except (OSError, ValueError):  # no terminal (stdin closed or not selectable)
+            return False
+        if not ready:
+            return False
+        return sys.stdin.readline() != ""  # "" is end of file: nobody there
+
+
+class _Bar:
+    """A tqdm bar fed by the engine's progress callback (from its threads)."""
+
+    def __init__(self) -> None:
+        self._bar = tqdm(desc="capturing", unit="frame", file=sys.stderr, dynamic_ncols=True)
+        self._lock = threading.Lock()
+
+    def __call__(self, status: Status) -> None:
+        with self._lock:
+            self._bar.total = status.frames_total or None
+            self._bar.n = status.frames_done
+            post = str(status.state)
+            if status.prompt:
+                post += ": waiting for the operator"
+            elif status.eta_s is not None and status.state in (State.REFERENCE, State.OBJECT):
+                post += f", {status.eta_s:.0f} s left"
+            faces = [f for f, s in status.extraction.items() if s == "done"]
+            if faces:
+                post += f"; extracted {','.join(faces)}"
+            self._bar.set_postfix_str(post, refresh=False)
+            self._bar.refresh()
+
+    def close(self) -> None:
+        with self._lock:
+            self._bar.close()
+
+
+def _print_plan(plan) -> None:
+    width = len(str(len(plan)))
+    for i, command in enumerate(plan, 1):
+        print(f"{i:>{width}}  {describe(command)}")
+    print(f"\n{len(plan)} commands: {plan_summary(plan)}")
+
+
+def _finish(result: SessionResult) -> None:
+    """Print where everything is, or raise the error that stopped the session."""
+    if result.state is State.DONE:
+        print(f"session:   {result.session}")
+        print(f"matte:     {result.matte}")
+        print(f"composite: {result.composite}")
+        return
+    if result.session is not None and result.resumable:
+        print(
+            f"rigctl: session {result.session} is {result.state}; "
+            f"every stored frame is kept: `rigctl resume {result.session}` continues it",
+            file=sys.stderr,
+        )
+    if result.error is not None:
+        raise result.error
+    raise EnvMatteError(f"session {result.session} ended {result.state}")
+
+
+def _run(engine_call, confirmations, **kwargs) -> SessionResult:
+    bar = _Bar()
+    try:
+        return engine_call(progress=bar, confirmations=confirmations, **kwargs)
+    finally:
+        bar.close()
+
+
+def _cmd_start(args: argparse.Namespace) -> None:
+    from rigd.engine import start_session
+
+    profile = _profile(args.profile)
+    if args.dry_run:
+        plan = dry_run(profile)
+        skipped = len(full_plan(profile)) - len(plan)
+        print(f"dry run of a session on rig {profile.name!r} (nothing is opened or written)")
+        if skipped:
+            print(f"(the reference pass of an earlier session is reused: {skipped} commands fewer)")
+        _print_plan(plan)
+        return
+    confirmations = TerminalConfirmations() if profile.button is None else None
+    result = _run(start_session, confirmations, profile=profile, object_name=args.object)
+    _finish(result)
+
+
+def _session_path(name: str, profile_path: str | None) -> Path:
+    path = Path(name)
+    if (path / "manifest.json").exists():
+        return path
+    root = Path(_profile(profile_path).storage.root)
+    if (root / name / "manifest.json").exists():
+        return root / name
+    raise UsageError(f"no session {name!r}: neither a session directory nor a session under {root}")
+
+
+def _cmd_resume(args: argparse.Namespace) -> None:
+    from rigd.engine import resume_session
+    from rigd.store import SessionStore
+
+    path = _session_path(args.session, args.profile)
+    if args.dry_run:
+        store = SessionStore(path.parent)
+        stored = store.open(path)
+        plan = dry_run(stored.profile, session=stored)
+        print(f"dry run of resuming {path}: {len(stored.stored())} frames stored")
+        _print_plan(plan)
+        return
+    from rigd.store import load_session_profile
+
+    profile = load_session_profile(path)
+    confirmations = TerminalConfirmations() if profile.button is None else None
+    result = _run(resume_session, confirmations, path=path)
+    _finish(result)
+
+
+def _cmd_sessions(args: argparse.Namespace) -> None:
+    from rigd.store import SessionStore
+
+    profile = _profile(args.profile)
+    store = SessionStore(profile.storage.root)
+    rows = store.sessions()
+    if not rows:
+        print(f"no sessions under {store.root}")
+        return
+    head = ("session", "object", "state", "frames", "created")
+    table = [head] + [(r.name, r.object, r.state, f"{r.frames}/{r.expected}", r.created) for r in rows]
+    widths = [max(len(row[i]) for row in table) for i in range(len(head))]
+    for row in table:
+        print("  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip())
 
 
 def register(sub) -> None:
-    return None
+    """Add ``start-session``, ``resume`` and ``sessions`` to rigctl's subcommands."""
+    start = sub.add_parser("start-session", help="capture a session on the rig (in this process)")
+    start.add_argument("--profile", help="rig profile (YAML); default: the embedded virtual rig")
+    start.add_argument("--object", help="what is photographed, for the session's name and manifest")
+    start.add_argument("--dry-run", action="store_true", help="list the commands the session would run, and exit")
+    start.set_defaults(func=_cmd_start)
+
+    resume = sub.add_parser("resume", help="continue a paused, failed or interrupted session")
+    resume.add_argument("session", help="session directory, or its name under the profile's storage root")
+    resume.add_argument("--profile", help="where to look for a session given by name (its storage root)")
+    resume.add_argument("--dry-run", action="store_true", help="list the commands still to run, and exit")
+    resume.set_defaults(func=_cmd_resume)
+
+    sessions = sub.add_parser("sessions", help="list the sessions under the profile's storage root")
+    sessions.add_argument("--profile", help="rig profile (YAML); default: the embedded virtual rig")
+    sessions.set_defaults(func=_cmd_sessions)

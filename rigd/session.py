@@ -26,7 +26,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from calibration.photometry import Response
-from envmatte.atomic import atomic_write_text
+from envmatte.atomic import atomic_write_bytes, atomic_write_text
 from envmatte.errors import (
     EnvMatteError,
     MissingFrameError,
@@ -205,6 +205,73 @@ class Session:
         self._write_manifest()
         return entry
 
+    def link_frame(self, face: str, pass_: Pass, pattern: str, source: Path, sha256: str) -> str:
+        """List an already stored photograph (of another session) as this frame: hard link, else copy.
+
+        The source's bytes are checked against ``sha256`` first; the link
+        or copy lands under a temporary name and is renamed, as
+        :meth:`add_frame` does.
+
+        Returns
+        -------
+        str
+            ``"link"`` or ``"copy"``.
+
+        Raises
+        ------
+        SessionFormatError
+            If the source is missing or does not match its checksum.
+        """
+        source = Path(source)
+        try:
+            data = source.read_bytes()
+        except OSError as exc:
+            raise MissingFrameError(f"frame {source} to reuse cannot be read: {exc.strerror}") from exc
+        if hashlib.sha256(data).hexdigest() != sha256:
+            raise SessionFormatError(f"frame {source} to reuse does not match its checksum; it was damaged")
+        rel = frame_path(face, pass_, pattern)
+        dest = self.root / rel
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        tmp = dest.parent / f".{dest.name}.link.tmp"
+        tmp.unlink(missing_ok=True)
+        try:
+            os.link(source, tmp)  # same file system: no second copy of the bytes
+            os.replace(tmp, dest)
+            method = "link"
+        except OSError:
+            tmp.unlink(missing_ok=True)
+            atomic_write_bytes(dest, data)
+            method = "copy"
+        _fsync_dir(dest.parent)
+        self._frames[(face, pass_, pattern)] = FrameEntry(face=face, pass_=pass_, pattern=pattern, path=rel, sha256=sha256)
+        self.manifest.frames = list(self._frames.values())
+        self._write_manifest()
+        return method
+
+    def damaged_frames(self) -> list[tuple[tuple[str, str, str], str]]:
+        """Listed frames that are missing on disk or fail their checksum, with why."""
+        bad = []
+        for key, entry in self._frames.items():
+            try:
+                data = (self.root / entry.path).read_bytes()
+            except OSError as exc:
+                bad.append((key, f"cannot be read: {exc.strerror}"))
+                continue
+            if hashlib.sha256(data).hexdigest() != entry.sha256:
+                bad.append((key, "does not match its checksum"))
+        return bad
+
+    def forget_frame(self, face: str, pass_: Pass, pattern: str) -> None:
+        """Unlist a frame (so a resumed capture takes it again); its file is left to be replaced."""
+        if self._frames.pop((face, pass_, pattern), None) is not None:
+            self.manifest.frames = list(self._frames.values())
+            self._write_manifest()
+
+    def update_rig(self, **fields: Any) -> None:
+        """Add provenance to the manifest's ``rig`` (rewritten atomically)."""
+        self.manifest.rig = {**self.manifest.rig, **fields}
+        self._write_manifest()
+
     def read_frame(self, face: str, pass_: Pass, pattern: str) -> np.ndarray:
         """A stored photograph, checked against its checksum.
 
@@ -236,3 +303,12 @@ class Session:
     def _write_manifest(self) -> None:
         text = json.dumps(self.manifest.model_dump(mode="json", by_alias=True), indent=2)
         atomic_write_text(self.root / MANIFEST, text + "\n")
+
+
+def _fsync_dir(path: Path) -> None:
+    """Make a rename in ``path`` durable."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)

@@ -1,0 +1,1100 @@
+"""The capture engine: runs a session's plan on the rig's devices, pipelined, resumable.
+
+The plan is data (:mod:`rigd.plan`); the engine interprets it with one
+handler per command type (:attr:`Engine.handlers`)::
+
+    Show     that face's display shows the pattern; every other display is dark
+    Settle   wait the profile's settle time
+    Capture  camera.trigger, then (in the storage worker) download, check, store
+    Prompt   the button (a virtual operator) or a confirmation queue
+    Move     home the stage once, then move it
+
+Pipelining
+    ``Capture`` returns as soon as the sensor has exposed; a storage worker
+    thread downloads, checks and stores the frame while the main thread
+    shows and settles the next pattern, and the next trigger waits only for
+    the sensor: frame k may still be downloading when k + 1 is exposed, but
+    k - 1 must be stored (``max_pending = 2`` frames exposed and not yet
+    stored). So downloads cannot pile up in memory, and a crash loses at
+    most those two frames, which resume takes again.
+
+Retries
+    A trigger that times out is retried at once (the pattern is still on
+    screen); a download that fails or a corrupt frame (not an array, wrong
+    dtype, wrong shape: a transfer cut short) is retaken at the next
+    ``Show`` (or before a ``Prompt`` or the end), by showing its pattern
+    again. A frame gets ``timing.retries`` retries; then the session fails,
+    resumable, naming the frame and the camera.
+
+Extraction per face
+    When a face's frames are all stored its extraction starts in the
+    background (:mod:`rigd.pool` executes the tiles) while the next face is
+    captured: the backdrop first (:func:`extraction.extract.prepare`, then
+    its solve), each sidedrop after it (a sidedrop's solve needs the
+    backdrop's coverage classes and texture profiles, not its alpha).
+    When every face is solved the matte is assembled and saved
+    atomically as ``matte.npz``, with ``composite-sky.png`` beside it.
+
+States: :mod:`rigd.states`; storage and the event log: :mod:`rigd.store`.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import contextlib
+import logging
+import queue
+import threading
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from calibration.photometry import linearize
+from envmatte.errors import (
+    DeviceError,
+    DeviceTimeout,
+    EnvMatteError,
+    ExtractionError,
+    SessionFormatError,
+    StateError,
+    UsageError,
+)
+from envmatte.images import to_uint8, write_png
+from extraction.extract import FacePhotos, FaceSolution, Preparation, assemble, prepare, solve_face
+from extraction.matte import EnvironmentMatte, save_matte
+from extraction.patterns import PatternSequence
+from rigd.plan import Capture, Command, Move, Prompt, Settle, Show, capture_plan, counts, frame_key, remaining
+from rigd.pool import extraction_settings, make_executor
+from rigd.profile import RigProfile
+from rigd.states import ACTIVE, FINAL, State, StateMachine, Transition
+from rigd.store import EventLog, SessionStore, StoredSession, fingerprint, last_state
+
+log = logging.getLogger(__name__)
+
+#: The composite written beside the matte, over this test background.
+COMPOSITE_BACKGROUND = "sky"
+
+
+# -- status and progress ---------------------------------------------------------
+
+
+@dataclass
+class Status:
+    """Where a session stands; a copy is passed to the progress callback.
+
+    Attributes
+    ----------
+    state : State
+    session : str or None
+        The session directory, once it exists.
+    frame : str or None
+        The frame being captured, ``face/pass/pattern``.
+    frames_done, frames_total : int
+        Frames stored (in earlier runs too) and frames of a complete session.
+    frames_this_run : int
+    rate : float
+        Frames stored per second in this run, operator waits left out.
+    eta_s : float or None
+        Seconds of capture left at that rate.
+    prompt : str or None
+        What the operator is asked to do, while the engine waits.
+    retries : int
+        Captures retried in this run.
+    extraction : dict of face to str
+        ``queued``, ``running``, ``done`` or ``failed``.
+    error : str or None
+    """
+
+    state: State = State.IDLE
+    session: str | None = None
+    frame: str | None = None
+    frames_done: int = 0
+    frames_total: int = 0
+    frames_this_run: int = 0
+    rate: float = 0.0
+    eta_s: float | None = None
+    prompt: str | None = None
+    retries: int = 0
+    extraction: dict[str, str] = field(default_factory=dict)
+    error: str | None = None
+
+    def line(self) -> str:
+        """One line for a terminal: ``object 12/48 frames, 3.1 frames/s, 12 s left``."""
+        parts = [f"{self.state} {self.frames_done}/{self.frames_total} frames"]
+        if self.rate:
+            parts.append(f"{self.rate:.1f} frames/s")
+        if self.eta_s is not None:
+            parts.append(f"{self.eta_s:.0f} s left")
+        if self.prompt:
+            parts.append(f"waiting: {self.prompt}")
+        return ", ".join(parts)
+
+
+Progress = Callable[[Status], None]
+
+
+class Confirmations:
+    """Operator confirmations fed by the CLI or the daemon, for a rig without a button.
+
+    Has the :class:`~drivers.protocols.Button` method the engine calls,
+    :meth:`wait_confirm`; another thread calls :meth:`confirm`.
+    """
+
+    def __init__(self) -> None:
+        self._answers: queue.Queue[bool] = queue.Queue()
+        self.pending: str | None = None
+        self.name = "confirmations"
+
+    def confirm(self, ok: bool = True) -> None:
+        """Answer the pending (or the next) prompt."""
+        self._answers.put(bool(ok))
+
+    def wait_confirm(self, message: str, *, object_present: bool, timeout: float) -> bool:
+        self.pending = message
+        try:
+            return self._answers.get(timeout=timeout)
+        except queue.Empty:
+            return False
+        finally:
+            self.pending = None
+
+
+@dataclass
+class SessionResult:
+    """How a run ended.
+
+    Attributes
+    ----------
+    state : State
+        ``done``, or ``paused`` / ``failed`` (resumable) / ``aborted``.
+    session : Path or None
+        None if the session never got a directory (its devices did not open).
+    matte, composite : Path or None
+        When done.
+    error : EnvMatteError or None
+        Why it failed or paused.
+    transitions : list of Transition
+        This run's.
+    executed : list of Command
+        The plan's commands as run (retakes not repeated), what a dry run lists.
+    status : Status
+    """
+
+    state: State
+    session: Path | None
+    matte: Path | None = None
+    composite: Path | None = None
+    error: EnvMatteError | None = None
+    transitions: list[Transition] = field(default_factory=list)
+    executed: list[Command] = field(default_factory=list)
+    status: Status = field(default_factory=Status)
+
+    @property
+    def resumable(self) -> bool:
+        return self.state in (State.PAUSED, State.FAILED) and self.session is not None
+
+
+class _Interrupt(Exception):
+    """Raised inside the engine to leave the plan: a pause or an abort."""
+
+    def __init__(self, state: State, reason: str) -> None:
+        super().__init__(reason)
+        self.state = state
+        self.reason = reason
+
+
+# -- plans ----------------------------------------------------------------------
+
+
+def sequence_of(profile: RigProfile) -> PatternSequence:
+    p = profile.patterns
+    return PatternSequence(p.resolution, levels=p.levels, solid_colors=p.solid_colors, stripe_colors=p.stripe_colors)
+
+
+def full_plan(profile: RigProfile) -> list[Command]:
+    """Every command of a complete session on ``profile``'s rig."""
+    faces = [(m.role, "backdrop" if i == 0 else "sidedrop") for i, m in enumerate(profile.monitors)]
+    stage = None
+    if profile.stage is not None:
+        stage = ("stage", profile.stage.depths_mm[0])
+    return list(capture_plan(sequence_of(profile), faces, settle_s=profile.timing.settle_s, stage=stage))
+
+
+def dry_run(
+    profile: RigProfile, *, session: StoredSession | None = None, store: SessionStore | None = None
+) -> list[Command]:
+    """Exactly the commands a run would execute, with nothing opened or written.
+
+    For a new session (``session`` None) a reference pass that would be
+    reused (``storage.reuse_reference`` and a done session of the same
+    fingerprint in ``store``) is left out, as the run leaves it out.
+    """
+    plan = full_plan(profile)
+    if session is not None:
+        return remaining(plan, session.stored())
+    store = store or SessionStore(profile.storage.root)
+    source = store.reference_source(fingerprint(profile)) if profile.storage.reuse_reference else None
+    if source is None:
+        return plan
+    return remaining(plan, {k for k in source.stored() if k[1] == "reference"})
+
+
+def plan_summary(plan: list[Command]) -> str:
+    """``48 captures, 48 shows, 48 settles (9.6 s), 2 prompts``."""
+    c = counts(plan)
+    settle = sum(cmd.seconds for cmd in plan if isinstance(cmd, Settle))
+    parts = []
+    for kind in ("capture", "show", "settle", "prompt", "move"):
+        if c.get(kind):
+            extra = f" ({settle:.3g} s)" if kind == "settle" else ""
+            parts.append(f"{c[kind]} {kind}{'s' if c[kind] != 1 else ''}{extra}")
+    return ", ".join(parts) or "nothing to do"
+
+
+# -- frames -----------------------------------------------------------------------
+
+
+def check_frame(image: Any, *, camera: str, frame: str, shape: tuple | None, dtype: np.dtype | None) -> np.ndarray:
+    """A downloaded frame if it looks like a photograph of this session, else a DeviceError.
+
+    Parameters
+    ----------
+    image : any
+        What ``download`` returned.
+    camera, frame : str
+        For the message.
+    shape, dtype : optional
+        What the camera announced (``Exposure.meta["shape"]``) or the
+        session's earlier frames have; None accepts any RGB uint8/uint16.
+    """
+    where = f"frame {frame} came back corrupt"
+    if not isinstance(image, np.ndarray):
+        raise DeviceError(camera, f"{where}: a {type(image).__name__}, not an image array")
+    if image.dtype not in (np.uint8, np.uint16):
+        raise DeviceError(camera, f"{where}: samples of type {image.dtype}, expected uint8 or uint16")
+    if image.ndim != 3 or image.shape[2] != 3 or image.size == 0:
+        raise DeviceError(camera, f"{where}: shape {image.shape}, expected (H, W, 3) RGB")
+    if shape is not None and tuple(image.shape) != tuple(shape):
+        raise DeviceError(camera, f"{where}: shape {image.shape}, expected {tuple(shape)} (a transfer cut short?)")
+    if dtype is not None and image.dtype != dtype:
+        raise DeviceError(camera, f"{where}: {image.dtype} samples, but this session's frames are {dtype}")
+    return image
+
+
+@dataclass
+class _InFlight:
+    """A frame exposed and waiting for (or in) download."""
+
+    command: Capture
+    exposure: Any
+    attempt: int
+    triggered: float
+
+
+class _Storage:
+    """The storage worker: download, check and store frames in order, off the main thread.
+
+    ``max_pending`` bounds the frames exposed but not yet stored that a new
+    trigger may leave behind it (:meth:`wait_room`).
+    """
+
+    def __init__(
+        self,
+        engine: "Engine",
+        camera: Any,
+        timeout: float,
+        max_pending: int,
+    ) -> None:
+        self.engine = engine
+        self.camera = camera
+        self.timeout = timeout
+        self.max_pending = max_pending
+        self._queue: queue.Queue[_InFlight | None] = queue.Queue(maxsize=max_pending + 1)
+        self._cond = threading.Condition()
+        self._pending = 0
+        self._failures: list[tuple[_InFlight, DeviceError]] = []
+        self.fatal: BaseException | None = None
+        self._closing = False
+        self._thread = threading.Thread(target=self._loop, name="rigd-storage", daemon=True)
+        self._thread.start()
+
+    @property
+    def pending(self) -> int:
+        with self._cond:
+            return self._pending
+
+    def _wait(self, predicate: Callable[[], bool], timeout: float) -> bool:
+        with self._cond:
+            return self._cond.wait_for(predicate, timeout=timeout)
+
+    def wait_room(self) -> None:
+        """Block while ``max_pending`` frames are exposed and not stored, so one more may be exposed."""
+        # Each pending frame needs at most one download timeout.
+        limit = self.timeout * (self.max_pending + 1) + 5.0
+        if not self._wait(lambda: self._pending < self.max_pending or self.fatal is not None, limit):
+            raise DeviceTimeout(self.camera.name, f"downloads did not keep up: none finished within {limit:g} s")
+
+    def put(self, item: _InFlight) -> None:
+        with self._cond:
+            self._pending += 1
+        self._queue.put(item, timeout=self.timeout)  # never full after wait_room; the timeout is a guard
+
+    def wait_idle(self, timeout: float | None = None) -> bool:
+        """Block until every frame handed over is stored or has failed; False on timeout."""
+        with self._cond:
+            limit = timeout if timeout is not None else self.timeout * (self._pending + 1) + 5.0
+        return self._wait(lambda: self._pending == 0, limit)
+
+    def take_failures(self) -> list[tuple[_InFlight, DeviceError]]:
+        with self._cond:
+            failures, self._failures = self._failures, []
+            return failures
+
+    def close(self) -> None:
+        """Stop the worker once it has handled what it holds (bounded wait)."""
+        self.wait_idle()
+        self._closing = True
+        try:
+            self._queue.put(None, timeout=self.timeout)
+        except queue.Full:
+            pass
+        self._thread.join(timeout=self.timeout + 5.0)
+
+    def _loop(self) -> None:
+        while True:
+            try:
+                item = self._queue.get(timeout=1.0)
+            except queue.Empty:
+                if self._closing:
+                    return
+                continue
+            if item is None:
+                return
+            try:
+                if self.fatal is None:
+                    self._store(item)
+            except DeviceError as exc:
+                with self._cond:
+                    self._failures.append((item, exc))
+            except BaseException as exc:  # a full disk, a bug: the session fails, frames already stored stay
+                log.exception("storing %s failed", item.command)
+                self.fatal = exc
+            finally:
+                with self._cond:
+                    self._pending -= 1
+                    self._cond.notify_all()
+
+    def _store(self, item: _InFlight) -> None:
+        cmd = item.command
+        name = f"{cmd.face}/{cmd.pass_}/{cmd.pattern}"
+        image = self.camera.download(item.exposure, timeout=self.timeout)
+        meta = getattr(item.exposure, "meta", {}) or {}
+        shape = self.engine.frame_shape or meta.get("shape")
+        image = check_frame(image, camera=self.camera.name, frame=name, shape=shape, dtype=self.engine.frame_dtype)
+        if self.engine.frame_shape is None:  # the session's first frame sets what the others must be
+            self.engine.frame_shape, self.engine.frame_dtype = tuple(image.shape), image.dtype
+        entry = self.engine.stored.store_frame(
+            cmd.face, cmd.pass_, cmd.pattern, image, attempt=item.attempt, seconds=round(time.monotonic() - item.triggered, 4)
+        )
+        self.engine._frame_stored(cmd, entry)
+
+
+# -- extraction, face by face ------------------------------------------------------
+
+
+class _Extractor:
+    """Extracts each face as soon as its frames are stored, the backdrop first.
+
+    One thread per face coordinates (loads and linearises the frames, then
+    waits on the tiles); the tiles run in the pool. A sidedrop's thread
+    waits for the backdrop's :class:`~extraction.extract.Preparation`.
+    """
+
+    def __init__(self, engine: "Engine", pool: concurrent.futures.Executor | None, timeout: float) -> None:
+        self.engine = engine
+        self.pool = pool
+        self.timeout = timeout
+        session = engine.stored.session
+        self.faces = [f.name for f in session.faces]
+        self.backdrop = session.backdrop
+        self.settings = extraction_settings(engine.profile.extraction)
+        self._prep: concurrent.futures.Future[Preparation] = concurrent.futures.Future()
+        self._jobs: dict[str, concurrent.futures.Future[FaceSolution]] = {}
+        self._threads = concurrent.futures.ThreadPoolExecutor(len(self.faces), thread_name_prefix="rigd-extract")
+        self._lock = threading.Lock()
+
+    def submit(self, face: str) -> None:
+        """Start ``face``'s extraction (once)."""
+        with self._lock:
+            if face in self._jobs:
+                return
+            self.engine._set_extraction(face, "queued")
+            self._jobs[face] = self._threads.submit(self._job, face)
+
+    def _photos(self, face: str) -> FacePhotos:
+        session = self.engine.stored.session
+        response = session.manifest.response
+
+        def load(pass_: str) -> dict[str, np.ndarray]:
+            # Read back from disk, checksums verified: extraction sees what was stored.
+            return {p.name: linearize(session.read_frame(face, pass_, p.name), response) for p in session.sequence}
+
+        return FacePhotos(face, load("object"), load("reference") if face == self.backdrop else None)
+
+    def _job(self, face: str) -> FaceSolution:
+        engine = self.engine
+        engine._set_extraction(face, "running")
+        engine.stored.record("extraction_started", face=face)
+        start = time.monotonic()
+        try:
+            photos = self._photos(face)
+            if face == self.backdrop:
+                try:
+                    prep = prepare(engine.stored.session.sequence, photos, self.settings)
+                except BaseException as exc:
+                    self._publish(exc)
+                    raise
+                self._publish(prep)
+                photos = prep.backdrop
+            else:
+                try:
+                    prep = self._prep.result(timeout=self.timeout)
+                except concurrent.futures.TimeoutError:
+                    raise ExtractionError(
+                        f"face {face!r} waited {self.timeout:g} s for the backdrop's extraction to prepare"
+                    ) from None
+            solution = solve_face(prep, photos, executor=self.pool)
+        except BaseException as exc:
+            engine._set_extraction(face, "failed")
+            engine.stored.record("extraction_failed", face=face, error=f"{type(exc).__name__}: {exc}")
+            raise
+        engine._set_extraction(face, "done")
+        engine.stored.record(
+            "extraction_done", face=face, tiles=solution.tiles, seconds=round(time.monotonic() - start, 3)
+        )
+        return solution
+
+    def finish(self) -> EnvironmentMatte:
+        """Every face's solution (starting any not yet started), assembled into the matte."""
+        for face in self.faces:
+            self.submit(face)
+        solutions = []
+        deadline = time.monotonic() + self.timeout
+        for face in self.faces:
+            try:
+                solutions.append(self._jobs[face].result(timeout=max(0.0, deadline - time.monotonic())))
+            except concurrent.futures.TimeoutError:
+                raise ExtractionError(
+                    f"extraction of face {face!r} did not finish within {self.timeout:g} s; "
+                    "check the extraction pool (workers, dask scheduler) and resume"
+                ) from None
+            except EnvMatteError:
+                raise
+            except Exception as exc:  # a worker process died (BrokenProcessPool), a lost dask worker...
+                raise ExtractionError(
+                    f"extraction of face {face!r} failed in the worker pool: {type(exc).__name__}: {exc}; "
+                    "resume the session to extract it again"
+                ) from exc
+        prep = self._prep.result(timeout=0)
+        matte = assemble(prep, solutions)
+        matte.meta["seconds"] = {
+            "prepare": prep.seconds,
+            "solve": sum(s.seconds for s in solutions),
+        }
+        return matte
+
+    def _publish(self, outcome: Preparation | BaseException) -> None:
+        """Hand the backdrop's preparation (or why there is none) to the sidedrops' jobs, once."""
+        try:
+            if isinstance(outcome, BaseException):
+                self._prep.set_exception(outcome)
+            else:
+                self._prep.set_result(outcome)
+        except concurrent.futures.InvalidStateError:  # close() got there first
+            pass
+
+    def close(self) -> None:
+        # A sidedrop job waiting for a backdrop that will not come now gives up at once.
+        self._publish(ExtractionError("the session stopped before the backdrop was extracted"))
+        # Jobs not started are dropped; a running one finishes its tiles (they cannot be interrupted).
+        self._threads.shutdown(wait=True, cancel_futures=True)
+
+
+# -- the engine ---------------------------------------------------------------------
+
+
+OpenDevices = Callable[[RigProfile], Any]
+
+
+def _default_open(profile: RigProfile):
+    from drivers.registry import open_rig
+
+    return open_rig(profile)
+
+
+class Engine:
+    """Runs one session (new or resumed) from its plan to ``done``, or to a resumable stop.
+
+    Parameters
+    ----------
+    profile : RigProfile
+    store : SessionStore
+        Where sessions live (``profile.storage.root`` by default).
+    session : StoredSession, optional
+        A session to resume; a new one is created when None.
+    object_name : str
+        Recorded in the manifest and the session's directory name.
+    open_devices : callable, optional
+        ``open_devices(profile) -> RigDevices`` (a context manager with
+        ``displays``, ``camera``, ``stage``, ``button``);
+        :func:`drivers.registry.open_rig` by default.
+    progress : callable, optional
+        Called with a copy of :class:`Status` after each stored frame,
+        state change and prompt; from the engine's threads, so keep it short.
+    confirmations : Confirmations, optional
+        Answers prompts when the profile has no button.
+    max_pending : int
+        Frames exposed but not yet stored, the one being exposed included;
+        a trigger waits while there are this many.
+    pipeline : bool
+        False waits for each frame to be stored before the next Show (for
+        benchmarks and for cameras that cannot download while exposing).
+    extraction_timeout_s : float
+        Longest to wait for the extraction once every frame is captured.
+
+    Attributes
+    ----------
+    handlers : dict of command type to callable
+        How each plan command is run; a daemon may wrap them.
+    machine : StateMachine
+    """
+
+    def __init__(
+        self,
+        profile: RigProfile,
+        *,
+        store: SessionStore | None = None,
+        session: StoredSession | None = None,
+        object_name: str | None = None,
+        open_devices: OpenDevices | None = None,
+        progress: Progress | None = None,
+        confirmations: Confirmations | None = None,
+        max_pending: int = 2,
+        pipeline: bool = True,
+        extraction_timeout_s: float = 3600.0,
+    ) -> None:
+        if max_pending < 1:
+            raise UsageError(f"max_pending must be at least 1, got {max_pending}")
+        self.profile = profile
+        self.store = store or SessionStore(profile.storage.root)
+        self.stored = session
+        self.object_name = object_name or str(profile.camera.settings.get("scene", "object"))
+        self.open_devices = open_devices or _default_open
+        self.progress = progress
+        self.confirmations = confirmations
+        self.max_pending = max_pending
+        self.pipeline = pipeline
+        self.extraction_timeout_s = extraction_timeout_s
+        self.sequence = sequence_of(profile)
+        self.timing = profile.timing
+        self.events = session.events if session is not None else EventLog()
+        self.machine = StateMachine(State.IDLE, hooks=[self._on_transition])
+        self.status = Status()
+        self.handlers: dict[type, Callable[[Any], None]] = {
+            Show: self._show,
+            Settle: self._settle,
+            Capture: self._capture,
+            Prompt: self._prompt,
+            Move: self._move,
+        }
+        self.executed: list[Command] = []
+        self.retaken: list[Capture] = []
+        self.frame_shape: tuple | None = None
+        self.frame_dtype: np.dtype | None = None
+        self._devices: Any = None
+        self._storage: _Storage | None = None
+        self._extractor: _Extractor | None = None
+        self._status_lock = threading.Lock()
+        self._attempts: dict[tuple, int] = {}
+        self._shot: list[Command] = []
+        self._shots: dict[tuple, list[Command]] = {}
+        self._lit: str | None = None
+        self._dark_known = False
+        self._homed = False
+        self._patterns: dict[str, np.ndarray] = {}
+        self._face_keys: dict[str, set] = {}
+        self._requests: list[tuple[State, str]] = []
+        self._wake = threading.Event()
+        self._run_start: float | None = None
+        self._waited = 0.0
+
+    # -- requests from outside (the CLI's Ctrl-C, the daemon) --------------------
+
+    def request_pause(self, reason: str = "a pause was asked for") -> None:
+        """Stop after the command running now; what is stored is kept; resumable."""
+        self._requests.append((State.PAUSED, reason))
+        self._wake.set()
+
+    def request_abort(self, reason: str = "the operator aborted the session") -> None:
+        """Stop after the command running now, for good (not resumable)."""
+        self._requests.append((State.ABORTED, reason))
+        self._wake.set()
+
+    # -- the run ------------------------------------------------------------------
+
+    def run(self) -> SessionResult:
+        """Run the session to its end or to a stop; never raises for a failure of the rig.
+
+        Returns
+        -------
+        SessionResult
+
+        Raises
+        ------
+        StateError
+            For a session that cannot be resumed (done, aborted, or being
+            captured by another process); nothing is changed then.
+        """
+        resuming = self.stored is not None
+        if resuming:
+            self.stored.lock()
+            try:
+                self._recover()
+            except BaseException:
+                self.stored.unlock()
+                raise
+        result_paths: dict[str, Path] = {}
+        error: EnvMatteError | None = None
+        try:
+            result_paths = self._run(resuming)
+        except _Interrupt as stop:
+            error = StateError(stop.reason) if stop.state is State.PAUSED else None
+            self._stop(stop.state, stop.reason)
+        except EnvMatteError as exc:
+            error = exc
+            self._stop(State.FAILED, str(exc), exc)
+        except KeyboardInterrupt:  # Ctrl-C: a pause, as far as the state allows
+            self._stop(State.PAUSED, "interrupted by the operator (Ctrl-C)")
+            raise
+        except BaseException as exc:  # a bug: record it, keep what is stored, re-raise
+            self._stop(State.FAILED, f"{type(exc).__name__}: {exc}", exc)
+            raise
+        finally:
+            self._teardown()
+            if self.stored is not None:
+                self.stored.unlock()
+        return SessionResult(
+            state=self.machine.state,
+            session=None if self.stored is None else self.stored.root,
+            matte=result_paths.get("matte"),
+            composite=result_paths.get("composite"),
+            error=error,
+            transitions=list(self.machine.history),
+            executed=list(self.executed),
+            status=self._snapshot(),
+        )
+
+    def _recover(self) -> None:
+        """Take up a stored session's state; an active one was interrupted (its process died)."""
+        state = last_state(EventLog.read(self.stored.events.path))
+        if state is State.DONE:
+            raise StateError(
+                f"session {self.stored.root} is done (its matte is {self.stored.root / 'matte.npz'}); nothing to resume"
+            )
+        if state is State.ABORTED:
+            raise StateError(f"session {self.stored.root} was aborted; start a new session instead")
+        removed = self.stored.remove_temporaries()
+        if removed:
+            self.stored.record("cleanup", removed=removed)
+        for key, why in self.stored.session.damaged_frames():
+            # A frame that cannot be used is taken again rather than failing extraction on every resume.
+            self.stored.session.forget_frame(*key)
+            self.stored.record("frame_dropped", frame="/".join(key), reason=why)
+            log.warning("frame %s %s; it will be taken again", "/".join(key), why)
+        if state in (None, State.IDLE):  # no state recorded (laid out by hand, or older): as failed
+            self.machine = StateMachine(State.FAILED, hooks=[self._on_transition])
+        else:
+            self.machine = StateMachine(state, hooks=[self._on_transition])
+        if state in ACTIVE:
+            self.machine.transition(
+                State.FAILED,
+                error=f"interrupted: the process capturing it ended in state {state} (killed or crashed)",
+            )
+
+    def _run(self, resuming: bool) -> dict[str, Path]:
+        plan = full_plan(self.profile)
+        self.machine.transition(State.PREPARING, resume=resuming)
+        with contextlib.ExitStack() as stack:
+            if not resuming:
+                self._devices = stack.enter_context(self._open())
+                self._create()
+            todo = remaining(plan, self.stored.stored())
+            if resuming:
+                skipped = sum(isinstance(c, Capture) for c in plan) - sum(isinstance(c, Capture) for c in todo)
+                self.stored.record("resumed", frames_stored=len(self.stored.stored()), captures_skipped=skipped)
+                if any(isinstance(c, (Show, Capture, Move)) for c in todo):
+                    self._devices = stack.enter_context(self._open())
+            self._begin()
+            pool = stack.enter_context(make_executor(self.profile.extraction))
+            self._extractor = _Extractor(self, pool, self.extraction_timeout_s)
+            stack.callback(self._close_extractor)
+            for face in self._face_keys:
+                if self._face_complete(face):
+                    self._extractor.submit(face)
+            if self._devices is not None:
+                self._storage = _Storage(self, self._devices.camera, self.timing.capture_timeout_s, self.max_pending)
+            self._report()
+            for command in todo:
+                self._check_requests()
+                self.handlers[type(command)](command)
+                self.executed.append(command)
+            self._sync(drain=True)
+            self._close_devices()
+            self.machine.transition(State.REGISTERING)
+            self._register()
+            self.machine.transition(State.EXTRACTING)
+            matte = self._extractor.finish()
+            paths = self._save(matte)
+            self.machine.transition(State.DONE, matte=str(paths["matte"]))
+            return paths
+
+    def _open(self):
+        """Open every device; DevicesUnavailable lists each that failed."""
+        devices = self.open_devices(self.profile)
+        try:
+            if self.profile.camera.settings:
+                devices.camera.configure(self.profile.camera.settings)
+            if self.profile.stage is not None and devices.stage is None:
+                raise DeviceError("stage", "the profile has a stage but no stage device was opened")
+        except BaseException:
+            devices.close()
+            raise
+        return devices
+
+    def _create(self) -> None:
+        """The new session's directory, and a reused reference pass."""
+        self.stored = self.store.create(
+            self.profile,
+            object_name=self.object_name,
+            sequence=self.sequence,
+            response=dict(self._devices.camera.response),
+            events=self.events,
+        )
+        self.status.session = str(self.stored.root)
+        if self.profile.stage is not None and len(self.profile.stage.depths_mm) > 1:
+            # Session format 1 has no depth axis; the other depths need format 2.
+            self.stored.record("depths_skipped", captured=self.profile.stage.depths_mm[0], skipped=self.profile.stage.depths_mm[1:])
+            log.warning("only the first stage depth (%s mm) is captured", self.profile.stage.depths_mm[0])
+        if self.profile.storage.reuse_reference:
+            source = self.store.reference_source(fingerprint(self.profile), exclude=self.stored.root)
+            if source is not None:
+                info = self.stored.reuse_reference(source)
+                log.info("reusing the reference pass of %s (%s)", info["session"], info["method"])
+
+    def _begin(self) -> None:
+        """Counters and expectations from what the session already holds."""
+        session = self.stored.session
+        self.status.session = str(self.stored.root)
+        for face, pass_, pattern in session.expected_frames():
+            self._face_keys.setdefault(face, set()).add((face, pass_, pattern))
+        self.status.frames_total = sum(len(k) for k in self._face_keys.values())
+        self.status.frames_done = len(self.stored.stored())
+        if session.manifest.frames:
+            first = session.manifest.frames[0]
+            image = session.read_frame(first.face, first.pass_, first.pattern)
+            self.frame_shape, self.frame_dtype = tuple(image.shape), image.dtype
+
+    def _face_complete(self, face: str) -> bool:
+        return self._face_keys[face] <= self.stored.stored()
+
+    def _register(self) -> None:
+        """Check the session is complete. Registration into the texture frame is the identity in format 1."""
+        missing = self.stored.session.missing_frames()
+        if missing:
+            face, pass_, pattern = missing[0]
+            raise SessionFormatError(
+                f"the plan ran but {len(missing)} frame(s) are missing, the first {face}/{pass_}/{pattern}; resume to take them"
+            )
+        self.stored.record("registered", frame=self.stored.session.manifest.frame)
+
+    def _save(self, matte: EnvironmentMatte) -> dict[str, Path]:
+        from compositing.composite import composite
+        from rigd.evaluate import environments
+
+        root = self.stored.root
+        matte.meta["session"] = {"path": str(root), "rig": self.stored.session.manifest.rig}
+        matte_path = save_matte(matte, root / "matte.npz")
+        env = environments(matte.faces, self.sequence.resolution)[COMPOSITE_BACKGROUND]
+        composite_path = root / f"composite-{COMPOSITE_BACKGROUND}.png"
+        write_png(composite_path, to_uint8(composite(matte, env)))
+        self.stored.record("matte", path=matte_path.name, composite=composite_path.name)
+        return {"matte": matte_path, "composite": composite_path}
+
+    # -- stopping -------------------------------------------------------------------
+
+    def _check_requests(self) -> None:
+        if self._requests:
+            state, reason = self._requests.pop(0)
+            raise _Interrupt(state, reason)
+
+    def _stop(self, state: State, reason: str, exc: BaseException | None = None) -> None:
+        """Store what is in flight, then go to ``state`` (paused, failed, aborted)."""
+        if self._storage is not None:
+            if not self._storage.wait_idle():
+                log.warning("frames still downloading were given up")
+        self.status.error = reason
+        if self.stored is not None and exc is not None:
+            self.stored.record("error", error=reason, type=type(exc).__name__)
+        current = self.machine.state
+        if current in FINAL or current is state:
+            return
+        if state is State.PAUSED and current not in (State.PREPARING, State.REFERENCE, State.OBJECT):
+            state = State.FAILED  # nothing to pause: fail, resumable all the same
+        resumable = state in (State.PAUSED, State.FAILED) and self.stored is not None
+        self.machine.transition(state, error=reason, resumable=resumable)
+
+    def _teardown(self) -> None:
+        self._close_storage()
+        self._close_extractor()
+        if self._devices is not None:
+            try:
+                self._devices.close()
+            except EnvMatteError as exc:
+                log.warning("%s", exc)
+            self._devices = None
+
+    def _close_storage(self) -> None:
+        if self._storage is not None:
+            self._storage.close()
+            self._storage = None
+
+    def _close_extractor(self) -> None:
+        if self._extractor is not None:
+            self._extractor.close()
+
+    def _close_devices(self) -> None:
+        """Every frame is stored: release the rig before the (long) extraction."""
+        self._close_storage()
+        if self._devices is not None:
+            devices, self._devices = self._devices, None
+            try:
+                devices.close()
+            except EnvMatteError as exc:  # every frame is stored: not worth failing the session for
+                log.warning("%s", exc)
+                self.stored.record("warning", error=str(exc))
+
+    # -- status -----------------------------------------------------------------------
+
+    def _on_transition(self, t: Transition) -> None:
+        self.events.append("state", old=t.old.value, new=t.new.value, **t.info)
+        with self._status_lock:
+            self.status.state = t.new
+        self._report()
+
+    def _snapshot(self) -> Status:
+        with self._status_lock:
+            return replace(self.status, extraction=dict(self.status.extraction))
+
+    def _report(self) -> None:
+        if self.progress is not None:
+            self.progress(self._snapshot())
+
+    def _set_extraction(self, face: str, what: str) -> None:
+        with self._status_lock:
+            self.status.extraction[face] = what
+        self._report()
+
+    def _frame_stored(self, cmd: Capture, entry: Any) -> None:
+        """Called by the storage worker once a frame is durably stored."""
+        with self._status_lock:
+            s = self.status
+            s.frames_done += 1
+            s.frames_this_run += 1
+            if self._run_start is not None:
+                busy = max(time.monotonic() - self._run_start - self._waited, 1e-9)
+                s.rate = s.frames_this_run / busy
+                s.eta_s = (s.frames_total - s.frames_done) / s.rate if s.rate else None
+        self._report()
+        if self._face_complete(cmd.face) and self._extractor is not None:
+            self._extractor.submit(cmd.face)
+
+    # -- handlers ---------------------------------------------------------------------
+
+    def _enter(self, state: State) -> None:
+        if self.machine.state is not state:
+            self.machine.transition(state)
+
+    def _pattern(self, name: str) -> np.ndarray:
+        if name not in self._patterns:
+            self._patterns[name] = self.sequence.render(name)
+        return self._patterns[name]
+
+    def _show(self, cmd: Show, *, retake: bool = False) -> None:
+        if not retake:
+            self._sync(drain=False)  # retake failed frames now: the screen changes anyway
+        displays = self._devices.displays
+        if cmd.face not in displays:
+            raise DeviceError(f"{cmd.face} monitor", "the plan shows on it, but the rig has no such display")
+        if not self._dark_known:
+            # At the start nothing is known about the screens: darken every other one.
+            for face, display in displays.items():
+                if face != cmd.face:
+                    display.blank()
+            self._dark_known = True
+        elif self._lit is not None and self._lit != cmd.face:
+            displays[self._lit].blank()
+        displays[cmd.face].show(self._pattern(cmd.pattern))
+        self._lit = cmd.face
+        self._shot = [cmd]
+
+    def _settle(self, cmd: Settle) -> None:
+        self._shot.append(cmd)
+        if cmd.seconds > 0:
+            self._wake.wait(cmd.seconds)  # a pause or an abort cuts it short
+
+    def _capture(self, cmd: Capture) -> None:
+        key = frame_key(cmd)
+        self._enter(State.REFERENCE if cmd.pass_ == "reference" else State.OBJECT)
+        if self._run_start is None:
+            self._run_start = time.monotonic()
+        self._shots[key] = list(self._shot)
+        with self._status_lock:
+            self.status.frame = "/".join(key)
+        camera = self._devices.camera
+        storage = self._storage
+        while True:
+            storage.wait_room()
+            self._raise_fatal()
+            attempt = self._attempts[key] = self._attempts.get(key, 0) + 1
+            try:
+                exposure = camera.trigger(timeout=self.timing.capture_timeout_s)
+            except DeviceError as exc:
+                self._retry_or_fail(cmd, exc)
+                continue  # the pattern is still on screen: expose again
+            storage.put(_InFlight(cmd, exposure, attempt, time.monotonic()))
+            if not self.pipeline and not storage.wait_idle():
+                raise DeviceTimeout(camera.name, f"frame {'/'.join(key)} did not download in time")
+            return
+
+    def _retry_or_fail(self, cmd: Capture, exc: DeviceError) -> None:
+        key = frame_key(cmd)
+        attempts = self._attempts.get(key, 1)
+        name = "/".join(key)
+        if attempts > self.timing.retries:
+            raise DeviceError(
+                exc.device,
+                f"frame {name} failed {attempts} time(s), the last: {exc.reason}. Check the camera "
+                f"(cable, power, card); the session keeps every stored frame: `rigctl resume` takes it from {name}",
+            ) from exc
+        self.stored.record("retry", frame=name, attempt=attempts, error=str(exc))
+        with self._status_lock:
+            self.status.retries += 1
+        log.warning("retrying %s (attempt %d of %d): %s", name, attempts + 1, self.timing.retries + 1, exc)
+
+    def _raise_fatal(self) -> None:
+        storage = self._storage
+        if storage is not None and storage.fatal is not None:
+            exc = storage.fatal
+            if isinstance(exc, EnvMatteError):
+                raise exc
+            raise SessionFormatError(
+                f"storing a frame in {self.stored.root} failed: {type(exc).__name__}: {exc}; "
+                "check the disk (space, permissions), then resume"
+            ) from exc
+
+    def _sync(self, *, drain: bool) -> None:
+        """Retake frames whose download failed; with ``drain``, until every frame is stored."""
+        storage = self._storage
+        if storage is None:
+            return
+        while True:
+            if drain and not storage.wait_idle():
+                raise DeviceTimeout(self._devices.camera.name, "downloads did not finish in time")
+            self._raise_fatal()
+            failures = storage.take_failures()
+            if not failures:
+                return
+            for item, exc in failures:
+                self._retry_or_fail(item.command, exc)
+                self._retake(item.command)
+            if not drain:
+                return
+
+    def _retake(self, cmd: Capture) -> None:
+        """Show a failed frame's pattern again and take it again."""
+        self.retaken.append(cmd)
+        shot = self._shots.get(frame_key(cmd), [])
+        for c in shot:
+            if isinstance(c, Show):
+                self._show(c, retake=True)
+            elif isinstance(c, Settle):
+                self._settle(c)
+        self._capture(cmd)
+
+    def _prompt(self, cmd: Prompt) -> None:
+        self._sync(drain=True)  # every frame stored before the object moves
+        if not cmd.object_present:
+            self._enter(State.REFERENCE)
+        button = self._devices.button if self._devices is not None else None
+        confirmer = button or self.confirmations
+        if confirmer is None:
+            raise UsageError(
+                "the profile has no button and no confirmation queue was given; add a button to the profile "
+                "or run the session from rigctl, which asks on the terminal"
+            )
+        with self._status_lock:
+            self.status.prompt = cmd.message
+        self._report()
+        self.stored.record("prompt", message=cmd.message, object_present=cmd.object_present)
+        start = time.monotonic()
+        ok = confirmer.wait_confirm(cmd.message, object_present=cmd.object_present, timeout=self.timing.prompt_timeout_s)
+        self._waited += time.monotonic() - start
+        with self._status_lock:
+            self.status.prompt = None
+        self.stored.record("confirmed" if ok else "unconfirmed", message=cmd.message)
+        if not ok:
+            raise _Interrupt(
+                State.PAUSED,
+                f"the operator did not confirm {cmd.message!r} within {self.timing.prompt_timeout_s:g} s",
+            )
+        if cmd.object_present:
+            self._enter(State.OBJECT)
+
+    def _move(self, cmd: Move) -> None:
+        stage = self._devices.stage
+        if stage is None:
+            raise DeviceError(cmd.stage, "the plan moves the stage, but the rig has none")
+        timeout = self.timing.capture_timeout_s
+        if not self._homed:
+            stage.home(timeout=timeout)
+            self._homed = True
+        stage.move_to(cmd.position_mm, timeout=timeout)
+
+
+# -- entry points ---------------------------------------------------------------------
+
+
+def start_session(profile: RigProfile, **kwargs: Any) -> SessionResult:
+    """Capture a new session on ``profile``'s rig; see :class:`Engine` for the options."""
+    return Engine(profile, **kwargs).run()
+
+
+def resume_session(
+    path: str | Path, *, profile: RigProfile | None = None, store: SessionStore | None = None, **kwargs: Any
+) -> SessionResult:
+    """Continue a paused, failed or interrupted session at its first missing frame.
+
+    Parameters
+    ----------
+    path : path
+        The session directory (or its name under the storage root of ``store``).
+    profile : RigProfile, optional
+        Instead of the profile stored with the session.
+    """
+    path = Path(path)
+    store = store or SessionStore(path.parent if path.is_dir() else (profile.storage.root if profile else "."))
+    stored = store.open(path, profile=profile)
+    return Engine(stored.profile, store=store, session=stored, **kwargs).run()

@@ -1,0 +1,114 @@
+"""The extraction worker pool, built from a profile's ``extraction`` section.
+
+:func:`extraction.extract.extract_matte` and :func:`~extraction.extract.solve_face`
+map tiles over any ``concurrent.futures.Executor``; this module only
+chooses one:
+
+========== ====================================================================
+executor   what runs the tiles
+========== ====================================================================
+serial     the calling thread (None: no executor)
+thread     a ThreadPoolExecutor of ``workers`` threads (numba releases the GIL)
+process    a ProcessPoolExecutor of ``workers`` processes (the default)
+dask       ``dask.distributed.Client(address).get_executor()``, or a LocalCluster
+           of ``workers`` processes when no address is given; an optional
+           extra: ``pip install 'envmatte[dask]'``
+========== ====================================================================
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import contextlib
+import importlib
+import multiprocessing
+from typing import Iterator
+
+from envmatte.errors import UsageError
+from extraction.settings import ExtractionSettings
+from rigd.profile import ExtractionPoolConfig
+
+
+def _process_context():
+    # Not "fork": the capture engine runs threads (storage, extraction) when
+    # the pool starts its workers, and a forked child inherits their locks
+    # in whatever state they were. forkserver forks from a clean server.
+    methods = multiprocessing.get_all_start_methods()
+    return multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
+
+
+def _dask():
+    try:
+        return importlib.import_module("dask.distributed")
+    except ImportError as exc:
+        raise UsageError(
+            "the profile's extraction.executor is 'dask', but dask.distributed is not installed; "
+            "install it with `pip install 'envmatte[dask]'` or choose executor: process"
+        ) from exc
+
+
+@contextlib.contextmanager
+def make_executor(config: ExtractionPoolConfig) -> Iterator[concurrent.futures.Executor | None]:
+    """The executor ``config`` asks for, shut down when the block ends.
+
+    Parameters
+    ----------
+    config : ExtractionPoolConfig
+        ``executor``, ``workers`` and, for dask, ``address``.
+
+    Yields
+    ------
+    concurrent.futures.Executor or None
+        None for ``serial``.
+
+    Raises
+    ------
+    UsageError
+        For ``dask`` when dask.distributed is not installed, or a scheduler
+        that cannot be reached.
+    """
+    kind = config.executor
+    if kind == "serial":
+        yield None
+    elif kind == "thread":
+        with concurrent.futures.ThreadPoolExecutor(config.workers, thread_name_prefix="extract") as pool:
+            yield pool
+    elif kind == "process":
+        with concurrent.futures.ProcessPoolExecutor(config.workers, mp_context=_process_context()) as pool:
+            yield pool
+    elif kind == "dask":
+        distributed = _dask()
+        with contextlib.ExitStack() as stack:
+            try:
+                if config.address is None:
+                    cluster = stack.enter_context(
+                        distributed.LocalCluster(
+                            n_workers=config.workers, threads_per_worker=1, dashboard_address=None, processes=True
+                        )
+                    )
+                    client = stack.enter_context(distributed.Client(cluster))
+                else:
+                    client = stack.enter_context(distributed.Client(config.address, timeout="10s"))
+            except OSError as exc:  # TimeoutError included: no scheduler there
+                where = config.address or "a local cluster"
+                raise UsageError(f"cannot reach the dask scheduler at {where}: {exc}") from exc
+            yield client.get_executor()
+    else:  # the profile's Literal makes this unreachable; kept for hand-made configs
+        raise UsageError(f"unknown extraction executor {kind!r}; use serial, thread, process or dask")
+
+
+def extraction_settings(config: ExtractionPoolConfig) -> ExtractionSettings:
+    """The extraction thresholds of a profile's ``extraction`` section."""
+    return ExtractionSettings(eps=config.eps, coarse_cells=config.coarse_cells, depth=config.depth)
+
+
+def describe(config: ExtractionPoolConfig) -> str:
+    """A few words for logs and dry runs: ``process pool of 2 workers``."""
+    if config.executor == "serial":
+        return "serial (in the engine's own thread)"
+    if config.executor == "dask":
+        return f"dask at {config.address}" if config.address else f"dask local cluster of {config.workers} workers"
+    return f"{config.executor} pool of {config.workers} workers"
+
+
+__all__ = ["make_executor", "extraction_settings", "describe"]

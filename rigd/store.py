@@ -1,0 +1,480 @@
+"""The session store: session directories under a storage root, each with an append-only event log.
+
+On top of :mod:`rigd.session` (frames and the manifest, written atomically)
+a session captured by ``rigctl start-session`` holds::
+
+    SESSION/
+      manifest.json      frames and checksums (rewritten atomically per frame)
+      events.jsonl       what happened, one JSON object a line, fsync'd per line
+      profile.json       the rig profile it runs with, so ``rigctl resume`` needs nothing else
+      .lock              held (flock) by the process capturing it
+      matte.npz, composite-sky.png   when done
+
+The event log is the session's history and the source of its state: state
+changes, frames stored (with their checksum), retries, errors, reused
+references, extraction. A line is written and fsync'd in one ``write``; a
+crash can leave at most a torn last line, which readers skip and the next
+writer cuts off (it was never acknowledged).
+
+A frame is acknowledged (counted, reported) only after its PNG is fsync'd
+and renamed, the manifest listing it is replaced, and its ``frame`` event
+is fsync'd: so after a crash everything acknowledged is on disk.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import hashlib
+import json
+import logging
+import os
+import re
+import threading
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+from pydantic import ValidationError
+
+from envmatte.atomic import atomic_write_text
+from envmatte.errors import EnvMatteError, SessionFormatError, StateError
+from rigd.profile import RigProfile
+from rigd.session import MANIFEST, FaceEntry, FrameEntry, Pass, Session
+from rigd.states import ACTIVE, State
+
+log = logging.getLogger(__name__)
+
+EVENTS = "events.jsonl"
+PROFILE = "profile.json"
+LOCK = ".lock"
+
+
+# -- the event log --------------------------------------------------------------
+
+
+class EventLog:
+    """An append-only JSON-lines log, fsync'd per event.
+
+    Parameters
+    ----------
+    path : Path or None
+        The log file. None buffers events in memory until :meth:`attach`
+        (a session's first transitions happen before its directory exists).
+    """
+
+    def __init__(self, path: Path | None = None) -> None:
+        self._lock = threading.Lock()
+        self._pending: list[dict[str, Any]] = []
+        self.path: Path | None = None
+        if path is not None:
+            self.attach(path)
+
+    def attach(self, path: Path) -> None:
+        """Write to ``path`` from now on, starting with what was buffered."""
+        with self._lock:
+            self.path = Path(path)
+            _cut_torn_tail(self.path)
+            pending, self._pending = self._pending, []
+            for event in pending:
+                self._write(event)
+
+    def append(self, kind: str, **fields: Any) -> dict[str, Any]:
+        """Record one event (``t``: UTC time, ``kind``, then ``fields``); durable on return."""
+        event = {"t": datetime.now(timezone.utc).isoformat(timespec="milliseconds"), "kind": kind, **fields}
+        with self._lock:
+            if self.path is None:
+                self._pending.append(event)
+            else:
+                self._write(event)
+        return event
+
+    def _write(self, event: dict[str, Any]) -> None:
+        line = (json.dumps(event, default=str, separators=(",", ":")) + "\n").encode("utf-8")
+        # One write() of the whole line: a crash tears at most this line.
+        fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        try:
+            os.write(fd, line)
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+    @staticmethod
+    def read(path: Path) -> list[dict[str, Any]]:
+        """Every complete event of a log; a torn (unterminated or unparsable) last line is skipped."""
+        try:
+            data = Path(path).read_bytes()
+        except FileNotFoundError:
+            return []
+        events = []
+        lines = data.split(b"\n")
+        for i, line in enumerate(lines):
+            if not line.strip():
+                continue
+            try:
+                events.append(json.loads(line))
+            except json.JSONDecodeError:
+                if i < len(lines) - 1 and any(rest.strip() for rest in lines[i + 1 :]):
+                    raise SessionFormatError(
+                        f"{path}: line {i + 1} is not JSON but later lines are; the event log was edited "
+                        "or damaged (move the line aside to resume)"
+                    ) from None
+        return events
+
+
+def _cut_torn_tail(path: Path) -> None:
+    """Cut an unterminated last line off (a write torn by a crash), so the next line starts clean."""
+    try:
+        with open(path, "rb+") as f:
+            data = f.read()
+            if data and not data.endswith(b"\n"):
+                f.truncate(data.rfind(b"\n") + 1)
+                f.flush()
+                os.fsync(f.fileno())
+    except FileNotFoundError:
+        pass
+
+
+def last_state(events: list[dict[str, Any]]) -> State | None:
+    """The state the last ``state`` event recorded, None if there is none."""
+    for event in reversed(events):
+        if event.get("kind") == "state":
+            return State(event["new"])
+    return None
+
+
+# -- rig fingerprints ----------------------------------------------------------
+
+
+def fingerprint(profile: RigProfile) -> str:
+    """A hash of what a reference pass depends on: the monitors, the camera and the patterns.
+
+    Two sessions with the same fingerprint photograph the same empty rig the
+    same way, so one's reference pass may stand in for the other's
+    (``storage.reuse_reference``). Timing, extraction and storage settings
+    are left out; any change to a monitor, the camera (its settings
+    included) or the patterns gives a new fingerprint.
+    """
+    data = profile.model_dump(mode="json", include={"monitors", "camera", "patterns"})
+    text = json.dumps(data, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
+
+
+# -- one stored session --------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SessionSummary:
+    """One line of ``rigctl sessions``."""
+
+    name: str
+    path: Path
+    object: str
+    state: str
+    frames: int
+    expected: int
+    created: str
+    running: bool
+
+
+class StoredSession:
+    """A session directory with its event log and profile, opened for capture or resume.
+
+    Made by :meth:`SessionStore.create` or :meth:`SessionStore.open`.
+    """
+
+    def __init__(self, session: Session, events: EventLog, profile: RigProfile) -> None:
+        self.session = session
+        self.events = events
+        self.profile = profile
+        self._lock_fd: int | None = None
+
+    @property
+    def root(self) -> Path:
+        return self.session.root
+
+    @property
+    def name(self) -> str:
+        return self.session.root.name
+
+    def stored(self) -> set[tuple[str, str, str]]:
+        """Keys (face, pass, pattern) of the frames stored so far."""
+        return {(f.face, f.pass_, f.pattern) for f in self.session.manifest.frames}
+
+    def state(self) -> State | None:
+        return last_state(EventLog.read(self.root / EVENTS))
+
+    def read_events(self) -> list[dict[str, Any]]:
+        return EventLog.read(self.root / EVENTS)
+
+    def record(self, kind: str, **fields: Any) -> dict[str, Any]:
+        return self.events.append(kind, **fields)
+
+    def store_frame(self, face: str, pass_: Pass, pattern: str, image: np.ndarray, **fields: Any) -> FrameEntry:
+        """Store a photograph durably, then log it; return only when all of that is on disk."""
+        entry = self.session.add_frame(face, pass_, pattern, image)
+        self.events.append("frame", face=face, **{"pass": pass_}, pattern=pattern, path=entry.path, sha256=entry.sha256, **fields)
+        return entry
+
+    # -- exclusive access --------------------------------------------------------
+
+    def lock(self) -> None:
+        """Take the session's lock for this process and open its event log for writing.
+
+        The kernel drops an ``flock`` when its process dies, so a session
+        killed with SIGKILL is free to resume at once. Idempotent.
+
+        Raises
+        ------
+        StateError
+            If another process is capturing this session.
+        """
+        if self._lock_fd is None:
+            self._lock_fd = _acquire(self.root)
+        if self.events.path is None:
+            # Only the lock holder may cut a torn line off the log's end.
+            self.events.attach(self.root / EVENTS)
+
+    def unlock(self) -> None:
+        if self._lock_fd is not None:
+            fcntl.flock(self._lock_fd, fcntl.LOCK_UN)
+            os.close(self._lock_fd)
+            self._lock_fd = None
+
+    def remove_temporaries(self) -> list[str]:
+        """Delete temporary files a killed writer left (``.NAME.XXXX.tmp``); their frames were never listed."""
+        removed = []
+        for path in self.root.rglob(".*.tmp"):
+            path.unlink(missing_ok=True)
+            removed.append(str(path.relative_to(self.root)))
+        return removed
+
+    # -- reusing a reference pass ------------------------------------------------
+
+    def reuse_reference(self, source: "StoredSession") -> dict[str, Any]:
+        """Link (or copy) every reference frame of ``source`` into this session.
+
+        Each frame's bytes are checked against ``source``'s checksum first, so
+        a damaged reference is never spread. Recorded in the manifest's
+        ``rig.reference`` and as a ``reference_reused`` event.
+
+        Returns
+        -------
+        dict
+            ``{"session", "frames", "method"}`` (method ``link`` or ``copy``).
+        """
+        methods = set()
+        count = 0
+        for face, pass_, pattern in self.session.expected_frames():
+            if pass_ != "reference" or self.session.has_frame(face, pass_, pattern):
+                continue
+            entry = next(
+                (f for f in source.session.manifest.frames if (f.face, f.pass_, f.pattern) == (face, pass_, pattern)),
+                None,
+            )
+            if entry is None:
+                raise SessionFormatError(f"session {source.root} has no reference frame {face}/{pattern} to reuse")
+            methods.add(self.session.link_frame(face, pass_, pattern, source.root / entry.path, entry.sha256))
+            count += 1
+        info = {"session": source.name, "path": str(source.root), "frames": count, "method": "/".join(sorted(methods))}
+        self.session.update_rig(reference=info)
+        self.events.append("reference_reused", **info)
+        return info
+
+
+# -- the store of sessions -----------------------------------------------------
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^a-z0-9]+", "-", text.lower()).strip("-") or "session"
+
+
+class SessionStore:
+    """The sessions under one storage root (``storage.root`` of a profile).
+
+    Parameters
+    ----------
+    root : path
+        Created on first use.
+    """
+
+    def __init__(self, root: str | os.PathLike) -> None:
+        self.root = Path(root)
+
+    def new_directory(self, object_name: str) -> Path:
+        """A fresh, empty directory ``YYYYmmdd-HHMMSS-OBJECT[-n]`` under the root."""
+        self.root.mkdir(parents=True, exist_ok=True)
+        stamp = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S")
+        base = f"{stamp}-{_slug(object_name)}"
+        for n in range(1, 1000):
+            path = self.root / (base if n == 1 else f"{base}-{n}")
+            try:
+                path.mkdir()
+            except FileExistsError:
+                continue
+            return path
+        raise SessionFormatError(f"{self.root} holds 999 sessions named {base}; choose another storage root")
+
+    def create(
+        self,
+        profile: RigProfile,
+        *,
+        object_name: str,
+        sequence,
+        response,
+        events: EventLog,
+        rig: dict[str, Any] | None = None,
+    ) -> StoredSession:
+        """A new session for ``profile``: its directory, manifest, profile copy and event log; locked.
+
+        ``events`` may hold buffered events (the transitions before the
+        directory existed); they are written first.
+        """
+        root = self.new_directory(object_name)
+        fd = _acquire(root)  # before anything is in it: no reader ever sees it unlocked and half made
+        faces = [FaceEntry(name=m.role, role="backdrop" if i == 0 else "sidedrop") for i, m in enumerate(profile.monitors)]
+        atomic_write_text(root / PROFILE, profile.model_dump_json(indent=2) + "\n")
+        session = Session.create(
+            root,
+            sequence=sequence,
+            faces=faces,
+            response=response,
+            rig={
+                "kind": profile.camera.driver,
+                "profile": profile.name,
+                "object": object_name,
+                "fingerprint": fingerprint(profile),
+                **(rig or {}),
+            },
+        )
+        stored = StoredSession(session, events, profile)
+        stored._lock_fd = fd
+        events.attach(root / EVENTS)
+        events.append("created", session=root.name, object=object_name, fingerprint=fingerprint(profile))
+        return stored
+
+    def open(self, path: str | os.PathLike, *, profile: RigProfile | None = None) -> StoredSession:
+        """Reopen a stored session (its own ``profile.json`` unless ``profile`` is given).
+
+        Raises
+        ------
+        SessionFormatError
+            If it is not a session directory, or has no profile to run with.
+        """
+        path = Path(path)
+        if not (path / MANIFEST).exists() and (self.root / path).is_dir():
+            path = self.root / path  # a bare name under the storage root
+        session = Session.open(path)
+        if profile is None:
+            profile = load_session_profile(path)
+        # The log is attached (for writing) only under the session's lock.
+        return StoredSession(session, EventLog(), profile)
+
+    def sessions(self) -> list[SessionSummary]:
+        """Every session under the root, oldest first; directories that are not sessions are left out."""
+        out = []
+        if not self.root.is_dir():
+            return out
+        for path in sorted(p for p in self.root.iterdir() if p.is_dir()):
+            try:
+                session = Session.open(path)
+            except EnvMatteError:
+                continue
+            events = EventLog.read(path / EVENTS)
+            state = last_state(events)
+            running = is_locked(path)
+            label = "unknown" if state is None else state.value
+            if state in ACTIVE and not running:
+                label += " (interrupted)"
+            elif running:
+                label += " (running)"
+            out.append(
+                SessionSummary(
+                    name=path.name,
+                    path=path,
+                    object=str(session.manifest.rig.get("object", "")),
+                    state=label,
+                    frames=len(session.manifest.frames),
+                    expected=sum(1 for _ in session.expected_frames()),
+                    created=session.manifest.created,
+                    running=running,
+                )
+            )
+        return out
+
+    def reference_source(self, fp: str, *, exclude: Path | None = None) -> StoredSession | None:
+        """The newest session that is done, with fingerprint ``fp`` and every reference frame intact."""
+        best = None
+        for summary in self.sessions():
+            if summary.state != State.DONE.value or (exclude is not None and summary.path == exclude):
+                continue
+            try:
+                candidate = self.open(summary.path)
+            except EnvMatteError:
+                continue
+            if candidate.session.manifest.rig.get("fingerprint") != fp:
+                continue
+            key = (summary.created, summary.name)
+            if best is None or key > best[0]:
+                best = (key, candidate)
+        return None if best is None else best[1]
+
+
+def load_session_profile(path: Path) -> RigProfile:
+    """The profile a session was captured with (``profile.json``)."""
+    try:
+        text = (Path(path) / PROFILE).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise SessionFormatError(
+            f"{path} has no {PROFILE}: it was not captured by rigctl start-session; pass --profile to resume it"
+        ) from None
+    try:
+        return RigProfile.model_validate_json(text)
+    except ValidationError as exc:
+        raise SessionFormatError(f"{path / PROFILE} does not validate as a rig profile: {exc}") from exc
+
+
+def _acquire(root: Path) -> int:
+    """An fd holding ``root/.lock`` exclusively (with this pid written in it)."""
+    fd = os.open(Path(root) / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "another process"
+        os.close(fd)
+        raise StateError(
+            f"session {root} is being captured by process {holder}; wait for it to end "
+            "(or stop that process) before resuming"
+        ) from None
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, str(os.getpid()).encode(), 0)
+    return fd
+
+
+def is_locked(path: Path) -> bool:
+    """True if a live process holds the session's lock."""
+    try:
+        fd = os.open(Path(path) / LOCK, os.O_RDWR)
+    except FileNotFoundError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return True
+    else:
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return False
+    finally:
+        os.close(fd)
+
+
+@contextlib.contextmanager
+def locked(stored: StoredSession) -> Iterator[StoredSession]:
+    """Hold ``stored``'s lock for the block."""
+    stored.lock()
+    try:
+        yield stored
+    finally:
+        stored.unlock()

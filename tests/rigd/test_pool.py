@@ -1,0 +1,92 @@
+"""The extraction pool: every executor a profile can name gives the serial matte."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+
+import numpy as np
+import pytest
+
+from envmatte.errors import UsageError
+from extraction import extract as extract_module
+from extraction.extract import assemble, extract_matte, prepare, solve_face
+from extraction.patterns import PatternSequence
+from extraction.synthetic import box_photos
+from rigd.pool import describe, extraction_settings, make_executor
+from rigd.profile import ExtractionPoolConfig
+
+FIELDS = ("F", "alpha", "R", "A", "residual")
+
+
+@pytest.fixture(scope="module")
+def scene():
+    """Photographs of a random box-model matte on three faces: a disk of covered pixels."""
+    rng = np.random.default_rng(3)
+    n, m = 16, 3
+    y, x = np.mgrid[:n, :n]
+    inside = ((x - n / 2) ** 2 + (y - n / 2) ** 2 <= 36)[..., None]
+    F = rng.uniform(0, 0.3, (n, n, 3)) * inside
+    alpha = inside[..., 0].astype(float)
+    R = rng.uniform(0.2, 0.8, (m, n, n, 3)) * inside
+    lo = rng.integers(0, n // 2, (m, n, n, 2))
+    hi = lo + rng.integers(1, n // 2, (m, n, n, 2))
+    A = np.stack([lo[..., 0], hi[..., 0], lo[..., 1], hi[..., 1]], axis=-1) / n * inside
+    seq = PatternSequence(n)
+    photos = box_photos(seq, F, alpha, R, A, faces=("back", "left", "right"), noise=0.001, rng=rng)
+    return seq, photos
+
+
+def _same(a, b):
+    for name in FIELDS:
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+
+
+@pytest.mark.parametrize("kind", ["thread", "process"])
+def test_thread_and_process_pools_give_the_serial_matte(scene, kind, monkeypatch):
+    monkeypatch.setattr(extract_module, "TILE_PIXELS", 29)  # several tiles a face
+    seq, photos = scene
+    with make_executor(ExtractionPoolConfig(executor="serial")) as none:
+        assert none is None
+        serial = extract_matte(seq, photos, executor=none)
+    with make_executor(ExtractionPoolConfig(executor=kind, workers=2)) as pool:
+        parallel = extract_matte(seq, photos, executor=pool)
+    assert parallel.meta["tiles"] == serial.meta["tiles"] > 3
+    _same(parallel, serial)
+
+
+def test_faces_solved_one_by_one_assemble_to_the_same_matte(scene, monkeypatch):
+    monkeypatch.setattr(extract_module, "TILE_PIXELS", 29)
+    seq, photos = scene
+    whole = extract_matte(seq, photos)
+    prep = prepare(seq, photos[0])
+    with make_executor(ExtractionPoolConfig(executor="thread", workers=2)) as pool:
+        # Sidedrops first: a sidedrop needs only the preparation, not the backdrop's solve.
+        sides = [solve_face(prep, face, executor=pool) for face in photos[1:]]
+        back = solve_face(prep, photos[0], executor=pool)
+    _same(assemble(prep, [back, *sides]), whole)
+
+
+@pytest.mark.skipif(importlib.util.find_spec("distributed") is None, reason="dask.distributed is not installed")
+def test_a_dask_local_cluster_gives_the_serial_matte(scene, monkeypatch):
+    monkeypatch.setattr(extract_module, "TILE_PIXELS", 29)
+    seq, photos = scene
+    serial = extract_matte(seq, photos)
+    with make_executor(ExtractionPoolConfig(executor="dask", workers=2)) as pool:
+        clustered = extract_matte(seq, photos, executor=pool)
+    _same(clustered, serial)
+
+
+def test_dask_without_dask_installed_says_how_to_install_it(monkeypatch):
+    monkeypatch.setitem(sys.modules, "dask.distributed", None)  # None in sys.modules: import fails
+    with pytest.raises(UsageError, match=r"pip install 'envmatte\[dask\]'"):
+        with make_executor(ExtractionPoolConfig(executor="dask")):
+            pass
+
+
+def test_settings_and_descriptions_come_from_the_profile_section():
+    config = ExtractionPoolConfig(executor="process", workers=3, eps=0.05, coarse_cells=8, depth=2)
+    settings = extraction_settings(config)
+    assert (settings.eps, settings.coarse_cells, settings.depth) == (0.05, 8, 2)
+    assert describe(config) == "process pool of 3 workers"
+    assert describe(ExtractionPoolConfig(executor="dask", address="tcp://10.0.0.5:8786")) == "dask at tcp://10.0.0.5:8786"
