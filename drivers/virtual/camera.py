@@ -61,13 +61,15 @@ class VirtualCamera:
         """How to linearise a stored value: ``linear = (value / white) ** gamma``."""
         return {"kind": "gamma", "gamma": self.gamma, "white": self.white}
 
-    def capture(self, radiance: np.ndarray) -> np.ndarray:
+    def capture(self, radiance: np.ndarray, *, rng: np.random.Generator | None = None) -> np.ndarray:
         """Expose the sensor to a linear radiance image.
 
         Parameters
         ----------
         radiance : (H, W, 3) float
             Linear scene radiance at each pixel.
+        rng : numpy.random.Generator, optional
+            Draws this exposure's noise; the camera's own sequence if omitted.
 
         Returns
         -------
@@ -75,6 +77,6 @@ class VirtualCamera:
         """
         signal = self.exposure * np.asarray(radiance, dtype=np.float64)
         if self.noise > 0.0:
-            signal = signal + self._rng.normal(0.0, self.noise, signal.shape)
+            signal = signal + (rng or self._rng).normal(0.0, self.noise, signal.shape)
         encoded = np.clip(signal, 0.0, 1.0) ** (1.0 / self.gamma)
         return np.rint(encoded * self.white).astype(np.uint16)

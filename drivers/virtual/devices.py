@@ -63,6 +63,7 @@ one at a time.
 
 from __future__ import annotations
 
+import hashlib
 import threading
 import time
 from collections import deque
@@ -323,13 +324,23 @@ class VirtualWorld:
             return self.rig
 
     def photograph(self) -> tuple[np.ndarray, bool, tuple[str, ...]]:
-        """A photograph of what is shown now: (image, object present, faces lit)."""
+        """A photograph of what is shown now: (image, object present, faces lit).
+
+        The noise is drawn from a generator seeded by what is photographed, so
+        a frame retaken (after a retry, a crash and resume) is the same frame,
+        byte for byte: sessions become reproducible whatever their history.
+        """
         rig = self.build_rig()
         with self._lock:
             screens = dict(self._screens)
             present = self._object_present
+        digest = hashlib.blake2b(b"object" if present else b"empty", digest_size=8)
+        for face in sorted(screens):
+            digest.update(face.encode())
+            digest.update(np.ascontiguousarray(screens[face]).tobytes())
+        rng = np.random.default_rng([self.settings.seed, int.from_bytes(digest.digest(), "little")])
         with self._render_lock:
-            return rig.photograph(screens, with_object=present), present, tuple(sorted(screens))
+            return rig.photograph(screens, with_object=present, rng=rng), present, tuple(sorted(screens))
 
 
 # --- devices ----------------------------------------------------------------

@@ -95,7 +95,9 @@ class VirtualRig:
         """Light transport of the empty rig: each pixel sees its own backdrop cell."""
         return self._build(self.scene.without_objects())
 
-    def photograph(self, images: Mapping[str, np.ndarray], *, with_object: bool) -> np.ndarray:
+    def photograph(
+        self, images: Mapping[str, np.ndarray], *, with_object: bool, rng: np.random.Generator | None = None
+    ) -> np.ndarray:
         """Show ``images`` on the monitors and take a picture.
 
         Parameters
@@ -104,6 +106,8 @@ class VirtualRig:
             Linear RGB in [0, 1] per monitor; faces left out are dark.
         with_object : bool
             False for a reference photograph of the empty rig.
+        rng : numpy.random.Generator, optional
+            Draws the sensor noise (see :meth:`VirtualCamera.capture`).
 
         Returns
         -------
@@ -111,7 +115,7 @@ class VirtualRig:
             Stored values; see :attr:`VirtualCamera.response`.
         """
         transport = self.transport if with_object else self.empty
-        return self.camera.capture(transport.render(images))
+        return self.camera.capture(transport.render(images), rng=rng)
 
     def ground_truth(self, images: Mapping[str, np.ndarray]) -> np.ndarray:
         """The object over ``images``, as linear, noiseless radiance.

@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 import yaml
 
-from drivers.virtual.devices import CameraSettings
 from drivers.virtual.rig import VirtualRig
 from extraction.matte import load_matte
 from rigd.cli import main
@@ -185,14 +184,9 @@ def test_a_reference_pass_is_reused_by_the_next_session_of_the_same_rig(tmp_path
 
 @pytest.mark.slow
 def test_sigkill_at_random_frames_then_resume_stores_what_an_uninterrupted_run_stores(tmp_path):
-    # Checksums can only match if the camera's noise is a function of the frame, not of how many
-    # frames came before (a resumed run takes fewer). The virtual camera seeds per frame when its
-    # settings say so (noise_seed: frame); without that setting the test falls back to no noise.
-    if "noise_seed" in CameraSettings.model_fields:
-        noise = {"noise": 0.002, "noise_seed": "frame"}
-    else:
-        noise = {"noise": 0.0}
-    common = {"camera": {"settings": {**noise, "download_s": 0.02}}, "extraction": {"executor": "serial"}}
+    # Checksums can only match because the virtual camera's noise is a function of the frame
+    # photographed, not of how many frames came before it (drivers/virtual/devices.py).
+    common = {"camera": {"settings": {"noise": 0.002, "download_s": 0.02}}, "extraction": {"executor": "serial"}}
     (tmp_path / "uninterrupted").mkdir()
     expected = Engine(load_profile(write_profile(tmp_path / "uninterrupted", **common))).run()
     assert expected.state is State.DONE

@@ -65,8 +65,9 @@ def _solid(value):
 
 
 def test_a_session_on_the_devices_stores_what_virtual_rig_photographs():
-    rig = Rig().open()
-    direct = _direct_rig()
+    # Noiseless: the devices draw noise per photograph (see the retake test), VirtualRig in sequence.
+    rig = Rig(camera={"noise": 0.0}).open()
+    direct = _direct_rig(noise=0.0)
     got, want = [], []
     # Reference pass on the backdrop, then the operator places the object, then every face.
     for pattern in SEQUENCE:
@@ -386,3 +387,31 @@ def test_the_position_is_readable_while_the_stage_moves():
     midway = stage.position()
     mover.join()
     assert 0.0 < midway < 100.0 and stage.position() == 100.0
+
+
+def test_a_retaken_frame_is_the_same_frame_byte_for_byte():
+    """Noise is drawn per photograph, so retries and resumes reproduce a session exactly."""
+    from drivers.registry import open_rig
+    from rigd.profile import RigProfile
+
+    profile = RigProfile.model_validate(
+        {
+            "name": "t",
+            "monitors": [{"role": "back", "driver": "virtual", "resolution": [16, 16]}],
+            "camera": {"driver": "virtual", "settings": {"resolution": 16, "spp": 2, "noise": 0.01}},
+            "patterns": {"resolution": 16},
+        }
+    )
+    from extraction.patterns import PatternSequence
+
+    seq = PatternSequence(16)
+    with open_rig(profile) as rig:
+        shots = {}
+        for name in ("solid-0", "stripe-x-2", "solid-0"):
+            rig.displays["back"].show(seq.render(name))
+            image = rig.camera.download(rig.camera.trigger(timeout=5), timeout=5)
+            shots.setdefault(name, []).append(image)
+    first, again = shots["solid-0"]
+    np.testing.assert_array_equal(first, again)
+    assert not np.array_equal(first, shots["stripe-x-2"][0])
+    assert first.std() > 0  # the noise is there, just reproducible
