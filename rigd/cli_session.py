@@ -1,7 +1,8 @@
 """``rigctl start-session``, ``rigctl resume`` and ``rigctl sessions``: capture sessions from the command line.
 
-The engine runs in this process (the daemon comes later). A profile
-without a button asks the operator on the terminal (Enter confirms).
+Where rigd answers on its control socket the session runs in the daemon
+and this process follows it; otherwise the engine runs in this process, and
+a profile without a button asks the operator on the terminal (Enter confirms).
 """
 
 from __future__ import annotations
@@ -15,7 +16,9 @@ from pathlib import Path
 from tqdm import tqdm
 
 from envmatte.errors import EnvMatteError, UsageError
+from rigd.cli_daemon import add_socket_option, daemon_running, finish, follow
 from rigd.engine import Confirmations, SessionResult, Status, dry_run, full_plan, plan_summary
+from rigd.ipc import request
 from rigd.plan import describe
 from rigd.states import State
 
@@ -112,9 +115,18 @@ def _cmd_start(args: argparse.Namespace) -> None:
             print(f"(the reference pass of an earlier session is reused: {skipped} commands fewer)")
         _print_plan(plan)
         return
+    if daemon_running(args.socket):
+        request(args.socket, "start_session", profile=_absolute(args.profile), object=args.object)
+        finish(follow(args.socket))
+        return
     confirmations = TerminalConfirmations() if profile.button is None else None
     result = _run(start_session, confirmations, profile=profile, object_name=args.object)
     _finish(result)
+
+
+def _absolute(path: str | None) -> str | None:
+    """The daemon runs elsewhere: give it paths it can resolve."""
+    return str(Path(path).resolve()) if path else None
 
 
 def _session_path(name: str, profile_path: str | None) -> Path:
@@ -141,6 +153,10 @@ def _cmd_resume(args: argparse.Namespace) -> None:
         return
     from rigd.store import load_session_profile
 
+    if daemon_running(args.socket):
+        request(args.socket, "resume", session=str(path.resolve()))
+        finish(follow(args.socket))
+        return
     profile = load_session_profile(path)
     confirmations = TerminalConfirmations() if profile.button is None else None
     result = _run(resume_session, confirmations, path=path)
@@ -165,16 +181,18 @@ def _cmd_sessions(args: argparse.Namespace) -> None:
 
 def register(sub) -> None:
     """Add ``start-session``, ``resume`` and ``sessions`` to rigctl's subcommands."""
-    start = sub.add_parser("start-session", help="capture a session on the rig (in this process)")
+    start = sub.add_parser("start-session", help="capture a session on the rig (through rigd if it runs, else in this process)")
     start.add_argument("--profile", help="rig profile (YAML); default: the embedded virtual rig")
     start.add_argument("--object", help="what is photographed, for the session's name and manifest")
     start.add_argument("--dry-run", action="store_true", help="list the commands the session would run, and exit")
+    add_socket_option(start)
     start.set_defaults(func=_cmd_start)
 
     resume = sub.add_parser("resume", help="continue a paused, failed or interrupted session")
     resume.add_argument("session", help="session directory, or its name under the profile's storage root")
     resume.add_argument("--profile", help="where to look for a session given by name (its storage root)")
     resume.add_argument("--dry-run", action="store_true", help="list the commands still to run, and exit")
+    add_socket_option(resume)
     resume.set_defaults(func=_cmd_resume)
 
     sessions = sub.add_parser("sessions", help="list the sessions under the profile's storage root")

@@ -1,0 +1,732 @@
+"""The PTP camera driver: :class:`PTPCamera` implements :class:`drivers.protocols.Camera`.
+
+One thread owns the device: every public method hands a job to it and waits
+(bounded by the call's ``timeout``), so transactions never interleave; while
+idle, that thread polls the interrupt endpoint and queues events, and the
+queue is drained before each capture so a late event from one picture
+cannot be mistaken for the next.
+
+A capture is complete when both ObjectAdded (of a non-folder object) and
+CaptureComplete have arrived. Bodies that send only one of them are handled
+(``capture_events`` setting): in ``auto`` mode a missing CaptureComplete is
+accepted after ``event_grace_s``, a missing ObjectAdded is made up for by
+diffing the object handles listed before and after, and the quirk is
+remembered for the next pictures. A StoreFull event or response is an error.
+
+Settings (profile ``camera.settings``; every key optional):
+
+==========================  ==========================================================
+``vendor_id``, ``product_id``  match this USB id (int or "0x04a9")
+``serial``                  match this USB serial number
+``iso``, ``shutter``, ``aperture``  exposure applied at open (see :mod:`drivers.ptp.props`)
+``timeout_s``               per-transfer timeout (5)
+``capture_timeout_s``       longest from trigger to picture on the card (30)
+``capture_events``          auto | both | object-added | capture-complete | poll
+``event_grace_s``           how long auto waits for the second event (0.5)
+``vendor``                  auto | standard | canon | nikon
+``delete_after_download``   delete the object from the card once downloaded (true)
+``download_dir``            keep each downloaded file there (default: a temporary file)
+``response``                the photometric response for the manifest
+``busy_retries``, ``reset_timeout_s``, ``reconnect_timeout_s``, ``recover``  recovery limits
+``poll_interval_s``         idle event polling and EOS GetEvent polling (0.05)
+``emulate``                 true or a mapping: an :class:`~drivers.ptp.emulator.EmulatedCamera`
+                            instead of USB hardware (keys: image_format, vendor, scene,
+                            resolution, no_capture_complete, no_object_added, ...)
+==========================  ==========================================================
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import os
+import queue
+import tempfile
+import threading
+import time
+from collections import deque
+from concurrent.futures import Future
+from concurrent.futures import TimeoutError as FutureTimeout
+from pathlib import Path
+from typing import Any, BinaryIO, Callable, Mapping
+
+import numpy as np
+import usb.core
+
+from drivers.protocols import Exposure
+from drivers.ptp.codes import ALL, DECODABLE_FORMATS, Event, Format, Op, Response, describe
+from drivers.ptp.errors import (
+    PTPCaptureError,
+    PTPError,
+    PTPImageError,
+    PTPProtocolError,
+    PTPResponseError,
+    PTPSettingError,
+    PTPTimeout,
+    PTPTransportError,
+    relabel,
+)
+from drivers.ptp.parser import (
+    Container,
+    DeviceInfo,
+    ObjectInfo,
+    PropDesc,
+    pack_value,
+    parse_u32_array,
+    parse_value,
+)
+from drivers.ptp.props import EXPOSURE_SETTINGS, canonical, human, to_raw
+from drivers.ptp.session import Session
+from drivers.ptp.transport import USBTransport
+from drivers.ptp.vendors import VendorPlugin, select
+from envmatte.errors import DeviceError, ImageReadError
+from envmatte.images import read_image
+
+log = logging.getLogger("drivers.ptp")
+
+CAPTURE_MODES = ("auto", "both", "object-added", "capture-complete", "poll")
+#: The largest object GetObject will stream when the camera does not say its size.
+MAX_OBJECT = 4 << 30
+
+DEFAULT_RESPONSE = {"kind": "gamma", "gamma": 2.2, "white": 255}
+
+_SETTINGS: dict[str, Any] = {
+    "vendor_id": None,
+    "product_id": None,
+    "serial": None,
+    "iso": None,
+    "shutter": None,
+    "aperture": None,
+    "timeout_s": 5.0,
+    "capture_timeout_s": 30.0,
+    "capture_events": "auto",
+    "event_grace_s": 0.5,
+    "vendor": "auto",
+    "delete_after_download": True,
+    "download_dir": None,
+    "response": None,
+    "busy_retries": 20,
+    "reset_timeout_s": 5.0,
+    "reconnect_timeout_s": 5.0,
+    "recover": True,
+    "poll_interval_s": 0.05,
+    "emulate": None,
+}
+
+
+def _usb_id(device: str, key: str, value: Any) -> int | None:
+    if value is None:
+        return None
+    try:
+        out = int(value, 0) if isinstance(value, str) else int(value)
+    except (TypeError, ValueError):
+        raise PTPSettingError(device, f"{key} = {value!r} is not a USB id; use e.g. 0x04a9") from None
+    if not 0 <= out <= 0xFFFF:
+        raise PTPSettingError(device, f"{key} = {value!r} is outside 0x0000..0xffff")
+    return out
+
+
+class _Owner(threading.Thread):
+    """The one thread that talks to the device."""
+
+    def __init__(self, name: str, idle: Callable[[], None], interval: float) -> None:
+        super().__init__(name=f"ptp-{name}", daemon=True)
+        self.jobs: queue.Queue = queue.Queue()
+        self.idle = idle
+        self.interval = interval
+        self.idle_enabled = False
+
+    def submit(self, fn: Callable[[], Any]) -> Future:
+        fut: Future = Future()
+        self.jobs.put((fn, fut))
+        return fut
+
+    def stop(self) -> None:
+        self.jobs.put(None)
+
+    def run(self) -> None:
+        while True:
+            try:
+                job = self.jobs.get(timeout=self.interval)
+            except queue.Empty:
+                if self.idle_enabled:
+                    try:
+                        self.idle()
+                    except Exception as exc:  # never let idle polling kill the owner
+                        log.debug("%s: idle event poll: %s", self.name, exc)
+                continue
+            if job is None:
+                return
+            fn, fut = job
+            if not fut.set_running_or_notify_cancel():
+                continue
+            try:
+                fut.set_result(fn())
+            except BaseException as exc:
+                fut.set_exception(exc)
+
+
+class PTPCamera:
+    """A PTP/USB camera. Construct cheaply; :meth:`open` does the I/O.
+
+    ``backend`` (a pyusb backend) overrides libusb, e.g. an
+    :class:`~drivers.ptp.emulator.EmulatedBackend`.
+    """
+
+    def __init__(self, name: str, settings: Mapping[str, Any] | None = None, *, backend: Any = None, rig: Any = None) -> None:
+        self.name = name
+        settings = dict(settings or {})
+        unknown = sorted(set(settings) - set(_SETTINGS))
+        if unknown:
+            raise PTPSettingError(name, f"unknown setting(s) {', '.join(unknown)}; known: {', '.join(_SETTINGS)}")
+        cfg = {**_SETTINGS, **settings}
+        if cfg["capture_events"] not in CAPTURE_MODES:
+            raise PTPSettingError(name, f"capture_events = {cfg['capture_events']!r}; use one of {', '.join(CAPTURE_MODES)}")
+        self.settings = cfg
+
+        def positive(key: str) -> float:
+            try:
+                value = float(cfg[key])
+            except (TypeError, ValueError):
+                value = float("nan")
+            if not value > 0:
+                raise PTPSettingError(name, f"{key} = {cfg[key]!r}; it must be a positive number of seconds")
+            return value
+
+        self.timeout_s = positive("timeout_s")
+        self.capture_timeout_s = positive("capture_timeout_s")
+        self.capture_events = cfg["capture_events"]
+        self.event_grace_s = positive("event_grace_s")
+        self.poll_interval_s = positive("poll_interval_s")
+        reset_timeout_s = positive("reset_timeout_s")
+        reconnect_timeout_s = positive("reconnect_timeout_s")
+        if not isinstance(cfg["busy_retries"], int) or cfg["busy_retries"] < 0:
+            raise PTPSettingError(name, f"busy_retries = {cfg['busy_retries']!r}; it must be a whole number >= 0")
+        if cfg["response"] is not None and not isinstance(cfg["response"], Mapping):
+            raise PTPSettingError(name, "response must be a mapping such as {kind: gamma, gamma: 2.2, white: 255}")
+        self.delete_after_download = bool(cfg["delete_after_download"])
+        self.download_dir = None if cfg["download_dir"] is None else Path(cfg["download_dir"])
+        self.emulator = None
+        if cfg["emulate"] and backend is None:
+            from drivers.ptp.emulator import EmulatedBackend, make_emulator
+
+            options = cfg["emulate"] if isinstance(cfg["emulate"], Mapping) else {}
+            self.emulator = make_emulator(options, rig=rig, device=name)
+            backend = EmulatedBackend(self.emulator)
+        self._exposure = {k: cfg[k] for k in EXPOSURE_SETTINGS if cfg[k] is not None}
+        self._response = cfg["response"]
+        self.transport = USBTransport(
+            name,
+            vendor_id=_usb_id(name, "vendor_id", cfg["vendor_id"]),
+            product_id=_usb_id(name, "product_id", cfg["product_id"]),
+            serial=None if cfg["serial"] is None else str(cfg["serial"]),
+            backend=backend,
+        )
+        self.session = Session(
+            self.transport,
+            timeout_s=self.timeout_s,
+            busy_retries=cfg["busy_retries"],
+            reset_timeout_s=reset_timeout_s,
+            reconnect_timeout_s=reconnect_timeout_s,
+            recover=bool(cfg["recover"]),
+        )
+        self.info: DeviceInfo | None = None
+        self.plugin: VendorPlugin = VendorPlugin()
+        self.storage_ids: tuple[int, ...] = ()
+        self._owner: _Owner | None = None
+        self._events: deque[Container] = deque(maxlen=1024)
+        self._descs: dict[int, PropDesc] = {}
+        self._learned: str | None = None
+        self._store_full = False
+
+    # ------------------------------------------------------------------ plumbing
+
+    def __repr__(self) -> str:
+        return f"PTPCamera({self.name!r}, {'open' if self._owner else 'closed'})"
+
+    def _run(self, fn: Callable[[], Any], timeout: float, what: str, *, drain: bool = True) -> Any:
+        owner = self._owner
+        if owner is None:
+            raise PTPTransportError(self.name, f"cannot {what}: the camera is not open (call open() first)")
+        if threading.current_thread() is owner:
+            return self._guard(fn)
+
+        def job() -> Any:
+            if drain and self.transport.is_open:
+                try:
+                    self._pump(0.001)  # events first, then the operation
+                except (PTPError, usb.core.USBError) as exc:
+                    log.debug("%s: event poll before %s: %s", self.name, what, exc)  # the operation meets it too
+            return self._guard(fn)
+
+        fut = owner.submit(job)
+        try:
+            return fut.result(timeout=timeout)
+        except FutureTimeout:
+            fut.cancel()
+            raise PTPTimeout(self.name, f"{what} did not finish within {timeout:g} s") from None
+
+    def _budget(self) -> float:
+        """Worst case of one transaction through the whole recovery ladder."""
+        s = self.session
+        return 6 * self.timeout_s + s.reset_timeout_s + 2 * s.reconnect_timeout_s + 1.0
+
+    def _guard(self, fn: Callable[[], Any]) -> Any:
+        try:
+            return fn()
+        except DeviceError as exc:
+            raise relabel(exc, self.name) from exc.__cause__
+        except usb.core.USBError as exc:  # anything the transport did not translate
+            raise PTPTransportError(self.name, f"USB error: {exc}", getattr(exc, "errno", None)) from exc
+
+    @property
+    def response(self) -> Mapping[str, Any]:
+        if self._response is not None:
+            return dict(self._response)
+        if self.emulator is not None:
+            gamma = self.emulator.rig.camera.gamma
+            return {"kind": "gamma", "gamma": gamma, "white": 255 if self.emulator.image_format == "jpeg" else 65535}
+        return dict(DEFAULT_RESPONSE)
+
+    @property
+    def device_info(self) -> DeviceInfo | None:
+        return self.info
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def open(self) -> None:
+        if self._owner is not None:
+            return
+        owner = _Owner(self.name, self._idle_poll, self.poll_interval_s)
+        owner.start()
+        self._owner = owner
+        limit = 4 * self._budget()
+        try:
+            self._run(self._open_job, limit, "open the camera", drain=False)
+        except BaseException:
+            self._shutdown(owner, close_session=False)
+            raise
+        owner.idle_enabled = True
+
+    def _open_job(self) -> None:
+        self.transport.open()
+        try:
+            reply = self.session.call(Op.GetDeviceInfo, want_data=True)
+            self.info = DeviceInfo.parse(reply.data or b"")
+            log.info(
+                "%s: %s %s (serial %s, %s, vendor extension %s)",
+                self.name,
+                self.info.manufacturer,
+                self.info.model,
+                self.info.serial_number or "none",
+                self.transport.description,
+                f"0x{self.info.vendor_extension_id:08x}",
+            )
+            self.session.open_session()
+            self.session.on_reopen = self._after_reopen
+            self.plugin = select(self.info, str(self.settings["vendor"]), self.name)
+            log.info("%s: vendor plugin %s", self.name, self.plugin.name)
+            self.plugin.on_open(self)
+            ids = parse_u32_array(self.session.call(Op.GetStorageIDs, want_data=True).data or b"", "StorageIDs")
+            self.storage_ids = tuple(i for i in ids if i & 0xFFFF)  # low half 0: no medium in the slot
+            if not self.storage_ids:
+                log.warning("%s: no storage (memory card) reported; captures may fail with StoreFull", self.name)
+            if self._exposure:
+                self._configure_job(self._exposure)
+        except BaseException:
+            self.transport.close()
+            raise
+
+    def _after_reopen(self) -> None:
+        self._descs.clear()
+
+    def close(self) -> None:
+        owner, self._owner = self._owner, None
+        if owner is None:
+            return
+        self._shutdown(owner, close_session=True)
+
+    def _shutdown(self, owner: _Owner, *, close_session: bool) -> None:
+        owner.idle_enabled = False
+
+        def job() -> None:
+            try:
+                if close_session and self.transport.is_open:
+                    self.session.close_session()
+            except PTPError as exc:
+                log.debug("%s: CloseSession: %s", self.name, exc.reason)
+            finally:
+                self.transport.close()
+
+        fut = owner.submit(job)
+        try:
+            fut.result(timeout=max(2.0, self.timeout_s) + 1.0)
+        except FutureTimeout:
+            log.warning("%s: the device thread did not finish closing in time", self.name)
+        except PTPError:
+            pass
+        owner.stop()
+        owner.join(timeout=5.0)
+        self._owner = None
+
+    def __enter__(self) -> "PTPCamera":
+        self.open()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ events
+
+    def _idle_poll(self) -> None:
+        if self.transport.is_open:
+            self._pump(0.001)
+
+    def _pump(self, timeout: float, limit: int = 32) -> None:
+        """Move what the interrupt endpoint has into the event queue."""
+        for _ in range(limit):
+            ev = self.session.poll_event(timeout)
+            if ev is None:
+                return
+            self._note(ev)
+            self._events.append(ev)
+            timeout = 0.001
+
+    def _note(self, ev: Container) -> None:
+        if ev.code == Event.DevicePropChanged and ev.params:
+            self._descs.pop(ev.params[0], None)
+        elif ev.code == Event.StoreFull:
+            self._store_full = True
+        elif ev.code in (Event.DeviceReset, Event.UnreportedStatus):
+            log.warning("%s: the camera sent %s", self.name, describe(Event, ev.code))
+
+    def drain_events(self) -> list[Container]:
+        """Empty the interrupt endpoint and the queue; returns what was pending."""
+        self._pump(0.001)
+        out = list(self._events)
+        self._events.clear()
+        if out:
+            log.debug("%s: drained %d pending event(s) before the next operation", self.name, len(out))
+        return out
+
+    def _next_event(self, timeout: float) -> Container | None:
+        if self._events:
+            return self._events.popleft()
+        ev = self.session.poll_event(timeout)
+        if ev is not None:
+            self._note(ev)
+        return ev
+
+    # ------------------------------------------------------------------ objects
+
+    def handles(self) -> set[int]:
+        data = self.session.call(Op.GetObjectHandles, (ALL, 0, 0), want_data=True).data or b""
+        return set(parse_u32_array(data, "ObjectHandles"))
+
+    def object_info(self, handle: int) -> ObjectInfo:
+        data = self.session.call(Op.GetObjectInfo, (handle,), want_data=True).data or b""
+        return ObjectInfo.parse(data)
+
+    def check_capture_reply(self, op: int, code: int) -> None:
+        if code == Response.OK:
+            return
+        if code == Response.StoreFull or self._store_full:
+            raise PTPCaptureError(
+                self.name, "the camera's memory card is full (StoreFull); free space on it or insert another card"
+            )
+        if code == Response.StoreNotAvailable:
+            raise PTPCaptureError(self.name, "the camera has no usable memory card (StoreNotAvailable); insert one")
+        raise PTPResponseError(self.name, op, code)
+
+    def _diff(self, before: set[int], seen: set[int]) -> list[tuple[int, ObjectInfo]]:
+        out = []
+        for h in sorted(self.handles() - before - seen):
+            seen.add(h)
+            info = self.object_info(h)
+            if not info.is_folder:
+                out.append((h, info))
+        return out
+
+    def fallback_diff(self, before: set[int], seen: set[int], why: str) -> list[tuple[int, ObjectInfo]]:
+        found = self._diff(before, seen)
+        if found:
+            log.warning("%s: recovery: %s; found the picture by diffing object handles", self.name, why)
+            return found
+        raise PTPTimeout(
+            self.name,
+            f"no picture within {self.capture_timeout_s:g} s of the trigger ({why}); check that the lens is on manual "
+            "focus (autofocus that cannot lock blocks the shutter), that a card is in and unlocked, and "
+            "capture_timeout_s for long exposures",
+        )
+
+    def _mode(self) -> str:
+        return self._learned or self.capture_events
+
+    def wait_capture(
+        self, before: set[int], tid: int, deadline: float, mode: str | None = None
+    ) -> list[tuple[int, ObjectInfo]]:
+        """Wait for the events of the capture started in transaction ``tid``; returns its new objects."""
+        mode = mode or self._mode()
+        found: list[tuple[int, ObjectInfo]] = []
+        seen = set(before)
+        complete = False
+        t_added = t_complete = None
+        last_diff = 0.0
+        while True:
+            now = time.monotonic()
+            if found and (complete or mode == "object-added"):
+                break
+            if found and mode == "auto" and now - t_added >= self.event_grace_s:
+                log.warning(
+                    "%s: quirk: ObjectAdded but no CaptureComplete within %.2f s; accepting the picture "
+                    "(capture_events: object-added from now on)",
+                    self.name,
+                    self.event_grace_s,
+                )
+                self._learned = "object-added"
+                break
+            diff_due = now - last_diff >= 0.1
+            wants_diff = (complete and not found and mode in ("capture-complete", "poll")) or (
+                complete and not found and mode == "auto" and now - t_complete >= self.event_grace_s
+            ) or (mode == "poll" and not found)
+            if wants_diff and diff_due:
+                last_diff = now
+                new = self._diff(before, seen)
+                if new:
+                    found += new
+                    if mode == "auto":
+                        log.warning(
+                            "%s: quirk: CaptureComplete but no ObjectAdded; found the picture by diffing object "
+                            "handles (capture_events: capture-complete from now on)",
+                            self.name,
+                        )
+                        self._learned = "capture-complete"
+                    break
+            if now >= deadline:
+                break
+            ev = self._next_event(max(0.001, min(0.05, deadline - now)))
+            if ev is None:
+                continue
+            if ev.code == Event.ObjectAdded and ev.params:
+                h = ev.params[0]
+                if h in seen:
+                    continue
+                seen.add(h)
+                info = self.object_info(h)
+                if info.is_folder:
+                    log.debug("%s: ignoring ObjectAdded for folder %s", self.name, info.filename)
+                    continue
+                found.append((h, info))
+                t_added = t_added or time.monotonic()
+            elif ev.code == Event.CaptureComplete:
+                if ev.transaction_id in (0, tid):
+                    complete = True
+                    t_complete = time.monotonic()
+                else:
+                    log.debug("%s: ignoring CaptureComplete of transaction %d", self.name, ev.transaction_id)
+            elif ev.code == Event.StoreFull:
+                raise PTPCaptureError(
+                    self.name, "the camera's memory card is full (StoreFull event); free space or insert another card"
+                )
+        if not found:
+            why = "CaptureComplete arrived but no ObjectAdded" if complete else "no capture event arrived"
+            return self.fallback_diff(before, seen, why)
+        if not complete and mode == "both":
+            log.warning("%s: no CaptureComplete before the deadline; using the ObjectAdded picture", self.name)
+        return found
+
+    # ------------------------------------------------------------------ Camera protocol
+
+    def configure(self, settings: Mapping[str, Any]) -> None:
+        keys = {}
+        for key, value in settings.items():
+            canon = canonical(str(key))
+            if canon is None:
+                raise PTPSettingError(
+                    self.name, f"unknown exposure setting {key!r}; known: {', '.join(EXPOSURE_SETTINGS)}"
+                )
+            keys[canon] = value
+        self._run(lambda: self._configure_job(keys), 3 * self._budget() * max(1, len(keys)), "configure the camera")
+        self._exposure.update(keys)
+
+    def _desc(self, code: int) -> PropDesc:
+        if code not in self._descs:
+            data = self.session.call(Op.GetDevicePropDesc, (code,), want_data=True).data or b""
+            desc = PropDesc.parse(data)
+            if desc.code != code:
+                raise PTPProtocolError(f"asked for property 0x{code:04x}, the camera described 0x{desc.code:04x}", self.name)
+            self._descs[code] = desc
+        return self._descs[code]
+
+    def _configure_job(self, keys: Mapping[str, Any]) -> None:
+        assert self.info is not None
+        for key, value in keys.items():
+            code = EXPOSURE_SETTINGS[key]
+            if code not in self.info.properties:
+                raise PTPSettingError(
+                    self.name,
+                    f"the camera does not offer {key} (property 0x{code:04x}) over PTP; set it on the body"
+                    + (" (Canon EOS bodies use vendor properties)" if self.plugin.name == "canon-eos" else ""),
+                )
+            desc = self._desc(code)
+            if not desc.writable:
+                raise PTPSettingError(
+                    self.name, f"{key} is read-only on the camera now; turn the mode dial to M (manual) and retry"
+                )
+            raw = to_raw(self.name, key, value, desc)
+            reply = self.session.call(
+                Op.SetDevicePropValue, (code,), data_out=pack_value(desc.datatype, raw), check=False
+            )
+            if reply.code in (Response.InvalidDevicePropValue, Response.InvalidDevicePropFormat, Response.AccessDenied):
+                raise PTPSettingError(
+                    self.name,
+                    f"the camera refused {key} = {human(key, raw)} ({describe(Response, reply.code)}); "
+                    "check the mode dial (M) and the lens",
+                )
+            if reply.code != Response.OK:
+                raise PTPResponseError(self.name, Op.SetDevicePropValue, reply.code)
+            data = self.session.call(Op.GetDevicePropValue, (code,), want_data=True).data or b""
+            now = parse_value(data, desc.datatype)
+            self._descs.pop(code, None)
+            if now != raw:
+                raise PTPSettingError(
+                    self.name, f"{key} reads back {human(key, now)} after setting {human(key, raw)}; check the mode dial (M)"
+                )
+            log.info("%s: %s = %s", self.name, key, human(key, raw))
+
+    def exposure_settings(self) -> dict[str, str]:
+        """The camera's current iso / shutter / aperture, as human values."""
+
+        def job() -> dict[str, str]:
+            assert self.info is not None
+            out = {}
+            for key, code in EXPOSURE_SETTINGS.items():
+                if code in self.info.properties:
+                    desc = self._desc(code)
+                    out[key] = human(key, desc.current)
+            return out
+
+        return self._run(job, 3 * self._budget(), "read the exposure settings")
+
+    def trigger(self, *, timeout: float) -> Exposure:
+        def job() -> Exposure:
+            deadline = time.monotonic() + min(timeout, self.capture_timeout_s)
+            self._store_full = False
+            found = self.plugin.capture(self, deadline)
+            found.sort(key=lambda f: (f[1].format not in DECODABLE_FORMATS, f[0]))
+            handle, info = found[0]
+            log.info("%s: captured %s (handle %d, %d bytes)", self.name, info.filename, handle, info.compressed_size)
+            return Exposure(
+                camera=self.name,
+                handle=handle,
+                meta={
+                    "filename": info.filename,
+                    "format": info.format,
+                    "size": info.compressed_size,
+                    "width": info.image_width,
+                    "height": info.image_height,
+                    "storage_id": info.storage_id,
+                    "object_info": dataclasses.asdict(info),
+                    "extra_handles": tuple(h for h, _ in found[1:]),
+                },
+            )
+
+        return self._run(job, timeout + 2 * self.timeout_s, "take a picture")
+
+    def download_to(self, exposure: Exposure | int, file: BinaryIO, *, timeout: float) -> int:
+        """Stream an object's bytes into a binary file object (in chunks); returns the byte count."""
+        handle = exposure.handle if isinstance(exposure, Exposure) else int(exposure)
+        return self._run(lambda: self._download_job(handle, file), timeout, "download the picture")
+
+    def _download_job(self, handle: int, file: BinaryIO) -> int:
+        info = self.object_info(handle)
+        known = info.compressed_size not in (0, 0xFFFFFFFF)
+        limit = info.compressed_size if known else MAX_OBJECT
+        reply = self.session.call(Op.GetObject, (handle,), sink=file, max_in=limit)
+        if known and reply.data_length != info.compressed_size:
+            raise PTPProtocolError(
+                f"{info.filename}: received {reply.data_length} bytes of {info.compressed_size}", self.name
+            )
+        return reply.data_length
+
+    def download(self, exposure: Exposure, *, timeout: float) -> np.ndarray:
+        fmt = exposure.meta.get("format") if exposure.meta else None
+        if fmt is not None and fmt not in DECODABLE_FORMATS:
+            raise PTPImageError(
+                self.name,
+                f"{exposure.meta.get('filename')} is {describe(Format, fmt)}, not JPEG/TIFF/PNG; set the camera to "
+                "JPEG (or RAW+JPEG) image quality",
+            )
+        filename = (exposure.meta or {}).get("filename") or f"object-{exposure.handle}"
+        if self.download_dir is not None:
+            self.download_dir.mkdir(parents=True, exist_ok=True)
+            path = self.download_dir / Path(str(filename)).name
+            keep = True
+        else:
+            fd, tmp = tempfile.mkstemp(prefix="ptp-", suffix=Path(str(filename)).suffix)
+            os.close(fd)
+            path, keep = Path(tmp), False
+        try:
+            with open(path, "wb") as f:
+                self.download_to(exposure, f, timeout=timeout)
+            try:
+                image = read_image(path)
+            except ImageReadError as exc:
+                raise PTPImageError(self.name, f"{filename} did not decode as an image: {exc}") from exc
+        finally:
+            if not keep:
+                try:
+                    path.unlink()
+                except OSError:
+                    pass
+        if self.delete_after_download:
+            self._delete([exposure.handle, *((exposure.meta or {}).get("extra_handles") or ())], timeout)
+        return image
+
+    def _delete(self, handles: list[int], timeout: float) -> None:
+        def job() -> None:
+            for h in handles:
+                try:
+                    self.session.call(Op.DeleteObject, (h,))
+                except PTPError as exc:
+                    log.warning("%s: could not delete object %d from the card: %s", self.name, h, exc.reason)
+
+        self._run(job, max(timeout, 2 * self.timeout_s), "delete the downloaded picture")
+
+    def delete(self, exposure: Exposure | int, *, timeout: float = 10.0) -> None:
+        handle = exposure.handle if isinstance(exposure, Exposure) else int(exposure)
+        self._run(lambda: self.session.call(Op.DeleteObject, (handle,)), timeout, "delete an object")
+
+    def list_objects(self, *, timeout: float = 10.0) -> dict[int, ObjectInfo]:
+        """Every object on the camera's storage, by handle."""
+        return self._run(lambda: {h: self.object_info(h) for h in sorted(self.handles())}, timeout, "list objects")
+
+
+#: Keys a :class:`drivers.registry.DriverContext`'s ``shared`` dict may carry for this driver.
+CONTEXT_BACKEND = "drivers.ptp.usb_backend"
+CONTEXT_RIG = "drivers.ptp.virtual_rig"
+
+
+def _from_context(context: Any, key: str) -> Any:
+    if context is None:
+        return None
+    shared = getattr(context, "shared", None)
+    if isinstance(shared, Mapping) and f"drivers.ptp.{key}" in shared:
+        return shared[f"drivers.ptp.{key}"]
+    if isinstance(context, Mapping):
+        return context.get(key)
+    return None
+
+
+def create_camera(name: str, settings: Mapping[str, Any] | None = None, context: Any = None) -> PTPCamera:
+    """The ``envmatte.cameras`` entry point ``ptp``: ``factory(name, settings, context) -> device``.
+
+    ``context`` is the registry's :class:`~drivers.registry.DriverContext`
+    (or a plain mapping); its ``shared`` dict may carry
+    ``"drivers.ptp.usb_backend"`` (a pyusb backend to use instead of libusb)
+    and ``"drivers.ptp.virtual_rig"`` (the :class:`~drivers.virtual.VirtualRig`
+    an ``emulate`` camera photographs). No I/O happens until :meth:`PTPCamera.open`.
+    """
+    return PTPCamera(
+        name, settings, backend=_from_context(context, "usb_backend"), rig=_from_context(context, "virtual_rig")
+    )

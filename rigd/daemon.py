@@ -1,0 +1,208 @@
+"""``rigd``: the capture daemon.
+
+It owns the rig's devices for one session at a time, runs the capture engine
+in a worker thread, and answers ``rigctl`` over its control socket
+(:mod:`rigd.ipc`). Under systemd it reports readiness and pings the watchdog
+from its main loop while that loop and the control socket are alive
+(:mod:`rigd.notify`). SIGTERM pauses a running session (resumable) and exits.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import os
+import signal
+import sys
+import threading
+from pathlib import Path
+from typing import Any, Callable
+
+from envmatte.errors import EnvMatteError, UsageError
+from rigd.engine import Confirmations, Engine, SessionResult, Status
+from rigd.ipc import AccessPolicy, ControlServer, default_socket_path
+from rigd.notify import notify, watchdog_interval
+from rigd.profile import RigProfile, default_profile, load_profile
+from rigd.states import State
+from rigd.store import SessionStore
+
+log = logging.getLogger("rigd")
+
+
+def status_dict(status: Status) -> dict[str, Any]:
+    """A :class:`Status` as plain JSON-able data."""
+    out = dataclasses.asdict(status)
+    out["state"] = str(status.state)
+    out["line"] = status.line()
+    return out
+
+
+class Daemon:
+    """One rig, at most one session at a time, controlled by request handlers.
+
+    Parameters
+    ----------
+    profile : RigProfile
+        The rig; ``start_session`` may name another profile file.
+    """
+
+    def __init__(self, profile: RigProfile) -> None:
+        self.profile = profile
+        self.confirmations = Confirmations()
+        self._lock = threading.Lock()
+        self._engine: Engine | None = None
+        self._thread: threading.Thread | None = None
+        self._status = Status()
+        self._last: SessionResult | None = None
+
+    @property
+    def handlers(self) -> dict[str, Callable[..., Any]]:
+        return {
+            "status": self.status,
+            "start_session": self.start_session,
+            "resume": self.resume,
+            "confirm": self.confirm,
+            "abort": self.abort,
+            "pause": self.pause,
+            "sessions": self.sessions,
+        }
+
+    # -- requests ------------------------------------------------------------
+
+    def status(self) -> dict[str, Any]:
+        with self._lock:
+            out = status_dict(self._status)
+            out["running"] = self._running()
+            out["prompt"] = out["prompt"] or self.confirmations.pending
+            if self._last is not None and not out["running"]:
+                out["result"] = {
+                    "state": str(self._last.state),
+                    "session": str(self._last.session) if self._last.session else None,
+                    "matte": str(self._last.matte) if self._last.matte else None,
+                    "composite": str(self._last.composite) if self._last.composite else None,
+                    "error": str(self._last.error) if self._last.error else None,
+                    "resumable": self._last.resumable,
+                }
+        return out
+
+    def start_session(self, profile: str | None = None, object: str | None = None) -> dict[str, Any]:
+        rig = load_profile(profile) if profile else self.profile
+        return self._launch(lambda: Engine(rig, object_name=object, **self._engine_options()))
+
+    def resume(self, session: str) -> dict[str, Any]:
+        path = Path(session)
+        store = SessionStore(path.parent)
+        stored = store.open(path)
+        return self._launch(lambda: Engine(stored.profile, store=store, session=stored, **self._engine_options()))
+
+    def confirm(self, ok: bool = True) -> dict[str, Any]:
+        if not self._running():
+            raise UsageError("no session is running: nothing to confirm")
+        self.confirmations.confirm(ok)
+        return {"confirmed": bool(ok)}
+
+    def abort(self) -> dict[str, Any]:
+        return self._request("request_abort")
+
+    def pause(self) -> dict[str, Any]:
+        return self._request("request_pause")
+
+    def sessions(self) -> list[dict[str, Any]]:
+        return [dataclasses.asdict(row) for row in SessionStore(self.profile.storage.root).sessions()]
+
+    # -- the engine's thread ---------------------------------------------------
+
+    def _engine_options(self) -> dict[str, Any]:
+        return {"confirmations": self.confirmations, "progress": self._progress}
+
+    def _running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def _launch(self, make: Callable[[], Engine]) -> dict[str, Any]:
+        with self._lock:
+            if self._running():
+                raise UsageError(f"a session is already running ({self._status.session}); abort it or wait")
+            engine = make()
+            self._engine, self._last, self._status = engine, None, Status()
+            self._thread = threading.Thread(target=self._run, args=(engine,), name="rigd-engine", daemon=True)
+            self._thread.start()
+        return {"started": True}
+
+    def _run(self, engine: Engine) -> None:
+        try:
+            result = engine.run()
+        except EnvMatteError as exc:  # the engine reports its own failures; this is a last resort
+            log.error("session ended with an error: %s", exc)
+            result = SessionResult(state=State.FAILED, session=None, error=exc)
+        with self._lock:
+            self._last = result
+            self._status = result.status
+        log.info("session %s ended: %s", result.session, result.state)
+
+    def _progress(self, status: Status) -> None:
+        with self._lock:
+            self._status = status
+
+    def _request(self, method: str) -> dict[str, Any]:
+        with self._lock:
+            engine = self._engine if self._running() else None
+        if engine is None:
+            raise UsageError("no session is running")
+        getattr(engine, method)()
+        return {"requested": method.removeprefix("request_")}
+
+    def stop(self, timeout: float = 30.0) -> None:
+        """Pause a running session (resumable) and wait for the engine to let go of the devices."""
+        with self._lock:
+            engine, thread = self._engine, self._thread
+        if thread is not None and thread.is_alive() and engine is not None:
+            engine.request_pause("rigd is stopping")
+            self.confirmations.confirm(False)  # wake a prompt so the pause is seen
+            thread.join(timeout)
+
+
+def serve(daemon: Daemon, socket_path: Path, *, group: str | None = "rig", stop: threading.Event | None = None) -> None:
+    """Serve ``daemon`` on ``socket_path`` until ``stop`` is set (SIGTERM/SIGINT set it)."""
+    stop = stop or threading.Event()
+    server = ControlServer(socket_path, daemon.handlers, policy=AccessPolicy(owner_uid=os.getuid(), group=group))
+    control = server.serve_in_thread()
+    log.info("listening on %s", socket_path)
+    notify("READY=1", f"STATUS=idle, listening on {socket_path}")
+    interval = watchdog_interval()
+    try:
+        while not stop.wait(min(interval or 1.0, 1.0)):
+            if not control.is_alive():
+                log.error("the control socket's thread died; no more watchdog pings")
+                break
+            if interval is not None:
+                notify("WATCHDOG=1", f"STATUS={daemon.status()['line']}")
+    finally:
+        notify("STOPPING=1")
+        daemon.stop()
+        server.shutdown()
+        server.server_close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="rigd", description="The environment-matting capture daemon.")
+    parser.add_argument("--profile", help="rig profile (YAML); default: the embedded virtual rig")
+    parser.add_argument("--socket", type=Path, default=default_socket_path(), help="control socket path")
+    parser.add_argument("--group", default="rig", help="group whose members may control rigd (default rig)")
+    parser.add_argument("-v", "--verbose", action="store_true")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(name)s: %(message)s")
+    try:
+        profile = load_profile(args.profile) if args.profile else default_profile()
+        stop = threading.Event()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, lambda *_: stop.set())
+        serve(Daemon(profile), args.socket, group=args.group, stop=stop)
+    except EnvMatteError as exc:
+        print(f"rigd: error: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
