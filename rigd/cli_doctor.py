@@ -1,0 +1,5 @@
+"""Placeholder until rigctl doctor lands (this session)."""
+
+
+def register(sub) -> None:
+    return None
