@@ -13,7 +13,7 @@
 #              centred 1024x1024 square of the 1920x1200 mode, so a 512-texel
 #              pattern shows each texel as 2x2 pixels.
 # camera       settings applied before every session: ISO, shutter (a fraction
-#              as a string), aperture (f-number); usb_vendor/usb_product pick the
+#              as a string), aperture (f-number); vendor_id/product_id pick the
 #              camera when several are attached (optional).
 # stage        depths_mm: the backdrop positions captured, in millimetres from home.
 # button       a USB HID foot pedal: its ids and which bit of which report byte
@@ -47,8 +47,8 @@ camera:
     iso: 100
     shutter: "1/30"
     aperture: 8.0
-    # usb_vendor: 0x04a9   # optional: which camera, when several are attached
-    # usb_product: 0x32d9
+    # vendor_id: 0x04a9   # optional: which camera, when several are attached
+    # product_id: 0x32d9
 
 patterns:
   resolution: 512
@@ -65,10 +65,9 @@ button:
   settings:
     vendor_id: 0x0c45
     product_id: 0x7403
-    report:
-      length: 8      # bytes per input report
-      byte: 2        # the byte holding the pedal state
-      mask: 0x01     # the bit that is set while pressed
+    report_size: 8   # bytes per input report
+    byte: 2          # the byte holding the pedal state
+    mask: 0x01       # the bit that is set while pressed
 
 timing:
   settle_s: 0.2

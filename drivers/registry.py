@@ -266,7 +266,9 @@ def _close_all(devices: list[Device]) -> dict[str, Exception]:
     return failures
 
 
-class _Spec(NamedTuple):
+class DeviceSpec(NamedTuple):
+    """What to create for one device of a profile: kind, driver, name and the settings its factory gets."""
+
     kind: str
     driver: str
     name: str
@@ -275,7 +277,7 @@ class _Spec(NamedTuple):
     problem: DeviceError | None = None  # found in the profile before any driver is asked
 
 
-def _device_specs(profile: Any) -> list[_Spec]:
+def device_specs(profile: Any) -> list[DeviceSpec]:
     """Every device of a profile, displays first."""
     specs = []
     for monitor in profile.monitors:
@@ -289,12 +291,12 @@ def _device_specs(profile: Any) -> list[_Spec]:
                 "to the driver; rename that setting",
             )
         settings[MONITOR_KEY] = monitor.model_dump(mode="python", exclude={"driver", "settings"})
-        specs.append(_Spec("display", monitor.driver, name, settings, monitor.role, problem))
-    specs.append(_Spec("camera", profile.camera.driver, "camera", dict(profile.camera.settings)))
+        specs.append(DeviceSpec("display", monitor.driver, name, settings, monitor.role, problem))
+    specs.append(DeviceSpec("camera", profile.camera.driver, "camera", dict(profile.camera.settings)))
     for kind in ("stage", "button"):
         config = getattr(profile, kind)
         if config is not None:
-            specs.append(_Spec(kind, config.driver, kind, dict(config.settings)))
+            specs.append(DeviceSpec(kind, config.driver, kind, dict(config.settings)))
     return specs
 
 
@@ -335,7 +337,7 @@ def open_rig(profile: Any, *, context: DriverContext | None = None) -> RigDevice
     context = DriverContext(rig=profile.name) if context is None else context
     failures: dict[str, Exception] = {}
     created: list[tuple[str, str | None, Device]] = []
-    for spec in _device_specs(profile):
+    for spec in device_specs(profile):
         if spec.problem is not None:
             failures[spec.name] = spec.problem
             continue
