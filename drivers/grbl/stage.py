@@ -40,11 +40,12 @@ from collections import deque
 from typing import Any, Callable, Mapping, Optional
 
 import serial
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from drivers.grbl.codes import describe_alarm, describe_error
 from drivers.grbl.wire import Alarm, Banner, Error, Feedback, Garbled, Line, Ok, Status, parse_line
 from envmatte.errors import DeviceError, DeviceTimeout
+from drivers.settings import parse_settings
 
 log = logging.getLogger(__name__)
 
@@ -643,18 +644,6 @@ class GrblStage:
         return f"; unreadable data was received ({self._garbled!r}): a wrong baud rate, or noise on the cable"
 
 
-def _parse(name: str, settings: Mapping[str, Any]) -> GrblSettings:
-    try:
-        return GrblSettings.model_validate(dict(settings))
-    except ValidationError as exc:
-        problems = "; ".join(f"{'.'.join(str(p) for p in e['loc']) or 'settings'}: {e['msg']}" for e in exc.errors())
-        raise DeviceError(
-            name,
-            f"bad settings for the GRBL stage: {problems} (known settings: {', '.join(GrblSettings.model_fields)}); "
-            "correct them in the rig profile",
-        ) from exc
-
-
 def create_stage(name: str, settings: Mapping[str, Any], context: Any = None) -> GrblStage:
     """Entry point ``envmatte.stages: grbl``. No I/O; ``context`` is not needed."""
-    return GrblStage(name, _parse(name, settings))
+    return GrblStage(name, parse_settings(GrblSettings, name, "GRBL stage", settings))

@@ -34,10 +34,11 @@ import threading
 import time
 from typing import Any, Mapping, Optional, Union
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from drivers.hid.transport import HidapiTransport, HidTransport
 from envmatte.errors import DeviceError
+from drivers.settings import parse_settings
 
 log = logging.getLogger(__name__)
 
@@ -296,18 +297,6 @@ class HidButton:
         return bool(report[s.byte] & s.mask) != s.active_low
 
 
-def _parse(name: str, settings: Mapping[str, Any]) -> HidButtonSettings:
-    try:
-        return HidButtonSettings.model_validate(dict(settings))
-    except ValidationError as exc:
-        problems = "; ".join(f"{'.'.join(str(p) for p in e['loc']) or 'settings'}: {e['msg']}" for e in exc.errors())
-        raise DeviceError(
-            name,
-            f"bad settings for the HID button: {problems} (known settings: {', '.join(HidButtonSettings.model_fields)}); "
-            "correct them in the rig profile",
-        ) from exc
-
-
 def create_button(name: str, settings: Mapping[str, Any], context: Any = None) -> HidButton:
     """Entry point ``envmatte.buttons: hid``. No I/O; ``context`` is not needed."""
-    return HidButton(name, _parse(name, settings))
+    return HidButton(name, parse_settings(HidButtonSettings, name, "HID button", settings))
