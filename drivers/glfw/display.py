@@ -6,6 +6,15 @@ call is carried out on the process's GLFW thread
 ``show`` returns once the frame has been swapped, finished (``glFinish``)
 and processed by the X server, and, with ``verify: true``, read back from
 the screen equal to the expected 8-bit image.
+
+In a rig, the factory (:func:`create_display`) also registers the display,
+by its monitor's role, in ``context.shared["drivers.virtual.screens"]``
+(:data:`SCREENS_KEY`, the same key as ``drivers.virtual.devices.SCREENS_KEY``;
+spelt out here so that this driver does not import the virtual rig). A
+camera emulated on the virtual rig (``driver: ptp`` with ``emulate``, or
+``driver: virtual``) then photographs what the window really has on screen:
+:meth:`GlfwDisplay.texels` reads the pattern region back and maps it onto
+the pattern's texel grid. Nothing else reads the registration.
 """
 
 from __future__ import annotations
@@ -20,6 +29,9 @@ from drivers.glfw.thread import GlfwThread
 from drivers.glfw.window import PatternWindow
 from envmatte.errors import DeviceError
 
+#: The ``DriverContext.shared`` key under which displays register (role -> display) for emulated cameras.
+SCREENS_KEY = "drivers.virtual.screens"
+
 
 class GlfwDisplay:
     """A rig monitor showing patterns texel-exact in a GLFW window.
@@ -31,7 +43,9 @@ class GlfwDisplay:
     settings : mapping
         See :mod:`drivers.glfw.settings`.
     context : object, optional
-        The registry's rig context; unused (GLFW state is per process, not per rig).
+        The registry's rig context; kept, not used by the display itself (GLFW
+        state is per process, not per rig); :func:`create_display` registers
+        the display in it.
 
     Construction validates the settings and does no I/O; ``open`` creates the
     window, ``close`` (idempotent) destroys it.
@@ -124,6 +138,22 @@ class GlfwDisplay:
         runner, window = self._open_parts("read the screen back")
         return self._call(runner, window.read_back, what="read the screen back", timeout=self.settings.timeout_s)
 
+    def texels(self, resolution: int) -> Optional[np.ndarray]:
+        """What the region has on screen now on an ``N x N`` texel grid, ``(N, N, 3)`` float32 in [0, 1].
+
+        The region shows a pattern of ``N`` texels at an integer scale ``k``
+        (``show``), so each texel is the mean of its ``k x k`` pixels, divided
+        by 255. None while the display is closed (the monitor is dark); a
+        :class:`DeviceError` when ``N`` does not divide the region.
+        """
+        if not self.is_open:
+            return None
+        n = int(resolution)
+        k = integer_scale(self.name, self.settings.pattern_region, (n, n))
+        pixels = self.read_back()
+        blocks = pixels.reshape(n, k, n, k, 3).astype(np.float32).mean(axis=(1, 3))
+        return blocks / np.float32(255.0)
+
     def verify(self, expected: np.ndarray) -> None:
         """Raise a :class:`DeviceError` unless the region reads back as ``expected`` (``(h, w, 3) uint8``).
 
@@ -172,5 +202,17 @@ class GlfwDisplay:
 
 
 def create_display(name: str, settings: Mapping[str, Any], context: Any = None) -> GlfwDisplay:
-    """Registry factory (entry point ``glfw`` in ``envmatte.displays``)."""
-    return GlfwDisplay(name, settings, context)
+    """Registry factory (entry point ``glfw`` in ``envmatte.displays``).
+
+    Registers the display in ``context.shared[SCREENS_KEY]`` under its
+    monitor's role (``settings["monitor"]["role"]``, which the registry
+    passes), for a camera emulated on the virtual rig; a context without
+    ``shared``, or settings without a role, register nothing.
+    """
+    display = GlfwDisplay(name, settings, context)
+    monitor = settings.get("monitor") if isinstance(settings, Mapping) else None
+    role = monitor.get("role") if isinstance(monitor, Mapping) else None
+    shared = getattr(context, "shared", None)
+    if role and isinstance(shared, dict):
+        shared.setdefault(SCREENS_KEY, {})[str(role)] = display
+    return display

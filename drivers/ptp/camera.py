@@ -31,8 +31,21 @@ Settings (profile ``camera.settings``; every key optional):
 ``poll_interval_s``         idle event polling and EOS GetEvent polling (0.05)
 ``emulate``                 true or a mapping: an :class:`~drivers.ptp.emulator.EmulatedCamera`
                             instead of USB hardware (keys: image_format, vendor, scene,
-                            resolution, no_capture_complete, no_object_added, ...)
+                            resolution, spp, noise, gamma, seed, no_capture_complete,
+                            no_object_added, ...)
 ==========================  ==========================================================
+
+An ``emulate`` camera created by the registry in a rig whose monitors are
+virtual (``driver: virtual``) or real screens that register themselves
+(``driver: glfw``, see ``drivers.virtual.devices.SCREENS_KEY``) photographs
+that rig: what its monitors show at each capture, through the virtual rig's
+light transport, with the object present as the virtual operator left it
+(:func:`drivers.ptp.emulator.make_emulator`). Alone, it photographs a
+virtual rig of its own.
+
+:meth:`PTPCamera.configure` takes exposure settings; it also accepts the
+camera's whole profile ``settings`` (the engine passes them), where every
+other key must repeat the value the camera was created with.
 """
 
 from __future__ import annotations
@@ -173,7 +186,15 @@ class PTPCamera:
     :class:`~drivers.ptp.emulator.EmulatedBackend`.
     """
 
-    def __init__(self, name: str, settings: Mapping[str, Any] | None = None, *, backend: Any = None, rig: Any = None) -> None:
+    def __init__(
+        self,
+        name: str,
+        settings: Mapping[str, Any] | None = None,
+        *,
+        backend: Any = None,
+        rig: Any = None,
+        context: Any = None,
+    ) -> None:
         self.name = name
         settings = dict(settings or {})
         unknown = sorted(set(settings) - set(_SETTINGS))
@@ -211,7 +232,7 @@ class PTPCamera:
             from drivers.ptp.emulator import EmulatedBackend, make_emulator
 
             options = cfg["emulate"] if isinstance(cfg["emulate"], Mapping) else {}
-            self.emulator = make_emulator(options, rig=rig, device=name)
+            self.emulator = make_emulator(options, rig=rig, device=name, context=context)
             backend = EmulatedBackend(self.emulator)
         self._exposure = {k: cfg[k] for k in EXPOSURE_SETTINGS if cfg[k] is not None}
         self._response = cfg["response"]
@@ -284,7 +305,7 @@ class PTPCamera:
         if self._response is not None:
             return dict(self._response)
         if self.emulator is not None:
-            gamma = self.emulator.rig.camera.gamma
+            gamma = self.emulator.sensor.gamma
             return {"kind": "gamma", "gamma": gamma, "white": 255 if self.emulator.image_format == "jpeg" else 65535}
         return dict(DEFAULT_RESPONSE)
 
@@ -297,6 +318,8 @@ class PTPCamera:
     def open(self) -> None:
         if self._owner is not None:
             return
+        if self.emulator is not None:
+            self.emulator.prepare()  # trace the emulated rig now, not during the first capture's transfer
         owner = _Owner(self.name, self._idle_poll, self.poll_interval_s)
         owner.start()
         self._owner = owner
@@ -538,14 +561,36 @@ class PTPCamera:
     # ------------------------------------------------------------------ Camera protocol
 
     def configure(self, settings: Mapping[str, Any]) -> None:
+        """Apply exposure settings (iso, shutter, aperture) on the open camera.
+
+        The camera's other settings may be passed too, as the engine passes
+        the profile's whole camera ``settings``, but only with the value the
+        camera was created with.
+
+        Raises
+        ------
+        PTPSettingError
+            For an unknown key, a change to a setting fixed at creation, or a
+            value the camera refuses.
+        """
         keys = {}
         for key, value in settings.items():
             canon = canonical(str(key))
             if canon is None:
+                if key in _SETTINGS:
+                    if value == self.settings[key]:
+                        continue
+                    raise PTPSettingError(
+                        self.name,
+                        f"cannot change {key} of an open camera ({self.settings[key]!r} -> {value!r}); only "
+                        f"{', '.join(EXPOSURE_SETTINGS)} can be; edit the rig profile and restart",
+                    )
                 raise PTPSettingError(
                     self.name, f"unknown exposure setting {key!r}; known: {', '.join(EXPOSURE_SETTINGS)}"
                 )
             keys[canon] = value
+        if not keys:
+            return
         self._run(lambda: self._configure_job(keys), 3 * self._budget() * max(1, len(keys)), "configure the camera")
         self._exposure.update(keys)
 
@@ -725,8 +770,15 @@ def create_camera(name: str, settings: Mapping[str, Any] | None = None, context:
     (or a plain mapping); its ``shared`` dict may carry
     ``"drivers.ptp.usb_backend"`` (a pyusb backend to use instead of libusb)
     and ``"drivers.ptp.virtual_rig"`` (the :class:`~drivers.virtual.VirtualRig`
-    an ``emulate`` camera photographs). No I/O happens until :meth:`PTPCamera.open`.
+    an ``emulate`` camera photographs). Without that rig, an ``emulate``
+    camera in a rig of virtual displays or registered screens photographs the
+    rig's virtual world (see the module notes). No I/O happens until
+    :meth:`PTPCamera.open`.
     """
     return PTPCamera(
-        name, settings, backend=_from_context(context, "usb_backend"), rig=_from_context(context, "virtual_rig")
+        name,
+        settings,
+        backend=_from_context(context, "usb_backend"),
+        rig=_from_context(context, "virtual_rig"),
+        context=context,
     )

@@ -11,6 +11,23 @@ events on the interrupt endpoint, and photographs the virtual rig
 (:mod:`drivers.virtual`) when asked to capture, storing JPEG, 16-bit PNG or
 16-bit TIFF files. Scripted :class:`Fault` entries make it misbehave.
 
+What it photographs (its scene), in order of precedence:
+
+* a :class:`SceneSource` given as ``scene``: in a rig, the rig's
+  :class:`~drivers.virtual.devices.VirtualWorld`, which holds what the rig's
+  monitors show now (virtual displays post their images; GLFW displays are
+  read back from the X screen) and whether the virtual operator has put the
+  object in. :func:`make_emulator` wires it when the camera is created in a
+  :class:`~drivers.registry.DriverContext` whose monitors are virtual or
+  registered screens (``drivers.virtual.devices.SCREENS_KEY``); the
+  ``emulate`` settings then configure that world (scene, resolution, spp,
+  noise, gamma, seed), as a virtual camera's settings would. Each photograph
+  draws its noise from what it shows, so a retaken or resumed frame is the
+  same file;
+* otherwise a :class:`~drivers.virtual.VirtualRig` of its own (``rig``, or
+  one built from the ``emulate`` settings) showing what :meth:`EmulatedCamera.show`
+  last set (a sky backdrop by default), always with the object.
+
 Example::
 
     cam = EmulatedCamera(image_format="jpeg")
@@ -46,7 +63,7 @@ import time
 from collections import deque
 from dataclasses import dataclass
 from types import SimpleNamespace
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, Protocol
 
 import cv2
 import numpy as np
@@ -119,6 +136,26 @@ def _pipe() -> usb.core.USBError:
     return _usb_error("Pipe error", -9, errno.EPIPE)
 
 
+class SceneSource(Protocol):
+    """What an emulated camera photographs when it has no rig of its own.
+
+    :class:`drivers.virtual.devices.VirtualWorld` implements it: what the
+    rig's monitors show at the moment of the capture, through the traced
+    light transport, with the object present as the operator left it.
+    """
+
+    #: The sensor (a :class:`~drivers.virtual.VirtualCamera`): its gamma is the camera's response.
+    sensor: Any
+
+    def build_rig(self) -> Any:
+        """The traced :class:`~drivers.virtual.VirtualRig` (traced once, on first call)."""
+        ...
+
+    def photograph(self, *, gain: float = 1.0) -> tuple[np.ndarray, bool, tuple[str, ...]]:
+        """``(image (H, W, 3) uint16, object present, faces lit)`` of what is shown now, exposure times ``gain``."""
+        ...
+
+
 @dataclass
 class Fault:
     """One scripted misbehaviour; see the module notes for the kinds."""
@@ -173,6 +210,9 @@ class EmulatedCamera:
     ----------
     rig : drivers.virtual.VirtualRig, optional
         What the camera photographs; default a small glass-sphere rig.
+    scene : SceneSource, optional
+        What the camera photographs instead of ``rig`` and :meth:`show`: in a
+        rig, its virtual world (see the module notes).
     image_format : {"jpeg", "png16", "tiff16"}
         What a capture stores.
     vendor : {None, "canon", "nikon"}
@@ -195,6 +235,7 @@ class EmulatedCamera:
         self,
         *,
         rig: Any = None,
+        scene: SceneSource | None = None,
         image_format: str = "jpeg",
         jpeg_quality: int = 92,
         vendor: str | None = None,
@@ -214,7 +255,10 @@ class EmulatedCamera:
             raise ValueError(f"image_format must be jpeg, png16 or tiff16, got {image_format!r}")
         if vendor not in (None, "canon", "nikon"):
             raise ValueError(f"vendor must be None, 'canon' or 'nikon', got {vendor!r}")
+        if rig is not None and scene is not None:
+            raise ValueError("give the emulated camera a rig or a scene, not both")
         self._rig = rig
+        self.scene = scene
         self.image_format = image_format
         self.jpeg_quality = jpeg_quality
         self.vendor = vendor
@@ -252,6 +296,9 @@ class EmulatedCamera:
 
     @property
     def rig(self) -> Any:
+        """The :class:`~drivers.virtual.VirtualRig` photographed (the scene's, traced on first use)."""
+        if self.scene is not None:
+            return self.scene.build_rig()
         if self._rig is None:
             from drivers.virtual import VirtualRig
 
@@ -264,8 +311,28 @@ class EmulatedCamera:
             self.faults.append(f)
         return f
 
+    @property
+    def sensor(self) -> Any:
+        """The virtual sensor (its gamma is the camera's response), without tracing anything."""
+        if self.scene is not None:
+            return self.scene.sensor
+        return self.rig.camera
+
+    def prepare(self) -> None:
+        """Trace the light transport now (both the object's and the empty rig's), so no capture waits for it."""
+        rig = self.rig
+        rig.transport, rig.empty  # noqa: B018
+
     def show(self, images: Mapping[str, np.ndarray] | None) -> None:
-        """What the monitors display for the next capture (face -> (N, N, 3) float in [0, 1])."""
+        """What the monitors display for the next capture (face -> (N, N, 3) float in [0, 1]).
+
+        Raises
+        ------
+        ValueError
+            When the camera photographs a scene: there, the rig's own displays decide what is shown.
+        """
+        if self.scene is not None:
+            raise ValueError("this emulated camera photographs its rig's scene; show patterns on the rig's displays")
         with self.lock:
             self.displayed = None if images is None else dict(images)
 
@@ -673,20 +740,11 @@ class EmulatedCamera:
         return (iso / BASE_ISO) * (shutter_s / BASE_SHUTTER_S) * (BASE_FNUMBER / fnum) ** 2
 
     def render(self) -> tuple[bytes, np.ndarray]:
-        """Photograph the rig with the current exposure; the encoded file and the stored-value image."""
-        rig = self.rig
-        n = rig.texture_resolution
-        images = self.displayed
-        if images is None:
-            from drivers.virtual.backgrounds import background
-
-            images = {"back": background("sky", n)}
-        saved = rig.camera.exposure
-        rig.camera.exposure = saved * self.exposure_gain()
-        try:
-            shot = rig.photograph(images, with_object=True)  # (H, W, 3) uint16 RGB
-        finally:
-            rig.camera.exposure = saved
+        """Photograph the scene (or rig) with the current exposure; the encoded file and the stored-value image."""
+        if self.scene is not None:
+            shot = self.scene.photograph(gain=self.exposure_gain())[0]  # (H, W, 3) uint16 RGB
+        else:
+            shot = self._render_rig()
         bgr = np.ascontiguousarray(shot[..., ::-1])
         if self.image_format == "jpeg":
             eight = (bgr >> 8).astype(np.uint8)
@@ -698,6 +756,22 @@ class EmulatedCamera:
         if not ok:
             raise RuntimeError("OpenCV could not encode the emulated photograph")
         return buf.tobytes(), shot
+
+    def _render_rig(self) -> np.ndarray:
+        """The own rig showing :attr:`displayed` (a sky backdrop by default), with the object."""
+        rig = self.rig
+        n = rig.texture_resolution
+        images = self.displayed
+        if images is None:
+            from drivers.virtual.backgrounds import background
+
+            images = {"back": background("sky", n)}
+        saved = rig.camera.exposure
+        rig.camera.exposure = saved * self.exposure_gain()
+        try:
+            return rig.photograph(images, with_object=True)  # (H, W, 3) uint16 RGB
+        finally:
+            rig.camera.exposure = saved
 
     def _store(self, data: bytes, filename: str, fmt: int, ready_at: float, parent: int = 0, size=(0, 0)) -> StoredObject:
         h = self._next_handle
@@ -1057,37 +1131,96 @@ class EmulatedBackend(usb.backend.IBackend):
 
 _EMULATOR_OPTIONS = {
     "image_format", "jpeg_quality", "vendor", "no_capture_complete", "no_object_added", "send_zlp",
-    "capture_delay_s", "serial", "capacity_images", "unknown_length_from", "scene", "resolution", "spp", "gamma", "noise",
+    "capture_delay_s", "serial", "capacity_images", "unknown_length_from",
+    "scene", "resolution", "spp", "gamma", "noise", "seed",
 }
+#: The emulate options that define what is photographed (the rest are EmulatedCamera parameters).
+_SCENE_OPTIONS = {"scene", "resolution", "spp", "gamma", "noise", "seed"}
+#: Their defaults: a small, quick rig.
+_SCENE_DEFAULTS = {"scene": "glass-sphere", "resolution": 48, "spp": 2, "noise": 0.002, "gamma": 1.0, "seed": 0}
 
 
-def make_emulator(options: Mapping[str, Any], rig: Any = None, device: str = "ptp") -> EmulatedCamera:
+def _rig_world(context: Any) -> Any:
+    """The context's virtual world if the rig has monitors for an emulated camera to photograph, else None.
+
+    Those are virtual displays (``drivers.virtual.devices.WORLD_KEY``) or
+    screens registered by other display drivers (``SCREENS_KEY``); the
+    registry creates every display before the camera, so they are known here.
+    """
+    shared = getattr(context, "shared", None)
+    if not isinstance(shared, dict):
+        return None
+    from drivers.virtual.devices import SCREENS_KEY, WORLD_KEY, VirtualWorld
+
+    world = shared.get(WORLD_KEY)
+    if not shared.get(SCREENS_KEY) and (world is None or not world.faces):
+        return None
+    return VirtualWorld.of(context)
+
+
+def make_emulator(options: Mapping[str, Any], rig: Any = None, device: str = "ptp", context: Any = None) -> EmulatedCamera:
     """An :class:`EmulatedCamera` from a profile's ``emulate`` mapping.
 
-    ``scene``, ``resolution``, ``spp``, ``gamma`` and ``noise`` build the
-    virtual rig it photographs (unless ``rig`` is given); the other keys are
-    :class:`EmulatedCamera` parameters.
+    ``scene``, ``resolution``, ``spp``, ``gamma``, ``noise`` and ``seed``
+    define what it photographs; the other keys are :class:`EmulatedCamera`
+    parameters. In order:
+
+    * ``rig`` given: that :class:`~drivers.virtual.VirtualRig`;
+    * ``context`` (the registry's :class:`~drivers.registry.DriverContext`)
+      whose rig has virtual displays or registered screens: the rig's
+      :class:`~drivers.virtual.devices.VirtualWorld`, configured from those
+      keys as a virtual camera's settings would (``resolution`` is then the
+      camera's pixels and the monitors' texels per side, so the profile's
+      ``patterns.resolution`` must equal it); the camera photographs what the
+      monitors show at each capture, with the object as the virtual operator
+      left it;
+    * otherwise a rig of its own built from those keys (a camera alone).
     """
     from drivers.ptp.errors import PTPSettingError
 
     unknown = sorted(set(options) - _EMULATOR_OPTIONS)
     if unknown:
         raise PTPSettingError(device, f"unknown emulate option(s) {', '.join(unknown)}; known: {', '.join(sorted(_EMULATOR_OPTIONS))}")
-    rig_keys = {"scene", "resolution", "spp", "gamma", "noise"}
-    if rig is None and rig_keys & set(options):
+    kwargs = {k: v for k, v in options.items() if k not in _SCENE_OPTIONS}
+    world = _rig_world(context) if rig is None else None
+    if world is not None:
+        from pydantic import ValidationError
+
+        from drivers.virtual.devices import CameraSettings
+
+        wanted = {**_SCENE_DEFAULTS, **{k: v for k, v in options.items() if k in _SCENE_OPTIONS}}
+        try:
+            settings = CameraSettings(**wanted, bit_depth=16)
+        except ValidationError as exc:
+            problems = "; ".join(
+                ".".join(map(str, e["loc"])) + ": " * bool(e["loc"]) + e["msg"].removeprefix("Value error, ")
+                for e in exc.errors()
+            )
+            raise PTPSettingError(device, f"emulate: {problems}") from None
+        try:
+            camera = EmulatedCamera(**kwargs)  # its own parameters checked before the world is touched
+        except (TypeError, ValueError) as exc:
+            raise PTPSettingError(device, f"emulate: {exc}") from None
+        world.configure(device, settings)
+        camera.scene = world
+        return camera
+    if rig is None and _SCENE_OPTIONS & set(options):
         from drivers.virtual import VirtualCamera, VirtualRig
         from envmatte.errors import SimulationError
 
         try:
             rig = VirtualRig(
-                options.get("scene", "glass-sphere"),
-                resolution=int(options.get("resolution", 48)),
-                spp=int(options.get("spp", 2)),
-                camera=VirtualCamera(noise=float(options.get("noise", 0.002)), gamma=float(options.get("gamma", 1.0))),
+                options.get("scene", _SCENE_DEFAULTS["scene"]),
+                resolution=int(options.get("resolution", _SCENE_DEFAULTS["resolution"])),
+                spp=int(options.get("spp", _SCENE_DEFAULTS["spp"])),
+                seed=int(options.get("seed", _SCENE_DEFAULTS["seed"])),
+                camera=VirtualCamera(
+                    noise=float(options.get("noise", _SCENE_DEFAULTS["noise"])),
+                    gamma=float(options.get("gamma", _SCENE_DEFAULTS["gamma"])),
+                ),
             )
         except (SimulationError, TypeError, ValueError) as exc:
             raise PTPSettingError(device, f"emulate: {exc}") from None
-    kwargs = {k: v for k, v in options.items() if k not in rig_keys}
     try:
         return EmulatedCamera(rig=rig, **kwargs)
     except (TypeError, ValueError) as exc:

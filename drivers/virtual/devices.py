@@ -59,6 +59,30 @@ shows frame k + 1. A trigger renders what the monitors show at the start of
 its exposure (after ``trigger_s``) and keeps that photograph, so what is
 shown later never leaks into it; downloads run beside triggers, triggers
 one at a time.
+
+Real screens in the virtual rig
+-------------------------------
+A display driver that draws real pixels (``drivers.glfw``) may stand in for
+a virtual monitor: its factory registers the display, by its monitor's role,
+in the dict ``DriverContext.shared[SCREENS_KEY]`` (``"drivers.virtual.screens"``,
+face -> :class:`ScreenSource`). The world then counts that face as one of
+the rig's monitors, and every photograph reads what each registered screen
+has on screen *now* (:meth:`ScreenSource.texels`: the pattern region read
+back from the X server and averaged over each texel's ``k x k`` pixels), so
+a pattern that never reached the screen is never photographed. Registration
+is plain data (no import of this module, which needs scipy); the display is
+read only while it is open (a closed one is dark). A face is driven by one
+display: a virtual monitor and a registered screen of the same role are
+refused.
+
+The world is the scene of any camera emulated on the virtual rig: the
+virtual camera above, or the PTP driver's emulated camera
+(:func:`drivers.ptp.emulator.make_emulator`), which configures it from its
+``emulate`` settings exactly as a virtual camera's settings would and then
+photographs :meth:`VirtualWorld.photograph` at every InitiateCapture. Either
+way the object is present as the virtual operator last left it, and the
+noise of a photograph is drawn from what it shows, so a frame retaken after
+a retry or a resume is the same frame.
 """
 
 from __future__ import annotations
@@ -67,13 +91,14 @@ import hashlib
 import threading
 import time
 from collections import deque
-from typing import Any, Mapping, Optional, TypeVar
+from typing import Any, Mapping, Optional, Protocol
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from drivers.protocols import Exposure
 from drivers.registry import DriverContext
+from drivers.settings import parse_settings
 from drivers.virtual.camera import VirtualCamera
 from drivers.virtual.geometry import FACES
 from drivers.virtual.rig import VirtualRig
@@ -82,6 +107,9 @@ from envmatte.errors import DeviceError, DeviceTimeout
 
 #: Where the world lives in ``DriverContext.shared``.
 WORLD_KEY = "drivers.virtual.world"
+#: Where display drivers that draw real screens register them in ``DriverContext.shared``:
+#: a dict, face (the monitor's role) -> :class:`ScreenSource`. drivers/glfw/display.py writes it.
+SCREENS_KEY = "drivers.virtual.screens"
 #: Events kept in :attr:`VirtualWorld.events` (a daemon runs for weeks).
 EVENTS_KEPT = 10_000
 
@@ -163,24 +191,6 @@ class OperatorSettings(_Settings):
     faults: OpenFaults = OpenFaults()
 
 
-_S = TypeVar("_S", bound=_Settings)
-
-
-def _parse(model: type[_S], name: str, what: str, settings: Mapping[str, Any]) -> _S:
-    """Validate settings, translating pydantic's error into one line a technician can act on."""
-    try:
-        return model.model_validate(dict(settings))
-    except ValidationError as exc:
-        problems = "; ".join(
-            f"{'.'.join(str(p) for p in e['loc']) or 'settings'}: {e['msg']}" for e in exc.errors()
-        )
-        raise DeviceError(
-            name,
-            f"bad settings for the virtual {what}: {problems} (known settings: {', '.join(model.model_fields)}); "
-            "correct them in the rig profile",
-        ) from exc
-
-
 def _sleep_until(deadline: float) -> None:
     remaining = deadline - time.monotonic()
     if remaining > 0:
@@ -188,6 +198,38 @@ def _sleep_until(deadline: float) -> None:
 
 
 # --- the world --------------------------------------------------------------
+
+
+class ScreenSource(Protocol):
+    """A display whose real screen lights the virtual rig (registered under :data:`SCREENS_KEY`)."""
+
+    name: str
+
+    @property
+    def resolution(self) -> tuple[int, int]:
+        """``(width, height)`` of the pattern region in pixels (no I/O)."""
+        ...
+
+    def texels(self, resolution: int) -> np.ndarray | None:
+        """What the pattern region shows now as ``(N, N, 3)`` float linear RGB in [0, 1]; None while closed."""
+        ...
+
+
+def _check_screen(source: Any, face: str, n: int, camera: str) -> None:
+    """A registered screen must drive a face of the rig and show N texels by an integer factor."""
+    name = getattr(source, "name", face)
+    if face not in FACES:
+        raise DeviceError(
+            name, f"the virtual rig has monitors {', '.join(FACES)}, not {face!r}; correct the monitor's role"
+        )
+    w, h = source.resolution
+    if w != h or w % n:
+        raise DeviceError(
+            name,
+            f"its pattern region is {w}x{h} pixels, but {camera!r} photographs {n}x{n} texels per monitor; "
+            f"make the region a square of a multiple of {n} pixels (or the camera's resolution a divisor of it)",
+        )
+
 
 
 class VirtualWorld:
@@ -209,11 +251,13 @@ class VirtualWorld:
         benchmarks (``("camera", "trigger 3")``, ``("back monitor", "show")``...).
     """
 
-    def __init__(self) -> None:
+    def __init__(self, screens: dict[str, Any] | None = None) -> None:
         self._lock = threading.Lock()
         # The sensor's noise generator is not thread-safe: one render at a time.
         self._render_lock = threading.Lock()
         self._screens: dict[str, np.ndarray] = {}
+        #: Real screens of the rig, face -> ScreenSource (the context's SCREENS_KEY dict, shared with their drivers).
+        self.screens: dict[str, Any] = {} if screens is None else screens
         self._object_present = False
         self._faces: dict[str, str] = {}
         self.settings: CameraSettings | None = None
@@ -224,20 +268,43 @@ class VirtualWorld:
 
     @classmethod
     def of(cls, context: DriverContext) -> "VirtualWorld":
-        """The world of a rig, created on first use."""
-        return context.shared.setdefault(WORLD_KEY, cls())
+        """The world of a rig, created on first use; it sees the screens registered in the same context."""
+        world = context.shared.get(WORLD_KEY)
+        if world is None:
+            world = context.shared.setdefault(WORLD_KEY, cls(context.shared.setdefault(SCREENS_KEY, {})))
+        return world
+
+    @property
+    def faces(self) -> tuple[str, ...]:
+        """The monitors of the rig so far: virtual displays and registered screens, in :data:`FACES` order."""
+        with self._lock:
+            have = set(self._faces) | set(self.screens)
+        return tuple(f for f in FACES if f in have)
 
     def record(self, device: str, action: str) -> None:
         self.events.append((time.monotonic(), device, action))
 
     def configure(self, camera: str, settings: CameraSettings) -> None:
-        """Define the world from the virtual camera's settings (once)."""
+        """Define the world from the settings of the camera that photographs it (once).
+
+        Raises
+        ------
+        DeviceError
+            For a second camera, or a registered screen that cannot show the
+            camera's texels (see :data:`SCREENS_KEY`).
+        """
         with self._lock:
             if self.settings is not None:
                 raise DeviceError(
                     camera,
                     f"this rig already has a virtual camera ({self.camera_name!r}); a virtual rig has one camera",
                 )
+            for face, source in self.screens.items():
+                _check_screen(source, face, settings.resolution, camera)
+                if face in self._faces:
+                    raise DeviceError(
+                        getattr(source, "name", face), f"the {face} monitor is already driven by {self._faces[face]!r}"
+                    )
             self.sensor = VirtualCamera(
                 noise=settings.noise,
                 gamma=settings.gamma,
@@ -257,6 +324,9 @@ class VirtualWorld:
                 )
             if face in self._faces:
                 raise DeviceError(display, f"the {face} monitor is already driven by {self._faces[face]!r}")
+            if face in self.screens:
+                other = getattr(self.screens[face], "name", face)
+                raise DeviceError(display, f"the {face} monitor is already driven by {other!r}")
             if self.rig is not None:
                 raise DeviceError(
                     display,
@@ -308,7 +378,8 @@ class VirtualWorld:
         settings = self.require_configured(self.camera_name or "camera")
         with self._lock:
             if self.rig is None:
-                faces = tuple(f for f in FACES if f in self._faces) or ("back",)
+                have = set(self._faces) | set(self.screens)
+                faces = tuple(f for f in FACES if f in have) or ("back",)
                 rig = VirtualRig(
                     settings.scene,
                     resolution=settings.resolution,
@@ -323,16 +394,41 @@ class VirtualWorld:
                 self.rig = rig
             return self.rig
 
-    def photograph(self) -> tuple[np.ndarray, bool, tuple[str, ...]]:
+    def _read_screens(self, faces: tuple[str, ...]) -> dict[str, np.ndarray]:
+        """What each registered screen of the rig has on screen now (closed ones left out: dark)."""
+        n = self.texture_resolution
+        out = {}
+        for face, source in list(self.screens.items()):
+            if face not in faces:
+                continue
+            image = source.texels(n)
+            if image is None:
+                continue
+            image = np.asarray(image, dtype=np.float32)
+            if image.shape != (n, n, 3):
+                raise DeviceError(
+                    getattr(source, "name", face),
+                    f"its screen read back as {image.shape} texels, expected ({n}, {n}, 3); the display driver is broken",
+                )
+            out[face] = image
+        return out
+
+    def photograph(self, *, gain: float = 1.0) -> tuple[np.ndarray, bool, tuple[str, ...]]:
         """A photograph of what is shown now: (image, object present, faces lit).
+
+        What is shown: the images the virtual displays posted, and what the
+        registered screens (:data:`SCREENS_KEY`) have on screen at this
+        moment. ``gain`` multiplies the sensor's exposure for this photograph
+        only (an emulated camera's ISO, shutter and aperture).
 
         The noise is drawn from a generator seeded by what is photographed, so
         a frame retaken (after a retry, a crash and resume) is the same frame,
         byte for byte: sessions become reproducible whatever their history.
         """
         rig = self.build_rig()
+        live = self._read_screens(rig.faces) if self.screens else {}
         with self._lock:
-            screens = dict(self._screens)
+            screens = {**self._screens, **live}
             present = self._object_present
         digest = hashlib.blake2b(b"object" if present else b"empty", digest_size=8)
         for face in sorted(screens):
@@ -340,7 +436,15 @@ class VirtualWorld:
             digest.update(np.ascontiguousarray(screens[face]).tobytes())
         rng = np.random.default_rng([self.settings.seed, int.from_bytes(digest.digest(), "little")])
         with self._render_lock:
-            return rig.photograph(screens, with_object=present, rng=rng), present, tuple(sorted(screens))
+            sensor = rig.camera
+            saved = sensor.exposure
+            if gain != 1.0:
+                sensor.exposure = saved * gain
+            try:
+                image = rig.photograph(screens, with_object=present, rng=rng)
+            finally:
+                sensor.exposure = saved
+            return image, present, tuple(sorted(screens))
 
 
 # --- devices ----------------------------------------------------------------
@@ -518,7 +622,7 @@ class VirtualCameraDevice(_VirtualDevice):
         DeviceError
             For an unknown key, a bad value, or a change to a setting that defines the world.
         """
-        merged = _parse(CameraSettings, self.name, "camera", {**self.settings.model_dump(), **settings})
+        merged = parse_settings(CameraSettings, self.name, "virtual camera", {**self.settings.model_dump(), **settings})
         fixed = [k for k in settings if k not in _ADJUSTABLE and getattr(merged, k) != getattr(self.settings, k)]
         if fixed:
             raise DeviceError(
@@ -722,7 +826,7 @@ class VirtualOperator(_VirtualDevice):
 
 def create_camera(name: str, settings: Mapping[str, Any], context: DriverContext) -> VirtualCameraDevice:
     """Entry point ``envmatte.cameras: virtual``; defines the rig's virtual world."""
-    return VirtualCameraDevice(name, VirtualWorld.of(context), _parse(CameraSettings, name, "camera", settings))
+    return VirtualCameraDevice(name, VirtualWorld.of(context), parse_settings(CameraSettings, name, "virtual camera", settings))
 
 
 def create_display(name: str, settings: Mapping[str, Any], context: DriverContext) -> VirtualDisplay:
@@ -731,16 +835,16 @@ def create_display(name: str, settings: Mapping[str, Any], context: DriverContex
     The face is ``settings["monitor"]["role"]`` (open_rig passes it); a display
     created by hand without it takes its face from ``name``.
     """
-    parsed = _parse(DisplaySettings, name, "display", settings)
+    parsed = parse_settings(DisplaySettings, name, "virtual display", settings)
     face = str(parsed.monitor.get("role", name))
     return VirtualDisplay(name, VirtualWorld.of(context), face, parsed)
 
 
 def create_stage(name: str, settings: Mapping[str, Any], context: DriverContext) -> VirtualStage:
     """Entry point ``envmatte.stages: virtual``."""
-    return VirtualStage(name, VirtualWorld.of(context), _parse(StageSettings, name, "stage", settings))
+    return VirtualStage(name, VirtualWorld.of(context), parse_settings(StageSettings, name, "virtual stage", settings))
 
 
 def create_button(name: str, settings: Mapping[str, Any], context: DriverContext) -> VirtualOperator:
     """Entry point ``envmatte.buttons: virtual``: the virtual operator."""
-    return VirtualOperator(name, VirtualWorld.of(context), _parse(OperatorSettings, name, "button", settings))
+    return VirtualOperator(name, VirtualWorld.of(context), parse_settings(OperatorSettings, name, "virtual button", settings))
