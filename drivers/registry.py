@@ -59,9 +59,11 @@ class DriverContext:
         The rig's name (the profile's ``name``), for messages.
     shared : dict
         Free for drivers to share state between the devices of this rig;
-        keys should be prefixed with the driver's module (the virtual drivers
-        keep their one virtual world here, so the virtual camera sees what the
-        virtual displays show).
+        keys are prefixed with the driver's module. Used today:
+        ``"drivers.virtual.world"`` (the one virtual world, so the virtual
+        camera sees what the virtual displays show) and
+        ``"drivers.virtual.screens"`` (role -> GLFW display, so an emulated
+        camera photographs what real windows show).
     """
 
     rig: str = ""
