@@ -58,6 +58,8 @@ stage:
   settings:
     port: /dev/ttyUSB0
     baud: 115200
+    min_mm: 0      # soft limits: the travel the backdrop may use
+    max_mm: 250
   depths_mm: [0, 40]
 
 button:

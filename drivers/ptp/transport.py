@@ -50,7 +50,7 @@ BUSY_HINT = (
 NOT_FOUND_HINT = (
     "check that the camera is switched on, connected with a data (not charge-only) USB cable, set to "
     "PTP / 'PC connection' rather than mass storage, and visible in `lsusb`; on Linux the rig user needs "
-    "access to the device node (a udev rule granting the 'plugdev' group)"
+    "access to the device node (the udev rule systemd/60-envmatte-ptp.rules grants the 'rig' group; docs/install.md)"
 )
 
 
@@ -172,9 +172,9 @@ class USBTransport:
                 found[0].bus,
                 found[0].address,
             )
-        self._claim(found[0])
+        self.claim(found[0])
 
-    def _claim(self, dev: usb.core.Device) -> None:
+    def claim(self, dev: usb.core.Device) -> None:
         try:
             try:
                 cfg = dev.get_active_configuration()
@@ -265,7 +265,7 @@ class USBTransport:
             return PTPTransportError(
                 self.name,
                 f"permission denied while {what}; give the rig user access to the camera's USB device "
-                "(a udev rule with MODE=\"0660\", GROUP=\"plugdev\") and replug it",
+                "(install systemd/60-envmatte-ptp.rules, join the rig group: docs/install.md) and replug it",
                 err,
             )
         return PTPTransportError(self.name, f"USB error while {what}: {exc}", err)
@@ -394,7 +394,7 @@ class USBTransport:
         while True:
             found = self.find()
             if found:
-                self._claim(found[0])
+                self.claim(found[0])
                 return
             if time.monotonic() >= deadline:
                 raise PTPDisconnected(

@@ -74,7 +74,7 @@ def test_lab_profile_validates_without_its_hardware():
     assert profile.camera.settings == {"iso": 100, "shutter": "1/30", "aperture": 8.0}
     assert profile.patterns.resolution == 512
     assert profile.stage.driver == "grbl" and profile.stage.depths_mm == [0.0, 40.0]
-    assert profile.stage.settings == {"port": "/dev/ttyUSB0", "baud": 115200}
+    assert profile.stage.settings == {"port": "/dev/ttyUSB0", "baud": 115200, "min_mm": 0, "max_mm": 250}
     assert profile.button.driver == "hid" and {"vendor_id", "product_id", "report_size", "byte", "mask"} <= set(profile.button.settings)
     assert profile.extraction.workers == 2
 
