@@ -25,75 +25,28 @@ from __future__ import annotations
 
 import json
 import logging
-import os
-import select
-import shutil
-import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 
+from .xvfb import running_xvfb
+
 REPO = Path(__file__).resolve().parents[1]
 PROFILE = REPO / "configs" / "virtual-ptp.yaml"
 SCREEN = (1280, 400)
 
 
-def _xwd_pixels(fbfile: Path) -> np.ndarray:
-    """Xvfb's screen as ``(H, W, 3) uint8`` RGB, from its memory-mapped XWD file."""
-    raw = np.fromfile(fbfile, dtype=np.uint8)
-    header = raw[:100].view(">u4")
-    header_size, width, height = int(header[0]), int(header[4]), int(header[5])
-    byte_order, bpp, bytes_per_line = int(header[7]), int(header[11]), int(header[12])
-    masks = [int(m) for m in header[14:17]]
-    assert bpp == 32, f"unexpected Xvfb framebuffer depth {bpp}"
-    start = header_size + 12 * int(header[19])
-    rows = raw[start : start + bytes_per_line * height].reshape(height, bytes_per_line)
-    words = rows[:, : 4 * width].copy().view("<u4" if byte_order == 0 else ">u4").reshape(height, width)
-    out = np.empty((height, width, 3), np.uint8)
-    for c, mask in enumerate(masks):
-        out[:, :, c] = (words >> ((mask & -mask).bit_length() - 1)) & 0xFF
-    return out
-
-
 @pytest.fixture
 def xvfb(tmp_path, monkeypatch):
-    """A private Xvfb on a free display number (``-displayfd``), as tests/drivers/glfw/conftest.py starts it."""
-    if shutil.which("Xvfb") is None:
-        pytest.skip("Xvfb is not installed (apt-get install xvfb); the GLFW pattern windows need an X server")
-    pytest.importorskip("glfw", reason="the glfw package cannot load its shared library")
+    """A private Xvfb, DISPLAY pointed at it for this test (and no Wayland)."""
     fbdir = tmp_path / "xvfb"
     fbdir.mkdir()
-    log = open(fbdir / "xvfb.log", "wb")
-    read_fd, write_fd = os.pipe()
-    proc = subprocess.Popen(
-        ["Xvfb", "-displayfd", str(write_fd), "-screen", "0", f"{SCREEN[0]}x{SCREEN[1]}x24",
-         "-nolisten", "tcp", "-noreset", "-fbdir", str(fbdir)],
-        pass_fds=(write_fd,), stdin=subprocess.DEVNULL, stdout=log, stderr=log,
-    )
-    os.close(write_fd)
-    try:
-        number = b""
-        while not number.endswith(b"\n"):
-            ready, _, _ = select.select([read_fd], [], [], 15.0)
-            chunk = os.read(read_fd, 64) if ready else b""
-            if not chunk:
-                pytest.fail("Xvfb did not start: " + (fbdir / "xvfb.log").read_text(errors="replace")[-2000:])
-            number += chunk
-        monkeypatch.setenv("DISPLAY", f":{int(number)}")
+    with running_xvfb(fbdir, SCREEN) as screen:
+        monkeypatch.setenv("DISPLAY", screen.display)
         monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
-        yield fbdir / "Xvfb_screen0"
-    finally:
-        os.close(read_fd)
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-        log.close()
+        yield screen
 
 
 # --- the seam, piece by piece ----------------------------------------------------------
@@ -224,7 +177,7 @@ def test_a_session_through_the_ptp_stack_and_glfw_windows_beats_alpha_by_6_db(xv
         k = integer_scale(self.name, self.settings.pattern_region, pattern.shape)
         x, y, w, h = self.settings.pattern_region
         ox, oy = self.settings.origin
-        on_screen = _xwd_pixels(xvfb)[oy + y : oy + y + h, ox + x : ox + x + w]
+        on_screen = xvfb.pixels()[oy + y : oy + y + h, ox + x : ox + x + w]
         assert np.array_equal(on_screen, np.repeat(np.repeat(pattern, k, axis=0), k, axis=1)), self.name
         shown.append((self.name, int(pattern.astype(int).sum())))
 
