@@ -48,8 +48,6 @@ def _cmd_patterns_export(args: argparse.Namespace) -> None:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> None:
-    from drivers.virtual.camera import VirtualCamera
-    from drivers.virtual.rig import VirtualRig
     from drivers.virtual.scenes import build_scene, scene_names
 
     if args.list:

@@ -35,12 +35,12 @@ Extraction per face
     When every face is solved the matte is assembled and saved
     atomically as ``matte.npz``, with ``composite-sky.png`` beside it.
 
-States: :mod:`rigd.states`; storage and the event log: :mod:`rigd.store`.
+States: :mod:`rigd.states`; frames in flight: :mod:`rigd.downloads`; extraction
+face by face: :mod:`rigd.face_extraction`; storage and the event log: :mod:`rigd.store`.
 """
 
 from __future__ import annotations
 
-import concurrent.futures
 import contextlib
 import logging
 import queue
@@ -52,22 +52,21 @@ from typing import Any, Callable
 
 import numpy as np
 
-from calibration.photometry import linearize
 from envmatte.errors import (
     DeviceError,
     DeviceTimeout,
     EnvMatteError,
-    ExtractionError,
     SessionFormatError,
     StateError,
     UsageError,
 )
 from envmatte.images import to_uint8, write_png
-from extraction.extract import FacePhotos, FaceSolution, Preparation, assemble, prepare, solve_face
 from extraction.matte import EnvironmentMatte, save_matte
 from extraction.patterns import PatternSequence
+from rigd.downloads import FrameStorage, InFlight
+from rigd.face_extraction import FaceExtractor
 from rigd.plan import Capture, Command, Move, Prompt, Settle, Show, capture_plan, counts, frame_key, remaining
-from rigd.pool import extraction_settings, make_executor
+from rigd.pool import make_executor
 from rigd.profile import RigProfile
 from rigd.states import ACTIVE, FINAL, State, StateMachine, Transition
 from rigd.store import EventLog, SessionStore, StoredSession, fingerprint, last_state
@@ -254,275 +253,6 @@ def plan_summary(plan: list[Command]) -> str:
     return ", ".join(parts) or "nothing to do"
 
 
-# -- frames -----------------------------------------------------------------------
-
-
-def check_frame(image: Any, *, camera: str, frame: str, shape: tuple | None, dtype: np.dtype | None) -> np.ndarray:
-    """A downloaded frame if it looks like a photograph of this session, else a DeviceError.
-
-    Parameters
-    ----------
-    image : any
-        What ``download`` returned.
-    camera, frame : str
-        For the message.
-    shape, dtype : optional
-        What the camera announced (``Exposure.meta["shape"]``) or the
-        session's earlier frames have; None accepts any RGB uint8/uint16.
-    """
-    where = f"frame {frame} came back corrupt"
-    if not isinstance(image, np.ndarray):
-        raise DeviceError(camera, f"{where}: a {type(image).__name__}, not an image array")
-    if image.dtype not in (np.uint8, np.uint16):
-        raise DeviceError(camera, f"{where}: samples of type {image.dtype}, expected uint8 or uint16")
-    if image.ndim != 3 or image.shape[2] != 3 or image.size == 0:
-        raise DeviceError(camera, f"{where}: shape {image.shape}, expected (H, W, 3) RGB")
-    if shape is not None and tuple(image.shape) != tuple(shape):
-        raise DeviceError(camera, f"{where}: shape {image.shape}, expected {tuple(shape)} (a transfer cut short?)")
-    if dtype is not None and image.dtype != dtype:
-        raise DeviceError(camera, f"{where}: {image.dtype} samples, but this session's frames are {dtype}")
-    return image
-
-
-@dataclass
-class _InFlight:
-    """A frame exposed and waiting for (or in) download."""
-
-    command: Capture
-    exposure: Any
-    attempt: int
-    triggered: float
-
-
-class _Storage:
-    """The storage worker: download, check and store frames in order, off the main thread.
-
-    ``max_pending`` bounds the frames exposed but not yet stored that a new
-    trigger may leave behind it (:meth:`wait_room`).
-    """
-
-    def __init__(
-        self,
-        engine: "Engine",
-        camera: Any,
-        timeout: float,
-        max_pending: int,
-    ) -> None:
-        self.engine = engine
-        self.camera = camera
-        self.timeout = timeout
-        self.max_pending = max_pending
-        self._queue: queue.Queue[_InFlight | None] = queue.Queue(maxsize=max_pending + 1)
-        self._cond = threading.Condition()
-        self._pending = 0
-        self._failures: list[tuple[_InFlight, DeviceError]] = []
-        self.fatal: BaseException | None = None
-        self._closing = False
-        self._thread = threading.Thread(target=self._loop, name="rigd-storage", daemon=True)
-        self._thread.start()
-
-    @property
-    def pending(self) -> int:
-        with self._cond:
-            return self._pending
-
-    def _wait(self, predicate: Callable[[], bool], timeout: float) -> bool:
-        with self._cond:
-            return self._cond.wait_for(predicate, timeout=timeout)
-
-    def wait_room(self) -> None:
-        """Block while ``max_pending`` frames are exposed and not stored, so one more may be exposed."""
-        # Each pending frame needs at most one download timeout.
-        limit = self.timeout * (self.max_pending + 1) + 5.0
-        if not self._wait(lambda: self._pending < self.max_pending or self.fatal is not None, limit):
-            raise DeviceTimeout(self.camera.name, f"downloads did not keep up: none finished within {limit:g} s")
-
-    def put(self, item: _InFlight) -> None:
-        with self._cond:
-            self._pending += 1
-        self._queue.put(item, timeout=self.timeout)  # never full after wait_room; the timeout is a guard
-
-    def wait_idle(self, timeout: float | None = None) -> bool:
-        """Block until every frame handed over is stored or has failed; False on timeout."""
-        with self._cond:
-            limit = timeout if timeout is not None else self.timeout * (self._pending + 1) + 5.0
-        return self._wait(lambda: self._pending == 0, limit)
-
-    def take_failures(self) -> list[tuple[_InFlight, DeviceError]]:
-        with self._cond:
-            failures, self._failures = self._failures, []
-            return failures
-
-    def close(self) -> None:
-        """Stop the worker once it has handled what it holds (bounded wait)."""
-        self.wait_idle()
-        self._closing = True
-        try:
-            self._queue.put(None, timeout=self.timeout)
-        except queue.Full:
-            pass
-        self._thread.join(timeout=self.timeout + 5.0)
-
-    def _loop(self) -> None:
-        while True:
-            try:
-                item = self._queue.get(timeout=1.0)
-            except queue.Empty:
-                if self._closing:
-                    return
-                continue
-            if item is None:
-                return
-            try:
-                if self.fatal is None:
-                    self._store(item)
-            except DeviceError as exc:
-                with self._cond:
-                    self._failures.append((item, exc))
-            except BaseException as exc:  # a full disk, a bug: the session fails, frames already stored stay
-                log.exception("storing %s failed", item.command)
-                self.fatal = exc
-            finally:
-                with self._cond:
-                    self._pending -= 1
-                    self._cond.notify_all()
-
-    def _store(self, item: _InFlight) -> None:
-        cmd = item.command
-        name = f"{cmd.face}/{cmd.pass_}/{cmd.pattern}"
-        image = self.camera.download(item.exposure, timeout=self.timeout)
-        meta = getattr(item.exposure, "meta", {}) or {}
-        shape = self.engine.frame_shape or meta.get("shape")
-        image = check_frame(image, camera=self.camera.name, frame=name, shape=shape, dtype=self.engine.frame_dtype)
-        if self.engine.frame_shape is None:  # the session's first frame sets what the others must be
-            self.engine.frame_shape, self.engine.frame_dtype = tuple(image.shape), image.dtype
-        entry = self.engine.stored.store_frame(
-            cmd.face, cmd.pass_, cmd.pattern, image, attempt=item.attempt, seconds=round(time.monotonic() - item.triggered, 4)
-        )
-        self.engine._frame_stored(cmd, entry)
-
-
-# -- extraction, face by face ------------------------------------------------------
-
-
-class _Extractor:
-    """Extracts each face as soon as its frames are stored, the backdrop first.
-
-    One thread per face coordinates (loads and linearises the frames, then
-    waits on the tiles); the tiles run in the pool. A sidedrop's thread
-    waits for the backdrop's :class:`~extraction.extract.Preparation`.
-    """
-
-    def __init__(self, engine: "Engine", pool: concurrent.futures.Executor | None, timeout: float) -> None:
-        self.engine = engine
-        self.pool = pool
-        self.timeout = timeout
-        session = engine.stored.session
-        self.faces = [f.name for f in session.faces]
-        self.backdrop = session.backdrop
-        self.settings = extraction_settings(engine.profile.extraction)
-        self._prep: concurrent.futures.Future[Preparation] = concurrent.futures.Future()
-        self._jobs: dict[str, concurrent.futures.Future[FaceSolution]] = {}
-        self._threads = concurrent.futures.ThreadPoolExecutor(len(self.faces), thread_name_prefix="rigd-extract")
-        self._lock = threading.Lock()
-
-    def submit(self, face: str) -> None:
-        """Start ``face``'s extraction (once)."""
-        with self._lock:
-            if face in self._jobs:
-                return
-            self.engine._set_extraction(face, "queued")
-            self._jobs[face] = self._threads.submit(self._job, face)
-
-    def _photos(self, face: str) -> FacePhotos:
-        session = self.engine.stored.session
-        response = session.manifest.response
-
-        def load(pass_: str) -> dict[str, np.ndarray]:
-            # Read back from disk, checksums verified: extraction sees what was stored.
-            return {p.name: linearize(session.read_frame(face, pass_, p.name), response) for p in session.sequence}
-
-        return FacePhotos(face, load("object"), load("reference") if face == self.backdrop else None)
-
-    def _job(self, face: str) -> FaceSolution:
-        engine = self.engine
-        engine._set_extraction(face, "running")
-        engine.stored.record("extraction_started", face=face)
-        start = time.monotonic()
-        try:
-            photos = self._photos(face)
-            if face == self.backdrop:
-                try:
-                    prep = prepare(engine.stored.session.sequence, photos, self.settings)
-                except BaseException as exc:
-                    self._publish(exc)
-                    raise
-                self._publish(prep)
-                photos = prep.backdrop
-            else:
-                try:
-                    prep = self._prep.result(timeout=self.timeout)
-                except concurrent.futures.TimeoutError:
-                    raise ExtractionError(
-                        f"face {face!r} waited {self.timeout:g} s for the backdrop's extraction to prepare"
-                    ) from None
-            solution = solve_face(prep, photos, executor=self.pool)
-        except BaseException as exc:
-            engine._set_extraction(face, "failed")
-            engine.stored.record("extraction_failed", face=face, error=f"{type(exc).__name__}: {exc}")
-            raise
-        engine._set_extraction(face, "done")
-        engine.stored.record(
-            "extraction_done", face=face, tiles=solution.tiles, seconds=round(time.monotonic() - start, 3)
-        )
-        return solution
-
-    def finish(self) -> EnvironmentMatte:
-        """Every face's solution (starting any not yet started), assembled into the matte."""
-        for face in self.faces:
-            self.submit(face)
-        solutions = []
-        deadline = time.monotonic() + self.timeout
-        for face in self.faces:
-            try:
-                solutions.append(self._jobs[face].result(timeout=max(0.0, deadline - time.monotonic())))
-            except concurrent.futures.TimeoutError:
-                raise ExtractionError(
-                    f"extraction of face {face!r} did not finish within {self.timeout:g} s; "
-                    "check the extraction pool (workers, dask scheduler) and resume"
-                ) from None
-            except EnvMatteError:
-                raise
-            except Exception as exc:  # a worker process died (BrokenProcessPool), a lost dask worker...
-                raise ExtractionError(
-                    f"extraction of face {face!r} failed in the worker pool: {type(exc).__name__}: {exc}; "
-                    "resume the session to extract it again"
-                ) from exc
-        prep = self._prep.result(timeout=0)
-        matte = assemble(prep, solutions)
-        matte.meta["seconds"] = {
-            "prepare": prep.seconds,
-            "solve": sum(s.seconds for s in solutions),
-        }
-        return matte
-
-    def _publish(self, outcome: Preparation | BaseException) -> None:
-        """Hand the backdrop's preparation (or why there is none) to the sidedrops' jobs, once."""
-        try:
-            if isinstance(outcome, BaseException):
-                self._prep.set_exception(outcome)
-            else:
-                self._prep.set_result(outcome)
-        except concurrent.futures.InvalidStateError:  # close() got there first
-            pass
-
-    def close(self) -> None:
-        # A sidedrop job waiting for a backdrop that will not come now gives up at once.
-        self._publish(ExtractionError("the session stopped before the backdrop was extracted"))
-        # Jobs not started are dropped; a running one finishes its tiles (they cannot be interrupted).
-        self._threads.shutdown(wait=True, cancel_futures=True)
-
-
 # -- the engine ---------------------------------------------------------------------
 
 
@@ -615,8 +345,8 @@ class Engine:
         self.frame_shape: tuple | None = None
         self.frame_dtype: np.dtype | None = None
         self._devices: Any = None
-        self._storage: _Storage | None = None
-        self._extractor: _Extractor | None = None
+        self._storage: FrameStorage | None = None
+        self._extractor: FaceExtractor | None = None
         self._status_lock = threading.Lock()
         self._attempts: dict[tuple, int] = {}
         self._shot: list[Command] = []
@@ -739,13 +469,13 @@ class Engine:
                     self._devices = stack.enter_context(self._open())
             self._begin()
             pool = stack.enter_context(make_executor(self.profile.extraction))
-            self._extractor = _Extractor(self, pool, self.extraction_timeout_s)
+            self._extractor = FaceExtractor(self, pool, self.extraction_timeout_s)
             stack.callback(self._close_extractor)
             for face in self._face_keys:
                 if self._face_complete(face):
                     self._extractor.submit(face)
             if self._devices is not None:
-                self._storage = _Storage(self, self._devices.camera, self.timing.capture_timeout_s, self.max_pending)
+                self._storage = FrameStorage(self, self._devices.camera, self.timing.capture_timeout_s, self.max_pending)
             self._report()
             for command in todo:
                 self._check_requests()
@@ -974,7 +704,7 @@ class Engine:
             except DeviceError as exc:
                 self._retry_or_fail(cmd, exc)
                 continue  # the pattern is still on screen: expose again
-            storage.put(_InFlight(cmd, exposure, attempt, time.monotonic()))
+            storage.put(InFlight(cmd, exposure, attempt, time.monotonic()))
             if not self.pipeline and not storage.wait_idle():
                 raise DeviceTimeout(camera.name, f"frame {'/'.join(key)} did not download in time")
             return

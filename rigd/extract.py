@@ -15,6 +15,23 @@ from extraction.settings import ExtractionSettings
 from rigd.session import Session
 
 
+def load_face(session: Session, face: str) -> FacePhotos:
+    """One face's stored photographs, checked against their checksums and linearised.
+
+    Raises
+    ------
+    MissingFrameError
+        Naming a frame the face lacks.
+    """
+    response = session.manifest.response
+    role = next(f.role for f in session.faces if f.name == face)
+
+    def load(pass_: str) -> dict[str, np.ndarray]:
+        return {p.name: linearize(session.read_frame(face, pass_, p.name), response) for p in session.sequence}
+
+    return FacePhotos(name=face, objects=load("object"), references=load("reference") if role == "backdrop" else None)
+
+
 def face_photos(session: Session) -> list[FacePhotos]:
     """Every face's photographs as linear float32 images, the backdrop first.
 
@@ -27,22 +44,7 @@ def face_photos(session: Session) -> list[FacePhotos]:
     if missing:
         face, pass_, pattern = missing[0]
         session.read_frame(face, pass_, pattern)  # raises, naming the frame
-    response = session.manifest.response
-
-    def load(face: str, pass_: str) -> dict[str, np.ndarray]:
-        return {
-            p.name: linearize(session.read_frame(face, pass_, p.name), response)
-            for p in session.sequence
-        }
-
-    return [
-        FacePhotos(
-            name=face.name,
-            objects=load(face.name, "object"),
-            references=load(face.name, "reference") if face.role == "backdrop" else None,
-        )
-        for face in session.faces
-    ]
+    return [load_face(session, face.name) for face in session.faces]
 
 
 def alpha_baseline(session: Session, *, guard: float = ExtractionSettings().guard) -> tuple[np.ndarray, np.ndarray]:

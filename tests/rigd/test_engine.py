@@ -13,7 +13,8 @@ from drivers.protocols import Exposure
 from envmatte.errors import DeviceError, DevicesUnavailable, DeviceTimeout, StateError
 from extraction.matte import load_matte
 from extraction.patterns import PatternSequence
-from rigd.engine import Confirmations, Engine, check_frame, dry_run, full_plan, plan_summary, resume_session
+from rigd.downloads import check_frame
+from rigd.engine import Confirmations, Engine, dry_run, full_plan, plan_summary, resume_session
 from rigd.plan import PLACE, REMOVE, Capture, Move, Prompt, Settle, Show, capture_plan, counts, remaining
 from rigd.profile import RigProfile
 from rigd.states import State

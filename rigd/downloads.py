@@ -1,0 +1,169 @@
+"""Frames in flight: downloaded, checked and stored by a worker thread while the next pattern shows.
+
+The engine (:mod:`rigd.engine`) triggers the camera and hands each exposure
+to :class:`FrameStorage`; the worker downloads it, checks it looks like a
+photograph of this session (:func:`check_frame`), stores it with its checksum
+and tells the engine. ``max_pending`` bounds the frames exposed but not yet
+stored, so downloads cannot pile up in memory.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+
+from envmatte.errors import DeviceError, DeviceTimeout
+from rigd.plan import Capture
+
+log = logging.getLogger(__name__)
+
+
+def check_frame(image: Any, *, camera: str, frame: str, shape: tuple | None, dtype: np.dtype | None) -> np.ndarray:
+    """A downloaded frame if it looks like a photograph of this session, else a DeviceError.
+
+    Parameters
+    ----------
+    image : any
+        What ``download`` returned.
+    camera, frame : str
+        For the message.
+    shape, dtype : optional
+        What the camera announced (``Exposure.meta["shape"]``) or the
+        session's earlier frames have; None accepts any RGB uint8/uint16.
+    """
+    where = f"frame {frame} came back corrupt"
+    if not isinstance(image, np.ndarray):
+        raise DeviceError(camera, f"{where}: a {type(image).__name__}, not an image array")
+    if image.dtype not in (np.uint8, np.uint16):
+        raise DeviceError(camera, f"{where}: samples of type {image.dtype}, expected uint8 or uint16")
+    if image.ndim != 3 or image.shape[2] != 3 or image.size == 0:
+        raise DeviceError(camera, f"{where}: shape {image.shape}, expected (H, W, 3) RGB")
+    if shape is not None and tuple(image.shape) != tuple(shape):
+        raise DeviceError(camera, f"{where}: shape {image.shape}, expected {tuple(shape)} (a transfer cut short?)")
+    if dtype is not None and image.dtype != dtype:
+        raise DeviceError(camera, f"{where}: {image.dtype} samples, but this session's frames are {dtype}")
+    return image
+
+
+@dataclass
+class InFlight:
+    """A frame exposed and waiting for (or in) download."""
+
+    command: Capture
+    exposure: Any
+    attempt: int
+    triggered: float
+
+
+class FrameStorage:
+    """The storage worker: download, check and store frames in order, off the main thread.
+
+    ``max_pending`` bounds the frames exposed but not yet stored that a new
+    trigger may leave behind it (:meth:`wait_room`).
+    """
+
+    def __init__(
+        self,
+        engine: Any,
+        camera: Any,
+        timeout: float,
+        max_pending: int,
+    ) -> None:
+        self.engine = engine
+        self.camera = camera
+        self.timeout = timeout
+        self.max_pending = max_pending
+        self._queue: queue.Queue[InFlight | None] = queue.Queue(maxsize=max_pending + 1)
+        self._cond = threading.Condition()
+        self._pending = 0
+        self._failures: list[tuple[InFlight, DeviceError]] = []
+        self.fatal: BaseException | None = None
+        self._closing = False
+        self._thread = threading.Thread(target=self._loop, name="rigd-storage", daemon=True)
+        self._thread.start()
+
+    @property
+    def pending(self) -> int:
+        with self._cond:
+            return self._pending
+
+    def _wait(self, predicate: Callable[[], bool], timeout: float) -> bool:
+        with self._cond:
+            return self._cond.wait_for(predicate, timeout=timeout)
+
+    def wait_room(self) -> None:
+        """Block while ``max_pending`` frames are exposed and not stored, so one more may be exposed."""
+        # Each pending frame needs at most one download timeout.
+        limit = self.timeout * (self.max_pending + 1) + 5.0
+        if not self._wait(lambda: self._pending < self.max_pending or self.fatal is not None, limit):
+            raise DeviceTimeout(self.camera.name, f"downloads did not keep up: none finished within {limit:g} s")
+
+    def put(self, item: InFlight) -> None:
+        with self._cond:
+            self._pending += 1
+        self._queue.put(item, timeout=self.timeout)  # never full after wait_room; the timeout is a guard
+
+    def wait_idle(self, timeout: float | None = None) -> bool:
+        """Block until every frame handed over is stored or has failed; False on timeout."""
+        with self._cond:
+            limit = timeout if timeout is not None else self.timeout * (self._pending + 1) + 5.0
+        return self._wait(lambda: self._pending == 0, limit)
+
+    def take_failures(self) -> list[tuple[InFlight, DeviceError]]:
+        with self._cond:
+            failures, self._failures = self._failures, []
+            return failures
+
+    def close(self) -> None:
+        """Stop the worker once it has handled what it holds (bounded wait)."""
+        self.wait_idle()
+        self._closing = True
+        try:
+            self._queue.put(None, timeout=self.timeout)
+        except queue.Full:
+            pass
+        self._thread.join(timeout=self.timeout + 5.0)
+
+    def _loop(self) -> None:
+        while True:
+            try:
+                item = self._queue.get(timeout=1.0)
+            except queue.Empty:
+                if self._closing:
+                    return
+                continue
+            if item is None:
+                return
+            try:
+                if self.fatal is None:
+                    self._store(item)
+            except DeviceError as exc:
+                with self._cond:
+                    self._failures.append((item, exc))
+            except BaseException as exc:  # a full disk, a bug: the session fails, frames already stored stay
+                log.exception("storing %s failed", item.command)
+                self.fatal = exc
+            finally:
+                with self._cond:
+                    self._pending -= 1
+                    self._cond.notify_all()
+
+    def _store(self, item: InFlight) -> None:
+        cmd = item.command
+        name = f"{cmd.face}/{cmd.pass_}/{cmd.pattern}"
+        image = self.camera.download(item.exposure, timeout=self.timeout)
+        meta = getattr(item.exposure, "meta", {}) or {}
+        shape = self.engine.frame_shape or meta.get("shape")
+        image = check_frame(image, camera=self.camera.name, frame=name, shape=shape, dtype=self.engine.frame_dtype)
+        if self.engine.frame_shape is None:  # the session's first frame sets what the others must be
+            self.engine.frame_shape, self.engine.frame_dtype = tuple(image.shape), image.dtype
+        entry = self.engine.stored.store_frame(
+            cmd.face, cmd.pass_, cmd.pattern, image, attempt=item.attempt, seconds=round(time.monotonic() - item.triggered, 4)
+        )
+        self.engine._frame_stored(cmd, entry)

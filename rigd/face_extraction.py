@@ -1,0 +1,129 @@
+"""Extraction face by face while the next face is captured.
+
+When a face's frames are all stored, :class:`FaceExtractor` starts its
+extraction: the backdrop first (:func:`extraction.extract.prepare`, then its
+solve), each sidedrop after the backdrop's preparation (a sidedrop's solve
+needs the backdrop's coverage classes and texture profiles, not its alpha).
+Tiles run in the extraction pool (:mod:`rigd.pool`).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import threading
+import time
+from typing import Any
+
+from envmatte.errors import EnvMatteError, ExtractionError
+from extraction.extract import FaceSolution, Preparation, assemble, prepare, solve_face
+from extraction.matte import EnvironmentMatte
+from rigd.extract import load_face
+from rigd.pool import extraction_settings
+
+
+class FaceExtractor:
+    """Extracts each face as soon as its frames are stored, the backdrop first.
+
+    One thread per face coordinates (loads and linearises the frames, then
+    waits on the tiles); the tiles run in the pool. A sidedrop's thread
+    waits for the backdrop's :class:`~extraction.extract.Preparation`.
+    """
+
+    def __init__(self, engine: Any, pool: concurrent.futures.Executor | None, timeout: float) -> None:
+        self.engine = engine
+        self.pool = pool
+        self.timeout = timeout
+        session = engine.stored.session
+        self.faces = [f.name for f in session.faces]
+        self.backdrop = session.backdrop
+        self.settings = extraction_settings(engine.profile.extraction)
+        self._prep: concurrent.futures.Future[Preparation] = concurrent.futures.Future()
+        self._jobs: dict[str, concurrent.futures.Future[FaceSolution]] = {}
+        self._threads = concurrent.futures.ThreadPoolExecutor(len(self.faces), thread_name_prefix="rigd-extract")
+        self._lock = threading.Lock()
+
+    def submit(self, face: str) -> None:
+        """Start ``face``'s extraction (once)."""
+        with self._lock:
+            if face in self._jobs:
+                return
+            self.engine._set_extraction(face, "queued")
+            self._jobs[face] = self._threads.submit(self._job, face)
+
+    def _job(self, face: str) -> FaceSolution:
+        engine = self.engine
+        engine._set_extraction(face, "running")
+        engine.stored.record("extraction_started", face=face)
+        start = time.monotonic()
+        try:
+            photos = load_face(engine.stored.session, face)  # read back, checksums verified
+            if face == self.backdrop:
+                try:
+                    prep = prepare(engine.stored.session.sequence, photos, self.settings)
+                except BaseException as exc:
+                    self._publish(exc)
+                    raise
+                self._publish(prep)
+                photos = prep.backdrop
+            else:
+                try:
+                    prep = self._prep.result(timeout=self.timeout)
+                except concurrent.futures.TimeoutError:
+                    raise ExtractionError(
+                        f"face {face!r} waited {self.timeout:g} s for the backdrop's extraction to prepare"
+                    ) from None
+            solution = solve_face(prep, photos, executor=self.pool)
+        except BaseException as exc:
+            engine._set_extraction(face, "failed")
+            engine.stored.record("extraction_failed", face=face, error=f"{type(exc).__name__}: {exc}")
+            raise
+        engine._set_extraction(face, "done")
+        engine.stored.record(
+            "extraction_done", face=face, tiles=solution.tiles, seconds=round(time.monotonic() - start, 3)
+        )
+        return solution
+
+    def finish(self) -> EnvironmentMatte:
+        """Every face's solution (starting any not yet started), assembled into the matte."""
+        for face in self.faces:
+            self.submit(face)
+        solutions = []
+        deadline = time.monotonic() + self.timeout
+        for face in self.faces:
+            try:
+                solutions.append(self._jobs[face].result(timeout=max(0.0, deadline - time.monotonic())))
+            except concurrent.futures.TimeoutError:
+                raise ExtractionError(
+                    f"extraction of face {face!r} did not finish within {self.timeout:g} s; "
+                    "check the extraction pool (workers, dask scheduler) and resume"
+                ) from None
+            except EnvMatteError:
+                raise
+            except Exception as exc:  # a worker process died (BrokenProcessPool), a lost dask worker...
+                raise ExtractionError(
+                    f"extraction of face {face!r} failed in the worker pool: {type(exc).__name__}: {exc}; "
+                    "resume the session to extract it again"
+                ) from exc
+        prep = self._prep.result(timeout=0)
+        matte = assemble(prep, solutions)
+        matte.meta["seconds"] = {
+            "prepare": prep.seconds,
+            "solve": sum(s.seconds for s in solutions),
+        }
+        return matte
+
+    def _publish(self, outcome: Preparation | BaseException) -> None:
+        """Hand the backdrop's preparation (or why there is none) to the sidedrops' jobs, once."""
+        try:
+            if isinstance(outcome, BaseException):
+                self._prep.set_exception(outcome)
+            else:
+                self._prep.set_result(outcome)
+        except concurrent.futures.InvalidStateError:  # close() got there first
+            pass
+
+    def close(self) -> None:
+        # A sidedrop job waiting for a backdrop that will not come now gives up at once.
+        self._publish(ExtractionError("the session stopped before the backdrop was extracted"))
+        # Jobs not started are dropped; a running one finishes its tiles (they cannot be interrupted).
+        self._threads.shutdown(wait=True, cancel_futures=True)
