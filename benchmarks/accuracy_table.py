@@ -56,6 +56,13 @@ FAILURES = """## Where the methods fail
   per-pixel residual flags them: the tenth of the object's pixels with the
   highest residual composite with 2 to 18 times the squared error of the
   better half (`test_residual_flags_the_pixels_where_the_box_model_fails`).
+- **A noisy camera** (noise 0.02, above the default `eps` of 0.03's reach
+  over dozens of comparisons per pixel) would mark the whole background
+  covered and bake its noise into the matte: 34 dB on the background pixels
+  of the glass-sphere scene with the paper's fixed threshold. The threshold
+  now rises to 7 times the noise measured on the reference photograph of a
+  solid (`extraction/coverage.py`): 57 dB there, coverage back to the
+  object (`test_a_noisy_camera_raises_the_coverage_threshold_...`).
 - **The opaque diffuse object** is plain alpha: no pixel keeps a face
   coefficient, and the composite equals the alpha composite to within 0.3 dB.
 """

@@ -34,6 +34,13 @@ import numpy as np
 #: Coverage classes, as stored in a label image.
 BACKGROUND, BOUNDARY, FOREGROUND = 0, 1, 2
 
+#: The coverage threshold is at least this many times the camera noise:
+#: a reference/object difference has deviation sqrt(2) sigma, and 7 sigma
+#: (4.9 of those) is crossed by chance in about 1e-6 of comparisons, so a
+#: pixel's dozens of comparisons rarely mark it covered by noise alone and
+#: the open removes the few that are.
+NOISE_MARGIN = 7.0
+
 #: Side of the square structuring element of the open, the close (the
 #: paper's 5 x 5 box) and the boundary erosion (see the module notes).
 BOX = 5
@@ -58,6 +65,43 @@ def covered(pairs: Iterable[tuple[np.ndarray, np.ndarray]], *, eps: float) -> np
         differs = np.any(np.abs(obj - reference) > eps, axis=2)
         mask = differs if mask is None else mask | differs
     return mask
+
+
+def noise_level(image: np.ndarray) -> float:
+    """The camera noise of a photograph of a uniform backdrop, robustly.
+
+    Second differences along rows, ``x[j-1] - 2 x[j] + x[j+1]``, cancel the
+    picture (a solid backdrop, vignetting, any gradient) and leave sqrt(6)
+    times the noise; their median absolute deviation is immune to the few edges (the object is not
+    in a reference photograph anyway). A photograph clipped at the sensor's
+    black or white reads as less noisy than it is, so the threshold then
+    errs towards the fixed ``eps`` of the paper.
+
+    Parameters
+    ----------
+    image : (H, W, 3) float32
+        A reference photograph of a solid backdrop, linear.
+
+    Returns
+    -------
+    float
+        Estimated standard deviation of the noise, the median over channels.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> flat = 0.8 + rng.normal(0, 0.01, (200, 200, 3))
+    >>> round(noise_level(flat), 3)
+    0.01
+    """
+    d = np.diff(np.asarray(image, np.float64), n=2, axis=1).reshape(-1, image.shape[-1])
+    mad = np.median(np.abs(d - np.median(d, axis=0)), axis=0)
+    return float(np.median(mad) * 1.4826 / np.sqrt(6.0))
+
+
+def coverage_threshold(eps: float, noise: float) -> float:
+    """The threshold :func:`covered` uses: ``eps``, raised above the noise where the camera is noisier."""
+    return max(eps, NOISE_MARGIN * noise)
 
 
 def classify(mask: np.ndarray, *, box: int = BOX) -> np.ndarray:

@@ -33,7 +33,7 @@ import numpy as np
 
 from envmatte.errors import ExtractionError
 from extraction.coefficients import foreground
-from extraction.coverage import BACKGROUND, BOUNDARY, classify, covered
+from extraction.coverage import BACKGROUND, BOUNDARY, classify, coverage_threshold, covered, noise_level
 from extraction.intervals import axis_grid, prefix_sums, profiles
 from extraction.matte import EnvironmentMatte
 from extraction.patterns import PatternSequence
@@ -88,6 +88,11 @@ class Preparation:
     alphas : (k,) float64
     chunks : list of (P,) int64
         The covered pixels' flat indices, one array per tile.
+    noise : float
+        The camera noise measured on the backdrop's reference photograph of
+        ``solid-0`` (:func:`extraction.coverage.noise_level`).
+    threshold : float
+        The coverage threshold used: ``eps``, or more on a noisier camera.
     seconds : float
         Time :func:`prepare` took.
     """
@@ -99,6 +104,8 @@ class Preparation:
     axes: tuple[AxisSetup, AxisSetup]
     alphas: np.ndarray
     chunks: list[np.ndarray]
+    noise: float
+    threshold: float
     seconds: float
 
     @property
@@ -154,7 +161,9 @@ def prepare(
     start = time.perf_counter()
     back = _checked(sequence, [backdrop])[0]
     refs = back.references
-    labels = classify(covered(((refs[p.name], back.objects[p.name]) for p in sequence), eps=settings.eps))
+    noise = noise_level(refs["solid-0"])
+    threshold = coverage_threshold(settings.eps, noise)
+    labels = classify(covered(((refs[p.name], back.objects[p.name]) for p in sequence), eps=threshold))
     axes = tuple(
         AxisSetup(
             prefix=prefix_sums(profiles([refs[p.name] for p in sequence.stripes(axis)], axis)),
@@ -171,6 +180,8 @@ def prepare(
         axes=axes,
         alphas=np.linspace(0.0, 1.0, settings.alpha_steps + 1),
         chunks=[pixels[i : i + TILE_PIXELS] for i in range(0, len(pixels), TILE_PIXELS)],
+        noise=noise,
+        threshold=threshold,
         seconds=time.perf_counter() - start,
     )
 
@@ -287,6 +298,7 @@ def assemble(prep: Preparation, solutions: Sequence[FaceSolution]) -> Environmen
             "total": int(prep.labels.size),
         },
         tiles=int(sum(s.tiles for s in solutions)),
+        coverage={"noise": prep.noise, "threshold": prep.threshold},
     )
     return matte
 

@@ -16,7 +16,9 @@ class ExtractionSettings:
     eps : float
         Coverage threshold (section 3.1): a pixel is covered if, for any
         pattern, object and reference photograph differ by more than ``eps``
-        in any channel.
+        in any channel. A floor: on a camera whose measured noise would
+        cross it, the threshold rises to 7 times the noise
+        (:func:`extraction.coverage.coverage_threshold`).
     guard : float
         Where the two solid backdrops differ by less than this in a channel,
         ``|B - B'| < guard``, equation (2) would divide by almost zero: the

@@ -95,3 +95,27 @@ def test_residual_flags_the_pixels_where_the_box_model_fails(evaluated, scene):
     order = np.argsort(matte.residual.sum(axis=0)[mask])
     worst, best = order[-len(order) // 10 :], order[: len(order) // 2]
     assert error[worst].mean() > 1.5 * error[best].mean()
+
+
+def test_a_noisy_camera_raises_the_coverage_threshold_instead_of_covering_the_background(tmp_path):
+    """Where the method would fail: noise above eps would mark every pixel covered and bake noise into the matte."""
+    from compositing.composite import composite
+    from drivers.virtual.camera import VirtualCamera
+    from drivers.virtual.rig import VirtualRig
+    from extraction.patterns import PatternSequence
+    from rigd.evaluate import environments, psnr, score
+    from rigd.extract import alpha_baseline, extract_session
+    from rigd.simulate import simulate_session
+
+    rig = VirtualRig("glass-sphere", resolution=RESOLUTION, spp=16, camera=VirtualCamera(noise=0.02, gamma=2.2))
+    session = simulate_session(rig, tmp_path / "s", sequence=PatternSequence(RESOLUTION))
+    matte = extract_session(session)  # the default eps, 0.03, is below this camera's noise
+    # The camera clips at its black and white, and the solids sit there, so the noise reads low;
+    # the threshold still rises well above eps.
+    assert matte.meta["coverage"]["threshold"] > 0.045
+    inside = object_mask(rig)
+    assert abs((matte.alpha > 0).mean() - inside.mean()) < 0.03
+    env = environments(rig.faces, rig.texture_resolution)["sky"]
+    assert psnr(composite(matte, env), rig.ground_truth(env), ~inside) > 45.0  # the background is left alone
+    for s in score(rig, matte, alpha_baseline(session))[0]:
+        assert s.gain_db >= 6.0, f"{s.background}: {s.matte_db:.1f} dB vs alpha {s.alpha_db:.1f} dB"

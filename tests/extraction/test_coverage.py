@@ -1,6 +1,7 @@
 """Coarse coverage and the three pixel classes of section 3.1."""
 
 import numpy as np
+import pytest
 from scipy import ndimage
 
 from extraction.coverage import BACKGROUND, BOUNDARY, FOREGROUND, classify, covered
@@ -64,3 +65,16 @@ def test_specks_and_holes_are_cleaned():
 def test_a_fully_covered_image_is_all_foreground_and_an_empty_one_all_background():
     assert np.all(classify(np.ones((16, 16), bool)) == FOREGROUND)
     assert np.all(classify(np.zeros((16, 16), bool)) == BACKGROUND)
+
+
+def test_noise_level_measures_the_camera_not_the_picture():
+    from extraction.coverage import coverage_threshold, noise_level
+
+    rng = np.random.default_rng(3)
+    rows, cols = np.mgrid[0:120, 0:160]
+    vignetted = (0.9 - 0.3 * ((rows - 60) ** 2 + (cols - 80) ** 2) / 10000.0)[..., None].repeat(3, axis=2)
+    for sigma in (0.0005, 0.004, 0.02):
+        noisy = vignetted + rng.normal(0.0, sigma, vignetted.shape)
+        assert noise_level(noisy) == pytest.approx(sigma, rel=0.1)
+    assert noise_level(vignetted) < 1e-3  # a smooth fall-off is not noise
+    assert coverage_threshold(0.03, 0.001) == 0.03 and coverage_threshold(0.03, 0.02) == pytest.approx(0.14)
