@@ -3,10 +3,6 @@
 from __future__ import annotations
 
 import errno
-import os
-import select
-import shutil
-import subprocess
 import threading
 import time
 from pathlib import Path
@@ -37,6 +33,8 @@ from rigd.doctor import (
     format_report,
 )
 from rigd.profile import default_profile, load_profile
+
+from ..xvfb import running_xvfb
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 LAB = CONFIGS / "lab-3monitor.yaml"
@@ -278,29 +276,10 @@ def test_a_monitor_in_another_mode_or_absent_is_missing_with_what_to_do(monkeypa
 
 
 @pytest.fixture(scope="module")
-def xvfb():
-    """A private Xvfb (1600x600); skipped where Xvfb is not installed."""
-    if shutil.which("Xvfb") is None:
-        pytest.skip("Xvfb is not installed (apt-get install xvfb)")
-    read_fd, write_fd = os.pipe()
-    proc = subprocess.Popen(
-        ["Xvfb", "-displayfd", str(write_fd), "-screen", "0", "1600x600x24", "-nolisten", "tcp"],
-        pass_fds=(write_fd,), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-    )
-    os.close(write_fd)
-    try:
-        number = b""
-        while not number.endswith(b"\n"):
-            ready, _, _ = select.select([read_fd], [], [], 15.0)
-            chunk = os.read(read_fd, 64) if ready else b""
-            if not chunk:
-                pytest.fail("Xvfb did not start")
-            number += chunk
-        yield f":{int(number)}"
-    finally:
-        os.close(read_fd)
-        proc.terminate()
-        proc.wait(10)
+def xvfb(tmp_path_factory):
+    """A private Xvfb (1600x600, tests/xvfb.py); skipped where Xvfb is not installed."""
+    with running_xvfb(tmp_path_factory.mktemp("xvfb"), (1600, 600)) as screen:
+        yield screen.display
 
 
 def test_glfw_lists_the_monitors_of_a_real_x_server(xvfb, monkeypatch, tmp_path):
