@@ -6,9 +6,10 @@ Each output pixel is::
 
 where ``M(T_i, A_i)`` is the mean of face ``i``'s texture over the pixel's
 rectangle ``A_i`` and ``B`` is the mean of the backdrop texture (the matte's
-first face, ``"back"``) over the pixel's own cell
-``[j/W, (j+1)/W) x [i/H, (i+1)/H)``: the backdrop seen directly through the
-uncovered part of the pixel. Rectangles and cells become texels by the one
+first face, ``"back"``) over the rectangle the pixel sees directly: the
+matte's ``direct`` rectangle, from registration, for a matte on a camera's
+pixel grid, or else its own cell ``[j/W, (j+1)/W) x [i/H, (i+1)/H)``; the
+backdrop seen directly through the uncovered part of the pixel. Rectangles and cells become texels by the one
 rule of :func:`compositing.sat.texel_bounds`; means come from summed-area
 tables, so textures may have any resolution (higher than the matte's for
 objects that magnify, section 4).
@@ -93,7 +94,7 @@ class Compositor:
         back = matte.faces[0]
         # Only used with a backdrop table, which needs the backdrop's shape.
         self._background = (
-            _background_boxes(matte.alpha, self.texture_shapes[back])
+            _background_boxes(matte, self.texture_shapes[back])
             if back in self.texture_shapes
             else None
         )
@@ -293,13 +294,22 @@ def _face_boxes(matte: EnvironmentMatte, face: str, shape: tuple[int, int]) -> _
     return _boxes(pixel, rows, cols, R[pixel], shape)
 
 
-def _background_boxes(alpha: np.ndarray, shape: tuple[int, int]) -> _Boxes:
-    """Own-cell boxes of the pixels not fully covered, weighted by ``1 - alpha``."""
-    (r0, r1), (c0, c1) = _cells(alpha.shape, shape)
-    pixel = np.flatnonzero(alpha < 1)
-    y, x = np.divmod(pixel, alpha.shape[1])
-    weight = np.repeat(1 - alpha.reshape(-1, 1)[pixel], 3, axis=1)
-    return _boxes(pixel, (r0[y], r1[y]), (c0[x], c1[x]), weight, shape)
+def _background_boxes(matte: EnvironmentMatte, shape: tuple[int, int]) -> _Boxes:
+    """Directly seen boxes of the pixels not fully covered, weighted by ``1 - alpha``."""
+    alpha = matte.alpha.reshape(-1)
+    if matte.direct is None:
+        (r0, r1), (c0, c1) = _cells(matte.shape, shape)
+        pixel = np.flatnonzero(alpha < 1)
+        y, x = np.divmod(pixel, matte.shape[1])
+        rows, cols = (r0[y], r1[y]), (c0[x], c1[x])
+    else:
+        l, r, t, b = matte.direct.reshape(-1, 4).T
+        # A pixel that sees no backdrop (the room around the monitor) gets no background.
+        pixel = np.flatnonzero((alpha < 1) & (r > l) & (b > t))
+        rows = texel_bounds(t[pixel], b[pixel], shape[0])
+        cols = texel_bounds(l[pixel], r[pixel], shape[1])
+    weight = np.repeat(1 - alpha[pixel, None], 3, axis=1)
+    return _boxes(pixel, rows, cols, weight, shape)
 
 
 def _boxes(pixel, rows, cols, coefficient, shape: tuple[int, int]) -> _Boxes:

@@ -34,6 +34,7 @@ import numpy as np
 from envmatte.errors import ExtractionError
 from extraction.coefficients import foreground
 from extraction.coverage import BACKGROUND, BOUNDARY, classify, coverage_threshold, covered, noise_level
+from extraction.frame import CameraFrame, camera_profiles, cell_bounds, own_cells, stripe_fractions
 from extraction.intervals import axis_grid, prefix_sums, profiles
 from extraction.matte import EnvironmentMatte
 from extraction.patterns import PatternSequence
@@ -56,7 +57,8 @@ class FacePhotos:
         The face, e.g. ``"back"``, ``"left"``, ``"right"``.
     objects : Mapping[str, ndarray]
         Pattern name -> the object photographed while this face shows it,
-        ``(H, W, 3) float32``, linear, in the backdrop's texture frame.
+        ``(H, W, 3) float32``, linear; in the backdrop's texture frame, or
+        the camera's with a :class:`~extraction.frame.CameraFrame`.
     references : Mapping[str, ndarray] or None
         Pattern name -> the backdrop alone; the backdrop only (the camera
         cannot see a sidedrop).
@@ -84,7 +86,15 @@ class Preparation:
     labels : (H, W) int
         Background / boundary / foreground classes (section 3.1).
     axes : (AxisSetup, AxisSetup)
-        Texture profiles (prefix sums) and search grids, x then y.
+        Texture profiles (prefix sums) and search grids, x then y: over
+        photograph pixels in the texture frame, over texels in a camera's.
+    frame : CameraFrame or None
+        Where each pixel sees the backdrop; None for the texture frame.
+    own : (H*W, 4) int64
+        Each pixel's directly seen cell of the profiles (lo_x, hi_x, lo_y, hi_y).
+    colors : (2, 3) float64 or None
+        In a camera's frame, the stripe colours as fractions of ``B - B'``
+        (:func:`extraction.frame.stripe_fractions`), the profiles' units.
     alphas : (k,) float64
     chunks : list of (P,) int64
         The covered pixels' flat indices, one array per tile.
@@ -102,6 +112,9 @@ class Preparation:
     backdrop: FacePhotos
     labels: np.ndarray
     axes: tuple[AxisSetup, AxisSetup]
+    frame: CameraFrame | None
+    own: np.ndarray
+    colors: np.ndarray | None
     alphas: np.ndarray
     chunks: list[np.ndarray]
     noise: float
@@ -111,6 +124,11 @@ class Preparation:
     @property
     def shape(self) -> tuple[int, int]:
         return self.labels.shape
+
+    @property
+    def cells(self) -> tuple[int, int]:
+        """Cells of the profiles along ``x`` and ``y``: what rectangles are counted in."""
+        return tuple(axis.prefix.shape[0] - 1 for axis in self.axes)
 
     def setup(self, backdrop: bool) -> FaceSetup:
         """The :class:`FaceSetup` of the backdrop (True) or of any sidedrop (False)."""
@@ -149,27 +167,58 @@ class FaceSolution:
 
 
 def prepare(
-    sequence: PatternSequence, backdrop: FacePhotos, settings: ExtractionSettings = ExtractionSettings()
+    sequence: PatternSequence,
+    backdrop: FacePhotos,
+    settings: ExtractionSettings = ExtractionSettings(),
+    *,
+    frame: CameraFrame | None = None,
 ) -> Preparation:
     """Coverage, classes, texture profiles and tiles from the backdrop's photographs (stages 1 and 2).
+
+    Parameters
+    ----------
+    sequence, backdrop, settings
+        As for :func:`extract_matte`.
+    frame : CameraFrame, optional
+        Where the camera's pixels see the backdrop (from registration); the
+        photographs are then on the camera's pixel grid and rectangles are
+        searched over texels (:mod:`extraction.frame`). Without it the
+        photographs are in the backdrop's texture frame.
 
     Raises
     ------
     ExtractionError
-        As :func:`extract_matte`, for the backdrop's photographs.
+        As :func:`extract_matte`, for the backdrop's photographs, or if the
+        frame is of another shape than the photographs.
     """
     start = time.perf_counter()
     back = _checked(sequence, [backdrop])[0]
     refs = back.references
+    shape = refs["solid-0"].shape[:2]
     noise = noise_level(refs["solid-0"])
     threshold = coverage_threshold(settings.eps, noise)
     labels = classify(covered(((refs[p.name], back.objects[p.name]) for p in sequence), eps=threshold))
+    if frame is None:
+        colors = None
+        tables = [profiles([refs[p.name] for p in sequence.stripes(axis)], axis) for axis in "xy"]
+        direct = own_cells(shape)
+    else:
+        if frame.shape != shape:
+            raise ExtractionError(
+                f"the camera frame is {frame.shape[0]} x {frame.shape[1]} pixels but the photographs are "
+                f"{shape[0]} x {shape[1]}; register the session again"
+            )
+        colors = stripe_fractions(sequence, refs, frame, guard=settings.guard)
+        tables = [camera_profiles(sequence, axis, colors) for axis in "xy"]
+        direct = frame.direct
     axes = tuple(
         AxisSetup(
-            prefix=prefix_sums(profiles([refs[p.name] for p in sequence.stripes(axis)], axis)),
-            grid=axis_grid(n, texels=sequence.resolution, coarse_cells=settings.coarse_cells, depth=settings.depth),
+            prefix=prefix_sums(table),
+            grid=axis_grid(
+                table.shape[1], texels=sequence.resolution, coarse_cells=settings.coarse_cells, depth=settings.depth
+            ),
         )
-        for axis, n in zip("xy", (labels.shape[1], labels.shape[0]))
+        for table in tables
     )
     pixels = np.flatnonzero(labels.ravel() != BACKGROUND)
     return Preparation(
@@ -178,6 +227,9 @@ def prepare(
         backdrop=back,
         labels=labels,
         axes=axes,
+        frame=frame,
+        own=cell_bounds(direct.reshape(-1, 4), tuple(t.shape[1] for t in tables)),
+        colors=colors,
         alphas=np.linspace(0.0, 1.0, settings.alpha_steps + 1),
         chunks=[pixels[i : i + TILE_PIXELS] for i in range(0, len(pixels), TILE_PIXELS)],
         noise=noise,
@@ -192,7 +244,7 @@ def _face_tasks(prep: Preparation, face: FacePhotos, backdrop: bool) -> list[tup
     boundary = prep.labels.ravel() == BOUNDARY
     refs = prep.backdrop.references
     return [
-        (setup, _tile(prep.sequence, face.objects, refs, chunk, boundary[chunk] if backdrop else None))
+        (setup, _tile(prep, face.objects, refs, chunk, boundary[chunk] if backdrop else None))
         for chunk in prep.chunks
     ]
 
@@ -243,7 +295,8 @@ def _solution(
     R = np.zeros((h * w, 3), np.float32)
     A = np.zeros((h * w, 4), np.float32)
     residual = np.zeros(h * w, np.float32)
-    scale = np.float64([w, w, h, h])
+    nx, ny = prep.cells
+    scale = np.float64([nx, nx, ny, ny])
     for chunk, result in zip(prep.chunks, results):
         if backdrop:
             alpha[chunk] = result.alpha
@@ -289,6 +342,7 @@ def assemble(prep: Preparation, solutions: Sequence[FaceSolution]) -> Environmen
         A=np.stack([s.A for s in solutions]).reshape(m, h, w, 4),
         residual=np.stack([s.residual for s in solutions]).reshape(m, h, w),
         faces=tuple(names),
+        direct=None if prep.frame is None else prep.frame.direct,
     )
     matte.meta.update(
         settings=prep.settings.to_dict(),
@@ -299,7 +353,10 @@ def assemble(prep: Preparation, solutions: Sequence[FaceSolution]) -> Environmen
         },
         tiles=int(sum(s.tiles for s in solutions)),
         coverage={"noise": prep.noise, "threshold": prep.threshold},
+        frame="texture" if prep.frame is None else "camera",
     )
+    if prep.colors is not None:
+        matte.meta["stripe_fractions"] = prep.colors.tolist()
     return matte
 
 
@@ -308,6 +365,7 @@ def extract_matte(
     faces: Sequence[FacePhotos],
     settings: ExtractionSettings = ExtractionSettings(),
     *,
+    frame: CameraFrame | None = None,
     progress: Callable[[int, int], None] | None = None,
     executor: concurrent.futures.Executor | None = None,
 ) -> EnvironmentMatte:
@@ -324,6 +382,9 @@ def extract_matte(
         The backdrop first, with reference photographs; then any sidedrops,
         without.
     settings : ExtractionSettings
+    frame : CameraFrame, optional
+        For photographs on a camera's pixel grid: where each pixel sees the
+        backdrop (see :func:`prepare`).
     progress : callable, optional
         Called as ``progress(done, total)`` with tiles solved so far.
     executor : concurrent.futures.Executor, optional
@@ -344,7 +405,7 @@ def extract_matte(
     """
     start = time.perf_counter()
     images = _checked(sequence, faces)
-    prep = prepare(sequence, images[0], settings)
+    prep = prepare(sequence, images[0], settings, frame=frame)
     # Every face's tiles at once (not face by face), so a pool stays busy.
     per_face = [_face_tasks(prep, face, i == 0) for i, face in enumerate([prep.backdrop, *images[1:]])]
     prepared = time.perf_counter()
@@ -389,7 +450,7 @@ def _run(
 
 
 def _tile(
-    sequence: PatternSequence,
+    prep: Preparation,
     objects: Mapping[str, np.ndarray],
     refs: Mapping[str, np.ndarray],
     chunk: np.ndarray,
@@ -397,23 +458,25 @@ def _tile(
 ) -> PixelTile:
     """The photographs of one face at the flat pixel indices ``chunk``."""
 
-    width = objects["solid-0"].shape[1]
-
     def at(image: np.ndarray) -> np.ndarray:
         return image.reshape(-1, 3)[chunk]
 
     def stripes(photos: Mapping[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-        return tuple(np.stack([at(photos[p.name]) for p in sequence.stripes(axis)], axis=1) for axis in "xy")
+        return tuple(np.stack([at(photos[p.name]) for p in prep.sequence.stripes(axis)], axis=1) for axis in "xy")
 
+    white, black = at(refs["solid-0"]), at(refs["solid-1"])
+    camera = prep.colors is not None
     return PixelTile(
         C=at(objects["solid-0"]),
         C2=at(objects["solid-1"]),
-        S=at(refs["solid-0"]),
-        S2=at(refs["solid-1"]),
+        S=white,
+        S2=black,
         objects=stripes(objects),
         references=None if boundary is None else stripes(refs),
         boundary=np.zeros(len(chunk), bool) if boundary is None else boundary,
-        pixel=np.stack([chunk % width, chunk // width], axis=1),
+        own=prep.own[chunk],
+        gain=white - black if camera else None,
+        offset=black if camera else None,
     )
 
 

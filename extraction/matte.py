@@ -14,16 +14,22 @@ An environment matte holds, per pixel of an ``H x W`` image (Zongker et al.
   A pixel that sees nothing of a face has ``R = 0`` and an empty rectangle
   ``l == r``: it is given no more model than it needs;
 * ``residual`` per face the mean squared fitting error per photograph,
-  ``(m, H, W) float32``: a confidence map (0 is a perfect fit).
+  ``(m, H, W) float32``: a confidence map (0 is a perfect fit);
+* ``direct`` optionally, per pixel the rectangle ``(l, r, t, b)`` of the
+  backdrop it sees directly, ``(H, W, 4) float32`` in texture fractions,
+  where ``B`` of equation (1) is looked up. A matte on a camera's pixel
+  grid has it (from registration); without it pixel ``(i, j)`` sees its own
+  cell ``[j/W, (j+1)/W) x [i/H, (i+1)/H)`` (the backdrop's texture frame).
 
 ``faces`` names each face (``"back"`` first, then sidedrops such as ``"left"``,
 ``"right"``); ``meta`` is free JSON-able provenance (session, settings, times).
 
 File format (``.npz``-compatible zip, no pickle anywhere): members
-``meta.json`` (``{"format": "envmatte", "version": 1, "faces": [...],
+``meta.json`` (``{"format": "envmatte", "version": 2, "faces": [...],
 "shape": [H, W], "meta": {...}}``) and one ``.npy`` file per array (``F``,
-``alpha``, ``R``, ``A``, ``residual``). ``numpy.load(path)`` can read the
-arrays; :func:`load_matte` also checks CRCs, shapes, dtypes and ranges.
+``alpha``, ``R``, ``A``, ``residual``, and ``direct`` where there is one).
+``numpy.load(path)`` can read the arrays; :func:`load_matte` also checks
+CRCs, shapes, dtypes and ranges. Version 1 files (no ``direct``) still load.
 """
 
 from __future__ import annotations
@@ -42,8 +48,11 @@ from envmatte.atomic import atomic_write_bytes
 from envmatte.errors import MatteFormatError
 
 FORMAT = "envmatte"
-VERSION = 1
+VERSION = 2
+#: Versions this software reads: 1 had no ``direct`` member.
+READABLE = (1, 2)
 _ARRAYS = ("F", "alpha", "R", "A", "residual")
+_OPTIONAL = ("direct",)
 
 
 @dataclass
@@ -57,12 +66,11 @@ class EnvironmentMatte:
     residual: np.ndarray
     faces: tuple[str, ...]
     meta: dict = field(default_factory=dict)
+    direct: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.faces = tuple(self.faces)
-        problems = _check_arrays(
-            {k: getattr(self, k) for k in _ARRAYS}, len(self.faces)
-        )
+        problems = _check_arrays(self.arrays(), len(self.faces))
         if problems:
             raise MatteFormatError("inconsistent environment matte: " + "; ".join(problems))
 
@@ -70,6 +78,11 @@ class EnvironmentMatte:
     def shape(self) -> tuple[int, int]:
         """``(H, W)`` of the matte image."""
         return self.alpha.shape
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The matte's arrays by member name, ``direct`` only where there is one."""
+        names = _ARRAYS + tuple(k for k in _OPTIONAL if getattr(self, k) is not None)
+        return {k: getattr(self, k) for k in names}
 
     def face_index(self, name: str) -> int:
         try:
@@ -93,8 +106,11 @@ def _check_arrays(arrays: dict[str, np.ndarray], m: int) -> list[str]:
         "R": (m, h, w, 3),
         "A": (m, h, w, 4),
         "residual": (m, h, w),
+        "direct": (h, w, 4),
     }
     for name, shape in want.items():
+        if name not in arrays:
+            continue
         a = arrays[name]
         if a.shape != shape:
             problems.append(f"{name} has shape {a.shape}, expected {shape}")
@@ -106,11 +122,14 @@ def _check_arrays(arrays: dict[str, np.ndarray], m: int) -> list[str]:
         return problems
     if alpha.min() < 0 or alpha.max() > 1:
         problems.append("alpha lies outside [0, 1]")
-    A = arrays["A"]
-    if A.size and (A.min() < 0 or A.max() > 1):
-        problems.append("rectangles A lie outside the unit square")
-    if np.any(A[..., 1] < A[..., 0]) or np.any(A[..., 3] < A[..., 2]):
-        problems.append("some rectangles have r < l or b < t")
+    for name in ("A", "direct"):
+        A = arrays.get(name)
+        if A is None:
+            continue
+        if A.size and (A.min() < 0 or A.max() > 1):
+            problems.append(f"rectangles {name} lie outside the unit square")
+        if np.any(A[..., 1] < A[..., 0]) or np.any(A[..., 3] < A[..., 2]):
+            problems.append(f"some rectangles {name} have r < l or b < t")
     return problems
 
 
@@ -127,9 +146,9 @@ def save_matte(matte: EnvironmentMatte, path: str | os.PathLike) -> Path:
     }
     with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1) as z:
         z.writestr("meta.json", json.dumps(header, indent=2))
-        for name in _ARRAYS:
+        for name, array in matte.arrays().items():
             member = io.BytesIO()
-            np.lib.format.write_array(member, np.ascontiguousarray(getattr(matte, name)), allow_pickle=False)
+            np.lib.format.write_array(member, np.ascontiguousarray(array), allow_pickle=False)
             z.writestr(f"{name}.npy", member.getvalue())
     atomic_write_bytes(path, buf.getvalue())
     return path
@@ -160,13 +179,15 @@ def load_matte(path: str | os.PathLike) -> EnvironmentMatte:
             header = json.loads(z.read("meta.json"))
             if header.get("format") != FORMAT:
                 raise MatteFormatError(f"{where} is not an environment matte (format {header.get('format')!r})")
-            if header.get("version") != VERSION:
+            if header.get("version") not in READABLE:
                 raise MatteFormatError(
-                    f"{where} has format version {header.get('version')!r}; this software reads version {VERSION}"
+                    f"{where} has format version {header.get('version')!r}; this software reads versions "
+                    + ", ".join(map(str, READABLE))
                 )
+            present = set(z.namelist())
             arrays = {
                 name: np.lib.format.read_array(io.BytesIO(z.read(f"{name}.npy")), allow_pickle=False)
-                for name in _ARRAYS
+                for name in _ARRAYS + tuple(k for k in _OPTIONAL if f"{k}.npy" in present)
             }
         except MatteFormatError:
             raise

@@ -175,8 +175,22 @@ class PatternSequence:
         n = self.resolution
         if pattern.kind == "solid":
             return np.tile(np.float32(self.solid_colors[pattern.index]), (n, 1))
-        bit = (gray_code(np.arange(n)) >> pattern.bit) & 1
-        return np.float32(self.stripe_colors)[bit]
+        return np.float32(self.stripe_colors)[self.stripe_bits(pattern.bit)]
+
+    def stripe_bits(self, bit: int) -> np.ndarray:
+        """Which stripe colour each texel of an axis shows at Gray-code ``bit``.
+
+        Returns
+        -------
+        ndarray of shape (resolution,), int64
+            0 or 1: the index into ``stripe_colors``.
+
+        Examples
+        --------
+        >>> PatternSequence(resolution=8).stripe_bits(1).tolist()
+        [0, 0, 1, 1, 1, 1, 0, 0]
+        """
+        return (gray_code(np.arange(self.resolution, dtype=np.int64)) >> bit) & 1
 
     def render(self, pattern: Pattern | str) -> np.ndarray:
         """The pattern as a displayable texture.

@@ -120,8 +120,14 @@ class PixelTile:
         sidedrop, whose model does not use them.
     boundary : (P,) bool
         Pixels whose ``alpha`` is searched; the others have ``alpha = 1``.
-    pixel : (P, 2) int64
-        Column and row of each pixel, to know its own cell.
+    own : (P, 4) int64
+        ``(lo_x, hi_x, lo_y, hi_y)``: the cell of the profiles each pixel
+        sees directly (:func:`extraction.frame.cell_bounds`).
+    gain, offset : (P, 3) float32 or None
+        Where the profiles are the camera's stripe colours as fractions
+        (:mod:`extraction.frame`), each pixel's texture is
+        ``offset + gain * profile``: its ``B - B'`` and ``B'``. None where
+        the profiles are the reference photographs themselves.
     """
 
     C: np.ndarray
@@ -131,7 +137,9 @@ class PixelTile:
     objects: tuple[np.ndarray, np.ndarray]
     references: tuple[np.ndarray, np.ndarray] | None
     boundary: np.ndarray
-    pixel: np.ndarray
+    own: np.ndarray
+    gain: np.ndarray | None = None
+    offset: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -143,8 +151,8 @@ class TileResult:
     alpha : (P,) float32
     R : (P, 3) float32
     bounds : (P, 4) int64
-        ``(lo_x, hi_x, lo_y, hi_y)`` in photograph pixels; all 0 where the
-        face has no rectangle.
+        ``(lo_x, hi_x, lo_y, hi_y)`` in cells of the profiles (photograph
+        pixels or texels); all 0 where the face has no rectangle.
     residual : (P,) float32
         Mean squared error per photograph at the optimum.
     """
@@ -197,11 +205,12 @@ def _search(
         none = np.all(np.abs(r) < setup.r_min, axis=1)
         r[none] = 0.0
         e, offsets = _offsets(setup, tile, rows, np.full(len(rows), a), r)
+        r_t, offsets = _profile_units(tile, rows, r, offsets)
         box = np.zeros((len(rows), 4), np.int64)
         look = np.flatnonzero(~none)
         for k, (axis, table, d) in enumerate(zip(setup.axes, tables, offsets)):
             e_axis = np.sum(d**2, axis=(1, 2))
-            lo, hi, e_look = search(d[look], r[look], axis.prefix, table, axis.grid)
+            lo, hi, e_look = search(d[look], r_t[look], axis.prefix, table, axis.grid)
             box[look, 2 * k], box[look, 2 * k + 1], e_axis[look] = lo, hi, e_look
             e += e_axis
         r2 = np.sum(r**2, axis=1)
@@ -225,8 +234,7 @@ def _fold_own_cells(
 
     See the module notes; ``error`` is recomputed for the folded model.
     """
-    x, y = tile.pixel.T
-    own = np.all(bounds == np.stack([x, x + 1, y, y + 1], axis=1), axis=1)
+    own = np.all(bounds == tile.own, axis=1)
     rows = np.flatnonzero(tile.boundary & own & np.all(solved, axis=1))
     shift = np.clip(-R[rows].mean(axis=1), -alpha[rows], 1.0 - alpha[rows])
     alpha[rows] += shift
@@ -235,8 +243,9 @@ def _fold_own_cells(
     r[none] = 0.0
     bounds[rows[none]] = 0
     e, offsets = _offsets(setup, tile, rows, alpha[rows], r)
+    r_t, offsets = _profile_units(tile, rows, r, offsets)
     for k, (axis, d) in enumerate(zip(setup.axes, offsets)):
-        e += interval_error(d, r, axis.prefix, bounds[rows, 2 * k], bounds[rows, 2 * k + 1])
+        e += interval_error(d, r_t, axis.prefix, bounds[rows, 2 * k], bounds[rows, 2 * k + 1])
     R[rows], error[rows] = r, e
 
 
@@ -272,3 +281,17 @@ def _offsets(
             d -= beta[:, None, None] * tile.references[k][rows]
         offsets.append(d)
     return error, offsets
+
+
+def _profile_units(
+    tile: PixelTile, rows: np.ndarray, R: np.ndarray, offsets: list[np.ndarray]
+) -> tuple[np.ndarray, list[np.ndarray]]:
+    """``R`` and ``d^j`` against the profiles: ``R M(o + g k, A) = R o + (R g) M(k, A)``.
+
+    With the camera's stripe fractions as profiles, a pixel's texture is its
+    own offset ``o`` plus gain ``g`` times them, so the search fits ``R g``
+    to ``d^j - R o``: the same error, in the profiles' units.
+    """
+    if tile.gain is None:
+        return R, offsets
+    return R * tile.gain[rows], [d - (R * tile.offset[rows])[:, None, :] for d in offsets]

@@ -20,10 +20,10 @@ import json
 import os
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Iterator, Literal
+from typing import Any, Iterator, Literal, Optional
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from calibration.photometry import Response
 from envmatte.atomic import atomic_write_bytes, atomic_write_text
@@ -36,9 +36,12 @@ from envmatte.images import decode_image, write_png
 from extraction.patterns import PatternSequence
 
 FORMAT = "envmatte-session"
-VERSION = 1
+VERSION = 2
 MANIFEST = "manifest.json"
+#: Where a camera-frame session keeps its registration (calibration.registration).
+REGISTRATION = "registration.npz"
 Pass = Literal["reference", "object"]
+Frame = Literal["texture", "camera"]
 
 
 class _Strict(BaseModel):
@@ -50,6 +53,13 @@ class FaceEntry(_Strict):
 
     name: str = Field(pattern=r"^[a-z][a-z0-9-]*$")
     role: Literal["backdrop", "sidedrop"]
+
+
+class StoredFile(_Strict):
+    """A file the session holds besides its frames."""
+
+    path: str
+    sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
 
 
 class FrameEntry(_Strict):
@@ -66,17 +76,29 @@ class Manifest(_Strict):
     """``manifest.json``: the contract between a rig (or a renderer) and extraction."""
 
     format: Literal["envmatte-session"] = FORMAT
-    version: Literal[1] = VERSION
+    version: Literal[1, 2] = VERSION
     created: str
     #: "texture": photographs are already in the backdrop's texture frame
-    #: (pixel (i, j) sees backdrop cell (i, j)); raw camera frames needing
-    #: registration are not accepted yet.
-    frame: Literal["texture"] = "texture"
+    #: (pixel (i, j) sees backdrop cell (i, j)). "camera" (version 2): raw
+    #: camera photographs, registered to the backdrop from its reference
+    #: Gray-code photographs.
+    frame: Frame = "texture"
     response: Response
     sequence: dict[str, Any]
     faces: list[FaceEntry]
     frames: list[FrameEntry] = []
+    #: The stored registration of a camera-frame session, once made: a path
+    #: inside the session and the SHA-256 of its bytes.
+    registration: Optional[StoredFile] = None
     rig: dict[str, Any] = {}
+
+    @model_validator(mode="after")
+    def _frame_needs_version_2(self) -> "Manifest":
+        if self.version == 1 and self.frame != "texture":
+            raise ValueError("camera-frame photographs need version 2 of the session format")
+        if self.registration is not None and self.frame != "camera":
+            raise ValueError("only a camera-frame session has a registration")
+        return self
 
 
 def frame_path(face: str, pass_: Pass, pattern: str) -> str:
@@ -111,9 +133,14 @@ class Session:
         sequence: PatternSequence,
         faces: list[FaceEntry],
         response: Response,
+        frame: Frame = "texture",
         rig: dict[str, Any] | None = None,
     ) -> "Session":
-        """Start a new session in ``root`` (created; must not hold a session already)."""
+        """Start a new session in ``root`` (created; must not hold a session already).
+
+        ``frame`` says whether the photographs will be in the backdrop's
+        texture frame or the camera's own (to be registered).
+        """
         root = Path(root)
         if (root / MANIFEST).exists():
             raise SessionFormatError(
@@ -125,6 +152,7 @@ class Session:
         manifest = Manifest(
             created=datetime.now(timezone.utc).isoformat(timespec="seconds"),
             response=response,
+            frame=frame,
             sequence=sequence.to_dict(),
             faces=faces,
             rig=rig or {},
@@ -286,19 +314,47 @@ class Session:
                 f"(expected {frame_path(face, pass_, pattern)}); resume the capture to take it"
             )
         path = self.root / entry.path
+        return decode_image(self._verified(entry, "frame"), name=f"frame {path}")
+
+    # -- registration (camera-frame sessions) ----------------------------------
+
+    @property
+    def registration_path(self) -> Path:
+        """Where this session's registration is (or will be) stored."""
+        return self.root / REGISTRATION
+
+    def list_registration(self) -> None:
+        """List the registration written at :attr:`registration_path` in the manifest, with its checksum."""
+        if self.manifest.frame != "camera":
+            raise SessionFormatError(f"session {self.root} is in the texture frame; it needs no registration")
+        digest = hashlib.sha256(self.registration_path.read_bytes()).hexdigest()
+        self.manifest.registration = StoredFile(path=REGISTRATION, sha256=digest)
+        self._write_manifest()
+
+    def stored_registration(self) -> Path | None:
+        """The listed registration file, checked against its checksum; None if there is none yet."""
+        entry = self.manifest.registration
+        if entry is None:
+            return None
+        self._verified(entry, "registration")
+        return self.root / entry.path
+
+    def _verified(self, entry: FrameEntry | StoredFile, what: str) -> bytes:
+        """The bytes of a listed file, or an error saying what to do if it is missing or damaged."""
+        path = self.root / entry.path
         try:
             data = path.read_bytes()
         except FileNotFoundError:
             raise MissingFrameError(
-                f"frame {path} is listed in the manifest but missing on disk; "
+                f"{what} {path} is listed in the manifest but missing on disk; "
                 "restore it from a backup or capture it again"
             ) from None
         if hashlib.sha256(data).hexdigest() != entry.sha256:
             raise SessionFormatError(
-                f"frame {path} does not match its checksum in {MANIFEST} (damaged after capture); "
+                f"{what} {path} does not match its checksum in {MANIFEST} (damaged after capture); "
                 "restore it from a backup or capture it again"
             )
-        return decode_image(data, name=f"frame {path}")
+        return data
 
     def _write_manifest(self) -> None:
         text = json.dumps(self.manifest.model_dump(mode="json", by_alias=True), indent=2)
