@@ -28,7 +28,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
-from compositing.sat import box_mean, summed_area_table, texel_bounds
+from compositing.sat import summed_area_table, texel_bounds
 from envmatte.errors import UsageError
 from extraction.matte import EnvironmentMatte
 
@@ -211,7 +211,9 @@ def composite(matte: EnvironmentMatte, textures: Mapping[str, np.ndarray]) -> np
     return Compositor(matte, shapes)(textures)
 
 
-def alpha_composite(F: np.ndarray, alpha: np.ndarray, background: np.ndarray) -> np.ndarray:
+def alpha_composite(
+    F: np.ndarray, alpha: np.ndarray, background: np.ndarray, *, direct: np.ndarray | None = None
+) -> np.ndarray:
     """Traditional matte composite ``F + (1 - alpha) B``.
 
     Parameters
@@ -221,8 +223,11 @@ def alpha_composite(F: np.ndarray, alpha: np.ndarray, background: np.ndarray) ->
     alpha : ndarray, shape (H, W)
         Coverage (or, for a traditional matte, opacity) in [0, 1].
     background : ndarray, shape (Hb, Wb, 3)
-        Background texture, any resolution; ``B`` is its mean over each
-        pixel's cell by the same rule as :class:`Compositor`.
+        Background texture, any resolution; ``B`` is its mean over what
+        each pixel sees directly, by the same rule as :class:`Compositor`.
+    direct : ndarray, shape (H, W, 4), optional
+        Each pixel's directly seen rectangle of the background, as in a
+        matte on a camera's pixel grid; its own cell if omitted.
 
     Returns
     -------
@@ -233,15 +238,21 @@ def alpha_composite(F: np.ndarray, alpha: np.ndarray, background: np.ndarray) ->
     UsageError
         If the shapes do not match.
     """
-    F = np.asarray(F)
-    alpha = np.asarray(alpha)
+    F = np.asarray(F, dtype=np.float32)
+    alpha = np.asarray(alpha, dtype=np.float32)
     if F.ndim != 3 or F.shape[2] != 3 or alpha.shape != F.shape[:2]:
         raise UsageError(
             f"alpha_composite needs F (H, W, 3) and alpha (H, W), got {F.shape} and {alpha.shape}"
         )
-    (r0, r1), (c0, c1) = _cells(alpha.shape, _texture_shape("background", background))
-    B = box_mean(summed_area_table(background), r0[:, None], r1[:, None], c0, c1)
-    return (F + (1 - alpha[..., None]) * B).astype(np.float32)
+    if direct is not None and np.shape(direct) != (*alpha.shape, 4):
+        raise UsageError(f"alpha_composite needs direct (H, W, 4) for alpha {alpha.shape}, got {np.shape(direct)}")
+    h, w = alpha.shape
+    empty = np.zeros((1, h, w), np.float32)
+    matte = EnvironmentMatte(
+        F=F, alpha=alpha, R=np.zeros((1, h, w, 3), np.float32), A=np.zeros((1, h, w, 4), np.float32),
+        residual=empty, faces=("back",), direct=None if direct is None else np.asarray(direct, np.float32),
+    )
+    return composite(matte, {"back": background})
 
 
 def _texture_shape(face: str, image: np.ndarray) -> tuple[int, int]:
