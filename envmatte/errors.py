@@ -20,6 +20,7 @@ boundary with ``raise ... from exc`` so callers catch these classes only::
     ├── DaemonError             rigd cannot be reached, or refused a request
     └── DeviceError             a device failed; ``device`` names it
         ├── DeviceTimeout       it did not answer in time
+        ├── FrameMismatch       a photograph shows another frame than asked, or is shifted
         ├── DevicesUnavailable  several devices failed to open; lists each
         └── DriverNotFound      no driver of that name is installed
 """
@@ -90,6 +91,10 @@ class DeviceError(EnvMatteError):
 
 class DeviceTimeout(DeviceError):
     """A device did not answer within its timeout."""
+
+
+class FrameMismatch(DeviceError):
+    """A photograph does not show the frame it is filed under: stale, swapped, half redrawn or shifted."""
 
 
 class DriverNotFound(DeviceError):

@@ -56,7 +56,7 @@ BEAM = 2
 WINDOW = 2
 
 
-def profiles(references: Sequence[np.ndarray], axis: str) -> np.ndarray:
+def profiles(references: Sequence[np.ndarray], axis: str, *, keep: np.ndarray | None = None) -> np.ndarray:
     """Texture profiles ``T^j`` of one axis: reference photographs averaged across it.
 
     Parameters
@@ -65,6 +65,9 @@ def profiles(references: Sequence[np.ndarray], axis: str) -> np.ndarray:
         Reference photographs of the stripe patterns of ``axis``.
     axis : {"x", "y"}
         ``"x"`` (vertical stripes) averages over rows, ``"y"`` over columns.
+    keep : (H, W) bool, optional
+        Pixels that show the stripes; others (the frame code) are left out
+        of the averages. Every line across the axis must keep some.
 
     Returns
     -------
@@ -72,7 +75,11 @@ def profiles(references: Sequence[np.ndarray], axis: str) -> np.ndarray:
         ``n = W`` for ``"x"``, ``H`` for ``"y"``.
     """
     across = 0 if axis == "x" else 1
-    return np.stack([np.mean(ref, axis=across, dtype=np.float64) for ref in references])
+    if keep is None:
+        return np.stack([np.mean(ref, axis=across, dtype=np.float64) for ref in references])
+    weight = keep[..., None].astype(np.float64)
+    count = weight.sum(axis=across)
+    return np.stack([np.sum(ref * weight, axis=across) / count for ref in references])
 
 
 def prefix_sums(profile: np.ndarray) -> np.ndarray:

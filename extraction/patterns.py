@@ -24,6 +24,7 @@ from typing import Iterator, Literal
 import numpy as np
 
 from envmatte.errors import PatternError
+from extraction.frame_code import fits
 
 Color = tuple[float, float, float]
 Axis = Literal["x", "y"]
@@ -96,12 +97,17 @@ class PatternSequence:
         The two solid backdrops ``B`` and ``B'``.
     stripe_colors : pair of RGB triples
         Colours of a stripe whose Gray-code bit is 0 and 1.
+    frame_code : bool
+        Whether the rig draws the frame code (:mod:`extraction.frame_code`)
+        into the backdrop's corner of every pattern; extraction then leaves
+        those texels out of the texture profiles.
     """
 
     resolution: int
     levels: int = 0
     solid_colors: tuple[Color, Color] = (WHITE, BLACK)
     stripe_colors: tuple[Color, Color] = (MAGENTA, GREEN)
+    frame_code: bool = False
 
     def __post_init__(self) -> None:
         if self.resolution < 2:
@@ -119,6 +125,11 @@ class PatternSequence:
             if len(pair) != 2 or any(len(c) != 3 or not all(0.0 <= v <= 1.0 for v in c) for c in pair):
                 raise PatternError(f"{field} must be two RGB triples with values in [0, 1]")
             object.__setattr__(self, field, pair)
+        if self.frame_code and not fits(self.resolution):
+            raise PatternError(
+                f"the frame code does not fit on a backdrop of {self.resolution} texels; "
+                "turn frame_code off or raise the resolution"
+            )
         gap = np.abs(np.subtract(*self.solid_colors))
         if gap.min() < 0.25:
             raise PatternError(
@@ -226,6 +237,7 @@ class PatternSequence:
                 levels=int(data.get("levels", 0)),
                 solid_colors=tuple(tuple(c) for c in data.get("solid_colors", (WHITE, BLACK))),
                 stripe_colors=tuple(tuple(c) for c in data.get("stripe_colors", (MAGENTA, GREEN))),
+                frame_code=bool(data.get("frame_code", False)),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise PatternError(f"invalid pattern sequence description: {exc!r}") from exc

@@ -2,8 +2,9 @@
 
 The engine (:mod:`rigd.engine`) triggers the camera and hands each exposure
 to :class:`FrameStorage`; the worker downloads it, checks it looks like a
-photograph of this session (:func:`check_frame`), stores it with its checksum
-and tells the engine. ``max_pending`` bounds the frames exposed but not yet
+photograph of this session (:func:`check_frame`) and shows the frame it is
+filed under (the ``check`` it is given: :class:`rigd.frame_checks.FrameChecker`),
+stores it with its checksum and tells the engine. ``max_pending`` bounds the frames exposed but not yet
 stored, so downloads cannot pile up in memory.
 """
 
@@ -74,9 +75,11 @@ class FrameStorage:
         camera: Any,
         timeout: float,
         max_pending: int,
+        check: Callable[[Capture, np.ndarray], None] | None = None,
     ) -> None:
         self.engine = engine
         self.camera = camera
+        self.check = check
         self.timeout = timeout
         self.max_pending = max_pending
         self._queue: queue.Queue[InFlight | None] = queue.Queue(maxsize=max_pending + 1)
@@ -161,6 +164,8 @@ class FrameStorage:
         meta = getattr(item.exposure, "meta", {}) or {}
         shape = self.engine.frame_shape or meta.get("shape")
         image = check_frame(image, camera=self.camera.name, frame=name, shape=shape, dtype=self.engine.frame_dtype)
+        if self.check is not None:
+            self.check(cmd, image)  # FrameMismatch, a DeviceError: the frame is taken again
         if self.engine.frame_shape is None:  # the session's first frame sets what the others must be
             self.engine.frame_shape, self.engine.frame_dtype = tuple(image.shape), image.dtype
         entry = self.engine.stored.store_frame(

@@ -61,10 +61,12 @@ from envmatte.errors import (
     UsageError,
 )
 from envmatte.images import to_uint8, write_png
+from extraction.frame_code import fits, screens
 from extraction.matte import EnvironmentMatte, save_matte
 from extraction.patterns import PatternSequence
 from rigd.downloads import FrameStorage, InFlight
 from rigd.face_extraction import FaceExtractor
+from rigd.frame_checks import FrameChecker
 from rigd.plan import Capture, Command, Move, Prompt, Settle, Show, capture_plan, counts, frame_key, remaining
 from rigd.pool import make_executor
 from rigd.profile import RigProfile
@@ -210,7 +212,10 @@ class _Interrupt(Exception):
 
 def sequence_of(profile: RigProfile) -> PatternSequence:
     p = profile.patterns
-    return PatternSequence(p.resolution, levels=p.levels, solid_colors=p.solid_colors, stripe_colors=p.stripe_colors)
+    return PatternSequence(
+        p.resolution, levels=p.levels, solid_colors=p.solid_colors, stripe_colors=p.stripe_colors,
+        frame_code=fits(p.resolution) if p.frame_code is None else p.frame_code,
+    )
 
 
 def full_plan(profile: RigProfile) -> list[Command]:
@@ -294,6 +299,9 @@ class Engine:
         benchmarks and for cameras that cannot download while exposing).
     extraction_timeout_s : float
         Longest to wait for the extraction once every frame is captured.
+    check_frames : bool
+        Check each photograph shows its frame, in place (:mod:`rigd.frame_checks`);
+        False only to see what an unchecked rig would store.
 
     Attributes
     ----------
@@ -315,6 +323,7 @@ class Engine:
         max_pending: int = 2,
         pipeline: bool = True,
         extraction_timeout_s: float = 3600.0,
+        check_frames: bool = True,
     ) -> None:
         if max_pending < 1:
             raise UsageError(f"max_pending must be at least 1, got {max_pending}")
@@ -328,6 +337,7 @@ class Engine:
         self.max_pending = max_pending
         self.pipeline = pipeline
         self.extraction_timeout_s = extraction_timeout_s
+        self.check_frames = check_frames
         self.sequence = sequence_of(profile)
         self.timing = profile.timing
         self.events = session.events if session is not None else EventLog()
@@ -351,10 +361,10 @@ class Engine:
         self._attempts: dict[tuple, int] = {}
         self._shot: list[Command] = []
         self._shots: dict[tuple, list[Command]] = {}
-        self._lit: str | None = None
-        self._dark_known = False
+        # Faces lit now; None until the first Show, when nothing is known about the screens.
+        self._lit: set[str] | None = None
         self._homed = False
-        self._patterns: dict[str, np.ndarray] = {}
+        self._screens: dict[tuple[str, str], dict[str, np.ndarray | None]] = {}
         self._face_keys: dict[str, set] = {}
         self._requests: list[tuple[State, str]] = []
         self._wake = threading.Event()
@@ -475,7 +485,9 @@ class Engine:
                 if self._face_complete(face):
                     self._extractor.submit(face)
             if self._devices is not None:
-                self._storage = FrameStorage(self, self._devices.camera, self.timing.capture_timeout_s, self.max_pending)
+                camera = self._devices.camera
+                check = FrameChecker(self.stored.session, camera.name, eps=self.profile.extraction.eps) if self.check_frames else None
+                self._storage = FrameStorage(self, camera, self.timing.capture_timeout_s, self.max_pending, check)
             self._report()
             for command in todo:
                 self._check_requests()
@@ -657,10 +669,13 @@ class Engine:
         if self.machine.state is not state:
             self.machine.transition(state)
 
-    def _pattern(self, name: str) -> np.ndarray:
-        if name not in self._patterns:
-            self._patterns[name] = self.sequence.render(name)
-        return self._patterns[name]
+    def _shown(self, cmd: Show) -> dict[str, np.ndarray | None]:
+        """What every monitor shows for ``cmd`` (the frame code included), cached per shot."""
+        key = (cmd.face, cmd.pattern)
+        if key not in self._screens:
+            faces = [f.name for f in self.stored.session.faces]
+            self._screens[key] = screens(self.sequence, faces, cmd.face, cmd.pattern)
+        return self._screens[key]
 
     def _show(self, cmd: Show, *, retake: bool = False) -> None:
         if not retake:
@@ -668,16 +683,14 @@ class Engine:
         displays = self._devices.displays
         if cmd.face not in displays:
             raise DeviceError(f"{cmd.face} monitor", "the plan shows on it, but the rig has no such display")
-        if not self._dark_known:
-            # At the start nothing is known about the screens: darken every other one.
-            for face, display in displays.items():
-                if face != cmd.face:
-                    display.blank()
-            self._dark_known = True
-        elif self._lit is not None and self._lit != cmd.face:
-            displays[self._lit].blank()
-        displays[cmd.face].show(self._pattern(cmd.pattern))
-        self._lit = cmd.face
+        shown = self._shown(cmd)
+        for face, display in displays.items():
+            image = shown.get(face)
+            if image is not None:
+                display.show(image)
+            elif self._lit is None or face in self._lit:
+                display.blank()
+        self._lit = {face for face, image in shown.items() if image is not None}
         self._shot = [cmd]
 
     def _settle(self, cmd: Settle) -> None:

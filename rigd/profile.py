@@ -30,6 +30,7 @@ from pydantic import (
 )
 
 from envmatte.errors import ProfileError
+from extraction.frame_code import fits
 from extraction.patterns import BLACK, GREEN, MAGENTA, WHITE, full_levels
 
 # Pattern colours are linear RGB in [0, 1]; 0-255 values would be a silent mistake.
@@ -95,6 +96,19 @@ class PatternConfig(_Strict):
     levels: int = Field(0, ge=0, description="Gray-code levels per axis; 0 = one-texel resolution")
     solid_colors: tuple[Color, Color] = Field((WHITE, BLACK), description="the two solid backdrops, linear RGB")
     stripe_colors: tuple[Color, Color] = Field((MAGENTA, GREEN), description="the two stripe colours, linear RGB")
+    frame_code: Optional[bool] = Field(
+        None,
+        description="draw each frame's code in the backdrop's bottom-left corner, so photographs are checked; "
+        "default: wherever it fits (33 texels or more)",
+    )
+
+    @field_validator("frame_code")
+    @classmethod
+    def _code_fits(cls, frame_code: bool | None, info: ValidationInfo) -> bool | None:
+        resolution = info.data.get("resolution")
+        if frame_code and resolution is not None and not fits(resolution):
+            raise ValueError(f"the frame code does not fit on {resolution} texels; turn it off or raise the resolution")
+        return frame_code
 
     @field_validator("levels")
     @classmethod

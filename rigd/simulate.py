@@ -8,6 +8,7 @@ from typing import Callable
 import numpy as np
 
 from drivers.virtual.rig import VirtualRig
+from extraction.frame_code import screens
 from extraction.patterns import PatternSequence
 from rigd.plan import Capture, Prompt, Show, capture_plan
 from rigd.session import FaceEntry, Session
@@ -48,7 +49,8 @@ def simulate_session(
         if isinstance(command, Prompt):
             object_present = command.object_present
         elif isinstance(command, Show):
-            shown = {command.face: sequence.render(command.pattern)}
+            lit = screens(sequence, rig.faces, command.face, command.pattern)
+            shown = {face: image for face, image in lit.items() if image is not None}
         elif isinstance(command, Capture):
             photo = rig.photograph(shown, with_object=object_present)
             session.add_frame(command.face, command.pass_, command.pattern, photo)

@@ -19,7 +19,8 @@ camera (``driver: virtual``) - also defines the world
     ``seed`` (0); latencies ``trigger_s`` (0: shutter lag before the
     exposure), ``exposure_s`` (0: the exposure itself), ``download_s`` (0);
     ``faults``: ``fail_open`` (message), ``timeout_on`` (trigger indices),
-    ``corrupt_on`` (trigger indices), ``hang_after`` (count).
+    ``corrupt_on`` (trigger indices), ``hang_after`` (count), ``stale_on``,
+    ``swap_on``, ``tear_on`` (trigger indices), ``shift_on`` (index -> pixels).
 display
     ``show_s`` (0: from ``show``/``blank`` until the image is on screen);
     ``faults``: ``fail_open``. Its face is the monitor's ``role`` (``back``,
@@ -49,6 +50,14 @@ index 0, and every call counts, a failed one or a retry included.
   power cycle), after which counting starts again.
 - ``fail_open: "message"``: ``open`` raises :class:`~envmatte.errors.DeviceError`
   with that message.
+- Frames that come back as another frame, which the capture engine's frame
+  checks (:mod:`rigd.frame_checks`) must catch: ``stale_on: [k]`` trigger
+  ``k`` delivers trigger ``k - 1``'s photograph (a dropped or repeated
+  frame); ``swap_on: [k]`` triggers ``k`` and ``k + 1`` deliver each other's
+  (the download of ``k`` waits for trigger ``k + 1``); ``tear_on: [k]`` the
+  lower half of trigger ``k``'s photograph is ``k - 1``'s (taken while the
+  screen was half redrawn); ``shift_on: {k: [dx, dy]}`` trigger ``k``'s
+  photograph is shifted by that many pixels (the camera knocked).
 
 A call whose configured latency exceeds its ``timeout`` also waits out the
 timeout and raises ``DeviceTimeout``. Timeouts really wait, as a real
@@ -94,6 +103,7 @@ from collections import deque
 from typing import Any, Mapping, Optional, Protocol
 
 import numpy as np
+import scipy.ndimage
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from drivers.protocols import Exposure
@@ -131,6 +141,16 @@ class CameraFaults(OpenFaults):
     timeout_on: frozenset[int] = Field(frozenset(), description="trigger indices that time out")
     corrupt_on: frozenset[int] = Field(frozenset(), description="trigger indices whose photograph downloads truncated")
     hang_after: Optional[int] = Field(None, ge=0, description="triggers answered before the camera hangs")
+    stale_on: frozenset[int] = Field(
+        frozenset(), description="trigger indices that deliver the previous photograph (dropped or repeated)"
+    )
+    swap_on: frozenset[int] = Field(frozenset(), description="trigger indices k whose photograph trades with k + 1's")
+    tear_on: frozenset[int] = Field(
+        frozenset(), description="trigger indices taken while the screen was half redrawn (lower half: the previous)"
+    )
+    shift_on: dict[int, tuple[float, float]] = Field(
+        default_factory=dict, description="trigger index -> (columns, rows) the camera was knocked by"
+    )
 
 
 class CameraSettings(_Settings):
@@ -592,9 +612,12 @@ class VirtualCameraDevice(_VirtualDevice):
         self.faults = settings.faults
         self._trigger_lock = threading.Lock()  # one exposure at a time
         self._lock = threading.Lock()  # frames, count and hang, shared with downloads
+        self._ready = threading.Condition(self._lock)  # a frame held back by swap_on arrives
         self._frames: dict[int, np.ndarray] = {}
         self._count = 0
         self._hung = False
+        self._last: np.ndarray | None = None  # the previous photograph, for stale and torn frames
+        self._held: np.ndarray | None = None  # a swap_on photograph waiting for the next trigger
 
     def _opened(self) -> None:
         self.world.build_rig()
@@ -602,6 +625,7 @@ class VirtualCameraDevice(_VirtualDevice):
             self._frames.clear()
             self._count = 0
             self._hung = False
+            self._last = self._held = None
 
     def _closed(self) -> None:
         with self._lock:
@@ -671,12 +695,33 @@ class VirtualCameraDevice(_VirtualDevice):
             photo, present, lit = self.world.photograph()
             _sleep_until(start + s.exposure_s)
             with self._lock:
-                self._frames[index] = photo
+                self._deliver(index, photo)
         return Exposure(
             camera=self.name,
             handle=index,
             meta={"index": index, "shape": photo.shape, "dtype": str(photo.dtype), "object_present": present, "lit": lit},
         )
+
+    def _deliver(self, index: int, photo: np.ndarray) -> None:
+        """File trigger ``index``'s photograph, as the injected faults have it (under ``_lock``)."""
+        previous, self._last = self._last, photo
+        if previous is not None and index in self.faults.stale_on:
+            photo = previous
+        elif previous is not None and index in self.faults.tear_on:
+            photo = photo.copy()
+            photo[photo.shape[0] // 2 :] = previous[photo.shape[0] // 2 :]
+        if index in self.faults.shift_on:
+            dx, dy = self.faults.shift_on[index]
+            photo = scipy.ndimage.shift(photo.astype(np.float64), (dy, dx, 0), order=1, mode="nearest")
+            photo = np.rint(photo).astype(np.uint16)
+        if index in self.faults.swap_on:
+            self._held = photo  # delivered as k + 1's; k's own waits for k + 1
+            return
+        if index - 1 in self.faults.swap_on and self._held is not None:
+            self._frames[index - 1], photo = photo, self._held
+            self._held = None
+        self._frames[index] = photo
+        self._ready.notify_all()
 
     def download(self, exposure: Exposure, *, timeout: float) -> np.ndarray:
         """The photograph of ``exposure``, ``(H, W, 3) uint16``, ``download_s`` later; once per exposure.
@@ -693,6 +738,8 @@ class VirtualCameraDevice(_VirtualDevice):
         self._require_open()
         index = exposure.handle
         with self._lock:
+            if exposure.camera == self.name and index in self.faults.swap_on:
+                self._ready.wait_for(lambda: index in self._frames or self._hung, timeout=timeout)
             hung = self._hung
             photo = self._frames.get(index) if exposure.camera == self.name else None
         if hung:

@@ -1,0 +1,130 @@
+"""Each downloaded photograph checked against the frame it is filed under, before it is stored.
+
+:class:`FrameChecker` is the storage worker's check (:mod:`rigd.downloads`):
+a photograph that shows another frame's code (a stale, repeated, dropped or
+swapped frame, or one taken while the screen was half redrawn), or a
+backdrop photograph of the object that no longer lines up with its
+reference (a camera or monitor knocked), raises
+:class:`~envmatte.errors.FrameMismatch`, and the engine takes the frame
+again; the event log records why. The math is
+:mod:`calibration.frame_checks`.
+
+What can be checked when:
+
+* the frame code, wherever the code's texels can be found in the
+  photograph: always in the texture frame; in a camera's frame once the
+  session is registered (the object pass);
+* alignment, for the backdrop's stripe photographs of the object, once its
+  two solids are stored (they show which pixels the object leaves alone).
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+from calibration.frame_checks import background_mask, disagreement, read_code, texture_coordinates
+from calibration.photometry import linearize
+from envmatte.errors import FrameMismatch
+from extraction.coverage import coverage_threshold, noise_level
+from extraction.frame_code import frame_value
+from extraction.settings import ExtractionSettings
+from rigd.plan import Capture
+from rigd.session import Session
+
+#: A backdrop photograph of the object may disagree with its reference on
+#: at most this fraction of the pixels the object leaves alone (noise stays
+#: far below it; a shift of one texel crosses it on every stripe edge).
+MISALIGNED = 0.005
+
+
+class FrameChecker:
+    """Checks photographs of one session as they are downloaded.
+
+    Parameters
+    ----------
+    session : Session
+    camera : str
+        The camera's name, for messages.
+    eps : float
+        The coverage threshold's floor (the camera noise may raise it).
+    """
+
+    def __init__(self, session: Session, camera: str, *, eps: float = ExtractionSettings().eps) -> None:
+        self.session = session
+        self.camera = camera
+        self.eps = eps
+        self._faces = [f.name for f in session.faces]
+        self._names = [p.name for p in session.sequence]
+        self._coordinates: tuple[np.ndarray, np.ndarray] | None = None
+        self._mask: np.ndarray | None = None
+        self._threshold: float | None = None
+        self._lock = threading.Lock()
+
+    def __call__(self, cmd: Capture, image: np.ndarray) -> None:
+        """Raise :class:`FrameMismatch` unless ``image`` shows frame ``cmd``, in place.
+
+        Parameters
+        ----------
+        cmd : Capture
+        image : (H, W, 3) uint8 or uint16
+            The photograph as downloaded.
+        """
+        name = f"{cmd.face}/{cmd.pass_}/{cmd.pattern}"
+        photo = linearize(image, self.session.manifest.response)
+        sequence = self.session.sequence
+        coordinates = self._code_coordinates(photo.shape[:2])
+        if sequence.frame_code and coordinates is not None:
+            want = frame_value(self._faces.index(cmd.face), self._names.index(cmd.pattern), len(self._names))
+            reading = read_code(photo, *coordinates, sequence.resolution)
+            if reading.value is None:
+                raise FrameMismatch(self.camera, f"frame {name}: its frame code cannot be read ({reading.why}); taking it again")
+            if reading.value != want:
+                raise FrameMismatch(
+                    self.camera,
+                    f"frame {name} shows the code of {self._frame_of(reading.value)}, not its own "
+                    "(a stale, repeated or swapped photograph); taking it again",
+                )
+        if cmd.pass_ == "object" and cmd.face == self._faces[0] and cmd.pattern.startswith("stripe-"):
+            mask = self._background()
+            if mask is not None:
+                reference = linearize(self.session.read_frame(cmd.face, "reference", cmd.pattern), self.session.manifest.response)
+                off = disagreement(photo, reference, mask, threshold=self._threshold)
+                if off > MISALIGNED:
+                    raise FrameMismatch(
+                        self.camera,
+                        f"frame {name} disagrees with its reference on {100 * off:.1f}% of the pixels the object "
+                        "leaves alone: the camera or the monitor moved (check the mounts); taking it again",
+                    )
+
+    def _frame_of(self, value: int) -> str:
+        """Which frame(s) of this session carry a code value, for messages."""
+        n = len(self._names)
+        frames = [f"{face}/{self._names[k]}" for i, face in enumerate(self._faces) for k in range(n) if frame_value(i, k, n) == value]
+        return " or ".join(frames) or f"no frame of this session (value {value})"
+
+    def _code_coordinates(self, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray] | None:
+        """Texel coordinates of each pixel, where known (see the module notes)."""
+        with self._lock:
+            if self._coordinates is None and self.session.manifest.frame == "texture":
+                self._coordinates = texture_coordinates(shape, self.session.sequence.resolution)
+            return self._coordinates
+
+    def use_registration(self, u: np.ndarray, v: np.ndarray) -> None:
+        """From now on read codes through a camera-frame session's registration (texel coordinates per pixel)."""
+        with self._lock:
+            self._coordinates = (u, v)
+
+    def _background(self) -> np.ndarray | None:
+        """Pixels the object leaves alone, once the backdrop's solids of both passes are stored."""
+        with self._lock:
+            if self._mask is None:
+                back, session = self._faces[0], self.session
+                keys = [(back, p, s) for p in ("object", "reference") for s in ("solid-0", "solid-1")]
+                if not all(session.has_frame(*k) for k in keys):
+                    return None
+                obj, ref = ([linearize(session.read_frame(*k), session.manifest.response) for k in keys[i : i + 2]] for i in (0, 2))
+                self._threshold = coverage_threshold(self.eps, noise_level(ref[0]))
+                self._mask = background_mask(tuple(obj), tuple(ref), threshold=self._threshold)
+            return self._mask
