@@ -18,7 +18,8 @@ Settings (profile ``camera.settings``; every key optional):
 ==========================  ==========================================================
 ``vendor_id``, ``product_id``  match this USB id (int or "0x04a9")
 ``serial``                  match this USB serial number
-``iso``, ``shutter``, ``aperture``  exposure applied at open (see :mod:`drivers.ptp.props`)
+``exposure_s``, ``iso``, ``aperture``  exposure applied at open (see :mod:`drivers.ptp.props`;
+                            ``shutter`` is another name for ``exposure_s``)
 ``timeout_s``               per-transfer timeout (5)
 ``capture_timeout_s``       longest from trigger to picture on the card (30)
 ``capture_events``          auto | both | object-added | capture-complete | poll
@@ -29,6 +30,9 @@ Settings (profile ``camera.settings``; every key optional):
 ``response``                the photometric response for the manifest
 ``busy_retries``, ``reset_timeout_s``, ``reconnect_timeout_s``, ``recover``  recovery limits
 ``poll_interval_s``         idle event polling and EOS GetEvent polling (0.05)
+``chunk_bytes``             objects larger than this are downloaded with GetPartialObject in
+                            pieces of this size, where the body has it (4 MiB)
+``chunk_retries``           a failed piece is fetched again this many times (2)
 ``emulate``                 true or a mapping: an :class:`~drivers.ptp.emulator.EmulatedCamera`
                             instead of USB hardware (keys: image_format, vendor, scene,
                             resolution, spp, noise, gamma, seed, no_capture_complete,
@@ -45,7 +49,13 @@ virtual rig of its own.
 
 :meth:`PTPCamera.configure` takes exposure settings; it also accepts the
 camera's whole profile ``settings`` (the engine passes them), where every
-other key must repeat the value the camera was created with.
+other key must repeat the value the camera was created with. Each value is
+mapped to the nearest one the body allows (its GetDevicePropDesc list or
+range, or the Canon EOS allowed lists), set, and read back; what the body
+then holds is what :meth:`PTPCamera.exposure_settings` returns and what
+each capture's :class:`~drivers.protocols.Exposure` meta reports
+(``exposure_s``, ``iso``, ``aperture``: seconds, ISO, f-number, None where
+automatic or unknown), with ``capture_date`` (ISO 8601, from ObjectInfo).
 """
 
 from __future__ import annotations
@@ -84,11 +94,10 @@ from drivers.ptp.parser import (
     DeviceInfo,
     ObjectInfo,
     PropDesc,
-    pack_value,
+    parse_ptp_datetime,
     parse_u32_array,
-    parse_value,
 )
-from drivers.ptp.props import EXPOSURE_SETTINGS, canonical, human, to_raw
+from drivers.ptp.props import SETTINGS, canonical, choose, human
 from drivers.ptp.session import Session
 from drivers.ptp.transport import USBTransport
 from drivers.ptp.vendors import VendorPlugin, select
@@ -100,6 +109,8 @@ log = logging.getLogger("drivers.ptp")
 CAPTURE_MODES = ("auto", "both", "object-added", "capture-complete", "poll")
 #: The largest object GetObject will stream when the camera does not say its size.
 MAX_OBJECT = 4 << 30
+#: GetPartialObject pieces: 4 MiB, as a compromise between few transactions and little to redo.
+CHUNK_BYTES = 4 << 20
 
 DEFAULT_RESPONSE = {"kind": "gamma", "gamma": 2.2, "white": 255}
 
@@ -107,6 +118,7 @@ _SETTINGS: dict[str, Any] = {
     "vendor_id": None,
     "product_id": None,
     "serial": None,
+    "exposure_s": None,
     "iso": None,
     "shutter": None,
     "aperture": None,
@@ -123,6 +135,8 @@ _SETTINGS: dict[str, Any] = {
     "reconnect_timeout_s": 5.0,
     "recover": True,
     "poll_interval_s": 0.05,
+    "chunk_bytes": CHUNK_BYTES,
+    "chunk_retries": 2,
     "emulate": None,
 }
 
@@ -221,8 +235,13 @@ class PTPCamera:
         self.poll_interval_s = positive("poll_interval_s")
         reset_timeout_s = positive("reset_timeout_s")
         reconnect_timeout_s = positive("reconnect_timeout_s")
-        if not isinstance(cfg["busy_retries"], int) or cfg["busy_retries"] < 0:
-            raise PTPSettingError(name, f"busy_retries = {cfg['busy_retries']!r}; it must be a whole number >= 0")
+        for key, least in (("busy_retries", 0), ("chunk_retries", 0), ("chunk_bytes", 512)):
+            if not isinstance(cfg[key], int) or cfg[key] < least:
+                raise PTPSettingError(name, f"{key} = {cfg[key]!r}; it must be a whole number >= {least}")
+        self.chunk_bytes = cfg["chunk_bytes"]
+        self.chunk_retries = cfg["chunk_retries"]
+        if cfg["shutter"] is not None and cfg["exposure_s"] is not None:
+            raise PTPSettingError(name, "give exposure_s or shutter (the same setting), not both")
         if cfg["response"] is not None and not isinstance(cfg["response"], Mapping):
             raise PTPSettingError(name, "response must be a mapping such as {kind: gamma, gamma: 2.2, white: 255}")
         self.delete_after_download = bool(cfg["delete_after_download"])
@@ -234,7 +253,8 @@ class PTPCamera:
             options = cfg["emulate"] if isinstance(cfg["emulate"], Mapping) else {}
             self.emulator = make_emulator(options, rig=rig, device=name, context=context)
             backend = EmulatedBackend(self.emulator)
-        self._exposure = {k: cfg[k] for k in EXPOSURE_SETTINGS if cfg[k] is not None}
+        # setting -> (its name as given, value), applied at open
+        self._exposure = {canonical(k): (k, cfg[k]) for k in ("exposure_s", "shutter", "iso", "aperture") if cfg[k] is not None}
         self._response = cfg["response"]
         self.transport = USBTransport(
             name,
@@ -257,6 +277,7 @@ class PTPCamera:
         self._owner: _Owner | None = None
         self._events: deque[Container] = deque(maxlen=1024)
         self._descs: dict[int, PropDesc] = {}
+        self._settled: dict[int, float | None] = {}  # property code -> what the body holds (seconds, ISO, f-number)
         self._learned: str | None = None
         self._store_full = False
 
@@ -362,6 +383,7 @@ class PTPCamera:
 
     def _after_reopen(self) -> None:
         self._descs.clear()
+        self._settled.clear()
 
     def close(self) -> None:
         owner, self._owner = self._owner, None
@@ -418,6 +440,7 @@ class PTPCamera:
     def _note(self, ev: Container) -> None:
         if ev.code == Event.DevicePropChanged and ev.params:
             self._descs.pop(ev.params[0], None)
+            self._settled.pop(ev.params[0], None)
         elif ev.code == Event.StoreFull:
             self._store_full = True
         elif ev.code in (Event.DeviceReset, Event.UnreportedStatus):
@@ -561,40 +584,44 @@ class PTPCamera:
     # ------------------------------------------------------------------ Camera protocol
 
     def configure(self, settings: Mapping[str, Any]) -> None:
-        """Apply exposure settings (iso, shutter, aperture) on the open camera.
+        """Apply exposure settings (``exposure_s``, ``iso``, ``aperture``) on the open camera.
 
-        The camera's other settings may be passed too, as the engine passes
-        the profile's whole camera ``settings``, but only with the value the
+        Each value becomes the nearest one the body allows; what the body
+        then holds is logged and returned by :meth:`exposure_settings`. The
+        camera's other settings may be passed too, as the engine passes the
+        profile's whole camera ``settings``, but only with the value the
         camera was created with.
 
         Raises
         ------
         PTPSettingError
-            For an unknown key, a change to a setting fixed at creation, or a
-            value the camera refuses.
+            For an unknown key, a change to a setting fixed at creation, a
+            setting the body does not offer, or a value outside what it allows
+            (the message names the allowed values).
         """
-        keys = {}
+        keys: dict[str, tuple[str, Any]] = {}
         for key, value in settings.items():
             canon = canonical(str(key))
-            if canon is None:
+            if canon is None or (key in _SETTINGS and value is None):
                 if key in _SETTINGS:
                     if value == self.settings[key]:
                         continue
                     raise PTPSettingError(
                         self.name,
                         f"cannot change {key} of an open camera ({self.settings[key]!r} -> {value!r}); only "
-                        f"{', '.join(EXPOSURE_SETTINGS)} can be; edit the rig profile and restart",
+                        f"{', '.join(SETTINGS)} can be; edit the rig profile and restart",
                     )
-                raise PTPSettingError(
-                    self.name, f"unknown exposure setting {key!r}; known: {', '.join(EXPOSURE_SETTINGS)}"
-                )
-            keys[canon] = value
+                raise PTPSettingError(self.name, f"unknown exposure setting {key!r}; known: {', '.join(SETTINGS)}")
+            if canon in keys and keys[canon][1] != value:
+                raise PTPSettingError(self.name, f"{keys[canon][0]} and {key} are the same setting; give one of them")
+            keys[canon] = (str(key), value)
         if not keys:
             return
         self._run(lambda: self._configure_job(keys), 3 * self._budget() * max(1, len(keys)), "configure the camera")
         self._exposure.update(keys)
 
-    def _desc(self, code: int) -> PropDesc:
+    def prop_desc(self, code: int) -> PropDesc:
+        """The body's DevicePropDesc of ``code`` (cached until a DevicePropChanged or a write)."""
         if code not in self._descs:
             data = self.session.call(Op.GetDevicePropDesc, (code,), want_data=True).data or b""
             desc = PropDesc.parse(data)
@@ -603,59 +630,74 @@ class PTPCamera:
             self._descs[code] = desc
         return self._descs[code]
 
-    def _configure_job(self, keys: Mapping[str, Any]) -> None:
+    def _configure_job(self, keys: Mapping[str, tuple[str, Any]]) -> None:
+        """Set each setting (``{setting: (its name as given, value)}``) in :data:`SETTINGS` order."""
         assert self.info is not None
-        for key, value in keys.items():
-            code = EXPOSURE_SETTINGS[key]
-            if code not in self.info.properties:
+        codecs = self.plugin.exposure_codecs(self)
+        for key in (k for k in SETTINGS if k in keys):
+            name, value = keys[key]
+            codec = codecs.get(key)
+            if codec is None:
+                offered = ", ".join(codecs) or "none"
                 raise PTPSettingError(
                     self.name,
-                    f"the camera does not offer {key} (property 0x{code:04x}) over PTP; set it on the body"
-                    + (" (Canon EOS bodies use vendor properties)" if self.plugin.name == "canon-eos" else ""),
+                    f"the camera does not offer {name} over PTP ({self.plugin.name} properties; it offers: {offered}); "
+                    "set it on the body",
                 )
-            desc = self._desc(code)
-            if not desc.writable:
+            state = self.plugin.prop_state(self, codec)
+            if not state.writable:
                 raise PTPSettingError(
-                    self.name, f"{key} is read-only on the camera now; turn the mode dial to M (manual) and retry"
+                    self.name, f"{name} is read-only on the camera now; turn the mode dial to M (manual) and retry"
                 )
-            raw = to_raw(self.name, key, value, desc)
-            reply = self.session.call(
-                Op.SetDevicePropValue, (code,), data_out=pack_value(desc.datatype, raw), check=False
-            )
-            if reply.code in (Response.InvalidDevicePropValue, Response.InvalidDevicePropFormat, Response.AccessDenied):
+            raw = choose(self.name, codec, value, state.form, name=name)
+            op, code = self.plugin.write_prop(self, codec, raw)
+            if code in (Response.InvalidDevicePropValue, Response.InvalidDevicePropFormat, Response.AccessDenied):
                 raise PTPSettingError(
                     self.name,
-                    f"the camera refused {key} = {human(key, raw)} ({describe(Response, reply.code)}); "
+                    f"the camera refused {name} = {human(key, codec.decode(raw))} ({describe(Response, code)}); "
                     "check the mode dial (M) and the lens",
                 )
-            if reply.code != Response.OK:
-                raise PTPResponseError(self.name, Op.SetDevicePropValue, reply.code)
-            data = self.session.call(Op.GetDevicePropValue, (code,), want_data=True).data or b""
-            now = parse_value(data, desc.datatype)
-            self._descs.pop(code, None)
+            if code != Response.OK:
+                raise PTPResponseError(self.name, op, code)
+            now = self.plugin.read_prop(self, codec)
+            self._descs.pop(codec.code, None)
             if now != raw:
                 raise PTPSettingError(
-                    self.name, f"{key} reads back {human(key, now)} after setting {human(key, raw)}; check the mode dial (M)"
+                    self.name,
+                    f"{name} reads back {human(key, codec.decode(now))} (0x{now & 0xFFFFFFFF:x}) after setting "
+                    f"{human(key, codec.decode(raw))}; check the mode dial (M)",
                 )
-            log.info("%s: %s = %s", self.name, key, human(key, raw))
+            self._settled[codec.code] = codec.decode(now)
+            log.info("%s: %s = %s (asked for %r)", self.name, key, human(key, codec.decode(now)), value)
 
-    def exposure_settings(self) -> dict[str, str]:
-        """The camera's current iso / shutter / aperture, as human values."""
+    def _exposure_now(self) -> dict[str, float | None]:
+        """What the body holds now, by setting; read from the body only where not known since the last change."""
+        out = {}
+        for key, codec in self.plugin.exposure_codecs(self).items():
+            if codec.code not in self._settled:
+                self._settled[codec.code] = codec.decode(self.plugin.current(self, codec))
+            out[key] = self._settled[codec.code]
+        return out
 
-        def job() -> dict[str, str]:
-            assert self.info is not None
-            out = {}
-            for key, code in EXPOSURE_SETTINGS.items():
-                if code in self.info.properties:
-                    desc = self._desc(code)
-                    out[key] = human(key, desc.current)
-            return out
+    def exposure_settings(self) -> dict[str, float | None]:
+        """The exposure the body holds now: ``exposure_s`` (seconds), ``iso``, ``aperture`` (f-number).
 
-        return self._run(job, 3 * self._budget(), "read the exposure settings")
+        Only the settings the body offers; None where automatic (or bulb).
+        """
+        return self._run(self._exposure_now, 3 * self._budget(), "read the exposure settings")
+
+    def _capture_date(self, info: ObjectInfo) -> str | None:
+        try:
+            when = parse_ptp_datetime(info.capture_date)
+        except PTPProtocolError as exc:
+            log.warning("%s: %s: %s", self.name, info.filename, exc.reason)
+            return None
+        return None if when is None else when.isoformat()
 
     def trigger(self, *, timeout: float) -> Exposure:
         def job() -> Exposure:
             deadline = time.monotonic() + min(timeout, self.capture_timeout_s)
+            exposure = self._exposure_now()
             self._store_full = False
             found = self.plugin.capture(self, deadline)
             found.sort(key=lambda f: (f[1].format not in DECODABLE_FORMATS, f[0]))
@@ -671,6 +713,8 @@ class PTPCamera:
                     "width": info.image_width,
                     "height": info.image_height,
                     "storage_id": info.storage_id,
+                    "capture_date": self._capture_date(info),
+                    **exposure,
                     "object_info": dataclasses.asdict(info),
                     "extra_handles": tuple(h for h, _ in found[1:]),
                 },
@@ -679,20 +723,66 @@ class PTPCamera:
         return self._run(job, timeout + 2 * self.timeout_s, "take a picture")
 
     def download_to(self, exposure: Exposure | int, file: BinaryIO, *, timeout: float) -> int:
-        """Stream an object's bytes into a binary file object (in chunks); returns the byte count."""
+        """Stream an object's bytes into a binary file object (in chunks); returns the byte count.
+
+        An object larger than ``chunk_bytes`` comes in GetPartialObject pieces
+        where the body has the operation (Canon EOS: 0x9107 if not 0x101B),
+        each piece fetched again up to ``chunk_retries`` times if it fails.
+        """
         handle = exposure.handle if isinstance(exposure, Exposure) else int(exposure)
         return self._run(lambda: self._download_job(handle, file), timeout, "download the picture")
 
+    def _partial_op(self) -> int | None:
+        assert self.info is not None
+        if self.info.supports(Op.GetPartialObject):
+            return Op.GetPartialObject
+        if self.plugin.name == "canon-eos" and self.info.supports(Op.CANON_EOS_GetPartialObject):
+            return Op.CANON_EOS_GetPartialObject
+        return None
+
     def _download_job(self, handle: int, file: BinaryIO) -> int:
         info = self.object_info(handle)
-        known = info.compressed_size not in (0, 0xFFFFFFFF)
-        limit = info.compressed_size if known else MAX_OBJECT
-        reply = self.session.call(Op.GetObject, (handle,), sink=file, max_in=limit)
-        if known and reply.data_length != info.compressed_size:
-            raise PTPProtocolError(
-                f"{info.filename}: received {reply.data_length} bytes of {info.compressed_size}", self.name
-            )
+        size = info.compressed_size
+        known = size not in (0, 0xFFFFFFFF)  # 0xFFFFFFFF: 4 GiB or more, beyond GetPartialObject's offsets
+        op = self._partial_op()
+        if known and size > self.chunk_bytes and op is not None and file.seekable():
+            return self._download_partial(op, handle, info, file)
+        reply = self.session.call(Op.GetObject, (handle,), sink=file, max_in=size if known else MAX_OBJECT)
+        if known and reply.data_length != size:
+            raise PTPProtocolError(f"{info.filename}: received {reply.data_length} bytes of {size}", self.name)
         return reply.data_length
+
+    def _download_partial(self, op: int, handle: int, info: ObjectInfo, file: BinaryIO) -> int:
+        """The object in pieces of ``chunk_bytes``; the total checked against ObjectInfo's ObjectCompressedSize."""
+        size = info.compressed_size
+        start = file.tell()
+        offset = 0
+        while offset < size:
+            want = min(self.chunk_bytes, size - offset)
+            for attempt in range(self.chunk_retries + 1):
+                file.seek(start + offset)
+                file.truncate()
+                try:
+                    reply = self.session.call(op, (handle, offset, want), sink=file, max_in=want)
+                    if reply.data_length != want:
+                        raise PTPProtocolError(
+                            f"{info.filename}: the piece at byte {offset} brought {reply.data_length} of {want} bytes",
+                            self.name,
+                        )
+                    break
+                except (PTPProtocolError, PTPResponseError, PTPTimeout, PTPTransportError) as exc:
+                    if attempt == self.chunk_retries:
+                        raise
+                    log.warning(
+                        "%s: recovery: %s of %s at byte %d failed (%s); fetching that piece again (%d/%d)",
+                        self.name, describe(Op, op), info.filename, offset, exc.reason, attempt + 1, self.chunk_retries,
+                    )
+            offset += want
+        got = file.tell() - start
+        if got != size:
+            raise PTPProtocolError(f"{info.filename}: received {got} bytes of {size}", self.name)
+        log.debug("%s: %s downloaded in %d pieces", self.name, info.filename, -(-size // self.chunk_bytes))
+        return got
 
     def download(self, exposure: Exposure, *, timeout: float) -> np.ndarray:
         fmt = exposure.meta.get("format") if exposure.meta else None

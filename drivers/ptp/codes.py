@@ -43,6 +43,7 @@ class Op(IntEnum):
     ResetDevicePropValue = 0x1017
     GetPartialObject = 0x101B
     # Canon EOS
+    CANON_EOS_GetPartialObject = 0x9107  # handle, offset, length: as GetPartialObject (ptp.h)
     CANON_EOS_RemoteRelease = 0x910F
     CANON_EOS_SetDevicePropValueEx = 0x9110
     CANON_EOS_SetRemoteMode = 0x9114
@@ -114,6 +115,7 @@ class Event(IntEnum):
     UnreportedStatus = 0x400E
     CANON_EOS_ObjectAddedEx = 0xC181
     CANON_EOS_PropValueChanged = 0xC189
+    CANON_EOS_AvailListChanged = 0xC18A
 
 
 class DataType(IntEnum):
@@ -153,6 +155,12 @@ class Prop(IntEnum):
     ExposureBiasCompensation = 0x5010
     CaptureDelay = 0x5012
     StillCaptureMode = 0x5013
+    # Nikon: shutter speed as numerator << 16 | denominator (libgphoto2 _get_Nikon_ShutterSpeed)
+    NIKON_ExposureTime = 0xD100
+    # Canon EOS: APEX-like codes, values and allowed lists reported through GetEvent (ptp.h, config.c)
+    CANON_EOS_Aperture = 0xD101
+    CANON_EOS_ShutterSpeed = 0xD102
+    CANON_EOS_ISOSpeed = 0xD103
 
 
 class Format(IntEnum):

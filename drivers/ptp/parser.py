@@ -17,8 +17,10 @@ Little-endian throughout (PTP over USB). A USB container is::
 
 from __future__ import annotations
 
+import re
 import struct
 from dataclasses import dataclass, field
+from datetime import datetime, timedelta, timezone
 from typing import Any, Sequence
 
 from drivers.ptp.codes import ARRAY_MASK, ContainerType, DataType, Format
@@ -607,6 +609,83 @@ def pack_eos_object_added(o: EosObjectAdded) -> EosRecord:
 
     payload = _EOS_OA.pack(o.handle, o.storage_id, o.format, o.size, o.parent) + o.filename.encode("ascii") + b"\x00"
     return EosRecord(Event.CANON_EOS_ObjectAddedEx, payload)
+
+
+def parse_eos_prop_value(payload: bytes) -> tuple[int, int]:
+    """A PropValueChanged (0xC189) record's payload: ``(property code, value)`` (PTP_cee_DPC, PTP_cee_Prop_Val_Data)."""
+    r = Reader(payload, "Canon EOS PropValueChanged record")
+    code = r.u32()
+    if r.remaining >= 4:
+        return code, r.u32()
+    return code, r.integer(DataType.UINT16 if r.remaining >= 2 else DataType.UINT8)
+
+
+def pack_eos_prop_value(code: int, value: int) -> EosRecord:
+    from drivers.ptp.codes import Event
+
+    return EosRecord(Event.CANON_EOS_PropValueChanged, struct.pack("<II", code, value))
+
+
+def parse_eos_avail_list(payload: bytes) -> tuple[int, tuple[int, ...]]:
+    """An AvailListChanged (0xC18A) record's payload: ``(property code, allowed values)``.
+
+    Layout as libgphoto2's ptp_unpack_CANON_changes: uint32 property, uint32
+    list type (3 for plain values), uint32 count, then count 4-byte slots.
+    A list of another type yields no values.
+    """
+    r = Reader(payload, "Canon EOS AvailListChanged record")
+    code, kind, count = r.u32(), r.u32(), r.u32()
+    if kind != 3:
+        return code, ()
+    if count > r.remaining // 4:
+        raise PTPProtocolError(f"Canon EOS AvailListChanged for 0x{code:04x} lists {count} values but holds {r.remaining // 4}")
+    return code, struct.unpack_from(f"<{count}I", r.take(4 * count))
+
+
+def pack_eos_avail_list(code: int, values: Sequence[int]) -> EosRecord:
+    from drivers.ptp.codes import Event
+
+    return EosRecord(Event.CANON_EOS_AvailListChanged, struct.pack(f"<III{len(values)}I", code, 3, len(values), *values))
+
+
+_DATETIME = re.compile(r"(\d{4})(\d\d)(\d\d)T(\d\d)(\d\d)(\d\d)(?:\.(\d))?(Z|[+-]\d{4})?")
+
+
+def parse_ptp_datetime(text: str) -> datetime | None:
+    """A PTP DateTime string (ISO 15740 5.3.5): ``YYYYMMDDThhmmss``, optional ``.s`` tenths and ``Z``/``+hhmm``.
+
+    None for the empty string (the date is unknown); naive unless a zone is given.
+
+    >>> parse_ptp_datetime("20260101T120000.5")
+    datetime.datetime(2026, 1, 1, 12, 0, 0, 500000)
+    >>> parse_ptp_datetime("20260101T120000Z").tzinfo
+    datetime.timezone.utc
+    """
+    if not text:
+        return None
+    m = _DATETIME.fullmatch(text.strip())
+    if m is None:
+        raise PTPProtocolError(f"date {text!r} is not a PTP DateTime (YYYYMMDDThhmmss)")
+    y, mo, d, h, mi, sec, tenth, zone = m.groups()
+    tz = None
+    if zone == "Z":
+        tz = timezone.utc
+    elif zone:
+        minutes = int(zone[1:3]) * 60 + int(zone[3:5])
+        tz = timezone(timedelta(minutes=minutes if zone[0] == "+" else -minutes))
+    try:
+        return datetime(int(y), int(mo), int(d), int(h), int(mi), int(sec), int(tenth or 0) * 100_000, tzinfo=tz)
+    except ValueError as exc:
+        raise PTPProtocolError(f"date {text!r} is not a valid date: {exc}") from None
+
+
+def format_ptp_datetime(when: datetime) -> str:
+    """``YYYYMMDDThhmmss.s``, as bodies fill ObjectInfo's dates.
+
+    >>> format_ptp_datetime(datetime(2026, 1, 1, 12, 0, 0, 540000))
+    '20260101T120000.5'
+    """
+    return when.strftime("%Y%m%dT%H%M%S") + f".{when.microsecond // 100_000}"
 
 
 def parse_nikon_events(data: bytes | bytearray | memoryview) -> list[tuple[int, int]]:

@@ -1,125 +1,180 @@
-"""Exposure settings: human values ("1/30", 8.0, 100) <-> PTP property values.
+"""Exposure settings: human values ("1/30", 0.5, 100) <-> a body's property values.
 
-=========  ======  ===================  =========================================
-setting    code    PTP unit             accepted
-=========  ======  ===================  =========================================
-iso        0x500F  ISO number           100, "ISO 400", "auto"
-shutter    0x500D  0.1 ms               "1/30", "1/4000", 2, "2s", '2"', 0.5
-aperture   0x5007  f-number x 100       8, 5.6, "f/8", "F5.6"
-=========  ======  ===================  =========================================
+===========  ==========================================  ======================================
+setting      aliases                                     accepted
+===========  ==========================================  ======================================
+exposure_s   shutter, exposure_time, shutter_speed       0.5, 2, "1/30", "2s", '2"' (seconds)
+iso          exposure_index                              100, "ISO 400", "auto"
+aperture     f_number, fnumber                           8, 5.6, "f/8", "F5.6"
+===========  ==========================================  ======================================
 
-A value the camera's DevicePropDesc does not offer is refused with the
-nearest offered values named; one within 4 % of an offered value (1/30 s is
-333.3 units, cameras list 333) snaps to it.
+How a body encodes them is a :class:`Codec` (a property code and the
+conversion of its raw values to seconds, ISO or f-number); the vendor
+plugins (:mod:`drivers.ptp.vendors`) choose the codecs a body needs.
+:func:`choose` maps a wanted value to the **nearest** value the body allows
+(nearest in stops, i.e. in log scale), and refuses a value outside the
+allowed span (by more than :data:`SNAP`) with the allowed values named.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from fractions import Fraction
-from typing import Any
+from typing import Any, Callable
 
-from drivers.ptp.codes import Prop
 from drivers.ptp.errors import PTPSettingError
-from drivers.ptp.parser import PropDesc, Range
+from drivers.ptp.parser import Range
 
-EXPOSURE_SETTINGS = {"iso": Prop.ExposureIndex, "shutter": Prop.ExposureTime, "aperture": Prop.FNumber}
+#: The settings, in the order they are applied.
+SETTINGS = ("exposure_s", "iso", "aperture")
 ALIASES = {
+    "shutter": "exposure_s",
+    "exposure_time": "exposure_s",
+    "shutter_speed": "exposure_s",
     "exposure_index": "iso",
-    "exposure_time": "shutter",
-    "shutter_speed": "shutter",
     "f_number": "aperture",
     "fnumber": "aperture",
 }
-ISO_AUTO = 0xFFFF
+AUTO = "auto"
+#: How far beyond the allowed span a value may be and still take the end value (1/4000 for 1/4100).
 SNAP = 0.04
+_EXAMPLES = {"iso": "100, 'ISO 400' or 'auto'", "exposure_s": "'1/30', '2s' or 0.5 (seconds)", "aperture": "8, 5.6 or 'f/8'"}
 
 
 def canonical(key: str) -> str | None:
+    """The setting ``key`` names (``"shutter"`` -> ``"exposure_s"``), or None for another key."""
     key = key.lower()
     key = ALIASES.get(key, key)
-    return key if key in EXPOSURE_SETTINGS else None
+    return key if key in SETTINGS else None
+
+
+@dataclass(frozen=True)
+class Codec:
+    """How one body property holds one setting.
+
+    ``decode(raw)`` gives seconds, ISO or f-number, or None for a raw value
+    that is none of these (bulb, auto); ``encode`` is its inverse, needed
+    only where the body gives a range rather than a list; ``auto`` is the
+    raw value meaning automatic (ISO), if the body has one.
+    """
+
+    key: str
+    code: int
+    decode: Callable[[int], float | None]
+    encode: Callable[[float], int] | None = None
+    auto: int | None = None
 
 
 def _number(text: str) -> float:
     return float(Fraction(text)) if "/" in text else float(text)
 
 
-def ideal_raw(device: str, key: str, value: Any) -> float:
-    """The exact PTP value a human value asks for (before snapping to what the camera offers)."""
+def wanted(device: str, key: str, value: Any, *, name: str | None = None) -> float | str:
+    """The seconds, ISO or f-number ``value`` asks for (``"auto"`` for automatic ISO).
+
+    >>> wanted("cam", "exposure_s", "1/4"), wanted("cam", "iso", "ISO 400"), wanted("cam", "aperture", "f/5.6")
+    (0.25, 400.0, 5.6)
+    """
     try:
         if key == "iso":
             if isinstance(value, str):
                 text = value.strip().lower().removeprefix("iso").strip()
-                if text == "auto":
-                    return ISO_AUTO
+                if text == AUTO:
+                    return AUTO
                 value = float(text)
             iso = float(value)
-            if not 1 <= iso < ISO_AUTO:
+            if not 1 <= iso < 0xFFFF:
                 raise ValueError
             return iso
-        if key == "shutter":
+        if key == "exposure_s":
             if isinstance(value, str):
-                text = value.strip().lower().replace('"', "").removesuffix("s").strip()
-                seconds = _number(text)
+                seconds = _number(value.strip().lower().replace('"', "").removesuffix("s").strip())
             else:
                 seconds = float(value)
-            if not 0 < seconds <= 3600 or math.isnan(seconds):
+            if not 0 < seconds <= 3600:
                 raise ValueError
-            return seconds * 10000.0
+            return seconds
         if key == "aperture":
             if isinstance(value, str):
-                text = value.strip().lower().removeprefix("f").removeprefix("/").strip()
-                f = float(text)
-            else:
-                f = float(value)
+                value = value.strip().lower().removeprefix("f").removeprefix("/").strip()
+            f = float(value)
             if not 0.5 <= f <= 128:
                 raise ValueError
-            return f * 100.0
+            return f
     except (ValueError, ZeroDivisionError, TypeError):
         pass
-    examples = {"iso": "100, 'ISO 400' or 'auto'", "shutter": "'1/30', '2s' or 0.5 (seconds)", "aperture": "8, 5.6 or 'f/8'"}
-    raise PTPSettingError(device, f"{key} = {value!r} is not a valid {key} value; use e.g. {examples[key]}")
+    shown = name or key
+    raise PTPSettingError(device, f"{shown} = {value!r} is not a valid {shown} value; use e.g. {_EXAMPLES[key]}")
 
 
-def human(key: str, raw: int) -> str:
-    """How a PTP value reads to a photographer.
+def human(key: str, value: float | None) -> str:
+    """How a setting's value reads to a photographer.
 
-    >>> human("shutter", 333), human("shutter", 20000), human("aperture", 560), human("iso", 400)
-    ('1/30', '2s', 'f/5.6', '400')
+    >>> human("exposure_s", 1 / 30), human("exposure_s", 2), human("aperture", 5.6), human("iso", 400), human("iso", None)
+    ('1/30', '2s', 'f/5.6', '400', 'auto')
     """
+    if value is None:
+        return AUTO if key == "iso" else "bulb"
     if key == "iso":
-        return "auto" if raw == ISO_AUTO else str(raw)
+        return f"{value:g}"
     if key == "aperture":
-        return f"f/{raw / 100:g}"
-    seconds = raw / 10000.0
-    if seconds >= 0.3 or seconds <= 0:
-        return f"{seconds:g}s"
-    return f"1/{round(1 / seconds)}"
+        return f"f/{value:g}"
+    if value >= 0.3:
+        return f"{value:g}s"
+    return f"1/{round(1 / value)}"
 
 
-def to_raw(device: str, key: str, value: Any, desc: PropDesc) -> int:
-    """The PTP value to send for ``value``, checked against the camera's offer in ``desc``."""
-    want = ideal_raw(device, key, value)
-    form = desc.form
-    if isinstance(form, tuple) and form:
-        nums = [v for v in form if isinstance(v, int)]
-        if not nums:
-            raise PTPSettingError(device, f"the camera's {key} values are not numbers; cannot set {value!r}")
-        best = min(nums, key=lambda v: abs(v - want))
-        if abs(best - want) <= SNAP * max(abs(want), 1e-9):
-            return int(best)
-        near = sorted(nums, key=lambda v: abs(v - want))[:4]
-        offered = ", ".join(human(key, v) for v in sorted(near))
-        raise PTPSettingError(
-            device, f"{key} {value!r} is not offered by the camera; nearest offered: {offered} (all: {len(nums)} values)"
-        )
-    raw = int(round(want))
-    if isinstance(form, Range):
-        if not form.minimum <= raw <= form.maximum:
+def _allowed_text(key: str, values: list[float]) -> str:
+    return ", ".join(human(key, v) for v in sorted(set(values)))
+
+
+def choose(device: str, codec: Codec, value: Any, form: None | Range | tuple, *, name: str | None = None) -> int:
+    """The raw value to send for ``value``: the allowed value nearest to it, in stops.
+
+    ``form`` is what the body allows: an enumeration of raw values, a
+    :class:`~drivers.ptp.parser.Range`, or None (anything ``encode`` gives).
+
+    Raises
+    ------
+    PTPSettingError
+        For a value that is not a valid setting, or one outside the allowed
+        span (the message names the allowed values).
+    """
+    key = codec.key
+    shown = name or key
+    want = wanted(device, key, value, name=shown)
+    if want == AUTO:
+        if codec.auto is None or (isinstance(form, tuple) and codec.auto not in form):
+            raise PTPSettingError(device, f"{shown} = {value!r}: the camera offers no automatic ISO; give a number")
+        return codec.auto
+    assert isinstance(want, float)
+    if isinstance(form, tuple):
+        pairs = [(raw, codec.decode(raw)) for raw in form if isinstance(raw, int)]
+        pairs = [(raw, v) for raw, v in pairs if v is not None and v > 0]
+        if not pairs:
+            raise PTPSettingError(device, f"the camera offers no {shown} values that are numbers now; check the mode dial (M)")
+        low = min(v for _, v in pairs)
+        high = max(v for _, v in pairs)
+        if not low / (1 + SNAP) <= want <= high * (1 + SNAP):
             raise PTPSettingError(
                 device,
-                f"{key} {value!r} is outside the camera's range {human(key, form.minimum)} .. {human(key, form.maximum)}",
+                f"{shown} {human(key, want)} is outside what the camera allows ({human(key, low)} .. "
+                f"{human(key, high)}); allowed: {_allowed_text(key, [v for _, v in pairs])}",
+            )
+        return min(pairs, key=lambda p: abs(math.log(p[1] / want)))[0]
+    if codec.encode is None:
+        raise PTPSettingError(device, f"the camera describes {shown} without a list of values; set it on the body")
+    raw = int(round(codec.encode(want)))
+    if isinstance(form, Range):
+        ends = [codec.decode(form.minimum), codec.decode(form.maximum)]
+        if not form.minimum <= raw <= form.maximum:
+            if all(e is not None for e in ends) and min(ends) / (1 + SNAP) <= want <= max(ends) * (1 + SNAP):
+                return min(max(raw, form.minimum), form.maximum)
+            raise PTPSettingError(
+                device,
+                f"{shown} {human(key, want)} is outside what the camera allows: "
+                f"{human(key, ends[0])} .. {human(key, ends[1])}",
             )
         if form.step > 0:
             raw = form.minimum + round((raw - form.minimum) / form.step) * form.step

@@ -92,14 +92,14 @@ def test_open_reads_the_device_info_and_opens_a_session(opened):
 def test_exposure_settings_are_set_and_read_back(opened):
     cam, emu = opened
     cam.configure({"iso": "ISO 400", "shutter": "1/125", "aperture": "f/5.6"})
-    assert cam.exposure_settings() == {"iso": "400", "shutter": "1/125", "aperture": "f/5.6"}
+    assert cam.exposure_settings() == {"iso": 400, "exposure_s": 0.008, "aperture": 5.6}
     assert (emu.props[Prop.ExposureIndex].current, emu.props[Prop.ExposureTime].current, emu.props[Prop.FNumber].current) == (
         400,
         80,
         560,
     )
     cam.configure({"exposure_time": 2, "f_number": 8.0, "iso": 100})
-    assert cam.exposure_settings() == {"iso": "100", "shutter": "2s", "aperture": "f/8"}
+    assert cam.exposure_settings() == {"iso": 100, "exposure_s": 2.0, "aperture": 8.0}
 
 
 def test_settings_given_at_construction_are_applied_at_open(make):
@@ -113,17 +113,19 @@ def test_settings_given_at_construction_are_applied_at_open(make):
 @pytest.mark.parametrize(
     "settings, words",
     [
-        ({"iso": 150}, "iso 150 is not offered.*100, 200"),
-        ({"shutter": "1/7"}, "nearest offered: 1/10, 1/8, 1/6"),
+        ({"iso": 50}, "iso 50 is outside what the camera allows \\(100 .. 6400\\); allowed: 100, 200, 400"),
+        ({"exposure_s": 100}, "exposure_s 100s is outside .*1/5000 .. 30s"),
         ({"aperture": "wide"}, "not a valid aperture value"),
         ({"shutter": "-1"}, "not a valid shutter value"),
         ({"focus": "near"}, "unknown exposure setting 'focus'"),
+        ({"shutter": "1/30", "exposure_s": 0.5}, "shutter and exposure_s are the same setting"),
     ],
 )
 def test_values_the_camera_does_not_offer_are_refused(opened, settings, words):
     cam, _ = opened
-    with pytest.raises(PTPSettingError, match=words):
+    with pytest.raises(PTPSettingError, match=words) as err:
         cam.configure(settings)
+    assert err.value.device == "cam"
 
 
 def test_brighter_settings_give_brighter_pictures(make):
