@@ -52,6 +52,21 @@ Fault kinds (``Fault.kind``):
 ``session-already-open``  answer OpenSession with SessionAlreadyOpened
 ``claimed``     claiming the interface fails with EBUSY ``count`` times (a volume monitor holds it)
 ``store-full``  answer InitiateCapture StoreFull and send a StoreFull event
+``fail``        answer ``op`` with the response code ``response`` (GeneralError) instead of serving it
+
+Exposure: the body's exposure properties decide the exposure of each
+photograph (:meth:`EmulatedCamera.exposure_gain`, the rig's image at ISO 100,
+1/30 s, f/8 times ``iso/100 * seconds*30 * (8/f)**2``). A standard body has
+ExposureTime 0x500D, ExposureIndex 0x500F and FNumber 0x5007 as
+enumerations; a Nikon adds ExposureTime 0xD100 (numerator << 16 |
+denominator, kept in step with 0x500D, which lists Nikon's bulb value too);
+a Canon EOS has ShutterSpeed 0xD102, ISOSpeed 0xD103 and Aperture 0xD101 as
+APEX-like codes, dumped (value and allowed list) in GetEvent data after
+SetEventMode, set with SetDevicePropValueEx and exposing for the APEX value
+of the code (0x60, shown as 1/30, exposes 2^-5 s). GetPartialObject (and on
+a Canon the EOS variant 0x9107) serves pieces of an object. ObjectInfo's
+CaptureDate and ModificationDate are the wall-clock time of the capture as
+PTP DateTime strings (``YYYYMMDDThhmmss.s``).
 """
 
 from __future__ import annotations
@@ -62,6 +77,7 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass
+from datetime import datetime
 from types import SimpleNamespace
 from typing import Any, Callable, Mapping, Protocol
 
@@ -80,11 +96,14 @@ from drivers.ptp.parser import (
     ObjectInfo,
     PropDesc,
     StorageInfo,
+    format_ptp_datetime,
     pack_container,
     pack_data_header,
     pack_device_status,
+    pack_eos_avail_list,
     pack_eos_events,
     pack_eos_object_added,
+    pack_eos_prop_value,
     pack_nikon_events,
     pack_u32_array,
     pack_value,
@@ -111,12 +130,39 @@ SHUTTER_VALUES = (
 )
 #: FNumber in hundredths.
 FNUMBER_VALUES = (280, 320, 350, 400, 450, 500, 560, 630, 710, 800, 900, 1000, 1100, 1300, 1400, 1600, 1800, 2000, 2200)
+#: Nikon ExposureTime 0xD100 values, (numerator, denominator): 1/4000 s .. 30 s in thirds.
+NIKON_FRACTIONS = tuple((1, d) for d in (
+    4000, 3200, 2500, 2000, 1600, 1250, 1000, 800, 640, 500, 400, 320, 250, 200, 160, 125, 100, 80, 60, 50, 40, 30,
+    25, 20, 15, 13, 10, 8, 6, 5, 4,
+)) + ((3, 10), (4, 10), (5, 10), (6, 10), (8, 10), (1, 1), (13, 10), (16, 10), (2, 1), (25, 10)) + tuple(
+    (n, 1) for n in (3, 4, 5, 6, 8, 10, 13, 15, 20, 25, 30)
+)
+#: Nikon's ExposureTime value for bulb (no exposure time).
+NIKON_BULB = 0xFFFFFFFF
+
+
+def _eos_range(first: int, last: int) -> tuple[int, ...]:
+    """EOS codes in third stops (eighths +0, +3, +5) from ``first`` to ``last``."""
+    return tuple(c for c in range(first, last + 1) if c % 8 in (0, 3, 5))
+
+
+def eos_stops(code: int) -> float:
+    """Stops of an EOS code from code 0: eight codes a stop, +3/+5 a third/two thirds, +4 a half."""
+    return code // 8 + {3: 1 / 3, 4: 1 / 2, 5: 2 / 3}.get(code % 8, (code % 8) / 8)
+
+
+#: Canon EOS allowed codes: 1/4000 (0x98) .. 30 s (0x10); ISO 100 (0x48) .. 6400 (0x78) and auto (0x00); f/2.8 .. f/22.
+EOS_SHUTTER_CODES = _eos_range(0x10, 0x98)
+EOS_ISO_CODES = (0x00, *_eos_range(0x48, 0x78))
+EOS_APERTURE_CODES = _eos_range(0x20, 0x50)
+_EOS_PROPS = (Prop.CANON_EOS_ShutterSpeed, Prop.CANON_EOS_ISOSpeed, Prop.CANON_EOS_Aperture)
 
 _DATA_OUT_OPS = {Op.SetDevicePropValue, Op.SendObjectInfo, Op.SendObject, Op.CANON_EOS_SetDevicePropValueEx}
+_PARTIAL_OPS = {Op.GetPartialObject, Op.CANON_EOS_GetPartialObject}
 
 _FAULT_KINDS = {
     "stall", "timeout", "hang", "wedge", "busy", "drop-event", "late-event", "corrupt", "truncate", "stale",
-    "restart", "unplug", "session-already-open", "claimed", "store-full",
+    "restart", "unplug", "session-already-open", "claimed", "store-full", "fail",
 }
 
 
@@ -168,6 +214,7 @@ class Fault:
     skip: int = 0
     after_bytes: int = 0
     delay_s: float | None = None
+    response: int = Response.GeneralError
     fired: int = 0
 
     def __post_init__(self) -> None:
@@ -362,18 +409,32 @@ class EmulatedCamera:
 
     def _initial_props(self) -> dict[int, _Prop]:
         u16, u32 = DataType.UINT16, DataType.UINT32
-        return {
+        battery = {Prop.BatteryLevel: _Prop(Prop.BatteryLevel, DataType.UINT8, 87, 100, None)}
+        if self.vendor == "canon":  # values are reported through GetEvent, not DevicePropDesc
+            return {
+                Prop.CANON_EOS_ShutterSpeed: _Prop(Prop.CANON_EOS_ShutterSpeed, u32, 0x60, 0x60, EOS_SHUTTER_CODES),
+                Prop.CANON_EOS_ISOSpeed: _Prop(Prop.CANON_EOS_ISOSpeed, u32, 0x48, 0x48, EOS_ISO_CODES),
+                Prop.CANON_EOS_Aperture: _Prop(Prop.CANON_EOS_Aperture, u32, 0x38, 0x38, EOS_APERTURE_CODES),
+                **battery,
+            }
+        props = {
             Prop.ExposureIndex: _Prop(Prop.ExposureIndex, u16, 100, 100, ISO_VALUES),
             Prop.ExposureTime: _Prop(Prop.ExposureTime, u32, 333, 333, SHUTTER_VALUES),
             Prop.FNumber: _Prop(Prop.FNumber, u16, 800, 800, FNUMBER_VALUES),
-            Prop.BatteryLevel: _Prop(Prop.BatteryLevel, DataType.UINT8, 87, 100, None),
+            **battery,
         }
+        if self.vendor == "nikon":
+            fractions = tuple(n << 16 | d for n, d in NIKON_FRACTIONS) + (NIKON_BULB,)
+            props[Prop.NIKON_ExposureTime] = _Prop(Prop.NIKON_ExposureTime, u32, 1 << 16 | 30, 1 << 16 | 30, fractions)
+            props[Prop.ExposureTime].form = SHUTTER_VALUES + (NIKON_BULB,)
+        return props
 
     def device_info(self) -> DeviceInfo:
         ops = [
             Op.GetDeviceInfo, Op.OpenSession, Op.CloseSession, Op.GetStorageIDs, Op.GetStorageInfo,
             Op.GetNumObjects, Op.GetObjectHandles, Op.GetObjectInfo, Op.GetObject, Op.DeleteObject,
             Op.InitiateCapture, Op.GetDevicePropDesc, Op.GetDevicePropValue, Op.SetDevicePropValue,
+            Op.GetPartialObject,
         ]
         vendor_id, desc, manufacturer = Vendor.NONE, "", "envmatte"
         if self.vendor == "canon":
@@ -381,6 +442,7 @@ class EmulatedCamera:
             ops += [
                 Op.CANON_EOS_SetRemoteMode, Op.CANON_EOS_SetEventMode, Op.CANON_EOS_GetEvent,
                 Op.CANON_EOS_RemoteRelease, Op.CANON_EOS_RemoteReleaseOn, Op.CANON_EOS_RemoteReleaseOff,
+                Op.CANON_EOS_SetDevicePropValueEx, Op.CANON_EOS_GetPartialObject,
             ]
         elif self.vendor == "nikon":
             vendor_id, desc, manufacturer = Vendor.NIKON, "Nikon PTP Extensions (emulated)", "Nikon Corporation"
@@ -394,7 +456,7 @@ class EmulatedCamera:
             functional_mode=0,
             operations=tuple(int(o) for o in ops),
             events=tuple(int(e) for e in (Event.ObjectAdded, Event.CaptureComplete, Event.StoreFull, Event.DevicePropChanged)),
-            properties=tuple(int(p) for p in self.props),
+            properties=tuple(int(p) for p in self.props if p not in _EOS_PROPS),
             capture_formats=(fmt,),
             image_formats=(fmt, Format.Association),
             manufacturer=manufacturer,
@@ -538,6 +600,10 @@ class EmulatedCamera:
         if self._fault("busy", op):
             self._respond(tid, Response.DeviceBusy)
             return
+        failed = self._fault("fail", op)
+        if failed is not None:
+            self._respond(tid, failed.response)
+            return
         if self._fault("stale", op):
             self.bulk_in.append(memoryview(pack_container(ContainerType.RESPONSE, Response.OK, (tid - 1) & 0xFFFFFFFF)))
         corrupt = self._fault("corrupt", op)
@@ -652,6 +718,16 @@ class EmulatedCamera:
                 return Response.OK, (), obj.data
             del self.objects[handle]
             return Response.OK, (), None
+        if op == Op.GetPartialObject or (op == Op.CANON_EOS_GetPartialObject and self.vendor == "canon"):
+            obj = self.objects.get(p[0] if p else 0)
+            if obj is None or obj.ready_at > self.clock():
+                return Response.InvalidObjectHandle, (), None
+            if len(p) < 3 or p[1] > len(obj.data):
+                return Response.InvalidParameter, (), None
+            piece = obj.data[p[1] : p[1] + p[2]]
+            return Response.OK, (len(piece),), piece  # the response's parameter: the bytes sent
+        if op in (Op.GetDevicePropDesc, Op.GetDevicePropValue) and (p[0] if p else 0) in _EOS_PROPS:
+            return Response.DevicePropNotSupported, (), None
         if op == Op.GetDevicePropDesc:
             prop = self.props.get(p[0] if p else 0)
             if prop is None:
@@ -670,7 +746,12 @@ class EmulatedCamera:
                 return Response.OperationNotSupported, (), None
             return self._capture(cmd.transaction_id)
         if self.vendor == "canon":
-            if op in (Op.CANON_EOS_SetRemoteMode, Op.CANON_EOS_SetEventMode, Op.CANON_EOS_RemoteReleaseOff):
+            if op == Op.CANON_EOS_SetEventMode:
+                self._eos_dump()
+                return Response.OK, (), None
+            if op == Op.CANON_EOS_SetDevicePropValueEx:
+                return self._eos_set_prop(payload or b"")
+            if op in (Op.CANON_EOS_SetRemoteMode, Op.CANON_EOS_RemoteReleaseOff):
                 return Response.OK, (), None
             if op == Op.CANON_EOS_RemoteRelease or (op == Op.CANON_EOS_RemoteReleaseOn and p and p[0] in (2, 3)):
                 return self._capture(cmd.transaction_id)
@@ -712,9 +793,31 @@ class EmulatedCamera:
             out.append(h)
         return out
 
+    def _eos_dump(self) -> None:
+        """What an EOS body sends after SetEventMode: each property's allowed list and value."""
+        now = self.clock()
+        for code in _EOS_PROPS:
+            prop = self.props[code]
+            self.eos_events.append((now, pack_eos_avail_list(code, prop.form)))
+            self.eos_events.append((now, pack_eos_prop_value(code, prop.current)))
+
+    def _eos_set_prop(self, payload: bytes) -> tuple[int, tuple[int, ...], None]:
+        """SetDevicePropValueEx data: uint32 size, uint32 property, uint32 value."""
+        if len(payload) < 12 or struct.unpack_from("<I", payload)[0] != len(payload):
+            return Response.InvalidDevicePropFormat, (), None
+        code, value = struct.unpack_from("<II", payload, 4)
+        prop = self.props.get(code)
+        if code not in _EOS_PROPS or prop is None:
+            return Response.DevicePropNotSupported, (), None
+        if value not in prop.form:
+            return Response.InvalidDevicePropValue, (), None
+        prop.current = value
+        self.eos_events.append((self.clock(), pack_eos_prop_value(code, value)))
+        return Response.OK, (), None
+
     def _set_prop(self, code: int, payload: bytes, tid: int) -> tuple[int, tuple[int, ...], None]:
         prop = self.props.get(code)
-        if prop is None:
+        if prop is None or code in _EOS_PROPS:
             return Response.DevicePropNotSupported, (), None
         if code == Prop.BatteryLevel:
             return Response.AccessDenied, (), None
@@ -727,16 +830,44 @@ class EmulatedCamera:
             return Response.InvalidDevicePropValue, (), None
         prop.current = value
         self._event(Event.DevicePropChanged, 0, (code,))
+        if code in (Prop.ExposureTime, Prop.NIKON_ExposureTime) and Prop.NIKON_ExposureTime in self.props:
+            self._nikon_sync(code)
         if self.vendor == "canon":
             self.eos_events.append((self.clock(), EosRecord(Event.CANON_EOS_PropValueChanged, struct.pack("<II", code, value))))
         return Response.OK, (), None
 
     # ------------------------------------------------------------------ capture
 
+    def _nikon_sync(self, changed: int) -> None:
+        """A Nikon's two shutter properties say the same: set the other one from ``changed``."""
+        fraction, tenths = self.props[Prop.NIKON_ExposureTime], self.props[Prop.ExposureTime]
+        if changed == Prop.ExposureTime:
+            if tenths.current == NIKON_BULB:
+                fraction.current = NIKON_BULB
+            else:
+                n, d = min(NIKON_FRACTIONS, key=lambda f: abs(f[0] / f[1] * 10000 - tenths.current))
+                fraction.current = n << 16 | d
+        else:
+            n, d = fraction.current >> 16, fraction.current & 0xFFFF
+            tenths.current = NIKON_BULB if fraction.current == NIKON_BULB else round(n / d * 10000)
+
+    def exposure(self) -> tuple[float, float, float]:
+        """``(ISO, seconds, f-number)`` the body exposes with now (bulb counts as 1/30 s, automatic ISO as 100)."""
+        p = {code: prop.current for code, prop in self.props.items()}
+        if self.vendor == "canon":  # the APEX value of the codes: Tv, Sv, Av
+            iso = BASE_ISO * 2 ** (eos_stops(p[Prop.CANON_EOS_ISOSpeed]) - 9) if p[Prop.CANON_EOS_ISOSpeed] else BASE_ISO
+            seconds = 2 ** (7 - eos_stops(p[Prop.CANON_EOS_ShutterSpeed]))
+            return iso, seconds, 2 ** ((eos_stops(p[Prop.CANON_EOS_Aperture]) - 1) / 2)
+        if Prop.NIKON_ExposureTime in p and p[Prop.NIKON_ExposureTime] != NIKON_BULB:
+            seconds = (p[Prop.NIKON_ExposureTime] >> 16) / (p[Prop.NIKON_ExposureTime] & 0xFFFF)
+        elif p[Prop.ExposureTime] == NIKON_BULB:
+            seconds = BASE_SHUTTER_S
+        else:
+            seconds = p[Prop.ExposureTime] / 10000.0
+        return p[Prop.ExposureIndex], seconds, p[Prop.FNumber] / 100.0
+
     def exposure_gain(self) -> float:
-        iso = self.props[Prop.ExposureIndex].current
-        shutter_s = self.props[Prop.ExposureTime].current / 10000.0
-        fnum = self.props[Prop.FNumber].current / 100.0
+        iso, shutter_s, fnum = self.exposure()
         return (iso / BASE_ISO) * (shutter_s / BASE_SHUTTER_S) * (BASE_FNUMBER / fnum) ** 2
 
     def render(self) -> tuple[bytes, np.ndarray]:
@@ -776,6 +907,7 @@ class EmulatedCamera:
     def _store(self, data: bytes, filename: str, fmt: int, ready_at: float, parent: int = 0, size=(0, 0)) -> StoredObject:
         h = self._next_handle
         self._next_handle += 1
+        stamp = format_ptp_datetime(datetime.now())
         self._sequence += 1
         info = ObjectInfo(
             storage_id=STORAGE_ID,
@@ -788,7 +920,8 @@ class EmulatedCamera:
             association_type=1 if fmt == Format.Association else 0,
             sequence_number=0,
             filename=filename,
-            capture_date="20260101T120000",
+            capture_date=stamp,
+            modification_date=stamp,
         )
         obj = StoredObject(h, info, data, ready_at)
         self.objects[h] = obj

@@ -38,7 +38,9 @@ and :meth:`~VendorPlugin.read_prop`):
   Nikon 1 series' vendor ISO property is not supported.
 
 The nominal values of the EOS tables are what the body displays (1/30); the
-exposure such a code gives is the APEX value (2^-5 s), up to 6 % apart.
+exposure such a code gives is presumably its APEX value (2^-5 s, 6 % less),
+and the two differ by up to a quarter stop (the half stop 0x44 reads 0.3 s
+for 0.35 s): a photometric calibration should measure, not trust, them.
 """
 
 from __future__ import annotations
