@@ -764,9 +764,10 @@ class PTPCamera:
                 file.truncate()
                 try:
                     reply = self.session.call(op, (handle, offset, want), sink=file, max_in=want)
-                    if reply.data_length != want:
+                    if reply.data_length != want or (reply.params and reply.params[0] != want):
                         raise PTPProtocolError(
-                            f"{info.filename}: the piece at byte {offset} brought {reply.data_length} of {want} bytes",
+                            f"{info.filename}: the piece at byte {offset} brought {reply.data_length} of {want} bytes "
+                            f"(ObjectInfo gives {size} bytes)",
                             self.name,
                         )
                     break
