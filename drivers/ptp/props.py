@@ -115,7 +115,7 @@ def human(key: str, value: float | None) -> str:
     ('1/30', '2s', 'f/5.6', '400', 'auto')
     """
     if value is None:
-        return AUTO if key == "iso" else "bulb"
+        return "bulb" if key == "exposure_s" else AUTO
     if key == "iso":
         return f"{value:g}"
     if key == "aperture":

@@ -6,7 +6,9 @@ import pytest
 
 from drivers.ptp.codes import Op, Prop
 from drivers.ptp.errors import PTPSettingError
-from drivers.ptp.vendors import EOS_APERTURE, EOS_ISO, EOS_SHUTTER
+from drivers.ptp.parser import Range
+from drivers.ptp.props import choose
+from drivers.ptp.vendors import EOS_APERTURE, EOS_ISO, EOS_SHUTTER, STANDARD_CODECS
 
 EOS_SHUTTER_S, EOS_ISO_SPEED, EOS_APERTURE_F = Prop.CANON_EOS_ShutterSpeed, Prop.CANON_EOS_ISOSpeed, Prop.CANON_EOS_Aperture
 
@@ -119,3 +121,33 @@ def test_an_exposure_bracket_scales_the_photographs(make, vendor):
     # the nominal values reported (1/125) and an EOS body's APEX exposure (2^-7 s) are a few % apart
     for k in (1, 2):
         assert means[k] / means[0] == pytest.approx(reported[k] / reported[0], rel=0.08)
+
+
+@pytest.mark.parametrize(
+    "key, value, form, raw",
+    [
+        ("iso", 160, Range(100, 6400, 100), 200),  # on the range's steps
+        ("iso", 6500, Range(100, 6400, 100), 6400),  # within 4 % of the end: the end
+        ("exposure_s", "1/30", Range(1, 300000, 1), 333),  # 0.1 ms units
+        ("exposure_s", 0.5, None, 5000),  # no form: whatever the unit gives
+        ("iso", "auto", (100, 200, 0xFFFF), 0xFFFF),
+        ("aperture", 6, (400, 560, 800), 560),  # f/6 is nearer f/5.6 than f/8 in stops
+    ],
+)
+def test_choose_on_ranges_and_lists(key, value, form, raw):
+    codec = {c.key: c for c in STANDARD_CODECS}[key]
+    assert choose("cam", codec, value, form) == raw
+
+
+@pytest.mark.parametrize(
+    "key, value, form, words",
+    [
+        ("iso", 50, Range(100, 6400, 100), r"iso 50 is outside what the camera allows: 100 \.\. 6400"),
+        ("iso", "auto", (100, 200), "offers no automatic ISO"),
+        ("exposure_s", 1, (0xFFFFFFFF,), "offers no exposure_s values that are numbers"),
+    ],
+)
+def test_choose_refuses(key, value, form, words):
+    codec = {c.key: c for c in STANDARD_CODECS}[key]
+    with pytest.raises(PTPSettingError, match=words):
+        choose("cam", codec, value, form)
