@@ -254,7 +254,8 @@ class PTPCamera:
             self.emulator = make_emulator(options, rig=rig, device=name, context=context)
             backend = EmulatedBackend(self.emulator)
         # setting -> (its name as given, value), applied at open
-        self._exposure = {canonical(k): (k, cfg[k]) for k in ("exposure_s", "shutter", "iso", "aperture") if cfg[k] is not None}
+        given = ("exposure_s", "shutter", "iso", "aperture")
+        self._exposure = {canonical(k): (k, cfg[k]) for k in given if cfg[k] is not None}
         self._response = cfg["response"]
         self.transport = USBTransport(
             name,

@@ -638,7 +638,9 @@ def parse_eos_avail_list(payload: bytes) -> tuple[int, tuple[int, ...]]:
     if kind != 3:
         return code, ()
     if count > r.remaining // 4:
-        raise PTPProtocolError(f"Canon EOS AvailListChanged for 0x{code:04x} lists {count} values but holds {r.remaining // 4}")
+        raise PTPProtocolError(
+            f"Canon EOS AvailListChanged for 0x{code:04x} lists {count} values but holds {r.remaining // 4}"
+        )
     return code, struct.unpack_from(f"<{count}I", r.take(4 * count))
 
 

@@ -39,7 +39,11 @@ ALIASES = {
 AUTO = "auto"
 #: How far beyond the allowed span a value may be and still take the end value (1/4000 for 1/4100).
 SNAP = 0.04
-_EXAMPLES = {"iso": "100, 'ISO 400' or 'auto'", "exposure_s": "'1/30', '2s' or 0.5 (seconds)", "aperture": "8, 5.6 or 'f/8'"}
+_EXAMPLES = {
+    "iso": "100, 'ISO 400' or 'auto'",
+    "exposure_s": "'1/30', '2s' or 0.5 (seconds)",
+    "aperture": "8, 5.6 or 'f/8'",
+}
 
 
 def canonical(key: str) -> str | None:
@@ -111,8 +115,10 @@ def wanted(device: str, key: str, value: Any, *, name: str | None = None) -> flo
 def human(key: str, value: float | None) -> str:
     """How a setting's value reads to a photographer.
 
-    >>> human("exposure_s", 1 / 30), human("exposure_s", 2), human("aperture", 5.6), human("iso", 400), human("iso", None)
-    ('1/30', '2s', 'f/5.6', '400', 'auto')
+    >>> human("exposure_s", 1 / 30), human("exposure_s", 2), human("aperture", 5.6), human("iso", 400)
+    ('1/30', '2s', 'f/5.6', '400')
+    >>> human("iso", None), human("exposure_s", None)
+    ('auto', 'bulb')
     """
     if value is None:
         return "bulb" if key == "exposure_s" else AUTO
@@ -153,7 +159,9 @@ def choose(device: str, codec: Codec, value: Any, form: None | Range | tuple, *,
         pairs = [(raw, codec.decode(raw)) for raw in form if isinstance(raw, int)]
         pairs = [(raw, v) for raw, v in pairs if v is not None and v > 0]
         if not pairs:
-            raise PTPSettingError(device, f"the camera offers no {shown} values that are numbers now; check the mode dial (M)")
+            raise PTPSettingError(
+                device, f"the camera offers no {shown} values that are numbers now; check the mode dial (M)"
+            )
         low = min(v for _, v in pairs)
         high = max(v for _, v in pairs)
         if not low / (1 + SNAP) <= want <= high * (1 + SNAP):

@@ -183,8 +183,8 @@ class VendorPlugin:
     def write_prop(self, cam: "PTPCamera", codec: Codec, raw: int) -> tuple[int, int]:
         """Set the property; returns the operation used and the response code."""
         dtype = cam.prop_desc(codec.code).datatype
-        data = pack_value(dtype, raw)
-        return Op.SetDevicePropValue, cam.session.call(Op.SetDevicePropValue, (codec.code,), data_out=data, check=False).code
+        reply = cam.session.call(Op.SetDevicePropValue, (codec.code,), data_out=pack_value(dtype, raw), check=False)
+        return Op.SetDevicePropValue, reply.code
 
     def read_prop(self, cam: "PTPCamera", codec: Codec) -> int:
         """The property's value, read back after a write."""

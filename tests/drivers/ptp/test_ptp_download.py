@@ -92,19 +92,21 @@ def test_a_short_object_is_caught_against_object_info(make):
     handle = emu.add_object(_blob(2 * CHUNK + 10))
     obj = emu.objects[handle]
     obj.data = obj.data[:-10]  # the card holds less than ObjectInfo says
-    with pytest.raises(PTPProtocolError, match=r"the piece at byte 131072 brought 0 of 10 bytes \(ObjectInfo gives 131082 bytes\)"):
+    words = r"the piece at byte 131072 brought 0 of 10 bytes \(ObjectInfo gives 131082 bytes\)"
+    with pytest.raises(PTPProtocolError, match=words):
         _fetch(cam, handle)
 
 
-def test_canon_eos_serves_its_partial_object_variant(make):
-    cam, emu = make(vendor="canon")
+def test_an_eos_body_without_the_standard_operation_downloads_with_its_variant(make, monkeypatch):
+    cam, emu = make({"chunk_bytes": CHUNK}, vendor="canon")
+    full = emu.device_info
+    ops = tuple(o for o in full().operations if o != Op.GetPartialObject)
+    monkeypatch.setattr(emu, "device_info", lambda: dataclasses.replace(full(), operations=ops))
     cam.open()
-    data = _blob(5000)
+    data = _blob(2 * CHUNK + 3)
     handle = emu.add_object(data)
-    reply = cam._run(
-        lambda: cam.session.call(Op.CANON_EOS_GetPartialObject, (handle, 1000, 2000), want_data=True), 3, "read"
-    )
-    assert reply.data == data[1000:3000] and reply.params == (2000,)
+    assert _fetch(cam, handle) == data
+    assert emu.ops.count(Op.CANON_EOS_GetPartialObject) == 3 and Op.GetPartialObject not in emu.ops
 
 
 def test_object_info_dates_are_ptp_datetimes_and_the_capture_reports_its_date(opened):

@@ -1,4 +1,4 @@
-"""Exposure through the driver: nearest allowed values on standard, Canon EOS and Nikon bodies, read back and reported."""
+"""Exposure through the driver on standard, Canon EOS and Nikon bodies: nearest allowed values, read back, reported."""
 
 from __future__ import annotations
 
@@ -10,12 +10,14 @@ from drivers.ptp.parser import Range
 from drivers.ptp.props import choose
 from drivers.ptp.vendors import EOS_APERTURE, EOS_ISO, EOS_SHUTTER, STANDARD_CODECS
 
-EOS_SHUTTER_S, EOS_ISO_SPEED, EOS_APERTURE_F = Prop.CANON_EOS_ShutterSpeed, Prop.CANON_EOS_ISOSpeed, Prop.CANON_EOS_Aperture
+EOS_SHUTTER_S, EOS_ISO_SPEED = Prop.CANON_EOS_ShutterSpeed, Prop.CANON_EOS_ISOSpeed
+EOS_APERTURE_F = Prop.CANON_EOS_Aperture
 
 
 def test_a_standard_body_takes_the_nearest_allowed_value_and_reports_it(opened):
     cam, emu = opened
-    cam.configure({"exposure_s": 0.011, "iso": 150})  # 1/100 s (100 units) is nearer than 1/80; 200 nearer than 100 in stops
+    # 1/100 s (100 units) is nearer than 1/80, and ISO 200 nearer than 100, in stops
+    cam.configure({"exposure_s": 0.011, "iso": 150})
     assert emu.props[Prop.ExposureTime].current == 100 and emu.props[Prop.ExposureIndex].current == 200
     assert cam.exposure_settings() == {"exposure_s": 0.01, "iso": 200, "aperture": 8.0}
     meta = cam.trigger(timeout=3).meta
@@ -51,7 +53,8 @@ def test_canon_eos_sets_vendor_codes_through_set_device_prop_value_ex(make):
 def test_canon_eos_refuses_what_the_body_does_not_list(make):
     cam, emu = make(vendor="canon")
     cam.open()
-    with pytest.raises(PTPSettingError, match=r"cam: iso 12800 is outside what the camera allows \(100 \.\. 6400\); allowed: 100, 125, 160"):
+    words = r"cam: iso 12800 is outside what the camera allows \(100 \.\. 6400\); allowed: 100, 125, 160"
+    with pytest.raises(PTPSettingError, match=words):
         cam.configure({"iso": 12800})
     with pytest.raises(PTPSettingError, match=r"aperture f/1.4 is outside .*f/2.8 .. f/22"):
         cam.configure({"aperture": 1.4})
@@ -102,7 +105,8 @@ def test_a_body_without_the_property_is_refused_by_name(make):
     cam, emu = make()
     del emu.props[Prop.FNumber]
     cam.open()
-    with pytest.raises(PTPSettingError, match="cam: the camera does not offer f_number over PTP.*offers: exposure_s, iso"):
+    words = "cam: the camera does not offer f_number over PTP.*offers: exposure_s, iso"
+    with pytest.raises(PTPSettingError, match=words):
         cam.configure({"f_number": 8})
 
 
