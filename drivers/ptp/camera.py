@@ -440,12 +440,16 @@ class PTPCamera:
 
     def _note(self, ev: Container) -> None:
         if ev.code == Event.DevicePropChanged and ev.params:
-            self._descs.pop(ev.params[0], None)
-            self._settled.pop(ev.params[0], None)
+            self.property_changed(ev.params[0])
         elif ev.code == Event.StoreFull:
             self._store_full = True
         elif ev.code in (Event.DeviceReset, Event.UnreportedStatus):
             log.warning("%s: the camera sent %s", self.name, describe(Event, ev.code))
+
+    def property_changed(self, code: int) -> None:
+        """Forget what is known of property ``code``: the body reported a change."""
+        self._descs.pop(code, None)
+        self._settled.pop(code, None)
 
     def drain_events(self) -> list[Container]:
         """Empty the interrupt endpoint and the queue; returns what was pending."""
@@ -674,6 +678,7 @@ class PTPCamera:
     def _exposure_now(self) -> dict[str, float | None]:
         """What the body holds now, by setting; read from the body only where not known since the last change."""
         out = {}
+        self.plugin.refresh(self)
         for key, codec in self.plugin.exposure_codecs(self).items():
             if codec.code not in self._settled:
                 self._settled[codec.code] = codec.decode(self.plugin.current(self, codec))

@@ -172,6 +172,10 @@ class VendorPlugin:
     def on_open(self, cam: "PTPCamera") -> None:
         return None
 
+    def refresh(self, cam: "PTPCamera") -> None:
+        """Take note of the changes the body reported (a standard body's events are pumped already)."""
+        return None
+
     def exposure_codecs(self, cam: "PTPCamera") -> dict[str, Codec]:
         """The exposure settings this body offers, each with its codec."""
         return {c.key: c for c in STANDARD_CODECS if c.code in cam.info.properties}
@@ -235,10 +239,14 @@ class CanonEOS(VendorPlugin):
                 code, value = parse_eos_prop_value(rec.payload)
                 self.values[code] = value
                 self.fresh.add(code)
+                cam.property_changed(code)
             elif rec.type == Event.CANON_EOS_AvailListChanged:
                 code, allowed = parse_eos_avail_list(rec.payload)
                 self.allowed[code] = allowed
         return records
+
+    def refresh(self, cam: "PTPCamera") -> None:
+        self.events(cam)
 
     def exposure_codecs(self, cam: "PTPCamera") -> dict[str, Codec]:
         return {c.key: c for c in EOS_CODECS if c.code in self.values or c.code in cam.info.properties}

@@ -6,7 +6,7 @@ import pytest
 
 from drivers.ptp.codes import Op, Prop
 from drivers.ptp.errors import PTPSettingError
-from drivers.ptp.parser import Range
+from drivers.ptp.parser import Range, pack_eos_prop_value
 from drivers.ptp.props import choose
 from drivers.ptp.vendors import EOS_APERTURE, EOS_ISO, EOS_SHUTTER, STANDARD_CODECS
 
@@ -48,6 +48,15 @@ def test_canon_eos_sets_vendor_codes_through_set_device_prop_value_ex(make):
     assert emu.props[EOS_SHUTTER_S].current == 0x60 and emu.props[EOS_ISO_SPEED].current == 0x00
     meta = cam.trigger(timeout=3).meta
     assert meta["exposure_s"] == 1 / 30 and meta["iso"] is None
+
+
+def test_a_change_made_on_an_eos_body_is_what_the_next_capture_reports(make):
+    cam, emu = make(vendor="canon")
+    cam.open()
+    assert cam.trigger(timeout=3).meta["exposure_s"] == 1 / 30
+    emu.props[EOS_SHUTTER_S].current = 0x70  # the dial turned: the body reports it in its next GetEvent data
+    emu.eos_events.append((emu.clock(), pack_eos_prop_value(EOS_SHUTTER_S, 0x70)))
+    assert cam.trigger(timeout=3).meta["exposure_s"] == 1 / 125
 
 
 def test_canon_eos_refuses_what_the_body_does_not_list(make):
