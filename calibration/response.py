@@ -1,0 +1,188 @@
+"""Camera response recovery from bracketed exposures of a static scene.
+
+A camera stores ``Z = f(E t)`` per channel: exposure ``E t`` through a smooth
+monotone response with a black level, a toe, a shoulder and a clip point.
+From photographs of one static scene at several known exposure times the
+inverse ``g = f^-1`` is recovered up to a scale per channel, by Robertson's
+iteration (Robertson, Borman and Stevenson 1999) on binned 16-bit values:
+
+.. math::
+
+    x_i = \\frac{\\sum_j w(Z_{ij})\\, t_j\\, g(Z_{ij})}{\\sum_j w(Z_{ij})\\, t_j^2},
+    \\qquad g(m) = \\operatorname{mean}_{(i, j):\\, Z_{ij} \\in m}\\; t_j x_i
+
+alternately, where ``x_i`` is scene point ``i``'s exposure per second and
+``m`` a bin of stored values. Unlike Debevec's log-domain fit, ``g`` stays in
+linear units, so it runs down to zero at the black level, and it needs no
+8-bit quantisation. Points are ``block`` x ``block`` pixel means (less noise);
+blocks touching a clipped pixel are left out.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from calibration.photometry import ChannelTable, apply_table
+from envmatte.errors import UsageError
+
+#: A value is clipped when at least this fraction of all samples pile up on it.
+CLIP_FRACTION = 1e-3
+
+
+def clip_point(values: np.ndarray, full_scale: float) -> float:
+    """The stored value at which a channel saturates.
+
+    The largest stored value if enough samples pile up on it (a clipped
+    photograph), else ``full_scale`` (the data never reached the clip).
+    """
+    top = float(values.max())
+    return top if np.count_nonzero(values >= top) >= CLIP_FRACTION * values.size else float(full_scale)
+
+
+def _blocks(a: np.ndarray, block: int) -> np.ndarray:
+    """Means of ``block`` x ``block`` tiles of the last two axes (cropped to whole tiles)."""
+    h, w = (a.shape[-2] // block) * block, (a.shape[-1] // block) * block
+    a = a[..., :h, :w]
+    return a.reshape(a.shape[:-2] + (h // block, block, w // block, block)).mean(axis=(-3, -1))
+
+
+def _pava(y: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Weighted isotonic (non-decreasing) regression, pool adjacent violators."""
+    means, weights, sizes = [], [], []
+    for yi, wi in zip(y, w):
+        means.append(yi), weights.append(wi), sizes.append(1)
+        while len(means) > 1 and means[-2] > means[-1]:
+            m2, w2, s2 = means.pop(), weights.pop(), sizes.pop()
+            wsum = weights[-1] + w2
+            means[-1] = (means[-1] * weights[-1] + m2 * w2) / wsum
+            weights[-1], sizes[-1] = wsum, sizes[-1] + s2
+    return np.repeat(means, sizes)
+
+
+def _hat_rows(z: np.ndarray, knots: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Linear interpolation of knot values at ``z``: left knot index and the weight of the right one."""
+    k = np.clip(np.searchsorted(knots, z, side="right") - 1, 0, len(knots) - 2)
+    return k, (z - knots[k]) / (knots[k + 1] - knots[k])
+
+
+def recover_channel(
+    stack: np.ndarray,
+    exposures_s: np.ndarray,
+    *,
+    full_scale: float,
+    block: int = 4,
+    points: int = 4096,
+    knots: int = 128,
+    smoothing: float = 1e-4,
+) -> ChannelTable:
+    """One channel's inverse response from a bracket.
+
+    Parameters
+    ----------
+    stack : ndarray of shape (J, H, W)
+        Stored values of the channel, one image per exposure.
+    exposures_s : ndarray of shape (J,)
+    full_scale : float
+        The largest storable value (65535 for 16 bits).
+    block : int
+        Smallest side of the pixel tiles averaged into one scene point; it
+        grows so that there are at most ``points`` points.
+    knots : int
+        Knots of the table, evenly spaced over the valid range.
+    smoothing : float
+        Weight of the table's curvature against the data.
+
+    Returns
+    -------
+    ChannelTable
+        ``linear`` normalised to 1 at the middle of the valid range.
+    """
+    z = stack.astype(np.float64)
+    clip = clip_point(z, full_scale)
+    floor = float(z.min())
+    # A pixel on the clip (or on zero, where a black level of 0 cuts noise off) carries no exposure.
+    bad = (z >= clip) | ((z <= floor) & (floor <= 0))
+    block = max(block, int(np.ceil(np.sqrt(z.shape[1] * z.shape[2] / points))))
+    zb = _blocks(z, block).reshape(len(z), -1).T  # (points, J)
+    ok = _blocks(bad.astype(np.float64), block).reshape(len(z), -1).T == 0
+    t = np.broadcast_to(np.asarray(exposures_s, dtype=np.float64), zb.shape)[ok]
+    zs, point = zb[ok], np.nonzero(ok)[0]
+    lo, hi = float(zs.min()), float(zs.max())
+    if hi - lo < 1e-3 * full_scale:
+        raise UsageError("the bracket shows one stored value only; photograph a scene with light in it")
+    grid = np.linspace(lo, hi, knots)
+    k, u = _hat_rows(zs, grid)
+    # A hat that trusts mid-range values most: the toe is noisy, the shoulder flat.
+    mid, half = (lo + hi) / 2, (hi - lo) / 2
+    w2 = (np.exp(-4.0 * ((zs - mid) / half) ** 2) + 1e-2) ** 2
+    # Least squares of g(Z_ij) = t_j x_i with each x_i eliminated (its optimum for a given g):
+    # minimise g' Q g, Q = sum w2 a a' - sum_i v_i v_i' / s_i, v_i = sum_j w2 t_j a_ij, s_i = sum_j w2 t_j^2.
+    q = np.zeros((knots, knots))
+    for ka, ua in ((k, 1 - u), (k + 1, u)):
+        for kb, ub in ((k, 1 - u), (k + 1, u)):
+            np.add.at(q, (ka, kb), w2 * ua * ub)
+    v = np.zeros((len(zb), knots))
+    np.add.at(v, (point, k), w2 * t * (1 - u))
+    np.add.at(v, (point, k + 1), w2 * t * u)
+    s = np.bincount(point, w2 * t * t, len(zb))
+    seen = s > 0
+    q -= (v[seen] / s[seen, None]).T @ v[seen]
+    d2 = np.diff(np.eye(knots), 2, axis=0)
+    q += smoothing * np.trace(q) / knots * (d2.T @ d2)
+    # The homogeneous problem fixed by one constraint, g(mid) = 1: g is proportional to Q^-1 c.
+    kc, uc = _hat_rows(np.array([mid]), grid)
+    c = np.zeros(knots)
+    c[kc[0]], c[kc[0] + 1] = 1 - uc[0], uc[0]
+    g = np.linalg.solve(q, c)
+    g /= c @ g
+    g = _pava(g, np.bincount(k, minlength=knots) + np.bincount(k + 1, minlength=knots) + 1.0)
+    # The black level: where the lowest segment, extended, reaches zero exposure.
+    slope = (g[1] - g[0]) / (grid[1] - grid[0])
+    black = float(np.clip(lo - g[0] / slope, 0.0, lo - 1e-3)) if slope > 0 and g[0] > 0 else lo - 1e-3
+    return ChannelTable(
+        values=[black, *grid.tolist()],
+        linear=[0.0, *np.maximum(g, 0.0).tolist()],
+        black=black,
+        clip=clip,
+        valid=(lo, hi),
+    )
+
+
+def recover_response(
+    images: Sequence[np.ndarray], exposures_s: Sequence[float], **options
+) -> tuple[ChannelTable, ChannelTable, ChannelTable]:
+    """Each channel's inverse response from photographs of one static scene.
+
+    Parameters
+    ----------
+    images : sequence of ndarray of shape (H, W, 3), uint8 or uint16
+        The same scene at each exposure; several scenes (the grey ramp's
+        steps) may be laid side by side in one image.
+    exposures_s : sequence of float
+        Exposure time of each image, seconds (only ratios matter).
+    **options
+        ``block``, ``points``, ``knots``, ``smoothing`` of :func:`recover_channel`.
+
+    Returns
+    -------
+    tuple of three ChannelTable
+        Red, green, blue; each scaled to 1 at its mid-range value.
+    """
+    if len(images) != len(exposures_s) or len(images) < 2:
+        raise UsageError(f"need at least two images with one exposure each, got {len(images)} and {len(exposures_s)}")
+    stack = np.stack([np.asarray(im) for im in images])
+    if stack.ndim != 4 or stack.shape[-1] != 3 or stack.dtype not in (np.uint8, np.uint16):
+        raise UsageError(f"expected (H, W, 3) uint8 or uint16 images of one shape, got {stack.shape} {stack.dtype}")
+    full_scale = float(np.iinfo(stack.dtype).max)
+    t = np.asarray(exposures_s, dtype=np.float64)
+    return tuple(recover_channel(stack[..., c], t, full_scale=full_scale, **options) for c in range(3))
+
+
+def scaled(table: ChannelTable, factor: float) -> ChannelTable:
+    """The same table with its linear exposure multiplied by ``factor`` (> 0)."""
+    return table.model_copy(update={"linear": [v * factor for v in table.linear]})
+
+
+__all__ = ["apply_table", "clip_point", "recover_channel", "recover_response", "scaled"]
