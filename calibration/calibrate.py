@@ -1,0 +1,200 @@
+"""From the photographs of a calibration plan to a :class:`PhotometricCalibration`, and back to light.
+
+1. The camera's inverse response per channel, from the reference face's grey
+   ramp photographed through the exposure bracket
+   (:func:`calibration.response.recover_response`).
+2. White balance: each channel's table is scaled so that the reference face's
+   white minus black averages 1 over the face at the base exposure.
+3. Cross-talk: column ``p`` of the matrix is the linearised photograph of
+   primary ``p`` minus that of black, averaged over the face; with white equal
+   to the sum of the primaries its rows sum to 1.
+4. Per face, un-mixed: the grey ramp gives the monitor's gamma and black
+   level (:func:`fit_monitor`), the stripe shots the patterns' linear colours.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from datetime import datetime, timezone
+
+import numpy as np
+
+from calibration.photometry import ChannelTable, TableResponse, linearize
+from calibration.plan import PRIMARIES, Shot, grey_name
+from calibration.response import recover_response, scaled
+from calibration.stored import MonitorCalibration, PhotometricCalibration
+from envmatte.errors import CalibrationError
+
+Photos = Mapping[Shot, np.ndarray]
+
+
+def fit_monitor(levels: np.ndarray, light: np.ndarray) -> tuple[float, float, float]:
+    """Fit ``light = white * (black + (1 - black) * levels ** gamma)``.
+
+    For a given gamma the model is linear in ``white * black`` and
+    ``white * (1 - black)``; gamma is found by a coarse scan and a golden-section
+    refinement of the squared error.
+
+    Parameters
+    ----------
+    levels : ndarray of shape (N,)
+        Drive values in [0, 1], N >= 3.
+    light : ndarray of shape (N,)
+        Measured linear light.
+
+    Returns
+    -------
+    (gamma, black, white) : floats
+        ``black`` is the light at drive 0 as a fraction of ``white``, the light at drive 1.
+
+    Examples
+    --------
+    >>> v = np.linspace(0, 1, 6)
+    >>> [round(x, 4) for x in fit_monitor(v, 0.5 * (0.01 + 0.99 * v ** 2.2))]
+    [2.2, 0.01, 0.5]
+    """
+    v, y = np.asarray(levels, np.float64), np.asarray(light, np.float64)
+
+    def solve(gamma: float) -> tuple[float, np.ndarray]:
+        a = np.stack([np.ones_like(v), v**gamma], axis=1)
+        coef = np.linalg.lstsq(a, y, rcond=None)[0]
+        return float(np.sum((a @ coef - y) ** 2)), coef
+
+    scan = np.linspace(0.3, 6.0, 115)
+    best = int(np.argmin([solve(g)[0] for g in scan]))
+    lo, hi = scan[max(best - 1, 0)], scan[min(best + 1, len(scan) - 1)]
+    ratio = (np.sqrt(5) - 1) / 2
+    for _ in range(60):
+        a, b = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
+        lo, hi = (lo, b) if solve(a)[0] < solve(b)[0] else (a, hi)
+    gamma = (lo + hi) / 2
+    offset, span = solve(gamma)[1]
+    white = offset + span
+    return float(gamma), float(offset / white), float(white)
+
+
+def _need(photos: Photos, face: str, name: str, exposure_s: float) -> np.ndarray:
+    for shot, image in photos.items():
+        if shot.face == face and shot.name == name and np.isclose(shot.exposure_s, exposure_s, rtol=1e-9):
+            return image
+    raise CalibrationError(f"the calibration lacks shot {Shot(face, name, (0, 0, 0), exposure_s).key}; take it again")
+
+
+def _face_mask(white: np.ndarray, black: np.ndarray) -> np.ndarray:
+    """Pixels that see the face: white minus black above a quarter of its bright end."""
+    d = (white - black).mean(axis=-1)
+    return d > 0.25 * np.percentile(d, 99)
+
+
+def calibrate(
+    photos: Photos,
+    *,
+    profile_hash: str,
+    masks: Mapping[str, np.ndarray] | None = None,
+    created: datetime | None = None,
+    **options,
+) -> PhotometricCalibration:
+    """Make a photometric calibration from the photographs of :func:`calibration.plan.calibration_plan`.
+
+    Parameters
+    ----------
+    photos : mapping of Shot to ndarray of shape (H, W, 3), uint8 or uint16
+        Every shot of the plan, in plan order (the reference face's bracket first).
+    profile_hash : str
+        Hash of the rig profile the calibration is made for.
+    masks : mapping of face name to ndarray of shape (H, W), bool, optional
+        The pixels that see each face; by default those whose white is well
+        above their black.
+    created : datetime, optional
+        Time stamp (UTC); now by default.
+    **options
+        Passed to :func:`calibration.response.recover_response`.
+
+    Raises
+    ------
+    CalibrationError
+        Naming a missing shot, or when the primaries cannot be un-mixed.
+    """
+    shots = list(photos)
+    if not shots:
+        raise CalibrationError("no calibration photographs; take the calibration plan's shots first")
+    faces = list(dict.fromkeys(s.face for s in shots))
+    ref = faces[0]
+    ramp = sorted({s.level[0] for s in shots if s.face == ref and s.name.startswith("grey-")})
+    bracket = sorted({s.exposure_s for s in shots if s.face == ref and s.name.startswith("grey-")})
+    base = next(s.exposure_s for s in shots if s.face == ref and s.name == "red")
+    images = [np.concatenate([_need(photos, ref, grey_name(v), t) for v in ramp], axis=1) for t in bracket]
+    raw = recover_response(images, bracket, **options)
+
+    def camera(image: np.ndarray, tables) -> np.ndarray:
+        return linearize(image, TableResponse(channels=tables))
+
+    white, black = (camera(_need(photos, ref, grey_name(v), base), raw) for v in (ramp[-1], ramp[0]))
+    masks = dict(masks or {})
+    mask = masks.setdefault(ref, _face_mask(white, black))
+    gains = (white - black)[mask].mean(axis=0)
+    if np.any(gains <= 0):
+        raise CalibrationError(f"face {ref}: its white is not brighter than its black in every channel; check the monitor")
+    tables: tuple[ChannelTable, ...] = tuple(scaled(t, 1.0 / g) for t, g in zip(raw, gains))
+    black = camera(_need(photos, ref, grey_name(ramp[0]), base), tables)
+    columns = [(camera(_need(photos, ref, p, base), tables) - black)[mask].mean(axis=0) for p in PRIMARIES]
+    crosstalk = np.stack(columns, axis=1)
+    try:
+        response = TableResponse(channels=tables, unmix=tuple(map(tuple, np.linalg.inv(crosstalk).tolist())))
+    except (np.linalg.LinAlgError, ValueError):
+        raise CalibrationError(f"face {ref}: the primaries' photographs cannot be un-mixed; check them") from None
+    monitors = []
+    for face in faces:
+        light = {s.name: linearize(image, response) for s, image in photos.items() if s.face == face and s.exposure_s == base}
+        if face not in masks:
+            masks[face] = _face_mask(light[grey_name(ramp[-1])], light[grey_name(ramp[0])])
+        mean = {name: u[masks[face]].mean(axis=0) for name, u in light.items()}
+        ramp_light = [float(mean[grey_name(v)].mean()) for v in ramp]
+        gamma, mblack, _ = fit_monitor(np.array(ramp), np.array(ramp_light))
+        stripe_shots = [next(s for s in shots if s.face == face and s.name == f"stripe-{i}") for i in (0, 1)]
+        monitors.append(
+            MonitorCalibration(
+                face=face,
+                gamma=gamma,
+                black=mblack,
+                levels=ramp,
+                light=ramp_light,
+                white=tuple(mean[grey_name(ramp[-1])].tolist()),
+                stripe_levels=tuple(s.level for s in stripe_shots),
+                stripes=tuple(tuple(mean[s.name].tolist()) for s in stripe_shots),
+            )
+        )
+    clip = np.array([t.clip for t in tables])
+    clipped = {s.key: float(np.mean(np.any(np.asarray(im) >= clip, axis=-1))) for s, im in photos.items()}
+    try:
+        return PhotometricCalibration(
+            created=created or datetime.now(timezone.utc),
+            profile_hash=profile_hash,
+            exposure_s=base,
+            channels=tables,
+            crosstalk=tuple(map(tuple, crosstalk.tolist())),
+            monitors=monitors,
+            clipped=clipped,
+        )
+    except ValueError as exc:  # pydantic's ValidationError is one
+        raise CalibrationError(f"the calibration does not validate: {exc}; check the photographs") from None
+
+
+def linearize_with(image: np.ndarray, calibration: PhotometricCalibration) -> np.ndarray:
+    """Stored camera values -> un-mixed linear light, with a calibration.
+
+    Inverts each channel's response (its black level maps to 0), then
+    un-mixes the cross-talk, so a pixel seeing the reference monitor's primary
+    ``p`` has light in channel ``p`` only.
+
+    Parameters
+    ----------
+    image : ndarray of shape (H, W, 3), uint8 or uint16
+
+    Returns
+    -------
+    ndarray of shape (H, W, 3), float32
+        Light in the reference face's primaries; 1 = its white minus black,
+        averaged over the face, at ``calibration.exposure_s``.
+    """
+    return linearize(image, calibration.response())
