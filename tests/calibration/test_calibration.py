@@ -144,3 +144,21 @@ def test_fit_monitor_recovers_a_known_power_law():
     v = np.linspace(0, 1, 9)
     gamma, black, white = fit_monitor(v, 3.0 * (0.02 + 0.98 * v**2.6))
     assert (gamma, black, white) == pytest.approx((2.6, 0.02, 3.0), rel=1e-6)
+
+
+def test_the_report_shows_the_curves_and_the_clipped_shots(tmp_path, calibration):
+    from calibration.report import write_report
+    from envmatte.images import read_image
+
+    png, txt = write_report(calibration, tmp_path / "report.png")
+    image = read_image(png)
+    assert image.shape == (480, 640, 3)
+    # each channel's curve is drawn in its colour
+    for c in range(3):
+        others = [o for o in range(3) if o != c]
+        assert np.count_nonzero((image[..., c] > 150) & (image[..., others] < 100).all(axis=-1)) > 200
+    text = txt.read_text()
+    clipped = [k for k, v in calibration.clipped.items() if v > 0]
+    assert clipped and all(k in text for k in clipped)  # the bracket's longest exposures clip
+    assert "back/grey-0.000@0.000625" not in text  # the shortest exposure of black does not
+    assert "gamma 2.4" in text or "gamma 2.39" in text
