@@ -18,16 +18,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "calibration"))
 
-from physics import Rig  # noqa: E402
+from physics import Camera, Rig, srgb  # noqa: E402
 
 from calibration.calibrate import calibrate  # noqa: E402
-from calibration.photometry import GammaResponse, apply_table, linearize  # noqa: E402
-from calibration.plan import calibration_plan  # noqa: E402
-
-
-def srgb_encode(linear: np.ndarray) -> np.ndarray:
-    """IEC 61966-2-1: linear light in [0, 1] -> encoded value in [0, 1]."""
-    return np.where(linear <= 0.0031308, 12.92 * linear, 1.055 * np.power(linear, 1 / 2.4) - 0.055)
+from calibration.photometry import GammaResponse, linearize  # noqa: E402
 
 
 def psnr(a: np.ndarray, b: np.ndarray) -> float:
@@ -36,7 +30,7 @@ def psnr(a: np.ndarray, b: np.ndarray) -> float:
 
 def srgb_declared_gamma() -> None:
     linear = np.linspace(0.0, 1.0, 100001)
-    stored = np.rint(srgb_encode(linear) * 65535).astype(np.uint16).reshape(1, -1, 1).repeat(3, axis=2)
+    stored = np.rint(srgb(linear) * 65535).astype(np.uint16).reshape(1, -1, 1).repeat(3, axis=2)
     back = linearize(stored, GammaResponse(gamma=2.2))[0, :, 0].astype(np.float64)
     err = back - linear
     rel = np.abs(err[linear > 0.01]) / linear[linear > 0.01]
@@ -51,25 +45,21 @@ def srgb_declared_gamma() -> None:
     print(f"  at 0.1% of white: read {back[100] / linear[100]:.2f}x the truth")
 
 
-def calibration_accuracy() -> None:
-    rig, rng, base = Rig(), np.random.default_rng(7), 0.01
-    plan = calibration_plan(list(rig.monitors), exposure_s=base)
-    photos = {s: rig.photograph(s.face, s.level, s.exposure_s, rng) for s in plan}
+def calibration_accuracy(name: str, camera: Camera) -> None:
+    rig, base = Rig(camera=camera), 0.01
+    photos = rig.calibration_photos(base, seed=7)
     start = time.perf_counter()
     cal = calibrate(photos, profile_hash="bench")
     took = time.perf_counter() - start
-    back = rig.monitors["back"]
-    unit = rig.gain * base * rig.vignetting.mean() * back.brightness * (1 - back.black) * rig.channels("back").sum(axis=1)
-    print(f"calibration of the test rig ({len(plan)} shots of {rig.size}x{rig.size} px): {took:.2f} s")
+    print(f"calibration of the test rig, {name} ({len(photos)} shots of {rig.size}x{rig.size} px): {took:.2f} s")
     for c, t in enumerate(cal.channels):
-        z = np.linspace(*t.valid, 5000)
-        truth = rig.camera.true_inverse(z)
-        ok = truth > 0.01
-        rel = np.abs(apply_table(z, t) * unit[c] / truth - 1)[ok]
-        print(f"  channel {'RGB'[c]}: response error above 1% of saturation max {100 * rel.max():.2f}%, "
-              f"black level {t.black:.1f} (true {rig.camera.black:.0f})")
-    truth = rig.channels("back") / rig.channels("back").sum(axis=1, keepdims=True)
-    print(f"  cross-talk: largest entry error {np.abs(np.asarray(cal.crosstalk) - truth).max():.4f}")
+        e = rig.response_error(t, c, base)
+        print(
+            f"  channel {'RGB'[c]}: response {e['psnr_db']:.1f} dB, error above 1% of saturation up to "
+            f"{100 * e['relative']:.2f}%, below {100 * e['toe']:.3f}% of saturation; "
+            f"black level {t.black:.1f} (true {camera.black:g})"
+        )
+    print(f"  cross-talk: largest entry error {np.abs(np.asarray(cal.crosstalk) - rig.true_crosstalk()).max():.4f}")
     for m in cal.monitors:
         t = rig.monitors[m.face]
         print(f"  {m.face}: gamma {m.gamma:.3f} (true {t.gamma}), black {m.black:.4f} (true {t.black})")
@@ -77,4 +67,6 @@ def calibration_accuracy() -> None:
 
 if __name__ == "__main__":
     srgb_declared_gamma()
-    calibration_accuracy()
+    calibration_accuracy("filmic 16-bit camera", Camera())
+    calibration_accuracy("sRGB 16-bit camera", Camera(response=srgb, black=0, read_noise=3))
+    calibration_accuracy("filmic 8-bit camera", Camera(full=255, black=8, read_noise=0.4))

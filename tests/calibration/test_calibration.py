@@ -8,13 +8,12 @@ import pytest
 from pydantic import TypeAdapter
 
 from calibration.calibrate import calibrate, fit_monitor, linearize_with
-from calibration.photometry import Response, apply_table, linearize
-from calibration.plan import calibration_plan
+from calibration.photometry import Response, linearize
 from calibration.stored import load_calibration, save_calibration
 from envmatte.errors import CalibrationError, FileFormatError
 from extraction.patterns import PatternSequence
 
-from .physics import Rig
+from .physics import Camera, Rig, srgb
 
 BASE_S = 0.01
 NOW = datetime(2026, 12, 17, 3, 0, tzinfo=timezone.utc)
@@ -27,39 +26,38 @@ def rig():
 
 @pytest.fixture(scope="module")
 def calibration(rig):
-    rng = np.random.default_rng(7)
-    plan = calibration_plan(list(rig.monitors), exposure_s=BASE_S)
-    photos = {shot: rig.photograph(shot.face, shot.level, shot.exposure_s, rng) for shot in plan}
     full = np.ones((rig.size, rig.size), bool)
+    photos = rig.calibration_photos(BASE_S, seed=7)
     return calibrate(photos, profile_hash="abc123", masks={f: full for f in rig.monitors}, created=NOW)
 
 
-def unit(rig):
-    """Physics of the calibration's units: camera exposure of the back face's white minus black, per channel."""
-    back = rig.monitors["back"]
-    return rig.gain * BASE_S * rig.vignetting.mean() * back.brightness * (1 - back.black) * rig.channels("back").sum(axis=1)
-
-
-def test_the_response_is_recovered_within_one_percent_over_the_unclipped_range(rig, calibration):
+def assert_response_and_crosstalk(rig, calibration, *, black_codes, toe_error):
+    """Response within 1% above 1% of saturation (``toe_error`` of saturation below), cross-talk within 0.01."""
     cam = rig.camera
     for c, table in enumerate(calibration.channels):
         assert table.clip == cam.full
-        assert abs(table.black - cam.black) < 2.0  # codes, of a black level of 2048
-        z = np.linspace(*table.valid, 2000)
-        truth = cam.true_inverse(z) / unit(rig)[c]
-        got = apply_table(z, table)
-        bright = cam.true_inverse(z) > 0.01  # above 1% of saturation: relative error
-        np.testing.assert_allclose(got[bright], truth[bright], rtol=0.01)
-        # in the toe, the error is below 0.01% of saturation
-        assert np.abs(got - truth)[~bright].max() * unit(rig)[c] < 1e-4
-        assert table.valid[1] > cam.full - 2000 and table.valid[0] < cam.black + 100
-
-
-def test_the_crosstalk_matrix_is_recovered_within_0_01(rig, calibration):
-    truth = rig.channels("back") / rig.channels("back").sum(axis=1, keepdims=True)
+        assert abs(table.black - cam.black) < black_codes
+        error = rig.response_error(table, c, BASE_S)
+        assert error["relative"] < 0.01 and error["toe"] < toe_error
+        assert table.valid[1] > 0.97 * cam.full and table.valid[0] < cam.black + 0.002 * cam.full
     got = np.asarray(calibration.crosstalk)
-    assert np.abs(got - truth).max() < 0.01
+    assert np.abs(got - rig.true_crosstalk()).max() < 0.01
     assert np.abs(got - np.eye(3)).max() > 0.1  # the camera does mix its channels
+
+
+def test_the_response_and_crosstalk_are_recovered(rig, calibration):
+    assert_response_and_crosstalk(rig, calibration, black_codes=2.0, toe_error=1e-4)  # black level 2048
+
+
+@pytest.mark.parametrize(
+    "camera, toe_error",
+    [(Camera(response=srgb, black=0, read_noise=3), 1e-4), (Camera(full=255, black=8, read_noise=0.4), 1e-3)],
+    ids=["srgb-16bit-black-0", "filmic-8bit"],
+)
+def test_other_cameras_are_recovered_as_well(camera, toe_error):
+    rig = Rig(camera=camera)
+    calibration = calibrate(rig.calibration_photos(BASE_S, seed=3), profile_hash="x")  # faces masked automatically
+    assert_response_and_crosstalk(rig, calibration, black_codes=0.01 * camera.full, toe_error=toe_error)
 
 
 def test_each_monitor_gamma_and_black_level(rig, calibration):
