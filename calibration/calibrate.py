@@ -19,7 +19,7 @@ from datetime import datetime, timezone
 
 import numpy as np
 
-from calibration.photometry import ChannelTable, TableResponse, linearize
+from calibration.photometry import TableResponse, linearize
 from calibration.plan import PRIMARIES, Shot, grey_name
 from calibration.response import recover_response, scaled
 from calibration.stored import MonitorCalibration, PhotometricCalibration
@@ -120,48 +120,58 @@ def calibrate(
         raise CalibrationError("no calibration photographs; take the calibration plan's shots first")
     faces = list(dict.fromkeys(s.face for s in shots))
     ref = faces[0]
-    ramp = sorted({s.level[0] for s in shots if s.face == ref and s.name.startswith("grey-")})
-    bracket = sorted({s.exposure_s for s in shots if s.face == ref and s.name.startswith("grey-")})
-    base = next(s.exposure_s for s in shots if s.face == ref and s.name == "red")
+    greys = [s for s in shots if s.face == ref and s.name.startswith("grey-")]
+    ramp = sorted({s.level[0] for s in greys})
+    bracket = sorted({s.exposure_s for s in greys})
+    base = next((s.exposure_s for s in shots if s.face == ref and s.name == "red"), None)
+    if len(ramp) < 3 or len(bracket) < 2 or base is None:
+        raise CalibrationError(
+            f"face {ref}: the photographs are not a calibration plan's (need a grey ramp of 3 steps or more "
+            "through a bracket of 2 exposures or more, and the primaries); take the plan's shots"
+        )
     images = [np.concatenate([_need(photos, ref, grey_name(v), t) for v in ramp], axis=1) for t in bracket]
     raw = recover_response(images, bracket, **options)
-
-    def camera(image: np.ndarray, tables) -> np.ndarray:
-        return linearize(image, TableResponse(channels=tables))
-
-    white, black = (camera(_need(photos, ref, grey_name(v), base), raw) for v in (ramp[-1], ramp[0]))
     masks = dict(masks or {})
-    mask = masks.setdefault(ref, _face_mask(white, black))
-    gains = (white - black)[mask].mean(axis=0)
+
+    def face_means(face: str, response: TableResponse, names) -> dict[str, np.ndarray]:
+        """Each named shot of a face at the base exposure, linearised and averaged over the face."""
+        light = {name: linearize(_need(photos, face, name, base), response) for name in names}
+        if face not in masks:
+            masks[face] = _face_mask(light[grey_name(ramp[-1])], light[grey_name(ramp[0])])
+        if not np.any(masks[face]):
+            raise CalibrationError(f"face {face}: no pixel sees it (its white is no brighter than its black)")
+        return {name: u[masks[face]].mean(axis=0) for name, u in light.items()}
+
+    ends = (grey_name(ramp[0]), grey_name(ramp[-1]))
+    mean = face_means(ref, TableResponse(channels=raw), ends)
+    gains = mean[ends[1]] - mean[ends[0]]
     if np.any(gains <= 0):
         raise CalibrationError(f"face {ref}: its white is not brighter than its black in every channel; check the monitor")
-    tables: tuple[ChannelTable, ...] = tuple(scaled(t, 1.0 / g) for t, g in zip(raw, gains))
-    black = camera(_need(photos, ref, grey_name(ramp[0]), base), tables)
-    columns = [(camera(_need(photos, ref, p, base), tables) - black)[mask].mean(axis=0) for p in PRIMARIES]
-    crosstalk = np.stack(columns, axis=1)
+    tables = tuple(scaled(t, 1.0 / g) for t, g in zip(raw, gains))
+    mean = face_means(ref, TableResponse(channels=tables), (ends[0], *PRIMARIES))
+    crosstalk = np.stack([mean[p] - mean[ends[0]] for p in PRIMARIES], axis=1)
     try:
         response = TableResponse(channels=tables, unmix=tuple(map(tuple, np.linalg.inv(crosstalk).tolist())))
     except (np.linalg.LinAlgError, ValueError):
         raise CalibrationError(f"face {ref}: the primaries' photographs cannot be un-mixed; check them") from None
     monitors = []
     for face in faces:
-        light = {s.name: linearize(image, response) for s, image in photos.items() if s.face == face and s.exposure_s == base}
-        if face not in masks:
-            masks[face] = _face_mask(light[grey_name(ramp[-1])], light[grey_name(ramp[0])])
-        mean = {name: u[masks[face]].mean(axis=0) for name, u in light.items()}
+        stripes = [f"stripe-{i}" for i in (0, 1)]
+        mean = face_means(face, response, [grey_name(v) for v in ramp] + list(PRIMARIES) + stripes)
         ramp_light = [float(mean[grey_name(v)].mean()) for v in ramp]
-        gamma, mblack, _ = fit_monitor(np.array(ramp), np.array(ramp_light))
-        stripe_shots = [next(s for s in shots if s.face == face and s.name == f"stripe-{i}") for i in (0, 1)]
+        gamma, black, _ = fit_monitor(np.array(ramp), np.array(ramp_light))
+        primaries = np.stack([mean[p] - mean[ends[0]] for p in PRIMARIES], axis=1) / (1.0 - black)
         monitors.append(
             MonitorCalibration(
                 face=face,
                 gamma=gamma,
-                black=mblack,
+                black=black,
                 levels=ramp,
                 light=ramp_light,
-                white=tuple(mean[grey_name(ramp[-1])].tolist()),
-                stripe_levels=tuple(s.level for s in stripe_shots),
-                stripes=tuple(tuple(mean[s.name].tolist()) for s in stripe_shots),
+                white=tuple(mean[ends[1]].tolist()),
+                primaries=tuple(map(tuple, primaries.tolist())),
+                stripe_levels=tuple(next(s.level for s in shots if s.face == face and s.name == n) for n in stripes),
+                stripes=tuple(tuple(mean[n].tolist()) for n in stripes),
             )
         )
     clip = np.array([t.clip for t in tables])

@@ -49,6 +49,10 @@ class MonitorCalibration(BaseModel):
     levels: list[float] = Field(min_length=3, description="grey ramp drives")
     light: list[float] = Field(min_length=3, description="mean light of each ramp step (mean of the three channels)")
     white: Row3 = Field(description="un-mixed linear colour of the face's white")
+    primaries: Matrix3 = Field(
+        description="column p: the light of the face's primary p at full drive (its share of black included), "
+        "in the reference primaries; the reference face's is the identity"
+    )
     stripe_levels: tuple[Row3, Row3] = Field(description="drive colours of the two stripes (magenta, green)")
     stripes: tuple[Row3, Row3] = Field(description="un-mixed linear colours of the two stripes")
 

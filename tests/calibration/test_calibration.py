@@ -68,6 +68,15 @@ def test_each_monitor_gamma_and_black_level(rig, calibration):
         assert m.black == pytest.approx(truth.black, abs=0.001)
 
 
+def test_each_face_primaries_in_the_reference_primaries(rig, calibration):
+    back = rig.monitors["back"]
+    for m in calibration.monitors:
+        own = rig.monitors[m.face]
+        truth = np.linalg.inv(rig.channels("back")) @ rig.channels(m.face) * own.brightness / (back.brightness * (1 - back.black))
+        np.testing.assert_allclose(m.primaries, truth, atol=0.005)
+    assert np.abs(np.asarray(calibration.monitors[1].primaries) - np.eye(3) * 0.8).max() > 0.03  # left has its own
+
+
 def test_the_stripe_colours_of_every_face(rig, calibration):
     for m in calibration.monitors:
         for drive, got in zip(m.stripe_levels, m.stripes):
@@ -160,3 +169,11 @@ def test_the_report_shows_the_curves_and_the_clipped_shots(tmp_path, calibration
     assert clipped and all(k in text for k in clipped)  # the bracket's longest exposures clip
     assert "back/grey-0.000@0.000625" not in text  # the shortest exposure of black does not
     assert "gamma 2.4" in text or "gamma 2.39" in text
+
+
+def test_a_missing_shot_is_named(rig):
+    photos = rig.calibration_photos(BASE_S, seed=5)
+    gone = next(s for s in photos if s.face == "left" and s.name == "stripe-1")
+    del photos[gone]
+    with pytest.raises(CalibrationError, match="lacks shot left/stripe-1@0.01"):
+        calibrate(photos, profile_hash="x")
