@@ -40,7 +40,8 @@ def srgb_declared_gamma() -> None:
     code = np.linspace(0, 1, 100001)
     lin_of_code = np.where(code <= 0.04045, code / 12.92, ((code + 0.055) / 1.055) ** 2.4)
     print(f"  PSNR over a uniform ramp of values   {psnr(code ** 2.2, lin_of_code):6.1f} dB")
-    print(f"  largest error  {100 * np.abs(err).max():.2f}% of white (at linear {worst:.3f}, read {'dark' if err[np.argmax(np.abs(err))] < 0 else 'bright'})")
+    side = "dark" if err[np.argmax(np.abs(err))] < 0 else "bright"
+    print(f"  largest error  {100 * np.abs(err).max():.2f}% of white (at linear {worst:.3f}, read {side})")
     print(f"  relative error above 1% of white: up to {100 * rel.max():.1f}% (mean {100 * rel.mean():.1f}%)")
     print(f"  at 0.1% of white: read {back[100] / linear[100]:.2f}x the truth")
 

@@ -146,7 +146,9 @@ def calibrate(
     mean = face_means(ref, TableResponse(channels=raw), ends)
     gains = mean[ends[1]] - mean[ends[0]]
     if np.any(gains <= 0):
-        raise CalibrationError(f"face {ref}: its white is not brighter than its black in every channel; check the monitor")
+        raise CalibrationError(
+            f"face {ref}: its white is not brighter than its black in every channel; check the monitor"
+        )
     tables = tuple(scaled(t, 1.0 / g) for t, g in zip(raw, gains))
     mean = face_means(ref, TableResponse(channels=tables), (ends[0], *PRIMARIES))
     crosstalk = np.stack([mean[p] - mean[ends[0]] for p in PRIMARIES], axis=1)

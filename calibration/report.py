@@ -85,7 +85,8 @@ def report_image(calibration: PhotometricCalibration, *, width: int = 640, heigh
     for i, (_, fraction) in enumerate(shots):
         color = (200, 30, 30) if fraction > 0.01 else (90, 90, 90)
         left = int(bx0 + i * step)
-        cv2.rectangle(image, (left, int(by1 - fraction * (by1 - by0))), (max(left, int(bx0 + (i + 1) * step) - 1), by1), color, -1)
+        right = max(left, int(bx0 + (i + 1) * step) - 1)
+        cv2.rectangle(image, (left, int(by1 - fraction * (by1 - by0))), (right, by1), color, -1)
     _frame(image, bars, "clipped fraction per shot (plan order), 0..100%")
     return image
 

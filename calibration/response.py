@@ -1,21 +1,31 @@
-"""Camera response recovery from bracketed exposures of a static scene.
+r"""Camera response recovery from bracketed exposures of a static scene.
 
 A camera stores ``Z = f(E t)`` per channel: exposure ``E t`` through a smooth
 monotone response with a black level, a toe, a shoulder and a clip point.
 From photographs of one static scene at several known exposure times the
-inverse ``g = f^-1`` is recovered up to a scale per channel, by Robertson's
-iteration (Robertson, Borman and Stevenson 1999) on binned 16-bit values:
+inverse ``g = f^-1`` is recovered up to a scale per channel, with Robertson,
+Borman and Stevenson's model (1999) solved in one step rather than iterated:
+``g`` is piecewise linear on knots over the stored values, and
 
 .. math::
 
-    x_i = \\frac{\\sum_j w(Z_{ij})\\, t_j\\, g(Z_{ij})}{\\sum_j w(Z_{ij})\\, t_j^2},
-    \\qquad g(m) = \\operatorname{mean}_{(i, j):\\, Z_{ij} \\in m}\\; t_j x_i
+    \min_{g, x} \sum_{ij} w(Z_{ij})^2 \left(g(Z_{ij}) - t_j x_i\right)^2
+        + \lambda \lVert D_2 g \rVert^2
+    \quad \text{subject to} \quad g(Z_{mid}) = 1
 
-alternately, where ``x_i`` is scene point ``i``'s exposure per second and
-``m`` a bin of stored values. Unlike Debevec's log-domain fit, ``g`` stays in
-linear units, so it runs down to zero at the black level, and it needs no
-8-bit quantisation. Points are ``block`` x ``block`` pixel means (less noise);
-blocks touching a clipped pixel are left out.
+where ``x_i`` is scene point ``i``'s exposure per second. Each ``x_i`` is
+eliminated in closed form, leaving a small linear system in the knots (the
+iteration converges slowly along wobbles periodic in log exposure). Unlike
+Debevec's log-domain fit, ``g`` stays in linear units, so it runs down to
+zero at the black level, and 16-bit values need no 8-bit quantisation.
+
+Exposure ratios must not all be powers of one number: if every ``t_j`` is
+``2**k`` times another, ``g * p(log2 g)`` with ``p`` of period one fits as
+well as ``g`` (the calibration plan's bracket steps x1.5 and x4/3 in turn).
+
+Points are ``block`` x ``block`` pixel means (less noise); blocks touching a
+clipped pixel are left out. A final isotonic regression keeps the table
+monotone.
 """
 
 from __future__ import annotations
@@ -24,7 +34,7 @@ from typing import Sequence
 
 import numpy as np
 
-from calibration.photometry import ChannelTable, apply_table
+from calibration.photometry import ChannelTable
 from envmatte.errors import UsageError
 
 #: A value is clipped when at least this fraction of all samples pile up on it.
@@ -52,7 +62,9 @@ def _pava(y: np.ndarray, w: np.ndarray) -> np.ndarray:
     """Weighted isotonic (non-decreasing) regression, pool adjacent violators."""
     means, weights, sizes = [], [], []
     for yi, wi in zip(y, w):
-        means.append(yi), weights.append(wi), sizes.append(1)
+        means.append(yi)
+        weights.append(wi)
+        sizes.append(1)
         while len(means) > 1 and means[-2] > means[-1]:
             m2, w2, s2 = means.pop(), weights.pop(), sizes.pop()
             wsum = weights[-1] + w2
@@ -184,5 +196,3 @@ def scaled(table: ChannelTable, factor: float) -> ChannelTable:
     """The same table with its linear exposure multiplied by ``factor`` (> 0)."""
     return table.model_copy(update={"linear": [v * factor for v in table.linear]})
 
-
-__all__ = ["apply_table", "clip_point", "recover_channel", "recover_response", "scaled"]

@@ -97,7 +97,9 @@ class PhotometricCalibration(BaseModel):
             channels=self.channels, unmix=tuple(map(tuple, self.unmix.tolist())), calibration=str(self.id)
         )
 
-    def check_for(self, profile_hash: str, *, now: datetime | None = None, max_age_days: float = 30.0) -> Optional[str]:
+    def check_for(
+        self, profile_hash: str, *, now: datetime | None = None, max_age_days: float = 30.0
+    ) -> Optional[str]:
         """Refuse a calibration of another rig; a warning if it is old, else None.
 
         Raises

@@ -62,7 +62,8 @@ class Camera:
     def true_inverse(self, z: np.ndarray) -> np.ndarray:
         """Stored value -> exposure, the exact inverse of the noiseless response."""
         grid = np.linspace(0.0, 1.0, 200001)
-        return np.interp((np.asarray(z, np.float64) - self.black) / (self.full - self.black), self.response(grid), grid)
+        level = (np.asarray(z, np.float64) - self.black) / (self.full - self.black)
+        return np.interp(level, self.response(grid), grid)
 
 
 @dataclass(frozen=True)

@@ -72,7 +72,8 @@ def test_each_face_primaries_in_the_reference_primaries(rig, calibration):
     back = rig.monitors["back"]
     for m in calibration.monitors:
         own = rig.monitors[m.face]
-        truth = np.linalg.inv(rig.channels("back")) @ rig.channels(m.face) * own.brightness / (back.brightness * (1 - back.black))
+        scale = own.brightness / (back.brightness * (1 - back.black))
+        truth = np.linalg.inv(rig.channels("back")) @ rig.channels(m.face) * scale
         np.testing.assert_allclose(m.primaries, truth, atol=0.005)
     assert np.abs(np.asarray(calibration.monitors[1].primaries) - np.eye(3) * 0.8).max() > 0.03  # left has its own
 
@@ -92,7 +93,9 @@ def test_linearize_with_gives_the_true_linear_light_within_noise(rig, calibratio
     drive = PatternSequence(rig.size).render("stripe-x-3") * 0.8 + 0.1
     drive[: rig.size // 2] *= np.float32([0.3, 0.9, 0.6])  # colours, not only the stripes' two
     truth = rig.true_unmixed(face, drive, BASE_S, BASE_S)
-    one, two = (linearize_with(rig.photograph(face, drive, BASE_S, np.random.default_rng(s)), calibration) for s in (1, 2))
+    one, two = (
+        linearize_with(rig.photograph(face, drive, BASE_S, np.random.default_rng(seed)), calibration) for seed in (1, 2)
+    )
     assert one.dtype == np.float32 and one.shape == (rig.size, rig.size, 3)
     noise = np.sqrt(np.mean((one - two) ** 2) / 2)
     assert np.sqrt(np.mean((one - truth) ** 2)) < 1.1 * noise
@@ -133,7 +136,7 @@ def _edited(calibration, edit):
     [
         (lambda text, c: text[: len(text) // 2], "not JSON"),
         (lambda text, c: json.dumps(_edited(c, lambda d: d.update(colour=1))), "colour"),
-        (lambda text, c: json.dumps(_edited(c, lambda d: d["crosstalk"][0].__setitem__(0, float("nan")))), "crosstalk"),
+        (lambda text, c: json.dumps(_edited(c, lambda d: d["crosstalk"][0].__setitem__(0, float("nan")))), "crosstalk.0.0"),
         (lambda text, c: json.dumps(_edited(c, lambda d: d["channels"][1]["linear"].reverse())), "channels.1"),
         (lambda text, c: json.dumps(_edited(c, lambda d: d.pop("profile_hash"))), "profile_hash"),
     ],

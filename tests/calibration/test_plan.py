@@ -26,7 +26,12 @@ def test_the_plan_brackets_the_reference_grey_ramp_and_shows_every_face_its_colo
 
 @pytest.mark.parametrize(
     "faces, options, message",
-    [([], {}, "faces"), (["a", "a"], {}, "distinct"), (["a"], {"exposure_s": 0}, "positive"), (["a"], {"greys": 2}, "greys")],
+    [
+        ([], {}, "faces"),
+        (["a", "a"], {}, "distinct"),
+        (["a"], {"exposure_s": 0}, "positive"),
+        (["a"], {"greys": 2}, "greys"),
+    ],
 )
 def test_a_bad_plan_request_is_refused(faces, options, message):
     with pytest.raises(UsageError, match=message):
