@@ -37,18 +37,29 @@ import numpy as np
 from calibration.photometry import ChannelTable
 from envmatte.errors import UsageError
 
-#: A value is clipped when at least this fraction of all samples pile up on it.
+#: The largest value is the clip when at least this fraction of all samples pile up on it...
 CLIP_FRACTION = 1e-3
+#: ...and this many times as many as on each value just below it.
+CLIP_PILE = 4.0
 
 
 def clip_point(values: np.ndarray, full_scale: float) -> float:
     """The stored value at which a channel saturates.
 
-    The largest stored value if enough samples pile up on it (a clipped
-    photograph), else ``full_scale`` (the data never reached the clip).
+    The largest stored value if samples pile up on it (a clipped photograph),
+    else ``full_scale`` (the data never reached the clip).
+
+    Examples
+    --------
+    >>> ramp = np.repeat(np.arange(0, 201), 10)  # 8-bit values up to 200, none clipped
+    >>> clip_point(ramp, 255), clip_point(np.minimum(ramp, 150), 255)
+    (255.0, 150.0)
     """
     top = float(values.max())
-    return top if np.count_nonzero(values >= top) >= CLIP_FRACTION * values.size else float(full_scale)
+    width = max(1.0, full_scale / 256)  # a few codes of 16 bits, one of 8
+    pile = np.count_nonzero(values >= top)
+    below = np.count_nonzero((values >= top - 4 * width) & (values < top)) / 4
+    return top if pile >= max(CLIP_FRACTION * values.size, CLIP_PILE * below) else float(full_scale)
 
 
 def _blocks(a: np.ndarray, block: int) -> np.ndarray:
