@@ -25,7 +25,7 @@ from rigd.ipc import AccessPolicy, ControlServer, default_socket_path
 from rigd.notify import notify, watchdog_interval
 from rigd.profile import RigProfile, default_profile, load_profile
 from rigd.states import State
-from rigd.store import SessionStore
+from rigd.store import SessionStore, session_under
 
 log = logging.getLogger("rigd")
 
@@ -91,7 +91,7 @@ class Daemon:
         return self._launch(lambda: Engine(rig, object_name=object, **self._engine_options()))
 
     def resume(self, session: str) -> dict[str, Any]:
-        path = Path(session)
+        path = session_under(session, [Path(self.profile.storage.root)])
         store = SessionStore(path.parent)
         stored = store.open(path)
         return self._launch(lambda: Engine(stored.profile, store=store, session=stored, **self._engine_options()))

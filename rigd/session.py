@@ -15,15 +15,17 @@ manifest lists only complete frames and nothing captured is lost.
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
+import stat
 from datetime import datetime, timezone
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Any, Iterator, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from calibration.photometry import Response
 from envmatte.atomic import atomic_write_bytes, atomic_write_text
@@ -39,6 +41,8 @@ FORMAT = "envmatte-session"
 VERSION = 1
 MANIFEST = "manifest.json"
 Pass = Literal["reference", "object"]
+#: A manifest lists a few hundred frames (tens of kB); anything near this is not one.
+MAX_MANIFEST_BYTES = 16 << 20
 
 
 class _Strict(BaseModel):
@@ -60,6 +64,18 @@ class FrameEntry(_Strict):
     pattern: str
     path: str
     sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+
+    @field_validator("path")
+    @classmethod
+    def _inside_the_session(cls, path: str) -> str:
+        # Refused on its text alone: nothing outside the session is ever looked at.
+        parts = path.split("/")
+        if path.startswith("/") or "\\" in path or "\0" in path or any(p in ("", ".", "..") for p in parts):
+            raise ValueError(
+                "frame paths are relative to the session directory, '/'-separated, "
+                "without '.', '..' or empty parts (FACE/PASS/PATTERN.png)"
+            )
+        return path
 
 
 class Manifest(_Strict):
@@ -85,11 +101,118 @@ def frame_path(face: str, pass_: Pass, pattern: str) -> str:
 
 
 def _validation_message(path: Path, exc: ValidationError) -> str:
-    lines = []
-    for err in exc.errors():
+    problems = []
+    for err in exc.errors(include_url=False, include_input=False):
         where = ".".join(str(p) for p in err["loc"]) or "(top level)"
-        lines.append(f"  {where}: {err['msg']}")
-    return f"{path} is not a valid session manifest:\n" + "\n".join(lines)
+        problems.append(f"{where}: {err['msg']}")
+    shown = "; ".join(problems[:5]) + (f"; and {len(problems) - 5} more" if len(problems) > 5 else "")
+    return f"{path} is not a valid session manifest: {shown}"
+
+
+# -- files inside a session: never through a link -----------------------------
+
+
+def _refused_link(root: Path, rel: str) -> SessionFormatError:
+    """The error for ``rel`` (or a folder on its way) being a link or not what it should be."""
+    path = root
+    for part in PurePosixPath(rel).parts:
+        path = path / part
+        try:
+            info = os.lstat(path)
+        except OSError:
+            break
+        if stat.S_ISLNK(info.st_mode):
+            return SessionFormatError(
+                f"{path} is a symbolic link; nothing in a session is followed through a link "
+                "(replace it with the real file or folder)"
+            )
+        if path != root / rel and not stat.S_ISDIR(info.st_mode):
+            return SessionFormatError(f"{path} is not a folder; the session's layout is damaged")
+    return SessionFormatError(f"{root / rel} cannot be opened inside the session safely")
+
+
+def open_inside(root: Path, rel: str, flags: int = os.O_RDONLY, mode: int = 0o666) -> int:
+    """A file descriptor of ``root/rel``, opened without following any link below ``root``.
+
+    Every folder on the way is opened with ``O_NOFOLLOW`` relative to the
+    one before, and the file itself too; a new file gets ``mode`` less the
+    umask.
+
+    Raises
+    ------
+    SessionFormatError
+        If ``rel`` or a folder on its way is a symbolic link or not a folder.
+    OSError
+        Anything else (a missing file: ``FileNotFoundError``).
+    """
+    *folders, name = PurePosixPath(rel).parts
+    dirfd = os.open(root, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
+    try:
+        for part in folders:
+            nxt = os.open(part, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW | os.O_CLOEXEC, dir_fd=dirfd)
+            os.close(dirfd)
+            dirfd = nxt
+        return os.open(name, flags | os.O_NOFOLLOW | os.O_CLOEXEC, mode, dir_fd=dirfd)
+    except OSError as exc:
+        if exc.errno in (errno.ELOOP, errno.ENOTDIR):
+            raise _refused_link(root, rel) from None
+        raise
+    finally:
+        os.close(dirfd)
+
+
+def read_inside(root: Path, rel: str, *, limit: int | None = None) -> bytes:
+    """The bytes of the regular file ``root/rel`` (see :func:`open_inside`), at most ``limit``.
+
+    Raises
+    ------
+    SessionFormatError
+        If it is a link, a folder or another non-regular file, or larger than ``limit``.
+    """
+    path = root / rel
+    fd = open_inside(root, rel, os.O_RDONLY | os.O_NONBLOCK)
+    with os.fdopen(fd, "rb") as f:
+        info = os.fstat(f.fileno())
+        if not stat.S_ISREG(info.st_mode):
+            kind = "a folder" if stat.S_ISDIR(info.st_mode) else "not a regular file"
+            raise SessionFormatError(f"{path} is {kind}; a session holds regular files only")
+        if limit is not None and info.st_size > limit:
+            raise SessionFormatError(f"{path} is {info.st_size} bytes, more than the {limit} such a file can be")
+        return f.read()
+
+
+def make_folders(root: Path, rel: str) -> Path:
+    """Create (as needed) the folder ``root/rel``, refusing links and files on its way."""
+    path = root
+    for part in PurePosixPath(rel).parts:
+        path = path / part
+        try:
+            os.mkdir(path)
+        except FileExistsError:
+            pass
+        info = os.lstat(path)
+        if stat.S_ISLNK(info.st_mode) or not stat.S_ISDIR(info.st_mode):
+            raise _refused_link(root, rel)
+    return path
+
+
+def _check_frame_list(path: Path, frames: list[FrameEntry]) -> None:
+    """Each (face, pass, pattern) and each path listed once."""
+    keys: dict[tuple[str, str, str], int] = {}
+    paths: dict[str, int] = {}
+    for i, frame in enumerate(frames):
+        key = (frame.face, frame.pass_, frame.pattern)
+        if key in keys:
+            raise SessionFormatError(
+                f"{path}: frames[{i}] lists {frame.pass_} frame {frame.pattern!r} of face {frame.face!r} again "
+                f"(first in frames[{keys[key]}]); remove one entry"
+            )
+        if frame.path in paths:
+            raise SessionFormatError(
+                f"{path}: frames[{i}] uses path {frame.path} of frames[{paths[frame.path]}] again; "
+                "each frame needs its own file"
+            )
+        keys[key], paths[frame.path] = i, i
 
 
 class Session:
@@ -100,6 +223,8 @@ class Session:
         self.manifest = manifest
         self.sequence = sequence
         self._frames = {(f.face, f.pass_, f.pattern): f for f in manifest.frames}
+        #: (shape, dtype) of the manifest's first frame, which every frame must match.
+        self._format: tuple[tuple[int, ...], np.dtype] | None = None
 
     # -- creating and opening --------------------------------------------------
 
@@ -139,7 +264,7 @@ class Session:
         root = Path(root)
         path = root / MANIFEST
         try:
-            text = path.read_text(encoding="utf-8")
+            data = read_inside(root, MANIFEST, limit=MAX_MANIFEST_BYTES)
         except FileNotFoundError:
             raise SessionFormatError(
                 f"{root} is not a session directory: {MANIFEST} is missing"
@@ -147,9 +272,15 @@ class Session:
         except OSError as exc:
             raise SessionFormatError(f"{path} cannot be read: {exc.strerror}") from exc
         try:
+            text = data.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            line = data.count(b"\n", 0, exc.start) + 1
+            raise SessionFormatError(f"{path}:{line}: not UTF-8 text (byte {exc.start}); a manifest is UTF-8 JSON") from None
+        try:
             manifest = Manifest.model_validate_json(text)
         except ValidationError as exc:
-            raise SessionFormatError(_validation_message(path, exc)) from exc
+            raise SessionFormatError(_validation_message(path, exc)) from None
+        _check_frame_list(path, manifest.frames)
         try:
             sequence = PatternSequence.from_dict(manifest.sequence)
         except EnvMatteError as exc:
@@ -196,8 +327,7 @@ class Session:
     def add_frame(self, face: str, pass_: Pass, pattern: str, image: np.ndarray) -> FrameEntry:
         """Store a photograph, then list it in the manifest (both atomically)."""
         rel = frame_path(face, pass_, pattern)
-        dest = self.root / rel
-        dest.parent.mkdir(parents=True, exist_ok=True)
+        dest = make_folders(self.root, f"{face}/{pass_}") / f"{pattern}.png"
         digest = write_png(dest, image)
         entry = FrameEntry(face=face, pass_=pass_, pattern=pattern, path=rel, sha256=digest)
         self._frames[(face, pass_, pattern)] = entry
@@ -205,8 +335,8 @@ class Session:
         self._write_manifest()
         return entry
 
-    def link_frame(self, face: str, pass_: Pass, pattern: str, source: Path, sha256: str) -> str:
-        """List an already stored photograph (of another session) as this frame: hard link, else copy.
+    def link_frame(self, face: str, pass_: Pass, pattern: str, source: "Session", sha256: str) -> str:
+        """List the same frame of session ``source`` as this frame: hard link, else copy.
 
         The source's bytes are checked against ``sha256`` first; the link
         or copy lands under a temporary name and is renamed, as
@@ -222,20 +352,20 @@ class Session:
         SessionFormatError
             If the source is missing or does not match its checksum.
         """
-        source = Path(source)
+        entry = source._frames[(face, pass_, pattern)]
+        source_path = source.root / entry.path
         try:
-            data = source.read_bytes()
+            data = read_inside(source.root, entry.path)
         except OSError as exc:
-            raise MissingFrameError(f"frame {source} to reuse cannot be read: {exc.strerror}") from exc
+            raise MissingFrameError(f"frame {source_path} to reuse cannot be read: {exc.strerror}") from exc
         if hashlib.sha256(data).hexdigest() != sha256:
-            raise SessionFormatError(f"frame {source} to reuse does not match its checksum; it was damaged")
+            raise SessionFormatError(f"frame {source_path} to reuse does not match its checksum; it was damaged")
         rel = frame_path(face, pass_, pattern)
-        dest = self.root / rel
-        dest.parent.mkdir(parents=True, exist_ok=True)
+        dest = make_folders(self.root, f"{face}/{pass_}") / f"{pattern}.png"
         tmp = dest.parent / f".{dest.name}.link.tmp"
         tmp.unlink(missing_ok=True)
         try:
-            os.link(source, tmp)  # same file system: no second copy of the bytes
+            os.link(source_path, tmp, follow_symlinks=False)  # same file system: no second copy of the bytes
             os.replace(tmp, dest)
             method = "link"
         except OSError:
@@ -253,7 +383,10 @@ class Session:
         bad = []
         for key, entry in self._frames.items():
             try:
-                data = (self.root / entry.path).read_bytes()
+                data = read_inside(self.root, entry.path)
+            except SessionFormatError as exc:
+                bad.append((key, str(exc)))
+                continue
             except OSError as exc:
                 bad.append((key, f"cannot be read: {exc.strerror}"))
                 continue
@@ -287,22 +420,48 @@ class Session:
             )
         path = self.root / entry.path
         try:
-            data = path.read_bytes()
+            data = read_inside(self.root, entry.path)
         except FileNotFoundError:
             raise MissingFrameError(
                 f"frame {path} is listed in the manifest but missing on disk; "
                 "restore it from a backup or capture it again"
             ) from None
+        except OSError as exc:
+            raise SessionFormatError(f"frame {path} cannot be read: {exc.strerror}") from exc
         if hashlib.sha256(data).hexdigest() != entry.sha256:
             raise SessionFormatError(
                 f"frame {path} does not match its checksum in {MANIFEST} (damaged after capture); "
                 "restore it from a backup or capture it again"
             )
-        return decode_image(data, name=f"frame {path}")
+        image = decode_image(data, name=f"frame {path}")
+        self._check_format(entry, image)
+        return image
+
+    def _check_format(self, entry: FrameEntry, image: np.ndarray) -> None:
+        """Refuse a frame whose size or bit depth differs from the manifest's first frame."""
+        first = self.manifest.frames[0]
+        if self._format is None:
+            if entry is not first:
+                first_key = (first.face, first.pass_, first.pattern)
+                self.read_frame(*first_key)  # sets the reference format
+            else:
+                self._format = (image.shape, image.dtype)
+                return
+        shape, dtype = self._format
+        if (image.shape, image.dtype) != (shape, dtype):
+            raise SessionFormatError(
+                f"frame {self.root / entry.path} is {_format_words(image.shape, image.dtype)}, but the session's "
+                f"first frame {first.path} is {_format_words(shape, dtype)}; all frames of a session must agree "
+                "(capture or convert it again)"
+            )
 
     def _write_manifest(self) -> None:
         text = json.dumps(self.manifest.model_dump(mode="json", by_alias=True), indent=2)
         atomic_write_text(self.root / MANIFEST, text + "\n")
+
+
+def _format_words(shape: tuple[int, ...], dtype: np.dtype) -> str:
+    return f"{shape[1]}x{shape[0]} at {8 * np.dtype(dtype).itemsize} bits"
 
 
 def _fsync_dir(path: Path) -> None:

@@ -42,7 +42,7 @@ from pydantic import ValidationError
 from envmatte.atomic import atomic_write_text
 from envmatte.errors import EnvMatteError, SessionFormatError, StateError
 from rigd.profile import RigProfile
-from rigd.session import MANIFEST, FaceEntry, FrameEntry, Pass, Session
+from rigd.session import MANIFEST, FaceEntry, FrameEntry, Pass, Session, open_inside, read_inside
 from rigd.states import ACTIVE, State
 
 log = logging.getLogger(__name__)
@@ -50,6 +50,8 @@ log = logging.getLogger(__name__)
 EVENTS = "events.jsonl"
 PROFILE = "profile.json"
 LOCK = ".lock"
+#: A profile is a few kB; the one stored with a session is checked against this before it is parsed.
+MAX_PROFILE_BYTES = 1 << 20
 
 
 # -- the event log --------------------------------------------------------------
@@ -94,7 +96,7 @@ class EventLog:
     def _write(self, event: dict[str, Any]) -> None:
         line = (json.dumps(event, default=str, separators=(",", ":")) + "\n").encode("utf-8")
         # One write() of the whole line: a crash tears at most this line.
-        fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        fd = open_inside(self.path.parent, self.path.name, os.O_WRONLY | os.O_APPEND | os.O_CREAT)
         try:
             os.write(fd, line)
             os.fsync(fd)
@@ -104,8 +106,9 @@ class EventLog:
     @staticmethod
     def read(path: Path) -> list[dict[str, Any]]:
         """Every complete event of a log; a torn (unterminated or unparsable) last line is skipped."""
+        path = Path(path)
         try:
-            data = Path(path).read_bytes()
+            data = read_inside(path.parent, path.name)
         except FileNotFoundError:
             return []
         events = []
@@ -127,7 +130,7 @@ class EventLog:
 def _cut_torn_tail(path: Path) -> None:
     """Cut an unterminated last line off (a write torn by a crash), so the next line starts clean."""
     try:
-        with open(path, "rb+") as f:
+        with os.fdopen(open_inside(path.parent, path.name, os.O_RDWR), "rb+") as f:
             data = f.read()
             if data and not data.endswith(b"\n"):
                 f.truncate(data.rfind(b"\n") + 1)
@@ -276,7 +279,7 @@ class StoredSession:
             )
             if entry is None:
                 raise SessionFormatError(f"session {source.root} has no reference frame {face}/{pattern} to reuse")
-            methods.add(self.session.link_frame(face, pass_, pattern, source.root / entry.path, entry.sha256))
+            methods.add(self.session.link_frame(face, pass_, pattern, source.session, entry.sha256))
             count += 1
         info = {"session": source.name, "path": str(source.root), "frames": count, "method": "/".join(sorted(methods))}
         self.session.update_rig(reference=info)
@@ -422,23 +425,50 @@ class SessionStore:
         return None if best is None else best[1]
 
 
+def session_under(path: str | os.PathLike, roots: list[Path]) -> Path:
+    """``path`` resolved, if it is a session directory directly under one of the storage ``roots``.
+
+    What a client asks the daemon to work on must lie where the daemon's
+    profile keeps sessions: resolved first, so neither ``..`` nor a link
+    leads elsewhere.
+
+    Raises
+    ------
+    SessionFormatError
+        If it lies anywhere else.
+    """
+    real = Path(os.path.realpath(path))
+    for root in roots:
+        if real.parent == Path(os.path.realpath(root)):
+            return real
+    where = ", ".join(str(Path(r).resolve()) for r in roots)
+    raise SessionFormatError(f"{path} is not a session under this rig's storage root ({where}); rigd works only there")
+
+
 def load_session_profile(path: Path) -> RigProfile:
     """The profile a session was captured with (``profile.json``)."""
     try:
-        text = (Path(path) / PROFILE).read_text(encoding="utf-8")
+        text = read_inside(Path(path), PROFILE, limit=MAX_PROFILE_BYTES).decode("utf-8")
     except FileNotFoundError:
         raise SessionFormatError(
             f"{path} has no {PROFILE}: it was not captured by rigctl start-session; pass --profile to resume it"
         ) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SessionFormatError(f"{Path(path) / PROFILE} cannot be read: {getattr(exc, 'strerror', None) or exc}") from exc
     try:
         return RigProfile.model_validate_json(text)
     except ValidationError as exc:
-        raise SessionFormatError(f"{path / PROFILE} does not validate as a rig profile: {exc}") from exc
+        first = exc.errors(include_url=False, include_input=False)[0]
+        where = ".".join(str(p) for p in first["loc"]) or "(top level)"
+        raise SessionFormatError(
+            f"{Path(path) / PROFILE} does not validate as a rig profile: {where}: {first['msg']}"
+            + (f" (and {exc.error_count() - 1} more)" if exc.error_count() > 1 else "")
+        ) from None
 
 
 def _acquire(root: Path) -> int:
     """An fd holding ``root/.lock`` exclusively (with this pid written in it)."""
-    fd = os.open(Path(root) / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+    fd = open_inside(Path(root), LOCK, os.O_RDWR | os.O_CREAT)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
@@ -456,8 +486,8 @@ def _acquire(root: Path) -> int:
 def is_locked(path: Path) -> bool:
     """True if a live process holds the session's lock."""
     try:
-        fd = os.open(Path(path) / LOCK, os.O_RDWR)
-    except FileNotFoundError:
+        fd = open_inside(Path(path), LOCK, os.O_RDWR)
+    except (FileNotFoundError, SessionFormatError):
         return False
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
