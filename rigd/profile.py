@@ -8,11 +8,19 @@ machine. Every failure is a :class:`~envmatte.errors.ProfileError` naming the
 file, the line and the field, one line per problem::
 
     configs/x.yaml:12: monitors.1.resolution: Input should be a valid tuple
+
+The loader's memory is bounded before anything is built: the file's size,
+the nesting depth, the number of aliases and the size of the document they
+expand to (a recursive alias or a "billion laughs" is refused), and the
+length of numbers are limited, and every number the rig uses is finite and
+range-checked.
 """
 
 from __future__ import annotations
 
 import difflib
+import os
+import stat
 import typing
 from importlib import resources
 from pathlib import Path
@@ -23,7 +31,6 @@ from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
-    PositiveInt,
     ValidationError,
     ValidationInfo,
     field_validator,
@@ -35,6 +42,17 @@ from extraction.patterns import BLACK, GREEN, MAGENTA, WHITE, full_levels
 # Pattern colours are linear RGB in [0, 1]; 0-255 values would be a silent mistake.
 Unit = Annotated[float, Field(ge=0.0, le=1.0)]
 Color = tuple[Unit, Unit, Unit]
+#: Monitor and camera pixels per side: anything larger is a typing mistake.
+Pixels = Annotated[int, Field(ge=1, le=32768)]
+Coordinate = Annotated[int, Field(ge=-(1 << 20), le=1 << 20)]
+Millimetres = Annotated[float, Field(ge=-10000.0, le=10000.0)]
+
+#: Limits of the YAML loader, far beyond any real profile (a few kB, depth 4-6).
+MAX_PROFILE_BYTES = 1 << 20
+MAX_DEPTH = 32
+MAX_ALIASES = 64
+MAX_EXPANDED_NODES = 100_000
+MAX_NUMBER_CHARS = 32
 
 #: The embedded default inside the package: a symlink to ``configs/virtual.yaml``
 #: in the source tree (the one source of truth), a copy of it in a built wheel.
@@ -42,7 +60,7 @@ DEFAULT_RESOURCE = "default_profile.yaml"
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class DriverConfig(_Strict):
@@ -60,9 +78,9 @@ class MonitorConfig(DriverConfig):
 
     role: str = Field(pattern=r"^[a-z][a-z0-9-]*$", description="face name: back, left, right, ...")
     match: Optional[str] = Field(None, description="physical monitor, matched by name (substring)")
-    position: Optional[tuple[int, int]] = Field(None, description="fallback: the monitor's desktop position (x, y)")
-    resolution: tuple[PositiveInt, PositiveInt] = Field(description="monitor mode (width, height) in pixels")
-    region: Optional[tuple[int, int, int, int]] = Field(
+    position: Optional[tuple[Coordinate, Coordinate]] = Field(None, description="fallback: the monitor's desktop position (x, y)")
+    resolution: tuple[Pixels, Pixels] = Field(description="monitor mode (width, height) in pixels")
+    region: Optional[tuple[Coordinate, Coordinate, Coordinate, Coordinate]] = Field(
         None, description="pattern region (x, y, width, height) within the monitor; default the largest centred square"
     )
 
@@ -84,15 +102,15 @@ class CameraConfig(DriverConfig):
 
 
 class TimingConfig(_Strict):
-    settle_s: float = Field(0.2, ge=0, description="wait after a pattern is on screen before triggering")
-    capture_timeout_s: float = Field(10.0, gt=0, description="longest a trigger or download may take")
-    retries: int = Field(2, ge=0, description="captures retried after a timeout or a corrupt frame")
-    prompt_timeout_s: float = Field(3600.0, gt=0, description="longest to wait for the operator")
+    settle_s: float = Field(0.2, ge=0, le=60, description="wait after a pattern is on screen before triggering")
+    capture_timeout_s: float = Field(10.0, gt=0, le=3600, description="longest a trigger or download may take")
+    retries: int = Field(2, ge=0, le=100, description="captures retried after a timeout or a corrupt frame")
+    prompt_timeout_s: float = Field(3600.0, gt=0, le=7 * 86400, description="longest to wait for the operator")
 
 
 class PatternConfig(_Strict):
-    resolution: int = Field(512, ge=2, description="pattern texels per side")
-    levels: int = Field(0, ge=0, description="Gray-code levels per axis; 0 = one-texel resolution")
+    resolution: int = Field(512, ge=2, le=16384, description="pattern texels per side")
+    levels: int = Field(0, ge=0, le=16, description="Gray-code levels per axis; 0 = one-texel resolution")
     solid_colors: tuple[Color, Color] = Field((WHITE, BLACK), description="the two solid backdrops, linear RGB")
     stripe_colors: tuple[Color, Color] = Field((MAGENTA, GREEN), description="the two stripe colours, linear RGB")
 
@@ -107,7 +125,7 @@ class PatternConfig(_Strict):
 
 
 class StageConfig(DriverConfig):
-    depths_mm: list[float] = Field(min_length=1, description="backdrop positions to capture at, in millimetres")
+    depths_mm: list[Millimetres] = Field(min_length=1, max_length=1000, description="backdrop positions to capture at, in millimetres")
 
 
 class ButtonConfig(DriverConfig):
@@ -116,11 +134,11 @@ class ButtonConfig(DriverConfig):
 
 class ExtractionPoolConfig(_Strict):
     executor: Literal["process", "thread", "dask", "serial"] = "process"
-    workers: int = Field(2, ge=1)
+    workers: int = Field(2, ge=1, le=1024)
     address: Optional[str] = Field(None, description="dask scheduler address, e.g. tcp://10.0.0.5:8786")
-    eps: float = Field(0.03, ge=0)
-    coarse_cells: int = Field(16, ge=1)
-    depth: Optional[int] = Field(None, ge=0)
+    eps: float = Field(0.03, ge=0, le=1)
+    coarse_cells: int = Field(16, ge=1, le=1 << 16)
+    depth: Optional[int] = Field(None, ge=0, le=32)
 
     @field_validator("address")
     @classmethod
@@ -180,11 +198,21 @@ def load_profile(path: str | Path) -> RigProfile:
         fails validation; the message names the file, line and field.
     """
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        with open(path, "rb", opener=lambda p, flags: os.open(p, flags | os.O_NONBLOCK)) as f:
+            if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):
+                raise ProfileError(f"{path}: not a regular file; a profile is a YAML file")
+            data = f.read(MAX_PROFILE_BYTES + 1)
     except FileNotFoundError:
         raise ProfileError(f"{path}: no such profile file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ProfileError(f"{path}: cannot read the profile: {getattr(exc, 'strerror', None) or exc}") from exc
+    except OSError as exc:
+        raise ProfileError(f"{path}: cannot read the profile: {exc.strerror or exc}") from exc
+    if len(data) > MAX_PROFILE_BYTES:
+        raise ProfileError(f"{path}: more than {MAX_PROFILE_BYTES} bytes; a profile is a few kB of YAML")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data.count(b"\n", 0, exc.start) + 1
+        raise ProfileError(f"{path}:{line}: not UTF-8 text (byte {exc.start}); save the profile as UTF-8") from None
     return _parse(text, str(path))
 
 
@@ -207,8 +235,11 @@ def _parse(text: str, source: str) -> RigProfile:
     loader = None
     try:
         # Compose first and construct from the same nodes: the nodes keep the line numbers.
+        _check_events(text, source)
         loader = yaml.SafeLoader(text)
         root = loader.get_single_node()
+        if root is not None:
+            _check_expansion(root, source)
         data = loader.construct_document(root) if root is not None else None
     except yaml.MarkedYAMLError as exc:
         raise ProfileError(f"{source}{_yaml_problem(exc)}") from None
@@ -231,6 +262,74 @@ def _parse(text: str, source: str) -> RigProfile:
     except ValidationError as exc:
         problems = sorted((_line_of(root, e["loc"]), _describe(e)) for e in exc.errors())
         raise ProfileError("\n".join(f"{source}:{line}: {what}" for line, what in problems)) from None
+
+
+def _check_events(text: str, source: str) -> None:
+    """Refuse deep nesting and many aliases while parsing, before any node exists."""
+    depth = aliases = 0
+    for event in yaml.parse(text, Loader=yaml.SafeLoader):  # PyYAML's parser is iterative: no recursion here
+        if isinstance(event, yaml.CollectionStartEvent):
+            depth += 1
+            if depth > MAX_DEPTH:
+                raise ProfileError(
+                    f"{source}:{event.start_mark.line + 1}: nested more than {MAX_DEPTH} levels deep; "
+                    "a profile is a few levels of keys"
+                )
+        elif isinstance(event, yaml.CollectionEndEvent):
+            depth -= 1
+        elif isinstance(event, yaml.AliasEvent):
+            aliases += 1
+            if aliases > MAX_ALIASES:
+                raise ProfileError(f"{source}:{event.start_mark.line + 1}: more than {MAX_ALIASES} aliases (*name)")
+
+
+_NUMBER_TAGS = ("tag:yaml.org,2002:int", "tag:yaml.org,2002:float")
+
+
+def _check_expansion(root: yaml.Node, source: str) -> None:
+    """Refuse a recursive alias, a document that aliases expand beyond bounds, and overlong numbers.
+
+    Sizes are counted once per node (aliases share nodes), so a "billion
+    laughs" costs this check a few dozen steps, not a billion.
+    """
+    size: dict[int, int] = {}
+    depth: dict[int, int] = {}
+    on_path: set[int] = set()
+    stack: list[tuple[yaml.Node, bool]] = [(root, False)]
+    while stack:
+        node, done = stack.pop()
+        key = id(node)
+        children = _children(node)
+        if done:
+            on_path.discard(key)
+            size[key] = 1 + sum(size[id(c)] for c in children)
+            depth[key] = 1 + max((depth[id(c)] for c in children), default=0)
+            if size[key] > MAX_EXPANDED_NODES or depth[key] > MAX_DEPTH:
+                raise ProfileError(
+                    f"{source}:{node.start_mark.line + 1}: aliases expand this to more than "
+                    f"{MAX_EXPANDED_NODES} values or {MAX_DEPTH} levels; write the settings out"
+                )
+            continue
+        if key in size:
+            continue
+        if key in on_path:
+            raise ProfileError(f"{source}:{node.start_mark.line + 1}: a recursive alias (an anchor used inside itself)")
+        if isinstance(node, yaml.ScalarNode) and node.tag in _NUMBER_TAGS and len(node.value) > MAX_NUMBER_CHARS:
+            raise ProfileError(
+                f"{source}:{node.start_mark.line + 1}: a number of {len(node.value)} characters; "
+                f"numbers have at most {MAX_NUMBER_CHARS}"
+            )
+        on_path.add(key)
+        stack.append((node, True))
+        stack.extend((c, False) for c in children if id(c) not in size)
+
+
+def _children(node: yaml.Node) -> list[yaml.Node]:
+    if isinstance(node, yaml.MappingNode):
+        return [n for pair in node.value for n in pair]
+    if isinstance(node, yaml.SequenceNode):
+        return list(node.value)
+    return []
 
 
 def _yaml_problem(exc: yaml.MarkedYAMLError) -> str:
