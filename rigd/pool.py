@@ -14,6 +14,13 @@ dask       ``dask.distributed.Client(address).get_executor()``, or a LocalCluste
            of ``workers`` processes when no address is given; an optional
            extra: ``pip install 'envmatte[dask]'``
 ========== ====================================================================
+
+Process workers die with the process that started the pool, even after a
+``kill -9`` of it: a thread in each worker waits on that process (a pidfd on
+Linux, else a poll). ``PR_SET_PDEATHSIG`` would not do: a worker's parent is
+the forkserver, and the forkserver waits for its workers, which hold its
+"alive" pipe open. Once the workers are gone the forkserver and the
+resource tracker see their pipes close and exit too.
 """
 
 from __future__ import annotations
@@ -22,6 +29,10 @@ import concurrent.futures
 import contextlib
 import importlib
 import multiprocessing
+import os
+import select
+import threading
+import time
 from typing import Iterator
 
 from envmatte.errors import UsageError
@@ -35,6 +46,34 @@ def _process_context():
     # in whatever state they were. forkserver forks from a clean server.
     methods = multiprocessing.get_all_start_methods()
     return multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
+
+
+def _die_with_owner(owner: int) -> None:
+    """Pool initializer: end this worker when process ``owner`` (the pool's creator) ends, however it ends."""
+    threading.Thread(target=_watch_owner, args=(owner,), name="owner-watch", daemon=True).start()
+
+
+def _watch_owner(owner: int) -> None:
+    try:
+        pidfd = os.pidfd_open(owner)
+    except (AttributeError, OSError):  # not Linux 5.3+: poll
+        pidfd = None
+    if pidfd is not None:
+        select.select([pidfd], [], [])  # readable when the process has ended
+    else:
+        while _alive(owner):
+            time.sleep(0.25)
+    os._exit(1)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, under another user
+        pass
+    return True
 
 
 def _dask():
@@ -74,7 +113,9 @@ def make_executor(config: ExtractionPoolConfig) -> Iterator[concurrent.futures.E
         with concurrent.futures.ThreadPoolExecutor(config.workers, thread_name_prefix="extract") as pool:
             yield pool
     elif kind == "process":
-        with concurrent.futures.ProcessPoolExecutor(config.workers, mp_context=_process_context()) as pool:
+        with concurrent.futures.ProcessPoolExecutor(
+            config.workers, mp_context=_process_context(), initializer=_die_with_owner, initargs=(os.getpid(),)
+        ) as pool:
             yield pool
     elif kind == "dask":
         distributed = _dask()
