@@ -16,6 +16,7 @@ boundary with ``raise ... from exc`` so callers catch these classes only::
     ├── ExtractionError         photographs that cannot yield a matte
     ├── SimulationError         an unknown scene or impossible virtual rig
     ├── ProfileError            a rig profile (YAML) that does not validate
+    ├── StorageError            a file cannot be written (disk full, permissions)
     ├── StateError              an illegal transition of the capture state machine
     ├── DaemonError             rigd cannot be reached, or refused a request
     └── DeviceError             a device failed; ``device`` names it
@@ -69,6 +70,10 @@ class SimulationError(EnvMatteError):
 
 class ProfileError(EnvMatteError):
     """A rig profile is missing, malformed, or fails validation (file, line and field named)."""
+
+
+class StorageError(EnvMatteError):
+    """A file cannot be written: the disk is full, or the folder is not writable."""
 
 
 class StateError(EnvMatteError):

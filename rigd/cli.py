@@ -1,13 +1,19 @@
 """``rigctl``: the technicians' command line.
 
 Every command reports failures as one clear line (``rigctl: error: ...``)
-with exit status 1; usage mistakes exit with status 2 (argparse).
+with exit status 1; usage mistakes exit with status 2 (argparse). Output
+piped into a reader that stops early (``| head``) ends quietly (status 141,
+as a shell reports SIGPIPE). ``-o FILE`` needs an existing folder: a typing
+mistake in a path never makes stray folders (``-o DIR`` of the commands that
+write many files creates DIR).
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import errno
+import os
 import sys
 from pathlib import Path
 from typing import Callable, Iterator, Sequence
@@ -37,8 +43,29 @@ def _progress_bar(desc: str, unit: str) -> Iterator[Callable[[int, int], None]]:
         bar.close()
 
 
+#: Texels per side the image commands accept: beyond this an image would not fit in memory.
+MAX_RESOLUTION = 8192
+
+
+def _check_resolution(resolution: int) -> int:
+    if not 2 <= resolution <= MAX_RESOLUTION:
+        raise UsageError(f"--resolution {resolution}: give 2 to {MAX_RESOLUTION} texels per side")
+    return resolution
+
+
+def output_file(path: str | Path) -> Path:
+    """``-o FILE``: its folder must exist (nothing is created on a mistyped path)."""
+    path = Path(path)
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        raise UsageError(f"-o {path}: folder {folder} does not exist; create it first or choose another")
+    if path.is_dir():
+        raise UsageError(f"-o {path} is a folder; give a file name")
+    return path
+
+
 def _cmd_patterns_export(args: argparse.Namespace) -> None:
-    sequence = PatternSequence(args.resolution, levels=args.levels or 0)
+    sequence = PatternSequence(_check_resolution(args.resolution), levels=args.levels or 0)
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
     for pattern in sequence:
@@ -65,6 +92,7 @@ def _simulate(args: argparse.Namespace, output: str | Path):
     from drivers.virtual.rig import VirtualRig
     from rigd.simulate import simulate_session
 
+    _check_resolution(args.resolution)
     faces = tuple(f.strip() for f in args.faces.split(",") if f.strip())
     camera = VirtualCamera(noise=args.noise, gamma=args.gamma, seed=args.seed)
     rig = VirtualRig(args.scene, resolution=args.resolution, spp=args.spp, faces=faces, camera=camera, seed=args.seed)
@@ -80,8 +108,9 @@ def _simulate(args: argparse.Namespace, output: str | Path):
 def _cmd_extract(args: argparse.Namespace) -> None:
     from rigd.session import Session
 
+    out = output_file(args.output) if args.output else None
     session = Session.open(args.session)
-    _extract(args, session, Path(args.output) if args.output else session.root / "matte.npz")
+    _extract(args, session, out or session.root / "matte.npz")
 
 
 def _extract(args: argparse.Namespace, session, out: Path):
@@ -111,6 +140,7 @@ def _cmd_composite(args: argparse.Namespace) -> None:
     from compositing.composite import composite
     from extraction.matte import load_matte
 
+    out = output_file(args.output)
     matte = load_matte(args.matte)
     textures = {}
     for name, path in _face_images(args).items():
@@ -120,13 +150,14 @@ def _cmd_composite(args: argparse.Namespace) -> None:
             )
         textures[name] = read_float_image(path)
     image = composite(matte, textures)
-    write_png(args.output, to_uint8(image))
-    print(f"composite written to {args.output}")
+    write_png(out, to_uint8(image))
+    print(f"composite written to {out}")
 
 
 def _cmd_backgrounds(args: argparse.Namespace) -> None:
     from drivers.virtual.backgrounds import BACKGROUNDS, background
 
+    _check_resolution(args.resolution)
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
     for name, (_, description) in BACKGROUNDS.items():
@@ -190,7 +221,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     ext = sub.add_parser("extract", help="extract the environment matte of a session")
     ext.add_argument("session", help="session directory")
-    ext.add_argument("-o", "--output", help="matte file (default SESSION/matte.npz)")
+    ext.add_argument("-o", "--output", help="matte file, in an existing folder (default SESSION/matte.npz)")
     _add_extraction_options(ext)
     ext.set_defaults(func=_cmd_extract)
 
@@ -200,7 +231,7 @@ def build_parser() -> argparse.ArgumentParser:
     comp.add_argument("--left", help="image for the left sidedrop")
     comp.add_argument("--right", help="image for the right sidedrop")
     comp.add_argument("--face", action="append", metavar="NAME=IMAGE", help="image for any other face")
-    comp.add_argument("-o", "--output", required=True, help="output PNG")
+    comp.add_argument("-o", "--output", required=True, help="output PNG, in an existing folder")
     comp.set_defaults(func=_cmd_composite)
 
     demo = sub.add_parser("demo", help="the main job on the virtual rig: simulate, extract, composite, compare")
@@ -211,8 +242,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo.set_defaults(func=_cmd_demo)
 
     bgs = sub.add_parser("backgrounds", help="write the virtual rig's test backgrounds as PNG")
-    bgs.add_argument("--resolution", type=int, default=512)
-    bgs.add_argument("-o", "--output", required=True, help="output directory")
+    bgs.add_argument("--resolution", type=int, default=512, help=f"texels per side, 2 to {MAX_RESOLUTION} (default 512)")
+    bgs.add_argument("-o", "--output", required=True, help="output directory (created)")
     bgs.set_defaults(func=_cmd_backgrounds)
     cli_profile.register(sub)
     cli_session.register(sub)
@@ -225,8 +256,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         args.func(args)
+        sys.stdout.flush()  # a closed pipe shows here, not at exit
+    except BrokenPipeError:
+        # The reader went away (``| head``): stop quietly; stdout goes nowhere so the exit flush is silent.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     except EnvMatteError as exc:
         print(f"rigctl: error: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:  # a write the command's own code did not translate: the disk, a permission
+        where = f"{exc.filename}: " if exc.filename else ""
+        hint = "; free space and try again (stored frames are kept)" if exc.errno in (errno.ENOSPC, errno.EDQUOT) else ""
+        print(f"rigctl: error: {where}{exc.strerror or exc}{hint}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("rigctl: interrupted; what was stored is kept", file=sys.stderr)

@@ -18,7 +18,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from envmatte.errors import DeviceError, DeviceTimeout
+from envmatte.errors import DeviceError, DeviceTimeout, EnvMatteError
 from rigd.plan import Capture
 
 log = logging.getLogger(__name__)
@@ -146,7 +146,10 @@ class FrameStorage:
             except DeviceError as exc:
                 with self._cond:
                     self._failures.append((item, exc))
-            except BaseException as exc:  # a full disk, a bug: the session fails, frames already stored stay
+            except EnvMatteError as exc:  # a full disk: the session fails, frames already stored stay
+                log.error("storing %s failed: %s", item.command, exc)
+                self.fatal = exc
+            except BaseException as exc:  # a bug: the same, with its traceback
                 log.exception("storing %s failed", item.command)
                 self.fatal = exc
             finally:

@@ -24,6 +24,7 @@ is fsync'd: so after a crash everything acknowledged is on disk.
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import hashlib
 import json
@@ -40,7 +41,7 @@ import numpy as np
 from pydantic import ValidationError
 
 from envmatte.atomic import atomic_write_text
-from envmatte.errors import EnvMatteError, SessionFormatError, StateError
+from envmatte.errors import EnvMatteError, SessionFormatError, StateError, StorageError
 from rigd.profile import RigProfile
 from rigd.session import MANIFEST, FaceEntry, FrameEntry, Pass, Session, open_inside, read_inside
 from rigd.states import ACTIVE, State
@@ -96,12 +97,13 @@ class EventLog:
     def _write(self, event: dict[str, Any]) -> None:
         line = (json.dumps(event, default=str, separators=(",", ":")) + "\n").encode("utf-8")
         # One write() of the whole line: a crash tears at most this line.
-        fd = open_inside(self.path.parent, self.path.name, os.O_WRONLY | os.O_APPEND | os.O_CREAT)
-        try:
-            os.write(fd, line)
-            os.fsync(fd)
-        finally:
-            os.close(fd)
+        with storing(self.path):
+            fd = open_inside(self.path.parent, self.path.name, os.O_WRONLY | os.O_APPEND | os.O_CREAT)
+            try:
+                os.write(fd, line)
+                os.fsync(fd)
+            finally:
+                os.close(fd)
 
     @staticmethod
     def read(path: Path) -> list[dict[str, Any]]:
@@ -125,6 +127,20 @@ class EventLog:
                         "or damaged (move the line aside to resume)"
                     ) from None
         return events
+
+
+@contextlib.contextmanager
+def storing(where: Path) -> Iterator[None]:
+    """Translate a failed write (a full disk, a read-only folder) into :class:`StorageError`."""
+    try:
+        yield
+    except OSError as exc:
+        if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+            raise StorageError(
+                f"no space left writing {exc.filename or where}; free space there (or set another storage.root) "
+                "and resume: every stored frame is kept"
+            ) from None
+        raise StorageError(f"cannot write {exc.filename or where}: {exc.strerror or exc}") from exc
 
 
 def _cut_torn_tail(path: Path) -> None:
@@ -217,7 +233,8 @@ class StoredSession:
 
     def store_frame(self, face: str, pass_: Pass, pattern: str, image: np.ndarray, **fields: Any) -> FrameEntry:
         """Store a photograph durably, then log it; return only when all of that is on disk."""
-        entry = self.session.add_frame(face, pass_, pattern, image)
+        with storing(self.root):
+            entry = self.session.add_frame(face, pass_, pattern, image)
         self.events.append("frame", face=face, **{"pass": pass_}, pattern=pattern, path=entry.path, sha256=entry.sha256, **fields)
         return entry
 
