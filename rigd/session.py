@@ -171,13 +171,17 @@ def read_inside(root: Path, rel: str, *, limit: int | None = None) -> bytes:
     """
     path = root / rel
     fd = open_inside(root, rel, os.O_RDONLY | os.O_NONBLOCK)
-    with os.fdopen(fd, "rb") as f:
-        info = os.fstat(f.fileno())
+    try:
+        info = os.fstat(fd)
         if not stat.S_ISREG(info.st_mode):
             kind = "a folder" if stat.S_ISDIR(info.st_mode) else "not a regular file"
             raise SessionFormatError(f"{path} is {kind}; a session holds regular files only")
         if limit is not None and info.st_size > limit:
             raise SessionFormatError(f"{path} is {info.st_size} bytes, more than the {limit} such a file can be")
+    except BaseException:
+        os.close(fd)
+        raise
+    with open(fd, "rb") as f:
         return f.read()
 
 
