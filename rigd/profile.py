@@ -198,9 +198,11 @@ def load_profile(path: str | Path) -> RigProfile:
         fails validation; the message names the file, line and field.
     """
     try:
-        with open(path, "rb", opener=lambda p, flags: os.open(p, flags | os.O_NONBLOCK)) as f:
-            if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):
-                raise ProfileError(f"{path}: not a regular file; a profile is a YAML file")
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)  # a FIFO must not block the check
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            os.close(fd)
+            raise ProfileError(f"{path}: not a regular file; a profile is a YAML file")
+        with open(fd, "rb") as f:
             data = f.read(MAX_PROFILE_BYTES + 1)
     except FileNotFoundError:
         raise ProfileError(f"{path}: no such profile file") from None
