@@ -1,3 +1,5 @@
+import json
+import os
 import zipfile
 
 import numpy as np
@@ -97,3 +99,102 @@ def test_failed_write_leaves_the_old_file(tmp_path, monkeypatch):
         save_matte(_matte(8, 8), path)
     assert path.read_bytes() == before
     assert [p.name for p in tmp_path.iterdir()] == ["m.npz"]
+
+
+# -- hostile files: refused before anything is decompressed or allocated ---------
+
+
+def _members(path) -> dict[str, bytes]:
+    with zipfile.ZipFile(path) as z:
+        return {name: z.read(name) for name in z.namelist()}
+
+
+def _rezip(path, members: dict[str, bytes], compression=zipfile.ZIP_DEFLATED):
+    with zipfile.ZipFile(path, "w", compression=compression) as z:
+        for name, data in members.items():
+            z.writestr(name, data)
+    return path
+
+
+def _npy_header(shape) -> bytes:
+    """The first bytes of a float32 .npy file of ``shape``, without its data."""
+    import io
+
+    buf = io.BytesIO()
+    np.lib.format.write_array_header_1_0(buf, {"descr": "<f4", "fortran_order": False, "shape": shape})
+    return buf.getvalue()
+
+
+def _forge_size(path, member: str, size: int) -> None:
+    """Rewrite ``member``'s uncompressed size in the zip's local and central headers (a zip bomb's claim)."""
+    data = bytearray(path.read_bytes())
+    with zipfile.ZipFile(path) as z:
+        info = z.getinfo(member)
+        central = z.start_dir
+    data[info.header_offset + 22 : info.header_offset + 26] = size.to_bytes(4, "little")
+    pos = central
+    while data[pos : pos + 4] == b"PK\x01\x02":
+        n, extra, comment = (int.from_bytes(data[pos + k : pos + k + 2], "little") for k in (28, 30, 32))
+        if data[pos + 46 : pos + 46 + n].decode() == member:
+            data[pos + 24 : pos + 28] = size.to_bytes(4, "little")
+        pos += 46 + n + extra + comment
+    path.write_bytes(bytes(data))
+
+
+def _refused(path, match, **kwargs) -> str:
+    with pytest.raises(MatteFormatError, match=match) as info:
+        load_matte(path, **kwargs)
+    assert "\n" not in str(info.value) and str(path) in str(info.value)
+    return str(info.value)
+
+
+def test_a_meta_json_that_is_not_an_object_is_refused(tmp_path):
+    path = save_matte(_matte(), tmp_path / "m.npz")
+    members = _members(path)
+    for meta, match in ((b"[1, 2]", "meta.json is a list, not an object"), (b"[" * 100000, "nested too deeply"),
+                        (b"\xff", "not JSON"), (json.dumps({**json.loads(members["meta.json"]), "meta": [1]}).encode(), "'meta' must be an object")):
+        _refused(_rezip(path, {**members, "meta.json": meta}), match)
+
+
+def test_huge_declared_shapes_are_refused_before_allocation(tmp_path):
+    path = save_matte(_matte(), tmp_path / "m.npz")
+    members = _members(path)
+    header = json.loads(members["meta.json"])
+    # 60000 x 60000 with two faces: the 112 GiB a trusting loader would allocate.
+    _refused(_rezip(path, {**members, "meta.json": json.dumps({**header, "shape": [60000, 60000]}).encode()}), r"GiB of arrays, more than")
+    _refused(_rezip(path, {**members, "meta.json": json.dumps({**header, "shape": [6, 10**9]}).encode()}), r"'shape' must be \[H, W\]")
+    # An .npy header claiming 4 TiB behind a small meta.json.
+    _refused(_rezip(path, {**members, "F.npy": _npy_header((1 << 20, 1 << 20, 1))}), r"but meta.json declares float32 \(6, 5, 3\)")
+
+
+def test_a_zip_bomb_is_refused_by_its_declared_sizes(tmp_path):
+    path = save_matte(_matte(), tmp_path / "m.npz")
+    _forge_size(path, "R.npy", 3 << 30)  # 3 GiB claimed by a member of a few hundred bytes
+    _refused(path, "compression ratio beyond deflate")
+    members = _members(save_matte(_matte(), tmp_path / "n.npz"))
+    import io
+
+    big = io.BytesIO()
+    np.save(big, np.zeros((600, 500, 3), np.float32))
+    _refused(_rezip(tmp_path / "n.npz", {**members, "F.npy": big.getvalue()}), r"larger than the \(6, 5, 3\)")
+
+
+def test_a_matte_over_the_size_cap_is_refused(tmp_path):
+    path = save_matte(_matte(40, 40), tmp_path / "m.npz")
+    _refused(path, "more than the", max_bytes=1000)
+    assert load_matte(path).shape == (40, 40)
+
+
+def test_other_members_and_compressions_are_refused(tmp_path):
+    path = save_matte(_matte(), tmp_path / "m.npz")
+    members = _members(path)
+    _refused(_rezip(path, {**members, "extra.bin": b"x"}), "other or repeated members")
+    _refused(_rezip(path, members, compression=zipfile.ZIP_BZIP2), "only stored or deflated")
+
+
+def test_a_link_to_a_device_is_refused_without_reading(tmp_path):
+    if not os.path.exists("/dev/zero"):
+        pytest.skip("no /dev/zero")
+    link = tmp_path / "m.npz"
+    link.symlink_to("/dev/zero")
+    _refused(link, "not a regular file")
