@@ -119,11 +119,14 @@ class EventLog:
             if not line.strip():
                 continue
             try:
-                events.append(json.loads(line))
-            except json.JSONDecodeError:
+                event = json.loads(line)
+                if not isinstance(event, dict):
+                    raise ValueError("not an object")
+                events.append(event)
+            except (ValueError, RecursionError):  # not JSON, a 5000-digit number, nesting too deep
                 if i < len(lines) - 1 and any(rest.strip() for rest in lines[i + 1 :]):
                     raise SessionFormatError(
-                        f"{path}: line {i + 1} is not JSON but later lines are; the event log was edited "
+                        f"{path}: line {i + 1} is not a JSON object but later lines are; the event log was edited "
                         "or damaged (move the line aside to resume)"
                     ) from None
         return events
@@ -160,7 +163,10 @@ def last_state(events: list[dict[str, Any]]) -> State | None:
     """The state the last ``state`` event recorded, None if there is none."""
     for event in reversed(events):
         if event.get("kind") == "state":
-            return State(event["new"])
+            try:
+                return State(event.get("new"))
+            except (ValueError, TypeError):
+                raise SessionFormatError(f"the event log records an unknown state {event.get('new')!r}") from None
     return None
 
 

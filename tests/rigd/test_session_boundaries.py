@@ -186,3 +186,16 @@ def test_rigd_resumes_only_sessions_under_its_storage_root(tmp_path):
         assert "not a session under this rig's storage root" in message
     os.rename(elsewhere, stored.root)
     assert session_under(stored.root, [store.root]) == stored.root.resolve()
+
+
+@pytest.mark.parametrize(
+    "line, expect",
+    [(b"[" * 20000, "is not a JSON object"), (b'{"n": ' + b"9" * 5000 + b"}", "is not a JSON object"), (b"[1]", "is not a JSON object"),
+     (b'{"kind": "state", "new": "flying"}', "unknown state 'flying'")],
+)
+def test_a_damaged_event_log_is_one_line(tmp_path, line, expect):
+    profile, store, stored = _store(tmp_path)
+    stored.unlock()
+    with open(stored.root / EVENTS, "ab") as f:
+        f.write(line + b"\n" + b'{"kind": "note"}\n')
+    assert expect in _one_line_error(lambda: store.open(stored.root).state())
