@@ -6,9 +6,10 @@ Each output pixel is::
 
 where ``M(T_i, A_i)`` is the mean of face ``i``'s texture over the pixel's
 rectangle ``A_i`` and ``B`` is the mean of the backdrop texture (the matte's
-first face, ``"back"``) over the pixel's own cell
-``[j/W, (j+1)/W) x [i/H, (i+1)/H)``: the backdrop seen directly through the
-uncovered part of the pixel. Rectangles and cells become texels by the one
+first face, ``"back"``) over the rectangle the pixel sees directly: the
+matte's ``direct`` rectangle, from registration, for a matte on a camera's
+pixel grid, or else its own cell ``[j/W, (j+1)/W) x [i/H, (i+1)/H)``; the
+backdrop seen directly through the uncovered part of the pixel. Rectangles and cells become texels by the one
 rule of :func:`compositing.sat.texel_bounds`; means come from summed-area
 tables, so textures may have any resolution (higher than the matte's for
 objects that magnify, section 4).
@@ -27,7 +28,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
-from compositing.sat import box_mean, summed_area_table, texel_bounds
+from compositing.sat import summed_area_table, texel_bounds
 from envmatte.errors import UsageError
 from extraction.matte import EnvironmentMatte
 
@@ -93,7 +94,7 @@ class Compositor:
         back = matte.faces[0]
         # Only used with a backdrop table, which needs the backdrop's shape.
         self._background = (
-            _background_boxes(matte.alpha, self.texture_shapes[back])
+            _background_boxes(matte, self.texture_shapes[back])
             if back in self.texture_shapes
             else None
         )
@@ -210,7 +211,9 @@ def composite(matte: EnvironmentMatte, textures: Mapping[str, np.ndarray]) -> np
     return Compositor(matte, shapes)(textures)
 
 
-def alpha_composite(F: np.ndarray, alpha: np.ndarray, background: np.ndarray) -> np.ndarray:
+def alpha_composite(
+    F: np.ndarray, alpha: np.ndarray, background: np.ndarray, *, direct: np.ndarray | None = None
+) -> np.ndarray:
     """Traditional matte composite ``F + (1 - alpha) B``.
 
     Parameters
@@ -220,8 +223,11 @@ def alpha_composite(F: np.ndarray, alpha: np.ndarray, background: np.ndarray) ->
     alpha : ndarray, shape (H, W)
         Coverage (or, for a traditional matte, opacity) in [0, 1].
     background : ndarray, shape (Hb, Wb, 3)
-        Background texture, any resolution; ``B`` is its mean over each
-        pixel's cell by the same rule as :class:`Compositor`.
+        Background texture, any resolution; ``B`` is its mean over what
+        each pixel sees directly, by the same rule as :class:`Compositor`.
+    direct : ndarray, shape (H, W, 4), optional
+        Each pixel's directly seen rectangle of the background, as in a
+        matte on a camera's pixel grid; its own cell if omitted.
 
     Returns
     -------
@@ -232,15 +238,21 @@ def alpha_composite(F: np.ndarray, alpha: np.ndarray, background: np.ndarray) ->
     UsageError
         If the shapes do not match.
     """
-    F = np.asarray(F)
-    alpha = np.asarray(alpha)
+    F = np.asarray(F, dtype=np.float32)
+    alpha = np.asarray(alpha, dtype=np.float32)
     if F.ndim != 3 or F.shape[2] != 3 or alpha.shape != F.shape[:2]:
         raise UsageError(
             f"alpha_composite needs F (H, W, 3) and alpha (H, W), got {F.shape} and {alpha.shape}"
         )
-    (r0, r1), (c0, c1) = _cells(alpha.shape, _texture_shape("background", background))
-    B = box_mean(summed_area_table(background), r0[:, None], r1[:, None], c0, c1)
-    return (F + (1 - alpha[..., None]) * B).astype(np.float32)
+    if direct is not None and np.shape(direct) != (*alpha.shape, 4):
+        raise UsageError(f"alpha_composite needs direct (H, W, 4) for alpha {alpha.shape}, got {np.shape(direct)}")
+    h, w = alpha.shape
+    empty = np.zeros((1, h, w), np.float32)
+    matte = EnvironmentMatte(
+        F=F, alpha=alpha, R=np.zeros((1, h, w, 3), np.float32), A=np.zeros((1, h, w, 4), np.float32),
+        residual=empty, faces=("back",), direct=None if direct is None else np.asarray(direct, np.float32),
+    )
+    return composite(matte, {"back": background})
 
 
 def _texture_shape(face: str, image: np.ndarray) -> tuple[int, int]:
@@ -293,13 +305,22 @@ def _face_boxes(matte: EnvironmentMatte, face: str, shape: tuple[int, int]) -> _
     return _boxes(pixel, rows, cols, R[pixel], shape)
 
 
-def _background_boxes(alpha: np.ndarray, shape: tuple[int, int]) -> _Boxes:
-    """Own-cell boxes of the pixels not fully covered, weighted by ``1 - alpha``."""
-    (r0, r1), (c0, c1) = _cells(alpha.shape, shape)
-    pixel = np.flatnonzero(alpha < 1)
-    y, x = np.divmod(pixel, alpha.shape[1])
-    weight = np.repeat(1 - alpha.reshape(-1, 1)[pixel], 3, axis=1)
-    return _boxes(pixel, (r0[y], r1[y]), (c0[x], c1[x]), weight, shape)
+def _background_boxes(matte: EnvironmentMatte, shape: tuple[int, int]) -> _Boxes:
+    """Directly seen boxes of the pixels not fully covered, weighted by ``1 - alpha``."""
+    alpha = matte.alpha.reshape(-1)
+    if matte.direct is None:
+        (r0, r1), (c0, c1) = _cells(matte.shape, shape)
+        pixel = np.flatnonzero(alpha < 1)
+        y, x = np.divmod(pixel, matte.shape[1])
+        rows, cols = (r0[y], r1[y]), (c0[x], c1[x])
+    else:
+        l, r, t, b = matte.direct.reshape(-1, 4).T
+        # A pixel that sees no backdrop (the room around the monitor) gets no background.
+        pixel = np.flatnonzero((alpha < 1) & (r > l) & (b > t))
+        rows = texel_bounds(t[pixel], b[pixel], shape[0])
+        cols = texel_bounds(l[pixel], r[pixel], shape[1])
+    weight = np.repeat(1 - alpha[pixel, None], 3, axis=1)
+    return _boxes(pixel, rows, cols, weight, shape)
 
 
 def _boxes(pixel, rows, cols, coefficient, shape: tuple[int, int]) -> _Boxes:

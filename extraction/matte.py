@@ -14,19 +14,25 @@ An environment matte holds, per pixel of an ``H x W`` image (Zongker et al.
   A pixel that sees nothing of a face has ``R = 0`` and an empty rectangle
   ``l == r``: it is given no more model than it needs;
 * ``residual`` per face the mean squared fitting error per photograph,
-  ``(m, H, W) float32``: a confidence map (0 is a perfect fit).
+  ``(m, H, W) float32``: a confidence map (0 is a perfect fit);
+* ``direct`` optionally, per pixel the rectangle ``(l, r, t, b)`` of the
+  backdrop it sees directly, ``(H, W, 4) float32`` in texture fractions,
+  where ``B`` of equation (1) is looked up. A matte on a camera's pixel
+  grid has it (from registration); without it pixel ``(i, j)`` sees its own
+  cell ``[j/W, (j+1)/W) x [i/H, (i+1)/H)`` (the backdrop's texture frame).
 
 ``faces`` names each face (``"back"`` first, then sidedrops such as ``"left"``,
 ``"right"``); ``meta`` is free JSON-able provenance (session, settings, times).
 
 File format (``.npz``-compatible zip, no pickle anywhere): members
-``meta.json`` (``{"format": "envmatte", "version": 1, "faces": [...],
+``meta.json`` (``{"format": "envmatte", "version": 2, "faces": [...],
 "shape": [H, W], "meta": {...}}``) and one ``.npy`` file per array (``F``,
-``alpha``, ``R``, ``A``, ``residual``). ``numpy.load(path)`` can read the
-arrays; :func:`load_matte` also checks CRCs, shapes, dtypes and ranges.
+``alpha``, ``R``, ``A``, ``residual``, and ``direct`` where there is one).
+``numpy.load(path)`` can read the arrays; :func:`load_matte` also checks
+CRCs, shapes, dtypes and ranges. Version 1 files (no ``direct``) still load.
 
 :func:`load_matte` bounds its memory before it decompresses or allocates
-anything: the file must be a regular file, the zip may hold only these six
+anything: the file must be a regular file, the zip may hold only these
 members, stored or deflated, and each ``.npy`` member's declared size and
 array header must match the shape ``meta.json`` declares, whose total is
 capped (``max_bytes``).
@@ -49,10 +55,14 @@ from envmatte.atomic import atomic_write_bytes
 from envmatte.errors import MatteFormatError
 
 FORMAT = "envmatte"
-VERSION = 1
+VERSION = 2
+#: Versions this software reads: 1 had no ``direct`` member.
+READABLE = (1, 2)
 _ARRAYS = ("F", "alpha", "R", "A", "residual")
-_MEMBERS = frozenset({"meta.json", *(f"{name}.npy" for name in _ARRAYS)})
-#: Default cap on a matte's arrays in memory: a 4096 x 4096 matte of three faces is 1.9 GiB.
+_OPTIONAL = ("direct",)
+_REQUIRED = frozenset({"meta.json", *(f"{name}.npy" for name in _ARRAYS)})
+_MEMBERS = _REQUIRED | {f"{name}.npy" for name in _OPTIONAL}
+#: Default cap on a matte's arrays in memory: a 4096 x 4096 matte of three faces with ``direct`` is 2 GiB.
 MAX_MATTE_BYTES = 2 << 30
 MAX_META_BYTES = 1 << 20
 MAX_FACES = 64
@@ -63,7 +73,9 @@ _NPY_HEADER_MAX = 1 << 16
 
 
 def _shapes(h: int, w: int, m: int) -> dict[str, tuple[int, ...]]:
-    return {"F": (h, w, 3), "alpha": (h, w), "R": (m, h, w, 3), "A": (m, h, w, 4), "residual": (m, h, w)}
+    return {
+        "F": (h, w, 3), "alpha": (h, w), "R": (m, h, w, 3), "A": (m, h, w, 4), "residual": (m, h, w), "direct": (h, w, 4),
+    }
 
 
 @dataclass
@@ -77,12 +89,11 @@ class EnvironmentMatte:
     residual: np.ndarray
     faces: tuple[str, ...]
     meta: dict = field(default_factory=dict)
+    direct: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.faces = tuple(self.faces)
-        problems = _check_arrays(
-            {k: getattr(self, k) for k in _ARRAYS}, len(self.faces)
-        )
+        problems = _check_arrays(self.arrays(), len(self.faces))
         if problems:
             raise MatteFormatError("inconsistent environment matte: " + "; ".join(problems))
 
@@ -90,6 +101,11 @@ class EnvironmentMatte:
     def shape(self) -> tuple[int, int]:
         """``(H, W)`` of the matte image."""
         return self.alpha.shape
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The matte's arrays by member name, ``direct`` only where there is one."""
+        names = _ARRAYS + tuple(k for k in _OPTIONAL if getattr(self, k) is not None)
+        return {k: getattr(self, k) for k in names}
 
     def face_index(self, name: str) -> int:
         try:
@@ -108,6 +124,8 @@ def _check_arrays(arrays: dict[str, np.ndarray], m: int) -> list[str]:
         return [f"alpha must be (H, W), got shape {alpha.shape}"]
     h, w = alpha.shape
     for name, shape in _shapes(h, w, m).items():
+        if name not in arrays:
+            continue
         a = arrays[name]
         if a.shape != shape:
             problems.append(f"{name} has shape {a.shape}, expected {shape}")
@@ -119,11 +137,14 @@ def _check_arrays(arrays: dict[str, np.ndarray], m: int) -> list[str]:
         return problems
     if alpha.min() < 0 or alpha.max() > 1:
         problems.append("alpha lies outside [0, 1]")
-    A = arrays["A"]
-    if A.size and (A.min() < 0 or A.max() > 1):
-        problems.append("rectangles A lie outside the unit square")
-    if np.any(A[..., 1] < A[..., 0]) or np.any(A[..., 3] < A[..., 2]):
-        problems.append("some rectangles have r < l or b < t")
+    for name in ("A", "direct"):
+        A = arrays.get(name)
+        if A is None:
+            continue
+        if A.size and (A.min() < 0 or A.max() > 1):
+            problems.append(f"rectangles {name} lie outside the unit square")
+        if np.any(A[..., 1] < A[..., 0]) or np.any(A[..., 3] < A[..., 2]):
+            problems.append(f"some rectangles {name} have r < l or b < t")
     return problems
 
 
@@ -140,9 +161,9 @@ def save_matte(matte: EnvironmentMatte, path: str | os.PathLike) -> Path:
     }
     with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1) as z:
         z.writestr("meta.json", json.dumps(header, indent=2))
-        for name in _ARRAYS:
+        for name, array in matte.arrays().items():
             member = io.BytesIO()
-            np.lib.format.write_array(member, np.ascontiguousarray(getattr(matte, name)), allow_pickle=False)
+            np.lib.format.write_array(member, np.ascontiguousarray(array), allow_pickle=False)
             z.writestr(f"{name}.npy", member.getvalue())
     atomic_write_bytes(path, buf.getvalue())
     return path
@@ -204,10 +225,10 @@ def _read_members(z: zipfile.ZipFile, where: str, max_bytes: int) -> tuple[dict,
     if len(infos) > len(_MEMBERS) or set(names) - _MEMBERS or len(set(names)) != len(names):
         raise MatteFormatError(
             f"{where} holds other or repeated members ({', '.join(sorted(set(names) - _MEMBERS)) or 'duplicates'}); "
-            "a matte holds only meta.json and F, alpha, R, A, residual .npy"
+            "a matte holds only meta.json and F, alpha, R, A, residual (and direct) .npy"
         )
     members = {i.filename: i for i in infos}
-    missing = sorted(_MEMBERS - set(names))
+    missing = sorted(_REQUIRED - set(names))
     if missing:
         raise MatteFormatError(f"{where} lacks the member {missing[0]}; it is incomplete")
     for info in infos:
@@ -217,7 +238,7 @@ def _read_members(z: zipfile.ZipFile, where: str, max_bytes: int) -> tuple[dict,
             raise MatteFormatError(f"{where}: member {info.filename} claims a compression ratio beyond deflate's; it is forged or damaged")
     header = _read_header(z, members["meta.json"], where)
     (h, w), m = header["shape"], len(header["faces"])
-    shapes = _shapes(h, w, m)
+    shapes = {name: shape for name, shape in _shapes(h, w, m).items() if f"{name}.npy" in members}
     total = 4 * sum(int(np.prod(shape)) for shape in shapes.values())
     if total > max_bytes:
         raise MatteFormatError(
@@ -247,9 +268,10 @@ def _read_header(z: zipfile.ZipFile, info: zipfile.ZipInfo, where: str) -> dict:
         raise MatteFormatError(f"{where}: meta.json is a {type(header).__name__}, not an object")
     if header.get("format") != FORMAT:
         raise MatteFormatError(f"{where} is not an environment matte (format {header.get('format')!r})")
-    if header.get("version") != VERSION:
+    if header.get("version") not in READABLE:
         raise MatteFormatError(
-            f"{where} has format version {header.get('version')!r}; this software reads version {VERSION}"
+            f"{where} has format version {header.get('version')!r}; this software reads versions "
+            + ", ".join(map(str, READABLE))
         )
     faces = header.get("faces")
     if not isinstance(faces, list) or not 1 <= len(faces) <= MAX_FACES or not all(isinstance(f, str) for f in faces):

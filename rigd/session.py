@@ -22,10 +22,10 @@ import os
 import stat
 from datetime import datetime, timezone
 from pathlib import Path, PurePosixPath
-from typing import Any, Iterator, Literal
+from typing import Annotated, Any, Iterator, Literal, Optional
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from calibration.photometry import Response
 from envmatte.atomic import atomic_write_bytes, atomic_write_text
@@ -38,9 +38,12 @@ from envmatte.images import decode_image, write_png
 from extraction.patterns import PatternSequence
 
 FORMAT = "envmatte-session"
-VERSION = 1
+VERSION = 2
 MANIFEST = "manifest.json"
+#: Where a camera-frame session keeps its registration (calibration.registration).
+REGISTRATION = "registration.npz"
 Pass = Literal["reference", "object"]
+Frame = Literal["texture", "camera"]
 #: A manifest lists a few hundred frames (tens of kB); anything near this is not one.
 MAX_MANIFEST_BYTES = 16 << 20
 
@@ -56,43 +59,65 @@ class FaceEntry(_Strict):
     role: Literal["backdrop", "sidedrop"]
 
 
+def _inside_the_session(path: str) -> str:
+    # Refused on its text alone: nothing outside the session is ever looked at.
+    parts = path.split("/")
+    if path.startswith("/") or "\\" in path or "\0" in path or any(p in ("", ".", "..") for p in parts):
+        raise ValueError(
+            "paths are relative to the session directory, '/'-separated, "
+            "without '.', '..' or empty parts (FACE/PASS/PATTERN.png)"
+        )
+    return path
+
+
+#: A path inside the session directory, e.g. ``back/object/solid-0.png``.
+SessionPath = Annotated[str, AfterValidator(_inside_the_session)]
+
+
+class StoredFile(_Strict):
+    """A file the session holds besides its frames."""
+
+    path: SessionPath
+    sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+
+
 class FrameEntry(_Strict):
     """One stored photograph."""
 
     face: str
     pass_: Pass = Field(alias="pass")
     pattern: str
-    path: str
+    path: SessionPath
     sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
-
-    @field_validator("path")
-    @classmethod
-    def _inside_the_session(cls, path: str) -> str:
-        # Refused on its text alone: nothing outside the session is ever looked at.
-        parts = path.split("/")
-        if path.startswith("/") or "\\" in path or "\0" in path or any(p in ("", ".", "..") for p in parts):
-            raise ValueError(
-                "frame paths are relative to the session directory, '/'-separated, "
-                "without '.', '..' or empty parts (FACE/PASS/PATTERN.png)"
-            )
-        return path
 
 
 class Manifest(_Strict):
     """``manifest.json``: the contract between a rig (or a renderer) and extraction."""
 
     format: Literal["envmatte-session"] = FORMAT
-    version: Literal[1] = VERSION
+    version: Literal[1, 2] = VERSION
     created: str
     #: "texture": photographs are already in the backdrop's texture frame
-    #: (pixel (i, j) sees backdrop cell (i, j)); raw camera frames needing
-    #: registration are not accepted yet.
-    frame: Literal["texture"] = "texture"
+    #: (pixel (i, j) sees backdrop cell (i, j)). "camera" (version 2): raw
+    #: camera photographs, registered to the backdrop from its reference
+    #: Gray-code photographs.
+    frame: Frame = "texture"
     response: Response
     sequence: dict[str, Any]
     faces: list[FaceEntry]
     frames: list[FrameEntry] = []
+    #: The stored registration of a camera-frame session, once made: a path
+    #: inside the session and the SHA-256 of its bytes.
+    registration: Optional[StoredFile] = None
     rig: dict[str, Any] = {}
+
+    @model_validator(mode="after")
+    def _frame_needs_version_2(self) -> "Manifest":
+        if self.version == 1 and self.frame != "texture":
+            raise ValueError("camera-frame photographs need version 2 of the session format")
+        if self.registration is not None and self.frame != "camera":
+            raise ValueError("only a camera-frame session has a registration")
+        return self
 
 
 def frame_path(face: str, pass_: Pass, pattern: str) -> str:
@@ -240,9 +265,14 @@ class Session:
         sequence: PatternSequence,
         faces: list[FaceEntry],
         response: Response,
+        frame: Frame = "texture",
         rig: dict[str, Any] | None = None,
     ) -> "Session":
-        """Start a new session in ``root`` (created; must not hold a session already)."""
+        """Start a new session in ``root`` (created; must not hold a session already).
+
+        ``frame`` says whether the photographs will be in the backdrop's
+        texture frame or the camera's own (to be registered).
+        """
         root = Path(root)
         if (root / MANIFEST).exists():
             raise SessionFormatError(
@@ -254,6 +284,7 @@ class Session:
         manifest = Manifest(
             created=datetime.now(timezone.utc).isoformat(timespec="seconds"),
             response=response,
+            frame=frame,
             sequence=sequence.to_dict(),
             faces=faces,
             rig=rig or {},
@@ -423,23 +454,51 @@ class Session:
                 f"(expected {frame_path(face, pass_, pattern)}); resume the capture to take it"
             )
         path = self.root / entry.path
+        image = decode_image(self._verified(entry, "frame"), name=f"frame {path}")
+        self._check_format(entry, image)
+        return image
+
+    # -- registration (camera-frame sessions) ----------------------------------
+
+    @property
+    def registration_path(self) -> Path:
+        """Where this session's registration is (or will be) stored."""
+        return self.root / REGISTRATION
+
+    def list_registration(self) -> None:
+        """List the registration written at :attr:`registration_path` in the manifest, with its checksum."""
+        if self.manifest.frame != "camera":
+            raise SessionFormatError(f"session {self.root} is in the texture frame; it needs no registration")
+        digest = hashlib.sha256(read_inside(self.root, REGISTRATION)).hexdigest()
+        self.manifest.registration = StoredFile(path=REGISTRATION, sha256=digest)
+        self._write_manifest()
+
+    def stored_registration(self) -> Path | None:
+        """The listed registration file, checked against its checksum; None if there is none yet."""
+        entry = self.manifest.registration
+        if entry is None:
+            return None
+        self._verified(entry, "registration")
+        return self.root / entry.path
+
+    def _verified(self, entry: FrameEntry | StoredFile, what: str) -> bytes:
+        """The bytes of a listed file, or an error saying what to do if it is missing or damaged."""
+        path = self.root / entry.path
         try:
             data = read_inside(self.root, entry.path)
         except FileNotFoundError:
             raise MissingFrameError(
-                f"frame {path} is listed in the manifest but missing on disk; "
+                f"{what} {path} is listed in the manifest but missing on disk; "
                 "restore it from a backup or capture it again"
             ) from None
         except OSError as exc:
-            raise SessionFormatError(f"frame {path} cannot be read: {exc.strerror}") from exc
+            raise SessionFormatError(f"{what} {path} cannot be read: {exc.strerror}") from exc
         if hashlib.sha256(data).hexdigest() != entry.sha256:
             raise SessionFormatError(
-                f"frame {path} does not match its checksum in {MANIFEST} (damaged after capture); "
+                f"{what} {path} does not match its checksum in {MANIFEST} (damaged after capture); "
                 "restore it from a backup or capture it again"
             )
-        image = decode_image(data, name=f"frame {path}")
-        self._check_format(entry, image)
-        return image
+        return data
 
     def _check_format(self, entry: FrameEntry, image: np.ndarray) -> None:
         """Refuse a frame whose size or bit depth differs from the manifest's first frame."""
