@@ -17,6 +17,7 @@ boundary with ``raise ... from exc`` so callers catch these classes only::
     ├── SimulationError         an unknown scene or impossible virtual rig
     ├── ProfileError            a rig profile (YAML) that does not validate
     ├── CalibrationError        a calibration that does not fit this rig, or photographs that cannot make one
+    ├── StorageError            a file cannot be written (disk full, permissions)
     ├── StateError              an illegal transition of the capture state machine
     ├── DaemonError             rigd cannot be reached, or refused a request
     └── DeviceError             a device failed; ``device`` names it
@@ -75,6 +76,8 @@ class ProfileError(EnvMatteError):
 
 class CalibrationError(EnvMatteError):
     """A calibration was made for another rig, or calibration photographs cannot yield one."""
+class StorageError(EnvMatteError):
+    """A file cannot be written: the disk is full, or the folder is not writable."""
 
 
 class StateError(EnvMatteError):
