@@ -76,6 +76,8 @@ class ProfileError(EnvMatteError):
 
 class CalibrationError(EnvMatteError):
     """A calibration was made for another rig, or calibration photographs cannot yield one."""
+
+
 class StorageError(EnvMatteError):
     """A file cannot be written: the disk is full, or the folder is not writable."""
 
