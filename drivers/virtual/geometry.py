@@ -37,6 +37,7 @@ come from this one mechanism.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -386,6 +387,11 @@ class MonitorFace:
     emit: tuple[float, float, float]
     across: tuple[float, float, float]
 
+    @property
+    def center(self) -> np.ndarray:
+        """The centre of the untilted monitor, ``-BOX_HALF * emit``; ``(3,) float64``."""
+        return -BOX_HALF * np.asarray(self.emit, dtype=np.float64)
+
 
 #: The three monitors of the contract, by name.
 FACES: dict[str, MonitorFace] = {
@@ -395,10 +401,83 @@ FACES: dict[str, MonitorFace] = {
 }
 
 
-def hit_monitors(
-    o: np.ndarray, d: np.ndarray, faces: tuple[str, ...], resolution: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """First monitor each ray meets, and the texel it lands on.
+@dataclass(frozen=True)
+class MonitorShape:
+    """How a real monitor departs from its face of the contract.
+
+    Attributes
+    ----------
+    tilt_deg : (2,) float
+        Rotation about the monitor's centre: first about its vertical axis
+        (``y``), then about its horizontal ``across`` axis, in degrees.
+        ``(0, 0)`` is off.
+    sagitta : float
+        Bulge of the screen toward the viewer at its centre, as a fraction of
+        its width (negative: hollow). The screen is the parabolic cylinder
+        ``h = sagitta * (1 - 4 a**2)`` over ``a`` in ``[-0.5, 0.5]`` across
+        it (within ``sagitta**3`` of a circular arc), straight along its
+        height. 0 is off (flat).
+
+    Texture coordinates stay on the screen's own surface: ``u`` is the arc
+    length from the left edge over the whole arc, ``v`` the distance down
+    from the top edge; the corners stay where the flat screen's were (tilted
+    with it).
+    """
+
+    tilt_deg: tuple[float, float] = (0.0, 0.0)
+    sagitta: float = 0.0
+
+    def frame(self, face: MonitorFace) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Unit ``across``, ``up`` and ``emit`` axes of the tilted screen, each ``(3,) float64``."""
+        across = np.asarray(face.across, dtype=np.float64)
+        up = np.array([0.0, 1.0, 0.0])
+        emit = np.asarray(face.emit, dtype=np.float64)
+        if self.tilt_deg == (0.0, 0.0):
+            return across, up, emit
+        turn = rotation(tuple(across), self.tilt_deg[1]) @ rotation((0.0, 1.0, 0.0), self.tilt_deg[0])
+        return turn @ across, turn @ up, turn @ emit
+
+    def corners(self, face: MonitorFace) -> np.ndarray:
+        """World positions of the screen's corners, ``(4, 3) float64``.
+
+        In texture order: ``(u, v) = (0, 0), (1, 0), (1, 1), (0, 1)``
+        (top left, top right, bottom right, bottom left).
+        """
+        across, up, _ = self.frame(face)
+        signs = np.array([[-1.0, 1.0], [1.0, 1.0], [1.0, -1.0], [-1.0, -1.0]]) * BOX_HALF
+        return face.center + signs[:, :1] * across + signs[:, 1:] * up
+
+
+#: Every monitor exactly as the contract states.
+FLAT = MonitorShape()
+
+
+def _first_root(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Both roots of ``a t^2 + b t + c = 0`` without cancellation (``inf`` where none).
+
+    With ``a = 0`` the second root is the linear one, ``-c / b``.
+    """
+    disc = b * b - 4.0 * a * c
+    real = disc >= 0.0
+    q = -0.5 * (b + np.where(b >= 0.0, 1.0, -1.0) * np.sqrt(np.where(real, disc, 0.0)))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1 = np.where(real & (a != 0.0), q / np.where(a != 0.0, a, 1.0), np.inf)
+        t2 = np.where(real & (q != 0.0), c / np.where(q != 0.0, q, 1.0), np.inf)
+    return t1, t2
+
+
+def _arc(a: np.ndarray, k: float) -> np.ndarray:
+    """Arc length from the middle of the parabola ``h = s (1 - 4 a^2)``, ``k = 8 |s|``, to ``a``."""
+    return 0.5 * (a * np.sqrt(1.0 + (k * a) ** 2) + np.arcsinh(k * a) / k)
+
+
+def monitor_coordinates(
+    o: np.ndarray,
+    d: np.ndarray,
+    faces: tuple[str, ...],
+    shapes: Mapping[str, MonitorShape] | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """First monitor each ray meets, and where on its screen.
 
     Monitors are opaque: a ray that meets a monitor's back is absorbed.
 
@@ -408,36 +487,91 @@ def hit_monitors(
         Origins and unit directions.
     faces : tuple of str
         Names of the monitors present (keys of :data:`FACES`).
-    resolution : int
-        Texels per side, ``N``.
+    shapes : mapping of face name to MonitorShape, optional
+        Tilt and curvature per face; a face left out is :data:`FLAT`.
 
     Returns
     -------
     face : (N,) int64
         Index into ``faces`` of the monitor seen from the front; -1 where the
         ray meets no monitor (it reaches the room), -2 where it meets one's back.
+    u, v : (N,) float64
+        Texture coordinates in ``[0, 1)`` (fractions of the side) where
+        ``face >= 0``; NaN elsewhere.
+    """
+    n = len(o)
+    nearest = np.full(n, np.inf)
+    face = np.full(n, -1, dtype=np.int64)
+    u_out = np.full(n, np.nan)
+    v_out = np.full(n, np.nan)
+    for k, name in enumerate(faces):
+        spec = FACES[name]
+        shape = FLAT if shapes is None else shapes.get(name, FLAT)
+        across, up, emit = shape.frame(spec)
+        center = spec.center
+        rate = d @ emit
+        s = shape.sagitta
+        if s == 0.0:
+            # The plane through the centre; written so an untilted face of the
+            # contract gets exactly the same numbers as the plain plane test.
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = (center @ emit - o @ emit) / rate
+            t = np.where(np.isfinite(t) & (t > 0.0), t, np.inf)
+            p = o + np.where(np.isfinite(t), t, 0.0)[:, None] * d
+            a = (p - center) @ across
+            front = rate < 0.0
+        else:
+            a0, h0 = (o - center) @ across, (o - center) @ emit
+            da = d @ across
+            # h0 + t rate = s (1 - 4 (a0 + t da)^2)
+            roots = _first_root(4.0 * s * da**2, rate + 8.0 * s * a0 * da, h0 - s + 4.0 * s * a0**2)
+            t = np.full(n, np.inf)
+            for root in roots:
+                ok = np.isfinite(root) & (root > 0.0) & (np.abs(a0 + root * da) <= BOX_HALF) & (root < t)
+                t = np.where(ok, root, t)
+            p = o + np.where(np.isfinite(t), t, 0.0)[:, None] * d
+            a = (p - center) @ across
+            # The screen's normal toward the viewer is along (8 s a) across + emit.
+            front = rate + 8.0 * s * a * da < 0.0
+        u = (a + 0.5) if s == 0.0 else 0.5 + _arc(a, 8.0 * abs(s)) / (2.0 * _arc(np.array(BOX_HALF), 8.0 * abs(s)))
+        v = 0.5 - (p - center) @ up
+        on = (t < nearest) & (u >= 0.0) & (u < 1.0) & (v >= 0.0) & (v < 1.0)
+        nearest[on] = t[on]
+        # Light leaves the screen along its front normal, so the traced ray must oppose it.
+        face[on] = np.where(front[on], k, -2)
+        u_out[on], v_out[on] = u[on], v[on]
+    u_out[face < 0] = np.nan
+    v_out[face < 0] = np.nan
+    return face, u_out, v_out
+
+
+def hit_monitors(
+    o: np.ndarray,
+    d: np.ndarray,
+    faces: tuple[str, ...],
+    resolution: int,
+    shapes: Mapping[str, MonitorShape] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """First monitor each ray meets, and the texel it lands on.
+
+    Parameters
+    ----------
+    o, d, faces, shapes
+        As for :func:`monitor_coordinates`.
+    resolution : int
+        Texels per side, ``N``.
+
+    Returns
+    -------
+    face : (N,) int64
+        As for :func:`monitor_coordinates`.
     texel : (N,) int64
         Flat texel index ``v * N + u`` on that face (0 where ``face < 0``).
     """
-    nearest = np.full(len(o), np.inf)
-    face = np.full(len(o), -1, dtype=np.int64)
+    face, u, v = monitor_coordinates(o, d, faces, shapes)
+    on = face >= 0
     texel = np.zeros(len(o), dtype=np.int64)
-    for k, name in enumerate(faces):
-        spec = FACES[name]
-        emit = np.asarray(spec.emit)
-        rate = d @ emit
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = (-BOX_HALF - o @ emit) / rate
-        t = np.where(np.isfinite(t) & (t > 0.0), t, np.inf)
-        p = o + np.where(np.isfinite(t), t, 0.0)[:, None] * d
-        u = p @ np.asarray(spec.across) + 0.5
-        v = 0.5 - p[:, 1]
-        on = (t < nearest) & (u >= 0.0) & (u < 1.0) & (v >= 0.0) & (v < 1.0)
-        nearest[on] = t[on]
-        # Light leaves the screen along `emit`, so the traced ray must oppose it.
-        face[on] = np.where(rate[on] < 0.0, k, -2)
-        col = np.minimum((u[on] * resolution).astype(np.int64), resolution - 1)
-        row = np.minimum((v[on] * resolution).astype(np.int64), resolution - 1)
-        texel[on] = row * resolution + col
-    texel[face < 0] = 0
+    col = np.minimum((u[on] * resolution).astype(np.int64), resolution - 1)
+    row = np.minimum((v[on] * resolution).astype(np.int64), resolution - 1)
+    texel[on] = row * resolution + col
     return face, texel

@@ -14,6 +14,25 @@ Example::
     shot = rig.photograph({"back": pattern}, with_object=True)   # (32, 32, 3) uint16
     ref = rig.photograph({"back": pattern}, with_object=False)   # the reference image
     truth = rig.ground_truth({"back": new_background})           # (32, 32, 3) float32
+
+A rig like a real one
+---------------------
+Given ``realism`` (a :class:`~drivers.virtual.realism.Realism`, e.g.
+``PRESETS["realistic"]``), the camera is instead a posed
+:class:`~drivers.virtual.projection.PinholeCamera` of any ``(H, W)`` with
+lens distortion, the monitors are tilted and curved with photometry of their
+own, and the sensor is a :class:`~drivers.virtual.sensor.RealisticSensor`.
+A photograph is then ::
+
+    sensor.capture(transport.render(emitted(images)))
+
+where :meth:`VirtualRig.emitted` turns display values into each monitor's
+emitted radiance (every face of the rig emits, a face left out showing 0,
+that is its black level). The truths that calibration must recover are
+published: :meth:`VirtualRig.texture_coordinates` (registration),
+``rig.sensor.curve`` and ``rig.sensor.crosstalk`` (camera response and
+cross-talk), ``rig.realism.monitor(face)`` (monitor photometry) and
+``rig.optics`` (intrinsics, distortion, pose).
 """
 
 from __future__ import annotations
@@ -24,8 +43,11 @@ from functools import cached_property
 import numpy as np
 
 from drivers.virtual.camera import VirtualCamera
-from drivers.virtual.geometry import CAMERA_DISTANCE, FACES
+from drivers.virtual.geometry import CAMERA_DISTANCE, FACES, camera_rays, monitor_coordinates
+from drivers.virtual.projection import PinholeCamera
+from drivers.virtual.realism import Realism
 from drivers.virtual.scenes import Scene, build_scene
+from drivers.virtual.sensor import RealisticSensor
 from drivers.virtual.transport import LightTransport, build_transport, check_rig
 
 
@@ -46,12 +68,16 @@ class VirtualRig:
         Rays per pixel.
     faces : tuple of str
         Monitors present.
-    camera : VirtualCamera, optional
-        The sensor; a fresh default camera if omitted.
+    camera : VirtualCamera or RealisticSensor, optional
+        The sensor; if omitted a fresh default ``VirtualCamera``, or with
+        ``realism`` the sensor of ``realism.camera``.
     seed : int
         Seeds the ray jitter and roughness.
     camera_distance : float
-        ``Zc``: the pinhole is at ``(0, 0, -Zc)``.
+        ``Zc``: the pinhole is at ``(0, 0, -Zc)`` (texture-aligned camera only).
+    realism : Realism, optional
+        A camera and monitors like a real rig's (see the module notes); None
+        for the texture-aligned camera and ideal monitors of the contract.
 
     Raises
     ------
@@ -66,23 +92,43 @@ class VirtualRig:
         texture_resolution: int | None = None,
         spp: int = 16,
         faces: tuple[str, ...] = tuple(FACES),
-        camera: VirtualCamera | None = None,
+        camera: VirtualCamera | RealisticSensor | None = None,
         seed: int = 0,
         camera_distance: float = CAMERA_DISTANCE,
+        *,
+        realism: Realism | None = None,
     ) -> None:
         self.scene = build_scene(scene) if isinstance(scene, str) else scene
         self.shape = (resolution, resolution) if isinstance(resolution, int) else tuple(resolution)
         self.texture_resolution = self.shape[1] if texture_resolution is None else texture_resolution
         self.spp = spp
         self.faces = tuple(faces)
-        self.camera = VirtualCamera() if camera is None else camera
         self.seed = seed
         self.camera_distance = camera_distance
         check_rig(self.shape, self.texture_resolution, spp, self.faces, camera_distance)
+        self.realism = realism
+        #: The ray geometry: None for the texture-aligned camera, else a PinholeCamera.
+        self.optics: PinholeCamera | None = None if realism is None else realism.camera.pinhole(self.shape)
+        if camera is None:
+            camera = VirtualCamera() if realism is None else realism.camera.sensor(self.shape)
+        self.camera = camera
+
+    @property
+    def sensor(self) -> VirtualCamera | RealisticSensor:
+        """The sensor (the same object as :attr:`camera`)."""
+        return self.camera
 
     def _build(self, scene: Scene) -> LightTransport:
         return build_transport(
-            scene, self.shape, self.texture_resolution, self.spp, self.faces, self.seed, self.camera_distance
+            scene,
+            self.shape,
+            self.texture_resolution,
+            self.spp,
+            self.faces,
+            self.seed,
+            self.camera_distance,
+            camera=self.optics,
+            shapes=None if self.realism is None else self.realism.shapes,
         )
 
     @cached_property
@@ -103,7 +149,8 @@ class VirtualRig:
         Parameters
         ----------
         images : mapping of face name to (N, N, 3) float array
-            Linear RGB in [0, 1] per monitor; faces left out are dark.
+            Display values in [0, 1] per monitor (linear RGB for ideal
+            monitors); faces left out show 0.
         with_object : bool
             False for a reference photograph of the empty rig.
         rng : numpy.random.Generator, optional
@@ -115,13 +162,73 @@ class VirtualRig:
             Stored values; see :attr:`VirtualCamera.response`.
         """
         transport = self.transport if with_object else self.empty
-        return self.camera.capture(transport.render(images), rng=rng)
+        return self.camera.capture(transport.render(self.emitted(images)), rng=rng)
+
+    def emitted(self, images: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The radiance the monitors emit when they show display values ``images``.
+
+        Ideal monitors (no ``realism``) emit what they show, and faces left
+        out stay dark. With ``realism`` every face of the rig emits through
+        its :meth:`~drivers.virtual.realism.MonitorModel.emit`, a face left
+        out showing 0 (its black level).
+
+        Returns
+        -------
+        dict of face name to (N, N, 3) float32
+        """
+        if self.realism is None:
+            return dict(images)
+        n = self.texture_resolution
+        dark = np.zeros((n, n, 3), np.float32)
+        return {face: self.realism.monitor(face).emit(images.get(face, dark)) for face in self.faces}
 
     def ground_truth(self, images: Mapping[str, np.ndarray]) -> np.ndarray:
-        """The object over ``images``, as linear, noiseless radiance.
+        """The object over a background that *emits* ``images``: linear, noiseless radiance at the lens.
+
+        ``images`` are radiance, not display values: no monitor photometry,
+        vignetting, cross-talk, noise or response is applied, so this is what
+        compositing should produce from a matte and that background.
+        ``ground_truth(rig.emitted(shown))`` is the noiseless radiance behind
+        ``photograph(shown, with_object=True)``.
 
         Returns
         -------
         (H, W, 3) float32
         """
         return self.transport.render(images)
+
+    def texture_coordinates(self, *, corners: bool = False) -> np.ndarray:
+        """Where each pixel centre sees the backdrop, with the object absent: the truth of registration.
+
+        Traced through the same camera model (pose, distortion) and monitor
+        shape as the photographs, one ray per point.
+
+        Parameters
+        ----------
+        corners : bool
+            False for pixel centres; True for pixel corners, so that pixel
+            ``(i, j)``'s footprint on the backdrop is the quadrilateral of
+            corners ``[i, j], [i, j + 1], [i + 1, j + 1], [i + 1, j]``.
+
+        Returns
+        -------
+        (H, W, 2) or (H + 1, W + 1, 2) float64
+            ``(u, v)`` in texels (``u`` along columns, texel ``(v, u)`` covers
+            ``[u, u + 1) x [v, v + 1)``); NaN where the ray does not land on
+            the backdrop's front (it meets the room or another monitor).
+        """
+        h, w = self.shape
+        rows, cols = h + corners, w + corners
+        if self.optics is not None:
+            o, d = self.optics.rays_through(self.optics.pixel_grid(corners=corners).reshape(-1, 2))
+        else:
+            # The texture camera's jitter (a, b) is the point (j + a, i + b) of its backdrop cell grid.
+            shift = 0.0 if corners else 0.5
+            ii, jj = np.divmod(np.arange(rows * cols), cols)
+            grid = np.stack([jj + shift, ii + shift], axis=-1)[:, None, :] / np.array([w, h])
+            o, d = camera_rays((1, 1), np.zeros(rows * cols, np.int64), grid, self.camera_distance)
+        face, u, v = monitor_coordinates(o, d, self.faces, None if self.realism is None else self.realism.shapes)
+        uv = np.stack([u, v], axis=-1) * self.texture_resolution
+        back = self.faces.index("back") if "back" in self.faces else -3
+        uv[face != back] = np.nan
+        return uv.reshape(rows, cols, 2)

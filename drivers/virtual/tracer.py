@@ -22,16 +22,26 @@ real camera would lose it among many faint paths.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
 from drivers.virtual import optics
-from drivers.virtual.geometry import CAMERA_DISTANCE, camera_rays, hit_monitors, stratified_jitter
+from drivers.virtual.geometry import CAMERA_DISTANCE, MonitorShape, camera_rays, hit_monitors, stratified_jitter
 from drivers.virtual.scenes import Dielectric, Diffuse, Metal, Room, Scene
 
 #: Ray parameter below which a surface is the one the ray starts on.
 EPSILON = 1e-7
+
+
+class RayCamera(Protocol):
+    """A camera that generates rays (:class:`~drivers.virtual.projection.PinholeCamera`)."""
+
+    def rays(self, pixels: np.ndarray, jitter: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Origins and directions ``(P * S, 3)`` of pixels ``(P,)`` at jitters ``(P, S, 2)``, pixel-major."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -103,9 +113,10 @@ def _concat(parts: list[_Rays]) -> _Rays:
 class _Tally:
     """Per-image accumulators of one trace."""
 
-    def __init__(self, pixels: int, faces: tuple[str, ...]) -> None:
+    def __init__(self, pixels: int, faces: tuple[str, ...], shapes: Mapping[str, MonitorShape] | None) -> None:
         self.pixels = pixels
         self.faces = faces
+        self.shapes = shapes
         self.ambient = np.zeros((pixels, 3))
         self.room = np.zeros((pixels, 3))
         self.first_hits = np.zeros(pixels)
@@ -125,6 +136,8 @@ def trace(
     seed: int,
     *,
     camera_distance: float = CAMERA_DISTANCE,
+    camera: RayCamera | None = None,
+    shapes: Mapping[str, MonitorShape] | None = None,
     max_depth: int = 8,
     min_weight: float = 1e-4,
     batch_rays: int = 1 << 18,
@@ -146,6 +159,11 @@ def trace(
         Seeds the jitter and the roughness; equal arguments give equal results.
     camera_distance : float
         ``Zc`` of the contract.
+    camera : RayCamera, optional
+        Generates the primary rays instead of the texture-aligned camera of
+        the contract (``camera_distance`` then does not apply).
+    shapes : mapping of face name to MonitorShape, optional
+        Tilted or curved monitors; flat ones of the contract by default.
     max_depth : int
         Most surfaces a path may meet.
     min_weight : float
@@ -160,12 +178,13 @@ def trace(
     TraceResult
     """
     h, w = shape
-    tally = _Tally(h * w, faces)
+    tally = _Tally(h * w, faces, shapes)
     per_batch = max(1, batch_rays // spp)
     for b, start in enumerate(range(0, h * w, per_batch)):
         rng = np.random.default_rng([seed, b])
         pixels = np.arange(start, min(start + per_batch, h * w))
-        o, d = camera_rays(shape, pixels, stratified_jitter(spp, rng, len(pixels)), camera_distance)
+        jitter = stratified_jitter(spp, rng, len(pixels))
+        o, d = camera_rays(shape, pixels, jitter, camera_distance) if camera is None else camera.rays(pixels, jitter)
         n = len(o)
         rays = _Rays(o, d, np.ones((n, 3)), np.repeat(pixels, spp), np.full(n, -1))
         _trace_batch(scene, rays, texture_resolution, max_depth, min_weight, rng, tally)
@@ -253,7 +272,7 @@ def _next_surface(scene: Scene, rays: _Rays) -> tuple[np.ndarray, np.ndarray, np
 
 def _escape(rays: _Rays, resolution: int, room: Room, tally: _Tally) -> None:
     """End rays that meet no object: on a monitor, its back, or the room."""
-    face, texel = hit_monitors(rays.o, rays.d, tally.faces, resolution)
+    face, texel = hit_monitors(rays.o, rays.d, tally.faces, resolution, tally.shapes)
     for k, name in enumerate(tally.faces):
         on = face == k
         if np.any(on):

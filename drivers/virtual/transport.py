@@ -18,9 +18,9 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse
 
-from drivers.virtual.geometry import BOX_HALF, CAMERA_DISTANCE, FACES
+from drivers.virtual.geometry import BOX_HALF, CAMERA_DISTANCE, FACES, MonitorShape
 from drivers.virtual.scenes import Scene
-from drivers.virtual.tracer import TraceResult, trace
+from drivers.virtual.tracer import RayCamera, TraceResult, trace
 from envmatte.errors import SimulationError
 
 
@@ -84,8 +84,10 @@ class LightTransport:
         Parameters
         ----------
         images : mapping of face name to (N, N, 3) array
-            Linear RGB shown on each monitor, row 0 at the top; a face left
-            out is dark.
+            Linear RGB radiance each monitor emits, row 0 at the top; a face
+            left out emits nothing. (:meth:`VirtualRig.emitted
+            <drivers.virtual.rig.VirtualRig.emitted>` turns display values
+            into this through each monitor's photometry.)
 
         Returns
         -------
@@ -157,6 +159,9 @@ def build_transport(
     faces: tuple[str, ...] = tuple(FACES),
     seed: int = 0,
     camera_distance: float = CAMERA_DISTANCE,
+    *,
+    camera: RayCamera | None = None,
+    shapes: Mapping[str, MonitorShape] | None = None,
 ) -> LightTransport:
     """Trace ``scene`` and gather its light transport.
 
@@ -174,6 +179,11 @@ def build_transport(
     seed : int
     camera_distance : float
         ``Zc``; the pinhole must be outside the monitor box.
+    camera : RayCamera, optional
+        A camera of its own (e.g. :class:`~drivers.virtual.projection.PinholeCamera`)
+        instead of the texture-aligned one; ``shape`` must be its image size.
+    shapes : mapping of face name to MonitorShape, optional
+        Tilted or curved monitors.
 
     Raises
     ------
@@ -182,5 +192,15 @@ def build_transport(
     """
     faces = tuple(faces)
     check_rig(shape, texture_resolution, spp, faces, camera_distance)
-    result = trace(scene, tuple(shape), texture_resolution, spp, faces, seed, camera_distance=camera_distance)
+    result = trace(
+        scene,
+        tuple(shape),
+        texture_resolution,
+        spp,
+        faces,
+        seed,
+        camera_distance=camera_distance,
+        camera=camera,
+        shapes=shapes,
+    )
     return LightTransport.from_trace(result)
