@@ -1132,12 +1132,34 @@ class EmulatedBackend(usb.backend.IBackend):
 _EMULATOR_OPTIONS = {
     "image_format", "jpeg_quality", "vendor", "no_capture_complete", "no_object_added", "send_zlp",
     "capture_delay_s", "serial", "capacity_images", "unknown_length_from",
-    "scene", "resolution", "spp", "gamma", "noise", "seed",
+    "scene", "resolution", "spp", "gamma", "noise", "seed", "camera_model", "texture_resolution", "imperfections",
 }
-#: The emulate options that define what is photographed (the rest are EmulatedCamera parameters).
-_SCENE_OPTIONS = {"scene", "resolution", "spp", "gamma", "noise", "seed"}
+#: The emulate options that define what is photographed (the rest are EmulatedCamera parameters);
+#: they mean what the virtual camera's settings of the same names mean.
+_SCENE_OPTIONS = {"scene", "resolution", "spp", "gamma", "noise", "seed", "camera_model", "texture_resolution", "imperfections"}
 #: Their defaults: a small, quick rig.
 _SCENE_DEFAULTS = {"scene": "glass-sphere", "resolution": 48, "spp": 2, "noise": 0.002, "gamma": 1.0, "seed": 0}
+
+
+def _scene_settings(options: Mapping[str, Any], device: str) -> Any:
+    """The :class:`~drivers.virtual.devices.CameraSettings` of the emulate options that define the scene."""
+    from pydantic import ValidationError
+
+    from drivers.ptp.errors import PTPSettingError
+    from drivers.virtual.devices import CameraSettings
+
+    given = {k: v for k, v in options.items() if k in _SCENE_OPTIONS}
+    # The realistic camera's noise and response are its imperfections, not the ideal sensor's defaults.
+    ideal_only = {"noise", "gamma"} if given.get("camera_model") == "realistic" else set()
+    defaults = {k: v for k, v in _SCENE_DEFAULTS.items() if k not in ideal_only}
+    try:
+        return CameraSettings(**{**defaults, **given}, bit_depth=16)
+    except ValidationError as exc:
+        problems = "; ".join(
+            ".".join(map(str, e["loc"])) + ": " * bool(e["loc"]) + e["msg"].removeprefix("Value error, ")
+            for e in exc.errors()
+        )
+        raise PTPSettingError(device, f"emulate: {problems}") from None
 
 
 def _rig_world(context: Any) -> Any:
@@ -1161,17 +1183,20 @@ def _rig_world(context: Any) -> Any:
 def make_emulator(options: Mapping[str, Any], rig: Any = None, device: str = "ptp", context: Any = None) -> EmulatedCamera:
     """An :class:`EmulatedCamera` from a profile's ``emulate`` mapping.
 
-    ``scene``, ``resolution``, ``spp``, ``gamma``, ``noise`` and ``seed``
-    define what it photographs; the other keys are :class:`EmulatedCamera`
-    parameters. In order:
+    ``scene``, ``resolution``, ``spp``, ``gamma``, ``noise``, ``seed``,
+    ``camera_model``, ``texture_resolution`` and ``imperfections`` define
+    what it photographs, as the virtual camera's settings of those names do
+    (:class:`drivers.virtual.devices.CameraSettings`; ``camera_model:
+    realistic`` for a camera and monitors like a real rig's); the other keys
+    are :class:`EmulatedCamera` parameters. In order:
 
     * ``rig`` given: that :class:`~drivers.virtual.VirtualRig`;
     * ``context`` (the registry's :class:`~drivers.registry.DriverContext`)
       whose rig has virtual displays or registered screens: the rig's
       :class:`~drivers.virtual.devices.VirtualWorld`, configured from those
-      keys as a virtual camera's settings would (``resolution`` is then the
-      camera's pixels and the monitors' texels per side, so the profile's
-      ``patterns.resolution`` must equal it); the camera photographs what the
+      keys as a virtual camera's settings would (the monitors' texels per
+      side, ``texture_resolution`` or else ``resolution``, must equal the
+      profile's ``patterns.resolution``); the camera photographs what the
       monitors show at each capture, with the object as the virtual operator
       left it;
     * otherwise a rig of its own built from those keys (a camera alone).
@@ -1184,19 +1209,7 @@ def make_emulator(options: Mapping[str, Any], rig: Any = None, device: str = "pt
     kwargs = {k: v for k, v in options.items() if k not in _SCENE_OPTIONS}
     world = _rig_world(context) if rig is None else None
     if world is not None:
-        from pydantic import ValidationError
-
-        from drivers.virtual.devices import CameraSettings
-
-        wanted = {**_SCENE_DEFAULTS, **{k: v for k, v in options.items() if k in _SCENE_OPTIONS}}
-        try:
-            settings = CameraSettings(**wanted, bit_depth=16)
-        except ValidationError as exc:
-            problems = "; ".join(
-                ".".join(map(str, e["loc"])) + ": " * bool(e["loc"]) + e["msg"].removeprefix("Value error, ")
-                for e in exc.errors()
-            )
-            raise PTPSettingError(device, f"emulate: {problems}") from None
+        settings = _scene_settings(options, device)
         try:
             camera = EmulatedCamera(**kwargs)  # its own parameters checked before the world is touched
         except (TypeError, ValueError) as exc:
@@ -1205,21 +1218,13 @@ def make_emulator(options: Mapping[str, Any], rig: Any = None, device: str = "pt
         camera.scene = world
         return camera
     if rig is None and _SCENE_OPTIONS & set(options):
-        from drivers.virtual import VirtualCamera, VirtualRig
+        from drivers.virtual.geometry import FACES
         from envmatte.errors import SimulationError
 
+        settings = _scene_settings(options, device)
         try:
-            rig = VirtualRig(
-                options.get("scene", _SCENE_DEFAULTS["scene"]),
-                resolution=int(options.get("resolution", _SCENE_DEFAULTS["resolution"])),
-                spp=int(options.get("spp", _SCENE_DEFAULTS["spp"])),
-                seed=int(options.get("seed", _SCENE_DEFAULTS["seed"])),
-                camera=VirtualCamera(
-                    noise=float(options.get("noise", _SCENE_DEFAULTS["noise"])),
-                    gamma=float(options.get("gamma", _SCENE_DEFAULTS["gamma"])),
-                ),
-            )
-        except (SimulationError, TypeError, ValueError) as exc:
+            rig = settings.build_rig(tuple(FACES), settings.sensor())
+        except SimulationError as exc:
             raise PTPSettingError(device, f"emulate: {exc}") from None
     try:
         return EmulatedCamera(rig=rig, **kwargs)

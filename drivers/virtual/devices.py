@@ -12,12 +12,22 @@ Settings (the ``settings`` of each device in the rig profile; unknown keys
 are refused, so a misspelt key fails with its name):
 
 camera (``driver: virtual``) - also defines the world
-    ``scene`` ("glass-sphere"), ``resolution`` (128: camera pixels per side,
-    and the monitors' texels per side, so the profile's
-    ``patterns.resolution`` must equal it), ``spp`` (16), ``noise`` (0.002),
-    ``gamma`` (2.2), ``bit_depth`` (16), ``exposure`` (1.0, linear gain),
-    ``seed`` (0); latencies ``trigger_s`` (0: shutter lag before the
-    exposure), ``exposure_s`` (0: the exposure itself), ``download_s`` (0);
+    ``scene`` ("glass-sphere"), ``resolution`` (128: camera pixels per side;
+    with the realistic camera also ``[W, H]``), ``texture_resolution`` (the
+    monitors' texels per side, so the profile's ``patterns.resolution`` must
+    equal it; default ``resolution``, required when that is ``[W, H]``),
+    ``spp`` (16), ``noise`` (0.002), ``gamma`` (2.2), ``bit_depth`` (16),
+    ``exposure`` (1.0, linear gain), ``seed`` (0); latencies ``trigger_s``
+    (0: shutter lag before the exposure), ``exposure_s`` (0: the exposure
+    itself), ``download_s`` (0); ``camera_model`` (``texture``: the
+    texture-aligned camera and ideal monitors of the geometry contract;
+    ``realistic``: a camera and monitors like a real rig's,
+    :data:`drivers.virtual.realism.PRESETS` ``["realistic"]``), and with it
+    ``imperfections``, overrides of that preset, e.g. ``{camera: {k1: 0,
+    vignetting: 0.1}, monitors: {back: {gamma: 2.0}}}`` (keys of
+    :class:`~drivers.virtual.realism.CameraModel` and
+    :class:`~drivers.virtual.realism.MonitorModel`; the realistic sensor's
+    noise and response are there, so ``noise`` and ``gamma`` are refused);
     ``faults``: ``fail_open`` (message), ``timeout_on`` (trigger indices),
     ``corrupt_on`` (trigger indices), ``hang_after`` (count).
 display
@@ -91,18 +101,20 @@ import hashlib
 import threading
 import time
 from collections import deque
-from typing import Any, Mapping, Optional, Protocol
+from typing import Any, Literal, Mapping, Optional, Protocol, Union
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from drivers.protocols import Exposure
 from drivers.registry import DriverContext
 from drivers.settings import parse_settings
 from drivers.virtual.camera import VirtualCamera
 from drivers.virtual.geometry import FACES
+from drivers.virtual.realism import PRESETS, Realism
 from drivers.virtual.rig import VirtualRig
 from drivers.virtual.scenes import scene_names
+from drivers.virtual.sensor import RealisticSensor
 from envmatte.errors import DeviceError, DeviceTimeout
 
 #: Where the world lives in ``DriverContext.shared``.
@@ -137,7 +149,10 @@ class CameraSettings(_Settings):
     """The virtual camera, and the world it photographs."""
 
     scene: str = "glass-sphere"
-    resolution: int = Field(128, ge=2, description="camera pixels per side = monitor texels per side")
+    resolution: Union[int, tuple[int, int]] = Field(
+        128, description="camera pixels per side, or [W, H] with the realistic camera"
+    )
+    texture_resolution: Optional[int] = Field(None, ge=2, description="monitor texels per side (default: resolution)")
     spp: int = Field(16, ge=1)
     noise: float = Field(0.002, ge=0)
     gamma: float = Field(2.2, gt=0)
@@ -147,13 +162,86 @@ class CameraSettings(_Settings):
     trigger_s: float = Field(0.0, ge=0)
     exposure_s: float = Field(0.0, ge=0)
     download_s: float = Field(0.0, ge=0)
+    camera_model: Literal["texture", "realistic"] = "texture"
+    imperfections: dict[str, Any] = Field(
+        default_factory=dict, description="overrides of the realistic preset (camera_model: realistic)"
+    )
     faults: CameraFaults = CameraFaults()
 
     @model_validator(mode="after")
-    def _known_scene(self) -> "CameraSettings":
+    def _consistent(self) -> "CameraSettings":
         if self.scene not in scene_names():
             raise ValueError(f"unknown scene {self.scene!r}; scenes are {', '.join(scene_names())}")
+        if min(self.shape) < 2:
+            raise ValueError(f"resolution must be at least 2 pixels, got {self.resolution}")
+        if self.camera_model == "texture":
+            if not isinstance(self.resolution, int):
+                raise ValueError("resolution [W, H] needs camera_model: realistic; the texture camera is square")
+            if self.imperfections:
+                raise ValueError("imperfections apply to camera_model: realistic only")
+            return self
+        if not isinstance(self.resolution, int) and self.texture_resolution is None:
+            raise ValueError("with resolution [W, H] give texture_resolution (the profile's patterns.resolution)")
+        ideal = sorted({"noise", "gamma"} & self.model_fields_set)
+        if ideal:
+            raise ValueError(
+                f"{', '.join(ideal)} apply to camera_model: texture; the realistic sensor's are "
+                "imperfections.camera read_noise, shot_noise and toe, shoulder, response_gamma, black_level"
+            )
+        self.realism  # noqa: B018 - refuses bad imperfections now, not at the first photograph
         return self
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """Camera image size ``(H, W)``."""
+        if isinstance(self.resolution, int):
+            return (self.resolution, self.resolution)
+        w, h = self.resolution
+        return (h, w)
+
+    @property
+    def texels(self) -> int:
+        """Texels per monitor side, ``N``."""
+        return self.resolution if self.texture_resolution is None else self.texture_resolution
+
+    @property
+    def realism(self) -> Realism | None:
+        """The realistic preset with ``imperfections`` applied; None for the texture camera.
+
+        Raises
+        ------
+        ValueError
+            Naming an unknown or bad imperfection.
+        """
+        if self.camera_model == "texture":
+            return None
+        try:
+            return PRESETS["realistic"].updated(self.imperfections)
+        except ValidationError as exc:
+            problems = "; ".join(".".join(map(str, e["loc"])) + ": " + e["msg"] for e in exc.errors())
+            raise ValueError(f"imperfections: {problems}") from None
+
+    def sensor(self) -> VirtualCamera | RealisticSensor:
+        """A fresh sensor of these settings."""
+        realism = self.realism
+        if realism is None:
+            return VirtualCamera(
+                noise=self.noise, gamma=self.gamma, bit_depth=self.bit_depth, exposure=self.exposure, seed=self.seed
+            )
+        return realism.camera.sensor(self.shape, bit_depth=self.bit_depth, exposure=self.exposure, seed=self.seed)
+
+    def build_rig(self, faces: tuple[str, ...], sensor: VirtualCamera | RealisticSensor) -> VirtualRig:
+        """The rig these settings describe, with monitors ``faces``, photographed by ``sensor`` (not traced yet)."""
+        return VirtualRig(
+            self.scene,
+            resolution=self.shape,
+            texture_resolution=self.texels,
+            spp=self.spp,
+            faces=faces,
+            camera=sensor,
+            seed=self.seed,
+            realism=self.realism,
+        )
 
 
 #: Camera settings configure() may change on an open camera; the rest define the world.
@@ -262,7 +350,7 @@ class VirtualWorld:
         self._faces: dict[str, str] = {}
         self.settings: CameraSettings | None = None
         self.camera_name: str | None = None
-        self.sensor: VirtualCamera | None = None
+        self.sensor: VirtualCamera | RealisticSensor | None = None
         self.rig: VirtualRig | None = None
         self.events: deque[tuple[float, str, str]] = deque(maxlen=EVENTS_KEPT)
 
@@ -300,18 +388,12 @@ class VirtualWorld:
                     f"this rig already has a virtual camera ({self.camera_name!r}); a virtual rig has one camera",
                 )
             for face, source in self.screens.items():
-                _check_screen(source, face, settings.resolution, camera)
+                _check_screen(source, face, settings.texels, camera)
                 if face in self._faces:
                     raise DeviceError(
                         getattr(source, "name", face), f"the {face} monitor is already driven by {self._faces[face]!r}"
                     )
-            self.sensor = VirtualCamera(
-                noise=settings.noise,
-                gamma=settings.gamma,
-                bit_depth=settings.bit_depth,
-                exposure=settings.exposure,
-                seed=settings.seed,
-            )
+            self.sensor = settings.sensor()
             self.settings = settings
             self.camera_name = camera
 
@@ -347,8 +429,8 @@ class VirtualWorld:
 
     @property
     def texture_resolution(self) -> int:
-        """Texels per monitor side, ``N`` (the camera's ``resolution``)."""
-        return self.require_configured("virtual rig").resolution
+        """Texels per monitor side, ``N`` (the camera's ``texture_resolution``)."""
+        return self.require_configured("virtual rig").texels
 
     @property
     def object_present(self) -> bool:
@@ -380,15 +462,7 @@ class VirtualWorld:
             if self.rig is None:
                 have = set(self._faces) | set(self.screens)
                 faces = tuple(f for f in FACES if f in have) or ("back",)
-                rig = VirtualRig(
-                    settings.scene,
-                    resolution=settings.resolution,
-                    texture_resolution=settings.resolution,
-                    spp=settings.spp,
-                    faces=faces,
-                    camera=self.sensor,
-                    seed=settings.seed,
-                )
+                rig = settings.build_rig(faces, self.sensor)
                 # Trace both now, so the first trigger takes as long as any other.
                 rig.transport, rig.empty  # noqa: B018
                 self.rig = rig
@@ -526,7 +600,7 @@ class VirtualDisplay(_VirtualDevice):
     @property
     def resolution(self) -> tuple[int, int]:
         """``(N, N)``: the pattern region is the virtual monitor's texture."""
-        n = self.world.require_configured(self.name).resolution
+        n = self.world.require_configured(self.name).texels
         return (n, n)
 
     def show(self, image: np.ndarray) -> None:
@@ -551,14 +625,14 @@ class VirtualDisplay(_VirtualDevice):
         self.world.record(self.name, "blank")
 
     def _checked(self, image: np.ndarray) -> np.ndarray:
-        n = self.world.require_configured(self.name).resolution
+        n = self.world.require_configured(self.name).texels
         array = np.asarray(image)
         if array.shape != (n, n, 3):
             raise DeviceError(
                 self.name,
                 f"cannot show an image of shape {array.shape}: the virtual monitors have {n}x{n} texels, "
                 f"so show() takes ({n}, {n}, 3); make the profile's patterns.resolution equal the virtual "
-                f"camera's 'resolution' setting ({n})",
+                f"camera's 'texture_resolution' (default: its 'resolution') setting ({n})",
             )
         if not np.issubdtype(array.dtype, np.floating):
             raise DeviceError(
@@ -609,7 +683,10 @@ class VirtualCameraDevice(_VirtualDevice):
 
     @property
     def response(self) -> Mapping[str, Any]:
-        """The virtual sensor's response, ``{"kind": "gamma", "gamma": g, "white": w}``."""
+        """The virtual sensor's response, ``{"kind": "gamma", "gamma": g, "white": w}``.
+
+        For the realistic camera it is nominal (see :attr:`RealisticSensor.response`).
+        """
         return self.world.sensor.response
 
     def configure(self, settings: Mapping[str, Any]) -> None:
