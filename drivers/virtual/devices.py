@@ -27,7 +27,8 @@ camera (``driver: virtual``) - also defines the world
     vignetting: 0.1}, monitors: {back: {gamma: 2.0}}}`` (keys of
     :class:`~drivers.virtual.realism.CameraModel` and
     :class:`~drivers.virtual.realism.MonitorModel`; the realistic sensor's
-    noise and response are there, so ``noise`` and ``gamma`` are refused);
+    noise and response are there, so ``noise`` and ``gamma`` other than
+    their defaults are refused);
     ``faults``: ``fail_open`` (message), ``timeout_on`` (trigger indices),
     ``corrupt_on`` (trigger indices), ``hang_after`` (count).
 display
@@ -182,7 +183,8 @@ class CameraSettings(_Settings):
             return self
         if not isinstance(self.resolution, int) and self.texture_resolution is None:
             raise ValueError("with resolution [W, H] give texture_resolution (the profile's patterns.resolution)")
-        ideal = sorted({"noise", "gamma"} & self.model_fields_set)
+        # Compared with the defaults, not the keys given: configure() passes every setting back.
+        ideal = [k for k in ("noise", "gamma") if getattr(self, k) != type(self).model_fields[k].default]
         if ideal:
             raise ValueError(
                 f"{', '.join(ideal)} apply to camera_model: texture; the realistic sensor's are "
