@@ -517,9 +517,6 @@ def monitor_coordinates(
             with np.errstate(divide="ignore", invalid="ignore"):
                 t = (center @ emit - o @ emit) / rate
             t = np.where(np.isfinite(t) & (t > 0.0), t, np.inf)
-            p = o + np.where(np.isfinite(t), t, 0.0)[:, None] * d
-            a = (p - center) @ across
-            front = rate < 0.0
         else:
             a0, h0 = (o - center) @ across, (o - center) @ emit
             da = d @ across
@@ -529,17 +526,24 @@ def monitor_coordinates(
             for root in roots:
                 ok = np.isfinite(root) & (root > 0.0) & (np.abs(a0 + root * da) <= BOX_HALF) & (root < t)
                 t = np.where(ok, root, t)
-            p = o + np.where(np.isfinite(t), t, 0.0)[:, None] * d
-            a = (p - center) @ across
+        # Only rays that reach this screen before any other need its coordinates.
+        near = np.flatnonzero(t < nearest)
+        p = o[near] + t[near, None] * d[near]
+        a = (p - center) @ across
+        if s == 0.0:
+            u = a + 0.5
+            front = rate[near] < 0.0
+        else:
+            u = 0.5 + _arc(a, 8.0 * abs(s)) / (2.0 * _arc(np.array(BOX_HALF), 8.0 * abs(s)))
             # The screen's normal toward the viewer is along (8 s a) across + emit.
-            front = rate + 8.0 * s * a * da < 0.0
-        u = (a + 0.5) if s == 0.0 else 0.5 + _arc(a, 8.0 * abs(s)) / (2.0 * _arc(np.array(BOX_HALF), 8.0 * abs(s)))
+            front = rate[near] + 8.0 * s * a * da[near] < 0.0
         v = 0.5 - (p - center) @ up
-        on = (t < nearest) & (u >= 0.0) & (u < 1.0) & (v >= 0.0) & (v < 1.0)
+        inside = (u >= 0.0) & (u < 1.0) & (v >= 0.0) & (v < 1.0)
+        on = near[inside]
         nearest[on] = t[on]
         # Light leaves the screen along its front normal, so the traced ray must oppose it.
-        face[on] = np.where(front[on], k, -2)
-        u_out[on], v_out[on] = u[on], v[on]
+        face[on] = np.where(front[inside], k, -2)
+        u_out[on], v_out[on] = u[inside], v[inside]
     u_out[face < 0] = np.nan
     v_out[face < 0] = np.nan
     return face, u_out, v_out

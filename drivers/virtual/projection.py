@@ -35,7 +35,9 @@ from drivers.virtual.optics import normalize
 from envmatte.errors import SimulationError
 
 #: Fixed-point steps that undo the distortion (OpenCV's scheme); each gains digits for |k1 r^2| << 1.
-UNDISTORT_STEPS = 20
+UNDISTORT_STEPS = 50
+#: ... stopping once no coordinate moves by more than this (normalised units, ~1e-10 pixel).
+UNDISTORT_TOLERANCE = 1e-13
 
 
 @dataclass(frozen=True)
@@ -121,8 +123,12 @@ class PinholeCamera:
         for _ in range(UNDISTORT_STEPS):
             r2 = x * x + y * y
             radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-            x = (xd - 2.0 * p1 * x * y - p2 * (r2 + 2.0 * x * x)) / radial
-            y = (yd - p1 * (r2 + 2.0 * y * y) - 2.0 * p2 * x * y) / radial
+            x_new = (xd - 2.0 * p1 * x * y - p2 * (r2 + 2.0 * x * x)) / radial
+            y_new = (yd - p1 * (r2 + 2.0 * y * y) - 2.0 * p2 * x * y) / radial
+            step = max(np.abs(x_new - x).max(initial=0.0), np.abs(y_new - y).max(initial=0.0))
+            x, y = x_new, y_new
+            if step < UNDISTORT_TOLERANCE:
+                break
         return np.stack([x, y], axis=-1)
 
     def project(self, points: np.ndarray) -> np.ndarray:
