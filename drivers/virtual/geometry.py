@@ -25,6 +25,28 @@ The contract (other code relies on it)
   ``[0, 1]``, from their front side only; their backs are black. Objects sit
   near the origin, about 0.3 in radius.
 
+A rig like a real one (opt-in)
+------------------------------
+The above is the default. A rig given a
+:class:`~drivers.virtual.realism.Realism` departs from it where a real rig
+does, and only there:
+
+* the camera is a :class:`~drivers.virtual.projection.PinholeCamera`: any
+  image size ``H x W`` (independent of ``N``), posed anywhere in front of
+  the box, with OpenCV's intrinsics and lens distortion; pixel (row ``i``,
+  column ``j``) with jitter ``(a, b)`` shoots its ray through the image point
+  ``(j + a - 0.5, i + b - 0.5)``. The backdrop is a quadrilateral in the
+  photograph, the room (and the side monitors, obliquely) around it;
+* each monitor may be tilted about its centre and bulge a little
+  (:class:`MonitorShape`), its texture coordinates staying on its own
+  surface (arc length across, height down); its corners are those of the
+  flat face, tilted;
+* a displayed value ``d`` emits ``black + primaries @ d**gamma`` per monitor
+  (:meth:`~drivers.virtual.realism.MonitorModel.emit`).
+
+The backdrop's texture coordinate of every camera pixel is then published
+by :meth:`~drivers.virtual.rig.VirtualRig.texture_coordinates`.
+
 Solids
 ------
 A :class:`ConvexSolid` is the intersection of convex primitives (sphere,
