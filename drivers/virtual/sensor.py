@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from drivers.virtual.camera import VirtualCamera
 from envmatte.errors import SimulationError
 
 
@@ -83,7 +84,8 @@ class SensorModel:
         units (``1 / full well`` in electrons; Gaussian approximation of
         Poisson). 0 is off.
     read_noise : float
-        Standard deviation of signal-independent noise, full-scale units. 0 is off.
+        Standard deviation of signal-independent noise, full-scale units
+        (the sensor's ``noise``). 0 is off.
     curve : ToneCurve
         The response.
     """
@@ -95,8 +97,8 @@ class SensorModel:
     curve: ToneCurve = ToneCurve()
 
 
-class RealisticSensor:
-    """A sensor with the imperfections of :class:`SensorModel`; the interface of ``VirtualCamera``.
+class RealisticSensor(VirtualCamera):
+    """A sensor with the imperfections of :class:`SensorModel`; a ``VirtualCamera`` in every other way.
 
     A capture stores ::
 
@@ -104,7 +106,11 @@ class RealisticSensor:
         x = s + sqrt(shot_noise * max(s, 0)) n1 + read_noise n2      (n1, n2 standard normal)
         value = round(curve.forward(x) * white)
 
-    with ``white = 2**bit_depth - 1``.
+    with ``white = 2**bit_depth - 1``. Its :attr:`response` is the nominal
+    one a camera driver publishes, ``{"kind": "gamma", "gamma":
+    curve.gamma, "white": white}``: the truth only with the toe, shoulder
+    and black level off. The truth is :attr:`curve` (``value / white =
+    curve.forward(x)``), which photometric calibration has to find.
 
     Parameters
     ----------
@@ -118,35 +124,10 @@ class RealisticSensor:
     """
 
     def __init__(self, model: SensorModel, *, bit_depth: int = 16, exposure: float = 1.0, seed: int = 0) -> None:
-        if model.shot_noise < 0.0 or model.read_noise < 0.0 or exposure <= 0.0 or not 1 <= bit_depth <= 16:
-            raise SimulationError(
-                "a realistic sensor needs shot_noise >= 0, read_noise >= 0, exposure > 0 and 1 <= bit_depth <= 16; "
-                f"got {model.shot_noise}, {model.read_noise}, {exposure}, {bit_depth}"
-            )
+        if model.shot_noise < 0.0:
+            raise SimulationError(f"a realistic sensor needs shot_noise >= 0, got {model.shot_noise}")
+        super().__init__(noise=model.read_noise, gamma=model.curve.gamma, bit_depth=bit_depth, exposure=exposure, seed=seed)
         self.model = model
-        self.bit_depth = int(bit_depth)
-        self.exposure = float(exposure)
-        self._rng = np.random.default_rng(seed)
-
-    @property
-    def white(self) -> int:
-        """The stored value of full scale, ``2**bit_depth - 1``."""
-        return 2**self.bit_depth - 1
-
-    @property
-    def gamma(self) -> float:
-        """The response's nominal gamma (what a data sheet states), :attr:`ToneCurve.gamma`."""
-        return self.model.curve.gamma
-
-    @property
-    def response(self) -> dict:
-        """The nominal response a camera driver publishes: ``{"kind": "gamma", "gamma": g, "white": w}``.
-
-        Only with the toe, shoulder and black level off is it the truth; the
-        truth is :attr:`curve` (``value / white = curve.forward(x)``), which
-        photometric calibration has to find.
-        """
-        return {"kind": "gamma", "gamma": self.gamma, "white": self.white}
 
     @property
     def curve(self) -> ToneCurve:
@@ -182,6 +163,6 @@ class RealisticSensor:
         gen = rng or self._rng
         if self.model.shot_noise > 0.0:
             signal = signal + np.sqrt(self.model.shot_noise * np.maximum(signal, 0.0)) * gen.standard_normal(signal.shape)
-        if self.model.read_noise > 0.0:
-            signal = signal + gen.normal(0.0, self.model.read_noise, signal.shape)
+        if self.noise > 0.0:
+            signal = signal + gen.normal(0.0, self.noise, signal.shape)
         return np.rint(self.model.curve.forward(signal) * self.white).astype(np.uint16)
