@@ -96,7 +96,9 @@ class CameraModel(_Model):
         """The camera's geometry for an ``(H, W)`` image."""
         return PinholeCamera(tuple(shape), self.position, self.look_at, self.up, self.hfov_deg, self.dist_coeffs)
 
-    def sensor(self, shape: tuple[int, int], *, bit_depth: int = 16, exposure: float = 1.0, seed: int = 0) -> RealisticSensor:
+    def sensor(
+        self, shape: tuple[int, int], *, bit_depth: int = 16, exposure: float = 1.0, seed: int = 0
+    ) -> RealisticSensor:
         """The camera's sensor for an ``(H, W)`` image (see :class:`RealisticSensor`)."""
         vignetting = self.pinhole(shape).vignetting(self.vignetting) if self.vignetting else None
         model = SensorModel(vignetting, self.crosstalk, self.shot_noise, self.read_noise, self.curve)

@@ -126,7 +126,9 @@ class RealisticSensor(VirtualCamera):
     def __init__(self, model: SensorModel, *, bit_depth: int = 16, exposure: float = 1.0, seed: int = 0) -> None:
         if model.shot_noise < 0.0:
             raise SimulationError(f"a realistic sensor needs shot_noise >= 0, got {model.shot_noise}")
-        super().__init__(noise=model.read_noise, gamma=model.curve.gamma, bit_depth=bit_depth, exposure=exposure, seed=seed)
+        super().__init__(
+            noise=model.read_noise, gamma=model.curve.gamma, bit_depth=bit_depth, exposure=exposure, seed=seed
+        )
         self.model = model
 
     @property
@@ -162,7 +164,8 @@ class RealisticSensor(VirtualCamera):
         signal = self.linear(radiance)
         gen = rng or self._rng
         if self.model.shot_noise > 0.0:
-            signal = signal + np.sqrt(self.model.shot_noise * np.maximum(signal, 0.0)) * gen.standard_normal(signal.shape)
+            spread = np.sqrt(self.model.shot_noise * np.maximum(signal, 0.0))
+            signal = signal + spread * gen.standard_normal(signal.shape)
         if self.noise > 0.0:
             signal = signal + gen.normal(0.0, self.noise, signal.shape)
         return np.rint(self.model.curve.forward(signal) * self.white).astype(np.uint16)

@@ -144,7 +144,11 @@ def test_texture_resolution_is_independent_of_the_camera(n):
 
 @pytest.mark.parametrize(
     "curve",
-    [ToneCurve(), ToneCurve(toe=0.03, shoulder=1.0, gamma=2.2, black=0.02), ToneCurve(toe=0.5, shoulder=4.0, gamma=1.0)],
+    [
+        ToneCurve(),
+        ToneCurve(toe=0.03, shoulder=1.0, gamma=2.2, black=0.02),
+        ToneCurve(toe=0.5, shoulder=4.0, gamma=1.0),
+    ],
 )
 def test_response_inverse_inverts_the_forward_curve(curve):
     x = np.linspace(0.0, 1.0, 2001)
@@ -184,9 +188,10 @@ def test_ideal_realism_is_the_texture_camera():
 
 def _switches() -> list[str]:
     """The imperfections the realistic preset turns on."""
-    camera = [k for k in CameraModel.model_fields if getattr(REAL.camera, k) != CameraModel.model_fields[k].default]
-    screen = [k for k in MonitorModel.model_fields if getattr(REAL.monitor("back"), k) != MonitorModel.model_fields[k].default]
-    return camera + screen
+    def on(model, fields):
+        return [k for k in fields if getattr(model, k) != fields[k].default]
+
+    return on(REAL.camera, CameraModel.model_fields) + on(REAL.monitor("back"), MonitorModel.model_fields)
 
 
 def _photograph(realism: Realism) -> np.ndarray:
