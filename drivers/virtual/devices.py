@@ -28,7 +28,9 @@ camera (``driver: virtual``) - also defines the world
     :class:`~drivers.virtual.realism.CameraModel` and
     :class:`~drivers.virtual.realism.MonitorModel`; the realistic sensor's
     noise and response are there, so ``noise`` and ``gamma`` other than
-    their defaults are refused);
+    their defaults are refused; the camera's ``response`` is then nominal,
+    a power law of ``response_gamma``, and the truths calibration must find
+    are on :attr:`VirtualWorld.rig` and :attr:`VirtualWorld.sensor`);
     ``faults``: ``fail_open`` (message), ``timeout_on`` (trigger indices),
     ``corrupt_on`` (trigger indices), ``hang_after`` (count).
 display

@@ -437,7 +437,7 @@ class MonitorShape:
         Bulge of the screen toward the viewer at its centre, as a fraction of
         its width (negative: hollow). The screen is the parabolic cylinder
         ``h = sagitta * (1 - 4 a**2)`` over ``a`` in ``[-0.5, 0.5]`` across
-        it (within ``sagitta**3`` of a circular arc), straight along its
+        it (within ``4 sagitta**3`` of a circular arc), straight along its
         height. 0 is off (flat).
 
     Texture coordinates stay on the screen's own surface: ``u`` is the arc
@@ -474,7 +474,7 @@ class MonitorShape:
 FLAT = MonitorShape()
 
 
-def _first_root(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _roots(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Both roots of ``a t^2 + b t + c = 0`` without cancellation (``inf`` where none).
 
     With ``a = 0`` the second root is the linear one, ``-c / b``.
@@ -543,7 +543,7 @@ def monitor_coordinates(
             a0, h0 = (o - center) @ across, (o - center) @ emit
             da = d @ across
             # h0 + t rate = s (1 - 4 (a0 + t da)^2)
-            roots = _first_root(4.0 * s * da**2, rate + 8.0 * s * a0 * da, h0 - s + 4.0 * s * a0**2)
+            roots = _roots(4.0 * s * da**2, rate + 8.0 * s * a0 * da, h0 - s + 4.0 * s * a0**2)
             t = np.full(n, np.inf)
             for root in roots:
                 ok = np.isfinite(root) & (root > 0.0) & (np.abs(a0 + root * da) <= BOX_HALF) & (root < t)
