@@ -197,6 +197,22 @@ class VirtualRig:
         """
         return self.transport.render(images)
 
+    def backdrop_corners(self) -> np.ndarray:
+        """Where the backdrop's corners are in the image, with the object absent.
+
+        Returns
+        -------
+        (4, 2) float64
+            Image coordinates ``(x, y)`` (pixel ``(i, j)``'s centre at
+            ``(j, i)``, as in :mod:`~drivers.virtual.projection`) of texture
+            corners ``(u, v) = (0, 0), (N, 0), (N, N), (0, N)``. They may lie
+            outside the image.
+        """
+        if self.optics is None:
+            h, w = self.shape
+            return np.array([[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]]) - 0.5
+        return self.optics.project(self.realism.monitor("back").shape.corners(FACES["back"]))
+
     def texture_coordinates(self, *, corners: bool = False) -> np.ndarray:
         """Where each pixel centre sees the backdrop, with the object absent: the truth of registration.
 

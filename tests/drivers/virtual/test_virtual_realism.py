@@ -80,6 +80,9 @@ def test_backdrop_is_a_quadrilateral_at_the_pinhole_projection_of_its_corners():
     expected = _project(realism.camera, SHAPE, _backdrop_points(realism.monitor("back"), uv))
     found = np.array([_dot_centroid(rig, r, c) for r, c in corners])
     assert np.abs(found - expected).max() < 1.0
+    square = np.array([[0, 0], [1, 0], [1, 1], [0, 1.0]])
+    outer = _project(realism.camera, SHAPE, _backdrop_points(realism.monitor("back"), square))
+    assert np.abs(rig.backdrop_corners() - outer).max() < 1e-9
     # The room is around it: the image corners see no monitor, only dim room light.
     ambient = rig.empty.ambient
     room = rig.scene.room.ambient
@@ -127,6 +130,7 @@ def test_texture_map_of_the_texture_camera_is_the_cell_grid():
     rig = VirtualRig("glass-sphere", resolution=(8, 12), texture_resolution=24, spp=1)
     uv = rig.texture_coordinates()
     assert np.allclose(uv[2, 3], [(3 + 0.5) * 24 / 12, (2 + 0.5) * 24 / 8])
+    assert rig.backdrop_corners().tolist() == [[-0.5, -0.5], [11.5, -0.5], [11.5, 7.5], [-0.5, 7.5]]
     corners = rig.texture_coordinates(corners=True)
     assert corners.shape == (9, 13, 2)
     assert np.allclose(corners[0, 0], [0, 0]) and np.isnan(corners[8, 12]).all()  # the far edge is outside [0, N)
