@@ -90,7 +90,7 @@ def score(
     for name, env in environments(rig.faces, rig.texture_resolution).items():
         truth = rig.ground_truth(env)
         ours = composite(matte, env)
-        theirs = alpha_composite(F_a, alpha_a, env[rig.faces[0]])
+        theirs = alpha_composite(F_a, alpha_a, env[rig.faces[0]], direct=matte.direct)
         scores.append(Score(name, psnr(ours, truth, mask), psnr(theirs, truth, mask)))
         images[name] = {"alpha": theirs, "matte": ours, "truth": truth}
     return scores, images

@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 from concurrent.futures import Executor
-from typing import Callable
+from typing import Callable, Mapping
 
 import numpy as np
 
 from calibration.photometry import linearize
+from calibration.registration import Registration, register
 from extraction.alpha import alpha_only
 from extraction.extract import FacePhotos, extract_matte
+from extraction.frame import CameraFrame
 from extraction.matte import EnvironmentMatte
 from extraction.settings import ExtractionSettings
 from rigd.session import Session
@@ -30,6 +32,39 @@ def load_face(session: Session, face: str) -> FacePhotos:
         return {p.name: linearize(session.read_frame(face, pass_, p.name), response) for p in session.sequence}
 
     return FacePhotos(name=face, objects=load("object"), references=load("reference") if role == "backdrop" else None)
+
+
+def registration_of(session: Session, references: Mapping[str, np.ndarray] | None = None) -> Registration:
+    """A camera-frame session's registration: the stored one, or one made now and stored with the session.
+
+    Parameters
+    ----------
+    session : Session
+        In the camera's frame.
+    references : mapping of pattern name to (H, W, 3) float32, optional
+        The backdrop's linear reference photographs, if already loaded.
+
+    Raises
+    ------
+    RegistrationError
+        If the reference photographs cannot be registered to the backdrop.
+    """
+    path = session.stored_registration()
+    if path is not None:
+        return Registration.load(path)
+    if references is None:
+        references = load_face(session, session.backdrop).references
+    registration = register(references, session.sequence)
+    registration.save(session.registration_path)
+    session.list_registration()
+    return registration
+
+
+def camera_frame(session: Session, backdrop: FacePhotos) -> CameraFrame | None:
+    """Where the camera's pixels see the backdrop; None for a session in the texture frame."""
+    if session.manifest.frame == "texture":
+        return None
+    return CameraFrame(registration_of(session, backdrop.references).footprint)
 
 
 def face_photos(session: Session) -> list[FacePhotos]:
@@ -77,11 +112,13 @@ def extract_session(
     progress: Callable[[int, int], None] | None = None,
     executor: Executor | None = None,
 ) -> EnvironmentMatte:
-    """The environment matte of a complete session."""
+    """The environment matte of a complete session (registered first if it is in the camera's frame)."""
+    faces = face_photos(session)
     matte = extract_matte(
         session.sequence,
-        face_photos(session),
+        faces,
         settings or ExtractionSettings(),
+        frame=camera_frame(session, faces[0]),
         progress=progress,
         executor=executor,
     )

@@ -17,7 +17,7 @@ from typing import Any
 from envmatte.errors import EnvMatteError, ExtractionError
 from extraction.extract import FaceSolution, Preparation, assemble, prepare, solve_face
 from extraction.matte import EnvironmentMatte
-from rigd.extract import load_face
+from rigd.extract import camera_frame, load_face
 from rigd.pool import extraction_settings
 
 
@@ -59,7 +59,8 @@ class FaceExtractor:
             photos = load_face(engine.stored.session, face)  # read back, checksums verified
             if face == self.backdrop:
                 try:
-                    prep = prepare(engine.stored.session.sequence, photos, self.settings)
+                    session = engine.stored.session
+                    prep = prepare(session.sequence, photos, self.settings, frame=camera_frame(session, photos))
                 except BaseException as exc:
                     self._publish(exc)
                     raise

@@ -32,6 +32,8 @@ def simulate_session(
         sequence=sequence,
         faces=faces,
         response=rig.camera.response,
+        # A camera that frames the backdrop texel for texel needs no registration.
+        frame="texture" if rig.optics is None else "camera",
         rig={
             "kind": "virtual",
             "scene": rig.scene.name,
