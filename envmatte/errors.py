@@ -14,6 +14,8 @@ boundary with ``raise ... from exc`` so callers catch these classes only::
     │   │   └── MissingFrameError   a frame the manifest lists is absent
     │   └── ImageReadError      an image file (PNG, TIFF, JPEG)
     ├── ExtractionError         photographs that cannot yield a matte
+    ├── RegistrationError       photographs that cannot be mapped to a texture
+    │   └── RegistrationFormatError  a registration file (.zip)
     ├── SimulationError         an unknown scene or impossible virtual rig
     ├── ProfileError            a rig profile (YAML) that does not validate
     ├── StateError              an illegal transition of the capture state machine
@@ -61,6 +63,14 @@ class ImageReadError(FileFormatError):
 
 class ExtractionError(EnvMatteError):
     """The photographs of a face cannot be turned into an environment matte."""
+
+
+class RegistrationError(EnvMatteError):
+    """Camera photographs of a face cannot be registered to its texture."""
+
+
+class RegistrationFormatError(RegistrationError, FileFormatError):
+    """A registration file is corrupt, truncated, oversized or of another format."""
 
 
 class SimulationError(EnvMatteError):

@@ -1,0 +1,565 @@
+"""Registration: which point of the backdrop's texture each camera pixel sees.
+
+A camera sees the backdrop monitor in perspective, through a distorting lens,
+with the room around it. :func:`register` turns the reference (object absent)
+Gray-code photographs of the backdrop into a dense map from camera pixels to
+texel coordinates:
+
+1. :mod:`calibration.decode` decodes every pixel to a sub-texel position,
+   using only the stripe levels the camera resolves;
+2. a geometric model, a pinhole camera with OpenCV's lens distortion
+   (``k1, k2, p1, p2[, k3]``) looking at a plane, is fitted robustly with
+   ``cv2.findHomography`` (USAC MAGSAC) then ``cv2.calibrateCamera`` on the
+   decoded correspondences;
+3. since a real monitor is a little curved and its pixels are not the model,
+   the dense map is the model plus a smoothed residual (a normalised Gaussian
+   convolution of ``decoded - model`` weighted by each decode's confidence).
+   Decodes far from that local map are outliers: flagged, counted, named,
+   and replaced by the map.
+
+The result, a :class:`Registration`, also holds each pixel's footprint: the
+axis-aligned box of the pixel's square mapped into the texture (from the
+map's Jacobian), in texture fractions ``(l, r, t, b)`` as the matte's
+rectangles are, so the compositor can use it for the directly seen backdrop.
+:func:`identity` is the registration of photographs already in the texture
+frame (session format version 1), so downstream code has one path.
+
+File format: a zip of ``.npy`` arrays (``u``, ``v``, ``valid``, ``error``,
+``footprint``, ``outliers``) and ``meta.json`` (``{"format":
+"envmatte-registration", "version": 1, "shape": [H, W], "resolution": N,
+"levels": {"x": [...], "y": [...]}, "model": {...}}``), no pickle, written
+atomically; :meth:`Registration.load` refuses damaged or oversized files.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import zipfile
+import zlib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from calibration.decode import (
+    Decoding,
+    backdrop_mask,
+    decode_axis,
+    estimate_noise,
+    resolved_bits,
+    stripe_fractions,
+)
+from envmatte.atomic import atomic_write_bytes
+from envmatte.errors import RegistrationError, RegistrationFormatError
+from extraction.patterns import PatternSequence
+
+FORMAT = "envmatte-registration"
+VERSION = 1
+#: Largest camera image a registration file may describe, in pixels.
+MAX_PIXELS = 100_000_000
+#: Bytes of one pixel over all arrays: u, v, error, 4 footprint float32; 2 bools.
+_PIXEL_BYTES = 4 * 7 + 2
+_ARRAYS = {"u": np.float32, "v": np.float32, "valid": np.bool_, "error": np.float32,
+           "footprint": np.float32, "outliers": np.bool_}  # fmt: skip
+_UNDISTORT = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-12)
+
+
+@dataclass(frozen=True)
+class Registration:
+    """A dense map from camera pixels to one face's texture.
+
+    Attributes
+    ----------
+    u, v : ndarray of shape (H, W), float32
+        Texel column and row of each camera pixel's centre (texel ``c``
+        covers ``[c, c + 1)``); NaN where not ``valid``.
+    valid : ndarray of shape (H, W), bool
+        Pixels whose centre lies on the backdrop.
+    error : ndarray of shape (H, W), float32
+        ``|decoded - model|`` in texels: how far each pixel's own decode lies
+        from the geometric model (NaN where nothing was decoded).
+    footprint : ndarray of shape (H, W, 4), float32
+        ``(l, r, t, b)`` in texture fractions: the axis-aligned box of the
+        pixel's square mapped into the texture; zeros where not ``valid``.
+    outliers : ndarray of shape (H, W), bool
+        Decodes rejected as wrong; the map there comes from their neighbours.
+    resolution : int
+        Texels per side of the face's texture.
+    levels : dict
+        ``{"x": bits, "y": bits}``: the Gray bits decoded per axis.
+    model : dict
+        The geometric model's parameters (JSON-able), see :class:`PlanarModel`.
+    """
+
+    u: np.ndarray
+    v: np.ndarray
+    valid: np.ndarray
+    error: np.ndarray
+    footprint: np.ndarray
+    outliers: np.ndarray
+    resolution: int
+    levels: dict = field(default_factory=dict)
+    model: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        problems = _check_arrays({k: getattr(self, k) for k in _ARRAYS})
+        if problems:
+            raise RegistrationError("inconsistent registration: " + "; ".join(problems))
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(H, W)`` of the camera image."""
+        return self.valid.shape
+
+    @property
+    def outlier_count(self) -> int:
+        return int(self.outliers.sum())
+
+    def outlier_summary(self, *, limit: int = 5) -> str:
+        """The outliers in words: how many, and the first few ``(row, column)``."""
+        rows, cols = np.nonzero(self.outliers)
+        if rows.size == 0:
+            return "no outliers"
+        where = ", ".join(f"({r}, {c})" for r, c in zip(rows[:limit], cols[:limit]))
+        more = f" and {rows.size - limit} more" if rows.size > limit else ""
+        return f"{rows.size} outlier pixel(s) at (row, column) {where}{more}"
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write atomically to ``path`` (conventionally ``*.zip``)."""
+        header = {"format": FORMAT, "version": VERSION, "shape": list(self.shape),
+                  "resolution": self.resolution, "levels": self.levels, "model": self.model}  # fmt: skip
+        buf = io.BytesIO()
+        with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1) as z:
+            z.writestr("meta.json", json.dumps(header, indent=2))
+            for name in _ARRAYS:
+                member = io.BytesIO()
+                np.lib.format.write_array(member, np.ascontiguousarray(getattr(self, name)), allow_pickle=False)
+                z.writestr(f"{name}.npy", member.getvalue())
+        return atomic_write_bytes(path, buf.getvalue())
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "Registration":
+        """Read a file written by :meth:`save`, refusing anything damaged.
+
+        Raises
+        ------
+        RegistrationFormatError
+            If the file is missing, truncated, fails a CRC, is of another
+            format or version, is larger than its image needs, or holds arrays
+            of the wrong shape, dtype or range.
+        """
+        path = Path(path)
+        where = f"registration {path}"
+        redo = "register the face again from its reference photographs"
+        try:
+            z = zipfile.ZipFile(path)
+        except FileNotFoundError:
+            raise RegistrationFormatError(f"{where} does not exist") from None
+        except (zipfile.BadZipFile, OSError) as exc:
+            raise RegistrationFormatError(f"{where} is not a readable registration file ({exc}); {redo}") from exc
+        with z:
+            try:
+                header = json.loads(z.read("meta.json"))
+                _check_header(header, z, where)
+                arrays = {
+                    name: np.lib.format.read_array(io.BytesIO(z.read(f"{name}.npy")), allow_pickle=False)
+                    for name in _ARRAYS
+                }
+            except RegistrationFormatError:
+                raise
+            except KeyError as exc:
+                raise RegistrationFormatError(f"{where} lacks the member {exc.args[0]}; it is incomplete") from exc
+            except (zipfile.BadZipFile, OSError, ValueError, EOFError, zlib.error) as exc:
+                raise RegistrationFormatError(f"{where} is damaged ({exc}); {redo}") from exc
+        problems = _check_arrays(arrays)
+        if not problems and list(arrays["valid"].shape) != header["shape"]:
+            problems = [f"arrays have shape {arrays['valid'].shape}, meta.json says {header['shape']}"]
+        if problems:
+            raise RegistrationFormatError(f"{where} is inconsistent: " + "; ".join(problems))
+        levels = {axis: tuple(bits) for axis, bits in header.get("levels", {}).items()}
+        return cls(**arrays, resolution=header["resolution"], levels=levels, model=header.get("model", {}))
+
+
+def _check_header(header: object, z: zipfile.ZipFile, where: str) -> None:
+    """Refuse another format or version, and members larger than the image needs."""
+    if not isinstance(header, dict) or header.get("format") != FORMAT:
+        got = header.get("format") if isinstance(header, dict) else None
+        raise RegistrationFormatError(f"{where} is not a registration (format {got!r})")
+    if header.get("version") != VERSION:
+        raise RegistrationFormatError(
+            f"{where} has format version {header.get('version')!r}; this software reads version {VERSION}"
+        )
+    shape = header.get("shape")
+    if not (isinstance(shape, list) and len(shape) == 2 and all(isinstance(n, int) and n > 0 for n in shape)):
+        raise RegistrationFormatError(f"{where}: meta.json 'shape' must be [H, W], got {shape!r}")
+    if not isinstance(header.get("resolution"), int) or header["resolution"] < 2:
+        raise RegistrationFormatError(f"{where}: meta.json 'resolution' must be an integer >= 2")
+    pixels = shape[0] * shape[1]
+    # npy headers are small; anything beyond the arrays' bytes is not a registration
+    budget = pixels * _PIXEL_BYTES + 64 * 1024
+    declared = sum(info.file_size for info in z.infolist())
+    if pixels > MAX_PIXELS or declared > budget:
+        raise RegistrationFormatError(
+            f"{where} is oversized ({declared} bytes for a {shape[0]} x {shape[1]} image, "
+            f"at most {min(pixels, MAX_PIXELS) * _PIXEL_BYTES + 64 * 1024}); it is not a registration this software wrote"
+        )
+
+
+def _check_arrays(arrays: dict[str, np.ndarray]) -> list[str]:
+    """Problems with shapes, dtypes and values, as messages (empty if none)."""
+    valid = arrays["valid"]
+    if valid.ndim != 2:
+        return [f"valid must be (H, W), got shape {valid.shape}"]
+    problems = []
+    for name, dtype in _ARRAYS.items():
+        a = arrays[name]
+        want = valid.shape + ((4,) if name == "footprint" else ())
+        if a.shape != want:
+            problems.append(f"{name} has shape {a.shape}, expected {want}")
+        elif a.dtype != dtype:
+            problems.append(f"{name} has dtype {a.dtype}, expected {np.dtype(dtype)}")
+    if problems:
+        return problems
+    on = np.isfinite(arrays["u"]) & np.isfinite(arrays["v"])
+    if np.any(on != valid):
+        problems.append("u and v must be finite exactly where valid")
+    box = arrays["footprint"]
+    if not np.all(np.isfinite(box)) or box.min(initial=0) < 0 or box.max(initial=0) > 1:
+        problems.append("footprints lie outside the unit square")
+    elif np.any(box[..., 1] < box[..., 0]) or np.any(box[..., 3] < box[..., 2]):
+        problems.append("some footprints have r < l or b < t")
+    return problems
+
+
+@dataclass(frozen=True)
+class PlanarModel:
+    """A pinhole camera with OpenCV lens distortion looking at the texture plane.
+
+    The plane holds texel coordinates ``(u, v, 0)``; ``rvec, tvec`` put it in
+    the camera's frame; ``camera_matrix`` and ``distortion``
+    (``k1, k2, p1, p2, k3``) are OpenCV's. Principal point fixed at the
+    image's centre and square pixels: one view of a plane fixes no more.
+    """
+
+    camera_matrix: np.ndarray
+    distortion: np.ndarray
+    rvec: np.ndarray
+    tvec: np.ndarray
+    rms_px: float
+
+    def to_texture(self, points: np.ndarray) -> np.ndarray:
+        """Texel coordinates ``(u, v)`` seen by camera points ``(x, y)``, shape (n, 2)."""
+        ideal = cv2.undistortPoints(
+            np.ascontiguousarray(points, np.float64).reshape(-1, 1, 2), self.camera_matrix, self.distortion,
+            criteria=_UNDISTORT,
+        ).reshape(-1, 2)
+        rot = cv2.Rodrigues(self.rvec)[0]
+        plane = np.column_stack([rot[:, 0], rot[:, 1], self.tvec.ravel()])
+        uvw = np.column_stack([ideal, np.ones(len(ideal))]) @ np.linalg.inv(plane).T
+        return uvw[:, :2] / uvw[:, 2:]
+
+    def to_camera(self, texels: np.ndarray) -> np.ndarray:
+        """Camera points ``(x, y)`` that see texel coordinates ``(u, v)``, shape (n, 2)."""
+        obj = np.column_stack([np.asarray(texels, np.float64).reshape(-1, 2), np.zeros(len(texels))])
+        return cv2.projectPoints(obj, self.rvec, self.tvec, self.camera_matrix, self.distortion)[0].reshape(-1, 2)
+
+    def dense(self, shape: tuple[int, int], *, step: int = 4) -> tuple[np.ndarray, np.ndarray]:
+        """``u, v`` of every pixel centre of an ``(H, W)`` image, float64.
+
+        Evaluated every ``step`` pixels and interpolated bicubically: the map is
+        smooth at that scale, so this loses nothing measurable.
+        """
+        h, w = shape
+        # nodes one step before the image to two past it: every pixel has four cubic taps
+        ys = np.arange(-step, h + 3 * step, step, dtype=np.float64)
+        xs = np.arange(-step, w + 3 * step, step, dtype=np.float64)
+        gx, gy = np.meshgrid(xs, ys)
+        uv = self.to_texture(np.column_stack([gx.ravel(), gy.ravel()])).reshape(len(ys), len(xs), 2)
+        uv = _cubic(_cubic(uv, w, step, axis=1), h, step, axis=0)
+        return uv[..., 0], uv[..., 1]
+
+    def to_dict(self) -> dict:
+        return {"kind": "pinhole-plane", "camera_matrix": self.camera_matrix.tolist(),
+                "distortion": self.distortion.ravel().tolist(), "rvec": self.rvec.ravel().tolist(),
+                "tvec": self.tvec.ravel().tolist(), "rms_px": self.rms_px}  # fmt: skip
+
+    @classmethod
+    def from_dict(cls, data: Mapping) -> "PlanarModel":
+        try:
+            return cls(
+                camera_matrix=np.array(data["camera_matrix"], np.float64).reshape(3, 3),
+                distortion=np.array(data["distortion"], np.float64).ravel(),
+                rvec=np.array(data["rvec"], np.float64).reshape(3, 1),
+                tvec=np.array(data["tvec"], np.float64).reshape(3, 1),
+                rms_px=float(data["rms_px"]),
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise RegistrationError(f"not a planar camera model: {exc!r}") from exc
+
+
+def fit_model(
+    camera: np.ndarray,
+    texels: np.ndarray,
+    image_size: tuple[int, int],
+    *,
+    k3: bool = False,
+    gross_texels: float = 4.0,
+    resolution: int,
+) -> tuple[PlanarModel, np.ndarray]:
+    """Fit a :class:`PlanarModel` robustly to point correspondences.
+
+    Parameters
+    ----------
+    camera : ndarray of shape (n, 2)
+        Camera points ``(x, y)``.
+    texels : ndarray of shape (n, 2)
+        The texel coordinates ``(u, v)`` they decoded to.
+    image_size : (W, H)
+    k3 : bool, keyword-only
+        Fit the third radial coefficient too (wide-angle lenses).
+    gross_texels : float, keyword-only
+        Residuals beyond this many texels (or beyond six times the median
+        residual) are outliers of the fit.
+    resolution : int, keyword-only
+        Texels per side; the initial homography's threshold is a sixteenth.
+
+    Returns
+    -------
+    model : PlanarModel
+    inliers : ndarray of shape (n,), bool
+    """
+    if len(camera) < 12:
+        raise RegistrationError(
+            f"only {len(camera)} camera pixels decoded to the backdrop; check that the camera sees the "
+            "backdrop monitor and that the solid photographs differ"
+        )
+    camera = np.asarray(camera, np.float32)
+    texels = np.asarray(texels, np.float32)
+    _, inliers = cv2.findHomography(camera, texels, cv2.USAC_MAGSAC, max(gross_texels, resolution / 16), maxIters=2000, confidence=0.999)
+    if inliers is None:
+        raise RegistrationError("no homography fits the decoded backdrop; check the stripe photographs")
+    inliers = inliers.ravel().astype(bool)
+    w, h = image_size
+    f = float(max(w, h))
+    flags = cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_FIX_PRINCIPAL_POINT | cv2.CALIB_FIX_ASPECT_RATIO
+    flags |= 0 if k3 else cv2.CALIB_FIX_K3
+    obj = np.column_stack([texels, np.zeros(len(texels), np.float32)])
+    for _ in range(3):
+        guess = np.array([[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1]])
+        rms, matrix, dist, rvecs, tvecs = cv2.calibrateCamera(
+            [obj[inliers].reshape(-1, 1, 3)], [camera[inliers].reshape(-1, 1, 2)], (w, h), guess, np.zeros(5),
+            flags=flags, criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12),
+        )
+        model = PlanarModel(matrix, dist.ravel(), rvecs[0], tvecs[0], float(rms))
+        residual = np.linalg.norm(model.to_texture(camera) - texels, axis=1)
+        keep = residual < max(gross_texels, 6.0 * float(np.median(residual[inliers])))
+        if np.array_equal(keep, inliers):
+            break
+        inliers = keep
+    return model, inliers
+
+
+def _cubic(nodes: np.ndarray, size: int, step: int, *, axis: int) -> np.ndarray:
+    """Catmull-Rom interpolation along ``axis`` from nodes at ``-step, 0, step, ...`` to ``0 .. size - 1``."""
+    p = (np.arange(size) + step) / step
+    i = np.floor(p).astype(np.intp)
+    t = (p - i).reshape((-1,) + (1,) * (nodes.ndim - 1 - axis))
+    weights = ((-t**3 + 2 * t**2 - t) / 2, (3 * t**3 - 5 * t**2 + 2) / 2, (-3 * t**3 + 4 * t**2 + t) / 2, (t**3 - t**2) / 2)
+    return sum(wk * np.take(nodes, i + k - 1, axis=axis) for k, wk in enumerate(weights))
+
+
+def register(
+    photos: Mapping[str, np.ndarray],
+    sequence: PatternSequence,
+    *,
+    smoothing: float = 3.0,
+    outlier_texels: float = 1.0,
+    min_stripe_px: float = 2.0,
+    k3: bool = False,
+    max_points: int = 20_000,
+) -> Registration:
+    """Register camera photographs of the backdrop to its texture.
+
+    Parameters
+    ----------
+    photos : mapping of pattern name to ndarray of shape (H, W, 3), float32
+        Linear reference photographs (object absent) of every pattern of
+        ``sequence``, as :func:`calibration.photometry.linearize` returns them.
+    sequence : PatternSequence
+        What the backdrop showed.
+    smoothing : float, keyword-only
+        Standard deviation, in camera pixels, of the Gaussian that smooths
+        the residual between the decodes and the model.
+    outlier_texels : float, keyword-only
+        A decode farther than this (or than four of its own standard errors)
+        from the locally corrected map is an outlier.
+    min_stripe_px : float, keyword-only
+        Narrowest stripe, in camera pixels, that is decoded.
+    k3 : bool, keyword-only
+        Fit the third radial distortion coefficient too.
+    max_points : int, keyword-only
+        Correspondences, spread evenly over the backdrop, for the model fit.
+
+    Returns
+    -------
+    Registration
+
+    Raises
+    ------
+    RegistrationError
+        If a photograph is missing or misshapen, or too little of the
+        backdrop is seen to fit a model.
+    """
+    white = np.asarray(photos.get("solid-0", np.empty(0)), np.float32)
+    black = np.asarray(photos.get("solid-1", np.empty(0)), np.float32)
+    if white.ndim != 3 or white.shape != black.shape:
+        raise RegistrationError("the reference photographs solid-0 and solid-1 are missing or of different shapes")
+    shape = white.shape[:2]
+    noise = estimate_noise(black)
+    mask = backdrop_mask(white, black, noise=noise)
+    # pixels at the monitor's border mix it with the room: decoded but not fitted
+    inner = cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    fractions = stripe_fractions(photos, sequence, mask)
+    contrast = _stripe_contrast(white, black, sequence)
+    fraction_noise = noise / np.maximum(contrast, 1e-6)
+    n = sequence.resolution
+    picks = _spread(inner, max_points)
+
+    # a first model from coarse levels only gives each pixel's footprint
+    extent = n / np.sqrt(max(int(mask.sum()), 1))
+    first = {axis: resolved_bits(sequence, extent, min_stripe_px=2 * min_stripe_px) for axis in ("x", "y")}
+    uniform = (np.full(shape, extent / 2), np.full(shape, extent / 2))
+    decoded = _decode(fractions, first, sequence, mask, {"x": uniform, "y": uniform}, fraction_noise, noise)
+    model, _ = fit_model(*_pairs(decoded, picks), shape[::-1], k3=k3, resolution=n)
+    spread = _spreads(*model.dense(shape))
+    levels = {
+        axis: resolved_bits(sequence, float(np.percentile(sum(spread[axis])[inner], 95)), min_stripe_px=min_stripe_px)
+        for axis in ("x", "y")
+    }
+    decoded = _decode(fractions, levels, sequence, mask, spread, fraction_noise, noise)
+    model, _ = fit_model(*_pairs(decoded, picks), shape[::-1], k3=k3, resolution=n)
+    model_u, model_v = model.dense(shape)
+
+    observed = np.stack([decoded.x.position, decoded.y.position]).astype(np.float64)
+    variance = np.stack([decoded.x.variance, decoded.y.variance]).astype(np.float64)
+    residual = observed - np.stack([model_u, model_v])
+    error = np.hypot(*residual)
+    gross = ~inner | ~(error < max(4.0 * outlier_texels, 6.0 * float(np.median(error[inner]))))
+    local = _smooth(residual, variance, gross, smoothing)
+    off = np.hypot(*(residual - local))
+    limit = np.maximum(outlier_texels, 4.0 * np.sqrt(variance.sum(axis=0)))
+    outliers = inner & (gross | ~(off <= limit))
+    local = _smooth(residual, variance, ~inner | outliers, smoothing)
+    u = model_u + local[0]
+    v = model_v + local[1]
+    valid = mask & (u >= 0) & (u < n) & (v >= 0) & (v < n)
+    return Registration(
+        u=np.where(valid, u, np.nan).astype(np.float32),
+        v=np.where(valid, v, np.nan).astype(np.float32),
+        valid=valid,
+        error=np.where(mask, error, np.nan).astype(np.float32),
+        footprint=_footprint(u, v, valid, n),
+        outliers=outliers,
+        resolution=n,
+        levels={axis: tuple(int(b) for b in bits) for axis, bits in levels.items()},
+        model=model.to_dict(),
+    )
+
+
+def _stripe_contrast(white: np.ndarray, black: np.ndarray, sequence: PatternSequence) -> np.ndarray:
+    """Length of the camera-space difference of the two stripe colours, per pixel."""
+    gain = (white - black) / (np.float32(sequence.solid_colors[0]) - np.float32(sequence.solid_colors[1]))
+    diff = gain * (np.float32(sequence.stripe_colors[1]) - np.float32(sequence.stripe_colors[0]))
+    return np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
+
+
+def _spread(mask: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
+    """Rows and columns of at most about ``count`` pixels of ``mask`` on a regular grid."""
+    stride = max(1, int(np.ceil(np.sqrt(mask.sum() / max(count, 1)))))
+    sub = np.zeros_like(mask)
+    sub[::stride, ::stride] = True
+    return np.nonzero(mask & sub)
+
+
+def _pairs(decoded: Decoding, picks: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    rows, cols = picks
+    camera = np.column_stack([cols, rows]).astype(np.float64)
+    texels = np.column_stack([decoded.x.position[picks], decoded.y.position[picks]])
+    return camera, texels
+
+
+def _decode(fractions, levels, sequence, mask, spread, fraction_noise, noise) -> Decoding:
+    axes = {}
+    for axis, bits in levels.items():
+        index = [sequence.bits.index(b) for b in bits]
+        axes[axis] = decode_axis(
+            fractions[axis][index], bits, mask, spread[axis],
+            resolution=sequence.resolution, fraction_noise=fraction_noise,
+        )  # fmt: skip
+    return Decoding(mask=mask, x=axes["x"], y=axes["y"], noise=noise)
+
+
+def _spreads(u: np.ndarray, v: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Per axis ``(|d/dx|, |d/dy|)`` of a map: texels a pixel spans per camera column and row."""
+    uy, ux = np.gradient(u)
+    vy, vx = np.gradient(v)
+    return {"x": (np.abs(ux), np.abs(uy)), "y": (np.abs(vx), np.abs(vy))}
+
+
+def _smooth(residual: np.ndarray, variance: np.ndarray, skip: np.ndarray, sigma: float) -> np.ndarray:
+    """Normalised Gaussian convolution of each residual component, weighted by 1 / variance."""
+    out = np.empty_like(residual)
+    for k in range(2):
+        weight = np.where(skip | ~np.isfinite(residual[k]), 0.0, 1.0 / variance[k]).astype(np.float32)
+        value = np.where(weight > 0, residual[k], 0.0).astype(np.float32)
+        num = cv2.GaussianBlur(weight * value, (0, 0), sigma)
+        den = cv2.GaussianBlur(weight, (0, 0), sigma)
+        # far from any decode the correction fades to zero: the model alone
+        floor = 1e-3 * float(np.max(den, initial=0.0))
+        out[k] = num / (den + floor)
+    return out
+
+
+def _footprint(u: np.ndarray, v: np.ndarray, valid: np.ndarray, resolution: int) -> np.ndarray:
+    """``(l, r, t, b)`` of each pixel's square mapped by the map's Jacobian, texture fractions."""
+    spread = _spreads(u, v)
+    half_u = 0.5 * (spread["x"][0] + spread["x"][1])
+    half_v = 0.5 * (spread["y"][0] + spread["y"][1])
+    box = np.stack([u - half_u, u + half_u, v - half_v, v + half_v], axis=-1) / resolution
+    box = np.clip(box, 0.0, 1.0)
+    return np.where(valid[..., None], box, 0.0).astype(np.float32)
+
+
+def identity(shape: tuple[int, int], resolution: int) -> Registration:
+    """The registration of photographs already in the texture frame.
+
+    Pixel ``(i, j)`` of an ``(H, W)`` photograph shows the backdrop cell
+    ``[j/W, (j+1)/W) x [i/H, (i+1)/H)`` (session format version 1).
+
+    Examples
+    --------
+    >>> reg = identity((2, 4), 8)
+    >>> reg.u[0].tolist(), reg.footprint[1, 0].tolist()
+    ([1.0, 3.0, 5.0, 7.0], [0.0, 0.25, 0.5, 1.0])
+    """
+    h, w = shape
+    if h < 1 or w < 1 or resolution < 2:
+        raise RegistrationError(f"identity registration needs a positive shape and resolution >= 2, got {shape}, {resolution}")
+    cols = np.arange(w, dtype=np.float64)[None, :].repeat(h, 0)
+    rows = np.arange(h, dtype=np.float64)[:, None].repeat(w, 1)
+    footprint = np.stack([cols / w, (cols + 1) / w, rows / h, (rows + 1) / h], axis=-1).astype(np.float32)
+    return Registration(
+        u=((cols + 0.5) * resolution / w).astype(np.float32),
+        v=((rows + 0.5) * resolution / h).astype(np.float32),
+        valid=np.ones(shape, bool),
+        error=np.zeros(shape, np.float32),
+        footprint=footprint,
+        outliers=np.zeros(shape, bool),
+        resolution=int(resolution),
+        levels={},
+        model={"kind": "identity"},
+    )
