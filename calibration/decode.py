@@ -97,6 +97,11 @@ def _photo(photos: Mapping[str, np.ndarray], name: str, shape: tuple[int, ...] |
     return image
 
 
+def _channel_mean(image: np.ndarray) -> np.ndarray:
+    """(H, W) float32 mean of an (H, W, 3) image's channels (faster than ``mean(axis=2)``)."""
+    return (image[..., 0] + image[..., 1] + image[..., 2]) * np.float32(1 / 3)
+
+
 def estimate_noise(image: np.ndarray) -> float:
     """Standard deviation of pixel noise, from the image's finest-scale detail.
 
@@ -110,8 +115,9 @@ def estimate_noise(image: np.ndarray) -> float:
         The median absolute deviation of the difference between each pixel
         and the mean of its 3x3 neighbours, scaled to a Gaussian's sigma.
     """
-    grey = np.ascontiguousarray(image.mean(axis=2, dtype=np.float32))
-    detail = grey - cv2.blur(grey, (3, 3), borderType=cv2.BORDER_REFLECT)
+    grey = _channel_mean(image)
+    # every third row and column is plenty for a median
+    detail = (grey - cv2.blur(grey, (3, 3), borderType=cv2.BORDER_REFLECT))[::3, ::3]
     # detail = n - mean of 9 (n included): its variance is (1 - 1/9) sigma², and the
     # channel mean divides sigma² by 3
     mad = float(np.median(np.abs(detail - np.median(detail))))
@@ -137,18 +143,40 @@ def backdrop_mask(white: np.ndarray, black: np.ndarray, *, noise: float, snr: fl
         than half the difference nearby (so a pixel at the monitor's border
         belongs to it when most of it does).
     """
-    gap = np.ascontiguousarray((white - black).mean(axis=2, dtype=np.float32))
+    gap = _channel_mean(white) - _channel_mean(black)
     nearby = cv2.dilate(gap, np.ones((5, 5), np.uint8))
     return (gap > snr * noise * np.sqrt(2.0)) & (gap > 0.5 * nearby)
 
 
-def stripe_fractions(
-    photos: Mapping[str, np.ndarray], sequence: PatternSequence, mask: np.ndarray
-) -> dict[Axis, np.ndarray]:
-    """Share of ``stripe_colors[1]`` in every stripe photograph, per pixel.
+@dataclass(frozen=True)
+class StripeColours:
+    """Each pixel's records of the two stripe colours, as a projection.
+
+    ``share(image) = image . weights - offset`` is the least-squares share of
+    ``stripe_colors[1]`` on the segment between the pixel's two records;
+    ``contrast`` is that segment's length (linear units). Arrays are
+    ``(H, W, 3)`` and ``(H, W)``, or ``(n, 3)`` and ``(n,)`` for a set of
+    pixels (:meth:`at`); zero off the backdrop.
+    """
+
+    weights: np.ndarray
+    offset: np.ndarray
+    contrast: np.ndarray
+
+    def share(self, image: np.ndarray) -> np.ndarray:
+        """Share of ``stripe_colors[1]`` in ``image`` (same leading shape), float32."""
+        return np.einsum("...k,...k->...", image, self.weights) - self.offset
+
+    def at(self, index: tuple[np.ndarray, np.ndarray]) -> "StripeColours":
+        """The records of the pixels ``(rows, columns)``."""
+        return StripeColours(self.weights[index], self.offset[index], self.contrast[index])
+
+
+def stripe_colours(photos: Mapping[str, np.ndarray], sequence: PatternSequence, mask: np.ndarray) -> StripeColours:
+    """Estimate how each pixel records the two stripe colours.
 
     The camera is linear in the displayed colour ``c``: a pixel records
-    ``K + T c`` with ``T`` estimated first as a diagonal from the two solids;
+    ``K + T c``, with ``T`` estimated first as a diagonal from the two solids;
     the two stripe colours' records are then re-estimated from the coarsest
     stripe photographs where the pixel sees one colour alone, which absorbs
     crosstalk between the camera's and the monitor's channels.
@@ -159,50 +187,88 @@ def stripe_fractions(
         Linear reference photographs.
     sequence : PatternSequence
     mask : ndarray of shape (H, W), bool
-        Pixels on the backdrop; others get fraction 0.
+        Pixels on the backdrop.
 
     Returns
     -------
-    dict of axis to ndarray of shape (levels, H, W), float32
-        Per axis the fractions, the coarsest bit first.
+    StripeColours
     """
     white = _photo(photos, "solid-0", None)
     black = _photo(photos, "solid-1", white.shape)
     s0, s1 = (np.float32(c) for c in sequence.solid_colors)
     c0, c1 = (np.float32(c) for c in sequence.stripe_colors)
-    gain = (white - black) / (s0 - s1)
+    gain = (white - black) * (1 / (s0 - s1))
     offset = black - gain * s1
     colours = [offset + gain * c0, offset + gain * c1]
-    refine = [p.name for axis in ("x", "y") for p in sequence.stripes(axis)[:_REFINE_LEVELS]]
+    first = _projection(*colours, mask)
     sums = [np.zeros_like(white), np.zeros_like(white)]
     counts = [np.zeros(mask.shape, np.float32), np.zeros(mask.shape, np.float32)]
-    for name in refine:
-        image = _photo(photos, name, white.shape)
-        share = _project(image, *colours, mask)
-        for k, pure in enumerate((share < _PURE, share > 1 - _PURE)):
-            sums[k] += image * pure[..., None]
-            counts[k] += pure
-    seen = [counts[k] > 0 for k in (0, 1)]
+    for axis in ("x", "y"):
+        for pattern in sequence.stripes(axis)[:_REFINE_LEVELS]:
+            image = _photo(photos, pattern.name, white.shape)
+            share = first.share(image)
+            # off the backdrop the share is 0: counted, never used
+            for k, pure in enumerate((share < _PURE, share > 1 - _PURE)):
+                pure = pure.view(np.uint8)
+                cv2.accumulate(image, sums[k], mask=pure)
+                counts[k] += pure
+    seen = [counts[k][..., None] > 0 for k in (0, 1)]
     for k in (0, 1):
-        colours[k][seen[k]] = sums[k][seen[k]] / counts[k][seen[k]][:, None]
+        np.divide(sums[k], counts[k][..., None], out=colours[k], where=seen[k])
     if np.allclose(c0 + c1, s0 + s1):
         # complementary colours (magenta + green = white + black): by linearity a
         # pixel that saw only one of them pure knows the other too
+        both = white + black
         for k in (0, 1):
-            alone = seen[k] & ~seen[1 - k]
-            colours[1 - k][alone] = (white + black - colours[k])[alone]
-    return {
-        axis: np.stack([_project(_photo(photos, p.name, white.shape), *colours, mask) for p in sequence.stripes(axis)])
-        for axis in ("x", "y")
-    }
+            np.subtract(both, colours[k], out=colours[1 - k], where=seen[k] & ~seen[1 - k])
+    return _projection(*colours, mask)
 
 
-def _project(image: np.ndarray, colour0: np.ndarray, colour1: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Least-squares share of ``colour1`` in ``image`` on the segment colour0-colour1."""
+def _projection(colour0: np.ndarray, colour1: np.ndarray, mask: np.ndarray) -> StripeColours:
     diff = colour1 - colour0
     norm = np.einsum("ijk,ijk->ij", diff, diff)
-    share = np.einsum("ijk,ijk->ij", image - colour0, diff) / np.where(mask, norm, 1.0)
-    return np.where(mask, share, 0.0).astype(np.float32)
+    weights = np.zeros_like(diff)
+    np.divide(diff, norm[..., None], out=weights, where=mask[..., None] & (norm[..., None] > 0))
+    offset = np.einsum("ijk,ijk->ij", colour0, weights)
+    return StripeColours(weights, offset, np.where(mask, np.sqrt(norm), np.float32(0)))
+
+
+def stripe_fractions(
+    photos: Mapping[str, np.ndarray],
+    sequence: PatternSequence,
+    colours: StripeColours,
+    bits: Sequence[int],
+    axis: Axis,
+    *,
+    index: tuple[np.ndarray, np.ndarray] | None = None,
+) -> np.ndarray:
+    """Share of ``stripe_colors[1]`` per pixel in the stripe photographs of some bits.
+
+    Parameters
+    ----------
+    photos : mapping of pattern name to ndarray of shape (H, W, 3), float32
+    sequence : PatternSequence
+    colours : StripeColours
+        Of the whole image, from :func:`stripe_colours`.
+    bits : sequence of int
+        The Gray bits wanted, the coarsest first.
+    axis : {"x", "y"}
+    index : pair of ndarray, keyword-only
+        Only these pixels ``(rows, columns)``.
+
+    Returns
+    -------
+    ndarray of shape (len(bits), H, W) or (len(bits), n), float32
+        ``|2 share - 1|`` is a bit's confidence (0: a full mixture).
+    """
+    shape = colours.offset.shape + (3,)
+    if index is not None:
+        colours = colours.at(index)
+    out = np.empty((len(bits),) + colours.offset.shape, np.float32)
+    for row, bit in enumerate(bits):
+        image = _photo(photos, f"stripe-{axis}-{bit}", shape)
+        out[row] = colours.share(image if index is None else image[index])
+    return out
 
 
 def resolved_bits(sequence: PatternSequence, extent: float, *, min_stripe_px: float = 2.0) -> tuple[int, ...]:
@@ -242,9 +308,8 @@ def _inside(fraction: np.ndarray, wide: np.ndarray, narrow: np.ndarray) -> np.nd
     two uniform spreads ``wide >= narrow`` wide (a trapezoid); this inverts its
     cumulative share for ``fraction <= 1/2``.
     """
-    area = 2.0 * wide * narrow
-    corner = fraction <= narrow / np.maximum(2.0 * wide, 1e-12)
-    return np.where(corner, np.sqrt(area * fraction), fraction * wide + narrow / 2.0)
+    corner = fraction * (2 * wide) <= narrow
+    return np.where(corner, np.sqrt(2 * wide * narrow * fraction), fraction * wide + narrow / 2)
 
 
 def decode_axis(
@@ -260,8 +325,9 @@ def decode_axis(
 
     Parameters
     ----------
-    fraction : ndarray of shape (len(bits), H, W), float32
-        :func:`stripe_fractions` of the decoded bits, the coarsest first.
+    fraction : ndarray of shape (len(bits), H, W) or (len(bits), n), float32
+        :func:`stripe_fractions` of the decoded bits, the coarsest first;
+        the other arrays have its trailing shape.
     bits : sequence of int
         Those bits: the coarsest of the sequence down to the finest decoded.
     mask : ndarray of shape (H, W), bool
@@ -280,38 +346,40 @@ def decode_axis(
     bits = tuple(bits)
     finest = bits[-1]
     width = 1 << finest
-    gray = fraction > 0.5
-    binary = np.logical_xor.accumulate(gray, axis=0)
-    n = np.zeros(mask.shape, np.int64)
-    for level in binary:
-        n = (n << 1) | level
-    wide = np.maximum(*spread)
-    narrow = np.minimum(*spread)
-    half = (wide + narrow) / 2.0
-    threshold = np.clip(3.0 * fraction_noise, 0.02, 0.25)
+    fraction = np.asarray(fraction, np.float32)
+    n = np.zeros(mask.shape, np.int32)
+    binary = np.zeros(mask.shape, bool)
+    for level in fraction:
+        np.logical_xor(binary, level > 0.5, out=binary)
+        n = (n << 1) | binary
+    wide = np.maximum(*spread).astype(np.float32)
+    narrow = np.minimum(*spread).astype(np.float32)
+    half = (wide + narrow) / 2
+    threshold = np.clip(3 * fraction_noise, 0.02, 0.25).astype(np.float32)
+    # the boundary at m * width is the edge of bit finest + trailing zeros of m:
+    # tables over m of whether it is an edge and of that bit's row in fraction
+    m = np.arange((1 << len(bits)) + 1)
+    edge_of = (m > 0) & (m * width < min(resolution, 1 << (bits[0] + 1)))
+    zeros = np.log2(np.where(edge_of, m & -m, 1)).astype(np.intp)
+    row_of = np.clip(bits[0] - finest - zeros, 0, len(bits) - 1)
     ends = []
-    for m in (n, n + 1):
-        # the boundary at m * width is the edge of bit finest + trailing zeros of m
-        edge = m * width
-        has_edge = (m > 0) & (edge < min(resolution, 1 << (bits[0] + 1)))
-        low = np.where(has_edge, m & -m, 1)
-        level = np.clip(bits[0] - (finest + np.log2(low).astype(np.int64)), 0, len(bits) - 1)
-        a = np.take_along_axis(fraction, level[None], axis=0)[0]
-        beyond = np.where(has_edge, np.clip(0.5 - np.abs(a - 0.5), 0.0, 0.5), 0.0)
-        ends.append((edge.astype(np.float32), beyond, beyond > threshold))
+    for k in (n, n + 1):
+        a = np.take_along_axis(fraction, row_of[k][None], axis=0)[0]
+        beyond = np.where(edge_of[k], np.clip(0.5 - np.abs(a - 0.5), 0, 0.5), 0).astype(np.float32)
+        ends.append(((k * width).astype(np.float32), beyond, beyond > threshold))
     (left, f_left, cut_left), (right, f_right, cut_right) = ends
     from_left = left + half - _inside(f_left, wide, narrow)
     from_right = right - half + _inside(f_right, wide, narrow)
-    lo = left + half - _inside(threshold, wide, narrow)
-    hi = right - half + _inside(threshold, wide, narrow)
-    middle = np.clip((lo + hi) / 2.0, left, right)
-    measured = (half * 2.0 * fraction_noise) ** 2 + 0.02**2
+    # a pixel cut by neither boundary lies anywhere that keeps both cuts below the threshold
+    slack = half - _inside(threshold, wide, narrow)
+    lo, hi = left + slack, right - slack
+    measured = (2 * half * fraction_noise) ** 2 + np.float32(0.02**2)
     position = np.select(
         [cut_left & cut_right, cut_left, cut_right],
-        [(from_left + from_right) / 2.0, from_left, from_right],
-        middle,
+        [(from_left + from_right) / 2, from_left, from_right],
+        (lo + hi) / 2,
     )
-    variance = np.where(cut_left | cut_right, measured, np.maximum(hi - lo, 0.0) ** 2 / 12.0 + measured)
+    variance = np.where(cut_left | cut_right, measured, np.maximum(hi - lo, 0) ** 2 / 12 + measured)
     position = np.clip(position, left, right)
     cell = np.clip(np.floor(position), 0, resolution - 1).astype(np.int32)
     return AxisDecoding(

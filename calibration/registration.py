@@ -46,11 +46,11 @@ import cv2
 import numpy as np
 
 from calibration.decode import (
-    Decoding,
     backdrop_mask,
     decode_axis,
     estimate_noise,
     resolved_bits,
+    stripe_colours,
     stripe_fractions,
 )
 from envmatte.atomic import atomic_write_bytes
@@ -268,7 +268,7 @@ class PlanarModel:
         return cv2.projectPoints(obj, self.rvec, self.tvec, self.camera_matrix, self.distortion)[0].reshape(-1, 2)
 
     def dense(self, shape: tuple[int, int], *, step: int = 4) -> tuple[np.ndarray, np.ndarray]:
-        """``u, v`` of every pixel centre of an ``(H, W)`` image, float64.
+        """``u, v`` of every pixel centre of an ``(H, W)`` image, float32.
 
         Evaluated every ``step`` pixels and interpolated bicubically: the map is
         smooth at that scale, so this loses nothing measurable.
@@ -279,7 +279,7 @@ class PlanarModel:
         xs = np.arange(-step, w + 3 * step, step, dtype=np.float64)
         gx, gy = np.meshgrid(xs, ys)
         uv = self.to_texture(np.column_stack([gx.ravel(), gy.ravel()])).reshape(len(ys), len(xs), 2)
-        uv = _cubic(_cubic(uv, w, step, axis=1), h, step, axis=0)
+        uv = _cubic(_cubic(uv.astype(np.float32), w, step, axis=1), h, step, axis=0)
         return uv[..., 0], uv[..., 1]
 
     def to_dict(self) -> dict:
@@ -367,7 +367,7 @@ def _cubic(nodes: np.ndarray, size: int, step: int, *, axis: int) -> np.ndarray:
     """Catmull-Rom interpolation along ``axis`` from nodes at ``-step, 0, step, ...`` to ``0 .. size - 1``."""
     p = (np.arange(size) + step) / step
     i = np.floor(p).astype(np.intp)
-    t = (p - i).reshape((-1,) + (1,) * (nodes.ndim - 1 - axis))
+    t = (p - i).astype(np.float32).reshape((-1,) + (1,) * (nodes.ndim - 1 - axis))
     weights = ((-t**3 + 2 * t**2 - t) / 2, (3 * t**3 - 5 * t**2 + 2) / 2, (-3 * t**3 + 4 * t**2 + t) / 2, (t**3 - t**2) / 2)
     return sum(wk * np.take(nodes, i + k - 1, axis=axis) for k, wk in enumerate(weights))
 
@@ -380,7 +380,7 @@ def register(
     outlier_texels: float = 1.0,
     min_stripe_px: float = 2.0,
     k3: bool = False,
-    max_points: int = 20_000,
+    max_points: int = 8_000,
 ) -> Registration:
     """Register camera photographs of the backdrop to its texture.
 
@@ -423,29 +423,31 @@ def register(
     mask = backdrop_mask(white, black, noise=noise)
     # pixels at the monitor's border mix it with the room: decoded but not fitted
     inner = cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-    fractions = stripe_fractions(photos, sequence, mask)
-    contrast = _stripe_contrast(white, black, sequence)
-    fraction_noise = noise / np.maximum(contrast, 1e-6)
+    colours = stripe_colours(photos, sequence, mask)
+    fraction_noise = noise / np.maximum(colours.contrast, 1e-6)
     n = sequence.resolution
-    picks = _spread(inner, max_points)
 
-    # a first model from coarse levels only gives each pixel's footprint
+    # a first model, from the coarse levels of a few pixels, gives each pixel's footprint
+    picks = _spread(inner, max_points // 4)
     extent = n / np.sqrt(max(int(mask.sum()), 1))
-    first = {axis: resolved_bits(sequence, extent, min_stripe_px=2 * min_stripe_px) for axis in ("x", "y")}
-    uniform = (np.full(shape, extent / 2), np.full(shape, extent / 2))
-    decoded = _decode(fractions, first, sequence, mask, {"x": uniform, "y": uniform}, fraction_noise, noise)
-    model, _ = fit_model(*_pairs(decoded, picks), shape[::-1], k3=k3, resolution=n)
+    spread = (np.full(len(picks[0]), extent / 2), np.full(len(picks[0]), extent / 2))
+    first = {axis: spread for axis in ("x", "y")}
+    bits = {axis: resolved_bits(sequence, extent, min_stripe_px=2 * min_stripe_px) for axis in ("x", "y")}
+    coarse = _decode(photos, sequence, colours, bits, first, fraction_noise[picks], index=picks)
+    model, _ = fit_model(_camera_points(picks), np.column_stack([d.position for d in coarse]), shape[::-1], k3=k3, resolution=n)
     spread = _spreads(*model.dense(shape))
     levels = {
         axis: resolved_bits(sequence, float(np.percentile(sum(spread[axis])[inner], 95)), min_stripe_px=min_stripe_px)
         for axis in ("x", "y")
     }
-    decoded = _decode(fractions, levels, sequence, mask, spread, fraction_noise, noise)
-    model, _ = fit_model(*_pairs(decoded, picks), shape[::-1], k3=k3, resolution=n)
+    x, y = _decode(photos, sequence, colours, levels, spread, fraction_noise)
+    picks = _spread(inner, max_points)
+    texels = np.column_stack([x.position[picks], y.position[picks]])
+    model, _ = fit_model(_camera_points(picks), texels, shape[::-1], k3=k3, resolution=n)
     model_u, model_v = model.dense(shape)
 
-    observed = np.stack([decoded.x.position, decoded.y.position]).astype(np.float64)
-    variance = np.stack([decoded.x.variance, decoded.y.variance]).astype(np.float64)
+    observed = np.stack([x.position, y.position])
+    variance = np.stack([x.variance, y.variance])
     residual = observed - np.stack([model_u, model_v])
     error = np.hypot(*residual)
     gross = ~inner | ~(error < max(4.0 * outlier_texels, 6.0 * float(np.median(error[inner]))))
@@ -470,13 +472,6 @@ def register(
     )
 
 
-def _stripe_contrast(white: np.ndarray, black: np.ndarray, sequence: PatternSequence) -> np.ndarray:
-    """Length of the camera-space difference of the two stripe colours, per pixel."""
-    gain = (white - black) / (np.float32(sequence.solid_colors[0]) - np.float32(sequence.solid_colors[1]))
-    diff = gain * (np.float32(sequence.stripe_colors[1]) - np.float32(sequence.stripe_colors[0]))
-    return np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
-
-
 def _spread(mask: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
     """Rows and columns of at most about ``count`` pixels of ``mask`` on a regular grid."""
     stride = max(1, int(np.ceil(np.sqrt(mask.sum() / max(count, 1)))))
@@ -485,22 +480,20 @@ def _spread(mask: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
     return np.nonzero(mask & sub)
 
 
-def _pairs(decoded: Decoding, picks: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    rows, cols = picks
-    camera = np.column_stack([cols, rows]).astype(np.float64)
-    texels = np.column_stack([decoded.x.position[picks], decoded.y.position[picks]])
-    return camera, texels
+def _camera_points(picks: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """Camera points ``(x, y)`` of pixels ``(rows, columns)``, shape (n, 2)."""
+    return np.column_stack([picks[1], picks[0]]).astype(np.float64)
 
 
-def _decode(fractions, levels, sequence, mask, spread, fraction_noise, noise) -> Decoding:
-    axes = {}
+def _decode(photos, sequence, colours, levels, spread, fraction_noise, *, index=None) -> list:
+    """Per axis of ``levels`` its :class:`~calibration.decode.AxisDecoding` (of the pixels ``index`` only if given)."""
+    out = []
     for axis, bits in levels.items():
-        index = [sequence.bits.index(b) for b in bits]
-        axes[axis] = decode_axis(
-            fractions[axis][index], bits, mask, spread[axis],
-            resolution=sequence.resolution, fraction_noise=fraction_noise,
-        )  # fmt: skip
-    return Decoding(mask=mask, x=axes["x"], y=axes["y"], noise=noise)
+        fraction = stripe_fractions(photos, sequence, colours, bits, axis, index=index)
+        mask = colours.contrast > 0 if index is None else colours.contrast[index] > 0
+        out.append(decode_axis(fraction, bits, mask, spread[axis], resolution=sequence.resolution,
+                               fraction_noise=fraction_noise))  # fmt: skip
+    return out
 
 
 def _spreads(u: np.ndarray, v: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:

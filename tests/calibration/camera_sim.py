@@ -46,12 +46,16 @@ class TestCamera:
         xd, yd = (x - cx) / self.focal, (y - cy) / self.focal
         k1, k2, p1, p2, k3 = self.distortion
         xu, yu = xd.copy(), yd.copy()
-        for _ in range(40):
+        for _ in range(60):
             r2 = xu * xu + yu * yu
             radial = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2**3
             dx = 2 * p1 * xu * yu + p2 * (r2 + 2 * xu * xu)
             dy = p1 * (r2 + 2 * yu * yu) + 2 * p2 * xu * yu
-            xu, yu = (xd - dx) / radial, (yd - dy) / radial
+            nx, ny = (xd - dx) / radial, (yd - dy) / radial
+            moved = max(np.abs(nx - xu).max(), np.abs(ny - yu).max())
+            xu, yu = nx, ny
+            if moved < 1e-13:
+                break
         r2 = xu * xu + yu * yu
         radial = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2**3
         back = xu * radial + 2 * p1 * xu * yu + p2 * (r2 + 2 * xu * xu) - xd
@@ -85,13 +89,13 @@ class TestCamera:
         x, y = np.meshgrid(xs, ys)
         u, v = self._hits(x, y, n)
         inside = (u >= 0) & (u < n) & (v >= 0) & (v < n)
-        iu = np.clip(np.floor(u), 0, n - 1).astype(np.intp)
-        iv = np.clip(np.floor(v), 0, n - 1).astype(np.intp)
+        # per camera pixel its ss² samples' texel index, n where the sample misses the monitor
+        def samples(t: np.ndarray) -> np.ndarray:
+            t = np.where(inside, np.clip(np.floor(t), 0, n - 1), n).astype(np.intp)
+            return t.reshape(self.height, ss, self.width, ss).transpose(0, 2, 1, 3).reshape(self.height, self.width, -1)
 
-        def box(a: np.ndarray) -> np.ndarray:
-            return a.reshape(self.height, ss, self.width, ss, -1).mean(axis=(1, 3))
-
-        coverage = box(inside[..., None].astype(np.float64))
+        index = {"x": samples(u), "y": samples(v)}
+        coverage = (index["x"] < n).mean(axis=2)[..., None]
         rng = np.random.default_rng(self.seed)
         py, px = np.mgrid[0 : self.height, 0 : self.width]
         r2 = ((px - self.width / 2) ** 2 + (py - self.height / 2) ** 2) / ((self.width / 2) ** 2 + (self.height / 2) ** 2)
@@ -99,11 +103,13 @@ class TestCamera:
         gain = vignette * (1 + self.gain_jitter * rng.standard_normal((self.height, self.width, 3)))
         mix = np.full((3, 3), self.crosstalk) + np.eye(3) * (1 - 3 * self.crosstalk)
         room = vignette * self.room * (1 + 0.5 * np.sin(px / 7.0) * np.cos(py / 11.0))[..., None] * (1 - coverage)
+        gain, room = gain.astype(np.float32), room.astype(np.float32)
         photos = {}
         for pattern in sequence:
-            profile = sequence.profile(pattern).astype(np.float64) + self.black_level
-            shown = profile[iv if pattern.axis == "y" else iu] * inside[..., None]
-            light = room + gain * (box(shown) @ mix.T)
+            table = np.zeros((n + 1, 3), np.float32)
+            table[:n] = (sequence.profile(pattern) + self.black_level) @ mix.T
+            shown = table[index[pattern.axis or "x"]].mean(axis=2)
+            light = room + gain * shown
             sigma = np.sqrt(self.noise**2 + 2e-5 * light)
-            photos[pattern.name] = (light + sigma * rng.standard_normal(light.shape)).astype(np.float32)
+            photos[pattern.name] = light + sigma * rng.standard_normal(light.shape, dtype=np.float32)
         return photos
