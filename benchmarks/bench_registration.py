@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from calibration.registration import register  # noqa: E402
 from extraction.patterns import PatternSequence  # noqa: E402
-from tests.calibration.camera_sim import TestCamera  # noqa: E402
+from tests.calibration.camera_sim import PhysicalCamera  # noqa: E402
 
 FLOOR_S = 5.0
 
@@ -41,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     width, height = (320, 240) if args.quick else (1920, 1280)
     # the same field of view as the tests' 160-pixel camera
-    camera = TestCamera(width=width, height=height, focal=230.0 * width / 160, curvature=0.05, supersample=2)
+    camera = PhysicalCamera(width=width, height=height, focal=230.0 * width / 160, curvature=0.05, supersample=2)
     sequence = PatternSequence(args.resolution)
     start = time.perf_counter()
     photos = camera.photograph(sequence)

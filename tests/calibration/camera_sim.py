@@ -22,7 +22,7 @@ from extraction.patterns import PatternSequence
 
 
 @dataclass(frozen=True)
-class TestCamera:
+class PhysicalCamera:
     width: int = 160
     height: int = 120
     focal: float = 230.0  # pixels

@@ -1,0 +1,193 @@
+"""A ChArUco board as one extra calibration pattern of the backdrop.
+
+Shown on the backdrop and photographed, a ChArUco board (a chessboard whose
+white squares hold ArUco markers, ``cv2.aruco``) gives an initial pose of the
+monitor without any Gray-code decoding: a homography from camera pixels to
+texels, to seed or cross-check :func:`calibration.registration.register`, and
+a focus figure from the sharpness of the chessboard's edges at its corners.
+
+The board has ``squares x squares`` squares of ``resolution // (squares + 1)``
+texels, centred on the texture with a white margin (the markers' quiet zone).
+Its inner corners lie on texel boundaries, so their texel coordinates are
+exact integers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from envmatte.errors import RegistrationError
+
+#: OpenCV's 4x4-bit marker dictionary, 50 markers (up to 10 x 10 squares): big bits, found in small views.
+DICTIONARY = cv2.aruco.DICT_4X4_50
+
+
+def _board(resolution: int, squares: int) -> tuple[cv2.aruco.CharucoBoard, int, int]:
+    """The board, its square in texels and its margin in texels."""
+    square = resolution // (squares + 1)
+    if squares < 3 or square < 8:
+        raise RegistrationError(
+            f"a ChArUco board of {squares} squares needs at least {8 * (squares + 1)} texels, got {resolution}; "
+            "use fewer squares or a higher resolution"
+        )
+    board = cv2.aruco.CharucoBoard(
+        (squares, squares), float(square), 0.75 * square, cv2.aruco.getPredefinedDictionary(DICTIONARY)
+    )
+    return board, square, (resolution - squares * square) // 2
+
+
+def render_charuco(resolution: int, *, squares: int = 5) -> np.ndarray:
+    """The board as a texture to show on the backdrop.
+
+    Parameters
+    ----------
+    resolution : int
+        Texels per side of the texture.
+    squares : int, keyword-only
+        Squares per side of the board.
+
+    Returns
+    -------
+    ndarray of shape (resolution, resolution, 3), float32
+        Black and white, values 0 and 1, row 0 at the top.
+
+    Examples
+    --------
+    >>> image = render_charuco(128)
+    >>> image.shape, sorted(np.unique(image).tolist())
+    ((128, 128, 3), [0.0, 1.0])
+    """
+    board, square, margin = _board(resolution, squares)
+    side = squares * square
+    image = np.full((resolution, resolution), 255, np.uint8)
+    image[margin : margin + side, margin : margin + side] = board.generateImage((side, side), marginSize=0, borderBits=1)
+    return np.repeat((image / np.float32(255))[..., None], 3, axis=2).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class CharucoDetection:
+    """The board found in a camera photograph.
+
+    Attributes
+    ----------
+    ids : ndarray of shape (n,), int
+        The board's inner corners found.
+    camera : ndarray of shape (n, 2), float64
+        Their camera points ``(x, y)`` (pixel centres at integers).
+    texels : ndarray of shape (n, 2), float64
+        Their texel coordinates ``(u, v)``.
+    homography : ndarray of shape (3, 3), float64
+        Camera points to texel coordinates, fitted with RANSAC (a pinhole
+        view of a flat monitor; lens distortion is left to the registration).
+    sharpness : ndarray of shape (n,), float64
+        Per corner the steepest brightness gradient nearby over the local
+        contrast, per camera pixel (central differences): 0.5 for an edge
+        as sharp as the pixels, about ``0.4 / s`` for one blurred by a
+        Gaussian of ``s`` pixels.
+    """
+
+    ids: np.ndarray
+    camera: np.ndarray
+    texels: np.ndarray
+    homography: np.ndarray
+    sharpness: np.ndarray
+
+    @property
+    def focus(self) -> float:
+        """The median corner sharpness: the focus figure to maximise."""
+        return float(np.median(self.sharpness))
+
+
+def detect_charuco(photo: np.ndarray, resolution: int, *, squares: int = 5) -> CharucoDetection:
+    """Find the board of :func:`render_charuco` in a camera photograph.
+
+    Parameters
+    ----------
+    photo : ndarray of shape (H, W, 3) or (H, W), float
+        Linear camera photograph of the backdrop showing the board.
+    resolution : int
+        The texture resolution the board was rendered at.
+    squares : int, keyword-only
+        As rendered.
+
+    Returns
+    -------
+    CharucoDetection
+
+    Raises
+    ------
+    RegistrationError
+        If fewer than six corners are found.
+    """
+    board, square, margin = _board(resolution, squares)
+    grey = np.asarray(photo, np.float32)
+    grey = grey.mean(axis=2) if grey.ndim == 3 else grey
+    lo, hi = np.percentile(grey, [1, 99])
+    # stretched linearly: a gamma would shift blurred edges and lose markers
+    stretched = np.clip((grey - lo) / max(hi - lo, 1e-12), 0, 1).astype(np.float32)
+    image = np.rint(stretched * 255).astype(np.uint8)
+    corners, ids, _, _ = cv2.aruco.CharucoDetector(board).detectBoard(image)
+    if ids is None or len(ids) < 6:
+        found = 0 if ids is None else len(ids)
+        raise RegistrationError(
+            f"found {found} ChArUco corners (at least 6 needed); check that the board fills much of "
+            "the backdrop, is in focus and is exposed well"
+        )
+    ids = ids.ravel()
+    camera = corners.reshape(-1, 2).astype(np.float64)
+    texels = board.getChessboardCorners()[ids, :2].astype(np.float64) + margin
+    homography, _ = cv2.findHomography(camera, texels, cv2.RANSAC, max(1.0, 0.05 * square))
+    if homography is None:
+        raise RegistrationError("the ChArUco corners fit no homography; the photograph may be of something else")
+    return CharucoDetection(ids, camera, texels, homography, _sharpness(stretched, camera))
+
+
+def _sharpness(grey: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Steepest gradient over contrast in a window around each point (see CharucoDetection)."""
+    gx = cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=3) / 8
+    gy = cv2.Sobel(grey, cv2.CV_32F, 0, 1, ksize=3) / 8
+    gradient = np.hypot(gx, gy)
+    # a window a quarter of the corners' spacing: the corner's own edges, no others
+    spacing = np.sort(np.linalg.norm(points[:, None] - points[None], axis=2), axis=1)[:, 1]
+    half = max(2, int(np.median(spacing) / 4))
+    h, w = grey.shape
+    out = []
+    for x, y in np.rint(points).astype(int):
+        window = (slice(max(y - half, 0), min(y + half + 1, h)), slice(max(x - half, 0), min(x + half + 1, w)))
+        lo, hi = np.percentile(grey[window], [5, 95])
+        out.append(gradient[window].max() / max(hi - lo, 1e-6))
+    return np.array(out)
+
+
+def cross_check(detection: CharucoDetection, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """How far a registration's map lies from the board's corners, in texels.
+
+    Parameters
+    ----------
+    detection : CharucoDetection
+    u, v : ndarray of shape (H, W), float32
+        A registration's texel coordinates (:class:`~calibration.registration.Registration`).
+
+    Returns
+    -------
+    ndarray of shape (n,), float64
+        Per detected corner ``|map(corner) - corner's texel|``, the map read
+        bilinearly at the corner's camera point (NaN off the map).
+    """
+    x, y = detection.camera[:, 0], detection.camera[:, 1]
+    j, i = np.floor(x).astype(int), np.floor(y).astype(int)
+    h, w = u.shape
+    ok = (i >= 0) & (j >= 0) & (i < h - 1) & (j < w - 1)
+    i, j = np.clip(i, 0, h - 2), np.clip(j, 0, w - 2)
+    fx, fy = x - j, y - i
+
+    def sample(a: np.ndarray) -> np.ndarray:
+        top = a[i, j] * (1 - fx) + a[i, j + 1] * fx
+        bottom = a[i + 1, j] * (1 - fx) + a[i + 1, j + 1] * fx
+        return top * (1 - fy) + bottom * fy
+
+    out = np.hypot(sample(u) - detection.texels[:, 0], sample(v) - detection.texels[:, 1])
+    return np.where(ok, out, np.nan)
