@@ -33,11 +33,8 @@ atomically; :meth:`Registration.load` refuses damaged or oversized files.
 
 from __future__ import annotations
 
-import io
-import json
 import os
 import zipfile
-import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -53,8 +50,8 @@ from calibration.decode import (
     stripe_colours,
     stripe_fractions,
 )
-from envmatte.atomic import atomic_write_bytes
 from envmatte.errors import RegistrationError, RegistrationFormatError
+from envmatte.npyzip import read_npy_zip, write_npy_zip
 from extraction.patterns import PatternSequence
 
 FORMAT = "envmatte-registration"
@@ -132,14 +129,7 @@ class Registration:
         """Write atomically to ``path`` (conventionally ``*.zip``)."""
         header = {"format": FORMAT, "version": VERSION, "shape": list(self.shape),
                   "resolution": self.resolution, "levels": self.levels, "model": self.model}  # fmt: skip
-        buf = io.BytesIO()
-        with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1) as z:
-            z.writestr("meta.json", json.dumps(header, indent=2))
-            for name in _ARRAYS:
-                member = io.BytesIO()
-                np.lib.format.write_array(member, np.ascontiguousarray(getattr(self, name)), allow_pickle=False)
-                z.writestr(f"{name}.npy", member.getvalue())
-        return atomic_write_bytes(path, buf.getvalue())
+        return write_npy_zip(path, header, {name: getattr(self, name) for name in _ARRAYS})
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "Registration":
@@ -152,47 +142,21 @@ class Registration:
             format or version, is larger than its image needs, or holds arrays
             of the wrong shape, dtype or range.
         """
-        path = Path(path)
-        where = f"registration {path}"
-        redo = "register the face again from its reference photographs"
-        try:
-            z = zipfile.ZipFile(path)
-        except FileNotFoundError:
-            raise RegistrationFormatError(f"{where} does not exist") from None
-        except (zipfile.BadZipFile, OSError) as exc:
-            raise RegistrationFormatError(f"{where} is not a readable registration file ({exc}); {redo}") from exc
-        with z:
-            try:
-                header = json.loads(z.read("meta.json"))
-                _check_header(header, z, where)
-                arrays = {
-                    name: np.lib.format.read_array(io.BytesIO(z.read(f"{name}.npy")), allow_pickle=False)
-                    for name in _ARRAYS
-                }
-            except RegistrationFormatError:
-                raise
-            except KeyError as exc:
-                raise RegistrationFormatError(f"{where} lacks the member {exc.args[0]}; it is incomplete") from exc
-            except (zipfile.BadZipFile, OSError, ValueError, EOFError, zlib.error) as exc:
-                raise RegistrationFormatError(f"{where} is damaged ({exc}); {redo}") from exc
+        header, arrays = read_npy_zip(
+            path, _ARRAYS, kind="registration", format=FORMAT, version=VERSION, error=RegistrationFormatError,
+            redo="register the face again from its reference photographs", check=_check_header,
+        )  # fmt: skip
         problems = _check_arrays(arrays)
         if not problems and list(arrays["valid"].shape) != header["shape"]:
             problems = [f"arrays have shape {arrays['valid'].shape}, meta.json says {header['shape']}"]
         if problems:
-            raise RegistrationFormatError(f"{where} is inconsistent: " + "; ".join(problems))
+            raise RegistrationFormatError(f"registration {Path(path)} is inconsistent: " + "; ".join(problems))
         levels = {axis: tuple(bits) for axis, bits in header.get("levels", {}).items()}
         return cls(**arrays, resolution=header["resolution"], levels=levels, model=header.get("model", {}))
 
 
-def _check_header(header: object, z: zipfile.ZipFile, where: str) -> None:
-    """Refuse another format or version, and members larger than the image needs."""
-    if not isinstance(header, dict) or header.get("format") != FORMAT:
-        got = header.get("format") if isinstance(header, dict) else None
-        raise RegistrationFormatError(f"{where} is not a registration (format {got!r})")
-    if header.get("version") != VERSION:
-        raise RegistrationFormatError(
-            f"{where} has format version {header.get('version')!r}; this software reads version {VERSION}"
-        )
+def _check_header(header: dict, z: zipfile.ZipFile, where: str) -> None:
+    """Refuse a malformed shape or resolution, and members larger than the image needs."""
     shape = header.get("shape")
     if not (isinstance(shape, list) and len(shape) == 2 and all(isinstance(n, int) and n > 0 for n in shape)):
         raise RegistrationFormatError(f"{where}: meta.json 'shape' must be [H, W], got {shape!r}")
@@ -200,12 +164,12 @@ def _check_header(header: object, z: zipfile.ZipFile, where: str) -> None:
         raise RegistrationFormatError(f"{where}: meta.json 'resolution' must be an integer >= 2")
     pixels = shape[0] * shape[1]
     # npy headers are small; anything beyond the arrays' bytes is not a registration
-    budget = pixels * _PIXEL_BYTES + 64 * 1024
+    budget = min(pixels, MAX_PIXELS) * _PIXEL_BYTES + 64 * 1024
     declared = sum(info.file_size for info in z.infolist())
     if pixels > MAX_PIXELS or declared > budget:
         raise RegistrationFormatError(
-            f"{where} is oversized ({declared} bytes for a {shape[0]} x {shape[1]} image, "
-            f"at most {min(pixels, MAX_PIXELS) * _PIXEL_BYTES + 64 * 1024}); it is not a registration this software wrote"
+            f"{where} is oversized ({declared} bytes for a {shape[0]} x {shape[1]} image, at most {budget}); "
+            "it is not a registration this software wrote"
         )
 
 

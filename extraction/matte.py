@@ -28,18 +28,14 @@ arrays; :func:`load_matte` also checks CRCs, shapes, dtypes and ranges.
 
 from __future__ import annotations
 
-import io
-import json
 import os
-import zipfile
-import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from envmatte.atomic import atomic_write_bytes
 from envmatte.errors import MatteFormatError
+from envmatte.npyzip import read_npy_zip, write_npy_zip
 
 FORMAT = "envmatte"
 VERSION = 1
@@ -116,8 +112,6 @@ def _check_arrays(arrays: dict[str, np.ndarray], m: int) -> list[str]:
 
 def save_matte(matte: EnvironmentMatte, path: str | os.PathLike) -> Path:
     """Write ``matte`` atomically to ``path`` (conventionally ``*.npz``)."""
-    path = Path(path)
-    buf = io.BytesIO()
     header = {
         "format": FORMAT,
         "version": VERSION,
@@ -125,14 +119,7 @@ def save_matte(matte: EnvironmentMatte, path: str | os.PathLike) -> Path:
         "shape": list(matte.shape),
         "meta": matte.meta,
     }
-    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1) as z:
-        z.writestr("meta.json", json.dumps(header, indent=2))
-        for name in _ARRAYS:
-            member = io.BytesIO()
-            np.lib.format.write_array(member, np.ascontiguousarray(getattr(matte, name)), allow_pickle=False)
-            z.writestr(f"{name}.npy", member.getvalue())
-    atomic_write_bytes(path, buf.getvalue())
-    return path
+    return write_npy_zip(path, header, {name: getattr(matte, name) for name in _ARRAYS})
 
 
 def load_matte(path: str | os.PathLike) -> EnvironmentMatte:
@@ -144,38 +131,11 @@ def load_matte(path: str | os.PathLike) -> EnvironmentMatte:
         If the file is missing, truncated, fails a CRC, is of another format
         or version, or holds arrays of the wrong shape, dtype or range.
     """
-    path = Path(path)
-    where = f"environment matte {path}"
-    try:
-        z = zipfile.ZipFile(path)
-    except FileNotFoundError:
-        raise MatteFormatError(f"{where} does not exist") from None
-    except (zipfile.BadZipFile, OSError) as exc:
-        raise MatteFormatError(
-            f"{where} is not a readable matte file (truncated or corrupt: {exc}); "
-            "extract it again from its session"
-        ) from exc
-    with z:
-        try:
-            header = json.loads(z.read("meta.json"))
-            if header.get("format") != FORMAT:
-                raise MatteFormatError(f"{where} is not an environment matte (format {header.get('format')!r})")
-            if header.get("version") != VERSION:
-                raise MatteFormatError(
-                    f"{where} has format version {header.get('version')!r}; this software reads version {VERSION}"
-                )
-            arrays = {
-                name: np.lib.format.read_array(io.BytesIO(z.read(f"{name}.npy")), allow_pickle=False)
-                for name in _ARRAYS
-            }
-        except MatteFormatError:
-            raise
-        except KeyError as exc:
-            raise MatteFormatError(f"{where} lacks the member {exc.args[0]}; it is incomplete") from exc
-        except (zipfile.BadZipFile, OSError, ValueError, EOFError, zlib.error) as exc:
-            raise MatteFormatError(
-                f"{where} is damaged ({exc}); extract it again from its session"
-            ) from exc
+    where = f"environment matte {Path(path)}"
+    header, arrays = read_npy_zip(
+        path, _ARRAYS, kind="environment matte", format=FORMAT, version=VERSION, error=MatteFormatError,
+        redo="extract it again from its session",
+    )  # fmt: skip
     faces = header.get("faces")
     if not isinstance(faces, list) or not all(isinstance(f, str) for f in faces):
         raise MatteFormatError(f"{where}: meta.json 'faces' must be a list of face names")
@@ -183,4 +143,3 @@ def load_matte(path: str | os.PathLike) -> EnvironmentMatte:
     if problems:
         raise MatteFormatError(f"{where} is inconsistent: " + "; ".join(problems))
     return EnvironmentMatte(**arrays, faces=tuple(faces), meta=header.get("meta", {}))
-

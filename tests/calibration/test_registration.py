@@ -168,7 +168,7 @@ def test_damaged_files_are_refused_with_a_clear_error(tmp_path):
     with pytest.raises(RegistrationFormatError, match="version 7"):
         Registration.load(path)
     _rewrite(path, meta={"version": 1, "format": "envmatte"})
-    with pytest.raises(RegistrationFormatError, match="not a registration"):
+    with pytest.raises(RegistrationFormatError, match="of another format"):
         Registration.load(path)
     path = tmp_path / "oversized.zip"
     path.write_bytes(good)
