@@ -69,21 +69,6 @@ class AxisDecoding:
     variance: np.ndarray
 
 
-@dataclass(frozen=True)
-class Decoding:
-    """Per-pixel decoding of one face's reference photographs.
-
-    ``mask`` (H, W) bool marks pixels on the backdrop; ``x`` gives texel
-    columns ``u`` and ``y`` texel rows ``v``; ``noise`` is the photographs'
-    estimated noise (standard deviation, linear units).
-    """
-
-    mask: np.ndarray
-    x: AxisDecoding
-    y: AxisDecoding
-    noise: float
-
-
 def _photo(photos: Mapping[str, np.ndarray], name: str, shape: tuple[int, ...] | None) -> np.ndarray:
     try:
         image = np.asarray(photos[name], dtype=np.float32)

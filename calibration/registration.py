@@ -394,46 +394,57 @@ def register(
     # a first model, from the coarse levels of a few pixels, gives each pixel's footprint
     picks = _spread(inner, max_points // 4)
     extent = n / np.sqrt(max(int(mask.sum()), 1))
-    spread = (np.full(len(picks[0]), extent / 2), np.full(len(picks[0]), extent / 2))
-    first = {axis: spread for axis in ("x", "y")}
+    guess = (np.full(len(picks[0]), extent / 2), np.full(len(picks[0]), extent / 2))
     bits = {axis: resolved_bits(sequence, extent, min_stripe_px=2 * min_stripe_px) for axis in ("x", "y")}
-    coarse = _decode(photos, sequence, colours, bits, first, fraction_noise[picks], index=picks)
-    model, _ = fit_model(_camera_points(picks), np.column_stack([d.position for d in coarse]), shape[::-1], k3=k3, resolution=n)
+    coarse = _decode(photos, sequence, colours, bits, {"x": guess, "y": guess}, fraction_noise[picks], index=picks)
+    texels = np.column_stack([d.position for d in coarse])
+    model, _ = fit_model(_camera_points(picks), texels, shape[::-1], k3=k3, resolution=n)
     spread = _spreads(*model.dense(shape))
     levels = {
         axis: resolved_bits(sequence, float(np.percentile(sum(spread[axis])[inner], 95)), min_stripe_px=min_stripe_px)
         for axis in ("x", "y")
     }
+
+    # every pixel to sub-texel, the model fitted to them, then corrected locally
     x, y = _decode(photos, sequence, colours, levels, spread, fraction_noise)
     picks = _spread(inner, max_points)
     texels = np.column_stack([x.position[picks], y.position[picks]])
     model, _ = fit_model(_camera_points(picks), texels, shape[::-1], k3=k3, resolution=n)
-    model_u, model_v = model.dense(shape)
-
     observed = np.stack([x.position, y.position])
     variance = np.stack([x.variance, y.variance])
-    residual = observed - np.stack([model_u, model_v])
-    error = np.hypot(*residual)
-    gross = ~inner | ~(error < max(4.0 * outlier_texels, 6.0 * float(np.median(error[inner]))))
-    local = _smooth(residual, variance, gross, smoothing)
-    off = np.hypot(*(residual - local))
-    limit = np.maximum(outlier_texels, 4.0 * np.sqrt(variance.sum(axis=0)))
-    outliers = inner & (gross | ~(off <= limit))
-    local = _smooth(residual, variance, ~inner | outliers, smoothing)
-    u = model_u + local[0]
-    v = model_v + local[1]
+    planar = np.stack(model.dense(shape))
+    residual = observed - planar
+    local, outliers = _local_correction(residual, variance, inner, smoothing=smoothing, outlier_texels=outlier_texels)
+    u, v = planar + local
     valid = mask & (u >= 0) & (u < n) & (v >= 0) & (v < n)
     return Registration(
         u=np.where(valid, u, np.nan).astype(np.float32),
         v=np.where(valid, v, np.nan).astype(np.float32),
         valid=valid,
-        error=np.where(mask, error, np.nan).astype(np.float32),
+        error=np.where(mask, np.hypot(*residual), np.nan).astype(np.float32),
         footprint=_footprint(u, v, valid, n),
         outliers=outliers,
         resolution=n,
         levels={axis: tuple(int(b) for b in bits) for axis, bits in levels.items()},
         model=model.to_dict(),
     )
+
+
+def _local_correction(
+    residual: np.ndarray, variance: np.ndarray, inner: np.ndarray, *, smoothing: float, outlier_texels: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The smoothed residual field (2, H, W) and the outliers (H, W) among the ``inner`` decodes.
+
+    Gross misfits to the model are left out first; then a decode farther from
+    the model plus the smoothed residual than ``outlier_texels`` (or four of
+    its standard errors) is an outlier, and the field is smoothed again
+    without the outliers.
+    """
+    error = np.hypot(*residual)
+    gross = ~inner | ~(error < max(4.0 * outlier_texels, 6.0 * float(np.median(error[inner]))))
+    off = np.hypot(*(residual - _smooth(residual, variance, gross, smoothing)))
+    outliers = inner & (gross | ~(off <= np.maximum(outlier_texels, 4.0 * np.sqrt(variance.sum(axis=0)))))
+    return _smooth(residual, variance, ~inner | outliers, smoothing), outliers
 
 
 def _spread(mask: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
