@@ -85,8 +85,8 @@ class CharucoDetection:
     sharpness : ndarray of shape (n,), float64
         Per corner the steepest brightness gradient nearby over the local
         contrast, per camera pixel (central differences): 0.5 for an edge
-        as sharp as the pixels, about ``0.4 / s`` for one blurred by a
-        Gaussian of ``s`` pixels.
+        as sharp as the pixels, falling as the lens blurs (towards ``0.4 / s``
+        for a Gaussian blur of ``s`` pixels, ``s`` well above one).
     """
 
     ids: np.ndarray

@@ -345,6 +345,7 @@ def register(
     min_stripe_px: float = 2.0,
     k3: bool = False,
     max_points: int = 8_000,
+    blur: float = 0.0,
 ) -> Registration:
     """Register camera photographs of the backdrop to its texture.
 
@@ -367,6 +368,11 @@ def register(
         Fit the third radial distortion coefficient too.
     max_points : int, keyword-only
         Correspondences, spread evenly over the backdrop, for the model fit.
+    blur : float, keyword-only
+        The lens's blur, a Gaussian's sigma in camera pixels: it widens the
+        footprint that locates stripe edges inside pixels (the ChArUco focus
+        figure of :func:`calibration.charuco.detect_charuco` falls as it
+        grows).
 
     Returns
     -------
@@ -399,11 +405,12 @@ def register(
     coarse = _decode(photos, sequence, colours, bits, {"x": guess, "y": guess}, fraction_noise[picks], index=picks)
     texels = np.column_stack([d.position for d in coarse])
     model, _ = fit_model(_camera_points(picks), texels, shape[::-1], k3=k3, resolution=n)
-    spread = _spreads(*model.dense(shape))
+    planar = model.dense(shape)
     levels = {
-        axis: resolved_bits(sequence, float(np.percentile(sum(spread[axis])[inner], 95)), min_stripe_px=min_stripe_px)
-        for axis in ("x", "y")
+        axis: resolved_bits(sequence, float(np.percentile(sum(spread)[inner], 95)), min_stripe_px=min_stripe_px)
+        for axis, spread in _spreads(*planar).items()
     }
+    spread = _spreads(*planar, blur=blur)
 
     # every pixel to sub-texel, the model fitted to them, then corrected locally
     x, y = _decode(photos, sequence, colours, levels, spread, fraction_noise)
@@ -436,14 +443,17 @@ def _local_correction(
     """The smoothed residual field (2, H, W) and the outliers (H, W) among the ``inner`` decodes.
 
     Gross misfits to the model are left out first; then a decode farther from
-    the model plus the smoothed residual than ``outlier_texels`` (or four of
-    its standard errors) is an outlier, and the field is smoothed again
-    without the outliers.
+    the model plus the smoothed residual than ``outlier_texels`` (or four
+    times its standard error combined with the decodes' typical scatter) is
+    an outlier, and the field is smoothed again without the outliers.
     """
     error = np.hypot(*residual)
     gross = ~inner | ~(error < max(4.0 * outlier_texels, 6.0 * float(np.median(error[inner]))))
     off = np.hypot(*(residual - _smooth(residual, variance, gross, smoothing)))
-    outliers = inner & (gross | ~(off <= np.maximum(outlier_texels, 4.0 * np.sqrt(variance.sum(axis=0)))))
+    # the decodes' own scatter about the field (lens blur widens it beyond the noise)
+    scatter = 1.4826 * float(np.median(off[~gross])) if np.any(~gross) else 0.0
+    limit = np.maximum(outlier_texels, 4.0 * np.sqrt(variance.sum(axis=0) + scatter**2))
+    outliers = inner & (gross | ~(off <= limit))
     return _smooth(residual, variance, ~inner | outliers, smoothing), outliers
 
 
@@ -471,11 +481,22 @@ def _decode(photos, sequence, colours, levels, spread, fraction_noise, *, index=
     return out
 
 
-def _spreads(u: np.ndarray, v: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Per axis ``(|d/dx|, |d/dy|)`` of a map: texels a pixel spans per camera column and row."""
+def _spreads(u: np.ndarray, v: np.ndarray, *, blur: float = 0.0) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Per axis ``(|d/dx|, |d/dy|)`` of a map: texels a pixel spans per camera column and row.
+
+    A lens blur of ``blur`` pixels (a Gaussian's sigma) widens the larger of
+    the two by a uniform spread of the same variance, ``sqrt(12) blur`` pixels.
+    """
     uy, ux = np.gradient(u)
     vy, vx = np.gradient(v)
-    return {"x": (np.abs(ux), np.abs(uy)), "y": (np.abs(vx), np.abs(vy))}
+    out = {}
+    for axis, (dx, dy) in (("x", (ux, uy)), ("y", (vx, vy))):
+        dx, dy = np.abs(dx), np.abs(dy)
+        if blur:
+            widened = np.hypot(np.maximum(dx, dy), np.sqrt(12) * blur * np.hypot(dx, dy))
+            dx, dy = widened, np.minimum(dx, dy)
+        out[axis] = (dx, dy)
+    return out
 
 
 def _smooth(residual: np.ndarray, variance: np.ndarray, skip: np.ndarray, sigma: float) -> np.ndarray:

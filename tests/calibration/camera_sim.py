@@ -38,6 +38,7 @@ class PhysicalCamera:
     black_level: float = 0.004
     room: float = 0.03
     noise: float = 0.002
+    blur: float = 0.0  # lens blur, a Gaussian's sigma in pixels
     seed: int = 0
 
     def _hits(self, x: np.ndarray, y: np.ndarray, resolution: int) -> tuple[np.ndarray, np.ndarray]:
@@ -110,6 +111,8 @@ class PhysicalCamera:
             table[:n] = (sequence.profile(pattern) + self.black_level) @ mix.T
             shown = table[index[pattern.axis or "x"]].mean(axis=2)
             light = room + gain * shown
+            if self.blur:
+                light = cv2.GaussianBlur(light, (0, 0), self.blur)
             sigma = np.sqrt(self.noise**2 + 2e-5 * light)
             photos[pattern.name] = light + sigma * rng.standard_normal(light.shape, dtype=np.float32)
         return photos

@@ -1,3 +1,4 @@
+import dataclasses
 import io
 import json
 import zipfile
@@ -38,6 +39,23 @@ def test_registration_is_subtexel_against_the_geometry(scene):
     want = sequence.bits if name == "finer" else tuple(b for b in sequence.bits if b >= 2)
     assert reg.levels == {"x": tuple(want), "y": tuple(want)}
     assert np.all(np.isfinite(reg.error[reg.valid]))
+
+
+def test_a_blurring_lens_is_allowed_for():
+    camera, resolution = SCALES["coarser"]
+    camera = dataclasses.replace(camera, blur=0.8)
+    sequence = PatternSequence(resolution)
+    photos = camera.photograph(sequence)
+    u, v, inside = camera.truth(resolution)
+    errors = []
+    for blur in (0.0, 0.8):
+        reg = register(photos, sequence, blur=blur)
+        both = inside & reg.valid
+        errors.append(np.hypot(reg.u - u, reg.v - v)[both])
+        assert reg.outlier_count <= 0.002 * inside.sum()
+    assert np.median(errors[1]) < 0.15 and np.percentile(errors[1], 99) < 0.75
+    # the pixel's footprint widened by the blur locates edges better than the bare pixel
+    assert np.median(errors[1]) < 0.6 * np.median(errors[0])
 
 
 def test_footprint_is_the_pixel_square_mapped_into_the_texture(scene):
