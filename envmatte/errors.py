@@ -15,7 +15,7 @@ boundary with ``raise ... from exc`` so callers catch these classes only::
     │   └── ImageReadError      an image file (PNG, TIFF, JPEG)
     ├── ExtractionError         photographs that cannot yield a matte
     ├── RegistrationError       photographs that cannot be mapped to a texture
-    │   └── RegistrationFormatError  a registration file (.zip)
+    │   └── RegistrationFormatError  a registration file (.zip); also a FileFormatError
     ├── SimulationError         an unknown scene or impossible virtual rig
     ├── ProfileError            a rig profile (YAML) that does not validate
     ├── StateError              an illegal transition of the capture state machine
