@@ -303,8 +303,9 @@ def fit_model(
         )
     camera = np.asarray(camera, np.float32)
     texels = np.asarray(texels, np.float32)
-    _, inliers = cv2.findHomography(camera, texels, cv2.USAC_MAGSAC, max(gross_texels, resolution / 16), maxIters=2000, confidence=0.999)
-    if inliers is None:
+    threshold = max(gross_texels, resolution / 16)
+    _, inliers = cv2.findHomography(camera, texels, cv2.USAC_MAGSAC, threshold, maxIters=2000, confidence=0.999)
+    if inliers is None or inliers.sum() < 12:
         raise RegistrationError("no homography fits the decoded backdrop; check the stripe photographs")
     inliers = inliers.ravel().astype(bool)
     w, h = image_size
@@ -314,10 +315,13 @@ def fit_model(
     obj = np.column_stack([texels, np.zeros(len(texels), np.float32)])
     for _ in range(3):
         guess = np.array([[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1]])
-        rms, matrix, dist, rvecs, tvecs = cv2.calibrateCamera(
-            [obj[inliers].reshape(-1, 1, 3)], [camera[inliers].reshape(-1, 1, 2)], (w, h), guess, np.zeros(5),
-            flags=flags, criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12),
-        )
+        try:
+            rms, matrix, dist, rvecs, tvecs = cv2.calibrateCamera(
+                [obj[inliers].reshape(-1, 1, 3)], [camera[inliers].reshape(-1, 1, 2)], (w, h), guess, np.zeros(5),
+                flags=flags, criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12),
+            )
+        except cv2.error as exc:
+            raise RegistrationError(f"the camera model does not fit the decoded backdrop ({exc.err})") from exc
         model = PlanarModel(matrix, dist.ravel(), rvecs[0], tvecs[0], float(rms))
         residual = np.linalg.norm(model.to_texture(camera) - texels, axis=1)
         keep = residual < max(gross_texels, 6.0 * float(np.median(residual[inliers])))
