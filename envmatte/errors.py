@@ -18,10 +18,13 @@ boundary with ``raise ... from exc`` so callers catch these classes only::
     │   └── RegistrationFormatError  a registration file (.zip); also a FileFormatError
     ├── SimulationError         an unknown scene or impossible virtual rig
     ├── ProfileError            a rig profile (YAML) that does not validate
+    ├── CalibrationError        a calibration that does not fit this rig, or photographs that cannot make one
+    ├── StorageError            a file cannot be written (disk full, permissions)
     ├── StateError              an illegal transition of the capture state machine
     ├── DaemonError             rigd cannot be reached, or refused a request
     └── DeviceError             a device failed; ``device`` names it
         ├── DeviceTimeout       it did not answer in time
+        ├── FrameMismatch       a photograph shows another frame than asked, or is shifted
         ├── DevicesUnavailable  several devices failed to open; lists each
         └── DriverNotFound      no driver of that name is installed
 """
@@ -81,6 +84,14 @@ class ProfileError(EnvMatteError):
     """A rig profile is missing, malformed, or fails validation (file, line and field named)."""
 
 
+class CalibrationError(EnvMatteError):
+    """A calibration was made for another rig, or calibration photographs cannot yield one."""
+
+
+class StorageError(EnvMatteError):
+    """A file cannot be written: the disk is full, or the folder is not writable."""
+
+
 class StateError(EnvMatteError):
     """The capture state machine was asked for a transition its table does not allow."""
 
@@ -100,6 +111,10 @@ class DeviceError(EnvMatteError):
 
 class DeviceTimeout(DeviceError):
     """A device did not answer within its timeout."""
+
+
+class FrameMismatch(DeviceError):
+    """A photograph does not show the frame it is filed under: stale, swapped, half redrawn or shifted."""
 
 
 class DriverNotFound(DeviceError):
