@@ -28,13 +28,13 @@ File format: a zip of ``.npy`` arrays (``u``, ``v``, ``valid``, ``error``,
 ``footprint``, ``outliers``) and ``meta.json`` (``{"format":
 "envmatte-registration", "version": 1, "shape": [H, W], "resolution": N,
 "levels": {"x": [...], "y": [...]}, "model": {...}}``), no pickle, written
-atomically; :meth:`Registration.load` refuses damaged or oversized files.
+atomically; :meth:`Registration.load` refuses damaged or oversized files
+before it decompresses anything (:mod:`envmatte.npyzip`).
 """
 
 from __future__ import annotations
 
 import os
-import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -51,15 +51,14 @@ from calibration.decode import (
     stripe_fractions,
 )
 from envmatte.errors import RegistrationError, RegistrationFormatError
-from envmatte.npyzip import read_npy_zip, write_npy_zip
+from envmatte.npyzip import NpyZipFormat, read_npy_zip, write_npy_zip
 from extraction.patterns import PatternSequence
 
 FORMAT = "envmatte-registration"
 VERSION = 1
-#: Largest camera image a registration file may describe, in pixels.
-MAX_PIXELS = 100_000_000
-#: Bytes of one pixel over all arrays: u, v, error, 4 footprint float32; 2 bools.
-_PIXEL_BYTES = 4 * 7 + 2
+#: Default cap on a registration's arrays in memory: 30 bytes a pixel, so about 70 megapixels.
+MAX_BYTES = 2 << 30
+MAX_SIDE = 1 << 16
 _ARRAYS = {"u": np.float32, "v": np.float32, "valid": np.bool_, "error": np.float32,
            "footprint": np.float32, "outliers": np.bool_}  # fmt: skip
 _UNDISTORT = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-12)
@@ -132,45 +131,58 @@ class Registration:
         return write_npy_zip(path, header, {name: getattr(self, name) for name in _ARRAYS})
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> "Registration":
+    def load(cls, path: str | os.PathLike, *, max_bytes: int = MAX_BYTES) -> "Registration":
         """Read a file written by :meth:`save`, refusing anything damaged.
+
+        Parameters
+        ----------
+        path : path
+            The registration file (a regular file).
+        max_bytes : int, keyword-only
+            Largest total size of the arrays to load (default 2 GiB).
 
         Raises
         ------
         RegistrationFormatError
-            If the file is missing, truncated, fails a CRC, is of another
-            format or version, is larger than its image needs, or holds arrays
-            of the wrong shape, dtype or range.
+            If the file is missing, not a regular file, truncated, fails a
+            CRC, is of another format or version, declares more than
+            ``max_bytes`` or members that disagree with its ``meta.json``, or
+            holds arrays of the wrong shape, dtype or range.
         """
-        header, arrays = read_npy_zip(
-            path, _ARRAYS, kind="registration", format=FORMAT, version=VERSION, error=RegistrationFormatError,
-            redo="register the face again from its reference photographs", check=_check_header,
-        )  # fmt: skip
+        header, arrays = read_npy_zip(path, _FILE, max_bytes=max_bytes)
         problems = _check_arrays(arrays)
-        if not problems and list(arrays["valid"].shape) != header["shape"]:
-            problems = [f"arrays have shape {arrays['valid'].shape}, meta.json says {header['shape']}"]
         if problems:
             raise RegistrationFormatError(f"registration {Path(path)} is inconsistent: " + "; ".join(problems))
-        levels = {axis: tuple(bits) for axis, bits in header.get("levels", {}).items()}
-        return cls(**arrays, resolution=header["resolution"], levels=levels, model=header.get("model", {}))
+        levels = {axis: tuple(bits) for axis, bits in header["levels"].items()}
+        return cls(**arrays, resolution=header["resolution"], levels=levels, model=header["model"])
 
 
-def _check_header(header: dict, z: zipfile.ZipFile, where: str) -> None:
-    """Refuse a malformed shape or resolution, and members larger than the image needs."""
+def _check_header(header: dict, where: str) -> None:
+    """Refuse a malformed shape, resolution, levels or model."""
     shape = header.get("shape")
-    if not (isinstance(shape, list) and len(shape) == 2 and all(isinstance(n, int) and n > 0 for n in shape)):
-        raise RegistrationFormatError(f"{where}: meta.json 'shape' must be [H, W], got {shape!r}")
-    if not isinstance(header.get("resolution"), int) or header["resolution"] < 2:
-        raise RegistrationFormatError(f"{where}: meta.json 'resolution' must be an integer >= 2")
-    pixels = shape[0] * shape[1]
-    # npy headers are small; anything beyond the arrays' bytes is not a registration
-    budget = min(pixels, MAX_PIXELS) * _PIXEL_BYTES + 64 * 1024
-    declared = sum(info.file_size for info in z.infolist())
-    if pixels > MAX_PIXELS or declared > budget:
-        raise RegistrationFormatError(
-            f"{where} is oversized ({declared} bytes for a {shape[0]} x {shape[1]} image, at most {budget}); "
-            "it is not a registration this software wrote"
-        )
+    if not (isinstance(shape, list) and len(shape) == 2 and all(type(n) is int and 1 <= n <= MAX_SIDE for n in shape)):
+        raise RegistrationFormatError(f"{where}: meta.json 'shape' must be [H, W], each 1 to {MAX_SIDE}")
+    if type(header.get("resolution")) is not int or not 2 <= header["resolution"] <= MAX_SIDE:
+        raise RegistrationFormatError(f"{where}: meta.json 'resolution' must be an integer from 2 to {MAX_SIDE}")
+    levels = header.get("levels")
+    if not isinstance(levels, dict) or not all(
+        axis in ("x", "y") and isinstance(bits, list) and all(type(b) is int for b in bits) for axis, bits in levels.items()
+    ):
+        raise RegistrationFormatError(f"{where}: meta.json 'levels' must map x and y to lists of Gray bits")
+    if not isinstance(header.get("model"), dict):
+        raise RegistrationFormatError(f"{where}: meta.json 'model' must be an object")
+
+
+def _declare(header: dict) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
+    h, w = header["shape"]
+    return {name: ((h, w, 4) if name == "footprint" else (h, w), np.dtype(dtype)) for name, dtype in _ARRAYS.items()}
+
+
+_FILE = NpyZipFormat(
+    kind="registration", format=FORMAT, versions=(VERSION,), required=tuple(_ARRAYS), optional=(),
+    error=RegistrationFormatError, redo="register the face again from its reference photographs",
+    limit="Registration.load(max_bytes=...)", check=_check_header, declare=_declare,
+)  # fmt: skip
 
 
 def _check_arrays(arrays: dict[str, np.ndarray]) -> list[str]:

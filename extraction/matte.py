@@ -40,19 +40,14 @@ capped (``max_bytes``).
 
 from __future__ import annotations
 
-import io
-import json
 import os
-import stat
-import zipfile
-import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from envmatte.atomic import atomic_write_bytes
 from envmatte.errors import MatteFormatError
+from envmatte.npyzip import NpyZipFormat, read_npy_zip, write_npy_zip
 
 FORMAT = "envmatte"
 VERSION = 2
@@ -60,16 +55,10 @@ VERSION = 2
 READABLE = (1, 2)
 _ARRAYS = ("F", "alpha", "R", "A", "residual")
 _OPTIONAL = ("direct",)
-_REQUIRED = frozenset({"meta.json", *(f"{name}.npy" for name in _ARRAYS)})
-_MEMBERS = _REQUIRED | {f"{name}.npy" for name in _OPTIONAL}
 #: Default cap on a matte's arrays in memory: a 4096 x 4096 matte of three faces with ``direct`` is 2 GiB.
 MAX_MATTE_BYTES = 2 << 30
-MAX_META_BYTES = 1 << 20
 MAX_FACES = 64
 MAX_SIDE = 1 << 16
-#: Deflate cannot compress better than about 1032:1; a member claiming more is forged.
-MAX_RATIO = 1100
-_NPY_HEADER_MAX = 1 << 16
 
 
 def _shapes(h: int, w: int, m: int) -> dict[str, tuple[int, ...]]:
@@ -150,8 +139,6 @@ def _check_arrays(arrays: dict[str, np.ndarray], m: int) -> list[str]:
 
 def save_matte(matte: EnvironmentMatte, path: str | os.PathLike) -> Path:
     """Write ``matte`` atomically to ``path`` (conventionally ``*.npz``)."""
-    path = Path(path)
-    buf = io.BytesIO()
     header = {
         "format": FORMAT,
         "version": VERSION,
@@ -159,14 +146,7 @@ def save_matte(matte: EnvironmentMatte, path: str | os.PathLike) -> Path:
         "shape": list(matte.shape),
         "meta": matte.meta,
     }
-    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1) as z:
-        z.writestr("meta.json", json.dumps(header, indent=2))
-        for name, array in matte.arrays().items():
-            member = io.BytesIO()
-            np.lib.format.write_array(member, np.ascontiguousarray(array), allow_pickle=False)
-            z.writestr(f"{name}.npy", member.getvalue())
-    atomic_write_bytes(path, buf.getvalue())
-    return path
+    return write_npy_zip(path, header, matte.arrays())
 
 
 def load_matte(path: str | os.PathLike, *, max_bytes: int = MAX_MATTE_BYTES) -> EnvironmentMatte:
@@ -187,92 +167,14 @@ def load_matte(path: str | os.PathLike, *, max_bytes: int = MAX_MATTE_BYTES) -> 
         ``max_bytes`` or members that disagree with its ``meta.json``, or
         holds arrays of the wrong shape, dtype or range.
     """
-    path = Path(path)
-    where = f"environment matte {path}"
-    try:
-        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
-    except FileNotFoundError:
-        raise MatteFormatError(f"{where} does not exist") from None
-    except OSError as exc:
-        raise MatteFormatError(f"{where} cannot be opened: {exc.strerror}") from exc
-    with os.fdopen(fd, "rb") as f:
-        if not stat.S_ISREG(os.fstat(fd).st_mode):
-            raise MatteFormatError(f"{where} is not a regular file; give the path of a .npz matte")
-        try:
-            z = zipfile.ZipFile(f)
-        except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
-            raise MatteFormatError(
-                f"{where} is not a readable matte file (truncated or corrupt: {exc}); "
-                "extract it again from its session"
-            ) from exc
-        with z:
-            try:
-                header, arrays = _read_members(z, where, max_bytes)
-            except MatteFormatError:
-                raise
-            except (zipfile.BadZipFile, OSError, ValueError, EOFError, zlib.error, NotImplementedError) as exc:
-                raise MatteFormatError(f"{where} is damaged ({exc}); extract it again from its session") from exc
+    header, arrays = read_npy_zip(path, _FILE, max_bytes=max_bytes)
     problems = _check_arrays(arrays, len(header["faces"]))
     if problems:
-        raise MatteFormatError(f"{where} is inconsistent: " + "; ".join(problems))
+        raise MatteFormatError(f"environment matte {Path(path)} is inconsistent: " + "; ".join(problems))
     return EnvironmentMatte(**arrays, faces=tuple(header["faces"]), meta=header.get("meta", {}))
 
 
-def _read_members(z: zipfile.ZipFile, where: str, max_bytes: int) -> tuple[dict, dict[str, np.ndarray]]:
-    """``meta.json`` and the arrays, each checked against what was declared before it is read."""
-    infos = z.infolist()
-    names = [i.filename for i in infos]
-    if len(infos) > len(_MEMBERS) or set(names) - _MEMBERS or len(set(names)) != len(names):
-        raise MatteFormatError(
-            f"{where} holds other or repeated members ({', '.join(sorted(set(names) - _MEMBERS)) or 'duplicates'}); "
-            "a matte holds only meta.json and F, alpha, R, A, residual (and direct) .npy"
-        )
-    members = {i.filename: i for i in infos}
-    missing = sorted(_REQUIRED - set(names))
-    if missing:
-        raise MatteFormatError(f"{where} lacks the member {missing[0]}; it is incomplete")
-    for info in infos:
-        if info.compress_type not in (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED):
-            raise MatteFormatError(f"{where}: member {info.filename} uses compression method {info.compress_type}; only stored or deflated")
-        if info.file_size > MAX_RATIO * max(info.compress_size, 1):
-            raise MatteFormatError(f"{where}: member {info.filename} claims a compression ratio beyond deflate's; it is forged or damaged")
-    header = _read_header(z, members["meta.json"], where)
-    (h, w), m = header["shape"], len(header["faces"])
-    shapes = {name: shape for name, shape in _shapes(h, w, m).items() if f"{name}.npy" in members}
-    total = 4 * sum(int(np.prod(shape)) for shape in shapes.values())
-    if total > max_bytes:
-        raise MatteFormatError(
-            f"{where} declares a {w}x{h} matte of {m} faces, {total / 2**30:.1f} GiB of arrays, "
-            f"more than the {max_bytes / 2**30:.1f} GiB allowed (load_matte(max_bytes=...))"
-        )
-    arrays = {}
-    for name, shape in shapes.items():
-        info = members[f"{name}.npy"]
-        if info.file_size > 4 * int(np.prod(shape)) + _NPY_HEADER_MAX:
-            raise MatteFormatError(f"{where}: member {info.filename} is larger than the {shape} its meta.json declares")
-        with z.open(info) as member:
-            arrays[name] = _read_npy(member, info, shape, f"{where}: member {info.filename}")
-    return header, arrays
-
-
-def _read_header(z: zipfile.ZipFile, info: zipfile.ZipInfo, where: str) -> dict:
-    if info.file_size > MAX_META_BYTES:
-        raise MatteFormatError(f"{where}: meta.json is {info.file_size} bytes; a matte's is a few kB")
-    try:
-        header = json.loads(z.read(info))
-    except RecursionError:
-        raise MatteFormatError(f"{where}: meta.json is nested too deeply") from None
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise MatteFormatError(f"{where}: meta.json is not JSON ({exc})") from None
-    if not isinstance(header, dict):
-        raise MatteFormatError(f"{where}: meta.json is a {type(header).__name__}, not an object")
-    if header.get("format") != FORMAT:
-        raise MatteFormatError(f"{where} is not an environment matte (format {header.get('format')!r})")
-    if header.get("version") not in READABLE:
-        raise MatteFormatError(
-            f"{where} has format version {header.get('version')!r}; this software reads versions "
-            + ", ".join(map(str, READABLE))
-        )
+def _check_header(header: dict, where: str) -> None:
     faces = header.get("faces")
     if not isinstance(faces, list) or not 1 <= len(faces) <= MAX_FACES or not all(isinstance(f, str) for f in faces):
         raise MatteFormatError(f"{where}: meta.json 'faces' must be a list of 1 to {MAX_FACES} face names")
@@ -285,30 +187,15 @@ def _read_header(z: zipfile.ZipFile, info: zipfile.ZipInfo, where: str) -> dict:
         raise MatteFormatError(f"{where}: meta.json 'shape' must be [H, W], each 1 to {MAX_SIDE}")
     if not isinstance(header.get("meta", {}), dict):
         raise MatteFormatError(f"{where}: meta.json 'meta' must be an object")
-    return header
 
 
-def _read_npy(member, info: zipfile.ZipInfo, shape: tuple[int, ...], where: str) -> np.ndarray:
-    """One array, its ``.npy`` header checked against ``shape`` before its data is read."""
-    version = np.lib.format.read_magic(member)
-    if version == (1, 0):
-        got, fortran, dtype = np.lib.format.read_array_header_1_0(member, max_header_size=_NPY_HEADER_MAX)
-    elif version == (2, 0):
-        got, fortran, dtype = np.lib.format.read_array_header_2_0(member, max_header_size=_NPY_HEADER_MAX)
-    else:
-        raise MatteFormatError(f"{where} is .npy version {version}; expected 1.0 or 2.0")
-    if tuple(got) != shape or dtype.kind != "f" or dtype.itemsize != 4:
-        raise MatteFormatError(f"{where} holds {dtype} {tuple(got)}, but meta.json declares float32 {shape}")
-    nbytes = 4 * int(np.prod(shape))
-    if info.file_size != member.tell() + nbytes:
-        raise MatteFormatError(f"{where} is {info.file_size} bytes, not the {member.tell() + nbytes} its header declares")
-    out = np.empty(shape[::-1] if fortran else shape, dtype=dtype)
-    view = memoryview(out).cast("B")
-    done = 0
-    while done < nbytes:
-        n = member.readinto(view[done:])
-        if not n:
-            raise MatteFormatError(f"{where} is truncated")
-        done += n
-    out = out.T if fortran else out
-    return out.astype(np.float32, copy=False)
+def _declare(header: dict) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
+    (h, w), m = header["shape"], len(header["faces"])
+    return {name: (shape, np.dtype(np.float32)) for name, shape in _shapes(h, w, m).items()}
+
+
+_FILE = NpyZipFormat(
+    kind="environment matte", format=FORMAT, versions=READABLE, required=_ARRAYS, optional=_OPTIONAL,
+    error=MatteFormatError, redo="extract it again from its session", limit="load_matte(max_bytes=...)",
+    check=_check_header, declare=_declare,
+)  # fmt: skip

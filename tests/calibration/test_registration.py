@@ -190,15 +190,19 @@ def test_damaged_files_are_refused_with_a_clear_error(tmp_path):
         Registration.load(path)
     path = tmp_path / "oversized.zip"
     path.write_bytes(good)
+    _rewrite(path, meta={"version": 1, "format": "envmatte-registration", "shape": [60000, 60000]})
+    with pytest.raises(RegistrationFormatError, match="GiB of arrays, more than"):
+        Registration.load(path)
+    path.write_bytes(good)
     _rewrite(path, extra={"padding.bin": bytes(1 << 20)})
-    with pytest.raises(RegistrationFormatError, match="oversized"):
+    with pytest.raises(RegistrationFormatError, match="other or repeated members"):
         Registration.load(path)
     path = tmp_path / "pickled.zip"
     path.write_bytes(good)
     member = io.BytesIO()
     np.save(member, np.array([{"a": 1}] * 4, dtype=object).reshape(2, 2), allow_pickle=True)
     _rewrite(path, extra={"valid.npy": member.getvalue()})
-    with pytest.raises(RegistrationFormatError, match="damaged"):
+    with pytest.raises(RegistrationFormatError, match="declares bool"):
         Registration.load(path)
     with pytest.raises(RegistrationFormatError, match="does not exist"):
         Registration.load(tmp_path / "absent.zip")
