@@ -86,7 +86,7 @@ def read_npy_zip(path: str | os.PathLike, spec: NpyZipFormat, *, max_bytes: int)
         raise spec.error(f"{where} cannot be opened: {exc.strerror}") from exc
     with os.fdopen(fd, "rb") as f:
         if not stat.S_ISREG(os.fstat(fd).st_mode):
-            raise spec.error(f"{where} is not a regular file; give the path of a {spec.kind} file")
+            raise spec.error(f"{where} is not a regular file; give the path of the {spec.kind} file itself")
         try:
             z = zipfile.ZipFile(f)
         except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
@@ -112,7 +112,7 @@ def _read_members(z: zipfile.ZipFile, spec: NpyZipFormat, where: str, max_bytes:
         optional = f" (and {', '.join(spec.optional)})" if spec.optional else ""
         raise spec.error(
             f"{where} holds other or repeated members ({', '.join(sorted(set(names) - allowed)) or 'duplicates'}); "
-            f"a {spec.kind} holds only meta.json and {', '.join(spec.required)}{optional} .npy"
+            f"{spec.kind} files hold only meta.json and {', '.join(spec.required)}{optional} .npy"
         )
     missing = sorted(required - set(names))
     if missing:
@@ -148,7 +148,7 @@ def _read_members(z: zipfile.ZipFile, spec: NpyZipFormat, where: str, max_bytes:
 
 def _read_header(z: zipfile.ZipFile, info: zipfile.ZipInfo, spec: NpyZipFormat, where: str) -> dict:
     if info.file_size > MAX_META_BYTES:
-        raise spec.error(f"{where}: meta.json is {info.file_size} bytes; a {spec.kind}'s is a few kB")
+        raise spec.error(f"{where}: meta.json is {info.file_size} bytes; it should be a few kB")
     try:
         header = json.loads(z.read(info))
     except RecursionError:
@@ -158,7 +158,7 @@ def _read_header(z: zipfile.ZipFile, info: zipfile.ZipInfo, spec: NpyZipFormat, 
     if not isinstance(header, dict):
         raise spec.error(f"{where}: meta.json is a {type(header).__name__}, not an object")
     if header.get("format") != spec.format:
-        raise spec.error(f"{where} is of another format ({header.get('format')!r}; a {spec.kind} has {spec.format!r})")
+        raise spec.error(f"{where} is of another format ({header.get('format')!r}; expected {spec.format!r})")
     if header.get("version") not in spec.versions:
         raise spec.error(
             f"{where} has format version {header.get('version')!r}; this software reads versions "
