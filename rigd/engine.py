@@ -61,7 +61,7 @@ from envmatte.errors import (
     UsageError,
 )
 from envmatte.images import to_uint8, write_png
-from extraction.frame_code import fits, screens
+from extraction.frame_code import screens
 from extraction.matte import EnvironmentMatte, save_matte
 from extraction.patterns import PatternSequence
 from rigd.downloads import FrameStorage, InFlight
@@ -214,7 +214,7 @@ def sequence_of(profile: RigProfile) -> PatternSequence:
     p = profile.patterns
     return PatternSequence(
         p.resolution, levels=p.levels, solid_colors=p.solid_colors, stripe_colors=p.stripe_colors,
-        frame_code=fits(p.resolution) if p.frame_code is None else p.frame_code,
+        frame_code=p.frame_code,
     )
 
 

@@ -114,15 +114,15 @@ class PatternConfig(_Strict):
     levels: int = Field(0, ge=0, le=16, description="Gray-code levels per axis; 0 = one-texel resolution")
     solid_colors: tuple[Color, Color] = Field((WHITE, BLACK), description="the two solid backdrops, linear RGB")
     stripe_colors: tuple[Color, Color] = Field((MAGENTA, GREEN), description="the two stripe colours, linear RGB")
-    frame_code: Optional[bool] = Field(
-        None,
-        description="draw each frame's code in the backdrop's bottom-left corner, so photographs are checked; "
-        "default: wherever it fits (33 texels or more)",
+    frame_code: bool = Field(
+        False,
+        description="draw each frame's code in the backdrop's bottom-left corner, so each photograph's identity is "
+        "checked (33 texels at least); it costs accuracy where the object shows that corner",
     )
 
     @field_validator("frame_code")
     @classmethod
-    def _code_fits(cls, frame_code: bool | None, info: ValidationInfo) -> bool | None:
+    def _code_fits(cls, frame_code: bool, info: ValidationInfo) -> bool:
         resolution = info.data.get("resolution")
         if frame_code and resolution is not None and not fits(resolution):
             raise ValueError(f"the frame code does not fit on {resolution} texels; turn it off or raise the resolution")

@@ -26,12 +26,12 @@ RES = 64  # the frame code needs 33 texels at least
 J = 2 + 2 * 6  # patterns per face at 64 texels
 
 
-def run(tmp_path, faults=None, **patterns):
+def run(tmp_path, faults=None, frame_code=True):
     settings = {"resolution": RES, "spp": 1, "faults": faults or {}}
     changes = {
         "monitors": [{"role": r, "driver": "virtual", "resolution": [RES, RES]} for r in ("back", "left", "right")],
         "camera": {"settings": settings},
-        "patterns": {"resolution": RES, **patterns},
+        "patterns": {"resolution": RES, "frame_code": frame_code},
         "timing": {"capture_timeout_s": 2.0, "retries": 2},
     }
     result = Engine(load_profile(write_profile(tmp_path, **changes))).run()
@@ -83,6 +83,12 @@ def test_a_bad_frame_is_caught_logged_and_taken_again(tmp_path, clean, faults, f
         assert np.abs(a - b).mean() < 0.01 * 65535, key
     matte, want = load_matte(result.session / "matte.npz"), load_matte(clean.session / "matte.npz")
     assert np.array_equal(matte.alpha > 0, want.alpha > 0)
+
+
+def test_without_the_frame_code_a_stale_backdrop_photograph_still_fails_its_alignment(tmp_path):
+    result = run(tmp_path, {"stale_on": [J + 5]}, frame_code=False)
+    (retry,) = events(result, "retry")
+    assert "disagrees with its reference" in retry["error"]
 
 
 def test_a_shifted_frame_without_the_checks_grows_the_coverage(tmp_path, clean):

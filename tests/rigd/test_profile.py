@@ -101,7 +101,7 @@ def test_every_default():
         "camera": {"driver": "c", "settings": {}},
         "timing": {"settle_s": 0.2, "capture_timeout_s": 10.0, "retries": 2, "prompt_timeout_s": 3600.0},
         "patterns": {"resolution": 512, "levels": 0, "solid_colors": ((1.0, 1.0, 1.0), (0.0, 0.0, 0.0)),
-                     "stripe_colors": ((1.0, 0.0, 1.0), (0.0, 1.0, 0.0)), "frame_code": None},
+                     "stripe_colors": ((1.0, 0.0, 1.0), (0.0, 1.0, 0.0)), "frame_code": False},
         "stage": None,
         "button": None,
         "extraction": {"executor": "process", "workers": 2, "address": None, "eps": 0.03, "coarse_cells": 16,
