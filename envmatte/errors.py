@@ -18,6 +18,11 @@ boundary with ``raise ... from exc`` so callers catch these classes only::
     ├── ProfileError            a rig profile (YAML) that does not validate
     ├── StateError              an illegal transition of the capture state machine
     ├── DaemonError             rigd cannot be reached, or refused a request
+    │   ├── DaemonNotRunning    no daemon listens on the control socket
+    │   ├── DaemonUntrusted     the socket is served by a user the client does not trust
+    │   ├── DaemonRefused       the daemon turned the connection away (access, too many clients)
+    │   ├── DaemonTimeout       no connection or no answer in time
+    │   └── DaemonProtocolError the answer is not one JSON reply line
     └── DeviceError             a device failed; ``device`` names it
         ├── DeviceTimeout       it did not answer in time
         ├── DevicesUnavailable  several devices failed to open; lists each
@@ -77,6 +82,26 @@ class StateError(EnvMatteError):
 
 class DaemonError(EnvMatteError):
     """rigd is not running, cannot be reached, or refused the request."""
+
+
+class DaemonNotRunning(DaemonError):
+    """No daemon listens on the control socket (no file, or nobody accepting)."""
+
+
+class DaemonUntrusted(DaemonError):
+    """The control socket is served by a user other than root, the client or the daemon's user."""
+
+
+class DaemonRefused(DaemonError):
+    """The daemon closed the connection with a refusal (not allowed, or too many clients)."""
+
+
+class DaemonTimeout(DaemonError):
+    """The daemon did not take the connection or did not answer in time."""
+
+
+class DaemonProtocolError(DaemonError):
+    """The daemon's answer is not a JSON reply line."""
 
 
 class DeviceError(EnvMatteError):

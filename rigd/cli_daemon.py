@@ -3,6 +3,10 @@
 Where a daemon listens on the control socket, ``rigctl start-session`` and
 ``rigctl resume`` hand the session to it and follow its progress; where none
 runs, they run the same engine in-process (:mod:`rigd.cli_session`).
+
+Every way of failing to reach the daemon (none running, a listener of
+another user, a refusal, no answer, a garbled answer) is a
+:class:`~envmatte.errors.DaemonError` that rigctl prints as one line.
 """
 
 from __future__ import annotations
@@ -10,38 +14,68 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from tqdm import tqdm
 
-from envmatte.errors import DaemonError, EnvMatteError
-from rigd.ipc import default_socket_path, request
+from envmatte.errors import DaemonNotRunning, DaemonProtocolError, EnvMatteError
+from rigd.ipc import DEFAULT_DAEMON_USER, client_socket_path, request
 
 #: How often a following rigctl asks the daemon for its status.
 POLL_S = 0.2
+#: What every ``status`` reply has; a reply without them is not from a rigd this rigctl knows.
+STATUS_KEYS = ("state", "line", "session", "prompt", "running", "frames_done", "frames_total")
+RESULT_KEYS = ("state", "session", "matte", "composite", "error", "resumable")
 
 
-def daemon_running(path: Path) -> bool:
-    """True if a daemon answers at ``path``; False if none runs (a refusal still raises)."""
-    if not path.exists():
+@dataclass(frozen=True)
+class Endpoint:
+    """Where rigd should listen, and the account besides root and this user that may serve it."""
+
+    path: Path
+    user: str | None = DEFAULT_DAEMON_USER
+
+    def request(self, op: str, **arguments: Any) -> Any:
+        return request(self.path, op, daemon_user=self.user, **arguments)
+
+    def status(self) -> dict[str, Any]:
+        status = self.request("status")
+        result = status.get("result", {}) if isinstance(status, dict) else None
+        if (
+            not isinstance(status, dict) or any(key not in status for key in STATUS_KEYS)
+            or not isinstance(result, dict) or (result and any(key not in result for key in RESULT_KEYS))
+        ):
+            raise DaemonProtocolError(f"rigd at {self.path} answered 'status' with {str(status)[:80]!r}, not a status")
+        return status
+
+
+def endpoint(args: argparse.Namespace, profile=None) -> Endpoint:
+    """``--socket``, else the profile's ``daemon.socket``, else the user's own or the system daemon's socket."""
+    settings = profile.daemon if profile is not None else None
+    path = args.socket or (settings.socket if settings else None) or client_socket_path()
+    return Endpoint(Path(path), settings.user if settings else DEFAULT_DAEMON_USER)
+
+
+def daemon_running(daemon: Endpoint) -> bool:
+    """True if a daemon answers; False if none runs (a refusal or an impostor still raises)."""
+    if not daemon.path.exists():
         return False
     try:
-        request(path, "status", timeout=5.0)
-    except DaemonError as exc:
-        if "not running" in str(exc):
-            return False
-        raise
+        daemon.request("status", timeout=5.0)
+    except DaemonNotRunning:
+        return False
     return True
 
 
-def follow(path: Path) -> dict[str, Any]:
+def follow(daemon: Endpoint) -> dict[str, Any]:
     """Show the daemon's session progress until it ends; return its result."""
     bar = tqdm(desc="capturing (rigd)", unit="frame", file=sys.stderr, dynamic_ncols=True)
     prompted = None
     try:
         while True:
-            status = request(path, "status")
+            status = daemon.status()
             bar.total = status["frames_total"] or None
             bar.n = status["frames_done"]
             bar.set_postfix_str(status["state"], refresh=True)
@@ -72,7 +106,7 @@ def finish(result: dict[str, Any]) -> None:
 
 
 def _cmd_status(args: argparse.Namespace) -> None:
-    status = request(args.socket, "status")
+    status = endpoint(args).status()
     print(status["line"] + (f" ({status['session']})" if status["session"] else ""))
     if status["prompt"]:
         print(f"waiting for the operator: {status['prompt']}  (rigctl confirm)")
@@ -83,7 +117,10 @@ def _cmd_status(args: argparse.Namespace) -> None:
 
 def _simple(op: str, **arguments: Any):
     def run(args: argparse.Namespace) -> None:
-        result = request(args.socket, op, **{k: getattr(args, v) for k, v in arguments.items()})
+        daemon = endpoint(args)
+        result = daemon.request(op, **{k: getattr(args, v) for k, v in arguments.items()})
+        if not isinstance(result, dict):
+            raise DaemonProtocolError(f"rigd at {daemon.path} answered {op!r} with {str(result)[:80]!r}")
         print(", ".join(f"{k}: {v}" for k, v in result.items()))
 
     return run
@@ -91,7 +128,8 @@ def _simple(op: str, **arguments: Any):
 
 def add_socket_option(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--socket", type=Path, default=default_socket_path(), help=f"rigd's control socket (default {default_socket_path()})"
+        "--socket", type=Path,
+        help="rigd's control socket (default $XDG_RUNTIME_DIR/rigd/rigd.sock if your own rigd runs, else /run/rigd/rigd.sock)",
     )
 
 

@@ -16,9 +16,8 @@ from pathlib import Path
 from tqdm import tqdm
 
 from envmatte.errors import EnvMatteError, UsageError
-from rigd.cli_daemon import add_socket_option, daemon_running, finish, follow
+from rigd.cli_daemon import add_socket_option, daemon_running, endpoint, finish, follow
 from rigd.engine import Confirmations, SessionResult, Status, dry_run, full_plan, plan_summary
-from rigd.ipc import request
 from rigd.plan import describe
 from rigd.states import State
 
@@ -115,9 +114,10 @@ def _cmd_start(args: argparse.Namespace) -> None:
             print(f"(the reference pass of an earlier session is reused: {skipped} commands fewer)")
         _print_plan(plan)
         return
-    if daemon_running(args.socket):
-        request(args.socket, "start_session", profile=_absolute(args.profile), object=args.object)
-        finish(follow(args.socket))
+    daemon = endpoint(args, profile)
+    if daemon_running(daemon):
+        daemon.request("start_session", profile=_absolute(args.profile), object=args.object)
+        finish(follow(daemon))
         return
     confirmations = TerminalConfirmations() if profile.button is None else None
     result = _run(start_session, confirmations, profile=profile, object_name=args.object)
@@ -153,9 +153,10 @@ def _cmd_resume(args: argparse.Namespace) -> None:
         return
     from rigd.store import load_session_profile
 
-    if daemon_running(args.socket):
-        request(args.socket, "resume", session=str(path.resolve()))
-        finish(follow(args.socket))
+    daemon = endpoint(args, _profile(args.profile) if args.profile else None)
+    if daemon_running(daemon):
+        daemon.request("resume", session=str(path.resolve()))
+        finish(follow(daemon))
         return
     profile = load_session_profile(path)
     confirmations = TerminalConfirmations() if profile.button is None else None

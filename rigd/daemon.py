@@ -2,7 +2,9 @@
 
 It owns the rig's devices for one session at a time, runs the capture engine
 in a worker thread, and answers ``rigctl`` over its control socket
-(:mod:`rigd.ipc`). Under systemd it reports readiness and pings the watchdog
+(:mod:`rigd.ipc`), whose clients never share its descriptors: the soft
+limit on open files is raised to the hard limit at start and the client cap
+stays far below it (:func:`reserve_descriptors`). Under systemd it reports readiness and pings the watchdog
 from its main loop while that loop and the control socket are alive
 (:mod:`rigd.notify`). SIGTERM pauses a running session (resumable) and exits.
 """
@@ -13,6 +15,7 @@ import argparse
 import dataclasses
 import logging
 import os
+import resource
 import signal
 import sys
 import threading
@@ -21,13 +24,40 @@ from typing import Any, Callable
 
 from envmatte.errors import EnvMatteError, UsageError
 from rigd.engine import Confirmations, Engine, SessionResult, Status
-from rigd.ipc import AccessPolicy, ControlServer, default_socket_path
+from rigd.ipc import MAX_CLIENTS, AccessPolicy, ControlServer, daemon_socket_path
 from rigd.notify import notify, watchdog_interval
 from rigd.profile import RigProfile, default_profile, load_profile
 from rigd.states import State
 from rigd.store import SessionStore
 
 log = logging.getLogger("rigd")
+
+#: Descriptors kept for the capture (frames being written, devices, pattern windows, extraction workers).
+CAPTURE_DESCRIPTORS = 512
+
+
+def reserve_descriptors(max_clients: int = MAX_CLIENTS, *, reserve: int = CAPTURE_DESCRIPTORS) -> int:
+    """Raise the open-file soft limit to the hard limit; return a client cap that leaves ``reserve`` descriptors free.
+
+    A storm of clients then meets the cap and is refused, and never the
+    capture meets ``EMFILE`` while writing a frame.
+    """
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if hard != soft:
+        try:
+            resource.setrlimit(resource.RLIMIT_NOFILE, (hard, hard))
+            soft = hard
+        except (ValueError, OSError) as exc:  # an infinite hard limit the kernel caps lower
+            log.warning("cannot raise the open-file limit from %d to %d: %s", soft, hard, exc)
+    if soft == resource.RLIM_INFINITY:
+        return max_clients
+    cap = min(max_clients, soft - reserve)
+    if cap < max_clients:
+        log.warning(
+            "only %d open files allowed (LimitNOFILE=): at most %d control clients, %d files kept for the capture",
+            soft, max(cap, 1), reserve,
+        )
+    return max(cap, 1)
 
 
 def status_dict(status: Status) -> dict[str, Any]:
@@ -46,6 +76,9 @@ class Daemon:
     profile : RigProfile
         The rig; ``start_session`` may name another profile file.
     """
+
+    #: Requests that read files or build an engine: served off the control loop, so ``status`` stays quick.
+    BACKGROUND = ("start_session", "resume", "sessions")
 
     def __init__(self, profile: RigProfile) -> None:
         self.profile = profile
@@ -165,7 +198,10 @@ class Daemon:
 def serve(daemon: Daemon, socket_path: Path, *, group: str | None = "rig", stop: threading.Event | None = None) -> None:
     """Serve ``daemon`` on ``socket_path`` until ``stop`` is set (SIGTERM/SIGINT set it)."""
     stop = stop or threading.Event()
-    server = ControlServer(socket_path, daemon.handlers, policy=AccessPolicy(owner_uid=os.getuid(), group=group))
+    server = ControlServer(
+        socket_path, daemon.handlers, policy=AccessPolicy(owner_uid=os.getuid(), group=group),
+        background=Daemon.BACKGROUND, max_clients=reserve_descriptors(),
+    )
     control = server.serve_in_thread()
     log.info("listening on %s", socket_path)
     notify("READY=1", f"STATUS=idle, listening on {socket_path}")
@@ -187,17 +223,23 @@ def serve(daemon: Daemon, socket_path: Path, *, group: str | None = "rig", stop:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="rigd", description="The environment-matting capture daemon.")
     parser.add_argument("--profile", help="rig profile (YAML); default: the embedded virtual rig")
-    parser.add_argument("--socket", type=Path, default=default_socket_path(), help="control socket path")
-    parser.add_argument("--group", default="rig", help="group whose members may control rigd (default rig)")
+    parser.add_argument(
+        "--socket", type=Path,
+        help="control socket (default: the profile's daemon.socket, else $RUNTIME_DIRECTORY/rigd.sock under systemd, "
+        "else $XDG_RUNTIME_DIR/rigd/rigd.sock)",
+    )
+    parser.add_argument("--group", help="group whose members may control rigd (default: the profile's daemon.group, rig)")
     parser.add_argument("-v", "--verbose", action="store_true")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(name)s: %(message)s")
     try:
         profile = load_profile(args.profile) if args.profile else default_profile()
+        socket_path = args.socket or profile.daemon.socket or daemon_socket_path()
+        group = args.group if args.group is not None else profile.daemon.group
         stop = threading.Event()
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, lambda *_: stop.set())
-        serve(Daemon(profile), args.socket, group=args.group, stop=stop)
+        serve(Daemon(profile), socket_path, group=group, stop=stop)
     except EnvMatteError as exc:
         print(f"rigd: error: {exc}", file=sys.stderr)
         return 1

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Sequence, TypeVar
 
-from envmatte.errors import EnvMatteError
+from envmatte.errors import DaemonError, EnvMatteError
 
 OK, MISSING, WARNING, INFO = "ok", "missing", "warning", "info"
 STATUSES = (OK, MISSING, WARNING, INFO)
@@ -496,10 +496,13 @@ def probe_gvfs_monitor(proc: str = "/proc") -> Finding:
 
 def probe_socket_dir() -> Finding:
     """Whether rigd's control socket can be created where it will be."""
-    from rigd.ipc import default_socket_path
+    from rigd.ipc import daemon_socket_path
 
-    path = default_socket_path()
-    folder = path.parent
+    try:
+        path = daemon_socket_path()
+    except DaemonError as exc:
+        return Finding(PERMISSIONS, "control socket", WARNING, str(exc))
+    folder = path.parent if path.parent.is_dir() else path.parent.parent  # rigd makes its own directory
     note = "" if os.environ.get("XDG_RUNTIME_DIR") else " (XDG_RUNTIME_DIR is unset: rigd's systemd user unit sets it)"
     if not folder.is_dir():
         return Finding(PERMISSIONS, "control socket", WARNING, f"{folder} does not exist, so rigd cannot create {path}{note}")

@@ -136,6 +136,23 @@ class StorageConfig(_Strict):
     reuse_reference: bool = Field(True, description="reuse a stored reference pass of the same rig and calibration")
 
 
+class DaemonConfig(_Strict):
+    """Where rigd listens and whom it and its clients trust (docs/install.md)."""
+
+    socket: Optional[Path] = Field(
+        None, description="control socket; default $RUNTIME_DIRECTORY/rigd.sock under systemd, else $XDG_RUNTIME_DIR/rigd/rigd.sock"
+    )
+    group: Optional[str] = Field("rig", description="group whose members may control rigd")
+    user: Optional[str] = Field("rigd", description="account the system unit runs rigd as; rigctl trusts a socket it serves")
+
+    @field_validator("socket")
+    @classmethod
+    def _absolute(cls, socket: Optional[Path]) -> Optional[Path]:
+        if socket is not None and not socket.is_absolute():
+            raise ValueError(f"the socket must be an absolute path, got {str(socket)!r}")
+        return socket
+
+
 class RigProfile(_Strict):
     """A whole rig."""
 
@@ -148,6 +165,7 @@ class RigProfile(_Strict):
     button: Optional[ButtonConfig] = None
     extraction: ExtractionPoolConfig = ExtractionPoolConfig()
     storage: StorageConfig = StorageConfig()
+    daemon: DaemonConfig = DaemonConfig()
 
     @field_validator("monitors")
     @classmethod

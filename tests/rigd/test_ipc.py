@@ -83,6 +83,7 @@ def test_policy_allows_root_owner_and_group_members_only():
     assert not AccessPolicy(owner_uid=1000, group="no-such-group-here").allows(Peer(1, NOBODY, NOBODY))
 
 
+# Sends nothing: the refusal comes on accept, before the daemon reads a byte.
 _CLIENT = """
 import json, socket, sys
 s = socket.socket(socket.AF_UNIX)
@@ -90,7 +91,6 @@ try:
     s.connect(sys.argv[1])
 except PermissionError:
     print("EACCES"); sys.exit(0)
-s.sendall(b'{"op": "status"}\\n')
 print(s.makefile().readline().strip())
 """
 

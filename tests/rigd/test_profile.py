@@ -107,6 +107,7 @@ def test_every_default():
         "extraction": {"executor": "process", "workers": 2, "address": None, "eps": 0.03, "coarse_cells": 16,
                        "depth": None},
         "storage": {"root": Path("sessions"), "reuse_reference": True},
+        "daemon": {"socket": None, "group": "rig", "user": "rigd"},
     }
 
 
