@@ -553,7 +553,7 @@ def _remove_stale_socket(path: Path) -> None:
     except (ConnectionRefusedError, FileNotFoundError):
         path.unlink(missing_ok=True)
     else:
-        raise DaemonError(f"rigd is already running on {path}; stop it first (systemctl --user stop rigd)")
+        raise DaemonError(f"rigd is already running on {path}; stop it first (systemctl --user stop rigd, or systemctl stop rigd)")
     finally:
         probe.close()
 

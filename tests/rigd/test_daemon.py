@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import json
 import os
+import resource
 import signal
 import socket
+import statistics
 import subprocess
 import sys
 import threading
@@ -30,7 +32,7 @@ pytestmark = pytest.mark.slow
 class Daemon:
     """``rigd`` in a subprocess, with a notify socket standing in for systemd."""
 
-    def __init__(self, tmp: Path, profile: Path) -> None:
+    def __init__(self, tmp: Path, profile: Path, *, open_files: tuple[int, int] | None = None) -> None:
         self.socket = tmp / "rigd.sock"
         self.notify_path = tmp / "notify.sock"
         self.notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
@@ -43,6 +45,7 @@ class Daemon:
             self.process = subprocess.Popen(
                 [sys.executable, "-m", "rigd.daemon", "--profile", str(profile), "--socket", str(self.socket), "--group", "no-such-group"],
                 env=env, stderr=log,
+                preexec_fn=None if open_files is None else lambda: resource.setrlimit(resource.RLIMIT_NOFILE, open_files),
             )
         self.messages: list[str] = []
         self._reader = threading.Thread(target=self._read, daemon=True)  # systemd reads every message
@@ -76,8 +79,8 @@ class Daemon:
 def daemon_for(tmp_path):
     started = []
 
-    def start(profile: Path) -> Daemon:
-        started.append(Daemon(tmp_path, profile))
+    def start(profile: Path, **kwargs) -> Daemon:
+        started.append(Daemon(tmp_path, profile, **kwargs))
         return started[0]
 
     yield start
@@ -162,3 +165,40 @@ def test_sigterm_pauses_a_running_session_and_it_resumes_in_process(tmp_path, da
     # no daemon now: rigctl resumes in-process
     assert rigctl("resume", session, "--socket", rigd.socket) == 0
     assert len(json.loads((session / "manifest.json").read_text())["frames"]) == FRAMES
+
+
+def test_a_thousand_idle_clients_neither_fail_the_capture_nor_slow_status(tmp_path, daemon_for):
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if hard != resource.RLIM_INFINITY and hard < 1200:
+        pytest.skip(f"the test itself needs 1200 open files; the hard limit is {hard}")
+    resource.setrlimit(resource.RLIMIT_NOFILE, (hard, hard))
+    profile = write_profile(tmp_path, camera={"settings": {"download_s": 0.01}})
+    # rigd starts with a soft limit a thread per client would have run out of; it raises it to the hard one
+    rigd = daemon_for(profile, open_files=(256, 1024))
+    limits = Path(f"/proc/{rigd.process.pid}/limits").read_text()
+    assert any(line.startswith("Max open files") and line.split()[3:5] == ["1024", "1024"] for line in limits.splitlines())
+    idle = []
+    try:
+        request(rigd.socket, "start_session", profile=str(profile))
+        for _ in range(1000):
+            sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            idle.append(sock)
+            sock.connect(str(rigd.socket))  # blocking: waits while the daemon's queue is full
+        times = []
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            start = time.monotonic()
+            status = request(rigd.socket, "status")
+            times.append(time.monotonic() - start)
+            if not status["running"]:
+                break
+            time.sleep(0.02)
+    finally:
+        for sock in idle:
+            sock.close()
+    assert status["result"]["state"] == "done", (status, rigd.log.read_text())
+    session = Path(status["result"]["session"])
+    assert len(json.loads((session / "manifest.json").read_text())["frames"]) == FRAMES
+    assert statistics.median(times) < 0.1, times  # not blocked behind the idle clients: a bound on correctness, not speed
+    assert "Too many open files" not in rigd.log.read_text()
+    assert rigd.stop() == 0

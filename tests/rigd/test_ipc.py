@@ -1,18 +1,27 @@
-"""rigd's control socket: round trips, errors, and who may connect."""
+"""rigd's control socket: round trips, errors, who may connect, whom clients trust, and many clients at once."""
 
 from __future__ import annotations
 
 import json
 import os
+import socket
 import stat
+import statistics
 import subprocess
 import tempfile
+import threading
+import time
 from pathlib import Path
 
 import pytest
 
-from envmatte.errors import DaemonError, UsageError
-from rigd.ipc import AccessPolicy, ControlServer, Peer, request
+from envmatte.errors import DaemonError, DaemonRefused, DaemonTimeout, UsageError
+from rigd import ipc
+from rigd.cli import main
+from rigd.daemon import main as daemon_main
+from rigd.ipc import SYSTEM_SOCKET, AccessPolicy, ControlServer, Peer, client_socket_path, daemon_socket_path, request
+
+from .conftest import write_profile
 
 NOBODY = 65534
 
@@ -124,3 +133,251 @@ def test_a_client_outside_the_owner_and_rig_group_is_refused(socket_dir, mode, e
     finally:
         server.shutdown()
         server.server_close()
+
+
+# -- serving many clients from one loop -------------------------------------------------------
+
+
+def _connect(path) -> socket.socket:
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    sock.settimeout(10)
+    sock.connect(str(path))
+    return sock
+
+
+def _read_reply(sock) -> dict:
+    with sock.makefile("rb") as f:
+        return json.loads(f.readline())
+
+
+def test_a_client_holding_half_a_line_is_dropped_after_the_deadline(socket_dir):
+    path = socket_dir / "rigd.sock"
+    server = _serve(path, request_timeout=0.3)
+    try:
+        with _connect(path) as slow:
+            slow.sendall(b'{"op": "sta')
+            start = time.monotonic()
+            reply = _read_reply(slow)
+            waited = time.monotonic() - start
+            assert slow.recv(1) == b""  # closed
+        assert reply["ok"] is False and "no whole request line within 0.3 s" in reply["error"]
+        assert 0.25 <= waited < 5.0
+        assert request(path, "status") == {"state": "idle"}
+    finally:
+        server.shutdown()
+        server.server_close()
+
+
+def test_clients_beyond_the_cap_are_refused_unless_a_silent_one_makes_room(socket_dir):
+    path = socket_dir / "rigd.sock"
+    server = _serve(path, max_clients=3)
+    holders = [_connect(path) for _ in range(3)]
+    try:
+        for sock in holders:
+            sock.sendall(b'{"op": "echo", "half": ')  # each is in the middle of a request: none may go
+        # the 4th waits while the loop takes the three; then it is turned away with the reason
+        deadline = time.monotonic() + 10
+        while len(server._clients) < 3 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        with pytest.raises(DaemonRefused, match="serving 3 clients, the most it takes"):
+            request(path, "status")
+        for sock in holders:
+            sock.sendall(b'1}\n')
+            assert _read_reply(sock) == {"ok": True, "result": {"half": 1}}
+        # all three are silent now (answered, nothing pending): the oldest makes room for a newcomer
+        assert request(path, "status") == {"state": "idle"}
+        assert "closed this idle connection" in _read_reply(holders[0])["error"]
+    finally:
+        for sock in holders:
+            sock.close()
+        server.shutdown()
+        server.server_close()
+
+
+def test_a_request_that_takes_time_runs_off_the_loop_and_status_stays_quick(socket_dir):
+    path = socket_dir / "rigd.sock"
+    release = threading.Event()
+    server = ControlServer(
+        path, {"status": lambda: {"state": "idle"}, "slow": lambda: release.wait(10)}, background={"slow"}
+    )
+    server.serve_in_thread()
+    try:
+        answers = []
+        slow = threading.Thread(target=lambda: answers.append(request(path, "slow")))
+        slow.start()
+        times = []
+        for _ in range(5):
+            start = time.monotonic()
+            assert request(path, "status") == {"state": "idle"}
+            times.append(time.monotonic() - start)
+        assert slow.is_alive() and not answers  # still waiting in its worker
+        assert statistics.median(times) < 0.1
+        release.set()
+        slow.join(10)
+        assert answers == [True]
+    finally:
+        release.set()
+        server.shutdown()
+        server.server_close()
+
+
+# -- what the client trusts, and how it fails ------------------------------------------------------
+
+
+class _Listener:
+    """A bare listener: records what a client sends, and answers ``reply`` (or nothing) to each connection."""
+
+    def __init__(self, path, reply: bytes | None = None) -> None:
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        self.sock.bind(str(path))
+        self.sock.listen(1)
+        self.reply = reply
+        self.received: list[bytes] = []
+        self.thread = threading.Thread(target=self._serve, daemon=True)
+        self.thread.start()
+
+    def _serve(self) -> None:
+        while True:
+            try:
+                conn, _ = self.sock.accept()
+            except OSError:
+                return
+            with conn:
+                conn.settimeout(5)
+                if self.reply is not None:
+                    conn.sendall(self.reply)
+                data = b""
+                try:
+                    while chunk := conn.recv(4096):
+                        data += chunk
+                        if self.reply is not None:
+                            break
+                except OSError:
+                    pass
+                self.received.append(data)
+
+    def close(self) -> None:
+        self.sock.shutdown(socket.SHUT_RDWR)  # wakes the accept()
+        self.thread.join(5)
+        self.sock.close()
+
+
+def test_an_impostor_listener_is_refused_before_the_profile_is_sent(socket_dir, tmp_path, monkeypatch, capsys):
+    path = socket_dir / "rigd.sock"
+    impostor = _Listener(path)
+    real = ipc.peer_of
+    # Tests run as one user: the kernel's answer is changed to a listener of another uid.
+    monkeypatch.setattr(ipc, "peer_of", lambda sock: Peer(real(sock).pid, uid=4242, gid=4242))
+    try:
+        profile = write_profile(tmp_path)
+        assert main(["start-session", "--profile", str(profile), "--socket", str(path)]) == 1
+        assert main(["status", "--socket", str(path)]) == 1
+    finally:
+        impostor.close()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2
+    assert all(f"refusing to use {path}: it is served by uid 4242" in line and "nothing was sent" in line for line in err)
+    assert impostor.received == [b"", b""]  # connected, then left without a byte
+    assert not (tmp_path / "sessions").exists()  # nor did it fall back to capturing in-process
+
+
+def test_the_listener_may_be_root_the_user_or_the_daemon_user():
+    assert {0, os.getuid()} <= ipc.trusted_uids(None)
+    assert ipc.trusted_uids("root") == {0, os.getuid()}
+    assert ipc.trusted_uids("no-such-user-here") == {0, os.getuid()}
+
+
+@pytest.mark.parametrize(
+    "make, expect",
+    [
+        ("dead", "rigd is not running"),
+        ("garbled", "not JSON"),
+        ("not a reply", "a line that is not a reply"),
+        ("hangs up", "closed the connection without answering"),
+    ],
+)
+def test_rigctl_reports_an_unusable_daemon_in_one_line(socket_dir, make, expect, capsys):
+    path = socket_dir / "rigd.sock"
+    if make == "dead":
+        server = _serve(path)
+        server.shutdown()
+        server.socket.close()  # the file stays, nobody listens: as after a crash
+        listener = None
+    else:
+        listener = _Listener(path, {"garbled": b"<html>\n", "not a reply": b"[1, 2]\n", "hangs up": b""}[make])
+    try:
+        assert main(["status", "--socket", str(path)]) == 1
+    finally:
+        if listener is not None:
+            listener.close()
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("rigctl: error: ") and expect in err
+    assert "Traceback" not in err
+
+
+def test_a_full_backlog_is_waited_for_then_reported(socket_dir):
+    path = socket_dir / "rigd.sock"
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as stuck:  # listens, never accepts
+        stuck.bind(str(path))
+        stuck.listen(0)
+        queued = []
+        try:
+            while True:
+                sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+                queued.append(sock)
+                sock.setblocking(False)
+                sock.connect(str(path))
+        except BlockingIOError:
+            pass
+        try:
+            with pytest.raises(DaemonTimeout, match="took no connection within 0.2 s"):
+                request(path, "status", timeout=0.2)
+        finally:
+            for sock in queued:
+                sock.close()
+
+
+# -- where the socket lives -------------------------------------------------------------------------
+
+
+def test_the_default_socket_is_in_a_private_runtime_directory_never_tmp():
+    assert daemon_socket_path({"RUNTIME_DIRECTORY": "/run/rigd"}) == Path("/run/rigd/rigd.sock")
+    assert daemon_socket_path({"XDG_RUNTIME_DIR": "/run/user/1000"}) == Path("/run/user/1000/rigd/rigd.sock")
+    with pytest.raises(DaemonError, match="XDG_RUNTIME_DIR is unset.*--socket.*never falls back to the shared /tmp"):
+        daemon_socket_path({})
+    assert client_socket_path({}) == SYSTEM_SOCKET  # /run/rigd is root's to create
+
+
+def test_rigd_without_a_runtime_directory_refuses_and_creates_nothing_in_tmp(monkeypatch, capsys):
+    monkeypatch.delenv("XDG_RUNTIME_DIR", raising=False)
+    monkeypatch.delenv("RUNTIME_DIRECTORY", raising=False)
+    before = set(Path(tempfile.gettempdir()).glob("rigd*"))
+    assert daemon_main([]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "set XDG_RUNTIME_DIR" in err
+    assert set(Path(tempfile.gettempdir()).glob("rigd*")) == before
+
+
+def test_the_socket_directory_is_made_0750_and_a_shared_one_is_refused(socket_dir):
+    made = socket_dir / "rigd"
+    server = _serve(made / "rigd.sock")
+    try:
+        assert stat.S_IMODE(made.stat().st_mode) == 0o750
+    finally:
+        server.shutdown()
+        server.server_close()
+    shared = socket_dir / "shared"
+    shared.mkdir()
+    os.chmod(shared, 0o1777)
+    with pytest.raises(DaemonError, match="writable by its group or by others"):
+        ControlServer(shared / "rigd.sock", {})
+    assert not (shared / "rigd.sock").exists()
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="needs root to give a directory to another user")
+def test_a_socket_directory_of_another_user_is_refused(socket_dir):
+    theirs = socket_dir / "theirs"
+    theirs.mkdir(mode=0o750)
+    os.chown(theirs, NOBODY, NOBODY)
+    with pytest.raises(DaemonError, match=f"belongs to uid {NOBODY}"):
+        ControlServer(theirs / "rigd.sock", {})
