@@ -198,12 +198,13 @@ class Daemon:
 def serve(daemon: Daemon, socket_path: Path, *, group: str | None = "rig", stop: threading.Event | None = None) -> None:
     """Serve ``daemon`` on ``socket_path`` until ``stop`` is set (SIGTERM/SIGINT set it)."""
     stop = stop or threading.Event()
+    clients = reserve_descriptors()
     server = ControlServer(
         socket_path, daemon.handlers, policy=AccessPolicy(owner_uid=os.getuid(), group=group),
-        background=Daemon.BACKGROUND, max_clients=reserve_descriptors(),
+        background=Daemon.BACKGROUND, max_clients=clients,
     )
     control = server.serve_in_thread()
-    log.info("listening on %s", socket_path)
+    log.info("listening on %s (at most %d clients at once)", socket_path, clients)
     notify("READY=1", f"STATUS=idle, listening on {socket_path}")
     interval = watchdog_interval()
     try:

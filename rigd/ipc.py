@@ -71,6 +71,8 @@ MAX_REPLY = 1 << 24
 REQUEST_TIMEOUT_S = 5.0
 #: Connections held at once; far below the descriptors the capture keeps for itself.
 MAX_CLIENTS = 64
+#: Connections taken from the queue per turn of the loop.
+ACCEPT_BATCH = 16
 SOCKET_NAME = "rigd.sock"
 #: The system unit's socket (``RuntimeDirectory=rigd``): /run is root's, so no one else can create it.
 SYSTEM_SOCKET = Path("/run/rigd") / SOCKET_NAME
@@ -285,6 +287,9 @@ class ControlServer:
         old = os.umask(0o777)
         try:
             self.socket.bind(str(self.path))
+        except OSError as exc:
+            self.socket.close()
+            raise DaemonError(f"cannot create rigd's control socket {self.path}: {exc.strerror or exc}; give --socket another path") from None
         finally:
             os.umask(old)
         os.chmod(self.path, mode)
@@ -385,7 +390,7 @@ class ControlServer:
         return max(0.0, min(deadlines) - time.monotonic())
 
     def _accept(self) -> None:
-        while True:
+        for _ in range(ACCEPT_BATCH):  # then serve the clients already in: a storm of connections cannot starve them
             try:
                 sock, _ = self.socket.accept()
             except BlockingIOError:
@@ -415,12 +420,19 @@ class ControlServer:
 
     def _evict_one(self) -> bool:
         """Close the longest-silent connection to make room; False if every one is in the middle of a request."""
-        silent = [c for c in self._clients.values() if c.silent]
-        if not silent:
-            return False
-        oldest = min(silent, key=lambda c: c.silent_since)
-        self._close(oldest, "rigd closed this idle connection to serve another client")
-        return True
+        for client in sorted((c for c in self._clients.values() if c.silent), key=lambda c: c.silent_since):
+            try:
+                waiting = client.sock.recv(1, socket.MSG_PEEK)
+            except BlockingIOError:  # nothing sent: truly silent
+                self._close(client, "rigd closed this idle connection to serve another client")
+                return True
+            except OSError:
+                waiting = b""
+            if not waiting:  # hung up
+                self._close(client)
+                return True
+            # its request has arrived and the loop has not read it yet: keep it
+        return False
 
     def _service(self, client: _Client) -> None:
         if client.outbox:
@@ -436,6 +448,9 @@ class ControlServer:
             self._close(client)
             return
         client.inbox += data
+        if client.busy and len(client.inbox) > MAX_REQUEST:  # piling up lines while its request runs
+            self._close(client, f"more than {MAX_REQUEST} bytes sent while a request ran; closed")
+            return
         self._next_request(client)
 
     def _next_request(self, client: _Client) -> None:
