@@ -2,11 +2,12 @@
 
 It owns the rig's devices for one session at a time, runs the capture engine
 in a worker thread, and answers ``rigctl`` over its control socket
-(:mod:`rigd.ipc`), whose clients never share its descriptors: the soft
+(:mod:`rigd.ipc`). Clients cannot take the capture's descriptors: the soft
 limit on open files is raised to the hard limit at start and the client cap
-stays far below it (:func:`reserve_descriptors`). Under systemd it reports readiness and pings the watchdog
-from its main loop while that loop and the control socket are alive
-(:mod:`rigd.notify`). SIGTERM pauses a running session (resumable) and exits.
+stays far below it (:func:`reserve_descriptors`). Under systemd it reports
+readiness and pings the watchdog from its main loop while that loop and the
+control socket are alive (:mod:`rigd.notify`). SIGTERM pauses a running
+session (resumable) and exits.
 """
 
 from __future__ import annotations
