@@ -17,6 +17,7 @@ import numpy as np
 from compositing.composite import alpha_composite, composite
 from drivers.virtual.backgrounds import BACKGROUNDS, background
 from drivers.virtual.camera import VirtualCamera
+from drivers.virtual.realism import Realism
 from drivers.virtual.rig import VirtualRig
 from extraction.matte import EnvironmentMatte
 from extraction.patterns import PatternSequence
@@ -62,8 +63,14 @@ class Score:
 
 
 def object_mask(rig: VirtualRig) -> np.ndarray:
-    """Pixels where any traced ray met the object, ``(H, W) bool``."""
-    return rig.transport.coverage > 0
+    """Pixels where any traced ray met the object and that would see the backdrop without it, ``(H, W) bool``.
+
+    A camera that sees more than the backdrop (the room, the side monitors)
+    can matte the object only where the backdrop is behind it, as the paper
+    crops its photographs to the backdrop.
+    """
+    on_backdrop = np.all(np.isfinite(rig.texture_coordinates()), axis=-1)
+    return (rig.transport.coverage > 0) & on_backdrop
 
 
 def score(
@@ -126,11 +133,24 @@ def evaluate_scene(
     levels: int = 0,
     settings: ExtractionSettings | None = None,
     seed: int = 0,
+    realism: Realism | None = None,
+    camera_shape: tuple[int, int] | None = None,
 ):
     """Capture ``scene`` on the virtual rig into ``root``, extract it and score it.
 
     Goes the whole way a real session goes: the capture plan, 16-bit PNG
     frames through a gamma camera, checksums, linearisation, extraction.
+
+    Parameters
+    ----------
+    resolution : int
+        Texels per side of the patterns, and of the texture-aligned camera.
+    realism : Realism, optional
+        A camera that sees the rig as a real one does (its pose, lens and
+        sensor, the monitors' shapes and photometry): the session is then in
+        the camera's frame and is registered before extraction.
+    camera_shape : (H, W), optional
+        That camera's image size; ``resolution`` square by default.
 
     Returns
     -------
@@ -138,7 +158,11 @@ def evaluate_scene(
     matte : EnvironmentMatte
     rig : VirtualRig
     """
-    rig = VirtualRig(scene, resolution=resolution, spp=spp, camera=VirtualCamera(gamma=2.2, seed=seed), seed=seed)
+    if realism is None:
+        rig = VirtualRig(scene, resolution=resolution, spp=spp, camera=VirtualCamera(gamma=2.2, seed=seed), seed=seed)
+    else:
+        shape = camera_shape or (resolution, resolution)
+        rig = VirtualRig(scene, resolution=shape, texture_resolution=resolution, spp=spp, seed=seed, realism=realism)
     session = simulate_session(rig, root, sequence=PatternSequence(resolution, levels=levels))
     matte = extract_session(session, settings)
     scores, _ = score(rig, matte, alpha_baseline(session))

@@ -54,11 +54,13 @@ def test_kill_9_of_a_session_leaves_no_worker_or_helper(tmp_path):
     try:
         deadline = time.monotonic() + 60
         helpers: dict[int, str] = {}
-        # The forkserver, two workers and the resource tracker: the pool starts with the backdrop's extraction.
-        while len(helpers) < 4 and time.monotonic() < deadline and session.poll() is None:
+        # The forkserver, the resource tracker and a worker (the pool starts workers as tiles need them)
+        # appear with the backdrop's extraction.
+        while len(helpers) < 3 and time.monotonic() < deadline and session.poll() is None:
             time.sleep(0.05)
             helpers = _descendants(session.pid)
-        assert len(helpers) >= 4, f"the session's pool never started (processes seen: {helpers})"
+        assert len(helpers) >= 3, f"the session's pool never started (processes seen: {helpers})"
+        helpers = {**helpers, **_descendants(session.pid)}  # any started since
         session.send_signal(signal.SIGKILL)
         session.wait()
         killed = time.monotonic()
