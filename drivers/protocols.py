@@ -64,6 +64,12 @@ class Camera(Device, Protocol):
         """The photometric response, as a session manifest records it."""
         ...
 
+    @property
+    def frame(self) -> str:
+        """``"camera"``: photographs as a camera takes them, to be registered to the backdrop;
+        ``"texture"``: already in the backdrop's texture frame (a renderer that frames it texel for texel)."""
+        ...
+
 
 @runtime_checkable
 class Display(Device, Protocol):

@@ -523,6 +523,7 @@ class Engine:
             object_name=self.object_name,
             sequence=self.sequence,
             response=dict(self._devices.camera.response),
+            frame=self._devices.camera.frame,
             events=self.events,
         )
         self.status.session = str(self.stored.root)

@@ -43,7 +43,7 @@ from pydantic import ValidationError
 from envmatte.atomic import atomic_write_text
 from envmatte.errors import EnvMatteError, SessionFormatError, StateError, StorageError
 from rigd.profile import RigProfile
-from rigd.session import MANIFEST, FaceEntry, FrameEntry, Pass, Session, open_inside, read_inside
+from rigd.session import MANIFEST, FaceEntry, Frame, FrameEntry, Pass, Session, open_inside, read_inside
 from rigd.states import ACTIVE, State
 
 log = logging.getLogger(__name__)
@@ -351,6 +351,7 @@ class SessionStore:
         sequence,
         response,
         events: EventLog,
+        frame: Frame = "texture",
         rig: dict[str, Any] | None = None,
     ) -> StoredSession:
         """A new session for ``profile``: its directory, manifest, profile copy and event log; locked.
@@ -367,6 +368,7 @@ class SessionStore:
             sequence=sequence,
             faces=faces,
             response=response,
+            frame=frame,
             rig={
                 "kind": profile.camera.driver,
                 "profile": profile.name,

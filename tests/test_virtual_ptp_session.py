@@ -210,13 +210,11 @@ def test_a_session_through_the_ptp_stack_and_glfw_windows_beats_alpha_by_6_db(xv
     captures = [m for m in ptp if m.startswith("camera: captured IMG_") and ".PNG" in m]
     assert len(captures) == len(frames), (len(captures), len(frames))
 
-    # Every frame's pattern was on a window, and the camera photographed the windows; while a
-    # sidedrop is lit the backdrop shows the frame code on black, a second show.
-    sidedrop_frames = sum(1 for f in frames if f["face"] != "back")
-    assert len(shown) == len(frames) + sidedrop_frames
+    # Every frame's pattern was on a window, and the camera photographed the windows.
+    assert len(shown) == len(frames)
     assert {name for name, _ in shown} == {"back monitor", "left monitor", "right monitor"}
     assert len(reads) == 3 * len(frames) and min(peak for _, peak in reads) >= 0  # all three open, every photograph
-    # The windows lit for each photograph are those shown for it.
+    # One window lit per photograph (the solid black backdrop lights none).
     assert sum(1 for _, peak in reads if peak > 0) == sum(1 for _, total in shown if total > 0) > len(frames) // 2
 
     matte = load_matte(session_dir / "matte.npz")

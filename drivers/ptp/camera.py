@@ -323,6 +323,11 @@ class PTPCamera:
             raise PTPTransportError(self.name, f"USB error: {exc}", getattr(exc, "errno", None)) from exc
 
     @property
+    def frame(self) -> str:
+        """A body's photographs see the rig in perspective: always registered."""
+        return "camera"
+
+    @property
     def response(self) -> Mapping[str, Any]:
         if self._response is not None:
             return dict(self._response)

@@ -710,6 +710,11 @@ class VirtualCameraDevice(_VirtualDevice):
             self._frames.clear()
 
     @property
+    def frame(self) -> str:
+        """``"texture"`` for the camera that frames the backdrop texel for texel, else ``"camera"``."""
+        return "texture" if self.settings.camera_model == "texture" else "camera"
+
+    @property
     def response(self) -> Mapping[str, Any]:
         """The virtual sensor's response, ``{"kind": "gamma", "gamma": g, "white": w}``.
 

@@ -122,7 +122,7 @@ def test_a_factory_that_makes_no_device_is_refused(monkeypatch):
         def close(self): ...
 
     monkeypatch.setattr(registry, "_entry_points", lambda group: [_FakeEntryPoint("half", "m:f", HalfCamera)])
-    with pytest.raises(DeviceError, match="lacks configure, download, response, trigger of the Camera protocol"):
+    with pytest.raises(DeviceError, match="lacks configure, download, frame, response, trigger of the Camera protocol"):
         create_device("camera", "half", "camera", {}, DriverContext())
 
 

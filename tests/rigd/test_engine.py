@@ -95,6 +95,7 @@ class FakeCamera(FakeDevice):
         self.configured = None
 
     response = {"kind": "linear", "white": 65535}
+    frame = "texture"
 
     def configure(self, settings) -> None:
         self.configured = dict(settings)

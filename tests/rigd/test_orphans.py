@@ -44,13 +44,14 @@ def test_kill_9_of_a_session_leaves_no_worker_or_helper(tmp_path):
     )
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
     code = "import sys; from rigd.cli import main; sys.exit(main())"
-    session = subprocess.Popen(
-        [sys.executable, "-c", code, "start-session", "--profile", str(profile), "--socket", str(tmp_path / "none.sock")],
-        env=env,
-        stdin=subprocess.DEVNULL,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
+    with (tmp_path / "stderr").open("wb") as log:  # the child keeps its own copy
+        session = subprocess.Popen(
+            [sys.executable, "-c", code, "start-session", "--profile", str(profile), "--socket", str(tmp_path / "none.sock")],
+            env=env,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=log,
+        )
     try:
         deadline = time.monotonic() + 60
         helpers: dict[int, str] = {}
@@ -59,6 +60,9 @@ def test_kill_9_of_a_session_leaves_no_worker_or_helper(tmp_path):
         while len(helpers) < 3 and time.monotonic() < deadline and session.poll() is None:
             time.sleep(0.05)
             helpers = _descendants(session.pid)
+        if len(helpers) < 3 and session.poll() is not None:
+            err = (tmp_path / "stderr").read_text(errors="replace")[-2000:]
+            pytest.fail(f"the session ended (status {session.returncode}) before its pool started: {err}")
         assert len(helpers) >= 3, f"the session's pool never started (processes seen: {helpers})"
         helpers = {**helpers, **_descendants(session.pid)}  # any started since
         session.send_signal(signal.SIGKILL)
