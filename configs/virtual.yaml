@@ -10,14 +10,21 @@
 #   resolution        [width, height]: the same square as the patterns, so each
 #                     texel is one monitor pixel (no region: the whole square).
 # camera              `driver: virtual`: the ray-traced camera of the virtual rig.
+#   camera_model      realistic: a camera that sees the rig as a real one does,
+#                     14 degrees off axis through a distorting lens, the backdrop a
+#                     tilted, slightly bulging quadrilateral with the dark room
+#                     around it; vignetting, a filmic response, cross-talk, shot
+#                     and read noise; each monitor with its own gamma, black and
+#                     primaries (drivers/virtual/realism.py, PRESETS["realistic"]).
+#                     Its photographs are registered to the backdrop from the
+#                     reference Gray codes before extraction (session frame
+#                     "camera"). `texture` is the camera that frames the backdrop
+#                     texel for texel (one pixel per texel, no registration).
+#   imperfections     overrides of the preset, e.g. {camera: {k1: 0}}.
 #   scene             the object in the rig, a name from `rigctl simulate --list`.
-#   resolution        camera pixels per side (a square image); must equal
-#                     patterns.resolution (one camera pixel per texel).
+#   resolution        [width, height] of the camera's photographs.
+#   texture_resolution  monitor texels per side: patterns.resolution.
 #   spp               rays traced per camera pixel (anti-aliasing, roughness).
-#   noise             standard deviation of the read noise, linear units [0, 1];
-#                     keep it well below extraction.eps.
-#   gamma             the sensor's response exponent (1 = linear); calibration
-#                     linearises it.
 #   trigger_s         simulated latencies in seconds, slept by the driver so that
 #   exposure_s        the capture engine's overlap of download and display is
 #   download_s        exercised without slowing the tests.
@@ -46,11 +53,11 @@ monitors:
 camera:
   driver: virtual
   settings:
+    camera_model: realistic
     scene: glass-sphere
-    resolution: 128
-    spp: 16
-    noise: 0.002
-    gamma: 2.2
+    resolution: [288, 216]
+    texture_resolution: 128
+    spp: 4
     trigger_s: 0.0
     exposure_s: 0.01
     download_s: 0.01

@@ -71,7 +71,7 @@ from rigd.plan import Capture, Command, Move, Prompt, Settle, Show, capture_plan
 from rigd.pool import make_executor
 from rigd.profile import RigProfile
 from rigd.states import ACTIVE, FINAL, State, StateMachine, Transition
-from rigd.store import EventLog, SessionStore, StoredSession, fingerprint, last_state
+from rigd.store import EventLog, SessionStore, StoredSession, fingerprint, last_state, storing
 
 log = logging.getLogger(__name__)
 
@@ -569,10 +569,11 @@ class Engine:
 
         root = self.stored.root
         matte.meta["session"] = {"path": str(root), "rig": self.stored.session.manifest.rig}
-        matte_path = save_matte(matte, root / "matte.npz")
         env = environments(matte.faces, self.sequence.resolution)[COMPOSITE_BACKGROUND]
         composite_path = root / f"composite-{COMPOSITE_BACKGROUND}.png"
-        write_png(composite_path, to_uint8(composite(matte, env)))
+        with storing(root):  # a full disk is a StorageError, the frames are kept
+            matte_path = save_matte(matte, root / "matte.npz")
+            write_png(composite_path, to_uint8(composite(matte, env)))
         self.stored.record("matte", path=matte_path.name, composite=composite_path.name)
         return {"matte": matte_path, "composite": composite_path}
 

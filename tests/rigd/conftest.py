@@ -19,8 +19,10 @@ def _merge(base: dict, changes: dict) -> dict:
 
 
 def write_profile(tmp_path: Path, name: str = "profile.yaml", **changes) -> Path:
-    """configs/virtual.yaml made small: 32 texels, 2 rays a pixel, sessions under tmp_path."""
+    """configs/virtual.yaml made small, with the texture-aligned camera: 32 texels, 2 rays a pixel, sessions under tmp_path."""
     data = yaml.safe_load(VIRTUAL.read_text())
+    # The texture-aligned camera: small and quick (the shipped realistic one is tested on its own).
+    data["camera"]["settings"] = {"scene": "glass-sphere", "gamma": 2.2, "noise": 0.002}
     small = {
         "monitors": [{**m, "resolution": [RES, RES]} for m in data["monitors"]],
         "camera": {"settings": {"resolution": RES, "spp": SPP, "exposure_s": 0.0, "download_s": 0.0}},

@@ -53,12 +53,12 @@ def test_virtual_profile_is_the_hardware_free_rig():
     assert [m.role for m in profile.monitors] == ["back", "left", "right"]
     assert {m.driver for m in profile.monitors} == {profile.camera.driver, profile.button.driver} == {"virtual"}
     settings = profile.camera.settings
-    assert {k: settings[k] for k in ("scene", "resolution", "spp", "noise", "gamma")} == {
-        "scene": "glass-sphere", "resolution": 128, "spp": 16, "noise": 0.002, "gamma": 2.2,
+    # The realistic camera: photographs in the camera's own frame, registered before extraction.
+    assert {k: settings[k] for k in ("camera_model", "scene", "resolution", "texture_resolution")} == {
+        "camera_model": "realistic", "scene": "glass-sphere", "resolution": [288, 216], "texture_resolution": 128,
     }
     assert all(0.0 <= settings[k] <= 0.02 for k in ("trigger_s", "exposure_s", "download_s"))
-    # The virtual camera images the pattern texels one to one.
-    assert profile.patterns.resolution == settings["resolution"]
+    assert profile.patterns.resolution == settings["texture_resolution"]
     assert profile.timing.settle_s <= 0.01
     assert (profile.extraction.executor, profile.extraction.workers) == ("process", 2)
     assert profile.storage.root == Path("sessions") and profile.stage is None

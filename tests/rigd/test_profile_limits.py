@@ -32,9 +32,12 @@ CASES = {
     "recursive alias": ("name: x\nmonitors: &m [*m]\ncamera: {driver: virtual}\n", "a recursive alias"),
     "billion laughs (many aliases)": (_in_camera_settings(_laughs(9)), f"more than {MAX_ALIASES} aliases"),
     "billion laughs (few aliases)": (_in_camera_settings(_laughs(7)), "aliases expand this to more than"),
-    "resolution 1e30": (VIRTUAL.replace("patterns:\n  resolution: 128", "patterns:\n  resolution: 1.0e+30"), ":59: patterns.resolution: "),
+    "resolution 1e30": (
+        VIRTUAL.replace("patterns:\n  resolution: 128", "patterns:\n  resolution: 1.0e+30"),
+        f":{VIRTUAL.splitlines().index('patterns:') + 2}: patterns.resolution: ",
+    ),
     "capture_timeout_s .inf": (VIRTUAL.replace("capture_timeout_s: 5.0", "capture_timeout_s: .inf"), "timing.capture_timeout_s: Input should be a finite number"),
-    "not UTF-8": (VIRTUAL.encode() + b"\n# \xff\n", ":77: not UTF-8"),
+    "not UTF-8": (VIRTUAL.encode() + b"\n# \xff\n", f":{len(VIRTUAL.splitlines()) + 2}: not UTF-8"),
 }
 
 

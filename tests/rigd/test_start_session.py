@@ -207,3 +207,19 @@ def test_sigkill_at_random_frames_then_resume_stores_what_an_uninterrupted_run_s
     states = [(e["old"], e["new"]) for e in events(session) if e["kind"] == "state"]
     interrupted = [s for s in states if s[1] == "failed"]
     assert len(interrupted) == len(kills), states  # each kill is recorded as an interruption on resume
+
+
+def test_a_full_disk_at_the_matte_fails_the_session_in_one_line_and_keeps_the_frames(tmp_path, monkeypatch):
+    import errno
+
+    import rigd.engine
+
+    def full(matte, path):
+        raise OSError(errno.ENOSPC, "No space left on device", str(path))
+
+    monkeypatch.setattr(rigd.engine, "save_matte", full)
+    result = Engine(load_profile(write_profile(tmp_path))).run()
+    assert result.state is State.FAILED
+    message = str(result.error)
+    assert "no space left writing" in message and "matte.npz" in message and "\n" not in message
+    assert len(checksums(result.session)) == FRAMES
