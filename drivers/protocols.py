@@ -66,6 +66,24 @@ class Camera(Device, Protocol):
 
 
 @runtime_checkable
+class ExposureTime(Protocol):
+    """A camera whose exposure can be set in seconds while it is open (optional, beside :class:`Camera`).
+
+    Photometric calibration brackets exposures through it, whatever the
+    driver calls the setting: a PTP body's shutter speed, the virtual
+    sensor's gain (one virtual second is a gain of 1).
+    """
+
+    def exposure_time(self) -> float:
+        """The exposure the camera holds now, in seconds."""
+        ...
+
+    def set_exposure_time(self, seconds: float) -> float:
+        """Expose for ``seconds`` from the next trigger on; return the time set (the nearest allowed)."""
+        ...
+
+
+@runtime_checkable
 class Display(Device, Protocol):
     """A monitor showing full-screen patterns."""
 

@@ -24,7 +24,7 @@ from envmatte.atomic import atomic_write_text
 from envmatte.errors import EnvMatteError, UsageError
 from envmatte.images import read_float_image, to_uint8, write_png
 from extraction.patterns import PatternSequence
-from rigd import cli_daemon, cli_doctor, cli_profile, cli_session
+from rigd import cli_calibrate, cli_daemon, cli_doctor, cli_profile, cli_session
 
 
 @contextlib.contextmanager
@@ -247,6 +247,7 @@ def build_parser() -> argparse.ArgumentParser:
     bgs.set_defaults(func=_cmd_backgrounds)
     cli_profile.register(sub)
     cli_session.register(sub)
+    cli_calibrate.register(sub)
     cli_daemon.register(sub)
     cli_doctor.register(sub)
     return parser

@@ -64,6 +64,7 @@ from envmatte.images import to_uint8, write_png
 from extraction.frame_code import screens
 from extraction.matte import EnvironmentMatte, save_matte
 from extraction.patterns import PatternSequence
+from rigd.calibrations import session_response
 from rigd.downloads import FrameStorage, InFlight
 from rigd.face_extraction import FaceExtractor
 from rigd.frame_checks import FrameChecker
@@ -522,7 +523,7 @@ class Engine:
             self.profile,
             object_name=self.object_name,
             sequence=self.sequence,
-            response=dict(self._devices.camera.response),
+            response=session_response(self.profile, self._devices.camera.response, self.events),
             events=self.events,
         )
         self.status.session = str(self.stored.root)

@@ -101,6 +101,17 @@ class MonitorConfig(DriverConfig):
 class CameraConfig(DriverConfig):
     """The camera and its exposure settings (ISO, shutter, aperture... in ``settings``)."""
 
+    calibration: str = Field(
+        "none",
+        min_length=1,
+        description="photometric calibration new sessions linearise with: 'latest' (the newest made by "
+        "`rigctl calibrate` for this rig under storage.root), a calibration.json (or its folder), or 'none' "
+        "(the camera's declared response)",
+    )
+    calibration_max_age_days: float = Field(
+        30.0, gt=0, le=3650, description="a session warns when its calibration is older than this"
+    )
+
 
 class TimingConfig(_Strict):
     settle_s: float = Field(0.2, ge=0, le=60, description="wait after a pattern is on screen before triggering")

@@ -180,9 +180,15 @@ def fingerprint(profile: RigProfile) -> str:
     same way, so one's reference pass may stand in for the other's
     (``storage.reuse_reference``). Timing, extraction and storage settings
     are left out; any change to a monitor, the camera (its settings
-    included) or the patterns gives a new fingerprint.
+    included) or the patterns gives a new fingerprint. Which photometric
+    calibration sessions use is left out: it changes no photograph, and a
+    calibration is made for this fingerprint (:mod:`rigd.calibrations`).
     """
-    data = profile.model_dump(mode="json", include={"monitors", "camera", "patterns"})
+    data = profile.model_dump(
+        mode="json",
+        include={"monitors", "camera", "patterns"},
+        exclude={"camera": {"calibration", "calibration_max_age_days"}},
+    )
     text = json.dumps(data, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
 

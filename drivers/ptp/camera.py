@@ -692,6 +692,26 @@ class PTPCamera:
         """
         return self._run(self._exposure_now, 3 * self._budget(), "read the exposure settings")
 
+    def exposure_time(self) -> float:
+        """The shutter speed the body holds, in seconds (:class:`~drivers.protocols.ExposureTime`).
+
+        Raises
+        ------
+        PTPSettingError
+            Where the body reports none (automatic, bulb, or not offered over PTP).
+        """
+        seconds = self.exposure_settings().get("exposure_s")
+        if seconds is None:
+            raise PTPSettingError(
+                self.name, "the body reports no shutter speed (automatic or bulb); turn the mode dial to M and set one"
+            )
+        return float(seconds)
+
+    def set_exposure_time(self, seconds: float) -> float:
+        """Set the shutter speed to the allowed value nearest ``seconds``; return the one the body holds."""
+        self.configure({"exposure_s": float(seconds)})
+        return self.exposure_time()
+
     def _capture_date(self, info: ObjectInfo) -> str | None:
         try:
             when = parse_ptp_datetime(info.capture_date)

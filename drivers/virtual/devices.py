@@ -739,6 +739,18 @@ class VirtualCameraDevice(_VirtualDevice):
             self.settings = merged
             self.world.sensor.exposure = merged.exposure
 
+    def exposure_time(self) -> float:
+        """The exposure in virtual seconds: the sensor's gain ``exposure`` (:class:`~drivers.protocols.ExposureTime`)."""
+        return self.settings.exposure
+
+    def set_exposure_time(self, seconds: float) -> float:
+        """Set the gain ``exposure`` to ``seconds``: a virtual sensor integrates radiance 1 to full scale in 1 s.
+
+        The latency setting ``exposure_s`` (how long a trigger takes) is left as it is.
+        """
+        self.configure({"exposure": float(seconds)})
+        return self.settings.exposure
+
     def trigger(self, *, timeout: float) -> Exposure:
         """Expose: after ``trigger_s``, photograph what is shown; return ``exposure_s`` later.
 
