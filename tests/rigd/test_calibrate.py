@@ -1,0 +1,210 @@
+"""``rigctl calibrate`` on the realistic virtual rig, and the sessions that use its calibration.
+
+The truth is the virtual rig's physics: the sensor's tone curve and
+cross-talk, the monitors' gammas and primaries (drivers/virtual/realism.py).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from datetime import timedelta
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from calibration.photometry import apply_table
+from calibration.plan import calibration_plan
+from calibration.stored import load_calibration, save_calibration
+from drivers.registry import open_rig
+from drivers.virtual.devices import WORLD_KEY
+from envmatte.errors import CalibrationError
+from envmatte.images import read_image
+from rigd.calibrate import CalibrationJob, Fill, Photograph, SetExposure, dry_run, run_calibration
+from rigd.calibrations import calibrations_root, choose_calibration, session_response, stored_calibrations
+from rigd.cli import main
+from rigd.engine import start_session
+from rigd.profile import load_profile
+from rigd.store import EventLog, fingerprint
+
+from .conftest import write_profile
+
+CAMERA = {"camera_model": "realistic", "resolution": [48, 36], "texture_resolution": 32, "spp": 1}
+FACES = ("back", "left", "right")
+
+
+def _profile(tmp_path: Path, name: str = "profile.yaml", **changes):
+    camera = {"settings": {**CAMERA, **changes.pop("settings", {})}, **changes.pop("camera", {})}
+    return write_profile(tmp_path, name, camera=camera, extraction={"executor": "thread"}, **changes)
+
+
+@pytest.fixture(scope="module")
+def calibrated(tmp_path_factory):
+    """One calibration of the whole plan, and the virtual world it photographed."""
+    tmp = tmp_path_factory.mktemp("calibrate")
+    profile = load_profile(_profile(tmp))
+    worlds = []
+
+    def open_devices(p):
+        devices = open_rig(p)
+        worlds.append(devices.context.shared[WORLD_KEY])
+        return devices
+
+    result = run_calibration(profile, open_devices=open_devices)
+    return tmp, profile, result, worlds[0]
+
+
+def test_the_job_recovers_the_virtual_cameras_response_and_crosstalk(calibrated):
+    _, profile, result, world = calibrated
+    sensor = world.sensor
+    c = result.calibration
+    assert c.profile_hash == fingerprint(profile) and c.exposure_s == 1.0  # the virtual gain the profile sets
+    for table in c.channels:
+        z = np.linspace(table.valid[0], table.valid[1], 400)
+        true = sensor.curve.inverse(z / sensor.white)
+        # Above 2% of full scale: below it the toe (slope 0 at black) turns noise into a bias.
+        m = true > 0.02 * true.max()
+        scale = np.sum(apply_table(z[m], table) * true[m]) / np.sum(true[m] ** 2)
+        error = apply_table(z[m], table) / (scale * true[m]) - 1
+        assert np.abs(error).max() < 0.03 and np.sqrt(np.mean(error**2)) < 0.01
+    # The calibration's cross-talk is the camera's seen through the reference monitor's primaries,
+    # white-balanced (rows sum to 1): measured within 0.001 here, asserted within 0.005.
+    back = world.rig.realism.monitor("back")
+    seen = sensor.crosstalk @ np.asarray(back.primaries)
+    np.testing.assert_allclose(c.crosstalk, seen / seen.sum(axis=1, keepdims=True), atol=0.005)
+    # Against the camera's own: the monitor's primaries are not pure (0.01-0.03 of the others), which
+    # moves the entries by up to 0.055.
+    np.testing.assert_allclose(c.crosstalk, sensor.crosstalk, atol=0.06)
+    for monitor in c.monitors:
+        truth = world.rig.realism.monitor(monitor.face)
+        assert monitor.gamma == pytest.approx(truth.gamma, abs=0.03)
+    assert world.sensor.exposure == 1.0  # put back to the base exposure
+
+
+def test_the_calibration_is_stored_with_its_photographs_and_report(calibrated):
+    _, profile, result, _ = calibrated
+    folder = result.path.parent
+    assert folder.parent == calibrations_root(profile) and folder.name.endswith(result.calibration.id.hex[:8])
+    assert load_calibration(result.path) == result.calibration
+    plan = calibration_plan(FACES, exposure_s=1.0)
+    assert result.photos == len(plan) == len(list((folder / "frames").rglob("*.png")))
+    frame = read_image(folder / "frames" / f"{plan[0].key}.png")
+    assert frame.shape == (36, 48, 3) and frame.dtype == np.uint16
+    assert "cross-talk" in (folder / "report.txt").read_text() and (folder / "report.png").stat().st_size > 0
+    kinds = [e["kind"] for e in EventLog.read(folder / "events.jsonl")]
+    assert kinds[:4] == ["started", "plan", "prompt", "confirmed"] and kinds[-1] == "calibrated"
+    assert kinds.count("frame") == len(plan)
+    assert [p for p in folder.parent.iterdir() if p.name.startswith(".")] == []  # nothing left half made
+
+
+def test_a_session_linearises_with_the_latest_calibration(calibrated):
+    tmp, _, result, _ = calibrated
+    profile = load_profile(_profile(tmp, "with-calibration.yaml", camera={"calibration": "latest"}))
+    assert fingerprint(profile) == result.calibration.profile_hash  # which calibration is no part of the rig
+    session = start_session(profile)
+    assert session.state.value == "done", session.error
+    manifest = json.loads((session.session / "manifest.json").read_text())
+    assert manifest["response"]["kind"] == "table"
+    assert manifest["response"]["calibration"] == str(result.calibration.id)
+    events = EventLog.read(session.session / "events.jsonl")
+    assert any(e["kind"] == "calibration" and e["path"] == str(result.path) for e in events)
+
+
+def test_a_calibration_of_another_rig_is_refused_naming_both(calibrated, tmp_path):
+    _, _, result, _ = calibrated
+    other = load_profile(
+        _profile(tmp_path, settings={"seed": 3}, camera={"calibration": str(result.path.parent)})
+    )
+    mine, theirs = fingerprint(other), result.calibration.profile_hash
+    with pytest.raises(CalibrationError, match=f"{theirs}, not {mine}"):
+        session_response(other, {"kind": "gamma", "gamma": 2.2}, EventLog())
+    # The same through a session: it fails before it has a directory, with the one-line reason.
+    session = start_session(other)
+    assert session.state.value == "failed" and session.session is None
+    assert isinstance(session.error, CalibrationError) and str(result.path) in str(session.error)
+
+
+def test_latest_finds_none_of_this_rig_and_says_whose_it_found(calibrated, tmp_path):
+    tmp, _, result, _ = calibrated
+    other = load_profile(
+        _profile(tmp_path, settings={"seed": 3}, camera={"calibration": "latest"}, storage={"root": str(tmp / "sessions")})
+    )
+    with pytest.raises(CalibrationError, match=f"made for rig profile {fingerprint(other)}.*made for {result.calibration.profile_hash}"):
+        choose_calibration(other)
+    empty = load_profile(_profile(tmp_path, "empty.yaml", camera={"calibration": "latest"}))
+    with pytest.raises(CalibrationError, match="no calibration under .*rigctl calibrate"):
+        choose_calibration(empty)
+
+
+def test_an_old_calibration_warns_in_the_log_and_the_events(calibrated, tmp_path, caplog):
+    _, _, result, _ = calibrated
+    old = result.calibration.model_copy(update={"created": result.calibration.created - timedelta(days=40)})
+    path = save_calibration(old, tmp_path / "old.json")
+    profile = load_profile(_profile(tmp_path, camera={"calibration": str(path), "calibration_max_age_days": 30}))
+    events = EventLog()
+    with caplog.at_level(logging.WARNING, logger="rigd.calibrations"):
+        response = session_response(profile, {"kind": "gamma", "gamma": 2.2}, events)
+    assert response["calibration"] == str(old.id)
+    assert "40 days old" in caplog.text
+    warnings = [e for e in events._pending if e["kind"] == "warning"]
+    assert len(warnings) == 1 and "40 days old" in warnings[0]["error"]
+    fresh = load_profile(_profile(tmp_path, "fresh.yaml", camera={"calibration": str(result.path)}))
+    events = EventLog()
+    session_response(fresh, {}, events)
+    assert [e["kind"] for e in events._pending] == ["calibration"]
+
+
+def test_no_calibration_keeps_the_cameras_declared_response(tmp_path):
+    profile = load_profile(_profile(tmp_path))
+    declared = {"kind": "gamma", "gamma": 2.2, "white": 65535}
+    assert session_response(profile, declared, EventLog()) == declared
+
+
+def test_the_dry_run_lists_the_shots(tmp_path, capsys):
+    path = _profile(tmp_path)
+    assert main(["calibrate", "--profile", str(path), "--dry-run", "--greys", "4", "--stops", "2"]) == 0
+    out = capsys.readouterr().out
+    plan = calibration_plan(FACES, exposure_s=1.0, greys=4, stops=2)
+    listed = [line.split()[-1] for line in out.splitlines() if " photo " in line]
+    assert listed == [s.key for s in plan]
+    assert f"{len(plan)} photographs at 9 exposures" in out
+    assert not calibrations_root(load_profile(path)).exists()  # nothing written
+    commands = dry_run(load_profile(path), greys=4, stops=2)
+    # Each photograph sees what the last Fill showed at the last exposure set; back to the base for the faces.
+    shown = exposure = None
+    for command in commands:
+        if isinstance(command, Fill):
+            shown = (command.face, command.level)
+        elif isinstance(command, SetExposure):
+            exposure = command.seconds
+        elif isinstance(command, Photograph):
+            assert shown == (command.shot.face, command.shot.level) and exposure == command.shot.exposure_s
+    assert sum(isinstance(c, SetExposure) for c in commands) == 10
+
+
+def test_rigctl_calibrate_prints_where_it_went_and_the_figures(tmp_path, capsys):
+    path = _profile(tmp_path)
+    assert main(["calibrate", "--profile", str(path), "--greys", "3", "--stops", "1"]) == 0
+    out = capsys.readouterr().out
+    [(stored, calibration)] = stored_calibrations(calibrations_root(load_profile(path)))
+    assert f"calibration: {stored}" in out and f"id:          {calibration.id}" in out
+    for words in ("valid", "cross-talk", "back: gamma", "right: gamma", "clipped at the base exposure"):
+        assert words in out
+
+
+def test_a_failed_photograph_is_retaken(tmp_path):
+    profile = load_profile(_profile(tmp_path, settings={"faults": {"corrupt_on": [2]}}))
+    result = CalibrationJob(profile, greys=3, stops=1).run()
+    assert result.retries == 1 and result.photos == len(calibration_plan(FACES, exposure_s=1.0, greys=3, stops=1))
+    events = EventLog.read(result.path.parent / "events.jsonl")
+    assert [e["shot"] for e in events if e["kind"] == "retry"] == ["back/grey-1.000@0.5"]
+
+
+def test_a_camera_that_keeps_failing_stops_the_job_and_keeps_its_photographs(tmp_path):
+    profile = load_profile(_profile(tmp_path, settings={"faults": {"corrupt_on": [4, 5]}}, timing={"retries": 1}))
+    with pytest.raises(CalibrationError, match=r"shot back/grey-0.500@0.75 failed 2 time\(s\).*kept in .*\.partial-"):
+        CalibrationJob(profile, greys=3, stops=1).run()
+    [partial] = calibrations_root(profile).iterdir()
+    assert len(list((partial / "frames").rglob("*.png"))) == 4 and stored_calibrations(partial.parent) == []
