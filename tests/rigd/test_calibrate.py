@@ -70,7 +70,7 @@ def test_the_job_recovers_the_virtual_cameras_response_and_crosstalk(calibrated)
         error = apply_table(z[m], table) / (scale * true[m]) - 1
         assert np.abs(error).max() < 0.03 and np.sqrt(np.mean(error**2)) < 0.01
     # The calibration's cross-talk is the camera's seen through the reference monitor's primaries,
-    # white-balanced (rows sum to 1): measured within 0.001 here, asserted within 0.005.
+    # white-balanced (rows sum to 1): measured 0.0004, asserted 0.005.
     back = world.rig.realism.monitor("back")
     seen = sensor.crosstalk @ np.asarray(back.primaries)
     np.testing.assert_allclose(c.crosstalk, seen / seen.sum(axis=1, keepdims=True), atol=0.005)
