@@ -80,7 +80,6 @@ def test_the_job_recovers_the_virtual_cameras_response_and_crosstalk(calibrated)
     for monitor in c.monitors:
         truth = world.rig.realism.monitor(monitor.face)
         assert monitor.gamma == pytest.approx(truth.gamma, abs=0.03)
-    assert world.sensor.exposure == 1.0  # put back to the base exposure
 
 
 def test_the_calibration_is_stored_with_its_photographs_and_report(calibrated):
@@ -110,6 +109,9 @@ def test_a_session_linearises_with_the_latest_calibration(calibrated):
     assert manifest["response"]["calibration"] == str(result.calibration.id)
     events = EventLog.read(session.session / "events.jsonl")
     assert any(e["kind"] == "calibration" and e["path"] == str(result.path) for e in events)
+    # rigctl extract needs nothing else: the manifest names the table (and its un-mixing).
+    assert main(["extract", str(session.session), "-o", str(tmp / "again.npz")]) == 0
+    assert (tmp / "again.npz").stat().st_size > 0
 
 
 def test_a_calibration_of_another_rig_is_refused_naming_both(calibrated, tmp_path):
@@ -204,7 +206,28 @@ def test_a_failed_photograph_is_retaken(tmp_path):
 
 def test_a_camera_that_keeps_failing_stops_the_job_and_keeps_its_photographs(tmp_path):
     profile = load_profile(_profile(tmp_path, settings={"faults": {"corrupt_on": [4, 5]}}, timing={"retries": 1}))
+    worlds = []
+
+    def open_devices(p):
+        devices = open_rig(p)
+        worlds.append(devices.context.shared[WORLD_KEY])
+        return devices
+
     with pytest.raises(CalibrationError, match=r"shot back/grey-0.500@0.75 failed 2 time\(s\).*kept in .*\.partial-"):
-        CalibrationJob(profile, greys=3, stops=1).run()
+        CalibrationJob(profile, greys=3, stops=1, open_devices=open_devices).run()
     [partial] = calibrations_root(profile).iterdir()
     assert len(list((partial / "frames").rglob("*.png"))) == 4 and stored_calibrations(partial.parent) == []
+    assert worlds[0].sensor.exposure == 1.0  # put back from 0.75 to the base exposure
+
+
+def test_a_ptp_body_is_bracketed_through_its_shutter_speeds(tmp_path):
+    ptp = {"iso": 100, "shutter": "1/30", "aperture": 8.0, "emulate": {**CAMERA, "image_format": "png16"}}
+    path = _profile(tmp_path)
+    data = yaml.safe_load(path.read_text())
+    data["camera"] = {"driver": "ptp", "settings": ptp}
+    path.write_text(yaml.safe_dump(data))
+    result = CalibrationJob(load_profile(path), greys=3, stops=1).run()
+    # 1/60 .. 1/15 s in steps of x1.5 and x4/3: shutter speeds a body has, keyed as the body reports them.
+    exposures = sorted({float(key.rsplit("@", 1)[1]) for key in result.calibration.clipped})
+    np.testing.assert_allclose(exposures, [1 / 60, 1 / 40, 1 / 30, 1 / 20, 1 / 15], rtol=0.01)
+    assert result.calibration.exposure_s == pytest.approx(1 / 30, rel=0.01)
