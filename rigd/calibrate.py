@@ -50,6 +50,7 @@ from envmatte.errors import CalibrationError, DeviceError, EnvMatteError, StateE
 from envmatte.images import write_png
 from extraction.patterns import Color
 from rigd.calibrations import FILE, PARTIAL, calibrations_root, folder_name
+from rigd.engine import _default_open
 from rigd.plan import REMOVE, Prompt, Settle
 from rigd.profile import RigProfile
 from rigd.store import EventLog, fingerprint
@@ -164,12 +165,6 @@ class CalibrationResult:
     retries: int = 0
 
 
-def _default_open(profile: RigProfile):
-    from drivers.registry import open_rig
-
-    return open_rig(profile)
-
-
 @dataclass
 class CalibrationJob:
     """Photograph a calibration plan on ``profile``'s rig, calibrate, and store the result.
@@ -181,7 +176,7 @@ class CalibrationJob:
         ``open_devices(profile) -> RigDevices``; :func:`drivers.registry.open_rig` by default.
     confirmations : object with ``wait_confirm``, optional
         Answers the prompt when the profile has no button
-        (:class:`rigd.engine.Confirmations`).
+        (:class:`rigd.engine.Confirmations`, or the terminal's).
     greys, stops : int
         Of :func:`calibration.plan.calibration_plan`.
     progress : callable, optional
@@ -239,6 +234,7 @@ class CalibrationJob:
             calibration that does not validate; the message names the folder
             that keeps the photographs already taken.
         """
+        profile_shots(self.profile, exposure_s=1.0, greys=self.greys, stops=self.stops)  # a bad plan fails here
         root = calibrations_root(self.profile)
         root.mkdir(parents=True, exist_ok=True)
         stamp = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S")

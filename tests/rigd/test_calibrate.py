@@ -231,3 +231,10 @@ def test_a_ptp_body_is_bracketed_through_its_shutter_speeds(tmp_path):
     exposures = sorted({float(key.rsplit("@", 1)[1]) for key in result.calibration.clipped})
     np.testing.assert_allclose(exposures, [1 / 60, 1 / 40, 1 / 30, 1 / 20, 1 / 15], rtol=0.01)
     assert result.calibration.exposure_s == pytest.approx(1 / 30, rel=0.01)
+
+
+def test_a_plan_too_small_is_refused_before_the_rig_is_opened(tmp_path, capsys):
+    path = _profile(tmp_path)
+    assert main(["calibrate", "--profile", str(path), "--greys", "2"]) == 1
+    assert "need greys >= 3" in capsys.readouterr().err
+    assert not calibrations_root(load_profile(path)).exists()
