@@ -258,7 +258,8 @@ class CalibrationJob:
             calibration = calibrate(self._photos, profile_hash=fp, created=self.created, **self.response_options)
         except EnvMatteError as exc:
             self.events.append("error", error=str(exc), type=type(exc).__name__)
-            raise CalibrationError(f"{exc} (the photographs taken are kept in {self._work})") from exc
+            kept = f"the {len(self._photos)} photographs taken are kept in" if self._photos else "its event log is in"
+            raise CalibrationError(f"{exc} ({kept} {self._work})") from exc
         return self._store(calibration)
 
     # -- devices ------------------------------------------------------------------

@@ -17,7 +17,8 @@ camera (``driver: virtual``) - also defines the world
     monitors' texels per side, so the profile's ``patterns.resolution`` must
     equal it; default ``resolution``, required when that is ``[W, H]``),
     ``spp`` (16), ``noise`` (0.002), ``gamma`` (2.2), ``bit_depth`` (16),
-    ``exposure`` (1.0, linear gain), ``seed`` (0); latencies ``trigger_s``
+    ``exposure`` (1.0, linear gain; also its exposure time in virtual seconds,
+    :class:`~drivers.protocols.ExposureTime`), ``seed`` (0); latencies ``trigger_s``
     (0: shutter lag before the exposure), ``exposure_s`` (0: the exposure
     itself), ``download_s`` (0); ``camera_model`` (``texture``: the
     texture-aligned camera and ideal monitors of the geometry contract;

@@ -213,7 +213,7 @@ def test_a_camera_that_keeps_failing_stops_the_job_and_keeps_its_photographs(tmp
         worlds.append(devices.context.shared[WORLD_KEY])
         return devices
 
-    with pytest.raises(CalibrationError, match=r"shot back/grey-0.500@0.75 failed 2 time\(s\).*kept in .*\.partial-"):
+    with pytest.raises(CalibrationError, match=r"shot back/grey-0.500@0.75 failed 2 time\(s\).*the 4 photographs taken are kept in .*\.partial-"):
         CalibrationJob(profile, greys=3, stops=1, open_devices=open_devices).run()
     [partial] = calibrations_root(profile).iterdir()
     assert len(list((partial / "frames").rglob("*.png"))) == 4 and stored_calibrations(partial.parent) == []
