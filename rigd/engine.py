@@ -524,6 +524,7 @@ class Engine:
             object_name=self.object_name,
             sequence=self.sequence,
             response=session_response(self.profile, self._devices.camera.response, self.events),
+            frame=self._devices.camera.frame,
             events=self.events,
         )
         self.status.session = str(self.stored.root)
