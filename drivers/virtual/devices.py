@@ -17,7 +17,8 @@ camera (``driver: virtual``) - also defines the world
     monitors' texels per side, so the profile's ``patterns.resolution`` must
     equal it; default ``resolution``, required when that is ``[W, H]``),
     ``spp`` (16), ``noise`` (0.002), ``gamma`` (2.2), ``bit_depth`` (16),
-    ``exposure`` (1.0, linear gain), ``seed`` (0); latencies ``trigger_s``
+    ``exposure`` (1.0, linear gain; also its exposure time in virtual seconds,
+    :class:`~drivers.protocols.ExposureTime`), ``seed`` (0); latencies ``trigger_s``
     (0: shutter lag before the exposure), ``exposure_s`` (0: the exposure
     itself), ``download_s`` (0); ``camera_model`` (``texture``: the
     texture-aligned camera and ideal monitors of the geometry contract;
@@ -743,6 +744,18 @@ class VirtualCameraDevice(_VirtualDevice):
         with self._trigger_lock:
             self.settings = merged
             self.world.sensor.exposure = merged.exposure
+
+    def exposure_time(self) -> float:
+        """The exposure in virtual seconds: the sensor's gain ``exposure`` (:class:`~drivers.protocols.ExposureTime`)."""
+        return self.settings.exposure
+
+    def set_exposure_time(self, seconds: float) -> float:
+        """Set the gain ``exposure`` to ``seconds``: a virtual sensor integrates radiance 1 to full scale in 1 s.
+
+        The latency setting ``exposure_s`` (how long a trigger takes) is left as it is.
+        """
+        self.configure({"exposure": float(seconds)})
+        return self.settings.exposure
 
     def trigger(self, *, timeout: float) -> Exposure:
         """Expose: after ``trigger_s``, photograph what is shown; return ``exposure_s`` later.
