@@ -49,12 +49,42 @@ def variants() -> dict[str, Realism]:
     }
 
 
+def photometry_table(args: argparse.Namespace) -> None:
+    """Each photometric imperfection alone, and all together, with the declared response and calibrated."""
+    full = PRESETS["realistic"]
+    geometry = full.without(*PHOTOMETRIC)
+    rows = {"none (pose, lens, monitor shape, noise)": geometry}
+    rows.update({name: full.without(*(p for p in PHOTOMETRIC if p != name)) for name in PHOTOMETRIC})
+    rows["all together"] = full
+    print(f"{args.scene}: mean PSNR (dB) over the object's pixels that see the backdrop, four test backgrounds; "
+          f"{args.texels} texels, camera {args.camera[0]} x {args.camera[1]}, {args.spp} rays a pixel.\n")
+    print("| imperfection | declared response | calibrated | calibration gains |")
+    print("|---|---|---|---|")
+    for label, realism in rows.items():
+        cells = []
+        for calibrated in (False, True):
+            with tempfile.TemporaryDirectory() as tmp:
+                scores, _, _ = evaluate_scene(
+                    args.scene, Path(tmp) / "s", resolution=args.texels, spp=args.spp, realism=realism,
+                    camera_shape=(args.camera[1], args.camera[0]), calibrated=calibrated,
+                )
+            cells.append(np.mean([s.matte_db for s in scores]))
+        print(f"| {label} | {cells[0]:.1f} | {cells[1]:.1f} | {cells[1] - cells[0]:+.1f} |")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--texels", type=int, default=64)
     parser.add_argument("--camera", type=int, nargs=2, default=(192, 144), metavar=("W", "H"))
     parser.add_argument("--spp", type=int, default=16)
+    parser.add_argument(
+        "--photometry", metavar="SCENE", dest="scene",
+        help="instead: each photometric imperfection alone and all together, declared response against calibrated",
+    )
     args = parser.parse_args(argv)
+    if args.scene:
+        photometry_table(args)
+        return 0
     rigs = variants()
     print(f"Mean PSNR (dB) over the object's pixels that see the backdrop, four test backgrounds; "
           f"{args.texels} texels, camera frame {args.camera[0]} x {args.camera[1]}, {args.spp} rays a pixel.\n")

@@ -153,3 +153,36 @@ def linearize(image: np.ndarray, response: LinearResponse | GammaResponse | Tabl
     if isinstance(response, GammaResponse):
         x = np.power(np.clip(x, 0.0, None), np.float32(response.gamma))
     return x
+
+
+def flat_field(image: np.ndarray, white: np.ndarray, black: np.ndarray, *, guard: float) -> np.ndarray:
+    """Divide a linear photograph by what each pixel sees of the backdrop's white above its black.
+
+    A camera's vignetting, and a monitor brighter in its middle than at its
+    edges, scale everything a pixel sees alike; a camera-frame matte is kept
+    in units of that pixel's own view of the backdrop, so that ``1`` is the
+    backdrop's white above its black wherever the pixel is, and a new
+    background (linear, ``1`` a monitor's white above its black) composites
+    without them. Pixels and channels where ``white - black < guard`` (the
+    room around the monitor) are left as they are.
+
+    Parameters
+    ----------
+    image, white, black : (H, W, 3) float
+        Linear photographs: any, and the backdrop's references of ``solid-0``
+        and ``solid-1``.
+    guard : float
+
+    Returns
+    -------
+    (H, W, 3) float32
+
+    Examples
+    --------
+    >>> white = np.full((1, 2, 3), [[0.5], [0.01]], np.float32).reshape(1, 2, 3)
+    >>> flat_field(np.full((1, 2, 3), 0.25, np.float32), white, np.zeros((1, 2, 3)), guard=0.05)[0, :, 0].tolist()
+    [0.5, 0.25]
+    """
+    gap = np.asarray(white, np.float32) - np.asarray(black, np.float32)
+    gain = np.where(gap >= guard, gap, np.float32(1.0))
+    return (np.asarray(image, np.float32) / gain).astype(np.float32)

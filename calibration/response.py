@@ -205,5 +205,6 @@ def recover_response(
 
 def scaled(table: ChannelTable, factor: float) -> ChannelTable:
     """The same table with its linear exposure multiplied by ``factor`` (> 0)."""
-    return table.model_copy(update={"linear": [v * factor for v in table.linear]})
+    # model_copy does not validate: keep the table plain floats, as a loaded one is.
+    return table.model_copy(update={"linear": [float(v) * float(factor) for v in table.linear]})
 

@@ -14,6 +14,9 @@ from typing import Mapping
 
 import numpy as np
 
+from calibration.calibrate import calibrate
+from calibration.plan import calibration_plan
+from calibration.stored import PhotometricCalibration
 from compositing.composite import alpha_composite, composite
 from drivers.virtual.backgrounds import BACKGROUNDS, background
 from drivers.virtual.camera import VirtualCamera
@@ -22,6 +25,7 @@ from drivers.virtual.rig import VirtualRig
 from extraction.matte import EnvironmentMatte
 from extraction.patterns import PatternSequence
 from extraction.settings import ExtractionSettings
+from rigd.calibrate import RESPONSE_OPTIONS
 from rigd.extract import alpha_baseline, extract_session
 from rigd.simulate import simulate_session
 
@@ -37,6 +41,58 @@ def psnr(image: np.ndarray, truth: np.ndarray, mask: np.ndarray) -> float:
     err = (np.asarray(image, np.float64) - np.asarray(truth, np.float64))[mask]
     mse = float(np.mean(err**2)) if err.size else 0.0
     return float("inf") if mse == 0 else 10.0 * np.log10(1.0 / mse)
+
+
+#: Exposure of the realistic camera in scored sessions: an ideal monitor's white at 80% of full scale.
+HEADROOM = 0.8
+
+
+def truth(rig: VirtualRig, environment: Mapping[str, np.ndarray]) -> np.ndarray:
+    """The object over a new environment, in the units a matte of ``rig`` composites in.
+
+    A texture-aligned rig's matte is in the ideal monitors' light: the ray
+    tracer's radiance. A camera-frame matte is linear, un-mixed into the
+    backdrop's primaries and flat-fielded (1 is the backdrop's white above its
+    black, as each pixel sees it), and a new environment is linear light in
+    each monitor's own primaries (1 its white above its black): so each face
+    emits ``primaries @ texture`` and the radiance is taken into the
+    backdrop's primaries. Vignetting, the camera's response and cross-talk
+    and the monitors' gamma and black are what calibration must remove; they
+    are not in the truth.
+
+    Parameters
+    ----------
+    environment : mapping of face name to (N, N, 3) float
+        Linear textures.
+
+    Returns
+    -------
+    (H, W, 3) float32
+    """
+    if rig.realism is None:
+        return rig.ground_truth(environment)
+    primaries = {face: np.asarray(rig.realism.monitor(face).primaries, np.float64) for face in rig.faces}
+    emitted = {face: np.asarray(image, np.float64) @ primaries[face].T for face, image in environment.items()}
+    radiance = rig.ground_truth(emitted).astype(np.float64)
+    return (radiance @ np.linalg.inv(primaries[rig.faces[0]]).T).astype(np.float32)
+
+
+def calibrate_rig(rig: VirtualRig) -> PhotometricCalibration:
+    """A photometric calibration of ``rig``: the calibration plan photographed with the object out.
+
+    The virtual sensor's exposure is its gain, so the plan's exposures set it
+    directly; the job a real rig runs is :mod:`rigd.calibrate`.
+    """
+    n = rig.texture_resolution
+    base = rig.sensor.exposure
+    photos = {}
+    try:
+        for shot in calibration_plan(rig.faces, exposure_s=base):
+            rig.sensor.exposure = shot.exposure_s
+            photos[shot] = rig.photograph({shot.face: np.full((n, n, 3), shot.level, np.float32)}, with_object=False)
+    finally:
+        rig.sensor.exposure = base
+    return calibrate(photos, profile_hash="virtual-rig", **RESPONSE_OPTIONS)
 
 
 def environments(faces: tuple[str, ...], resolution: int) -> dict[str, dict[str, np.ndarray]]:
@@ -95,11 +151,11 @@ def score(
     mask = object_mask(rig)
     scores, images = [], {}
     for name, env in environments(rig.faces, rig.texture_resolution).items():
-        truth = rig.ground_truth(env)
+        expected = truth(rig, env)
         ours = composite(matte, env)
         theirs = alpha_composite(F_a, alpha_a, env[rig.faces[0]], direct=matte.direct)
-        scores.append(Score(name, psnr(ours, truth, mask), psnr(theirs, truth, mask)))
-        images[name] = {"alpha": theirs, "matte": ours, "truth": truth}
+        scores.append(Score(name, psnr(ours, expected, mask), psnr(theirs, expected, mask)))
+        images[name] = {"alpha": theirs, "matte": ours, "truth": expected}
     return scores, images
 
 
@@ -135,6 +191,7 @@ def evaluate_scene(
     seed: int = 0,
     realism: Realism | None = None,
     camera_shape: tuple[int, int] | None = None,
+    calibrated: bool = False,
 ):
     """Capture ``scene`` on the virtual rig into ``root``, extract it and score it.
 
@@ -151,6 +208,10 @@ def evaluate_scene(
         the camera's frame and is registered before extraction.
     camera_shape : (H, W), optional
         That camera's image size; ``resolution`` square by default.
+    calibrated : bool
+        Calibrate the rig photometrically first (:func:`calibrate_rig`) and
+        record the measured response in the session, instead of the
+        camera's declared one.
 
     Returns
     -------
@@ -163,7 +224,11 @@ def evaluate_scene(
     else:
         shape = camera_shape or (resolution, resolution)
         rig = VirtualRig(scene, resolution=shape, texture_resolution=resolution, spp=spp, seed=seed, realism=realism)
-    session = simulate_session(rig, root, sequence=PatternSequence(resolution, levels=levels))
+        # As a technician exposes a rig: the brightest white well below clipping, where a
+        # measured response is still valid.
+        rig.sensor.exposure = HEADROOM
+    response = calibrate_rig(rig).response().model_dump(mode="json") if calibrated else None
+    session = simulate_session(rig, root, sequence=PatternSequence(resolution, levels=levels), response=response)
     matte = extract_session(session, settings)
     scores, _ = score(rig, matte, alpha_baseline(session))
     return scores, matte, rig

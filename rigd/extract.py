@@ -7,7 +7,7 @@ from typing import Callable, Mapping
 
 import numpy as np
 
-from calibration.photometry import linearize
+from calibration.photometry import flat_field, linearize
 from calibration.registration import Registration, register
 from extraction.alpha import alpha_only
 from extraction.extract import FacePhotos, extract_matte
@@ -18,7 +18,11 @@ from rigd.session import Session
 
 
 def load_face(session: Session, face: str) -> FacePhotos:
-    """One face's stored photographs, checked against their checksums and linearised.
+    """One face's stored photographs, checked against their checksums, linearised and, in a camera's frame, flat-fielded.
+
+    A camera-frame session's photographs are divided by each pixel's view of
+    the backdrop's white above its black (:func:`calibration.photometry.flat_field`),
+    so vignetting leaves the matte.
 
     Raises
     ------
@@ -28,10 +32,21 @@ def load_face(session: Session, face: str) -> FacePhotos:
     response = session.manifest.response
     role = next(f.role for f in session.faces if f.name == face)
 
-    def load(pass_: str) -> dict[str, np.ndarray]:
-        return {p.name: linearize(session.read_frame(face, pass_, p.name), response) for p in session.sequence}
+    def load(face: str, pass_: str, names) -> dict[str, np.ndarray]:
+        return {name: linearize(session.read_frame(face, pass_, name), response) for name in names}
 
-    return FacePhotos(name=face, objects=load("object"), references=load("reference") if role == "backdrop" else None)
+    names = [p.name for p in session.sequence]
+    objects = load(face, "object", names)
+    references = load(face, "reference", names) if role == "backdrop" else None
+    if session.manifest.frame == "camera":
+        solids = references or load(session.backdrop, "reference", ("solid-0", "solid-1"))
+        white, black = solids["solid-0"], solids["solid-1"]
+        guard = ExtractionSettings().guard
+        objects, references = (
+            None if photos is None else {k: flat_field(v, white, black, guard=guard) for k, v in photos.items()}
+            for photos in (objects, references)
+        )
+    return FacePhotos(name=face, objects=objects, references=references)
 
 
 def registration_of(session: Session, references: Mapping[str, np.ndarray] | None = None) -> Registration:
@@ -83,24 +98,19 @@ def face_photos(session: Session) -> list[FacePhotos]:
 
 
 def alpha_baseline(session: Session, *, guard: float = ExtractionSettings().guard) -> tuple[np.ndarray, np.ndarray]:
-    """The traditional alpha matte ``(F, alpha)`` from the backdrop's two solid frames.
+    """The traditional alpha matte ``(F, alpha)`` from the backdrop's two solid frames, in the matte's units.
 
     Returns
     -------
     F : ndarray of shape (H, W, 3), float32
     alpha : ndarray of shape (H, W), float32
     """
-    response = session.manifest.response
-    back = session.backdrop
-
-    def solid(pass_: str, name: str) -> np.ndarray:
-        return linearize(session.read_frame(back, pass_, name), response)
-
+    back = load_face(session, session.backdrop)
     return alpha_only(
-        solid("object", "solid-0"),
-        solid("object", "solid-1"),
-        solid("reference", "solid-0"),
-        solid("reference", "solid-1"),
+        back.objects["solid-0"],
+        back.objects["solid-1"],
+        back.references["solid-0"],
+        back.references["solid-1"],
         guard=guard,
     )
 

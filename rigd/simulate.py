@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-from typing import Callable
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
@@ -19,19 +19,22 @@ def simulate_session(
     root: str | os.PathLike,
     *,
     sequence: PatternSequence,
+    response: Mapping[str, Any] | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> Session:
     """Capture a whole session of ``rig``'s scene into the new directory ``root``.
 
     The virtual operator places and removes the object when prompted; every
     ``Capture`` goes through the virtual camera (noise, response, 16 bits).
+    ``response`` is what the manifest records instead of the camera's own
+    (e.g. a photometric calibration's measured table).
     """
     faces = [FaceEntry(name=f, role="backdrop" if i == 0 else "sidedrop") for i, f in enumerate(rig.faces)]
     session = Session.create(
         root,
         sequence=sequence,
         faces=faces,
-        response=rig.camera.response,
+        response=rig.camera.response if response is None else response,
         # A camera that frames the backdrop texel for texel needs no registration.
         frame="texture" if rig.optics is None else "camera",
         rig={
