@@ -9,12 +9,14 @@ import numpy as np
 
 from calibration.photometry import flat_field, linearize
 from calibration.registration import Registration, register
+from calibration.registration_report import registration_image
+from envmatte.images import write_png
 from extraction.alpha import alpha_only
 from extraction.extract import FacePhotos, extract_matte
 from extraction.frame import CameraFrame
 from extraction.matte import EnvironmentMatte
 from extraction.settings import ExtractionSettings
-from rigd.session import Session
+from rigd.session import REGISTRATION_REPORT, Session
 
 
 def load_face(session: Session, face: str) -> FacePhotos:
@@ -72,6 +74,8 @@ def registration_of(session: Session, references: Mapping[str, np.ndarray] | Non
     registration = register(references, session.sequence)
     registration.save(session.registration_path)
     session.list_registration()
+    picture = registration_image(references["solid-0"], registration)
+    write_png(session.root / REGISTRATION_REPORT, picture)
     return registration
 
 

@@ -42,6 +42,8 @@ VERSION = 2
 MANIFEST = "manifest.json"
 #: Where a camera-frame session keeps its registration (calibration.registration).
 REGISTRATION = "registration.npz"
+#: The registration drawn for a technician (calibration.registration_report).
+REGISTRATION_REPORT = "registration.png"
 Pass = Literal["reference", "object"]
 Frame = Literal["texture", "camera"]
 #: A manifest lists a few hundred frames (tens of kB); anything near this is not one.

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 import yaml
@@ -54,6 +55,9 @@ def test_the_session_is_in_the_camera_frame_and_keeps_its_registration(session):
     assert stored.manifest.frame == "camera" and stored.manifest.version == 2
     assert stored.stored_registration() == session / "registration.npz"
     assert (session / "composite-sky.png").stat().st_size > 0
+    report = cv2.imread(str(session / "registration.png"))
+    h, w = stored.read_frame("back", "reference", "solid-0").shape[:2]
+    assert report.shape[:2] == (h + 20, 2 * w)
 
 
 def test_registration_against_the_true_geometry_is_sub_texel(session, rig):

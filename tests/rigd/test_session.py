@@ -94,3 +94,34 @@ def test_not_a_session(tmp_path):
     (tmp_path / MANIFEST).write_text("{ not json")
     with pytest.raises(SessionFormatError, match="not a valid session manifest"):
         Session.open(tmp_path)
+
+
+def test_a_version_1_session_still_opens_and_extracts(tmp_path):
+    """Sessions written before camera frames existed: version 1, texture frame, no frame code, no registration."""
+    from drivers.virtual.rig import VirtualRig
+    from rigd.extract import extract_session
+    from rigd.simulate import simulate_session
+
+    rig = VirtualRig("glass-sphere", resolution=16, spp=1)
+    simulate_session(rig, tmp_path / "s", sequence=PatternSequence(16))
+    path = tmp_path / "s" / MANIFEST
+    manifest = json.loads(path.read_text())
+    manifest["version"] = 1
+    del manifest["registration"]
+    del manifest["sequence"]["frame_code"]
+    path.write_text(json.dumps(manifest))
+    session = Session.open(tmp_path / "s")
+    assert session.manifest.version == 1 and session.manifest.frame == "texture"
+    matte = extract_session(session)
+    assert matte.direct is None and (matte.alpha > 0).any()
+
+
+def test_a_version_1_manifest_cannot_claim_camera_frames(tmp_path):
+    Session.create(tmp_path / "s", sequence=PatternSequence(16), faces=[FaceEntry(name="back", role="backdrop")],
+                   response={"kind": "linear", "white": 65535})
+    path = tmp_path / "s" / MANIFEST
+    manifest = json.loads(path.read_text())
+    manifest.update(version=1, frame="camera")
+    path.write_text(json.dumps(manifest))
+    with pytest.raises(SessionFormatError, match="camera-frame photographs need version 2"):
+        Session.open(tmp_path / "s")
