@@ -167,23 +167,8 @@ class Compositor:
 
     def _tables(self, textures: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         """Checked textures -> their summed-area tables as (texels, 3) float64."""
-        tables = {}
-        for face, image in textures.items():
-            shape = _texture_shape(face, image)
-            want = self.texture_shapes.get(face)
-            if want is None:
-                _require_face(self.matte, face)
-                raise UsageError(
-                    f"no texture shape was given for face {face!r} when this compositor was "
-                    f"built; build it with {face!r} in texture_shapes"
-                )
-            if shape != want:
-                raise UsageError(
-                    f"the texture for face {face!r} is {shape[0]} x {shape[1]} but this "
-                    f"compositor was built for {want[0]} x {want[1]}"
-                )
-            tables[face] = summed_area_table(image).reshape(-1, 3)
-        return tables
+        check_textures(self.matte, self.texture_shapes, textures)
+        return {face: summed_area_table(image).reshape(-1, 3) for face, image in textures.items()}
 
 
 def composite(matte: EnvironmentMatte, textures: Mapping[str, np.ndarray]) -> np.ndarray:
@@ -253,6 +238,32 @@ def alpha_composite(
         residual=empty, faces=("back",), direct=None if direct is None else np.asarray(direct, np.float32),
     )
     return composite(matte, {"back": background})
+
+
+def check_textures(
+    matte: EnvironmentMatte, texture_shapes: Mapping[str, tuple[int, int]], textures: Mapping[str, np.ndarray]
+) -> None:
+    """Check one frame's textures against the shapes a compositor was built for.
+
+    Raises
+    ------
+    UsageError
+        Naming the face, as for calling :class:`Compositor`.
+    """
+    for face, image in textures.items():
+        shape = _texture_shape(face, image)
+        want = texture_shapes.get(face)
+        if want is None:
+            _require_face(matte, face)
+            raise UsageError(
+                f"no texture shape was given for face {face!r} when this compositor was "
+                f"built; build it with {face!r} in texture_shapes"
+            )
+        if shape != want:
+            raise UsageError(
+                f"the texture for face {face!r} is {shape[0]} x {shape[1]} but this "
+                f"compositor was built for {want[0]} x {want[1]}"
+            )
 
 
 def _texture_shape(face: str, image: np.ndarray) -> tuple[int, int]:

@@ -1,0 +1,311 @@
+"""Equation (1) on the GPU, with OpenGL 4.3 through moderngl.
+
+:class:`GpuCompositor` is :class:`compositing.composite.Compositor` with the
+per-frame work in shaders: a frame uploads each face's texture, builds its
+summed-area table with two compute passes (prefix sums along rows, one
+invocation a row, then down columns, one a column) and evaluates equation (1)
+per pixel in a fragment shader into a float framebuffer.
+
+Why summed-area tables and why ``double``
+-----------------------------------------
+A rectangle of any size costs four look-ups, as on the CPU; a mip-mapped box
+filter would only approximate rectangles that are not power-of-two aligned,
+and the paper's glossy pixels have large, arbitrary ones. The tables are
+``double`` in a shader storage buffer: in ``float32`` a 512 x 512 texture's
+totals (about 1e5) leave a one-texel box an error of about 1e-2, and
+subtracting the texture's mean only helps textures that are flat on average
+over every prefix. OpenGL 4.0 made ``double`` core and compute shaders need
+4.3, so any context that can build the tables can hold them; the box sums
+are differences of four ``double`` reads a channel, cheap even where double
+arithmetic is slow. The measured difference from the CPU compositor (float64
+tables) is at the float32 rounding of the output, about 1e-7 on [0, 1]
+textures.
+
+The boxes themselves, table corners and weights ``R / area`` (and
+``(1 - alpha) / area`` for the backdrop seen directly), are the CPU
+compositor's own, computed once per matte by the same code and uploaded as
+per-pixel textures, so both compositors use one rectangle rule.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import moderngl
+import numpy as np
+
+from compositing.composite import _Boxes, _background_boxes, _checked_shape, _face_boxes, check_textures
+from envmatte.errors import UsageError
+from extraction.matte import EnvironmentMatte
+
+#: The OpenGL version the compositor needs (compute shaders; ``double`` is core since 4.0).
+GL_VERSION = 430
+
+_VERTEX = """
+#version 430
+void main() {
+    // One triangle covering the viewport, no vertex buffer.
+    vec2 p = vec2(float((gl_VertexID << 1) & 2), float(gl_VertexID & 2));
+    gl_Position = vec4(p * 2.0 - 1.0, 0.0, 1.0);
+}
+"""
+
+# Table of one face: (Ht + 1) x (Wt + 1) texels of 3 doubles from `base`, row-major.
+_ROWS = """
+#version 430
+layout(local_size_x = 64) in;
+layout(std430, binding = 0) buffer Tables { double table[]; };
+uniform sampler2D image;
+uniform int base;
+uniform ivec2 size;  // (Wt, Ht)
+void main() {
+    int r = int(gl_GlobalInvocationID.x);
+    if (r > size.y) return;
+    int at = base + r * (size.x + 1) * 3;
+    dvec3 run = dvec3(0.0);
+    table[at] = 0.0; table[at + 1] = 0.0; table[at + 2] = 0.0;
+    for (int c = 0; c < size.x; c++) {
+        if (r > 0) run += dvec3(texelFetch(image, ivec2(c, r - 1), 0).rgb);
+        at += 3;
+        table[at] = run.r; table[at + 1] = run.g; table[at + 2] = run.b;
+    }
+}
+"""
+
+_COLUMNS = """
+#version 430
+layout(local_size_x = 64) in;
+layout(std430, binding = 0) buffer Tables { double table[]; };
+uniform int base;
+uniform ivec2 size;
+void main() {
+    int c = int(gl_GlobalInvocationID.x);
+    if (c > size.x) return;
+    int stride = (size.x + 1) * 3;
+    for (int r = 1; r <= size.y; r++) {
+        int at = base + r * stride + c * 3;
+        for (int k = 0; k < 3; k++) table[at + k] += table[at - stride + k];
+    }
+}
+"""
+
+# Layers 0 .. FACES - 1 of `corners` and `weight` are the faces' reflection
+# boxes, layer FACES the backdrop seen directly (read from face 0's table).
+# A box is (a, d, w, used): flat table indices of its first and last corners
+# and its width, as in compositing.composite._gather.
+_COMPOSITE = """
+#version 430
+#define FACES {faces}
+layout(std430, binding = 0) buffer Tables {{ double table[]; }};
+uniform sampler2D foreground;
+uniform isampler2DArray corners;
+uniform sampler2DArray weight;
+uniform int base[FACES];
+uniform bool present[FACES];
+uniform bool reflections;
+out vec4 colour;
+
+vec3 box(int layer, int face, ivec2 p) {{
+    ivec4 k = texelFetch(corners, ivec3(p, layer), 0);
+    if (k.w == 0 || !present[face]) return vec3(0.0);
+    int a = base[face] + 3 * k.x, d = base[face] + 3 * k.y, w = 3 * k.z;
+    dvec3 sum;
+    for (int ch = 0; ch < 3; ch++)
+        sum[ch] = table[d + ch] - table[d - w + ch] - table[a + w + ch] + table[a + ch];
+    return vec3(dvec3(texelFetch(weight, ivec3(p, layer), 0).rgb) * sum);
+}}
+
+void main() {{
+    ivec2 p = ivec2(gl_FragCoord.xy);  // (column, matte row): read back top row first
+    vec3 c = texelFetch(foreground, p, 0).rgb + box(FACES, 0, p);
+    if (reflections)
+        for (int i = 0; i < FACES; i++) c += box(i, i, p);
+    colour = vec4(c, 1.0);
+}}
+"""
+
+
+def create_context() -> moderngl.Context:
+    """A standalone offscreen OpenGL 4.3 context (EGL, so no display is needed).
+
+    Raises
+    ------
+    UsageError
+        If no such context can be made (no EGL or no OpenGL 4.3 driver).
+    """
+    try:
+        return moderngl.create_standalone_context(backend="egl", require=GL_VERSION)
+    except Exception as exc:
+        raise UsageError(
+            f"cannot create an offscreen OpenGL {GL_VERSION // 100}.{GL_VERSION // 10 % 10} context "
+            f"({exc}); install Mesa's EGL (libegl1, libgl1-mesa-dri) or composite on the CPU"
+        ) from exc
+
+
+class GpuCompositor:
+    """Composites one environment matte over textures of fixed sizes, on the GPU.
+
+    Parameters
+    ----------
+    matte : EnvironmentMatte
+        The matte, ``H x W`` with faces ``matte.faces`` (backdrop first).
+    texture_shapes : Mapping[str, tuple[int, int]]
+        ``(Ht, Wt)`` of each face's texture, any resolution. A face left out
+        is dark and can be given no texture.
+    ctx : moderngl.Context, optional, keyword-only
+        An OpenGL 4.3 context to render in (a window's, for a viewer); by
+        default an offscreen one of its own. The caller keeps it current.
+
+    Raises
+    ------
+    UsageError
+        Naming the face, as for :class:`~compositing.composite.Compositor`;
+        or if there is no OpenGL 4.3 context or the tables exceed its
+        storage buffer size.
+    """
+
+    def __init__(
+        self,
+        matte: EnvironmentMatte,
+        texture_shapes: Mapping[str, tuple[int, int]],
+        *,
+        ctx: moderngl.Context | None = None,
+    ):
+        self.matte = matte
+        self.texture_shapes = {face: _checked_shape(matte, face, s) for face, s in texture_shapes.items()}
+        self._own_context = ctx is None
+        self.ctx = create_context() if ctx is None else ctx
+        if self.ctx.version_code < GL_VERSION:
+            raise UsageError(f"the GPU compositor needs OpenGL 4.3, this context has {self.ctx.version_code}")
+        h, w = matte.shape
+        m = len(matte.faces)
+        ctx = self.ctx
+        # Table offsets (in doubles) of each face with a shape; int32 indices in GLSL.
+        self._base, total = [0] * m, 0
+        for i, face in enumerate(matte.faces):
+            if face in self.texture_shapes:
+                ht, wt = self.texture_shapes[face]
+                self._base[i] = total
+                total += (ht + 1) * (wt + 1) * 3
+        limit = ctx.info["GL_MAX_SHADER_STORAGE_BLOCK_SIZE"]
+        if total * 8 > limit or total >= 2**31:
+            raise UsageError(
+                f"the textures' summed-area tables need {total * 8 / 2**20:.0f} MiB, more than this OpenGL's "
+                f"{limit / 2**20:.0f} MiB storage buffer; give smaller texture_shapes"
+            )
+        self._tables = ctx.buffer(reserve=max(total, 1) * 8)
+        self._images = {
+            face: ctx.texture((wt, ht), 3, dtype="f4") for face, (ht, wt) in self.texture_shapes.items()
+        }
+        for image in self._images.values():
+            image.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        corners = np.zeros((m + 1, h, w, 4), np.int32)
+        weights = np.zeros((m + 1, h, w, 3), np.float32)
+        for i, face in enumerate(matte.faces):
+            if face in self.texture_shapes:
+                _scatter(corners[i], weights[i], _face_boxes(matte, face, self.texture_shapes[face]))
+        if matte.faces[0] in self.texture_shapes:
+            _scatter(corners[m], weights[m], _background_boxes(matte, self.texture_shapes[matte.faces[0]]))
+        self._foreground = ctx.texture((w, h), 3, np.ascontiguousarray(matte.F), dtype="f4")
+        self._corners = ctx.texture_array((w, h, m + 1), 4, corners, dtype="i4")
+        self._weight = ctx.texture_array((w, h, m + 1), 3, weights, dtype="f4")
+        for t in (self._foreground, self._corners, self._weight):
+            t.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        self._rows = ctx.compute_shader(_ROWS)
+        self._columns = ctx.compute_shader(_COLUMNS)
+        self._program = ctx.program(vertex_shader=_VERTEX, fragment_shader=_COMPOSITE.format(faces=m))
+        self._program["foreground"].value = 0
+        self._program["corners"].value = 1
+        self._program["weight"].value = 2
+        self._program["base"].value = self._base
+        self._vao = ctx.vertex_array(self._program, [])
+        #: The composite of the last frame, ``W x H`` RGBA32F, matte row 0 at GL row 0.
+        self.texture = ctx.texture((w, h), 4, dtype="f4")
+        self._fbo = ctx.framebuffer(color_attachments=[self.texture])
+
+    def render(self, textures: Mapping[str, np.ndarray], *, reflections: bool = True) -> moderngl.Texture:
+        """Composite into :attr:`texture` on the GPU, reading nothing back.
+
+        Parameters
+        ----------
+        textures : Mapping[str, ndarray (Ht, Wt, 3)]
+            As for :meth:`__call__`.
+        reflections : bool, keyword-only
+            With ``False``, only ``F + (1 - alpha) B``: the traditional
+            alpha composite through this matte's coverage and direct view.
+
+        Returns
+        -------
+        moderngl.Texture
+            :attr:`texture`.
+        """
+        check_textures(self.matte, self.texture_shapes, textures)
+        present = [face in textures for face in self.matte.faces]
+        self._tables.bind_to_storage_buffer(0)
+        for i, face in enumerate(self.matte.faces):
+            if not present[i]:
+                continue
+            ht, wt = self.texture_shapes[face]
+            image = self._images[face]
+            image.write(np.ascontiguousarray(textures[face], dtype=np.float32))
+            image.use(0)
+            for shader, n in ((self._rows, ht + 1), (self._columns, wt + 1)):
+                shader["base"].value = self._base[i]
+                shader["size"].value = (wt, ht)
+                shader.run(group_x=(n + 63) // 64)
+                self.ctx.memory_barrier(moderngl.SHADER_STORAGE_BARRIER_BIT)
+        self._program["present"].value = present
+        self._program["reflections"].value = reflections
+        self._foreground.use(0)
+        self._corners.use(1)
+        self._weight.use(2)
+        self._fbo.use()
+        self._vao.render(moderngl.TRIANGLES, vertices=3)
+        return self.texture
+
+    def __call__(self, textures: Mapping[str, np.ndarray], *, reflections: bool = True) -> np.ndarray:
+        """Composite over one frame's textures and read the result back.
+
+        Parameters
+        ----------
+        textures : Mapping[str, ndarray (Ht, Wt, 3)]
+            One texture per face, of the shape given at construction, any real
+            numeric dtype, in the units of ``F`` (``uint8`` is not rescaled);
+            sent to the GPU as float32. A face left out is dark.
+        reflections : bool, keyword-only
+            As for :meth:`render`.
+
+        Returns
+        -------
+        ndarray, shape (H, W, 3), float32
+            ``C`` of equation (1).
+
+        Raises
+        ------
+        UsageError
+            Naming the face, as for :class:`~compositing.composite.Compositor`.
+        """
+        self.render(textures, reflections=reflections)
+        h, w = self.matte.shape
+        data = self._fbo.read(components=4, dtype="f4")
+        return np.frombuffer(data, np.float32).reshape(h, w, 4)[..., :3].copy()
+
+    def release(self) -> None:
+        """Free the GPU objects (the context stays; one of its own is released too)."""
+        for obj in (
+            self._fbo, self.texture, self._vao, self._program, self._rows, self._columns,
+            self._foreground, self._corners, self._weight, self._tables, *self._images.values(),
+        ):
+            obj.release()
+        if self._own_context:
+            self.ctx.release()
+
+
+def _scatter(corners: np.ndarray, weights: np.ndarray, boxes: _Boxes) -> None:
+    """Per-pixel ``(a, d, w, 1)`` and weight of each listed box; others stay unused (0)."""
+    if boxes.corners.dtype != np.int32:
+        raise UsageError("a texture this large needs 64-bit table indices; give smaller texture_shapes")
+    flat_c = corners.reshape(-1, 4)
+    flat_c[boxes.pixel, :3] = boxes.corners
+    flat_c[boxes.pixel, 3] = 1
+    weights.reshape(-1, 3)[boxes.pixel] = boxes.weight
