@@ -40,6 +40,8 @@ from extraction.matte import EnvironmentMatte
 
 #: The OpenGL version the compositor needs (compute shaders; ``double`` is core since 4.0).
 GL_VERSION = 430
+#: What :meth:`GpuCompositor.render` can composite: equation (1), its first two terms, or its sum.
+TERMS = ("all", "base", "reflections")
 
 _VERTEX = """
 #version 430
@@ -102,6 +104,7 @@ uniform isampler2DArray corners;
 uniform sampler2DArray weight;
 uniform int base[FACES];
 uniform bool present[FACES];
+uniform bool base_terms;
 uniform bool reflections;
 out vec4 colour;
 
@@ -117,7 +120,7 @@ vec3 box(int layer, int face, ivec2 p) {{
 
 void main() {{
     ivec2 p = ivec2(gl_FragCoord.xy);  // (column, matte row): read back top row first
-    vec3 c = texelFetch(foreground, p, 0).rgb + box(FACES, 0, p);
+    vec3 c = base_terms ? texelFetch(foreground, p, 0).rgb + box(FACES, 0, p) : vec3(0.0);
     if (reflections)
         for (int i = 0; i < FACES; i++) c += box(i, i, p);
     colour = vec4(c, 1.0);
@@ -223,22 +226,27 @@ class GpuCompositor:
         self.texture = ctx.texture((w, h), 4, dtype="f4")
         self._fbo = ctx.framebuffer(color_attachments=[self.texture])
 
-    def render(self, textures: Mapping[str, np.ndarray], *, reflections: bool = True) -> moderngl.Texture:
+    def render(self, textures: Mapping[str, np.ndarray], *, terms: str = "all") -> moderngl.Texture:
         """Composite into :attr:`texture` on the GPU, reading nothing back.
 
         Parameters
         ----------
         textures : Mapping[str, ndarray (Ht, Wt, 3)]
             As for :meth:`__call__`.
-        reflections : bool, keyword-only
-            With ``False``, only ``F + (1 - alpha) B``: the traditional
-            alpha composite through this matte's coverage and direct view.
+        terms : {"all", "base", "reflections"}, keyword-only
+            Which terms of equation (1): all; only ``F + (1 - alpha) B``
+            (the traditional alpha composite through this matte's coverage
+            and direct view); or only ``sum_i R_i M(T_i, A_i)``, all minus
+            base, as :meth:`~compositing.composite.Compositor.contributions`
+            splits them.
 
         Returns
         -------
         moderngl.Texture
             :attr:`texture`.
         """
+        if terms not in TERMS:
+            raise UsageError(f"terms must be one of {', '.join(TERMS)}, got {terms!r}")
         check_textures(self.matte, self.texture_shapes, textures)
         present = [face in textures for face in self.matte.faces]
         self._tables.bind_to_storage_buffer(0)
@@ -255,7 +263,8 @@ class GpuCompositor:
                 shader.run(group_x=(n + 63) // 64)
                 self.ctx.memory_barrier(moderngl.SHADER_STORAGE_BARRIER_BIT)
         self._program["present"].value = present
-        self._program["reflections"].value = reflections
+        self._program["base_terms"].value = terms != "reflections"
+        self._program["reflections"].value = terms != "base"
         self._foreground.use(0)
         self._corners.use(1)
         self._weight.use(2)
@@ -263,7 +272,7 @@ class GpuCompositor:
         self._vao.render(moderngl.TRIANGLES, vertices=3)
         return self.texture
 
-    def __call__(self, textures: Mapping[str, np.ndarray], *, reflections: bool = True) -> np.ndarray:
+    def __call__(self, textures: Mapping[str, np.ndarray], *, terms: str = "all") -> np.ndarray:
         """Composite over one frame's textures and read the result back.
 
         Parameters
@@ -272,7 +281,7 @@ class GpuCompositor:
             One texture per face, of the shape given at construction, any real
             numeric dtype, in the units of ``F`` (``uint8`` is not rescaled);
             sent to the GPU as float32. A face left out is dark.
-        reflections : bool, keyword-only
+        terms : {"all", "base", "reflections"}, keyword-only
             As for :meth:`render`.
 
         Returns
@@ -285,7 +294,7 @@ class GpuCompositor:
         UsageError
             Naming the face, as for :class:`~compositing.composite.Compositor`.
         """
-        self.render(textures, reflections=reflections)
+        self.render(textures, terms=terms)
         h, w = self.matte.shape
         data = self._fbo.read(components=4, dtype="f4")
         return np.frombuffer(data, np.float32).reshape(h, w, 4)[..., :3].copy()
