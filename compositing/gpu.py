@@ -43,7 +43,8 @@ GL_VERSION = 430
 #: What :meth:`GpuCompositor.render` can composite: equation (1), its first two terms, or its sum.
 TERMS = ("all", "base", "reflections")
 
-_VERTEX = """
+#: Vertex shader of one triangle covering the viewport: draw it with ``vertices=3`` and no buffer.
+FULL_SCREEN_VERTEX = """
 #version 430
 void main() {
     // One triangle covering the viewport, no vertex buffer.
@@ -216,7 +217,7 @@ class GpuCompositor:
             t.filter = (moderngl.NEAREST, moderngl.NEAREST)
         self._rows = ctx.compute_shader(_ROWS)
         self._columns = ctx.compute_shader(_COLUMNS)
-        self._program = ctx.program(vertex_shader=_VERTEX, fragment_shader=_COMPOSITE.format(faces=m))
+        self._program = ctx.program(vertex_shader=FULL_SCREEN_VERTEX, fragment_shader=_COMPOSITE.format(faces=m))
         self._program["foreground"].value = 0
         self._program["corners"].value = 1
         self._program["weight"].value = 2
