@@ -85,9 +85,10 @@ void main() {
     int c = int(gl_GlobalInvocationID.x);
     if (c > size.x) return;
     int stride = (size.x + 1) * 3;
-    for (int r = 1; r <= size.y; r++) {
-        int at = base + r * stride + c * 3;
-        for (int k = 0; k < 3; k++) table[at + k] += table[at - stride + k];
+    dvec3 run = dvec3(0.0);  // row 0 is zero
+    for (int at = base + stride + c * 3; at < base + (size.y + 1) * stride; at += stride) {
+        run += dvec3(table[at], table[at + 1], table[at + 2]);
+        table[at] = run.r; table[at + 1] = run.g; table[at + 2] = run.b;
     }
 }
 """
@@ -138,12 +139,18 @@ def create_context() -> moderngl.Context:
         If no such context can be made (no EGL or no OpenGL 4.3 driver).
     """
     try:
-        return moderngl.create_standalone_context(backend="egl", require=GL_VERSION)
+        ctx = moderngl.create_standalone_context(backend="egl", require=GL_VERSION)
     except Exception as exc:
         raise UsageError(
             f"cannot create an offscreen OpenGL {GL_VERSION // 100}.{GL_VERSION // 10 % 10} context "
             f"({exc}); install Mesa's EGL (libegl1, libgl1-mesa-dri) or composite on the CPU"
         ) from exc
+    # moderngl leaves a new context current, and a thread with an EGL context
+    # current cannot make a GLX one (a GLFW window's) current: leave it, and
+    # enter it only while drawing (``with ctx:``, as GpuCompositor does).
+    with ctx:
+        pass
+    return ctx
 
 
 class GpuCompositor:
@@ -158,7 +165,8 @@ class GpuCompositor:
         is dark and can be given no texture.
     ctx : moderngl.Context, optional, keyword-only
         An OpenGL 4.3 context to render in (a window's, for a viewer); by
-        default an offscreen one of its own. The caller keeps it current.
+        default an offscreen one of its own. Each method enters it
+        (``with ctx:``) and leaves the thread's current context as it was.
 
     Raises
     ------
@@ -183,7 +191,6 @@ class GpuCompositor:
             raise UsageError(f"the GPU compositor needs OpenGL 4.3, this context has {self.ctx.version_code}")
         h, w = matte.shape
         m = len(matte.faces)
-        ctx = self.ctx
         # Table offsets (in doubles) of each face with a shape; int32 indices in GLSL.
         self._base, total = [0] * m, 0
         for i, face in enumerate(matte.faces):
@@ -191,18 +198,13 @@ class GpuCompositor:
                 ht, wt = self.texture_shapes[face]
                 self._base[i] = total
                 total += (ht + 1) * (wt + 1) * 3
-        limit = ctx.info["GL_MAX_SHADER_STORAGE_BLOCK_SIZE"]
+        with self.ctx:
+            limit = self.ctx.info["GL_MAX_SHADER_STORAGE_BLOCK_SIZE"]
         if total * 8 > limit or total >= 2**31:
             raise UsageError(
                 f"the textures' summed-area tables need {total * 8 / 2**20:.0f} MiB, more than this OpenGL's "
                 f"{limit / 2**20:.0f} MiB storage buffer; give smaller texture_shapes"
             )
-        self._tables = ctx.buffer(reserve=max(total, 1) * 8)
-        self._images = {
-            face: ctx.texture((wt, ht), 3, dtype="f4") for face, (ht, wt) in self.texture_shapes.items()
-        }
-        for image in self._images.values():
-            image.filter = (moderngl.NEAREST, moderngl.NEAREST)
         corners = np.zeros((m + 1, h, w, 4), np.int32)
         weights = np.zeros((m + 1, h, w, 3), np.float32)
         for i, face in enumerate(matte.faces):
@@ -210,10 +212,22 @@ class GpuCompositor:
                 _scatter(corners[i], weights[i], _face_boxes(matte, face, self.texture_shapes[face]))
         if matte.faces[0] in self.texture_shapes:
             _scatter(corners[m], weights[m], _background_boxes(matte, self.texture_shapes[matte.faces[0]]))
-        self._foreground = ctx.texture((w, h), 3, np.ascontiguousarray(matte.F), dtype="f4")
+        with self.ctx:
+            self._upload(total, corners, weights)
+
+    def _upload(self, total: int, corners: np.ndarray, weights: np.ndarray) -> None:
+        """Create the GPU objects: the matte's textures, the tables' buffer, the shaders."""
+        ctx = self.ctx
+        h, w = self.matte.shape
+        m = len(self.matte.faces)
+        self._tables = ctx.buffer(reserve=max(total, 1) * 8)
+        self._images = {
+            face: ctx.texture((wt, ht), 3, dtype="f4") for face, (ht, wt) in self.texture_shapes.items()
+        }
+        self._foreground = ctx.texture((w, h), 3, np.ascontiguousarray(self.matte.F), dtype="f4")
         self._corners = ctx.texture_array((w, h, m + 1), 4, corners, dtype="i4")
         self._weight = ctx.texture_array((w, h, m + 1), 3, weights, dtype="f4")
-        for t in (self._foreground, self._corners, self._weight):
+        for t in (self._foreground, self._corners, self._weight, *self._images.values()):
             t.filter = (moderngl.NEAREST, moderngl.NEAREST)
         self._rows = ctx.compute_shader(_ROWS)
         self._columns = ctx.compute_shader(_COLUMNS)
@@ -250,6 +264,11 @@ class GpuCompositor:
             raise UsageError(f"terms must be one of {', '.join(TERMS)}, got {terms!r}")
         check_textures(self.matte, self.texture_shapes, textures)
         present = [face in textures for face in self.matte.faces]
+        with self.ctx:
+            self._draw(textures, present, terms)
+        return self.texture
+
+    def _draw(self, textures: Mapping[str, np.ndarray], present: list[bool], terms: str) -> None:
         self._tables.bind_to_storage_buffer(0)
         for i, face in enumerate(self.matte.faces):
             if not present[i]:
@@ -271,7 +290,6 @@ class GpuCompositor:
         self._weight.use(2)
         self._fbo.use()
         self._vao.render(moderngl.TRIANGLES, vertices=3)
-        return self.texture
 
     def __call__(self, textures: Mapping[str, np.ndarray], *, terms: str = "all") -> np.ndarray:
         """Composite over one frame's textures and read the result back.
@@ -297,18 +315,23 @@ class GpuCompositor:
         """
         self.render(textures, terms=terms)
         h, w = self.matte.shape
-        data = self._fbo.read(components=4, dtype="f4")
+        with self.ctx:
+            data = self._fbo.read(components=4, dtype="f4")
         return np.frombuffer(data, np.float32).reshape(h, w, 4)[..., :3].copy()
 
     def release(self) -> None:
         """Free the GPU objects (the context stays; one of its own is released too)."""
+        with self.ctx:
+            self._release()
+        if self._own_context:
+            self.ctx.release()
+
+    def _release(self) -> None:
         for obj in (
             self._fbo, self.texture, self._vao, self._program, self._rows, self._columns,
             self._foreground, self._corners, self._weight, self._tables, *self._images.values(),
         ):
             obj.release()
-        if self._own_context:
-            self.ctx.release()
 
 
 def _scatter(corners: np.ndarray, weights: np.ndarray, boxes: _Boxes) -> None:

@@ -348,7 +348,11 @@ class Viewer:
             raise UsageError(f"cannot open a {self.size[0]}x{self.size[1]} OpenGL 4.3 window; is a display there?")
         glfw.make_context_current(self.window)
         glfw.swap_interval(1)
-        self.ctx = moderngl.create_context(require=GL_VERSION)
+        try:
+            self.ctx = moderngl.create_context(require=GL_VERSION)
+        except Exception as exc:
+            glfw.destroy_window(self.window)
+            raise UsageError(f"the window has no OpenGL 4.3 context ({exc}); update the graphics driver") from exc
         glfw.set_mouse_button_callback(self.window, self.controls.on_button)
         glfw.set_cursor_pos_callback(self.window, self.controls.on_cursor)
         glfw.set_scroll_callback(self.window, self.controls.on_scroll)
