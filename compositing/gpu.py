@@ -11,15 +11,18 @@ Why summed-area tables and why ``double``
 A rectangle of any size costs four look-ups, as on the CPU; a mip-mapped box
 filter would only approximate rectangles that are not power-of-two aligned,
 and the paper's glossy pixels have large, arbitrary ones. The tables are
-``double`` in a shader storage buffer: in ``float32`` a 512 x 512 texture's
-totals (about 1e5) leave a one-texel box an error of about 1e-2, and
-subtracting the texture's mean only helps textures that are flat on average
-over every prefix. OpenGL 4.0 made ``double`` core and compute shaders need
-4.3, so any context that can build the tables can hold them; the box sums
-are differences of four ``double`` reads a channel, cheap even where double
-arithmetic is slow. The measured difference from the CPU compositor (float64
-tables) is at the float32 rounding of the output, about 1e-7 on [0, 1]
-textures.
+``double`` in a shader storage buffer, because float32 tables miss the
+1e-3 that 8-bit display needs: measured on 512 x 512 textures in [0, 1], the
+worst one-texel box is off by 7.5e-3 (uniform noise), 3.8e-3 (a gradient)
+and 1.5e-2 (a half-bright image); subtracting the texture's mean first helps
+noise (2e-5) but not images with structure (1.9e-3, 3.8e-3), whose prefix
+sums still grow. OpenGL 4.0 made ``double`` core and compute shaders need
+4.3, so any context that can build the tables can hold them; a box is four
+``double`` reads a channel, cheap even where double arithmetic is slow (on
+Mesa's llvmpipe the scattered reads, not the doubles, bound the frame: float
+reads measured no faster). The measured difference from the CPU compositor
+(float64 tables) is the float32 rounding of the output: at most 1.8e-7 on
+[0, 1] textures (``benchmarks/bench_viewer.py``).
 
 The boxes themselves, table corners and weights ``R / area`` (and
 ``(1 - alpha) / area`` for the backdrop seen directly), are the CPU

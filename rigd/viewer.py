@@ -30,7 +30,7 @@ import argparse
 import glob
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import astuple, dataclass, field
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -159,6 +159,10 @@ class StillBackground:
     def __init__(self, path: str | Path):
         self.path = Path(path)
         self.image = read_float_image(path)
+
+    def index(self, seconds: float) -> int:
+        """The frame shown at that time: always the one."""
+        return 0
 
     def frame(self, seconds: float) -> np.ndarray:
         """The image, ``(Hi, Wi, 3) float32`` in [0, 1], at any time."""
@@ -360,10 +364,16 @@ class Viewer:
         self.compositor = GpuCompositor(matte, {face: self.shape for face in matte.faces}, ctx=self.ctx)
         self._show = self.ctx.program(vertex_shader=FULL_SCREEN_VERTEX, fragment_shader=_SHOW)
         self._vao = self.ctx.vertex_array(self._show, [])
+        self._composited: tuple | None = None
         self._views = {}
         for name, image in matte_views(matte).items():
             self._views[name] = self.ctx.texture((w, h), 3, image, dtype="f4")
             self._views[name].filter = (moderngl.NEAREST, moderngl.NEAREST)
+
+    def _shown(self, seconds: float) -> tuple:
+        """What the composite depends on: the state and the frame of each background in view."""
+        sources = [self.backgrounds[self.state.background], *self.fixed.values()]
+        return astuple(self.state), tuple(source.index(seconds) for source in sources)
 
     def textures(self, seconds: float) -> dict[str, np.ndarray]:
         """Each face's texture at this time and state (what the GPU composites)."""
@@ -377,7 +387,11 @@ class Viewer:
     def draw(self, seconds: float) -> None:
         """Render one frame into the window's back buffer."""
         if self.state.view is None:
-            image = self.compositor.render(self.textures(seconds), terms=MODES[self.state.mode])
+            shown = self._shown(seconds)
+            if shown != self._composited:  # a still background left alone is composited once
+                self.compositor.render(self.textures(seconds), terms=MODES[self.state.mode])
+                self._composited = shown
+            image = self.compositor.texture
         else:
             image = self._views[self.state.view]
         self.ctx.screen.use()
@@ -408,7 +422,7 @@ class Viewer:
 
         start, drawn = time.monotonic(), 0
         while not glfw.window_should_close(self.window) and (frames is None or drawn < frames):
-            glfw.poll_events()
+            glfw.wait_events_timeout(1 / 60)  # idle between events, but play videos
             self.draw(time.monotonic() - start)
             for action in self.controls.actions:
                 if action == "screenshot":

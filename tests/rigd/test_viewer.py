@@ -56,17 +56,40 @@ def glfw_on_xvfb(tmp_path, monkeypatch):
 
 
 @pytest.fixture
-def viewer(glfw_on_xvfb, tmp_path):
+def make_viewer(glfw_on_xvfb, tmp_path):
     from rigd.viewer import Viewer
 
+    made = []
+
+    def make(backgrounds, **options):
+        try:
+            made.append(Viewer(small_matte(), backgrounds, zoom=ZOOM, screenshots=tmp_path, **options))
+        except UsageError as exc:  # no OpenGL 4.3 here
+            pytest.skip(str(exc))
+        return made[-1]
+
+    yield make
+    for v in made:
+        v.close()
+
+
+@pytest.fixture
+def viewer(make_viewer, tmp_path):
     backgrounds = [StillBackground(image_file(tmp_path / f"bg{i}.png", i)) for i in range(2)]
     fixed = {"right": StillBackground(image_file(tmp_path / "right.png", 9, (16, 16)))}
-    try:
-        v = Viewer(small_matte(), backgrounds, faces=fixed, texture_scale=1.5, zoom=ZOOM, screenshots=tmp_path)
-    except UsageError as exc:  # no OpenGL 4.3 here
-        pytest.skip(str(exc))
-    yield v
-    v.close()
+    return make_viewer(backgrounds, faces=fixed, texture_scale=1.5)
+
+
+def write_clip(path, levels, fps=10.0):
+    """A tiny MJPG video, each frame one grey level."""
+    import cv2
+
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, (32, 24))
+    assert writer.isOpened()
+    for level in levels:
+        writer.write(np.full((24, 32, 3), level, np.uint8))
+    writer.release()
+    return path
 
 
 def enlarged(image: np.ndarray) -> np.ndarray:
@@ -140,16 +163,8 @@ def test_mouse_and_keys_change_the_state():
 
 
 def test_a_video_background_advances_in_time_and_loops(tmp_path):
-    import cv2
-
-    path = tmp_path / "clip.avi"
     levels = [20, 120, 220, 70]
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (32, 24))
-    assert writer.isOpened()
-    for level in levels:
-        writer.write(np.full((24, 32, 3), level, np.uint8))
-    writer.release()
-    [video] = open_backgrounds([path])
+    [video] = open_backgrounds([write_clip(tmp_path / "clip.avi", levels)])
     assert isinstance(video, VideoBackground) and video.frames == 4 and video.fps == pytest.approx(10.0)
     for seconds, frame in ((0.0, 0), (0.15, 1), (0.25, 2), (0.39, 3), (0.41, 0), (0.25, 2), (0.05, 0)):
         image = video.frame(seconds)
@@ -181,3 +196,17 @@ def test_the_view_parser_reads_its_options(capsys):
     with pytest.raises(SystemExit):
         parser.parse_args(["view", "m.npz", "a.png", "--face", "forest.png"])
     assert "FACE=PATH" in capsys.readouterr().err
+
+
+def test_a_video_background_plays_in_the_window(make_viewer, tmp_path):
+    video = VideoBackground(write_clip(tmp_path / "clip.avi", [30, 200, 90]))
+    viewer = make_viewer([video])
+    reference = Compositor(viewer.matte, {face: viewer.shape for face in FACES})
+    shown = []
+    for seconds in (0.0, 0.05, 0.12, 0.25):
+        viewer.draw(seconds)
+        frame = place(video.frame(seconds), viewer.shape, viewer.state)
+        expected = enlarged(reference({face: frame for face in FACES}))
+        assert np.abs(viewer.read().astype(int) - expected).max() <= 1, seconds
+        shown.append(viewer.read())
+    assert np.array_equal(shown[0], shown[1]) and not np.array_equal(shown[1], shown[2])
