@@ -37,7 +37,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from envmatte.errors import UsageError
-from envmatte.images import read_float_image, to_uint8, write_png
+from envmatte.images import read_float_image, write_png
 from extraction.matte import EnvironmentMatte, load_matte
 
 #: Composites the viewer shows, by key; each is a ``terms`` of the GPU compositor.
@@ -246,8 +246,8 @@ class Controls:
     texels: tuple[float, float]
     backgrounds: int
     actions: list[str] = field(default_factory=list)  # screenshot / quit, for the window to do
-    _cursor: tuple[float, float] = (0.0, 0.0)
-    _dragging: bool = False
+    _cursor: tuple[float, float] = field(default=(0.0, 0.0), init=False, repr=False)
+    _dragging: bool = field(default=False, init=False, repr=False)
 
     def on_button(self, window, button: int, action: int, mods: int) -> None:
         import glfw
@@ -331,7 +331,10 @@ class Viewer:
 
         self.matte, self.backgrounds, self.fixed = matte, backgrounds, dict(faces or {})
         for face in self.fixed:
-            matte.face_index(face)
+            if matte.face_index(face) == 0:
+                raise UsageError(
+                    f"face {face!r} is the backdrop, which shows the backgrounds; give only sidedrops their own"
+                )
         h, w = matte.shape
         self.shape = (max(1, round(h * texture_scale)), max(1, round(w * texture_scale)))
         self.size = (w * zoom, h * zoom)
@@ -503,6 +506,8 @@ def _face_option(text: str) -> tuple[str, str]:
 def _cmd_view(args: argparse.Namespace) -> None:
     if args.texture_scale <= 0:
         raise UsageError(f"--texture-scale {args.texture_scale}: give a positive factor")
+    if not Path(args.screenshots).is_dir():
+        raise UsageError(f"--screenshots {args.screenshots}: no such folder; create it first")
     if args.zoom is not None and args.zoom < 1:
         raise UsageError(f"--zoom {args.zoom}: give 1 or more window pixels per matte pixel")
     view(args.matte, args.backgrounds, faces=dict(args.face), texture_scale=args.texture_scale,

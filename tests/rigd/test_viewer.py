@@ -64,8 +64,10 @@ def make_viewer(glfw_on_xvfb, tmp_path):
     def make(backgrounds, **options):
         try:
             made.append(Viewer(small_matte(), backgrounds, zoom=ZOOM, screenshots=tmp_path, **options))
-        except UsageError as exc:  # no OpenGL 4.3 here
-            pytest.skip(str(exc))
+        except UsageError as exc:
+            if "OpenGL 4.3" not in str(exc):
+                raise
+            pytest.skip(str(exc))  # no OpenGL 4.3 here
         return made[-1]
 
     yield make
@@ -210,3 +212,9 @@ def test_a_video_background_plays_in_the_window(make_viewer, tmp_path):
         assert np.abs(viewer.read().astype(int) - expected).max() <= 1, seconds
         shown.append(viewer.read())
     assert np.array_equal(shown[0], shown[1]) and not np.array_equal(shown[1], shown[2])
+
+
+def test_the_backdrop_cannot_be_given_a_fixed_image(make_viewer, tmp_path):
+    still = StillBackground(image_file(tmp_path / "a.png", 1))
+    with pytest.raises(UsageError, match="'back' is the backdrop"):
+        make_viewer([still], faces={"back": still})
