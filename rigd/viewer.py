@@ -355,6 +355,8 @@ class Viewer:
             raise UsageError(f"cannot open a {self.size[0]}x{self.size[1]} OpenGL 4.3 window; is a display there?")
         glfw.make_context_current(self.window)
         glfw.swap_interval(1)
+        # Window pixels, where the cursor is, may be fewer than the framebuffer's on a high-DPI screen.
+        self.pixels = tuple(glfw.get_framebuffer_size(self.window))
         try:
             self.ctx = moderngl.create_context(require=GL_VERSION)
         except Exception as exc:
@@ -398,17 +400,17 @@ class Viewer:
         else:
             image = self._views[self.state.view]
         self.ctx.screen.use()
-        self.ctx.viewport = (0, 0, *self.size)
+        self.ctx.viewport = (0, 0, *self.pixels)
         image.use(0)
         self._show["image"].value = 0
-        self._show["size"].value = self.size
+        self._show["size"].value = self.pixels
         self._show["absolute"].value = self.state.view is None and self.state.mode == "difference"
         self._vao.render(vertices=3)
 
     def read(self) -> np.ndarray:
-        """The window's back buffer (glReadPixels), ``(H, W, 3) uint8`` top row first."""
-        data = self.ctx.screen.read(viewport=(0, 0, *self.size), components=3, alignment=1)
-        return np.frombuffer(data, np.uint8).reshape(self.size[1], self.size[0], 3)[::-1].copy()
+        """The window's back buffer (glReadPixels), ``(Hf, Wf, 3) uint8`` top row first."""
+        data = self.ctx.screen.read(viewport=(0, 0, *self.pixels), components=3, alignment=1)
+        return np.frombuffer(data, np.uint8).reshape(self.pixels[1], self.pixels[0], 3)[::-1].copy()
 
     def screenshot(self) -> Path:
         """Save what is drawn as the next free ``view-NNNN.png`` in the screenshot folder."""
