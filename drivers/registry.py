@@ -25,12 +25,15 @@ the monitor's driver settings.
 
 from __future__ import annotations
 
+import difflib
 import importlib.metadata
 import inspect
 import logging
 import threading
 from dataclasses import dataclass, field
 from typing import Any, Iterator, Mapping, NamedTuple, Protocol
+
+from pydantic import BaseModel
 
 from drivers.protocols import Button, Camera, Device, Display, Stage
 from envmatte.errors import DeviceError, DevicesUnavailable, DriverNotFound, EnvMatteError, UsageError
@@ -135,6 +138,47 @@ def missing_members(device: object, protocol: type) -> list[str]:
     return sorted(n for n in _protocol_members(protocol) if inspect.getattr_static(device, n, absent) is absent)
 
 
+def _load(kind: str, driver: str, name: str) -> Any:
+    """The factory of the installed ``driver`` of ``kind``, loaded from its entry point."""
+    registered = _registered(kind)  # refuses an unknown kind first
+    ep = registered.get(driver)
+    if ep is None:
+        known = ", ".join(sorted(registered)) or "none"
+        close = difflib.get_close_matches(driver, list(registered), n=1)
+        guess = f"did you mean {close[0]!r}? " if close else ""
+        raise DriverNotFound(
+            name,
+            f"no {kind} driver named {driver!r} is installed ({guess}installed {kind} drivers: {known}); "
+            f"correct 'driver' in the profile or install the package that provides it",
+        )
+    try:
+        return ep.load()
+    except Exception as exc:  # an ImportError deep in a driver's dependencies, a typo in its entry point
+        raise DeviceError(
+            name,
+            f"the {kind} driver {driver!r} ({ep.value}) cannot be loaded: {type(exc).__name__}: {exc}; "
+            "reinstall the package that provides it",
+        ) from exc
+
+
+def settings_model(kind: str, driver: str, name: str | None = None) -> type[BaseModel] | None:
+    """The pydantic model of the settings the installed ``driver`` takes, or None where it publishes none.
+
+    A driver publishes it as its factory's ``settings_model`` attribute
+    (:func:`drivers.settings.publishes`); the model is checked without
+    building a device.
+
+    Raises
+    ------
+    DriverNotFound
+        No installed package provides that driver (the message suggests the nearest name).
+    DeviceError
+        The driver cannot be imported.
+    """
+    model = getattr(_load(kind, driver, name or kind), "settings_model", None)
+    return model if isinstance(model, type) and issubclass(model, BaseModel) else None
+
+
 def create_device(kind: str, driver: str, name: str, settings: Mapping[str, Any], context: DriverContext) -> Device:
     """Build one device (not yet opened) with the installed driver of that name.
 
@@ -158,24 +202,8 @@ def create_device(kind: str, driver: str, name: str, settings: Mapping[str, Any]
         The driver cannot be imported, refuses the settings, or makes something
         that does not implement the kind's protocol.
     """
-    registered = _registered(kind)  # refuses an unknown kind first
+    factory = _load(kind, driver, name)
     protocol = KINDS[kind][1]
-    ep = registered.get(driver)
-    if ep is None:
-        known = ", ".join(sorted(registered)) or "none"
-        raise DriverNotFound(
-            name,
-            f"no {kind} driver named {driver!r} is installed (installed {kind} drivers: {known}); "
-            f"correct 'driver' in the profile or install the package that provides it",
-        )
-    try:
-        factory = ep.load()
-    except Exception as exc:  # an ImportError deep in a driver's dependencies, a typo in its entry point
-        raise DeviceError(
-            name,
-            f"the {kind} driver {driver!r} ({ep.value}) cannot be loaded: {type(exc).__name__}: {exc}; "
-            "reinstall the package that provides it",
-        ) from exc
     try:
         device = factory(name, dict(settings), context)
     except EnvMatteError:

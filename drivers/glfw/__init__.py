@@ -13,5 +13,9 @@ Registry factory: :func:`create_display` (entry point ``glfw`` in the
 
 from drivers.glfw.display import GlfwDisplay, create_display
 from drivers.glfw.settings import GlfwDisplaySettings
+from drivers.settings import publishes
+
+# The factory publishes its settings model here, beside the entry point it is named by.
+publishes(GlfwDisplaySettings)(create_display)
 
 __all__ = ["GlfwDisplay", "GlfwDisplaySettings", "create_display"]

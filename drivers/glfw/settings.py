@@ -47,8 +47,9 @@ from __future__ import annotations
 from typing import Any, Literal, Mapping, Optional
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from drivers.settings import parse_settings as shared_parse_settings
 from envmatte.errors import DeviceError
 
 Size = tuple[int, int]
@@ -81,6 +82,29 @@ class GlfwDisplaySettings(BaseModel):
     timeout_s: float = Field(5.0, gt=0)
     open_timeout_s: float = Field(30.0, gt=0)
     verify_timeout_s: float = Field(0.25, ge=0)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _monitor_fields(cls, data: Any) -> Any:
+        """Fold the monitor's profile fields (``settings["monitor"]``) into the flat keys."""
+        if not isinstance(data, Mapping):
+            return data
+        data = {k: v for k, v in data.items() if k not in _IGNORED}
+        monitor = data.pop(MONITOR_KEY, None)
+        if monitor is None:
+            return data
+        if not isinstance(monitor, Mapping):
+            raise ValueError(f"settings[{MONITOR_KEY!r}] must be the monitor's profile fields, got {monitor!r}")
+        for key, value in monitor.items():
+            if key in _IGNORED or value is None:
+                continue
+            if key in data and _plain(data[key]) != _plain(value):
+                raise ValueError(
+                    f"{key} is {_plain(value)} in the monitor's profile fields but {_plain(data[key])} in its "
+                    "driver settings; give it once"
+                )
+            data[key] = value
+        return data
 
     @model_validator(mode="after")
     def _consistent(self) -> "GlfwDisplaySettings":
@@ -146,29 +170,7 @@ def parse_settings(name: str, settings: Mapping[str, Any]) -> GlfwDisplaySetting
     >>> s.match, s.pattern_region, s.verify
     ('DP-1', (420, 0, 1080, 1080), True)
     """
-    data = {k: v for k, v in dict(settings).items() if k not in _IGNORED}
-    monitor = data.pop(MONITOR_KEY, None)
-    if monitor is not None:
-        if not isinstance(monitor, Mapping):
-            raise DeviceError(name, f"settings[{MONITOR_KEY!r}] must be the monitor's profile fields, got {monitor!r}")
-        for key, value in monitor.items():
-            if key in _IGNORED or value is None:
-                continue
-            if key in data and _plain(data[key]) != _plain(value):
-                raise DeviceError(
-                    name,
-                    f"{key} is {_plain(value)} in the monitor's profile fields but {_plain(data[key])} in its "
-                    "driver settings; give it once",
-                )
-            data[key] = value
-    try:
-        return GlfwDisplaySettings(**data)
-    except ValidationError as exc:
-        problems = "; ".join(
-            (".".join(str(p) for p in err["loc"]) + ": " if err["loc"] else "") + err["msg"] for err in exc.errors()
-        )
-        known = ", ".join(GlfwDisplaySettings.model_fields)
-        raise DeviceError(name, f"invalid glfw display settings: {problems} (known keys: {known})") from None
+    return shared_parse_settings(GlfwDisplaySettings, name, "glfw display", settings)
 
 
 def centred_square(size: Size) -> Rect:

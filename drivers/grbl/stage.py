@@ -45,7 +45,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from drivers.grbl.codes import describe_alarm, describe_error
 from drivers.grbl.wire import Alarm, Banner, Error, Feedback, Garbled, Line, Ok, Status, parse_line
 from envmatte.errors import DeviceError, DeviceTimeout
-from drivers.settings import parse_settings
+from drivers.settings import parse_settings, publishes
 
 log = logging.getLogger(__name__)
 
@@ -92,6 +92,11 @@ class GrblSettings(BaseModel):
         if self.min_mm is not None and self.max_mm is not None and self.min_mm >= self.max_mm:
             raise ValueError(f"min_mm ({self.min_mm}) must be below max_mm ({self.max_mm})")
         return self
+
+    @property
+    def soft_limits(self) -> Optional[tuple[float, float]]:
+        """``(min_mm, max_mm)``, or None until both are given."""
+        return None if self.min_mm is None or self.max_mm is None else (self.min_mm, self.max_mm)
 
 
 class GrblError(DeviceError):
@@ -644,6 +649,7 @@ class GrblStage:
         return f"; unreadable data was received ({self._garbled!r}): a wrong baud rate, or noise on the cable"
 
 
+@publishes(GrblSettings)
 def create_stage(name: str, settings: Mapping[str, Any], context: Any = None) -> GrblStage:
     """Entry point ``envmatte.stages: grbl``. No I/O; ``context`` is not needed."""
     return GrblStage(name, parse_settings(GrblSettings, name, "GRBL stage", settings))

@@ -38,7 +38,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from drivers.hid.transport import HidapiTransport, HidTransport
 from envmatte.errors import DeviceError
-from drivers.settings import parse_settings
+from drivers.settings import parse_settings, publishes
 
 log = logging.getLogger(__name__)
 
@@ -297,6 +297,7 @@ class HidButton:
         return bool(report[s.byte] & s.mask) != s.active_low
 
 
+@publishes(HidButtonSettings)
 def create_button(name: str, settings: Mapping[str, Any], context: Any = None) -> HidButton:
     """Entry point ``envmatte.buttons: hid``. No I/O; ``context`` is not needed."""
     return HidButton(name, parse_settings(HidButtonSettings, name, "HID button", settings))

@@ -71,10 +71,11 @@ from collections import deque
 from concurrent.futures import Future
 from concurrent.futures import TimeoutError as FutureTimeout
 from pathlib import Path
-from typing import Any, BinaryIO, Callable, Mapping
+from typing import Annotated, Any, BinaryIO, Callable, Literal, Mapping, Optional, Union
 
 import numpy as np
 import usb.core
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
 from drivers.protocols import Exposure
 from drivers.ptp.codes import ALL, DECODABLE_FORMATS, Event, Format, Op, Response, describe
@@ -97,16 +98,17 @@ from drivers.ptp.parser import (
     parse_ptp_datetime,
     parse_u32_array,
 )
-from drivers.ptp.props import SETTINGS, canonical, choose, human
+from drivers.ptp.props import SETTINGS, canonical, choose, human, wanted
 from drivers.ptp.session import Session
 from drivers.ptp.transport import USBTransport
 from drivers.ptp.vendors import VendorPlugin, select
+from drivers.settings import parse_settings, publishes, unknown_key
 from envmatte.errors import DeviceError, ImageReadError
 from envmatte.images import read_image
 
 log = logging.getLogger("drivers.ptp")
 
-CAPTURE_MODES = ("auto", "both", "object-added", "capture-complete", "poll")
+CaptureMode = Literal["auto", "both", "object-added", "capture-complete", "poll"]
 #: The largest object GetObject will stream when the camera does not say its size.
 MAX_OBJECT = 4 << 30
 #: GetPartialObject pieces: 4 MiB, as a compromise between few transactions and little to redo.
@@ -114,43 +116,112 @@ CHUNK_BYTES = 4 << 20
 
 DEFAULT_RESPONSE = {"kind": "gamma", "gamma": 2.2, "white": 255}
 
-_SETTINGS: dict[str, Any] = {
-    "vendor_id": None,
-    "product_id": None,
-    "serial": None,
-    "exposure_s": None,
-    "iso": None,
-    "shutter": None,
-    "aperture": None,
-    "timeout_s": 5.0,
-    "capture_timeout_s": 30.0,
-    "capture_events": "auto",
-    "event_grace_s": 0.5,
-    "vendor": "auto",
-    "delete_after_download": True,
-    "download_dir": None,
-    "response": None,
-    "busy_retries": 20,
-    "reset_timeout_s": 5.0,
-    "reconnect_timeout_s": 5.0,
-    "recover": True,
-    "poll_interval_s": 0.05,
-    "chunk_bytes": CHUNK_BYTES,
-    "chunk_retries": 2,
-    "emulate": None,
-}
+def _seconds(value: Any) -> float:
+    try:
+        seconds = float(value)
+    except (TypeError, ValueError):
+        seconds = float("nan")
+    if not seconds > 0:
+        raise ValueError("it must be a positive number of seconds")
+    return seconds
 
 
-def _usb_id(device: str, key: str, value: Any) -> int | None:
+def _usb_id(value: Any) -> int | None:
     if value is None:
         return None
     try:
         out = int(value, 0) if isinstance(value, str) else int(value)
     except (TypeError, ValueError):
-        raise PTPSettingError(device, f"{key} = {value!r} is not a USB id; use e.g. 0x04a9") from None
+        raise ValueError("not a USB id; use e.g. 0x04a9") from None
     if not 0 <= out <= 0xFFFF:
-        raise PTPSettingError(device, f"{key} = {value!r} is outside 0x0000..0xffff")
+        raise ValueError("outside 0x0000..0xffff")
     return out
+
+
+Seconds = Annotated[float, BeforeValidator(_seconds)]
+UsbId = Annotated[Optional[int], BeforeValidator(_usb_id)]
+
+
+class PTPSettings(BaseModel):
+    """The camera's settings (profile ``camera.settings``), validated; see the module docstring."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    vendor_id: UsbId = None
+    product_id: UsbId = None
+    serial: Optional[Union[str, int]] = None
+    exposure_s: Any = None
+    iso: Any = None
+    shutter: Any = None
+    aperture: Any = None
+    timeout_s: Seconds = 5.0
+    capture_timeout_s: Seconds = 30.0
+    capture_events: CaptureMode = "auto"
+    event_grace_s: Seconds = 0.5
+    vendor: str = "auto"
+    delete_after_download: bool = True
+    download_dir: Optional[str] = None
+    response: Optional[dict[str, Any]] = None
+    busy_retries: int = Field(20, ge=0)
+    reset_timeout_s: Seconds = 5.0
+    reconnect_timeout_s: Seconds = 5.0
+    recover: bool = True
+    poll_interval_s: Seconds = 0.05
+    chunk_bytes: int = Field(CHUNK_BYTES, ge=512)
+    chunk_retries: int = Field(2, ge=0)
+    emulate: Union[bool, dict[str, Any], None] = None
+
+    @field_validator("exposure_s", "iso", "shutter", "aperture")
+    @classmethod
+    def _exposure(cls, value: Any, info: ValidationInfo) -> Any:
+        # Kept as given (configure maps it onto what the body offers); refused here if it is no value at all.
+        if value is not None:
+            try:
+                wanted("", canonical(info.field_name), value, name=info.field_name)
+            except PTPSettingError as exc:
+                raise ValueError(exc.reason) from None
+        return value
+
+    @field_validator("response", mode="before")
+    @classmethod
+    def _response_mapping(cls, response: Any) -> Any:
+        if response is not None and not isinstance(response, Mapping):
+            raise ValueError("response must be a mapping such as {kind: gamma, gamma: 2.2, white: 255}")
+        return response
+
+    @field_validator("emulate")
+    @classmethod
+    def _emulate_options(cls, emulate: Any) -> Any:
+        if isinstance(emulate, Mapping):
+            from drivers.ptp.emulator import _EMULATOR_OPTIONS, _scene_settings
+
+            for key in emulate:
+                if key not in _EMULATOR_OPTIONS:
+                    raise ValueError(f"{key}: {unknown_key(str(key), sorted(_EMULATOR_OPTIONS), what='emulate option')}")
+            try:
+                _scene_settings(emulate, "camera")
+            except PTPSettingError as exc:
+                raise ValueError(exc.reason) from None
+        return emulate
+
+    @model_validator(mode="after")
+    def _one_exposure_time(self) -> "PTPSettings":
+        if self.shutter is not None and self.exposure_s is not None:
+            raise ValueError("give exposure_s or shutter (the same setting), not both")
+        return self
+
+    @property
+    def texels(self) -> int | None:
+        """An emulated camera's monitor texels per side (the profile's ``patterns.resolution``); None for hardware."""
+        if not isinstance(self.emulate, Mapping):
+            return None
+        from drivers.ptp.emulator import _scene_settings
+
+        return _scene_settings(self.emulate, "camera").texels
+
+
+#: Every setting's default.
+_SETTINGS: dict[str, Any] = {key: field.default for key, field in PTPSettings.model_fields.items()}
 
 
 class _Owner(threading.Thread):
@@ -211,39 +282,17 @@ class PTPCamera:
     ) -> None:
         self.name = name
         settings = dict(settings or {})
-        unknown = sorted(set(settings) - set(_SETTINGS))
-        if unknown:
-            raise PTPSettingError(name, f"unknown setting(s) {', '.join(unknown)}; known: {', '.join(_SETTINGS)}")
-        cfg = {**_SETTINGS, **settings}
-        if cfg["capture_events"] not in CAPTURE_MODES:
-            raise PTPSettingError(name, f"capture_events = {cfg['capture_events']!r}; use one of {', '.join(CAPTURE_MODES)}")
-        self.settings = cfg
-
-        def positive(key: str) -> float:
-            try:
-                value = float(cfg[key])
-            except (TypeError, ValueError):
-                value = float("nan")
-            if not value > 0:
-                raise PTPSettingError(name, f"{key} = {cfg[key]!r}; it must be a positive number of seconds")
-            return value
-
-        self.timeout_s = positive("timeout_s")
-        self.capture_timeout_s = positive("capture_timeout_s")
-        self.capture_events = cfg["capture_events"]
-        self.event_grace_s = positive("event_grace_s")
-        self.poll_interval_s = positive("poll_interval_s")
-        reset_timeout_s = positive("reset_timeout_s")
-        reconnect_timeout_s = positive("reconnect_timeout_s")
-        for key, least in (("busy_retries", 0), ("chunk_retries", 0), ("chunk_bytes", 512)):
-            if not isinstance(cfg[key], int) or cfg[key] < least:
-                raise PTPSettingError(name, f"{key} = {cfg[key]!r}; it must be a whole number >= {least}")
-        self.chunk_bytes = cfg["chunk_bytes"]
-        self.chunk_retries = cfg["chunk_retries"]
-        if cfg["shutter"] is not None and cfg["exposure_s"] is not None:
-            raise PTPSettingError(name, "give exposure_s or shutter (the same setting), not both")
-        if cfg["response"] is not None and not isinstance(cfg["response"], Mapping):
-            raise PTPSettingError(name, "response must be a mapping such as {kind: gamma, gamma: 2.2, white: 255}")
+        parsed = parse_settings(PTPSettings, name, "PTP camera", settings, error=PTPSettingError)
+        # As given, for configure() to compare the profile's settings with; ``parsed`` for the values.
+        self.settings = {**_SETTINGS, **settings}
+        cfg = parsed.model_dump()
+        self.timeout_s = parsed.timeout_s
+        self.capture_timeout_s = parsed.capture_timeout_s
+        self.capture_events = parsed.capture_events
+        self.event_grace_s = parsed.event_grace_s
+        self.poll_interval_s = parsed.poll_interval_s
+        self.chunk_bytes = parsed.chunk_bytes
+        self.chunk_retries = parsed.chunk_retries
         self.delete_after_download = bool(cfg["delete_after_download"])
         self.download_dir = None if cfg["download_dir"] is None else Path(cfg["download_dir"])
         self.emulator = None
@@ -259,8 +308,8 @@ class PTPCamera:
         self._response = cfg["response"]
         self.transport = USBTransport(
             name,
-            vendor_id=_usb_id(name, "vendor_id", cfg["vendor_id"]),
-            product_id=_usb_id(name, "product_id", cfg["product_id"]),
+            vendor_id=parsed.vendor_id,
+            product_id=parsed.product_id,
             serial=None if cfg["serial"] is None else str(cfg["serial"]),
             backend=backend,
         )
@@ -268,8 +317,8 @@ class PTPCamera:
             self.transport,
             timeout_s=self.timeout_s,
             busy_retries=cfg["busy_retries"],
-            reset_timeout_s=reset_timeout_s,
-            reconnect_timeout_s=reconnect_timeout_s,
+            reset_timeout_s=parsed.reset_timeout_s,
+            reconnect_timeout_s=parsed.reconnect_timeout_s,
             recover=bool(cfg["recover"]),
         )
         self.info: DeviceInfo | None = None
@@ -885,6 +934,7 @@ def _from_context(context: Any, key: str) -> Any:
     return None
 
 
+@publishes(PTPSettings)
 def create_camera(name: str, settings: Mapping[str, Any] | None = None, context: Any = None) -> PTPCamera:
     """The ``envmatte.cameras`` entry point ``ptp``: ``factory(name, settings, context) -> device``.
 

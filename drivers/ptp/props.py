@@ -3,7 +3,7 @@
 ===========  ==========================================  ======================================
 setting      aliases                                     accepted
 ===========  ==========================================  ======================================
-exposure_s   shutter, exposure_time, shutter_speed       0.5, 2, "1/30", "2s", '2"' (seconds)
+exposure_s   shutter, exposure_time, shutter_speed       0.5, 2, "1/30", "2s", '2"' (seconds; not "1/30s")
 iso          exposure_index                              100, "ISO 400", "auto"
 aperture     f_number, fnumber                           8, 5.6, "f/8", "F5.6"
 ===========  ==========================================  ======================================
@@ -41,7 +41,7 @@ AUTO = "auto"
 SNAP = 0.04
 _EXAMPLES = {
     "iso": "100, 'ISO 400' or 'auto'",
-    "exposure_s": "'1/30', '2s' or 0.5 (seconds)",
+    "exposure_s": "a fraction of a second without a unit ('1/30'), or seconds ('2s', '2\"', 0.5)",
     "aperture": "8, 5.6 or 'f/8'",
 }
 
@@ -70,10 +70,6 @@ class Codec:
     auto: int | None = None
 
 
-def _number(text: str) -> float:
-    return float(Fraction(text)) if "/" in text else float(text)
-
-
 def wanted(device: str, key: str, value: Any, *, name: str | None = None) -> float | str:
     """The seconds, ISO or f-number ``value`` asks for (``"auto"`` for automatic ISO).
 
@@ -93,7 +89,9 @@ def wanted(device: str, key: str, value: Any, *, name: str | None = None) -> flo
             return iso
         if key == "exposure_s":
             if isinstance(value, str):
-                seconds = _number(value.strip().lower().replace('"', "").removesuffix("s").strip())
+                # A fraction is of a second and takes no unit ("1/30"); whole seconds may ("2s", '2"').
+                text = value.strip().lower()
+                seconds = float(Fraction(text)) if "/" in text else float(text.replace('"', "").removesuffix("s").strip())
             else:
                 seconds = float(value)
             if not 0 < seconds <= 3600:

@@ -122,7 +122,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from drivers.protocols import Exposure
 from drivers.registry import DriverContext
-from drivers.settings import parse_settings
+from drivers.settings import parse_settings, publishes
 from drivers.virtual.camera import VirtualCamera
 from drivers.virtual.geometry import FACES
 from drivers.virtual.realism import PRESETS, Realism
@@ -296,6 +296,11 @@ class StageSettings(_Settings):
             if value is not None and not self.min_mm <= value <= self.max_mm:
                 raise ValueError(f"{key} {value} lies outside the soft limits [{self.min_mm}, {self.max_mm}]")
         return self
+
+    @property
+    def soft_limits(self) -> tuple[float, float]:
+        """``(min_mm, max_mm)``: the travel a move may use."""
+        return (self.min_mm, self.max_mm)
 
 
 class OperatorSettings(_Settings):
@@ -970,11 +975,13 @@ class VirtualOperator(_VirtualDevice):
 # --- factories (the entry points in pyproject.toml) --------------------------
 
 
+@publishes(CameraSettings)
 def create_camera(name: str, settings: Mapping[str, Any], context: DriverContext) -> VirtualCameraDevice:
     """Entry point ``envmatte.cameras: virtual``; defines the rig's virtual world."""
     return VirtualCameraDevice(name, VirtualWorld.of(context), parse_settings(CameraSettings, name, "virtual camera", settings))
 
 
+@publishes(DisplaySettings)
 def create_display(name: str, settings: Mapping[str, Any], context: DriverContext) -> VirtualDisplay:
     """Entry point ``envmatte.displays: virtual``.
 
@@ -986,11 +993,13 @@ def create_display(name: str, settings: Mapping[str, Any], context: DriverContex
     return VirtualDisplay(name, VirtualWorld.of(context), face, parsed)
 
 
+@publishes(StageSettings)
 def create_stage(name: str, settings: Mapping[str, Any], context: DriverContext) -> VirtualStage:
     """Entry point ``envmatte.stages: virtual``."""
     return VirtualStage(name, VirtualWorld.of(context), parse_settings(StageSettings, name, "virtual stage", settings))
 
 
+@publishes(OperatorSettings)
 def create_button(name: str, settings: Mapping[str, Any], context: DriverContext) -> VirtualOperator:
     """Entry point ``envmatte.buttons: virtual``: the virtual operator."""
     return VirtualOperator(name, VirtualWorld.of(context), parse_settings(OperatorSettings, name, "virtual button", settings))

@@ -69,7 +69,7 @@ def test_factory_builds_without_io_and_satisfies_the_stage_protocol():
 @pytest.mark.parametrize(
     "settings, message",
     [
-        ({"prot": "/dev/ttyACM0"}, "prot: Extra inputs are not permitted"),
+        ({"prot": "/dev/ttyACM0"}, "prot: unknown setting, did you mean 'port'?"),
         ({"min_mm": 10, "max_mm": 5}, "min_mm (10.0) must be below max_mm (5.0)"),
         ({"axis": "Q"}, "axis must be one of X, Y, Z, A, B, C"),
         ({"timeout_s": 0}, "timeout_s"),

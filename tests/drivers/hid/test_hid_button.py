@@ -53,7 +53,7 @@ def test_factory_builds_without_io_and_satisfies_the_button_protocol():
 @pytest.mark.parametrize(
     "settings, message",
     [
-        ({"vendr_id": 1}, "vendr_id: Extra inputs are not permitted"),
+        ({"vendr_id": 1}, "vendr_id: unknown setting, did you mean 'vendor_id'?"),
         ({"vendor_id": "zz"}, "vendor_id"),
         ({"vendor_id": 0x10000}, "a USB id is 0..0xffff"),
         ({"byte": 8}, "byte 8 lies beyond a report of report_size 8 bytes"),

@@ -39,7 +39,7 @@ def test_the_registry_context_can_carry_the_backend(rig):
 
 
 def test_unknown_settings_are_refused_with_the_known_ones():
-    with pytest.raises(PTPSettingError, match="unknown setting.*isoo.*known: vendor_id"):
+    with pytest.raises(PTPSettingError, match="isoo: unknown setting.*known settings: vendor_id"):
         PTPCamera("cam", {"isoo": 100})
     with pytest.raises(PTPSettingError, match="capture_events"):
         PTPCamera("cam", {"capture_events": "sometimes"})
