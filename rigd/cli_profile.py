@@ -1,5 +1,9 @@
 """``rigctl profile``: validate a rig profile, or print its JSON schema.
 
+``check`` refuses what a session's start would: the profile's schema, every
+device's settings against its driver's settings model, and the rig as a whole
+(:func:`rigd.profile.check_profile`); no device is opened.
+
 Errors are raised as :class:`~envmatte.errors.ProfileError`; ``rigctl``'s
 ``main`` prints them as ``rigctl: error: FILE:LINE: FIELD: MESSAGE``.
 """
@@ -9,13 +13,16 @@ from __future__ import annotations
 import argparse
 import json
 
-from rigd.profile import load_profile, profile_schema
+from rigd.profile import check_profile, load_profile, profile_schema
 
 
 def _cmd_check(args: argparse.Namespace) -> None:
     profile = load_profile(args.file)
+    notes = check_profile(profile, args.file)
     roles = ", ".join(m.role for m in profile.monitors)
     print(f"{args.file}: ok ({len(profile.monitors)} monitors: {roles}; camera {profile.camera.driver})")
+    for note in notes:
+        print(f"  note: {note}")
 
 
 def _cmd_schema(args: argparse.Namespace) -> None:
@@ -26,7 +33,7 @@ def register(sub) -> None:
     """Add the ``profile`` command to ``rigctl``'s subparsers ``sub``."""
     profile = sub.add_parser("profile", help="rig profiles: check one, or print the JSON schema")
     psub = profile.add_subparsers(dest="profile_command", required=True, metavar="ACTION")
-    check = psub.add_parser("check", help="validate a profile (no device is opened)")
+    check = psub.add_parser("check", help="validate a profile and its drivers' settings (no device is opened)")
     check.add_argument("file", metavar="FILE", help="profile YAML, e.g. configs/lab-3monitor.yaml")
     check.set_defaults(func=_cmd_check)
     schema = psub.add_parser("schema", help="print the profile JSON schema, for editors")

@@ -23,9 +23,9 @@ from rigd.states import State
 
 
 def _profile(path: str | None):
-    from rigd.profile import default_profile, load_profile
+    from rigd.profile import checked_profile
 
-    return load_profile(path) if path else default_profile()
+    return checked_profile(path or None)
 
 
 class TerminalConfirmations(Confirmations):

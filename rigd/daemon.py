@@ -27,7 +27,7 @@ from envmatte.errors import EnvMatteError, UsageError
 from rigd.engine import Confirmations, Engine, SessionResult, Status
 from rigd.ipc import MAX_CLIENTS, AccessPolicy, ControlServer, daemon_socket_path
 from rigd.notify import notify, watchdog_interval
-from rigd.profile import RigProfile, default_profile, load_profile
+from rigd.profile import RigProfile, checked_profile
 from rigd.states import State
 from rigd.store import SessionStore, session_under
 
@@ -121,7 +121,7 @@ class Daemon:
         return out
 
     def start_session(self, profile: str | None = None, object: str | None = None) -> dict[str, Any]:
-        rig = load_profile(profile) if profile else self.profile
+        rig = checked_profile(profile) if profile else self.profile
         return self._launch(lambda: Engine(rig, object_name=object, **self._engine_options()))
 
     def resume(self, session: str) -> dict[str, Any]:
@@ -235,7 +235,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(name)s: %(message)s")
     try:
-        profile = load_profile(args.profile) if args.profile else default_profile()
+        profile = checked_profile(args.profile or None)
         socket_path = args.socket or profile.daemon.socket or daemon_socket_path()
         group = args.group if args.group is not None else profile.daemon.group
         stop = threading.Event()

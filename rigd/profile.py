@@ -19,6 +19,7 @@ range-checked.
 from __future__ import annotations
 
 import difflib
+import logging
 import os
 import stat
 import typing
@@ -36,7 +37,9 @@ from pydantic import (
     field_validator,
 )
 
-from envmatte.errors import ProfileError
+from drivers.registry import MONITOR_KEY, device_specs, settings_model
+from drivers.settings import describe_error
+from envmatte.errors import DeviceError, ProfileError
 from extraction.frame_code import fits
 from extraction.patterns import BLACK, GREEN, MAGENTA, WHITE, full_levels
 
@@ -47,6 +50,8 @@ Color = tuple[Unit, Unit, Unit]
 Pixels = Annotated[int, Field(ge=1, le=32768)]
 Coordinate = Annotated[int, Field(ge=-(1 << 20), le=1 << 20)]
 Millimetres = Annotated[float, Field(ge=-10000.0, le=10000.0)]
+
+log = logging.getLogger(__name__)
 
 #: Limits of the YAML loader, far beyond any real profile (a few kB, depth 4-6).
 MAX_PROFILE_BYTES = 1 << 20
@@ -240,6 +245,12 @@ def load_profile(path: str | Path) -> RigProfile:
         The file is missing, unreadable, empty, not YAML, not a mapping, or
         fails validation; the message names the file, line and field.
     """
+    return _parse(_read(path), str(path))
+
+
+
+def _read(path: str | Path) -> str:
+    """The text of profile file ``path``, bounded in size; a ProfileError naming the file otherwise."""
     try:
         fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)  # a FIFO must not block the check
         if not stat.S_ISREG(os.fstat(fd).st_mode):
@@ -258,16 +269,19 @@ def load_profile(path: str | Path) -> RigProfile:
     except UnicodeDecodeError as exc:
         line = data.count(b"\n", 0, exc.start) + 1
         raise ProfileError(f"{path}:{line}: not UTF-8 text (byte {exc.start}); save the profile as UTF-8") from None
-    return _parse(text, str(path))
-
+    return text
 
 def default_profile() -> RigProfile:
     """The embedded default: the virtual rig of ``configs/virtual.yaml``, no hardware.
 
     Read as package data, so it loads from a wheel as well as a source tree.
     """
+    return _parse(*_default_text())
+
+
+def _default_text() -> tuple[str, str]:
     resource = resources.files("rigd") / DEFAULT_RESOURCE
-    return _parse(resource.read_text(encoding="utf-8"), f"{resource} (the embedded default profile)")
+    return resource.read_text(encoding="utf-8"), f"{resource} (the embedded default profile)"
 
 
 def profile_schema() -> dict[str, Any]:
@@ -277,6 +291,21 @@ def profile_schema() -> dict[str, Any]:
 
 def _parse(text: str, source: str) -> RigProfile:
     """Validate profile ``text``; ``source`` names it in error messages."""
+    root, data = _compose(text, source)
+    try:
+        return RigProfile.model_validate(data)
+    except ValidationError as exc:
+        raise _problems(source, root, [(e["loc"], _describe(e)) for e in exc.errors()]) from None
+
+
+def _problems(source: str, root: yaml.Node, problems: list[tuple[tuple, str]]) -> ProfileError:
+    """One ProfileError of ``(location, message)`` problems, a ``FILE:LINE: message`` line each, in file order."""
+    lines = sorted((_line_of(root, loc), what) for loc, what in problems)
+    return ProfileError("\n".join(f"{source}:{line}: {what}" for line, what in lines))
+
+
+def _compose(text: str, source: str) -> tuple[yaml.Node, dict]:
+    """The YAML nodes (which keep the line numbers) of profile ``text``, and the mapping they construct."""
     loader = None
     try:
         # Compose first and construct from the same nodes: the nodes keep the line numbers.
@@ -302,11 +331,7 @@ def _parse(text: str, source: str) -> RigProfile:
             f"not a {type(data).__name__}"
         )
     _refuse_duplicate_keys(root, source)
-    try:
-        return RigProfile.model_validate(data)
-    except ValidationError as exc:
-        problems = sorted((_line_of(root, e["loc"]), _describe(e)) for e in exc.errors())
-        raise ProfileError("\n".join(f"{source}:{line}: {what}" for line, what in problems)) from None
+    return root, data
 
 
 def _check_events(text: str, source: str) -> None:
@@ -458,3 +483,130 @@ def _known_keys(loc: tuple) -> list[str]:
 
 def _dotted(loc: tuple) -> str:
     return ".".join(str(part) for part in loc)
+
+
+# --- the rig as its drivers see it --------------------------------------------
+
+
+def check_profile(profile: RigProfile, path: str | Path | None = None) -> list[str]:
+    """Refuse what the profile's drivers or the rig as a whole would refuse at a session's start.
+
+    Every device's ``settings`` are validated with the settings model its
+    installed driver publishes (:func:`drivers.registry.settings_model`), as
+    the driver's factory would validate them; then the rig is cross-checked:
+    the stage's ``depths_mm`` within its soft limits, one monitor per
+    ``match`` (connector), and a camera that photographs a virtual rig at
+    ``patterns.resolution`` texels per side. No device is opened.
+
+    Parameters
+    ----------
+    profile : RigProfile
+        As :func:`load_profile` (or :func:`default_profile`) made it.
+    path : str or Path, optional
+        The file it was loaded from, read again for line numbers; None for
+        the embedded default.
+
+    Returns
+    -------
+    list of str
+        Notes: drivers that publish no settings model, whose settings are
+        checked only when their device is set up.
+
+    Raises
+    ------
+    ProfileError
+        Every problem, one ``FILE:LINE: field: message`` line each, with the
+        nearest known name for an unknown driver or setting.
+    """
+    text, source = _default_text() if path is None else (_read(path), str(path))
+    root, _ = _compose(text, source)
+    prefixes = [("monitors", i) for i in range(len(profile.monitors))] + [("camera",)]
+    prefixes += [(kind,) for kind in ("stage", "button") if getattr(profile, kind) is not None]
+    specs = device_specs(profile)
+    problems: list[tuple[tuple, str]] = []
+    notes: list[str] = []
+    parsed: dict[tuple, BaseModel] = {}
+    for prefix, spec in zip(prefixes, specs, strict=True):
+        if spec.problem is not None:
+            problems.append(((*prefix, "settings", MONITOR_KEY), f"{_dotted(prefix)}.settings: {spec.problem.reason}"))
+            continue
+        try:
+            model = settings_model(spec.kind, spec.driver, spec.name)
+        except DeviceError as exc:  # not installed, or not importable
+            problems.append(((*prefix, "driver"), f"{_dotted((*prefix, 'driver'))}: {exc.reason}"))
+            continue
+        if model is None:
+            notes.append(
+                f"{spec.name}: the {spec.kind} driver {spec.driver!r} publishes no settings model; "
+                "its settings are checked when the session starts"
+            )
+            continue
+        try:
+            parsed[prefix] = model.model_validate(spec.settings)
+        except ValidationError as exc:
+            own = set(getattr(profile, prefix[0])[prefix[1]].settings if len(prefix) == 2 else ())
+            for error in exc.errors():
+                loc = _settings_loc(prefix, tuple(error["loc"]), own)
+                problems.append((loc, f"{_dotted(loc)}: {describe_error(error, model)}"))
+    problems += _rig_problems(profile, parsed)
+    if problems:
+        raise _problems(source, root, problems)
+    return notes
+
+
+def _settings_loc(prefix: tuple, loc: tuple, own: set) -> tuple:
+    """Where in the profile a driver's settings error ``loc`` points.
+
+    A display's model also sees its monitor's own fields (``resolution``,
+    ``match``...; under ``settings[monitor_key]`` or folded in): an error on
+    one that the monitor's ``settings`` do not give points at the monitor's field.
+    """
+    if prefix[0] == "monitors" and loc and loc[0] not in own:
+        if loc[0] == MONITOR_KEY:
+            return (*prefix, *loc[1:])
+        if loc[0] in MonitorConfig.model_fields:
+            return (*prefix, *loc)
+    return (*prefix, "settings", *loc)
+
+
+def _rig_problems(profile: RigProfile, parsed: dict[tuple, BaseModel]) -> list[tuple[tuple, str]]:
+    """Problems between devices: depths beyond the stage's travel, a connector matched twice, texels."""
+    problems: list[tuple[tuple, str]] = []
+    limits = getattr(parsed.get(("stage",)), "soft_limits", None)
+    if profile.stage is not None and limits is not None:
+        low, high = limits
+        for i, depth in enumerate(profile.stage.depths_mm):
+            if not low <= depth <= high:
+                problems.append(
+                    (("stage", "depths_mm", i), f"stage.depths_mm.{i}: {depth:g} mm lies outside the stage's soft "
+                     f"limits [{low:g}, {high:g}] mm (stage.settings min_mm, max_mm)")
+                )
+    first: dict[str, int] = {}
+    for i, monitor in enumerate(profile.monitors):
+        if monitor.match is None:
+            continue
+        key = monitor.match.strip().lower()  # the display matches names case-insensitively
+        if key in first:
+            j = first[key]
+            problems.append(
+                (("monitors", i, "match"), f"monitors.{i}.match: {monitor.match!r} is also the {profile.monitors[j].role} "
+                 f"monitor's (monitors.{j}.match); each monitor needs its own connector")
+            )
+        else:
+            first[key] = i
+    texels = getattr(parsed.get(("camera",)), "texels", None)
+    if texels is not None and texels != profile.patterns.resolution:
+        problems.append(
+            (("camera", "settings"), f"camera.settings: the camera photographs monitors of {texels} texels per side "
+             f"(its texture_resolution, else resolution) but patterns.resolution is {profile.patterns.resolution}; "
+             "make them equal")
+        )
+    return problems
+
+
+def checked_profile(path: str | Path | None = None) -> RigProfile:
+    """:func:`load_profile` (the embedded default for None), then :func:`check_profile`; notes are logged."""
+    profile = default_profile() if path is None else load_profile(path)
+    for note in check_profile(profile, path):
+        log.info("%s", note)
+    return profile

@@ -41,7 +41,7 @@ AUTO = "auto"
 SNAP = 0.04
 _EXAMPLES = {
     "iso": "100, 'ISO 400' or 'auto'",
-    "exposure_s": "a fraction of a second without a unit ('1/30'), or seconds ('2s', '2\"', 0.5)",
+    "exposure_s": "seconds above 0, at most 3600: a fraction without a unit ('1/30'), or '2s', '2\"', 0.5",
     "aperture": "8, 5.6 or 'f/8'",
 }
 
