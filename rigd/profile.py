@@ -561,10 +561,12 @@ def _settings_loc(prefix: tuple, loc: tuple, own: set) -> tuple:
     ``match``...; under ``settings[monitor_key]`` or folded in): an error on
     one that the monitor's ``settings`` do not give points at the monitor's field.
     """
-    if prefix[0] == "monitors" and loc and loc[0] not in own:
-        if loc[0] == MONITOR_KEY:
+    if prefix[0] == "monitors" and not (loc and loc[0] in own):
+        if not loc and not own:  # the model as a whole, of the monitor's own fields only
+            return prefix
+        if loc and loc[0] == MONITOR_KEY:
             return (*prefix, *loc[1:])
-        if loc[0] in MonitorConfig.model_fields:
+        if loc and loc[0] in MonitorConfig.model_fields:
             return (*prefix, *loc)
     return (*prefix, "settings", *loc)
 
