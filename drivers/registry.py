@@ -11,7 +11,11 @@ Each entry point names a factory ::
 
     factory(name: str, settings: dict, context: DriverContext) -> device
 
-that builds the device cheaply (no I/O) from the profile's ``settings``; the
+that builds the device cheaply (no I/O) from the profile's ``settings``,
+validated with the pydantic model the factory publishes as its
+``settings_model`` (:func:`drivers.settings.publishes`; read with
+:func:`settings_model`, so ``rigctl profile check`` validates a profile's
+settings without building a device); the
 device then follows the lifecycle of :mod:`drivers.protocols`
 (``open`` -> use -> ``close``). :func:`open_rig` does that for a whole
 :class:`~rigd.profile.RigProfile` and reports every device that failed in one

@@ -1,4 +1,4 @@
-"""Every shipped profile validates, and every device it names can be built from its settings.
+"""Every shipped profile validates, passes `rigctl profile check`, and every device it names can be built.
 
 Building a device checks its driver's own settings (no I/O), so a profile
 whose keys drift from its drivers' fails here rather than on a lab rig.
@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from drivers.registry import DriverContext, create_device, device_specs
-from rigd.profile import load_profile
+from rigd.profile import check_profile, load_profile
 
 CONFIGS = sorted((Path(__file__).resolve().parents[1] / "configs").glob("*.yaml"))
 
@@ -19,6 +19,7 @@ CONFIGS = sorted((Path(__file__).resolve().parents[1] / "configs").glob("*.yaml"
 @pytest.mark.parametrize("path", CONFIGS, ids=lambda p: p.name)
 def test_every_device_of_a_shipped_profile_builds_from_its_settings(path):
     profile = load_profile(path)
+    assert check_profile(profile, path) == []  # every driver's settings model found, and satisfied
     context = DriverContext(rig=profile.name)
     specs = device_specs(profile)
     assert not [spec.problem for spec in specs if spec.problem]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import importlib.metadata
 import logging
 
@@ -80,6 +81,44 @@ def test_every_registered_driver_satisfies_its_protocol(kind, driver):
     assert isinstance(device, KINDS[kind][1])
     assert device.name == f"test {kind}"
     device.close()  # idempotent, and legal before open
+
+
+#: The settings model of every shipped driver, by the module that defines it.
+SHIPPED_MODELS = {
+    ("camera", "virtual"): "drivers.virtual.devices:CameraSettings",
+    ("camera", "ptp"): "drivers.ptp.camera:PTPSettings",
+    ("display", "virtual"): "drivers.virtual.devices:DisplaySettings",
+    ("display", "glfw"): "drivers.glfw.settings:GlfwDisplaySettings",
+    ("stage", "virtual"): "drivers.virtual.devices:StageSettings",
+    ("stage", "grbl"): "drivers.grbl.stage:GrblSettings",
+    ("button", "virtual"): "drivers.virtual.devices:OperatorSettings",
+    ("button", "hid"): "drivers.hid.button:HidButtonSettings",
+}
+
+
+def test_every_shipped_driver_is_registered():
+    assert set(SHIPPED_MODELS) <= set(_registered_drivers())
+
+
+@pytest.mark.parametrize("kind, driver", sorted(SHIPPED_MODELS))
+def test_every_shipped_driver_publishes_the_model_its_factory_validates_with(kind, driver):
+    model = registry.settings_model(kind, driver)
+    module, name = SHIPPED_MODELS[kind, driver].split(":")
+    assert model is getattr(importlib.import_module(module), name)
+    assert model.model_config["extra"] == "forbid"
+    # The factory refuses what the model refuses: a key the model lacks.
+    settings = {**EXAMPLE_SETTINGS.get((kind, driver), {}), "no_such_setting": 1}
+    context = DriverContext(rig="models")
+    create_device("camera", "virtual", "camera", TINY_CAMERA, context)
+    with pytest.raises(DeviceError, match="no_such_setting: unknown setting"):
+        create_device(kind, driver, f"test {kind}", settings, context)
+
+
+def test_a_driver_that_publishes_no_model_has_none_and_an_unknown_one_gets_a_suggestion(monkeypatch):
+    monkeypatch.setattr(registry, "_entry_points", lambda group: [_FakeEntryPoint("lamp", "m:f", lambda *a: None)])
+    assert registry.settings_model("button", "lamp") is None
+    with pytest.raises(DriverNotFound, match=r"no button driver named 'lmap' is installed \(did you mean 'lamp'\?"):
+        registry.settings_model("button", "lmap", "button")
 
 
 def test_an_unknown_driver_names_the_kind_the_driver_and_those_installed():
