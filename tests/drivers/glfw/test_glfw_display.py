@@ -222,7 +222,7 @@ def test_factory_and_settings_need_no_x():
 @pytest.mark.parametrize(
     "settings, message",
     [
-        ({"match": "DP-1", "resolution": [1920, 1080], "verfy": True}, "verfy: Extra inputs are not permitted"),
+        ({"match": "DP-1", "resolution": [1920, 1080], "verfy": True}, "verfy: unknown setting, did you mean 'verify'"),
         ({"match": "DP-1"}, "resolution"),
         ({"resolution": [1920, 1080]}, "give match"),
         ({"layout": "windowed", "window_size": [512, 512]}, "window_position"),
