@@ -52,6 +52,10 @@ def check_frame(image: Any, *, camera: str, frame: str, shape: tuple | None, dty
     return image
 
 
+#: Exposure metadata a camera may report (drivers/ptp: ``Exposure.meta``), logged with each frame.
+EXPOSURE_META = ("exposure_s", "iso", "aperture", "capture_date")
+
+
 @dataclass
 class InFlight:
     """A frame exposed and waiting for (or in) download."""
@@ -171,7 +175,10 @@ class FrameStorage:
             self.check(cmd, image)  # FrameMismatch, a DeviceError: the frame is taken again
         if self.engine.frame_shape is None:  # the session's first frame sets what the others must be
             self.engine.frame_shape, self.engine.frame_dtype = tuple(image.shape), image.dtype
+        # What the camera says it did (a real body's exposure, ISO, aperture, clock) goes in the log with the frame.
+        taken = {key: meta[key] for key in EXPOSURE_META if key in meta}
         entry = self.engine.stored.store_frame(
-            cmd.face, cmd.pass_, cmd.pattern, image, attempt=item.attempt, seconds=round(time.monotonic() - item.triggered, 4)
+            cmd.face, cmd.pass_, cmd.pattern, image, attempt=item.attempt,
+            seconds=round(time.monotonic() - item.triggered, 4), **taken,
         )
         self.engine._frame_stored(cmd, entry)

@@ -201,6 +201,10 @@ def test_a_session_through_the_ptp_stack_and_glfw_windows_beats_alpha_by_6_db(xv
     session = Session.open(session_dir)
     manifest = json.loads((session_dir / "manifest.json").read_text())
     frames = manifest["frames"]
+    # Each stored frame's event says what the body reported: its capture date and exposure.
+    logged = [json.loads(line) for line in (session_dir / "events.jsonl").read_text().splitlines()]
+    stored_events = [e for e in logged if e["kind"] == "frame"]
+    assert len(stored_events) == len(frames) and all(e.get("capture_date") for e in stored_events)
     assert session.missing_frames() == [] and len(frames) == len(list(session.expected_frames())) == 56
     assert manifest["response"] == {"kind": "gamma", "gamma": 2.2, "white": 65535.0}
 
