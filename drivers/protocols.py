@@ -9,14 +9,22 @@ device when it expires or the device fails.
 Lifecycle: construct (cheap, no I/O) -> ``open()`` -> use -> ``close()``
 (idempotent). ``open`` failures are collected by the caller so that every
 device's problem is reported at once.
+
+A driver package may also bring its part of ``rigctl doctor``: a
+:class:`DoctorCheck` registered in the entry-point group ``envmatte.doctor``
+(found by :func:`drivers.registry.doctor_checks`), which lists the hardware of
+its kind this machine has and checks a profile's devices of that driver, as
+:class:`Finding` lines and :class:`Verdict` pairs.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Mapping, Protocol, runtime_checkable
+from typing import Any, Callable, Mapping, NamedTuple, Protocol, Sequence, runtime_checkable
 
 import numpy as np
+
+from envmatte.errors import EnvMatteError
 
 
 @dataclass(frozen=True)
@@ -133,3 +141,111 @@ class Button(Device, Protocol):
         rig; a virtual operator acts on it, a real button ignores it.
         """
         ...
+
+
+# ---------------------------------------------------------------------- diagnosis (rigctl doctor)
+
+OK, MISSING, WARNING, INFO = "ok", "missing", "warning", "info"
+STATUSES = (OK, MISSING, WARNING, INFO)
+#: The section of the lines on what this user may open.
+PERMISSIONS = "permissions"
+
+
+@dataclass(frozen=True)
+class Finding:
+    """One line of the doctor's report.
+
+    Attributes
+    ----------
+    section : str
+        What the line is about: a driver's :attr:`DoctorCheck.section`,
+        :data:`PERMISSIONS`, or ``"profile NAME"``.
+    item : str
+        The thing checked: a device, a group, a file.
+    status : {"ok", "missing", "warning", "info"}
+        ``missing`` only for a device the profile needs; what the machine
+        sees besides is ``info``; problems that may matter are ``warning``.
+    detail : str
+        What was found, and where something is wrong, what to do.
+    """
+
+    section: str
+    item: str
+    status: str
+    detail: str = ""
+
+    def __post_init__(self) -> None:
+        if self.status not in STATUSES:
+            raise ValueError(f"status must be one of {', '.join(STATUSES)}, got {self.status!r}")
+
+
+class Verdict(NamedTuple):
+    """A driver's word on one device of a profile: a status of :data:`STATUSES` and what was found."""
+
+    status: str
+    detail: str
+
+
+@dataclass(frozen=True)
+class Probed:
+    """A probe's result (``value``) or why it has none (``error``, one line)."""
+
+    value: Any = None
+    error: str = ""
+
+
+@dataclass
+class DoctorCheck:
+    """A driver's part of ``rigctl doctor``, registered in the entry-point group ``envmatte.doctor``::
+
+        [project.entry-points."envmatte.doctor"]
+        ptp = "mylab_drivers.ptp.doctor:CHECK"
+
+    The doctor runs ``probe`` once on a thread bounded by ``timeout_s`` (an
+    exception or a hang becomes ``Probed.error``), hands the result to
+    ``machine`` for the lines on this machine, and to ``check`` with the
+    profile's devices of this driver whose driver accepted their settings.
+
+    Attributes
+    ----------
+    devices : tuple of (kind, driver)
+        The profile's devices it checks, e.g. ``(("camera", "ptp"),)``.
+    section : str
+        The heading of its lines on this machine; ``""`` if it probes nothing.
+    probe : callable(**options) -> object, optional
+        Lists this machine's hardware of its kind as plain data. It holds no
+        device open longer than reading its identity, and configures or moves
+        nothing. ``options`` are those given to the doctor (the ``ptp``
+        driver's takes ``usb_backend``); a probe ignores those it does not know.
+    timeout_s : float
+        The probe's deadline as a whole.
+    machine : callable(Probed) -> list of Finding
+        The lines on this machine, from the probe's result or its error.
+    check : callable(devices, Probed) -> list of list of Verdict
+        One list of verdicts per device (:class:`drivers.registry.DeviceSpec`,
+        in profile order), checked together so that, say, two monitors cannot
+        both match one screen unnoticed.
+    permissions : tuple of (item, callable() -> Finding)
+        Checks of what this user may open for this driver (a udev rule),
+        reported among the permissions; each bounded like a probe.
+    """
+
+    devices: tuple[tuple[str, str], ...]
+    check: Callable[[Sequence[Any], Probed], list[list[Verdict]]]
+    section: str = ""
+    probe: Callable[..., Any] | None = None
+    timeout_s: float = 5.0
+    machine: Callable[[Probed], list[Finding]] = lambda probed: []
+    permissions: tuple[tuple[str, Callable[[], Finding]], ...] = ()
+
+
+def one_line(exc: BaseException) -> str:
+    """An exception as one line of a report: the project's reason, else its type and message."""
+    if isinstance(exc, EnvMatteError):
+        return str(getattr(exc, "reason", None) or exc)
+    return f"{type(exc).__name__}: {exc}"
+
+
+def cannot_check(what: str, section: str) -> str:
+    """The detail of a device whose hardware could not be listed; ``section``'s own line carries the error."""
+    return f"cannot be checked: {what} could not be listed (see {section} above)"

@@ -32,7 +32,7 @@ import threading
 from dataclasses import dataclass, field
 from typing import Any, Iterator, Mapping, NamedTuple, Protocol
 
-from drivers.protocols import Button, Camera, Device, Display, Stage
+from drivers.protocols import Button, Camera, Device, Display, DoctorCheck, Stage
 from envmatte.errors import DeviceError, DevicesUnavailable, DriverNotFound, EnvMatteError, UsageError
 
 log = logging.getLogger(__name__)
@@ -47,6 +47,9 @@ KINDS: dict[str, tuple[str, type]] = {
 
 #: The key of a display's settings that carries its monitor's profile fields.
 MONITOR_KEY = "monitor"
+
+#: The entry-point group of the drivers' parts of ``rigctl doctor``, each a :class:`~drivers.protocols.DoctorCheck`.
+DOCTOR_GROUP = "envmatte.doctor"
 
 
 @dataclass
@@ -112,6 +115,28 @@ def available_drivers(kind: str) -> list[str]:
         For another kind.
     """
     return sorted(_registered(kind))
+
+
+def doctor_checks() -> tuple[dict[str, DoctorCheck], list[str]]:
+    """The installed drivers' checks for ``rigctl doctor`` by entry-point name, and a line per one that cannot be used.
+
+    A broken check costs its own lines of the report, never the others'.
+    """
+    checks: dict[str, DoctorCheck] = {}
+    broken: list[str] = []
+    for ep in _entry_points(DOCTOR_GROUP):
+        try:
+            check = ep.load()
+        except Exception as exc:  # as for a driver's factory: an ImportError deep in its dependencies
+            broken.append(f"{ep.name} ({ep.value}) cannot be loaded: {type(exc).__name__}: {exc}; "
+                          "reinstall the package that provides it")
+            continue
+        if not isinstance(check, DoctorCheck):
+            broken.append(f"{ep.name} ({ep.value}) is a {type(check).__name__}, not a DoctorCheck; "
+                          "the driver package is broken or too old")
+        elif checks.setdefault(ep.name, check) is not check:  # the same check seen twice is no clash
+            broken.append(f"two installed packages register a doctor check named {ep.name!r}; uninstall one of them")
+    return checks, broken
 
 
 def _protocol_members(protocol: type) -> set[str]:

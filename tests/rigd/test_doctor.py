@@ -11,24 +11,27 @@ import pytest
 import usb.core
 import yaml
 
+from drivers.glfw import doctor as glfw_doctor
+from drivers.glfw.doctor import SECTION as MONITORS
+from drivers.glfw.doctor import MonitorScan, MonitorSeen
+from drivers.grbl import doctor as grbl_doctor
+from drivers.grbl.doctor import SECTION as SERIAL
+from drivers.hid import doctor as hid_doctor
+from drivers.hid.doctor import SECTION as HID
+from drivers.hid.doctor import HidSeen
+from drivers.ptp import doctor as ptp_doctor
 from drivers.ptp.codes import Op
+from drivers.ptp.doctor import SECTION as CAMERAS
 from drivers.ptp.emulator import EmulatedBackend, EmulatedCamera
 from rigd import doctor
 from rigd.cli import main
 from rigd.doctor import (
-    CAMERAS,
-    HID,
     INFO,
     MISSING,
-    MONITORS,
     OK,
     PERMISSIONS,
-    SERIAL,
     WARNING,
     Finding,
-    HidSeen,
-    MonitorScan,
-    MonitorSeen,
     diagnose,
     format_report,
 )
@@ -39,7 +42,7 @@ from ..xvfb import running_xvfb
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 LAB = CONFIGS / "lab-3monitor.yaml"
 VIRTUAL = CONFIGS / "virtual.yaml"
-REAL_PTP_PROBE = doctor.probe_ptp_cameras
+REAL_PTP_PROBE = ptp_doctor.probe_ptp_cameras
 
 
 def rigctl(*args) -> int:
@@ -80,9 +83,9 @@ def no_display(monkeypatch):
 @pytest.fixture
 def bare_machine(monkeypatch):
     """A machine with no camera on its (emulated, empty) USB bus, no serial port and no HID device."""
-    monkeypatch.setattr(doctor, "probe_ptp_cameras", lambda *a, **k: REAL_PTP_PROBE(EmulatedBackend()))
-    monkeypatch.setattr(doctor, "probe_serial_ports", lambda: [])
-    monkeypatch.setattr(doctor, "probe_hid_devices", lambda: [])
+    monkeypatch.setattr(ptp_doctor, "probe_ptp_cameras", lambda *a, **k: REAL_PTP_PROBE(EmulatedBackend()))
+    monkeypatch.setattr(grbl_doctor, "probe_serial_ports", lambda: [])
+    monkeypatch.setattr(hid_doctor, "probe_hid_devices", lambda: [])
 
 
 @pytest.fixture
@@ -170,7 +173,7 @@ def test_a_driver_that_is_not_installed_or_refuses_its_settings_is_missing(tmp_p
 
 def test_an_emulated_camera_is_listed_with_its_device_info_and_released(camera):
     emulator, backend = camera
-    (seen,) = doctor.probe_ptp_cameras(backend)
+    (seen,) = ptp_doctor.probe_ptp_cameras(backend)
     assert (seen.usb_id, seen.bus, seen.address) == ("f0ca:0001", 1, emulator.address)
     assert (seen.manufacturer, seen.model, seen.serial, seen.usb_serial) == (
         "envmatte", "Emulated PTP camera", "EMU-0042", "EMU-0042",
@@ -205,7 +208,7 @@ def test_a_camera_with_other_ids_does_not_count_and_the_report_says_what_it_saw(
 def test_a_claimed_camera_is_reported_with_the_volume_monitor_to_stop(tmp_path, camera):
     emulator, backend = camera
     emulator.add_fault("claimed", count=10)
-    (seen,) = doctor.probe_ptp_cameras(backend)
+    (seen,) = ptp_doctor.probe_ptp_cameras(backend)
     assert "gvfs-gphoto2-volume-monitor" in seen.problem and "systemctl --user mask" in seen.problem
     path = write_profile(tmp_path, camera={"driver": "ptp"})
     findings = diagnose(load_profile(path), usb_backend=backend)
@@ -221,7 +224,7 @@ def test_a_camera_without_permission_is_reported_with_the_udev_rule_and_the_grou
         raise usb.core.USBError("Access denied (insufficient permissions)", -3, errno.EACCES)
 
     monkeypatch.setattr(EmulatedBackend, "open_device", denied)
-    (seen,) = doctor.probe_ptp_cameras(backend)
+    (seen,) = ptp_doctor.probe_ptp_cameras(backend)
     assert seen.usb_id == "f0ca:0001"  # enumeration needs no permission; opening does
     assert "permission denied" in seen.problem
     assert "60-envmatte-ptp.rules" in seen.problem and "'rig' group" in seen.problem
@@ -256,7 +259,7 @@ def _lab_screens(*, left_mode=(1920, 1200)):
 
 
 def test_monitors_are_matched_by_name_as_the_glfw_driver_matches_them(monkeypatch):
-    monkeypatch.setattr(doctor, "probe_monitors", lambda *a: _lab_screens())
+    monkeypatch.setattr(glfw_doctor, "probe_monitors", lambda *a: _lab_screens())
     findings = diagnose(load_profile(LAB))
     assert [f.item for f in of(findings, MONITORS)] == ["DP-1", "DP-2", "DP-3"]
     for role, name in (("back", "DP-2"), ("left", "DP-1"), ("right", "DP-3")):
@@ -266,7 +269,7 @@ def test_monitors_are_matched_by_name_as_the_glfw_driver_matches_them(monkeypatc
 
 def test_a_monitor_in_another_mode_or_absent_is_missing_with_what_to_do(monkeypatch):
     scan = _lab_screens(left_mode=(1920, 1080))
-    monkeypatch.setattr(doctor, "probe_monitors", lambda *a: MonitorScan(scan.monitors[:2]))
+    monkeypatch.setattr(glfw_doctor, "probe_monitors", lambda *a: MonitorScan(scan.monitors[:2]))
     findings = diagnose(load_profile(LAB))
     left = only(findings, "profile lab-3monitor", "left monitor (glfw)")
     assert left.status == MISSING and "runs at 1920x1080" in left.detail and "xrandr --output DP-1" in left.detail
@@ -305,7 +308,7 @@ def test_glfw_lists_the_monitors_of_a_real_x_server(xvfb, monkeypatch, tmp_path)
 
 def test_a_stage_on_a_pyserial_url_and_a_button_that_is_plugged_in_are_ok(tmp_path, bare_machine, monkeypatch):
     pedal = HidSeen(0x0C45, 0x7403, "FootSwitch", "PCsensor", "", "/dev/hidraw3")
-    monkeypatch.setattr(doctor, "probe_hid_devices", lambda: [pedal])
+    monkeypatch.setattr(hid_doctor, "probe_hid_devices", lambda: [pedal])
     path = write_profile(
         tmp_path,
         stage={"driver": "grbl", "settings": {"port": "grblsim://", "min_mm": 0, "max_mm": 100}, "depths_mm": [0]},
@@ -342,7 +345,7 @@ def test_a_probe_that_raises_becomes_a_line_of_the_report(monkeypatch, capsys):
     def broken():
         raise RuntimeError("hidapi went away")
 
-    monkeypatch.setattr(doctor, "probe_hid_devices", broken)
+    monkeypatch.setattr(hid_doctor, "probe_hid_devices", broken)
     monkeypatch.setattr(doctor, "probe_rig_group", lambda: 1 / 0)
     findings = diagnose(load_profile(LAB))
     hid = only(findings, HID, "hidapi")
@@ -357,8 +360,8 @@ def test_a_probe_that_raises_becomes_a_line_of_the_report(monkeypatch, capsys):
 
 def test_a_probe_that_hangs_is_abandoned_at_its_deadline(monkeypatch):
     release = threading.Event()
-    monkeypatch.setattr(doctor, "probe_serial_ports", lambda: release.wait(30) or [])
-    monkeypatch.setitem(doctor.PROBE_TIMEOUT_S, "serial", 0.2)
+    monkeypatch.setattr(grbl_doctor, "probe_serial_ports", lambda: release.wait(30) or [])
+    monkeypatch.setattr(grbl_doctor.CHECK, "timeout_s", 0.2)
     try:
         start = time.monotonic()
         findings = diagnose(default_profile())
