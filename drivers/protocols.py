@@ -239,6 +239,33 @@ class DoctorCheck:
     permissions: tuple[tuple[str, Callable[[], Finding]], ...] = ()
 
 
+def listing(
+    section: str, probed: Probed, *, what: str, item: str, nothing: str, line: Callable[[Any], Finding]
+) -> list[Finding]:
+    """The lines of a probe that lists things: ``line(thing)`` for each.
+
+    A warning on ``item`` when ``what`` could not be listed, and the info line
+    ``nothing`` when the list is empty.
+    """
+    if probed.error:
+        return [Finding(section, item, WARNING, f"{what} could not be listed: {probed.error}")]
+    if not probed.value:
+        return [Finding(section, "none", INFO, nothing)]
+    return [line(thing) for thing in probed.value]
+
+
+def per_device(
+    check: Callable[[Mapping[str, Any], Probed], Verdict | list[Verdict]],
+) -> Callable[[Sequence[Any], Probed], list[list[Verdict]]]:
+    """A :attr:`DoctorCheck.check` from a check of one device's settings (for drivers whose devices are checked apart)."""
+
+    def each(specs: Sequence[Any], probed: Probed) -> list[list[Verdict]]:
+        verdicts = (check(spec.settings, probed) for spec in specs)
+        return [got if isinstance(got, list) else [got] for got in verdicts]
+
+    return each
+
+
 def one_line(exc: BaseException) -> str:
     """An exception as one line of a report: the project's reason, else its type and message."""
     if isinstance(exc, EnvMatteError):

@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping
 
-from drivers.protocols import INFO, MISSING, OK, WARNING, DoctorCheck, Finding, Probed, Verdict
+from drivers.protocols import INFO, MISSING, OK, DoctorCheck, Finding, Probed, Verdict, listing, per_device
 
 SECTION = "serial ports (GRBL stage)"
 
@@ -44,11 +44,10 @@ def _probe(**_: Any) -> list[SerialPortSeen]:
 
 def machine_findings(ports: Probed) -> list[Finding]:
     """Every serial port this machine has."""
-    if ports.error:
-        return [Finding(SECTION, "serial", WARNING, f"serial ports could not be listed: {ports.error}")]
-    if not ports.value:
-        return [Finding(SECTION, "none", INFO, "pyserial lists no serial port")]
-    return [Finding(SECTION, port.device, INFO, port.describe()) for port in ports.value]
+    return listing(
+        SECTION, ports, what="serial ports", item="serial", nothing="pyserial lists no serial port",
+        line=lambda port: Finding(SECTION, port.device, INFO, port.describe()),
+    )
 
 
 def check_grbl_stage(settings: Mapping[str, Any], ports: Probed) -> list[Verdict]:
@@ -91,15 +90,10 @@ def check_grbl_stage(settings: Mapping[str, Any], ports: Probed) -> list[Verdict
     return out
 
 
-def check_devices(specs: Sequence[Any], ports: Probed) -> list[list[Verdict]]:
-    return [check_grbl_stage(spec.settings, ports) for spec in specs]
-
-
 CHECK = DoctorCheck(
     devices=(("stage", "grbl"),),
     section=SECTION,
     probe=_probe,
-    timeout_s=5.0,
     machine=machine_findings,
-    check=check_devices,
+    check=per_device(check_grbl_stage),
 )

@@ -8,9 +8,9 @@ the entry-point group ``envmatte.doctor``.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping
 
-from drivers.protocols import INFO, MISSING, OK, WARNING, DoctorCheck, Finding, Probed, Verdict, cannot_check
+from drivers.protocols import INFO, MISSING, OK, DoctorCheck, Finding, Probed, Verdict, cannot_check, listing, per_device
 
 SECTION = "HID devices (button)"
 
@@ -61,17 +61,13 @@ def _probe(**_: Any) -> list[HidSeen]:
 
 def machine_findings(devices: Probed) -> list[Finding]:
     """Every HID device this machine has."""
-    if devices.error:
-        return [Finding(SECTION, "hidapi", WARNING, f"HID devices could not be listed: {devices.error}")]
-    if not devices.value:
-        return [Finding(SECTION, "none", INFO, "hidapi lists no HID device")]
-    return [
-        Finding(SECTION, dev.usb_id, INFO, (
+    return listing(
+        SECTION, devices, what="HID devices", item="hidapi", nothing="hidapi lists no HID device",
+        line=lambda dev: Finding(SECTION, dev.usb_id, INFO, (
             (" ".join(repr(s) for s in (dev.manufacturer, dev.product) if s) or "(no product string)")
             + f" at {dev.path or '?'}"
-        ))
-        for dev in devices.value
-    ]
+        )),
+    )
 
 
 def check_hid_button(settings: Mapping[str, Any], devices: Probed) -> Verdict:
@@ -105,15 +101,10 @@ def check_hid_button(settings: Mapping[str, Any], devices: Probed) -> Verdict:
     ))
 
 
-def check_devices(specs: Sequence[Any], devices: Probed) -> list[list[Verdict]]:
-    return [[check_hid_button(spec.settings, devices)] for spec in specs]
-
-
 CHECK = DoctorCheck(
     devices=(("button", "hid"),),
     section=SECTION,
     probe=_probe,
-    timeout_s=5.0,
     machine=machine_findings,
-    check=check_devices,
+    check=per_device(check_hid_button),
 )

@@ -16,7 +16,6 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from drivers.protocols import (
-    INFO,
     MISSING,
     OK,
     PERMISSIONS,
@@ -26,7 +25,9 @@ from drivers.protocols import (
     Probed,
     Verdict,
     cannot_check,
+    listing,
     one_line,
+    per_device,
 )
 from envmatte.errors import EnvMatteError
 
@@ -203,15 +204,12 @@ def _probe(*, usb_backend: Any = None, **_: Any) -> list[CameraSeen]:
 
 def machine_findings(cameras: Probed) -> list[Finding]:
     """The cameras this machine has, each with its identity or its problem."""
-    if cameras.error:
-        return [Finding(SECTION, "USB", WARNING, f"cameras could not be listed: {cameras.error}")]
-    if not cameras.value:
-        return [Finding(SECTION, "none", INFO, "no USB device with a still-image interface; " + CAMERA_NOT_SEEN)]
-    return [
-        Finding(SECTION, cam.usb_id, WARNING, f"{cam.describe()}: {cam.problem}") if cam.problem
-        else Finding(SECTION, cam.usb_id, OK, cam.describe())
-        for cam in cameras.value
-    ]
+    return listing(
+        SECTION, cameras, what="cameras", item="USB",
+        nothing="no USB device with a still-image interface; " + CAMERA_NOT_SEEN,
+        line=lambda cam: Finding(SECTION, cam.usb_id, WARNING, f"{cam.describe()}: {cam.problem}") if cam.problem
+        else Finding(SECTION, cam.usb_id, OK, cam.describe()),
+    )
 
 
 def _usb_id(value: Any) -> int | None:
@@ -260,10 +258,6 @@ def check_ptp_camera(settings: Mapping[str, Any], cameras: Probed) -> Verdict:
     return Verdict(OK, detail)
 
 
-def check_devices(specs: Sequence[Any], cameras: Probed) -> list[list[Verdict]]:
-    return [[check_ptp_camera(spec.settings, cameras)] for spec in specs]
-
-
 # ---------------------------------------------------------------------- permissions
 
 
@@ -308,6 +302,6 @@ CHECK = DoctorCheck(
     # Several cameras, each with a few transfers of PTP_TRANSFER_TIMEOUT_S.
     timeout_s=20.0,
     machine=machine_findings,
-    check=check_devices,
+    check=per_device(check_ptp_camera),
     permissions=(("udev rule", probe_udev_rule), ("camera volume monitor", probe_gvfs_monitor)),
 )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ast
 import errno
 import threading
 import time
@@ -11,6 +12,7 @@ import pytest
 import usb.core
 import yaml
 
+from drivers import registry
 from drivers.glfw import doctor as glfw_doctor
 from drivers.glfw.doctor import SECTION as MONITORS
 from drivers.glfw.doctor import MonitorScan, MonitorSeen
@@ -23,6 +25,8 @@ from drivers.ptp import doctor as ptp_doctor
 from drivers.ptp.codes import Op
 from drivers.ptp.doctor import SECTION as CAMERAS
 from drivers.ptp.emulator import EmulatedBackend, EmulatedCamera
+from drivers.protocols import DoctorCheck, Verdict
+from drivers.virtual.devices import create_stage
 from rigd import doctor
 from rigd.cli import main
 from rigd.doctor import (
@@ -37,9 +41,11 @@ from rigd.doctor import (
 )
 from rigd.profile import default_profile, load_profile
 
+from ..drivers.test_registry import _FakeEntryPoint
 from ..xvfb import running_xvfb
 
-CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+ROOT = Path(__file__).resolve().parents[2]
+CONFIGS = ROOT / "configs"
 LAB = CONFIGS / "lab-3monitor.yaml"
 VIRTUAL = CONFIGS / "virtual.yaml"
 REAL_PTP_PROBE = ptp_doctor.probe_ptp_cameras
@@ -390,3 +396,94 @@ def test_the_report_groups_by_section_marks_each_line_and_wraps_long_details():
     assert continued and all(line.index("word") == lines[4].index("word") for line in continued)
     with pytest.raises(ValueError, match="status"):
         Finding("x", "y", "fine")
+
+
+# ---------------------------------------------------------------------- the drivers bring the checks
+
+
+def _install(monkeypatch, extra):
+    """Besides the installed entry points, those of ``extra`` (group -> fake entry points), as a lab's package adds."""
+    installed = registry._entry_points
+    monkeypatch.setattr(registry, "_entry_points", lambda group: installed(group) + extra.get(group, []))
+
+
+def _pump_profile(tmp_path):
+    return load_profile(write_profile(tmp_path, stage={"driver": "pump", "depths_mm": [0, 10]}))
+
+
+def test_a_lab_driver_brings_its_own_check_and_the_report_places_it_by_kind(monkeypatch, tmp_path, bare_machine):
+    # A lab's stage driver "pump" (the virtual stage under another name) with a check of its own.
+    pump = _FakeEntryPoint("pump", "labdrivers.pump:create_stage", create_stage)
+    _install(monkeypatch, {"envmatte.stages": [pump]})
+    before = only(diagnose(_pump_profile(tmp_path)), "profile virtual", "stage (pump)")
+    assert before.status == WARNING and "doctor has no check for its hardware" in before.detail
+
+    given = []
+
+    def probe(**options):
+        given.append(options)
+        return ["/dev/pump0"]
+
+    def check(specs, probed):
+        return [[Verdict(OK, f"{spec.name} on {probed.value[0]}")] for spec in specs]
+
+    check_ep = _FakeEntryPoint("pump", "labdrivers.pump:CHECK", DoctorCheck(
+        devices=(("stage", "pump"),), section="pumps", probe=probe, check=check,
+        machine=lambda probed: [Finding("pumps", p, INFO, "a pump") for p in probed.value],
+    ))
+    _install(monkeypatch, {"envmatte.stages": [pump], "envmatte.doctor": [check_ep]})
+    backend = EmulatedBackend()
+    findings = diagnose(_pump_profile(tmp_path), usb_backend=backend)
+    assert given == [{"usb_backend": backend}]  # the doctor's options reach every probe
+    sections = list(dict.fromkeys(f.section for f in findings))
+    assert sections == [CAMERAS, MONITORS, SERIAL, "pumps", HID, PERMISSIONS, "profile virtual"]  # stages before buttons
+    assert only(findings, "pumps", "/dev/pump0").status == INFO
+    stage = only(findings, "profile virtual", "stage (pump)")
+    assert (stage.status, stage.detail) == (OK, "stage on /dev/pump0")
+
+
+def test_a_broken_check_costs_its_own_lines_only(monkeypatch, tmp_path, bare_machine):
+    pump = _FakeEntryPoint("pump", "labdrivers.pump:create_stage", create_stage)
+
+    def failing(specs, probed):
+        raise RuntimeError("the pump check has a bug")
+
+    raising = DoctorCheck(devices=(("stage", "pump"),), section="pumps", check=failing,
+                          machine=lambda probed: 1 / 0)
+    unloadable = _FakeEntryPoint("gauge", "labdrivers.gauge:CHECK", error=ModuleNotFoundError("No module named 'labio'"))
+    _install(monkeypatch, {
+        "envmatte.stages": [pump],
+        "envmatte.doctor": [_FakeEntryPoint("pump", "labdrivers.pump:CHECK", raising), unloadable],
+    })
+    findings = diagnose(_pump_profile(tmp_path))
+    line = only(findings, doctor.DRIVER_CHECKS, "check")
+    assert line.status == WARNING and "gauge (labdrivers.gauge:CHECK) cannot be loaded" in line.detail
+    assert "No module named 'labio'" in line.detail
+    assert "ZeroDivisionError" in only(findings, "pumps", "pump").detail
+    stage = only(findings, "profile virtual", "stage (pump)")
+    assert stage.status == WARNING and stage.detail == "the check failed: RuntimeError: the pump check has a bug"
+    # Every other driver's lines are there as ever, and the virtual profile stays ready.
+    assert only(findings, CAMERAS, "none").status == INFO and only(findings, MONITORS, "X display").status == INFO
+    assert only(findings, "profile virtual", "camera (virtual)").status == OK
+    assert not doctor.missing(findings)
+
+
+def test_every_shipped_check_is_installed_and_checks_installed_drivers():
+    checks, broken = registry.doctor_checks()
+    assert not broken and set(checks) == {"ptp", "glfw", "grbl", "hid", "virtual"}
+    for check in checks.values():
+        for kind, driver in check.devices:
+            assert driver in registry.available_drivers(kind)
+
+
+def test_the_doctor_imports_no_driver_internals():
+    """Only the registry and the protocols: a driver's probing belongs to its own package."""
+    for path in (ROOT / "rigd" / "doctor.py", ROOT / "rigd" / "cli_doctor.py"):
+        imported = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module:
+                imported.add(node.module)
+            elif isinstance(node, ast.Import):
+                imported.update(alias.name for alias in node.names)
+        from_drivers = {name for name in imported if name == "drivers" or name.startswith("drivers.")}
+        assert from_drivers <= {"drivers.registry", "drivers.protocols"}, f"{path.name}: {sorted(from_drivers)}"
