@@ -46,7 +46,7 @@ from drivers.protocols import (
     Verdict,
     one_line,
 )
-from drivers.registry import KINDS, DriverContext, available_drivers, create_device, device_specs, doctor_checks
+from drivers.registry import DOCTOR_GROUP, KINDS, DriverContext, available_drivers, create_device, device_specs, doctor_checks
 from envmatte.errors import DaemonError, EnvMatteError
 
 __all__ = [
@@ -211,6 +211,9 @@ def installed_checks() -> tuple[dict[str, DoctorCheck], list[Finding]]:
         checks, broken = run_bounded(doctor_checks, PROBE_TIMEOUT_S["driver"])
     except Exception as exc:
         checks, broken = {}, [f"the installed checks cannot be listed: {one_line(exc)}"]
+    if not checks and not broken:  # even the shipped drivers register theirs: the install's metadata is stale
+        broken = [f"no driver registers a check in the entry-point group {DOCTOR_GROUP!r}: reinstall envmatte "
+                  "(pip install -e . in its checkout) so its entry points are current"]
     order = {kind: i for i, kind in enumerate(KINDS)}
 
     def rank(name: str) -> tuple[int, str]:

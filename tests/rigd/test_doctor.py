@@ -468,6 +468,15 @@ def test_a_broken_check_costs_its_own_lines_only(monkeypatch, tmp_path, bare_mac
     assert not doctor.missing(findings)
 
 
+def test_an_install_whose_entry_points_are_stale_says_to_reinstall(monkeypatch):
+    installed = registry._entry_points
+    monkeypatch.setattr(registry, "_entry_points", lambda group: [] if group == "envmatte.doctor" else installed(group))
+    findings = diagnose(default_profile())
+    line = only(findings, doctor.DRIVER_CHECKS, "check")
+    assert line.status == WARNING and "reinstall envmatte" in line.detail
+    assert only(findings, "profile virtual", "camera (virtual)").status == WARNING  # no check for it, not missing
+
+
 def test_every_shipped_check_is_installed_and_checks_installed_drivers():
     checks, broken = registry.doctor_checks()
     assert not broken and set(checks) == {"ptp", "glfw", "grbl", "hid", "virtual"}
