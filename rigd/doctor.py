@@ -251,8 +251,6 @@ def profile_section(profile: Any) -> str:
 
 def _driver_problem(spec: Any, context: Any) -> str:
     """Why the profile's driver cannot make this device (not installed, settings refused), or ``""``."""
-    from drivers.registry import available_drivers, create_device
-
     try:
         installed = run_bounded(available_drivers, PROBE_TIMEOUT_S["driver"], spec.kind)
     except Exception as exc:
@@ -281,10 +279,10 @@ def _driver_problem(spec: Any, context: Any) -> str:
 def _verdicts(check: DoctorCheck, specs: list[Any], probed: Probed) -> list[list[Verdict]]:
     """The check's verdicts, one list per device; a check that fails is a warning on each of its devices."""
     try:
-        got = check.check(specs, probed)
-        if len(got) != len(specs) or not all(got):
-            raise ValueError(f"it gave {len(got)} answers for {len(specs)} devices")
-        return [[Verdict(*verdict) for verdict in verdicts] for verdicts in got]
+        got = [[Verdict(*verdict) for verdict in verdicts] for verdicts in check.check(specs, probed)]
+        if len(got) != len(specs) or not all(got) or any(v.status not in STATUSES for vs in got for v in vs):
+            raise ValueError(f"it did not give each of its {len(specs)} devices verdicts of {', '.join(STATUSES)}")
+        return got
     except Exception as exc:
         return [[Verdict(WARNING, f"the check failed: {one_line(exc)}")]] * len(specs)
 
