@@ -544,7 +544,7 @@ def check_profile(profile: RigProfile, path: str | Path | None = None) -> list[s
         try:
             parsed[prefix] = model.model_validate(spec.settings)
         except ValidationError as exc:
-            own = set(getattr(profile, prefix[0])[prefix[1]].settings if len(prefix) == 2 else ())
+            own = set(profile.monitors[prefix[1]].settings) if prefix[0] == "monitors" else set()
             for error in exc.errors():
                 loc = _settings_loc(prefix, tuple(error["loc"]), own)
                 problems.append((loc, f"{_dotted(loc)}: {describe_error(error, model)}"))

@@ -101,7 +101,7 @@ from drivers.ptp.parser import (
 from drivers.ptp.props import SETTINGS, canonical, choose, human, wanted
 from drivers.ptp.session import Session
 from drivers.ptp.transport import USBTransport
-from drivers.ptp.vendors import VendorPlugin, select
+from drivers.ptp.vendors import PLUGINS, VendorPlugin, select
 from drivers.settings import parse_settings, publishes, unknown_key
 from envmatte.errors import DeviceError, ImageReadError
 from envmatte.images import read_image
@@ -181,6 +181,13 @@ class PTPSettings(BaseModel):
             except PTPSettingError as exc:
                 raise ValueError(exc.reason) from None
         return value
+
+    @field_validator("vendor")
+    @classmethod
+    def _known_vendor(cls, vendor: str) -> str:
+        if vendor != "auto" and vendor not in PLUGINS:
+            raise ValueError(f"use one of auto, {', '.join(PLUGINS)}")
+        return vendor
 
     @field_validator("response", mode="before")
     @classmethod

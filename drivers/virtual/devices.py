@@ -118,7 +118,7 @@ from typing import Any, Literal, Mapping, Optional, Protocol, Union
 
 import numpy as np
 import scipy.ndimage
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from drivers.protocols import Exposure
 from drivers.registry import DriverContext
@@ -278,6 +278,14 @@ class DisplaySettings(_Settings):
     faults: OpenFaults = OpenFaults()
     # open_rig passes the monitor's own profile fields; only its role matters here.
     monitor: dict[str, Any] = Field(default_factory=dict)
+
+    @field_validator("monitor")
+    @classmethod
+    def _a_face_of_the_rig(cls, monitor: dict[str, Any]) -> dict[str, Any]:
+        role = monitor.get("role")
+        if role is not None and role not in FACES:
+            raise ValueError(f"the virtual rig has monitors {', '.join(FACES)}, not {role!r}; correct the monitor's role")
+        return monitor
 
 
 class StageSettings(_Settings):

@@ -56,8 +56,10 @@ def refused(path: Path, capsys) -> str:
          "at most 3600: a fraction without a unit ('1/30'), or '2s'"),
         ('shutter: "1/30"', "exposure_s: -5", "exposure_s:", "camera.settings.exposure_s: exposure_s = -5 is not a valid"),
         ("mask: 0x01", "mask: 0x100", "mask:", "button.settings.mask: Input should be less than or equal to 255"),
+        ("    aperture: 8.0", "    aperture: 8.0\n    vendor: sony", "vendor:",
+         "camera.settings.vendor: use one of auto, canon, nikon, standard"),
     ],
-    ids=["driver", "key", "type", "depth", "match", "shutter-unit", "exposure", "button-range"],
+    ids=["driver", "key", "type", "depth", "match", "shutter-unit", "exposure", "button-range", "vendor"],
 )
 def test_a_lab_profile_its_drivers_would_refuse_is_refused_with_file_line_and_field(tmp_path, capsys, old, new, at, words):
     path = variant(tmp_path, LAB, old, new)
@@ -85,6 +87,14 @@ def test_a_display_error_on_the_monitors_own_field_points_at_it(tmp_path):
     role_line = next(i for i, line in enumerate(path.read_text().splitlines(), 1) if "role: right" in line)
     assert str(exc.value) == (
         f"{path}:{role_line}: monitors.2: give match (monitor name) or position [x, y] to pick the monitor"
+    )
+
+
+def test_a_virtual_monitor_must_be_a_face_of_the_virtual_rig(tmp_path, capsys):
+    path = variant(tmp_path, CONFIGS / "virtual.yaml", "  - role: right", "  - role: top")
+    assert refused(path, capsys) == (
+        f"rigctl: error: {path}:{line_of(path, 'role: top')}: monitors.2: the virtual rig has monitors back, left, "
+        "right, not 'top'; correct the monitor's role\n"
     )
 
 
