@@ -9,6 +9,13 @@ file, the line and the field, one line per problem::
 
     configs/x.yaml:12: monitors.1.resolution: Input should be a valid tuple
 
+:func:`check_profile` then checks the profile as its drivers will: every
+device's settings against the settings model its driver publishes, and the
+rig as a whole (depths within the stage's travel, one monitor per connector,
+the camera's texels equal to the patterns'); ``rigctl profile check``,
+``rigctl start-session`` and ``rigd`` run it (:func:`checked_profile`)
+before any device is opened.
+
 The loader's memory is bounded before anything is built: the file's size,
 the nesting depth, the number of aliases and the size of the document they
 expand to (a recursive alias or a "billion laughs" is refused), and the
@@ -248,7 +255,6 @@ def load_profile(path: str | Path) -> RigProfile:
     return _parse(_read(path), str(path))
 
 
-
 def _read(path: str | Path) -> str:
     """The text of profile file ``path``, bounded in size; a ProfileError naming the file otherwise."""
     try:
@@ -270,6 +276,7 @@ def _read(path: str | Path) -> str:
         line = data.count(b"\n", 0, exc.start) + 1
         raise ProfileError(f"{path}:{line}: not UTF-8 text (byte {exc.start}); save the profile as UTF-8") from None
     return text
+
 
 def default_profile() -> RigProfile:
     """The embedded default: the virtual rig of ``configs/virtual.yaml``, no hardware.
@@ -528,12 +535,12 @@ def check_profile(profile: RigProfile, path: str | Path | None = None) -> list[s
     parsed: dict[tuple, BaseModel] = {}
     for prefix, spec in zip(prefixes, specs, strict=True):
         if spec.problem is not None:
-            problems.append(((*prefix, "settings", MONITOR_KEY), f"{_dotted(prefix)}.settings: {spec.problem.reason}"))
+            problems.append(_at((*prefix, "settings", MONITOR_KEY), spec.problem.reason))
             continue
         try:
             model = settings_model(spec.kind, spec.driver, spec.name)
         except DeviceError as exc:  # not installed, or not importable
-            problems.append(((*prefix, "driver"), f"{_dotted((*prefix, 'driver'))}: {exc.reason}"))
+            problems.append(_at((*prefix, "driver"), exc.reason))
             continue
         if model is None:
             notes.append(
@@ -546,12 +553,16 @@ def check_profile(profile: RigProfile, path: str | Path | None = None) -> list[s
         except ValidationError as exc:
             own = set(profile.monitors[prefix[1]].settings) if prefix[0] == "monitors" else set()
             for error in exc.errors():
-                loc = _settings_loc(prefix, tuple(error["loc"]), own)
-                problems.append((loc, f"{_dotted(loc)}: {describe_error(error, model)}"))
+                problems.append(_at(_settings_loc(prefix, tuple(error["loc"]), own), describe_error(error, model)))
     problems += _rig_problems(profile, parsed)
     if problems:
         raise _problems(source, root, problems)
     return notes
+
+
+def _at(loc: tuple, message: str) -> tuple[tuple, str]:
+    """A problem at ``loc``, its message led by the field's dotted name."""
+    return loc, f"{_dotted(loc)}: {message}"
 
 
 def _settings_loc(prefix: tuple, loc: tuple, own: set) -> tuple:
@@ -577,12 +588,12 @@ def _rig_problems(profile: RigProfile, parsed: dict[tuple, BaseModel]) -> list[t
     limits = getattr(parsed.get(("stage",)), "soft_limits", None)
     if profile.stage is not None and limits is not None:
         low, high = limits
-        for i, depth in enumerate(profile.stage.depths_mm):
-            if not low <= depth <= high:
-                problems.append(
-                    (("stage", "depths_mm", i), f"stage.depths_mm.{i}: {depth:g} mm lies outside the stage's soft "
-                     f"limits [{low:g}, {high:g}] mm (stage.settings min_mm, max_mm)")
-                )
+        problems += [
+            _at(("stage", "depths_mm", i), f"{depth:g} mm lies outside the stage's soft limits [{low:g}, {high:g}] mm "
+                "(stage.settings min_mm, max_mm)")
+            for i, depth in enumerate(profile.stage.depths_mm)
+            if not low <= depth <= high
+        ]
     first: dict[str, int] = {}
     for i, monitor in enumerate(profile.monitors):
         if monitor.match is None:
@@ -590,19 +601,18 @@ def _rig_problems(profile: RigProfile, parsed: dict[tuple, BaseModel]) -> list[t
         key = monitor.match.strip().lower()  # the display matches names case-insensitively
         if key in first:
             j = first[key]
-            problems.append(
-                (("monitors", i, "match"), f"monitors.{i}.match: {monitor.match!r} is also the {profile.monitors[j].role} "
-                 f"monitor's (monitors.{j}.match); each monitor needs its own connector")
-            )
+            problems.append(_at(
+                ("monitors", i, "match"), f"{monitor.match!r} is also the {profile.monitors[j].role} monitor's "
+                f"(monitors.{j}.match); each monitor needs its own connector",
+            ))
         else:
             first[key] = i
     texels = getattr(parsed.get(("camera",)), "texels", None)
     if texels is not None and texels != profile.patterns.resolution:
-        problems.append(
-            (("camera", "settings"), f"camera.settings: the camera photographs monitors of {texels} texels per side "
-             f"(its texture_resolution, else resolution) but patterns.resolution is {profile.patterns.resolution}; "
-             "make them equal")
-        )
+        problems.append(_at(
+            ("camera", "settings"), f"the camera photographs monitors of {texels} texels per side (its "
+            f"texture_resolution, else resolution) but patterns.resolution is {profile.patterns.resolution}; make them equal",
+        ))
     return problems
 
 

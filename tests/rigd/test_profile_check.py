@@ -90,6 +90,14 @@ def test_a_display_error_on_the_monitors_own_field_points_at_it(tmp_path):
     )
 
 
+def test_a_monitor_setting_named_like_the_registrys_own_key_is_refused(tmp_path, capsys):
+    path = variant(tmp_path, CONFIGS / "virtual-ptp.yaml", "      layout: windowed\n      verify: true\n  - role: left",
+                   "      layout: windowed\n      monitor: DP-1\n  - role: left")
+    assert refused(path, capsys).startswith(
+        f"rigctl: error: {path}:{line_of(path, 'monitor: DP-1')}: monitors.0.settings.monitor: its settings use the key "
+    )
+
+
 def test_a_virtual_monitor_must_be_a_face_of_the_virtual_rig(tmp_path, capsys):
     path = variant(tmp_path, CONFIGS / "virtual.yaml", "  - role: right", "  - role: top")
     assert refused(path, capsys) == (
