@@ -120,7 +120,9 @@ def code_pixels(shape: tuple[int, int], resolution: int) -> np.ndarray:
     return on_rows[:, None] & on_cols[None, :]
 
 
-def screens(sequence: "PatternSequence", faces: Sequence[str], face: str, pattern: str) -> dict[str, np.ndarray | None]:
+def screens(
+    sequence: "PatternSequence", faces: Sequence[str], face: str, pattern: str, *, image: np.ndarray | None = None
+) -> dict[str, np.ndarray | None]:
     """What every monitor shows while ``face`` shows ``pattern``.
 
     Parameters
@@ -130,6 +132,9 @@ def screens(sequence: "PatternSequence", faces: Sequence[str], face: str, patter
         The rig's faces, the backdrop first.
     face, pattern : str
         The lit face and its pattern.
+    image : (N, N, 3) float32, optional
+        ``sequence.render(pattern)``, if the caller keeps it already (it is
+        shown as it is, not copied, where no code is drawn on it).
 
     Returns
     -------
@@ -140,7 +145,7 @@ def screens(sequence: "PatternSequence", faces: Sequence[str], face: str, patter
     """
     faces = list(faces)
     shown: dict[str, np.ndarray | None] = {f: None for f in faces}
-    shown[face] = sequence.render(pattern)
+    shown[face] = sequence.render(pattern) if image is None else image
     if sequence.frame_code:
         names = [p.name for p in sequence]
         value = frame_value(faces.index(face), names.index(pattern), len(names))

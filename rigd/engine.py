@@ -365,6 +365,7 @@ class Engine:
         # Faces lit now; None until the first Show, when nothing is known about the screens.
         self._lit: set[str] | None = None
         self._homed = False
+        self._patterns: dict[str, np.ndarray] = {}
         self._screens: dict[tuple[str, str], dict[str, np.ndarray | None]] = {}
         self._face_keys: dict[str, set] = {}
         self._requests: list[tuple[State, str]] = []
@@ -673,11 +674,17 @@ class Engine:
             self.machine.transition(state)
 
     def _shown(self, cmd: Show) -> dict[str, np.ndarray | None]:
-        """What every monitor shows for ``cmd`` (the frame code included), cached per shot."""
+        """What every monitor shows for ``cmd`` (the frame code included), cached per shot.
+
+        Each pattern is rendered once; without the frame code every face shows that same array.
+        """
         key = (cmd.face, cmd.pattern)
         if key not in self._screens:
+            if cmd.pattern not in self._patterns:
+                self._patterns[cmd.pattern] = self.sequence.render(cmd.pattern)
             faces = [f.name for f in self.stored.session.faces]
-            self._screens[key] = screens(self.sequence, faces, cmd.face, cmd.pattern)
+            image = self._patterns[cmd.pattern]
+            self._screens[key] = screens(self.sequence, faces, cmd.face, cmd.pattern, image=image)
         return self._screens[key]
 
     def _show(self, cmd: Show, *, retake: bool = False) -> None:
