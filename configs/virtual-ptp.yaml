@@ -27,11 +27,13 @@
 #                     fullscreen window per physical monitor.
 #   settings.verify   true: after every frame the window is read back from the X
 #                     screen and must equal the pattern, or the show fails.
-# camera              `driver: ptp`: the PTP/USB camera driver (drivers/ptp).
+# camera              `driver: ptp-emulated`: the PTP/USB camera driver (drivers/ptp)
+#                     over an emulated body on an emulated USB bus; `driver: ptp`
+#                     is the same driver on real hardware (no `emulate` there).
 #   iso, shutter,     exposure set over PTP when the camera opens (the emulated
 #   aperture          camera's exposure is relative to ISO 100, 1/30 s, f/8).
-#   emulate           a camera emulated behind pyusb's backend interface instead
-#                     of USB hardware; its keys define the virtual rig it sees:
+#   emulate           the emulated body behind pyusb's backend interface; its
+#                     keys define the virtual rig it sees:
 #     scene           the object, a name from `rigctl simulate --list`.
 #     resolution      camera pixels per side; must equal patterns.resolution
 #                     (one camera pixel per texel).
@@ -78,7 +80,7 @@ monitors:
       verify: true
 
 camera:
-  driver: ptp
+  driver: ptp-emulated
   settings:
     iso: 100
     shutter: "1/30"

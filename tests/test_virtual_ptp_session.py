@@ -63,7 +63,7 @@ def _virtual_monitor_rig(**emulate):
     profile = RigProfile.model_validate({
         "name": "ptp-on-virtual-monitors",
         "monitors": [{"role": r, "driver": "virtual", "resolution": [N, N]} for r in ("back", "left", "right")],
-        "camera": {"driver": "ptp", "settings": {**FAST, "emulate": {
+        "camera": {"driver": "ptp-emulated", "settings": {**FAST, "emulate": {
             "resolution": N, "spp": 1, "gamma": 2.2, "image_format": "png16", **emulate}}},
         "patterns": {"resolution": N},
         "button": {"driver": "virtual"},
@@ -124,7 +124,7 @@ def test_a_screen_that_cannot_show_the_camera_texels_is_refused_when_the_rig_is_
     display = create_device("display", "glfw", "back monitor", {"layout": "windowed", "monitor": monitor}, context)
     assert context.shared[SCREENS_KEY] == {"back": display}  # no window: registration is plain data
     with pytest.raises(DeviceError, match=r"back monitor: its pattern region is 60x60 pixels.*16x16 texels"):
-        create_device("camera", "ptp", "camera", {"emulate": {"resolution": N}}, context)
+        create_device("camera", "ptp-emulated", "camera", {"emulate": {"resolution": N}}, context)
 
 
 def test_a_glfw_window_reads_back_as_its_pattern_texels(xvfb):

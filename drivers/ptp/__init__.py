@@ -10,10 +10,13 @@ Layers, bottom up:
   :class:`drivers.protocols.Camera` implementation (one owner thread, events,
   capture completion, downloads);
 * :mod:`~drivers.ptp.vendors` - Canon EOS and Nikon plugins;
-* :mod:`~drivers.ptp.emulator` - a camera behind pyusb's backend interface.
+* :mod:`~drivers.ptp.emulator` - a camera behind pyusb's backend interface,
+  the driver's twin (not imported here).
 
 The registry's factory is :func:`create_camera` (entry point ``ptp`` in the
-``envmatte.cameras`` group).
+``envmatte.cameras`` group); the twin's is
+:func:`drivers.ptp.emulator.create_camera` (entry point ``ptp-emulated``: the
+same :class:`PTPCamera` over the emulated bus).
 """
 
 from drivers.ptp.camera import PTPCamera, create_camera

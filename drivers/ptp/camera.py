@@ -33,19 +33,11 @@ Settings (profile ``camera.settings``; every key optional):
 ``chunk_bytes``             objects larger than this are downloaded with GetPartialObject in
                             pieces of this size, where the body has it (4 MiB)
 ``chunk_retries``           a failed piece is fetched again this many times (2)
-``emulate``                 true or a mapping: an :class:`~drivers.ptp.emulator.EmulatedCamera`
-                            instead of USB hardware (keys: image_format, vendor, scene,
-                            resolution, spp, noise, gamma, seed, no_capture_complete,
-                            no_object_added, ...)
 ==========================  ==========================================================
 
-An ``emulate`` camera created by the registry in a rig whose monitors are
-virtual (``driver: virtual``) or real screens that register themselves
-(``driver: glfw``, see ``drivers.virtual.devices.SCREENS_KEY``) photographs
-that rig: what its monitors show at each capture, through the virtual rig's
-light transport, with the object present as the virtual operator left it
-(:func:`drivers.ptp.emulator.make_emulator`). Alone, it photographs a
-virtual rig of its own.
+The emulated body (:mod:`drivers.ptp.emulator`) is a separate driver,
+``ptp-emulated``: its factory builds this class over the emulated pyusb
+backend, so this module never imports its twin.
 
 :meth:`PTPCamera.configure` takes exposure settings; it also accepts the
 camera's whole profile ``settings`` (the engine passes them), where every
@@ -137,7 +129,6 @@ _SETTINGS: dict[str, Any] = {
     "poll_interval_s": 0.05,
     "chunk_bytes": CHUNK_BYTES,
     "chunk_retries": 2,
-    "emulate": None,
 }
 
 
@@ -206,8 +197,6 @@ class PTPCamera:
         settings: Mapping[str, Any] | None = None,
         *,
         backend: Any = None,
-        rig: Any = None,
-        context: Any = None,
     ) -> None:
         self.name = name
         settings = dict(settings or {})
@@ -246,13 +235,6 @@ class PTPCamera:
             raise PTPSettingError(name, "response must be a mapping such as {kind: gamma, gamma: 2.2, white: 255}")
         self.delete_after_download = bool(cfg["delete_after_download"])
         self.download_dir = None if cfg["download_dir"] is None else Path(cfg["download_dir"])
-        self.emulator = None
-        if cfg["emulate"] and backend is None:
-            from drivers.ptp.emulator import EmulatedBackend, make_emulator
-
-            options = cfg["emulate"] if isinstance(cfg["emulate"], Mapping) else {}
-            self.emulator = make_emulator(options, rig=rig, device=name, context=context)
-            backend = EmulatedBackend(self.emulator)
         # setting -> (its name as given, value), applied at open
         given = ("exposure_s", "shutter", "iso", "aperture")
         self._exposure = {canonical(k): (k, cfg[k]) for k in given if cfg[k] is not None}
@@ -331,9 +313,6 @@ class PTPCamera:
     def response(self) -> Mapping[str, Any]:
         if self._response is not None:
             return dict(self._response)
-        if self.emulator is not None:
-            gamma = self.emulator.sensor.gamma
-            return {"kind": "gamma", "gamma": gamma, "white": 255 if self.emulator.image_format == "jpeg" else 65535}
         return dict(DEFAULT_RESPONSE)
 
     @property
@@ -345,8 +324,6 @@ class PTPCamera:
     def open(self) -> None:
         if self._owner is not None:
             return
-        if self.emulator is not None:
-            self.emulator.prepare()  # trace the emulated rig now, not during the first capture's transfer
         owner = _Owner(self.name, self._idle_poll, self.poll_interval_s)
         owner.start()
         self._owner = owner
@@ -871,7 +848,6 @@ class PTPCamera:
 
 #: Keys a :class:`drivers.registry.DriverContext`'s ``shared`` dict may carry for this driver.
 CONTEXT_BACKEND = "drivers.ptp.usb_backend"
-CONTEXT_RIG = "drivers.ptp.virtual_rig"
 
 
 def _from_context(context: Any, key: str) -> Any:
@@ -890,17 +866,7 @@ def create_camera(name: str, settings: Mapping[str, Any] | None = None, context:
 
     ``context`` is the registry's :class:`~drivers.registry.DriverContext`
     (or a plain mapping); its ``shared`` dict may carry
-    ``"drivers.ptp.usb_backend"`` (a pyusb backend to use instead of libusb)
-    and ``"drivers.ptp.virtual_rig"`` (the :class:`~drivers.virtual.VirtualRig`
-    an ``emulate`` camera photographs). Without that rig, an ``emulate``
-    camera in a rig of virtual displays or registered screens photographs the
-    rig's virtual world (see the module notes). No I/O happens until
-    :meth:`PTPCamera.open`.
+    ``"drivers.ptp.usb_backend"`` (:data:`CONTEXT_BACKEND`: a pyusb backend
+    to use instead of libusb). No I/O happens until :meth:`PTPCamera.open`.
     """
-    return PTPCamera(
-        name,
-        settings,
-        backend=_from_context(context, "usb_backend"),
-        rig=_from_context(context, "virtual_rig"),
-        context=context,
-    )
+    return PTPCamera(name, settings, backend=_from_context(context, "usb_backend"))

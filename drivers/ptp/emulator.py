@@ -86,6 +86,8 @@ import numpy as np
 import usb.backend
 import usb.core
 
+from drivers.ptp.camera import PTPCamera, _from_context
+from drivers.ptp.errors import PTPSettingError
 from drivers.ptp.codes import ALL, ClassRequest, ContainerType, DataType, Event, Format, Op, Prop, Response, Vendor
 from drivers.ptp.parser import (
     HEADER,
@@ -1363,3 +1365,61 @@ def make_emulator(options: Mapping[str, Any], rig: Any = None, device: str = "pt
         return EmulatedCamera(rig=rig, **kwargs)
     except (TypeError, ValueError) as exc:
         raise PTPSettingError(device, f"emulate: {exc}") from None
+
+
+#: The key of a :class:`drivers.registry.DriverContext`'s ``shared`` dict that may carry the
+#: :class:`~drivers.virtual.VirtualRig` an emulated camera photographs.
+CONTEXT_RIG = "drivers.ptp.virtual_rig"
+
+
+class EmulatedPTPCamera(PTPCamera):
+    """The PTP driver over an :class:`EmulatedCamera` on its own emulated USB bus.
+
+    ``settings`` are :class:`~drivers.ptp.camera.PTPCamera`'s plus
+    ``emulate``, the mapping :func:`make_emulator` takes (``true`` or absent:
+    its defaults). The body's photometric response is its sensor's unless
+    the ``response`` setting says otherwise.
+    """
+
+    def __init__(self, name: str, settings: Mapping[str, Any] | None = None, *, rig: Any = None, context: Any = None) -> None:
+        settings = dict(settings or {})
+        emulate = settings.pop("emulate", None)
+        if emulate is not None and not isinstance(emulate, (bool, Mapping)):
+            raise PTPSettingError(name, f"emulate = {emulate!r}; it must be true or a mapping of emulate options")
+        self.emulate = dict(emulate) if isinstance(emulate, Mapping) else {}
+        backend = EmulatedBackend()
+        super().__init__(name, settings, backend=backend)  # the body's settings checked before the world is touched
+        self.emulator = backend.add(make_emulator(self.emulate, rig=rig, device=name, context=context))
+
+    @property
+    def response(self) -> Mapping[str, Any]:
+        if self._response is not None:
+            return dict(self._response)
+        white = 255 if self.emulator.image_format == "jpeg" else 65535
+        return {"kind": "gamma", "gamma": self.emulator.sensor.gamma, "white": white}
+
+    def open(self) -> None:
+        if self._owner is None:
+            self.emulator.prepare()  # trace the emulated rig now, not during the first capture's transfer
+        super().open()
+
+    def configure(self, settings: Mapping[str, Any]) -> None:
+        """:meth:`PTPCamera.configure`; ``emulate``, fixed at creation, may be passed with its value."""
+        settings = dict(settings)
+        emulate = settings.pop("emulate", None)
+        if emulate is not None and (dict(emulate) if isinstance(emulate, Mapping) else {}) != self.emulate:
+            raise PTPSettingError(self.name, "cannot change emulate of an open camera; edit the rig profile and restart")
+        super().configure(settings)
+
+
+def create_camera(name: str, settings: Mapping[str, Any] | None = None, context: Any = None) -> EmulatedPTPCamera:
+    """The ``envmatte.cameras`` entry point ``ptp-emulated``: ``factory(name, settings, context) -> device``.
+
+    ``context`` is the registry's :class:`~drivers.registry.DriverContext`
+    (or a plain mapping); its ``shared`` dict may carry :data:`CONTEXT_RIG`
+    (``"drivers.ptp.virtual_rig"``), the rig the camera photographs. Without
+    it, the camera in a rig of virtual displays or registered screens
+    photographs the rig's virtual world, and alone a rig of its own (see
+    :func:`make_emulator`). No I/O happens until :meth:`PTPCamera.open`.
+    """
+    return EmulatedPTPCamera(name, settings, rig=_from_context(context, "virtual_rig"), context=context)

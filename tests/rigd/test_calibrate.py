@@ -224,7 +224,7 @@ def test_a_ptp_body_is_bracketed_through_its_shutter_speeds(tmp_path):
     ptp = {"iso": 100, "shutter": "1/30", "aperture": 8.0, "emulate": {**CAMERA, "image_format": "png16"}}
     path = _profile(tmp_path)
     data = yaml.safe_load(path.read_text())
-    data["camera"] = {"driver": "ptp", "settings": ptp}
+    data["camera"] = {"driver": "ptp-emulated", "settings": ptp}
     path.write_text(yaml.safe_dump(data))
     result = CalibrationJob(load_profile(path), greys=3, stops=1).run()
     # 1/60 .. 1/15 s in steps of x1.5 and x4/3: shutter speeds a body has, keyed as the body reports them.

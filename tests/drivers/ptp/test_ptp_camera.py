@@ -14,7 +14,8 @@ import usb.util
 from drivers.protocols import Camera, Exposure
 from drivers.ptp import PTPCamera, create_camera
 from drivers.ptp.codes import Event, Format, Op, Prop, Vendor
-from drivers.ptp.emulator import EMULATED_PRODUCT, EMULATED_VENDOR, EmulatedBackend, EmulatedCamera
+from drivers.ptp import emulator
+from drivers.ptp.emulator import EMULATED_PRODUCT, EMULATED_VENDOR, EmulatedBackend, EmulatedCamera, EmulatedPTPCamera
 from drivers.ptp.errors import PTPError, PTPSettingError, PTPTimeout, PTPTransportError
 from drivers.ptp.transport import USBTransport
 from envmatte.images import decode_image
@@ -171,17 +172,28 @@ def test_downloaded_objects_are_deleted_from_the_card_unless_kept(make, tmp_path
 def test_the_response_follows_the_setting_or_the_emulated_sensor(make, rig):
     cam, _ = make({"response": {"kind": "linear", "white": 65535}})
     assert cam.response == {"kind": "linear", "white": 65535}
-    cam = create_camera("cam", {"emulate": {"image_format": "png16", "gamma": 2.2, "resolution": 16}})
+    cam = emulator.create_camera("cam", {"emulate": {"image_format": "png16", "gamma": 2.2, "resolution": 16}})
     assert cam.response == {"kind": "gamma", "gamma": 2.2, "white": 65535}
+    given = {"kind": "linear", "white": 65535}
+    assert emulator.create_camera("cam", {"response": given, "emulate": {"gamma": 2.2}}).response == given
     assert create_camera("cam", {})._response is None and create_camera("cam", {}).response["white"] == 255
 
 
+def test_the_production_driver_knows_no_emulate_setting():
+    with pytest.raises(PTPSettingError, match="unknown setting.*emulate"):
+        create_camera("cam", {"emulate": {"resolution": 16}})
+
+
 def test_emulate_from_settings_photographs_a_scene():
-    with create_camera("cam", {"emulate": {"scene": "magnifier", "resolution": 16, "image_format": "png16"}}) as cam:
+    with emulator.create_camera("cam", {"emulate": {"scene": "magnifier", "resolution": 16, "image_format": "png16"}}) as cam:
+        assert isinstance(cam, PTPCamera) and isinstance(cam, Camera)
         image = cam.download(cam.trigger(timeout=5), timeout=5)
         assert image.shape == (16, 16, 3) and image.dtype == np.uint16 and image.max() > 0
+        cam.configure({"emulate": {"scene": "magnifier", "resolution": 16, "image_format": "png16"}, "iso": 200})
+        with pytest.raises(PTPSettingError, match="cannot change emulate"):
+            cam.configure({"emulate": {"scene": "mirror"}})
     with pytest.raises(PTPSettingError, match="unknown emulate option"):
-        create_camera("cam", {"emulate": {"scenery": "x"}})
+        emulator.create_camera("cam", {"emulate": {"scenery": "x"}})
 
 
 def test_what_the_monitors_show_is_what_is_photographed(make, rig):
@@ -266,11 +278,12 @@ def test_list_objects_shows_the_card(opened):
         ({"response": "gamma"}, "response must be a mapping"),
         ({"emulate": {"scene": "teapot"}}, "emulate: unknown scene"),
         ({"emulate": {"image_format": "gif"}}, "emulate: image_format"),
+        ({"emulate": "yes"}, "emulate = 'yes'"),
     ],
 )
 def test_bad_setting_values_name_the_setting(settings, words):
     with pytest.raises(PTPSettingError, match=words) as info:
-        PTPCamera("cam", settings)
+        EmulatedPTPCamera("cam", settings)
     assert info.value.device == "cam"
 
 

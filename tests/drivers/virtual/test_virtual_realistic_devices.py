@@ -5,8 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drivers.ptp import create_camera
-from drivers.ptp.emulator import make_emulator
+from drivers.ptp.emulator import create_camera, make_emulator
 from drivers.ptp.errors import PTPSettingError
 from drivers.registry import DriverContext, create_device
 from drivers.virtual.devices import VirtualWorld
