@@ -18,6 +18,11 @@ from typing import Any, Mapping, Protocol, runtime_checkable
 
 import numpy as np
 
+#: The key of ``DriverContext.shared`` under which a display that draws real pixels publishes
+#: itself: a dict, face (the monitor's role) -> :class:`ScreenSource`. Whatever photographs the
+#: rig's screens reads it (the virtual rig's world does); the display drivers never know who.
+SCREENS_KEY = "drivers.screens"
+
 
 @dataclass(frozen=True)
 class Exposure:
@@ -104,6 +109,22 @@ class Display(Device, Protocol):
 
     def blank(self) -> None:
         """Show black."""
+        ...
+
+
+@runtime_checkable
+class ScreenSource(Protocol):
+    """A display that can read back what it has on screen (published under :data:`SCREENS_KEY`)."""
+
+    name: str
+
+    @property
+    def resolution(self) -> tuple[int, int]:
+        """``(width, height)`` of the pattern region in pixels (no I/O)."""
+        ...
+
+    def texels(self, resolution: int) -> np.ndarray | None:
+        """What the pattern region shows now as ``(N, N, 3)`` float linear RGB in [0, 1]; None while closed."""
         ...
 
 

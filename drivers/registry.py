@@ -62,8 +62,9 @@ class DriverContext:
         keys are prefixed with the driver's module. Used today:
         ``"drivers.virtual.world"`` (the one virtual world, so the virtual
         camera sees what the virtual displays show) and
-        ``"drivers.virtual.screens"`` (role -> GLFW display, so an emulated
-        camera photographs what real windows show).
+        ``"drivers.screens"`` (:data:`drivers.protocols.SCREENS_KEY`: role ->
+        a display that reads back its screen, so an emulated camera
+        photographs what real windows show).
     """
 
     rig: str = ""

@@ -4,7 +4,7 @@ The camera is the PTP driver talking, through pyusb, to the emulated still
 camera (drivers/ptp/emulator.py); the monitors are GLFW windows on a private
 Xvfb screen (drivers/glfw). The emulated camera photographs what the windows
 really have on screen (their ``texels``, registered in the rig's
-``DriverContext.shared["drivers.virtual.screens"]``) through the virtual
+``DriverContext.shared[drivers.protocols.SCREENS_KEY]``) through the virtual
 rig's light transport, so the matte must beat alpha-only compositing against
 the ray tracer's ground truth just as the session on the virtual devices does
 (tests/rigd/test_start_session.py).
@@ -116,7 +116,7 @@ def test_an_emulated_ptp_frame_retaken_is_the_same_frame():
 def test_a_screen_that_cannot_show_the_camera_texels_is_refused_when_the_rig_is_built():
     pytest.importorskip("glfw", reason="the glfw package cannot load its shared library")
     from drivers.registry import DriverContext, create_device
-    from drivers.virtual.devices import SCREENS_KEY
+    from drivers.protocols import SCREENS_KEY
     from envmatte.errors import DeviceError
 
     context = DriverContext(rig="t")
@@ -128,16 +128,15 @@ def test_a_screen_that_cannot_show_the_camera_texels_is_refused_when_the_rig_is_
 
 
 def test_a_glfw_window_reads_back_as_its_pattern_texels(xvfb):
-    from drivers.glfw.display import SCREENS_KEY, GlfwDisplay
-    from drivers.virtual import devices
+    from drivers.glfw.display import GlfwDisplay
+    from drivers.protocols import ScreenSource
     from envmatte.errors import DeviceError
 
-    assert SCREENS_KEY == devices.SCREENS_KEY  # spelt out in the glfw driver, which does not import the virtual rig
     rng = np.random.default_rng(1)
     pattern = rng.integers(0, 256, (32, 32, 3)).astype(np.uint8)
     display = GlfwDisplay("back monitor", {"layout": "windowed", "window_position": [10, 20],
                                            "window_size": [80, 64], "region": [8, 0, 64, 64], "verify": True})
-    assert display.texels(32) is None  # closed: dark
+    assert isinstance(display, ScreenSource) and display.texels(32) is None  # closed: dark
     with display:
         display.show(pattern)  # each texel as 2x2 pixels
         np.testing.assert_array_equal(display.texels(32), pattern.astype(np.float32) / 255)

@@ -7,14 +7,15 @@ call is carried out on the process's GLFW thread
 and processed by the X server, and, with ``verify: true``, read back from
 the screen equal to the expected 8-bit image.
 
-In a rig, the factory (:func:`create_display`) also registers the display,
-by its monitor's role, in ``context.shared["drivers.virtual.screens"]``
-(:data:`SCREENS_KEY`, the same key as ``drivers.virtual.devices.SCREENS_KEY``;
-spelt out here so that this driver does not import the virtual rig). A
-camera emulated on the virtual rig (``driver: ptp`` with ``emulate``, or
-``driver: virtual``) then photographs what the window really has on screen:
-:meth:`GlfwDisplay.texels` reads the pattern region back and maps it onto
-the pattern's texel grid. Nothing else reads the registration.
+In a rig, the factory (:func:`create_display`) also publishes the display,
+by its monitor's role, in ``context.shared[SCREENS_KEY]``
+(:data:`drivers.protocols.SCREENS_KEY`; the display is a
+:class:`drivers.protocols.ScreenSource`). Whatever photographs the rig's
+screens reads it there; this driver knows nothing of who does (today a
+camera emulated on the virtual rig, ``driver: ptp-emulated`` or ``driver:
+virtual``, photographing what the window really has on screen through
+:meth:`GlfwDisplay.texels`, which reads the pattern region back and maps it
+onto the pattern's texel grid).
 """
 
 from __future__ import annotations
@@ -27,10 +28,8 @@ import numpy as np
 from drivers.glfw.settings import GlfwDisplaySettings, integer_scale, parse_settings, to_uint8
 from drivers.glfw.thread import GlfwThread
 from drivers.glfw.window import PatternWindow
+from drivers.protocols import SCREENS_KEY
 from envmatte.errors import DeviceError
-
-#: The ``DriverContext.shared`` key under which displays register (role -> display) for emulated cameras.
-SCREENS_KEY = "drivers.virtual.screens"
 
 
 class GlfwDisplay:
@@ -204,10 +203,10 @@ class GlfwDisplay:
 def create_display(name: str, settings: Mapping[str, Any], context: Any = None) -> GlfwDisplay:
     """Registry factory (entry point ``glfw`` in ``envmatte.displays``).
 
-    Registers the display in ``context.shared[SCREENS_KEY]`` under its
+    Publishes the display in ``context.shared[SCREENS_KEY]`` under its
     monitor's role (``settings["monitor"]["role"]``, which the registry
-    passes), for a camera emulated on the virtual rig; a context without
-    ``shared``, or settings without a role, register nothing.
+    passes), for whatever photographs the rig's screens; a context without
+    ``shared``, or settings without a role, publish nothing.
     """
     display = GlfwDisplay(name, settings, context)
     monitor = settings.get("monitor") if isinstance(settings, Mapping) else None

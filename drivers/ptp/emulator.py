@@ -19,7 +19,7 @@ What it photographs (its scene), in order of precedence:
   read back from the X screen) and whether the virtual operator has put the
   object in. :func:`make_emulator` wires it when the camera is created in a
   :class:`~drivers.registry.DriverContext` whose monitors are virtual or
-  registered screens (``drivers.virtual.devices.SCREENS_KEY``); the
+  registered screens (``drivers.protocols.SCREENS_KEY``); the
   ``emulate`` settings then configure that world (scene, resolution, spp,
   noise, gamma, seed), as a virtual camera's settings would. Each photograph
   draws its noise from what it shows, so a retaken or resumed frame is the

@@ -87,8 +87,9 @@ Real screens in the virtual rig
 -------------------------------
 A display driver that draws real pixels (``drivers.glfw``) may stand in for
 a virtual monitor: its factory registers the display, by its monitor's role,
-in the dict ``DriverContext.shared[SCREENS_KEY]`` (``"drivers.virtual.screens"``,
-face -> :class:`ScreenSource`). The world then counts that face as one of
+in the dict ``DriverContext.shared[SCREENS_KEY]``
+(:data:`drivers.protocols.SCREENS_KEY`, face ->
+:class:`~drivers.protocols.ScreenSource`). The world then counts that face as one of
 the rig's monitors, and every photograph reads what each registered screen
 has on screen *now* (:meth:`ScreenSource.texels`: the pattern region read
 back from the X server and averaged over each texel's ``k x k`` pixels), so
@@ -114,13 +115,13 @@ import hashlib
 import threading
 import time
 from collections import deque
-from typing import Any, Literal, Mapping, Optional, Protocol, Union
+from typing import Any, Literal, Mapping, Optional, Union
 
 import numpy as np
 import scipy.ndimage
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from drivers.protocols import Exposure
+from drivers.protocols import SCREENS_KEY, Exposure
 from drivers.registry import DriverContext
 from drivers.settings import parse_settings
 from drivers.virtual.camera import VirtualCamera
@@ -133,9 +134,6 @@ from envmatte.errors import DeviceError, DeviceTimeout
 
 #: Where the world lives in ``DriverContext.shared``.
 WORLD_KEY = "drivers.virtual.world"
-#: Where display drivers that draw real screens register them in ``DriverContext.shared``:
-#: a dict, face (the monitor's role) -> :class:`ScreenSource`. drivers/glfw/display.py writes it.
-SCREENS_KEY = "drivers.virtual.screens"
 #: Events kept in :attr:`VirtualWorld.events` (a daemon runs for weeks).
 EVENTS_KEPT = 10_000
 
@@ -313,21 +311,6 @@ def _sleep_until(deadline: float) -> None:
 # --- the world --------------------------------------------------------------
 
 
-class ScreenSource(Protocol):
-    """A display whose real screen lights the virtual rig (registered under :data:`SCREENS_KEY`)."""
-
-    name: str
-
-    @property
-    def resolution(self) -> tuple[int, int]:
-        """``(width, height)`` of the pattern region in pixels (no I/O)."""
-        ...
-
-    def texels(self, resolution: int) -> np.ndarray | None:
-        """What the pattern region shows now as ``(N, N, 3)`` float linear RGB in [0, 1]; None while closed."""
-        ...
-
-
 def _check_screen(source: Any, face: str, n: int, camera: str) -> None:
     """A registered screen must drive a face of the rig and show N texels by an integer factor."""
     name = getattr(source, "name", face)
@@ -369,7 +352,7 @@ class VirtualWorld:
         # The sensor's noise generator is not thread-safe: one render at a time.
         self._render_lock = threading.Lock()
         self._screens: dict[str, np.ndarray] = {}
-        #: Real screens of the rig, face -> ScreenSource (the context's SCREENS_KEY dict, shared with their drivers).
+        #: Real screens of the rig, face -> drivers.protocols.ScreenSource (the context's SCREENS_KEY dict).
         self.screens: dict[str, Any] = {} if screens is None else screens
         self._object_present = False
         self._faces: dict[str, str] = {}
