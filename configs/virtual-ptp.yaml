@@ -14,6 +14,8 @@
 # rig's ray-traced light transport, with the object in place or not as the
 # virtual operator left it.
 #
+# object              what is photographed, naming each session that does not
+#                     name its own (`rigctl start-session --object`).
 # monitors            the faces, backdrop first. `driver: glfw` draws the pattern
 #                     in a window; `role` also names the face of the virtual rig
 #                     that window lights (back = backdrop, left/right = sidedrops).
@@ -52,6 +54,7 @@
 # storage.root        sessions are stored under ./sessions.
 
 name: virtual-ptp
+object: glass-sphere
 
 monitors:
   - role: back

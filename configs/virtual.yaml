@@ -4,6 +4,8 @@
 # session runs on any machine (CI, a laptop). `rigctl profile schema` prints the
 # schema of every key; the virtual drivers read the settings below.
 #
+# object              what is photographed, naming each session that does not
+#                     name its own (`rigctl start-session --object`).
 # monitors            the faces, backdrop first. `driver: virtual` is a simulated
 #                     monitor; `role` names the face the ray tracer renders
 #                     (back = backdrop behind the object, left/right = sidedrops).
@@ -38,6 +40,7 @@
 # storage.root        sessions are stored under ./sessions.
 
 name: virtual
+object: glass-sphere
 
 monitors:
   - role: back

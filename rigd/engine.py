@@ -33,7 +33,8 @@ Extraction per face
     its solve), each sidedrop after it (a sidedrop's solve needs the
     backdrop's coverage classes and texture profiles, not its alpha).
     When every face is solved the matte is assembled and saved
-    atomically as ``matte.npz``, with ``composite-sky.png`` beside it.
+    atomically as ``matte.npz``, with ``composite-sky.png`` beside it (the
+    matte over :mod:`compositing.preview`'s built-in sky).
 
 States: :mod:`rigd.states`; frames in flight: :mod:`rigd.downloads`; extraction
 face by face: :mod:`rigd.face_extraction`; storage and the event log: :mod:`rigd.store`.
@@ -75,10 +76,6 @@ from rigd.states import ACTIVE, FINAL, State, StateMachine, Transition
 from rigd.store import EventLog, SessionStore, StoredSession, fingerprint, last_state, storing
 
 log = logging.getLogger(__name__)
-
-#: The composite written beside the matte, over this test background.
-COMPOSITE_BACKGROUND = "sky"
-
 
 # -- status and progress ---------------------------------------------------------
 
@@ -281,8 +278,9 @@ class Engine:
         Where sessions live (``profile.storage.root`` by default).
     session : StoredSession, optional
         A session to resume; a new one is created when None.
-    object_name : str
-        Recorded in the manifest and the session's directory name.
+    object_name : str, optional
+        Recorded in the manifest and the session's directory name; the
+        profile's ``object`` by default.
     open_devices : callable, optional
         ``open_devices(profile) -> RigDevices`` (a context manager with
         ``displays``, ``camera``, ``stage``, ``button``);
@@ -331,7 +329,7 @@ class Engine:
         self.profile = profile
         self.store = store or SessionStore(profile.storage.root)
         self.stored = session
-        self.object_name = object_name or str(profile.camera.settings.get("scene", "object"))
+        self.object_name = object_name or profile.object
         self.open_devices = open_devices or _default_open
         self.progress = progress
         self.confirmations = confirmations
@@ -566,12 +564,12 @@ class Engine:
 
     def _save(self, matte: EnvironmentMatte) -> dict[str, Path]:
         from compositing.composite import composite
-        from rigd.evaluate import environments
+        from compositing.preview import PREVIEW, preview_environment
 
         root = self.stored.root
         matte.meta["session"] = {"path": str(root), "rig": self.stored.session.manifest.rig}
-        env = environments(matte.faces, self.sequence.resolution)[COMPOSITE_BACKGROUND]
-        composite_path = root / f"composite-{COMPOSITE_BACKGROUND}.png"
+        env = preview_environment(matte.faces, self.sequence.resolution)
+        composite_path = root / f"composite-{PREVIEW}.png"
         with storing(root):  # a full disk is a StorageError, the frames are kept
             matte_path = save_matte(matte, root / "matte.npz")
             write_png(composite_path, to_uint8(composite(matte, env)))

@@ -200,6 +200,9 @@ class RigProfile(_Strict):
     """A whole rig."""
 
     name: str = Field(min_length=1, description="the rig's name, recorded in every session")
+    object: str = Field(
+        "object", min_length=1, description="what is photographed when a session names none (--object): the session's name and manifest"
+    )
     monitors: list[MonitorConfig] = Field(min_length=1)
     camera: CameraConfig
     timing: TimingConfig = TimingConfig()

@@ -9,8 +9,11 @@ import time
 import numpy as np
 import pytest
 
+from compositing.composite import composite
+from compositing.preview import preview_environment
 from drivers.protocols import Exposure
 from envmatte.errors import DeviceError, DevicesUnavailable, DeviceTimeout, StateError
+from envmatte.images import read_image, to_uint8
 from extraction.matte import load_matte
 from extraction.patterns import PatternSequence
 from rigd.downloads import check_frame
@@ -201,7 +204,7 @@ def events(session_dir):
 
 
 def test_a_full_session_goes_through_every_state_and_stores_everything(tmp_path):
-    profile = make_profile(tmp_path)
+    profile = make_profile(tmp_path).model_copy(update={"object": "Wine glass"})  # no --object: the profile's
     rig = FakeRig()
     result = run(profile, rig)
     assert result.state is S.DONE, result.error
@@ -210,14 +213,24 @@ def test_a_full_session_goes_through_every_state_and_stores_everything(tmp_path)
     assert [e["new"] for e in log if e["kind"] == "state"] == [s.value for s in FULL[1:]]
     frames = [e for e in log if e["kind"] == "frame"]
     manifest = json.loads((result.session / "manifest.json").read_text())
+    assert manifest["rig"]["object"] == "Wine glass" and result.session.name.endswith("-wine-glass")
     assert len(frames) == len(manifest["frames"]) == FRAMES
     assert {f["sha256"] for f in frames} == {f["sha256"] for f in manifest["frames"]}
-    assert load_matte(result.matte).faces == ("back", "left", "right")
-    assert result.composite.stat().st_size > 0
+    matte = load_matte(result.matte)
+    assert matte.faces == ("back", "left", "right")
+    # The preview composite is the matte over the built-in sky, whatever the camera is.
+    assert result.composite.name == "composite-sky.png"
+    np.testing.assert_array_equal(read_image(result.composite), to_uint8(composite(matte, preview_environment(matte.faces, N))))
     assert rig.camera.configured == {"iso": 100}  # the profile's exposure settings are applied
     assert rig.button.messages == [REMOVE, PLACE]
     assert result.status.frames_done == result.status.frames_total == FRAMES
     assert all(s == "done" for s in result.status.extraction.values())
+
+
+def test_the_object_given_comes_before_the_profiles(tmp_path):
+    profile = make_profile(tmp_path).model_copy(update={"object": "Wine glass"})
+    assert Engine(profile, object_name="Magnifier", open_devices=FakeRig().open).object_name == "Magnifier"
+    assert Engine(profile, open_devices=FakeRig().open).object_name == "Wine glass"
 
 
 def test_the_backdrop_is_extracted_while_the_sidedrops_are_captured(tmp_path):

@@ -96,6 +96,7 @@ def test_every_default():
                                          "camera": {"driver": "c"}})
     assert profile.model_dump() == {
         "name": "n",
+        "object": "object",
         "monitors": [{"driver": "d", "settings": {}, "role": "back", "match": None, "position": None,
                       "resolution": (8, 8), "region": None}],
         "camera": {"driver": "c", "settings": {}, "calibration": "none", "calibration_max_age_days": 30.0},
