@@ -7,17 +7,8 @@ import time
 
 import pytest
 
-from drivers.hid import (
-    EmulatedHidTransport,
-    HidapiTransport,
-    HidButton,
-    HidButtonSettings,
-    HidTransport,
-    bounce,
-    create_button,
-    press,
-    unplug,
-)
+from drivers.hid import HidapiTransport, HidButton, HidButtonSettings, HidTransport, create_button
+from drivers.hid.emulated import EmulatedHidTransport, bounce, press, unplug
 from drivers.protocols import Button
 from envmatte.errors import DeviceError
 
