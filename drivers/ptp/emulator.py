@@ -87,8 +87,8 @@ import usb.backend
 import usb.core
 
 from drivers.ptp.camera import PTPCamera, _from_context
-from drivers.ptp.errors import PTPSettingError
 from drivers.ptp.codes import ALL, ClassRequest, ContainerType, DataType, Event, Format, Op, Prop, Response, Vendor
+from drivers.ptp.errors import PTPSettingError
 from drivers.ptp.parser import (
     HEADER,
     HEADER_LEN,
