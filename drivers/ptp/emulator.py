@@ -86,6 +86,7 @@ import numpy as np
 import usb.backend
 import usb.core
 
+from drivers.protocols import OK, DoctorCheck, Verdict
 from drivers.ptp.camera import PTPCamera, _from_context
 from drivers.ptp.codes import ALL, ClassRequest, ContainerType, DataType, Event, Format, Op, Prop, Response, Vendor
 from drivers.ptp.errors import PTPSettingError
@@ -1423,3 +1424,10 @@ def create_camera(name: str, settings: Mapping[str, Any] | None = None, context:
     :func:`make_emulator`). No I/O happens until :meth:`PTPCamera.open`.
     """
     return EmulatedPTPCamera(name, settings, rig=_from_context(context, "virtual_rig"), context=context)
+
+
+#: What ``rigctl doctor`` says of an emulated camera: there is no hardware to look for.
+EMULATED = Verdict(OK, "ok (ptp-emulated): a PTP camera in software on an emulated USB bus, nothing to plug in")
+
+#: Its part of ``rigctl doctor`` (entry point ``ptp-emulated`` in ``envmatte.doctor``).
+CHECK = DoctorCheck(devices=(("camera", "ptp-emulated"),), check=lambda specs, _: [[EMULATED] for _spec in specs])
