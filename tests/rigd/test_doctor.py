@@ -202,6 +202,14 @@ def test_the_profiles_camera_is_found_by_its_usb_ids(tmp_path, camera):
     assert not doctor.missing(findings)
 
 
+def test_an_emulated_camera_in_a_profile_needs_nothing_plugged_in(tmp_path):
+    path = write_profile(tmp_path, camera={"driver": "ptp-emulated", "settings": {"emulate": {"resolution": 16}}})
+    findings = diagnose(load_profile(path), usb_backend=EmulatedBackend())  # an empty bus: no camera attached
+    cam = only(findings, "profile virtual", "camera (ptp-emulated)")
+    assert cam.status == OK and cam.detail.startswith("ok (ptp-emulated)")
+    assert not doctor.missing(findings)
+
+
 def test_a_camera_with_other_ids_does_not_count_and_the_report_says_what_it_saw(tmp_path, camera):
     _, backend = camera
     path = write_profile(tmp_path, camera={"driver": "ptp", "settings": {"vendor_id": 0x04A9}})
@@ -479,7 +487,7 @@ def test_an_install_whose_entry_points_are_stale_says_to_reinstall(monkeypatch):
 
 def test_every_shipped_check_is_installed_and_checks_installed_drivers():
     checks, broken = registry.doctor_checks()
-    assert not broken and set(checks) == {"ptp", "glfw", "grbl", "hid", "virtual"}
+    assert not broken and set(checks) == {"ptp", "ptp-emulated", "glfw", "grbl", "hid", "virtual"}
     for check in checks.values():
         for kind, driver in check.devices:
             assert driver in registry.available_drivers(kind)
