@@ -11,36 +11,20 @@ write many files creates DIR).
 from __future__ import annotations
 
 import argparse
-import contextlib
+import difflib
 import errno
 import os
 import sys
+from importlib import metadata
 from pathlib import Path
-from typing import Callable, Iterator, Sequence
-
-from tqdm import tqdm
+from typing import Sequence
 
 from envmatte.atomic import atomic_write_text
 from envmatte.errors import EnvMatteError, UsageError
-from envmatte.images import read_float_image, to_uint8, write_png
+from envmatte.images import COLORSPACES, image_format, read_linear_image, to_uint8, write_image, write_png
 from extraction.patterns import PatternSequence
 from rigd import cli_calibrate, cli_daemon, cli_doctor, cli_profile, cli_session
-
-
-@contextlib.contextmanager
-def _progress_bar(desc: str, unit: str) -> Iterator[Callable[[int, int], None]]:
-    """A ``progress(done, total)`` callback drawing a terminal bar on stderr."""
-    bar = tqdm(desc=desc, unit=unit, file=sys.stderr, dynamic_ncols=True)
-
-    def update(done: int, total: int) -> None:
-        bar.total = total
-        bar.n = done
-        bar.refresh()
-
-    try:
-        yield update
-    finally:
-        bar.close()
+from rigd.cli_progress import Progress, add_verbosity_options, log, verbosity
 
 
 #: Texels per side the image commands accept: beyond this an image would not fit in memory.
@@ -97,9 +81,9 @@ def _simulate(args: argparse.Namespace, output: str | Path):
     camera = VirtualCamera(noise=args.noise, gamma=args.gamma, seed=args.seed)
     rig = VirtualRig(args.scene, resolution=args.resolution, spp=args.spp, faces=faces, camera=camera, seed=args.seed)
     sequence = PatternSequence(args.resolution, levels=args.levels or 0)
-    print(f"tracing {args.scene} at {args.resolution}x{args.resolution}, {args.spp} rays per pixel...", file=sys.stderr)
+    log.info("tracing %s at %dx%d, %d rays per pixel...", args.scene, args.resolution, args.resolution, args.spp)
     rig.transport  # build the light transport before the progress bar starts
-    with _progress_bar("capturing", "frame") as progress:
+    with Progress("capturing", "frame") as progress:
         session = simulate_session(rig, output, sequence=sequence, progress=progress)
     print(f"session with {len(session.manifest.frames)} frames written to {session.root}")
     return rig, session
@@ -119,7 +103,7 @@ def _extract(args: argparse.Namespace, session, out: Path):
     from rigd.extract import extract_session
 
     settings = ExtractionSettings(eps=args.eps, coarse_cells=args.coarse_cells, depth=args.depth)
-    with _progress_bar("extracting", "tile") as progress:
+    with Progress("extracting", "tile") as progress:
         matte = extract_session(session, settings, progress=progress)
     save_matte(matte, out)
     print(f"environment matte ({', '.join(matte.faces)}) written to {out}")
@@ -141,6 +125,7 @@ def _cmd_composite(args: argparse.Namespace) -> None:
     from extraction.matte import load_matte
 
     out = output_file(args.output)
+    image_format(out, args.bit_depth)  # refuse an unknown format before the work
     matte = load_matte(args.matte)
     textures = {}
     for name, path in _face_images(args).items():
@@ -148,9 +133,8 @@ def _cmd_composite(args: argparse.Namespace) -> None:
             raise UsageError(
                 f"the matte {args.matte} has no face {name!r} for {path}; it has: {', '.join(matte.faces)}"
             )
-        textures[name] = read_float_image(path)
-    image = composite(matte, textures)
-    write_png(out, to_uint8(image))
+        textures[name] = read_linear_image(path, colorspace=args.colorspace)
+    write_image(out, composite(matte, textures), bit_depth=args.bit_depth)
     print(f"composite written to {out}")
 
 
@@ -158,11 +142,13 @@ def _cmd_backgrounds(args: argparse.Namespace) -> None:
     from drivers.virtual.backgrounds import BACKGROUNDS, background
 
     _check_resolution(args.resolution)
+    suffix = f".{args.format}"
+    image_format(f"x{suffix}", args.bit_depth)
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
     for name, (_, description) in BACKGROUNDS.items():
-        write_png(out / f"{name}.png", to_uint8(background(name, args.resolution)))
-        print(f"{name}.png  {description}")
+        write_image(out / f"{name}{suffix}", background(name, args.resolution), bit_depth=args.bit_depth)
+        print(f"{name}{suffix}  {description}")
 
 
 def _cmd_demo(args: argparse.Namespace) -> None:
@@ -178,10 +164,22 @@ def _cmd_demo(args: argparse.Namespace) -> None:
     print(f"\nPSNR over the object's pixels against the ray-traced ground truth ({args.scene}):")
     print(f"{'background':12s} {'env. matte':>11s} {'alpha only':>11s}")
     for s, (name, parts) in zip(scores, images.items()):
-        write_png(out / f"composite-{name}.png", to_uint8(parts["matte"]))
+        write_image(out / f"composite-{name}.png", parts["matte"])
         print(f"{s.background:12s} {s.matte_db:9.1f} dB {s.alpha_db:8.1f} dB")
-    write_png(out / "comparison.png", to_uint8(comparison_sheet(images)))
+    write_image(out / "comparison.png", comparison_sheet(images, scores))
     print(f"\n{out / 'comparison.png'}: per background, alpha composite | environment matte | ground truth")
+
+
+def _add_image_options(p: argparse.ArgumentParser, *, read: bool) -> None:
+    p.add_argument(
+        "--bit-depth", type=int, choices=(8, 16),
+        help="bits per sample of PNG (default 8) and TIFF (default 16); JPEG is 8, OpenEXR float32",
+    )
+    if read:
+        p.add_argument(
+            "--colorspace", choices=COLORSPACES,
+            help="transfer curve of the input images (default: srgb for 8/16-bit files, linear for float ones)",
+        )
 
 
 def _add_simulation_options(p: argparse.ArgumentParser) -> None:
@@ -200,8 +198,29 @@ def _add_extraction_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--depth", type=int, help="refinement levels (default: down to one texel)")
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with "did you mean ...?" for a mistyped command or choice (subcommands inherit it)."""
+
+    def _check_value(self, action: argparse.Action, value: object) -> None:
+        # argparse's one check of a value against its choices; the message is what changes.
+        if action.choices is not None and value not in action.choices and isinstance(value, str):
+            close = difflib.get_close_matches(value, [str(c) for c in action.choices], n=3)
+            hint = f"; did you mean {' or '.join(close)}?" if close else f" (choose from {', '.join(map(str, action.choices))})"
+            raise argparse.ArgumentError(action, f"invalid choice: {value!r}{hint}")
+        super()._check_value(action, value)
+
+
+def _version() -> str:
+    try:
+        return metadata.version("envmatte")
+    except metadata.PackageNotFoundError:  # run from a checkout that was never installed
+        return "unknown (not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="rigctl", description="Environment-matting rig control.")
+    parser = _Parser(prog="rigctl", description="Environment-matting rig control.")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    add_verbosity_options(parser)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     patterns = sub.add_parser("patterns", help="the capture pattern sequence")
@@ -231,7 +250,11 @@ def build_parser() -> argparse.ArgumentParser:
     comp.add_argument("--left", help="image for the left sidedrop")
     comp.add_argument("--right", help="image for the right sidedrop")
     comp.add_argument("--face", action="append", metavar="NAME=IMAGE", help="image for any other face")
-    comp.add_argument("-o", "--output", required=True, help="output PNG, in an existing folder")
+    comp.add_argument(
+        "-o", "--output", required=True,
+        help="output image, in an existing folder: .png, .tif, .jpg (sRGB) or .exr (float32 linear)",
+    )
+    _add_image_options(comp, read=True)
     comp.set_defaults(func=_cmd_composite)
 
     demo = sub.add_parser("demo", help="the main job on the virtual rig: simulate, extract, composite, compare")
@@ -241,7 +264,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_extraction_options(demo)
     demo.set_defaults(func=_cmd_demo)
 
-    bgs = sub.add_parser("backgrounds", help="write the virtual rig's test backgrounds as PNG")
+    bgs = sub.add_parser("backgrounds", help="write the virtual rig's test backgrounds as images")
+    bgs.add_argument("--format", choices=("png", "tif", "jpg", "exr"), default="png", help="file format (default png)")
+    _add_image_options(bgs, read=False)
     bgs.add_argument("--resolution", type=int, default=512, help=f"texels per side, 2 to {MAX_RESOLUTION} (default 512)")
     bgs.add_argument("-o", "--output", required=True, help="output directory (created)")
     bgs.set_defaults(func=_cmd_backgrounds)
@@ -254,7 +279,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if not argv:  # no command: show them all, a usage error (status 2) like any other
+        parser.print_help(sys.stderr)
+        return 2
+    args = parser.parse_args(argv)
+    with verbosity(args):
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
     try:
         args.func(args)
         sys.stdout.flush()  # a closed pipe shows here, not at exit

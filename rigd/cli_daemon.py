@@ -12,15 +12,15 @@ another user, a refusal, no answer, a garbled answer) is a
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from tqdm import tqdm
-
 from envmatte.errors import DaemonNotRunning, DaemonProtocolError, EnvMatteError
+from rigd.cli_progress import Progress
 from rigd.ipc import DEFAULT_DAEMON_USER, client_socket_path, request
 
 #: How often a following rigctl asks the daemon for its status.
@@ -71,30 +71,32 @@ def daemon_running(daemon: Endpoint) -> bool:
 
 def follow(daemon: Endpoint) -> dict[str, Any]:
     """Show the daemon's session progress until it ends; return its result."""
-    bar = tqdm(desc="capturing (rigd)", unit="frame", file=sys.stderr, dynamic_ncols=True)
     prompted = None
-    try:
+    with Progress("capturing (rigd)", "frame") as progress:
         while True:
             status = daemon.status()
-            bar.total = status["frames_total"] or None
-            bar.n = status["frames_done"]
-            bar.set_postfix_str(status["state"], refresh=True)
+            progress.update(status["frames_done"], status["frames_total"], state=status["state"])
             if status["prompt"] and status["prompt"] != prompted:
                 prompted = status["prompt"]
-                tqdm.write(f"rigd asks: {prompted}  (confirm with `rigctl confirm`)", file=sys.stderr)
+                progress.write(f"rigd asks: {prompted}  (confirm with `rigctl confirm`)")
             if not status["running"] and "result" in status:
                 return status["result"]
             time.sleep(POLL_S)
-    finally:
-        bar.close()
 
 
-def finish(result: dict[str, Any]) -> None:
-    """Print the daemon's session result like the in-process one, or raise its error."""
+def finish(result: dict[str, Any], *, as_json: bool = False, error: EnvMatteError | None = None) -> None:
+    """Print a session's result (rigd's, or the in-process one's), or raise its error.
+
+    With ``as_json`` the result is one JSON object on stdout whatever the
+    outcome; a session that did not finish still raises (rigctl exits 1).
+    """
+    if as_json:
+        print(json.dumps(result))
     if result["state"] == "done":
-        print(f"session:   {result['session']}")
-        print(f"matte:     {result['matte']}")
-        print(f"composite: {result['composite']}")
+        if not as_json:
+            print(f"session:   {result['session']}")
+            print(f"matte:     {result['matte']}")
+            print(f"composite: {result['composite']}")
         return
     if result["resumable"]:
         print(
@@ -102,11 +104,14 @@ def finish(result: dict[str, Any]) -> None:
             f"every stored frame is kept: `rigctl resume {result['session']}` continues it",
             file=sys.stderr,
         )
-    raise EnvMatteError(result["error"] or f"session {result['session']} ended {result['state']}")
+    raise error or EnvMatteError(result["error"] or f"session {result['session']} ended {result['state']}")
 
 
 def _cmd_status(args: argparse.Namespace) -> None:
     status = endpoint(args).status()
+    if args.json:
+        print(json.dumps(status))
+        return
     print(status["line"] + (f" ({status['session']})" if status["session"] else ""))
     if status["prompt"]:
         print(f"waiting for the operator: {status['prompt']}  (rigctl confirm)")
@@ -133,9 +138,14 @@ def add_socket_option(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def add_json_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", action="store_true", help="print one JSON object on stdout (for scripts), nothing else there")
+
+
 def register(sub) -> None:
     """Add ``status``, ``confirm``, ``abort`` and ``pause`` to rigctl's subcommands."""
     status = sub.add_parser("status", help="what rigd is doing: state, frame n of N, rate, time left")
+    add_json_option(status)
     status.set_defaults(func=_cmd_status)
     confirm = sub.add_parser("confirm", help="confirm the operator step rigd is waiting for")
     confirm.add_argument("--no", dest="ok", action="store_false", help="decline instead (the session pauses)")

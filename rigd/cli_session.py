@@ -8,18 +8,18 @@ a profile without a button asks the operator on the terminal (Enter confirms).
 from __future__ import annotations
 
 import argparse
+import json
 import select
 import sys
-import threading
+from dataclasses import asdict
 from pathlib import Path
+from typing import Any
 
-from tqdm import tqdm
-
-from envmatte.errors import EnvMatteError, UsageError
-from rigd.cli_daemon import add_socket_option, daemon_running, endpoint, finish, follow
+from envmatte.errors import UsageError
+from rigd.cli_daemon import add_json_option, add_socket_option, daemon_running, endpoint, finish, follow
+from rigd.cli_progress import Progress
 from rigd.engine import Confirmations, SessionResult, Status, dry_run, full_plan, plan_summary
 from rigd.plan import describe
-from rigd.states import State
 
 
 def _profile(path: str | None):
@@ -43,55 +43,52 @@ class TerminalConfirmations(Confirmations):
 
 
 class _Bar:
-    """A tqdm bar fed by the engine's progress callback (from its threads)."""
+    """The engine's progress callback (called from its threads) drawn as rigctl's progress."""
 
     def __init__(self) -> None:
-        self._bar = tqdm(desc="capturing", unit="frame", file=sys.stderr, dynamic_ncols=True)
-        self._lock = threading.Lock()
+        self._progress = Progress("capturing", "frame")
 
     def __call__(self, status: Status) -> None:
-        with self._lock:
-            self._bar.total = status.frames_total or None
-            self._bar.n = status.frames_done
-            post = str(status.state)
-            if status.prompt:
-                post += ": waiting for the operator"
-            elif status.eta_s is not None and status.state in (State.REFERENCE, State.OBJECT):
-                post += f", {status.eta_s:.0f} s left"
-            faces = [f for f, s in status.extraction.items() if s == "done"]
-            if faces:
-                post += f"; extracted {','.join(faces)}"
-            self._bar.set_postfix_str(post, refresh=False)
-            self._bar.refresh()
+        state = str(status.state)
+        note = ""
+        if status.prompt:
+            note = ": waiting for the operator"
+        elif status.time_left() is not None:
+            note = f", {status.time_left():.0f} s left"
+        faces = [f for f, s in status.extraction.items() if s == "done"]
+        if faces:
+            state += f"; extracted {','.join(faces)}"
+        self._progress.update(status.frames_done, status.frames_total, state=state, note=note)
 
     def close(self) -> None:
-        with self._lock:
-            self._bar.close()
+        self._progress.close()
 
 
-def _print_plan(plan) -> None:
+def _print_plan(plan, args: argparse.Namespace, head: str) -> None:
+    if args.json:
+        print(json.dumps({"dry_run": True, "what": head, "commands": [describe(c) for c in plan], "summary": plan_summary(plan)}))
+        return
+    print(head)
     width = len(str(len(plan)))
     for i, command in enumerate(plan, 1):
         print(f"{i:>{width}}  {describe(command)}")
     print(f"\n{len(plan)} commands: {plan_summary(plan)}")
 
 
-def _finish(result: SessionResult) -> None:
+def result_dict(result: SessionResult) -> dict[str, Any]:
+    """A session's result in the shape rigd reports it (``status``'s ``result``)."""
+    def text(value: object) -> str | None:
+        return None if value is None else str(value)
+
+    return {
+        "state": str(result.state), "session": text(result.session), "matte": text(result.matte),
+        "composite": text(result.composite), "error": text(result.error), "resumable": result.resumable,
+    }
+
+
+def _finish(result: SessionResult, args: argparse.Namespace) -> None:
     """Print where everything is, or raise the error that stopped the session."""
-    if result.state is State.DONE:
-        print(f"session:   {result.session}")
-        print(f"matte:     {result.matte}")
-        print(f"composite: {result.composite}")
-        return
-    if result.session is not None and result.resumable:
-        print(
-            f"rigctl: session {result.session} is {result.state}; "
-            f"every stored frame is kept: `rigctl resume {result.session}` continues it",
-            file=sys.stderr,
-        )
-    if result.error is not None:
-        raise result.error
-    raise EnvMatteError(f"session {result.session} ended {result.state}")
+    finish(result_dict(result), as_json=args.json, error=result.error)
 
 
 def _run(engine_call, confirmations, **kwargs) -> SessionResult:
@@ -109,19 +106,19 @@ def _cmd_start(args: argparse.Namespace) -> None:
     if args.dry_run:
         plan = dry_run(profile)
         skipped = len(full_plan(profile)) - len(plan)
-        print(f"dry run of a session on rig {profile.name!r} (nothing is opened or written)")
+        head = f"dry run of a session on rig {profile.name!r} (nothing is opened or written)"
         if skipped:
-            print(f"(the reference pass of an earlier session is reused: {skipped} commands fewer)")
-        _print_plan(plan)
+            head += f"\n(the reference pass of an earlier session is reused: {skipped} commands fewer)"
+        _print_plan(plan, args, head)
         return
     daemon = endpoint(args, profile)
     if daemon_running(daemon):
         daemon.request("start_session", profile=_absolute(args.profile), object=args.object)
-        finish(follow(daemon))
+        finish(follow(daemon), as_json=args.json)
         return
     confirmations = TerminalConfirmations() if profile.button is None else None
     result = _run(start_session, confirmations, profile=profile, object_name=args.object)
-    _finish(result)
+    _finish(result, args)
 
 
 def _absolute(path: str | None) -> str | None:
@@ -148,20 +145,19 @@ def _cmd_resume(args: argparse.Namespace) -> None:
         store = SessionStore(path.parent)
         stored = store.open(path)
         plan = dry_run(stored.profile, session=stored)
-        print(f"dry run of resuming {path}: {len(stored.stored())} frames stored")
-        _print_plan(plan)
+        _print_plan(plan, args, f"dry run of resuming {path}: {len(stored.stored())} frames stored")
         return
     from rigd.store import load_session_profile
 
     daemon = endpoint(args, _profile(args.profile) if args.profile else None)
     if daemon_running(daemon):
         daemon.request("resume", session=str(path.resolve()))
-        finish(follow(daemon))
+        finish(follow(daemon), as_json=args.json)
         return
     profile = load_session_profile(path)
     confirmations = TerminalConfirmations() if profile.button is None else None
     result = _run(resume_session, confirmations, path=path)
-    _finish(result)
+    _finish(result, args)
 
 
 def _cmd_sessions(args: argparse.Namespace) -> None:
@@ -170,6 +166,9 @@ def _cmd_sessions(args: argparse.Namespace) -> None:
     profile = _profile(args.profile)
     store = SessionStore(profile.storage.root)
     rows = store.sessions()
+    if args.json:
+        print(json.dumps({"root": str(store.root), "sessions": [{**asdict(r), "path": str(r.path)} for r in rows]}))
+        return
     if not rows:
         print(f"no sessions under {store.root}")
         return
@@ -187,6 +186,7 @@ def register(sub) -> None:
     start.add_argument("--object", help="what is photographed, for the session's name and manifest")
     start.add_argument("--dry-run", action="store_true", help="list the commands the session would run, and exit")
     add_socket_option(start)
+    add_json_option(start)
     start.set_defaults(func=_cmd_start)
 
     resume = sub.add_parser("resume", help="continue a paused, failed or interrupted session")
@@ -194,8 +194,10 @@ def register(sub) -> None:
     resume.add_argument("--profile", help="where to look for a session given by name (its storage root)")
     resume.add_argument("--dry-run", action="store_true", help="list the commands still to run, and exit")
     add_socket_option(resume)
+    add_json_option(resume)
     resume.set_defaults(func=_cmd_resume)
 
     sessions = sub.add_parser("sessions", help="list the sessions under the profile's storage root")
     sessions.add_argument("--profile", help="rig profile (YAML); default: the embedded virtual rig")
+    add_json_option(sessions)
     sessions.set_defaults(func=_cmd_sessions)

@@ -60,7 +60,7 @@ from envmatte.errors import (
     StateError,
     UsageError,
 )
-from envmatte.images import to_uint8, write_png
+from envmatte.images import write_image
 from extraction.frame_code import screens
 from extraction.matte import EnvironmentMatte, save_matte
 from extraction.patterns import PatternSequence
@@ -123,12 +123,16 @@ class Status:
     extraction: dict[str, str] = field(default_factory=dict)
     error: str | None = None
 
+    def time_left(self) -> float | None:
+        """``eta_s`` while frames are being captured; None otherwise (paused, extracting...)."""
+        return self.eta_s if self.state in (State.REFERENCE, State.OBJECT) else None
+
     def line(self) -> str:
         """One line for a terminal: ``object 12/48 frames, 3.1 frames/s, 12 s left``."""
         parts = [f"{self.state} {self.frames_done}/{self.frames_total} frames"]
         if self.rate:
             parts.append(f"{self.rate:.1f} frames/s")
-        if self.eta_s is not None:
+        if self.time_left() is not None:
             parts.append(f"{self.eta_s:.0f} s left")
         if self.prompt:
             parts.append(f"waiting: {self.prompt}")
@@ -574,7 +578,7 @@ class Engine:
         composite_path = root / f"composite-{COMPOSITE_BACKGROUND}.png"
         with storing(root):  # a full disk is a StorageError, the frames are kept
             matte_path = save_matte(matte, root / "matte.npz")
-            write_png(composite_path, to_uint8(composite(matte, env)))
+            write_image(composite_path, composite(matte, env))
         self.stored.record("matte", path=matte_path.name, composite=composite_path.name)
         return {"matte": matte_path, "composite": composite_path}
 

@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
-from typing import Mapping
+from typing import Mapping, Sequence
 
+import cv2
 import numpy as np
 
 from compositing.composite import alpha_composite, composite
@@ -103,25 +104,75 @@ def score(
     return scores, images
 
 
-def comparison_sheet(images: Mapping[str, Mapping[str, np.ndarray]]) -> np.ndarray:
-    """Rows of (alpha composite | environment-matte composite | ground truth), one per background.
+#: Column titles of the comparison sheet, and the images they show.
+COLUMNS = (("alpha matte", "alpha"), ("environment matte", "matte"), ("ray-traced truth", "truth"))
+
+
+_FONT, _SCALE = cv2.FONT_HERSHEY_SIMPLEX, 0.6
+
+
+def _draw_text(sheet: np.ndarray, text: str, org: tuple[int, int], *, boxed: bool = True) -> None:
+    """Draw ``text`` into a float image in place: white on a darkened box, or black (``boxed=False``).
+
+    OpenCV draws text on 8-bit images only; its antialiased stroke becomes
+    the coverage with which the ink covers the image.
+    """
+    if boxed:  # legible on any background, the checker included
+        (w, h), base = cv2.getTextSize(text, _FONT, _SCALE, 1)
+        x, y = org
+        sheet[max(y - h - 4, 0):y + base + 2, max(x - 4, 0):x + w + 4] *= np.float32(0.25)
+    mask = np.zeros(sheet.shape[:2], np.uint8)
+    cv2.putText(mask, text, org, _FONT, _SCALE, 255, 1, cv2.LINE_AA)
+    cover = (mask.astype(np.float32) / 255.0)[..., None]
+    sheet *= 1.0 - cover
+    if boxed:
+        sheet += cover
+
+
+def comparison_sheet(
+    images: Mapping[str, Mapping[str, np.ndarray]],
+    scores: Sequence[Score] | None = None,
+    *,
+    tile: int = 256,
+) -> np.ndarray:
+    """A labelled sheet: per background a row of (alpha composite | environment matte | ground truth).
+
+    Column titles head the sheet; each row names its background on the truth
+    and, given ``scores`` (in the order of ``images``), prints each
+    composite's PSNR on it. Tiles are scaled to ``tile`` pixels square, so the
+    text is legible whatever the capture resolution.
+
+    Parameters
+    ----------
+    images : dict of background name to {"alpha", "matte", "truth"} images
+        Each ``(H, W, 3)`` float, linear light.
+    scores : list of Score, optional
 
     Returns
     -------
-    ndarray of shape (rows * H + gaps, 3 * W + gaps, 3), float32
+    ndarray of shape (header + rows * (tile + gap), 3 * tile + 2 * gap, 3), float32
+        Linear light in [0, 1]; the gaps and header are white.
     """
-    gap = 4
-    rows = []
-    for parts in images.values():
-        tiles = [parts["alpha"], parts["matte"], parts["truth"]]
-        h = tiles[0].shape[0]
-        spacer = np.ones((h, gap, 3), np.float32)
-        rows.append(np.concatenate([tiles[0], spacer, tiles[1], spacer, tiles[2]], axis=1))
-    width = rows[0].shape[1]
-    out = []
-    for row in rows:
-        out += [row, np.ones((gap, width, 3), np.float32)]
-    return np.clip(np.concatenate(out[:-1], axis=0), 0, 1).astype(np.float32)
+    gap, header = 4, 32
+    width = 3 * tile + 2 * gap
+    sheet = np.ones((header + len(images) * (tile + gap), width, 3), np.float32)
+    for c, (title, _) in enumerate(COLUMNS):
+        (w, _), _ = cv2.getTextSize(title, _FONT, _SCALE, 1)
+        _draw_text(sheet, title, (c * (tile + gap) + max((tile - w) // 2, 2), header - 10), boxed=False)
+    for r, (name, parts) in enumerate(images.items()):
+        top = header + r * (tile + gap)
+        for c, (_, key) in enumerate(COLUMNS):
+            source = np.clip(np.asarray(parts[key], np.float32), 0.0, 1.0)
+            grow = tile >= source.shape[0]
+            tile_image = cv2.resize(source, (tile, tile), interpolation=cv2.INTER_NEAREST if grow else cv2.INTER_AREA)
+            left = c * (tile + gap)
+            sheet[top:top + tile, left:left + tile] = tile_image
+        _draw_text(sheet, name, (2 * (tile + gap) + 8, top + 24))
+        if scores is not None:
+            s = scores[r]
+            for c, db in enumerate((s.alpha_db, s.matte_db)):
+                _draw_text(sheet, f"PSNR {db:.1f} dB", (c * (tile + gap) + 8, top + tile - 10))
+    return sheet
 
 
 def evaluate_scene(

@@ -101,6 +101,7 @@ def test_demo_ends_in_a_comparison_png_and_refuses_to_overwrite(tmp_path, capsys
     out = capsys.readouterr().out
     assert "PSNR" in out and "sky" in out
     sheet = read_image(tmp_path / "comparison.png")
-    assert sheet.shape[1] == 3 * 32 + 2 * 4
+    assert sheet.shape == (32 + 4 * (256 + 4), 3 * 256 + 2 * 4, 3)  # titles, then four backgrounds at 256 px
+    assert sheet[:32].min() < 64  # the column titles are drawn in the white header
     assert rigctl(*args) == 1
     assert "exists" in capsys.readouterr().err
