@@ -109,6 +109,12 @@ def test_start_session_through_a_running_daemon(tmp_path, daemon_for, capsys):
     rigd.wait_for("WATCHDOG=1")  # pinged from the healthy main loop
     assert rigctl("status", "--socket", rigd.socket) == 0
     assert "done" in capsys.readouterr().out
+    assert rigctl("status", "--socket", rigd.socket, "--json") == 0
+    status = json.loads(capsys.readouterr().out)  # one object, all of stdout
+    assert status["result"] == {
+        "state": "done", "session": str(session), "matte": str(session / "matte.npz"),
+        "composite": str(session / "composite-sky.png"), "error": None, "resumable": False,
+    }
     assert rigd.stop() == 0
     assert not rigd.socket.exists()
     assert any("STOPPING=1" in m for m in rigd.messages)
