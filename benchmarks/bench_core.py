@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import importlib.util
 import json
 import statistics
 import sys
@@ -38,12 +39,6 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import NamedTuple, TypeVar
 
-import matplotlib
-
-matplotlib.use("Agg")  # files only: no display on a lab server or CI
-import matplotlib.pyplot as plt
-from matplotlib.ticker import FormatStrFormatter
-from matplotlib.transforms import Bbox
 import numpy as np
 
 from compositing.composite import Compositor
@@ -396,6 +391,12 @@ def accuracy_chart(rows: Sequence[SweepRow], path: Path, resolution: int) -> Non
     A panel per scene, not one panel for all: the scenes' settings cluster
     at PSNRs of their own, and their labels would collide.
     """
+    # matplotlib only here: the benchmark's figures and --help need none (it is the bench extra)
+    import matplotlib
+
+    matplotlib.use("Agg")  # files only: no display on a lab server or CI
+    import matplotlib.pyplot as plt
+
     scenes = list(dict.fromkeys(r.scene for r in rows))
     fig, axes = plt.subplots(len(scenes), 2, figsize=(12, 4.2 * len(scenes)), sharex=True, squeeze=False)
     for scene, panels in zip(scenes, axes):
@@ -418,6 +419,8 @@ def accuracy_chart(rows: Sequence[SweepRow], path: Path, resolution: int) -> Non
 
 def draw_panel(ax, rows: Sequence[SweepRow], field: str) -> None:
     """One scene's settings as points, the stripe levels joined in order, and the alpha-only line."""
+    from matplotlib.ticker import FormatStrFormatter
+
     series = (("levels", "o-", "stripe levels 3.., default search"), ("search", "s", "search settings, all levels"))
     for kind, style, name in series:
         pts = sorted((r for r in rows if r.kind == kind), key=lambda r: (r.levels, r.seconds))
@@ -437,6 +440,8 @@ def draw_panel(ax, rows: Sequence[SweepRow], field: str) -> None:
 
 def place_labels(ax, rows: Sequence[SweepRow], field: str, renderer) -> None:
     """Label each point with its setting at the first offset that stays in the panel, clear of points and labels."""
+    from matplotlib.transforms import Bbox
+
     frame = ax.get_window_extent(renderer)
     centres = ax.transData.transform([(r.seconds, getattr(r, f"{field}_db")) for r in rows])
     taken = [Bbox.from_extents(x - MARKER_PX, y - MARKER_PX, x + MARKER_PX, y + MARKER_PX) for x, y in centres]
@@ -570,7 +575,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     rows = [row for scene in plan.scenes for row in sweep_scene(scene, plan)]
     print_sweep(rows, plan.sweep_resolution)
     chart = out / "accuracy_vs_time.png"
-    accuracy_chart(rows, chart, plan.sweep_resolution)
+    if importlib.util.find_spec("matplotlib") is None:
+        chart = "not drawn (it needs matplotlib: pip install -e '.[bench]')"
+    else:
+        accuracy_chart(rows, chart, plan.sweep_resolution)
     write_csv(rows, out / "sweep.csv")
 
     judged = plan.face_resolution == FLOOR_RESOLUTION
