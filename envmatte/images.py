@@ -1,4 +1,4 @@
-"""Image files in and out: PNG (8 or 16 bit), TIFF, JPEG and OpenEXR, as RGB arrays.
+"""Image files in and out: PNG (8 or 16 bit), TIFF (8, 16 or float32), JPEG and OpenEXR, as RGB arrays.
 
 OpenCV stores channels as BGR; everything here speaks RGB, row 0 at the top.
 Writes are atomic, so a crash never leaves half a frame under a real name.
@@ -8,7 +8,7 @@ Colour convention
 Mattes, textures and composites are *linear light* (values proportional to
 radiance, 1 = the monitor's white). Files are sRGB-encoded unless they hold
 floats: :func:`write_image` encodes 8- and 16-bit files with the sRGB transfer
-curve (IEC 61966-2-1) and writes OpenEXR as float32 linear;
+curve (IEC 61966-2-1) and writes OpenEXR and 32-bit TIFF as float32 linear;
 :func:`read_linear_image` decodes 8- and 16-bit files from sRGB and reads float
 files as linear. ``colorspace="linear"`` overrides both, for files that
 already hold linear values. Camera frames are not images in this sense: they
@@ -36,8 +36,8 @@ COLORSPACES = ("srgb", "linear")
 #: File extension -> (bit depths it can hold, the default). 32 means float32.
 FORMATS: dict[str, tuple[tuple[int, ...], int]] = {
     ".png": ((8, 16), 8),
-    ".tif": ((8, 16), 16),
-    ".tiff": ((8, 16), 16),
+    ".tif": ((8, 16, 32), 16),
+    ".tiff": ((8, 16, 32), 16),
     ".jpg": ((8,), 8),
     ".jpeg": ((8,), 8),
     ".exr": ((32,), 32),
@@ -113,8 +113,8 @@ def _encode(suffix: str, samples: np.ndarray) -> bytes:
     if not ok:
         if suffix == ".exr":
             raise UsageError(
-                f"this OpenCV ({cv2.__version__}) was built without OpenEXR; write .tif (16-bit) "
-                "or .png with bit depth 16 instead, or install an OpenCV with OpenEXR"
+                f"this OpenCV ({cv2.__version__}) was built without OpenEXR; write .tif with bit depth 32 "
+                "(float32 linear, as EXR would hold) or 16, or install an OpenCV with OpenEXR"
             )
         raise UsageError(f"OpenCV could not encode the image as {suffix}")
     return buf.tobytes()
@@ -150,13 +150,14 @@ def encode_image(image: np.ndarray, suffix: str, *, bit_depth: int | None = None
     Parameters
     ----------
     image : ndarray of shape (H, W, 3), float
-        Linear light; integer formats clip it to [0, 1], OpenEXR keeps any value.
+        Linear light; integer formats clip it to [0, 1], float ones keep any value.
     suffix : str
         ``.png``, ``.tif``, ``.tiff``, ``.jpg``, ``.jpeg`` or ``.exr``.
     bit_depth : int, optional
-        8 or 16 for PNG and TIFF (defaults 8 and 16); JPEG is 8, OpenEXR float32.
+        8 or 16 for PNG (default 8); 8, 16 or 32 (float32) for TIFF (default
+        16); JPEG is 8, OpenEXR float32.
     colorspace : {"srgb", "linear"}
-        The transfer curve of 8- and 16-bit files; OpenEXR is always linear.
+        The transfer curve of 8- and 16-bit files; float files are always linear.
     """
     image = np.asarray(image)
     if image.ndim != 3 or image.shape[2] != 3:

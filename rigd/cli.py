@@ -172,8 +172,8 @@ def _cmd_demo(args: argparse.Namespace) -> None:
 
 def _add_image_options(p: argparse.ArgumentParser, *, read: bool) -> None:
     p.add_argument(
-        "--bit-depth", type=int, choices=(8, 16),
-        help="bits per sample of PNG (default 8) and TIFF (default 16); JPEG is 8, OpenEXR float32",
+        "--bit-depth", type=int, choices=(8, 16, 32),
+        help="bits per sample: PNG 8 (default) or 16; TIFF 8, 16 (default) or 32 (float32 linear); JPEG 8; OpenEXR float32",
     )
     if read:
         p.add_argument(
@@ -252,7 +252,7 @@ def build_parser() -> argparse.ArgumentParser:
     comp.add_argument("--face", action="append", metavar="NAME=IMAGE", help="image for any other face")
     comp.add_argument(
         "-o", "--output", required=True,
-        help="output image, in an existing folder: .png, .tif, .jpg (sRGB) or .exr (float32 linear)",
+        help="output image, in an existing folder: .png, .tif, .jpg (sRGB; .tif --bit-depth 32 float32 linear) or .exr (float32 linear)",
     )
     _add_image_options(comp, read=True)
     comp.set_defaults(func=_cmd_composite)

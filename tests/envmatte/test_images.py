@@ -77,7 +77,7 @@ def test_exr_round_trips_float32_exactly_or_is_refused_clearly(tmp_path):
     try:
         write_image(path, hdr)
     except UsageError as exc:
-        assert "OpenEXR" in str(exc) and ".tif" in str(exc)
+        assert "OpenEXR" in str(exc) and ".tif with bit depth 32" in str(exc)
         assert not path.exists()
         # a real EXR from elsewhere is named as such, not as a corrupt file
         path.write_bytes(EXR_MAGIC + b"\x02\x00\x00\x00" + bytes(64))
@@ -88,6 +88,14 @@ def test_exr_round_trips_float32_exactly_or_is_refused_clearly(tmp_path):
     back = read_linear_image(path)
     assert back.dtype == np.float32
     np.testing.assert_array_equal(back, hdr)  # float files are linear: no curve, no clipping
+
+
+def test_a_32_bit_tiff_holds_float32_linear_light_exactly(tmp_path):
+    hdr = np.random.default_rng(1).uniform(-0.5, 40.0, (8, 16, 3)).astype(np.float32)
+    write_image(tmp_path / "a.tif", hdr, bit_depth=32)
+    back = read_linear_image(tmp_path / "a.tif")
+    assert back.dtype == np.float32
+    np.testing.assert_array_equal(back, hdr)  # no curve, no clipping: light above white is kept
 
 
 def test_unknown_extensions_and_bad_options_are_refused_before_writing(tmp_path, ramp):

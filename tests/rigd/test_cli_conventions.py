@@ -11,7 +11,7 @@ from importlib import metadata
 import numpy as np
 import pytest
 
-from envmatte.images import read_image, read_linear_image, write_image
+from envmatte.images import read_image, read_linear_image, srgb_to_linear, write_image
 from rigd.cli import main
 from rigd.cli_progress import Progress, verbosity
 from rigd.cli_session import _Bar
@@ -150,6 +150,10 @@ def test_composite_writes_by_extension_and_refuses_an_unknown_one(tmp_path, caps
     assert read_image(tmp_path / "o.tif").dtype == np.uint16
     # 188/255 decoded is 0.5029 linear: the background went in as linear light and came out as it
     np.testing.assert_allclose(read_linear_image(tmp_path / "o.tif"), 0.5029, atol=2e-4)
+    assert rigctl(*args, tmp_path / "o32.tif", "--bit-depth", 32) == 0  # float32 linear: the light itself
+    np.testing.assert_allclose(read_linear_image(tmp_path / "o32.tif"), srgb_to_linear(np.float32(188 / 255)), atol=1e-6)
+    assert rigctl(*args, tmp_path / "o.jpg", "--bit-depth", 16) == 1
+    assert "8-bit" in capsys.readouterr().err
     assert rigctl(*args, tmp_path / "o.png", "--colorspace", "linear") == 0
     # read as linear, the file's code 188 is 0.737 light, which the 8-bit output encodes back to sRGB
     np.testing.assert_allclose(read_linear_image(tmp_path / "o.png"), 188 / 255, atol=0.5 / 255 * 2.28)
