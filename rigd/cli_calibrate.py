@@ -17,7 +17,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> None:
     from calibration.report import report_text
     from rigd.calibrate import Photograph, SetExposure, describe, dry_run, run_calibration
     from rigd.calibrations import calibrations_root
-    from rigd.cli import _progress_bar
+    from rigd.cli_progress import Progress
     from rigd.cli_session import TerminalConfirmations, _profile
 
     profile = _profile(args.profile)
@@ -37,7 +37,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> None:
             "rigd is running and holds the rig; stop it (systemctl stop rigd) for the calibration, then start it again"
         )
     confirmations = TerminalConfirmations() if profile.button is None else None
-    with _progress_bar("calibrating", "photo") as progress:
+    with Progress("calibrating", "photo") as progress:
         result = run_calibration(
             profile, confirmations=confirmations, progress=progress, greys=args.greys, stops=args.stops
         )
