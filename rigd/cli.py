@@ -6,6 +6,11 @@ piped into a reader that stops early (``| head``) ends quietly (status 141,
 as a shell reports SIGPIPE). ``-o FILE`` needs an existing folder: a typing
 mistake in a path never makes stray folders (``-o DIR`` of the commands that
 write many files creates DIR).
+
+``rigctl`` alone lists the commands (status 2, a usage error); a mistyped
+command or choice gets "did you mean ...?". ``-q`` and ``-v`` set the log
+level (:mod:`rigd.cli_progress`); images are written by extension, in linear
+light encoded as the format holds it (:mod:`envmatte.images`).
 """
 
 from __future__ import annotations

@@ -163,3 +163,14 @@ def test_composite_writes_by_extension_and_refuses_an_unknown_one(tmp_path, caps
         np.testing.assert_allclose(read_linear_image(tmp_path / "o.exr"), 0.5029, atol=2e-4)
     else:
         assert code == 1 and "OpenEXR" in capsys.readouterr().err and not (tmp_path / "o.exr").exists()
+
+
+@pytest.mark.parametrize("fmt, bit_depth, atol", [("png", None, 0.5 / 255 * 2.28), ("tif", 32, 0.0)])
+def test_backgrounds_read_back_as_the_linear_light_they_are(tmp_path, capsys, fmt, bit_depth, atol):
+    from drivers.virtual.backgrounds import BACKGROUNDS, background
+
+    extra = ("--bit-depth", bit_depth) if bit_depth else ()
+    assert rigctl("backgrounds", "--resolution", 16, "--format", fmt, *extra, "-o", tmp_path) == 0
+    for name in BACKGROUNDS:
+        truth = np.clip(background(name, 16), 0, 1) if fmt == "png" else background(name, 16).astype(np.float32)
+        np.testing.assert_allclose(read_linear_image(tmp_path / f"{name}.{fmt}"), truth, atol=atol + 1e-7)
