@@ -51,26 +51,34 @@ def publishes(model: type[BaseModel]) -> Callable[[Factory], Factory]:
     return mark
 
 
-def unknown_key(key: str, known: list[str], *, what: str = "setting") -> str:
-    """The words for a key no model field has (its location says which), with the nearest known one.
+def unknown_key(key: str, known: list[str], *, what: str = "setting", named: bool = False, listed: bool = True) -> str:
+    """The words for a key no model field has, with the nearest known one.
+
+    ``named`` puts the key in the words (otherwise its location says which);
+    ``listed`` names the known keys when none is near.
 
     >>> unknown_key("isso", ["iso", "shutter"])
     "unknown setting, did you mean 'iso'?"
-    >>> unknown_key("colour", ["iso", "shutter"])
-    'unknown setting; known: iso, shutter'
+    >>> unknown_key("colour", ["iso", "shutter"], named=True)
+    "unknown setting 'colour'; known: iso, shutter"
     """
-    close = difflib.get_close_matches(key, known, n=1)
+    head = f"unknown {what} {key!r}" if named else f"unknown {what}"
+    close = difflib.get_close_matches(key.rsplit(".", 1)[-1], known, n=1)
     if close:
-        return f"unknown {what}, did you mean {close[0]!r}?"
-    return f"unknown {what}; known: {', '.join(known)}"
+        return f"{head}, did you mean {close[0]!r}?"
+    return f"{head}; known: {', '.join(known)}" if listed else head
 
 
-def describe_error(error: Mapping[str, Any], model: type[BaseModel]) -> str:
-    """One pydantic error of ``model`` in the technician's words, without its location."""
+def describe_error(error: Mapping[str, Any], model: type[BaseModel], *, named: bool = False, listed: bool = True) -> str:
+    """One pydantic error of ``model`` in the technician's words, without its location.
+
+    ``named`` and ``listed`` are :func:`unknown_key`'s, for an unknown key.
+    """
+    loc = tuple(error["loc"])
     if error["type"] == "extra_forbidden":
-        return unknown_key(str(error["loc"][-1]), list(_fields_at(model, error["loc"][:-1])))
-    msg = str(error["msg"]).removeprefix("Value error, ")
-    return msg
+        known = list(_fields_at(model, loc[:-1]))
+        return unknown_key(".".join(map(str, loc)), known, named=named, listed=listed)
+    return str(error["msg"]).removeprefix("Value error, ")
 
 
 def _fields_at(model: type[BaseModel], loc: tuple) -> dict[str, Any]:
@@ -115,7 +123,7 @@ def parse_settings(
     >>> parse_settings(Lamp, "lamp", "lamp", {"wats": 40})
     Traceback (most recent call last):
     ...
-    envmatte.errors.DeviceError: lamp: bad settings for the lamp: wats: unknown setting, did you mean 'watts'? (known settings: watts); correct them in the rig profile
+    envmatte.errors.DeviceError: lamp: bad settings for the lamp: unknown setting 'wats', did you mean 'watts'? (known settings: watts); correct them in the rig profile
     """
     try:
         return model.model_validate(dict(settings))
@@ -129,11 +137,12 @@ def parse_settings(
 
 
 def _located(error: Mapping[str, Any], model: type[BaseModel]) -> str:
-    words = describe_error(error, model)
     loc = tuple(error["loc"])
+    if error["type"] == "extra_forbidden":  # the message's tail lists the known settings
+        return describe_error(error, model, named=True, listed=len(loc) > 1)
+    words = describe_error(error, model)
     if not loc:
         return words
     given = error.get("input")
-    scalar = isinstance(given, (str, int, float, bool)) and error["type"] != "extra_forbidden"
-    shown = f" = {given!r}" if scalar else ""
+    shown = f" = {given!r}" if isinstance(given, (str, int, float, bool)) else ""
     return f"{'.'.join(map(str, loc))}{shown}: {words}"

@@ -33,19 +33,11 @@ Settings (profile ``camera.settings``; every key optional):
 ``chunk_bytes``             objects larger than this are downloaded with GetPartialObject in
                             pieces of this size, where the body has it (4 MiB)
 ``chunk_retries``           a failed piece is fetched again this many times (2)
-``emulate``                 true or a mapping: an :class:`~drivers.ptp.emulator.EmulatedCamera`
-                            instead of USB hardware (keys: image_format, vendor, scene,
-                            resolution, spp, noise, gamma, seed, no_capture_complete,
-                            no_object_added, ...)
 ==========================  ==========================================================
 
-An ``emulate`` camera created by the registry in a rig whose monitors are
-virtual (``driver: virtual``) or real screens that register themselves
-(``driver: glfw``, see ``drivers.virtual.devices.SCREENS_KEY``) photographs
-that rig: what its monitors show at each capture, through the virtual rig's
-light transport, with the object present as the virtual operator left it
-(:func:`drivers.ptp.emulator.make_emulator`). Alone, it photographs a
-virtual rig of its own.
+The emulated body (:mod:`drivers.ptp.emulator`) is a separate driver,
+``ptp-emulated``: its factory builds this class over the emulated pyusb
+backend, so this module never imports its twin.
 
 :meth:`PTPCamera.configure` takes exposure settings; it also accepts the
 camera's whole profile ``settings`` (the engine passes them), where every
@@ -102,7 +94,7 @@ from drivers.ptp.props import SETTINGS, canonical, choose, human, wanted
 from drivers.ptp.session import Session
 from drivers.ptp.transport import USBTransport
 from drivers.ptp.vendors import PLUGINS, VendorPlugin, select
-from drivers.settings import parse_settings, publishes, unknown_key
+from drivers.settings import parse_settings, publishes
 from envmatte.errors import DeviceError, ImageReadError
 from envmatte.images import read_image
 
@@ -169,7 +161,6 @@ class PTPSettings(BaseModel):
     poll_interval_s: Seconds = 0.05
     chunk_bytes: int = Field(CHUNK_BYTES, ge=512)
     chunk_retries: int = Field(2, ge=0)
-    emulate: Union[bool, dict[str, Any], None] = None
 
     @field_validator("exposure_s", "iso", "shutter", "aperture")
     @classmethod
@@ -196,35 +187,11 @@ class PTPSettings(BaseModel):
             raise ValueError("response must be a mapping such as {kind: gamma, gamma: 2.2, white: 255}")
         return response
 
-    @field_validator("emulate")
-    @classmethod
-    def _emulate_options(cls, emulate: Any) -> Any:
-        if isinstance(emulate, Mapping):
-            from drivers.ptp.emulator import _EMULATOR_OPTIONS, _scene_settings
-
-            for key in emulate:
-                if key not in _EMULATOR_OPTIONS:
-                    raise ValueError(f"{key}: {unknown_key(str(key), sorted(_EMULATOR_OPTIONS), what='emulate option')}")
-            try:
-                _scene_settings(emulate, "camera")
-            except PTPSettingError as exc:
-                raise ValueError(exc.reason) from None
-        return emulate
-
     @model_validator(mode="after")
     def _one_exposure_time(self) -> "PTPSettings":
         if self.shutter is not None and self.exposure_s is not None:
             raise ValueError("give exposure_s or shutter (the same setting), not both")
         return self
-
-    @property
-    def texels(self) -> int | None:
-        """An emulated camera's monitor texels per side (the profile's ``patterns.resolution``); None for hardware."""
-        if not isinstance(self.emulate, Mapping):
-            return None
-        from drivers.ptp.emulator import _scene_settings
-
-        return _scene_settings(self.emulate, "camera").texels
 
 
 #: Every setting's default.
@@ -284,15 +251,12 @@ class PTPCamera:
         settings: Mapping[str, Any] | None = None,
         *,
         backend: Any = None,
-        rig: Any = None,
-        context: Any = None,
     ) -> None:
         self.name = name
         settings = dict(settings or {})
         parsed = parse_settings(PTPSettings, name, "PTP camera", settings, error=PTPSettingError)
         # As given, for configure() to compare the profile's settings with; ``parsed`` for the values.
         self.settings = {**_SETTINGS, **settings}
-        cfg = parsed.model_dump()
         self.timeout_s = parsed.timeout_s
         self.capture_timeout_s = parsed.capture_timeout_s
         self.capture_events = parsed.capture_events
@@ -300,33 +264,26 @@ class PTPCamera:
         self.poll_interval_s = parsed.poll_interval_s
         self.chunk_bytes = parsed.chunk_bytes
         self.chunk_retries = parsed.chunk_retries
-        self.delete_after_download = bool(cfg["delete_after_download"])
-        self.download_dir = None if cfg["download_dir"] is None else Path(cfg["download_dir"])
-        self.emulator = None
-        if cfg["emulate"] and backend is None:
-            from drivers.ptp.emulator import EmulatedBackend, make_emulator
-
-            options = cfg["emulate"] if isinstance(cfg["emulate"], Mapping) else {}
-            self.emulator = make_emulator(options, rig=rig, device=name, context=context)
-            backend = EmulatedBackend(self.emulator)
+        self.delete_after_download = parsed.delete_after_download
+        self.download_dir = None if parsed.download_dir is None else Path(parsed.download_dir)
         # setting -> (its name as given, value), applied at open
         given = ("exposure_s", "shutter", "iso", "aperture")
-        self._exposure = {canonical(k): (k, cfg[k]) for k in given if cfg[k] is not None}
-        self._response = cfg["response"]
+        self._exposure = {canonical(k): (k, getattr(parsed, k)) for k in given if getattr(parsed, k) is not None}
+        self._response = parsed.response
         self.transport = USBTransport(
             name,
             vendor_id=parsed.vendor_id,
             product_id=parsed.product_id,
-            serial=None if cfg["serial"] is None else str(cfg["serial"]),
+            serial=None if parsed.serial is None else str(parsed.serial),
             backend=backend,
         )
         self.session = Session(
             self.transport,
             timeout_s=self.timeout_s,
-            busy_retries=cfg["busy_retries"],
+            busy_retries=parsed.busy_retries,
             reset_timeout_s=parsed.reset_timeout_s,
             reconnect_timeout_s=parsed.reconnect_timeout_s,
-            recover=bool(cfg["recover"]),
+            recover=parsed.recover,
         )
         self.info: DeviceInfo | None = None
         self.plugin: VendorPlugin = VendorPlugin()
@@ -387,9 +344,6 @@ class PTPCamera:
     def response(self) -> Mapping[str, Any]:
         if self._response is not None:
             return dict(self._response)
-        if self.emulator is not None:
-            gamma = self.emulator.sensor.gamma
-            return {"kind": "gamma", "gamma": gamma, "white": 255 if self.emulator.image_format == "jpeg" else 65535}
         return dict(DEFAULT_RESPONSE)
 
     @property
@@ -401,8 +355,6 @@ class PTPCamera:
     def open(self) -> None:
         if self._owner is not None:
             return
-        if self.emulator is not None:
-            self.emulator.prepare()  # trace the emulated rig now, not during the first capture's transfer
         owner = _Owner(self.name, self._idle_poll, self.poll_interval_s)
         owner.start()
         self._owner = owner
@@ -927,7 +879,6 @@ class PTPCamera:
 
 #: Keys a :class:`drivers.registry.DriverContext`'s ``shared`` dict may carry for this driver.
 CONTEXT_BACKEND = "drivers.ptp.usb_backend"
-CONTEXT_RIG = "drivers.ptp.virtual_rig"
 
 
 def _from_context(context: Any, key: str) -> Any:
@@ -947,17 +898,7 @@ def create_camera(name: str, settings: Mapping[str, Any] | None = None, context:
 
     ``context`` is the registry's :class:`~drivers.registry.DriverContext`
     (or a plain mapping); its ``shared`` dict may carry
-    ``"drivers.ptp.usb_backend"`` (a pyusb backend to use instead of libusb)
-    and ``"drivers.ptp.virtual_rig"`` (the :class:`~drivers.virtual.VirtualRig`
-    an ``emulate`` camera photographs). Without that rig, an ``emulate``
-    camera in a rig of virtual displays or registered screens photographs the
-    rig's virtual world (see the module notes). No I/O happens until
-    :meth:`PTPCamera.open`.
+    ``"drivers.ptp.usb_backend"`` (:data:`CONTEXT_BACKEND`: a pyusb backend
+    to use instead of libusb). No I/O happens until :meth:`PTPCamera.open`.
     """
-    return PTPCamera(
-        name,
-        settings,
-        backend=_from_context(context, "usb_backend"),
-        rig=_from_context(context, "virtual_rig"),
-        context=context,
-    )
+    return PTPCamera(name, settings, backend=_from_context(context, "usb_backend"))

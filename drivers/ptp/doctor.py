@@ -220,8 +220,6 @@ def _usb_id(value: Any) -> int | None:
 
 def check_ptp_camera(settings: Mapping[str, Any], cameras: Probed) -> Verdict:
     """A visible camera with the profile's ids, whose DeviceInfo reads."""
-    if settings.get("emulate"):
-        return Verdict(OK, "emulated (settings.emulate): a PTP camera in software, nothing to plug in")
     if cameras.error:
         return Verdict(MISSING, cannot_check("the USB cameras", SECTION))
     vid, pid = _usb_id(settings.get("vendor_id")), _usb_id(settings.get("product_id"))

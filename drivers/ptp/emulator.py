@@ -19,7 +19,7 @@ What it photographs (its scene), in order of precedence:
   read back from the X screen) and whether the virtual operator has put the
   object in. :func:`make_emulator` wires it when the camera is created in a
   :class:`~drivers.registry.DriverContext` whose monitors are virtual or
-  registered screens (``drivers.virtual.devices.SCREENS_KEY``); the
+  registered screens (``drivers.protocols.SCREENS_KEY``); the
   ``emulate`` settings then configure that world (scene, resolution, spp,
   noise, gamma, seed), as a virtual camera's settings would. Each photograph
   draws its noise from what it shows, so a retaken or resumed frame is the
@@ -79,14 +79,18 @@ from collections import deque
 from dataclasses import dataclass
 from datetime import datetime
 from types import SimpleNamespace
-from typing import Any, Callable, Mapping, Protocol
+from typing import Any, Callable, Mapping, Protocol, Union
 
 import cv2
 import numpy as np
 import usb.backend
 import usb.core
+from pydantic import field_validator
 
+from drivers.protocols import OK, DoctorCheck, Verdict
+from drivers.ptp.camera import PTPCamera, PTPSettings, _from_context
 from drivers.ptp.codes import ALL, ClassRequest, ContainerType, DataType, Event, Format, Op, Prop, Response, Vendor
+from drivers.ptp.errors import PTPSettingError
 from drivers.ptp.parser import (
     HEADER,
     HEADER_LEN,
@@ -110,6 +114,7 @@ from drivers.ptp.parser import (
     parse_container,
     Reader,
 )
+from drivers.settings import publishes, unknown_key
 
 STORAGE_ID = 0x00010001
 EMULATED_VENDOR = 0xF0CA
@@ -1363,3 +1368,93 @@ def make_emulator(options: Mapping[str, Any], rig: Any = None, device: str = "pt
         return EmulatedCamera(rig=rig, **kwargs)
     except (TypeError, ValueError) as exc:
         raise PTPSettingError(device, f"emulate: {exc}") from None
+
+
+#: The key of a :class:`drivers.registry.DriverContext`'s ``shared`` dict that may carry the
+#: :class:`~drivers.virtual.VirtualRig` an emulated camera photographs.
+CONTEXT_RIG = "drivers.ptp.virtual_rig"
+
+
+class EmulatedPTPSettings(PTPSettings):
+    """The settings of ``ptp-emulated``: :class:`~drivers.ptp.camera.PTPSettings` plus ``emulate``."""
+
+    emulate: Union[bool, dict[str, Any], None] = None
+
+    @field_validator("emulate")
+    @classmethod
+    def _emulate_options(cls, emulate: Any) -> Any:
+        if isinstance(emulate, Mapping):
+            for key in emulate:
+                if key not in _EMULATOR_OPTIONS:
+                    raise ValueError(f"{key}: {unknown_key(str(key), sorted(_EMULATOR_OPTIONS), what='emulate option')}")
+            try:
+                _scene_settings(emulate, "camera")
+            except PTPSettingError as exc:
+                raise ValueError(exc.reason) from None
+        return emulate
+
+    @property
+    def texels(self) -> int:
+        """The monitors' texels per side it photographs (the profile's ``patterns.resolution``)."""
+        return _scene_settings(self.emulate if isinstance(self.emulate, Mapping) else {}, "camera").texels
+
+
+class EmulatedPTPCamera(PTPCamera):
+    """The PTP driver over an :class:`EmulatedCamera` on its own emulated USB bus.
+
+    ``settings`` are :class:`~drivers.ptp.camera.PTPCamera`'s plus
+    ``emulate``, the mapping :func:`make_emulator` takes (``true`` or absent:
+    its defaults). The body's photometric response is its sensor's unless
+    the ``response`` setting says otherwise.
+    """
+
+    def __init__(self, name: str, settings: Mapping[str, Any] | None = None, *, rig: Any = None, context: Any = None) -> None:
+        settings = dict(settings or {})
+        emulate = settings.pop("emulate", None)
+        if emulate is not None and not isinstance(emulate, (bool, Mapping)):
+            raise PTPSettingError(name, f"emulate = {emulate!r}; it must be true or a mapping of emulate options")
+        self.emulate = dict(emulate) if isinstance(emulate, Mapping) else {}
+        backend = EmulatedBackend()
+        super().__init__(name, settings, backend=backend)  # the body's settings checked before the world is touched
+        self.emulator = backend.add(make_emulator(self.emulate, rig=rig, device=name, context=context))
+
+    @property
+    def response(self) -> Mapping[str, Any]:
+        if self._response is not None:
+            return dict(self._response)
+        white = 255 if self.emulator.image_format == "jpeg" else 65535
+        return {"kind": "gamma", "gamma": self.emulator.sensor.gamma, "white": white}
+
+    def open(self) -> None:
+        if self._owner is None:
+            self.emulator.prepare()  # trace the emulated rig now, not during the first capture's transfer
+        super().open()
+
+    def configure(self, settings: Mapping[str, Any]) -> None:
+        """:meth:`PTPCamera.configure`; ``emulate``, fixed at creation, may be passed with its value."""
+        settings = dict(settings)
+        emulate = settings.pop("emulate", None)
+        if emulate is not None and (dict(emulate) if isinstance(emulate, Mapping) else {}) != self.emulate:
+            raise PTPSettingError(self.name, "cannot change emulate of an open camera; edit the rig profile and restart")
+        super().configure(settings)
+
+
+@publishes(EmulatedPTPSettings)
+def create_camera(name: str, settings: Mapping[str, Any] | None = None, context: Any = None) -> EmulatedPTPCamera:
+    """The ``envmatte.cameras`` entry point ``ptp-emulated``: ``factory(name, settings, context) -> device``.
+
+    ``context`` is the registry's :class:`~drivers.registry.DriverContext`
+    (or a plain mapping); its ``shared`` dict may carry :data:`CONTEXT_RIG`
+    (``"drivers.ptp.virtual_rig"``), the rig the camera photographs. Without
+    it, the camera in a rig of virtual displays or registered screens
+    photographs the rig's virtual world, and alone a rig of its own (see
+    :func:`make_emulator`). No I/O happens until :meth:`PTPCamera.open`.
+    """
+    return EmulatedPTPCamera(name, settings, rig=_from_context(context, "virtual_rig"), context=context)
+
+
+#: What ``rigctl doctor`` says of an emulated camera: there is no hardware to look for.
+EMULATED = Verdict(OK, "ok (ptp-emulated): a PTP camera in software on an emulated USB bus, nothing to plug in")
+
+#: Its part of ``rigctl doctor`` (entry point ``ptp-emulated`` in ``envmatte.doctor``).
+CHECK = DoctorCheck(devices=(("camera", "ptp-emulated"),), check=lambda specs, _: [[EMULATED] for _spec in specs])

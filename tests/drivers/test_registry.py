@@ -87,6 +87,7 @@ def test_every_registered_driver_satisfies_its_protocol(kind, driver):
 SHIPPED_MODELS = {
     ("camera", "virtual"): "drivers.virtual.devices:CameraSettings",
     ("camera", "ptp"): "drivers.ptp.camera:PTPSettings",
+    ("camera", "ptp-emulated"): "drivers.ptp.emulator:EmulatedPTPSettings",
     ("display", "virtual"): "drivers.virtual.devices:DisplaySettings",
     ("display", "glfw"): "drivers.glfw.settings:GlfwDisplaySettings",
     ("stage", "virtual"): "drivers.virtual.devices:StageSettings",
@@ -110,7 +111,7 @@ def test_every_shipped_driver_publishes_the_model_its_factory_validates_with(kin
     settings = {**EXAMPLE_SETTINGS.get((kind, driver), {}), "no_such_setting": 1}
     context = DriverContext(rig="models")
     create_device("camera", "virtual", "camera", TINY_CAMERA, context)
-    with pytest.raises(DeviceError, match="no_such_setting: unknown setting"):
+    with pytest.raises(DeviceError, match="unknown setting 'no_such_setting'"):
         create_device(kind, driver, f"test {kind}", settings, context)
 
 

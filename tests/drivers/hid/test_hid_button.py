@@ -7,17 +7,8 @@ import time
 
 import pytest
 
-from drivers.hid import (
-    EmulatedHidTransport,
-    HidapiTransport,
-    HidButton,
-    HidButtonSettings,
-    HidTransport,
-    bounce,
-    create_button,
-    press,
-    unplug,
-)
+from drivers.hid import HidapiTransport, HidButton, HidButtonSettings, HidTransport, create_button
+from drivers.hid.emulated import EmulatedHidTransport, bounce, press, unplug
 from drivers.protocols import Button
 from envmatte.errors import DeviceError
 
@@ -53,7 +44,7 @@ def test_factory_builds_without_io_and_satisfies_the_button_protocol():
 @pytest.mark.parametrize(
     "settings, message",
     [
-        ({"vendr_id": 1}, "vendr_id: unknown setting, did you mean 'vendor_id'?"),
+        ({"vendr_id": 1}, "unknown setting 'vendr_id', did you mean 'vendor_id'?"),
         ({"vendor_id": "zz"}, "vendor_id"),
         ({"vendor_id": 0x10000}, "a USB id is 0..0xffff"),
         ({"byte": 8}, "byte 8 lies beyond a report of report_size 8 bytes"),
