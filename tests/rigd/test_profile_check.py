@@ -11,6 +11,8 @@ import yaml
 from drivers import registry
 from envmatte.errors import ProfileError
 from rigd.cli import main
+from rigd.daemon import Daemon
+from rigd.daemon import main as rigd_main
 from rigd.profile import check_profile, checked_profile, load_profile
 
 from .conftest import write_profile
@@ -164,3 +166,13 @@ def test_start_session_refuses_the_profile_before_any_device_opens(tmp_path, cap
     assert f"{path}:{line}: camera.settings.spps: unknown setting, did you mean 'spp'?" in err
     assert not (tmp_path / "sessions").exists()  # nothing was captured or stored
     assert yaml.safe_load(path.read_text())["camera"]["settings"]["spps"] == 2
+
+
+def test_rigd_refuses_such_a_profile_at_start_and_in_a_start_session_request(tmp_path, capsys):
+    path = variant(tmp_path, CONFIGS / "virtual.yaml", "texture_resolution: 128", "texture_resolution: 64")
+    assert rigd_main(["--profile", str(path), "--socket", str(tmp_path / "rigd.sock")]) != 0
+    assert f"{path}:{line_of(path, '  settings:')}: camera.settings: the camera photographs monitors of 64" in capsys.readouterr().err
+    daemon = Daemon(checked_profile(None))
+    with pytest.raises(ProfileError, match="camera photographs monitors of 64 texels"):
+        daemon.start_session(str(path))
+    assert daemon.status()["state"] == "idle"
