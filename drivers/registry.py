@@ -11,7 +11,11 @@ Each entry point names a factory ::
 
     factory(name: str, settings: dict, context: DriverContext) -> device
 
-that builds the device cheaply (no I/O) from the profile's ``settings``; the
+that builds the device cheaply (no I/O) from the profile's ``settings``,
+validated with the pydantic model the factory publishes as its
+``settings_model`` (:func:`drivers.settings.publishes`; read with
+:func:`settings_model`, so ``rigctl profile check`` validates a profile's
+settings without building a device); the
 device then follows the lifecycle of :mod:`drivers.protocols`
 (``open`` -> use -> ``close``). :func:`open_rig` does that for a whole
 :class:`~rigd.profile.RigProfile` and reports every device that failed in one
@@ -25,6 +29,7 @@ the monitor's driver settings.
 
 from __future__ import annotations
 
+import difflib
 import importlib.metadata
 import inspect
 import logging
@@ -32,7 +37,9 @@ import threading
 from dataclasses import dataclass, field
 from typing import Any, Iterator, Mapping, NamedTuple, Protocol
 
-from drivers.protocols import Button, Camera, Device, Display, Stage
+from pydantic import BaseModel
+
+from drivers.protocols import Button, Camera, Device, Display, DoctorCheck, Stage
 from envmatte.errors import DeviceError, DevicesUnavailable, DriverNotFound, EnvMatteError, UsageError
 
 log = logging.getLogger(__name__)
@@ -48,6 +55,9 @@ KINDS: dict[str, tuple[str, type]] = {
 #: The key of a display's settings that carries its monitor's profile fields.
 MONITOR_KEY = "monitor"
 
+#: The entry-point group of the drivers' parts of ``rigctl doctor``, each a :class:`~drivers.protocols.DoctorCheck`.
+DOCTOR_GROUP = "envmatte.doctor"
+
 
 @dataclass
 class DriverContext:
@@ -62,8 +72,9 @@ class DriverContext:
         keys are prefixed with the driver's module. Used today:
         ``"drivers.virtual.world"`` (the one virtual world, so the virtual
         camera sees what the virtual displays show) and
-        ``"drivers.virtual.screens"`` (role -> GLFW display, so an emulated
-        camera photographs what real windows show).
+        ``"drivers.screens"`` (:data:`drivers.protocols.SCREENS_KEY`: role ->
+        a display that reads back its screen, so an emulated camera
+        photographs what real windows show).
     """
 
     rig: str = ""
@@ -114,6 +125,28 @@ def available_drivers(kind: str) -> list[str]:
     return sorted(_registered(kind))
 
 
+def doctor_checks() -> tuple[dict[str, DoctorCheck], list[str]]:
+    """The installed drivers' checks for ``rigctl doctor`` by entry-point name, and a line per one that cannot be used.
+
+    A broken check costs its own lines of the report, never the others'.
+    """
+    checks: dict[str, DoctorCheck] = {}
+    broken: list[str] = []
+    for ep in _entry_points(DOCTOR_GROUP):
+        try:
+            check = ep.load()
+        except Exception as exc:  # as for a driver's factory: an ImportError deep in its dependencies
+            broken.append(f"{ep.name} ({ep.value}) cannot be loaded: {type(exc).__name__}: {exc}; "
+                          "reinstall the package that provides it")
+            continue
+        if not isinstance(check, DoctorCheck):
+            broken.append(f"{ep.name} ({ep.value}) is a {type(check).__name__}, not a DoctorCheck; "
+                          "the driver package is broken or too old")
+        elif checks.setdefault(ep.name, check) is not check:  # the same check seen twice is no clash
+            broken.append(f"two installed packages register a doctor check named {ep.name!r}; uninstall one of them")
+    return checks, broken
+
+
 def _protocol_members(protocol: type) -> set[str]:
     names: set[str] = set()
     for base in protocol.__mro__:
@@ -133,6 +166,47 @@ def missing_members(device: object, protocol: type) -> list[str]:
     """
     absent = object()
     return sorted(n for n in _protocol_members(protocol) if inspect.getattr_static(device, n, absent) is absent)
+
+
+def _load(kind: str, driver: str, name: str) -> Any:
+    """The factory of the installed ``driver`` of ``kind``, loaded from its entry point."""
+    registered = _registered(kind)  # refuses an unknown kind first
+    ep = registered.get(driver)
+    if ep is None:
+        known = ", ".join(sorted(registered)) or "none"
+        close = difflib.get_close_matches(driver, list(registered), n=1)
+        guess = f"did you mean {close[0]!r}? " if close else ""
+        raise DriverNotFound(
+            name,
+            f"no {kind} driver named {driver!r} is installed ({guess}installed {kind} drivers: {known}); "
+            f"correct 'driver' in the profile or install the package that provides it",
+        )
+    try:
+        return ep.load()
+    except Exception as exc:  # an ImportError deep in a driver's dependencies, a typo in its entry point
+        raise DeviceError(
+            name,
+            f"the {kind} driver {driver!r} ({ep.value}) cannot be loaded: {type(exc).__name__}: {exc}; "
+            "reinstall the package that provides it",
+        ) from exc
+
+
+def settings_model(kind: str, driver: str, name: str | None = None) -> type[BaseModel] | None:
+    """The pydantic model of the settings the installed ``driver`` takes, or None where it publishes none.
+
+    A driver publishes it as its factory's ``settings_model`` attribute
+    (:func:`drivers.settings.publishes`); the model is checked without
+    building a device.
+
+    Raises
+    ------
+    DriverNotFound
+        No installed package provides that driver (the message suggests the nearest name).
+    DeviceError
+        The driver cannot be imported.
+    """
+    model = getattr(_load(kind, driver, name or kind), "settings_model", None)
+    return model if isinstance(model, type) and issubclass(model, BaseModel) else None
 
 
 def create_device(kind: str, driver: str, name: str, settings: Mapping[str, Any], context: DriverContext) -> Device:
@@ -158,24 +232,8 @@ def create_device(kind: str, driver: str, name: str, settings: Mapping[str, Any]
         The driver cannot be imported, refuses the settings, or makes something
         that does not implement the kind's protocol.
     """
-    registered = _registered(kind)  # refuses an unknown kind first
+    factory = _load(kind, driver, name)
     protocol = KINDS[kind][1]
-    ep = registered.get(driver)
-    if ep is None:
-        known = ", ".join(sorted(registered)) or "none"
-        raise DriverNotFound(
-            name,
-            f"no {kind} driver named {driver!r} is installed (installed {kind} drivers: {known}); "
-            f"correct 'driver' in the profile or install the package that provides it",
-        )
-    try:
-        factory = ep.load()
-    except Exception as exc:  # an ImportError deep in a driver's dependencies, a typo in its entry point
-        raise DeviceError(
-            name,
-            f"the {kind} driver {driver!r} ({ep.value}) cannot be loaded: {type(exc).__name__}: {exc}; "
-            "reinstall the package that provides it",
-        ) from exc
     try:
         device = factory(name, dict(settings), context)
     except EnvMatteError:

@@ -33,7 +33,8 @@ Extraction per face
     its solve), each sidedrop after it (a sidedrop's solve needs the
     backdrop's coverage classes and texture profiles, not its alpha).
     When every face is solved the matte is assembled and saved
-    atomically as ``matte.npz``, with ``composite-sky.png`` beside it.
+    atomically as ``matte.npz``, with ``composite-sky.png`` beside it (the
+    matte over :mod:`compositing.preview`'s built-in sky).
 
 States: :mod:`rigd.states`; frames in flight: :mod:`rigd.downloads`; extraction
 face by face: :mod:`rigd.face_extraction`; storage and the event log: :mod:`rigd.store`.
@@ -60,7 +61,7 @@ from envmatte.errors import (
     StateError,
     UsageError,
 )
-from envmatte.images import to_uint8, write_png
+from envmatte.images import write_image
 from extraction.frame_code import screens
 from extraction.matte import EnvironmentMatte, save_matte
 from extraction.patterns import PatternSequence
@@ -75,10 +76,6 @@ from rigd.states import ACTIVE, FINAL, State, StateMachine, Transition
 from rigd.store import EventLog, SessionStore, StoredSession, fingerprint, last_state, storing
 
 log = logging.getLogger(__name__)
-
-#: The composite written beside the matte, over this test background.
-COMPOSITE_BACKGROUND = "sky"
-
 
 # -- status and progress ---------------------------------------------------------
 
@@ -123,12 +120,16 @@ class Status:
     extraction: dict[str, str] = field(default_factory=dict)
     error: str | None = None
 
+    def time_left(self) -> float | None:
+        """``eta_s`` while frames are being captured; None otherwise (paused, extracting...)."""
+        return self.eta_s if self.state in (State.REFERENCE, State.OBJECT) else None
+
     def line(self) -> str:
         """One line for a terminal: ``object 12/48 frames, 3.1 frames/s, 12 s left``."""
         parts = [f"{self.state} {self.frames_done}/{self.frames_total} frames"]
         if self.rate:
             parts.append(f"{self.rate:.1f} frames/s")
-        if self.eta_s is not None:
+        if self.time_left() is not None:
             parts.append(f"{self.eta_s:.0f} s left")
         if self.prompt:
             parts.append(f"waiting: {self.prompt}")
@@ -281,8 +282,9 @@ class Engine:
         Where sessions live (``profile.storage.root`` by default).
     session : StoredSession, optional
         A session to resume; a new one is created when None.
-    object_name : str
-        Recorded in the manifest and the session's directory name.
+    object_name : str, optional
+        Recorded in the manifest and the session's directory name; the
+        profile's ``object`` by default.
     open_devices : callable, optional
         ``open_devices(profile) -> RigDevices`` (a context manager with
         ``displays``, ``camera``, ``stage``, ``button``);
@@ -331,7 +333,7 @@ class Engine:
         self.profile = profile
         self.store = store or SessionStore(profile.storage.root)
         self.stored = session
-        self.object_name = object_name or str(profile.camera.settings.get("scene", "object"))
+        self.object_name = object_name or profile.object
         self.open_devices = open_devices or _default_open
         self.progress = progress
         self.confirmations = confirmations
@@ -365,6 +367,7 @@ class Engine:
         # Faces lit now; None until the first Show, when nothing is known about the screens.
         self._lit: set[str] | None = None
         self._homed = False
+        self._patterns: dict[str, np.ndarray] = {}
         self._screens: dict[tuple[str, str], dict[str, np.ndarray | None]] = {}
         self._face_keys: dict[str, set] = {}
         self._requests: list[tuple[State, str]] = []
@@ -566,15 +569,15 @@ class Engine:
 
     def _save(self, matte: EnvironmentMatte) -> dict[str, Path]:
         from compositing.composite import composite
-        from rigd.evaluate import environments
+        from compositing.preview import PREVIEW, preview_environment
 
         root = self.stored.root
         matte.meta["session"] = {"path": str(root), "rig": self.stored.session.manifest.rig}
-        env = environments(matte.faces, self.sequence.resolution)[COMPOSITE_BACKGROUND]
-        composite_path = root / f"composite-{COMPOSITE_BACKGROUND}.png"
+        env = preview_environment(matte.faces, self.sequence.resolution)
+        composite_path = root / f"composite-{PREVIEW}.png"
         with storing(root):  # a full disk is a StorageError, the frames are kept
             matte_path = save_matte(matte, root / "matte.npz")
-            write_png(composite_path, to_uint8(composite(matte, env)))
+            write_image(composite_path, composite(matte, env))
         self.stored.record("matte", path=matte_path.name, composite=composite_path.name)
         return {"matte": matte_path, "composite": composite_path}
 
@@ -673,11 +676,17 @@ class Engine:
             self.machine.transition(state)
 
     def _shown(self, cmd: Show) -> dict[str, np.ndarray | None]:
-        """What every monitor shows for ``cmd`` (the frame code included), cached per shot."""
+        """What every monitor shows for ``cmd`` (the frame code included), cached per shot.
+
+        Each pattern is rendered once; without the frame code every face shows that same array.
+        """
         key = (cmd.face, cmd.pattern)
         if key not in self._screens:
+            if cmd.pattern not in self._patterns:
+                self._patterns[cmd.pattern] = self.sequence.render(cmd.pattern)
             faces = [f.name for f in self.stored.session.faces]
-            self._screens[key] = screens(self.sequence, faces, cmd.face, cmd.pattern)
+            image = self._patterns[cmd.pattern]
+            self._screens[key] = screens(self.sequence, faces, cmd.face, cmd.pattern, image=image)
         return self._screens[key]
 
     def _show(self, cmd: Show, *, retake: bool = False) -> None:

@@ -9,6 +9,13 @@ file, the line and the field, one line per problem::
 
     configs/x.yaml:12: monitors.1.resolution: Input should be a valid tuple
 
+:func:`check_profile` then checks the profile as its drivers will: every
+device's settings against the settings model its driver publishes, and the
+rig as a whole (depths within the stage's travel, one monitor per connector,
+the camera's texels equal to the patterns'); ``rigctl profile check``,
+``rigctl start-session`` and ``rigd`` run it (:func:`checked_profile`)
+before any device is opened.
+
 The loader's memory is bounded before anything is built: the file's size,
 the nesting depth, the number of aliases and the size of the document they
 expand to (a recursive alias or a "billion laughs" is refused), and the
@@ -19,6 +26,7 @@ range-checked.
 from __future__ import annotations
 
 import difflib
+import logging
 import os
 import stat
 import typing
@@ -36,7 +44,9 @@ from pydantic import (
     field_validator,
 )
 
-from envmatte.errors import ProfileError
+from drivers.registry import MONITOR_KEY, device_specs, settings_model
+from drivers.settings import describe_error
+from envmatte.errors import DeviceError, ProfileError
 from extraction.frame_code import fits
 from extraction.patterns import BLACK, GREEN, MAGENTA, WHITE, full_levels
 
@@ -47,6 +57,8 @@ Color = tuple[Unit, Unit, Unit]
 Pixels = Annotated[int, Field(ge=1, le=32768)]
 Coordinate = Annotated[int, Field(ge=-(1 << 20), le=1 << 20)]
 Millimetres = Annotated[float, Field(ge=-10000.0, le=10000.0)]
+
+log = logging.getLogger(__name__)
 
 #: Limits of the YAML loader, far beyond any real profile (a few kB, depth 4-6).
 MAX_PROFILE_BYTES = 1 << 20
@@ -200,6 +212,9 @@ class RigProfile(_Strict):
     """A whole rig."""
 
     name: str = Field(min_length=1, description="the rig's name, recorded in every session")
+    object: str = Field(
+        "object", min_length=1, description="what is photographed when a session names none (--object): the session's name and manifest"
+    )
     monitors: list[MonitorConfig] = Field(min_length=1)
     camera: CameraConfig
     timing: TimingConfig = TimingConfig()
@@ -240,6 +255,11 @@ def load_profile(path: str | Path) -> RigProfile:
         The file is missing, unreadable, empty, not YAML, not a mapping, or
         fails validation; the message names the file, line and field.
     """
+    return _parse(_read(path), str(path))
+
+
+def _read(path: str | Path) -> str:
+    """The text of profile file ``path``, bounded in size; a ProfileError naming the file otherwise."""
     try:
         fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)  # a FIFO must not block the check
         if not stat.S_ISREG(os.fstat(fd).st_mode):
@@ -258,7 +278,7 @@ def load_profile(path: str | Path) -> RigProfile:
     except UnicodeDecodeError as exc:
         line = data.count(b"\n", 0, exc.start) + 1
         raise ProfileError(f"{path}:{line}: not UTF-8 text (byte {exc.start}); save the profile as UTF-8") from None
-    return _parse(text, str(path))
+    return text
 
 
 def default_profile() -> RigProfile:
@@ -266,8 +286,12 @@ def default_profile() -> RigProfile:
 
     Read as package data, so it loads from a wheel as well as a source tree.
     """
+    return _parse(*_default_text())
+
+
+def _default_text() -> tuple[str, str]:
     resource = resources.files("rigd") / DEFAULT_RESOURCE
-    return _parse(resource.read_text(encoding="utf-8"), f"{resource} (the embedded default profile)")
+    return resource.read_text(encoding="utf-8"), f"{resource} (the embedded default profile)"
 
 
 def profile_schema() -> dict[str, Any]:
@@ -277,6 +301,21 @@ def profile_schema() -> dict[str, Any]:
 
 def _parse(text: str, source: str) -> RigProfile:
     """Validate profile ``text``; ``source`` names it in error messages."""
+    root, data = _compose(text, source)
+    try:
+        return RigProfile.model_validate(data)
+    except ValidationError as exc:
+        raise _problems(source, root, [(e["loc"], _describe(e)) for e in exc.errors()]) from None
+
+
+def _problems(source: str, root: yaml.Node, problems: list[tuple[tuple, str]]) -> ProfileError:
+    """One ProfileError of ``(location, message)`` problems, a ``FILE:LINE: message`` line each, in file order."""
+    lines = sorted((_line_of(root, loc), what) for loc, what in problems)
+    return ProfileError("\n".join(f"{source}:{line}: {what}" for line, what in lines))
+
+
+def _compose(text: str, source: str) -> tuple[yaml.Node, dict]:
+    """The YAML nodes (which keep the line numbers) of profile ``text``, and the mapping they construct."""
     loader = None
     try:
         # Compose first and construct from the same nodes: the nodes keep the line numbers.
@@ -302,11 +341,7 @@ def _parse(text: str, source: str) -> RigProfile:
             f"not a {type(data).__name__}"
         )
     _refuse_duplicate_keys(root, source)
-    try:
-        return RigProfile.model_validate(data)
-    except ValidationError as exc:
-        problems = sorted((_line_of(root, e["loc"]), _describe(e)) for e in exc.errors())
-        raise ProfileError("\n".join(f"{source}:{line}: {what}" for line, what in problems)) from None
+    return root, data
 
 
 def _check_events(text: str, source: str) -> None:
@@ -458,3 +493,135 @@ def _known_keys(loc: tuple) -> list[str]:
 
 def _dotted(loc: tuple) -> str:
     return ".".join(str(part) for part in loc)
+
+
+# --- the rig as its drivers see it --------------------------------------------
+
+
+def check_profile(profile: RigProfile, path: str | Path | None = None) -> list[str]:
+    """Refuse what the profile's drivers or the rig as a whole would refuse at a session's start.
+
+    Every device's ``settings`` are validated with the settings model its
+    installed driver publishes (:func:`drivers.registry.settings_model`), as
+    the driver's factory would validate them; then the rig is cross-checked:
+    the stage's ``depths_mm`` within its soft limits, one monitor per
+    ``match`` (connector), and a camera that photographs a virtual rig at
+    ``patterns.resolution`` texels per side. No device is opened.
+
+    Parameters
+    ----------
+    profile : RigProfile
+        As :func:`load_profile` (or :func:`default_profile`) made it.
+    path : str or Path, optional
+        The file it was loaded from, read again for line numbers; None for
+        the embedded default.
+
+    Returns
+    -------
+    list of str
+        Notes: drivers that publish no settings model, whose settings are
+        checked only when their device is set up.
+
+    Raises
+    ------
+    ProfileError
+        Every problem, one ``FILE:LINE: field: message`` line each, with the
+        nearest known name for an unknown driver or setting.
+    """
+    text, source = _default_text() if path is None else (_read(path), str(path))
+    root, _ = _compose(text, source)
+    prefixes = [("monitors", i) for i in range(len(profile.monitors))] + [("camera",)]
+    prefixes += [(kind,) for kind in ("stage", "button") if getattr(profile, kind) is not None]
+    specs = device_specs(profile)
+    problems: list[tuple[tuple, str]] = []
+    notes: list[str] = []
+    parsed: dict[tuple, BaseModel] = {}
+    for prefix, spec in zip(prefixes, specs, strict=True):
+        if spec.problem is not None:
+            problems.append(_at((*prefix, "settings", MONITOR_KEY), spec.problem.reason))
+            continue
+        try:
+            model = settings_model(spec.kind, spec.driver, spec.name)
+        except DeviceError as exc:  # not installed, or not importable
+            problems.append(_at((*prefix, "driver"), exc.reason))
+            continue
+        if model is None:
+            notes.append(
+                f"{spec.name}: the {spec.kind} driver {spec.driver!r} publishes no settings model; "
+                "its settings are checked when the session starts"
+            )
+            continue
+        try:
+            parsed[prefix] = model.model_validate(spec.settings)
+        except ValidationError as exc:
+            own = set(profile.monitors[prefix[1]].settings) if prefix[0] == "monitors" else set()
+            for error in exc.errors():
+                problems.append(_at(_settings_loc(prefix, tuple(error["loc"]), own), describe_error(error, model)))
+    problems += _rig_problems(profile, parsed)
+    if problems:
+        raise _problems(source, root, problems)
+    return notes
+
+
+def _at(loc: tuple, message: str) -> tuple[tuple, str]:
+    """A problem at ``loc``, its message led by the field's dotted name."""
+    return loc, f"{_dotted(loc)}: {message}"
+
+
+def _settings_loc(prefix: tuple, loc: tuple, own: set) -> tuple:
+    """Where in the profile a driver's settings error ``loc`` points.
+
+    A display's model also sees its monitor's own fields (``resolution``,
+    ``match``...; under ``settings[monitor_key]`` or folded in): an error on
+    one that the monitor's ``settings`` do not give points at the monitor's field.
+    """
+    if prefix[0] == "monitors" and not (loc and loc[0] in own):
+        if not loc and not own:  # the model as a whole, of the monitor's own fields only
+            return prefix
+        if loc and loc[0] == MONITOR_KEY:
+            return (*prefix, *loc[1:])
+        if loc and loc[0] in MonitorConfig.model_fields:
+            return (*prefix, *loc)
+    return (*prefix, "settings", *loc)
+
+
+def _rig_problems(profile: RigProfile, parsed: dict[tuple, BaseModel]) -> list[tuple[tuple, str]]:
+    """Problems between devices: depths beyond the stage's travel, a connector matched twice, texels."""
+    problems: list[tuple[tuple, str]] = []
+    limits = getattr(parsed.get(("stage",)), "soft_limits", None)
+    if profile.stage is not None and limits is not None:
+        low, high = limits
+        problems += [
+            _at(("stage", "depths_mm", i), f"{depth:g} mm lies outside the stage's soft limits [{low:g}, {high:g}] mm "
+                "(stage.settings min_mm, max_mm)")
+            for i, depth in enumerate(profile.stage.depths_mm)
+            if not low <= depth <= high
+        ]
+    first: dict[str, int] = {}
+    for i, monitor in enumerate(profile.monitors):
+        if monitor.match is None:
+            continue
+        key = monitor.match.strip().lower()  # the display matches names case-insensitively
+        if key in first:
+            j = first[key]
+            problems.append(_at(
+                ("monitors", i, "match"), f"{monitor.match!r} is also the {profile.monitors[j].role} monitor's "
+                f"(monitors.{j}.match); each monitor needs its own connector",
+            ))
+        else:
+            first[key] = i
+    texels = getattr(parsed.get(("camera",)), "texels", None)
+    if texels is not None and texels != profile.patterns.resolution:
+        problems.append(_at(
+            ("camera", "settings"), f"the camera photographs monitors of {texels} texels per side (its "
+            f"texture_resolution, else resolution) but patterns.resolution is {profile.patterns.resolution}; make them equal",
+        ))
+    return problems
+
+
+def checked_profile(path: str | Path | None = None) -> RigProfile:
+    """:func:`load_profile` (the embedded default for None), then :func:`check_profile`; notes are logged."""
+    profile = default_profile() if path is None else load_profile(path)
+    for note in check_profile(profile, path):
+        log.info("%s", note)
+    return profile

@@ -33,19 +33,11 @@ Settings (profile ``camera.settings``; every key optional):
 ``chunk_bytes``             objects larger than this are downloaded with GetPartialObject in
                             pieces of this size, where the body has it (4 MiB)
 ``chunk_retries``           a failed piece is fetched again this many times (2)
-``emulate``                 true or a mapping: an :class:`~drivers.ptp.emulator.EmulatedCamera`
-                            instead of USB hardware (keys: image_format, vendor, scene,
-                            resolution, spp, noise, gamma, seed, no_capture_complete,
-                            no_object_added, ...)
 ==========================  ==========================================================
 
-An ``emulate`` camera created by the registry in a rig whose monitors are
-virtual (``driver: virtual``) or real screens that register themselves
-(``driver: glfw``, see ``drivers.virtual.devices.SCREENS_KEY``) photographs
-that rig: what its monitors show at each capture, through the virtual rig's
-light transport, with the object present as the virtual operator left it
-(:func:`drivers.ptp.emulator.make_emulator`). Alone, it photographs a
-virtual rig of its own.
+The emulated body (:mod:`drivers.ptp.emulator`) is a separate driver,
+``ptp-emulated``: its factory builds this class over the emulated pyusb
+backend, so this module never imports its twin.
 
 :meth:`PTPCamera.configure` takes exposure settings; it also accepts the
 camera's whole profile ``settings`` (the engine passes them), where every
@@ -71,10 +63,11 @@ from collections import deque
 from concurrent.futures import Future
 from concurrent.futures import TimeoutError as FutureTimeout
 from pathlib import Path
-from typing import Any, BinaryIO, Callable, Mapping
+from typing import Annotated, Any, BinaryIO, Callable, Literal, Mapping, Optional, Union
 
 import numpy as np
 import usb.core
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
 from drivers.protocols import Exposure
 from drivers.ptp.codes import ALL, DECODABLE_FORMATS, Event, Format, Op, Response, describe
@@ -97,16 +90,17 @@ from drivers.ptp.parser import (
     parse_ptp_datetime,
     parse_u32_array,
 )
-from drivers.ptp.props import SETTINGS, canonical, choose, human
+from drivers.ptp.props import SETTINGS, canonical, choose, human, wanted
 from drivers.ptp.session import Session
 from drivers.ptp.transport import USBTransport
-from drivers.ptp.vendors import VendorPlugin, select
+from drivers.ptp.vendors import PLUGINS, VendorPlugin, select
+from drivers.settings import parse_settings, publishes
 from envmatte.errors import DeviceError, ImageReadError
 from envmatte.images import read_image
 
 log = logging.getLogger("drivers.ptp")
 
-CAPTURE_MODES = ("auto", "both", "object-added", "capture-complete", "poll")
+CaptureMode = Literal["auto", "both", "object-added", "capture-complete", "poll"]
 #: The largest object GetObject will stream when the camera does not say its size.
 MAX_OBJECT = 4 << 30
 #: GetPartialObject pieces: 4 MiB, as a compromise between few transactions and little to redo.
@@ -114,43 +108,94 @@ CHUNK_BYTES = 4 << 20
 
 DEFAULT_RESPONSE = {"kind": "gamma", "gamma": 2.2, "white": 255}
 
-_SETTINGS: dict[str, Any] = {
-    "vendor_id": None,
-    "product_id": None,
-    "serial": None,
-    "exposure_s": None,
-    "iso": None,
-    "shutter": None,
-    "aperture": None,
-    "timeout_s": 5.0,
-    "capture_timeout_s": 30.0,
-    "capture_events": "auto",
-    "event_grace_s": 0.5,
-    "vendor": "auto",
-    "delete_after_download": True,
-    "download_dir": None,
-    "response": None,
-    "busy_retries": 20,
-    "reset_timeout_s": 5.0,
-    "reconnect_timeout_s": 5.0,
-    "recover": True,
-    "poll_interval_s": 0.05,
-    "chunk_bytes": CHUNK_BYTES,
-    "chunk_retries": 2,
-    "emulate": None,
-}
+def _seconds(value: Any) -> float:
+    try:
+        seconds = float(value)
+    except (TypeError, ValueError):
+        seconds = float("nan")
+    if not seconds > 0:
+        raise ValueError("it must be a positive number of seconds")
+    return seconds
 
 
-def _usb_id(device: str, key: str, value: Any) -> int | None:
+def _usb_id(value: Any) -> int | None:
     if value is None:
         return None
     try:
         out = int(value, 0) if isinstance(value, str) else int(value)
     except (TypeError, ValueError):
-        raise PTPSettingError(device, f"{key} = {value!r} is not a USB id; use e.g. 0x04a9") from None
+        raise ValueError("not a USB id; use e.g. 0x04a9") from None
     if not 0 <= out <= 0xFFFF:
-        raise PTPSettingError(device, f"{key} = {value!r} is outside 0x0000..0xffff")
+        raise ValueError("outside 0x0000..0xffff")
     return out
+
+
+Seconds = Annotated[float, BeforeValidator(_seconds)]
+UsbId = Annotated[Optional[int], BeforeValidator(_usb_id)]
+
+
+class PTPSettings(BaseModel):
+    """The camera's settings (profile ``camera.settings``), validated; see the module docstring."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    vendor_id: UsbId = None
+    product_id: UsbId = None
+    serial: Optional[Union[str, int]] = None
+    exposure_s: Any = None
+    iso: Any = None
+    shutter: Any = None
+    aperture: Any = None
+    timeout_s: Seconds = 5.0
+    capture_timeout_s: Seconds = 30.0
+    capture_events: CaptureMode = "auto"
+    event_grace_s: Seconds = 0.5
+    vendor: str = "auto"
+    delete_after_download: bool = True
+    download_dir: Optional[str] = None
+    response: Optional[dict[str, Any]] = None
+    busy_retries: int = Field(20, ge=0)
+    reset_timeout_s: Seconds = 5.0
+    reconnect_timeout_s: Seconds = 5.0
+    recover: bool = True
+    poll_interval_s: Seconds = 0.05
+    chunk_bytes: int = Field(CHUNK_BYTES, ge=512)
+    chunk_retries: int = Field(2, ge=0)
+
+    @field_validator("exposure_s", "iso", "shutter", "aperture")
+    @classmethod
+    def _exposure(cls, value: Any, info: ValidationInfo) -> Any:
+        # Kept as given (configure maps it onto what the body offers); refused here if it is no value at all.
+        if value is not None:
+            try:
+                wanted("", canonical(info.field_name), value, name=info.field_name)
+            except PTPSettingError as exc:
+                raise ValueError(exc.reason) from None
+        return value
+
+    @field_validator("vendor")
+    @classmethod
+    def _known_vendor(cls, vendor: str) -> str:
+        if vendor != "auto" and vendor not in PLUGINS:
+            raise ValueError(f"use one of auto, {', '.join(PLUGINS)}")
+        return vendor
+
+    @field_validator("response", mode="before")
+    @classmethod
+    def _response_mapping(cls, response: Any) -> Any:
+        if response is not None and not isinstance(response, Mapping):
+            raise ValueError("response must be a mapping such as {kind: gamma, gamma: 2.2, white: 255}")
+        return response
+
+    @model_validator(mode="after")
+    def _one_exposure_time(self) -> "PTPSettings":
+        if self.shutter is not None and self.exposure_s is not None:
+            raise ValueError("give exposure_s or shutter (the same setting), not both")
+        return self
+
+
+#: Every setting's default.
+_SETTINGS: dict[str, Any] = {key: field.default for key, field in PTPSettings.model_fields.items()}
 
 
 class _Owner(threading.Thread):
@@ -206,71 +251,39 @@ class PTPCamera:
         settings: Mapping[str, Any] | None = None,
         *,
         backend: Any = None,
-        rig: Any = None,
-        context: Any = None,
     ) -> None:
         self.name = name
         settings = dict(settings or {})
-        unknown = sorted(set(settings) - set(_SETTINGS))
-        if unknown:
-            raise PTPSettingError(name, f"unknown setting(s) {', '.join(unknown)}; known: {', '.join(_SETTINGS)}")
-        cfg = {**_SETTINGS, **settings}
-        if cfg["capture_events"] not in CAPTURE_MODES:
-            raise PTPSettingError(name, f"capture_events = {cfg['capture_events']!r}; use one of {', '.join(CAPTURE_MODES)}")
-        self.settings = cfg
-
-        def positive(key: str) -> float:
-            try:
-                value = float(cfg[key])
-            except (TypeError, ValueError):
-                value = float("nan")
-            if not value > 0:
-                raise PTPSettingError(name, f"{key} = {cfg[key]!r}; it must be a positive number of seconds")
-            return value
-
-        self.timeout_s = positive("timeout_s")
-        self.capture_timeout_s = positive("capture_timeout_s")
-        self.capture_events = cfg["capture_events"]
-        self.event_grace_s = positive("event_grace_s")
-        self.poll_interval_s = positive("poll_interval_s")
-        reset_timeout_s = positive("reset_timeout_s")
-        reconnect_timeout_s = positive("reconnect_timeout_s")
-        for key, least in (("busy_retries", 0), ("chunk_retries", 0), ("chunk_bytes", 512)):
-            if not isinstance(cfg[key], int) or cfg[key] < least:
-                raise PTPSettingError(name, f"{key} = {cfg[key]!r}; it must be a whole number >= {least}")
-        self.chunk_bytes = cfg["chunk_bytes"]
-        self.chunk_retries = cfg["chunk_retries"]
-        if cfg["shutter"] is not None and cfg["exposure_s"] is not None:
-            raise PTPSettingError(name, "give exposure_s or shutter (the same setting), not both")
-        if cfg["response"] is not None and not isinstance(cfg["response"], Mapping):
-            raise PTPSettingError(name, "response must be a mapping such as {kind: gamma, gamma: 2.2, white: 255}")
-        self.delete_after_download = bool(cfg["delete_after_download"])
-        self.download_dir = None if cfg["download_dir"] is None else Path(cfg["download_dir"])
-        self.emulator = None
-        if cfg["emulate"] and backend is None:
-            from drivers.ptp.emulator import EmulatedBackend, make_emulator
-
-            options = cfg["emulate"] if isinstance(cfg["emulate"], Mapping) else {}
-            self.emulator = make_emulator(options, rig=rig, device=name, context=context)
-            backend = EmulatedBackend(self.emulator)
+        parsed = parse_settings(PTPSettings, name, "PTP camera", settings, error=PTPSettingError)
+        # As given, for configure() to compare the profile's settings with; ``parsed`` for the values.
+        self.settings = {**_SETTINGS, **settings}
+        self.timeout_s = parsed.timeout_s
+        self.capture_timeout_s = parsed.capture_timeout_s
+        self.capture_events = parsed.capture_events
+        self.event_grace_s = parsed.event_grace_s
+        self.poll_interval_s = parsed.poll_interval_s
+        self.chunk_bytes = parsed.chunk_bytes
+        self.chunk_retries = parsed.chunk_retries
+        self.delete_after_download = parsed.delete_after_download
+        self.download_dir = None if parsed.download_dir is None else Path(parsed.download_dir)
         # setting -> (its name as given, value), applied at open
         given = ("exposure_s", "shutter", "iso", "aperture")
-        self._exposure = {canonical(k): (k, cfg[k]) for k in given if cfg[k] is not None}
-        self._response = cfg["response"]
+        self._exposure = {canonical(k): (k, getattr(parsed, k)) for k in given if getattr(parsed, k) is not None}
+        self._response = parsed.response
         self.transport = USBTransport(
             name,
-            vendor_id=_usb_id(name, "vendor_id", cfg["vendor_id"]),
-            product_id=_usb_id(name, "product_id", cfg["product_id"]),
-            serial=None if cfg["serial"] is None else str(cfg["serial"]),
+            vendor_id=parsed.vendor_id,
+            product_id=parsed.product_id,
+            serial=None if parsed.serial is None else str(parsed.serial),
             backend=backend,
         )
         self.session = Session(
             self.transport,
             timeout_s=self.timeout_s,
-            busy_retries=cfg["busy_retries"],
-            reset_timeout_s=reset_timeout_s,
-            reconnect_timeout_s=reconnect_timeout_s,
-            recover=bool(cfg["recover"]),
+            busy_retries=parsed.busy_retries,
+            reset_timeout_s=parsed.reset_timeout_s,
+            reconnect_timeout_s=parsed.reconnect_timeout_s,
+            recover=parsed.recover,
         )
         self.info: DeviceInfo | None = None
         self.plugin: VendorPlugin = VendorPlugin()
@@ -331,9 +344,6 @@ class PTPCamera:
     def response(self) -> Mapping[str, Any]:
         if self._response is not None:
             return dict(self._response)
-        if self.emulator is not None:
-            gamma = self.emulator.sensor.gamma
-            return {"kind": "gamma", "gamma": gamma, "white": 255 if self.emulator.image_format == "jpeg" else 65535}
         return dict(DEFAULT_RESPONSE)
 
     @property
@@ -345,8 +355,6 @@ class PTPCamera:
     def open(self) -> None:
         if self._owner is not None:
             return
-        if self.emulator is not None:
-            self.emulator.prepare()  # trace the emulated rig now, not during the first capture's transfer
         owner = _Owner(self.name, self._idle_poll, self.poll_interval_s)
         owner.start()
         self._owner = owner
@@ -871,7 +879,6 @@ class PTPCamera:
 
 #: Keys a :class:`drivers.registry.DriverContext`'s ``shared`` dict may carry for this driver.
 CONTEXT_BACKEND = "drivers.ptp.usb_backend"
-CONTEXT_RIG = "drivers.ptp.virtual_rig"
 
 
 def _from_context(context: Any, key: str) -> Any:
@@ -885,22 +892,13 @@ def _from_context(context: Any, key: str) -> Any:
     return None
 
 
+@publishes(PTPSettings)
 def create_camera(name: str, settings: Mapping[str, Any] | None = None, context: Any = None) -> PTPCamera:
     """The ``envmatte.cameras`` entry point ``ptp``: ``factory(name, settings, context) -> device``.
 
     ``context`` is the registry's :class:`~drivers.registry.DriverContext`
     (or a plain mapping); its ``shared`` dict may carry
-    ``"drivers.ptp.usb_backend"`` (a pyusb backend to use instead of libusb)
-    and ``"drivers.ptp.virtual_rig"`` (the :class:`~drivers.virtual.VirtualRig`
-    an ``emulate`` camera photographs). Without that rig, an ``emulate``
-    camera in a rig of virtual displays or registered screens photographs the
-    rig's virtual world (see the module notes). No I/O happens until
-    :meth:`PTPCamera.open`.
+    ``"drivers.ptp.usb_backend"`` (:data:`CONTEXT_BACKEND`: a pyusb backend
+    to use instead of libusb). No I/O happens until :meth:`PTPCamera.open`.
     """
-    return PTPCamera(
-        name,
-        settings,
-        backend=_from_context(context, "usb_backend"),
-        rig=_from_context(context, "virtual_rig"),
-        context=context,
-    )
+    return PTPCamera(name, settings, backend=_from_context(context, "usb_backend"))

@@ -87,8 +87,9 @@ Real screens in the virtual rig
 -------------------------------
 A display driver that draws real pixels (``drivers.glfw``) may stand in for
 a virtual monitor: its factory registers the display, by its monitor's role,
-in the dict ``DriverContext.shared[SCREENS_KEY]`` (``"drivers.virtual.screens"``,
-face -> :class:`ScreenSource`). The world then counts that face as one of
+in the dict ``DriverContext.shared[SCREENS_KEY]``
+(:data:`drivers.protocols.SCREENS_KEY`, face ->
+:class:`~drivers.protocols.ScreenSource`). The world then counts that face as one of
 the rig's monitors, and every photograph reads what each registered screen
 has on screen *now* (:meth:`ScreenSource.texels`: the pattern region read
 back from the X server and averaged over each texel's ``k x k`` pixels), so
@@ -114,15 +115,15 @@ import hashlib
 import threading
 import time
 from collections import deque
-from typing import Any, Literal, Mapping, Optional, Protocol, Union
+from typing import Any, Literal, Mapping, Optional, Union
 
 import numpy as np
 import scipy.ndimage
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from drivers.protocols import Exposure
+from drivers.protocols import SCREENS_KEY, Exposure
 from drivers.registry import DriverContext
-from drivers.settings import parse_settings
+from drivers.settings import parse_settings, publishes
 from drivers.virtual.camera import VirtualCamera
 from drivers.virtual.geometry import FACES
 from drivers.virtual.realism import PRESETS, Realism
@@ -133,9 +134,6 @@ from envmatte.errors import DeviceError, DeviceTimeout
 
 #: Where the world lives in ``DriverContext.shared``.
 WORLD_KEY = "drivers.virtual.world"
-#: Where display drivers that draw real screens register them in ``DriverContext.shared``:
-#: a dict, face (the monitor's role) -> :class:`ScreenSource`. drivers/glfw/display.py writes it.
-SCREENS_KEY = "drivers.virtual.screens"
 #: Events kept in :attr:`VirtualWorld.events` (a daemon runs for weeks).
 EVENTS_KEPT = 10_000
 
@@ -279,6 +277,14 @@ class DisplaySettings(_Settings):
     # open_rig passes the monitor's own profile fields; only its role matters here.
     monitor: dict[str, Any] = Field(default_factory=dict)
 
+    @field_validator("monitor")
+    @classmethod
+    def _a_face_of_the_rig(cls, monitor: dict[str, Any]) -> dict[str, Any]:
+        role = monitor.get("role")
+        if role is not None and role not in FACES:
+            raise ValueError(f"the virtual rig has monitors {', '.join(FACES)}, not {role!r}; correct the monitor's role")
+        return monitor
+
 
 class StageSettings(_Settings):
     speed_mm_s: float = Field(20.0, gt=0)
@@ -297,6 +303,11 @@ class StageSettings(_Settings):
                 raise ValueError(f"{key} {value} lies outside the soft limits [{self.min_mm}, {self.max_mm}]")
         return self
 
+    @property
+    def soft_limits(self) -> tuple[float, float]:
+        """``(min_mm, max_mm)``: the travel a move may use."""
+        return (self.min_mm, self.max_mm)
+
 
 class OperatorSettings(_Settings):
     delay_s: float = Field(0.0, ge=0)
@@ -311,21 +322,6 @@ def _sleep_until(deadline: float) -> None:
 
 
 # --- the world --------------------------------------------------------------
-
-
-class ScreenSource(Protocol):
-    """A display whose real screen lights the virtual rig (registered under :data:`SCREENS_KEY`)."""
-
-    name: str
-
-    @property
-    def resolution(self) -> tuple[int, int]:
-        """``(width, height)`` of the pattern region in pixels (no I/O)."""
-        ...
-
-    def texels(self, resolution: int) -> np.ndarray | None:
-        """What the pattern region shows now as ``(N, N, 3)`` float linear RGB in [0, 1]; None while closed."""
-        ...
 
 
 def _check_screen(source: Any, face: str, n: int, camera: str) -> None:
@@ -369,7 +365,7 @@ class VirtualWorld:
         # The sensor's noise generator is not thread-safe: one render at a time.
         self._render_lock = threading.Lock()
         self._screens: dict[str, np.ndarray] = {}
-        #: Real screens of the rig, face -> ScreenSource (the context's SCREENS_KEY dict, shared with their drivers).
+        #: Real screens of the rig, face -> drivers.protocols.ScreenSource (the context's SCREENS_KEY dict).
         self.screens: dict[str, Any] = {} if screens is None else screens
         self._object_present = False
         self._faces: dict[str, str] = {}
@@ -970,11 +966,13 @@ class VirtualOperator(_VirtualDevice):
 # --- factories (the entry points in pyproject.toml) --------------------------
 
 
+@publishes(CameraSettings)
 def create_camera(name: str, settings: Mapping[str, Any], context: DriverContext) -> VirtualCameraDevice:
     """Entry point ``envmatte.cameras: virtual``; defines the rig's virtual world."""
     return VirtualCameraDevice(name, VirtualWorld.of(context), parse_settings(CameraSettings, name, "virtual camera", settings))
 
 
+@publishes(DisplaySettings)
 def create_display(name: str, settings: Mapping[str, Any], context: DriverContext) -> VirtualDisplay:
     """Entry point ``envmatte.displays: virtual``.
 
@@ -986,11 +984,13 @@ def create_display(name: str, settings: Mapping[str, Any], context: DriverContex
     return VirtualDisplay(name, VirtualWorld.of(context), face, parsed)
 
 
+@publishes(StageSettings)
 def create_stage(name: str, settings: Mapping[str, Any], context: DriverContext) -> VirtualStage:
     """Entry point ``envmatte.stages: virtual``."""
     return VirtualStage(name, VirtualWorld.of(context), parse_settings(StageSettings, name, "virtual stage", settings))
 
 
+@publishes(OperatorSettings)
 def create_button(name: str, settings: Mapping[str, Any], context: DriverContext) -> VirtualOperator:
     """Entry point ``envmatte.buttons: virtual``: the virtual operator."""
     return VirtualOperator(name, VirtualWorld.of(context), parse_settings(OperatorSettings, name, "virtual button", settings))

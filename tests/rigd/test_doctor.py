@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ast
 import errno
 import threading
 import time
@@ -11,35 +12,43 @@ import pytest
 import usb.core
 import yaml
 
+from drivers import registry
+from drivers.glfw import doctor as glfw_doctor
+from drivers.glfw.doctor import SECTION as MONITORS
+from drivers.glfw.doctor import MonitorScan, MonitorSeen
+from drivers.grbl import doctor as grbl_doctor
+from drivers.grbl.doctor import SECTION as SERIAL
+from drivers.hid import doctor as hid_doctor
+from drivers.hid.doctor import SECTION as HID
+from drivers.hid.doctor import HidSeen
+from drivers.ptp import doctor as ptp_doctor
 from drivers.ptp.codes import Op
+from drivers.ptp.doctor import SECTION as CAMERAS
 from drivers.ptp.emulator import EmulatedBackend, EmulatedCamera
+from drivers.protocols import DoctorCheck, Verdict
+from drivers.virtual.devices import create_stage
 from rigd import doctor
 from rigd.cli import main
 from rigd.doctor import (
-    CAMERAS,
-    HID,
     INFO,
     MISSING,
-    MONITORS,
     OK,
     PERMISSIONS,
-    SERIAL,
     WARNING,
     Finding,
-    HidSeen,
-    MonitorScan,
-    MonitorSeen,
     diagnose,
     format_report,
 )
 from rigd.profile import default_profile, load_profile
 
+from ..drivers.test_registry import _FakeEntryPoint
 from ..xvfb import running_xvfb
 
-CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+ROOT = Path(__file__).resolve().parents[2]
+CONFIGS = ROOT / "configs"
 LAB = CONFIGS / "lab-3monitor.yaml"
 VIRTUAL = CONFIGS / "virtual.yaml"
-REAL_PTP_PROBE = doctor.probe_ptp_cameras
+REAL_PTP_PROBE = ptp_doctor.probe_ptp_cameras
 
 
 def rigctl(*args) -> int:
@@ -80,9 +89,9 @@ def no_display(monkeypatch):
 @pytest.fixture
 def bare_machine(monkeypatch):
     """A machine with no camera on its (emulated, empty) USB bus, no serial port and no HID device."""
-    monkeypatch.setattr(doctor, "probe_ptp_cameras", lambda *a, **k: REAL_PTP_PROBE(EmulatedBackend()))
-    monkeypatch.setattr(doctor, "probe_serial_ports", lambda: [])
-    monkeypatch.setattr(doctor, "probe_hid_devices", lambda: [])
+    monkeypatch.setattr(ptp_doctor, "probe_ptp_cameras", lambda *a, **k: REAL_PTP_PROBE(EmulatedBackend()))
+    monkeypatch.setattr(grbl_doctor, "probe_serial_ports", lambda: [])
+    monkeypatch.setattr(hid_doctor, "probe_hid_devices", lambda: [])
 
 
 @pytest.fixture
@@ -170,7 +179,7 @@ def test_a_driver_that_is_not_installed_or_refuses_its_settings_is_missing(tmp_p
 
 def test_an_emulated_camera_is_listed_with_its_device_info_and_released(camera):
     emulator, backend = camera
-    (seen,) = doctor.probe_ptp_cameras(backend)
+    (seen,) = ptp_doctor.probe_ptp_cameras(backend)
     assert (seen.usb_id, seen.bus, seen.address) == ("f0ca:0001", 1, emulator.address)
     assert (seen.manufacturer, seen.model, seen.serial, seen.usb_serial) == (
         "envmatte", "Emulated PTP camera", "EMU-0042", "EMU-0042",
@@ -193,6 +202,14 @@ def test_the_profiles_camera_is_found_by_its_usb_ids(tmp_path, camera):
     assert not doctor.missing(findings)
 
 
+def test_an_emulated_camera_in_a_profile_needs_nothing_plugged_in(tmp_path):
+    path = write_profile(tmp_path, camera={"driver": "ptp-emulated", "settings": {"emulate": {"resolution": 16}}})
+    findings = diagnose(load_profile(path), usb_backend=EmulatedBackend())  # an empty bus: no camera attached
+    cam = only(findings, "profile virtual", "camera (ptp-emulated)")
+    assert cam.status == OK and cam.detail.startswith("ok (ptp-emulated)")
+    assert not doctor.missing(findings)
+
+
 def test_a_camera_with_other_ids_does_not_count_and_the_report_says_what_it_saw(tmp_path, camera):
     _, backend = camera
     path = write_profile(tmp_path, camera={"driver": "ptp", "settings": {"vendor_id": 0x04A9}})
@@ -205,7 +222,7 @@ def test_a_camera_with_other_ids_does_not_count_and_the_report_says_what_it_saw(
 def test_a_claimed_camera_is_reported_with_the_volume_monitor_to_stop(tmp_path, camera):
     emulator, backend = camera
     emulator.add_fault("claimed", count=10)
-    (seen,) = doctor.probe_ptp_cameras(backend)
+    (seen,) = ptp_doctor.probe_ptp_cameras(backend)
     assert "gvfs-gphoto2-volume-monitor" in seen.problem and "systemctl --user mask" in seen.problem
     path = write_profile(tmp_path, camera={"driver": "ptp"})
     findings = diagnose(load_profile(path), usb_backend=backend)
@@ -221,7 +238,7 @@ def test_a_camera_without_permission_is_reported_with_the_udev_rule_and_the_grou
         raise usb.core.USBError("Access denied (insufficient permissions)", -3, errno.EACCES)
 
     monkeypatch.setattr(EmulatedBackend, "open_device", denied)
-    (seen,) = doctor.probe_ptp_cameras(backend)
+    (seen,) = ptp_doctor.probe_ptp_cameras(backend)
     assert seen.usb_id == "f0ca:0001"  # enumeration needs no permission; opening does
     assert "permission denied" in seen.problem
     assert "60-envmatte-ptp.rules" in seen.problem and "'rig' group" in seen.problem
@@ -256,7 +273,7 @@ def _lab_screens(*, left_mode=(1920, 1200)):
 
 
 def test_monitors_are_matched_by_name_as_the_glfw_driver_matches_them(monkeypatch):
-    monkeypatch.setattr(doctor, "probe_monitors", lambda *a: _lab_screens())
+    monkeypatch.setattr(glfw_doctor, "probe_monitors", lambda *a: _lab_screens())
     findings = diagnose(load_profile(LAB))
     assert [f.item for f in of(findings, MONITORS)] == ["DP-1", "DP-2", "DP-3"]
     for role, name in (("back", "DP-2"), ("left", "DP-1"), ("right", "DP-3")):
@@ -266,7 +283,7 @@ def test_monitors_are_matched_by_name_as_the_glfw_driver_matches_them(monkeypatc
 
 def test_a_monitor_in_another_mode_or_absent_is_missing_with_what_to_do(monkeypatch):
     scan = _lab_screens(left_mode=(1920, 1080))
-    monkeypatch.setattr(doctor, "probe_monitors", lambda *a: MonitorScan(scan.monitors[:2]))
+    monkeypatch.setattr(glfw_doctor, "probe_monitors", lambda *a: MonitorScan(scan.monitors[:2]))
     findings = diagnose(load_profile(LAB))
     left = only(findings, "profile lab-3monitor", "left monitor (glfw)")
     assert left.status == MISSING and "runs at 1920x1080" in left.detail and "xrandr --output DP-1" in left.detail
@@ -305,7 +322,7 @@ def test_glfw_lists_the_monitors_of_a_real_x_server(xvfb, monkeypatch, tmp_path)
 
 def test_a_stage_on_a_pyserial_url_and_a_button_that_is_plugged_in_are_ok(tmp_path, bare_machine, monkeypatch):
     pedal = HidSeen(0x0C45, 0x7403, "FootSwitch", "PCsensor", "", "/dev/hidraw3")
-    monkeypatch.setattr(doctor, "probe_hid_devices", lambda: [pedal])
+    monkeypatch.setattr(hid_doctor, "probe_hid_devices", lambda: [pedal])
     path = write_profile(
         tmp_path,
         stage={"driver": "grbl", "settings": {"port": "grblsim://", "min_mm": 0, "max_mm": 100}, "depths_mm": [0]},
@@ -342,7 +359,7 @@ def test_a_probe_that_raises_becomes_a_line_of_the_report(monkeypatch, capsys):
     def broken():
         raise RuntimeError("hidapi went away")
 
-    monkeypatch.setattr(doctor, "probe_hid_devices", broken)
+    monkeypatch.setattr(hid_doctor, "probe_hid_devices", broken)
     monkeypatch.setattr(doctor, "probe_rig_group", lambda: 1 / 0)
     findings = diagnose(load_profile(LAB))
     hid = only(findings, HID, "hidapi")
@@ -357,8 +374,8 @@ def test_a_probe_that_raises_becomes_a_line_of_the_report(monkeypatch, capsys):
 
 def test_a_probe_that_hangs_is_abandoned_at_its_deadline(monkeypatch):
     release = threading.Event()
-    monkeypatch.setattr(doctor, "probe_serial_ports", lambda: release.wait(30) or [])
-    monkeypatch.setitem(doctor.PROBE_TIMEOUT_S, "serial", 0.2)
+    monkeypatch.setattr(grbl_doctor, "probe_serial_ports", lambda: release.wait(30) or [])
+    monkeypatch.setattr(grbl_doctor.CHECK, "timeout_s", 0.2)
     try:
         start = time.monotonic()
         findings = diagnose(default_profile())
@@ -387,3 +404,103 @@ def test_the_report_groups_by_section_marks_each_line_and_wraps_long_details():
     assert continued and all(line.index("word") == lines[4].index("word") for line in continued)
     with pytest.raises(ValueError, match="status"):
         Finding("x", "y", "fine")
+
+
+# ---------------------------------------------------------------------- the drivers bring the checks
+
+
+def _install(monkeypatch, extra):
+    """Besides the installed entry points, those of ``extra`` (group -> fake entry points), as a lab's package adds."""
+    installed = registry._entry_points
+    monkeypatch.setattr(registry, "_entry_points", lambda group: installed(group) + extra.get(group, []))
+
+
+def _pump_profile(tmp_path):
+    return load_profile(write_profile(tmp_path, stage={"driver": "pump", "depths_mm": [0, 10]}))
+
+
+def test_a_lab_driver_brings_its_own_check_and_the_report_places_it_by_kind(monkeypatch, tmp_path, bare_machine):
+    # A lab's stage driver "pump" (the virtual stage under another name) with a check of its own.
+    pump = _FakeEntryPoint("pump", "labdrivers.pump:create_stage", create_stage)
+    _install(monkeypatch, {"envmatte.stages": [pump]})
+    before = only(diagnose(_pump_profile(tmp_path)), "profile virtual", "stage (pump)")
+    assert before.status == WARNING and "doctor has no check for its hardware" in before.detail
+
+    given = []
+
+    def probe(**options):
+        given.append(options)
+        return ["/dev/pump0"]
+
+    def check(specs, probed):
+        return [[Verdict(OK, f"{spec.name} on {probed.value[0]}")] for spec in specs]
+
+    check_ep = _FakeEntryPoint("pump", "labdrivers.pump:CHECK", DoctorCheck(
+        devices=(("stage", "pump"),), section="pumps", probe=probe, check=check,
+        machine=lambda probed: [Finding("pumps", p, INFO, "a pump") for p in probed.value],
+    ))
+    _install(monkeypatch, {"envmatte.stages": [pump], "envmatte.doctor": [check_ep]})
+    backend = EmulatedBackend()
+    findings = diagnose(_pump_profile(tmp_path), usb_backend=backend)
+    assert given == [{"usb_backend": backend}]  # the doctor's options reach every probe
+    sections = list(dict.fromkeys(f.section for f in findings))
+    assert sections == [CAMERAS, MONITORS, SERIAL, "pumps", HID, PERMISSIONS, "profile virtual"]  # stages before buttons
+    assert only(findings, "pumps", "/dev/pump0").status == INFO
+    stage = only(findings, "profile virtual", "stage (pump)")
+    assert (stage.status, stage.detail) == (OK, "stage on /dev/pump0")
+
+
+def test_a_broken_check_costs_its_own_lines_only(monkeypatch, tmp_path, bare_machine):
+    pump = _FakeEntryPoint("pump", "labdrivers.pump:create_stage", create_stage)
+
+    def failing(specs, probed):
+        raise RuntimeError("the pump check has a bug")
+
+    raising = DoctorCheck(devices=(("stage", "pump"),), section="pumps", check=failing,
+                          machine=lambda probed: 1 / 0)
+    unloadable = _FakeEntryPoint("gauge", "labdrivers.gauge:CHECK", error=ModuleNotFoundError("No module named 'labio'"))
+    _install(monkeypatch, {
+        "envmatte.stages": [pump],
+        "envmatte.doctor": [_FakeEntryPoint("pump", "labdrivers.pump:CHECK", raising), unloadable],
+    })
+    findings = diagnose(_pump_profile(tmp_path))
+    line = only(findings, doctor.DRIVER_CHECKS, "check")
+    assert line.status == WARNING and "gauge (labdrivers.gauge:CHECK) cannot be loaded" in line.detail
+    assert "No module named 'labio'" in line.detail
+    assert "ZeroDivisionError" in only(findings, "pumps", "pump").detail
+    stage = only(findings, "profile virtual", "stage (pump)")
+    assert stage.status == WARNING and stage.detail == "the check failed: RuntimeError: the pump check has a bug"
+    # Every other driver's lines are there as ever, and the virtual profile stays ready.
+    assert only(findings, CAMERAS, "none").status == INFO and only(findings, MONITORS, "X display").status == INFO
+    assert only(findings, "profile virtual", "camera (virtual)").status == OK
+    assert not doctor.missing(findings)
+
+
+def test_an_install_whose_entry_points_are_stale_says_to_reinstall(monkeypatch):
+    installed = registry._entry_points
+    monkeypatch.setattr(registry, "_entry_points", lambda group: [] if group == "envmatte.doctor" else installed(group))
+    findings = diagnose(default_profile())
+    line = only(findings, doctor.DRIVER_CHECKS, "check")
+    assert line.status == WARNING and "reinstall envmatte" in line.detail
+    assert only(findings, "profile virtual", "camera (virtual)").status == WARNING  # no check for it, not missing
+
+
+def test_every_shipped_check_is_installed_and_checks_installed_drivers():
+    checks, broken = registry.doctor_checks()
+    assert not broken and set(checks) == {"ptp", "ptp-emulated", "glfw", "grbl", "hid", "virtual"}
+    for check in checks.values():
+        for kind, driver in check.devices:
+            assert driver in registry.available_drivers(kind)
+
+
+def test_the_doctor_imports_no_driver_internals():
+    """Only the registry and the protocols: a driver's probing belongs to its own package."""
+    for path in (ROOT / "rigd" / "doctor.py", ROOT / "rigd" / "cli_doctor.py"):
+        imported = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module:
+                imported.add(node.module)
+            elif isinstance(node, ast.Import):
+                imported.update(alias.name for alias in node.names)
+        from_drivers = {name for name in imported if name == "drivers" or name.startswith("drivers.")}
+        assert from_drivers <= {"drivers.registry", "drivers.protocols"}, f"{path.name}: {sorted(from_drivers)}"
