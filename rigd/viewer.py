@@ -16,7 +16,10 @@ translate it, scroll to scale it about the cursor. Keys:
 ========================  ===================================================
 
 Backgrounds are image files, folders or globs of images, or video files
-(OpenCV's ``VideoCapture``; a video plays in time and loops). Every face shows
+(OpenCV's ``VideoCapture``; a video plays in time and loops), read as linear
+light like every texture (``envmatte.images``); the window shows composites
+sRGB-encoded, as ``rigctl composite`` writes them, and screenshots are those
+sRGB pixels. Every face shows
 the current background, except sidedrops given their own image (``--face
 left=PATH``). The state (offset, scale, mode) is the plain
 :class:`ViewState`; :class:`Controls` turns GLFW events into changes of it, so
@@ -37,7 +40,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from envmatte.errors import UsageError
-from envmatte.images import read_float_image, write_png
+from envmatte.images import COLORSPACES, read_linear_image, srgb_to_linear, write_png
 from extraction.matte import EnvironmentMatte, load_matte
 
 #: Composites the viewer shows, by key; each is a ``terms`` of the GPU compositor.
@@ -45,7 +48,7 @@ MODES = {"environment": "all", "alpha": "base", "difference": "reflections"}
 #: Views of the matte itself, keys 1 to 4.
 VIEWS = ("alpha", "|R|", "rectangle", "residual")
 VIDEO_SUFFIXES = (".avi", ".mp4", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg")
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr")
 #: Scale factor of one scroll step.
 ZOOM_STEP = 1.1
 
@@ -154,28 +157,34 @@ def matte_views(matte: EnvironmentMatte) -> dict[str, np.ndarray]:
 
 
 class StillBackground:
-    """A background image file, read once."""
+    """A background image file, read once as linear light (``envmatte.images.read_linear_image``)."""
 
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path, *, colorspace: str | None = None):
         self.path = Path(path)
-        self.image = read_float_image(path)
+        self.image = read_linear_image(path, colorspace=colorspace)
 
     def index(self, seconds: float) -> int:
         """The frame shown at that time: always the one."""
         return 0
 
     def frame(self, seconds: float) -> np.ndarray:
-        """The image, ``(Hi, Wi, 3) float32`` in [0, 1], at any time."""
+        """The image, ``(Hi, Wi, 3) float32`` linear, at any time."""
         return self.image
 
 
 class VideoBackground:
-    """A video file, played in time and looped; frames are read in order, seeking only on a jump."""
+    """A video file, played in time and looped; frames are read in order, seeking only on a jump.
 
-    def __init__(self, path: str | Path):
+    Frames are 8-bit and sRGB-encoded, as videos are, unless ``colorspace`` is ``"linear"``.
+    """
+
+    def __init__(self, path: str | Path, *, colorspace: str | None = None):
         import cv2
 
+        if colorspace is not None and colorspace not in COLORSPACES:
+            raise UsageError(f"colour space {colorspace!r}: use one of {', '.join(COLORSPACES)}")
         self.path = Path(path)
+        self.linear = colorspace == "linear"
         self._capture = cv2.VideoCapture(str(path))
         self.frames = int(self._capture.get(cv2.CAP_PROP_FRAME_COUNT))
         if not self._capture.isOpened() or self.frames <= 0:
@@ -189,7 +198,7 @@ class VideoBackground:
         return int(math.floor(seconds * self.fps)) % self.frames
 
     def frame(self, seconds: float) -> np.ndarray:
-        """The frame at that time, ``(Hi, Wi, 3) float32`` RGB in [0, 1]."""
+        """The frame at that time, ``(Hi, Wi, 3) float32`` RGB, linear light."""
         import cv2
 
         want = self.index(seconds)
@@ -199,7 +208,8 @@ class VideoBackground:
             ok, bgr = self._capture.read()
             if not ok:
                 raise UsageError(f"video {self.path}: frame {want} cannot be read; the file may be truncated")
-            self._image = np.ascontiguousarray(bgr[..., ::-1], dtype=np.float32) / 255
+            values = np.ascontiguousarray(bgr[..., ::-1], dtype=np.float32) / np.float32(255)
+            self._image = values if self.linear else srgb_to_linear(values)
             self._index = want
         return self._image
 
@@ -207,8 +217,13 @@ class VideoBackground:
         self._capture.release()
 
 
-def open_backgrounds(specs: Sequence[str | Path]) -> list[StillBackground | VideoBackground]:
+def open_backgrounds(
+    specs: Sequence[str | Path], *, colorspace: str | None = None
+) -> list[StillBackground | VideoBackground]:
     """Backgrounds from image or video files, folders of them and globs, in the order given (each folder sorted).
+
+    ``colorspace`` is the files' transfer curve, as for ``read_linear_image``
+    (default: sRGB for 8- and 16-bit files and videos, linear for float files).
 
     Raises
     ------
@@ -231,7 +246,10 @@ def open_backgrounds(specs: Sequence[str | Path]) -> list[StillBackground | Vide
         paths.extend(found)
     if not paths:
         raise UsageError("give at least one background image, folder, glob or video")
-    return [VideoBackground(p) if p.suffix.lower() in VIDEO_SUFFIXES else StillBackground(p) for p in paths]
+    return [
+        (VideoBackground if p.suffix.lower() in VIDEO_SUFFIXES else StillBackground)(p, colorspace=colorspace)
+        for p in paths
+    ]
 
 
 @dataclass
@@ -279,6 +297,7 @@ _SHOW = """
 #version 430
 uniform sampler2D image;
 uniform ivec2 size;   // the window's framebuffer (W, H)
+uniform bool composite;  // linear light, encoded to sRGB; the matte's maps are shown as they are
 uniform bool absolute;
 out vec4 colour;
 void main() {
@@ -286,7 +305,10 @@ void main() {
     ivec2 p = ivec2(gl_FragCoord.xy);
     vec2 at = vec2(p.x + 0.5, size.y - p.y - 0.5) / vec2(size);
     vec3 c = texelFetch(image, ivec2(at * vec2(textureSize(image, 0))), 0).rgb;
-    colour = vec4(clamp(absolute ? abs(c) : c, 0.0, 1.0), 1.0);
+    c = clamp(absolute ? abs(c) : c, 0.0, 1.0);
+    if (composite)  // IEC 61966-2-1, as envmatte.images.linear_to_srgb
+        c = mix(1.055 * pow(c, vec3(1.0 / 2.4)) - 0.055, 12.92 * c, lessThanEqual(c, vec3(0.0031308)));
+    colour = vec4(c, 1.0);
 }
 """
 
@@ -404,6 +426,7 @@ class Viewer:
         image.use(0)
         self._show["image"].value = 0
         self._show["size"].value = self.pixels
+        self._show["composite"].value = self.state.view is None
         self._show["absolute"].value = self.state.view is None and self.state.mode == "difference"
         self._vao.render(vertices=3)
 
@@ -456,6 +479,7 @@ def view(
     texture_scale: float = 1.0,
     zoom: int | None = None,
     screenshots: str | Path = ".",
+    colorspace: str | None = None,
 ) -> None:
     """Open the viewer on a matte file and run it until the window closes.
 
@@ -469,6 +493,8 @@ def view(
         A fixed image or video per sidedrop.
     texture_scale, screenshots : keyword-only
         As for :class:`Viewer`.
+    colorspace : {"srgb", "linear"}, keyword-only
+        The backgrounds' transfer curve (see :func:`open_backgrounds`).
     zoom : int, keyword-only
         Window pixels per matte pixel; by default the most that keeps the
         window within 1024 pixels.
@@ -482,8 +508,8 @@ def view(
     import glfw
 
     matte = load_matte(matte_path)
-    sources = open_backgrounds(backgrounds)
-    fixed = {face: open_backgrounds([path])[0] for face, path in (faces or {}).items()}
+    sources = open_backgrounds(backgrounds, colorspace=colorspace)
+    fixed = {face: open_backgrounds([path], colorspace=colorspace)[0] for face, path in (faces or {}).items()}
     if zoom is None:
         zoom = max(1, 1024 // max(matte.shape))
     if not glfw.init():
@@ -513,7 +539,7 @@ def _cmd_view(args: argparse.Namespace) -> None:
     if args.zoom is not None and args.zoom < 1:
         raise UsageError(f"--zoom {args.zoom}: give 1 or more window pixels per matte pixel")
     view(args.matte, args.backgrounds, faces=dict(args.face), texture_scale=args.texture_scale,
-         zoom=args.zoom, screenshots=args.screenshots)
+         zoom=args.zoom, screenshots=args.screenshots, colorspace=args.colorspace)
 
 
 def add_view_parser(subparsers) -> argparse.ArgumentParser:
@@ -530,5 +556,9 @@ def add_view_parser(subparsers) -> argparse.ArgumentParser:
                    help="faces' textures are the matte's size times this (default 1; more for magnifying objects)")
     p.add_argument("--zoom", type=int, help="window pixels per matte pixel (default: fit 1024)")
     p.add_argument("--screenshots", default=".", help="folder for screenshots, key S (default: here)")
+    p.add_argument(
+        "--colorspace", choices=COLORSPACES,
+        help="transfer curve of the backgrounds (default: srgb for 8/16-bit files and videos, linear for float ones)",
+    )
     p.set_defaults(func=_cmd_view)
     return p

@@ -9,7 +9,7 @@ import pytest
 
 from compositing.composite import Compositor
 from envmatte.errors import UsageError
-from envmatte.images import read_image, to_uint8, write_png
+from envmatte.images import linear_to_srgb, read_image, srgb_to_linear, to_uint8, write_png
 from extraction.matte import EnvironmentMatte
 from rigd.viewer import (
     Controls, StillBackground, VideoBackground, ViewState, add_view_parser, matte_views, open_backgrounds, place,
@@ -94,8 +94,10 @@ def write_clip(path, levels, fps=10.0):
     return path
 
 
-def enlarged(image: np.ndarray) -> np.ndarray:
-    return to_uint8(image).repeat(ZOOM, axis=0).repeat(ZOOM, axis=1)
+def enlarged(image: np.ndarray, *, srgb: bool = True) -> np.ndarray:
+    """What the window shows of a linear composite (or, ``srgb=False``, of a matte map): 8 bits, ZOOM times."""
+    shown = linear_to_srgb(image) if srgb else np.clip(image, 0, 1)
+    return to_uint8(shown).repeat(ZOOM, axis=0).repeat(ZOOM, axis=1)
 
 
 def test_the_window_shows_the_cpu_composite_at_the_same_offset_and_scale(viewer):
@@ -125,11 +127,11 @@ def test_keys_show_the_matte_views_and_save_a_screenshot(viewer, tmp_path):
         viewer.controls.on_key(viewer.window, key, 0, glfw.PRESS, 0)
         assert viewer.state.view == name
         viewer.draw(0.0)
-        assert np.abs(viewer.read().astype(int) - enlarged(views[name])).max() <= 1, name
+        assert np.abs(viewer.read().astype(int) - enlarged(views[name], srgb=False)).max() <= 1, name
     viewer.controls.on_key(viewer.window, glfw.KEY_S, 0, glfw.PRESS, 0)
     viewer.run(frames=1)  # handles the screenshot the key asked for
     shot = read_image(tmp_path / "view-0001.png")
-    assert np.abs(shot.astype(int) - enlarged(views["residual"])).max() <= 1
+    assert np.abs(shot.astype(int) - enlarged(views["residual"], srgb=False)).max() <= 1
 
 
 def test_mouse_and_keys_change_the_state():
@@ -171,7 +173,8 @@ def test_a_video_background_advances_in_time_and_loops(tmp_path):
     for seconds, frame in ((0.0, 0), (0.15, 1), (0.25, 2), (0.39, 3), (0.41, 0), (0.25, 2), (0.05, 0)):
         image = video.frame(seconds)
         assert image.shape == (24, 32, 3) and image.dtype == np.float32
-        assert abs(image.mean() * 255 - levels[frame]) < 4, (seconds, frame)
+        # sRGB-encoded 8-bit frames, decoded to linear light (MJPG is lossy by a few codes).
+        assert abs(image.mean() - srgb_to_linear(levels[frame] / 255)) < 0.01, (seconds, frame)
     video.close()
 
 
@@ -180,6 +183,9 @@ def test_backgrounds_from_folders_and_globs(tmp_path):
         image_file(tmp_path / name, 1)
     (tmp_path / "notes.txt").write_text("not an image")
     assert [b.path.name for b in open_backgrounds([tmp_path])] == ["a.png", "b.png", "c.jpg"]
+    # 8-bit files are sRGB unless said otherwise.
+    [srgb], [linear] = open_backgrounds([tmp_path / "a.png"]), open_backgrounds([tmp_path / "a.png"], colorspace="linear")
+    np.testing.assert_allclose(srgb.image, srgb_to_linear(linear.image), atol=1e-6)
     assert [b.path.name for b in open_backgrounds([str(tmp_path / "*.png"), tmp_path / "c.jpg"])] == [
         "a.png", "b.png", "c.jpg",
     ]
@@ -194,7 +200,8 @@ def test_the_view_parser_reads_its_options(capsys):
     add_view_parser(parser.add_subparsers())
     args = parser.parse_args(["view", "m.npz", "a.png", "clips/", "--face", "left=forest.png", "--zoom", "4"])
     assert (args.matte, args.backgrounds, args.face, args.zoom) == ("m.npz", ["a.png", "clips/"], [("left", "forest.png")], 4)
-    assert args.texture_scale == 1.0 and callable(args.func)
+    assert args.texture_scale == 1.0 and args.colorspace is None and callable(args.func)
+    assert parser.parse_args(["view", "m.npz", "a.exr", "--colorspace", "linear"]).colorspace == "linear"
     with pytest.raises(SystemExit):
         parser.parse_args(["view", "m.npz", "a.png", "--face", "forest.png"])
     assert "FACE=PATH" in capsys.readouterr().err
