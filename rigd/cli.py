@@ -28,7 +28,7 @@ from envmatte.atomic import atomic_write_text
 from envmatte.errors import EnvMatteError, UsageError
 from envmatte.images import COLORSPACES, image_format, read_linear_image, to_uint8, write_image, write_png
 from extraction.patterns import PatternSequence
-from rigd import cli_calibrate, cli_daemon, cli_doctor, cli_profile, cli_session
+from rigd import cli_calibrate, cli_daemon, cli_doctor, cli_profile, cli_session, viewer
 from rigd.cli_progress import Progress, add_verbosity_options, log, verbosity
 
 
@@ -280,6 +280,7 @@ def build_parser() -> argparse.ArgumentParser:
     cli_calibrate.register(sub)
     cli_daemon.register(sub)
     cli_doctor.register(sub)
+    viewer.add_view_parser(sub)
     return parser
 
 

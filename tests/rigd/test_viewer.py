@@ -225,3 +225,11 @@ def test_the_backdrop_cannot_be_given_a_fixed_image(make_viewer, tmp_path):
     still = StillBackground(image_file(tmp_path / "a.png", 1))
     with pytest.raises(UsageError, match="'back' is the backdrop"):
         make_viewer([still], faces={"back": still})
+
+
+def test_rigctl_view_is_a_command_and_a_missing_matte_is_one_line(tmp_path, capsys):
+    from rigd.cli import main
+
+    assert main(["view", str(tmp_path / "none.npz"), str(tmp_path)]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("rigctl: error:") and "none.npz" in err and "\n" not in err
