@@ -69,21 +69,39 @@ class InFlight:
 class FrameStorage:
     """The storage worker: download, check and store frames in order, off the main thread.
 
-    ``max_pending`` bounds the frames exposed but not yet stored that a new
-    trigger may leave behind it (:meth:`wait_room`).
+    Parameters
+    ----------
+    camera : Camera
+    timeout : float
+        Each download's timeout, seconds.
+    max_pending : int
+        Frames exposed but not yet stored that a new trigger may leave behind
+        it (:meth:`wait_room`).
+    store : callable
+        ``store(command, image, fields)`` stores a checked frame durably
+        (with ``fields`` for its event) and tells whoever waits for it.
+    check : callable, optional
+        ``check(command, image)`` raises :class:`~envmatte.errors.FrameMismatch`
+        for a photograph that does not show its frame.
+    shape, dtype : optional
+        What the session's frames already are; else the first frame sets them.
     """
 
     def __init__(
         self,
-        engine: Any,
         camera: Any,
         timeout: float,
         max_pending: int,
+        *,
+        store: Callable[[Capture, np.ndarray, dict[str, Any]], None],
         check: Callable[[Capture, np.ndarray], None] | None = None,
+        shape: tuple | None = None,
+        dtype: np.dtype | None = None,
     ) -> None:
-        self.engine = engine
         self.camera = camera
+        self.store = store
         self.check = check
+        self.frame_shape, self.frame_dtype = shape, dtype
         self.timeout = timeout
         self.max_pending = max_pending
         self._queue: queue.Queue[InFlight | None] = queue.Queue(maxsize=max_pending + 1)
@@ -169,16 +187,12 @@ class FrameStorage:
         name = f"{cmd.face}/{cmd.pass_}/{cmd.pattern}"
         image = self.camera.download(item.exposure, timeout=self.timeout)
         meta = getattr(item.exposure, "meta", {}) or {}
-        shape = self.engine.frame_shape or meta.get("shape")
-        image = check_frame(image, camera=self.camera.name, frame=name, shape=shape, dtype=self.engine.frame_dtype)
+        shape = self.frame_shape or meta.get("shape")
+        image = check_frame(image, camera=self.camera.name, frame=name, shape=shape, dtype=self.frame_dtype)
         if self.check is not None:
             self.check(cmd, image)  # FrameMismatch, a DeviceError: the frame is taken again
-        if self.engine.frame_shape is None:  # the session's first frame sets what the others must be
-            self.engine.frame_shape, self.engine.frame_dtype = tuple(image.shape), image.dtype
+        if self.frame_shape is None:  # the session's first frame sets what the others must be
+            self.frame_shape, self.frame_dtype = tuple(image.shape), image.dtype
         # What the camera says it did (a real body's exposure, ISO, aperture, clock) goes in the log with the frame.
-        taken = {key: meta[key] for key in EXPOSURE_META if key in meta}
-        entry = self.engine.stored.store_frame(
-            cmd.face, cmd.pass_, cmd.pattern, image, attempt=item.attempt,
-            seconds=round(time.monotonic() - item.triggered, 4), **taken,
-        )
-        self.engine._frame_stored(cmd, entry)
+        fields = {key: meta[key] for key in EXPOSURE_META if key in meta}
+        self.store(cmd, image, {"attempt": item.attempt, "seconds": round(time.monotonic() - item.triggered, 4), **fields})

@@ -70,7 +70,7 @@ from rigd.downloads import FrameStorage, InFlight
 from rigd.face_extraction import FaceExtractor
 from rigd.frame_checks import FrameChecker
 from rigd.plan import Capture, Command, Move, Prompt, Settle, Show, capture_plan, counts, frame_key, remaining
-from rigd.pool import make_executor
+from rigd.pool import extraction_settings, make_executor
 from rigd.profile import RigProfile
 from rigd.states import ACTIVE, FINAL, State, StateMachine, Transition
 from rigd.store import EventLog, SessionStore, StoredSession, fingerprint, last_state, storing
@@ -483,7 +483,10 @@ class Engine:
                     self._devices = stack.enter_context(self._open())
             self._begin()
             pool = stack.enter_context(make_executor(self.profile.extraction))
-            self._extractor = FaceExtractor(self, pool, self.extraction_timeout_s)
+            self._extractor = FaceExtractor(
+                self.stored, extraction_settings(self.profile.extraction), pool, self.extraction_timeout_s,
+                report=self._set_extraction,
+            )
             stack.callback(self._close_extractor)
             for face in self._face_keys:
                 if self._face_complete(face):
@@ -491,7 +494,10 @@ class Engine:
             if self._devices is not None:
                 camera = self._devices.camera
                 check = FrameChecker(self.stored.session, camera.name, eps=self.profile.extraction.eps) if self.check_frames else None
-                self._storage = FrameStorage(self, camera, self.timing.capture_timeout_s, self.max_pending, check)
+                self._storage = FrameStorage(
+                    camera, self.timing.capture_timeout_s, self.max_pending,
+                    store=self._store_frame, check=check, shape=self.frame_shape, dtype=self.frame_dtype,
+                )
             self._report()
             for command in todo:
                 self._check_requests()
@@ -655,8 +661,9 @@ class Engine:
             self.status.extraction[face] = what
         self._report()
 
-    def _frame_stored(self, cmd: Capture, entry: Any) -> None:
-        """Called by the storage worker once a frame is durably stored."""
+    def _store_frame(self, cmd: Capture, image: np.ndarray, fields: dict[str, Any]) -> None:
+        """The storage worker's sink: store a checked frame durably, then count it and start its face's extraction."""
+        self.stored.store_frame(cmd.face, cmd.pass_, cmd.pattern, image, **fields)
         with self._status_lock:
             s = self.status
             s.frames_done += 1

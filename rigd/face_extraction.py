@@ -12,13 +12,14 @@ from __future__ import annotations
 import concurrent.futures
 import threading
 import time
-from typing import Any
+from typing import Callable
 
 from envmatte.errors import EnvMatteError, ExtractionError
 from extraction.extract import FaceSolution, Preparation, assemble, prepare, solve_face
 from extraction.matte import EnvironmentMatte
+from extraction.settings import ExtractionSettings
 from rigd.extract import camera_frame, load_face
-from rigd.pool import extraction_settings
+from rigd.store import StoredSession
 
 
 class FaceExtractor:
@@ -27,16 +28,37 @@ class FaceExtractor:
     One thread per face coordinates (loads and linearises the frames, then
     waits on the tiles); the tiles run in the pool. A sidedrop's thread
     waits for the backdrop's :class:`~extraction.extract.Preparation`.
+
+    Parameters
+    ----------
+    stored : StoredSession
+        The session: its frames are read back from it, its event log told.
+    settings : ExtractionSettings
+    pool : concurrent.futures.Executor or None
+        Where tiles run; serially here if None.
+    timeout : float
+        Longest wait for the backdrop's preparation and for the matte, seconds.
+    report : callable, optional
+        ``report(face, state)`` with ``"queued"``, ``"running"``, ``"done"`` or ``"failed"``.
     """
 
-    def __init__(self, engine: Any, pool: concurrent.futures.Executor | None, timeout: float) -> None:
-        self.engine = engine
+    def __init__(
+        self,
+        stored: StoredSession,
+        settings: ExtractionSettings,
+        pool: concurrent.futures.Executor | None,
+        timeout: float,
+        *,
+        report: Callable[[str, str], None] = lambda face, state: None,
+    ) -> None:
+        self.stored = stored
         self.pool = pool
         self.timeout = timeout
-        session = engine.stored.session
+        self.report = report
+        session = stored.session
         self.faces = [f.name for f in session.faces]
         self.backdrop = session.backdrop
-        self.settings = extraction_settings(engine.profile.extraction)
+        self.settings = settings
         self._prep: concurrent.futures.Future[Preparation] = concurrent.futures.Future()
         self._jobs: dict[str, concurrent.futures.Future[FaceSolution]] = {}
         self._threads = concurrent.futures.ThreadPoolExecutor(len(self.faces), thread_name_prefix="rigd-extract")
@@ -47,19 +69,19 @@ class FaceExtractor:
         with self._lock:
             if face in self._jobs:
                 return
-            self.engine._set_extraction(face, "queued")
+            self.report(face, "queued")
             self._jobs[face] = self._threads.submit(self._job, face)
 
     def _job(self, face: str) -> FaceSolution:
-        engine = self.engine
-        engine._set_extraction(face, "running")
-        engine.stored.record("extraction_started", face=face)
+        stored = self.stored
+        self.report(face, "running")
+        stored.record("extraction_started", face=face)
         start = time.monotonic()
         try:
-            photos = load_face(engine.stored.session, face)  # read back, checksums verified
+            photos = load_face(stored.session, face)  # read back, checksums verified
             if face == self.backdrop:
                 try:
-                    session = engine.stored.session
+                    session = stored.session
                     prep = prepare(session.sequence, photos, self.settings, frame=camera_frame(session, photos))
                 except BaseException as exc:
                     self._publish(exc)
@@ -75,11 +97,11 @@ class FaceExtractor:
                     ) from None
             solution = solve_face(prep, photos, executor=self.pool)
         except BaseException as exc:
-            engine._set_extraction(face, "failed")
-            engine.stored.record("extraction_failed", face=face, error=f"{type(exc).__name__}: {exc}")
+            self.report(face, "failed")
+            stored.record("extraction_failed", face=face, error=f"{type(exc).__name__}: {exc}")
             raise
-        engine._set_extraction(face, "done")
-        engine.stored.record(
+        self.report(face, "done")
+        stored.record(
             "extraction_done", face=face, tiles=solution.tiles, seconds=round(time.monotonic() - start, 3)
         )
         return solution
