@@ -33,7 +33,7 @@ import cv2
 import numpy as np
 
 from envmatte.errors import RegistrationError
-from extraction.patterns import Axis, PatternSequence
+from extraction.patterns import FIRST_SOLID, SECOND_SOLID, Axis, PatternSequence
 
 #: Stripe photographs of this many of the coarsest levels per axis refine the
 #: per-pixel stripe colours: there nearly every pixel sees both colours pure.
@@ -178,8 +178,8 @@ def stripe_colours(photos: Mapping[str, np.ndarray], sequence: PatternSequence, 
     -------
     StripeColours
     """
-    white = _photo(photos, "solid-0", None)
-    black = _photo(photos, "solid-1", white.shape)
+    white = _photo(photos, FIRST_SOLID, None)
+    black = _photo(photos, SECOND_SOLID, white.shape)
     s0, s1 = (np.float32(c) for c in sequence.solid_colors)
     c0, c1 = (np.float32(c) for c in sequence.stripe_colors)
     gain = (white - black) * (1 / (s0 - s1))

@@ -52,7 +52,7 @@ from calibration.decode import (
 )
 from envmatte.errors import RegistrationError, RegistrationFormatError
 from envmatte.npyzip import NpyZipFormat, read_npy_zip, write_npy_zip
-from extraction.patterns import PatternSequence
+from extraction.patterns import FIRST_SOLID, SECOND_SOLID, PatternSequence
 
 FORMAT = "envmatte-registration"
 VERSION = 1
@@ -400,8 +400,8 @@ def register(
         If a photograph is missing or misshapen, or too little of the
         backdrop is seen to fit a model.
     """
-    white = np.asarray(photos.get("solid-0", np.empty(0)), np.float32)
-    black = np.asarray(photos.get("solid-1", np.empty(0)), np.float32)
+    white = np.asarray(photos.get(FIRST_SOLID, np.empty(0)), np.float32)
+    black = np.asarray(photos.get(SECOND_SOLID, np.empty(0)), np.float32)
     if white.ndim != 3 or white.shape != black.shape:
         raise RegistrationError("the reference photographs solid-0 and solid-1 are missing or of different shapes")
     shape = white.shape[:2]

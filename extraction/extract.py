@@ -38,7 +38,7 @@ from extraction.frame_code import code_pixels
 from extraction.frame import CameraFrame, camera_profiles, cell_bounds, own_cells, stripe_fractions
 from extraction.intervals import axis_grid, prefix_sums, profiles
 from extraction.matte import EnvironmentMatte
-from extraction.patterns import PatternSequence
+from extraction.patterns import FIRST_SOLID, SECOND_SOLID, PatternSequence
 from extraction.settings import ExtractionSettings
 from extraction.tiles import AxisSetup, FaceSetup, PixelTile, TileResult, solve_tile
 
@@ -195,8 +195,8 @@ def prepare(
     start = time.perf_counter()
     back = _checked(sequence, [backdrop])[0]
     refs = back.references
-    shape = refs["solid-0"].shape[:2]
-    noise = noise_level(refs["solid-0"])
+    shape = refs[FIRST_SOLID].shape[:2]
+    noise = noise_level(refs[FIRST_SOLID])
     threshold = coverage_threshold(settings.eps, noise)
     labels = classify(covered(((refs[p.name], back.objects[p.name]) for p in sequence), eps=threshold))
     if frame is None:
@@ -308,7 +308,7 @@ def _solution(
     back = prep.labels.ravel() == BACKGROUND
     objects = face.objects
     # The empty model: the backdrop seen straight through, or a sidedrop's constant C.
-    seen = prep.backdrop.references if backdrop else {p.name: objects["solid-0"] for p in prep.sequence}
+    seen = prep.backdrop.references if backdrop else {p.name: objects[FIRST_SOLID] for p in prep.sequence}
     residual[back] = np.mean(
         [np.sum((objects[p.name] - seen[p.name]).reshape(-1, 3)[back] ** 2, axis=1) for p in prep.sequence], axis=0
     )
@@ -333,7 +333,7 @@ def assemble(prep: Preparation, solutions: Sequence[FaceSolution]) -> Environmen
     back = prep.labels.ravel() == BACKGROUND
     refs = prep.backdrop.references
     F = foreground(
-        prep.backdrop.objects["solid-0"].reshape(-1, 3), refs["solid-0"].reshape(-1, 3), alpha, solutions[0].R
+        prep.backdrop.objects[FIRST_SOLID].reshape(-1, 3), refs[FIRST_SOLID].reshape(-1, 3), alpha, solutions[0].R
     )
     F[back] = 0.0
     m = len(solutions)
@@ -466,11 +466,11 @@ def _tile(
     def stripes(photos: Mapping[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         return tuple(np.stack([at(photos[p.name]) for p in prep.sequence.stripes(axis)], axis=1) for axis in "xy")
 
-    white, black = at(refs["solid-0"]), at(refs["solid-1"])
+    white, black = at(refs[FIRST_SOLID]), at(refs[SECOND_SOLID])
     camera = prep.colors is not None
     return PixelTile(
-        C=at(objects["solid-0"]),
-        C2=at(objects["solid-1"]),
+        C=at(objects[FIRST_SOLID]),
+        C2=at(objects[SECOND_SOLID]),
         S=white,
         S2=black,
         objects=stripes(objects),
@@ -508,7 +508,7 @@ def _checked(sequence: PatternSequence, faces: Sequence[FacePhotos]) -> list[Fac
                 references=None if i else _pass(sequence, face.name, "reference", face.references),
             )
         )
-    shape = checked[0].objects["solid-0"].shape
+    shape = checked[0].objects[FIRST_SOLID].shape
     for face in checked:
         for label, photos in (("object", face.objects), ("reference", face.references or {})):
             for name, image in photos.items():

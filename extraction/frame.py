@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from envmatte.errors import ExtractionError
-from extraction.patterns import Axis, PatternSequence
+from extraction.patterns import FIRST_SOLID, SECOND_SOLID, Axis, PatternSequence
 
 #: A pixel counts as inside one stripe if at least this fraction of the
 #: stripe's width separates its footprint from either edge: edge pixels mix
@@ -168,7 +168,7 @@ def stripe_fractions(
     ExtractionError
         If too few pixels see the inside of both stripe colours.
     """
-    white, black = references["solid-0"], references["solid-1"]
+    white, black = references[FIRST_SOLID], references[SECOND_SOLID]
     gap = white - black
     samples: list[list[np.ndarray]] = [[], []]
     n = sequence.resolution

@@ -27,6 +27,9 @@ from envmatte.errors import PatternError
 from extraction.frame_code import fits
 
 Color = tuple[float, float, float]
+
+#: The names of the two solid backdrops, ``B`` and ``B'`` of equations (2) and (3).
+FIRST_SOLID, SECOND_SOLID = "solid-0", "solid-1"
 Axis = Literal["x", "y"]
 
 #: Magenta and green: orthogonal in RGB and of similar luminance (section 3).
@@ -146,7 +149,7 @@ class PatternSequence:
     @property
     def patterns(self) -> tuple[Pattern, ...]:
         """Every pattern in capture order: two solids, then x stripes, then y."""
-        solids = tuple(Pattern(f"solid-{i}", "solid", index=i) for i in (0, 1))
+        solids = tuple(Pattern(name, "solid", index=i) for i, name in enumerate((FIRST_SOLID, SECOND_SOLID)))
         stripes = tuple(
             Pattern(f"stripe-{axis}-{bit}", "stripe", axis=axis, bit=bit)
             for axis in ("x", "y")

@@ -15,6 +15,7 @@ from extraction.alpha import alpha_only
 from extraction.extract import FacePhotos, extract_matte
 from extraction.frame import CameraFrame
 from extraction.matte import EnvironmentMatte
+from extraction.patterns import FIRST_SOLID, SECOND_SOLID
 from extraction.settings import ExtractionSettings
 from rigd.session import REGISTRATION_REPORT, Session
 
@@ -41,8 +42,8 @@ def load_face(session: Session, face: str) -> FacePhotos:
     objects = load(face, "object", names)
     references = load(face, "reference", names) if role == "backdrop" else None
     if session.manifest.frame == "camera":
-        solids = references or load(session.backdrop, "reference", ("solid-0", "solid-1"))
-        white, black = solids["solid-0"], solids["solid-1"]
+        solids = references or load(session.backdrop, "reference", (FIRST_SOLID, SECOND_SOLID))
+        white, black = solids[FIRST_SOLID], solids[SECOND_SOLID]
         guard = ExtractionSettings().guard
         objects, references = (
             None if photos is None else {k: flat_field(v, white, black, guard=guard) for k, v in photos.items()}
@@ -74,7 +75,7 @@ def registration_of(session: Session, references: Mapping[str, np.ndarray] | Non
     registration = register(references, session.sequence)
     registration.save(session.registration_path)
     session.list_registration()
-    picture = registration_image(references["solid-0"], registration)
+    picture = registration_image(references[FIRST_SOLID], registration)
     write_png(session.root / REGISTRATION_REPORT, picture)
     return registration
 
@@ -111,10 +112,10 @@ def alpha_baseline(session: Session, *, guard: float = ExtractionSettings().guar
     """
     back = load_face(session, session.backdrop)
     return alpha_only(
-        back.objects["solid-0"],
-        back.objects["solid-1"],
-        back.references["solid-0"],
-        back.references["solid-1"],
+        back.objects[FIRST_SOLID],
+        back.objects[SECOND_SOLID],
+        back.references[FIRST_SOLID],
+        back.references[SECOND_SOLID],
         guard=guard,
     )
 

@@ -29,6 +29,7 @@ from calibration.photometry import linearize
 from envmatte.errors import FrameMismatch
 from extraction.coverage import coverage_threshold, noise_level
 from extraction.frame_code import frame_value
+from extraction.patterns import FIRST_SOLID, SECOND_SOLID
 from extraction.settings import ExtractionSettings
 from rigd.plan import Capture
 from rigd.session import Session
@@ -121,7 +122,7 @@ class FrameChecker:
         with self._lock:
             if self._mask is None:
                 back, session = self._faces[0], self.session
-                keys = [(back, p, s) for p in ("object", "reference") for s in ("solid-0", "solid-1")]
+                keys = [(back, p, s) for p in ("object", "reference") for s in (FIRST_SOLID, SECOND_SOLID)]
                 if not all(session.has_frame(*k) for k in keys):
                     return None
                 obj, ref = ([linearize(session.read_frame(*k), session.manifest.response) for k in keys[i : i + 2]] for i in (0, 2))
