@@ -72,6 +72,7 @@ from rigd.frame_checks import FrameChecker
 from rigd.plan import Capture, Command, Move, Prompt, Settle, Show, capture_plan, counts, frame_key, remaining
 from rigd.pool import extraction_settings, make_executor
 from rigd.profile import RigProfile
+from rigd.session import rig_faces
 from rigd.states import ACTIVE, FINAL, State, StateMachine, Transition
 from rigd.store import EventLog, SessionStore, StoredSession, fingerprint, last_state, storing
 
@@ -222,7 +223,7 @@ def sequence_of(profile: RigProfile) -> PatternSequence:
 
 def full_plan(profile: RigProfile) -> list[Command]:
     """Every command of a complete session on ``profile``'s rig."""
-    faces = [(m.role, "backdrop" if i == 0 else "sidedrop") for i, m in enumerate(profile.monitors)]
+    faces = [(f.name, f.role) for f in rig_faces([m.role for m in profile.monitors])]
     stage = None
     if profile.stage is not None:
         stage = ("stage", profile.stage.depths_mm[0])

@@ -33,14 +33,14 @@ def load_face(session: Session, face: str) -> FacePhotos:
         Naming a frame the face lacks.
     """
     response = session.manifest.response
-    role = next(f.role for f in session.faces if f.name == face)
+    entry = next(f for f in session.faces if f.name == face)
 
     def load(face: str, pass_: str, names) -> dict[str, np.ndarray]:
         return {name: linearize(session.read_frame(face, pass_, name), response) for name in names}
 
     names = [p.name for p in session.sequence]
     objects = load(face, "object", names)
-    references = load(face, "reference", names) if role == "backdrop" else None
+    references = load(face, "reference", names) if entry.has_reference else None
     if session.manifest.frame == "camera":
         solids = references or load(session.backdrop, "reference", (FIRST_SOLID, SECOND_SOLID))
         white, black = solids[FIRST_SOLID], solids[SECOND_SOLID]

@@ -60,6 +60,22 @@ class FaceEntry(_Strict):
     name: str = Field(pattern=r"^[a-z][a-z0-9-]*$")
     role: Literal["backdrop", "sidedrop"]
 
+    @property
+    def has_reference(self) -> bool:
+        """Whether the face has a reference pass: the backdrop's only, as the camera cannot see a sidedrop."""
+        return self.role == "backdrop"
+
+
+def rig_faces(names: Sequence[str]) -> list[FaceEntry]:
+    """A rig's faces in order: the first is the backdrop, the others sidedrops.
+
+    Examples
+    --------
+    >>> [f.role for f in rig_faces(["back", "left"])]
+    ['backdrop', 'sidedrop']
+    """
+    return [FaceEntry(name=name, role="backdrop" if i == 0 else "sidedrop") for i, name in enumerate(names)]
+
 
 def _inside_the_session(path: str) -> str:
     # Refused on its text alone: nothing outside the session is ever looked at.
@@ -348,8 +364,8 @@ class Session:
         """Every (face, pass, pattern) of a complete session, in capture order."""
         for pass_ in ("reference", "object"):
             for face in self.faces:
-                if pass_ == "reference" and face.role == "sidedrop":
-                    continue  # the camera cannot see a sidedrop
+                if pass_ == "reference" and not face.has_reference:
+                    continue
                 for pattern in self.sequence:
                     yield face.name, pass_, pattern.name
 

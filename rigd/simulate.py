@@ -11,7 +11,7 @@ from drivers.virtual.rig import VirtualRig
 from extraction.frame_code import screens
 from extraction.patterns import PatternSequence
 from rigd.plan import Capture, Prompt, Show, capture_plan
-from rigd.session import FaceEntry, Session
+from rigd.session import Session, rig_faces
 
 
 def simulate_session(
@@ -29,7 +29,7 @@ def simulate_session(
     ``response`` is what the manifest records instead of the camera's own
     (e.g. a photometric calibration's measured table).
     """
-    faces = [FaceEntry(name=f, role="backdrop" if i == 0 else "sidedrop") for i, f in enumerate(rig.faces)]
+    faces = rig_faces(rig.faces)
     session = Session.create(
         root,
         sequence=sequence,

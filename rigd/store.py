@@ -43,7 +43,7 @@ from pydantic import ValidationError
 from envmatte.atomic import atomic_write_text
 from envmatte.errors import EnvMatteError, SessionFormatError, StateError, StorageError
 from rigd.profile import RigProfile
-from rigd.session import MANIFEST, FaceEntry, Frame, FrameEntry, Pass, Session, open_inside, read_inside
+from rigd.session import MANIFEST, Frame, FrameEntry, Pass, Session, open_inside, read_inside, rig_faces
 from rigd.states import ACTIVE, State
 
 log = logging.getLogger(__name__)
@@ -367,7 +367,7 @@ class SessionStore:
         """
         root = self.new_directory(object_name)
         fd = _acquire(root)  # before anything is in it: no reader ever sees it unlocked and half made
-        faces = [FaceEntry(name=m.role, role="backdrop" if i == 0 else "sidedrop") for i, m in enumerate(profile.monitors)]
+        faces = rig_faces([m.role for m in profile.monitors])
         atomic_write_text(root / PROFILE, profile.model_dump_json(indent=2) + "\n")
         session = Session.create(
             root,
