@@ -39,6 +39,7 @@ import numpy as np
 
 from compositing.composite import _Boxes, _background_boxes, _checked_shape, _face_boxes, check_textures
 from envmatte.errors import UsageError
+from envmatte.shaders import full_screen_vertex
 from extraction.matte import EnvironmentMatte
 
 #: The OpenGL version the compositor needs (compute shaders; ``double`` is core since 4.0).
@@ -47,14 +48,7 @@ GL_VERSION = 430
 TERMS = ("all", "base", "reflections")
 
 #: Vertex shader of one triangle covering the viewport: draw it with ``vertices=3`` and no buffer.
-FULL_SCREEN_VERTEX = """
-#version 430
-void main() {
-    // One triangle covering the viewport, no vertex buffer.
-    vec2 p = vec2(float((gl_VertexID << 1) & 2), float(gl_VertexID & 2));
-    gl_Position = vec4(p * 2.0 - 1.0, 0.0, 1.0);
-}
-"""
+FULL_SCREEN_VERTEX = full_screen_vertex(GL_VERSION)
 
 # Table of one face: (Ht + 1) x (Wt + 1) texels of 3 doubles from `base`, row-major.
 _ROWS = """
@@ -161,11 +155,8 @@ class GpuCompositor:
 
     Parameters
     ----------
-    matte : EnvironmentMatte
-        The matte, ``H x W`` with faces ``matte.faces`` (backdrop first).
-    texture_shapes : Mapping[str, tuple[int, int]]
-        ``(Ht, Wt)`` of each face's texture, any resolution. A face left out
-        is dark and can be given no texture.
+    matte, texture_shapes
+        As for :class:`compositing.composite.Compositor`.
     ctx : moderngl.Context, optional, keyword-only
         An OpenGL 4.3 context to render in (a window's, for a viewer); by
         default an offscreen one of its own. Each method enters it

@@ -22,19 +22,12 @@ import numpy as np
 from drivers.glfw import xlib
 from drivers.glfw.settings import GlfwDisplaySettings
 from envmatte.errors import DeviceError
+from envmatte.shaders import full_screen_vertex
 
 _GL_DITHER = 0x0BD0
 _GL_MULTISAMPLE = 0x809D
 _GL_FRAMEBUFFER_SRGB = 0x8DB9
 
-_VERTEX = """
-#version 330
-void main() {
-    // One triangle covering the viewport, no vertex buffer.
-    vec2 p = vec2(float((gl_VertexID << 1) & 2), float(gl_VertexID & 2));
-    gl_Position = vec4(p * 2.0 - 1.0, 0.0, 1.0);
-}
-"""
 
 _FRAGMENT = """
 #version 330
@@ -241,7 +234,7 @@ class PatternWindow:
         bits = ctx.screen.bits
         if min(bits["red"], bits["green"], bits["blue"]) < 8:
             raise self._fail(f"the window's framebuffer has {bits} bits a channel; patterns need at least 8")
-        self._program = ctx.program(vertex_shader=_VERTEX, fragment_shader=_FRAGMENT)
+        self._program = ctx.program(vertex_shader=full_screen_vertex(330), fragment_shader=_FRAGMENT)
         self._vao = ctx.vertex_array(self._program, [])
         self._program["pattern"].value = 0
         self._check_placement()
