@@ -75,20 +75,9 @@ def _print_plan(plan, args: argparse.Namespace, head: str) -> None:
     print(f"\n{len(plan)} commands: {plan_summary(plan)}")
 
 
-def result_dict(result: SessionResult) -> dict[str, Any]:
-    """A session's result in the shape rigd reports it (``status``'s ``result``)."""
-    def text(value: object) -> str | None:
-        return None if value is None else str(value)
-
-    return {
-        "state": str(result.state), "session": text(result.session), "matte": text(result.matte),
-        "composite": text(result.composite), "error": text(result.error), "resumable": result.resumable,
-    }
-
-
 def _finish(result: SessionResult, args: argparse.Namespace) -> None:
     """Print where everything is, or raise the error that stopped the session."""
-    finish(result_dict(result), as_json=args.json, error=result.error)
+    finish(result.to_dict(), as_json=args.json, error=result.error)
 
 
 def _run(engine_call, confirmations, **kwargs) -> SessionResult:

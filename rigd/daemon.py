@@ -110,14 +110,7 @@ class Daemon:
             out["running"] = self._running()
             out["prompt"] = out["prompt"] or self.confirmations.pending
             if self._last is not None and not out["running"]:
-                out["result"] = {
-                    "state": str(self._last.state),
-                    "session": str(self._last.session) if self._last.session else None,
-                    "matte": str(self._last.matte) if self._last.matte else None,
-                    "composite": str(self._last.composite) if self._last.composite else None,
-                    "error": str(self._last.error) if self._last.error else None,
-                    "resumable": self._last.resumable,
-                }
+                out["result"] = self._last.to_dict()
         return out
 
     def start_session(self, profile: str | None = None, object: str | None = None) -> dict[str, Any]:

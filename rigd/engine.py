@@ -200,6 +200,17 @@ class SessionResult:
     def resumable(self) -> bool:
         return self.state in (State.PAUSED, State.FAILED) and self.session is not None
 
+    def to_dict(self) -> dict[str, Any]:
+        """The result as rigd reports it (``status``'s ``result``) and ``rigctl --json`` prints it."""
+
+        def text(value: object) -> str | None:
+            return None if value is None else str(value)
+
+        return {
+            "state": str(self.state), "session": text(self.session), "matte": text(self.matte),
+            "composite": text(self.composite), "error": text(self.error), "resumable": self.resumable,
+        }
+
 
 class _Interrupt(Exception):
     """Raised inside the engine to leave the plan: a pause or an abort."""
