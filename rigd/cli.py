@@ -126,21 +126,63 @@ def _face_images(args: argparse.Namespace) -> dict[str, Path]:
 
 
 def _cmd_composite(args: argparse.Namespace) -> None:
-    from compositing.composite import composite
+    """One composite, or one per frame of a video or an image sequence behind the backdrop."""
+    from compositing.composite import Compositor
+    from envmatte.media import VIDEO_SUFFIXES, VideoBackground, frame_count, frames, open_backgrounds, write_video
     from extraction.matte import load_matte
 
     out = output_file(args.output)
-    image_format(out, args.bit_depth)  # refuse an unknown format before the work
+    video = out.suffix.lower() in VIDEO_SUFFIXES
+    sequence = "%" in out.name
+    if not video:
+        image_format(out, args.bit_depth)  # refuse an unknown format before the work
     matte = load_matte(args.matte)
-    textures = {}
-    for name, path in _face_images(args).items():
+    faces = _face_images(args)
+    for name, path in faces.items():
         if name not in matte.faces:
             raise UsageError(
                 f"the matte {args.matte} has no face {name!r} for {path}; it has: {', '.join(matte.faces)}"
             )
-        textures[name] = read_linear_image(path, colorspace=args.colorspace)
-    write_image(out, composite(matte, textures), bit_depth=args.bit_depth)
-    print(f"composite written to {out}")
+    back = matte.faces[0]
+    sources = open_backgrounds([faces.pop(back)], colorspace=args.colorspace) if back in faces else []
+    fixed = {name: read_linear_image(path, colorspace=args.colorspace) for name, path in faces.items()}
+    count = frame_count(sources) if sources else 1
+    if count > 1 and not (video or sequence):
+        raise UsageError(
+            f"the background has {count} frames; write them as a video (-o out.mp4 or .avi) "
+            "or an image sequence (-o 'out_%04d.png')"
+        )
+    backgrounds = frames(sources) if sources else iter([None])
+    compositor = None
+
+    def composites():
+        nonlocal compositor
+        for k, image in enumerate(backgrounds):
+            textures = {**fixed, **({back: image} if image is not None else {})}
+            if compositor is None:
+                compositor = Compositor(matte, {f: t.shape[:2] for f, t in textures.items()})
+            yield k, compositor(textures)
+
+    if video:
+        fps = next((s.fps for s in sources if isinstance(s, VideoBackground)), 25.0)
+        written = write_video(out, (image for _, image in composites()), fps=fps)
+        print(f"{written} composite frames written to {out}")
+    elif sequence:
+        for k, image in composites():
+            write_image(_numbered(out, k), image, bit_depth=args.bit_depth)
+        print(f"{count} composites written to {out}")
+    else:
+        (_, image), = composites()
+        write_image(out, image, bit_depth=args.bit_depth)
+        print(f"composite written to {out}")
+
+
+def _numbered(pattern: Path, k: int) -> Path:
+    """``out_%04d.png`` for frame ``k``; a pattern that is not one number is refused."""
+    try:
+        return pattern.with_name(pattern.name % k)
+    except (TypeError, ValueError):
+        raise UsageError(f"{pattern}: an image sequence's name holds one number, e.g. out_%04d.png") from None
 
 
 def _cmd_backgrounds(args: argparse.Namespace) -> None:
@@ -251,13 +293,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     comp = sub.add_parser("composite", help="composite a matte over new images")
     comp.add_argument("matte", help="environment matte file (.npz)")
-    comp.add_argument("--background", required=True, help="image for the backdrop face")
+    comp.add_argument(
+        "--background", required=True,
+        help="the backdrop's image, or a video, a folder or a quoted glob of images: one composite per frame",
+    )
     comp.add_argument("--left", help="image for the left sidedrop")
     comp.add_argument("--right", help="image for the right sidedrop")
     comp.add_argument("--face", action="append", metavar="NAME=IMAGE", help="image for any other face")
     comp.add_argument(
         "-o", "--output", required=True,
-        help="output image, in an existing folder: .png, .tif, .jpg (sRGB; .tif --bit-depth 32 float32 linear) or .exr (float32 linear)",
+        help="output image, in an existing folder: .png, .tif, .jpg (sRGB; .tif --bit-depth 32 float32 linear) or .exr "
+        "(float32 linear); for several frames a video (.mp4, .avi) or a numbered sequence ('out_%%04d.png')",
     )
     _add_image_options(comp, read=True)
     comp.set_defaults(func=_cmd_composite)

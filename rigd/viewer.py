@@ -30,8 +30,6 @@ drawing.
 from __future__ import annotations
 
 import argparse
-import glob
-import math
 import time
 from dataclasses import astuple, dataclass, field
 from pathlib import Path
@@ -40,15 +38,14 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from envmatte.errors import UsageError
-from envmatte.images import COLORSPACES, read_linear_image, srgb_to_linear, write_png
+from envmatte.images import COLORSPACES, write_png
+from envmatte.media import StillBackground, VideoBackground, open_backgrounds
 from extraction.matte import EnvironmentMatte, load_matte
 
 #: Composites the viewer shows, by key; each is a ``terms`` of the GPU compositor.
 MODES = {"environment": "all", "alpha": "base", "difference": "reflections"}
 #: Views of the matte itself, keys 1 to 4.
 VIEWS = ("alpha", "|R|", "rectangle", "residual")
-VIDEO_SUFFIXES = (".avi", ".mp4", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg")
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr")
 #: Scale factor of one scroll step.
 ZOOM_STEP = 1.1
 
@@ -154,102 +151,6 @@ def matte_views(matte: EnvironmentMatte) -> dict[str, np.ndarray]:
         out[name] = out[name] / top if top > 0 else out[name]
     out["|R|"] = np.clip(np.abs(matte.R).sum(axis=0), 0, 1)
     return {name: np.ascontiguousarray(out[name], dtype=np.float32) for name in VIEWS}
-
-
-class StillBackground:
-    """A background image file, read once as linear light (``envmatte.images.read_linear_image``)."""
-
-    def __init__(self, path: str | Path, *, colorspace: str | None = None):
-        self.path = Path(path)
-        self.image = read_linear_image(path, colorspace=colorspace)
-
-    def index(self, seconds: float) -> int:
-        """The frame shown at that time: always the one."""
-        return 0
-
-    def frame(self, seconds: float) -> np.ndarray:
-        """The image, ``(Hi, Wi, 3) float32`` linear, at any time."""
-        return self.image
-
-
-class VideoBackground:
-    """A video file, played in time and looped; frames are read in order, seeking only on a jump.
-
-    Frames are 8-bit and sRGB-encoded, as videos are, unless ``colorspace`` is ``"linear"``.
-    """
-
-    def __init__(self, path: str | Path, *, colorspace: str | None = None):
-        import cv2
-
-        if colorspace is not None and colorspace not in COLORSPACES:
-            raise UsageError(f"colour space {colorspace!r}: use one of {', '.join(COLORSPACES)}")
-        self.path = Path(path)
-        self.linear = colorspace == "linear"
-        self._capture = cv2.VideoCapture(str(path))
-        self.frames = int(self._capture.get(cv2.CAP_PROP_FRAME_COUNT))
-        if not self._capture.isOpened() or self.frames <= 0:
-            raise UsageError(f"video {self.path} cannot be opened or has no frames; check the file and its codec")
-        self.fps = self._capture.get(cv2.CAP_PROP_FPS) or 25.0
-        self._index = -1  # of the frame last read
-        self._image: np.ndarray | None = None
-
-    def index(self, seconds: float) -> int:
-        """The frame shown ``seconds`` after the start."""
-        return int(math.floor(seconds * self.fps)) % self.frames
-
-    def frame(self, seconds: float) -> np.ndarray:
-        """The frame at that time, ``(Hi, Wi, 3) float32`` RGB, linear light."""
-        import cv2
-
-        want = self.index(seconds)
-        if want != self._index:
-            if want != self._index + 1:
-                self._capture.set(cv2.CAP_PROP_POS_FRAMES, want)
-            ok, bgr = self._capture.read()
-            if not ok:
-                raise UsageError(f"video {self.path}: frame {want} cannot be read; the file may be truncated")
-            values = np.ascontiguousarray(bgr[..., ::-1], dtype=np.float32) / np.float32(255)
-            self._image = values if self.linear else srgb_to_linear(values)
-            self._index = want
-        return self._image
-
-    def close(self) -> None:
-        self._capture.release()
-
-
-def open_backgrounds(
-    specs: Sequence[str | Path], *, colorspace: str | None = None
-) -> list[StillBackground | VideoBackground]:
-    """Backgrounds from image or video files, folders of them and globs, in the order given (each folder sorted).
-
-    ``colorspace`` is the files' transfer curve, as for ``read_linear_image``
-    (default: sRGB for 8- and 16-bit files and videos, linear for float files).
-
-    Raises
-    ------
-    UsageError
-        Naming the path, if one matches nothing or none is given.
-    """
-    paths: list[Path] = []
-    for spec in specs:
-        spec = str(spec)
-        if any(ch in spec for ch in "*?["):
-            found = [Path(p) for p in sorted(glob.glob(spec))]
-        elif Path(spec).is_dir():
-            found = sorted(p for p in Path(spec).iterdir() if p.suffix.lower() in IMAGE_SUFFIXES + VIDEO_SUFFIXES)
-        elif Path(spec).is_file():
-            found = [Path(spec)]
-        else:
-            raise UsageError(f"background {spec} does not exist; give image or video files, folders or globs")
-        if not found:
-            raise UsageError(f"background {spec} holds no images or videos ({', '.join(IMAGE_SUFFIXES)}, ...)")
-        paths.extend(found)
-    if not paths:
-        raise UsageError("give at least one background image, folder, glob or video")
-    return [
-        (VideoBackground if p.suffix.lower() in VIDEO_SUFFIXES else StillBackground)(p, colorspace=colorspace)
-        for p in paths
-    ]
 
 
 @dataclass

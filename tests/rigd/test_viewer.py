@@ -11,9 +11,8 @@ from compositing.composite import Compositor
 from envmatte.errors import UsageError
 from envmatte.images import linear_to_srgb, read_image, srgb_to_linear, to_uint8, write_png
 from extraction.matte import EnvironmentMatte
-from rigd.viewer import (
-    Controls, StillBackground, VideoBackground, ViewState, add_view_parser, matte_views, open_backgrounds, place,
-)
+from envmatte.media import StillBackground, VideoBackground, open_backgrounds
+from rigd.viewer import Controls, ViewState, add_view_parser, matte_views, place
 
 from ..xvfb import running_xvfb
 
