@@ -291,9 +291,7 @@ class GpuCompositor:
         Parameters
         ----------
         textures : Mapping[str, ndarray (Ht, Wt, 3)]
-            One texture per face, of the shape given at construction, any real
-            numeric dtype, in the units of ``F`` (``uint8`` is not rescaled);
-            sent to the GPU as float32. A face left out is dark.
+            As for :class:`~compositing.composite.Compositor`; sent to the GPU as float32.
         terms : {"all", "base", "reflections"}, keyword-only
             As for :meth:`render`.
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from concurrent.futures import Executor
-from typing import Callable, Mapping
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -20,12 +20,13 @@ from extraction.settings import ExtractionSettings
 from rigd.session import REGISTRATION_REPORT, Session
 
 
-def load_face(session: Session, face: str) -> FacePhotos:
+def load_face(session: Session, face: str, patterns: Sequence[str] | None = None) -> FacePhotos:
     """One face's stored photographs, checked against their checksums, linearised and, in a camera's frame, flat-fielded.
 
     A camera-frame session's photographs are divided by each pixel's view of
     the backdrop's white above its black (:func:`calibration.photometry.flat_field`),
-    so vignetting leaves the matte.
+    so vignetting leaves the matte. ``patterns`` reads only those (every
+    pattern of the sequence by default).
 
     Raises
     ------
@@ -38,11 +39,12 @@ def load_face(session: Session, face: str) -> FacePhotos:
     def load(face: str, pass_: str, names) -> dict[str, np.ndarray]:
         return {name: linearize(session.read_frame(face, pass_, name), response) for name in names}
 
-    names = [p.name for p in session.sequence]
+    names = [p.name for p in session.sequence] if patterns is None else list(patterns)
     objects = load(face, "object", names)
     references = load(face, "reference", names) if entry.has_reference else None
     if session.manifest.frame == "camera":
-        solids = references or load(session.backdrop, "reference", (FIRST_SOLID, SECOND_SOLID))
+        has_solids = references is not None and {FIRST_SOLID, SECOND_SOLID} <= set(references)
+        solids = references if has_solids else load(session.backdrop, "reference", (FIRST_SOLID, SECOND_SOLID))
         white, black = solids[FIRST_SOLID], solids[SECOND_SOLID]
         guard = ExtractionSettings().guard
         objects, references = (
@@ -110,7 +112,7 @@ def alpha_baseline(session: Session, *, guard: float = ExtractionSettings().guar
     F : ndarray of shape (H, W, 3), float32
     alpha : ndarray of shape (H, W), float32
     """
-    back = load_face(session, session.backdrop)
+    back = load_face(session, session.backdrop, (FIRST_SOLID, SECOND_SOLID))
     return alpha_only(
         back.objects[FIRST_SOLID],
         back.objects[SECOND_SOLID],
