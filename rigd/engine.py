@@ -317,6 +317,9 @@ class Engine:
     check_frames : bool
         Check each photograph shows its frame, in place (:mod:`rigd.frame_checks`);
         False only to see what an unchecked rig would store.
+    directory : path, optional
+        The new session's directory (created; it must hold no session); a
+        fresh one under the storage root by default.
 
     Attributes
     ----------
@@ -339,6 +342,7 @@ class Engine:
         pipeline: bool = True,
         extraction_timeout_s: float = 3600.0,
         check_frames: bool = True,
+        directory: str | Path | None = None,
     ) -> None:
         if max_pending < 1:
             raise UsageError(f"max_pending must be at least 1, got {max_pending}")
@@ -353,6 +357,7 @@ class Engine:
         self.pipeline = pipeline
         self.extraction_timeout_s = extraction_timeout_s
         self.check_frames = check_frames
+        self.directory = None if directory is None else Path(directory)
         self.sequence = sequence_of(profile)
         self.timing = profile.timing
         self.events = session.events if session is not None else EventLog()
@@ -379,6 +384,7 @@ class Engine:
         # Faces lit now; None until the first Show, when nothing is known about the screens.
         self._lit: set[str] | None = None
         self._homed = False
+        self._retaking = False
         self._patterns: dict[str, np.ndarray] = {}
         self._screens: dict[tuple[str, str], dict[str, np.ndarray | None]] = {}
         self._face_keys: dict[str, set] = {}
@@ -547,6 +553,7 @@ class Engine:
             response=session_response(self.profile, self._devices.camera.response, self.events),
             frame=self._devices.camera.frame,
             events=self.events,
+            directory=self.directory,
         )
         self.status.session = str(self.stored.root)
         if self.profile.stage is not None and len(self.profile.stage.depths_mm) > 1:
@@ -708,8 +715,8 @@ class Engine:
             self._screens[key] = screens(self.sequence, faces, cmd.face, cmd.pattern, image=image)
         return self._screens[key]
 
-    def _show(self, cmd: Show, *, retake: bool = False) -> None:
-        if not retake:
+    def _show(self, cmd: Show) -> None:
+        if not self._retaking:
             self._sync(drain=False)  # retake failed frames now: the screen changes anyway
         displays = self._devices.displays
         if cmd.face not in displays:
@@ -798,15 +805,14 @@ class Engine:
                 return
 
     def _retake(self, cmd: Capture) -> None:
-        """Show a failed frame's pattern again and take it again."""
+        """Show a failed frame's pattern again and take it again, through :attr:`handlers` as the plan runs."""
         self.retaken.append(cmd)
-        shot = self._shots.get(frame_key(cmd), [])
-        for c in shot:
-            if isinstance(c, Show):
-                self._show(c, retake=True)
-            elif isinstance(c, Settle):
-                self._settle(c)
-        self._capture(cmd)
+        self._retaking = True  # the Show of a retake must not start retaking in turn
+        try:
+            for c in [*self._shots.get(frame_key(cmd), []), cmd]:
+                self.handlers[type(c)](c)
+        finally:
+            self._retaking = False
 
     def _prompt(self, cmd: Prompt) -> None:
         self._sync(drain=True)  # every frame stored before the object moves

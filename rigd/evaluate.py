@@ -10,25 +10,22 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Mapping, Sequence
 
 import cv2
 import numpy as np
 
-from calibration.calibrate import calibrate
-from calibration.plan import calibration_plan
-from calibration.stored import PhotometricCalibration
 from compositing.composite import alpha_composite, composite
 from drivers.virtual.backgrounds import BACKGROUNDS, background
 from drivers.virtual.camera import VirtualCamera
 from drivers.virtual.realism import Realism
 from drivers.virtual.rig import VirtualRig
-from extraction.matte import EnvironmentMatte
+from extraction.matte import EnvironmentMatte, load_matte
 from extraction.patterns import PatternSequence
-from extraction.settings import ExtractionSettings
-from rigd.calibrate import RESPONSE_OPTIONS
-from rigd.extract import alpha_baseline, extract_session
-from rigd.simulate import simulate_session
+from rigd.extract import alpha_baseline
+from rigd.session import Session
+from rigd.simulate import calibrate_rig, simulate
 
 
 def psnr(image: np.ndarray, truth: np.ndarray, mask: np.ndarray) -> float:
@@ -76,24 +73,6 @@ def truth(rig: VirtualRig, environment: Mapping[str, np.ndarray]) -> np.ndarray:
     emitted = {face: np.asarray(image, np.float64) @ primaries[face].T for face, image in environment.items()}
     radiance = rig.ground_truth(emitted).astype(np.float64)
     return (radiance @ np.linalg.inv(primaries[rig.faces[0]]).T).astype(np.float32)
-
-
-def calibrate_rig(rig: VirtualRig) -> PhotometricCalibration:
-    """A photometric calibration of ``rig``: the calibration plan photographed with the object out.
-
-    The virtual sensor's exposure is its gain, so the plan's exposures set it
-    directly; the job a real rig runs is :mod:`rigd.calibrate`.
-    """
-    n = rig.texture_resolution
-    base = rig.sensor.exposure
-    photos = {}
-    try:
-        for shot in calibration_plan(rig.faces, exposure_s=base):
-            rig.sensor.exposure = shot.exposure_s
-            photos[shot] = rig.photograph({shot.face: np.full((n, n, 3), shot.level, np.float32)}, with_object=False)
-    finally:
-        rig.sensor.exposure = base
-    return calibrate(photos, profile_hash="virtual-rig", **RESPONSE_OPTIONS)
 
 
 def environments(faces: tuple[str, ...], resolution: int) -> dict[str, dict[str, np.ndarray]]:
@@ -238,7 +217,6 @@ def evaluate_scene(
     resolution: int = 64,
     spp: int = 16,
     levels: int = 0,
-    settings: ExtractionSettings | None = None,
     seed: int = 0,
     realism: Realism | None = None,
     camera_shape: tuple[int, int] | None = None,
@@ -246,8 +224,10 @@ def evaluate_scene(
 ):
     """Capture ``scene`` on the virtual rig into ``root``, extract it and score it.
 
-    Goes the whole way a real session goes: the capture plan, 16-bit PNG
-    frames through a gamma camera, checksums, linearisation, extraction.
+    Goes the whole way a real session goes, run by the capture engine
+    (:func:`rigd.simulate.simulate`): the capture plan, 16-bit PNG frames
+    through a gamma camera, checksums, frame checks, linearisation,
+    extraction face by face.
 
     Parameters
     ----------
@@ -260,9 +240,9 @@ def evaluate_scene(
     camera_shape : (H, W), optional
         That camera's image size; ``resolution`` square by default.
     calibrated : bool
-        Calibrate the rig photometrically first (:func:`calibrate_rig`) and
-        record the measured response in the session, instead of the
-        camera's declared one.
+        Calibrate the rig photometrically first (:func:`rigd.simulate.calibrate_rig`,
+        stored beside ``root``) and record the measured response in the
+        session, instead of the camera's declared one.
 
     Returns
     -------
@@ -278,10 +258,12 @@ def evaluate_scene(
         # As a technician exposes a rig: the brightest white well below clipping, where a
         # measured response is still valid.
         rig.sensor.exposure = HEADROOM
-    response = calibrate_rig(rig).response().model_dump(mode="json") if calibrated else None
-    session = simulate_session(rig, root, sequence=PatternSequence(resolution, levels=levels), response=response)
-    matte = extract_session(session, settings)
-    scores, _ = score(rig, matte, alpha_baseline(session))
+    root = Path(root)
+    sequence = PatternSequence(resolution, levels=levels)
+    calibration = calibrate_rig(rig, root.parent, sequence=sequence).path if calibrated else None
+    result = simulate(rig, root, sequence=sequence, calibration=calibration)
+    matte = load_matte(result.matte)
+    scores, _ = score(rig, matte, alpha_baseline(Session.open(result.session)))
     return scores, matte, rig
 
 

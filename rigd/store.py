@@ -323,6 +323,14 @@ def _slug(text: str) -> str:
     return re.sub(r"[^a-z0-9]+", "-", text.lower()).strip("-") or "session"
 
 
+def _claim(directory: Path) -> Path:
+    """``directory``, created, for a new session; refused if it holds one already."""
+    if (directory / MANIFEST).exists():
+        raise SessionFormatError(f"{directory} already holds a session; choose a new directory (nothing was overwritten)")
+    directory.mkdir(parents=True, exist_ok=True)
+    return directory
+
+
 class SessionStore:
     """The sessions under one storage root (``storage.root`` of a profile).
 
@@ -359,13 +367,15 @@ class SessionStore:
         events: EventLog,
         frame: Frame = "texture",
         rig: dict[str, Any] | None = None,
+        directory: Path | None = None,
     ) -> StoredSession:
         """A new session for ``profile``: its directory, manifest, profile copy and event log; locked.
 
         ``events`` may hold buffered events (the transitions before the
-        directory existed); they are written first.
+        directory existed); they are written first. ``directory`` is the
+        session's directory instead of a fresh one under the root.
         """
-        root = self.new_directory(object_name)
+        root = self.new_directory(object_name) if directory is None else _claim(directory)
         fd = _acquire(root)  # before anything is in it: no reader ever sees it unlocked and half made
         faces = rig_faces([m.role for m in profile.monitors])
         atomic_write_text(root / PROFILE, profile.model_dump_json(indent=2) + "\n")
