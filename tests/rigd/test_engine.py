@@ -319,6 +319,29 @@ def test_a_corrupt_frame_is_retaken_with_its_pattern_shown_again(tmp_path):
     assert len(json.loads((result.session / "manifest.json").read_text())["frames"]) == FRAMES
 
 
+def test_a_retake_goes_through_the_handlers_a_daemon_may_wrap(tmp_path):
+    rig = FakeRig(corrupt={5})
+    engine = Engine(make_profile(tmp_path), open_devices=rig.open)
+    seen: list = []
+
+    def wrapped(handler):
+        def run_it(cmd):
+            seen.append(cmd)
+            handler(cmd)
+        return run_it
+
+    engine.handlers = {kind: wrapped(handler) for kind, handler in engine.handlers.items()}
+    result = engine.run()
+    assert result.state is S.DONE and engine.retaken
+    retake = engine.retaken[0]
+    captures = [c for c in seen if c == retake]
+    assert len(captures) == 2  # the plan's capture and its retake, both wrapped
+    again = seen.index(retake, seen.index(retake) + 1)
+    show = next(c for c in reversed(seen[:again]) if isinstance(c, Show))
+    assert show.face == retake.face and show.pattern == retake.pattern  # its pattern shown again, wrapped too
+    assert len(seen) == len(engine.executed) + 3 * len(engine.retaken)  # each retake: its Show, Settle and Capture
+
+
 def test_a_camera_that_stops_answering_fails_the_session_resumably_and_resume_finishes_it(tmp_path):
     profile = make_profile(tmp_path, retries=2)
     broken = FakeRig(hang_after=10)
