@@ -13,6 +13,7 @@ session (resumable) and exits.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import logging
 import os
@@ -23,7 +24,7 @@ import threading
 from pathlib import Path
 from typing import Any, Callable
 
-from envmatte.errors import EnvMatteError, UsageError
+from envmatte.errors import EnvMatteError, StateError, UsageError
 from rigd.engine import Confirmations, Engine, SessionResult, Status
 from rigd.ipc import MAX_CLIENTS, AccessPolicy, ControlServer, daemon_socket_path
 from rigd.notify import notify, watchdog_interval
@@ -33,6 +34,8 @@ from rigd.store import SessionStore, session_under
 
 log = logging.getLogger("rigd")
 
+#: Longest a pause or an abort request waits to take effect; below rigctl's 10 s for an answer.
+ACK_TIMEOUT_S = 8.0
 #: Descriptors kept for the capture (frames being written, devices, pattern windows, extraction workers).
 CAPTURE_DESCRIPTORS = 512
 
@@ -79,7 +82,7 @@ class Daemon:
     """
 
     #: Requests that read files or build an engine: served off the control loop, so ``status`` stays quick.
-    BACKGROUND = ("start_session", "resume", "sessions")
+    BACKGROUND = ("start_session", "resume", "sessions", "pause", "abort")
 
     def __init__(self, profile: RigProfile) -> None:
         self.profile = profile
@@ -172,20 +175,24 @@ class Daemon:
             self._status = status
 
     def _request(self, method: str) -> dict[str, Any]:
+        """Ask the engine to pause or abort, and answer once it has (a StateError, and rigctl exits 1, if not)."""
         with self._lock:
-            engine = self._engine if self._running() else None
+            engine, thread = (self._engine, self._thread) if self._running() else (None, None)
         if engine is None:
-            raise UsageError("no session is running")
-        getattr(engine, method)()
-        return {"requested": method.removeprefix("request_")}
+            raise UsageError(f"no session is running: nothing to {method.removeprefix('request_')}")
+        state = getattr(engine, method)().wait(ACK_TIMEOUT_S)
+        thread.join(ACK_TIMEOUT_S)  # the result is filed: a status right after this answer shows it
+        with self._lock:
+            session = self._status.session
+        return {"state": str(state), "session": session}
 
     def stop(self, timeout: float = 30.0) -> None:
         """Pause a running session (resumable) and wait for the engine to let go of the devices."""
         with self._lock:
             engine, thread = self._engine, self._thread
         if thread is not None and thread.is_alive() and engine is not None:
-            engine.request_pause("rigd is stopping")
-            self.confirmations.confirm(False)  # wake a prompt so the pause is seen
+            with contextlib.suppress(StateError):  # extracting: nothing left to pause, let it finish
+                engine.request_pause("rigd is stopping")
             thread.join(timeout)
 
 

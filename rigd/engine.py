@@ -42,9 +42,9 @@ face by face: :mod:`rigd.face_extraction`; storage and the event log: :mod:`rigd
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import logging
-import queue
 import threading
 import time
 from dataclasses import dataclass, field, replace
@@ -77,6 +77,9 @@ from rigd.states import ACTIVE, FINAL, State, StateMachine, Transition
 from rigd.store import EventLog, SessionStore, StoredSession, fingerprint, last_state, storing
 
 log = logging.getLogger(__name__)
+
+#: States a pause or an abort can stop (the first command of the plan not yet run, or capturing).
+STOPPABLE = (State.IDLE, State.PREPARING, State.REFERENCE, State.OBJECT)
 
 # -- status and progress ---------------------------------------------------------
 
@@ -144,26 +147,82 @@ class Confirmations:
     """Operator confirmations fed by the CLI or the daemon, for a rig without a button.
 
     Has the :class:`~drivers.protocols.Button` method the engine calls,
-    :meth:`wait_confirm`; another thread calls :meth:`confirm`.
+    :meth:`wait_confirm`; another thread calls :meth:`confirm`, or
+    :meth:`cancel` (the engine does, for a pause or an abort).
     """
 
     def __init__(self) -> None:
-        self._answers: queue.Queue[bool] = queue.Queue()
+        self._changed = threading.Condition()
+        self._answers: collections.deque[bool] = collections.deque()
+        self._cancelled = False
         self.pending: str | None = None
         self.name = "confirmations"
 
     def confirm(self, ok: bool = True) -> None:
         """Answer the pending (or the next) prompt."""
-        self._answers.put(bool(ok))
+        with self._changed:
+            self._answers.append(bool(ok))
+            self._changed.notify_all()
+
+    def cancel(self) -> None:
+        """Give up the prompt waiting now, if any, as unconfirmed; a later prompt is not affected."""
+        with self._changed:
+            if self.pending is not None:
+                self._cancelled = True
+                self._changed.notify_all()
 
     def wait_confirm(self, message: str, *, object_present: bool, timeout: float) -> bool:
-        self.pending = message
-        try:
-            return self._answers.get(timeout=timeout)
-        except queue.Empty:
-            return False
-        finally:
-            self.pending = None
+        with self._changed:
+            self.pending, self._cancelled = message, False
+            try:
+                if not self._changed.wait_for(lambda: self._answers or self._cancelled, timeout) or self._cancelled:
+                    return False
+                return self._answers.popleft()
+            finally:
+                self.pending, self._cancelled = None, False
+
+
+class Request:
+    """A pause or an abort asked of a running engine; :meth:`wait` returns once it has taken effect.
+
+    Attributes
+    ----------
+    state : State
+        ``paused`` or ``aborted``: what was asked for.
+    outcome : State or None
+        The state the run ended in, once it has ended.
+    """
+
+    def __init__(self, state: State, reason: str) -> None:
+        self.state, self.reason = state, reason
+        self.outcome: State | None = None
+        self._ended = threading.Event()
+
+    @property
+    def verb(self) -> str:
+        return "pause" if self.state is State.PAUSED else "abort"
+
+    def _end(self, outcome: State) -> None:
+        self.outcome = outcome
+        self._ended.set()
+
+    def wait(self, timeout: float) -> State:
+        """Wait until the run has stopped as asked: the state is reached, the devices let go, nothing more captured.
+
+        Raises
+        ------
+        StateError
+            When the run ended otherwise (done, failed) before the request was
+            seen, or did not stop within ``timeout`` seconds (it still will).
+        """
+        if not self._ended.wait(timeout):
+            raise StateError(
+                f"the {self.verb} was asked for but has not taken effect within {timeout:g} s (the engine is still "
+                f"in a command: a download, a move, a prompt on the button); `rigctl status` shows when it has"
+            )
+        if self.outcome is not self.state:
+            raise StateError(f"the session ended {self.outcome} before the {self.verb} took effect")
+        return self.outcome
 
 
 @dataclass
@@ -388,22 +447,50 @@ class Engine:
         self._patterns: dict[str, np.ndarray] = {}
         self._screens: dict[tuple[str, str], dict[str, np.ndarray | None]] = {}
         self._face_keys: dict[str, set] = {}
-        self._requests: list[tuple[State, str]] = []
+        self._requests: list[Request] = []  # not yet seen by the run
+        self._asked: list[Request] = []  # every one, answered when the run ends
+        self._request_lock = threading.Lock()
+        self._ended = False
         self._wake = threading.Event()
         self._run_start: float | None = None
         self._waited = 0.0
 
     # -- requests from outside (the CLI's Ctrl-C, the daemon) --------------------
 
-    def request_pause(self, reason: str = "a pause was asked for") -> None:
-        """Stop after the command running now; what is stored is kept; resumable."""
-        self._requests.append((State.PAUSED, reason))
-        self._wake.set()
+    def request_pause(self, reason: str = "a pause was asked for") -> Request:
+        """Stop after the command running now; what is stored is kept; resumable.
 
-    def request_abort(self, reason: str = "the operator aborted the session") -> None:
-        """Stop after the command running now, for good (not resumable)."""
-        self._requests.append((State.ABORTED, reason))
-        self._wake.set()
+        Returns at once; the returned :class:`Request`'s ``wait`` returns
+        once the pause has taken effect.
+
+        Raises
+        ------
+        StateError
+            When there is nothing to pause: every frame is captured (the
+            matte is being extracted), or the run has ended.
+        """
+        return self._ask(State.PAUSED, reason)
+
+    def request_abort(self, reason: str = "the operator aborted the session") -> Request:
+        """Stop after the command running now, for good (not resumable); as :meth:`request_pause`."""
+        return self._ask(State.ABORTED, reason)
+
+    def _ask(self, state: State, reason: str) -> Request:
+        request = Request(state, reason)
+        with self._request_lock:
+            current = self.machine.state
+            if self._ended or current not in STOPPABLE:
+                why = (
+                    "every frame is captured and the matte is being extracted; it ends on its own"
+                    if current in (State.REGISTERING, State.EXTRACTING) else "it has ended"
+                )
+                raise StateError(f"cannot {request.verb} the session: it is {current} ({why})")
+            self._requests.append(request)
+            self._asked.append(request)
+        self._wake.set()  # cuts a settle short
+        if self.confirmations is not None:
+            self.confirmations.cancel()  # a prompt on the terminal or rigctl confirm waits no longer
+        return request
 
     # -- the run ------------------------------------------------------------------
 
@@ -420,6 +507,12 @@ class Engine:
             For a session that cannot be resumed (done, aborted, or being
             captured by another process); nothing is changed then.
         """
+        try:
+            return self._run_to_end()
+        finally:
+            self._answer_requests()
+
+    def _run_to_end(self) -> SessionResult:
         resuming = self.stored is not None
         if resuming:
             self.stored.lock()
@@ -609,9 +702,18 @@ class Engine:
     # -- stopping -------------------------------------------------------------------
 
     def _check_requests(self) -> None:
-        if self._requests:
-            state, reason = self._requests.pop(0)
-            raise _Interrupt(state, reason)
+        with self._request_lock:
+            request = self._requests.pop(0) if self._requests else None
+        if request is not None:
+            raise _Interrupt(request.state, request.reason)
+
+    def _answer_requests(self) -> None:
+        """The run has ended (its devices let go): tell every pause and abort asked for how."""
+        with self._request_lock:
+            self._ended = True
+            asked, self._requests = self._asked, []
+        for request in asked:
+            request._end(self.machine.state)
 
     def _stop(self, state: State, reason: str, exc: BaseException | None = None) -> None:
         """Store what is in flight, then go to ``state`` (paused, failed, aborted)."""
@@ -836,6 +938,7 @@ class Engine:
             self.status.prompt = None
         self.stored.record("confirmed" if ok else "unconfirmed", message=cmd.message)
         if not ok:
+            self._check_requests()  # the prompt was given up for a pause or an abort
             raise _Interrupt(
                 State.PAUSED,
                 f"the operator did not confirm {cmd.message!r} within {self.timing.prompt_timeout_s:g} s",

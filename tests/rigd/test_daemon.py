@@ -138,12 +138,18 @@ def test_operator_steps_pause_and_resume_through_the_daemon(tmp_path, daemon_for
     until(lambda s: s["prompt"], "the first prompt")
     assert rigctl("confirm", "--socket", rigd.socket) == 0  # the object is out of the rig
     until(lambda s: s["frames_done"] >= 3, "three frames stored")
-    assert rigctl("pause", "--socket", rigd.socket) == 0
-    status = until(lambda s: not s["running"], "the pause")
-    assert status["result"]["state"] == "paused" and status["result"]["resumable"]
+    capsys.readouterr()
+    assert rigctl("pause", "--socket", rigd.socket) == 0  # answered once paused, not when asked
+    status = request(rigd.socket, "status")
+    assert not status["running"] and status["result"]["state"] == "paused" and status["result"]["resumable"]
     session = status["result"]["session"]
+    assert capsys.readouterr().out == f"state: paused, session: {session}\n"
     stored = len(json.loads((Path(session) / "manifest.json").read_text())["frames"])
     assert 3 <= stored < FRAMES
+    time.sleep(0.2)
+    assert len(json.loads((Path(session) / "manifest.json").read_text())["frames"]) == stored  # nothing after the ack
+    assert rigctl("pause", "--socket", rigd.socket) == 1
+    assert "no session is running: nothing to pause" in capsys.readouterr().err
 
     request(rigd.socket, "resume", session=session)
     # the reference pass is unfinished: first the object must (still) be out, then placed

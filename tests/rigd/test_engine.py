@@ -400,6 +400,62 @@ def test_a_pause_keeps_what_is_stored_and_an_abort_is_final(tmp_path):
         resume_session(result.session, open_devices=FakeRig().open)
 
 
+def _run_in_thread(engine):
+    results: list = []
+    thread = threading.Thread(target=lambda: results.append(engine.run()))
+    thread.start()
+    return thread, results
+
+
+def _until(predicate, what):
+    deadline = time.monotonic() + 30
+    while not predicate():
+        assert time.monotonic() < deadline, f"never got to: {what}"
+        time.sleep(0.01)
+
+
+def test_a_pause_is_acknowledged_once_in_effect_and_nothing_is_captured_after(tmp_path):
+    rig = FakeRig(download_s=0.02)
+    engine = Engine(make_profile(tmp_path), open_devices=rig.open)
+    thread, results = _run_in_thread(engine)
+    _until(lambda: engine.status.frames_done >= 3, "three frames stored")
+    assert engine.request_pause().wait(10) is S.PAUSED
+    assert engine.machine.state is S.PAUSED and not rig.camera.is_open  # the rig is let go
+    triggered = rig.camera.count
+    thread.join(10)
+    assert rig.camera.count == triggered and results[0].state is S.PAUSED
+    with pytest.raises(StateError, match="cannot abort the session: it is paused"):
+        engine.request_abort()
+
+
+def test_an_abort_given_at_a_prompt_takes_effect_without_an_answer(tmp_path):
+    profile = make_profile(tmp_path, button=False, prompt_timeout_s=30.0)
+    engine = Engine(profile, open_devices=FakeRig(button=False).open, confirmations=Confirmations())
+    thread, results = _run_in_thread(engine)
+    _until(lambda: engine.confirmations.pending, "the first prompt")
+    assert engine.request_abort().wait(10) is S.ABORTED
+    thread.join(10)
+    assert results[0].state is S.ABORTED and not results[0].resumable
+
+
+def test_a_pause_that_cannot_take_effect_is_refused_or_reported(tmp_path):
+    engine = Engine(make_profile(tmp_path), open_devices=FakeRig().open)
+    refused: list[str] = []
+
+    def progress(status):
+        if status.state is S.EXTRACTING and not refused:
+            with pytest.raises(StateError) as info:
+                engine.request_pause()
+            refused.append(str(info.value))
+
+    engine.progress = progress
+    assert engine.run().state is S.DONE
+    assert refused == ["cannot pause the session: it is extracting (every frame is captured and the matte is being "
+                       "extracted; it ends on its own)"]
+    with pytest.raises(StateError, match="it is done"):
+        engine.request_pause()
+
+
 def test_an_interrupted_session_is_recorded_as_failed_then_resumed(tmp_path):
     profile = make_profile(tmp_path)
     engine = Engine(profile, open_devices=FakeRig().open)
