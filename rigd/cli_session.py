@@ -20,6 +20,7 @@ from rigd.cli_daemon import add_json_option, add_socket_option, daemon_running, 
 from rigd.cli_progress import Progress
 from rigd.engine import Confirmations, SessionResult, Status, dry_run, full_plan, plan_summary
 from rigd.plan import describe
+from rigd.store import Event
 
 
 def _profile(path: str | None):
@@ -43,12 +44,18 @@ class TerminalConfirmations(Confirmations):
 
 
 class _Bar:
-    """The engine's progress callback (called from its threads) drawn as rigctl's progress."""
+    """A subscriber of the engine's events (called from its threads), drawn as rigctl's progress.
+
+    Retries and warnings get a line of their own, above the bar.
+    """
 
     def __init__(self) -> None:
         self._progress = Progress("capturing", "frame")
 
-    def __call__(self, status: Status) -> None:
+    def __call__(self, event: Event, status: Status) -> None:
+        if event.kind in ("retry", "warning"):
+            what = event.fields.get("frame") or event.fields.get("calibration") or ""
+            self._progress.write(f"rigctl: {event.kind} {what}: {event.fields.get('error', '')}".replace("  ", " "))
         state = str(status.state)
         note = ""
         if status.prompt:
@@ -83,7 +90,7 @@ def _finish(result: SessionResult, args: argparse.Namespace) -> None:
 def _run(engine_call, confirmations, **kwargs) -> SessionResult:
     bar = _Bar()
     try:
-        return engine_call(progress=bar, confirmations=confirmations, **kwargs)
+        return engine_call(subscribers=[bar], confirmations=confirmations, **kwargs)
     finally:
         bar.close()
 

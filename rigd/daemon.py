@@ -30,7 +30,7 @@ from rigd.ipc import MAX_CLIENTS, AccessPolicy, ControlServer, daemon_socket_pat
 from rigd.notify import notify, watchdog_interval
 from rigd.profile import RigProfile, checked_profile
 from rigd.states import State
-from rigd.store import SessionStore, session_under
+from rigd.store import Event, SessionStore, session_under
 
 log = logging.getLogger("rigd")
 
@@ -144,7 +144,7 @@ class Daemon:
     # -- the engine's thread ---------------------------------------------------
 
     def _engine_options(self) -> dict[str, Any]:
-        return {"confirmations": self.confirmations, "progress": self._progress}
+        return {"confirmations": self.confirmations, "subscribers": [self._follow]}
 
     def _running(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
@@ -170,7 +170,8 @@ class Daemon:
             self._status = result.status
         log.info("session %s ended: %s", result.session, result.state)
 
-    def _progress(self, status: Status) -> None:
+    def _follow(self, event: Event, status: Status) -> None:
+        """A subscriber of the engine's events: what ``status`` answers."""
         with self._lock:
             self._status = status
 

@@ -49,7 +49,7 @@ import threading
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -74,7 +74,7 @@ from rigd.pool import extraction_settings, make_executor
 from rigd.profile import RigProfile
 from rigd.session import rig_faces
 from rigd.states import ACTIVE, FINAL, State, StateMachine, Transition
-from rigd.store import EventLog, SessionStore, StoredSession, fingerprint, last_state, storing
+from rigd.store import Event, EventLog, EventStream, SessionStore, StoredSession, fingerprint, last_state, storing
 
 log = logging.getLogger(__name__)
 
@@ -141,6 +141,8 @@ class Status:
 
 
 Progress = Callable[[Status], None]
+#: Told every event of the run (:class:`rigd.store.Event`) with the status after it.
+Subscriber = Callable[[Event, Status], None]
 
 
 class Confirmations:
@@ -361,8 +363,13 @@ class Engine:
         ``displays``, ``camera``, ``stage``, ``button``);
         :func:`drivers.registry.open_rig` by default.
     progress : callable, optional
-        Called with a copy of :class:`Status` after each stored frame,
-        state change and prompt; from the engine's threads, so keep it short.
+        Called with a copy of :class:`Status` after each event (a stored
+        frame, a state change, a prompt...); from the engine's threads, so
+        keep it short.
+    subscribers : sequence of callable, optional
+        Each called as ``subscriber(event, status)`` after each event of
+        the one stream (:class:`rigd.store.EventStream`) that also writes
+        the session's event log: the daemon and rigctl follow a run so.
     confirmations : Confirmations, optional
         Answers prompts when the profile has no button.
     max_pending : int
@@ -396,6 +403,7 @@ class Engine:
         object_name: str | None = None,
         open_devices: OpenDevices | None = None,
         progress: Progress | None = None,
+        subscribers: Sequence[Subscriber] = (),
         confirmations: Confirmations | None = None,
         max_pending: int = 2,
         pipeline: bool = True,
@@ -411,6 +419,7 @@ class Engine:
         self.object_name = object_name or profile.object
         self.open_devices = open_devices or _default_open
         self.progress = progress
+        self.subscribers = list(subscribers)
         self.confirmations = confirmations
         self.max_pending = max_pending
         self.pipeline = pipeline
@@ -419,7 +428,11 @@ class Engine:
         self.directory = None if directory is None else Path(directory)
         self.sequence = sequence_of(profile)
         self.timing = profile.timing
-        self.events = session.events if session is not None else EventLog()
+        # The session's log is written through the stream, whoever records (the store, the extraction).
+        self.events = EventStream()
+        self.events.subscribe(self._follow)
+        if session is not None:
+            session.events = self.events
         self.machine = StateMachine(State.IDLE, hooks=[self._on_transition])
         self.status = Status()
         self.handlers: dict[type, Callable[[Any], None]] = {
@@ -609,7 +622,9 @@ class Engine:
                     camera, self.timing.capture_timeout_s, self.max_pending,
                     store=self._store_frame, check=check, shape=self.frame_shape, dtype=self.frame_dtype,
                 )
-            self._report()
+            self.events.publish(
+                "plan", frames_total=sum(len(k) for k in self._face_keys.values()), frames_done=len(self.stored.stored())
+            )
             for command in todo:
                 self._check_requests()
                 self.handlers[type(command)](command)
@@ -665,8 +680,6 @@ class Engine:
         self.status.session = str(self.stored.root)
         for face, pass_, pattern in session.expected_frames():
             self._face_keys.setdefault(face, set()).add((face, pass_, pattern))
-        self.status.frames_total = sum(len(k) for k in self._face_keys.values())
-        self.status.frames_done = len(self.stored.stored())
         if session.manifest.frames:
             first = session.manifest.frames[0]
             image = session.read_frame(first.face, first.pass_, first.pattern)
@@ -765,35 +778,49 @@ class Engine:
 
     def _on_transition(self, t: Transition) -> None:
         self.events.append("state", old=t.old.value, new=t.new.value, **t.info)
-        with self._status_lock:
-            self.status.state = t.new
-        self._report()
 
-    def _snapshot(self) -> Status:
+    def _follow(self, event: Event) -> None:
+        """The engine's own subscriber: fold ``event`` into :attr:`status`, then tell the others."""
         with self._status_lock:
-            return replace(self.status, extraction=dict(self.status.extraction))
-
-    def _report(self) -> None:
+            self._fold(self.status, event)
+            status = replace(self.status, extraction=dict(self.status.extraction))
+        for subscriber in self.subscribers:
+            subscriber(event, status)
         if self.progress is not None:
-            self.progress(self._snapshot())
+            self.progress(status)
 
-    def _set_extraction(self, face: str, what: str) -> None:
-        with self._status_lock:
-            self.status.extraction[face] = what
-        self._report()
-
-    def _store_frame(self, cmd: Capture, image: np.ndarray, fields: dict[str, Any]) -> None:
-        """The storage worker's sink: store a checked frame durably, then count it and start its face's extraction."""
-        self.stored.store_frame(cmd.face, cmd.pass_, cmd.pattern, image, **fields)
-        with self._status_lock:
-            s = self.status
+    def _fold(self, s: Status, event: Event) -> None:
+        f = event.fields
+        if event.kind == "state":
+            s.state = State(f["new"])
+        elif event.kind == "plan":
+            s.frames_total, s.frames_done = f["frames_total"], f["frames_done"]
+        elif event.kind == "frame":
             s.frames_done += 1
             s.frames_this_run += 1
             if self._run_start is not None:
                 busy = max(time.monotonic() - self._run_start - self._waited, 1e-9)
                 s.rate = s.frames_this_run / busy
                 s.eta_s = (s.frames_total - s.frames_done) / s.rate if s.rate else None
-        self._report()
+        elif event.kind == "retry":
+            s.retries += 1
+        elif event.kind == "prompt":
+            s.prompt = f["message"]
+        elif event.kind in ("confirmed", "unconfirmed"):
+            s.prompt = None
+        elif event.kind == "extraction":
+            s.extraction[f["face"]] = f["state"]
+
+    def _snapshot(self) -> Status:
+        with self._status_lock:
+            return replace(self.status, extraction=dict(self.status.extraction))
+
+    def _set_extraction(self, face: str, what: str) -> None:
+        self.events.publish("extraction", face=face, state=what)
+
+    def _store_frame(self, cmd: Capture, image: np.ndarray, fields: dict[str, Any]) -> None:
+        """The storage worker's sink: store a checked frame durably (its event counts it), then start its face's extraction."""
+        self.stored.store_frame(cmd.face, cmd.pass_, cmd.pattern, image, **fields)
         if self._face_complete(cmd.face) and self._extractor is not None:
             self._extractor.submit(cmd.face)
 
@@ -873,8 +900,6 @@ class Engine:
                 f"(cable, power, card); the session keeps every stored frame: `rigctl resume` takes it from {name}",
             ) from exc
         self.stored.record("retry", frame=name, attempt=attempts, error=str(exc))
-        with self._status_lock:
-            self.status.retries += 1
         log.warning("retrying %s (attempt %d of %d): %s", name, attempts + 1, self.timing.retries + 1, exc)
 
     def _raise_fatal(self) -> None:
@@ -927,15 +952,10 @@ class Engine:
                 "the profile has no button and no confirmation queue was given; add a button to the profile "
                 "or run the session from rigctl, which asks on the terminal"
             )
-        with self._status_lock:
-            self.status.prompt = cmd.message
-        self._report()
         self.stored.record("prompt", message=cmd.message, object_present=cmd.object_present)
         start = time.monotonic()
         ok = confirmer.wait_confirm(cmd.message, object_present=cmd.object_present, timeout=self.timing.prompt_timeout_s)
         self._waited += time.monotonic() - start
-        with self._status_lock:
-            self.status.prompt = None
         self.stored.record("confirmed" if ok else "unconfirmed", message=cmd.message)
         if not ok:
             self._check_requests()  # the prompt was given up for a pause or an abort

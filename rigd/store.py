@@ -35,7 +35,7 @@ import threading
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator, Mapping
 
 import numpy as np
 from pydantic import ValidationError
@@ -56,6 +56,10 @@ MAX_PROFILE_BYTES = 1 << 20
 
 
 # -- the event log --------------------------------------------------------------
+
+
+def _now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="milliseconds")
 
 
 class EventLog:
@@ -86,7 +90,7 @@ class EventLog:
 
     def append(self, kind: str, **fields: Any) -> dict[str, Any]:
         """Record one event (``t``: UTC time, ``kind``, then ``fields``); durable on return."""
-        event = {"t": datetime.now(timezone.utc).isoformat(timespec="milliseconds"), "kind": kind, **fields}
+        event = {"t": _now(), "kind": kind, **fields}
         with self._lock:
             if self.path is None:
                 self._pending.append(event)
@@ -130,6 +134,58 @@ class EventLog:
                         "or damaged (move the line aside to resume)"
                     ) from None
         return events
+
+
+@dataclass(frozen=True)
+class Event:
+    """One thing that happened in a run: what the event log records, and what its subscribers are told.
+
+    Attributes
+    ----------
+    kind : str
+        ``state``, ``frame``, ``retry``, ``prompt``, ``confirmed``, ... (docs/session-format.md).
+    fields : mapping
+        The event's own members (``old``/``new`` of a state, ``face``/``pass``/``pattern`` of a frame...).
+    t : str
+        UTC time, ISO 8601.
+    logged : bool
+        False for what only the subscribers see (progress that the log does not keep).
+    """
+
+    kind: str
+    fields: Mapping[str, Any]
+    t: str
+    logged: bool = True
+
+
+class EventStream(EventLog):
+    """The one stream of a run's events: each written once to the session's log, then handed to every subscriber.
+
+    Whatever records into the log (the engine, the store, the extraction)
+    feeds the stream; :meth:`publish` adds events the log does not keep.
+    Subscribers are called in order, from the thread that emitted, so keep
+    them short.
+    """
+
+    def __init__(self, path: Path | None = None) -> None:
+        super().__init__(path)
+        self._subscribers: list[Callable[[Event], None]] = []
+
+    def subscribe(self, subscriber: Callable[[Event], None]) -> None:
+        self._subscribers.append(subscriber)
+
+    def append(self, kind: str, **fields: Any) -> dict[str, Any]:
+        record = super().append(kind, **fields)
+        self._emit(Event(kind, fields, record["t"]))
+        return record
+
+    def publish(self, kind: str, **fields: Any) -> None:
+        """An event for the subscribers only (not logged)."""
+        self._emit(Event(kind, fields, _now(), logged=False))
+
+    def _emit(self, event: Event) -> None:
+        for subscriber in self._subscribers:
+            subscriber(event)
 
 
 @contextlib.contextmanager

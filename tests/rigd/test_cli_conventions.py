@@ -15,6 +15,7 @@ from envmatte.images import read_image, read_linear_image, srgb_to_linear, write
 from rigd.cli import main
 from rigd.cli_progress import Progress, verbosity
 from rigd.cli_session import _Bar
+from rigd.store import Event
 from rigd.engine import Status
 from rigd.states import State
 
@@ -57,13 +58,15 @@ def test_a_word_like_no_command_lists_them_instead(capsys):
 
 #: rigctl's default verbosity, as ``main`` sets it for a command.
 DEFAULT = argparse.Namespace(quiet=False, verbose=0)
+#: What the bar is told with each status: a stored frame.
+FRAME = Event("frame", {"face": "back", "pass": "object", "pattern": "solid-0"}, "2026-01-01T00:00:00.000+00:00")
 
 
 def test_progress_off_a_terminal_is_one_line_per_state_without_carriage_returns(capsys):
     with verbosity(DEFAULT):
         bar = _Bar()
         for done, state in [(0, State.REFERENCE), (1, State.REFERENCE), (2, State.REFERENCE), (3, State.OBJECT), (4, State.OBJECT)]:
-            bar(Status(state=state, frames_done=done, frames_total=4, eta_s=9.0))
+            bar(FRAME, Status(state=state, frames_done=done, frames_total=4, eta_s=9.0))
         bar.close()
     err = capsys.readouterr().err
     assert "\r" not in err
@@ -83,9 +86,9 @@ def test_progress_on_a_terminal_is_a_bar_and_a_paused_session_has_no_eta(monkeyp
     monkeypatch.setattr("sys.stderr", term)
     with verbosity(DEFAULT):
         bar = _Bar()
-        bar(Status(state=State.OBJECT, frames_done=1, frames_total=4, eta_s=15.0))
+        bar(FRAME, Status(state=State.OBJECT, frames_done=1, frames_total=4, eta_s=15.0))
         assert "15 s left" in term.getvalue()
-        bar(Status(state=State.PAUSED, frames_done=2, frames_total=4, eta_s=15.0))
+        bar(FRAME, Status(state=State.PAUSED, frames_done=2, frames_total=4, eta_s=15.0))
         bar.close()
     assert "\r" in term.getvalue()
     assert term.getvalue().rsplit("\r", 1)[-1].count("s left") == 0  # the last redraw, paused

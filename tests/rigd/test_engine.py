@@ -228,6 +228,21 @@ def test_a_full_session_goes_through_every_state_and_stores_everything(tmp_path)
     assert all(s == "done" for s in result.status.extraction.values())
 
 
+def test_one_stream_of_events_writes_the_log_and_feeds_every_subscriber(tmp_path):
+    seen: list = []
+    result = run(make_profile(tmp_path), FakeRig(corrupt={5}), subscribers=[lambda event, status: seen.append((event, status))])
+    assert result.state is S.DONE
+    on_disk = events(result.session)
+    assert [(e.kind, e.t) for e, _ in seen if e.logged] == [(x["kind"], x["t"]) for x in on_disk]  # each once, in order
+    assert [s.frames_done for e, s in seen if e.kind == "frame"] == list(range(1, FRAMES + 1))
+    assert [s.retries for e, s in seen if e.kind == "retry"] == [1]
+    assert all(s.prompt == e.fields["message"] for e, s in seen if e.kind == "prompt")
+    assert all(s.prompt is None for e, s in seen if e.kind == "confirmed")
+    assert [str(s.state) for e, s in seen if e.kind == "state"] == [str(x) for x in FULL[1:]]
+    last = seen[-1][1]
+    assert last.state is S.DONE and last.extraction == {"back": "done", "left": "done", "right": "done"}
+
+
 def test_the_object_given_comes_before_the_profiles(tmp_path):
     profile = make_profile(tmp_path).model_copy(update={"object": "Wine glass"})
     assert Engine(profile, object_name="Magnifier", open_devices=FakeRig().open).object_name == "Magnifier"
