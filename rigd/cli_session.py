@@ -15,7 +15,6 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from envmatte.errors import UsageError
 from rigd.cli_daemon import add_json_option, add_socket_option, daemon_running, endpoint, finish, follow
 from rigd.cli_progress import Progress
 from rigd.engine import Confirmations, SessionResult, Status, dry_run, full_plan, plan_summary
@@ -123,13 +122,9 @@ def _absolute(path: str | None) -> str | None:
 
 
 def _session_path(name: str, profile_path: str | None) -> Path:
-    path = Path(name)
-    if (path / "manifest.json").exists():
-        return path
-    root = Path(_profile(profile_path).storage.root)
-    if (root / name / "manifest.json").exists():
-        return root / name
-    raise UsageError(f"no session {name!r}: neither a session directory nor a session under {root}")
+    from rigd.store import find_session
+
+    return find_session(name, Path(_profile(profile_path).storage.root))
 
 
 def _cmd_resume(args: argparse.Namespace) -> None:

@@ -30,7 +30,7 @@ from rigd.ipc import MAX_CLIENTS, AccessPolicy, ControlServer, daemon_socket_pat
 from rigd.notify import notify, watchdog_interval
 from rigd.profile import RigProfile, checked_profile
 from rigd.states import State
-from rigd.store import Event, SessionStore, session_under
+from rigd.store import Event, SessionStore, find_session, session_under
 
 log = logging.getLogger("rigd")
 
@@ -121,7 +121,8 @@ class Daemon:
         return self._launch(lambda: Engine(rig, object_name=object, **self._engine_options()))
 
     def resume(self, session: str) -> dict[str, Any]:
-        path = session_under(session, [Path(self.profile.storage.root)])
+        root = Path(self.profile.storage.root)
+        path = session_under(find_session(session, root), [root])
         store = SessionStore(path.parent)
         stored = store.open(path)
         return self._launch(lambda: Engine(stored.profile, store=store, session=stored, **self._engine_options()))

@@ -74,7 +74,9 @@ from rigd.pool import extraction_settings, make_executor
 from rigd.profile import RigProfile
 from rigd.session import rig_faces
 from rigd.states import ACTIVE, FINAL, State, StateMachine, Transition
-from rigd.store import Event, EventLog, EventStream, SessionStore, StoredSession, fingerprint, last_state, storing
+from rigd.store import (
+    Event, EventLog, EventStream, SessionStore, StoredSession, find_session, fingerprint, last_state, storing,
+)
 
 log = logging.getLogger(__name__)
 
@@ -997,7 +999,7 @@ def resume_session(
     profile : RigProfile, optional
         Instead of the profile stored with the session.
     """
-    path = Path(path)
-    store = store or SessionStore(path.parent if path.is_dir() else (profile.storage.root if profile else "."))
+    path = find_session(path, store.root if store else profile.storage.root if profile else None)
+    store = store or SessionStore(path.parent)
     stored = store.open(path, profile=profile)
     return Engine(stored.profile, store=store, session=stored, **kwargs).run()

@@ -463,9 +463,7 @@ class SessionStore:
         SessionFormatError
             If it is not a session directory, or has no profile to run with.
         """
-        path = Path(path)
-        if not (path / MANIFEST).exists() and (self.root / path).is_dir():
-            path = self.root / path  # a bare name under the storage root
+        path = find_session(path, self.root)
         session = Session.open(path)
         if profile is None:
             profile = load_session_profile(path)
@@ -520,6 +518,26 @@ class SessionStore:
             if best is None or key > best[0]:
                 best = (key, candidate)
         return None if best is None else best[1]
+
+
+def find_session(name: str | os.PathLike, root: str | os.PathLike | None = None) -> Path:
+    """The session directory ``name`` names: itself if it holds a manifest, else ``root / name``.
+
+    The one resolution of a session given on a command line or in a request
+    (a path, or a name under the profile's storage ``root``).
+
+    Raises
+    ------
+    SessionFormatError
+        If neither is a session directory.
+    """
+    path = Path(name)
+    if (path / MANIFEST).exists():
+        return path
+    if root is not None and (Path(root) / path / MANIFEST).exists():
+        return Path(root) / path
+    under = f" nor a session under {root}" if root is not None else ""
+    raise SessionFormatError(f"no session {str(name)!r}: not a session directory ({MANIFEST} is missing){under}")
 
 
 def session_under(path: str | os.PathLike, roots: list[Path]) -> Path:

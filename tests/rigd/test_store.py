@@ -174,3 +174,21 @@ def test_a_hand_made_session_needs_a_profile_to_resume(tmp_path):
     with pytest.raises(SessionFormatError, match="pass --profile"):
         SessionStore(prof.storage.root).open(stored.root)
     assert SessionStore(prof.storage.root).open(stored.root, profile=prof).profile == prof
+
+
+def test_a_session_is_found_by_its_directory_or_its_name_under_the_root_and_only_here(tmp_path):
+    from pathlib import Path
+
+    from rigd.store import find_session
+
+    store = SessionStore(tmp_path / "sessions")
+    stored = create(store, profile(tmp_path))
+    stored.unlock()
+    assert find_session(stored.root) == stored.root
+    assert find_session(stored.name, store.root) == store.root / stored.name
+    with pytest.raises(SessionFormatError, match=f"no session 'nope'.* nor a session under {store.root}"):
+        find_session("nope", store.root)
+    # The one resolution: no other module of rigd looks for a session's manifest itself.
+    rigd = Path(__file__).resolve().parents[2] / "rigd"
+    others = [p.name for p in rigd.glob("*.py") if p.name not in ("session.py", "store.py")]
+    assert [n for n in others if "MANIFEST" in (rigd / n).read_text() or '"manifest.json"' in (rigd / n).read_text()] == []
