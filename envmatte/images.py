@@ -1,6 +1,8 @@
-"""Image files in and out: PNG (8 or 16 bit), TIFF (8, 16 or float32), JPEG and OpenEXR, as RGB arrays.
+"""Image files in and out: PNG (8 or 16 bit), TIFF (8, 16 or float32), JPEG and OpenEXR (half or float), as RGB arrays.
 
 OpenCV stores channels as BGR; everything here speaks RGB, row 0 at the top.
+OpenEXR goes through the ``OpenEXR`` package (:mod:`envmatte.exr`), as
+OpenCV's wheels are built without it.
 Writes are atomic, so a crash never leaves half a frame under a real name.
 
 Colour convention
@@ -8,7 +10,8 @@ Colour convention
 Mattes, textures and composites are *linear light* (values proportional to
 radiance, 1 = the monitor's white). Files are sRGB-encoded unless they hold
 floats: :func:`write_image` encodes 8- and 16-bit files with the sRGB transfer
-curve (IEC 61966-2-1) and writes OpenEXR and 32-bit TIFF as float32 linear;
+curve (IEC 61966-2-1) and writes OpenEXR (half or float32) and 32-bit TIFF
+(float32) linear;
 :func:`read_linear_image` decodes 8- and 16-bit files from sRGB and reads float
 files as linear. ``colorspace="linear"`` overrides both, for files that
 already hold linear values. Camera frames are not images in this sense: they
@@ -22,25 +25,24 @@ import hashlib
 import os
 from pathlib import Path
 
-# OpenCV reads this once, at its first OpenEXR file; without it EXR is refused.
-os.environ.setdefault("OPENCV_IO_ENABLE_OPENEXR", "1")
-
 import cv2
 import numpy as np
 
 from envmatte.atomic import atomic_write_bytes
 from envmatte.errors import ImageReadError, UsageError
+from envmatte.exr import EXR_MAGIC, encode_exr, read_exr_rgb
 
 #: The transfer curves a file's values may be in.
 COLORSPACES = ("srgb", "linear")
-#: File extension -> (bit depths it can hold, the default). 32 means float32.
+#: File extension -> (bit depths it can hold, the default). 32 means float32; for
+#: OpenEXR 16 means half (float16: 11 significant bits, up to 65504).
 FORMATS: dict[str, tuple[tuple[int, ...], int]] = {
     ".png": ((8, 16), 8),
     ".tif": ((8, 16, 32), 16),
     ".tiff": ((8, 16, 32), 16),
     ".jpg": ((8,), 8),
     ".jpeg": ((8,), 8),
-    ".exr": ((32,), 32),
+    ".exr": ((16, 32), 32),
 }
 
 
@@ -84,21 +86,15 @@ def image_format(path: str | os.PathLike, bit_depth: int | None = None) -> tuple
     depths, default = FORMATS[suffix]
     depth = default if bit_depth is None else bit_depth
     if depth not in depths:
-        held = " or ".join("float32" if d == 32 else f"{d}-bit" for d in depths)
+        held = " or ".join(_depth_name(suffix, d) for d in depths)
         raise UsageError(f"{path}: {suffix} files hold {held} samples, not bit depth {bit_depth}")
     return suffix, depth
 
 
-#: The first bytes of every OpenEXR file.
-EXR_MAGIC = b"\x76\x2f\x31\x01"
-
-
-def _encode_works(suffix: str) -> bool:
-    """Whether this OpenCV writes ``suffix`` (builds without OpenEXR neither read nor write it)."""
-    try:
-        return bool(cv2.imencode(suffix, np.zeros((1, 1, 3), np.float32))[0])
-    except cv2.error:
-        return False
+def _depth_name(suffix: str, depth: int) -> str:
+    if depth == 32:
+        return "float32"
+    return "half (16-bit float)" if suffix == ".exr" else f"{depth}-bit"
 
 
 def _bgr(image: np.ndarray) -> np.ndarray:
@@ -111,11 +107,6 @@ def _encode(suffix: str, samples: np.ndarray) -> bytes:
     except cv2.error:
         ok = False
     if not ok:
-        if suffix == ".exr":
-            raise UsageError(
-                f"this OpenCV ({cv2.__version__}) was built without OpenEXR; write .tif with bit depth 32 "
-                "(float32 linear, as EXR would hold) or 16, or install an OpenCV with OpenEXR"
-            )
         raise UsageError(f"OpenCV could not encode the image as {suffix}")
     return buf.tobytes()
 
@@ -155,7 +146,7 @@ def encode_image(image: np.ndarray, suffix: str, *, bit_depth: int | None = None
         ``.png``, ``.tif``, ``.tiff``, ``.jpg``, ``.jpeg`` or ``.exr``.
     bit_depth : int, optional
         8 or 16 for PNG (default 8); 8, 16 or 32 (float32) for TIFF (default
-        16); JPEG is 8, OpenEXR float32.
+        16); JPEG is 8; OpenEXR 16 (half) or 32 (float32, the default).
     colorspace : {"srgb", "linear"}
         The transfer curve of 8- and 16-bit files; float files are always linear.
     """
@@ -164,6 +155,10 @@ def encode_image(image: np.ndarray, suffix: str, *, bit_depth: int | None = None
         raise UsageError(f"expected an (H, W, 3) image, got shape {image.shape}")
     _check_colorspace(colorspace)
     suffix, depth = image_format(f"image{suffix}", bit_depth)
+    if suffix == ".exr":
+        # Light beyond half's range saturates there rather than becoming infinite.
+        samples = np.clip(image, -65504, 65504).astype(np.float16) if depth == 16 else image.astype(np.float32)
+        return encode_exr({c: samples[..., k] for k, c in enumerate("RGB")})
     if depth == 32:
         return _encode(suffix, image.astype(np.float32))
     values = linear_to_srgb(image) if colorspace == "srgb" else np.clip(image, 0.0, 1.0)
@@ -244,15 +239,7 @@ def read_linear_image(path: str | os.PathLike, *, colorspace: str | None = None)
     _check_colorspace(colorspace)
     path = Path(path)
     data = _read_bytes(path)
-    try:
-        image = _decode(data, f"image {path}")
-    except ImageReadError:
-        if data[:4] == EXR_MAGIC and not _encode_works(".exr"):
-            raise ImageReadError(
-                f"image {path} is OpenEXR, which this OpenCV ({cv2.__version__}) cannot read; "
-                "convert it to 16-bit TIFF or PNG, or install an OpenCV with OpenEXR"
-            ) from None
-        raise
+    image = read_exr_rgb(path) if data[:4] == EXR_MAGIC else _decode(data, f"image {path}")
     if image.dtype in (np.uint8, np.uint16):
         values = image.astype(np.float32) / np.float32(np.iinfo(image.dtype).max)
         return srgb_to_linear(values) if (colorspace or "srgb") == "srgb" else values

@@ -177,6 +177,18 @@ def _cmd_composite(args: argparse.Namespace) -> None:
         print(f"composite written to {out}")
 
 
+def _cmd_export(args: argparse.Namespace) -> None:
+    from compositing.export import export_matte
+    from extraction.matte import load_matte
+
+    out = output_file(args.output)
+    if out.suffix.lower() != ".exr":
+        raise UsageError(f"-o {out}: a matte is exported as OpenEXR; name the file .exr")
+    matte = load_matte(args.matte)
+    export_matte(matte, out, half=args.half)
+    print(f"environment matte ({', '.join(matte.faces)}) exported to {out} (layers: docs/outputs.md)")
+
+
 def _numbered(pattern: Path, k: int) -> Path:
     """``out_%04d.png`` for frame ``k``; a pattern that is not one number is refused."""
     try:
@@ -220,7 +232,8 @@ def _cmd_demo(args: argparse.Namespace) -> None:
 def _add_image_options(p: argparse.ArgumentParser, *, read: bool) -> None:
     p.add_argument(
         "--bit-depth", type=int, choices=(8, 16, 32),
-        help="bits per sample: PNG 8 (default) or 16; TIFF 8, 16 (default) or 32 (float32 linear); JPEG 8; OpenEXR float32",
+        help="bits per sample: PNG 8 (default) or 16; TIFF 8, 16 (default) or 32 (float32 linear); JPEG 8; "
+        "OpenEXR 16 (half) or 32 (float32, default)",
     )
     if read:
         p.add_argument(
@@ -303,10 +316,19 @@ def build_parser() -> argparse.ArgumentParser:
     comp.add_argument(
         "-o", "--output", required=True,
         help="output image, in an existing folder: .png, .tif, .jpg (sRGB; .tif --bit-depth 32 float32 linear) or .exr "
-        "(float32 linear); for several frames a video (.mp4, .avi) or a numbered sequence ('out_%%04d.png')",
+        "(float32 linear, --bit-depth 16 half); for several frames a video (.mp4, .avi) or a numbered sequence ('out_%%04d.png')",
     )
     _add_image_options(comp, read=True)
     comp.set_defaults(func=_cmd_composite)
+
+    exp = sub.add_parser("export", help="write a matte as a multi-layer OpenEXR file for compositing packages")
+    exp.add_argument("matte", help="environment matte file (.npz)")
+    exp.add_argument("-o", "--output", required=True, help="the .exr file, in an existing folder")
+    exp.add_argument(
+        "--half", action="store_true",
+        help="colours, alpha and residuals as half floats (rectangles stay float32)",
+    )
+    exp.set_defaults(func=_cmd_export)
 
     demo = sub.add_parser("demo", help="the main job on the virtual rig: simulate, extract, composite, compare")
     demo.add_argument("-o", "--output", required=True, help="new output directory")

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from envmatte.errors import ImageReadError, UsageError
+from envmatte.exr import read_exr, write_exr
 from envmatte.images import (
     EXR_MAGIC,
     FORMATS,
@@ -71,23 +72,41 @@ def test_jpeg_is_8_bit_and_close(tmp_path):
         write_image(tmp_path / "b.jpg", flat, bit_depth=16)
 
 
-def test_exr_round_trips_float32_exactly_or_is_refused_clearly(tmp_path):
+def test_exr_round_trips_float32_exactly_and_half_within_its_precision(tmp_path):
     hdr = np.random.default_rng(0).uniform(-0.5, 40.0, (8, 16, 3)).astype(np.float32)
-    path = tmp_path / "a.exr"
-    try:
-        write_image(path, hdr)
-    except UsageError as exc:
-        assert "OpenEXR" in str(exc) and ".tif with bit depth 32" in str(exc)
-        assert not path.exists()
-        # a real EXR from elsewhere is named as such, not as a corrupt file
-        path.write_bytes(EXR_MAGIC + b"\x02\x00\x00\x00" + bytes(64))
-        with pytest.raises(ImageReadError, match="OpenEXR"):
-            read_linear_image(path)
-        return
-    assert path.read_bytes()[:4] == EXR_MAGIC
-    back = read_linear_image(path)
+    write_image(tmp_path / "a.exr", hdr)
+    assert (tmp_path / "a.exr").read_bytes()[:4] == EXR_MAGIC
+    channels, _ = read_exr(tmp_path / "a.exr")  # the default layer, as other readers see it
+    assert sorted(channels) == ["B", "G", "R"] and channels["R"].dtype == np.float32
+    back = read_linear_image(tmp_path / "a.exr")
     assert back.dtype == np.float32
     np.testing.assert_array_equal(back, hdr)  # float files are linear: no curve, no clipping
+    write_image(tmp_path / "h.exr", hdr, bit_depth=16)
+    assert read_exr(tmp_path / "h.exr")[0]["G"].dtype == np.float16
+    # half keeps 11 significant bits: a relative error of at most 2**-11
+    np.testing.assert_allclose(read_linear_image(tmp_path / "h.exr"), hdr, rtol=2.0**-11, atol=0)
+    write_image(tmp_path / "big.exr", np.full((1, 1, 3), 1e6, np.float32), bit_depth=16)
+    assert read_linear_image(tmp_path / "big.exr")[0, 0, 0] == 65504  # saturates, not infinite
+    with pytest.raises(UsageError, match="half"):
+        write_image(tmp_path / "c.exr", hdr, bit_depth=8)
+
+
+def test_an_exr_from_elsewhere_is_read_by_its_default_layer_or_refused_clearly(tmp_path):
+    rgb = np.arange(2 * 3 * 3, dtype=np.float32).reshape(2, 3, 3)
+    layers = {c: rgb[..., k] for k, c in enumerate("RGB")} | {"A": np.ones((2, 3), np.float32), "depth.Z": rgb[..., 0]}
+    write_exr(tmp_path / "layers.exr", layers)
+    np.testing.assert_array_equal(read_linear_image(tmp_path / "layers.exr"), rgb)
+    write_exr(tmp_path / "grey.exr", {"Y": rgb[..., 1].astype(np.float16)})
+    np.testing.assert_array_equal(read_linear_image(tmp_path / "grey.exr"), np.repeat(rgb[..., 1:2], 3, axis=2))
+    write_exr(tmp_path / "z.exr", {"depth.Z": rgb[..., 0]})
+    with pytest.raises(ImageReadError, match=r"z\.exr has no R, G, B .* only depth\.Z"):
+        read_linear_image(tmp_path / "z.exr")
+    (tmp_path / "cut.exr").write_bytes((tmp_path / "layers.exr").read_bytes()[:60])
+    with pytest.raises(ImageReadError, match="cut.exr is not a readable OpenEXR"):
+        read_linear_image(tmp_path / "cut.exr")
+    with pytest.raises(UsageError, match="float16 or float32"):
+        write_exr(tmp_path / "i.exr", {"R": np.zeros((2, 2), np.int64)})
+    assert not (tmp_path / "i.exr").exists()
 
 
 def test_a_32_bit_tiff_holds_float32_linear_light_exactly(tmp_path):
