@@ -20,7 +20,8 @@ Run from the repository root::
    Written as a chart, a CSV and a JSON file to the output directory.
 
 Times are wall-clock medians on whatever machine runs this; extraction is
-serial (as ``rigctl extract`` runs it) and compositing uses numba's threads.
+serial (as ``rigctl extract`` runs it) and compositing uses the compositor's
+threads (``benchmarks/bench_composite.py`` times it under load).
 Exits with status 1 if a floor is missed (floors are judged at 512 only).
 """
 

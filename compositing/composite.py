@@ -22,11 +22,16 @@ paper's comparisons.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import itertools
+import os
+import threading
+from collections.abc import Callable, Mapping
+from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
+import numba
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from compositing.sat import summed_area_table, texel_bounds
 from envmatte.errors import UsageError
@@ -51,12 +56,15 @@ class Compositor:
     texture_shapes : Mapping[str, tuple[int, int]]
         ``(Ht, Wt)`` of each face's texture, any resolution. A face left out
         is dark and can be given no texture.
+    threads : int, keyword-only
+        Threads a frame may use, the calling one included; by default
+        numba's thread count (the cores, or ``NUMBA_NUM_THREADS``).
 
     Raises
     ------
     UsageError
         Naming the face, if it is not in the matte or its shape is not two
-        positive ints.
+        positive ints; or if ``threads`` is not a positive int.
 
     Notes
     -----
@@ -69,6 +77,14 @@ class Compositor:
     after another, each pass reading a single table at random: one pass per
     pixel over all tables at once measured half as fast (the look-ups are
     bound by memory latency, so the smaller working set wins).
+
+    A frame is a list of small jobs that the threads take in turn: first the
+    tables (``cv2.integral``), then each face's boxes in bands of
+    :data:`BAND_PIXELS` pixels. A thread the system takes away for a while
+    holds up one small job, not the frame: numba's parallel loops split the
+    work evenly in advance and wait for the slowest share, which fell from
+    59 to 12 frames/s beside two busy processes on two cores. The result
+    does not depend on the threads (each pixel adds its faces in one order).
 
     Examples
     --------
@@ -83,9 +99,16 @@ class Compositor:
     [1.0, 1.0, 1.0]
     """
 
-    def __init__(self, matte: EnvironmentMatte, texture_shapes: Mapping[str, tuple[int, int]]):
+    def __init__(
+        self, matte: EnvironmentMatte, texture_shapes: Mapping[str, tuple[int, int]], *, threads: int | None = None
+    ):
         self.matte = matte
         self.texture_shapes = {face: _checked_shape(matte, face, s) for face, s in texture_shapes.items()}
+        if threads is None:
+            threads = numba.get_num_threads()
+        if not isinstance(threads, int) or isinstance(threads, bool) or threads < 1:
+            raise UsageError(f"a compositor needs threads of 1 or more, got {threads!r}")
+        self.threads = threads
         h, w = matte.shape
         self._F = np.ascontiguousarray(matte.F.reshape(h * w, 3))
         self._reflections = {
@@ -98,6 +121,19 @@ class Compositor:
             if back in self.texture_shapes
             else None
         )
+        # Each face's table, reused frame after frame.
+        self._tables = {face: np.empty((ht + 1, wt + 1, 3)) for face, (ht, wt) in self.texture_shapes.items()}
+        self._lock = threading.Lock()
+        # Bands of pixels, and in each face's box lists the first box of every band.
+        self._bands = np.linspace(0, h * w, -(-h * w // BAND_PIXELS) + 1).astype(np.int64)
+        self._passes = {
+            face: [
+                (boxes, np.searchsorted(boxes.pixel, self._bands).astype(np.int64))
+                for boxes in (self._reflections[face], self._background if face == back else None)
+                if boxes is not None
+            ]
+            for face in self.texture_shapes
+        }
 
     def __call__(self, textures: Mapping[str, np.ndarray]) -> np.ndarray:
         """Composite over one frame's textures.
@@ -121,13 +157,11 @@ class Compositor:
             that had no shape at construction, has the wrong shape, or is not
             a real 3-channel image.
         """
-        out = self._F.copy()
-        back = self.matte.faces[0]
-        for face, table in self._tables(textures).items():
-            _gather(out, table, *self._reflections[face])
-            if face == back:
-                _gather(out, table, *self._background)
-        return out.reshape(*self.matte.shape, 3)
+        check_textures(self.matte, self.texture_shapes, textures)
+        frame = _Frame(self, textures, self.threads)
+        with self._lock:  # one frame at a time in the tables
+            frame.run()
+        return frame.out.reshape(*self.matte.shape, 3)
 
     def contributions(
         self, textures: Mapping[str, np.ndarray]
@@ -153,22 +187,127 @@ class Compositor:
             As for calling the compositor.
         """
         shape = (*self.matte.shape, 3)
-        tables = self._tables(textures)
+        check_textures(self.matte, self.texture_shapes, textures)
+        tables = {face: _table(image) for face, image in textures.items()}
         base = self._F.copy()
         back = self.matte.faces[0]
         if back in tables:
-            _gather(base, tables[back], *self._background)
+            _gather_all(base, tables[back], self._background)
         faces = {}
         for face, table in tables.items():
             faces[face] = np.zeros_like(self._F)
-            _gather(faces[face], table, *self._reflections[face])
+            _gather_all(faces[face], table, self._reflections[face])
             faces[face] = faces[face].reshape(shape)
         return base.reshape(shape), faces
 
-    def _tables(self, textures: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """Checked textures -> their summed-area tables as (texels, 3) float64."""
-        check_textures(self.matte, self.texture_shapes, textures)
-        return {face: summed_area_table(image).reshape(-1, 3) for face, image in textures.items()}
+
+#: Pixels per band, a frame's unit of work: enough that a job's call costs
+#: little beside its work (about 0.1 ms a face), few enough that every
+#: thread gets many.
+BAND_PIXELS = 16384
+
+
+def _table(image: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """A texture's summed-area table as (texels, 3) float64, in ``out`` (Ht + 1, Wt + 1, 3) if given."""
+    return summed_area_table(image, out=out).reshape(-1, 3)
+
+
+class _Frame:
+    """One call's jobs: each face's table, and that face's boxes band by band.
+
+    The calling thread and the helpers take the jobs in turn. A face's
+    bands wait for its table, and a band takes its faces in their order, so
+    that every pixel sums in one order whatever the threads (the jobs of one
+    band are a whole face apart in the list, so this waits only for a thread
+    that stalls). Faces go one
+    after another, each over all bands, as the smaller working set of one
+    table at a time is twice as fast as all faces per band.
+    """
+
+    def __init__(self, compositor: Compositor, textures: Mapping[str, np.ndarray], threads: int):
+        self.compositor = compositor
+        self.textures = textures
+        self.threads = threads
+        self.out = compositor._F.copy()
+        self.tables: dict[str, np.ndarray] = {}
+        self.ready = {face: threading.Event() for face in textures}
+        bands = range(len(compositor._bands) - 1)
+        self.added = [0] * len(bands)  # per band, how many faces are in it: they go in order
+        # Each face's bands right after its table, while the table is still in
+        # the cache; with helpers the next face's table comes first, so that
+        # one thread builds it while the others gather.
+        faces = list(textures)
+        ahead = 1 if threads > 1 else 0
+        self.jobs = [(self._table, (face,)) for face in faces[:ahead]]
+        for i, face in enumerate(faces):
+            self.jobs += [(self._table, (f,)) for f in faces[i + ahead : i + ahead + 1]]
+            self.jobs += [(self._gather, (i, face, band)) for band in bands]
+        self.taken = itertools.count()  # next() is atomic under the GIL
+        self.left = len(self.jobs)
+        self.finished = threading.Condition()
+        self.failure: BaseException | None = None
+
+    def run(self) -> None:
+        # A helper per band at most: a frame of one band is not worth waking one.
+        helpers = min(self.threads, len(self.added)) - 1
+        for _ in range(helpers):
+            _helpers(helpers).submit(self._work)
+        self._work()
+        with self.finished:  # helpers that never started a job are not waited for
+            self.finished.wait_for(lambda: self.left == 0 or self.failure is not None)
+        if self.failure is not None:
+            raise self.failure
+
+    def _work(self) -> None:
+        for k in iter(self.taken.__next__, None):
+            if k >= len(self.jobs) or self.failure is not None:
+                return
+            job, args = self.jobs[k]
+            try:
+                job(*args)
+            except BaseException as exc:  # the calling thread raises it
+                with self.finished:
+                    self.failure = exc
+                    self.finished.notify_all()
+                for event in self.ready.values():  # no thread waits for a table that will not come
+                    event.set()
+                return
+            with self.finished:
+                self.left -= 1
+                if self.left == 0:
+                    self.finished.notify_all()
+
+    def _table(self, face: str) -> None:
+        self.tables[face] = _table(self.textures[face], self.compositor._tables[face])
+        self.ready[face].set()
+
+    def _gather(self, i: int, face: str, band: int) -> None:
+        self.ready[face].wait()
+        with self.finished:
+            self.finished.wait_for(lambda: self.added[band] == i or self.failure is not None)
+        if self.failure is not None:
+            return
+        for boxes, starts in self.compositor._passes[face]:
+            _gather(self.out, self.tables[face], *boxes, starts[band], starts[band + 1], 0)
+        with self.finished:
+            self.added[band] += 1
+            self.finished.notify_all()
+
+
+_POOL: tuple[ThreadPoolExecutor, int, int] | None = None  # the helpers, their number, their process
+_POOL_LOCK = threading.Lock()
+
+
+def _helpers(count: int) -> ThreadPoolExecutor:
+    """The process's helper threads for frames, at least ``count`` of them.
+
+    A forked child gets its own: its parent's threads do not exist there.
+    """
+    global _POOL
+    with _POOL_LOCK:
+        if _POOL is None or _POOL[1] < count or _POOL[2] != os.getpid():
+            _POOL = ThreadPoolExecutor(max_workers=count, thread_name_prefix="compositor"), count, os.getpid()
+        return _POOL[0]
 
 
 def composite(matte: EnvironmentMatte, textures: Mapping[str, np.ndarray]) -> np.ndarray:
@@ -347,14 +486,17 @@ def _boxes(pixel, rows, cols, coefficient, shape: tuple[int, int]) -> _Boxes:
     return _Boxes(pixel.astype(index), corners, weight)
 
 
-@njit(parallel=True, cache=True, nogil=True)
-def _gather(out, table, pixel, corners, weight):
-    # out[pixel[k]] += weight[k] * (sum over box k of the table's image).
-    # A box is its first and last table corners and its width: the other two
-    # corners follow. Pixels within one list are distinct, so the parallel
-    # loop has no write conflicts.
-    for k in prange(pixel.shape[0]):
-        p = pixel[k]
+def _gather_all(out: np.ndarray, table: np.ndarray, boxes: _Boxes) -> None:
+    _gather(out, table, *boxes, 0, boxes.pixel.shape[0], 0)
+
+
+@njit(cache=True, nogil=True)
+def _gather(out, table, pixel, corners, weight, start, stop, first):
+    # out[pixel[k] - first] += weight[k] * (sum over box k of the table's
+    # image), for boxes start <= k < stop. A box is its first and last table
+    # corners and its width: the other two corners follow.
+    for k in range(start, stop):
+        p = pixel[k] - first
         a, d, w = corners[k, 0], corners[k, 1], corners[k, 2]
         for ch in range(3):
             box = table[d, ch] - table[d - w, ch] - table[a + w, ch] + table[a, ch]

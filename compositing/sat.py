@@ -26,8 +26,9 @@ backdrop is seen directly.
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
-from numba import get_num_threads, njit, prange
+from numba import njit
 
 from envmatte.errors import UsageError
 
@@ -61,7 +62,9 @@ def texel_bounds(lo: np.ndarray, hi: np.ndarray, n: int) -> tuple[np.ndarray, np
     return k0, k1
 
 
-def summed_area_table(image: np.ndarray, *, dtype: np.dtype | type = np.float64) -> np.ndarray:
+def summed_area_table(
+    image: np.ndarray, *, dtype: np.dtype | type = np.float64, out: np.ndarray | None = None
+) -> np.ndarray:
     r"""Summed-area table of an image, with a zero first row and column.
 
     .. math::
@@ -80,6 +83,20 @@ def summed_area_table(image: np.ndarray, *, dtype: np.dtype | type = np.float64)
         Dtype of the table. Keep the default ``float64``: in ``float32`` the
         table's large totals swamp small boxes (a 512 x 512 texture already
         loses about three digits).
+    out : ndarray, keyword-only, optional
+        A C-contiguous array of the table's shape and ``dtype`` to write it
+        into (a compositor reuses one per face: fresh memory every frame
+        costs page faults and cache misses).
+
+    Notes
+    -----
+    A ``float64`` table comes from OpenCV's ``cv2.integral``, serial code
+    that keeps its speed when other processes share the cores (numba's
+    parallel version took 0.9 ms for a 512 x 512 texture on a quiet machine
+    and 24 ms beside two busy processes, ``cv2.integral`` 1.0 and 1.1 ms);
+    textures it cannot sum are first converted exactly (float16 to float32,
+    other integers to float64). Other table dtypes are summed by a serial
+    numba loop in the same order.
 
     Returns
     -------
@@ -89,7 +106,8 @@ def summed_area_table(image: np.ndarray, *, dtype: np.dtype | type = np.float64)
     Raises
     ------
     UsageError
-        If ``image`` is not 2- or 3-dimensional or not real numeric.
+        If ``image`` is not 2- or 3-dimensional or not real numeric, or
+        ``out`` does not fit the table.
 
     References
     ----------
@@ -113,32 +131,40 @@ def summed_area_table(image: np.ndarray, *, dtype: np.dtype | type = np.float64)
             f"a summed-area table needs a real numeric (H, W) or (H, W, C) image, "
             f"got shape {image.shape} and dtype {image.dtype}"
         )
-    if image.dtype == np.float16:  # numba has no half-precision arithmetic
+    shape = (image.shape[0] + 1, image.shape[1] + 1, *image.shape[2:])
+    if out is None:
+        # numpy's memory, not OpenCV's: numpy asks for huge pages, which
+        # scattered look-ups into the table need.
+        out = np.empty(shape, dtype)
+    elif out.shape != shape or out.dtype != np.dtype(dtype) or not out.flags.c_contiguous:
+        raise UsageError(f"a summed-area table of this image needs out of shape {shape} and dtype {np.dtype(dtype)}")
+    if image.dtype == np.float16:  # neither OpenCV nor numba sums half precision
         image = image.astype(np.float32)
-    planes = image if image.ndim == 3 else image[..., None]
-    out = np.empty((planes.shape[0] + 1, planes.shape[1] + 1, planes.shape[2]), dtype)
-    _fill_sat(planes, out, 4 * get_num_threads())
-    return out if image.ndim == 3 else out[..., 0]
+    if out.dtype == np.float64:
+        if image.dtype not in _INTEGRAL_DEPTHS:
+            image = image.astype(np.float64)  # exact for the integers an image holds
+        cv2.integral(np.ascontiguousarray(image), sum=out, sdepth=cv2.CV_64F)
+        return out
+    _fill_sat(image if image.ndim == 3 else image[..., None], out if image.ndim == 3 else out[..., None])
+    return out
 
 
-@njit(parallel=True, cache=True, nogil=True)
-def _fill_sat(image, out, blocks):
-    # Two parallel passes, as a single running pass cannot be split between
-    # cores: prefix sums along each row, then down blocks of columns.
+#: Sample types ``cv2.integral`` sums into a float64 table.
+_INTEGRAL_DEPTHS = tuple(np.dtype(t) for t in (np.uint8, np.uint16, np.int16, np.float32, np.float64))
+
+
+@njit(cache=True, nogil=True)
+def _fill_sat(image, out):
+    # Prefix sums along each row plus the row above, as cv2.integral sums.
     h, w, c = image.shape
     out[0, :, :] = 0
-    for i in prange(h):
+    for i in range(h):
         out[i + 1, 0, :] = 0
         for k in range(c):
             run = out[i + 1, 0, k]  # a zero of the table's dtype
             for j in range(w):
                 run += image[i, j, k]
-                out[i + 1, j + 1, k] = run
-    for block in prange(blocks):
-        for i in range(1, h + 1):
-            for j in range(1 + block * w // blocks, 1 + (block + 1) * w // blocks):
-                for k in range(c):
-                    out[i, j, k] += out[i - 1, j, k]
+                out[i + 1, j + 1, k] = out[i, j + 1, k] + run
 
 
 def box_mean(

@@ -220,3 +220,26 @@ def test_composite_bad_textures_raise_naming_the_face(textures) -> None:
 def test_alpha_composite_rejects_bad_shapes(F, alpha, background) -> None:
     with pytest.raises(UsageError):
         alpha_composite(F, alpha, background)
+
+
+def test_threads_share_a_frame_without_changing_a_bit() -> None:
+    # Larger than one band of compositing.composite.BAND_PIXELS, so that helpers take jobs.
+    from compositing.composite import BAND_PIXELS
+
+    rng = np.random.default_rng(17)
+    shape = (150, 3 * BAND_PIXELS // 150 + 1)
+    matte = random_matte(rng, shape=shape)
+    textures = {face: random_texture(rng, (31, 37), np.float32) for face in FACES}
+    shapes = {face: (31, 37) for face in FACES}
+    serial = Compositor(matte, shapes, threads=1)(textures)
+    np.testing.assert_allclose(serial, brute_force(matte, textures), rtol=1e-5, atol=1e-5)
+    for threads in (2, 3):
+        compositor = Compositor(matte, shapes, threads=threads)
+        for _ in range(3):  # frame after frame through the reused tables
+            np.testing.assert_array_equal(compositor(textures), serial)
+
+
+@pytest.mark.parametrize("threads", [0, -1, 1.5, True])
+def test_bad_thread_counts_are_refused(threads) -> None:
+    with pytest.raises(UsageError, match="threads"):
+        Compositor(random_matte(np.random.default_rng(18)), {"back": (4, 4)}, threads=threads)

@@ -1,0 +1,195 @@
+"""CPU compositing frame rate under load: the compositor against the one it replaced, side by side.
+
+Run from the repository root::
+
+    python benchmarks/bench_composite.py               # 512 x 512, three faces, quiet and beside 2 busy processes
+    python benchmarks/bench_composite.py --load 0      # quiet only
+    python benchmarks/bench_composite.py --quick       # 64 x 64, seconds: a smoke check
+
+The matte is the worst case of ``bench_core.py``: every pixel half covered
+and seeing all three faces through a random rectangle (one texel to a
+quarter of the face), with new random 512 x 512 textures every frame, so
+every frame builds three summed-area tables and gathers four boxes a pixel.
+
+Compared, on the same matte, boxes and textures:
+
+* **before**: the compositor as it was, numba ``parallel=True`` loops for
+  the tables and the gather (kept below as the baseline), with numba's
+  threads and with one;
+* **now**: :class:`compositing.composite.Compositor`, tables from
+  ``cv2.integral`` and serial numba gathers shared out as small jobs, with
+  the default threads and with one.
+
+For each ``--load N`` the script starts ``N`` busy processes
+(``while True: pass``), times the variants in interleaved rounds (each
+round runs every variant for a few frames after an untimed one, so a change
+in the machine's load hits all of them alike), and kills the processes. Figures are median
+frames/s and median CPU time a frame (every thread of this process: the
+work, which load changes little); ratios against "before" are what a busy
+machine measures fairly. Targets at 512 x 512: 150 frames/s quiet on two cores, 60 beside two
+busy processes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numba
+import numpy as np
+from numba import njit, prange
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from compositing.composite import Compositor  # noqa: E402
+from extraction.matte import EnvironmentMatte  # noqa: E402
+
+FACES = ("back", "left", "right")
+POOL = 4  # distinct texture sets, cycled
+TARGETS = {0: 150.0, 2: 60.0}  # frames/s at 512 x 512 by busy processes
+TARGET_RESOLUTION = 512
+
+
+def worst_case_matte(n: int, seed: int = 1) -> EnvironmentMatte:
+    """Every pixel half covered and seeing every face through a random rectangle, one texel to a quarter wide."""
+    rng = np.random.default_rng(seed)
+    m = len(FACES)
+    width = np.exp(rng.uniform(np.log(1 / n), np.log(0.25), (m, n, n, 2)))
+    start = rng.uniform(0.0, 1.0 - width)
+    A = np.stack([start[..., 0], start[..., 0] + width[..., 0], start[..., 1], start[..., 1] + width[..., 1]], -1)
+    return EnvironmentMatte(
+        F=rng.uniform(0.0, 0.1, (n, n, 3)).astype(np.float32), alpha=np.full((n, n), 0.5, np.float32),
+        R=rng.uniform(0.1, 0.3, (m, n, n, 3)).astype(np.float32), A=np.clip(A, 0, 1).astype(np.float32),
+        residual=np.zeros((m, n, n), np.float32), faces=FACES,
+    )
+
+
+# --- the baseline: the compositor's frame before it used cv2.integral and jobs --------------------
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def _baseline_sat(image, out, blocks):
+    h, w, c = image.shape
+    out[0, :, :] = 0
+    for i in prange(h):
+        out[i + 1, 0, :] = 0
+        for k in range(c):
+            run = out[i + 1, 0, k]
+            for j in range(w):
+                run += image[i, j, k]
+                out[i + 1, j + 1, k] = run
+    for block in prange(blocks):
+        for i in range(1, h + 1):
+            for j in range(1 + block * w // blocks, 1 + (block + 1) * w // blocks):
+                for k in range(c):
+                    out[i, j, k] += out[i - 1, j, k]
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def _baseline_gather(out, table, pixel, corners, weight):
+    for k in prange(pixel.shape[0]):
+        p = pixel[k]
+        a, d, w = corners[k, 0], corners[k, 1], corners[k, 2]
+        for ch in range(3):
+            box = table[d, ch] - table[d - w, ch] - table[a + w, ch] + table[a, ch]
+            out[p, ch] += weight[k, ch] * box
+
+
+def baseline_frame(compositor: Compositor, textures: dict[str, np.ndarray], threads: int) -> np.ndarray:
+    """One frame as the compositor computed it before, over the same boxes, on ``threads`` numba threads."""
+    numba.set_num_threads(threads)
+    out = compositor._F.copy()
+    back = compositor.matte.faces[0]
+    for face, image in textures.items():
+        table = np.empty((image.shape[0] + 1, image.shape[1] + 1, 3))
+        _baseline_sat(image, table, 4 * threads)
+        table = table.reshape(-1, 3)
+        _baseline_gather(out, table, *compositor._reflections[face])
+        if face == back:
+            _baseline_gather(out, table, *compositor._background)
+    return out.reshape(*compositor.matte.shape, 3)
+
+
+# --- timing ---------------------------------------------------------------------------------------
+
+
+def busy_processes(n: int) -> list[subprocess.Popen]:
+    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
+
+
+def interleaved_rates(
+    cases: dict[str, Callable[[int], object]], rounds: int, block: int
+) -> dict[str, tuple[float, float]]:
+    """Median frames/s and CPU ms per frame (all threads) of each case, ``block`` frames at a time in ``rounds`` rounds."""
+    times: dict[str, list[tuple[float, float]]] = {name: [] for name in cases}
+    for name, frame in cases.items():  # untimed: numba's kernels load, helper threads start
+        frame(0)
+    for r in range(rounds):
+        for name, frame in cases.items():
+            frame(r * block)  # untimed: threads the case before left spinning settle, this one's wake
+            for k in range(block):
+                start, cpu = time.perf_counter(), time.process_time()
+                frame(r * block + k)
+                times[name].append((time.perf_counter() - start, time.process_time() - cpu))
+    return {
+        name: (1.0 / statistics.median(w for w, _ in t), 1e3 * statistics.median(c for _, c in t))
+        for name, t in times.items()
+    }
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--resolution", type=int, default=TARGET_RESOLUTION, help="matte and texture side (default 512)")
+    parser.add_argument(
+        "--load", type=int, nargs="+", default=[0, 2], metavar="N",
+        help="busy processes to run beside the timing, one figure each (default: 0 2)",
+    )
+    parser.add_argument("--rounds", type=int, default=10, help="interleaved rounds (default 10)")
+    parser.add_argument("--block", type=int, default=5, help="frames per case per round (default 5)")
+    parser.add_argument("--quick", action="store_true", help="64 x 64, 2 rounds of 2 frames")
+    args = parser.parse_args(argv)
+    n = 64 if args.quick else args.resolution
+    rounds, block = (2, 2) if args.quick else (args.rounds, args.block)
+    threads = numba.get_num_threads()
+    matte = worst_case_matte(n)
+    shapes = {face: (n, n) for face in FACES}
+    rng = np.random.default_rng(2)
+    pool = [{face: rng.random((n, n, 3), dtype=np.float32) for face in FACES} for _ in range(POOL)]
+    now = Compositor(matte, shapes, threads=threads)
+    now_serial = Compositor(matte, shapes, threads=1)
+    error = max(float(np.abs(now(t) - baseline_frame(now, t, threads)).max()) for t in pool)
+    cases = {
+        f"before: numba parallel, {threads} threads": lambda k: baseline_frame(now, pool[k % POOL], threads),
+        "before: numba parallel, 1 thread": lambda k: baseline_frame(now, pool[k % POOL], 1),
+        f"now: cv2.integral + jobs, {threads} threads": lambda k: now(pool[k % POOL]),
+        "now: cv2.integral + jobs, 1 thread": lambda k: now_serial(pool[k % POOL]),
+    }
+    print(f"{n} x {n} matte, {len(FACES)} faces, {n} x {n} textures, every pixel using every face")
+    print(f"numba threads {threads} ({numba.threading_layer() if error >= 0 else ''} layer); "
+          f"largest |now - before| over {POOL} frames: {error:.2e}")
+    baseline = next(iter(cases))
+    for load in args.load:
+        busy = busy_processes(load)
+        try:
+            rates = interleaved_rates(cases, rounds, block)
+        finally:
+            for proc in busy:
+                proc.kill()
+                proc.wait()
+        print(f"\n{load} busy processes: median frames/s over {rounds} x {block} frames each")
+        for name, (fps, cpu) in rates.items():
+            print(f"  {name:<42}{fps:8.1f}/s  {fps / rates[baseline][0]:5.2f} x before  {cpu:6.1f} ms CPU a frame")
+        target = TARGETS.get(load)
+        if target is not None and n == TARGET_RESOLUTION:
+            best = max(rates[name][0] for name in cases if name.startswith("now"))
+            print(f"  target {target:.0f}/s: {'met' if best >= target else 'missed'} ({best:.1f}/s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
