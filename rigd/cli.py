@@ -210,6 +210,33 @@ def _cmd_backgrounds(args: argparse.Namespace) -> None:
         print(f"{name}{suffix}  {description}")
 
 
+#: Arguments that name files or folders, completed as paths by the shell.
+_PATH_ARGUMENTS = {
+    "matte", "session", "file", "background", "backgrounds", "left", "right", "face", "output", "profile",
+    "screenshots", "socket",
+}
+
+
+def _cmd_completion(args: argparse.Namespace) -> None:
+    import shtab
+
+    parser = build_parser()
+    for action in _actions(parser):
+        if action.dest in _PATH_ARGUMENTS and not action.choices:
+            action.complete = shtab.FILE  # shtab reads this attribute
+    print(shtab.complete(parser, shell=args.shell), end="")
+
+
+def _actions(parser: argparse.ArgumentParser):
+    """Every argument of ``parser`` and of its commands, all the way down."""
+    for action in parser._actions:  # argparse's one list of them
+        if isinstance(action, argparse._SubParsersAction):
+            for command in action.choices.values():
+                yield from _actions(command)
+        else:
+            yield action
+
+
 def _cmd_demo(args: argparse.Namespace) -> None:
     from rigd.evaluate import comparison_sheet, score
     from rigd.extract import alpha_baseline
@@ -343,6 +370,13 @@ def build_parser() -> argparse.ArgumentParser:
     bgs.add_argument("--resolution", type=int, default=512, help=f"texels per side, 2 to {MAX_RESOLUTION} (default 512)")
     bgs.add_argument("-o", "--output", required=True, help="output directory (created)")
     bgs.set_defaults(func=_cmd_backgrounds)
+    completion = sub.add_parser(
+        "completion", help="print a shell completion script (bash: eval \"$(rigctl completion bash)\")",
+        description="Print a completion script for rigctl: for bash add `eval \"$(rigctl completion bash)\"` to "
+        "~/.bashrc; for zsh write it as _rigctl into a folder of $fpath.",
+    )
+    completion.add_argument("shell", choices=("bash", "zsh", "tcsh"), help="the shell")
+    completion.set_defaults(func=_cmd_completion)
     cli_profile.register(sub)
     cli_session.register(sub)
     cli_calibrate.register(sub)
