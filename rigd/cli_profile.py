@@ -6,6 +6,9 @@ device's settings against its driver's settings model, and the rig as a whole
 
 Errors are raised as :class:`~envmatte.errors.ProfileError`; ``rigctl``'s
 ``main`` prints them as ``rigctl: error: FILE:LINE: FIELD: MESSAGE``.
+``check --json`` prints one object whatever the outcome (the exit status is
+the same): ``{"file", "ok": true, "profile", "monitors": [ROLE, ...],
+"camera": DRIVER, "notes": [...]}``, or ``{"file", "ok": false, "error"}``.
 """
 
 from __future__ import annotations
@@ -13,14 +16,27 @@ from __future__ import annotations
 import argparse
 import json
 
+from envmatte.errors import EnvMatteError
+from rigd.cli_daemon import add_json_option
 from rigd.profile import check_profile, load_profile, profile_schema
 
 
 def _cmd_check(args: argparse.Namespace) -> None:
-    profile = load_profile(args.file)
-    notes = check_profile(profile, args.file)
-    roles = ", ".join(m.role for m in profile.monitors)
-    print(f"{args.file}: ok ({len(profile.monitors)} monitors: {roles}; camera {profile.camera.driver})")
+    try:
+        profile = load_profile(args.file)
+        notes = check_profile(profile, args.file)
+    except EnvMatteError as exc:
+        if args.json:
+            print(json.dumps({"file": args.file, "ok": False, "error": str(exc)}))
+        raise
+    roles = [m.role for m in profile.monitors]
+    if args.json:
+        print(json.dumps({
+            "file": args.file, "ok": True, "profile": profile.name, "monitors": roles,
+            "camera": profile.camera.driver, "notes": list(notes),
+        }))
+        return
+    print(f"{args.file}: ok ({len(roles)} monitors: {', '.join(roles)}; camera {profile.camera.driver})")
     for note in notes:
         print(f"  note: {note}")
 
@@ -35,6 +51,7 @@ def register(sub) -> None:
     psub = profile.add_subparsers(dest="profile_command", required=True, metavar="ACTION")
     check = psub.add_parser("check", help="validate a profile and its drivers' settings (no device is opened)")
     check.add_argument("file", metavar="FILE", help="profile YAML, e.g. configs/lab-3monitor.yaml")
+    add_json_option(check)
     check.set_defaults(func=_cmd_check)
     schema = psub.add_parser("schema", help="print the profile JSON schema, for editors")
     schema.set_defaults(func=_cmd_schema)
