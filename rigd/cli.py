@@ -155,22 +155,26 @@ def _cmd_composite(args: argparse.Namespace) -> None:
     backgrounds = frames(sources) if sources else iter([None])
     compositor = None
 
-    def composites():
+    def composites(progress: Progress | None = None):
         nonlocal compositor
         for k, image in enumerate(backgrounds):
             textures = {**fixed, **({back: image} if image is not None else {})}
             if compositor is None:
                 compositor = Compositor(matte, {f: t.shape[:2] for f, t in textures.items()})
             yield k, compositor(textures)
+            if progress is not None:  # after the caller wrote the frame
+                progress(k + 1, count)
 
-    if video:
-        fps = next((s.fps for s in sources if isinstance(s, VideoBackground)), 25.0)
-        written = write_video(out, (image for _, image in composites()), fps=fps)
+    if video or sequence:
+        with Progress("compositing", "frame") as progress:
+            progress(0, count)
+            if video:
+                fps = next((s.fps for s in sources if isinstance(s, VideoBackground)), 25.0)
+                written = write_video(out, (image for _, image in composites(progress)), fps=fps)
+            else:
+                for written, (k, image) in enumerate(composites(progress), 1):
+                    write_image(_numbered(out, k), image, bit_depth=args.bit_depth)
         print(f"{written} composite frames written to {out}")
-    elif sequence:
-        for k, image in composites():
-            write_image(_numbered(out, k), image, bit_depth=args.bit_depth)
-        print(f"{count} composites written to {out}")
     else:
         (_, image), = composites()
         write_image(out, image, bit_depth=args.bit_depth)

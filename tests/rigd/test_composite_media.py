@@ -71,3 +71,17 @@ def test_several_frames_into_one_image_are_refused(tmp_path, matte_path, capsys)
         write_image(tmp_path / f"f{k}.png", backgrounds(k))
     assert main(["composite", str(matte_path), "--background", str(tmp_path), "-o", str(tmp_path / "out.png")]) == 1
     assert "has 2 frames" in capsys.readouterr().err
+
+
+def test_frames_report_progress_as_plain_lines_off_a_terminal(tmp_path, matte_path, capsys):
+    (tmp_path / "frames").mkdir()
+    for k in range(len(LEVELS)):
+        write_image(tmp_path / "frames" / f"f{k}.png", backgrounds(k))
+    args = ["composite", str(matte_path), "--background", str(tmp_path / "frames"), "-o"]
+    assert main([*args, str(tmp_path / "out_%02d.png")]) == 0
+    captured = capsys.readouterr()
+    assert "\r" not in captured.err
+    assert captured.err.splitlines() == ["rigctl: compositing: 0/3 frames", "rigctl: compositing: 3/3 frames"]
+    assert captured.out.strip() == f"3 composite frames written to {tmp_path / 'out_%02d.png'}"
+    assert main(["-q", *args, str(tmp_path / "clip.avi")]) == 0
+    assert capsys.readouterr().err == ""
