@@ -16,6 +16,9 @@ import numpy as np
 
 #: The preview's name (the composite is written as ``composite-<name>.png``).
 PREVIEW = "sky"
+#: Pixels on the long side that a preview composite is enlarged to at least
+#: (by whole factors, :func:`envmatte.images.enlarge`), so one can see it.
+PREVIEW_SIDE = 512
 
 _ZENITH = np.array([0.25, 0.45, 0.95])
 _HAZE = np.array([0.85, 0.9, 0.95])

@@ -130,6 +130,19 @@ def write_png(path: str | os.PathLike, image: np.ndarray) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
+def enlarge(image: np.ndarray, long_side: int) -> np.ndarray:
+    """Repeat each pixel by the smallest whole factor that makes the long side at least ``long_side``.
+
+    For pictures a person looks at: pixels stay square and keep their values
+    (nearest neighbour), so the enlargement shows the image's own resolution.
+
+    >>> enlarge(np.zeros((3, 2, 3)), 8).shape
+    (9, 6, 3)
+    """
+    factor = max(1, -(-long_side // max(image.shape[:2])))
+    return np.repeat(np.repeat(image, factor, axis=0), factor, axis=1)
+
+
 def to_uint8(image: np.ndarray) -> np.ndarray:
     """Float image in [0, 1] -> uint8, rounding and clipping."""
     return np.clip(np.rint(np.asarray(image, dtype=np.float64) * 255.0), 0, 255).astype(np.uint8)

@@ -26,7 +26,7 @@ from typing import Sequence
 
 from envmatte.atomic import atomic_write_text
 from envmatte.errors import EnvMatteError, UsageError
-from envmatte.images import COLORSPACES, image_format, read_linear_image, to_uint8, write_image, write_png
+from envmatte.images import COLORSPACES, enlarge, image_format, read_linear_image, to_uint8, write_image, write_png
 from extraction.patterns import PatternSequence
 from rigd import cli_calibrate, cli_daemon, cli_doctor, cli_profile, cli_session, viewer
 from rigd.cli_progress import Progress, add_verbosity_options, log, verbosity
@@ -112,7 +112,37 @@ def _extract(args: argparse.Namespace, session, out: Path):
         matte = extract_session(session, settings, progress=progress)
     save_matte(matte, out)
     print(f"environment matte ({', '.join(matte.faces)}) written to {out}")
+    for path, scale in write_matte_maps(matte, out).items():
+        print(f"  {path.name}: {scale}")
     return matte
+
+
+#: Pixels on the long side that the maps beside a matte are enlarged to at least.
+MAP_SIDE = 256
+#: The maps ``rigctl extract`` writes beside a matte: file suffix, view of
+#: :func:`rigd.viewer.matte_views`, and what white means.
+MAPS = (
+    ("alpha", "alpha", "alpha: black 0 (background), white 1 (covered)"),
+    ("R", "|R|", "|R| summed over faces, white 1"),
+    ("residual", "residual", "fit residual summed over faces, white {top:.3g} (its maximum)"),
+)
+
+
+def write_matte_maps(matte, matte_path: Path) -> dict[Path, str]:
+    """PNG maps of alpha, ``|R|`` and the residual beside ``matte_path`` (``matte-alpha.png``, ...).
+
+    Values are written linearly (code 128 is 0.5, not sRGB), each pixel of
+    a small matte repeated to :data:`MAP_SIDE` pixels. Returns each file and
+    what its white stands for.
+    """
+    views = viewer.matte_views(matte)
+    top = float(matte.residual.sum(axis=0).max())
+    written = {}
+    for suffix, view, scale in MAPS:
+        path = matte_path.with_name(f"{matte_path.stem}-{suffix}.png")
+        write_image(path, enlarge(views[view], MAP_SIDE), colorspace="linear")
+        written[path] = scale.format(top=top)
+    return written
 
 
 def _face_images(args: argparse.Namespace) -> dict[str, Path]:
@@ -242,6 +272,7 @@ def _actions(parser: argparse.ArgumentParser):
 
 
 def _cmd_demo(args: argparse.Namespace) -> None:
+    from compositing.preview import PREVIEW_SIDE
     from rigd.evaluate import comparison_sheet, score
     from rigd.extract import alpha_baseline
 
@@ -254,7 +285,7 @@ def _cmd_demo(args: argparse.Namespace) -> None:
     print(f"\nPSNR over the object's pixels against the ray-traced ground truth ({args.scene}):")
     print(f"{'background':12s} {'env. matte':>11s} {'alpha only':>11s}")
     for s, (name, parts) in zip(scores, images.items()):
-        write_image(out / f"composite-{name}.png", parts["matte"])
+        write_image(out / f"composite-{name}.png", enlarge(parts["matte"], PREVIEW_SIDE))
         print(f"{s.background:12s} {s.matte_db:9.1f} dB {s.alpha_db:8.1f} dB")
     write_image(out / "comparison.png", comparison_sheet(images, scores))
     print(f"\n{out / 'comparison.png'}: per background, alpha composite | environment matte | ground truth")

@@ -61,7 +61,7 @@ from envmatte.errors import (
     StateError,
     UsageError,
 )
-from envmatte.images import write_image
+from envmatte.images import enlarge, write_image
 from extraction.frame_code import screens
 from extraction.matte import EnvironmentMatte, save_matte
 from extraction.patterns import PatternSequence
@@ -587,7 +587,7 @@ class Engine:
 
     def _save(self, matte: EnvironmentMatte) -> dict[str, Path]:
         from compositing.composite import composite
-        from compositing.preview import PREVIEW, preview_environment
+        from compositing.preview import PREVIEW, PREVIEW_SIDE, preview_environment
 
         root = self.stored.root
         matte.meta["session"] = {"path": str(root), "rig": self.stored.session.manifest.rig}
@@ -595,7 +595,7 @@ class Engine:
         composite_path = root / f"composite-{PREVIEW}.png"
         with storing(root):  # a full disk is a StorageError, the frames are kept
             matte_path = save_matte(matte, root / "matte.npz")
-            write_image(composite_path, composite(matte, env))
+            write_image(composite_path, enlarge(composite(matte, env), PREVIEW_SIDE))
         self.stored.record("matte", path=matte_path.name, composite=composite_path.name)
         return {"matte": matte_path, "composite": composite_path}
 

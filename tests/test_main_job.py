@@ -54,10 +54,14 @@ def test_the_session_is_in_the_camera_frame_and_keeps_its_registration(session):
     stored = Session.open(session)
     assert stored.manifest.frame == "camera" and stored.manifest.version == 2
     assert stored.stored_registration() == session / "registration.npz"
-    assert (session / "composite-sky.png").stat().st_size > 0
     report = cv2.imread(str(session / "registration.png"))
     h, w = stored.read_frame("back", "reference", "solid-0").shape[:2]
     assert report.shape[:2] == (h + 20, 2 * w)
+    # the preview one can see: every matte pixel repeated, at least 512 on the long side
+    preview = cv2.imread(str(session / "composite-sky.png"))
+    factor = preview.shape[0] // h
+    assert max(preview.shape[:2]) >= 512 and preview.shape[:2] == (h * factor, w * factor)
+    np.testing.assert_array_equal(preview, np.repeat(np.repeat(preview[::factor, ::factor], factor, 0), factor, 1))
 
 
 def test_registration_against_the_true_geometry_is_sub_texel(session, rig):

@@ -67,3 +67,28 @@ def test_export_writes_the_layers_and_refuses_another_extension(tmp_path, scene,
     assert ".exr" in capsys.readouterr().err and not (tmp_path / "m.png").exists()
     assert rigctl("export", tmp_path / "m.npz", "--half", "-o", tmp_path / "h.exr") == 0
     assert read_exr(tmp_path / "h.exr")[0]["A"].dtype == np.float16
+
+
+def test_extract_writes_readable_maps_of_alpha_R_and_the_residual_beside_the_matte(tmp_path, capsys):
+    from drivers.virtual.rig import VirtualRig
+    from extraction.matte import load_matte
+    from extraction.patterns import PatternSequence
+    from rigd.simulate import simulate_session
+
+    n = 16
+    simulate_session(VirtualRig("glass-sphere", resolution=n, spp=1), tmp_path / "s", sequence=PatternSequence(n))
+    assert rigctl("extract", tmp_path / "s", "-o", tmp_path / "m.npz") == 0
+    out = capsys.readouterr().out
+    matte = load_matte(tmp_path / "m.npz")
+    maps = {name: read_image(tmp_path / f"m-{name}.png") for name in ("alpha", "R", "residual")}
+    for name, image in maps.items():
+        assert f"m-{name}.png" in out
+        assert image.shape == (256, 256, 3) and image.dtype == np.uint8  # each matte pixel 16 x 16
+        np.testing.assert_array_equal(image, np.repeat(np.repeat(image[::16, ::16], 16, 0), 16, 1))
+    # written linearly: the code is the value, not its sRGB encoding
+    np.testing.assert_array_equal(maps["alpha"][::16, ::16, 0], np.rint(matte.alpha * 255))
+    R = np.clip(np.abs(matte.R).sum(axis=0), 0, 1)
+    np.testing.assert_array_equal(maps["R"][::16, ::16], np.rint(R * 255))
+    residual = matte.residual.sum(axis=0)
+    np.testing.assert_array_equal(maps["residual"][::16, ::16, 0], np.rint(residual / residual.max() * 255))
+    assert f"white {residual.max():.3g}" in out

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from compositing.composite import composite
-from compositing.preview import preview_environment
+from compositing.preview import PREVIEW_SIDE, preview_environment
 from drivers.protocols import Exposure
 from envmatte.errors import DeviceError, DevicesUnavailable, DeviceTimeout, StateError
-from envmatte.images import linear_to_srgb, read_image, to_uint8
+from envmatte.images import enlarge, linear_to_srgb, read_image, to_uint8
 from extraction.matte import load_matte
 from extraction.patterns import PatternSequence
 from rigd.downloads import check_frame
@@ -220,7 +220,7 @@ def test_a_full_session_goes_through_every_state_and_stores_everything(tmp_path)
     assert matte.faces == ("back", "left", "right")
     # The preview composite is the matte over the built-in sky, whatever the camera is.
     assert result.composite.name == "composite-sky.png"
-    preview = composite(matte, preview_environment(matte.faces, N))
+    preview = enlarge(composite(matte, preview_environment(matte.faces, N)), PREVIEW_SIDE)  # big enough to see
     np.testing.assert_array_equal(read_image(result.composite), to_uint8(linear_to_srgb(preview)))  # an sRGB PNG
     assert rig.camera.configured == {"iso": 100}  # the profile's exposure settings are applied
     assert rig.button.messages == [REMOVE, PLACE]
