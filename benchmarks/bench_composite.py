@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import subprocess
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -46,27 +45,12 @@ from numba import njit, prange
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+# The viewer's benchmark: the same matte, textures and busy processes.
+from bench_viewer import FACES, POOL, busy_processes, worst_case_matte  # noqa: E402
 from compositing.composite import Compositor  # noqa: E402
-from extraction.matte import EnvironmentMatte  # noqa: E402
 
-FACES = ("back", "left", "right")
-POOL = 4  # distinct texture sets, cycled
 TARGETS = {0: 150.0, 2: 60.0}  # frames/s at 512 x 512 by busy processes
 TARGET_RESOLUTION = 512
-
-
-def worst_case_matte(n: int, seed: int = 1) -> EnvironmentMatte:
-    """Every pixel half covered and seeing every face through a random rectangle, one texel to a quarter wide."""
-    rng = np.random.default_rng(seed)
-    m = len(FACES)
-    width = np.exp(rng.uniform(np.log(1 / n), np.log(0.25), (m, n, n, 2)))
-    start = rng.uniform(0.0, 1.0 - width)
-    A = np.stack([start[..., 0], start[..., 0] + width[..., 0], start[..., 1], start[..., 1] + width[..., 1]], -1)
-    return EnvironmentMatte(
-        F=rng.uniform(0.0, 0.1, (n, n, 3)).astype(np.float32), alpha=np.full((n, n), 0.5, np.float32),
-        R=rng.uniform(0.1, 0.3, (m, n, n, 3)).astype(np.float32), A=np.clip(A, 0, 1).astype(np.float32),
-        residual=np.zeros((m, n, n), np.float32), faces=FACES,
-    )
 
 
 # --- the baseline: the compositor's frame before it used cv2.integral and jobs --------------------
@@ -116,10 +100,6 @@ def baseline_frame(compositor: Compositor, textures: dict[str, np.ndarray], thre
 
 
 # --- timing ---------------------------------------------------------------------------------------
-
-
-def busy_processes(n: int) -> list[subprocess.Popen]:
-    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
 
 
 def interleaved_rates(
@@ -174,13 +154,8 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"largest |now - before| over {POOL} frames: {error:.2e}")
     baseline = next(iter(cases))
     for load in args.load:
-        busy = busy_processes(load)
-        try:
+        with busy_processes(load):
             rates = interleaved_rates(cases, rounds, block)
-        finally:
-            for proc in busy:
-                proc.kill()
-                proc.wait()
         print(f"\n{load} busy processes: median frames/s over {rounds} x {block} frames each")
         for name, (fps, cpu) in rates.items():
             print(f"  {name:<42}{fps:8.1f}/s  {fps / rates[baseline][0]:5.2f} x before  {cpu:6.1f} ms CPU a frame")

@@ -21,11 +21,12 @@ rasteriser on the CPU: its figures are a CPU's, not a GPU's.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import statistics
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -66,8 +67,16 @@ def frames_per_second(frame: Callable[[int], object], frames: int) -> float:
     return 1.0 / statistics.median(times)
 
 
-def busy_processes(n: int) -> list[subprocess.Popen]:
-    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
+@contextlib.contextmanager
+def busy_processes(n: int) -> Iterator[None]:
+    """``n`` processes that keep a core busy each, for as long as the block runs."""
+    busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
+    try:
+        yield
+    finally:
+        for proc in busy:
+            proc.kill()
+            proc.wait()
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -93,7 +102,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     cases = {
         "GPU (framebuffer, as the viewer draws)": gpu_frame,
         "GPU (read back to numpy)": lambda k: gpu(pool[k % POOL]),
-        "CPU Compositor (numba)": lambda k: cpu(pool[k % POOL]),
+        "CPU Compositor": lambda k: cpu(pool[k % POOL]),
     }
     print(f"{n} x {n} matte, {len(FACES)} faces, {n} x {n} textures, every pixel using every face")
     print(f"OpenGL: {ctx.info['GL_RENDERER']} ({ctx.info['GL_VERSION']})")
@@ -101,14 +110,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("  (a rasteriser on the CPU: these GPU figures are a CPU's, not a GPU's)")
     print(f"largest |GPU - CPU| over {POOL} frames of [0, 1] textures: {error:.2e}")
     rates = {name: [frames_per_second(frame, frames)] for name, frame in cases.items()}
-    busy = busy_processes(2)
-    try:
+    with busy_processes(2):
         for name, frame in cases.items():
             rates[name].append(frames_per_second(frame, frames))
-    finally:
-        for proc in busy:
-            proc.kill()
-            proc.wait()
     print(f"{'frames/s':<42}{'quiet':>10}{'2 busy':>10}")
     for name, (quiet, loaded) in rates.items():
         print(f"{name:<42}{quiet:>10.1f}{loaded:>10.1f}")
