@@ -8,5 +8,7 @@ look-ups through summed-area tables:
   baseline) in :mod:`compositing.composite`;
 * :func:`~compositing.sat.summed_area_table`, :func:`~compositing.sat.box_mean`
   and the rectangle -> texel rule :func:`~compositing.sat.texel_bounds` in
-  :mod:`compositing.sat`.
+  :mod:`compositing.sat`;
+* :func:`~compositing.export.export_matte`, a matte as named OpenEXR layers,
+  in :mod:`compositing.export`.
 """
