@@ -85,6 +85,8 @@ class Compositor:
     work evenly in advance and wait for the slowest share, which fell from
     59 to 12 frames/s beside two busy processes on two cores. The result
     does not depend on the threads (each pixel adds its faces in one order).
+    The tables live in arrays kept from frame to frame (fresh memory each
+    frame costs page faults), so calls from several threads take turns.
 
     Examples
     --------
