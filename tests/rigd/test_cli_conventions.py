@@ -158,14 +158,11 @@ def test_composite_writes_by_extension_and_refuses_an_unknown_one(tmp_path, caps
     # read as linear, the file's code 188 is 0.737 light, which the 8-bit output encodes back to sRGB
     np.testing.assert_allclose(read_linear_image(tmp_path / "o.png"), 188 / 255, atol=0.5 / 255 * 2.28)
 
-    code = rigctl(*args, tmp_path / "o.exr")
-    if code == 0:
-        np.testing.assert_allclose(read_linear_image(tmp_path / "o.exr"), 0.5029, atol=2e-4)
-    else:
-        assert code == 1 and "OpenEXR" in capsys.readouterr().err and not (tmp_path / "o.exr").exists()
+    assert rigctl(*args, tmp_path / "o.exr") == 0  # float32 linear, as the 32-bit TIFF
+    np.testing.assert_array_equal(read_linear_image(tmp_path / "o.exr"), read_linear_image(tmp_path / "o32.tif"))
 
 
-@pytest.mark.parametrize("fmt, bit_depth, atol", [("png", None, 0.5 / 255 * 2.28), ("tif", 32, 0.0)])
+@pytest.mark.parametrize("fmt, bit_depth, atol", [("png", None, 0.5 / 255 * 2.28), ("tif", 32, 0.0), ("exr", None, 0.0)])
 def test_backgrounds_read_back_as_the_linear_light_they_are(tmp_path, capsys, fmt, bit_depth, atol):
     from drivers.virtual.backgrounds import BACKGROUNDS, background
 
