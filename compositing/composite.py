@@ -251,7 +251,7 @@ class _Frame:
 
     def run(self) -> None:
         # A helper per band at most: a frame of one band is not worth waking one.
-        helpers = min(self.threads, len(self.added)) - 1
+        helpers = min(self.threads, len(self.added), len(self.jobs)) - 1
         for _ in range(helpers):
             _helpers(helpers).submit(self._work)
         self._work()
