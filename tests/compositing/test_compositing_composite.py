@@ -231,8 +231,11 @@ def test_threads_share_a_frame_without_changing_a_bit() -> None:
     matte = random_matte(rng, shape=shape)
     textures = {face: random_texture(rng, (31, 37), np.float32) for face in FACES}
     shapes = {face: (31, 37) for face in FACES}
-    serial = Compositor(matte, shapes, threads=1)(textures)
-    np.testing.assert_allclose(serial, brute_force(matte, textures), rtol=1e-5, atol=1e-5)
+    one = Compositor(matte, shapes, threads=1)
+    serial = one(textures)
+    # the terms one by one, each gathered in one piece: the bands add up to them
+    base, faces = one.contributions(textures)
+    np.testing.assert_allclose(serial, base + sum(faces.values()), rtol=1e-6, atol=1e-6)
     for threads in (2, 3):
         compositor = Compositor(matte, shapes, threads=threads)
         for _ in range(3):  # frame after frame through the reused tables
@@ -243,3 +246,25 @@ def test_threads_share_a_frame_without_changing_a_bit() -> None:
 def test_bad_thread_counts_are_refused(threads) -> None:
     with pytest.raises(UsageError, match="threads"):
         Compositor(random_matte(np.random.default_rng(18)), {"back": (4, 4)}, threads=threads)
+
+
+def test_a_job_that_fails_fails_the_frame_without_hanging_a_thread(monkeypatch) -> None:
+    import compositing.composite as module
+
+    rng = np.random.default_rng(19)
+    matte = random_matte(rng, shape=(150, 3 * module.BAND_PIXELS // 150 + 1))
+    shapes = {face: (8, 8) for face in FACES}
+    textures = {face: random_texture(rng, (8, 8), np.float32) for face in FACES}
+    compositor = Compositor(matte, shapes, threads=2)
+    real = module._table
+
+    def broken(image, out=None):
+        if image is textures["left"]:
+            raise MemoryError("no room for the table")
+        return real(image, out)
+
+    monkeypatch.setattr(module, "_table", broken)
+    with pytest.raises(MemoryError, match="no room"):
+        compositor(textures)
+    monkeypatch.setattr(module, "_table", real)
+    np.testing.assert_array_equal(compositor(textures), Compositor(matte, shapes, threads=1)(textures))
