@@ -77,13 +77,13 @@ def _cmd_simulate(args: argparse.Namespace) -> None:
 
 def _simulate(args: argparse.Namespace, output: str | Path):
     """Trace the scene and capture a session; returns the rig and the session."""
-    from drivers.virtual.camera import VirtualCamera
+    from drivers.virtual.camera import DEFAULT_GAMMA, VirtualCamera
     from drivers.virtual.rig import VirtualRig
     from rigd.simulate import simulate_session
 
     _check_resolution(args.resolution)
     faces = tuple(f.strip() for f in args.faces.split(",") if f.strip())
-    camera = VirtualCamera(noise=args.noise, gamma=args.gamma, seed=args.seed)
+    camera = VirtualCamera(noise=args.noise, gamma=DEFAULT_GAMMA if args.gamma is None else args.gamma, seed=args.seed)
     rig = VirtualRig(args.scene, resolution=args.resolution, spp=args.spp, faces=faces, camera=camera, seed=args.seed)
     sequence = PatternSequence(args.resolution, levels=args.levels or 0)
     log.info("tracing %s at %dx%d, %d rays per pixel...", args.scene, args.resolution, args.resolution, args.spp)
@@ -235,14 +235,19 @@ def _add_simulation_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--spp", type=int, default=16, help="rays per camera pixel (default 16)")
     p.add_argument("--faces", default="back,left,right", help="monitors, backdrop first (default back,left,right)")
     p.add_argument("--noise", type=float, default=0.002, help="camera noise, linear units (default 0.002)")
-    p.add_argument("--gamma", type=float, default=2.2, help="camera response exponent (default 2.2)")
+    p.add_argument("--gamma", type=float, help="camera response exponent (default: the virtual camera's, 1: linear)")
     p.add_argument("--seed", type=int, default=0)
 
 
 def _add_extraction_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--eps", type=float, default=0.03, help="coverage threshold, linear units; keep it above the camera noise (default 0.03)")
-    p.add_argument("--coarse-cells", type=int, default=16, help="cells of the exhaustive coarse search")
-    p.add_argument("--depth", type=int, help="refinement levels (default: down to one texel)")
+    from extraction.settings import ExtractionSettings as defaults
+
+    p.add_argument(
+        "--eps", type=float, default=defaults.eps,
+        help=f"coverage threshold, linear units; keep it above the camera noise (default {defaults.eps:g})",
+    )
+    p.add_argument("--coarse-cells", type=int, default=defaults.coarse_cells, help="cells of the exhaustive coarse search")
+    p.add_argument("--depth", type=int, default=defaults.depth, help="refinement levels (default: down to one texel)")
 
 
 class _Parser(argparse.ArgumentParser):

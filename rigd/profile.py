@@ -49,6 +49,7 @@ from drivers.settings import describe_error
 from envmatte.errors import DeviceError, ProfileError
 from extraction.frame_code import fits
 from extraction.patterns import BLACK, GREEN, MAGENTA, WHITE, full_levels
+from extraction.settings import ExtractionSettings
 
 # Pattern colours are linear RGB in [0, 1]; 0-255 values would be a silent mistake.
 Unit = Annotated[float, Field(ge=0.0, le=1.0)]
@@ -173,9 +174,10 @@ class ExtractionPoolConfig(_Strict):
     executor: Literal["process", "thread", "dask", "serial"] = "process"
     workers: int = Field(2, ge=1, le=1024)
     address: Optional[str] = Field(None, description="dask scheduler address, e.g. tcp://10.0.0.5:8786")
-    eps: float = Field(0.03, ge=0, le=1)
-    coarse_cells: int = Field(16, ge=1, le=1 << 16)
-    depth: Optional[int] = Field(None, ge=0, le=32)
+    # Extraction's own defaults (extraction/settings.py), not a copy of them.
+    eps: float = Field(ExtractionSettings.eps, ge=0, le=1)
+    coarse_cells: int = Field(ExtractionSettings.coarse_cells, ge=1, le=1 << 16)
+    depth: Optional[int] = Field(ExtractionSettings.depth, ge=0, le=32)
 
     @field_validator("address")
     @classmethod

@@ -1275,8 +1275,8 @@ _EMULATOR_OPTIONS = {
 #: The emulate options that define what is photographed (the rest are EmulatedCamera parameters);
 #: they mean what the virtual camera's settings of the same names mean.
 _SCENE_OPTIONS = {"scene", "resolution", "spp", "gamma", "noise", "seed", "camera_model", "texture_resolution", "imperfections"}
-#: Their defaults: a small, quick rig.
-_SCENE_DEFAULTS = {"scene": "glass-sphere", "resolution": 48, "spp": 2, "noise": 0.002, "gamma": 1.0, "seed": 0}
+#: Where they differ from the virtual camera's own defaults: a small, quick rig.
+_SCENE_DEFAULTS = {"resolution": 48, "spp": 2}
 
 
 def _scene_settings(options: Mapping[str, Any], device: str) -> Any:
@@ -1287,11 +1287,8 @@ def _scene_settings(options: Mapping[str, Any], device: str) -> Any:
     from drivers.virtual.devices import CameraSettings
 
     given = {k: v for k, v in options.items() if k in _SCENE_OPTIONS}
-    # The realistic camera's noise and response are its imperfections, not the ideal sensor's defaults.
-    ideal_only = {"noise", "gamma"} if given.get("camera_model") == "realistic" else set()
-    defaults = {k: v for k, v in _SCENE_DEFAULTS.items() if k not in ideal_only}
     try:
-        return CameraSettings(**{**defaults, **given}, bit_depth=16)
+        return CameraSettings(**{**_SCENE_DEFAULTS, **given}, bit_depth=16)
     except ValidationError as exc:
         problems = "; ".join(
             ".".join(map(str, e["loc"])) + ": " * bool(e["loc"]) + e["msg"].removeprefix("Value error, ")

@@ -6,6 +6,10 @@ import numpy as np
 
 from envmatte.errors import SimulationError
 
+#: The virtual sensor's encoding gamma where a rig sets none: the one default of this camera, the
+#: virtual camera device, the PTP emulator's scene and `rigctl simulate`.
+DEFAULT_GAMMA = 1.0
+
 
 class VirtualCamera:
     """A camera with read noise, a gamma response and an integer sensor.
@@ -35,7 +39,7 @@ class VirtualCamera:
     def __init__(
         self,
         noise: float = 0.002,
-        gamma: float = 1.0,
+        gamma: float = DEFAULT_GAMMA,
         bit_depth: int = 16,
         exposure: float = 1.0,
         seed: int = 0,

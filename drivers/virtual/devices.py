@@ -16,7 +16,7 @@ camera (``driver: virtual``) - also defines the world
     with the realistic camera also ``[W, H]``), ``texture_resolution`` (the
     monitors' texels per side, so the profile's ``patterns.resolution`` must
     equal it; default ``resolution``, required when that is ``[W, H]``),
-    ``spp`` (16), ``noise`` (0.002), ``gamma`` (2.2), ``bit_depth`` (16),
+    ``spp`` (16), ``noise`` (0.002), ``gamma`` (1.0, linear: :data:`~drivers.virtual.camera.DEFAULT_GAMMA`), ``bit_depth`` (16),
     ``exposure`` (1.0, linear gain; also its exposure time in virtual seconds,
     :class:`~drivers.protocols.ExposureTime`), ``seed`` (0); latencies ``trigger_s``
     (0: shutter lag before the exposure), ``exposure_s`` (0: the exposure
@@ -124,7 +124,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from drivers.protocols import SCREENS_KEY, Exposure
 from drivers.registry import DriverContext
 from drivers.settings import parse_settings, publishes
-from drivers.virtual.camera import VirtualCamera
+from drivers.virtual.camera import DEFAULT_GAMMA, VirtualCamera
 from drivers.virtual.geometry import FACES
 from drivers.virtual.realism import PRESETS, Realism
 from drivers.virtual.rig import VirtualRig
@@ -177,7 +177,7 @@ class CameraSettings(_Settings):
     texture_resolution: Optional[int] = Field(None, ge=2, description="monitor texels per side (default: resolution)")
     spp: int = Field(16, ge=1)
     noise: float = Field(0.002, ge=0)
-    gamma: float = Field(2.2, gt=0)
+    gamma: float = Field(DEFAULT_GAMMA, gt=0)
     bit_depth: int = Field(16, ge=1, le=16)
     exposure: float = Field(1.0, gt=0, description="linear gain before clipping")
     seed: int = 0

@@ -31,6 +31,9 @@ def write_profile(tmp_path: Path, name: str = "profile.yaml", **changes) -> Path
         "storage": {"root": str(tmp_path / "sessions"), "reuse_reference": False},
     }
     data = _merge(_merge(data, small), changes)
+    if data["camera"]["settings"].get("camera_model") == "realistic":
+        # The realistic sensor's noise and response are its imperfections.
+        data["camera"]["settings"] = {k: v for k, v in data["camera"]["settings"].items() if k not in ("gamma", "noise")}
     path = tmp_path / name
     path.write_text(yaml.safe_dump(data))
     return path
