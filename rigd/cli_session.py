@@ -170,23 +170,35 @@ def _cmd_sessions(args: argparse.Namespace) -> None:
         print("  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip())
 
 
+def _capture_command(sub, name: str, help: str, func, arguments: dict[str, str], dry_run: str) -> None:
+    """A command that runs a session: its own ``arguments`` (flag -> help), then ``--dry-run``, ``--socket``, ``--json``."""
+    parser = sub.add_parser(name, help=help)
+    for flag, text in arguments.items():
+        parser.add_argument(flag, help=text)
+    parser.add_argument("--dry-run", action="store_true", help=dry_run)
+    add_socket_option(parser)
+    add_json_option(parser)
+    parser.set_defaults(func=func)
+
+
 def register(sub) -> None:
     """Add ``start-session``, ``resume`` and ``sessions`` to rigctl's subcommands."""
-    start = sub.add_parser("start-session", help="capture a session on the rig (through rigd if it runs, else in this process)")
-    start.add_argument("--profile", help="rig profile (YAML); default: the embedded virtual rig")
-    start.add_argument("--object", help="what is photographed, for the session's name and manifest")
-    start.add_argument("--dry-run", action="store_true", help="list the commands the session would run, and exit")
-    add_socket_option(start)
-    add_json_option(start)
-    start.set_defaults(func=_cmd_start)
-
-    resume = sub.add_parser("resume", help="continue a paused, failed or interrupted session")
-    resume.add_argument("session", help="session directory, or its name under the profile's storage root")
-    resume.add_argument("--profile", help="where to look for a session given by name (its storage root)")
-    resume.add_argument("--dry-run", action="store_true", help="list the commands still to run, and exit")
-    add_socket_option(resume)
-    add_json_option(resume)
-    resume.set_defaults(func=_cmd_resume)
+    _capture_command(
+        sub, "start-session", "capture a session on the rig (through rigd if it runs, else in this process)", _cmd_start,
+        {
+            "--profile": "rig profile (YAML); default: the embedded virtual rig",
+            "--object": "what is photographed, for the session's name and manifest",
+        },
+        "list the commands the session would run, and exit",
+    )
+    _capture_command(
+        sub, "resume", "continue a paused, failed or interrupted session", _cmd_resume,
+        {
+            "session": "session directory, or its name under the profile's storage root",
+            "--profile": "where to look for a session given by name (its storage root)",
+        },
+        "list the commands still to run, and exit",
+    )
 
     sessions = sub.add_parser("sessions", help="list the sessions under the profile's storage root")
     sessions.add_argument("--profile", help="rig profile (YAML); default: the embedded virtual rig")

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 from drivers.registry import RigDevices
 from drivers.virtual.devices import (
@@ -107,22 +107,17 @@ def rig_devices(rig: VirtualRig) -> Callable[[RigProfile], RigDevices]:
 
 
 def simulate(
-    rig: VirtualRig,
-    root: str | os.PathLike,
-    *,
-    sequence: PatternSequence,
-    settings: ExtractionSettings | None = None,
-    calibration: str | os.PathLike | None = None,
-    progress: Callable[[int, int], None] | None = None,
+    rig: VirtualRig, root: str | os.PathLike, *, progress: Callable[[int, int], None] | None = None, **options: Any
 ) -> SessionResult:
     """Run a whole session of ``rig``'s scene into the new directory ``root``: frames, matte and preview.
 
     The virtual operator places and removes the object when prompted; every
     capture goes through the virtual camera (noise, response, 16 bits).
-    ``progress(done, total)`` follows the frames stored.
+    ``progress(done, total)`` follows the frames stored; ``options`` are
+    :func:`virtual_profile`'s (``sequence``, ``settings``, ``calibration``).
     """
     root = Path(root)
-    profile = virtual_profile(rig, root.parent, sequence=sequence, settings=settings, calibration=calibration)
+    profile = virtual_profile(rig, root.parent, **options)
 
     def report(status: Status) -> None:
         progress(status.frames_done, status.frames_total)

@@ -164,19 +164,19 @@ def test_unclosed_bracket_names_where_it_opened(tmp_path):
     assert "(from line 8)" in profile_error(path)
 
 
-def test_control_character_names_the_line(tmp_path):
-    path = write(tmp_path, MINIMAL.replace("name: bench", "name: be\x07nch"))
-    assert profile_error(path) == f"{path}:1: not valid YAML: character #x07: special characters are not allowed"
-
-
-def test_duplicate_key_is_refused(tmp_path):
-    path = write(tmp_path, MINIMAL + "camera:\n  driver: ptp\n")
-    assert profile_error(path) == f"{path}:8: camera: duplicate key (first given on line 6)"
-
-
-def test_python_tags_are_refused_by_the_safe_loader(tmp_path):
-    path = write(tmp_path, MINIMAL + "storage: !!python/object/apply:os.getcwd []\n")
-    assert profile_error(path).startswith(f"{path}:8: not valid YAML: could not determine a constructor")
+@pytest.mark.parametrize(
+    ("text", "error"),
+    [
+        # A control character, a duplicate key, a Python tag (refused by the safe loader).
+        (MINIMAL.replace("name: bench", "name: be\x07nch"), "1: not valid YAML: character #x07: special characters are not allowed"),
+        (MINIMAL + "camera:\n  driver: ptp\n", "8: camera: duplicate key (first given on line 6)"),
+        (MINIMAL + "storage: !!python/object/apply:os.getcwd []\n", "8: not valid YAML: could not determine a constructor"),
+    ],
+    ids=["control-character", "duplicate-key", "python-tag"],
+)
+def test_what_the_yaml_loader_refuses_names_the_line(tmp_path, text, error):
+    path = write(tmp_path, text)
+    assert profile_error(path).startswith(f"{path}:{error}")
 
 
 # -- the rules of a rig ----------------------------------------------------------------------
@@ -203,13 +203,14 @@ def test_levels_beyond_the_resolution_are_refused(tmp_path, resolution, levels, 
         assert profile_error(path).startswith(f"{path}:{line_of(path, 'levels')}: patterns.levels: levels {levels} exceeds")
 
 
-@pytest.mark.parametrize(("region", "ok"), [("[0, 0, 64, 64]", True), ("[1, 0, 64, 64]", False), ("[0, 0, 0, 8]", False)])
-def test_region_must_lie_on_the_monitor(tmp_path, region, ok):
-    path = write(tmp_path, MINIMAL.replace("camera:", f"    region: {region}\ncamera:"))
-    if ok:
-        assert load_profile(path).monitors[0].region == (0, 0, 64, 64)
-    else:
-        assert profile_error(path) == f"{path}:6: monitors.0.region: region {region} does not fit a 64x64 monitor"
+def test_region_must_lie_on_the_monitor(tmp_path):
+    def region(text: str) -> Path:
+        return write(tmp_path, MINIMAL.replace("camera:", f"    region: {text}\ncamera:"))
+
+    assert load_profile(region("[0, 0, 64, 64]")).monitors[0].region == (0, 0, 64, 64)
+    for bad in ("[1, 0, 64, 64]", "[0, 0, 0, 8]"):
+        path = region(bad)
+        assert profile_error(path) == f"{path}:6: monitors.0.region: region {bad} does not fit a 64x64 monitor"
 
 
 def test_colours_are_linear_rgb_in_unit_range(tmp_path):
