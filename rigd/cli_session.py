@@ -53,8 +53,8 @@ class _Bar:
 
     def __call__(self, event: Event, status: Status) -> None:
         if event.kind in ("retry", "warning"):
-            what = event.fields.get("frame") or event.fields.get("calibration") or ""
-            self._progress.write(f"rigctl: {event.kind} {what}: {event.fields.get('error', '')}".replace("  ", " "))
+            frame = event.fields.get("frame")
+            self._progress.write(f"rigctl: {event.kind}{f' of {frame}' if frame else ''}: {event.fields.get('error')}")
         state = str(status.state)
         note = ""
         if status.prompt:

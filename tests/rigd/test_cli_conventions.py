@@ -77,6 +77,15 @@ def test_progress_off_a_terminal_is_one_line_per_state_without_carriage_returns(
     ]
 
 
+def test_a_retry_gets_a_line_of_its_own(capsys):
+    retry = Event("retry", {"frame": "back/object/solid-0", "attempt": 1, "error": "camera: no answer"}, FRAME.t)
+    with verbosity(DEFAULT):
+        bar = _Bar()
+        bar(retry, Status(state=State.OBJECT, frames_done=1, frames_total=4, retries=1))
+        bar.close()
+    assert "rigctl: retry of back/object/solid-0: camera: no answer" in capsys.readouterr().err.splitlines()
+
+
 def test_progress_on_a_terminal_is_a_bar_and_a_paused_session_has_no_eta(monkeypatch):
     class Terminal(io.StringIO):
         def isatty(self) -> bool:
