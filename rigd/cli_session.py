@@ -13,7 +13,6 @@ import select
 import sys
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any
 
 from rigd.cli_daemon import add_json_option, add_socket_option, daemon_running, endpoint, finish, follow
 from rigd.cli_progress import Progress

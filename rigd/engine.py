@@ -23,8 +23,21 @@ Retries
     screen); a download that fails or a corrupt frame (not an array, wrong
     dtype, wrong shape: a transfer cut short) is retaken at the next
     ``Show`` (or before a ``Prompt`` or the end), by showing its pattern
-    again. A frame gets ``timing.retries`` retries; then the session fails,
-    resumable, naming the frame and the camera.
+    again, through the same handlers as the plan. A frame gets
+    ``timing.retries`` retries; then the session fails, resumable, naming
+    the frame and the camera.
+
+Pause and abort
+    Asked from another thread (:meth:`Engine.request_pause`), taken between
+    two commands (a settle or a prompt on the confirmation queue is cut
+    short); the :class:`Request` returned is answered once the run has
+    stopped and let go of the rig, so a daemon acknowledges only what has
+    taken effect.
+
+Events
+    Everything the run does is one event of :class:`rigd.store.EventStream`:
+    written once to the session's log, folded into :class:`Status`, handed
+    to the ``subscribers`` (rigd, rigctl's progress).
 
 Extraction per face
     When a face's frames are all stored its extraction starts in the
