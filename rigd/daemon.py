@@ -21,6 +21,7 @@ import resource
 import signal
 import sys
 import threading
+import time
 from pathlib import Path
 from typing import Any, Callable
 
@@ -34,7 +35,7 @@ from rigd.store import Event, SessionStore, find_session, session_under
 
 log = logging.getLogger("rigd")
 
-#: Longest a pause or an abort request waits to take effect; below rigctl's 10 s for an answer.
+#: Longest rigd answers a pause or an abort in, having waited for it to take effect; below rigctl's 10 s.
 ACK_TIMEOUT_S = 8.0
 #: Descriptors kept for the capture (frames being written, devices, pattern windows, extraction workers).
 CAPTURE_DESCRIPTORS = 512
@@ -182,8 +183,9 @@ class Daemon:
             engine, thread = (self._engine, self._thread) if self._running() else (None, None)
         if engine is None:
             raise UsageError(f"no session is running: nothing to {method.removeprefix('request_')}")
+        deadline = time.monotonic() + ACK_TIMEOUT_S
         state = getattr(engine, method)().wait(ACK_TIMEOUT_S)
-        thread.join(ACK_TIMEOUT_S)  # the result is filed: a status right after this answer shows it
+        thread.join(max(deadline - time.monotonic(), 0.1))  # the result filed: a status right after this shows it
         with self._lock:
             session = self._status.session
         return {"state": str(state), "session": session}
