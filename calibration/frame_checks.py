@@ -2,7 +2,8 @@
 
 Two checks, both pure functions of linear photographs:
 
-* **identity**, by the frame code on the backdrop (:func:`read_code`);
+* **identity**, by the frame code in the backdrop monitor's margin
+  (:func:`read_code`);
 * **alignment** of the backdrop's object photographs, against the reference
   photograph of the same pattern over the pixels the object leaves alone
   (:func:`background_mask`, :func:`disagreement`): a camera or monitor
@@ -10,11 +11,16 @@ Two checks, both pure functions of linear photographs:
 
 Reading the code
 ----------------
-The code's layout is :mod:`extraction.frame_code`. Reading needs only where each camera pixel's centre lies on the backdrop, in
-texels (``u`` columns, ``v`` rows): for photographs in the texture frame
-:func:`texture_coordinates`, for a camera's the registration. A cell is read
-as the mean of the pixels well inside it, between the two guards; a torn,
-blurred or badly shifted code reads as unsure.
+The code's layout is :mod:`extraction.frame_code`: below the pattern region,
+on the same screen. Reading needs where each camera pixel's centre lies on
+the monitor's plane in the pattern's texels (``u`` columns, ``v`` rows),
+beyond the pattern region too: :func:`locate_backdrop` finds it from a
+photograph of the white backdrop (the quadrilateral's corners, a
+homography); a registration's planar model gives the same more precisely. A
+camera that frames the pattern region exactly (the texture frame) sees no
+margin and no code. A cell is read as the mean of the pixels well inside it,
+between the two guards; a torn, blurred or badly shifted code reads as
+unsure.
 """
 
 from __future__ import annotations
@@ -24,16 +30,68 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from extraction.frame_code import CELLS, cell_size, code_box
+from envmatte.errors import FrameMismatch
+from envmatte.frame_code import CELLS, cell_size, code_box, decode
 
-#: A read bit must lie at least this far from the half-way level between the guards.
-SURE = 0.25
+#: Of each code cell only the middle is read: this fraction of its side is left off at each edge.
+INSET = 0.25
 
-def texture_coordinates(shape: tuple[int, int], resolution: int) -> tuple[np.ndarray, np.ndarray]:
-    """``u, v`` (H, W) float32: texel coordinates of each pixel centre of a texture-frame photograph."""
-    h, w = shape
-    v, u = np.mgrid[:h, :w].astype(np.float32)
-    return (u + 0.5) * (resolution / w), (v + 0.5) * (resolution / h)
+
+def locate_backdrop(white: np.ndarray, resolution: int, *, camera: str = "camera") -> tuple[np.ndarray, np.ndarray]:
+    """Texel coordinates of every pixel centre on the backdrop's plane, from a photograph of its white solid.
+
+    The backdrop is the largest bright region; its four corners (the
+    texture's ``(0, 0), (N, 0), (N, N), (0, N)``) give a homography, which
+    extends past the pattern region onto the monitor's margin. Lens
+    distortion bends it by a fraction of a pixel near the corners, well
+    inside a code cell's margin of :data:`INSET`.
+
+    Parameters
+    ----------
+    white : (H, W, 3) float
+        A linear photograph of the backdrop showing white (``solid-0``).
+    resolution : int
+        Texels per side of the patterns.
+    camera : str
+        For messages.
+
+    Returns
+    -------
+    u, v : (H, W) float32
+
+    Raises
+    ------
+    FrameMismatch
+        Where no four-cornered bright region is found (the photograph is not
+        of the white backdrop).
+    """
+    grey = np.asarray(white, np.float32).mean(axis=-1)
+    lo, hi = np.percentile(grey, (5, 99.5))
+    bright = (grey > lo + 0.5 * (hi - lo)).astype(np.uint8)
+    contours, _ = cv2.findContours(bright, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    corners = None
+    if contours and hi - lo > 0.05:
+        hull = cv2.convexHull(max(contours, key=cv2.contourArea))
+        quad = cv2.approxPolyDP(hull, 0.02 * cv2.arcLength(hull, True), True).reshape(-1, 2)
+        if len(quad) == 4:
+            corners = _texture_order(quad.astype(np.float64))
+    if corners is None:
+        raise FrameMismatch(camera, "the photograph of the white backdrop shows no four-cornered monitor; check the camera sees the whole backdrop")
+    n = float(resolution)
+    # contour points are pixel centres on the region's edge: its corners lie half a pixel further out
+    centre = corners.mean(axis=0)
+    out = corners + 0.5 * np.sign(corners - centre)
+    h_matrix = cv2.getPerspectiveTransform(out.astype(np.float32), np.float32([[0, 0], [n, 0], [n, n], [0, n]]))
+    rows, cols = grey.shape
+    ys, xs = np.mgrid[:rows, :cols].astype(np.float32)
+    uv = cv2.perspectiveTransform(np.stack([xs, ys], axis=-1).reshape(-1, 1, 2), h_matrix).reshape(rows, cols, 2)
+    return uv[..., 0], uv[..., 1]
+
+
+def _texture_order(quad: np.ndarray) -> np.ndarray:
+    """Four image points as top left, top right, bottom right, bottom left."""
+    s, d = quad.sum(axis=1), quad[:, 0] - quad[:, 1]
+    return quad[[np.argmin(s), np.argmax(d), np.argmax(s), np.argmin(d)]]
 
 
 @dataclass(frozen=True)
@@ -63,7 +121,8 @@ def read_code(photo: np.ndarray, u: np.ndarray, v: np.ndarray, resolution: int, 
     photo : (H, W, 3) float
         Linear camera values.
     u, v : (H, W) float
-        Texel coordinates of each pixel's centre on the backdrop (NaN off it).
+        Texel coordinates of each pixel's centre on the backdrop monitor's
+        plane, beyond the pattern region too (NaN where unknown).
     resolution : int
         Texels per side of the backdrop's patterns.
     min_contrast : float
@@ -75,26 +134,20 @@ def read_code(photo: np.ndarray, u: np.ndarray, v: np.ndarray, resolution: int, 
     """
     c = cell_size(resolution)
     r0, r1, _, _ = code_box(resolution)
+    inset = INSET * c
     grey = np.asarray(photo, np.float32).mean(axis=-1)
-    inside_rows = (v >= r0 + 0.5) & (v < r1 - 0.5)
+    inside_rows = (v >= r0 + inset) & (v < r1 - inset)
     means = np.empty(CELLS, np.float64)
     for k in range(CELLS):
-        cell = inside_rows & (u >= k * c + 0.5) & (u < (k + 1) * c - 0.5)
+        cell = inside_rows & (u >= k * c + inset) & (u < (k + 1) * c - inset)
         if not cell.any():
             return CodeReading(None, 0.0, f"the camera sees no pixel inside code cell {k}")
         means[k] = grey[cell].mean()
-    white, black = means[0], means[1]
-    contrast = float(white - black)
+    contrast = float(means[0] - means[1])
     if contrast < min_contrast:
         return CodeReading(None, contrast, f"no frame code on screen (guard contrast {contrast:.3f})")
-    level = (means[2:] - black) / contrast
-    unsure = np.abs(level - 0.5) < SURE
-    if unsure.any():
-        return CodeReading(None, contrast, f"{int(unsure.sum())} code cell(s) half-way between black and white")
-    bits = (level > 0.5).astype(int)
-    if bits[:-1].sum() % 2 != bits[-1]:
-        return CodeReading(None, contrast, "the code's parity does not hold")
-    return CodeReading(int("".join(map(str, bits[:-1])), 2), contrast)
+    value, why = decode(means)
+    return CodeReading(value, contrast, why)
 
 
 def background_mask(

@@ -9,8 +9,11 @@
 # monitors            the faces, backdrop first. `driver: virtual` is a simulated
 #                     monitor; `role` names the face the ray tracer renders
 #                     (back = backdrop behind the object, left/right = sidedrops).
-#   resolution        [width, height]: the same square as the patterns, so each
-#                     texel is one monitor pixel (no region: the whole square).
+#   resolution        [width, height] of the monitor: a lab monitor's 1920x1200
+#   region            with its 1024x1024 pattern region, scaled by 1/8, so each
+#                     texel is one monitor pixel; the frame code (each frame's
+#                     number, checked in every photograph) is drawn in the margin
+#                     below the region (extraction/frame_code.py).
 # camera              `driver: virtual`: the ray-traced camera of the virtual rig.
 #   camera_model      realistic: a camera that sees the rig as a real one does,
 #                     14 degrees off axis through a distorting lens, the backdrop a
@@ -45,13 +48,16 @@ object: glass-sphere
 monitors:
   - role: back
     driver: virtual
-    resolution: [128, 128]
+    resolution: [240, 150]
+    region: [56, 11, 128, 128]
   - role: left
     driver: virtual
-    resolution: [128, 128]
+    resolution: [240, 150]
+    region: [56, 11, 128, 128]
   - role: right
     driver: virtual
-    resolution: [128, 128]
+    resolution: [240, 150]
+    region: [56, 11, 128, 128]
 
 camera:
   driver: virtual

@@ -111,8 +111,15 @@ class Display(Device, Protocol):
         """``(width, height)`` of the pattern region, in pixels."""
         ...
 
-    def show(self, image: np.ndarray) -> None:
-        """Show ``(h, w, 3) float32`` linear RGB in [0, 1], texel-exact; return once it is on screen."""
+    def show(self, image: np.ndarray, *, code: int | None = None) -> None:
+        """Show ``(h, w, 3) float32`` linear RGB in [0, 1], texel-exact; return once it is on screen.
+
+        ``code`` (1 to 255), where given, is the frame code to draw in the
+        same frame in the margin below the pattern region
+        (:mod:`envmatte.frame_code` lays it out); the engine passes it only to
+        the backdrop and only when the patterns carry it, so a display that
+        has no margin need not take it.
+        """
         ...
 
     def blank(self) -> None:
@@ -133,6 +140,10 @@ class ScreenSource(Protocol):
 
     def texels(self, resolution: int) -> np.ndarray | None:
         """What the pattern region shows now as ``(N, N, 3)`` float linear RGB in [0, 1]; None while closed."""
+        ...
+
+    def margin_code(self, resolution: int) -> int | None:
+        """The frame code the margin shows now, read back from the screen; None where there is none (optional)."""
         ...
 
 

@@ -34,7 +34,6 @@ import numpy as np
 from envmatte.errors import ExtractionError
 from extraction.coefficients import foreground
 from extraction.coverage import BACKGROUND, BOUNDARY, classify, coverage_threshold, covered, noise_level
-from extraction.frame_code import code_pixels
 from extraction.frame import CameraFrame, camera_profiles, cell_bounds, own_cells, stripe_fractions
 from extraction.intervals import axis_grid, prefix_sums, profiles
 from extraction.matte import EnvironmentMatte
@@ -201,8 +200,7 @@ def prepare(
     labels = classify(covered(((refs[p.name], back.objects[p.name]) for p in sequence), eps=threshold))
     if frame is None:
         colors = None
-        keep = None if not sequence.frame_code else ~code_pixels(shape, sequence.resolution)
-        tables = [profiles([refs[p.name] for p in sequence.stripes(axis)], axis, keep=keep) for axis in "xy"]
+        tables = [profiles([refs[p.name] for p in sequence.stripes(axis)], axis) for axis in "xy"]
         direct = own_cells(shape)
     else:
         if frame.shape != shape:

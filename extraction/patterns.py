@@ -24,7 +24,7 @@ from typing import Iterator, Literal
 import numpy as np
 
 from envmatte.errors import PatternError
-from extraction.frame_code import fits
+from envmatte.frame_code import fits
 
 Color = tuple[float, float, float]
 
@@ -102,8 +102,8 @@ class PatternSequence:
         Colours of a stripe whose Gray-code bit is 0 and 1.
     frame_code : bool
         Whether the rig draws the frame code (:mod:`extraction.frame_code`)
-        into the backdrop's corner of every pattern; extraction then leaves
-        those texels out of the texture profiles.
+        in the backdrop monitor's margin, below the pattern region, with
+        every pattern; the patterns themselves are unchanged.
     """
 
     resolution: int

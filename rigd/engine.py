@@ -62,7 +62,7 @@ from envmatte.errors import (
     UsageError,
 )
 from envmatte.images import write_image
-from extraction.frame_code import screens
+from extraction.frame_code import backdrop_code, screens
 from extraction.matte import EnvironmentMatte, save_matte
 from extraction.patterns import PatternSequence
 from rigd.calibrations import session_response
@@ -715,9 +715,12 @@ class Engine:
         if cmd.face not in displays:
             raise DeviceError(f"{cmd.face} monitor", "the plan shows on it, but the rig has no such display")
         shown = self._shown(cmd)
+        code = backdrop_code(self.sequence, list(shown), cmd.face, cmd.pattern)
         for face, display in displays.items():
             image = shown.get(face)
-            if image is not None:
+            if image is not None and code is not None and face == self.stored.session.faces[0].name:
+                display.show(image, code=code)  # in the margin: displays without one never see the keyword
+            elif image is not None:
                 display.show(image)
             elif self._lit is None or face in self._lit:
                 display.blank()

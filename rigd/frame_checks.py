@@ -11,9 +11,11 @@ again; the event log records why. The math is
 
 What can be checked when:
 
-* the frame code, wherever the code's texels can be found in the
-  photograph: always in the texture frame; in a camera's frame once the
-  session is registered (the object pass);
+* the frame code, in a camera's frame (the texture frame's camera sees
+  only the pattern region, not the margin the code is drawn in): located on
+  the monitor from the white backdrop's reference photograph, the first the
+  session takes, so from then on every photograph's code is read, the
+  reference pass and the sidedrops' included;
 * alignment, for the backdrop's stripe photographs of the object, once its
   two solids are stored (they show which pixels the object leaves alone).
 """
@@ -24,7 +26,7 @@ import threading
 
 import numpy as np
 
-from calibration.frame_checks import background_mask, disagreement, read_code, texture_coordinates
+from calibration.frame_checks import background_mask, disagreement, locate_backdrop, read_code
 from calibration.photometry import linearize
 from envmatte.errors import FrameMismatch
 from extraction.coverage import coverage_threshold, noise_level
@@ -75,8 +77,8 @@ class FrameChecker:
         name = f"{cmd.face}/{cmd.pass_}/{cmd.pattern}"
         photo = linearize(image, self.session.manifest.response)
         sequence = self.session.sequence
-        coordinates = self._code_coordinates(photo.shape[:2])
-        if sequence.frame_code and coordinates is not None:
+        coordinates = self._code_coordinates(cmd, photo) if sequence.frame_code else None
+        if coordinates is not None:
             want = frame_value(self._faces.index(cmd.face), self._names.index(cmd.pattern), len(self._names))
             reading = read_code(photo, *coordinates, sequence.resolution)
             if reading.value is None:
@@ -105,17 +107,22 @@ class FrameChecker:
         frames = [f"{face}/{self._names[k]}" for i, face in enumerate(self._faces) for k in range(n) if frame_value(i, k, n) == value]
         return " or ".join(frames) or f"no frame of this session (value {value})"
 
-    def _code_coordinates(self, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray] | None:
-        """Texel coordinates of each pixel, where known (see the module notes)."""
+    def _code_coordinates(self, cmd: Capture, photo: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """Texel coordinates of each pixel on the backdrop's plane, where known (see the module notes)."""
+        session = self.session
+        if session.manifest.frame != "camera":
+            return None
+        key = (self._faces[0], "reference", FIRST_SOLID)
         with self._lock:
-            if self._coordinates is None and self.session.manifest.frame == "texture":
-                self._coordinates = texture_coordinates(shape, self.session.sequence.resolution)
+            if self._coordinates is None:
+                if (cmd.face, cmd.pass_, cmd.pattern) == key:
+                    white = photo
+                elif session.has_frame(*key):
+                    white = linearize(session.read_frame(*key), session.manifest.response)
+                else:
+                    return None
+                self._coordinates = locate_backdrop(white, session.sequence.resolution, camera=self.camera)
             return self._coordinates
-
-    def use_registration(self, u: np.ndarray, v: np.ndarray) -> None:
-        """From now on read codes through a camera-frame session's registration (texel coordinates per pixel)."""
-        with self._lock:
-            self._coordinates = (u, v)
 
     def _background(self) -> np.ndarray | None:
         """Pixels the object leaves alone, once the backdrop's solids of both passes are stored."""

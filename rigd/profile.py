@@ -42,12 +42,13 @@ from pydantic import (
     ValidationError,
     ValidationInfo,
     field_validator,
+    model_validator,
 )
 
 from drivers.registry import MONITOR_KEY, device_specs, settings_model
 from drivers.settings import describe_error
 from envmatte.errors import DeviceError, ProfileError
-from extraction.frame_code import fits
+from envmatte.frame_code import margin_problem
 from extraction.patterns import BLACK, GREEN, MAGENTA, WHITE, full_levels
 
 # Pattern colours are linear RGB in [0, 1]; 0-255 values would be a silent mistake.
@@ -137,19 +138,11 @@ class PatternConfig(_Strict):
     levels: int = Field(0, ge=0, le=16, description="Gray-code levels per axis; 0 = one-texel resolution")
     solid_colors: tuple[Color, Color] = Field((WHITE, BLACK), description="the two solid backdrops, linear RGB")
     stripe_colors: tuple[Color, Color] = Field((MAGENTA, GREEN), description="the two stripe colours, linear RGB")
-    frame_code: bool = Field(
-        False,
-        description="draw each frame's code in the backdrop's bottom-left corner, so each photograph's identity is "
-        "checked (33 texels at least); it costs accuracy where the object shows that corner",
+    frame_code: Optional[bool] = Field(
+        None,
+        description="draw each frame's code in the backdrop monitor's margin below the pattern region, so each "
+        "photograph's identity is checked; default: wherever the backdrop's resolution and region leave room for it",
     )
-
-    @field_validator("frame_code")
-    @classmethod
-    def _code_fits(cls, frame_code: bool, info: ValidationInfo) -> bool:
-        resolution = info.data.get("resolution")
-        if frame_code and resolution is not None and not fits(resolution):
-            raise ValueError(f"the frame code does not fit on {resolution} texels; turn it off or raise the resolution")
-        return frame_code
 
     @field_validator("levels")
     @classmethod
@@ -224,6 +217,22 @@ class RigProfile(_Strict):
     extraction: ExtractionPoolConfig = ExtractionPoolConfig()
     storage: StorageConfig = StorageConfig()
     daemon: DaemonConfig = DaemonConfig()
+
+    @model_validator(mode="after")
+    def _frame_code_in_the_margin(self) -> "RigProfile":
+        """Resolve ``patterns.frame_code``'s default, and refuse a code the backdrop has no margin for."""
+        back = self.monitors[0]
+        problem = margin_problem(self.patterns.resolution, back.resolution, back.region)
+        if self.patterns.frame_code and problem is not None:
+            raise ValueError(
+                f"patterns.frame_code: {problem} (monitors.0 {back.role}: resolution {list(back.resolution)}, "
+                f"region {list(back.region) if back.region else 'all of it'}); give the backdrop a margin below its "
+                "region or set frame_code false"
+            )
+        if self.patterns.frame_code is None:
+            # frozen models: the resolved default replaces the unset one once, here
+            object.__setattr__(self, "patterns", self.patterns.model_copy(update={"frame_code": problem is None}))
+        return self
 
     @field_validator("monitors")
     @classmethod

@@ -8,7 +8,7 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from drivers.virtual.rig import VirtualRig
-from extraction.frame_code import screens
+from extraction.frame_code import backdrop_code, screens
 from extraction.patterns import PatternSequence
 from rigd.plan import Capture, Prompt, Show, capture_plan
 from rigd.session import Session, rig_faces
@@ -49,6 +49,7 @@ def simulate_session(
     total = sum(isinstance(c, Capture) for c in plan)
     done = 0
     shown: dict[str, np.ndarray] = {}
+    code = None
     object_present = False
     for command in plan:
         if isinstance(command, Prompt):
@@ -56,8 +57,9 @@ def simulate_session(
         elif isinstance(command, Show):
             lit = screens(sequence, rig.faces, command.face, command.pattern)
             shown = {face: image for face, image in lit.items() if image is not None}
+            code = backdrop_code(sequence, rig.faces, command.face, command.pattern)
         elif isinstance(command, Capture):
-            photo = rig.photograph(shown, with_object=object_present)
+            photo = rig.photograph(shown, with_object=object_present, code=code)
             session.add_frame(command.face, command.pass_, command.pattern, photo)
             done += 1
             if progress is not None:

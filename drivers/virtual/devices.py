@@ -38,7 +38,10 @@ camera (``driver: virtual``) - also defines the world
 display
     ``show_s`` (0: from ``show``/``blank`` until the image is on screen);
     ``faults``: ``fail_open``. Its face is the monitor's ``role`` (``back``,
-    ``left`` or ``right``).
+    ``left`` or ``right``); the monitor's ``resolution`` and ``region`` say
+    how large a margin the screen has around the pattern region, where
+    ``show(image, code=k)`` draws the frame code (below the region;
+    :mod:`drivers.virtual.margin` renders what a posed camera sees of it).
 stage
     ``speed_mm_s`` (20), ``min_mm`` (0), ``max_mm`` (300) soft limits,
     ``home_mm`` (0), ``start_mm`` (``home_mm``: position at power-on),
@@ -131,6 +134,7 @@ from drivers.virtual.rig import VirtualRig
 from drivers.virtual.scenes import scene_names
 from drivers.virtual.sensor import RealisticSensor
 from envmatte.errors import DeviceError, DeviceTimeout
+from envmatte.frame_code import margin_problem
 
 #: Where the world lives in ``DriverContext.shared``.
 WORLD_KEY = "drivers.virtual.world"
@@ -365,6 +369,7 @@ class VirtualWorld:
         # The sensor's noise generator is not thread-safe: one render at a time.
         self._render_lock = threading.Lock()
         self._screens: dict[str, np.ndarray] = {}
+        self._codes: dict[str, int] = {}  # the frame code each monitor's margin shows
         #: Real screens of the rig, face -> drivers.protocols.ScreenSource (the context's SCREENS_KEY dict).
         self.screens: dict[str, Any] = {} if screens is None else screens
         self._object_present = False
@@ -463,13 +468,17 @@ class VirtualWorld:
         with self._lock:
             self._object_present = bool(value)
 
-    def post(self, face: str, image: np.ndarray | None) -> None:
-        """What a monitor shows from now on; None is dark."""
+    def post(self, face: str, image: np.ndarray | None, code: int | None = None) -> None:
+        """What a monitor shows from now on, in its pattern region and as the frame code in its margin; None is dark."""
         with self._lock:
             if image is None:
                 self._screens.pop(face, None)
             else:
                 self._screens[face] = image
+            if code is None:
+                self._codes.pop(face, None)
+            else:
+                self._codes[face] = code
 
     def shown(self) -> dict[str, np.ndarray]:
         """What the monitors show now, face -> read-only image (dark faces left out)."""
@@ -489,16 +498,19 @@ class VirtualWorld:
                 self.rig = rig
             return self.rig
 
-    def _read_screens(self, faces: tuple[str, ...]) -> dict[str, np.ndarray]:
-        """What each registered screen of the rig has on screen now (closed ones left out: dark)."""
+    def _read_screens(self, faces: tuple[str, ...]) -> tuple[dict[str, np.ndarray], dict[str, int]]:
+        """What each registered screen of the rig has on screen now (closed ones left out: dark), and the codes in their margins."""
         n = self.texture_resolution
-        out = {}
+        out, codes = {}, {}
         for face, source in list(self.screens.items()):
             if face not in faces:
                 continue
             image = source.texels(n)
             if image is None:
                 continue
+            code = source.margin_code(n) if hasattr(source, "margin_code") else None
+            if code is not None:
+                codes[face] = code
             image = np.asarray(image, dtype=np.float32)
             if image.shape != (n, n, 3):
                 raise DeviceError(
@@ -506,7 +518,7 @@ class VirtualWorld:
                     f"its screen read back as {image.shape} texels, expected ({n}, {n}, 3); the display driver is broken",
                 )
             out[face] = image
-        return out
+        return out, codes
 
     def photograph(self, *, gain: float = 1.0) -> tuple[np.ndarray, bool, tuple[str, ...]]:
         """A photograph of what is shown now: (image, object present, faces lit).
@@ -521,14 +533,16 @@ class VirtualWorld:
         byte for byte: sessions become reproducible whatever their history.
         """
         rig = self.build_rig()
-        live = self._read_screens(rig.faces) if self.screens else {}
+        live, live_codes = self._read_screens(rig.faces) if self.screens else ({}, {})
         with self._lock:
             screens = {**self._screens, **live}
+            code = {**self._codes, **live_codes}.get("back")
             present = self._object_present
         digest = hashlib.blake2b(b"object" if present else b"empty", digest_size=8)
         for face in sorted(screens):
             digest.update(face.encode())
             digest.update(np.ascontiguousarray(screens[face]).tobytes())
+        digest.update(bytes([code or 0]))
         rng = np.random.default_rng([self.settings.seed, int.from_bytes(digest.digest(), "little")])
         with self._render_lock:
             sensor = rig.camera
@@ -536,7 +550,7 @@ class VirtualWorld:
             if gain != 1.0:
                 sensor.exposure = saved * gain
             try:
-                image = rig.photograph(screens, with_object=present, rng=rng)
+                image = rig.photograph(screens, with_object=present, rng=rng, code=code)
             finally:
                 sensor.exposure = saved
             return image, present, tuple(sorted(screens))
@@ -609,6 +623,7 @@ class VirtualDisplay(_VirtualDevice):
         super().__init__(name, world, settings.faults)
         self.face = face
         self.show_s = settings.show_s
+        self.monitor = settings.monitor
         world.add_face(face, name)
 
     def _opened(self) -> None:
@@ -624,18 +639,25 @@ class VirtualDisplay(_VirtualDevice):
         n = self.world.require_configured(self.name).texels
         return (n, n)
 
-    def show(self, image: np.ndarray) -> None:
-        """Show ``(N, N, 3)`` float linear RGB in [0, 1]; returns ``show_s`` later, once it is on screen.
+    def show(self, image: np.ndarray, *, code: int | None = None) -> None:
+        """Show ``(N, N, 3)`` float linear RGB in [0, 1], and ``code`` in the margin; returns ``show_s`` later.
+
+        The monitor is its profile's ``resolution``, the pattern region its
+        ``region`` (default all of it); ``code`` (1 to 255,
+        :mod:`extraction.frame_code`) is drawn in the margin below the region.
 
         Raises
         ------
         DeviceError
-            For an image of another shape, a non-float type or values outside [0, 1].
+            For an image of another shape, a non-float type or values outside
+            [0, 1], or a code where the margin below the region is too small.
         """
         self._require_open()
         texels = self._checked(image)
+        if code is not None:
+            self._check_margin(code)
         time.sleep(self.show_s)
-        self.world.post(self.face, texels)
+        self.world.post(self.face, texels, code)
         self.world.record(self.name, "show")
 
     def blank(self) -> None:
@@ -644,6 +666,17 @@ class VirtualDisplay(_VirtualDevice):
         time.sleep(self.show_s)
         self.world.post(self.face, None)
         self.world.record(self.name, "blank")
+
+    def _check_margin(self, code: int) -> None:
+        n = self.world.require_configured(self.name).texels
+        screen, region = self.monitor.get("resolution") or (n, n), self.monitor.get("region")
+        problem = margin_problem(n, tuple(screen), None if region is None else tuple(region))
+        if problem is not None or not 1 <= code <= 255:
+            raise DeviceError(
+                self.name,
+                f"cannot show frame code {code}: {problem or 'a code is 1 to 255'}; give the monitor a margin "
+                "(its resolution larger than its region) or set patterns.frame_code false",
+            )
 
     def _checked(self, image: np.ndarray) -> np.ndarray:
         n = self.world.require_configured(self.name).texels

@@ -44,6 +44,7 @@ import numpy as np
 
 from drivers.virtual.camera import VirtualCamera
 from drivers.virtual.geometry import CAMERA_DISTANCE, FACES, camera_rays, monitor_coordinates
+from drivers.virtual.margin import CodeView, code_view
 from drivers.virtual.projection import PinholeCamera
 from drivers.virtual.realism import Realism
 from drivers.virtual.scenes import Scene, build_scene
@@ -112,6 +113,7 @@ class VirtualRig:
         if camera is None:
             camera = VirtualCamera() if realism is None else realism.camera.sensor(self.shape)
         self.camera = camera
+        self._code_views: dict[bool, CodeView] = {}  # with the object, without
 
     @property
     def sensor(self) -> VirtualCamera | RealisticSensor:
@@ -142,7 +144,12 @@ class VirtualRig:
         return self._build(self.scene.without_objects())
 
     def photograph(
-        self, images: Mapping[str, np.ndarray], *, with_object: bool, rng: np.random.Generator | None = None
+        self,
+        images: Mapping[str, np.ndarray],
+        *,
+        with_object: bool,
+        rng: np.random.Generator | None = None,
+        code: int | None = None,
     ) -> np.ndarray:
         """Show ``images`` on the monitors and take a picture.
 
@@ -155,6 +162,9 @@ class VirtualRig:
             False for a reference photograph of the empty rig.
         rng : numpy.random.Generator, optional
             Draws the sensor noise (see :meth:`VirtualCamera.capture`).
+        code : int, optional
+            The frame code the backdrop's margin shows (:mod:`drivers.virtual.margin`;
+            only a posed camera sees the margin).
 
         Returns
         -------
@@ -162,7 +172,13 @@ class VirtualRig:
             Stored values; see :attr:`VirtualCamera.response`.
         """
         transport = self.transport if with_object else self.empty
-        return self.camera.capture(transport.render(self.emitted(images)), rng=rng)
+        radiance = transport.render(self.emitted(images))
+        if code is not None and self.optics is not None:
+            if with_object not in self._code_views:
+                scene = self.scene if with_object else None
+                self._code_views[with_object] = code_view(self.optics, self.realism.monitor("back").shape, self.texture_resolution, scene)
+            radiance = radiance + self._code_views[with_object].light(code, self.realism.monitor("back"))
+        return self.camera.capture(radiance, rng=rng)
 
     def emitted(self, images: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         """The radiance the monitors emit when they show display values ``images``.

@@ -24,7 +24,7 @@ def write_profile(tmp_path: Path, name: str = "profile.yaml", **changes) -> Path
     # The texture-aligned camera: small and quick (the shipped realistic one is tested on its own).
     data["camera"]["settings"] = {"scene": "glass-sphere", "gamma": 2.2, "noise": 0.002}
     small = {
-        "monitors": [{**m, "resolution": [RES, RES]} for m in data["monitors"]],
+        "monitors": [{**m, "resolution": [RES, RES], "region": None} for m in data["monitors"]],
         "camera": {"settings": {"resolution": RES, "spp": SPP, "exposure_s": 0.0, "download_s": 0.0}},
         "patterns": {"resolution": RES},
         "timing": {"capture_timeout_s": 1.0},

@@ -1,7 +1,10 @@
 """Photographs that show another frame, or a shifted one, are caught and taken again (rigd/frame_checks.py).
 
 The virtual camera delivers them (drivers/virtual/devices.py faults); the
-engine must never store them under the wrong name.
+engine must never store them under the wrong name. The frame code is drawn
+in the backdrop monitor's margin, below the pattern region, and read from
+the realistic camera's photographs (the texture-aligned camera sees only the
+pattern region).
 """
 
 from __future__ import annotations
@@ -11,7 +14,7 @@ import json
 import numpy as np
 import pytest
 
-from calibration.frame_checks import read_code, texture_coordinates
+from calibration.frame_checks import locate_backdrop, read_code
 from calibration.photometry import linearize
 from extraction.frame_code import frame_value
 from extraction.matte import load_matte
@@ -22,15 +25,17 @@ from rigd.states import State
 
 from .conftest import write_profile
 
-RES = 64  # the frame code needs 33 texels at least
+RES = 64  # the frame code needs 44 texels at least
 J = 2 + 2 * 6  # patterns per face at 64 texels
+#: A monitor of 120 x 80 pixels showing the 64-texel patterns with 10 pixels of margin below.
+MONITOR = {"driver": "virtual", "resolution": [120, 80], "region": [28, 6, RES, RES]}
+CAMERA = {"camera_model": "realistic", "resolution": [128, 96], "texture_resolution": RES, "spp": 1}
 
 
-def run(tmp_path, faults=None, frame_code=True):
-    settings = {"resolution": RES, "spp": 1, "faults": faults or {}}
+def run(tmp_path, faults=None, frame_code=None):
     changes = {
-        "monitors": [{"role": r, "driver": "virtual", "resolution": [RES, RES]} for r in ("back", "left", "right")],
-        "camera": {"settings": settings},
+        "monitors": [{"role": r, **MONITOR} for r in ("back", "left", "right")],
+        "camera": {"settings": {**CAMERA, "faults": faults or {}}},
         "patterns": {"resolution": RES, "frame_code": frame_code},
         "timing": {"capture_timeout_s": 2.0, "retries": 2},
     }
@@ -49,11 +54,13 @@ def clean(tmp_path_factory):
     return run(tmp_path_factory.mktemp("clean"))
 
 
-def test_every_stored_frame_shows_its_own_code(clean):
+def test_every_stored_frame_shows_its_own_code_in_the_margin(clean):
     session = Session.open(clean.session)
+    assert session.sequence.frame_code  # the default where the backdrop has a margin for it
     faces = [f.name for f in session.faces]
     names = [p.name for p in session.sequence]
-    u, v = texture_coordinates((RES, RES), RES)
+    white = linearize(session.read_frame("back", "reference", "solid-0"), session.manifest.response)
+    u, v = locate_backdrop(white, RES)
     for face, pass_, pattern in session.expected_frames():
         photo = linearize(session.read_frame(face, pass_, pattern), session.manifest.response)
         assert read_code(photo, u, v, RES).value == frame_value(faces.index(face), names.index(pattern), len(names))
@@ -61,20 +68,22 @@ def test_every_stored_frame_shows_its_own_code(clean):
 
 
 @pytest.mark.parametrize(
-    "faults, frames",
+    "faults, frames, why",
     [
-        ({"stale_on": [J + 5]}, 1),  # the backdrop's object pass, a stripe: a dropped or repeated frame
-        ({"swap_on": [2 * J + 3]}, 2),  # two frames of the left sidedrop trade places
-        ({"tear_on": [3]}, 1),  # a reference stripe taken while the screen was half redrawn
-        ({"shift_on": {J + 4: [1.5, 0.0]}}, 1),  # the camera knocked by 1.5 texels across vertical stripes
+        ({"stale_on": [J + 5]}, 1, "shows the code of back/stripe-x-3"),  # the backdrop's object pass: a dropped frame
+        ({"stale_on": [2]}, 1, "shows the code of back/solid-1"),  # the reference pass: solid-1 repeated as stripe-x-5
+        ({"swap_on": [2 * J + 3]}, 2, "shows the code of left/stripe-x-3"),  # two frames of the left sidedrop trade places
+        ({"tear_on": [3]}, 1, "shows the code of back/stripe-x-5"),  # a reference stripe taken half redrawn
+        ({"shift_on": {J + 4: [1.5, 0.0]}}, 1, "disagrees with its reference"),  # the camera knocked
     ],
-    ids=["stale", "swapped", "torn", "shifted"],
+    ids=["stale", "repeated-reference", "swapped-sidedrop", "torn", "shifted"],
 )
-def test_a_bad_frame_is_caught_logged_and_taken_again(tmp_path, clean, faults, frames):
+def test_a_bad_frame_is_caught_logged_and_taken_again(tmp_path, clean, faults, frames, why):
     result = run(tmp_path, faults)
     retries = events(result, "retry")
     assert len(retries) == frames, [r["error"] for r in retries]
     assert all("taking it again" in r["error"] for r in retries)
+    assert why in retries[0]["error"]
     # What is stored is what a clean session stores (the world is the same; noise differs per photograph).
     session, reference = Session.open(result.session), Session.open(clean.session)
     for key in reference.expected_frames():
@@ -87,16 +96,20 @@ def test_a_bad_frame_is_caught_logged_and_taken_again(tmp_path, clean, faults, f
 
 def test_without_the_frame_code_a_stale_backdrop_photograph_still_fails_its_alignment(tmp_path):
     result = run(tmp_path, {"stale_on": [J + 5]}, frame_code=False)
+    assert not Session.open(result.session).sequence.frame_code
     (retry,) = events(result, "retry")
     assert "disagrees with its reference" in retry["error"]
 
 
-def test_a_shifted_frame_without_the_checks_grows_the_coverage(tmp_path, clean):
-    """Why the alignment check matters: with it off, one shifted stripe photograph corrupts the matte."""
-    profile = load_profile(write_profile(tmp_path, **{
+def test_a_shifted_frame_without_the_checks_grows_the_coverage(tmp_path):
+    """Why the alignment check matters: with it off, one shifted stripe photograph corrupts the matte (texture frame)."""
+    texture = {
         "monitors": [{"role": r, "driver": "virtual", "resolution": [RES, RES]} for r in ("back", "left", "right")],
-        "camera": {"settings": {"resolution": RES, "spp": 1, "faults": {"shift_on": {J + 7: [1.5, 0.0]}}}},
         "patterns": {"resolution": RES},
+    }
+    clean = Engine(load_profile(write_profile(tmp_path, "clean.yaml", **texture, camera={"settings": {"resolution": RES, "spp": 1}}))).run()
+    profile = load_profile(write_profile(tmp_path, **texture, camera={
+        "settings": {"resolution": RES, "spp": 1, "faults": {"shift_on": {J + 7: [1.5, 0.0]}}},
     }))  # J + 7: the object photograph of the finest vertical stripes
     result = Engine(profile, check_frames=False).run()
     assert result.state is State.DONE
@@ -104,8 +117,12 @@ def test_a_shifted_frame_without_the_checks_grows_the_coverage(tmp_path, clean):
     assert covered > 2 * (load_matte(clean.session / "matte.npz").alpha > 0).sum()
 
 
-def test_a_frame_code_too_big_for_the_patterns_is_refused_by_the_profile(tmp_path):
+def test_a_frame_code_the_backdrop_has_no_room_for_is_refused_by_the_profile(tmp_path):
     from envmatte.errors import ProfileError
 
-    with pytest.raises(ProfileError, match="frame_code.*does not fit on 32 texels"):
+    with pytest.raises(ProfileError, match="frame_code.*44 texels across, the patterns have 32"):
         load_profile(write_profile(tmp_path, patterns={"resolution": 32, "frame_code": True}))
+    with pytest.raises(ProfileError, match="frame_code.*needs 6 texels .6 pixels. below the pattern region, the monitor has 0"):
+        load_profile(write_profile(tmp_path, monitors=[{"role": "back", "driver": "virtual", "resolution": [RES, RES]}],
+                                   patterns={"resolution": RES, "frame_code": True}))
+    assert not load_profile(write_profile(tmp_path, patterns={"resolution": RES})).patterns.frame_code  # no margin: off
