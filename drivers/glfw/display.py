@@ -21,15 +21,16 @@ onto the pattern's texel grid).
 from __future__ import annotations
 
 import threading
-from typing import Any, Mapping, Optional
+from typing import Any, Mapping, Optional, Sequence
 
 import numpy as np
 
 from drivers.glfw.settings import GlfwDisplaySettings, integer_scale, parse_settings, to_uint8
 from drivers.glfw.thread import GlfwThread
-from drivers.glfw.window import PatternWindow
+from drivers.glfw.window import Cell, PatternWindow
 from drivers.protocols import SCREENS_KEY
 from envmatte.errors import DeviceError
+from envmatte.frame_code import CELLS, cell_size, code_box, decode, levels, margin_problem
 
 
 class GlfwDisplay:
@@ -100,17 +101,21 @@ class GlfwDisplay:
             finally:
                 runner.release()
 
-    def show(self, image: np.ndarray) -> None:
+    def show(self, image: np.ndarray, *, code: Optional[int] = None) -> None:
         """Show ``(h, w, 3)`` float ``[0, 1]`` (or uint8) RGB texel-exact in the region; return once it is on screen.
 
         The image fills the region at an integer scale (1 texel -> k x k
         pixels; a region of the image's own size maps texels to pixels 1:1);
-        anything else raises a :class:`DeviceError`.
+        anything else raises a :class:`DeviceError`. ``code`` (1 to 255) is
+        the frame code, drawn in the same frame in the margin below the
+        region (:mod:`envmatte.frame_code`); a window without room for it
+        there raises a :class:`DeviceError`.
         """
         data = to_uint8(self.name, image)
         scale = integer_scale(self.name, self.settings.pattern_region, data.shape)
+        cells = () if code is None else self._code_cells(data.shape[0], code)
         expected = np.repeat(np.repeat(data, scale, axis=0), scale, axis=1) if self.settings.verify else None
-        self._frame(data, scale, expected, what="show a pattern")
+        self._frame(data, scale, expected, what="show a pattern", cells=cells)
 
     def blank(self) -> None:
         """Show black (the whole window)."""
@@ -153,6 +158,23 @@ class GlfwDisplay:
         blocks = pixels.reshape(n, k, n, k, 3).astype(np.float32).mean(axis=(1, 3))
         return blocks / np.float32(255.0)
 
+    def margin_code(self, resolution: int) -> Optional[int]:
+        """The frame code the margin shows now, read back from the screen; None while closed or where none reads.
+
+        What a camera emulated on the virtual rig photographs in the margin
+        (:class:`drivers.protocols.ScreenSource`), so a code that never
+        reached the screen is never photographed.
+        """
+        if not self.is_open or margin_problem(resolution, self.settings.size, self.settings.pattern_region):
+            return None
+        runner, window = self._open_parts("read the frame code back")
+        boxes = self._code_boxes(resolution)
+        x0, y0 = boxes[0][0], boxes[0][1]
+        strip = (x0, y0, boxes[-1][0] + boxes[-1][2] - x0, boxes[0][3])
+        pixels = self._call(runner, window.read_back, strip, what="read the frame code back", timeout=self.settings.timeout_s)
+        means = [pixels[h // 4 : h - h // 4, x - x0 + w // 4 : x - x0 + w - w // 4].mean() for x, _, w, h in boxes]
+        return decode(np.asarray(means) / 255.0)[0]
+
     def verify(self, expected: np.ndarray) -> None:
         """Raise a :class:`DeviceError` unless the region reads back as ``expected`` (``(h, w, 3) uint8``).
 
@@ -180,12 +202,35 @@ class GlfwDisplay:
             raise DeviceError(self.name, f"cannot {what}: the display is not open (call open() first)")
         return runner, window
 
-    def _frame(self, data: Optional[np.ndarray], scale: int, expected: Optional[np.ndarray], what: str) -> None:
+    def _code_boxes(self, resolution: int) -> list[tuple[int, int, int, int]]:
+        """Each code cell's ``(x, y, w, h)`` in window pixels."""
+        x, y, rw, rh = self.settings.pattern_region
+        k = rw / resolution
+        c = cell_size(resolution)
+        r0, r1, c0, _ = code_box(resolution)
+        top, bottom = y + round(r0 * k), y + round(r1 * k)
+        edges = [x + round((c0 + i * c) * k) for i in range(CELLS + 1)]
+        return [(left, top, right - left, bottom - top) for left, right in zip(edges, edges[1:])]
+
+    def _code_cells(self, resolution: int, code: int) -> list[Cell]:
+        problem = margin_problem(resolution, self.settings.size, self.settings.pattern_region)
+        if problem is not None:
+            w, h = self.settings.size
+            raise DeviceError(
+                self.name,
+                f"cannot draw frame code {code}: {problem} (window {w}x{h}, region {list(self.settings.pattern_region)}); "
+                "move the region up or set patterns.frame_code false",
+            )
+        return [(*box, float(level)) for box, level in zip(self._code_boxes(resolution), levels(code))]
+
+    def _frame(
+        self, data: Optional[np.ndarray], scale: int, expected: Optional[np.ndarray], what: str, cells: Sequence[Cell] = ()
+    ) -> None:
         runner, window = self._open_parts(what)
         s = self.settings
 
         def frame() -> None:
-            window.present(data, scale)
+            window.present(data, scale, cells)
             if expected is not None:
                 window.verify(expected, s.verify_timeout_s)
 

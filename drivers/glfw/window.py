@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Any, Optional
+from typing import Any, Optional, Sequence
 
 import glfw
 import moderngl
@@ -23,6 +23,9 @@ from drivers.glfw import xlib
 from drivers.glfw.settings import GlfwDisplaySettings
 from envmatte.errors import DeviceError
 from envmatte.shaders import full_screen_vertex
+
+#: A grey rectangle ``(x, y, w, h, level)`` in window pixels from the top-left corner, level in [0, 1].
+Cell = tuple[int, int, int, int, float]
 
 _GL_DITHER = 0x0BD0
 _GL_MULTISAMPLE = 0x809D
@@ -273,8 +276,13 @@ class PatternWindow:
 
     # -- frames ------------------------------------------------------------
 
-    def present(self, data: Optional[np.ndarray], scale: int = 1) -> None:
-        """Draw ``data`` (uint8, (n, m, 3)) scaled by ``scale`` into the region, or black; swap; wait."""
+    def present(self, data: Optional[np.ndarray], scale: int = 1, cells: Sequence[Cell] = ()) -> None:
+        """Draw ``data`` (uint8, (n, m, 3)) scaled by ``scale`` into the region, or black, and ``cells``; swap; wait.
+
+        ``cells`` are grey rectangles ``(x, y, w, h, level)`` from the window's
+        top-left corner, level in [0, 1]: the frame code in the margin, drawn
+        in the same frame as the pattern.
+        """
         ctx = self.ctx
         assert ctx is not None and self.handle is not None
         glfw.make_context_current(self.handle)
@@ -307,6 +315,10 @@ class PatternWindow:
             texture.use(0)
             self._vao.render(moderngl.TRIANGLES, vertices=3)
             ctx.scissor = None
+        for x, y, cw, ch, level in cells:
+            ctx.scissor = (x, h - y - ch, cw, ch)
+            ctx.clear(level, level, level, 1.0)
+        ctx.scissor = None
         glfw.swap_buffers(self.handle)
         ctx.finish()
         try:
@@ -317,11 +329,11 @@ class PatternWindow:
         if errors:
             raise DeviceError(self.device, "presenting the frame failed: " + "; ".join(errors))
 
-    def read_back(self) -> np.ndarray:
-        """The region's pixels as the X screen holds them, ``(h, w, 3) uint8``."""
+    def read_back(self, rect: Optional[tuple[int, int, int, int]] = None) -> np.ndarray:
+        """The pixels of ``rect`` (default the region) as the X screen holds them, ``(h, w, 3) uint8``."""
         if not self._display:
             raise DeviceError(self.device, "reading the screen back needs X11 (GLFW runs on another platform)")
-        x, y, rw, rh = self.region
+        x, y, rw, rh = self.region if rect is None else rect
         ox, oy = self.screen_origin
         try:
             return xlib.grab(self._display, ox + x, oy + y, rw, rh)

@@ -13,6 +13,7 @@ from drivers.glfw.settings import parse_settings
 from drivers.glfw.thread import GlfwThread
 from drivers.protocols import Display
 from envmatte.errors import DeviceError, DeviceTimeout
+from envmatte.frame_code import CELLS, cell_size, code_box, levels
 from extraction.patterns import PatternSequence
 
 #: back / left / right as borderless windows side by side on the one wide Xvfb screen.
@@ -62,6 +63,34 @@ def test_region_inside_a_window_is_exact_and_the_rest_black(displays, screen):
     outside = window.copy()
     outside[50:562, 40:552] = 0
     assert not outside.any(), "the window outside the region must be black"
+
+
+def test_the_frame_code_is_drawn_in_the_margin_below_the_region_in_the_same_frame(displays, screen):
+    # a lab monitor's layout scaled down: 64 texels at 4 pixels each, 64 pixels of margin below
+    display = displays("back", **_windowed(0, size=360, region=[40, 20, 256, 256], verify=True))
+    display.open()
+    image = PatternSequence(64).render("stripe-x-0")
+    display.show(image, code=0b10110010)
+    window = screen.pixels()[0:360, 0:360]
+    assert np.array_equal(window[20:276, 40:296], _expected(image, 4))  # the pattern is untouched
+    cell, gap = 4 * cell_size(64), 4 * (code_box(64)[0] - 64)
+    top = 20 + 256 + gap
+    row = window[top + cell // 2, 40 : 40 + CELLS * cell : cell, 0]
+    assert (row // 255).tolist() == levels(0b10110010).astype(int).tolist()
+    outside = window.copy()
+    outside[20:276, 40:296] = 0
+    outside[top : top + cell, 40 : 40 + CELLS * cell] = 0
+    assert not outside.any()  # the rest of the margin stays black
+    assert display.margin_code(64) == 0b10110010
+    display.show(image)
+    assert display.margin_code(64) is None  # no code: the margin is black
+
+
+def test_a_window_without_room_below_the_region_refuses_the_code(displays, screen):
+    display = displays("back", **_windowed(0, size=256))
+    display.open()
+    with pytest.raises(DeviceError, match="frame code 7: the frame code needs 6 texels .24 pixels. below the pattern region"):
+        display.show(PatternSequence(64).render("solid-0"), code=7)
 
 
 def test_fullscreen_on_the_matched_monitor_with_the_default_centred_square(displays, screen):
