@@ -80,7 +80,7 @@ def _need(photos: Photos, face: str, name: str, exposure_s: float) -> np.ndarray
     raise CalibrationError(f"the calibration lacks shot {Shot(face, name, (0, 0, 0), exposure_s).key}; take it again")
 
 
-def _face_mask(white: np.ndarray, black: np.ndarray) -> np.ndarray:
+def face_mask(white: np.ndarray, black: np.ndarray) -> np.ndarray:
     """Pixels that see the face: white minus black above a quarter of its bright end."""
     d = (white - black).mean(axis=-1)
     return d > 0.25 * np.percentile(d, 99)
@@ -137,7 +137,7 @@ def calibrate(
         """Each named shot of a face at the base exposure, linearised and averaged over the face."""
         light = {name: linearize(_need(photos, face, name, base), response) for name in names}
         if face not in masks:
-            masks[face] = _face_mask(light[grey_name(ramp[-1])], light[grey_name(ramp[0])])
+            masks[face] = face_mask(light[grey_name(ramp[-1])], light[grey_name(ramp[0])])
         if not np.any(masks[face]):
             raise CalibrationError(f"face {face}: no pixel sees it (its white is no brighter than its black)")
         return {name: u[masks[face]].mean(axis=0) for name, u in light.items()}

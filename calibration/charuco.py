@@ -19,18 +19,33 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from calibration.registration import Registration
 from envmatte.errors import RegistrationError
 
 #: OpenCV's 4x4-bit marker dictionary, 50 markers (up to 10 x 10 squares): big bits, found in small views.
 DICTIONARY = cv2.aruco.DICT_4X4_50
 
 
+def board_fits(resolution: int, squares: int) -> bool:
+    """Whether a board of ``squares`` fits ``resolution`` texels: squares of 16 texels at least, so a marker bit has 2.
+
+    With fewer the bits are drawn one and two texels wide by turns, and the
+    detector misses the markers however fine the camera (64 texels, 4 squares).
+
+    Examples
+    --------
+    >>> board_fits(64, 4), board_fits(80, 4)
+    (False, True)
+    """
+    return squares >= 3 and resolution // (squares + 1) >= 16
+
+
 def _board(resolution: int, squares: int) -> tuple[cv2.aruco.CharucoBoard, int, int]:
     """The board, its square in texels and its margin in texels."""
     square = resolution // (squares + 1)
-    if squares < 3 or square < 8:
+    if not board_fits(resolution, squares):
         raise RegistrationError(
-            f"a ChArUco board of {squares} squares needs at least {8 * (squares + 1)} texels, got {resolution}; "
+            f"a ChArUco board of {squares} squares needs at least {16 * (squares + 1)} texels, got {resolution}; "
             "use fewer squares or a higher resolution"
         )
     board = cv2.aruco.CharucoBoard(
@@ -191,3 +206,114 @@ def cross_check(detection: CharucoDetection, u: np.ndarray, v: np.ndarray) -> np
 
     out = np.hypot(sample(u) - detection.texels[:, 0], sample(v) - detection.texels[:, 1])
     return np.where(ok, out, np.nan)
+
+
+#: Squares per side of the calibration job's board: the largest squares that leave 3 x 3 inner corners
+#: (a 4 x 4 marker bit is then 1/32 of the board's side; the detector needs about 3.5 pixels a bit).
+BOARD_SQUARES = 4
+#: Marker bits across a square: 4 x 4 data bits, a border bit each side, in three quarters of the square.
+_BITS_A_SQUARE = 6 / 0.75
+
+
+def board_name(squares: int = BOARD_SQUARES) -> str:
+    """The pattern name of a board in a calibration plan, ``charuco-<squares>``."""
+    return f"charuco-{squares}"
+
+
+def board_squares(name: str) -> int | None:
+    """The squares of a board's pattern name, None for any other pattern.
+
+    Examples
+    --------
+    >>> board_squares("charuco-4"), board_squares("stripe-x-3")
+    (4, None)
+    """
+    prefix, _, count = name.partition("-")
+    return int(count) if prefix == "charuco" and count.isdigit() else None
+
+
+@dataclass(frozen=True)
+class BoardCheck:
+    """What the calibration job's board says about the camera's view of the backdrop.
+
+    Attributes
+    ----------
+    squares : int
+    pixels_a_bit : float
+        Camera pixels across one marker bit (from the backdrop's extent in
+        the photographs); NaN where no board was shown.
+    detection : CharucoDetection or None
+        None where the board was not found (``note`` says why).
+    registration_error : ndarray of shape (n,), float64, or None
+        Per corner, ``|registration(corner) - corner's exact texel|`` (:func:`cross_check`).
+    pose_error : ndarray of shape (m,), float64, or None
+        Over the registered backdrop, how far the board's homography (the
+        initial pose, no lens distortion) puts each pixel from the
+        registration, in texels.
+    note : str
+        Empty, or what a technician should know (not found, not registered).
+    """
+
+    squares: int
+    pixels_a_bit: float
+    detection: CharucoDetection | None = None
+    registration_error: np.ndarray | None = None
+    pose_error: np.ndarray | None = None
+    note: str = ""
+
+    def lines(self) -> list[str]:
+        """The check in words, for the calibration report."""
+        seen = f", {self.pixels_a_bit:.1f} camera pixels a marker bit" if np.isfinite(self.pixels_a_bit) else ""
+        head = f"ChArUco board ({self.squares} x {self.squares} squares{seen})"
+        out = [head + ":"]
+        d = self.detection
+        if d is not None:
+            out.append(f"  {len(d.ids)} of {(self.squares - 1) ** 2} inner corners found; focus {d.focus:.3f} "
+                       "(median edge sharpness at the corners: 0.5 as sharp as the pixels, 0.4 / sigma for a blur of sigma pixels)")
+        for label, errors in (("the registration at the board's corners", self.registration_error),
+                              ("the board's homography against the registration", self.pose_error)):
+            if errors is not None and np.isfinite(errors).any():
+                e = errors[np.isfinite(errors)]
+                out.append(f"  {label}: median {np.median(e):.3f}, p95 {np.percentile(e, 95):.3f}, max {e.max():.3f} texel")
+        if self.note:
+            out.append(f"  {self.note}")
+        return out
+
+
+def check_board(photo: np.ndarray, backdrop: np.ndarray, resolution: int, *, squares: int = BOARD_SQUARES,
+                registration: Registration | None = None) -> BoardCheck:
+    """Detect the board in ``photo`` and cross-check it with a registration of the same camera.
+
+    Parameters
+    ----------
+    photo : (H, W, 3) float
+        Linear photograph of the backdrop showing :func:`render_charuco` ``(resolution, squares=squares)``.
+    backdrop : (H, W) bool
+        The camera pixels that see the backdrop (its size in the photograph
+        says how many pixels a marker bit has).
+    resolution : int
+    squares : int, keyword-only
+    registration : Registration, optional
+        From the same camera's Gray-code photographs; None skips the cross-checks.
+
+    Returns
+    -------
+    BoardCheck
+        Never raises for a board not found: ``note`` says why, and what to do.
+    """
+    side = np.sqrt(max(int(np.count_nonzero(backdrop)), 1))
+    pixels_a_bit = side / (squares + 1) / _BITS_A_SQUARE
+    try:
+        detection = detect_charuco(photo, resolution, squares=squares)
+    except RegistrationError as exc:
+        note = (f"not detected ({exc}); the camera sees a marker bit over {pixels_a_bit:.1f} pixels and the detector "
+                "needs about 3.5: a finer camera (or one closer to the backdrop) for the board's initial pose and focus figure")
+        return BoardCheck(squares, pixels_a_bit, note=note)
+    if registration is None:
+        return BoardCheck(squares, pixels_a_bit, detection, note="no registration to cross-check the board with")
+    on = registration.valid
+    rows, cols = np.nonzero(on)
+    points = np.stack([cols, rows], axis=-1).astype(np.float64)[:, None]
+    mapped = cv2.perspectiveTransform(points, detection.homography)[:, 0]
+    pose = np.hypot(mapped[:, 0] - registration.u[on], mapped[:, 1] - registration.v[on])
+    return BoardCheck(squares, pixels_a_bit, detection, cross_check(detection, registration.u, registration.v), pose)

@@ -11,6 +11,12 @@ shot (:func:`calibration.calibrate.calibrate`).
 - On every face, at the base exposure: the grey ramp (the monitor's gamma and
   black level), the three primaries (the camera's cross-talk) and the two
   stripe colours of the patterns (the magenta/green balance of the face).
+- Optionally, on the reference face at the base exposure, patterns rather
+  than uniform colours (a :class:`Shot` with a ``pattern``): the Gray-code
+  stripes of the sessions (with the ramp's black and white, the camera's
+  registration to the backdrop) and a ChArUco board
+  (:mod:`calibration.charuco`: the initial pose, cross-checked against that
+  registration, and a focus figure).
 """
 
 from __future__ import annotations
@@ -19,7 +25,7 @@ from dataclasses import dataclass
 from typing import Sequence
 
 from envmatte.errors import UsageError
-from extraction.patterns import GREEN, MAGENTA, Color
+from extraction.patterns import GREEN, MAGENTA, WHITE, Color
 
 PRIMARIES: dict[str, Color] = {"red": (1.0, 0.0, 0.0), "green": (0.0, 1.0, 0.0), "blue": (0.0, 0.0, 1.0)}
 
@@ -30,12 +36,16 @@ class Shot:
 
     ``name`` is ``grey-<v>`` (a ramp step; ``grey-0.000`` is black), a
     primary (``red``, ``green``, ``blue``) or ``stripe-0`` / ``stripe-1``.
+    A shot with a ``pattern`` shows that image instead (a session pattern's
+    name such as ``stripe-x-3``, or a board's, ``charuco-4``); its name is the
+    pattern's and ``level`` the brightest drive in it.
     """
 
     face: str
     name: str
     level: Color
     exposure_s: float
+    pattern: str | None = None
 
     @property
     def key(self) -> str:
@@ -55,6 +65,7 @@ def calibration_plan(
     greys: int = 6,
     stops: int = 4,
     stripe_colors: tuple[Color, Color] = (MAGENTA, GREEN),
+    patterns: Sequence[str] = (),
 ) -> list[Shot]:
     """The shots of a photometric calibration.
 
@@ -72,11 +83,14 @@ def calibration_plan(
         ``exposure_s * 2**stops`` in steps of x1.5 and x4/3 in turn.
     stripe_colors : pair of RGB triples
         The patterns' stripe colours (magenta and green).
+    patterns : sequence of str
+        Pattern names to photograph on the reference face at the base
+        exposure, last (see the module notes).
 
     Returns
     -------
     list of Shot
-        The bracket first, then face by face; no two shots share a key.
+        The bracket first, then face by face, then the patterns; no two shots share a key.
 
     Examples
     --------
@@ -102,4 +116,5 @@ def calibration_plan(
             shots += [Shot(face, grey_name(v), (v, v, v), exposure_s) for v in ramp]
         shots += [Shot(face, name, level, exposure_s) for name, level in PRIMARIES.items()]
         shots += [Shot(face, f"stripe-{i}", tuple(c), exposure_s) for i, c in enumerate(stripe_colors)]
+    shots += [Shot(faces[0], name, WHITE, exposure_s, pattern=name) for name in dict.fromkeys(patterns)]
     return shots

@@ -4,7 +4,10 @@ The PNG is drawn with OpenCV (no plotting library): on top the three
 channels' recovered responses (stored value -> linear exposure) with their
 valid ranges, below the fraction of clipped pixels of every shot, one bar each
 (red where more than 1% clipped: a shot to look at if it was meant to be
-unclipped).
+unclipped). With the calibration's registration of the backdrop, a
+``registration.png`` beside it (:mod:`calibration.registration_report`: the
+camera's view with the decoded grid, the error map), and the ChArUco board's
+cross-check and focus figure (:class:`calibration.charuco.BoardCheck`) in the text.
 """
 
 from __future__ import annotations
@@ -15,7 +18,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from calibration.charuco import BoardCheck
 from calibration.photometry import apply_table
+from calibration.registration import Registration
+from calibration.registration_report import registration_image
 from calibration.stored import PhotometricCalibration
 from envmatte.atomic import atomic_write_text
 from envmatte.images import write_png
@@ -24,8 +30,8 @@ CHANNEL_COLORS = ((220, 40, 40), (30, 160, 30), (40, 70, 220))  # RGB
 FONT = cv2.FONT_HERSHEY_SIMPLEX
 
 
-def report_text(calibration: PhotometricCalibration) -> str:
-    """A plain-text summary: the response, the cross-talk, each face, the clipped shots."""
+def report_text(calibration: PhotometricCalibration, *, board: BoardCheck | None = None) -> str:
+    """A plain-text summary: the response, the cross-talk, each face, the clipped shots, the board's check."""
     c = calibration
     lines = [
         f"photometric calibration {c.id}",
@@ -46,6 +52,8 @@ def report_text(calibration: PhotometricCalibration) -> str:
     clipped = {k: v for k, v in c.clipped.items() if v > 0}
     lines.append(f"clipped pixels: {len(clipped)} of {len(c.clipped)} shots have some")
     lines += [f"  {k}: {100 * v:.1f}%" for k, v in clipped.items()]
+    if board is not None:
+        lines += board.lines()
     return "\n".join(lines) + "\n"
 
 
@@ -91,8 +99,24 @@ def report_image(calibration: PhotometricCalibration, *, width: int = 640, heigh
     return image
 
 
-def write_report(calibration: PhotometricCalibration, path: str | os.PathLike) -> tuple[Path, Path]:
+def write_report(
+    calibration: PhotometricCalibration,
+    path: str | os.PathLike,
+    *,
+    board: BoardCheck | None = None,
+    registered: tuple[np.ndarray, Registration] | None = None,
+) -> tuple[Path, Path]:
     """Write ``path`` (a PNG of :func:`report_image`) and beside it a ``.txt`` of :func:`report_text`.
+
+    Parameters
+    ----------
+    calibration : PhotometricCalibration
+    path : path
+    board : BoardCheck, optional
+        Its lines go into the text.
+    registered : (white, Registration), optional
+        The backdrop's linear white photograph and its registration: drawn
+        as ``registration.png`` beside ``path``.
 
     Returns
     -------
@@ -100,5 +124,7 @@ def write_report(calibration: PhotometricCalibration, path: str | os.PathLike) -
     """
     png = Path(path)
     write_png(png, report_image(calibration))
-    txt = atomic_write_text(png.with_suffix(".txt"), report_text(calibration))
+    txt = atomic_write_text(png.with_suffix(".txt"), report_text(calibration, board=board))
+    if registered is not None:
+        write_png(png.with_name("registration.png"), registration_image(*registered))
     return png, txt

@@ -5,6 +5,7 @@ commands interpreted by :class:`CalibrationJob` through a dict of handlers::
 
     Prompt       the operator removes the object (the button, or the terminal)
     Fill         one face shows a uniform drive level, every other monitor is dark
+    Show         the backdrop shows a pattern: a session's Gray-code stripe or the ChArUco board
     SetExposure  the camera exposes for that many seconds from now on
     Settle       wait the profile's settle time after a Fill
     Photograph   trigger, download, check, store the photograph of one Shot
@@ -25,6 +26,14 @@ camera reports back (a PTP body rounds to its shutter speeds). A virtual
 camera's exposure time is its gain ``exposure``. The camera is put back to
 the base exposure at the end.
 
+The backdrop's Gray-code stripes and a ChArUco board are photographed last,
+at the base exposure: the stripes register the camera to the backdrop
+(:func:`calibration.registration.register`, drawn as ``registration.png``),
+the board is detected for the initial pose, cross-checked against that
+registration, and for a focus figure (:func:`calibration.charuco.check_board`);
+a camera too coarse for the board's markers gets a note in the report
+instead. Neither changes the photometric calibration.
+
 Storage: :mod:`rigd.calibrations`.
 """
 
@@ -41,17 +50,19 @@ from typing import Any, Callable, Iterable, Iterator, Mapping, Union
 
 import numpy as np
 
-from calibration.calibrate import calibrate
-from calibration.plan import Shot, calibration_plan
+from calibration.calibrate import calibrate, face_mask, linearize_with
+from calibration.charuco import BOARD_SQUARES, BoardCheck, board_fits, board_name, board_squares, check_board, render_charuco
+from calibration.plan import Shot, calibration_plan, grey_name
+from calibration.registration import register
 from calibration.report import write_report
 from calibration.stored import PhotometricCalibration, save_calibration
 from drivers.protocols import ExposureTime
-from envmatte.errors import CalibrationError, DeviceError, EnvMatteError, StateError, UsageError
+from envmatte.errors import CalibrationError, DeviceError, EnvMatteError, RegistrationError, StateError, UsageError
 from envmatte.images import write_png
-from extraction.patterns import Color
+from extraction.patterns import FIRST_SOLID, SECOND_SOLID, Color
 from rigd.calibrations import FILE, PARTIAL, calibrations_root, folder_name
-from rigd.engine import _default_open
-from rigd.plan import REMOVE, Prompt, Settle
+from rigd.engine import _default_open, sequence_of
+from rigd.plan import REMOVE, Prompt, Settle, Show
 from rigd.profile import RigProfile
 from rigd.store import EventLog, fingerprint
 
@@ -83,14 +94,15 @@ class Photograph:
     shot: Shot
 
 
-CalibrationCommand = Union[Prompt, Fill, SetExposure, Settle, Photograph]
+CalibrationCommand = Union[Prompt, Fill, Show, SetExposure, Settle, Photograph]
 
 
 def calibration_commands(shots: Iterable[Shot], *, settle_s: float = 0.0) -> Iterator[CalibrationCommand]:
     """The commands that photograph ``shots`` in order, the object removed first.
 
-    A ``SetExposure`` only where the exposure changes, a ``Fill`` (and its
-    ``Settle``) only where what is shown changes.
+    A ``SetExposure`` only where the exposure changes, a ``Fill`` (a
+    ``Show`` for a shot of a pattern, and its ``Settle``) only where what is
+    shown changes.
 
     Examples
     --------
@@ -100,23 +112,33 @@ def calibration_commands(shots: Iterable[Shot], *, settle_s: float = 0.0) -> Ite
     """
     yield Prompt(REMOVE, object_present=False)
     exposure: float | None = None
-    shown: tuple[str, Color] | None = None
+    shown: tuple[str, Color | str] | None = None
     for shot in shots:
         if shot.exposure_s != exposure:
             exposure = shot.exposure_s
             yield SetExposure(exposure)
-        if (shot.face, shot.level) != shown:
-            shown = (shot.face, shot.level)
-            yield Fill(shot.face, shot.level)
+        if (shot.face, shot.pattern or shot.level) != shown:
+            shown = (shot.face, shot.pattern or shot.level)
+            yield Fill(shot.face, shot.level) if shot.pattern is None else Show(shot.face, shot.pattern)
             if settle_s > 0:
                 yield Settle(settle_s)
         yield Photograph(shot)
 
 
 def profile_shots(profile: RigProfile, *, exposure_s: float, greys: int = 6, stops: int = 4) -> list[Shot]:
-    """The calibration plan of ``profile``'s monitors (the backdrop first) around the base exposure."""
+    """The calibration plan of ``profile``'s monitors (the backdrop first) around the base exposure.
+
+    Last, on the backdrop: its sessions' Gray-code stripes and the ChArUco board (see the module notes).
+    """
     faces = [m.role for m in profile.monitors]
-    return calibration_plan(faces, exposure_s=exposure_s, greys=greys, stops=stops, stripe_colors=profile.patterns.stripe_colors)
+    sequence = sequence_of(profile)
+    patterns = [p.name for axis in ("x", "y") for p in sequence.stripes(axis)]
+    if board_fits(sequence.resolution, BOARD_SQUARES):
+        patterns.append(board_name(BOARD_SQUARES))
+    return calibration_plan(
+        faces, exposure_s=exposure_s, greys=greys, stops=stops, stripe_colors=profile.patterns.stripe_colors,
+        patterns=patterns,
+    )
 
 
 def dry_run(profile: RigProfile, *, greys: int = 6, stops: int = 4) -> list[CalibrationCommand]:
@@ -128,6 +150,8 @@ def describe(command: CalibrationCommand, *, base: str = "") -> str:
     """One line for dry runs and logs; ``base`` is appended to exposures (``" x base"``)."""
     if isinstance(command, Fill):
         return f"fill     {command.face:8s} ({', '.join(f'{v:.3f}' for v in command.level)})"
+    if isinstance(command, Show):
+        return f"show     {command.face:8s} {command.pattern}"
     if isinstance(command, SetExposure):
         return f"exposure {command.seconds:.6g}{base}"
     if isinstance(command, Photograph):
@@ -156,6 +180,8 @@ class CalibrationResult:
     photos : int
         Photographs taken.
     retries : int
+    board : BoardCheck or None
+        The ChArUco board's check of the camera's view (None where the plan had no board).
     """
 
     path: Path
@@ -163,6 +189,7 @@ class CalibrationResult:
     report: Path
     photos: int
     retries: int = 0
+    board: BoardCheck | None = None
 
 
 @dataclass
@@ -212,6 +239,7 @@ class CalibrationJob:
         self.handlers: dict[type, Callable[[Any], None]] = {
             Prompt: self._prompt,
             Fill: self._fill,
+            Show: self._show_pattern,
             SetExposure: self._set_exposure,
             Settle: self._settle,
             Photograph: self._photograph,
@@ -306,16 +334,25 @@ class CalibrationJob:
         self.events.append("confirmed", message=cmd.message)
 
     def _fill(self, cmd: Fill) -> None:
+        self._display(cmd.face, lambda width, height: np.full((height, width, 3), cmd.level, dtype=np.float32))
+
+    def _show_pattern(self, cmd: Show) -> None:
+        squares = board_squares(cmd.pattern)
+        n = self.profile.patterns.resolution
+        image = sequence_of(self.profile).render(cmd.pattern) if squares is None else render_charuco(n, squares=squares)
+        self._display(cmd.face, lambda width, height: image)
+
+    def _display(self, lit: str, image: Callable[[int, int], np.ndarray]) -> None:
+        """Show ``image(width, height)`` on face ``lit``, every other monitor dark."""
         displays = self._devices.displays
-        if cmd.face not in displays:
-            raise DeviceError(f"{cmd.face} monitor", "the calibration shows on it, but the rig has no such display")
+        if lit not in displays:
+            raise DeviceError(f"{lit} monitor", "the calibration shows on it, but the rig has no such display")
         for face, display in displays.items():
-            if face == cmd.face:
-                width, height = display.resolution
-                display.show(np.full((height, width, 3), cmd.level, dtype=np.float32))
+            if face == lit:
+                display.show(image(*display.resolution))
             elif self._lit is None or face in self._lit:
                 display.blank()
-        self._lit = {cmd.face}
+        self._lit = {lit}
 
     def _set_exposure(self, cmd: SetExposure) -> None:
         self._exposure = float(self._camera().set_exposure_time(cmd.seconds))
@@ -365,10 +402,40 @@ class CalibrationJob:
 
     # -- storing ------------------------------------------------------------------
 
+    def _check_board(self, calibration: PhotometricCalibration) -> tuple[BoardCheck | None, Any]:
+        """The board's check of the camera's view, and the registration from the stripes (None where it failed)."""
+        patterns = {s.pattern: image for s, image in self._photos.items() if s.pattern is not None}
+        board = patterns.pop(board_name(BOARD_SQUARES), None)
+        if board is None:
+            n = self.profile.patterns.resolution
+            note = f"not shown: the patterns' {n} texels are too few for its markers; calibrate at a higher patterns.resolution"
+            return BoardCheck(BOARD_SQUARES, float("nan"), note=note), None
+        back, base = self.profile.monitors[0].role, calibration.exposure_s
+        ends = {s.name: image for s, image in self._photos.items() if s.face == back and s.pattern is None
+                and np.isclose(s.exposure_s, base) and s.name in (grey_name(0.0), grey_name(1.0))}
+        photos = {name: linearize_with(image, calibration) for name, image in patterns.items()}
+        photos[FIRST_SOLID], photos[SECOND_SOLID] = (linearize_with(ends[grey_name(v)], calibration) for v in (1.0, 0.0))
+        registration, note = None, ""
+        try:
+            registration = register(photos, sequence_of(self.profile))
+        except RegistrationError as exc:
+            note = f"the stripes did not register ({exc})"
+        backdrop = face_mask(photos[FIRST_SOLID], photos[SECOND_SOLID])
+        check = check_board(linearize_with(board, calibration), backdrop, self.profile.patterns.resolution,
+                            squares=BOARD_SQUARES, registration=registration)
+        if note:
+            check = replace(check, note=f"{check.note}; {note}" if check.note else note)
+        return check, (photos[FIRST_SOLID], registration) if registration is not None else None
+
     def _store(self, calibration: PhotometricCalibration) -> CalibrationResult:
         work = self._work
         save_calibration(calibration, work / FILE)
-        report, _ = write_report(calibration, work / "report.png")
+        board, registered = self._check_board(calibration)
+        report, _ = write_report(calibration, work / "report.png", board=board, registered=registered)
+        if board is not None:
+            d = board.detection
+            self.events.append("board", squares=board.squares, corners=0 if d is None else len(d.ids),
+                               focus=None if d is None else d.focus, note=board.note)
         self.events.append("calibrated", id=str(calibration.id), photos=len(self._photos))
         final = work.parent / folder_name(calibration)
         os.rename(work, final)  # the folder appears complete, or not at all
@@ -384,6 +451,7 @@ class CalibrationJob:
             report=final / report.name,
             photos=len(self._photos),
             retries=self._retries,
+            board=board,
         )
 
 

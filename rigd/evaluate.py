@@ -243,6 +243,7 @@ def evaluate_scene(
     realism: Realism | None = None,
     camera_shape: tuple[int, int] | None = None,
     calibrated: bool = False,
+    frame_code: bool = False,
 ):
     """Capture ``scene`` on the virtual rig into ``root``, extract it and score it.
 
@@ -263,6 +264,8 @@ def evaluate_scene(
         Calibrate the rig photometrically first (:func:`calibrate_rig`) and
         record the measured response in the session, instead of the
         camera's declared one.
+    frame_code : bool
+        Show the frame code in the backdrop's margin (a posed camera sees it).
 
     Returns
     -------
@@ -279,7 +282,7 @@ def evaluate_scene(
         # measured response is still valid.
         rig.sensor.exposure = HEADROOM
     response = calibrate_rig(rig).response().model_dump(mode="json") if calibrated else None
-    session = simulate_session(rig, root, sequence=PatternSequence(resolution, levels=levels), response=response)
+    session = simulate_session(rig, root, sequence=PatternSequence(resolution, levels=levels, frame_code=frame_code), response=response)
     matte = extract_session(session, settings)
     scores, _ = score(rig, matte, alpha_baseline(session))
     return scores, matte, rig

@@ -2,7 +2,7 @@ import cv2
 import numpy as np
 import pytest
 
-from calibration.charuco import cross_check, detect_charuco, render_charuco
+from calibration.charuco import check_board, cross_check, detect_charuco, render_charuco
 from calibration.registration import identity
 from envmatte.errors import RegistrationError
 
@@ -61,3 +61,14 @@ def test_no_board_is_explained():
         detect_charuco(np.full((120, 160, 3), 0.5, np.float32), N)
     with pytest.raises(RegistrationError, match="texels"):
         render_charuco(40)
+
+
+def test_a_camera_too_coarse_for_the_markers_gets_a_note_not_an_error():
+    board = render_charuco(N, squares=4)
+    small = np.diag([0.4, 0.4, 1.0]) @ TRUE  # the backdrop about 100 pixels across
+    photo = photograph(board, small, shape=(96, 128))
+    seen = cv2.warpPerspective(np.ones((N, N), np.float32), small, (128, 96)) > 0.5
+    check = check_board(photo, seen, N, squares=4)
+    assert check.detection is None and 2.0 < check.pixels_a_bit < 3.5
+    assert "not detected" in check.note and "needs about 3.5" in check.note
+    assert any("not detected" in line for line in check.lines())

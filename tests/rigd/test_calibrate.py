@@ -22,10 +22,11 @@ from drivers.registry import open_rig
 from drivers.virtual.devices import WORLD_KEY
 from envmatte.errors import CalibrationError
 from envmatte.images import read_image
-from rigd.calibrate import CalibrationJob, Fill, Photograph, SetExposure, dry_run, run_calibration
+from rigd.calibrate import CalibrationJob, Fill, Photograph, SetExposure, dry_run, profile_shots, run_calibration
 from rigd.calibrations import calibrations_root, choose_calibration, session_response, stored_calibrations
 from rigd.cli import main
-from rigd.engine import start_session
+from rigd.engine import sequence_of, start_session
+from rigd.plan import Show
 from rigd.profile import load_profile
 from rigd.store import EventLog, fingerprint
 
@@ -87,7 +88,12 @@ def test_the_calibration_is_stored_with_its_photographs_and_report(calibrated):
     folder = result.path.parent
     assert folder.parent == calibrations_root(profile) and folder.name.endswith(result.calibration.id.hex[:8])
     assert load_calibration(result.path) == result.calibration
-    plan = calibration_plan(FACES, exposure_s=1.0)
+    plan = profile_shots(profile, exposure_s=1.0)
+    photometric = calibration_plan(FACES, exposure_s=1.0)
+    assert plan[: len(photometric)] == photometric  # then the backdrop's stripes (32 texels: too few for the board)
+    stripes = [p.name for axis in "xy" for p in sequence_of(profile).stripes(axis)]
+    assert [s.pattern for s in plan[len(photometric) :]] == stripes
+    assert "ChArUco board (4 x 4 squares):\n  not shown: the patterns' 32 texels are too few" in (folder / "report.txt").read_text()
     assert result.photos == len(plan) == len(list((folder / "frames").rglob("*.png")))
     frame = read_image(folder / "frames" / f"{plan[0].key}.png")
     assert frame.shape == (36, 48, 3) and frame.dtype == np.uint16
@@ -168,7 +174,7 @@ def test_the_dry_run_lists_the_shots(tmp_path, capsys):
     path = _profile(tmp_path)
     assert main(["calibrate", "--profile", str(path), "--dry-run", "--greys", "4", "--stops", "2"]) == 0
     out = capsys.readouterr().out
-    plan = calibration_plan(FACES, exposure_s=1.0, greys=4, stops=2)
+    plan = profile_shots(load_profile(path), exposure_s=1.0, greys=4, stops=2)
     listed = [line.split()[-1] for line in out.splitlines() if " photo " in line]
     assert listed == [s.key for s in plan]
     assert f"{len(plan)} photographs at 9 exposures" in out
@@ -177,12 +183,13 @@ def test_the_dry_run_lists_the_shots(tmp_path, capsys):
     # Each photograph sees what the last Fill showed at the last exposure set; back to the base for the faces.
     shown = exposure = None
     for command in commands:
-        if isinstance(command, Fill):
-            shown = (command.face, command.level)
+        if isinstance(command, (Fill, Show)):
+            shown = (command.face, getattr(command, "pattern", None) or command.level)
         elif isinstance(command, SetExposure):
             exposure = command.seconds
         elif isinstance(command, Photograph):
-            assert shown == (command.shot.face, command.shot.level) and exposure == command.shot.exposure_s
+            shot = command.shot
+            assert shown == (shot.face, shot.pattern or shot.level) and exposure == shot.exposure_s
     assert sum(isinstance(c, SetExposure) for c in commands) == 10
 
 
@@ -199,7 +206,7 @@ def test_rigctl_calibrate_prints_where_it_went_and_the_figures(tmp_path, capsys)
 def test_a_failed_photograph_is_retaken(tmp_path):
     profile = load_profile(_profile(tmp_path, settings={"faults": {"corrupt_on": [2]}}))
     result = CalibrationJob(profile, greys=3, stops=1).run()
-    assert result.retries == 1 and result.photos == len(calibration_plan(FACES, exposure_s=1.0, greys=3, stops=1))
+    assert result.retries == 1 and result.photos == len(profile_shots(profile, exposure_s=1.0, greys=3, stops=1))
     events = EventLog.read(result.path.parent / "events.jsonl")
     assert [e["shot"] for e in events if e["kind"] == "retry"] == ["back/grey-1.000@0.5"]
 
@@ -238,3 +245,20 @@ def test_a_plan_too_small_is_refused_before_the_rig_is_opened(tmp_path, capsys):
     assert main(["calibrate", "--profile", str(path), "--greys", "2"]) == 1
     assert "need greys >= 3" in capsys.readouterr().err
     assert not calibrations_root(load_profile(path)).exists()
+
+
+def test_the_board_gives_the_initial_pose_and_focus_at_the_main_jobs_camera(tmp_path):
+    """At 288 x 216 (the README's main job) the 4-square board is found, and its corners, exact texels, check the registration."""
+    camera = {"resolution": [288, 216], "texture_resolution": 128, "spp": 4}  # as the main job: 4 rays a pixel smooth the edges
+    profile = load_profile(_profile(tmp_path, settings=camera, patterns={"resolution": 128}))
+    result = CalibrationJob(profile, greys=3, stops=1).run()
+    board = result.board
+    assert board.detection is not None and len(board.detection.ids) >= 6, board.note  # of 9: the markers are small here
+    assert board.note == "" and 3.5 < board.pixels_a_bit < 6
+    assert np.median(board.registration_error) < 0.25  # the registration at the corners' true texels
+    assert np.median(board.pose_error) < 0.75  # a homography ignores the lens: most of a texel at the corners
+    assert 0.4 < board.detection.focus <= 0.55  # the virtual lens is sharp
+    folder = result.path.parent
+    text = (folder / "report.txt").read_text()
+    assert f"{len(board.detection.ids)} of 9 inner corners found; focus" in text and "the board's homography against the registration" in text
+    assert read_image(folder / "registration.png").shape == (216 + 20, 2 * 288, 3)
