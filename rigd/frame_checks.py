@@ -39,6 +39,12 @@ from rigd.session import Session
 #: A backdrop photograph of the object may disagree with its reference on
 #: at most this fraction of the pixels the object leaves alone (noise stays
 #: far below it; a shift of one texel crosses it on every stripe edge).
+#: Known limit: "left alone" is judged from the two solids, so a clear part
+#: of the object that dims the backdrop by less than the coverage threshold
+#: but shifts it (a thick, tilted, anti-reflection coated plate: n = 1.1 in
+#: the virtual rig; plain glass loses 8% and is left out) disagrees on 3 to
+#: 16% and is taken for a knocked camera until the retries run out
+#: (tests/rigd/test_frame_checks.py, the plate scenes).
 MISALIGNED = 0.005
 
 

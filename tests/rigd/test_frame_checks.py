@@ -14,11 +14,19 @@ import json
 import numpy as np
 import pytest
 
-from calibration.frame_checks import locate_backdrop, read_code
+from calibration.frame_checks import background_mask, disagreement, locate_backdrop, read_code
 from calibration.photometry import linearize
+from drivers.virtual.camera import VirtualCamera
+from drivers.virtual.geometry import box, rotation
+from drivers.virtual.rig import VirtualRig
+from drivers.virtual.scenes import Dielectric, Scene, SceneObject
+from extraction.coverage import coverage_threshold, noise_level
 from extraction.frame_code import frame_value
 from extraction.matte import load_matte
+from extraction.patterns import PatternSequence
+from envmatte.errors import ProfileError
 from rigd.engine import Engine
+from rigd.frame_checks import MISALIGNED
 from rigd.profile import load_profile
 from rigd.session import Session
 from rigd.states import State
@@ -118,11 +126,34 @@ def test_a_shifted_frame_without_the_checks_grows_the_coverage(tmp_path):
 
 
 def test_a_frame_code_the_backdrop_has_no_room_for_is_refused_by_the_profile(tmp_path):
-    from envmatte.errors import ProfileError
-
     with pytest.raises(ProfileError, match="frame_code.*44 texels across, the patterns have 32"):
         load_profile(write_profile(tmp_path, patterns={"resolution": 32, "frame_code": True}))
     with pytest.raises(ProfileError, match="frame_code.*needs 6 texels .6 pixels. below the pattern region, the monitor has 0"):
         load_profile(write_profile(tmp_path, monitors=[{"role": "back", "driver": "virtual", "resolution": [RES, RES]}],
                                    patterns={"resolution": RES, "frame_code": True}))
     assert not load_profile(write_profile(tmp_path, patterns={"resolution": RES})).patterns.frame_code  # no margin: off
+
+
+@pytest.mark.parametrize("ior, alarm", [(1.5, False), (1.1, True)], ids=["glass", "coated-plate"])
+def test_a_clear_plate_behind_the_silhouette_shifts_the_stripes_the_alignment_check_reads(ior, alarm):
+    """The alignment check's known limit, pinned: a thick tilted plate shifts the backdrop behind it.
+
+    Plain glass (n = 1.5) loses 8% of the white to reflection, so the two
+    solids show its pixels as covered and the check leaves them out; a plate
+    that transmits within the coverage threshold (n = 1.1 here, as an
+    anti-reflection coated plate does) looks like open backdrop in the
+    solids, and its shifted stripes read as a knocked camera.
+    """
+    plate = SceneObject(box((0.0, 0.0, 0.0), (0.2, 0.2, 0.15), rotation((0.0, 1.0, 0.0), 35.0)), Dielectric(ior))
+    rig = VirtualRig(Scene("plate", "a thick clear plate, turned", (plate,)), RES, spp=4, camera=VirtualCamera(gamma=1.0))
+    sequence = PatternSequence(RES)
+
+    def shots(pattern):
+        shown = {"back": sequence.render(pattern)}
+        return tuple(rig.photograph(shown, with_object=o).astype(np.float32) / 65535 for o in (True, False))
+
+    (white, white_ref), (black, black_ref) = shots("solid-0"), shots("solid-1")
+    threshold = coverage_threshold(0.03, noise_level(white_ref))
+    mask = background_mask((white, black), (white_ref, black_ref), threshold=threshold)
+    worst = max(disagreement(*shots(p.name), mask, threshold=threshold) for p in sequence.stripes("x"))
+    assert (worst > MISALIGNED) is alarm, worst
