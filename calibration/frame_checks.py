@@ -16,7 +16,8 @@ on the same screen. Reading needs where each camera pixel's centre lies on
 the monitor's plane in the pattern's texels (``u`` columns, ``v`` rows),
 beyond the pattern region too: :func:`locate_backdrop` finds it from a
 photograph of the white backdrop (the quadrilateral's corners, a
-homography); a registration's planar model gives the same more precisely. A
+homography; within half a texel of the truth on the realistic virtual
+camera, its cells 4 texels or more). A
 camera that frames the pattern region exactly (the texture frame) sees no
 margin and no code. A cell is read as the mean of the pixels well inside it,
 between the two guards; a torn, blurred or badly shifted code reads as

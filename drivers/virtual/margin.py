@@ -26,6 +26,8 @@ from envmatte.frame_code import CELLS, cell_size, code_box, levels
 
 #: Rays per pixel side for the code's coverage (the cells are large: antialiasing, not noise).
 SAMPLES = 4
+#: Pixels traced at once (bounds the memory of a large camera's rays).
+BLOCK = 1 << 15
 
 
 @dataclass(frozen=True)
@@ -68,10 +70,22 @@ def code_view(optics: PinholeCamera, shape: MonitorShape, resolution: int, scene
     CodeView
     """
     h, w = optics.shape
+    weights = np.zeros((h * w, CELLS), np.float32)
+    for start in range(0, h * w, BLOCK):
+        pixels = np.arange(start, min(start + BLOCK, h * w))
+        cells, hit = _cells(optics, pixels, shape, resolution, scene)
+        np.add.at(weights, (pixels[:, None].repeat(cells.shape[1], 1)[hit], cells[hit]), 1.0 / cells.shape[1])
+    return CodeView((h, w), weights)
+
+
+def _cells(
+    optics: PinholeCamera, pixels: np.ndarray, shape: MonitorShape, resolution: int, scene: Scene | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(P, S) int64`` the code cell each ray of ``pixels`` lands in, and ``(P, S) bool`` whether it does."""
     steps = (np.arange(SAMPLES) + 0.5) / SAMPLES
     a, b = np.meshgrid(steps, steps)
-    jitter = np.broadcast_to(np.stack([a.ravel(), b.ravel()], axis=-1), (h * w, SAMPLES * SAMPLES, 2))
-    o, d = optics.rays(np.arange(h * w), np.ascontiguousarray(jitter))
+    jitter = np.broadcast_to(np.stack([a.ravel(), b.ravel()], axis=-1), (len(pixels), SAMPLES * SAMPLES, 2))
+    o, d = optics.rays(pixels, np.ascontiguousarray(jitter))
     face = FACES["back"]
     across, up, emit = shape.frame(face)
     centre = face.center
@@ -87,7 +101,5 @@ def code_view(optics: PinholeCamera, shape: MonitorShape, resolution: int, scene
     for item in () if scene is None else scene.objects:
         t_in, t_out = item.solid.interval(o, d)[:2]
         on &= ~((t_in <= t_out) & (t_out > 0) & (t_in < t))
-    rays = np.flatnonzero(on)
-    weights = np.zeros((h * w, CELLS), np.float32)
-    np.add.at(weights, (rays // (SAMPLES * SAMPLES), cell[rays].astype(np.int64)), 1.0 / (SAMPLES * SAMPLES))
-    return CodeView((h, w), weights)
+    rays = (len(pixels), SAMPLES * SAMPLES)
+    return np.where(on, cell, 0).astype(np.int64).reshape(rays), on.reshape(rays)
