@@ -57,6 +57,17 @@ def code_box(resolution: int) -> tuple[int, int, int, int]:
     return resolution + g, resolution + g + c, 0, CELLS * c
 
 
+def margin_rows(resolution: int) -> int:
+    """Texel rows below the pattern region that the code needs (its gap and its cells).
+
+    Examples
+    --------
+    >>> margin_rows(64), margin_rows(512)
+    (6, 31)
+    """
+    return code_box(resolution)[1] - resolution
+
+
 def margin_problem(
     resolution: int, screen: tuple[int, int], region: tuple[int, int, int, int] | None
 ) -> str | None:
@@ -82,11 +93,11 @@ def margin_problem(
         return f"the frame code needs {CELLS * cell_size(resolution)} texels across, the patterns have {resolution}"
     x, y, w, h = region if region is not None else (0, 0, *screen)
     scale = w / resolution
-    r0, r1, _, _ = code_box(resolution)
-    need = int(np.ceil((r1 - resolution) * scale))
+    rows = margin_rows(resolution)
+    need = int(np.ceil(rows * scale))
     below = screen[1] - (y + h)
     if need > below:
-        return f"the frame code needs {r1 - resolution} texels ({need} pixels) below the pattern region, the monitor has {below}"
+        return f"the frame code needs {rows} texels ({need} pixels) below the pattern region, the monitor has {below}"
     return None
 
 

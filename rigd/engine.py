@@ -42,14 +42,14 @@ face by face: :mod:`rigd.face_extraction`; storage and the event log: :mod:`rigd
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import logging
-import queue
 import threading
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -74,9 +74,14 @@ from rigd.pool import extraction_settings, make_executor
 from rigd.profile import RigProfile
 from rigd.session import rig_faces
 from rigd.states import ACTIVE, FINAL, State, StateMachine, Transition
-from rigd.store import EventLog, SessionStore, StoredSession, fingerprint, last_state, storing
+from rigd.store import (
+    Event, EventLog, EventStream, SessionStore, StoredSession, find_session, fingerprint, last_state, storing,
+)
 
 log = logging.getLogger(__name__)
+
+#: States a pause or an abort can stop (the first command of the plan not yet run, or capturing).
+STOPPABLE = (State.IDLE, State.PREPARING, State.REFERENCE, State.OBJECT)
 
 # -- status and progress ---------------------------------------------------------
 
@@ -138,32 +143,90 @@ class Status:
 
 
 Progress = Callable[[Status], None]
+#: Told every event of the run (:class:`rigd.store.Event`) with the status after it.
+Subscriber = Callable[[Event, Status], None]
 
 
 class Confirmations:
     """Operator confirmations fed by the CLI or the daemon, for a rig without a button.
 
     Has the :class:`~drivers.protocols.Button` method the engine calls,
-    :meth:`wait_confirm`; another thread calls :meth:`confirm`.
+    :meth:`wait_confirm`; another thread calls :meth:`confirm`, or
+    :meth:`cancel` (the engine does, for a pause or an abort).
     """
 
     def __init__(self) -> None:
-        self._answers: queue.Queue[bool] = queue.Queue()
+        self._changed = threading.Condition()
+        self._answers: collections.deque[bool] = collections.deque()
+        self._cancelled = False
         self.pending: str | None = None
         self.name = "confirmations"
 
     def confirm(self, ok: bool = True) -> None:
         """Answer the pending (or the next) prompt."""
-        self._answers.put(bool(ok))
+        with self._changed:
+            self._answers.append(bool(ok))
+            self._changed.notify_all()
+
+    def cancel(self) -> None:
+        """Give up the prompt waiting now, if any, as unconfirmed; a later prompt is not affected."""
+        with self._changed:
+            if self.pending is not None:
+                self._cancelled = True
+                self._changed.notify_all()
 
     def wait_confirm(self, message: str, *, object_present: bool, timeout: float) -> bool:
-        self.pending = message
-        try:
-            return self._answers.get(timeout=timeout)
-        except queue.Empty:
-            return False
-        finally:
-            self.pending = None
+        with self._changed:
+            self.pending, self._cancelled = message, False
+            try:
+                if not self._changed.wait_for(lambda: self._answers or self._cancelled, timeout) or self._cancelled:
+                    return False
+                return self._answers.popleft()
+            finally:
+                self.pending, self._cancelled = None, False
+
+
+class Request:
+    """A pause or an abort asked of a running engine; :meth:`wait` returns once it has taken effect.
+
+    Attributes
+    ----------
+    state : State
+        ``paused`` or ``aborted``: what was asked for.
+    outcome : State or None
+        The state the run ended in, once it has ended.
+    """
+
+    def __init__(self, state: State, reason: str) -> None:
+        self.state, self.reason = state, reason
+        self.outcome: State | None = None
+        self._ended = threading.Event()
+
+    @property
+    def verb(self) -> str:
+        return "pause" if self.state is State.PAUSED else "abort"
+
+    def _end(self, outcome: State) -> None:
+        self.outcome = outcome
+        self._ended.set()
+
+    def wait(self, timeout: float) -> State:
+        """Wait until the run has stopped as asked: the state is reached, the devices let go, nothing more captured.
+
+        Raises
+        ------
+        StateError
+            When the run ended otherwise (done, failed) before the request was
+            seen, or did not stop within ``timeout`` seconds (it still will).
+        """
+        if not self._ended.wait(timeout):
+            raise StateError(
+                f"the {self.verb} was asked for but has not taken effect within {timeout:g} s (the engine is still "
+                f"in a command: a download, a move, a prompt on the button); `rigctl status` shows when it has"
+            )
+        if self.outcome is not self.state:
+            raise StateError(f"the session ended {self.outcome} before the {self.verb} took effect")
+        return self.outcome
 
 
 @dataclass
@@ -302,8 +365,13 @@ class Engine:
         ``displays``, ``camera``, ``stage``, ``button``);
         :func:`drivers.registry.open_rig` by default.
     progress : callable, optional
-        Called with a copy of :class:`Status` after each stored frame,
-        state change and prompt; from the engine's threads, so keep it short.
+        Called with a copy of :class:`Status` after each event (a stored
+        frame, a state change, a prompt...); from the engine's threads, so
+        keep it short.
+    subscribers : sequence of callable, optional
+        Each called as ``subscriber(event, status)`` after each event of
+        the one stream (:class:`rigd.store.EventStream`) that also writes
+        the session's event log: the daemon and rigctl follow a run so.
     confirmations : Confirmations, optional
         Answers prompts when the profile has no button.
     max_pending : int
@@ -317,6 +385,9 @@ class Engine:
     check_frames : bool
         Check each photograph shows its frame, in place (:mod:`rigd.frame_checks`);
         False only to see what an unchecked rig would store.
+    directory : path, optional
+        The new session's directory (created; it must hold no session); a
+        fresh one under the storage root by default.
 
     Attributes
     ----------
@@ -334,11 +405,13 @@ class Engine:
         object_name: str | None = None,
         open_devices: OpenDevices | None = None,
         progress: Progress | None = None,
+        subscribers: Sequence[Subscriber] = (),
         confirmations: Confirmations | None = None,
         max_pending: int = 2,
         pipeline: bool = True,
         extraction_timeout_s: float = 3600.0,
         check_frames: bool = True,
+        directory: str | Path | None = None,
     ) -> None:
         if max_pending < 1:
             raise UsageError(f"max_pending must be at least 1, got {max_pending}")
@@ -348,14 +421,20 @@ class Engine:
         self.object_name = object_name or profile.object
         self.open_devices = open_devices or _default_open
         self.progress = progress
+        self.subscribers = list(subscribers)
         self.confirmations = confirmations
         self.max_pending = max_pending
         self.pipeline = pipeline
         self.extraction_timeout_s = extraction_timeout_s
         self.check_frames = check_frames
+        self.directory = None if directory is None else Path(directory)
         self.sequence = sequence_of(profile)
         self.timing = profile.timing
-        self.events = session.events if session is not None else EventLog()
+        # The session's log is written through the stream, whoever records (the store, the extraction).
+        self.events = EventStream()
+        self.events.subscribe(self._follow)
+        if session is not None:
+            session.events = self.events
         self.machine = StateMachine(State.IDLE, hooks=[self._on_transition])
         self.status = Status()
         self.handlers: dict[type, Callable[[Any], None]] = {
@@ -379,25 +458,54 @@ class Engine:
         # Faces lit now; None until the first Show, when nothing is known about the screens.
         self._lit: set[str] | None = None
         self._homed = False
+        self._retaking = False
         self._patterns: dict[str, np.ndarray] = {}
         self._screens: dict[tuple[str, str], dict[str, np.ndarray | None]] = {}
         self._face_keys: dict[str, set] = {}
-        self._requests: list[tuple[State, str]] = []
+        self._requests: list[Request] = []  # not yet seen by the run
+        self._asked: list[Request] = []  # every one, answered when the run ends
+        self._request_lock = threading.Lock()
+        self._ended = False
         self._wake = threading.Event()
         self._run_start: float | None = None
         self._waited = 0.0
 
     # -- requests from outside (the CLI's Ctrl-C, the daemon) --------------------
 
-    def request_pause(self, reason: str = "a pause was asked for") -> None:
-        """Stop after the command running now; what is stored is kept; resumable."""
-        self._requests.append((State.PAUSED, reason))
-        self._wake.set()
+    def request_pause(self, reason: str = "a pause was asked for") -> Request:
+        """Stop after the command running now; what is stored is kept; resumable.
 
-    def request_abort(self, reason: str = "the operator aborted the session") -> None:
-        """Stop after the command running now, for good (not resumable)."""
-        self._requests.append((State.ABORTED, reason))
-        self._wake.set()
+        Returns at once; the returned :class:`Request`'s ``wait`` returns
+        once the pause has taken effect.
+
+        Raises
+        ------
+        StateError
+            When there is nothing to pause: every frame is captured (the
+            matte is being extracted), or the run has ended.
+        """
+        return self._ask(State.PAUSED, reason)
+
+    def request_abort(self, reason: str = "the operator aborted the session") -> Request:
+        """Stop after the command running now, for good (not resumable); as :meth:`request_pause`."""
+        return self._ask(State.ABORTED, reason)
+
+    def _ask(self, state: State, reason: str) -> Request:
+        request = Request(state, reason)
+        with self._request_lock:
+            current = self.machine.state
+            if self._ended or current not in STOPPABLE:
+                why = (
+                    "every frame is captured and the matte is being extracted; it ends on its own"
+                    if current in (State.REGISTERING, State.EXTRACTING) else "it has ended"
+                )
+                raise StateError(f"cannot {request.verb} the session: it is {current} ({why})")
+            self._requests.append(request)
+            self._asked.append(request)
+        self._wake.set()  # cuts a settle short
+        if self.confirmations is not None:
+            self.confirmations.cancel()  # a prompt on the terminal or rigctl confirm waits no longer
+        return request
 
     # -- the run ------------------------------------------------------------------
 
@@ -414,6 +522,12 @@ class Engine:
             For a session that cannot be resumed (done, aborted, or being
             captured by another process); nothing is changed then.
         """
+        try:
+            return self._run_to_end()
+        finally:
+            self._answer_requests()
+
+    def _run_to_end(self) -> SessionResult:
         resuming = self.stored is not None
         if resuming:
             self.stored.lock()
@@ -510,7 +624,9 @@ class Engine:
                     camera, self.timing.capture_timeout_s, self.max_pending,
                     store=self._store_frame, check=check, shape=self.frame_shape, dtype=self.frame_dtype,
                 )
-            self._report()
+            self.events.publish(
+                "plan", frames_total=sum(len(k) for k in self._face_keys.values()), frames_done=len(self.stored.stored())
+            )
             for command in todo:
                 self._check_requests()
                 self.handlers[type(command)](command)
@@ -547,6 +663,7 @@ class Engine:
             response=session_response(self.profile, self._devices.camera.response, self.events),
             frame=self._devices.camera.frame,
             events=self.events,
+            directory=self.directory,
         )
         self.status.session = str(self.stored.root)
         if self.profile.stage is not None and len(self.profile.stage.depths_mm) > 1:
@@ -565,8 +682,6 @@ class Engine:
         self.status.session = str(self.stored.root)
         for face, pass_, pattern in session.expected_frames():
             self._face_keys.setdefault(face, set()).add((face, pass_, pattern))
-        self.status.frames_total = sum(len(k) for k in self._face_keys.values())
-        self.status.frames_done = len(self.stored.stored())
         if session.manifest.frames:
             first = session.manifest.frames[0]
             image = session.read_frame(first.face, first.pass_, first.pattern)
@@ -602,9 +717,18 @@ class Engine:
     # -- stopping -------------------------------------------------------------------
 
     def _check_requests(self) -> None:
-        if self._requests:
-            state, reason = self._requests.pop(0)
-            raise _Interrupt(state, reason)
+        with self._request_lock:
+            request = self._requests.pop(0) if self._requests else None
+        if request is not None:
+            raise _Interrupt(request.state, request.reason)
+
+    def _answer_requests(self) -> None:
+        """The run has ended (its devices let go): tell every pause and abort asked for how."""
+        with self._request_lock:
+            self._ended = True
+            asked, self._requests = self._asked, []
+        for request in asked:
+            request._end(self.machine.state)
 
     def _stop(self, state: State, reason: str, exc: BaseException | None = None) -> None:
         """Store what is in flight, then go to ``state`` (paused, failed, aborted)."""
@@ -656,35 +780,49 @@ class Engine:
 
     def _on_transition(self, t: Transition) -> None:
         self.events.append("state", old=t.old.value, new=t.new.value, **t.info)
-        with self._status_lock:
-            self.status.state = t.new
-        self._report()
 
-    def _snapshot(self) -> Status:
+    def _follow(self, event: Event) -> None:
+        """The engine's own subscriber: fold ``event`` into :attr:`status`, then tell the others."""
         with self._status_lock:
-            return replace(self.status, extraction=dict(self.status.extraction))
-
-    def _report(self) -> None:
+            self._fold(self.status, event)
+            status = replace(self.status, extraction=dict(self.status.extraction))
+        for subscriber in self.subscribers:
+            subscriber(event, status)
         if self.progress is not None:
-            self.progress(self._snapshot())
+            self.progress(status)
 
-    def _set_extraction(self, face: str, what: str) -> None:
-        with self._status_lock:
-            self.status.extraction[face] = what
-        self._report()
-
-    def _store_frame(self, cmd: Capture, image: np.ndarray, fields: dict[str, Any]) -> None:
-        """The storage worker's sink: store a checked frame durably, then count it and start its face's extraction."""
-        self.stored.store_frame(cmd.face, cmd.pass_, cmd.pattern, image, **fields)
-        with self._status_lock:
-            s = self.status
+    def _fold(self, s: Status, event: Event) -> None:
+        f = event.fields
+        if event.kind == "state":
+            s.state = State(f["new"])
+        elif event.kind == "plan":
+            s.frames_total, s.frames_done = f["frames_total"], f["frames_done"]
+        elif event.kind == "frame":
             s.frames_done += 1
             s.frames_this_run += 1
             if self._run_start is not None:
                 busy = max(time.monotonic() - self._run_start - self._waited, 1e-9)
                 s.rate = s.frames_this_run / busy
                 s.eta_s = (s.frames_total - s.frames_done) / s.rate if s.rate else None
-        self._report()
+        elif event.kind == "retry":
+            s.retries += 1
+        elif event.kind == "prompt":
+            s.prompt = f["message"]
+        elif event.kind in ("confirmed", "unconfirmed"):
+            s.prompt = None
+        elif event.kind == "extraction":
+            s.extraction[f["face"]] = f["state"]
+
+    def _snapshot(self) -> Status:
+        with self._status_lock:
+            return replace(self.status, extraction=dict(self.status.extraction))
+
+    def _set_extraction(self, face: str, what: str) -> None:
+        self.events.publish("extraction", face=face, state=what)
+
+    def _store_frame(self, cmd: Capture, image: np.ndarray, fields: dict[str, Any]) -> None:
+        """The storage worker's sink: store a checked frame durably (its event counts it), then start its face's extraction."""
+        self.stored.store_frame(cmd.face, cmd.pass_, cmd.pattern, image, **fields)
         if self._face_complete(cmd.face) and self._extractor is not None:
             self._extractor.submit(cmd.face)
 
@@ -708,8 +846,8 @@ class Engine:
             self._screens[key] = screens(self.sequence, faces, cmd.face, cmd.pattern, image=image)
         return self._screens[key]
 
-    def _show(self, cmd: Show, *, retake: bool = False) -> None:
-        if not retake:
+    def _show(self, cmd: Show) -> None:
+        if not self._retaking:
             self._sync(drain=False)  # retake failed frames now: the screen changes anyway
         displays = self._devices.displays
         if cmd.face not in displays:
@@ -767,8 +905,6 @@ class Engine:
                 f"(cable, power, card); the session keeps every stored frame: `rigctl resume` takes it from {name}",
             ) from exc
         self.stored.record("retry", frame=name, attempt=attempts, error=str(exc))
-        with self._status_lock:
-            self.status.retries += 1
         log.warning("retrying %s (attempt %d of %d): %s", name, attempts + 1, self.timing.retries + 1, exc)
 
     def _raise_fatal(self) -> None:
@@ -801,15 +937,14 @@ class Engine:
                 return
 
     def _retake(self, cmd: Capture) -> None:
-        """Show a failed frame's pattern again and take it again."""
+        """Show a failed frame's pattern again and take it again, through :attr:`handlers` as the plan runs."""
         self.retaken.append(cmd)
-        shot = self._shots.get(frame_key(cmd), [])
-        for c in shot:
-            if isinstance(c, Show):
-                self._show(c, retake=True)
-            elif isinstance(c, Settle):
-                self._settle(c)
-        self._capture(cmd)
+        self._retaking = True  # the Show of a retake must not start retaking in turn
+        try:
+            for c in [*self._shots.get(frame_key(cmd), []), cmd]:
+                self.handlers[type(c)](c)
+        finally:
+            self._retaking = False
 
     def _prompt(self, cmd: Prompt) -> None:
         self._sync(drain=True)  # every frame stored before the object moves
@@ -822,17 +957,13 @@ class Engine:
                 "the profile has no button and no confirmation queue was given; add a button to the profile "
                 "or run the session from rigctl, which asks on the terminal"
             )
-        with self._status_lock:
-            self.status.prompt = cmd.message
-        self._report()
         self.stored.record("prompt", message=cmd.message, object_present=cmd.object_present)
         start = time.monotonic()
         ok = confirmer.wait_confirm(cmd.message, object_present=cmd.object_present, timeout=self.timing.prompt_timeout_s)
         self._waited += time.monotonic() - start
-        with self._status_lock:
-            self.status.prompt = None
         self.stored.record("confirmed" if ok else "unconfirmed", message=cmd.message)
         if not ok:
+            self._check_requests()  # the prompt was given up for a pause or an abort
             raise _Interrupt(
                 State.PAUSED,
                 f"the operator did not confirm {cmd.message!r} within {self.timing.prompt_timeout_s:g} s",
@@ -871,7 +1002,7 @@ def resume_session(
     profile : RigProfile, optional
         Instead of the profile stored with the session.
     """
-    path = Path(path)
-    store = store or SessionStore(path.parent if path.is_dir() else (profile.storage.root if profile else "."))
+    path = find_session(path, store.root if store else profile.storage.root if profile else None)
+    store = store or SessionStore(path.parent)
     stored = store.open(path, profile=profile)
     return Engine(stored.profile, store=store, session=stored, **kwargs).run()

@@ -35,7 +35,7 @@ import threading
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator, Mapping
 
 import numpy as np
 from pydantic import ValidationError
@@ -56,6 +56,10 @@ MAX_PROFILE_BYTES = 1 << 20
 
 
 # -- the event log --------------------------------------------------------------
+
+
+def _now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="milliseconds")
 
 
 class EventLog:
@@ -86,7 +90,7 @@ class EventLog:
 
     def append(self, kind: str, **fields: Any) -> dict[str, Any]:
         """Record one event (``t``: UTC time, ``kind``, then ``fields``); durable on return."""
-        event = {"t": datetime.now(timezone.utc).isoformat(timespec="milliseconds"), "kind": kind, **fields}
+        event = {"t": _now(), "kind": kind, **fields}
         with self._lock:
             if self.path is None:
                 self._pending.append(event)
@@ -130,6 +134,58 @@ class EventLog:
                         "or damaged (move the line aside to resume)"
                     ) from None
         return events
+
+
+@dataclass(frozen=True)
+class Event:
+    """One thing that happened in a run: what the event log records, and what its subscribers are told.
+
+    Attributes
+    ----------
+    kind : str
+        ``state``, ``frame``, ``retry``, ``prompt``, ``confirmed``, ... (docs/session-format.md).
+    fields : mapping
+        The event's own members (``old``/``new`` of a state, ``face``/``pass``/``pattern`` of a frame...).
+    t : str
+        UTC time, ISO 8601.
+    logged : bool
+        False for what only the subscribers see (progress that the log does not keep).
+    """
+
+    kind: str
+    fields: Mapping[str, Any]
+    t: str
+    logged: bool = True
+
+
+class EventStream(EventLog):
+    """The one stream of a run's events: each written once to the session's log, then handed to every subscriber.
+
+    Whatever records into the log (the engine, the store, the extraction)
+    feeds the stream; :meth:`publish` adds events the log does not keep.
+    Subscribers are called in order, from the thread that emitted, so keep
+    them short.
+    """
+
+    def __init__(self, path: Path | None = None) -> None:
+        super().__init__(path)
+        self._subscribers: list[Callable[[Event], None]] = []
+
+    def subscribe(self, subscriber: Callable[[Event], None]) -> None:
+        self._subscribers.append(subscriber)
+
+    def append(self, kind: str, **fields: Any) -> dict[str, Any]:
+        record = super().append(kind, **fields)
+        self._emit(Event(kind, fields, record["t"]))
+        return record
+
+    def publish(self, kind: str, **fields: Any) -> None:
+        """An event for the subscribers only (not logged)."""
+        self._emit(Event(kind, fields, _now(), logged=False))
+
+    def _emit(self, event: Event) -> None:
+        for subscriber in self._subscribers:
+            subscriber(event)
 
 
 @contextlib.contextmanager
@@ -323,6 +379,14 @@ def _slug(text: str) -> str:
     return re.sub(r"[^a-z0-9]+", "-", text.lower()).strip("-") or "session"
 
 
+def _claim(directory: Path) -> Path:
+    """``directory``, created, for a new session; refused if it holds one already."""
+    if (directory / MANIFEST).exists():
+        raise SessionFormatError(f"{directory} already holds a session; choose a new directory (nothing was overwritten)")
+    directory.mkdir(parents=True, exist_ok=True)
+    return directory
+
+
 class SessionStore:
     """The sessions under one storage root (``storage.root`` of a profile).
 
@@ -359,13 +423,15 @@ class SessionStore:
         events: EventLog,
         frame: Frame = "texture",
         rig: dict[str, Any] | None = None,
+        directory: Path | None = None,
     ) -> StoredSession:
         """A new session for ``profile``: its directory, manifest, profile copy and event log; locked.
 
         ``events`` may hold buffered events (the transitions before the
-        directory existed); they are written first.
+        directory existed); they are written first. ``directory`` is the
+        session's directory instead of a fresh one under the root.
         """
-        root = self.new_directory(object_name)
+        root = self.new_directory(object_name) if directory is None else _claim(directory)
         fd = _acquire(root)  # before anything is in it: no reader ever sees it unlocked and half made
         faces = rig_faces([m.role for m in profile.monitors])
         atomic_write_text(root / PROFILE, profile.model_dump_json(indent=2) + "\n")
@@ -397,9 +463,7 @@ class SessionStore:
         SessionFormatError
             If it is not a session directory, or has no profile to run with.
         """
-        path = Path(path)
-        if not (path / MANIFEST).exists() and (self.root / path).is_dir():
-            path = self.root / path  # a bare name under the storage root
+        path = find_session(path, self.root)
         session = Session.open(path)
         if profile is None:
             profile = load_session_profile(path)
@@ -454,6 +518,26 @@ class SessionStore:
             if best is None or key > best[0]:
                 best = (key, candidate)
         return None if best is None else best[1]
+
+
+def find_session(name: str | os.PathLike, root: str | os.PathLike | None = None) -> Path:
+    """The session directory ``name`` names: itself if it holds a manifest, else ``root / name``.
+
+    The one resolution of a session given on a command line or in a request
+    (a path, or a name under the profile's storage ``root``).
+
+    Raises
+    ------
+    SessionFormatError
+        If neither is a session directory.
+    """
+    path = Path(name)
+    if (path / MANIFEST).exists():
+        return path
+    if root is not None and (Path(root) / path / MANIFEST).exists():
+        return Path(root) / path
+    under = f" nor a session under {root}" if root is not None else ""
+    raise SessionFormatError(f"no session {str(name)!r}: not a session directory ({MANIFEST} is missing){under}")
 
 
 def session_under(path: str | os.PathLike, roots: list[Path]) -> Path:
