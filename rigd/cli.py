@@ -26,7 +26,7 @@ from typing import Sequence
 
 from envmatte.atomic import atomic_write_text
 from envmatte.errors import EnvMatteError, UsageError
-from envmatte.images import COLORSPACES, image_format, read_linear_image, to_uint8, write_image, write_png
+from envmatte.images import COLORSPACES, enlarge, image_format, read_linear_image, to_uint8, write_image, write_png
 from extraction.patterns import PatternSequence
 from rigd import cli_calibrate, cli_daemon, cli_doctor, cli_profile, cli_session, viewer
 from rigd.cli_progress import Progress, add_verbosity_options, log, verbosity
@@ -77,13 +77,13 @@ def _cmd_simulate(args: argparse.Namespace) -> None:
 
 def _simulate(args: argparse.Namespace, output: str | Path):
     """Trace the scene and capture a session; returns the rig and the session."""
-    from drivers.virtual.camera import VirtualCamera
+    from drivers.virtual.camera import DEFAULT_GAMMA, VirtualCamera
     from drivers.virtual.rig import VirtualRig
     from rigd.simulate import simulate_session
 
     _check_resolution(args.resolution)
     faces = tuple(f.strip() for f in args.faces.split(",") if f.strip())
-    camera = VirtualCamera(noise=args.noise, gamma=args.gamma, seed=args.seed)
+    camera = VirtualCamera(noise=args.noise, gamma=DEFAULT_GAMMA if args.gamma is None else args.gamma, seed=args.seed)
     rig = VirtualRig(args.scene, resolution=args.resolution, spp=args.spp, faces=faces, camera=camera, seed=args.seed)
     sequence = PatternSequence(args.resolution, levels=args.levels or 0)
     log.info("tracing %s at %dx%d, %d rays per pixel...", args.scene, args.resolution, args.resolution, args.spp)
@@ -112,7 +112,37 @@ def _extract(args: argparse.Namespace, session, out: Path):
         matte = extract_session(session, settings, progress=progress)
     save_matte(matte, out)
     print(f"environment matte ({', '.join(matte.faces)}) written to {out}")
+    for path, scale in write_matte_maps(matte, out).items():
+        print(f"  {path.name}: {scale}")
     return matte
+
+
+#: Pixels on the long side that the maps beside a matte are enlarged to at least.
+MAP_SIDE = 256
+#: The maps ``rigctl extract`` writes beside a matte: file suffix, view of
+#: :func:`rigd.viewer.matte_views`, and what white means.
+MAPS = (
+    ("alpha", "alpha", "alpha: black 0 (background), white 1 (covered)"),
+    ("R", "|R|", "|R| summed over faces, white 1"),
+    ("residual", "residual", "fit residual summed over faces, white {top:.3g} (its maximum)"),
+)
+
+
+def write_matte_maps(matte, matte_path: Path) -> dict[Path, str]:
+    """PNG maps of alpha, ``|R|`` and the residual beside ``matte_path`` (``matte-alpha.png``, ...).
+
+    Values are written linearly (code 128 is 0.5, not sRGB), each pixel of
+    a small matte repeated to :data:`MAP_SIDE` pixels. Returns each file and
+    what its white stands for.
+    """
+    views = viewer.matte_views(matte)
+    top = float(matte.residual.sum(axis=0).max())
+    written = {}
+    for suffix, view, scale in MAPS:
+        path = matte_path.with_name(f"{matte_path.stem}-{suffix}.png")
+        write_image(path, enlarge(views[view], MAP_SIDE), colorspace="linear")
+        written[path] = scale.format(top=top)
+    return written
 
 
 def _face_images(args: argparse.Namespace) -> dict[str, Path]:
@@ -155,26 +185,42 @@ def _cmd_composite(args: argparse.Namespace) -> None:
     backgrounds = frames(sources) if sources else iter([None])
     compositor = None
 
-    def composites():
+    def composites(progress: Progress | None = None):
         nonlocal compositor
         for k, image in enumerate(backgrounds):
             textures = {**fixed, **({back: image} if image is not None else {})}
             if compositor is None:
                 compositor = Compositor(matte, {f: t.shape[:2] for f, t in textures.items()})
             yield k, compositor(textures)
+            if progress is not None:  # after the caller wrote the frame
+                progress(k + 1, count)
 
-    if video:
-        fps = next((s.fps for s in sources if isinstance(s, VideoBackground)), 25.0)
-        written = write_video(out, (image for _, image in composites()), fps=fps)
+    if video or sequence:
+        with Progress("compositing", "frame") as progress:
+            progress(0, count)
+            if video:
+                fps = next((s.fps for s in sources if isinstance(s, VideoBackground)), 25.0)
+                written = write_video(out, (image for _, image in composites(progress)), fps=fps)
+            else:
+                for written, (k, image) in enumerate(composites(progress), 1):
+                    write_image(_numbered(out, k), image, bit_depth=args.bit_depth)
         print(f"{written} composite frames written to {out}")
-    elif sequence:
-        for k, image in composites():
-            write_image(_numbered(out, k), image, bit_depth=args.bit_depth)
-        print(f"{count} composites written to {out}")
     else:
         (_, image), = composites()
         write_image(out, image, bit_depth=args.bit_depth)
         print(f"composite written to {out}")
+
+
+def _cmd_export(args: argparse.Namespace) -> None:
+    from compositing.export import export_matte
+    from extraction.matte import load_matte
+
+    out = output_file(args.output)
+    if out.suffix.lower() != ".exr":
+        raise UsageError(f"-o {out}: a matte is exported as OpenEXR; name the file .exr")
+    matte = load_matte(args.matte)
+    export_matte(matte, out, half=args.half)
+    print(f"environment matte ({', '.join(matte.faces)}) exported to {out} (layers: docs/outputs.md)")
 
 
 def _numbered(pattern: Path, k: int) -> Path:
@@ -198,7 +244,35 @@ def _cmd_backgrounds(args: argparse.Namespace) -> None:
         print(f"{name}{suffix}  {description}")
 
 
+#: Arguments that name files or folders, completed as paths by the shell.
+_PATH_ARGUMENTS = {
+    "matte", "session", "file", "background", "backgrounds", "left", "right", "face", "output", "profile",
+    "screenshots", "socket",
+}
+
+
+def _cmd_completion(args: argparse.Namespace) -> None:
+    import shtab
+
+    parser = build_parser()
+    for action in _actions(parser):
+        if action.dest in _PATH_ARGUMENTS and not action.choices:
+            action.complete = shtab.FILE  # shtab reads this attribute
+    print(shtab.complete(parser, shell=args.shell), end="")
+
+
+def _actions(parser: argparse.ArgumentParser):
+    """Every argument of ``parser`` and of its commands, all the way down."""
+    for action in parser._actions:  # argparse's one list of them
+        if isinstance(action, argparse._SubParsersAction):
+            for command in action.choices.values():
+                yield from _actions(command)
+        else:
+            yield action
+
+
 def _cmd_demo(args: argparse.Namespace) -> None:
+    from compositing.preview import PREVIEW_SIDE
     from rigd.evaluate import comparison_sheet, score
     from rigd.extract import alpha_baseline
 
@@ -211,7 +285,7 @@ def _cmd_demo(args: argparse.Namespace) -> None:
     print(f"\nPSNR over the object's pixels against the ray-traced ground truth ({args.scene}):")
     print(f"{'background':12s} {'env. matte':>11s} {'alpha only':>11s}")
     for s, (name, parts) in zip(scores, images.items()):
-        write_image(out / f"composite-{name}.png", parts["matte"])
+        write_image(out / f"composite-{name}.png", enlarge(parts["matte"], PREVIEW_SIDE))
         print(f"{s.background:12s} {s.matte_db:9.1f} dB {s.alpha_db:8.1f} dB")
     write_image(out / "comparison.png", comparison_sheet(images, scores))
     print(f"\n{out / 'comparison.png'}: per background, alpha composite | environment matte | ground truth")
@@ -220,7 +294,8 @@ def _cmd_demo(args: argparse.Namespace) -> None:
 def _add_image_options(p: argparse.ArgumentParser, *, read: bool) -> None:
     p.add_argument(
         "--bit-depth", type=int, choices=(8, 16, 32),
-        help="bits per sample: PNG 8 (default) or 16; TIFF 8, 16 (default) or 32 (float32 linear); JPEG 8; OpenEXR float32",
+        help="bits per sample: PNG 8 (default) or 16; TIFF 8, 16 (default) or 32 (float32 linear); JPEG 8; "
+        "OpenEXR 16 (half) or 32 (float32, default)",
     )
     if read:
         p.add_argument(
@@ -235,14 +310,19 @@ def _add_simulation_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--spp", type=int, default=16, help="rays per camera pixel (default 16)")
     p.add_argument("--faces", default="back,left,right", help="monitors, backdrop first (default back,left,right)")
     p.add_argument("--noise", type=float, default=0.002, help="camera noise, linear units (default 0.002)")
-    p.add_argument("--gamma", type=float, default=2.2, help="camera response exponent (default 2.2)")
+    p.add_argument("--gamma", type=float, help="camera response exponent (default: the virtual camera's, 1: linear)")
     p.add_argument("--seed", type=int, default=0)
 
 
 def _add_extraction_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--eps", type=float, default=0.03, help="coverage threshold, linear units; keep it above the camera noise (default 0.03)")
-    p.add_argument("--coarse-cells", type=int, default=16, help="cells of the exhaustive coarse search")
-    p.add_argument("--depth", type=int, help="refinement levels (default: down to one texel)")
+    from extraction.settings import ExtractionSettings as defaults
+
+    p.add_argument(
+        "--eps", type=float, default=defaults.eps,
+        help=f"coverage threshold, linear units; keep it above the camera noise (default {defaults.eps:g})",
+    )
+    p.add_argument("--coarse-cells", type=int, default=defaults.coarse_cells, help="cells of the exhaustive coarse search")
+    p.add_argument("--depth", type=int, default=defaults.depth, help="refinement levels (default: down to one texel)")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -303,10 +383,19 @@ def build_parser() -> argparse.ArgumentParser:
     comp.add_argument(
         "-o", "--output", required=True,
         help="output image, in an existing folder: .png, .tif, .jpg (sRGB; .tif --bit-depth 32 float32 linear) or .exr "
-        "(float32 linear); for several frames a video (.mp4, .avi) or a numbered sequence ('out_%%04d.png')",
+        "(float32 linear, --bit-depth 16 half); for several frames a video (.mp4, .avi) or a numbered sequence ('out_%%04d.png')",
     )
     _add_image_options(comp, read=True)
     comp.set_defaults(func=_cmd_composite)
+
+    exp = sub.add_parser("export", help="write a matte as a multi-layer OpenEXR file for compositing packages")
+    exp.add_argument("matte", help="environment matte file (.npz)")
+    exp.add_argument("-o", "--output", required=True, help="the .exr file, in an existing folder")
+    exp.add_argument(
+        "--half", action="store_true",
+        help="colours, alpha and residuals as half floats (rectangles stay float32)",
+    )
+    exp.set_defaults(func=_cmd_export)
 
     demo = sub.add_parser("demo", help="the main job on the virtual rig: simulate, extract, composite, compare")
     demo.add_argument("-o", "--output", required=True, help="new output directory")
@@ -321,6 +410,13 @@ def build_parser() -> argparse.ArgumentParser:
     bgs.add_argument("--resolution", type=int, default=512, help=f"texels per side, 2 to {MAX_RESOLUTION} (default 512)")
     bgs.add_argument("-o", "--output", required=True, help="output directory (created)")
     bgs.set_defaults(func=_cmd_backgrounds)
+    completion = sub.add_parser(
+        "completion", help="print a shell completion script (bash: eval \"$(rigctl completion bash)\")",
+        description="Print a completion script for rigctl: for bash add `eval \"$(rigctl completion bash)\"` to "
+        "~/.bashrc; for zsh write it as _rigctl into a folder of $fpath.",
+    )
+    completion.add_argument("shell", choices=("bash", "zsh", "tcsh"), help="the shell")
+    completion.set_defaults(func=_cmd_completion)
     cli_profile.register(sub)
     cli_session.register(sub)
     cli_calibrate.register(sub)

@@ -23,8 +23,21 @@ Retries
     screen); a download that fails or a corrupt frame (not an array, wrong
     dtype, wrong shape: a transfer cut short) is retaken at the next
     ``Show`` (or before a ``Prompt`` or the end), by showing its pattern
-    again. A frame gets ``timing.retries`` retries; then the session fails,
-    resumable, naming the frame and the camera.
+    again, through the same handlers as the plan. A frame gets
+    ``timing.retries`` retries; then the session fails, resumable, naming
+    the frame and the camera.
+
+Pause and abort
+    Asked from another thread (:meth:`Engine.request_pause`), taken between
+    two commands (a settle or a prompt on the confirmation queue is cut
+    short); the :class:`Request` returned is answered once the run has
+    stopped and let go of the rig, so a daemon acknowledges only what has
+    taken effect.
+
+Events
+    Everything the run does is one event of :class:`rigd.store.EventStream`:
+    written once to the session's log, folded into :class:`Status`, handed
+    to the ``subscribers`` (rigd, rigctl's progress).
 
 Extraction per face
     When a face's frames are all stored its extraction starts in the
@@ -61,7 +74,7 @@ from envmatte.errors import (
     StateError,
     UsageError,
 )
-from envmatte.images import write_image
+from envmatte.images import enlarge, write_image
 from extraction.frame_code import backdrop_code, screens
 from extraction.matte import EnvironmentMatte, save_matte
 from extraction.patterns import PatternSequence
@@ -702,7 +715,7 @@ class Engine:
 
     def _save(self, matte: EnvironmentMatte) -> dict[str, Path]:
         from compositing.composite import composite
-        from compositing.preview import PREVIEW, preview_environment
+        from compositing.preview import PREVIEW, PREVIEW_SIDE, preview_environment
 
         root = self.stored.root
         matte.meta["session"] = {"path": str(root), "rig": self.stored.session.manifest.rig}
@@ -710,7 +723,7 @@ class Engine:
         composite_path = root / f"composite-{PREVIEW}.png"
         with storing(root):  # a full disk is a StorageError, the frames are kept
             matte_path = save_matte(matte, root / "matte.npz")
-            write_image(composite_path, composite(matte, env))
+            write_image(composite_path, enlarge(composite(matte, env), PREVIEW_SIDE))
         self.stored.record("matte", path=matte_path.name, composite=composite_path.name)
         return {"matte": matte_path, "composite": composite_path}
 
