@@ -221,6 +221,7 @@ def evaluate_scene(
     realism: Realism | None = None,
     camera_shape: tuple[int, int] | None = None,
     calibrated: bool = False,
+    frame_code: bool = False,
 ):
     """Capture ``scene`` on the virtual rig into ``root``, extract it and score it.
 
@@ -243,6 +244,8 @@ def evaluate_scene(
         Calibrate the rig photometrically first (:func:`rigd.simulate.calibrate_rig`,
         stored beside ``root``) and record the measured response in the
         session, instead of the camera's declared one.
+    frame_code : bool
+        Show the frame code in the backdrop's margin (a posed camera sees it).
 
     Returns
     -------
@@ -259,7 +262,7 @@ def evaluate_scene(
         # measured response is still valid.
         rig.sensor.exposure = HEADROOM
     root = Path(root)
-    sequence = PatternSequence(resolution, levels=levels)
+    sequence = PatternSequence(resolution, levels=levels, frame_code=frame_code)
     calibration = calibrate_rig(rig, root.parent, sequence=sequence).path if calibrated else None
     result = simulate(rig, root, sequence=sequence, calibration=calibration)
     matte = load_matte(result.matte)
