@@ -16,9 +16,12 @@ Compared, on the same matte, boxes and textures:
 * **before**: the compositor as it was, numba ``parallel=True`` loops for
   the tables and the gather (kept below as the baseline), with numba's
   threads and with one;
-* **now**: :class:`compositing.composite.Compositor`, tables from
-  ``cv2.integral`` and serial numba gathers shared out as small jobs, with
-  the default threads and with one.
+* **now**: :class:`compositing.composite.Compositor`: ``uint32``
+  fixed-point tables (:func:`compositing.sat.fixed_point_table`), one
+  32-byte record a box, serial numba gathers shared out as small jobs, with
+  the default threads and with one. Its largest difference from "before"
+  (float64 tables) is printed: within half a fixed-point step per unit of
+  ``R`` and ``1 - alpha``.
 
 For each ``--load N`` the script starts ``N`` busy processes
 (``while True: pass``), times the variants in interleaved rounds (each
@@ -47,7 +50,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 # The viewer's benchmark: the same matte, textures and busy processes.
 from bench_viewer import FACES, POOL, busy_processes, worst_case_matte  # noqa: E402
-from compositing.composite import Compositor  # noqa: E402
+from compositing.composite import Compositor, _background_boxes, _face_boxes  # noqa: E402
+from extraction.matte import EnvironmentMatte  # noqa: E402
 
 TARGETS = {0: 150.0, 2: 60.0}  # frames/s at 512 x 512 by busy processes
 TARGET_RESOLUTION = 512
@@ -84,19 +88,27 @@ def _baseline_gather(out, table, pixel, corners, weight):
             out[p, ch] += weight[k, ch] * box
 
 
-def baseline_frame(compositor: Compositor, textures: dict[str, np.ndarray], threads: int) -> np.ndarray:
-    """One frame as the compositor computed it before, over the same boxes, on ``threads`` numba threads."""
-    numba.set_num_threads(threads)
-    out = compositor._F.copy()
-    back = compositor.matte.faces[0]
-    for face, image in textures.items():
-        table = np.empty((image.shape[0] + 1, image.shape[1] + 1, 3))
-        _baseline_sat(image, table, 4 * threads)
-        table = table.reshape(-1, 3)
-        _baseline_gather(out, table, *compositor._reflections[face])
-        if face == back:
-            _baseline_gather(out, table, *compositor._background)
-    return out.reshape(*compositor.matte.shape, 3)
+class Baseline:
+    """The compositor as it was: float64 tables and gathers in numba parallel loops, over the same boxes."""
+
+    def __init__(self, matte: EnvironmentMatte, shapes: dict[str, tuple[int, int]]):
+        self.matte = matte
+        back = matte.faces[0]
+        self.passes = {
+            face: [_face_boxes(matte, face, shape)] + ([_background_boxes(matte, shape)] if face == back else [])
+            for face, shape in shapes.items()
+        }
+
+    def __call__(self, textures: dict[str, np.ndarray], threads: int) -> np.ndarray:
+        numba.set_num_threads(threads)
+        h, w = self.matte.shape
+        out = self.matte.F.reshape(h * w, 3).astype(np.float32)  # a copy
+        for face, image in textures.items():
+            table = np.empty((image.shape[0] + 1, image.shape[1] + 1, 3))
+            _baseline_sat(image, table, 4 * threads)
+            for boxes in self.passes[face]:
+                _baseline_gather(out, table.reshape(-1, 3), *boxes)
+        return out.reshape(h, w, 3)
 
 
 # --- timing ---------------------------------------------------------------------------------------
@@ -142,12 +154,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     pool = [{face: rng.random((n, n, 3), dtype=np.float32) for face in FACES} for _ in range(POOL)]
     now = Compositor(matte, shapes, threads=threads)
     now_serial = Compositor(matte, shapes, threads=1)
-    error = max(float(np.abs(now(t) - baseline_frame(now, t, threads)).max()) for t in pool)
+    before = Baseline(matte, shapes)
+    error = max(float(np.abs(now(t) - before(t, threads)).max()) for t in pool)
     cases = {
-        f"before: numba parallel, {threads} threads": lambda k: baseline_frame(now, pool[k % POOL], threads),
-        "before: numba parallel, 1 thread": lambda k: baseline_frame(now, pool[k % POOL], 1),
-        f"now: cv2.integral + jobs, {threads} threads": lambda k: now(pool[k % POOL]),
-        "now: cv2.integral + jobs, 1 thread": lambda k: now_serial(pool[k % POOL]),
+        f"before: numba parallel, {threads} threads": lambda k: before(pool[k % POOL], threads),
+        "before: numba parallel, 1 thread": lambda k: before(pool[k % POOL], 1),
+        f"now: fixed-point tables + jobs, {threads} thr.": lambda k: now(pool[k % POOL]),
+        "now: fixed-point tables + jobs, 1 thread": lambda k: now_serial(pool[k % POOL]),
     }
     print(f"{n} x {n} matte, {len(FACES)} faces, {n} x {n} textures, every pixel using every face")
     print(f"numba threads {threads} ({numba.threading_layer() if error >= 0 else ''} layer); "

@@ -33,7 +33,7 @@ import numba
 import numpy as np
 from numba import njit
 
-from compositing.sat import summed_area_table, texel_bounds
+from compositing.sat import fixed_point_table, summed_area_table, texel_bounds
 from envmatte.errors import UsageError
 from extraction.matte import EnvironmentMatte
 
@@ -44,6 +44,35 @@ class _Boxes(NamedTuple):
     pixel: np.ndarray  # (n,) flat pixel index, each at most once
     corners: np.ndarray  # (n, 3) flat table index of (r0, c0), of (r1, c1), and c1 - c0
     weight: np.ndarray  # (n, 3) float32 colour coefficient / box area
+
+
+class _Pass(NamedTuple):
+    """A pass's boxes as the gather reads them, one 32-byte record a box.
+
+    ``records[k]`` is ``uint32`` flat table indices of the corners (r0, c0),
+    (r0, c1), (r1, c0), (r1, c1), then the weights as float32 (``weights``
+    views the same memory), then the pixel: one stream instead of three.
+    """
+
+    records: np.ndarray  # (n, 8) uint32
+    weights: np.ndarray  # (n, 8) float32, the same memory; columns 4-6 are used
+    starts: np.ndarray  # (bands + 1,) int64: the first box of each band
+
+
+class _Tables:
+    """One face's summed-area tables, kept from frame to frame (fresh memory
+    each frame costs page faults): fixed point, or float64 where needed."""
+
+    def __init__(self, shape: tuple[int, int]):
+        ht, wt = shape
+        self.shape = (ht + 1, wt + 1, 3)
+        self.levels = (2**32 - 1) // (ht * wt)  # steps up to the largest texel in fixed point
+        self._arrays: dict[type, np.ndarray] = {}
+
+    def array(self, dtype: type) -> np.ndarray:
+        if dtype not in self._arrays:
+            self._arrays[dtype] = np.empty(self.shape, dtype)
+        return self._arrays[dtype]
 
 
 class Compositor:
@@ -69,14 +98,27 @@ class Compositor:
     Notes
     -----
     Construction lists, per face, the box means its pixels need: one for each
-    pixel with a nonzero ``R`` and a non-empty rectangle, as table corners and
-    ``R`` over the box's area; the backdrop also gets one box per pixel with
-    ``alpha < 1``, its own cell weighted by ``1 - alpha``. A frame then costs
-    one summed-area table per texture and four look-ups per listed box, so a
-    sparse matte costs in proportion to what it uses. Faces are gathered one
-    after another, each pass reading a single table at random: one pass per
-    pixel over all tables at once measured half as fast (the look-ups are
-    bound by memory latency, so the smaller working set wins).
+    pixel with a nonzero ``R`` and a non-empty rectangle, as its four table
+    corners and ``R`` over the box's area; the backdrop also gets one box per
+    pixel with ``alpha < 1``, its own cell weighted by ``1 - alpha``. A frame
+    then costs one summed-area table per texture and four look-ups per listed
+    box, so a sparse matte costs in proportion to what it uses. Faces are
+    gathered one after another, each pass reading a single table at random:
+    one pass per pixel over all tables at once measured half as fast (the
+    look-ups are bound by memory latency, so the smaller working set wins).
+
+    The tables are in ``uint32`` fixed point
+    (:func:`compositing.sat.fixed_point_table`), half the bytes of float64
+    ones and a third less time a frame, wherever that keeps every box mean
+    within half a step of the float64 one, the step being at most the
+    texture's largest texel over :data:`FIXED_POINT_LEVELS`: for every
+    texture of at most 2**20 texels (1024 x 1024) and for integer textures
+    that fit exactly (8-bit up to 4096 x 4096), which then composite exactly
+    as with float64 tables. A composite is therefore within
+    ``sum_i |R_i| step_i / 2 + (1 - alpha) step_back / 2`` of the float64
+    one, plus float32 rounding: 3e-5 times the largest texel per unit of
+    ``R`` for 512 x 512 textures. Other textures (larger, or with a negative
+    or non-finite texel) get float64 tables.
 
     A frame is a list of small jobs that the threads take in turn: first the
     tables (``cv2.integral``), then each face's boxes in bands of
@@ -112,30 +154,24 @@ class Compositor:
             raise UsageError(f"a compositor needs threads of 1 or more, got {threads!r}")
         self.threads = threads
         h, w = matte.shape
+        for face, (ht, wt) in self.texture_shapes.items():
+            if max((ht + 1) * (wt + 1), h * w) > 2**32 - 1:
+                raise UsageError(
+                    f"the texture shape for face {face!r} ({ht} x {wt}) or the matte ({h} x {w}) is too "
+                    "large for 32-bit table indices; give smaller texture_shapes"
+                )
         self._F = np.ascontiguousarray(matte.F.reshape(h * w, 3))
-        self._reflections = {
-            face: _face_boxes(matte, face, shape) for face, shape in self.texture_shapes.items()
-        }
-        back = matte.faces[0]
-        # Only used with a backdrop table, which needs the backdrop's shape.
-        self._background = (
-            _background_boxes(matte, self.texture_shapes[back])
-            if back in self.texture_shapes
-            else None
-        )
-        # Each face's table, reused frame after frame.
-        self._tables = {face: np.empty((ht + 1, wt + 1, 3)) for face, (ht, wt) in self.texture_shapes.items()}
-        self._lock = threading.Lock()
-        # Bands of pixels, and in each face's box lists the first box of every band.
+        # Bands of pixels, and each face's passes: its reflections, and for the
+        # backdrop the backdrop seen directly.
         self._bands = np.linspace(0, h * w, -(-h * w // BAND_PIXELS) + 1).astype(np.int64)
+        back = matte.faces[0]
         self._passes = {
-            face: [
-                (boxes, np.searchsorted(boxes.pixel, self._bands).astype(np.int64))
-                for boxes in (self._reflections[face], self._background if face == back else None)
-                if boxes is not None
-            ]
-            for face in self.texture_shapes
+            face: [_pass(_face_boxes(matte, face, shape), shape, self._bands)]
+            + ([_pass(_background_boxes(matte, shape), shape, self._bands)] if face == back else [])
+            for face, shape in self.texture_shapes.items()
         }
+        self._tables = {face: _Tables(shape) for face, shape in self.texture_shapes.items()}
+        self._lock = threading.Lock()
 
     def __call__(self, textures: Mapping[str, np.ndarray]) -> np.ndarray:
         """Composite over one frame's textures.
@@ -190,17 +226,17 @@ class Compositor:
         """
         shape = (*self.matte.shape, 3)
         check_textures(self.matte, self.texture_shapes, textures)
-        tables = {face: _table(image) for face, image in textures.items()}
         base = self._F.copy()
-        back = self.matte.faces[0]
-        if back in tables:
-            _gather_all(base, tables[back], self._background)
         faces = {}
-        for face, table in tables.items():
-            faces[face] = np.zeros_like(self._F)
-            _gather_all(faces[face], table, self._reflections[face])
-            faces[face] = faces[face].reshape(shape)
-        return base.reshape(shape), faces
+        with self._lock:  # the tables are the compositor's
+            for face, image in textures.items():
+                table, step = _table(image, self._tables[face])
+                reflections, *background = self._passes[face]
+                faces[face] = np.zeros_like(self._F)
+                _gather(faces[face], table, *reflections[:2], step, 0, len(reflections.records))
+                for direct in background:
+                    _gather(base, table, *direct[:2], step, 0, len(direct.records))
+        return base.reshape(shape), {face: term.reshape(shape) for face, term in faces.items()}
 
 
 #: Pixels per band, a frame's unit of work: enough that a job's call costs
@@ -208,10 +244,20 @@ class Compositor:
 #: thread gets many.
 BAND_PIXELS = 16384
 
+#: A texture gets fixed-point tables if its largest texel is then at least
+#: this many steps (or if it is of integers that fit exactly): a box mean is
+#: within 1/4096 of the largest texel of the float64 one.
+FIXED_POINT_LEVELS = 2048
 
-def _table(image: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-    """A texture's summed-area table as (texels, 3) float64, in ``out`` (Ht + 1, Wt + 1, 3) if given."""
-    return summed_area_table(image, out=out).reshape(-1, 3)
+
+def _table(image: np.ndarray, tables: _Tables) -> tuple[np.ndarray, float]:
+    """A texture's summed-area table as (texels, 3), and the step of its sums (1 for float64)."""
+    image = np.asarray(image)
+    if tables.levels >= FIXED_POINT_LEVELS or image.dtype.kind in "ui":
+        fixed = fixed_point_table(image, out=tables.array(np.uint32))
+        if fixed is not None and (tables.levels >= FIXED_POINT_LEVELS or fixed[1] == 1.0):
+            return fixed[0].reshape(-1, 3), fixed[1]
+    return summed_area_table(image, out=tables.array(np.float64)).reshape(-1, 3), 1.0
 
 
 class _Frame:
@@ -231,7 +277,7 @@ class _Frame:
         self.textures = textures
         self.threads = threads
         self.out = compositor._F.copy()
-        self.tables: dict[str, np.ndarray] = {}
+        self.tables: dict[str, tuple[np.ndarray, float]] = {}
         self.ready = {face: threading.Event() for face in textures}
         bands = range(len(compositor._bands) - 1)
         self.added = [0] * len(bands)  # per band, how many faces are in it: they go in order
@@ -289,8 +335,9 @@ class _Frame:
             self.finished.wait_for(lambda: self.added[band] == i or self.failure is not None)
         if self.failure is not None:
             return
-        for boxes, starts in self.compositor._passes[face]:
-            _gather(self.out, self.tables[face], *boxes, starts[band], starts[band + 1], 0)
+        table, step = self.tables[face]
+        for records, weights, starts in self.compositor._passes[face]:
+            _gather(self.out, table, records, weights, step, starts[band], starts[band + 1])
         with self.finished:
             self.added[band] += 1
             self.finished.notify_all()
@@ -488,18 +535,26 @@ def _boxes(pixel, rows, cols, coefficient, shape: tuple[int, int]) -> _Boxes:
     return _Boxes(pixel.astype(index), corners, weight)
 
 
-def _gather_all(out: np.ndarray, table: np.ndarray, boxes: _Boxes) -> None:
-    _gather(out, table, *boxes, 0, boxes.pixel.shape[0], 0)
+def _pass(boxes: _Boxes, shape: tuple[int, int], bands: np.ndarray) -> _Pass:
+    """The records of a pass's boxes on a table of a texture of ``shape``, and where each band starts."""
+    records = np.empty((len(boxes.pixel), 8), np.uint32)
+    a, d, w = boxes.corners.T
+    records[:, :4] = np.stack([a, a + w, d - w, d], axis=1)
+    weights = records.view(np.float32)
+    weights[:, 4:7] = boxes.weight
+    records[:, 7] = boxes.pixel
+    return _Pass(records, weights, np.searchsorted(boxes.pixel, bands).astype(np.int64))
 
 
 @njit(cache=True, nogil=True)
-def _gather(out, table, pixel, corners, weight, start, stop, first):
-    # out[pixel[k] - first] += weight[k] * (sum over box k of the table's
-    # image), for boxes start <= k < stop. A box is its first and last table
-    # corners and its width: the other two corners follow.
+def _gather(out, table, records, weights, step, start, stop):
+    # out[pixel] += weight * step * (the table's sum over the box), for the
+    # boxes start <= k < stop. Sums as (S[r1, c1] - S[r0, c1]) - (S[r1, c0] -
+    # S[r0, c0]), in which nothing is negative, so that fixed-point tables
+    # need no wrap-around. Unsigned indices: numba adds no check for negative
+    # ones, a quarter of the time.
     for k in range(start, stop):
-        p = pixel[k] - first
-        a, d, w = corners[k, 0], corners[k, 1], corners[k, 2]
+        a, b, c, d, p = records[k, 0], records[k, 1], records[k, 2], records[k, 3], records[k, 7]
         for ch in range(3):
-            box = table[d, ch] - table[d - w, ch] - table[a + w, ch] + table[a, ch]
-            out[p, ch] += weight[k, ch] * box
+            box = (table[d, ch] - table[b, ch]) - (table[c, ch] - table[a, ch])
+            out[p, ch] += weights[k, 4 + ch] * (box * step)

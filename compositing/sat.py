@@ -126,12 +126,7 @@ def summed_area_table(
     True
     """
     image = np.asarray(image)
-    if image.ndim not in (2, 3) or image.dtype.kind not in "uif":
-        raise UsageError(
-            f"a summed-area table needs a real numeric (H, W) or (H, W, C) image, "
-            f"got shape {image.shape} and dtype {image.dtype}"
-        )
-    shape = (image.shape[0] + 1, image.shape[1] + 1, *image.shape[2:])
+    shape = _table_shape(image)
     if out is None:
         # numpy's memory, not OpenCV's: numpy asks for huge pages, which
         # scattered look-ups into the table need.
@@ -149,6 +144,16 @@ def summed_area_table(
     return out
 
 
+def _table_shape(image: np.ndarray) -> tuple[int, ...]:
+    """The summed-area table's shape for an image, checking the image."""
+    if image.ndim not in (2, 3) or image.dtype.kind not in "uif":
+        raise UsageError(
+            f"a summed-area table needs a real numeric (H, W) or (H, W, C) image, "
+            f"got shape {image.shape} and dtype {image.dtype}"
+        )
+    return (image.shape[0] + 1, image.shape[1] + 1, *image.shape[2:])
+
+
 #: Sample types ``cv2.integral`` sums into a float64 table.
 _INTEGRAL_DEPTHS = tuple(np.dtype(t) for t in (np.uint8, np.uint16, np.int16, np.float32, np.float64))
 
@@ -164,6 +169,88 @@ def _fill_sat(image, out):
             run = out[i + 1, 0, k]  # a zero of the table's dtype
             for j in range(w):
                 run += image[i, j, k]
+                out[i + 1, j + 1, k] = out[i, j + 1, k] + run
+
+
+def fixed_point_table(image: np.ndarray, *, out: np.ndarray | None = None) -> tuple[np.ndarray, float] | None:
+    r"""Summed-area table of a non-negative texture in ``uint32`` fixed point.
+
+    Each texel is rounded to the nearest multiple of ``step``,
+    ``q = round(T / step)``, and the table sums the integers ``q`` exactly;
+    ``step`` is the finest for which the whole table stays below ``2**32``
+    (the largest texel becomes ``levels = (2**32 - 1) // (Ht Wt)``), or 1
+    for an integer texture that fits.
+    A box sum of the texture is then ``step`` times the integer
+    ``(S[r1, c1] - S[r0, c1]) - (S[r1, c0] - S[r0, c0])``, in which neither
+    bracket can be negative, and a box mean is within ``step / 2`` of the
+    true mean (and exactly the true mean for integer texels with ``step`` 1:
+    8-bit images up to 4096 x 4096 texels, 16-bit up to 256 x 256). A
+    512 x 512 texture of values up to 1 gets ``step = 1 / 16383``.
+
+    Parameters
+    ----------
+    image : ndarray, shape (Ht, Wt, C) or (Ht, Wt)
+        Texture of any real numeric dtype.
+    out : ndarray, keyword-only, optional
+        A C-contiguous ``uint32`` array of the table's shape to write it into.
+
+    Returns
+    -------
+    (table, step) or None
+        ``table``, ``uint32`` of shape (Ht + 1, Wt + 1, C) or (Ht + 1, Wt + 1),
+        zero in its first row and column, and ``step``; None where fixed point
+        cannot hold the texture: a negative or non-finite texel, or ``2**32``
+        texels or more. Half the table's bytes of a float64 one, and exact
+        integers: a box of one texel keeps its precision on a large texture,
+        where a float32 table's large totals swamp it (a 512 x 512 texture of
+        values up to 1 loses about three digits).
+
+    Raises
+    ------
+    UsageError
+        As for :func:`summed_area_table`.
+
+    Examples
+    --------
+    >>> S, step = fixed_point_table(np.arange(12, dtype=np.uint8).reshape(3, 4))
+    >>> step, int(S[-1, -1])
+    (1.0, 66)
+    >>> T = np.random.default_rng(0).random((512, 512, 3))
+    >>> S, step = fixed_point_table(T)
+    >>> q = (S[9, 5] - S[8, 5]) - (S[9, 4] - S[8, 4])  # the box of texel (8, 4)
+    >>> bool(np.all(abs(q * step - T[8, 4]) <= step / 2)), round(T.max() / step)
+    (True, 16383)
+    """
+    image = np.asarray(image)
+    shape = _table_shape(image)
+    if out is None:
+        out = np.empty(shape, np.uint32)
+    elif out.shape != shape or out.dtype != np.uint32 or not out.flags.c_contiguous:
+        raise UsageError(f"a fixed-point table of this image needs out of shape {shape} and dtype uint32")
+    if image.size == 0:
+        return None
+    top, least = float(image.max()), float(image.min())  # NaN fails both tests below
+    levels = (2**32 - 1) // (image.shape[0] * image.shape[1])  # the largest q a texel may have
+    if not (least >= 0 and np.isfinite(top)) or levels < 1:
+        return None
+    # Integers that fit stay integers; otherwise the largest texel becomes ``levels``.
+    step = 1.0 if top == 0 or (image.dtype.kind in "ui" and top <= levels) else top / levels
+    _fill_fixed(image if image.ndim == 3 else image[..., None], 1.0 / step, out if image.ndim == 3 else out[..., None])
+    return out, step
+
+
+@njit(cache=True, nogil=True)
+def _fill_fixed(image, scale, out):
+    # As _fill_sat, each texel first rounded to round(T * scale) <= levels,
+    # so that no sum passes 2**32 - 1.
+    h, w, c = image.shape
+    out[0, :, :] = 0
+    for i in range(h):
+        out[i + 1, 0, :] = 0
+        for k in range(c):
+            run = np.uint32(0)
+            for j in range(w):
+                run += np.uint32(image[i, j, k] * scale + 0.5)
                 out[i + 1, j + 1, k] = out[i, j + 1, k] + run
 
 

@@ -258,10 +258,10 @@ def test_a_job_that_fails_fails_the_frame_without_hanging_a_thread(monkeypatch) 
     compositor = Compositor(matte, shapes, threads=2)
     real = module._table
 
-    def broken(image, out=None):
+    def broken(image, tables):
         if image is textures["left"]:
             raise MemoryError("no room for the table")
-        return real(image, out)
+        return real(image, tables)
 
     monkeypatch.setattr(module, "_table", broken)
     with pytest.raises(MemoryError, match="no room"):
