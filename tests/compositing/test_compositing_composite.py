@@ -268,3 +268,45 @@ def test_a_job_that_fails_fails_the_frame_without_hanging_a_thread(monkeypatch) 
         compositor(textures)
     monkeypatch.setattr(module, "_table", real)
     np.testing.assert_array_equal(compositor(textures), Compositor(matte, shapes, threads=1)(textures))
+
+
+def test_fixed_point_tables_stay_within_half_a_step_of_float64_means() -> None:
+    # 512 x 512 textures, where the fixed-point step is coarse (the largest
+    # texel over 16383), and boxes of one texel (where a float32 table would
+    # lose about three digits) and of the whole face.
+    n, (h, w) = 512, (4, 6)
+    rng = np.random.default_rng(20)
+    kind = rng.integers(0, 3, (len(FACES), h, w))
+    k0 = rng.integers(0, n, (len(FACES), h, w, 2))
+    one_texel = [(k0 + 0.25) / n, (k0 + 0.75) / n]  # inside one texel
+    lo, hi = (np.where(kind[..., None] == 0, t, np.where(kind[..., None] == 1, e, r)) for t, e, r in zip(
+        one_texel, (0.0, 1.0), np.sort(rng.random((2, len(FACES), h, w, 2)), axis=0)))
+    A = np.stack([lo[..., 0], hi[..., 0], lo[..., 1], hi[..., 1]], axis=-1).astype(np.float32)
+    R = rng.uniform(0.5, 2.0, (len(FACES), h, w, 3)).astype(np.float32)
+    alpha = rng.random((h, w)).astype(np.float32)
+    matte = EnvironmentMatte(
+        F=np.zeros((h, w, 3), np.float32), alpha=alpha, R=R, A=A,
+        residual=np.zeros((len(FACES), h, w), np.float32), faces=FACES,
+    )
+    tops = {"back": 4.0, "left": 1.0, "right": 300.0}
+    textures = {f: (rng.random((n, n, 3)) * top).astype(np.float32) for f, top in tops.items()}
+    got = Compositor(matte, {f: (n, n) for f in FACES})(textures)
+    want = brute_force(matte, textures)
+    step = {f: float(textures[f].max()) / ((2**32 - 1) // n**2) for f in FACES}
+    bound = sum(np.abs(R[i]) * step[f] / 2 for i, f in enumerate(FACES)) + (1 - alpha[..., None]) * step["back"] / 2
+    error = np.abs(got - want)
+    assert np.all(error <= bound + 2.0**-23 * np.abs(want))  # plus float32 rounding
+    assert 0.3 < error.max() / bound.max() < 1  # the bound is close: fixed point was used
+
+
+def test_integer_textures_composite_exactly_and_negative_ones_in_float64() -> None:
+    rng = np.random.default_rng(21)
+    matte = random_matte(rng)
+    n = 512  # 8-bit on 512 x 512 fits fixed point with step 1
+    textures = {f: random_texture(rng, (n, n), np.uint8) for f in FACES}
+    compositor = Compositor(matte, {f: (n, n) for f in FACES})
+    want = brute_force(matte, textures)
+    np.testing.assert_allclose(compositor(textures), want, rtol=1e-6, atol=0)  # float32 rounding only
+    # A negative texel: float64 tables, as accurate as ever.
+    signed = {f: image.astype(np.float32) - 128 for f, image in textures.items()}
+    np.testing.assert_allclose(compositor(signed), brute_force(matte, signed), rtol=1e-5, atol=1e-4)

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from compositing.sat import box_mean, summed_area_table, texel_bounds
+from compositing.sat import box_mean, fixed_point_table, summed_area_table, texel_bounds
 from envmatte.errors import UsageError
 
 
@@ -85,3 +85,29 @@ def test_texel_bounds_of_float32_fractions_scale_in_float64() -> None:
     # and ties go down: the float64 product decides.
     k0, _ = texel_bounds(np.float32([0.3]), np.float32([1.0]), 5)
     assert k0.tolist() == [2]
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64, np.uint8, np.uint16])
+@pytest.mark.parametrize("shape", [(1, 1, 3), (6, 5, 3), (300, 400)])
+def test_fixed_point_table_sums_the_texels_within_half_a_step(shape, dtype) -> None:
+    rng = np.random.default_rng(sum(shape))
+    top = {np.uint8: 255, np.uint16: 60000}.get(dtype, 3.5)  # 16-bit: too large for step 1 on 300 x 400
+    T = (rng.random(shape) * top).astype(dtype)
+    S, step = fixed_point_table(T)
+    assert S.dtype == np.uint32 and S.shape == summed_area_table(T).shape
+    texels = shape[0] * shape[1]
+    levels = (2**32 - 1) // texels
+    exact = np.dtype(dtype).kind == "u" and T.max() <= levels
+    # The finest step that keeps every possible table in 32 bits: the largest texel is `levels` steps.
+    assert step == 1 if exact else round(float(T.max()) / step) == levels
+    for y in np.linspace(0, shape[0], 4).astype(int):
+        for x in np.linspace(0, shape[1], 4).astype(int):
+            error = np.abs(S[y, x] * step - T[:y, :x].astype(np.float64).sum(axis=(0, 1)))
+            assert np.all(error == 0) if exact else np.all(error <= y * x * step / 2)
+
+
+@pytest.mark.parametrize("bad", [-1e-3, np.nan, np.inf])
+def test_fixed_point_table_refuses_what_it_cannot_hold(bad) -> None:
+    T = np.ones((4, 5, 3), np.float32)
+    T[2, 3, 1] = bad
+    assert fixed_point_table(T) is None
