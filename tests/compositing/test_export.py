@@ -76,3 +76,22 @@ def test_a_face_name_that_cannot_name_a_layer_is_refused_before_writing(tmp_path
     with pytest.raises(UsageError, match="'left.1'"):
         export_matte(m, tmp_path / "m.exr")
     assert not (tmp_path / "m.exr").exists()
+
+
+def test_openimageio_reads_every_layer_by_name(tmp_path):
+    oiio = pytest.importorskip("OpenImageIO", reason="OpenImageIO is not installed (pip install OpenImageIO)")
+    m = matte(np.random.default_rng(3), direct=True)
+    export_matte(m, tmp_path / "m.exr")
+    image = oiio.ImageInput.open(str(tmp_path / "m.exr"))
+    assert image, oiio.geterror()
+    try:
+        spec = image.spec()
+        pixels = image.read_image(0, 0, 0, spec.nchannels, "float")
+    finally:
+        image.close()
+    assert (spec.width, spec.height) == (7, 5) and spec.alpha_channel == spec.channelnames.index("A")
+    want = expected_layers(m)
+    assert sorted(spec.channelnames) == sorted(want)
+    for k, name in enumerate(spec.channelnames):
+        np.testing.assert_array_equal(pixels[..., k], want[name], err_msg=name)
+    assert spec.getattribute("envmatte:faces") == "back,left,right"
