@@ -21,7 +21,9 @@ Compared, on the same matte, boxes and textures:
   32-byte record a box, serial numba gathers shared out as small jobs, with
   the default threads and with one. Its largest difference from "before"
   (float64 tables) is printed: within half a fixed-point step per unit of
-  ``R`` and ``1 - alpha``.
+  ``R`` and ``1 - alpha``; and the same with the float64 tables
+  (``cv2.integral``) it takes for textures that fixed point cannot hold, as
+  the compositor before it built every frame.
 
 For each ``--load N`` the script starts ``N`` busy processes
 (``while True: pass``), times the variants in interleaved rounds (each
@@ -154,6 +156,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     pool = [{face: rng.random((n, n, 3), dtype=np.float32) for face in FACES} for _ in range(POOL)]
     now = Compositor(matte, shapes, threads=threads)
     now_serial = Compositor(matte, shapes, threads=1)
+    float64 = Compositor(matte, shapes, threads=threads)
+    for tables in float64._tables.values():  # as if fixed point could not hold the textures
+        tables.levels = 0
     before = Baseline(matte, shapes)
     error = max(float(np.abs(now(t) - before(t, threads)).max()) for t in pool)
     cases = {
@@ -161,6 +166,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "before: numba parallel, 1 thread": lambda k: before(pool[k % POOL], 1),
         f"now: fixed-point tables + jobs, {threads} thr.": lambda k: now(pool[k % POOL]),
         "now: fixed-point tables + jobs, 1 thread": lambda k: now_serial(pool[k % POOL]),
+        f"now with float64 tables, {threads} threads": lambda k: float64(pool[k % POOL]),
     }
     print(f"{n} x {n} matte, {len(FACES)} faces, {n} x {n} textures, every pixel using every face")
     print(f"numba threads {threads} ({numba.threading_layer() if error >= 0 else ''} layer); "
