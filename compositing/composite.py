@@ -109,19 +109,19 @@ class Compositor:
 
     The tables are in ``uint32`` fixed point
     (:func:`compositing.sat.fixed_point_table`), half the bytes of float64
-    ones and a third less time a frame, wherever that keeps every box mean
-    within half a step of the float64 one, the step being at most the
-    texture's largest texel over :data:`FIXED_POINT_LEVELS`: for every
-    texture of at most 2**20 texels (1024 x 1024) and for integer textures
-    that fit exactly (8-bit up to 4096 x 4096), which then composite exactly
-    as with float64 tables. A composite is therefore within
+    ones and a sixth to a quarter less CPU time a frame, wherever that keeps
+    every box mean within half a step of the float64 one, the step being at
+    most the texture's largest texel over :data:`FIXED_POINT_LEVELS`: for
+    every texture of up to 2**21 - 1 texels (1448 x 1448) and for integer
+    textures that fit exactly (8-bit up to 4096 x 4096), which then
+    composite exactly as with float64 tables. A composite is therefore within
     ``sum_i |R_i| step_i / 2 + (1 - alpha) step_back / 2`` of the float64
     one, plus float32 rounding: 3e-5 times the largest texel per unit of
     ``R`` for 512 x 512 textures. Other textures (larger, or with a negative
     or non-finite texel) get float64 tables.
 
     A frame is a list of small jobs that the threads take in turn: first the
-    tables (``cv2.integral``), then each face's boxes in bands of
+    tables, then each face's boxes in bands of
     :data:`BAND_PIXELS` pixels. A thread the system takes away for a while
     holds up one small job, not the frame: numba's parallel loops split the
     work evenly in advance and wait for the slowest share, which fell from
@@ -551,8 +551,8 @@ def _gather(out, table, records, weights, step, start, stop):
     # out[pixel] += weight * step * (the table's sum over the box), for the
     # boxes start <= k < stop. Sums as (S[r1, c1] - S[r0, c1]) - (S[r1, c0] -
     # S[r0, c0]), in which nothing is negative, so that fixed-point tables
-    # need no wrap-around. Unsigned indices: numba adds no check for negative
-    # ones, a quarter of the time.
+    # need no wrap-around. Unsigned indices, as numba checks signed ones for
+    # negative values: that check took a quarter of the time.
     for k in range(start, stop):
         a, b, c, d, p = records[k, 0], records[k, 1], records[k, 2], records[k, 3], records[k, 7]
         for ch in range(3):

@@ -93,7 +93,7 @@ void main() {
 # Layers 0 .. FACES - 1 of `corners` and `weight` are the faces' reflection
 # boxes, layer FACES the backdrop seen directly (read from face 0's table).
 # A box is (a, d, w, used): flat table indices of its first and last corners
-# and its width, as in compositing.composite._gather.
+# and its width, as in compositing.composite._Boxes.
 _COMPOSITE = """
 #version 430
 #define FACES {faces}

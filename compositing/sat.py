@@ -140,7 +140,7 @@ def summed_area_table(
             image = image.astype(np.float64)  # exact for the integers an image holds
         cv2.integral(np.ascontiguousarray(image), sum=out, sdepth=cv2.CV_64F)
         return out
-    _fill_sat(image if image.ndim == 3 else image[..., None], out if image.ndim == 3 else out[..., None])
+    _fill_sat(image if image.ndim == 3 else image[..., None], out if image.ndim == 3 else out[..., None], 1.0, 0.0)
     return out
 
 
@@ -159,8 +159,10 @@ _INTEGRAL_DEPTHS = tuple(np.dtype(t) for t in (np.uint8, np.uint16, np.int16, np
 
 
 @njit(cache=True, nogil=True)
-def _fill_sat(image, out):
-    # Prefix sums along each row plus the row above, as cv2.integral sums.
+def _fill_sat(image, out, scale, half):
+    # Prefix sums along each row plus the row above, as cv2.integral sums, of
+    # the texels image * scale + half cast to the table's dtype (for integer
+    # tables with half = 0.5, rounded): the cast is a store into the table.
     h, w, c = image.shape
     out[0, :, :] = 0
     for i in range(h):
@@ -168,7 +170,8 @@ def _fill_sat(image, out):
         for k in range(c):
             run = out[i + 1, 0, k]  # a zero of the table's dtype
             for j in range(w):
-                run += image[i, j, k]
+                out[i + 1, j + 1, k] = image[i, j, k] * scale + half
+                run += out[i + 1, j + 1, k]
                 out[i + 1, j + 1, k] = out[i, j + 1, k] + run
 
 
@@ -235,23 +238,9 @@ def fixed_point_table(image: np.ndarray, *, out: np.ndarray | None = None) -> tu
         return None
     # Integers that fit stay integers; otherwise the largest texel becomes ``levels``.
     step = 1.0 if top == 0 or (image.dtype.kind in "ui" and top <= levels) else top / levels
-    _fill_fixed(image if image.ndim == 3 else image[..., None], 1.0 / step, out if image.ndim == 3 else out[..., None])
+    # Rounded to q <= levels, so that no sum passes 2**32 - 1.
+    _fill_sat(image if image.ndim == 3 else image[..., None], out if image.ndim == 3 else out[..., None], 1.0 / step, 0.5)
     return out, step
-
-
-@njit(cache=True, nogil=True)
-def _fill_fixed(image, scale, out):
-    # As _fill_sat, each texel first rounded to round(T * scale) <= levels,
-    # so that no sum passes 2**32 - 1.
-    h, w, c = image.shape
-    out[0, :, :] = 0
-    for i in range(h):
-        out[i + 1, 0, :] = 0
-        for k in range(c):
-            run = np.uint32(0)
-            for j in range(w):
-                run += np.uint32(image[i, j, k] * scale + 0.5)
-                out[i + 1, j + 1, k] = out[i, j + 1, k] + run
 
 
 def box_mean(
