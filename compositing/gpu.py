@@ -21,8 +21,9 @@ sums still grow. OpenGL 4.0 made ``double`` core and compute shaders need
 ``double`` reads a channel, cheap even where double arithmetic is slow (on
 Mesa's llvmpipe the scattered reads, not the doubles, bound the frame: float
 reads measured no faster). The measured difference from the CPU compositor
-(float64 tables) is the float32 rounding of the output: at most 1.8e-7 on
-[0, 1] textures (``benchmarks/bench_viewer.py``).
+with float64 tables is the float32 rounding of the output: at most 1.8e-7 on
+[0, 1] textures (``benchmarks/bench_viewer.py``); its fixed-point tables add
+up to half their step, 3e-5 on 512 x 512 [0, 1] textures.
 
 The boxes themselves, table corners and weights ``R / area`` (and
 ``(1 - alpha) / area`` for the backdrop seen directly), are the CPU
