@@ -136,7 +136,7 @@ class Preparation:
         s = self.settings
         return FaceSetup(
             axes=self.axes, backdrop=backdrop, alphas=self.alphas, guard=s.guard, r_min=s.r_min,
-            photos=len(self.sequence),
+            photos=len(self.sequence), subtexel=s.subtexel, noise=self.noise,
         )
 
 

@@ -39,6 +39,21 @@ level's step matches the next finer bit. On noiseless box data this search
 finds the planted interval exactly for every width from one texel to the
 whole axis (``tests/extraction/test_intervals.py`` checks many thousand);
 an evenly divided grid that ignores the stripes does not.
+
+Sub-texel ends
+--------------
+The search above ends at one cell, but a pixel whose footprint is smaller
+than a texel (a magnifying object) still says where its footprint lies
+when it straddles a stripe edge: it sees a fraction of each colour, and a
+pixel that sees 3/4 of texel 39 and 1/4 of texel 40 is explained by
+``[39.25, 40.25)``, not by any whole-cell interval. :func:`refine_fraction`
+therefore goes on below one cell, halving the step as above, with the
+profiles' prefix sums interpolated linearly between cell ends (exact: a
+profile is constant within a cell). Inside one cell the photographs cannot
+tell where a footprint lies or how wide it is (every sub-interval sees the
+same colours), so a finer interval is taken only where it lowers ``E`` by
+more than ``margin``, a few times the camera's noise: a footprint that
+crosses no edge keeps its whole cell instead of a width the noise picked.
 """
 
 from __future__ import annotations
@@ -332,3 +347,106 @@ def interval_error(d: np.ndarray, R: np.ndarray, prefix: np.ndarray, lo: np.ndar
     width = (hi - lo)[:, None]
     means = np.divide(prefix[hi] - prefix[lo], width, out=np.zeros((len(lo), prefix.shape[1])), where=width > 0)
     return np.sum((d - R[:, None, :] * means.reshape(d.shape)) ** 2, axis=(1, 2))
+
+
+@njit(cache=True, nogil=True)
+def _interpolate(prefix, x, out):
+    """The prefix sums at a fractional end ``x``, into ``out``: exact, a profile is constant within a cell."""
+    n = prefix.shape[0] - 1
+    i = min(int(x), n - 1)
+    f = x - i
+    for c in range(prefix.shape[1]):
+        out[c] = prefix[i, c] + f * (prefix[i + 1, c] - prefix[i, c])
+
+
+@njit(cache=True, nogil=True, fastmath=True)
+def _refine(d, R, prefix, lo, hi, error, steps, margin, lo_out, hi_out, e_out):
+    """Sub-cell refinement of every pixel's interval; see :func:`refine_fraction`."""
+    n = float(prefix.shape[0] - 1)
+    k = d.shape[1]
+    nshift = 2 * WINDOW + 1
+    plo = np.empty((nshift, k))
+    phi = np.empty((nshift, k))
+    xlo = np.empty(nshift)
+    xhi = np.empty(nshift)
+    for p in range(d.shape[0]):
+        blo, bhi, be = float(lo[p]), float(hi[p]), error[p]
+        for s in range(steps.shape[0]):
+            step = steps[s]
+            clo, chi = blo, bhi
+            for a in range(nshift):
+                xlo[a] = min(max(clo + (a - WINDOW) * step, 0.0), n)
+                xhi[a] = min(max(chi + (a - WINDOW) * step, 0.0), n)
+                _interpolate(prefix, xlo[a], plo[a])
+                _interpolate(prefix, xhi[a], phi[a])
+            for a in range(nshift):
+                for b in range(nshift):
+                    x0, x1 = xlo[a], xhi[b]
+                    if x1 - x0 < 0.5 * step or (a == WINDOW and b == WINDOW):
+                        continue
+                    inv = 1.0 / (x1 - x0)
+                    e = 0.0
+                    for i in range(k):
+                        r = d[p, i] - R[p, i % 3] * (phi[b, i] - plo[a, i]) * inv
+                        e += r * r
+                    if e < be - margin[p]:
+                        blo, bhi, be = x0, x1, e
+        lo_out[p], hi_out[p], e_out[p] = blo, bhi, be
+
+
+def refine_fraction(
+    d: np.ndarray,
+    R: np.ndarray,
+    prefix: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    error: np.ndarray,
+    *,
+    levels: int,
+    margin: np.ndarray | float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Intervals of :func:`search` refined to fractions of a cell (see the module notes).
+
+    Parameters
+    ----------
+    d : (P, J, 3) float
+    R : (P, 3) float
+    prefix : (n + 1, J * 3) float64
+    lo, hi : (P,) int or float
+        Intervals from :func:`search`, in cells.
+    error : (P,) float
+        Their ``E``.
+    levels : int
+        Halvings below one cell: ends land on multiples of ``2**-levels``.
+    margin : float or (P,) float
+        A move is taken only where it lowers ``E`` by more than this.
+
+    Returns
+    -------
+    lo, hi : (P,) float64
+        ``0 <= lo < hi <= n`` in cells.
+    error : (P,) float64
+
+    Examples
+    --------
+    A pixel that sees 3/4 of cell 1 and 1/4 of cell 2 of a step profile:
+
+    >>> prof = np.zeros((1, 4, 3)); prof[0, 2:] = 1.0
+    >>> pre = prefix_sums(prof)
+    >>> d = np.full((1, 1, 3), 0.25)
+    >>> lo, hi, e = refine_fraction(d, np.ones((1, 3)), pre, np.array([1]), np.array([3]),
+    ...                              interval_error(d, np.ones((1, 3)), pre, np.array([1]), np.array([3])),
+    ...                              levels=2, margin=0.0)
+    >>> float(hi[0] - lo[0]) > 0, round(float((2 - lo[0]) / (hi[0] - lo[0])), 2), float(e[0])
+    (True, 0.75, 0.0)
+    """
+    npix, J, _ = d.shape
+    flat = np.ascontiguousarray(d, dtype=np.float64).reshape(npix, J * 3)
+    steps = 0.5 ** np.arange(1, levels + 1, dtype=np.float64)
+    margin = np.broadcast_to(np.asarray(margin, np.float64), (npix,)).copy()
+    out = np.empty(npix), np.empty(npix), np.empty(npix)
+    _refine(
+        flat, np.ascontiguousarray(R, dtype=np.float64), prefix, np.asarray(lo, np.float64),
+        np.asarray(hi, np.float64), np.asarray(error, np.float64), steps, margin, *out,
+    )
+    return out

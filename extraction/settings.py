@@ -35,6 +35,10 @@ class ExtractionSettings:
     r_min : float
         A face whose ``|R|`` is below this in every channel of a pixel gets
         ``R = 0`` and an empty rectangle: the pixel sees nothing of it.
+    subtexel : int
+        Rectangle sides are refined to ``2**-subtexel`` of a cell (texel)
+        where the photographs say more than the noise
+        (:func:`extraction.intervals.refine_fraction`); 0 keeps whole cells.
     """
 
     eps: float = 0.03
@@ -43,6 +47,7 @@ class ExtractionSettings:
     depth: int | None = None
     alpha_steps: int = 8
     r_min: float = 0.01
+    subtexel: int = 3
 
     def __post_init__(self) -> None:
         for name in ("eps", "guard", "r_min"):
@@ -51,6 +56,8 @@ class ExtractionSettings:
                 raise UsageError(f"extraction setting {name} must be a number >= 0, got {value!r}")
         if self.guard <= 0:
             raise UsageError(f"extraction setting guard must be > 0 (it guards a division), got {self.guard!r}")
+        if not (isinstance(self.subtexel, int) and 0 <= self.subtexel <= 8):
+            raise UsageError(f"extraction setting subtexel must be an integer 0 to 8, got {self.subtexel!r}")
         for name in ("coarse_cells", "alpha_steps"):
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 1):

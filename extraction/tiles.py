@@ -45,6 +45,15 @@ least ``|R|^2``, ``s = -mean(R)`` (within ``0 <= alpha <= 1``), and the
 ``r_min`` rule applied again: an opaque or grey edge becomes a plain
 ``alpha`` with no environment, a coloured one keeps only the colour
 ``alpha`` cannot carry. Its ``alpha`` is then off the nine-step grid.
+
+Sub-texel rectangles
+--------------------
+Once a pixel's ``alpha``, ``R`` and whole-cell rectangle are chosen (and
+folded), each side of a rectangle other than the pixel's own cell is refined to a fraction of a cell
+(:func:`extraction.intervals.refine_fraction`) where that lowers the error
+by more than :data:`MARGIN` times the camera's noise variance: a footprint
+that straddles a stripe edge gets the edge's position from the fractions of
+each colour it sees. Rectangles are then fractional cells.
 """
 
 from __future__ import annotations
@@ -54,10 +63,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from extraction.coefficients import backdrop_reflectance, color_ratio
-from extraction.intervals import AxisGrid, interval_error, mean_table, search
+from extraction.intervals import AxisGrid, interval_error, mean_table, refine_fraction, search
 
 #: Errors (mean squared, per photograph) closer than this count as a tie.
 TIE = 1e-9
+#: A sub-cell move of a rectangle's side must lower the squared error by
+#: more than this many times the noise variance: more than noise explains.
+MARGIN = 8.0
 
 
 @dataclass(frozen=True)
@@ -93,6 +105,11 @@ class FaceSetup:
         As in :class:`extraction.settings.ExtractionSettings`.
     photos : int
         Photographs per face, ``n``, for the mean residual.
+    subtexel : int
+        Halvings of a cell by which rectangle sides are refined (0: whole cells).
+    noise : float
+        The camera's noise, standard deviation in linear units
+        (:func:`extraction.coverage.noise_level`).
     """
 
     axes: tuple[AxisSetup, AxisSetup]
@@ -101,6 +118,8 @@ class FaceSetup:
     guard: float
     r_min: float
     photos: int
+    subtexel: int = 0
+    noise: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -150,9 +169,10 @@ class TileResult:
     ----------
     alpha : (P,) float32
     R : (P, 3) float32
-    bounds : (P, 4) int64
+    bounds : (P, 4) float64
         ``(lo_x, hi_x, lo_y, hi_y)`` in cells of the profiles (photograph
-        pixels or texels); all 0 where the face has no rectangle.
+        pixels or texels), fractional where refined below a cell; all 0
+        where the face has no rectangle.
     residual : (P,) float32
         Mean squared error per photograph at the optimum.
     """
@@ -179,6 +199,9 @@ def solve_tile(setup: FaceSetup, tile: PixelTile) -> TileResult:
     alpha, R, bounds, error = _search(setup, tile, q, solved)
     if setup.backdrop:
         _fold_own_cells(setup, tile, solved, alpha, R, bounds, error)
+    bounds = bounds.astype(np.float64)
+    if setup.subtexel:
+        _refine_sides(setup, tile, alpha, R, bounds, error)
     return TileResult(
         alpha=alpha.astype(np.float32),
         R=R.astype(np.float32),
@@ -221,6 +244,29 @@ def _search(
     return alpha, R, bounds, best_e
 
 
+def _refine_sides(
+    setup: FaceSetup, tile: PixelTile, alpha: np.ndarray, R: np.ndarray, bounds: np.ndarray, error: np.ndarray
+) -> None:
+    """Every rectangle's sides refined to a fraction of a cell, in place (module notes).
+
+    A pixel's own cell is left whole: there it sees the backdrop directly.
+    """
+    rows = np.flatnonzero((bounds[:, 1] > bounds[:, 0]) & ~np.all(bounds == tile.own, axis=1))
+    if len(rows) == 0:
+        return
+    e, offsets = _offsets(setup, tile, rows, alpha[rows], R[rows])
+    r_t, offsets = _profile_units(tile, rows, R[rows], offsets)
+    margin = max(MARGIN * setup.noise**2, TIE * setup.photos)
+    for k, (axis, d) in enumerate(zip(setup.axes, offsets)):
+        lo, hi = bounds[rows, 2 * k].astype(np.int64), bounds[rows, 2 * k + 1].astype(np.int64)
+        e_axis = interval_error(d, r_t, axis.prefix, lo, hi)
+        bounds[rows, 2 * k], bounds[rows, 2 * k + 1], e_axis = refine_fraction(
+            d, r_t, axis.prefix, lo, hi, e_axis, levels=setup.subtexel, margin=margin
+        )
+        e += e_axis
+    error[rows] = e
+
+
 def _fold_own_cells(
     setup: FaceSetup,
     tile: PixelTile,
@@ -245,7 +291,8 @@ def _fold_own_cells(
     e, offsets = _offsets(setup, tile, rows, alpha[rows], r)
     r_t, offsets = _profile_units(tile, rows, r, offsets)
     for k, (axis, d) in enumerate(zip(setup.axes, offsets)):
-        e += interval_error(d, r_t, axis.prefix, bounds[rows, 2 * k], bounds[rows, 2 * k + 1])
+        lo, hi = (bounds[rows, 2 * k + i].astype(np.int64) for i in (0, 1))
+        e += interval_error(d, r_t, axis.prefix, lo, hi)
     R[rows], error[rows] = r, e
 
 

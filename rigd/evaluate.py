@@ -4,6 +4,13 @@ The ground truth is the ray-traced light transport of the scene shown new
 environments that were never displayed during capture; the environment-matte
 composite and the traditional alpha composite (``F + (1 - alpha) B`` from the
 same two solid photographs) are both scored by PSNR over the object's pixels.
+
+Both are composited over the test environments at :data:`SUPERSAMPLE` times
+the monitors' resolution, each texel repeated: the same light the monitor
+would show, so the truth is unchanged, while a matte's sub-texel rectangles
+select the fractions of texels they see (the paper's remedy for magnifying
+objects, storing textures finer than the backdrop). A matte of whole-texel
+rectangles composites exactly as over the monitors' own resolution.
 """
 
 from __future__ import annotations
@@ -96,6 +103,21 @@ def calibrate_rig(rig: VirtualRig) -> PhotometricCalibration:
     return calibrate(photos, profile_hash="virtual-rig", **RESPONSE_OPTIONS)
 
 
+#: How much finer than the monitors' texels test environments are composited (module notes).
+SUPERSAMPLE = 8
+
+
+def finer(environment: Mapping[str, np.ndarray], factor: int = SUPERSAMPLE) -> dict[str, np.ndarray]:
+    """Each face's texture with every texel repeated ``factor`` times along both axes: the same picture.
+
+    Examples
+    --------
+    >>> finer({"back": np.arange(2.0).reshape(1, 2, 1)}, 2)["back"][..., 0].tolist()
+    [[0.0, 0.0, 1.0, 1.0], [0.0, 0.0, 1.0, 1.0]]
+    """
+    return {face: np.repeat(np.repeat(image, factor, axis=0), factor, axis=1) for face, image in environment.items()}
+
+
 def environments(faces: tuple[str, ...], resolution: int) -> dict[str, dict[str, np.ndarray]]:
     """New environments, one per background: it goes on the backdrop, the next ones on the sidedrops."""
     names = list(BACKGROUNDS)
@@ -153,8 +175,9 @@ def score(
     scores, images = [], {}
     for name, env in environments(rig.faces, rig.texture_resolution).items():
         expected = truth(rig, env)
-        ours = composite(matte, env)
-        theirs = alpha_composite(F_a, alpha_a, env[rig.faces[0]], direct=matte.direct)
+        fine = finer(env)
+        ours = composite(matte, fine)
+        theirs = alpha_composite(F_a, alpha_a, fine[rig.faces[0]], direct=matte.direct)
         scores.append(Score(name, psnr(ours, expected, mask), psnr(theirs, expected, mask)))
         images[name] = {"alpha": theirs, "matte": ours, "truth": expected}
     return scores, images

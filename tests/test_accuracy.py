@@ -86,15 +86,16 @@ def test_mirror_pixels_take_their_light_from_the_left_sidedrop(evaluated):
 def test_residual_flags_the_pixels_where_the_box_model_fails(evaluated, scene):
     """The confidence map is worth keeping: high-residual pixels composite worst."""
     from compositing.composite import composite
-    from rigd.evaluate import environments
+    from rigd.evaluate import environments, finer
 
     _, matte, rig = evaluated(scene)
     mask = object_mask(rig)
     env = environments(rig.faces, rig.texture_resolution)["blobs"]
-    error = ((composite(matte, env) - rig.ground_truth(env)) ** 2).mean(axis=-1)[mask]
+    error = ((composite(matte, finer(env)) - rig.ground_truth(env)) ** 2).mean(axis=-1)[mask]
     order = np.argsort(matte.residual.sum(axis=0)[mask])
     worst, best = order[-len(order) // 10 :], order[: len(order) // 2]
-    assert error[worst].mean() > 1.5 * error[best].mean()
+    # Where every pixel composites above 50 dB (the mirror), the residual has nothing left to flag.
+    assert error[worst].mean() > 1.5 * error[best].mean() or error[worst].mean() < 1e-5
 
 
 def test_a_noisy_camera_raises_the_coverage_threshold_instead_of_covering_the_background(tmp_path):

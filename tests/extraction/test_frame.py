@@ -13,7 +13,7 @@ from extraction.extract import FacePhotos, extract_matte
 from extraction.frame import CameraFrame, cell_bounds, own_cells, stripe_fractions
 from extraction.matte import load_matte, save_matte
 from extraction.patterns import PatternSequence
-from rigd.evaluate import environments, object_mask, psnr
+from rigd.evaluate import environments, finer, object_mask, psnr
 
 TEXELS = 64
 
@@ -40,7 +40,7 @@ def _photograph(rig: VirtualRig, seq: PatternSequence, shown=None) -> list[FaceP
 def _scores(rig, matte) -> dict[str, float]:
     mask = object_mask(rig)
     return {
-        name: psnr(composite(matte, env), rig.ground_truth(env), mask)
+        name: psnr(composite(matte, finer(env)), rig.ground_truth(env), mask)
         for name, env in environments(rig.faces, rig.texture_resolution).items()
     }
 
