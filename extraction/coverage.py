@@ -99,6 +99,48 @@ def noise_level(image: np.ndarray) -> float:
     return float(np.median(mad) * 1.4826 / np.sqrt(6.0))
 
 
+#: Fewest background pixels :func:`residual_variance` measures on.
+MIN_BACKGROUND = 64
+
+
+def residual_variance(
+    pairs: Iterable[tuple[np.ndarray, np.ndarray]], background: np.ndarray, *, noise: float
+) -> float:
+    """The variance a correct model leaves per value: object minus reference where nothing is in front.
+
+    On background pixels the empty model is exact, so what the object and
+    reference photographs of every pattern still differ by is the camera's
+    noise, at the intensities the patterns show, in the units of every
+    residual of extraction (each also a difference of about two
+    photographs). Their median squared difference is that variance,
+    robustly; with fewer than :data:`MIN_BACKGROUND` background pixels it
+    is ``2 noise^2``, from one solid.
+
+    Parameters
+    ----------
+    pairs : iterable of (reference, object), each (H, W, 3) float32
+    background : (H, W) bool
+    noise : float
+        From :func:`noise_level`.
+
+    Returns
+    -------
+    float
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(1)
+    >>> shots = [(rng.normal(0.5, 0.01, (40, 40, 3)), rng.normal(0.5, 0.01, (40, 40, 3))) for _ in range(4)]
+    >>> round(residual_variance(shots, np.ones((40, 40), bool), noise=0.0) / (2 * 0.01**2), 1)
+    1.0
+    """
+    if np.count_nonzero(background) < MIN_BACKGROUND:
+        return 2.0 * noise**2
+    squares = np.mean([np.mean((obj[background] - ref[background]) ** 2, axis=-1) for ref, obj in pairs], axis=0)
+    # The median of a mean of chi-square values sits a little below their mean; 1.05 undoes it at ~60 values.
+    return float(np.median(squares)) * 1.05
+
+
 def coverage_threshold(eps: float, noise: float) -> float:
     """The threshold :func:`covered` uses: ``eps``, raised above the noise where the camera is noisier."""
     return max(eps, NOISE_MARGIN * noise)

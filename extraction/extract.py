@@ -33,11 +33,13 @@ import numpy as np
 
 from envmatte.errors import ExtractionError
 from extraction.coefficients import foreground
-from extraction.coverage import BACKGROUND, BOUNDARY, classify, coverage_threshold, covered, noise_level
+from extraction.coverage import (
+    BACKGROUND, BOUNDARY, classify, coverage_threshold, covered, noise_level, residual_variance,
+)
 from extraction.frame_code import code_pixels
 from extraction.frame import CameraFrame, camera_profiles, cell_bounds, own_cells, stripe_fractions
 from extraction.intervals import axis_grid, prefix_sums, profiles
-from extraction.matte import EnvironmentMatte
+from extraction.matte import BOX, OPAQUE, UNEXPLAINED, EnvironmentMatte
 from extraction.patterns import FIRST_SOLID, SECOND_SOLID, PatternSequence
 from extraction.settings import ExtractionSettings
 from extraction.tiles import AxisSetup, FaceSetup, PixelTile, TileResult, solve_tile
@@ -102,6 +104,10 @@ class Preparation:
     noise : float
         The camera noise measured on the backdrop's reference photograph of
         ``solid-0`` (:func:`extraction.coverage.noise_level`).
+    variance : float
+        The noise variance of a residual value, measured on the background
+        pixels (:func:`extraction.coverage.residual_variance`): what the
+        per-pixel criteria of :mod:`extraction.tiles` are judged against.
     threshold : float
         The coverage threshold used: ``eps``, or more on a noisier camera.
     seconds : float
@@ -121,6 +127,7 @@ class Preparation:
     noise: float
     threshold: float
     seconds: float
+    variance: float = 0.0
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -136,7 +143,7 @@ class Preparation:
         s = self.settings
         return FaceSetup(
             axes=self.axes, backdrop=backdrop, alphas=self.alphas, guard=s.guard, r_min=s.r_min,
-            photos=len(self.sequence), subtexel=s.subtexel, noise=self.noise,
+            photos=len(self.sequence), subtexel=s.subtexel, variance=self.variance, select=s.select,
         )
 
 
@@ -156,6 +163,8 @@ class FaceSolution:
         Including the empty model's residual on background pixels.
     tiles : int
     seconds : float
+    unexplained : (H*W,) bool or None
+        Pixels whose best model leaves more than noise (:mod:`.tiles`).
     """
 
     name: str
@@ -165,6 +174,7 @@ class FaceSolution:
     residual: np.ndarray
     tiles: int
     seconds: float
+    unexplained: np.ndarray | None = None
 
 
 def prepare(
@@ -223,6 +233,8 @@ def prepare(
         for table in tables
     )
     pixels = np.flatnonzero(labels.ravel() != BACKGROUND)
+    pairs = ((refs[p.name], back.objects[p.name]) for p in sequence)
+    variance = residual_variance(pairs, labels == BACKGROUND, noise=noise)
     return Preparation(
         sequence=sequence,
         settings=settings,
@@ -237,6 +249,7 @@ def prepare(
         noise=noise,
         threshold=threshold,
         seconds=time.perf_counter() - start,
+        variance=variance,
     )
 
 
@@ -297,6 +310,7 @@ def _solution(
     R = np.zeros((h * w, 3), np.float32)
     A = np.zeros((h * w, 4), np.float32)
     residual = np.zeros(h * w, np.float32)
+    unexplained = np.zeros(h * w, bool)
     nx, ny = prep.cells
     scale = np.float64([nx, nx, ny, ny])
     for chunk, result in zip(prep.chunks, results):
@@ -305,6 +319,7 @@ def _solution(
         R[chunk] = result.R
         A[chunk] = result.bounds / scale
         residual[chunk] = result.residual
+        unexplained[chunk] = result.unexplained
     back = prep.labels.ravel() == BACKGROUND
     objects = face.objects
     # The empty model: the backdrop seen straight through, or a sidedrop's constant C.
@@ -312,7 +327,7 @@ def _solution(
     residual[back] = np.mean(
         [np.sum((objects[p.name] - seen[p.name]).reshape(-1, 3)[back] ** 2, axis=1) for p in prep.sequence], axis=0
     )
-    return FaceSolution(face.name, alpha, R, A, residual, len(results), seconds)
+    return FaceSolution(face.name, alpha, R, A, residual, len(results), seconds, unexplained)
 
 
 def assemble(prep: Preparation, solutions: Sequence[FaceSolution]) -> EnvironmentMatte:
@@ -337,6 +352,9 @@ def assemble(prep: Preparation, solutions: Sequence[FaceSolution]) -> Environmen
     )
     F[back] = 0.0
     m = len(solutions)
+    model = np.where(back, 0, np.where(np.any([s.A[:, 1] > s.A[:, 0] for s in solutions], axis=0), BOX, OPAQUE))
+    if all(s.unexplained is not None for s in solutions):
+        model += UNEXPLAINED * (np.any([s.unexplained for s in solutions], axis=0) & ~back)
     matte = EnvironmentMatte(
         F=F.reshape(h, w, 3),
         alpha=alpha.reshape(h, w),
@@ -345,6 +363,7 @@ def assemble(prep: Preparation, solutions: Sequence[FaceSolution]) -> Environmen
         residual=np.stack([s.residual for s in solutions]).reshape(m, h, w),
         faces=tuple(names),
         direct=None if prep.frame is None else prep.frame.direct,
+        model=model.astype(np.uint8).reshape(h, w),
     )
     matte.meta.update(
         settings=prep.settings.to_dict(),
@@ -354,7 +373,7 @@ def assemble(prep: Preparation, solutions: Sequence[FaceSolution]) -> Environmen
             "total": int(prep.labels.size),
         },
         tiles=int(sum(s.tiles for s in solutions)),
-        coverage={"noise": prep.noise, "threshold": prep.threshold},
+        coverage={"noise": prep.noise, "threshold": prep.threshold, "residual_variance": prep.variance},
         frame="texture" if prep.frame is None else "camera",
     )
     if prep.colors is not None:

@@ -19,17 +19,23 @@ An environment matte holds, per pixel of an ``H x W`` image (Zongker et al.
   backdrop it sees directly, ``(H, W, 4) float32`` in texture fractions,
   where ``B`` of equation (1) is looked up. A matte on a camera's pixel
   grid has it (from registration); without it pixel ``(i, j)`` sees its own
-  cell ``[j/W, (j+1)/W) x [i/H, (i+1)/H)`` (the backdrop's texture frame).
+  cell ``[j/W, (j+1)/W) x [i/H, (i+1)/H)`` (the backdrop's texture frame);
+* ``model`` optionally, per pixel the least model that explains its
+  photographs, ``(H, W) uint8``: :data:`BACKGROUND` (nothing),
+  :data:`OPAQUE` (``F`` and ``alpha``, no face), :data:`BOX` (a rectangle
+  on at least one face), plus :data:`UNEXPLAINED` where even that leaves
+  more than the camera's noise on some face (see :mod:`extraction.tiles`).
 
 ``faces`` names each face (``"back"`` first, then sidedrops such as ``"left"``,
 ``"right"``); ``meta`` is free JSON-able provenance (session, settings, times).
 
 File format (``.npz``-compatible zip, no pickle anywhere): members
-``meta.json`` (``{"format": "envmatte", "version": 2, "faces": [...],
+``meta.json`` (``{"format": "envmatte", "version": 3, "faces": [...],
 "shape": [H, W], "meta": {...}}``) and one ``.npy`` file per array (``F``,
-``alpha``, ``R``, ``A``, ``residual``, and ``direct`` where there is one).
-``numpy.load(path)`` can read the arrays; :func:`load_matte` also checks
-CRCs, shapes, dtypes and ranges. Version 1 files (no ``direct``) still load.
+``alpha``, ``R``, ``A``, ``residual``, and ``direct`` and ``model`` where
+there are). ``numpy.load(path)`` can read the arrays; :func:`load_matte`
+also checks CRCs, shapes, dtypes and ranges. Versions 1 (no ``direct``) and
+2 (no ``model``) still load.
 
 :func:`load_matte` bounds its memory before it decompresses or allocates
 anything: the file must be a regular file, the zip may hold only these
@@ -50,11 +56,17 @@ from envmatte.errors import MatteFormatError
 from envmatte.npyzip import NpyZipFormat, read_npy_zip, write_npy_zip
 
 FORMAT = "envmatte"
-VERSION = 2
-#: Versions this software reads: 1 had no ``direct`` member.
-READABLE = (1, 2)
+VERSION = 3
+#: Versions this software reads: 1 had no ``direct`` member, 2 no ``model``.
+READABLE = (1, 2, 3)
 _ARRAYS = ("F", "alpha", "R", "A", "residual")
-_OPTIONAL = ("direct",)
+_OPTIONAL = ("direct", "model")
+#: Members of another dtype than float32.
+_DTYPES = {"model": np.dtype(np.uint8)}
+#: Codes of the ``model`` member.
+BACKGROUND, OPAQUE, BOX = 0, 1, 2
+#: Added to a ``model`` code where no model explains the pixel's photographs.
+UNEXPLAINED = 128
 #: Default cap on a matte's arrays in memory: a 4096 x 4096 matte of three faces with ``direct`` is 2 GiB.
 MAX_MATTE_BYTES = 2 << 30
 MAX_FACES = 64
@@ -64,6 +76,7 @@ MAX_SIDE = 1 << 16
 def _shapes(h: int, w: int, m: int) -> dict[str, tuple[int, ...]]:
     return {
         "F": (h, w, 3), "alpha": (h, w), "R": (m, h, w, 3), "A": (m, h, w, 4), "residual": (m, h, w), "direct": (h, w, 4),
+        "model": (h, w),
     }
 
 
@@ -79,6 +92,7 @@ class EnvironmentMatte:
     faces: tuple[str, ...]
     meta: dict = field(default_factory=dict)
     direct: np.ndarray | None = None
+    model: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.faces = tuple(self.faces)
@@ -92,7 +106,7 @@ class EnvironmentMatte:
         return self.alpha.shape
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """The matte's arrays by member name, ``direct`` only where there is one."""
+        """The matte's arrays by member name, the optional ones only where there are."""
         names = _ARRAYS + tuple(k for k in _OPTIONAL if getattr(self, k) is not None)
         return {k: getattr(self, k) for k in names}
 
@@ -116,16 +130,20 @@ def _check_arrays(arrays: dict[str, np.ndarray], m: int) -> list[str]:
         if name not in arrays:
             continue
         a = arrays[name]
+        dtype = _DTYPES.get(name, np.dtype(np.float32))
         if a.shape != shape:
             problems.append(f"{name} has shape {a.shape}, expected {shape}")
-        elif a.dtype != np.float32:
-            problems.append(f"{name} has dtype {a.dtype}, expected float32")
-        elif not np.all(np.isfinite(a)):
+        elif a.dtype != dtype:
+            problems.append(f"{name} has dtype {a.dtype}, expected {dtype}")
+        elif np.issubdtype(dtype, np.floating) and not np.all(np.isfinite(a)):
             problems.append(f"{name} holds NaN or infinite values")
     if problems:
         return problems
     if alpha.min() < 0 or alpha.max() > 1:
         problems.append("alpha lies outside [0, 1]")
+    model = arrays.get("model")
+    if model is not None and np.any((model & ~np.uint8(UNEXPLAINED)) > BOX):
+        problems.append(f"model holds codes other than {BACKGROUND} to {BOX} (+{UNEXPLAINED})")
     for name in ("A", "direct"):
         A = arrays.get(name)
         if A is None:
@@ -191,7 +209,7 @@ def _check_header(header: dict, where: str) -> None:
 
 def _declare(header: dict) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
     (h, w), m = header["shape"], len(header["faces"])
-    return {name: (shape, np.dtype(np.float32)) for name, shape in _shapes(h, w, m).items()}
+    return {name: (shape, _DTYPES.get(name, np.dtype(np.float32))) for name, shape in _shapes(h, w, m).items()}
 
 
 _FILE = NpyZipFormat(

@@ -39,6 +39,11 @@ class ExtractionSettings:
         Rectangle sides are refined to ``2**-subtexel`` of a cell (texel)
         where the photographs say more than the noise
         (:func:`extraction.intervals.refine_fraction`); 0 keeps whole cells.
+    select : bool
+        Each pixel keeps a face's rectangle only where it explains the
+        photographs by more than its parameters cost against the camera's
+        noise (:mod:`extraction.tiles`); False keeps every rectangle the
+        ``r_min`` rule lets through.
     """
 
     eps: float = 0.03
@@ -48,6 +53,7 @@ class ExtractionSettings:
     alpha_steps: int = 8
     r_min: float = 0.01
     subtexel: int = 3
+    select: bool = True
 
     def __post_init__(self) -> None:
         for name in ("eps", "guard", "r_min"):
@@ -56,6 +62,8 @@ class ExtractionSettings:
                 raise UsageError(f"extraction setting {name} must be a number >= 0, got {value!r}")
         if self.guard <= 0:
             raise UsageError(f"extraction setting guard must be > 0 (it guards a division), got {self.guard!r}")
+        if not isinstance(self.select, bool):
+            raise UsageError(f"extraction setting select must be true or false, got {self.select!r}")
         if not (isinstance(self.subtexel, int) and 0 <= self.subtexel <= 8):
             raise UsageError(f"extraction setting subtexel must be an integer 0 to 8, got {self.subtexel!r}")
         for name in ("coarse_cells", "alpha_steps"):

@@ -51,9 +51,30 @@ Sub-texel rectangles
 Once a pixel's ``alpha``, ``R`` and whole-cell rectangle are chosen (and
 folded), each side of a rectangle other than the pixel's own cell is refined to a fraction of a cell
 (:func:`extraction.intervals.refine_fraction`) where that lowers the error
-by more than :data:`MARGIN` times the camera's noise variance: a footprint
+by more than :data:`MARGIN` times a residual's noise variance: a footprint
 that straddles a stripe edge gets the edge's position from the fractions of
 each colour it sees. Rectangles are then fractional cells.
+
+The least model that explains the photographs
+---------------------------------------------
+Each face of each pixel then keeps its rectangle only where it explains the
+photographs better than no environment at all, by more than it costs: the
+Bayesian information criterion against the noise variance ``v`` of a
+residual value, measured where the empty model is exact (object minus
+reference photographs on the background pixels,
+:func:`extraction.coverage.residual_variance`). Over ``n = 3 (photos - 1)``
+values (the first solid defines ``F`` and is fitted exactly), a model of
+``k`` parameters scores::
+
+    BIC = E / v + k ln(n)
+
+with ``k = 7`` for a box (``R`` and four sides) and 0 for none, where the
+pixel is ``F + (1 - alpha) B`` alone: ``alpha = 1`` off the boundary, and on
+the boundary the ``alpha`` that fits the two solids with ``R = 0``
+(``1 - alpha`` the mean of ``q`` over the solved channels). A face whose
+best model still leaves a mean squared residual above :data:`UNEXPLAINED`
+times the noise's is flagged: no model of this extraction explains it (a
+rim that sees two regions, rough glass, a misregistered frame).
 """
 
 from __future__ import annotations
@@ -68,8 +89,18 @@ from extraction.intervals import AxisGrid, interval_error, mean_table, refine_fr
 #: Errors (mean squared, per photograph) closer than this count as a tie.
 TIE = 1e-9
 #: A sub-cell move of a rectangle's side must lower the squared error by
-#: more than this many times the noise variance: more than noise explains.
-MARGIN = 8.0
+#: more than this many times a residual's noise variance.
+MARGIN = 4.0
+#: Parameters of the box model of one face: ``R`` (3) and four sides.
+BOX_PARAMETERS = 7
+#: A face is unexplained where its mean squared residual exceeds this many
+#: times a residual's noise variance: the mean of 27 squared unit normals
+#: exceeds 3 by chance in under 1e-6, and the noise grows with the light (a
+#: bright pixel's is up to a few times the measured one).
+UNEXPLAINED = 10.0
+#: Floor of the noise variance for the criteria, so a noiseless synthetic
+#: camera still prefers the smaller of two exact models.
+VARIANCE_FLOOR = 1e-8
 
 
 @dataclass(frozen=True)
@@ -107,9 +138,11 @@ class FaceSetup:
         Photographs per face, ``n``, for the mean residual.
     subtexel : int
         Halvings of a cell by which rectangle sides are refined (0: whole cells).
-    noise : float
-        The camera's noise, standard deviation in linear units
-        (:func:`extraction.coverage.noise_level`).
+    variance : float
+        The noise variance of one residual value
+        (:func:`extraction.coverage.residual_variance`).
+    select : bool
+        Drop rectangles that do not pay for their parameters (module notes).
     """
 
     axes: tuple[AxisSetup, AxisSetup]
@@ -119,7 +152,8 @@ class FaceSetup:
     r_min: float
     photos: int
     subtexel: int = 0
-    noise: float = 0.0
+    variance: float = 0.0
+    select: bool = False
 
 
 @dataclass(frozen=True)
@@ -175,12 +209,15 @@ class TileResult:
         where the face has no rectangle.
     residual : (P,) float32
         Mean squared error per photograph at the optimum.
+    unexplained : (P,) bool
+        The face's best model leaves more than noise (module notes).
     """
 
     alpha: np.ndarray
     R: np.ndarray
     bounds: np.ndarray
     residual: np.ndarray
+    unexplained: np.ndarray
 
 
 def solve_tile(setup: FaceSetup, tile: PixelTile) -> TileResult:
@@ -202,11 +239,15 @@ def solve_tile(setup: FaceSetup, tile: PixelTile) -> TileResult:
     bounds = bounds.astype(np.float64)
     if setup.subtexel:
         _refine_sides(setup, tile, alpha, R, bounds, error)
+    if setup.select:
+        _select(setup, tile, q, solved, alpha, R, bounds, error)
+    variance = max(setup.variance, VARIANCE_FLOOR)
     return TileResult(
         alpha=alpha.astype(np.float32),
         R=R.astype(np.float32),
         bounds=bounds,
         residual=(error / setup.photos).astype(np.float32),
+        unexplained=error / (3 * (setup.photos - 1)) > UNEXPLAINED * variance,
     )
 
 
@@ -256,7 +297,7 @@ def _refine_sides(
         return
     e, offsets = _offsets(setup, tile, rows, alpha[rows], R[rows])
     r_t, offsets = _profile_units(tile, rows, R[rows], offsets)
-    margin = max(MARGIN * setup.noise**2, TIE * setup.photos)
+    margin = max(MARGIN * setup.variance, TIE * setup.photos)
     for k, (axis, d) in enumerate(zip(setup.axes, offsets)):
         lo, hi = bounds[rows, 2 * k].astype(np.int64), bounds[rows, 2 * k + 1].astype(np.int64)
         e_axis = interval_error(d, r_t, axis.prefix, lo, hi)
@@ -265,6 +306,36 @@ def _refine_sides(
         )
         e += e_axis
     error[rows] = e
+
+
+def _select(
+    setup: FaceSetup,
+    tile: PixelTile,
+    q: np.ndarray,
+    solved: np.ndarray,
+    alpha: np.ndarray,
+    R: np.ndarray,
+    bounds: np.ndarray,
+    error: np.ndarray,
+) -> None:
+    """Drop each rectangle that does not pay for its parameters, in place (module notes)."""
+    rows = np.flatnonzero(bounds[:, 1] > bounds[:, 0])
+    if len(rows) == 0:
+        return
+    a = alpha[rows].astype(np.float64)
+    if setup.backdrop:
+        edge = tile.boundary[rows]
+        counts = np.maximum(solved[rows].sum(axis=1), 1)
+        beta = np.clip(np.where(solved[rows], q[rows], 0.0).sum(axis=1) / counts, 0.0, 1.0)
+        a = np.where(edge, 1.0 - beta, a)
+    none = np.zeros((len(rows), 3))
+    e, offsets = _offsets(setup, tile, rows, a, none)
+    e += sum(np.sum(d**2, axis=(1, 2)) for d in offsets)
+    n = 3 * (setup.photos - 1)
+    variance = max(setup.variance, VARIANCE_FLOOR)
+    drop = e / variance <= error[rows] / variance + BOX_PARAMETERS * np.log(n)
+    take = rows[drop]
+    alpha[take], R[take], bounds[take], error[take] = a[drop], 0.0, 0.0, e[drop]
 
 
 def _fold_own_cells(

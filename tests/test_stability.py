@@ -10,7 +10,9 @@ from drivers.virtual.camera import VirtualCamera
 from drivers.virtual.rig import VirtualRig
 from extraction.patterns import PatternSequence
 from extraction.settings import ExtractionSettings
-from rigd.evaluate import evaluate_scene
+from compositing.composite import composite
+from extraction.matte import UNEXPLAINED
+from rigd.evaluate import environments, evaluate_scene, finer, object_mask
 from rigd.extract import extract_session
 from rigd.simulate import simulate_session
 
@@ -35,7 +37,9 @@ def test_more_stripe_levels_never_cost_accuracy_on_the_magnifier_over_the_checke
 
 
 @pytest.mark.parametrize("noise", [0.002, 0.006, 0.02])
-def test_under_camera_noise_extraction_stays_finite_and_coverage_within_the_silhouette(tmp_path, noise):
+def test_under_camera_noise_extraction_stays_finite_flags_what_it_cannot_explain_and_keeps_to_the_silhouette(
+    tmp_path, noise
+):
     rig = VirtualRig("glass-sphere", resolution=40, spp=4, camera=VirtualCamera(noise=noise, gamma=2.2), seed=1)
     session = simulate_session(rig, tmp_path / "s", sequence=PatternSequence(40))
     matte = extract_session(session)
@@ -45,3 +49,10 @@ def test_under_camera_noise_extraction_stays_finite_and_coverage_within_the_silh
     near = cv2.dilate(silhouette, np.ones((5, 5), np.uint8)) > 0  # the silhouette plus two pixels
     assert not np.any((matte.alpha > 0) & ~near)
     assert np.mean(matte.alpha[silhouette > 0] > 0) > 0.95
+    # The pixels no model explains are flagged, and they are where the composite is worst.
+    env = environments(rig.faces, rig.texture_resolution)["sky"]
+    error = np.mean((composite(matte, finer(env)) - rig.ground_truth(env)) ** 2, axis=-1)
+    inside, flagged = object_mask(rig), matte.model >= UNEXPLAINED
+    assert 0.02 < np.mean(flagged[inside]) < 0.6
+    assert error[inside & flagged].mean() > 2.0 * error[inside & ~flagged].mean()
+    assert not np.any(flagged & ~inside & (matte.alpha == 0))
