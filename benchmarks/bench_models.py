@@ -1,0 +1,222 @@
+"""Per-pixel models against speed: extraction time per face and accuracy per scene, model and camera noise.
+
+Run from the repository root::
+
+    python benchmarks/bench_models.py            # 512 x 512 timing, every scene at 64, curves at 64
+    python benchmarks/bench_models.py --quick    # 128 x 128 timing, three scenes at 32: a smoke check
+
+The models (:mod:`extraction.tiles`):
+
+- ``box``: one box per face with whole-texel sides (the extraction before
+  sub-texel rectangles and model selection: ``subtexel=0, select=False``);
+- ``sub-texel box``: its sides refined below a texel (``select=False``);
+- ``selection``: the default, each pixel the least of background, opaque
+  and sub-texel box that explains its photographs (BIC against the noise).
+
+1. **Extraction time** of one backdrop face of synthetic box photographs in
+   which every pixel is covered, per model, the median of a few runs, and
+   its ratio to ``box`` (model selection must cost at most 3 times it).
+2. **Accuracy** of every scene per model, scored as the accuracy table is
+   (``rigd.evaluate.score``): mean PSNR over the smooth backgrounds and over
+   the checker, and where the squared error sits over the smooth
+   backgrounds: the silhouette (pixels the object only partly covers), the
+   rims (covered pixels within three pixels of it) and the interior.
+3. **Curves**: PSNR against extraction time over the stripe levels, per
+   model at the default camera noise and, for ``selection``, per camera
+   noise, on the sweep scenes; drawn as ``models_vs_time.png`` (matplotlib)
+   with a CSV and JSON of every point, in the output directory.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import importlib.util
+import json
+import sys
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from bench_core import FACES, Captured, Repeats, capture, median_time, synthetic_backdrop
+from compositing.composite import composite
+from drivers.virtual.backgrounds import SMOOTH
+from drivers.virtual.camera import VirtualCamera
+from drivers.virtual.rig import VirtualRig
+from drivers.virtual.scenes import scene_names
+from extraction.extract import extract_matte
+from extraction.patterns import PatternSequence, full_levels
+from extraction.settings import ExtractionSettings
+from rigd.evaluate import environments, finer, object_mask, score, truth
+
+MODELS = {
+    "box": ExtractionSettings(subtexel=0, select=False),
+    "sub-texel box": ExtractionSettings(select=False),
+    "selection": ExtractionSettings(),
+}
+NOISES = (0.002, 0.006, 0.02)
+SWEEP_SCENES = ("glass-sphere", "magnifier", "rough-glass")
+SPP = 16
+DEFAULT_OUTPUT = Path(__file__).resolve().parent / "out"
+
+
+@dataclass(frozen=True)
+class Point:
+    scene: str
+    model: str
+    noise: float
+    levels: int
+    seconds: float  # extraction, all three faces
+    smooth_db: float
+    checker_db: float
+    silhouette: float  # shares of the squared error over the smooth backgrounds
+    rims: float
+    interior: float
+
+
+def regions(rig: VirtualRig) -> dict[str, np.ndarray]:
+    """The object's pixels split into the silhouette, the rims and the interior, ``(H, W) bool`` each."""
+    inside = object_mask(rig)
+    silhouette = inside & (rig.transport.coverage < 1.0)
+    solid = (rig.transport.coverage >= 1.0).astype(np.uint8)
+    rims = inside & ~silhouette & (cv2.erode(solid, np.ones((7, 7), np.uint8), borderValue=1) == 0)
+    return {"silhouette": silhouette, "rims": rims, "interior": inside & ~silhouette & ~rims}
+
+
+def point(rig: VirtualRig, sequence: PatternSequence, shots: Captured, model: str, noise: float) -> Point:
+    matte, seconds = median_time(lambda: extract_matte(sequence, shots.photos, MODELS[model]), Repeats(1, 0.0))
+    scores, _ = score(rig, matte, shots.baseline)
+    parts = regions(rig)
+    error = np.zeros(rig.shape)
+    for name, env in environments(rig.faces, rig.texture_resolution).items():
+        if name in SMOOTH:
+            error += np.sum((composite(matte, finer(env)) - truth(rig, env)) ** 2, axis=-1)
+    total = sum(float(error[m].sum()) for m in parts.values()) or 1.0
+    share = {k: float(error[m].sum()) / total for k, m in parts.items()}
+
+    def mean(names) -> float:
+        return float(np.mean([s.matte_db for s in scores if s.background in names]))
+
+    return Point(rig.scene.name, model, noise, sequence.levels, seconds, mean(SMOOTH), mean(("checker",)), **share)
+
+
+def rig_of(scene: str, resolution: int, noise: float) -> VirtualRig:
+    return VirtualRig(scene, resolution=resolution, spp=SPP, faces=FACES, camera=VirtualCamera(noise=noise, gamma=2.2))
+
+
+def timings(resolution: int, repeats: Repeats) -> dict[str, float]:
+    """Median seconds of one fully covered backdrop face per model."""
+    sequence = PatternSequence(resolution)
+    photos = synthetic_backdrop(sequence)
+    extract_matte(sequence, photos, MODELS["selection"])  # numba compiles on first call
+    return {name: median_time(lambda: extract_matte(sequence, photos, s), repeats)[1] for name, s in MODELS.items()}
+
+
+def accuracy(scenes: Sequence[str], resolution: int) -> list[Point]:
+    points = []
+    for scene in scenes:
+        rig = rig_of(scene, resolution, NOISES[0])
+        sequence = PatternSequence(resolution)
+        shots = capture(rig, sequence)
+        points += [point(rig, sequence, shots, model, NOISES[0]) for model in MODELS]
+        print(f"accuracy {scene}: done", flush=True)
+    return points
+
+
+def curves(scenes: Sequence[str], resolution: int, noises: Sequence[float]) -> list[Point]:
+    points = []
+    for scene in scenes:
+        rig = rig_of(scene, resolution, noises[0])
+        for noise in noises:
+            rig.camera.noise = noise
+            for levels in range(3, full_levels(resolution) + 1):
+                sequence = PatternSequence(resolution, levels=levels)
+                shots = capture(rig, sequence)
+                models = MODELS if noise == noises[0] else ("selection",)
+                points += [point(rig, sequence, shots, model, noise) for model in models]
+        print(f"curves {scene}: done", flush=True)
+    return points
+
+
+def chart(points: Sequence[Point], path: Path, resolution: int) -> None:
+    """PSNR against extraction time: a row per scene, smooth backgrounds left, checker right."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    scenes = list(dict.fromkeys(p.scene for p in points))
+    fig, axes = plt.subplots(len(scenes), 2, figsize=(12, 4 * len(scenes)), squeeze=False)
+    base = min(p.noise for p in points)
+    series = [(m, base) for m in MODELS] + [("selection", n) for n in sorted({p.noise for p in points}) if n != base]
+    for scene, row in zip(scenes, axes):
+        for ax, field in zip(row, ("smooth_db", "checker_db")):
+            for model, noise in series:
+                pts = sorted((p for p in points if p.scene == scene and p.model == model and p.noise == noise),
+                             key=lambda p: p.levels)
+                style = "o-" if noise == base else "^--"
+                ax.plot([p.seconds for p in pts], [getattr(p, field) for p in pts], style, label=f"{model}, noise {noise:g}")
+                if pts:
+                    ax.annotate(f"{pts[-1].levels} lv", (pts[-1].seconds, getattr(pts[-1], field)), fontsize=7,
+                                xytext=(4, 2), textcoords="offset points")
+            ax.set_xscale("log")
+            ax.set_title(f"{scene}: {'smooth backgrounds' if field == 'smooth_db' else 'checker'}", fontsize=10)
+            ax.set_ylabel("PSNR over the object (dB)")
+            ax.grid(True, which="both", alpha=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("extraction time, three faces (s, log scale); points: stripe levels 3..")
+    axes[0][0].legend(fontsize=7, loc="lower right")
+    fig.suptitle(f"Models against extraction time, {resolution} x {resolution}, {SPP} rays a pixel")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def table(points: Sequence[Point]) -> str:
+    head = "| scene | model | smooth (dB) | checker (dB) | error: silhouette / rims / interior |"
+    rows = [
+        f"| {p.scene} | {p.model} | {p.smooth_db:.1f} | {p.checker_db:.1f} | "
+        f"{p.silhouette:.0%} / {p.rims:.0%} / {p.interior:.0%} |"
+        for p in points
+    ]
+    return "\n".join([head, "|---|---|---|---|---|", *rows])
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="128 x 128 timing, three scenes at 32 (a smoke check)")
+    parser.add_argument("--resolution", type=int, default=64, help="of the accuracy table and curves (default 64)")
+    parser.add_argument("-o", "--output", type=Path, default=DEFAULT_OUTPUT, help="where the chart, CSV and JSON go")
+    args = parser.parse_args(argv)
+    face, resolution = (128, 32) if args.quick else (512, args.resolution)
+    scenes = SWEEP_SCENES if args.quick else tuple(scene_names())
+    repeats = Repeats(1, 0.0) if args.quick else Repeats(3, 1.0)
+    seconds = timings(face, repeats)
+    print(f"## Extraction of one {face} x {face} face, every pixel covered (median seconds)\n")
+    print("| model | seconds | against box |\n|---|---|---|")
+    for name, s in seconds.items():
+        print(f"| {name} | {s:.2f} | {s / seconds['box']:.2f}x |")
+    points = accuracy(scenes, resolution)
+    print(f"\n## Accuracy at {resolution} x {resolution}, {SPP} rays a pixel, camera noise {NOISES[0]}\n")
+    print(table(points))
+    swept = curves(SWEEP_SCENES[:2] if args.quick else SWEEP_SCENES, resolution, NOISES)
+    args.output.mkdir(parents=True, exist_ok=True)
+    rows = [asdict(p) for p in points + swept]
+    with open(args.output / "models_vs_time.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    (args.output / "models_vs_time.json").write_text(json.dumps({"timing": seconds, "points": rows}, indent=1))
+    if importlib.util.find_spec("matplotlib") is None:
+        print("chart not drawn (it needs matplotlib: pip install -e '.[bench]')")
+    else:
+        chart(swept, args.output / "models_vs_time.png", resolution)
+        print(f"\nwrote {args.output / 'models_vs_time.png'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
