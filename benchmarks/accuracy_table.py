@@ -31,7 +31,10 @@ light transport of the scene shown the same environment. Figures are PSNR in dB
 over the object's pixels (every pixel any traced ray of the object met),
 environment matte / alpha-only composite (`F + (1 - alpha) B` from the same two
 solid photographs, Smith and Blinn's triangulation). `sky`, `blobs`, `waves`
-are smooth, `checker` is high-frequency (32 x 32 squares).
+are smooth, `checker` is high-frequency (32 x 32 squares). Both composites
+are taken over the environments at 8 times the monitors' resolution, each
+texel repeated (`rigd.evaluate.SUPERSAMPLE`): the same light, so the truth is
+unchanged, while sub-texel rectangles select the fractions of texels they see.
 """
 
 
@@ -45,17 +48,26 @@ FAILURES = """## Where the methods fail
   non-rectangular lobe: the rectangle is the least-squares box, and the
   composites stay near 30 dB however many stripe levels are used (see the
   chart in [performance.md](performance.md)).
-- **High-frequency backgrounds** (`checker`) expose any footprint mismatch;
-  a rectangle cannot be narrower than one photograph pixel, while the glass
-  sphere magnifies about 6x, so its pixels' true footprints are a sixth of
-  the rectangle found. The paper's remedy, storing textures at higher
-  resolution than the backdrop, needs sub-texel rectangles that the stripe
-  patterns cannot resolve.
+- **High-frequency backgrounds** (`checker`) expose any footprint mismatch.
+  A magnifying object's pixel sees less than a texel; with whole-texel
+  rectangles, one that straddles a texel edge snapped to one texel, so on
+  the magnifier over the checker 5 stripe levels (2-texel rectangles that
+  happened to average the straddle) beat the full 6 or 7 by 8 to 13 dB.
+  Rectangle sides are now refined to an eighth of a texel from the
+  fractions of each stripe colour a straddling pixel sees
+  (`extraction.intervals.refine_fraction`), and more levels no longer cost
+  accuracy (`tests/test_stability.py`). Inside one texel the photographs
+  cannot place a footprint (every part of a texel shows the same colours),
+  so the glass sphere's pixels, whose rays spread over a few texels each,
+  gain less (+2 to +3 dB on the checker).
 - **Pixels that see two regions** (the sphere's rim: a Fresnel reflection
-  and a refraction at once; the paper's figure 9) get one rectangle. The
-  per-pixel residual flags them: the tenth of the object's pixels with the
-  highest residual composite with 2 to 18 times the squared error of the
-  better half (`test_residual_flags_the_pixels_where_the_box_model_fails`).
+  and a refraction at once; the paper's figure 9) get one rectangle, and
+  are flagged where its residual is more than ten times what the camera's
+  noise leaves (`model` member, `UNEXPLAINED`): on the virtual rig 98% of
+  rough glass's pixels, a third of the glass sphere's (its rims) and
+  none of the diffuse cube's; flagged pixels composite with 3 to 60 times
+  the squared error of the rest. Where the whole object composites above
+  50 dB (the mirror) there is nothing left to flag.
 - **A noisy camera** (noise 0.02, above the default `eps` of 0.03's reach
   over dozens of comparisons per pixel) would mark the whole background
   covered and bake its noise into the matte: 34 dB on the background pixels

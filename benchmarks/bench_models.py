@@ -11,7 +11,10 @@ The models (:mod:`extraction.tiles`):
   sub-texel rectangles and model selection: ``subtexel=0, select=False``);
 - ``sub-texel box``: its sides refined below a texel (``select=False``);
 - ``selection``: the default, each pixel the least of background, opaque
-  and sub-texel box that explains its photographs (BIC against the noise).
+  and sub-texel box that explains its photographs (BIC against the noise);
+- ``selection with Gaussians``: and a Gaussian footprint per face where it
+  fits better than the box (``gaussian=True``, the seed's section 5),
+  composited with nested boxes (:mod:`compositing.footprints`).
 
 1. **Extraction time** of one backdrop face of synthetic box photographs in
    which every pixel is covered, per model, the median of a few runs, and
@@ -42,7 +45,7 @@ import cv2
 import numpy as np
 
 from bench_core import FACES, Captured, Repeats, capture, median_time, synthetic_backdrop
-from compositing.composite import composite
+from compositing.footprints import render
 from drivers.virtual.backgrounds import SMOOTH
 from drivers.virtual.camera import VirtualCamera
 from drivers.virtual.rig import VirtualRig
@@ -56,6 +59,7 @@ MODELS = {
     "box": ExtractionSettings(subtexel=0, select=False),
     "sub-texel box": ExtractionSettings(select=False),
     "selection": ExtractionSettings(),
+    "selection with Gaussians": ExtractionSettings(gaussian=True),
 }
 NOISES = (0.002, 0.006, 0.02)
 SWEEP_SCENES = ("glass-sphere", "magnifier", "rough-glass")
@@ -93,7 +97,7 @@ def point(rig: VirtualRig, sequence: PatternSequence, shots: Captured, model: st
     error = np.zeros(rig.shape)
     for name, env in environments(rig.faces, rig.texture_resolution).items():
         if name in SMOOTH:
-            error += np.sum((composite(matte, finer(env)) - truth(rig, env)) ** 2, axis=-1)
+            error += np.sum((render(matte, finer(env)) - truth(rig, env)) ** 2, axis=-1)
     total = sum(float(error[m].sum()) for m in parts.values()) or 1.0
     share = {k: float(error[m].sum()) / total for k, m in parts.items()}
 

@@ -38,8 +38,9 @@ from extraction.coverage import (
 )
 from extraction.frame_code import code_pixels
 from extraction.frame import CameraFrame, camera_profiles, cell_bounds, own_cells, stripe_fractions
+from extraction.gaussian import blurred_table, sigmas
 from extraction.intervals import axis_grid, prefix_sums, profiles
-from extraction.matte import BOX, OPAQUE, UNEXPLAINED, EnvironmentMatte
+from extraction.matte import BOX, GAUSSIAN, OPAQUE, UNEXPLAINED, EnvironmentMatte
 from extraction.patterns import FIRST_SOLID, SECOND_SOLID, PatternSequence
 from extraction.settings import ExtractionSettings
 from extraction.tiles import AxisSetup, FaceSetup, PixelTile, TileResult, solve_tile
@@ -165,6 +166,8 @@ class FaceSolution:
     seconds : float
     unexplained : (H*W,) bool or None
         Pixels whose best model leaves more than noise (:mod:`.tiles`).
+    gaussian : (H*W,) bool or None
+        Pixels whose rectangle is a Gaussian footprint's.
     """
 
     name: str
@@ -175,6 +178,7 @@ class FaceSolution:
     tiles: int
     seconds: float
     unexplained: np.ndarray | None = None
+    gaussian: np.ndarray | None = None
 
 
 def prepare(
@@ -229,6 +233,8 @@ def prepare(
             grid=axis_grid(
                 table.shape[1], texels=sequence.resolution, coarse_cells=settings.coarse_cells, depth=settings.depth
             ),
+            **({"blurred": blurred_table(table, sigmas(table.shape[1])), "ladder": sigmas(table.shape[1])}
+               if settings.gaussian else {}),
         )
         for table in tables
     )
@@ -311,6 +317,7 @@ def _solution(
     A = np.zeros((h * w, 4), np.float32)
     residual = np.zeros(h * w, np.float32)
     unexplained = np.zeros(h * w, bool)
+    gaussian = np.zeros(h * w, bool)
     nx, ny = prep.cells
     scale = np.float64([nx, nx, ny, ny])
     for chunk, result in zip(prep.chunks, results):
@@ -320,6 +327,7 @@ def _solution(
         A[chunk] = result.bounds / scale
         residual[chunk] = result.residual
         unexplained[chunk] = result.unexplained
+        gaussian[chunk] = result.gaussian
     back = prep.labels.ravel() == BACKGROUND
     objects = face.objects
     # The empty model: the backdrop seen straight through, or a sidedrop's constant C.
@@ -327,7 +335,7 @@ def _solution(
     residual[back] = np.mean(
         [np.sum((objects[p.name] - seen[p.name]).reshape(-1, 3)[back] ** 2, axis=1) for p in prep.sequence], axis=0
     )
-    return FaceSolution(face.name, alpha, R, A, residual, len(results), seconds, unexplained)
+    return FaceSolution(face.name, alpha, R, A, residual, len(results), seconds, unexplained, gaussian)
 
 
 def assemble(prep: Preparation, solutions: Sequence[FaceSolution]) -> EnvironmentMatte:
@@ -353,6 +361,10 @@ def assemble(prep: Preparation, solutions: Sequence[FaceSolution]) -> Environmen
     F[back] = 0.0
     m = len(solutions)
     model = np.where(back, 0, np.where(np.any([s.A[:, 1] > s.A[:, 0] for s in solutions], axis=0), BOX, OPAQUE))
+    footprint = None
+    if prep.settings.gaussian and all(s.gaussian is not None for s in solutions):
+        footprint = np.stack([s.gaussian for s in solutions]).astype(np.uint8).reshape(m, h, w)
+        model = np.where(np.any(footprint, axis=0).ravel(), GAUSSIAN, model)
     if all(s.unexplained is not None for s in solutions):
         model += UNEXPLAINED * (np.any([s.unexplained for s in solutions], axis=0) & ~back)
     matte = EnvironmentMatte(
@@ -364,6 +376,7 @@ def assemble(prep: Preparation, solutions: Sequence[FaceSolution]) -> Environmen
         faces=tuple(names),
         direct=None if prep.frame is None else prep.frame.direct,
         model=model.astype(np.uint8).reshape(h, w),
+        footprint=footprint,
     )
     matte.meta.update(
         settings=prep.settings.to_dict(),

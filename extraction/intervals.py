@@ -337,15 +337,21 @@ def interval_error(d: np.ndarray, R: np.ndarray, prefix: np.ndarray, lo: np.ndar
     d : (P, J, 3) float
     R : (P, 3) float
     prefix : (n + 1, J * 3) float64
-    lo, hi : (P,) int
+    lo, hi : (P,) int or float
+        In cells, fractional ends with the prefix sums interpolated linearly.
         An empty interval (``lo == hi``) explains nothing: ``E = sum ||d||^2``.
 
     Returns
     -------
     (P,) float64
     """
-    width = (hi - lo)[:, None]
-    means = np.divide(prefix[hi] - prefix[lo], width, out=np.zeros((len(lo), prefix.shape[1])), where=width > 0)
+    def at(x):
+        x = np.asarray(x, np.float64)
+        i = np.minimum(np.floor(x).astype(np.int64), prefix.shape[0] - 2)
+        return prefix[i] + (x - i)[:, None] * (prefix[i + 1] - prefix[i])
+
+    width = (np.asarray(hi, np.float64) - lo)[:, None]
+    means = np.divide(at(hi) - at(lo), width, out=np.zeros((len(lo), prefix.shape[1])), where=width > 0)
     return np.sum((d - R[:, None, :] * means.reshape(d.shape)) ** 2, axis=(1, 2))
 
 

@@ -24,7 +24,12 @@ An environment matte holds, per pixel of an ``H x W`` image (Zongker et al.
   photographs, ``(H, W) uint8``: :data:`BACKGROUND` (nothing),
   :data:`OPAQUE` (``F`` and ``alpha``, no face), :data:`BOX` (a rectangle
   on at least one face), plus :data:`UNEXPLAINED` where even that leaves
-  more than the camera's noise on some face (see :mod:`extraction.tiles`).
+  more than the camera's noise on some face (see :mod:`extraction.tiles`);
+  :data:`GAUSSIAN` where some face's footprint is a Gaussian;
+* ``footprint`` optionally, per face and pixel ``(m, H, W) uint8``: 1 where
+  the rectangle ``A`` is a Gaussian footprint's, 3 sigma either side of its
+  centre (:mod:`extraction.gaussian`; composited by
+  :mod:`compositing.footprints`), 0 a box.
 
 ``faces`` names each face (``"back"`` first, then sidedrops such as ``"left"``,
 ``"right"``); ``meta`` is free JSON-able provenance (session, settings, times).
@@ -32,8 +37,8 @@ An environment matte holds, per pixel of an ``H x W`` image (Zongker et al.
 File format (``.npz``-compatible zip, no pickle anywhere): members
 ``meta.json`` (``{"format": "envmatte", "version": 3, "faces": [...],
 "shape": [H, W], "meta": {...}}``) and one ``.npy`` file per array (``F``,
-``alpha``, ``R``, ``A``, ``residual``, and ``direct`` and ``model`` where
-there are). ``numpy.load(path)`` can read the arrays; :func:`load_matte`
+``alpha``, ``R``, ``A``, ``residual``, and ``direct``, ``model`` and
+``footprint`` where there are). ``numpy.load(path)`` can read the arrays; :func:`load_matte`
 also checks CRCs, shapes, dtypes and ranges. Versions 1 (no ``direct``) and
 2 (no ``model``) still load.
 
@@ -60,11 +65,11 @@ VERSION = 3
 #: Versions this software reads: 1 had no ``direct`` member, 2 no ``model``.
 READABLE = (1, 2, 3)
 _ARRAYS = ("F", "alpha", "R", "A", "residual")
-_OPTIONAL = ("direct", "model")
+_OPTIONAL = ("direct", "model", "footprint")
 #: Members of another dtype than float32.
-_DTYPES = {"model": np.dtype(np.uint8)}
+_DTYPES = {"model": np.dtype(np.uint8), "footprint": np.dtype(np.uint8)}
 #: Codes of the ``model`` member.
-BACKGROUND, OPAQUE, BOX = 0, 1, 2
+BACKGROUND, OPAQUE, BOX, GAUSSIAN = 0, 1, 2, 3
 #: Added to a ``model`` code where no model explains the pixel's photographs.
 UNEXPLAINED = 128
 #: Default cap on a matte's arrays in memory: a 4096 x 4096 matte of three faces with ``direct`` is 2 GiB.
@@ -76,7 +81,7 @@ MAX_SIDE = 1 << 16
 def _shapes(h: int, w: int, m: int) -> dict[str, tuple[int, ...]]:
     return {
         "F": (h, w, 3), "alpha": (h, w), "R": (m, h, w, 3), "A": (m, h, w, 4), "residual": (m, h, w), "direct": (h, w, 4),
-        "model": (h, w),
+        "model": (h, w), "footprint": (m, h, w),
     }
 
 
@@ -93,6 +98,7 @@ class EnvironmentMatte:
     meta: dict = field(default_factory=dict)
     direct: np.ndarray | None = None
     model: np.ndarray | None = None
+    footprint: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.faces = tuple(self.faces)
@@ -142,8 +148,11 @@ def _check_arrays(arrays: dict[str, np.ndarray], m: int) -> list[str]:
     if alpha.min() < 0 or alpha.max() > 1:
         problems.append("alpha lies outside [0, 1]")
     model = arrays.get("model")
-    if model is not None and np.any((model & ~np.uint8(UNEXPLAINED)) > BOX):
-        problems.append(f"model holds codes other than {BACKGROUND} to {BOX} (+{UNEXPLAINED})")
+    if model is not None and np.any((model & ~np.uint8(UNEXPLAINED)) > GAUSSIAN):
+        problems.append(f"model holds codes other than {BACKGROUND} to {GAUSSIAN} (+{UNEXPLAINED})")
+    footprint = arrays.get("footprint")
+    if footprint is not None and np.any(footprint > 1):
+        problems.append("footprint holds codes other than 0 (box) and 1 (Gaussian)")
     for name in ("A", "direct"):
         A = arrays.get(name)
         if A is None:

@@ -44,6 +44,10 @@ class ExtractionSettings:
         photographs by more than its parameters cost against the camera's
         noise (:mod:`extraction.tiles`); False keeps every rectangle the
         ``r_min`` rule lets through.
+    gaussian : bool
+        Also fit each face an axis-aligned Gaussian footprint (the seed's
+        section 5, :mod:`extraction.gaussian`) and keep it where it explains
+        the photographs better than the box.
     """
 
     eps: float = 0.03
@@ -54,6 +58,7 @@ class ExtractionSettings:
     r_min: float = 0.01
     subtexel: int = 3
     select: bool = True
+    gaussian: bool = False
 
     def __post_init__(self) -> None:
         for name in ("eps", "guard", "r_min"):
@@ -62,8 +67,9 @@ class ExtractionSettings:
                 raise UsageError(f"extraction setting {name} must be a number >= 0, got {value!r}")
         if self.guard <= 0:
             raise UsageError(f"extraction setting guard must be > 0 (it guards a division), got {self.guard!r}")
-        if not isinstance(self.select, bool):
-            raise UsageError(f"extraction setting select must be true or false, got {self.select!r}")
+        for name in ("select", "gaussian"):
+            if not isinstance(getattr(self, name), bool):
+                raise UsageError(f"extraction setting {name} must be true or false, got {getattr(self, name)!r}")
         if not (isinstance(self.subtexel, int) and 0 <= self.subtexel <= 8):
             raise UsageError(f"extraction setting subtexel must be an integer 0 to 8, got {self.subtexel!r}")
         for name in ("coarse_cells", "alpha_steps"):

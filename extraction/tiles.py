@@ -83,6 +83,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from extraction import gaussian
 from extraction.coefficients import backdrop_reflectance, color_ratio
 from extraction.intervals import AxisGrid, interval_error, mean_table, refine_fraction, search
 
@@ -113,10 +114,17 @@ class AxisSetup:
         :func:`extraction.intervals.prefix_sums` of the backdrop's reference
         photographs of this axis' stripes.
     grid : AxisGrid
+    blurred : ndarray or None
+        :func:`extraction.gaussian.blurred_table` of the same profiles, for
+        Gaussian footprints; None where they are not searched.
+    ladder : (K,) float64 or None
+        Its sigmas.
     """
 
     prefix: np.ndarray
     grid: AxisGrid
+    blurred: np.ndarray | None = None
+    ladder: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -211,6 +219,9 @@ class TileResult:
         Mean squared error per photograph at the optimum.
     unexplained : (P,) bool
         The face's best model leaves more than noise (module notes).
+    gaussian : (P,) bool
+        The rectangle is a Gaussian footprint's, 3 sigma either side of its
+        centre (:mod:`extraction.gaussian`); else a box.
     """
 
     alpha: np.ndarray
@@ -218,6 +229,7 @@ class TileResult:
     bounds: np.ndarray
     residual: np.ndarray
     unexplained: np.ndarray
+    gaussian: np.ndarray
 
 
 def solve_tile(setup: FaceSetup, tile: PixelTile) -> TileResult:
@@ -239,8 +251,12 @@ def solve_tile(setup: FaceSetup, tile: PixelTile) -> TileResult:
     bounds = bounds.astype(np.float64)
     if setup.subtexel:
         _refine_sides(setup, tile, alpha, R, bounds, error)
+    shape = np.zeros(len(q), bool)
+    if setup.axes[0].blurred is not None:
+        shape = _gaussian_sides(setup, tile, alpha, R, bounds, error)
     if setup.select:
         _select(setup, tile, q, solved, alpha, R, bounds, error)
+        shape &= bounds[:, 1] > bounds[:, 0]
     variance = max(setup.variance, VARIANCE_FLOOR)
     return TileResult(
         alpha=alpha.astype(np.float32),
@@ -248,6 +264,7 @@ def solve_tile(setup: FaceSetup, tile: PixelTile) -> TileResult:
         bounds=bounds,
         residual=(error / setup.photos).astype(np.float32),
         unexplained=error / (3 * (setup.photos - 1)) > UNEXPLAINED * variance,
+        gaussian=shape,
     )
 
 
@@ -306,6 +323,39 @@ def _refine_sides(
         )
         e += e_axis
     error[rows] = e
+
+
+def _gaussian_sides(
+    setup: FaceSetup, tile: PixelTile, alpha: np.ndarray, R: np.ndarray, bounds: np.ndarray, error: np.ndarray
+) -> np.ndarray:
+    """Where a Gaussian footprint fits better than the box, its rectangle instead, in place; which pixels.
+
+    Both have ``R`` and four numbers per face, so the lower error wins.
+    """
+    chosen = np.zeros(len(alpha), bool)
+    rows = np.flatnonzero((bounds[:, 1] > bounds[:, 0]) & ~np.all(bounds == tile.own, axis=1))
+    if len(rows) == 0:
+        return chosen
+    e, offsets = _offsets(setup, tile, rows, alpha[rows], R[rows])
+    r_t, offsets = _profile_units(tile, rows, R[rows], offsets)
+    box_e, gauss_e, sides = np.zeros(len(rows)), np.zeros(len(rows)), []
+    tried = np.ones(len(rows), bool)
+    for k, (axis, d) in enumerate(zip(setup.axes, offsets)):
+        lo, hi = bounds[rows, 2 * k], bounds[rows, 2 * k + 1]
+        e_box = interval_error(d, r_t, axis.prefix, lo, hi)
+        mu, sigma, e_g = gaussian.search(d, r_t, axis.blurred, axis.ladder, lo, hi, e_box)
+        n = axis.prefix.shape[0] - 1
+        tried &= sigma > 0
+        sides.append((np.clip(mu - gaussian.SIDES * sigma, 0, n), np.clip(mu + gaussian.SIDES * sigma, 0, n)))
+        box_e += e_box
+        gauss_e += e_g
+    better = tried & (gauss_e < box_e)
+    take = rows[better]
+    for k, (lo, hi) in enumerate(sides):
+        bounds[take, 2 * k], bounds[take, 2 * k + 1] = lo[better], hi[better]
+    error[take] += gauss_e[better] - box_e[better]
+    chosen[take] = True
+    return chosen
 
 
 def _select(

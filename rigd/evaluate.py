@@ -26,6 +26,7 @@ from calibration.calibrate import calibrate
 from calibration.plan import calibration_plan
 from calibration.stored import PhotometricCalibration
 from compositing.composite import alpha_composite, composite
+from compositing.footprints import render
 from drivers.virtual.backgrounds import BACKGROUNDS, background
 from drivers.virtual.camera import VirtualCamera
 from drivers.virtual.realism import Realism
@@ -176,7 +177,7 @@ def score(
     for name, env in environments(rig.faces, rig.texture_resolution).items():
         expected = truth(rig, env)
         fine = finer(env)
-        ours = composite(matte, fine)
+        ours = render(matte, fine)
         theirs = alpha_composite(F_a, alpha_a, fine[rig.faces[0]], direct=matte.direct)
         scores.append(Score(name, psnr(ours, expected, mask), psnr(theirs, expected, mask)))
         images[name] = {"alpha": theirs, "matte": ours, "truth": expected}

@@ -1,0 +1,151 @@
+"""Gaussian footprints (Zongker et al. 1999, section 5): a texture operator weighted by an axis-aligned Gaussian.
+
+Rough glass scatters each pixel over a peaked lobe that no box fits well.
+The seed's section 5 replaces the box average ``M(T, A)`` by a mean weighted
+with an axis-aligned Gaussian whose rectangle ``A`` spans 3 sigma either side
+of its centre. Stripes vary along one axis, so as for boxes the search is
+separable: along each axis, a pixel's ``d^j`` is fitted by ``R`` times the
+Gaussian-weighted mean of the profile ``T^j``::
+
+    E(mu, sigma) = sum_j || d^j - R * W_sigma(T^j)(mu) ||^2
+
+``W_sigma(T)`` is tabulated once per face (:func:`blurred_table`) for
+``sigma`` on a geometric ladder and ``mu`` on a quarter-cell grid (the
+profiles filtered by truncated, renormalised Gaussians), so a candidate
+costs as little as a box's. :func:`search` starts from a pixel's box,
+``[lo, hi)``: the Gaussian of the same variance has ``sigma = (hi - lo) /
+sqrt(12)``, and centres within half the box and sigmas within a factor two
+of it are tried.
+
+A box narrower than :data:`MIN_CELLS` is left alone: such a footprint is
+below what the stripes resolve, and a box and a Gaussian of it composite
+alike.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+from scipy.ndimage import gaussian_filter1d
+
+#: Quarter-cell grid of tabulated centres.
+STEPS_PER_CELL = 4
+#: Sigmas grow by this factor from rung to rung of the ladder.
+RUNG = 2.0**0.25
+#: Boxes narrower than this many cells keep their box (module notes).
+MIN_CELLS = 2.0
+#: The rectangle of a Gaussian footprint spans this many sigmas either side of its centre.
+SIDES = 3.0
+
+
+def sigmas(n: int) -> np.ndarray:
+    """The ladder of sigmas, in cells, for an axis of ``n`` cells: from a quarter cell to ``n / 6``.
+
+    Examples
+    --------
+    >>> s = sigmas(64)
+    >>> round(float(s[0]), 2), bool(s[-1] >= 64 / 6)
+    (0.25, True)
+    """
+    count = math.ceil(math.log(max(n / 6 / 0.25, 1.0)) / math.log(RUNG)) + 1
+    return 0.25 * RUNG ** np.arange(count)
+
+
+def blurred_table(profile: np.ndarray, ladder: np.ndarray) -> np.ndarray:
+    """Gaussian-weighted means of the profiles for every sigma of the ladder and centre of the grid.
+
+    Parameters
+    ----------
+    profile : (J, n, 3) float
+        Texture profiles (:func:`extraction.intervals.profiles`).
+    ladder : (K,) float
+        Sigmas in cells (:func:`sigmas`).
+
+    Returns
+    -------
+    (K, STEPS_PER_CELL * n + 1, J * 3) float64
+        Entry ``[k, m]`` is the mean at centre ``m / STEPS_PER_CELL`` cells
+        under a Gaussian of sigma ``ladder[k]`` truncated at :data:`SIDES`
+        sigmas and to the axis, renormalised.
+    """
+    J, n, _ = profile.shape
+    s = STEPS_PER_CELL
+    # Each cell repeated s times: samples at quarter-cell centres, then the grid's ends by averaging neighbours.
+    fine = np.repeat(np.asarray(profile, np.float64).transpose(1, 0, 2).reshape(n, J * 3), s, axis=0)
+    ones = np.ones(n * s)
+    out = np.empty((len(ladder), n * s + 1, J * 3))
+    for k, sigma in enumerate(ladder):
+        num = gaussian_filter1d(fine, sigma * s, axis=0, mode="constant", truncate=SIDES)
+        den = gaussian_filter1d(ones, sigma * s, mode="constant", truncate=SIDES)[:, None]
+        mean = num / den
+        out[k, 1:-1] = 0.5 * (mean[:-1] + mean[1:])
+        out[k, 0], out[k, -1] = mean[0], mean[-1]
+    return out
+
+
+@njit(cache=True, nogil=True, fastmath=True)
+def _search(d, R, table, ladder, lo, hi, error, mu_out, sigma_out, e_out):
+    """Every pixel's best Gaussian near its box; see :func:`search`."""
+    npix, k = d.shape
+    K, grid, _ = table.shape
+    steps = STEPS_PER_CELL
+    for p in range(npix):
+        width = hi[p] - lo[p]
+        mu_out[p], sigma_out[p], e_out[p] = -1.0, -1.0, error[p]
+        if width < MIN_CELLS:
+            continue
+        s0 = width / math.sqrt(12.0)
+        centre = 0.5 * (lo[p] + hi[p])
+        shift = max(width / 16.0, 1.0 / steps)
+        best = np.inf
+        for kk in range(K):
+            if ladder[kk] < 0.5 * s0 or ladder[kk] > 2.0 * s0:
+                continue
+            for a in range(-8, 9):
+                m = int(round((centre + a * shift) * steps))
+                if m < 0 or m >= grid:
+                    continue
+                e = 0.0
+                for i in range(k):
+                    r = d[p, i] - R[p, i % 3] * table[kk, m, i]
+                    e += r * r
+                if e < best:
+                    best = e
+                    mu_out[p], sigma_out[p] = m / steps, ladder[kk]
+        e_out[p] = best
+
+
+def search(
+    d: np.ndarray, R: np.ndarray, table: np.ndarray, ladder: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+    error: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Best Gaussian of one axis for each pixel, near its box.
+
+    Parameters
+    ----------
+    d : (P, J, 3) float
+    R : (P, 3) float
+    table : from :func:`blurred_table`
+    ladder : (K,) float
+    lo, hi : (P,) float
+        The pixel's box, in cells.
+    error : (P,) float
+        The box's ``E``, returned where no Gaussian is tried.
+
+    Returns
+    -------
+    mu, sigma : (P,) float64
+        Centre and sigma in cells; -1 where the box is narrower than :data:`MIN_CELLS`.
+    error : (P,) float64
+        ``E`` of the Gaussian (the box's where none was tried).
+    """
+    npix, J, _ = d.shape
+    flat = np.ascontiguousarray(d, dtype=np.float64).reshape(npix, J * 3)
+    out = np.empty(npix), np.empty(npix), np.empty(npix)
+    _search(
+        flat, np.ascontiguousarray(R, dtype=np.float64), table, ladder, np.asarray(lo, np.float64),
+        np.asarray(hi, np.float64), np.asarray(error, np.float64), *out,
+    )
+    return out

@@ -1,0 +1,71 @@
+"""Gaussian footprints (the seed's section 5): the operator's table, its search, and rough glass on the virtual rig."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from drivers.virtual.backgrounds import SMOOTH
+from extraction import gaussian, intervals
+from extraction.patterns import PatternSequence
+from extraction.settings import ExtractionSettings
+from rigd.evaluate import evaluate_scene
+
+N = 64
+
+
+def _profiles() -> np.ndarray:
+    seq = PatternSequence(N)
+    return np.stack([seq.profile(p) for p in seq.stripes("x")]).astype(np.float64)
+
+
+def _weighted(profile: np.ndarray, mu: float, sigma: float) -> np.ndarray:
+    """The Gaussian-weighted mean over texel centres within 3 sigma, summed directly: (J * 3,)."""
+    x = np.arange(profile.shape[1]) + 0.5
+    w = np.exp(-0.5 * ((x - mu) / sigma) ** 2) * (np.abs(x - mu) <= 3 * sigma)
+    return (np.tensordot(profile, w, axes=([1], [0])) / w.sum()).reshape(-1)
+
+
+def test_the_table_holds_gaussian_weighted_means_of_the_profiles():
+    profile = _profiles()
+    ladder = gaussian.sigmas(N)
+    table = gaussian.blurred_table(profile, ladder)
+    for k, m in [(8, 100), (12, 130), (16, 64), (20, 200)]:
+        mu = m / gaussian.STEPS_PER_CELL
+        np.testing.assert_allclose(table[k, m], _weighted(profile, mu, ladder[k]), atol=0.03)
+
+
+def test_the_search_finds_a_planted_gaussian_from_its_box():
+    profile = _profiles()
+    ladder = gaussian.sigmas(N)
+    table = gaussian.blurred_table(profile, ladder)
+    prefix = intervals.prefix_sums(profile)
+    rng = np.random.default_rng(1)
+    mu = rng.uniform(15, 49, 200)
+    sigma = ladder[rng.integers(10, 18, 200)]
+    R = rng.uniform(0.3, 1.0, (200, 3))
+    d = np.stack([_weighted(profile, m, s) for m, s in zip(mu, sigma)]).reshape(200, -1, 3) * R[:, None, :]
+    # The box of the same variance, as the box search would roughly find it.
+    half = np.sqrt(3.0) * sigma
+    lo, hi = np.round(mu - half), np.round(mu + half)
+    box_e = intervals.interval_error(d, R, prefix, lo, hi)
+    found_mu, found_sigma, e = gaussian.search(d, R, table, ladder, lo, hi, box_e)
+    assert np.median(np.abs(found_mu - mu)) < 0.3
+    assert np.median(np.abs(np.log(found_sigma / sigma))) < 0.15
+    assert np.median(e) < 0.1 * np.median(box_e)
+
+
+@pytest.mark.slow
+def test_gaussian_footprints_fit_rough_glass_better_than_boxes(tmp_path):
+    """Many rays a pixel, so the tracer's lobe is smooth enough for its shape to matter."""
+
+    def smooth(**settings) -> float:
+        scores, matte, _ = evaluate_scene(
+            "rough-glass", tmp_path / str(settings), resolution=32, spp=64, settings=ExtractionSettings(**settings)
+        )
+        return float(np.mean([s.matte_db for s in scores if s.background in SMOOTH])), matte
+
+    box, _ = smooth()
+    gauss, matte = smooth(gaussian=True)
+    assert gauss > box + 0.5, (box, gauss)
+    assert matte.footprint is not None and matte.footprint[0].mean() > 0.1
