@@ -168,6 +168,9 @@ class FaceSolution:
         Pixels whose best model leaves more than noise (:mod:`.tiles`).
     gaussian : (H*W,) bool or None
         Pixels whose rectangle is a Gaussian footprint's.
+    F : (H*W, 3) float32 or None
+        The backdrop's foreground colour from its solve (:mod:`.tiles`);
+        None for a sidedrop, or to take equation (3) from the solids.
     """
 
     name: str
@@ -179,6 +182,7 @@ class FaceSolution:
     seconds: float
     unexplained: np.ndarray | None = None
     gaussian: np.ndarray | None = None
+    F: np.ndarray | None = None
 
 
 def prepare(
@@ -318,6 +322,7 @@ def _solution(
     residual = np.zeros(h * w, np.float32)
     unexplained = np.zeros(h * w, bool)
     gaussian = np.zeros(h * w, bool)
+    F = np.zeros((h * w, 3), np.float32) if backdrop else None
     nx, ny = prep.cells
     scale = np.float64([nx, nx, ny, ny])
     for chunk, result in zip(prep.chunks, results):
@@ -328,6 +333,8 @@ def _solution(
         residual[chunk] = result.residual
         unexplained[chunk] = result.unexplained
         gaussian[chunk] = result.gaussian
+        if backdrop and result.F is not None:
+            F[chunk] = result.F
     back = prep.labels.ravel() == BACKGROUND
     objects = face.objects
     # The empty model: the backdrop seen straight through, or a sidedrop's constant C.
@@ -335,7 +342,7 @@ def _solution(
     residual[back] = np.mean(
         [np.sum((objects[p.name] - seen[p.name]).reshape(-1, 3)[back] ** 2, axis=1) for p in prep.sequence], axis=0
     )
-    return FaceSolution(face.name, alpha, R, A, residual, len(results), seconds, unexplained, gaussian)
+    return FaceSolution(face.name, alpha, R, A, residual, len(results), seconds, unexplained, gaussian, F)
 
 
 def assemble(prep: Preparation, solutions: Sequence[FaceSolution]) -> EnvironmentMatte:
@@ -355,9 +362,12 @@ def assemble(prep: Preparation, solutions: Sequence[FaceSolution]) -> Environmen
     alpha = solutions[0].alpha
     back = prep.labels.ravel() == BACKGROUND
     refs = prep.backdrop.references
-    F = foreground(
-        prep.backdrop.objects[FIRST_SOLID].reshape(-1, 3), refs[FIRST_SOLID].reshape(-1, 3), alpha, solutions[0].R
-    )
+    if solutions[0].F is not None:
+        F = solutions[0].F.copy()
+    else:
+        F = foreground(
+            prep.backdrop.objects[FIRST_SOLID].reshape(-1, 3), refs[FIRST_SOLID].reshape(-1, 3), alpha, solutions[0].R
+        )
     F[back] = 0.0
     m = len(solutions)
     model = np.where(back, 0, np.where(np.any([s.A[:, 1] > s.A[:, 0] for s in solutions], axis=0), BOX, OPAQUE))

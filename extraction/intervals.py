@@ -329,6 +329,29 @@ def search(
     return lo, hi, error
 
 
+def interval_means(prefix: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Mean of every profile over given intervals, fractional ends interpolated linearly.
+
+    Parameters
+    ----------
+    prefix : (n + 1, J * 3) float64
+    lo, hi : (P,) int or float
+        In cells; an empty interval has mean 0.
+
+    Returns
+    -------
+    (P, J * 3) float64
+    """
+
+    def at(x):
+        x = np.asarray(x, np.float64)
+        i = np.minimum(np.floor(x).astype(np.int64), prefix.shape[0] - 2)
+        return prefix[i] + (x - i)[:, None] * (prefix[i + 1] - prefix[i])
+
+    width = (np.asarray(hi, np.float64) - lo)[:, None]
+    return np.divide(at(hi) - at(lo), width, out=np.zeros((len(lo), prefix.shape[1])), where=width > 0)
+
+
 def interval_error(d: np.ndarray, R: np.ndarray, prefix: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """``E(lo, hi)`` of given intervals, summed directly.
 
@@ -338,20 +361,14 @@ def interval_error(d: np.ndarray, R: np.ndarray, prefix: np.ndarray, lo: np.ndar
     R : (P, 3) float
     prefix : (n + 1, J * 3) float64
     lo, hi : (P,) int or float
-        In cells, fractional ends with the prefix sums interpolated linearly.
-        An empty interval (``lo == hi``) explains nothing: ``E = sum ||d||^2``.
+        In cells (:func:`interval_means`). An empty interval explains
+        nothing: ``E = sum ||d||^2``.
 
     Returns
     -------
     (P,) float64
     """
-    def at(x):
-        x = np.asarray(x, np.float64)
-        i = np.minimum(np.floor(x).astype(np.int64), prefix.shape[0] - 2)
-        return prefix[i] + (x - i)[:, None] * (prefix[i + 1] - prefix[i])
-
-    width = (np.asarray(hi, np.float64) - lo)[:, None]
-    means = np.divide(at(hi) - at(lo), width, out=np.zeros((len(lo), prefix.shape[1])), where=width > 0)
+    means = interval_means(prefix, lo, hi)
     return np.sum((d - R[:, None, :] * means.reshape(d.shape)) ** 2, axis=(1, 2))
 
 

@@ -55,6 +55,18 @@ by more than :data:`MARGIN` times a residual's noise variance: a footprint
 that straddles a stripe edge gets the edge's position from the fractions of
 each colour it sees. Rectangles are then fractional cells.
 
+Colour from every photograph
+----------------------------
+The two solids give ``R`` (and so ``F``) whatever the footprint's shape,
+but from two photographs, so with all of their noise. Given the box, every
+photograph is ``C^k - beta B^k = F + R m^k`` per channel, ``m^k`` the
+texture's mean over the box, and a straight-line fit over all of them has
+far less noise but carries any mismatch of the footprint. The two are
+weighted by their inverse variances: the solids' from the measured noise,
+the fit's from what its own residual leaves (noise and mismatch). On the
+glass sphere at camera noise 0.02 this gains 1.3 to 1.5 dB; at 0.002 the
+solids keep almost all the weight.
+
 The least model that explains the photographs
 ---------------------------------------------
 Each face of each pixel then keeps its rectangle only where it explains the
@@ -84,8 +96,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from extraction import gaussian
-from extraction.coefficients import backdrop_reflectance, color_ratio
-from extraction.intervals import AxisGrid, interval_error, mean_table, refine_fraction, search
+from extraction.coefficients import backdrop_reflectance, color_ratio, foreground
+from extraction.intervals import AxisGrid, interval_error, interval_means, mean_table, refine_fraction, search
 
 #: Errors (mean squared, per photograph) closer than this count as a tie.
 TIE = 1e-9
@@ -222,6 +234,8 @@ class TileResult:
     gaussian : (P,) bool
         The rectangle is a Gaussian footprint's, 3 sigma either side of its
         centre (:mod:`extraction.gaussian`); else a box.
+    F : (P, 3) float32 or None
+        The backdrop's foreground colour (module notes); None for a sidedrop.
     """
 
     alpha: np.ndarray
@@ -230,6 +244,7 @@ class TileResult:
     residual: np.ndarray
     unexplained: np.ndarray
     gaussian: np.ndarray
+    F: np.ndarray | None = None
 
 
 def solve_tile(setup: FaceSetup, tile: PixelTile) -> TileResult:
@@ -257,6 +272,7 @@ def solve_tile(setup: FaceSetup, tile: PixelTile) -> TileResult:
     if setup.select:
         _select(setup, tile, q, solved, alpha, R, bounds, error)
         shape &= bounds[:, 1] > bounds[:, 0]
+    F = _colour_fit(setup, tile, solved, alpha, R, bounds, error, shape)
     variance = max(setup.variance, VARIANCE_FLOOR)
     return TileResult(
         alpha=alpha.astype(np.float32),
@@ -265,6 +281,7 @@ def solve_tile(setup: FaceSetup, tile: PixelTile) -> TileResult:
         residual=(error / setup.photos).astype(np.float32),
         unexplained=error / (3 * (setup.photos - 1)) > UNEXPLAINED * variance,
         gaussian=shape,
+        F=F.astype(np.float32) if setup.backdrop else None,
     )
 
 
@@ -356,6 +373,57 @@ def _gaussian_sides(
     error[take] += gauss_e[better] - box_e[better]
     chosen[take] = True
     return chosen
+
+
+def _colour_fit(
+    setup: FaceSetup,
+    tile: PixelTile,
+    solved: np.ndarray,
+    alpha: np.ndarray,
+    R: np.ndarray,
+    bounds: np.ndarray,
+    error: np.ndarray,
+    skip: np.ndarray,
+) -> np.ndarray:
+    """``R`` (in place) and ``F`` (returned) from every photograph as well as the solids; see the module notes.
+
+    Rows without a box, and ``skip`` (Gaussian footprints), keep their
+    ``R`` and equation (3).
+    """
+    seen = alpha if setup.backdrop else np.ones(len(alpha))  # a sidedrop's F is the backdrop's: only R counts
+    beta = 1.0 - seen
+    F = foreground(tile.C, tile.S, seen, R)
+    rows = np.flatnonzero((bounds[:, 1] > bounds[:, 0]) & ~skip)
+    if len(rows) == 0:
+        return F
+    b = beta[rows, None, None]
+    ys = [(tile.C[rows] - b[:, 0] * tile.S[rows])[:, None], (tile.C2[rows] - b[:, 0] * tile.S2[rows])[:, None]]
+    ms = [tile.S[rows][:, None].astype(np.float64), tile.S2[rows][:, None].astype(np.float64)]
+    for k, axis in enumerate(setup.axes):
+        m = interval_means(axis.prefix, bounds[rows, 2 * k], bounds[rows, 2 * k + 1]).reshape(len(rows), -1, 3)
+        if tile.gain is not None:
+            m = tile.offset[rows][:, None] + tile.gain[rows][:, None] * m
+        y = tile.objects[k][rows].astype(np.float64)
+        ys.append(y - b * tile.references[k][rows] if setup.backdrop else y)
+        ms.append(m)
+    y, m = np.concatenate(ys, axis=1), np.concatenate(ms, axis=1)
+    dm, dy = m - m.mean(axis=1, keepdims=True), y - y.mean(axis=1, keepdims=True)
+    spread = np.sum(dm**2, axis=1)
+    fit = solved[rows] & (spread > 1e-12)
+    spread = np.where(fit, spread, 1.0)
+    r = np.sum(dm * dy, axis=1) / spread
+    # Each estimate weighted by its inverse variance: the solids' from the noise alone (exact for any
+    # footprint), the fit's from what its residual leaves (noise and the footprint's mismatch).
+    left = np.sum((dy - r[:, None] * dm) ** 2, axis=1) / max(y.shape[1] - 2, 1) / spread
+    gap = (tile.S[rows] - tile.S2[rows]).astype(np.float64) ** 2
+    noise = max(setup.variance, VARIANCE_FLOOR) / np.maximum(gap, 1e-12)
+    w = noise / (noise + np.maximum(left, 1e-300))
+    r = np.where(fit, w * r + (1.0 - w) * R[rows], R[rows])
+    f = w * (y.mean(axis=1) - r * m.mean(axis=1)) + (1.0 - w) * foreground(tile.C[rows], tile.S[rows], seen[rows], r)
+    R[rows] = r
+    F[rows] = np.where(fit, f, F[rows])
+    error[rows] = np.sum((y - F[rows][:, None] - R[rows][:, None] * m) ** 2, axis=(1, 2))
+    return F
 
 
 def _select(

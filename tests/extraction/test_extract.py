@@ -198,9 +198,9 @@ def test_with_noise_rectangles_are_within_one_texel():
     assert np.all(np.abs(matte.R - R)[:, covered] < 0.1)
     assert np.all(matte.alpha[labels == FOREGROUND] == 1) and np.all(matte.alpha[~covered] == 0)
     assert np.mean(matte.alpha[labels == BOUNDARY] == alpha[labels == BOUNDARY]) > 0.95
-    # The residual is the noise: d^j carries that of C^j, C and R S, some
-    # 2.5 sigma^2 per channel, in ten of the twelve photographs.
-    assert np.median(matte.residual[:, covered]) == pytest.approx(10 / 12 * 7.5e-4, rel=0.3)
+    # The residual is the noise: with F and R fitted to all twelve photographs
+    # (two of twelve values per channel), ten sigma^2 per channel.
+    assert np.median(matte.residual[:, covered]) == pytest.approx(3 * 10 / 12 * 1e-4, rel=0.3)
 
 
 def test_photographs_at_another_resolution_than_the_pattern():
