@@ -74,7 +74,14 @@ FAILURES = """## Where the methods fail
   of the glass-sphere scene with the paper's fixed threshold. The threshold
   now rises to 7 times the noise measured on the reference photograph of a
   solid (`extraction/coverage.py`): 57 dB there, coverage back to the
-  object (`test_a_noisy_camera_raises_the_coverage_threshold_...`).
+  object (`test_a_noisy_camera_raises_the_coverage_threshold_...`). The
+  matte's colours then carry the two solids' noise; fitting `R` and `F` to
+  every photograph as well, weighted against the solids by inverse variance,
+  gets back 1.3 to 1.5 dB of it on the glass sphere at noise 0.02 (64 x 64,
+  4 rays a pixel: 37.1 / 35.2 / 37.2 dB over the smooth backgrounds at noise
+  0.002, 32.6 / 32.2 / 33.2 at 0.02). Coverage stays within the object's
+  silhouette plus two pixels from noise 0.002 to 0.02
+  (`tests/test_stability.py`).
 - **The opaque diffuse object** is plain alpha: no pixel keeps a face
   coefficient, and the composite equals the alpha composite to within 0.3 dB.
 """
