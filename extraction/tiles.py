@@ -266,13 +266,13 @@ def solve_tile(setup: FaceSetup, tile: PixelTile) -> TileResult:
     bounds = bounds.astype(np.float64)
     if setup.subtexel:
         _refine_sides(setup, tile, alpha, R, bounds, error)
-    shape = np.zeros(len(q), bool)
+    footprint = np.zeros(len(q), bool)  # True: a Gaussian footprint
     if setup.axes[0].blurred is not None:
-        shape = _gaussian_sides(setup, tile, alpha, R, bounds, error)
+        footprint = _gaussian_sides(setup, tile, alpha, R, bounds, error)
     if setup.select:
         _select(setup, tile, q, solved, alpha, R, bounds, error)
-        shape &= bounds[:, 1] > bounds[:, 0]
-    F = _colour_fit(setup, tile, solved, alpha, R, bounds, error, shape)
+        footprint &= bounds[:, 1] > bounds[:, 0]
+    F = _colour_fit(setup, tile, solved, alpha, R, bounds, error, footprint)
     variance = max(setup.variance, VARIANCE_FLOOR)
     return TileResult(
         alpha=alpha.astype(np.float32),
@@ -280,7 +280,7 @@ def solve_tile(setup: FaceSetup, tile: PixelTile) -> TileResult:
         bounds=bounds,
         residual=(error / setup.photos).astype(np.float32),
         unexplained=error / (3 * (setup.photos - 1)) > UNEXPLAINED * variance,
-        gaussian=shape,
+        gaussian=footprint,
         F=F.astype(np.float32) if setup.backdrop else None,
     )
 
