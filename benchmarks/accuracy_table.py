@@ -67,7 +67,13 @@ FAILURES = """## Where the methods fail
   rough glass's pixels, a third of the glass sphere's (its rims) and
   none of the diffuse cube's; flagged pixels composite with 3 to 60 times
   the squared error of the rest. Where the whole object composites above
-  50 dB (the mirror) there is nothing left to flag.
+  50 dB (the mirror) there is nothing left to flag. A second box per face
+  (the figure's two regions, `R` split between them) was tried on
+  synthetic two-region pixels at 32 texels: it fits the photographs ten
+  times better but composites worse than one box, because each axis' stripes
+  see only the two regions' projections, and 5 or 6 binary stripes per axis
+  admit many pairs of intervals with the same means; it is not in the
+  extraction.
 - **A noisy camera** (noise 0.02, above the default `eps` of 0.03's reach
   over dozens of comparisons per pixel) would mark the whole background
   covered and bake its noise into the matte: 34 dB on the background pixels
