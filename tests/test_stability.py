@@ -40,8 +40,8 @@ def test_more_stripe_levels_never_cost_accuracy_on_the_magnifier_over_the_checke
 def test_under_camera_noise_extraction_stays_finite_flags_what_it_cannot_explain_and_keeps_to_the_silhouette(
     tmp_path, noise
 ):
-    rig = VirtualRig("glass-sphere", resolution=40, spp=4, camera=VirtualCamera(noise=noise, gamma=2.2), seed=1)
-    session = simulate_session(rig, tmp_path / "s", sequence=PatternSequence(40))
+    rig = VirtualRig("glass-sphere", resolution=64, spp=4, camera=VirtualCamera(noise=noise, gamma=2.2))
+    session = simulate_session(rig, tmp_path / "s", sequence=PatternSequence(64))
     matte = extract_session(session)
     for name, array in matte.arrays().items():
         assert np.all(np.isfinite(array)), name

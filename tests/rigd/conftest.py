@@ -24,13 +24,16 @@ def write_profile(tmp_path: Path, name: str = "profile.yaml", **changes) -> Path
     # The texture-aligned camera: small and quick (the shipped realistic one is tested on its own).
     data["camera"]["settings"] = {"scene": "glass-sphere", "gamma": 2.2, "noise": 0.002}
     small = {
-        "monitors": [{**m, "resolution": [RES, RES]} for m in data["monitors"]],
+        "monitors": [{**m, "resolution": [RES, RES], "region": None} for m in data["monitors"]],
         "camera": {"settings": {"resolution": RES, "spp": SPP, "exposure_s": 0.0, "download_s": 0.0}},
         "patterns": {"resolution": RES},
         "timing": {"capture_timeout_s": 1.0},
         "storage": {"root": str(tmp_path / "sessions"), "reuse_reference": False},
     }
     data = _merge(_merge(data, small), changes)
+    if data["camera"]["settings"].get("camera_model") == "realistic":
+        # The realistic sensor's noise and response are its imperfections.
+        data["camera"]["settings"] = {k: v for k, v in data["camera"]["settings"].items() if k not in ("gamma", "noise")}
     path = tmp_path / name
     path.write_text(yaml.safe_dump(data))
     return path

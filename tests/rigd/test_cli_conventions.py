@@ -15,6 +15,7 @@ from envmatte.images import read_image, read_linear_image, srgb_to_linear, write
 from rigd.cli import main
 from rigd.cli_progress import Progress, verbosity
 from rigd.cli_session import _Bar
+from rigd.store import Event
 from rigd.engine import Status
 from rigd.states import State
 
@@ -57,13 +58,15 @@ def test_a_word_like_no_command_lists_them_instead(capsys):
 
 #: rigctl's default verbosity, as ``main`` sets it for a command.
 DEFAULT = argparse.Namespace(quiet=False, verbose=0)
+#: What the bar is told with each status: a stored frame.
+FRAME = Event("frame", {"face": "back", "pass": "object", "pattern": "solid-0"}, "2026-01-01T00:00:00.000+00:00")
 
 
 def test_progress_off_a_terminal_is_one_line_per_state_without_carriage_returns(capsys):
     with verbosity(DEFAULT):
         bar = _Bar()
         for done, state in [(0, State.REFERENCE), (1, State.REFERENCE), (2, State.REFERENCE), (3, State.OBJECT), (4, State.OBJECT)]:
-            bar(Status(state=state, frames_done=done, frames_total=4, eta_s=9.0))
+            bar(FRAME, Status(state=state, frames_done=done, frames_total=4, eta_s=9.0))
         bar.close()
     err = capsys.readouterr().err
     assert "\r" not in err
@@ -72,6 +75,15 @@ def test_progress_off_a_terminal_is_one_line_per_state_without_carriage_returns(
         "rigctl: capturing (object): 3/4 frames",
         "rigctl: capturing (object): 4/4 frames",
     ]
+
+
+def test_a_retry_gets_a_line_of_its_own(capsys):
+    retry = Event("retry", {"frame": "back/object/solid-0", "attempt": 1, "error": "camera: no answer"}, FRAME.t)
+    with verbosity(DEFAULT):
+        bar = _Bar()
+        bar(retry, Status(state=State.OBJECT, frames_done=1, frames_total=4, retries=1))
+        bar.close()
+    assert "rigctl: retry of back/object/solid-0: camera: no answer" in capsys.readouterr().err.splitlines()
 
 
 def test_progress_on_a_terminal_is_a_bar_and_a_paused_session_has_no_eta(monkeypatch):
@@ -83,9 +95,9 @@ def test_progress_on_a_terminal_is_a_bar_and_a_paused_session_has_no_eta(monkeyp
     monkeypatch.setattr("sys.stderr", term)
     with verbosity(DEFAULT):
         bar = _Bar()
-        bar(Status(state=State.OBJECT, frames_done=1, frames_total=4, eta_s=15.0))
+        bar(FRAME, Status(state=State.OBJECT, frames_done=1, frames_total=4, eta_s=15.0))
         assert "15 s left" in term.getvalue()
-        bar(Status(state=State.PAUSED, frames_done=2, frames_total=4, eta_s=15.0))
+        bar(FRAME, Status(state=State.PAUSED, frames_done=2, frames_total=4, eta_s=15.0))
         bar.close()
     assert "\r" in term.getvalue()
     assert term.getvalue().rsplit("\r", 1)[-1].count("s left") == 0  # the last redraw, paused
@@ -158,14 +170,11 @@ def test_composite_writes_by_extension_and_refuses_an_unknown_one(tmp_path, caps
     # read as linear, the file's code 188 is 0.737 light, which the 8-bit output encodes back to sRGB
     np.testing.assert_allclose(read_linear_image(tmp_path / "o.png"), 188 / 255, atol=0.5 / 255 * 2.28)
 
-    code = rigctl(*args, tmp_path / "o.exr")
-    if code == 0:
-        np.testing.assert_allclose(read_linear_image(tmp_path / "o.exr"), 0.5029, atol=2e-4)
-    else:
-        assert code == 1 and "OpenEXR" in capsys.readouterr().err and not (tmp_path / "o.exr").exists()
+    assert rigctl(*args, tmp_path / "o.exr") == 0  # float32 linear, as the 32-bit TIFF
+    np.testing.assert_array_equal(read_linear_image(tmp_path / "o.exr"), read_linear_image(tmp_path / "o32.tif"))
 
 
-@pytest.mark.parametrize("fmt, bit_depth, atol", [("png", None, 0.5 / 255 * 2.28), ("tif", 32, 0.0)])
+@pytest.mark.parametrize("fmt, bit_depth, atol", [("png", None, 0.5 / 255 * 2.28), ("tif", 32, 0.0), ("exr", None, 0.0)])
 def test_backgrounds_read_back_as_the_linear_light_they_are(tmp_path, capsys, fmt, bit_depth, atol):
     from drivers.virtual.backgrounds import BACKGROUNDS, background
 
