@@ -3,7 +3,7 @@
 Run from the repository root::
 
     python benchmarks/bench_models.py            # 512 x 512 timing, every scene at 64, curves at 64
-    python benchmarks/bench_models.py --quick    # 128 x 128 timing, three scenes at 32: a smoke check
+    python benchmarks/bench_models.py --quick    # 128 x 128 timing, three scenes at 64: a smoke check
 
 The models (:mod:`extraction.tiles`):
 
@@ -50,6 +50,7 @@ from drivers.virtual.backgrounds import SMOOTH
 from drivers.virtual.camera import VirtualCamera
 from drivers.virtual.rig import VirtualRig
 from drivers.virtual.scenes import scene_names
+from envmatte.errors import EnvMatteError
 from extraction.extract import extract_matte
 from extraction.patterns import PatternSequence, full_levels
 from extraction.settings import ExtractionSettings
@@ -138,7 +139,11 @@ def curves(scenes: Sequence[str], resolution: int, noises: Sequence[float]) -> l
             rig.camera.noise = noise
             for levels in range(3, full_levels(resolution) + 1):
                 sequence = PatternSequence(resolution, levels=levels)
-                shots = capture(rig, sequence)
+                try:
+                    shots = capture(rig, sequence)
+                except EnvMatteError as error:  # e.g. the engine's frame checks refusing a very noisy frame
+                    print(f"skipped {scene} at noise {noise}, {levels} levels: {error}", flush=True)
+                    continue
                 models = MODELS if noise == noises[0] else ("selection",)
                 points += [point(rig, sequence, shots, model, noise) for model in models]
         print(f"curves {scene}: done", flush=True)
@@ -191,11 +196,11 @@ def table(points: Sequence[Point]) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="128 x 128 timing, three scenes at 32 (a smoke check)")
+    parser.add_argument("--quick", action="store_true", help="128 x 128 timing, three scenes at 64 (a smoke check)")
     parser.add_argument("--resolution", type=int, default=64, help="of the accuracy table and curves (default 64)")
     parser.add_argument("-o", "--output", type=Path, default=DEFAULT_OUTPUT, help="where the chart, CSV and JSON go")
     args = parser.parse_args(argv)
-    face, resolution = (128, 32) if args.quick else (512, args.resolution)
+    face, resolution = (128, 64) if args.quick else (512, args.resolution)
     scenes = SWEEP_SCENES if args.quick else tuple(scene_names())
     repeats = Repeats(1, 0.0) if args.quick else Repeats(3, 1.0)
     seconds = timings(face, repeats)
