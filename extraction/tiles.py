@@ -45,6 +45,48 @@ least ``|R|^2``, ``s = -mean(R)`` (within ``0 <= alpha <= 1``), and the
 ``r_min`` rule applied again: an opaque or grey edge becomes a plain
 ``alpha`` with no environment, a coloured one keeps only the colour
 ``alpha`` cannot carry. Its ``alpha`` is then off the nine-step grid.
+
+Sub-texel rectangles
+--------------------
+Once a pixel's ``alpha``, ``R`` and whole-cell rectangle are chosen (and
+folded), each side of a rectangle other than the pixel's own cell is refined to a fraction of a cell
+(:func:`extraction.intervals.refine_fraction`) where that lowers the error
+by more than :data:`MARGIN` times a residual's noise variance: a footprint
+that straddles a stripe edge gets the edge's position from the fractions of
+each colour it sees. Rectangles are then fractional cells.
+
+Colour from every photograph
+----------------------------
+The two solids give ``R`` (and so ``F``) whatever the footprint's shape,
+but from two photographs, so with all of their noise. Given the box, every
+photograph is ``C^k - beta B^k = F + R m^k`` per channel, ``m^k`` the
+texture's mean over the box, and a straight-line fit over all of them has
+far less noise but carries any mismatch of the footprint. The two are
+weighted by their inverse variances: the solids' from the measured noise,
+the fit's from what its own residual leaves (noise and mismatch). On the
+glass sphere at camera noise 0.02 this gains 1.3 to 1.5 dB; at 0.002 the
+solids keep almost all the weight.
+
+The least model that explains the photographs
+---------------------------------------------
+Each face of each pixel then keeps its rectangle only where it explains the
+photographs better than no environment at all, by more than it costs: the
+Bayesian information criterion against the noise variance ``v`` of a
+residual value, measured where the empty model is exact (object minus
+reference photographs on the background pixels,
+:func:`extraction.coverage.residual_variance`). Over ``n = 3 (photos - 1)``
+values (the first solid defines ``F`` and is fitted exactly), a model of
+``k`` parameters scores::
+
+    BIC = E / v + k ln(n)
+
+with ``k = 7`` for a box (``R`` and four sides) and 0 for none, where the
+pixel is ``F + (1 - alpha) B`` alone: ``alpha = 1`` off the boundary, and on
+the boundary the ``alpha`` that fits the two solids with ``R = 0``
+(``1 - alpha`` the mean of ``q`` over the solved channels). A face whose
+best model still leaves a mean squared residual above :data:`UNEXPLAINED`
+times the noise's is flagged: no model of this extraction explains it (a
+rim that sees two regions, rough glass, a misregistered frame).
 """
 
 from __future__ import annotations
@@ -53,11 +95,25 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from extraction.coefficients import backdrop_reflectance, color_ratio
-from extraction.intervals import AxisGrid, interval_error, mean_table, search
+from extraction import gaussian
+from extraction.coefficients import backdrop_reflectance, color_ratio, foreground
+from extraction.intervals import AxisGrid, interval_error, interval_means, mean_table, refine_fraction, search
 
 #: Errors (mean squared, per photograph) closer than this count as a tie.
 TIE = 1e-9
+#: A sub-cell move of a rectangle's side must lower the squared error by
+#: more than this many times a residual's noise variance.
+MARGIN = 4.0
+#: Parameters of the box model of one face: ``R`` (3) and four sides.
+BOX_PARAMETERS = 7
+#: A face is unexplained where its mean squared residual exceeds this many
+#: times a residual's noise variance: the mean of 27 squared unit normals
+#: exceeds 3 by chance in under 1e-6, and the noise grows with the light (a
+#: bright pixel's is up to a few times the measured one).
+UNEXPLAINED = 10.0
+#: Floor of the noise variance for the criteria, so a noiseless synthetic
+#: camera still prefers the smaller of two exact models.
+VARIANCE_FLOOR = 1e-8
 
 
 @dataclass(frozen=True)
@@ -70,10 +126,17 @@ class AxisSetup:
         :func:`extraction.intervals.prefix_sums` of the backdrop's reference
         photographs of this axis' stripes.
     grid : AxisGrid
+    blurred : ndarray or None
+        :func:`extraction.gaussian.blurred_table` of the same profiles, for
+        Gaussian footprints; None where they are not searched.
+    ladder : (K,) float64 or None
+        Its sigmas.
     """
 
     prefix: np.ndarray
     grid: AxisGrid
+    blurred: np.ndarray | None = None
+    ladder: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -93,6 +156,13 @@ class FaceSetup:
         As in :class:`extraction.settings.ExtractionSettings`.
     photos : int
         Photographs per face, ``n``, for the mean residual.
+    subtexel : int
+        Halvings of a cell by which rectangle sides are refined (0: whole cells).
+    variance : float
+        The noise variance of one residual value
+        (:func:`extraction.coverage.residual_variance`).
+    select : bool
+        Drop rectangles that do not pay for their parameters (module notes).
     """
 
     axes: tuple[AxisSetup, AxisSetup]
@@ -101,6 +171,9 @@ class FaceSetup:
     guard: float
     r_min: float
     photos: int
+    subtexel: int = 0
+    variance: float = 0.0
+    select: bool = False
 
 
 @dataclass(frozen=True)
@@ -150,17 +223,28 @@ class TileResult:
     ----------
     alpha : (P,) float32
     R : (P, 3) float32
-    bounds : (P, 4) int64
+    bounds : (P, 4) float64
         ``(lo_x, hi_x, lo_y, hi_y)`` in cells of the profiles (photograph
-        pixels or texels); all 0 where the face has no rectangle.
+        pixels or texels), fractional where refined below a cell; all 0
+        where the face has no rectangle.
     residual : (P,) float32
         Mean squared error per photograph at the optimum.
+    unexplained : (P,) bool
+        The face's best model leaves more than noise (module notes).
+    gaussian : (P,) bool
+        The rectangle is a Gaussian footprint's, 3 sigma either side of its
+        centre (:mod:`extraction.gaussian`); else a box.
+    F : (P, 3) float32 or None
+        The backdrop's foreground colour (module notes); None for a sidedrop.
     """
 
     alpha: np.ndarray
     R: np.ndarray
     bounds: np.ndarray
     residual: np.ndarray
+    unexplained: np.ndarray
+    gaussian: np.ndarray
+    F: np.ndarray | None = None
 
 
 def solve_tile(setup: FaceSetup, tile: PixelTile) -> TileResult:
@@ -179,11 +263,25 @@ def solve_tile(setup: FaceSetup, tile: PixelTile) -> TileResult:
     alpha, R, bounds, error = _search(setup, tile, q, solved)
     if setup.backdrop:
         _fold_own_cells(setup, tile, solved, alpha, R, bounds, error)
+    bounds = bounds.astype(np.float64)
+    if setup.subtexel:
+        _refine_sides(setup, tile, alpha, R, bounds, error)
+    footprint = np.zeros(len(q), bool)  # True: a Gaussian footprint
+    if setup.axes[0].blurred is not None:
+        footprint = _gaussian_sides(setup, tile, alpha, R, bounds, error)
+    if setup.select:
+        _select(setup, tile, q, solved, alpha, R, bounds, error)
+        footprint &= bounds[:, 1] > bounds[:, 0]
+    F = _colour_fit(setup, tile, solved, alpha, R, bounds, error, footprint)
+    variance = max(setup.variance, VARIANCE_FLOOR)
     return TileResult(
         alpha=alpha.astype(np.float32),
         R=R.astype(np.float32),
         bounds=bounds,
         residual=(error / setup.photos).astype(np.float32),
+        unexplained=error / (3 * (setup.photos - 1)) > UNEXPLAINED * variance,
+        gaussian=footprint,
+        F=F.astype(np.float32) if setup.backdrop else None,
     )
 
 
@@ -221,6 +319,143 @@ def _search(
     return alpha, R, bounds, best_e
 
 
+def _refine_sides(
+    setup: FaceSetup, tile: PixelTile, alpha: np.ndarray, R: np.ndarray, bounds: np.ndarray, error: np.ndarray
+) -> None:
+    """Every rectangle's sides refined to a fraction of a cell, in place (module notes).
+
+    A pixel's own cell is left whole: there it sees the backdrop directly.
+    """
+    rows = np.flatnonzero((bounds[:, 1] > bounds[:, 0]) & ~np.all(bounds == tile.own, axis=1))
+    if len(rows) == 0:
+        return
+    e, offsets = _offsets(setup, tile, rows, alpha[rows], R[rows])
+    r_t, offsets = _profile_units(tile, rows, R[rows], offsets)
+    margin = max(MARGIN * setup.variance, TIE * setup.photos)
+    for k, (axis, d) in enumerate(zip(setup.axes, offsets)):
+        lo, hi = bounds[rows, 2 * k].astype(np.int64), bounds[rows, 2 * k + 1].astype(np.int64)
+        e_axis = interval_error(d, r_t, axis.prefix, lo, hi)
+        bounds[rows, 2 * k], bounds[rows, 2 * k + 1], e_axis = refine_fraction(
+            d, r_t, axis.prefix, lo, hi, e_axis, levels=setup.subtexel, margin=margin
+        )
+        e += e_axis
+    error[rows] = e
+
+
+def _gaussian_sides(
+    setup: FaceSetup, tile: PixelTile, alpha: np.ndarray, R: np.ndarray, bounds: np.ndarray, error: np.ndarray
+) -> np.ndarray:
+    """Where a Gaussian footprint fits better than the box, its rectangle instead, in place; which pixels.
+
+    Both have ``R`` and four numbers per face, so the lower error wins.
+    """
+    chosen = np.zeros(len(alpha), bool)
+    rows = np.flatnonzero((bounds[:, 1] > bounds[:, 0]) & ~np.all(bounds == tile.own, axis=1))
+    if len(rows) == 0:
+        return chosen
+    e, offsets = _offsets(setup, tile, rows, alpha[rows], R[rows])
+    r_t, offsets = _profile_units(tile, rows, R[rows], offsets)
+    box_e, gauss_e, sides = np.zeros(len(rows)), np.zeros(len(rows)), []
+    tried = np.ones(len(rows), bool)
+    for k, (axis, d) in enumerate(zip(setup.axes, offsets)):
+        lo, hi = bounds[rows, 2 * k], bounds[rows, 2 * k + 1]
+        e_box = interval_error(d, r_t, axis.prefix, lo, hi)
+        mu, sigma, e_g = gaussian.search(d, r_t, axis.blurred, axis.ladder, lo, hi, e_box)
+        n = axis.prefix.shape[0] - 1
+        tried &= sigma > 0
+        sides.append((np.clip(mu - gaussian.SIDES * sigma, 0, n), np.clip(mu + gaussian.SIDES * sigma, 0, n)))
+        box_e += e_box
+        gauss_e += e_g
+    better = tried & (gauss_e < box_e)
+    take = rows[better]
+    for k, (lo, hi) in enumerate(sides):
+        bounds[take, 2 * k], bounds[take, 2 * k + 1] = lo[better], hi[better]
+    error[take] += gauss_e[better] - box_e[better]
+    chosen[take] = True
+    return chosen
+
+
+def _colour_fit(
+    setup: FaceSetup,
+    tile: PixelTile,
+    solved: np.ndarray,
+    alpha: np.ndarray,
+    R: np.ndarray,
+    bounds: np.ndarray,
+    error: np.ndarray,
+    skip: np.ndarray,
+) -> np.ndarray:
+    """``R`` (in place) and ``F`` (returned) from every photograph as well as the solids; see the module notes.
+
+    Rows without a box, and ``skip`` (Gaussian footprints), keep their
+    ``R`` and equation (3).
+    """
+    seen = alpha if setup.backdrop else np.ones(len(alpha))  # a sidedrop's F is the backdrop's: only R counts
+    beta = 1.0 - seen
+    F = foreground(tile.C, tile.S, seen, R)
+    rows = np.flatnonzero((bounds[:, 1] > bounds[:, 0]) & ~skip)
+    if len(rows) == 0:
+        return F
+    b = beta[rows, None, None]
+    ys = [(tile.C[rows] - b[:, 0] * tile.S[rows])[:, None], (tile.C2[rows] - b[:, 0] * tile.S2[rows])[:, None]]
+    ms = [tile.S[rows][:, None].astype(np.float64), tile.S2[rows][:, None].astype(np.float64)]
+    for k, axis in enumerate(setup.axes):
+        m = interval_means(axis.prefix, bounds[rows, 2 * k], bounds[rows, 2 * k + 1]).reshape(len(rows), -1, 3)
+        if tile.gain is not None:
+            m = tile.offset[rows][:, None] + tile.gain[rows][:, None] * m
+        y = tile.objects[k][rows].astype(np.float64)
+        ys.append(y - b * tile.references[k][rows] if setup.backdrop else y)
+        ms.append(m)
+    y, m = np.concatenate(ys, axis=1), np.concatenate(ms, axis=1)
+    dm, dy = m - m.mean(axis=1, keepdims=True), y - y.mean(axis=1, keepdims=True)
+    spread = np.sum(dm**2, axis=1)
+    fit = solved[rows] & (spread > 1e-12)
+    spread = np.where(fit, spread, 1.0)
+    r = np.sum(dm * dy, axis=1) / spread
+    # Each estimate weighted by its inverse variance: the solids' from the noise alone (exact for any
+    # footprint), the fit's from what its residual leaves (noise and the footprint's mismatch).
+    left = np.sum((dy - r[:, None] * dm) ** 2, axis=1) / max(y.shape[1] - 2, 1) / spread
+    gap = (tile.S[rows] - tile.S2[rows]).astype(np.float64) ** 2
+    noise = max(setup.variance, VARIANCE_FLOOR) / np.maximum(gap, 1e-12)
+    w = noise / (noise + np.maximum(left, 1e-300))
+    r = np.where(fit, w * r + (1.0 - w) * R[rows], R[rows])
+    f = w * (y.mean(axis=1) - r * m.mean(axis=1)) + (1.0 - w) * foreground(tile.C[rows], tile.S[rows], seen[rows], r)
+    R[rows] = r
+    F[rows] = np.where(fit, f, F[rows])
+    error[rows] = np.sum((y - F[rows][:, None] - R[rows][:, None] * m) ** 2, axis=(1, 2))
+    return F
+
+
+def _select(
+    setup: FaceSetup,
+    tile: PixelTile,
+    q: np.ndarray,
+    solved: np.ndarray,
+    alpha: np.ndarray,
+    R: np.ndarray,
+    bounds: np.ndarray,
+    error: np.ndarray,
+) -> None:
+    """Drop each rectangle that does not pay for its parameters, in place (module notes)."""
+    rows = np.flatnonzero(bounds[:, 1] > bounds[:, 0])
+    if len(rows) == 0:
+        return
+    a = alpha[rows].astype(np.float64)
+    if setup.backdrop:
+        edge = tile.boundary[rows]
+        counts = np.maximum(solved[rows].sum(axis=1), 1)
+        beta = np.clip(np.where(solved[rows], q[rows], 0.0).sum(axis=1) / counts, 0.0, 1.0)
+        a = np.where(edge, 1.0 - beta, a)
+    none = np.zeros((len(rows), 3))
+    e, offsets = _offsets(setup, tile, rows, a, none)
+    e += sum(np.sum(d**2, axis=(1, 2)) for d in offsets)
+    n = 3 * (setup.photos - 1)
+    variance = max(setup.variance, VARIANCE_FLOOR)
+    drop = e / variance <= error[rows] / variance + BOX_PARAMETERS * np.log(n)
+    take = rows[drop]
+    alpha[take], R[take], bounds[take], error[take] = a[drop], 0.0, 0.0, e[drop]
+
+
 def _fold_own_cells(
     setup: FaceSetup,
     tile: PixelTile,
@@ -245,7 +480,8 @@ def _fold_own_cells(
     e, offsets = _offsets(setup, tile, rows, alpha[rows], r)
     r_t, offsets = _profile_units(tile, rows, r, offsets)
     for k, (axis, d) in enumerate(zip(setup.axes, offsets)):
-        e += interval_error(d, r_t, axis.prefix, bounds[rows, 2 * k], bounds[rows, 2 * k + 1])
+        lo, hi = (bounds[rows, 2 * k + i].astype(np.int64) for i in (0, 1))
+        e += interval_error(d, r_t, axis.prefix, lo, hi)
     R[rows], error[rows] = r, e
 
 

@@ -4,6 +4,13 @@ The ground truth is the ray-traced light transport of the scene shown new
 environments that were never displayed during capture; the environment-matte
 composite and the traditional alpha composite (``F + (1 - alpha) B`` from the
 same two solid photographs) are both scored by PSNR over the object's pixels.
+
+Both are composited over the test environments at :data:`SUPERSAMPLE` times
+the monitors' resolution, each texel repeated: the same light the monitor
+would show, so the truth is unchanged, while a matte's sub-texel rectangles
+select the fractions of texels they see (the paper's remedy for magnifying
+objects, storing textures finer than the backdrop). A matte of whole-texel
+rectangles composites exactly as over the monitors' own resolution.
 """
 
 from __future__ import annotations
@@ -16,14 +23,16 @@ from typing import Mapping, Sequence
 import cv2
 import numpy as np
 
-from compositing.composite import alpha_composite, composite
+from compositing.composite import alpha_composite
+from compositing.footprints import render
 from drivers.virtual.backgrounds import BACKGROUNDS, background
 from drivers.virtual.camera import VirtualCamera
 from drivers.virtual.realism import Realism
 from drivers.virtual.rig import VirtualRig
 from extraction.matte import EnvironmentMatte, load_matte
 from extraction.patterns import PatternSequence
-from rigd.extract import alpha_baseline
+from extraction.settings import ExtractionSettings
+from rigd.extract import alpha_baseline, extract_session
 from rigd.session import Session
 from rigd.simulate import calibrate_rig, simulate
 
@@ -73,6 +82,21 @@ def truth(rig: VirtualRig, environment: Mapping[str, np.ndarray]) -> np.ndarray:
     emitted = {face: np.asarray(image, np.float64) @ primaries[face].T for face, image in environment.items()}
     radiance = rig.ground_truth(emitted).astype(np.float64)
     return (radiance @ np.linalg.inv(primaries[rig.faces[0]]).T).astype(np.float32)
+
+
+#: How much finer than the monitors' texels test environments are composited (module notes).
+SUPERSAMPLE = 8
+
+
+def finer(environment: Mapping[str, np.ndarray], factor: int = SUPERSAMPLE) -> dict[str, np.ndarray]:
+    """Each face's texture with every texel repeated ``factor`` times along both axes: the same picture.
+
+    Examples
+    --------
+    >>> finer({"back": np.arange(2.0).reshape(1, 2, 1)}, 2)["back"][..., 0].tolist()
+    [[0.0, 0.0, 1.0, 1.0], [0.0, 0.0, 1.0, 1.0]]
+    """
+    return {face: np.repeat(np.repeat(image, factor, axis=0), factor, axis=1) for face, image in environment.items()}
 
 
 def environments(faces: tuple[str, ...], resolution: int) -> dict[str, dict[str, np.ndarray]]:
@@ -132,8 +156,9 @@ def score(
     scores, images = [], {}
     for name, env in environments(rig.faces, rig.texture_resolution).items():
         expected = truth(rig, env)
-        ours = composite(matte, env)
-        theirs = alpha_composite(F_a, alpha_a, env[rig.faces[0]], direct=matte.direct)
+        fine = finer(env)
+        ours = render(matte, fine)
+        theirs = alpha_composite(F_a, alpha_a, fine[rig.faces[0]], direct=matte.direct)
         scores.append(Score(name, psnr(ours, expected, mask), psnr(theirs, expected, mask)))
         images[name] = {"alpha": theirs, "matte": ours, "truth": expected}
     return scores, images
@@ -222,6 +247,7 @@ def evaluate_scene(
     camera_shape: tuple[int, int] | None = None,
     calibrated: bool = False,
     frame_code: bool = False,
+    settings: ExtractionSettings | None = None,
 ):
     """Capture ``scene`` on the virtual rig into ``root``, extract it and score it.
 
@@ -246,6 +272,9 @@ def evaluate_scene(
         session, instead of the camera's declared one.
     frame_code : bool
         Show the frame code in the backdrop's margin (a posed camera sees it).
+    settings : ExtractionSettings, optional
+        Extract the stored session again with these (the engine extracts
+        with the profile's, which carry only some of them).
 
     Returns
     -------
@@ -265,8 +294,9 @@ def evaluate_scene(
     sequence = PatternSequence(resolution, levels=levels, frame_code=frame_code)
     calibration = calibrate_rig(rig, root.parent, sequence=sequence).path if calibrated else None
     result = simulate(rig, root, sequence=sequence, calibration=calibration)
-    matte = load_matte(result.matte)
-    scores, _ = score(rig, matte, alpha_baseline(Session.open(result.session)))
+    session = Session.open(result.session)
+    matte = load_matte(result.matte) if settings is None else extract_session(session, settings)
+    scores, _ = score(rig, matte, alpha_baseline(session))
     return scores, matte, rig
 
 
