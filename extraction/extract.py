@@ -41,11 +41,16 @@ from extraction.matte import EnvironmentMatte
 from extraction.patterns import FIRST_SOLID, SECOND_SOLID, PatternSequence
 from extraction.settings import ExtractionSettings
 from extraction.tiles import AxisSetup, FaceSetup, PixelTile, TileResult, solve_tile
+from extraction.windows import FaceFrames, Frame, WindowTask, Whole, bands, pixel_tile, solve_window
 
-#: Covered pixels per tile: large enough that a tile's fixed costs (its
-#: ``Q`` tables, pickling for a process pool) stay small, small enough to
-#: keep a few cores busy and a progress bar moving.
+#: Covered pixels per tile unless the settings say (``tile_pixels``): large
+#: enough that a tile's fixed costs (its ``Q`` tables, pickling for a process
+#: pool) stay small, small enough to keep a few cores busy and a progress
+#: bar moving.
 TILE_PIXELS = 16384
+#: Background pixels per piece of the empty model's residual of a face given
+#: as :class:`~extraction.windows.FaceFrames`: bounds what that step holds.
+RESIDUAL_PIXELS = 1 << 18
 
 
 @dataclass
@@ -106,6 +111,11 @@ class Preparation:
         The coverage threshold used: ``eps``, or more on a noisier camera.
     seconds : float
         Time :func:`prepare` took.
+    frames : FaceFrames or None
+        The backdrop's photographs as frames that read themselves, when it
+        was given so: tiles then read their pixels themselves
+        (:mod:`extraction.windows`), and ``backdrop`` reads whole
+        photographs only when asked for one.
     """
 
     sequence: PatternSequence
@@ -121,6 +131,7 @@ class Preparation:
     noise: float
     threshold: float
     seconds: float
+    frames: FaceFrames | None = None
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -169,7 +180,7 @@ class FaceSolution:
 
 def prepare(
     sequence: PatternSequence,
-    backdrop: FacePhotos,
+    backdrop: FacePhotos | FaceFrames,
     settings: ExtractionSettings = ExtractionSettings(),
     *,
     frame: CameraFrame | None = None,
@@ -179,7 +190,9 @@ def prepare(
     Parameters
     ----------
     sequence, backdrop, settings
-        As for :func:`extract_matte`.
+        As for :func:`extract_matte`. A backdrop given as
+        :class:`~extraction.windows.FaceFrames` is read one or two whole
+        photographs at a time, and its faces' tiles read their own pixels.
     frame : CameraFrame, optional
         Where the camera's pixels see the backdrop (from registration); the
         photographs are then on the camera's pixel grid and rectangles are
@@ -194,9 +207,14 @@ def prepare(
     """
     start = time.perf_counter()
     back = _checked(sequence, [backdrop])[0]
+    frames = back if isinstance(back, FaceFrames) else None
+    if frames is not None:
+        back = _read_whole(frames)
     refs = back.references
-    shape = refs[FIRST_SOLID].shape[:2]
-    noise = noise_level(refs[FIRST_SOLID])
+    first = refs[FIRST_SOLID]
+    shape = first.shape[:2]
+    noise = noise_level(first)
+    del first  # a frame read whole is not kept
     threshold = coverage_threshold(settings.eps, noise)
     labels = classify(covered(((refs[p.name], back.objects[p.name]) for p in sequence), eps=threshold))
     if frame is None:
@@ -223,6 +241,7 @@ def prepare(
         for table in tables
     )
     pixels = np.flatnonzero(labels.ravel() != BACKGROUND)
+    size = settings.tile_pixels or TILE_PIXELS
     return Preparation(
         sequence=sequence,
         settings=settings,
@@ -233,38 +252,68 @@ def prepare(
         own=cell_bounds(direct.reshape(-1, 4), tuple(t.shape[1] for t in tables)),
         colors=colors,
         alphas=np.linspace(0.0, 1.0, settings.alpha_steps + 1),
-        chunks=[pixels[i : i + TILE_PIXELS] for i in range(0, len(pixels), TILE_PIXELS)],
+        chunks=bands(pixels, size),
         noise=noise,
         threshold=threshold,
         seconds=time.perf_counter() - start,
+        frames=frames,
     )
 
 
-def _face_tasks(prep: Preparation, face: FacePhotos, backdrop: bool) -> list[tuple[FaceSetup, PixelTile]]:
-    """The (setup, tile) arguments of :func:`solve_tile` for every tile of one face."""
+def _face_tasks(
+    prep: Preparation, face: FacePhotos | FaceFrames, backdrop: bool
+) -> tuple[Callable[..., TileResult], list[tuple[FaceSetup, PixelTile | WindowTask]]]:
+    """The function that solves a tile and its (setup, tile) arguments for every tile of one face.
+
+    :func:`solve_tile` of tiles cut from photographs in memory, or, for
+    frames that read themselves, :func:`~extraction.windows.solve_window`
+    of tasks that say where each tile reads.
+    """
     setup = prep.setup(backdrop)
     boundary = prep.labels.ravel() == BOUNDARY
-    refs = prep.backdrop.references
-    return [
-        (setup, _tile(prep, face.objects, refs, chunk, boundary[chunk] if backdrop else None))
+    stripes = tuple(tuple(p.name for p in prep.sequence.stripes(axis)) for axis in "xy")
+    camera = prep.colors is not None
+    if prep.frames is None:
+        refs = prep.backdrop.references
+        return solve_tile, [
+            (setup, _tile(face.objects, refs, chunk, boundary[chunk] if backdrop else None, prep.own[chunk], stripes, camera))
+            for chunk in prep.chunks
+        ]
+    refs = prep.frames.references
+    if not backdrop:  # a sidedrop's tiles read only the backdrop's solids of its references
+        refs = {name: refs[name] for name in (FIRST_SOLID, SECOND_SOLID)}
+    return solve_window, [
+        (
+            setup,
+            WindowTask(
+                face=face.name,
+                objects=face.objects,
+                references=refs,
+                stripes=stripes,
+                pixels=chunk,
+                boundary=boundary[chunk] if backdrop else None,
+                own=prep.own[chunk],
+                camera=camera,
+            ),
+        )
         for chunk in prep.chunks
     ]
 
 
-def _checked_face(prep: Preparation, face: FacePhotos) -> tuple[FacePhotos, bool]:
+def _checked_face(prep: Preparation, face: FacePhotos | FaceFrames) -> tuple[FacePhotos | FaceFrames, bool]:
     """``face`` checked against the backdrop of ``prep``; True if it is the backdrop.
 
     The backdrop's photographs were checked by :func:`prepare`; a face of
-    that name means ``prep.backdrop`` itself (no second copy).
+    that name means the backdrop itself (no second copy).
     """
     if face.name == prep.backdrop.name:
-        return prep.backdrop, True
-    return _checked(prep.sequence, [prep.backdrop, face])[1], False
+        return prep.frames or prep.backdrop, True
+    return _checked(prep.sequence, [prep.frames or prep.backdrop, face])[1], False
 
 
 def solve_face(
     prep: Preparation,
-    face: FacePhotos,
+    face: FacePhotos | FaceFrames,
     *,
     progress: Callable[[int, int], None] | None = None,
     executor: concurrent.futures.Executor | None = None,
@@ -283,13 +332,13 @@ def solve_face(
     """
     start = time.perf_counter()
     face, backdrop = _checked_face(prep, face)
-    tasks = _face_tasks(prep, face, backdrop)
-    results = _run(tasks, executor, progress)
+    solve, tasks = _face_tasks(prep, face, backdrop)
+    results = _run(solve, tasks, executor, progress)
     return _solution(prep, face, backdrop, results, time.perf_counter() - start)
 
 
 def _solution(
-    prep: Preparation, face: FacePhotos, backdrop: bool, results: list[TileResult], seconds: float
+    prep: Preparation, face: FacePhotos | FaceFrames, backdrop: bool, results: list[TileResult], seconds: float
 ) -> FaceSolution:
     """Scatter one face's tile results into full-image arrays."""
     h, w = prep.shape
@@ -305,14 +354,34 @@ def _solution(
         R[chunk] = result.R
         A[chunk] = result.bounds / scale
         residual[chunk] = result.residual
-    back = prep.labels.ravel() == BACKGROUND
-    objects = face.objects
-    # The empty model: the backdrop seen straight through, or a sidedrop's constant C.
-    seen = prep.backdrop.references if backdrop else {p.name: objects[FIRST_SOLID] for p in prep.sequence}
-    residual[back] = np.mean(
-        [np.sum((objects[p.name] - seen[p.name]).reshape(-1, 3)[back] ** 2, axis=1) for p in prep.sequence], axis=0
-    )
+    back = np.flatnonzero(prep.labels.ravel() == BACKGROUND)
+    names = [p.name for p in prep.sequence]
+    if isinstance(face, FacePhotos):
+        residual[back] = _empty_residual(lambda photos, name: photos[name].reshape(-1, 3)[back], face, prep.backdrop, backdrop, names)
+    else:  # piece by piece, each photograph read at those pixels only
+        for piece in bands(back, RESIDUAL_PIXELS):
+            residual[piece] = _empty_residual(lambda frames, name: frames[name].at(piece), face, prep.frames, backdrop, names)
     return FaceSolution(face.name, alpha, R, A, residual, len(results), seconds)
+
+
+def _empty_residual(
+    gather: Callable[[Mapping, str], np.ndarray],
+    face: FacePhotos | FaceFrames,
+    back: FacePhotos | FaceFrames,
+    backdrop: bool,
+    names: list[str],
+) -> np.ndarray:
+    """The residual of the empty model at some background pixels: the backdrop seen straight
+    through (``C^j = B^j``), or a sidedrop's constant ``C^j = C``.
+
+    ``gather(photos, name)`` is photograph ``name`` of ``photos`` at those pixels.
+    """
+    constant = None if backdrop else gather(face.objects, FIRST_SOLID)
+
+    def seen(name: str) -> np.ndarray:
+        return gather(back.references, name) if backdrop else constant
+
+    return np.mean([np.sum((gather(face.objects, name) - seen(name)) ** 2, axis=1) for name in names], axis=0)
 
 
 def assemble(prep: Preparation, solutions: Sequence[FaceSolution]) -> EnvironmentMatte:
@@ -380,9 +449,11 @@ def extract_matte(
     ----------
     sequence : PatternSequence
         The patterns every face showed.
-    faces : sequence of FacePhotos
+    faces : sequence of FacePhotos or FaceFrames
         The backdrop first, with reference photographs; then any sidedrops,
-        without.
+        without. All photographs in memory, or all frames that read
+        themselves (:mod:`extraction.windows`): the tiles then read their
+        own pixels, in the executor's workers.
     settings : ExtractionSettings
     frame : CameraFrame, optional
         For photographs on a camera's pixel grid: where each pixel sees the
@@ -409,15 +480,13 @@ def extract_matte(
     images = _checked(sequence, faces)
     prep = prepare(sequence, images[0], settings, frame=frame)
     # Every face's tiles at once (not face by face), so a pool stays busy.
-    per_face = [_face_tasks(prep, face, i == 0) for i, face in enumerate([prep.backdrop, *images[1:]])]
+    faces = [prep.frames or prep.backdrop, *images[1:]]
+    per_face = [_face_tasks(prep, face, i == 0) for i, face in enumerate(faces)]
     prepared = time.perf_counter()
-    results = _run([task for tasks in per_face for task in tasks], executor, progress)
+    results = _run(per_face[0][0], [task for _, tasks in per_face for task in tasks], executor, progress)
     solved = time.perf_counter()
     n = len(prep.chunks)
-    solutions = [
-        _solution(prep, face, i == 0, results[i * n : (i + 1) * n], 0.0)
-        for i, face in enumerate([prep.backdrop, *images[1:]])
-    ]
+    solutions = [_solution(prep, face, i == 0, results[i * n : (i + 1) * n], 0.0) for i, face in enumerate(faces)]
     matte = assemble(prep, solutions)
     matte.meta.update(
         seconds={
@@ -430,21 +499,22 @@ def extract_matte(
 
 
 def _run(
-    tasks: list[tuple[FaceSetup, PixelTile]],
+    solve: Callable[..., TileResult],
+    tasks: list[tuple[FaceSetup, PixelTile | WindowTask]],
     executor: concurrent.futures.Executor | None,
     progress: Callable[[int, int], None] | None,
 ) -> list[TileResult]:
-    """Solve every task, serially or over ``executor``, reporting progress."""
+    """``solve`` every task, serially or over ``executor``, reporting progress."""
     report = progress or (lambda done, total: None)
     total = len(tasks)
     report(0, total)
     results: list[TileResult | None] = [None] * total
     if executor is None:
         for i, task in enumerate(tasks):
-            results[i] = solve_tile(*task)
+            results[i] = solve(*task)
             report(i + 1, total)
         return results
-    futures = {executor.submit(solve_tile, *task): i for i, task in enumerate(tasks)}
+    futures = {executor.submit(solve, *task): i for i, task in enumerate(tasks)}
     for done, future in enumerate(concurrent.futures.as_completed(futures), 1):
         results[futures[future]] = future.result()
         report(done, total)
@@ -452,46 +522,37 @@ def _run(
 
 
 def _tile(
-    prep: Preparation,
     objects: Mapping[str, np.ndarray],
     refs: Mapping[str, np.ndarray],
     chunk: np.ndarray,
     boundary: np.ndarray | None,
+    own: np.ndarray,
+    stripes: tuple[tuple[str, ...], tuple[str, ...]],
+    camera: bool,
 ) -> PixelTile:
-    """The photographs of one face at the flat pixel indices ``chunk``."""
-
-    def at(image: np.ndarray) -> np.ndarray:
-        return image.reshape(-1, 3)[chunk]
-
-    def stripes(photos: Mapping[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-        return tuple(np.stack([at(photos[p.name]) for p in prep.sequence.stripes(axis)], axis=1) for axis in "xy")
-
-    white, black = at(refs[FIRST_SOLID]), at(refs[SECOND_SOLID])
-    camera = prep.colors is not None
-    return PixelTile(
-        C=at(objects[FIRST_SOLID]),
-        C2=at(objects[SECOND_SOLID]),
-        S=white,
-        S2=black,
-        objects=stripes(objects),
-        references=None if boundary is None else stripes(refs),
-        boundary=np.zeros(len(chunk), bool) if boundary is None else boundary,
-        own=prep.own[chunk],
-        gain=white - black if camera else None,
-        offset=black if camera else None,
+    """The photographs of one face in memory at the flat pixel indices ``chunk``."""
+    return pixel_tile(
+        lambda photos, name: photos[name].reshape(-1, 3)[chunk],
+        objects, refs, stripes, boundary=boundary, own=own, camera=camera,
     )
 
 
-def _checked(sequence: PatternSequence, faces: Sequence[FacePhotos]) -> list[FacePhotos]:
-    """The faces with their photographs as float32 arrays of one shape, or an ExtractionError."""
+def _checked(sequence: PatternSequence, faces: Sequence[FacePhotos | FaceFrames]) -> list[FacePhotos | FaceFrames]:
+    """The faces with their photographs as float32 arrays of one shape (frames: checked by name and
+    shape only; their pixels are checked as they are read), or an ExtractionError."""
     if len(faces) == 0:
         raise ExtractionError("no faces were given; the backdrop's photographs are needed at least")
-    checked: list[FacePhotos] = []
+    checked: list[FacePhotos | FaceFrames] = []
     for i, face in enumerate(faces):
         if not isinstance(face.name, str) or not face.name:
             raise ExtractionError(f"face {i} has no name; name faces 'back', 'left', 'right', ...")
         if face.name in (c.name for c in checked):
             raise ExtractionError(f"face {face.name!r} is given twice")
+        if type(face) is not type(faces[0]):
+            raise ExtractionError(
+                f"face {face.name!r} and the backdrop must both be photographs in memory or both frames read by "
+                "windows; give every face the same way"
+            )
         if i == 0 and face.references is None:
             raise ExtractionError(
                 f"the first face, {face.name!r}, is taken as the backdrop but has no reference photographs"
@@ -502,26 +563,33 @@ def _checked(sequence: PatternSequence, faces: Sequence[FacePhotos]) -> list[Fac
                 "photographs; the camera cannot see a sidedrop, so leave them out (the backdrop's stand in)"
             )
         checked.append(
-            FacePhotos(
+            type(face)(
                 name=face.name,
                 objects=_pass(sequence, face.name, "object", face.objects),
                 references=None if i else _pass(sequence, face.name, "reference", face.references),
             )
         )
-    shape = checked[0].objects[FIRST_SOLID].shape
+    shape = _shape(checked[0].objects[FIRST_SOLID])
     for face in checked:
         for label, photos in (("object", face.objects), ("reference", face.references or {})):
             for name, image in photos.items():
-                if image.shape != shape:
+                if _shape(image) != shape:
                     raise ExtractionError(
                         f"the {label} photograph of pattern {name!r} of face {face.name!r} has shape "
-                        f"{image.shape}, but the backdrop's object photograph of solid-0 has {shape}"
+                        f"{_shape(image)}, but the backdrop's object photograph of solid-0 has {shape}"
                     )
     return checked
 
 
-def _pass(sequence: PatternSequence, face: str, label: str, photos: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """One pass (object or reference photographs) of a face as float32 arrays, checked."""
+def _shape(photo: np.ndarray | Frame) -> tuple[int, ...]:
+    """An image's shape; a frame's as the image it reads."""
+    return photo.shape if isinstance(photo, np.ndarray) else (*photo.shape, 3)
+
+
+def _pass(
+    sequence: PatternSequence, face: str, label: str, photos: Mapping[str, np.ndarray | Frame]
+) -> dict[str, np.ndarray | Frame]:
+    """One pass (object or reference photographs) of a face as float32 arrays, checked; frames as they are."""
     names = [p.name for p in sequence]
     unknown = sorted(set(photos) - set(names))
     if unknown:
@@ -533,16 +601,37 @@ def _pass(sequence: PatternSequence, face: str, label: str, photos: Mapping[str,
     for name in names:
         if name not in photos:
             raise ExtractionError(f"face {face!r} lacks the {label} photograph of pattern {name!r}")
-        where = f"the {label} photograph of pattern {name!r} of face {face!r}"
-        image = np.asarray(photos[name])
-        if not np.issubdtype(image.dtype, np.floating):
-            raise ExtractionError(
-                f"{where} is {image.dtype}; extraction needs linear floating-point images (linearise first)"
-            )
-        if image.ndim != 3 or image.shape[2] != 3:
-            raise ExtractionError(f"{where} has shape {image.shape}; expected (H, W, 3)")
-        image = np.ascontiguousarray(image, dtype=np.float32)
-        if not np.all(np.isfinite(image)):
-            raise ExtractionError(f"{where} holds NaN or infinite values")
-        arrays[name] = image
+        photo = photos[name]
+        arrays[name] = photo if _is_frame(photo) else _image(_where(label, name, face), photo)
     return arrays
+
+
+def _is_frame(photo: object) -> bool:
+    return hasattr(photo, "at") and hasattr(photo, "whole")
+
+
+def _where(label: str, name: str, face: str) -> str:
+    return f"the {label} photograph of pattern {name!r} of face {face!r}"
+
+
+def _image(where: str, image: np.ndarray) -> np.ndarray:
+    """``image`` as a contiguous ``(H, W, 3) float32`` array, or an ExtractionError naming ``where``."""
+    image = np.asarray(image)
+    if not np.issubdtype(image.dtype, np.floating):
+        raise ExtractionError(f"{where} is {image.dtype}; extraction needs linear floating-point images (linearise first)")
+    if image.ndim != 3 or image.shape[2] != 3:
+        raise ExtractionError(f"{where} has shape {image.shape}; expected (H, W, 3)")
+    image = np.ascontiguousarray(image, dtype=np.float32)
+    if not np.all(np.isfinite(image)):
+        raise ExtractionError(f"{where} holds NaN or infinite values")
+    return image
+
+
+def _read_whole(face: FaceFrames) -> FacePhotos:
+    """``face`` as photographs each read whole (and checked) when asked for, and not kept."""
+
+    def check(label: str):
+        return lambda name, image: _image(_where(label, name, face.name), image)
+
+    refs = None if face.references is None else Whole(face.references, check("reference"))
+    return FacePhotos(name=face.name, objects=Whole(face.objects, check("object")), references=refs)

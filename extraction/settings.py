@@ -35,6 +35,10 @@ class ExtractionSettings:
     r_min : float
         A face whose ``|R|`` is below this in every channel of a pixel gets
         ``R = 0`` and an empty rectangle: the pixel sees nothing of it.
+    tile_pixels : int or None
+        Covered pixels per tile, the unit of work of the extraction pool;
+        with photographs read by windows it bounds what a worker holds
+        (:mod:`extraction.windows`). None: :data:`extraction.extract.TILE_PIXELS`.
     """
 
     eps: float = 0.03
@@ -43,6 +47,7 @@ class ExtractionSettings:
     depth: int | None = None
     alpha_steps: int = 8
     r_min: float = 0.01
+    tile_pixels: int | None = None
 
     def __post_init__(self) -> None:
         for name in ("eps", "guard", "r_min"):
@@ -55,6 +60,8 @@ class ExtractionSettings:
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 1):
                 raise UsageError(f"extraction setting {name} must be an integer >= 1, got {value!r}")
+        if self.tile_pixels is not None and not (isinstance(self.tile_pixels, int) and self.tile_pixels >= 1):
+            raise UsageError(f"extraction setting tile_pixels must be None or an integer >= 1, got {self.tile_pixels!r}")
         if self.depth is not None and not (isinstance(self.depth, int) and self.depth >= 0):
             raise UsageError(f"extraction setting depth must be None or an integer >= 0, got {self.depth!r}")
 

@@ -17,6 +17,8 @@ from extraction.frame import CameraFrame
 from extraction.matte import EnvironmentMatte
 from extraction.patterns import FIRST_SOLID, SECOND_SOLID
 from extraction.settings import ExtractionSettings
+from extraction.windows import FaceFrames
+from rigd.frames import face_frames
 from rigd.session import REGISTRATION_REPORT, Session
 
 
@@ -54,6 +56,12 @@ def load_face(session: Session, face: str, patterns: Sequence[str] | None = None
     return FacePhotos(name=face, objects=objects, references=references)
 
 
+def stored_face(session: Session, face: str) -> FacePhotos | FaceFrames:
+    """One face to extract: its frames read by windows where they are ``.npy`` files
+    (:func:`rigd.frames.face_frames`), else its photographs in memory (:func:`load_face`)."""
+    return face_frames(session, face) or load_face(session, face)
+
+
 def registration_of(session: Session, references: Mapping[str, np.ndarray] | None = None) -> Registration:
     """A camera-frame session's registration: the stored one, or one made now and stored with the session.
 
@@ -82,11 +90,16 @@ def registration_of(session: Session, references: Mapping[str, np.ndarray] | Non
     return registration
 
 
-def camera_frame(session: Session, backdrop: FacePhotos) -> CameraFrame | None:
-    """Where the camera's pixels see the backdrop; None for a session in the texture frame."""
+def camera_frame(session: Session, backdrop: FacePhotos | FaceFrames) -> CameraFrame | None:
+    """Where the camera's pixels see the backdrop; None for a session in the texture frame.
+
+    A registration not stored yet is made from the backdrop's references,
+    read whole if ``backdrop`` is frames.
+    """
     if session.manifest.frame == "texture":
         return None
-    return CameraFrame(registration_of(session, backdrop.references).footprint)
+    references = backdrop.references if isinstance(backdrop, FacePhotos) else None
+    return CameraFrame(registration_of(session, references).footprint)
 
 
 def face_photos(session: Session) -> list[FacePhotos]:
@@ -97,11 +110,15 @@ def face_photos(session: Session) -> list[FacePhotos]:
     MissingFrameError
         Naming the first frame a complete session would have and this lacks.
     """
+    _complete(session)
+    return [load_face(session, face.name) for face in session.faces]
+
+
+def _complete(session: Session) -> None:
+    """Raise the MissingFrameError of the first frame a complete session would have and this lacks."""
     missing = session.missing_frames()
     if missing:
-        face, pass_, pattern = missing[0]
-        session.read_frame(face, pass_, pattern)  # raises, naming the frame
-    return [load_face(session, face.name) for face in session.faces]
+        session.read_frame(*missing[0])
 
 
 def alpha_baseline(session: Session, *, guard: float = ExtractionSettings().guard) -> tuple[np.ndarray, np.ndarray]:
@@ -129,8 +146,12 @@ def extract_session(
     progress: Callable[[int, int], None] | None = None,
     executor: Executor | None = None,
 ) -> EnvironmentMatte:
-    """The environment matte of a complete session (registered first if it is in the camera's frame)."""
-    faces = face_photos(session)
+    """The environment matte of a complete session (registered first if it is in the camera's frame).
+
+    A session in ``.npy`` frames is read tile by tile (:func:`stored_face`).
+    """
+    _complete(session)
+    faces = [stored_face(session, face.name) for face in session.faces]
     matte = extract_matte(
         session.sequence,
         faces,

@@ -140,7 +140,9 @@ def make_executor(config: ExtractionPoolConfig) -> Iterator[concurrent.futures.E
 
 def extraction_settings(config: ExtractionPoolConfig) -> ExtractionSettings:
     """The extraction thresholds of a profile's ``extraction`` section."""
-    return ExtractionSettings(eps=config.eps, coarse_cells=config.coarse_cells, depth=config.depth)
+    return ExtractionSettings(
+        eps=config.eps, coarse_cells=config.coarse_cells, depth=config.depth, tile_pixels=config.tile_pixels
+    )
 
 
 def describe(config: ExtractionPoolConfig) -> str:

@@ -176,6 +176,11 @@ class ExtractionPoolConfig(_Strict):
     eps: float = Field(0.03, ge=0, le=1)
     coarse_cells: int = Field(16, ge=1, le=1 << 16)
     depth: Optional[int] = Field(None, ge=0, le=32)
+    tile_pixels: int = Field(
+        16384, ge=64, le=1 << 22,
+        description="covered pixels per tile: with frames stored as npy, what a worker holds is about "
+        "tile_pixels x photographs x 60 bytes",
+    )
 
     @field_validator("address")
     @classmethod
@@ -189,6 +194,11 @@ class ExtractionPoolConfig(_Strict):
 class StorageConfig(_Strict):
     root: Path = Field(Path("sessions"), description="sessions are stored under this directory")
     reuse_reference: bool = Field(True, description="reuse a stored reference pass of the same rig and calibration")
+    frame_files: Literal["png", "npy"] = Field(
+        "png",
+        description="how frames are stored: png (compressed) or npy (uncompressed; extraction reads them tile by "
+        "tile in bounded memory, for camera-sized sessions)",
+    )
 
 
 class DaemonConfig(_Strict):

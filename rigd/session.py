@@ -36,6 +36,7 @@ from envmatte.errors import (
 )
 from envmatte.images import decode_image, write_png
 from extraction.patterns import PatternSequence
+from rigd.frames import SUFFIX, decode_npy, write_npy
 
 FORMAT = "envmatte-session"
 VERSION = 2
@@ -128,6 +129,10 @@ class Manifest(_Strict):
     #: inside the session and the SHA-256 of its bytes.
     registration: Optional[StoredFile] = None
     rig: dict[str, Any] = {}
+    #: How new frames are stored: "png" (compressed), or "npy" (the samples
+    #: as they are, so extraction reads any pixels of a frame without the
+    #: rest: rigd/frames.py). Each frame's own path says what it is.
+    frame_files: Literal["png", "npy"] = "png"
 
     @model_validator(mode="after")
     def _frame_needs_version_2(self) -> "Manifest":
@@ -138,9 +143,9 @@ class Manifest(_Strict):
         return self
 
 
-def frame_path(face: str, pass_: Pass, pattern: str) -> str:
+def frame_path(face: str, pass_: Pass, pattern: str, suffix: str = ".png") -> str:
     """Relative path of a frame inside the session directory."""
-    return f"{face}/{pass_}/{pattern}.png"
+    return f"{face}/{pass_}/{pattern}{suffix}"
 
 
 def _validation_message(path: Path, exc: ValidationError) -> str:
@@ -285,11 +290,13 @@ class Session:
         response: Response,
         frame: Frame = "texture",
         rig: dict[str, Any] | None = None,
+        frame_files: Literal["png", "npy"] = "png",
     ) -> "Session":
         """Start a new session in ``root`` (created; must not hold a session already).
 
         ``frame`` says whether the photographs will be in the backdrop's
-        texture frame or the camera's own (to be registered).
+        texture frame or the camera's own (to be registered); ``frame_files``
+        how frames are stored (:class:`Manifest`).
         """
         root = Path(root)
         if (root / MANIFEST).exists():
@@ -306,6 +313,7 @@ class Session:
             sequence=sequence.to_dict(),
             faces=faces,
             rig=rig or {},
+            frame_files=frame_files,
         )
         session = cls(root, manifest, sequence)
         session._write_manifest()
@@ -379,9 +387,9 @@ class Session:
 
     def add_frame(self, face: str, pass_: Pass, pattern: str, image: np.ndarray) -> FrameEntry:
         """Store a photograph, then list it in the manifest (both atomically)."""
-        rel = frame_path(face, pass_, pattern)
-        dest = make_folders(self.root, f"{face}/{pass_}") / f"{pattern}.png"
-        digest = write_png(dest, image)
+        rel = frame_path(face, pass_, pattern, SUFFIX[self.manifest.frame_files])
+        dest = make_folders(self.root, f"{face}/{pass_}") / PurePosixPath(rel).name
+        digest = (write_npy if self.manifest.frame_files == "npy" else write_png)(dest, image)
         entry = FrameEntry(face=face, pass_=pass_, pattern=pattern, path=rel, sha256=digest)
         self._frames[(face, pass_, pattern)] = entry
         self.manifest.frames = list(self._frames.values())
@@ -413,8 +421,8 @@ class Session:
             raise MissingFrameError(f"frame {source_path} to reuse cannot be read: {exc.strerror}") from exc
         if hashlib.sha256(data).hexdigest() != sha256:
             raise SessionFormatError(f"frame {source_path} to reuse does not match its checksum; it was damaged")
-        rel = frame_path(face, pass_, pattern)
-        dest = make_folders(self.root, f"{face}/{pass_}") / f"{pattern}.png"
+        rel = frame_path(face, pass_, pattern, PurePosixPath(entry.path).suffix)  # the source's kind of file
+        dest = make_folders(self.root, f"{face}/{pass_}") / PurePosixPath(rel).name
         tmp = dest.parent / f".{dest.name}.link.tmp"
         tmp.unlink(missing_ok=True)
         try:
@@ -465,16 +473,23 @@ class Session:
         -------
         ndarray of shape (H, W, 3), uint8 or uint16
         """
+        entry = self.frame_entry(face, pass_, pattern)
+        path = self.root / entry.path
+        decode = decode_npy if entry.path.endswith(SUFFIX["npy"]) else decode_image
+        image = decode(self._verified(entry, "frame"), name=f"frame {path}")
+        self._check_format(entry, image)
+        return image
+
+    def frame_entry(self, face: str, pass_: Pass, pattern: str) -> FrameEntry:
+        """The manifest's entry of a frame, or a MissingFrameError saying what to do."""
         entry = self._frames.get((face, pass_, pattern))
         if entry is None:
             raise MissingFrameError(
                 f"session {self.root} has no {pass_} frame of pattern {pattern!r} on face {face!r} "
-                f"(expected {frame_path(face, pass_, pattern)}); resume the capture to take it"
+                f"(expected {frame_path(face, pass_, pattern, SUFFIX[self.manifest.frame_files])}); "
+                "resume the capture to take it"
             )
-        path = self.root / entry.path
-        image = decode_image(self._verified(entry, "frame"), name=f"frame {path}")
-        self._check_format(entry, image)
-        return image
+        return entry
 
     # -- registration (camera-frame sessions) ----------------------------------
 

@@ -21,13 +21,15 @@ def simulate_session(
     sequence: PatternSequence,
     response: Mapping[str, Any] | None = None,
     progress: Callable[[int, int], None] | None = None,
+    frame_files: str = "png",
 ) -> Session:
     """Capture a whole session of ``rig``'s scene into the new directory ``root``.
 
     The virtual operator places and removes the object when prompted; every
     ``Capture`` goes through the virtual camera (noise, response, 16 bits).
     ``response`` is what the manifest records instead of the camera's own
-    (e.g. a photometric calibration's measured table).
+    (e.g. a photometric calibration's measured table); ``frame_files``
+    how frames are stored (:class:`rigd.session.Manifest`).
     """
     faces = rig_faces(rig.faces)
     session = Session.create(
@@ -37,6 +39,7 @@ def simulate_session(
         response=rig.camera.response if response is None else response,
         # A camera that frames the backdrop texel for texel needs no registration.
         frame="texture" if rig.optics is None else "camera",
+        frame_files=frame_files,
         rig={
             "kind": "virtual",
             "scene": rig.scene.name,

@@ -375,6 +375,7 @@ class SessionStore:
             faces=faces,
             response=response,
             frame=frame,
+            frame_files=profile.storage.frame_files,
             rig={
                 "kind": profile.camera.driver,
                 "profile": profile.name,

@@ -106,8 +106,8 @@ def test_every_default():
         "stage": None,
         "button": None,
         "extraction": {"executor": "process", "workers": 2, "address": None, "eps": 0.03, "coarse_cells": 16,
-                       "depth": None},
-        "storage": {"root": Path("sessions"), "reuse_reference": True},
+                       "depth": None, "tile_pixels": 16384},
+        "storage": {"root": Path("sessions"), "reuse_reference": True, "frame_files": "png"},
         "daemon": {"socket": None, "group": "rig", "user": "rigd"},
     }
 
@@ -123,7 +123,7 @@ def test_misspelt_key_names_key_line_and_suggestion(tmp_path):
 def test_unknown_key_without_a_close_match_lists_the_known_ones(tmp_path):
     path = write(tmp_path, MINIMAL + "storage:\n  colour: red\n")
     assert profile_error(path) == (
-        f"{path}:{line_of(path, 'colour')}: storage.colour: unknown key; expected one of: root, reuse_reference"
+        f"{path}:{line_of(path, 'colour')}: storage.colour: unknown key; expected one of: root, reuse_reference, frame_files"
     )
 
 

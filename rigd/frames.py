@@ -1,0 +1,229 @@
+"""Stored frames read by windows: a session's ``.npy`` frame files, memory-mapped.
+
+A session may keep its frames as ``.npy`` files (``storage.frame_files: npy``
+in the profile; ``docs/session-format.md``) instead of PNG: the camera's
+samples as they are, uncompressed, so any pixels of a frame can be read
+without decoding the rest. :func:`face_frames` gives a face's frames as
+:class:`SessionFrame` objects, the :class:`extraction.windows.Frame` that
+extraction reads tile by tile, linearised (and flat-fielded, in a camera's
+frame) exactly as :func:`rigd.extract.load_face` does whole images.
+
+A frame's checksum covers its whole file: :func:`face_frames` checks every
+frame of the face once, reading it in pieces, before extraction reads
+windows of it; a window read later is not checked again.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from calibration.photometry import Response, flat_field, linearize
+from envmatte.atomic import atomic_write_bytes
+from envmatte.errors import SessionFormatError
+from extraction.patterns import FIRST_SOLID, SECOND_SOLID
+from extraction.settings import ExtractionSettings
+from extraction.windows import FaceFrames
+
+#: The suffix of a frame file by the manifest's ``frame_files``.
+SUFFIX = {"png": ".png", "npy": ".npy"}
+#: Bytes read at a time when checking a frame's checksum.
+_PIECE = 8 << 20
+
+
+def encode_npy(image: np.ndarray) -> bytes:
+    """The ``.npy`` file of an ``(H, W, 3)`` uint8 or uint16 frame, C order."""
+    image = np.ascontiguousarray(image)
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype not in (np.uint8, np.uint16):
+        raise SessionFormatError(f"a frame is (H, W, 3) uint8 or uint16, got {image.shape} {image.dtype}")
+    buffer = io.BytesIO()
+    np.lib.format.write_array(buffer, image, allow_pickle=False)
+    return buffer.getvalue()
+
+
+def write_npy(path: str | os.PathLike, image: np.ndarray) -> str:
+    """Write a frame as ``.npy`` atomically; return the file's SHA-256."""
+    data = encode_npy(image)
+    atomic_write_bytes(path, data)
+    return hashlib.sha256(data).hexdigest()
+
+
+def _header(f, name: str) -> tuple[tuple[int, int], np.dtype, int]:
+    """``(H, W)``, dtype and data offset of an open ``.npy`` frame file, or a SessionFormatError."""
+    try:
+        version = np.lib.format.read_magic(f)
+        read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        shape, fortran, dtype = read(f)
+    except (ValueError, SyntaxError, EOFError) as exc:
+        raise SessionFormatError(f"{name} is not a .npy frame ({exc}); capture it again") from None
+    if len(shape) != 3 or shape[2] != 3 or fortran or dtype not in (np.uint8, np.uint16):
+        raise SessionFormatError(
+            f"{name} holds a {shape} {dtype} array{' in Fortran order' if fortran else ''}; "
+            "a frame is (H, W, 3) uint8 or uint16 in C order"
+        )
+    return shape[:2], dtype, f.tell()
+
+
+def decode_npy(data: bytes, *, name: str) -> np.ndarray:
+    """A ``.npy`` frame's samples, ``(H, W, 3)`` uint8 or uint16.
+
+    Raises
+    ------
+    SessionFormatError
+        If it is not an ``(H, W, 3)`` uint8/uint16 array in C order, or is cut short.
+    """
+    f = io.BytesIO(data)
+    (h, w), dtype, offset = _header(f, name)
+    size = h * w * 3 * dtype.itemsize
+    if len(data) - offset != size:
+        raise SessionFormatError(f"{name} holds {len(data) - offset} bytes of samples, not {size}; capture it again")
+    return np.frombuffer(data, dtype, count=h * w * 3, offset=offset).reshape(h, w, 3).copy()
+
+
+@dataclass(frozen=True)
+class RawFrame:
+    """One ``.npy`` frame file inside a session: where its samples are."""
+
+    root: Path
+    path: str
+    shape: tuple[int, int]
+    dtype: str
+    offset: int
+
+    def values(self, pixels: np.ndarray | None = None) -> np.ndarray:
+        """The samples, whole ``(H, W, 3)`` or at flat pixel indices ``(P, 3)``; only those are read."""
+        from rigd.session import open_inside
+
+        fd = open_inside(self.root, self.path)
+        with open(fd, "rb") as f:
+            # Unmapped when the last view goes, at return: the pages read leave this process.
+            mapped = np.memmap(f, dtype=self.dtype, mode="r", offset=self.offset, shape=(*self.shape, 3))
+            return np.array(mapped) if pixels is None else mapped.reshape(-1, 3)[pixels]
+
+
+@dataclass(frozen=True)
+class SessionFrame:
+    """A stored frame as extraction reads it: linear, and in a camera's frame flat-fielded.
+
+    The :class:`extraction.windows.Frame` of a session; picklable, so a
+    process or cluster worker that sees the session's storage reads its
+    tile itself.
+
+    Attributes
+    ----------
+    raw : RawFrame
+    response : Response
+        The camera response the session was captured with.
+    white, black : RawFrame or None
+        The backdrop's reference solids, in a camera-frame session
+        (:func:`calibration.photometry.flat_field`).
+    guard : float
+    """
+
+    raw: RawFrame
+    response: Response
+    white: RawFrame | None = None
+    black: RawFrame | None = None
+    guard: float = ExtractionSettings().guard
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.raw.shape
+
+    def whole(self) -> np.ndarray:
+        return self._linear(None)
+
+    def at(self, pixels: np.ndarray) -> np.ndarray:
+        return self._linear(np.asarray(pixels))
+
+    def _linear(self, pixels: np.ndarray | None) -> np.ndarray:
+        image = linearize(self.raw.values(pixels), self.response)
+        if self.white is None:
+            return image
+        white, black = (linearize(f.values(pixels), self.response) for f in (self.white, self.black))
+        return flat_field(image, white, black, guard=self.guard)
+
+
+def face_frames(session, face: str) -> FaceFrames | None:
+    """One face's frames, each checked against its checksum, to be read by windows.
+
+    Parameters
+    ----------
+    session : rigd.session.Session
+    face : str
+
+    Returns
+    -------
+    FaceFrames or None
+        None where a frame the face needs is not a ``.npy`` file (a session
+        in PNG frames): read it whole with :func:`rigd.extract.load_face`.
+
+    Raises
+    ------
+    MissingFrameError
+        Naming a frame the face lacks.
+    SessionFormatError
+        If a frame is damaged (checksum, header) or its size or bit depth
+        differs from the others'.
+    """
+    entry = next(f for f in session.faces if f.name == face)
+    names = [p.name for p in session.sequence]
+    passes = ["object", "reference"] if entry.has_reference else ["object"]
+    camera = session.manifest.frame == "camera"
+    keys = [(face, pass_, name) for pass_ in passes for name in names]
+    if camera and not entry.has_reference:
+        keys += [(session.backdrop, "reference", name) for name in (FIRST_SOLID, SECOND_SOLID)]
+    entries = {key: session.frame_entry(*key) for key in keys}
+    if not all(e.path.endswith(SUFFIX["npy"]) for e in entries.values()):
+        return None
+    raw = {key: _checked_raw(session, e) for key, e in entries.items()}
+    formats = {(r.shape, r.dtype) for r in raw.values()}
+    if len(formats) > 1:
+        raise SessionFormatError(
+            f"the frames of face {face!r} of session {session.root} differ in size or bit depth ({sorted(formats)}); "
+            "all frames of a session must agree (capture or convert them again)"
+        )
+    response = session.manifest.response
+    white = black = None
+    if camera:
+        white, black = (raw[(session.backdrop, "reference", name)] for name in (FIRST_SOLID, SECOND_SOLID))
+
+    def frames(pass_: str) -> dict[str, SessionFrame]:
+        return {name: SessionFrame(raw[(face, pass_, name)], response, white, black) for name in names}
+
+    return FaceFrames(
+        name=face, objects=frames("object"), references=frames("reference") if entry.has_reference else None
+    )
+
+
+def _checked_raw(session, entry) -> RawFrame:
+    """The :class:`RawFrame` of a listed ``.npy`` frame whose bytes match its checksum, read in pieces."""
+    from rigd.session import open_inside
+
+    path = session.root / entry.path
+    name = f"frame {path}"
+    digest = hashlib.sha256()
+    try:
+        fd = open_inside(session.root, entry.path)
+    except FileNotFoundError:
+        session.read_frame(entry.face, entry.pass_, entry.pattern)  # raises, saying what to do
+        raise
+    with open(fd, "rb") as f:
+        shape, dtype, offset = _header(f, name)
+        f.seek(0)
+        while piece := f.read(_PIECE):
+            digest.update(piece)
+        size = f.tell()
+    if digest.hexdigest() != entry.sha256:
+        raise SessionFormatError(
+            f"{name} does not match its checksum in manifest.json (damaged after capture); "
+            "restore it from a backup or capture it again"
+        )
+    if size - offset != shape[0] * shape[1] * 3 * dtype.itemsize:
+        raise SessionFormatError(f"{name} is cut short; capture it again")
+    return RawFrame(session.root, entry.path, tuple(shape), dtype.str, offset)

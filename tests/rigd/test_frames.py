@@ -1,0 +1,126 @@
+"""Frames stored as .npy and read by windows: the same matte as in memory, in bounded pieces."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from calibration.photometry import GammaResponse
+from drivers.virtual.rig import VirtualRig
+from envmatte.errors import ExtractionError, SessionFormatError
+from extraction import extract as extract_module
+from extraction.extract import FacePhotos, extract_matte
+from extraction.patterns import PatternSequence
+from extraction.synthetic import box_photos
+from extraction.windows import FaceFrames
+from rigd.extract import extract_session, face_photos, stored_face
+from rigd.frames import decode_npy, encode_npy, face_frames
+from rigd.pool import make_executor
+from rigd.profile import ExtractionPoolConfig
+from rigd.session import Session, rig_faces
+from rigd.simulate import simulate_session
+
+FIELDS = ("F", "alpha", "R", "A", "residual")
+
+
+def _same(a, b):
+    for name in FIELDS:
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+
+
+def store(root, seq, photos: list[FacePhotos], frame_files: str) -> Session:
+    """``photos`` as a session's 16-bit frames (gamma 2.2, so linearising is not a plain scale)."""
+    response = GammaResponse(gamma=2.2)
+    session = Session.create(
+        root, sequence=seq, faces=rig_faces([f.name for f in photos]), response=response, frame_files=frame_files
+    )
+    for face in photos:
+        for pass_, images in (("reference", face.references), ("object", face.objects)):
+            for name, image in (images or {}).items():
+                stored = np.clip(image, 0, 1) ** (1 / 2.2) * 65535
+                session.add_frame(face.name, pass_, name, np.rint(stored).astype(np.uint16))
+    return session
+
+
+@pytest.fixture(scope="module")
+def scene():
+    """A disk of covered pixels seen through three faces (box model), rows wider than tall."""
+    rng = np.random.default_rng(5)
+    h, w, m = 12, 16, 3
+    y, x = np.mgrid[:h, :w]
+    inside = ((x - 8) ** 2 + (y - 6) ** 2 <= 20)[..., None]
+    F = rng.uniform(0, 0.3, (h, w, 3)) * inside
+    alpha = inside[..., 0] * rng.uniform(0.5, 1.0, (h, w))
+    R = rng.uniform(0.2, 0.6, (m, h, w, 3)) * inside
+    lo = rng.integers(0, 8, (m, h, w, 2))
+    hi = lo + rng.integers(1, 8, (m, h, w, 2))
+    A = np.stack([lo[..., 0], hi[..., 0], lo[..., 1], hi[..., 1]], axis=-1) / 16 * inside
+    seq = PatternSequence(16)
+    return seq, box_photos(seq, F, alpha, R, A, faces=("back", "left", "right"), noise=0.002, rng=rng)
+
+
+def test_npy_frames_round_trip_and_are_listed_as_such(tmp_path, scene):
+    seq, photos = scene
+    session = store(tmp_path / "s", seq, photos[:1], "npy")
+    entry = session.frame_entry("back", "object", "solid-0")
+    assert entry.path == "back/object/solid-0.npy" and (tmp_path / "s" / entry.path).is_file()
+    again = Session.open(tmp_path / "s")
+    assert again.manifest.frame_files == "npy"
+    image = again.read_frame("back", "object", "solid-0")
+    assert image.dtype == np.uint16 and image.shape == (12, 16, 3)
+    assert np.array_equal(decode_npy(encode_npy(image), name="x"), image)
+
+
+def test_a_session_in_npy_frames_extracts_the_matte_of_its_photographs_in_memory(tmp_path, scene, monkeypatch):
+    monkeypatch.setattr(extract_module, "TILE_PIXELS", 13)  # several tiles a face, each a few rows
+    seq, photos = scene
+    session = store(tmp_path / "s", seq, photos, "npy")
+    faces = [stored_face(session, f.name) for f in session.faces]
+    assert all(isinstance(face, FaceFrames) for face in faces)
+    in_memory = extract_matte(seq, face_photos(session))
+    assert in_memory.meta["tiles"] > 6
+    _same(extract_session(session), in_memory)
+    with make_executor(ExtractionPoolConfig(executor="process", workers=2)) as pool:
+        _same(extract_matte(seq, faces, executor=pool), in_memory)
+
+
+def test_png_sessions_still_extract_in_memory(tmp_path, scene):
+    seq, photos = scene
+    png = store(tmp_path / "png", seq, photos, "png")
+    npy = store(tmp_path / "npy", seq, photos, "npy")
+    assert face_frames(png, "back") is None and isinstance(stored_face(png, "back"), FacePhotos)
+    _same(extract_session(png), extract_session(npy))
+
+
+def test_a_camera_frame_session_in_npy_frames_extracts_as_in_memory(tmp_path):
+    from drivers.virtual.realism import Realism
+
+    rig = VirtualRig("glass-sphere", resolution=(40, 48), texture_resolution=32, spp=1, realism=Realism())
+    session = simulate_session(rig, tmp_path / "s", sequence=PatternSequence(32), frame_files="npy")
+    assert session.manifest.frame == "camera"
+    in_memory = extract_matte(session.sequence, face_photos(session), frame=_frame(session))
+    _same(extract_session(session), in_memory)
+
+
+def _frame(session):
+    from rigd.extract import camera_frame
+
+    return camera_frame(session, face_photos(session)[0])
+
+
+def test_a_damaged_npy_frame_is_refused_by_name_before_extraction(tmp_path, scene):
+    seq, photos = scene
+    session = store(tmp_path / "s", seq, photos[:1], "npy")
+    path = tmp_path / "s" / session.frame_entry("back", "object", "stripe-x-2").path
+    data = bytearray(path.read_bytes())
+    data[-1] ^= 1
+    path.write_bytes(bytes(data))
+    with pytest.raises(SessionFormatError, match=r"stripe-x-2\.npy does not match its checksum"):
+        face_frames(session, "back")
+
+
+def test_frames_and_photographs_in_memory_do_not_mix(tmp_path, scene):
+    seq, photos = scene
+    session = store(tmp_path / "s", seq, photos, "npy")
+    with pytest.raises(ExtractionError, match="both be photographs in memory or both frames"):
+        extract_matte(seq, [face_frames(session, "back"), *photos[1:]])
