@@ -10,10 +10,17 @@ executor   what runs the tiles
 serial     the calling thread (None: no executor)
 thread     a ThreadPoolExecutor of ``workers`` threads (numba releases the GIL)
 process    a ProcessPoolExecutor of ``workers`` processes (the default)
-dask       ``dask.distributed.Client(address).get_executor()``, or a LocalCluster
+dask       a ``dask.distributed.Client(address)``'s workers, or a LocalCluster
            of ``workers`` processes when no address is given; an optional
            extra: ``pip install 'envmatte[dask]'``
 ========== ====================================================================
+
+With a session's frames stored as ``.npy`` a tile's task carries where to
+read (paths and pixel indices, :class:`extraction.windows.WindowTask`), and
+each worker reads its tile's pixels from the session's storage itself, so
+a cluster's workers must see the sessions at the same path
+(``docs/install.md``). A worker lost mid-run costs only its tiles: the
+scheduler runs them again elsewhere, and the matte is the same.
 
 Process workers die with the process that started the pool, even after a
 ``kill -9`` of it: a thread in each worker waits on that process (a pidfd on
@@ -37,6 +44,7 @@ from typing import Iterator
 
 from envmatte.errors import UsageError
 from extraction.settings import ExtractionSettings
+from extraction.tiles import FaceSetup
 from rigd.profile import ExtractionPoolConfig
 
 
@@ -133,9 +141,45 @@ def make_executor(config: ExtractionPoolConfig) -> Iterator[concurrent.futures.E
             except OSError as exc:  # TimeoutError included: no scheduler there
                 where = config.address or "a local cluster"
                 raise UsageError(f"cannot reach the dask scheduler at {where}: {exc}") from exc
-            yield client.get_executor()
+            yield _ClusterExecutor(client)
     else:  # the profile's Literal makes this unreachable; kept for hand-made configs
         raise UsageError(f"unknown extraction executor {kind!r}; use serial, thread, process or dask")
+
+
+def _held(value):
+    """The task that hands a shared argument to the tasks that need it (see :class:`_ClusterExecutor`)."""
+    return value
+
+
+class _ClusterExecutor(concurrent.futures.Executor):
+    """A dask client's executor that sends each face's :class:`FaceSetup` to the cluster once.
+
+    Every tile of a face shares its setup (the texture profiles' prefix
+    sums, megabytes at camera sizes); sent with every tile it would cross
+    the network once per tile. Instead it becomes a task of its own, whose
+    result the workers share (and fetch from each other); if every worker
+    holding it is lost, the scheduler runs that task again.
+    """
+
+    def __init__(self, client) -> None:
+        self._client = client
+        self._executor = client.get_executor(pure=False)
+        self._shared: dict[int, tuple[FaceSetup, object]] = {}  # id -> (the setup, kept alive; its future)
+        self._lock = threading.Lock()
+
+    def submit(self, fn, /, *args, **kwargs):
+        return self._executor.submit(fn, *(self._share(a) for a in args), **kwargs)
+
+    def _share(self, arg):
+        if not isinstance(arg, FaceSetup):
+            return arg
+        with self._lock:
+            if id(arg) not in self._shared:
+                self._shared[id(arg)] = (arg, self._client.submit(_held, arg, pure=False))
+            return self._shared[id(arg)][1]
+
+    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
+        self._executor.shutdown(wait=wait)
 
 
 def extraction_settings(config: ExtractionPoolConfig) -> ExtractionSettings:

@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import importlib.util
+import os
+import pickle
+import signal
+
 import numpy as np
 import pytest
 
@@ -14,7 +19,7 @@ from extraction.patterns import PatternSequence
 from extraction.synthetic import box_photos
 from extraction.windows import FaceFrames
 from rigd.extract import extract_session, face_photos, stored_face
-from rigd.frames import decode_npy, encode_npy, face_frames
+from rigd.frames import SessionFrame, decode_npy, encode_npy, face_frames
 from rigd.pool import make_executor
 from rigd.profile import ExtractionPoolConfig
 from rigd.session import Session, rig_faces
@@ -124,3 +129,38 @@ def test_frames_and_photographs_in_memory_do_not_mix(tmp_path, scene):
     session = store(tmp_path / "s", seq, photos, "npy")
     with pytest.raises(ExtractionError, match="both be photographs in memory or both frames"):
         extract_matte(seq, [face_frames(session, "back"), *photos[1:]])
+
+
+@pytest.mark.skipif(importlib.util.find_spec("distributed") is None, reason="dask.distributed is not installed")
+def test_dask_workers_read_their_tiles_and_a_worker_killed_mid_run_changes_nothing(tmp_path, monkeypatch):
+    rng = np.random.default_rng(8)
+    n = 32
+    y, x = np.mgrid[:n, :n]
+    inside = ((x - 16) ** 2 + (y - 16) ** 2 <= 100)[..., None]
+    R = rng.uniform(0.2, 0.6, (1, n, n, 3)) * inside
+    lo = rng.integers(0, n // 2, (1, n, n, 2))
+    A = np.concatenate([lo[..., :1], lo[..., :1] + 4, lo[..., 1:], lo[..., 1:] + 3], axis=-1) / n * inside
+    seq = PatternSequence(n)
+    photos = box_photos(seq, 0.1 * inside * np.ones(3), inside[..., 0] * 1.0, R, A, noise=0.002, rng=rng)
+    session = store(tmp_path / "s", seq, photos, "npy")
+    monkeypatch.setattr(extract_module, "TILE_PIXELS", 4)
+    in_memory = extract_matte(seq, face_photos(session))
+    faces = [face_frames(session, "back")]
+    prep = extract_module.prepare(seq, faces[0])
+    _, tasks = extract_module._face_tasks(prep, faces[0], True)
+    for _, task in tasks:  # where to read, not what: file paths and pixel indices, no photograph values
+        assert all(isinstance(frame, SessionFrame) for frame in [*task.objects.values(), *task.references.values()])
+        indices = task.pixels.nbytes + task.own.nbytes + task.boundary.nbytes
+        assert len(pickle.dumps(task)) < indices + 16384
+    killed = []
+    with make_executor(ExtractionPoolConfig(executor="dask", workers=2)) as pool:
+        victim = next(iter(pool._client.run(os.getpid).values()))
+
+        def progress(done: int, total: int) -> None:
+            if done == 2 and not killed:
+                os.kill(victim, signal.SIGKILL)
+                killed.append(total)
+
+        clustered = extract_matte(seq, faces, executor=pool, progress=progress)
+    assert killed and killed[0] > 50  # killed while most tiles were still to come
+    _same(clustered, in_memory)
