@@ -5,11 +5,17 @@ extraction: the backdrop first (:func:`extraction.extract.prepare`, then its
 solve), each sidedrop after the backdrop's preparation (a sidedrop's solve
 needs the backdrop's coverage classes and texture profiles, not its alpha).
 Tiles run in the extraction pool (:mod:`rigd.pool`).
+
+A session whose frames are ``.npy`` files (``storage.frame_files: npy``) is
+extracted from disk tile by tile (:mod:`rigd.frames`): while the next face
+is captured the previous one is solved with a few tiles' photographs in
+memory per worker, not the whole face's, however large the camera.
 """
 
 from __future__ import annotations
 
 import concurrent.futures
+import resource
 import threading
 import time
 from typing import Callable
@@ -18,7 +24,7 @@ from envmatte.errors import EnvMatteError, ExtractionError
 from extraction.extract import FaceSolution, Preparation, assemble, prepare, solve_face
 from extraction.matte import EnvironmentMatte
 from extraction.settings import ExtractionSettings
-from rigd.extract import camera_frame, load_face
+from rigd.extract import camera_frame, stored_face
 from rigd.store import StoredSession
 
 
@@ -78,7 +84,7 @@ class FaceExtractor:
         stored.record("extraction_started", face=face)
         start = time.monotonic()
         try:
-            photos = load_face(stored.session, face)  # read back, checksums verified
+            photos = stored_face(stored.session, face)  # read back (or by windows), checksums verified
             if face == self.backdrop:
                 try:
                     session = stored.session
@@ -102,7 +108,8 @@ class FaceExtractor:
             raise
         self.report(face, "done")
         stored.record(
-            "extraction_done", face=face, tiles=solution.tiles, seconds=round(time.monotonic() - start, 3)
+            "extraction_done", face=face, tiles=solution.tiles, seconds=round(time.monotonic() - start, 3),
+            peak_rss_mb=_peak_rss_mb(),
         )
         return solution
 
@@ -150,3 +157,8 @@ class FaceExtractor:
         self._publish(ExtractionError("the session stopped before the backdrop was extracted"))
         # Jobs not started are dropped; a running one finishes its tiles (they cannot be interrupted).
         self._threads.shutdown(wait=True, cancel_futures=True)
+
+
+def _peak_rss_mb() -> float:
+    """This process's peak resident memory so far, MiB (the pool's workers not included)."""
+    return round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import json
 import os
 import pickle
 import signal
@@ -16,6 +17,7 @@ from envmatte.errors import ExtractionError, SessionFormatError
 from extraction import extract as extract_module
 from extraction.extract import FacePhotos, extract_matte
 from extraction.patterns import PatternSequence
+from extraction.settings import ExtractionSettings
 from extraction.synthetic import box_photos
 from extraction.windows import FaceFrames
 from rigd.extract import extract_session, face_photos, stored_face
@@ -164,3 +166,25 @@ def test_dask_workers_read_their_tiles_and_a_worker_killed_mid_run_changes_nothi
         clustered = extract_matte(seq, faces, executor=pool, progress=progress)
     assert killed and killed[0] > 50  # killed while most tiles were still to come
     _same(clustered, in_memory)
+
+
+def test_a_rig_storing_npy_frames_extracts_each_face_from_disk_while_the_next_is_captured(tmp_path):
+    from extraction.matte import load_matte
+    from rigd.engine import Engine
+    from rigd.profile import load_profile
+
+    from .conftest import write_profile
+
+    profile = load_profile(
+        write_profile(tmp_path, storage={"frame_files": "npy"}, extraction={"executor": "thread", "tile_pixels": 64})
+    )
+    result = Engine(profile).run()
+    assert result.error is None, result.error
+    session = Session.open(result.session)
+    assert all(f.path.endswith(".npy") for f in session.manifest.frames)
+    log = [json.loads(line) for line in (result.session / "events.jsonl").read_text().splitlines()]
+    kinds = [(e["kind"], e.get("face")) for e in log]
+    assert kinds.index(("extraction_started", "back")) < max(i for i, (k, _) in enumerate(kinds) if k == "frame")
+    assert all(e["peak_rss_mb"] > 0 for e in log if e["kind"] == "extraction_done")
+    in_memory = extract_matte(session.sequence, face_photos(session), ExtractionSettings(tile_pixels=64))
+    _same(load_matte(result.matte), in_memory)
