@@ -96,8 +96,10 @@ class Preparation:
         photograph pixels in the texture frame, over texels in a camera's.
     frame : CameraFrame or None
         Where each pixel sees the backdrop; None for the texture frame.
-    own : (H*W, 4) int64
-        Each pixel's directly seen cell of the profiles (lo_x, hi_x, lo_y, hi_y).
+    own : (N, 4) int64
+        Each covered pixel's directly seen cell of the profiles (lo_x, hi_x,
+        lo_y, hi_y), in the order of ``chunks`` joined (the others' are not
+        needed: a camera-sized face's would be gigabytes).
     colors : (2, 3) float64 or None
         In a camera's frame, the stripe colours as fractions of ``B - B'``
         (:func:`extraction.frame.stripe_fractions`), the profiles' units.
@@ -249,7 +251,7 @@ def prepare(
         labels=labels,
         axes=axes,
         frame=frame,
-        own=cell_bounds(direct.reshape(-1, 4), tuple(t.shape[1] for t in tables)),
+        own=cell_bounds(direct.reshape(-1, 4)[pixels], tuple(t.shape[1] for t in tables)),
         colors=colors,
         alphas=np.linspace(0.0, 1.0, settings.alpha_steps + 1),
         chunks=bands(pixels, size),
@@ -273,11 +275,13 @@ def _face_tasks(
     boundary = prep.labels.ravel() == BOUNDARY
     stripes = tuple(tuple(p.name for p in prep.sequence.stripes(axis)) for axis in "xy")
     camera = prep.colors is not None
+    ends = np.cumsum([0, *map(len, prep.chunks)])
+    owns = [prep.own[a:b] for a, b in zip(ends[:-1], ends[1:])]
     if prep.frames is None:
         refs = prep.backdrop.references
         return solve_tile, [
-            (setup, _tile(face.objects, refs, chunk, boundary[chunk] if backdrop else None, prep.own[chunk], stripes, camera))
-            for chunk in prep.chunks
+            (setup, _tile(face.objects, refs, chunk, boundary[chunk] if backdrop else None, own, stripes, camera))
+            for chunk, own in zip(prep.chunks, owns)
         ]
     refs = prep.frames.references
     if not backdrop:  # a sidedrop's tiles read only the backdrop's solids of its references
@@ -292,11 +296,11 @@ def _face_tasks(
                 stripes=stripes,
                 pixels=chunk,
                 boundary=boundary[chunk] if backdrop else None,
-                own=prep.own[chunk],
+                own=own,
                 camera=camera,
             ),
         )
-        for chunk in prep.chunks
+        for chunk, own in zip(prep.chunks, owns)
     ]
 
 

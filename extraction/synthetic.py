@@ -147,3 +147,77 @@ def _mean(table: np.ndarray, sampler: tuple[np.ndarray, np.ndarray]) -> np.ndarr
     for c in range(index.shape[-1]):
         total += weight[..., c, None] * table[index[..., c]]
     return total.reshape(index.shape[:-1] + (-1, 3))
+
+
+def box_rows(
+    sequence: PatternSequence,
+    pattern: str,
+    F: np.ndarray,
+    alpha: np.ndarray,
+    R: np.ndarray,
+    A: np.ndarray,
+    *,
+    top: int = 0,
+    height: int | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Some rows of the backdrop's object and reference photographs of one pattern, backdrop alone.
+
+    The photographs of :func:`box_photos` for a matte of one face, rendered
+    a band of rows at a time so that a camera-sized face needs no more
+    memory than a band. Every pattern varies along one axis (a stripe) or
+    not at all (a solid), so a rectangle's box mean is the mean of the
+    pattern's profile over one interval.
+
+    Parameters
+    ----------
+    sequence : PatternSequence
+    pattern : str
+    F : (h, W, 3) float
+    alpha : (h, W) float
+    R : (h, W, 3) float
+    A : (h, W, 4) float
+        Rows ``top`` to ``top + h`` of the matte, as for :func:`box_photos`.
+    top : int
+        The band's first row.
+    height : int, optional
+        Rows of the whole photograph, ``H``; the band's own if omitted.
+
+    Returns
+    -------
+    object, reference : (h, W, 3) float64
+
+    Examples
+    --------
+    >>> seq = PatternSequence(resolution=4, levels=1)
+    >>> A = np.broadcast_to(np.float64([0.5, 1.0, 0.0, 1.0]), (1, 4, 4))
+    >>> obj, ref = box_rows(seq, "stripe-x-1", np.zeros((1, 4, 3)), np.zeros((1, 4)), np.ones((1, 4, 3)), A, height=4)
+    >>> obj[0, 0].round(3).tolist(), ref[0, :, 1].tolist()
+    ([1.0, 1.0, 1.0], [0.0, 0.0, 1.0, 1.0])
+    """
+    h, w = alpha.shape
+    rows = height or h
+    p = sequence.pattern(pattern)
+    n = sequence.resolution
+    line = sequence.profile(p).astype(np.float64)
+    prefix = np.concatenate([np.zeros((1, 3)), np.cumsum(line, axis=0)])
+
+    def mean(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """The profile's mean over ``[lo, hi)`` (texture fractions), 0 where empty."""
+
+        def integral(x: np.ndarray) -> np.ndarray:
+            i = np.minimum(np.floor(x).astype(np.int64), n - 1)
+            return prefix[i] + (x - i)[..., None] * line[i]
+
+        a, b = lo * n, hi * n
+        width = np.where(b > a, b - a, 1.0)[..., None]
+        return np.where((b > a)[..., None], (integral(b) - integral(a)) / width, 0.0)
+
+    y = (top + np.arange(h))[:, None] / rows
+    x = np.arange(w)[None, :] / w
+    own = (x, x + 1 / w) if p.axis != "y" else (y, y + 1 / rows)
+    seen = mean(*(np.broadcast_to(e, (h, w)) for e in own))
+    A = np.asarray(A, np.float64)
+    ends = (A[..., 0], A[..., 1]) if p.axis != "y" else (A[..., 2], A[..., 3])
+    empty = (A[..., 1] <= A[..., 0]) | (A[..., 3] <= A[..., 2])
+    through = np.where(empty[..., None], 0.0, mean(*ends))
+    return F + (1.0 - alpha[..., None]) * seen + R * through, seen

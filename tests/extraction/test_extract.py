@@ -366,3 +366,24 @@ def test_synthetic_photographs_follow_the_box_model():
         expected = texture.copy()
         expected[2, 3] += 0.5 * texture[:, 5].mean(axis=0)
         np.testing.assert_allclose(photos.objects[p.name], expected, atol=1e-6)
+
+
+def test_box_rows_render_the_photographs_of_box_photos_a_band_at_a_time():
+    from extraction.synthetic import box_rows
+
+    rng = np.random.default_rng(2)
+    h, w = 12, 16
+    seq = PatternSequence(16, levels=3)
+    F = rng.uniform(0, 0.2, (h, w, 3))
+    alpha = rng.uniform(0, 1, (h, w))
+    R = rng.uniform(0, 0.5, (1, h, w, 3))
+    lo = rng.uniform(0, 0.6, (1, h, w, 2))
+    A = np.concatenate([lo[..., :1], lo[..., :1] + rng.uniform(0, 0.4, (1, h, w, 1)), lo[..., 1:], lo[..., 1:] + 0.3], -1)
+    A[0, 0, 0, 1] = A[0, 0, 0, 0]  # an empty rectangle
+    whole = box_photos(seq, F, alpha, R, A)[0]
+    for p in seq:
+        for top in (0, 5):
+            rows = slice(top, top + 5)
+            obj, ref = box_rows(seq, p.name, F[rows], alpha[rows], R[0, rows], A[0, rows], top=top, height=h)
+            np.testing.assert_allclose(obj, whole.objects[p.name][rows], atol=2e-6)
+            np.testing.assert_allclose(ref, whole.references[p.name][rows], atol=2e-6)
