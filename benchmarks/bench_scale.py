@@ -52,9 +52,9 @@ FIELDS = ("F", "alpha", "R", "A", "residual")
 def box_session(root: Path, n: int, *, seed: int = 0):
     """A session of one backdrop face, ``n x n`` pixels and texels: a disk of box-model pixels over 27%.
 
-    Each frame is rendered band by band into a 16-bit image and stored;
-    the matte is a pure function of the pixel, so each band is made again
-    for each frame and nothing larger than one frame is held.
+    Rendered a band of rows at a time, every frame's band appended to its
+    own file, so nothing larger than a band of all frames is held; then each
+    frame is stored (one in memory at a time) and its file removed.
     """
     from calibration.photometry import LinearResponse
     from extraction.patterns import PatternSequence
@@ -71,16 +71,29 @@ def box_session(root: Path, n: int, *, seed: int = 0):
         root, sequence=seq, faces=rig_faces(["back"]), response=LinearResponse(), frame_files="npy",
         rig={"kind": "synthetic-box", "coverage": COVERAGE, "seed": seed},
     )
-    for pass_ in ("reference", "object"):
-        for k, p in enumerate(seq):
-            image = np.empty((n, n, 3), np.uint16)
-            for top in range(0, n, BAND):
-                F, alpha, R, A = _matte(n, top, min(BAND, n - top), seed)
+    keys = [(pass_, p.name) for pass_ in ("reference", "object") for p in seq]
+    parts = root / "parts"
+    parts.mkdir()
+    files = {key: open(parts / f"{key[0]}-{key[1]}.npy", "wb") for key in keys}
+    try:
+        for f in files.values():  # the header of an (n, n, 3) uint16 array; the rows follow band by band
+            np.lib.format.write_array_header_1_0(f, {"descr": "<u2", "fortran_order": False, "shape": (n, n, 3)})
+        for top in range(0, n, BAND):
+            F, alpha, R, A = _matte(n, top, min(BAND, n - top), seed)
+            for k, p in enumerate(seq):
                 obj, ref = box_rows(seq, p.name, F, alpha, R, A, top=top, height=n)
-                rng = np.random.default_rng([seed, top, k, pass_ == "object"])
-                shot = (obj if pass_ == "object" else ref) + rng.normal(0.0, 0.002, obj.shape)
-                image[top : top + len(alpha)] = np.rint(np.clip(shot, 0.0, 1.0) * 65535)
-            session.add_frame("back", pass_, p.name, image)
+                for pass_, image in (("reference", ref), ("object", obj)):
+                    rng = np.random.default_rng([seed, top, k, pass_ == "object"])
+                    shot = image + 0.002 * rng.standard_normal(image.shape, dtype=np.float32)
+                    files[pass_, p.name].write(np.rint(np.clip(shot, 0.0, 1.0) * 65535).astype("<u2").tobytes())
+    finally:
+        for f in files.values():
+            f.close()
+    for pass_, name in keys:
+        path = parts / f"{pass_}-{name}.npy"
+        session.add_frame("back", pass_, name, np.load(path))
+        path.unlink()
+    parts.rmdir()
     return session
 
 

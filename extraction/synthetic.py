@@ -212,10 +212,11 @@ def box_rows(
         width = np.where(b > a, b - a, 1.0)[..., None]
         return np.where((b > a)[..., None], (integral(b) - integral(a)) / width, 0.0)
 
+    # A pixel's own cell varies along the pattern's axis only: one row (or column) of means.
     y = (top + np.arange(h))[:, None] / rows
     x = np.arange(w)[None, :] / w
     own = (x, x + 1 / w) if p.axis != "y" else (y, y + 1 / rows)
-    seen = mean(*(np.broadcast_to(e, (h, w)) for e in own))
+    seen = np.broadcast_to(mean(*own), (h, w, 3))
     A = np.asarray(A, np.float64)
     ends = (A[..., 0], A[..., 1]) if p.axis != "y" else (A[..., 2], A[..., 3])
     empty = (A[..., 1] <= A[..., 0]) | (A[..., 3] <= A[..., 2])
