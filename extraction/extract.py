@@ -41,7 +41,7 @@ from extraction.matte import EnvironmentMatte
 from extraction.patterns import FIRST_SOLID, SECOND_SOLID, PatternSequence
 from extraction.settings import ExtractionSettings
 from extraction.tiles import AxisSetup, FaceSetup, PixelTile, TileResult, solve_tile
-from extraction.windows import FaceFrames, Frame, WindowTask, Whole, bands, pixel_tile, solve_window
+from extraction.windows import Each, FaceFrames, Frame, WindowTask, Whole, bands, pixel_tile, solve_window
 
 #: Covered pixels per tile unless the settings say (``tile_pixels``): large
 #: enough that a tile's fixed costs (its ``Q`` tables, pickling for a process
@@ -222,7 +222,7 @@ def prepare(
     if frame is None:
         colors = None
         keep = None if not sequence.frame_code else ~code_pixels(shape, sequence.resolution)
-        tables = [profiles([refs[p.name] for p in sequence.stripes(axis)], axis, keep=keep) for axis in "xy"]
+        tables = [profiles(Each(refs, [p.name for p in sequence.stripes(axis)]), axis, keep=keep) for axis in "xy"]
         direct = own_cells(shape)
     else:
         if frame.shape != shape:

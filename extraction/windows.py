@@ -14,7 +14,7 @@ by the same :func:`pixel_tile` as in memory, so the matte is the same.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -79,6 +79,26 @@ class Whole(Mapping):
 
     def __len__(self) -> int:
         return len(self.frames)
+
+
+class Each(Sequence):
+    """The photographs ``names`` of ``photos`` as a sequence, each looked up when asked for.
+
+    Over :class:`Whole` photographs a function that goes through them one by
+    one (:func:`extraction.intervals.profiles`) holds one at a time.
+    """
+
+    def __init__(self, photos: Mapping[str, np.ndarray], names: Sequence[str]) -> None:
+        self.photos = photos
+        self.names = list(names)
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return [self.photos[name] for name in self.names[i]]
+        return self.photos[self.names[i]]
+
+    def __len__(self) -> int:
+        return len(self.names)
 
 
 def pixel_tile(
