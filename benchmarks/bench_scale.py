@@ -132,23 +132,27 @@ def digest(matte) -> str:
     return h.hexdigest()[:16]
 
 
-def run_one(session_dir: str, executor: str, workers: int, in_memory: bool) -> dict:
+def run_one(session_dir: str, executor: str, workers: int, tile_pixels: int, in_memory: bool) -> dict:
     """Extract one session (in this process); what the parent prints."""
     from extraction.extract import extract_matte
+    from extraction.settings import ExtractionSettings
     from rigd.extract import camera_frame, extract_session, face_photos
     from rigd.pool import make_executor
     from rigd.profile import ExtractionPoolConfig
     from rigd.session import Session
 
     session = Session.open(session_dir)
+    settings = ExtractionSettings(tile_pixels=tile_pixels)
     start = time.perf_counter()
     with make_executor(ExtractionPoolConfig(executor=executor, workers=workers)) as pool:
         started = time.perf_counter()
         if in_memory:
             faces = face_photos(session)
-            matte = extract_matte(session.sequence, faces, frame=camera_frame(session, faces[0]), executor=pool)
+            matte = extract_matte(
+                session.sequence, faces, settings, frame=camera_frame(session, faces[0]), executor=pool
+            )
         else:
-            matte = extract_session(session, executor=pool)
+            matte = extract_session(session, settings, executor=pool)
         seconds = time.perf_counter() - started
     return {
         "seconds": seconds,
@@ -156,15 +160,17 @@ def run_one(session_dir: str, executor: str, workers: int, in_memory: bool) -> d
         "covered": matte.meta["pixels"]["covered"],
         "total": matte.meta["pixels"]["total"],
         "faces": len(matte.faces),
+        "tiles": matte.meta["tiles"],
+        "prepare_s": matte.meta["seconds"]["prepare"],
         "digest": digest(matte),
     }
 
 
-def measured(session_dir: Path, executor: str, workers: int, *, in_memory: bool = False) -> dict:
+def measured(session_dir: Path, executor: str, workers: int, tile_pixels: int, *, in_memory: bool = False) -> dict:
     """:func:`run_one` in a child process, with the peak resident memory of its process tree."""
     import psutil
 
-    command = [sys.executable, __file__, "--run-one", str(session_dir), executor, str(workers)]
+    command = [sys.executable, __file__, "--run-one", str(session_dir), executor, str(workers), str(tile_pixels)]
     command += ["--in-memory"] if in_memory else []
     child = subprocess.Popen(command, stdout=subprocess.PIPE, text=True, cwd=ROOT)
     peak = [0]
@@ -227,15 +233,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--executors", nargs="+", default=["serial", "thread", "process", "dask", "dask:1"],
                         help="NAME or NAME:WORKERS, NAME one of serial, thread, process, dask")
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--tile-pixels", type=int, default=16384, help="covered pixels per tile (profile: extraction.tile_pixels)")
     parser.add_argument("--check-up-to", type=int, default=1024, help="compare with in-memory extraction up to this size")
     parser.add_argument("--data", type=Path, help="keep the sessions here (reused by the next run)")
     parser.add_argument("--out", type=Path, default=Path("bench-scale"), help="where scale.png and scale.json go")
-    parser.add_argument("--run-one", nargs=3, metavar=("SESSION", "EXECUTOR", "WORKERS"), help=argparse.SUPPRESS)
+    parser.add_argument("--run-one", nargs=4, help=argparse.SUPPRESS)
     parser.add_argument("--in-memory", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.run_one:
-        session, executor, workers = args.run_one
-        print(json.dumps(run_one(session, executor, int(workers), args.in_memory)))
+        session, executor, workers, tile_pixels = args.run_one
+        print(json.dumps(run_one(session, executor, int(workers), int(tile_pixels), args.in_memory)))
         return 0
     with tempfile.TemporaryDirectory(prefix="bench-scale-") as tmp:
         data = args.data or Path(tmp)
@@ -250,13 +257,13 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"# {kind} {n}x{n}: session ready in {time.perf_counter() - made:.1f} s ({session_dir})", flush=True)
                 reference = None
                 if n <= args.check_up_to:
-                    reference = measured(session_dir, "serial", 1, in_memory=True)
+                    reference = measured(session_dir, "serial", 1, args.tile_pixels, in_memory=True)
                     rows.append(_row(kind, n, "in-memory serial", reference, None))
                 for spec in args.executors:
                     name, _, count = spec.partition(":")
                     workers = int(count or args.workers)
                     label = name if name == "serial" else f"{name}:{workers}"
-                    result = measured(session_dir, name, workers)
+                    result = measured(session_dir, name, workers, args.tile_pixels)
                     same = None if reference is None else result["digest"] == reference["digest"]
                     rows.append(_row(kind, n, label, result, same))
         args.out.mkdir(parents=True, exist_ok=True)

@@ -15,6 +15,7 @@ windows of it; a window read later is not checked again.
 
 from __future__ import annotations
 
+import concurrent.futures
 import hashlib
 import io
 import os
@@ -32,6 +33,8 @@ from extraction.windows import FaceFrames
 
 #: The suffix of a frame file by the manifest's ``frame_files``.
 SUFFIX = {"png": ".png", "npy": ".npy"}
+#: A read of pixels spread over at most this many times their number reads their whole span.
+_SPAN = 4
 #: Bytes read at a time when checking a frame's checksum.
 _PIECE = 8 << 20
 
@@ -103,7 +106,16 @@ class RawFrame:
         with open(fd, "rb") as f:
             # Unmapped when the last view goes, at return: the pages read leave this process.
             mapped = np.memmap(f, dtype=self.dtype, mode="r", offset=self.offset, shape=(*self.shape, 3))
-            return np.array(mapped) if pixels is None else mapped.reshape(-1, 3)[pixels]
+            if pixels is None:
+                return np.array(mapped)
+            flat = mapped.reshape(-1, 3)
+            if len(pixels) == 0:
+                return flat[pixels]
+            lo, hi = int(pixels.min()), int(pixels.max()) + 1
+            if hi - lo > _SPAN * len(pixels):  # scattered: read only those pixels' pages
+                return flat[pixels]
+            # Close together (a tile's rows): one sequential read of the span, picked in memory.
+            return np.array(flat[lo:hi])[pixels - lo]
 
 
 @dataclass(frozen=True)
@@ -181,7 +193,9 @@ def face_frames(session, face: str) -> FaceFrames | None:
     entries = {key: session.frame_entry(*key) for key in keys}
     if not all(e.path.endswith(SUFFIX["npy"]) for e in entries.values()):
         return None
-    raw = {key: _checked_raw(session, e) for key, e in entries.items()}
+    # hashlib lets go of the GIL: the checksums of a camera-sized face (gigabytes) on every core.
+    with concurrent.futures.ThreadPoolExecutor(min(8, os.cpu_count() or 1)) as threads:
+        raw = dict(zip(entries, threads.map(lambda e: _checked_raw(session, e), entries.values())))
     formats = {(r.shape, r.dtype) for r in raw.values()}
     if len(formats) > 1:
         raise SessionFormatError(
