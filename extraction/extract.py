@@ -413,9 +413,9 @@ def assemble(prep: Preparation, solutions: Sequence[FaceSolution]) -> Environmen
     matte = EnvironmentMatte(
         F=F.reshape(h, w, 3),
         alpha=alpha.reshape(h, w),
-        R=np.stack([s.R for s in solutions]).reshape(m, h, w, 3),
-        A=np.stack([s.A for s in solutions]).reshape(m, h, w, 4),
-        residual=np.stack([s.residual for s in solutions]).reshape(m, h, w),
+        R=_stacked([s.R for s in solutions]).reshape(m, h, w, 3),
+        A=_stacked([s.A for s in solutions]).reshape(m, h, w, 4),
+        residual=_stacked([s.residual for s in solutions]).reshape(m, h, w),
         faces=tuple(names),
         direct=None if prep.frame is None else prep.frame.direct,
     )
@@ -433,6 +433,11 @@ def assemble(prep: Preparation, solutions: Sequence[FaceSolution]) -> Environmen
     if prep.colors is not None:
         matte.meta["stripe_fractions"] = prep.colors.tolist()
     return matte
+
+
+def _stacked(arrays: list[np.ndarray]) -> np.ndarray:
+    """``np.stack(arrays)``; of one face, a view (a camera-sized face's arrays are not copied)."""
+    return arrays[0][None] if len(arrays) == 1 else np.stack(arrays)
 
 
 def extract_matte(
