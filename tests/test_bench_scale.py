@@ -1,0 +1,36 @@
+"""bench_scale runs end to end on a tiny session, and its --help needs no matplotlib."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "benchmarks" / "bench_scale.py"
+
+
+def test_bench_scale_help_needs_no_matplotlib():
+    script = (
+        "import runpy, sys; sys.modules['matplotlib'] = None; "
+        f"sys.argv = ['bench_scale.py', '--help']; runpy.run_path({str(SCRIPT)!r}, run_name='__main__')"
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "--sizes" in done.stdout and "--tile-pixels" in done.stdout
+
+
+def test_a_tiny_box_session_extracts_from_disk_as_in_memory(tmp_path):
+    pytest.importorskip("psutil")
+    command = [sys.executable, str(SCRIPT), "--sizes", "32", "--virtual-sizes", "--executors", "serial",
+               "--tile-pixels", "64", "--check-up-to", "32", "--data", str(tmp_path / "data"), "--out", str(tmp_path)]
+    done = subprocess.run(command, capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert done.returncode == 0, done.stdout + done.stderr
+    rows = json.loads((tmp_path / "scale.json").read_text())
+    assert [r["executor"] for r in rows] == ["in-memory serial", "serial"]
+    assert rows[1]["identical"] is True and rows[1]["tiles"] > 1
+    assert 0.2 < rows[1]["covered"] / 32**2 < 0.4  # about the glass sphere's 27%
+    assert rows[1]["peak_mb"] > 0
