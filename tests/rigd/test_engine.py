@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from compositing.composite import composite
-from compositing.preview import preview_environment
+from compositing.preview import PREVIEW_SIDE, preview_environment
 from drivers.protocols import Exposure
 from envmatte.errors import DeviceError, DevicesUnavailable, DeviceTimeout, StateError
-from envmatte.images import linear_to_srgb, read_image, to_uint8
+from envmatte.images import enlarge, linear_to_srgb, read_image, to_uint8
 from extraction.matte import load_matte
 from extraction.patterns import PatternSequence
 from rigd.downloads import check_frame
@@ -220,12 +220,27 @@ def test_a_full_session_goes_through_every_state_and_stores_everything(tmp_path)
     assert matte.faces == ("back", "left", "right")
     # The preview composite is the matte over the built-in sky, whatever the camera is.
     assert result.composite.name == "composite-sky.png"
-    preview = composite(matte, preview_environment(matte.faces, N))
+    preview = enlarge(composite(matte, preview_environment(matte.faces, N)), PREVIEW_SIDE)  # big enough to see
     np.testing.assert_array_equal(read_image(result.composite), to_uint8(linear_to_srgb(preview)))  # an sRGB PNG
     assert rig.camera.configured == {"iso": 100}  # the profile's exposure settings are applied
     assert rig.button.messages == [REMOVE, PLACE]
     assert result.status.frames_done == result.status.frames_total == FRAMES
     assert all(s == "done" for s in result.status.extraction.values())
+
+
+def test_one_stream_of_events_writes_the_log_and_feeds_every_subscriber(tmp_path):
+    seen: list = []
+    result = run(make_profile(tmp_path), FakeRig(corrupt={5}), subscribers=[lambda event, status: seen.append((event, status))])
+    assert result.state is S.DONE
+    on_disk = events(result.session)
+    assert [(e.kind, e.t) for e, _ in seen if e.logged] == [(x["kind"], x["t"]) for x in on_disk]  # each once, in order
+    assert [s.frames_done for e, s in seen if e.kind == "frame"] == list(range(1, FRAMES + 1))
+    assert [s.retries for e, s in seen if e.kind == "retry"] == [1]
+    assert all(s.prompt == e.fields["message"] for e, s in seen if e.kind == "prompt")
+    assert all(s.prompt is None for e, s in seen if e.kind == "confirmed")
+    assert [str(s.state) for e, s in seen if e.kind == "state"] == [str(x) for x in FULL[1:]]
+    last = seen[-1][1]
+    assert last.state is S.DONE and last.extraction == {"back": "done", "left": "done", "right": "done"}
 
 
 def test_the_object_given_comes_before_the_profiles(tmp_path):
@@ -319,6 +334,29 @@ def test_a_corrupt_frame_is_retaken_with_its_pattern_shown_again(tmp_path):
     assert len(json.loads((result.session / "manifest.json").read_text())["frames"]) == FRAMES
 
 
+def test_a_retake_goes_through_the_handlers_a_daemon_may_wrap(tmp_path):
+    rig = FakeRig(corrupt={5})
+    engine = Engine(make_profile(tmp_path), open_devices=rig.open)
+    seen: list = []
+
+    def wrapped(handler):
+        def run_it(cmd):
+            seen.append(cmd)
+            handler(cmd)
+        return run_it
+
+    engine.handlers = {kind: wrapped(handler) for kind, handler in engine.handlers.items()}
+    result = engine.run()
+    assert result.state is S.DONE and engine.retaken
+    retake = engine.retaken[0]
+    captures = [c for c in seen if c == retake]
+    assert len(captures) == 2  # the plan's capture and its retake, both wrapped
+    again = seen.index(retake, seen.index(retake) + 1)
+    show = next(c for c in reversed(seen[:again]) if isinstance(c, Show))
+    assert show.face == retake.face and show.pattern == retake.pattern  # its pattern shown again, wrapped too
+    assert len(seen) == len(engine.executed) + 3 * len(engine.retaken)  # each retake: its Show, Settle and Capture
+
+
 def test_a_camera_that_stops_answering_fails_the_session_resumably_and_resume_finishes_it(tmp_path):
     profile = make_profile(tmp_path, retries=2)
     broken = FakeRig(hang_after=10)
@@ -375,6 +413,62 @@ def test_a_pause_keeps_what_is_stored_and_an_abort_is_final(tmp_path):
     assert result.state is S.ABORTED and not result.resumable
     with pytest.raises(StateError, match="aborted"):
         resume_session(result.session, open_devices=FakeRig().open)
+
+
+def _run_in_thread(engine):
+    results: list = []
+    thread = threading.Thread(target=lambda: results.append(engine.run()))
+    thread.start()
+    return thread, results
+
+
+def _until(predicate, what):
+    deadline = time.monotonic() + 30
+    while not predicate():
+        assert time.monotonic() < deadline, f"never got to: {what}"
+        time.sleep(0.01)
+
+
+def test_a_pause_is_acknowledged_once_in_effect_and_nothing_is_captured_after(tmp_path):
+    rig = FakeRig(download_s=0.02)
+    engine = Engine(make_profile(tmp_path), open_devices=rig.open)
+    thread, results = _run_in_thread(engine)
+    _until(lambda: engine.status.frames_done >= 3, "three frames stored")
+    assert engine.request_pause().wait(10) is S.PAUSED
+    assert engine.machine.state is S.PAUSED and not rig.camera.is_open  # the rig is let go
+    triggered = rig.camera.count
+    thread.join(10)
+    assert rig.camera.count == triggered and results[0].state is S.PAUSED
+    with pytest.raises(StateError, match="cannot abort the session: it is paused"):
+        engine.request_abort()
+
+
+def test_an_abort_given_at_a_prompt_takes_effect_without_an_answer(tmp_path):
+    profile = make_profile(tmp_path, button=False, prompt_timeout_s=30.0)
+    engine = Engine(profile, open_devices=FakeRig(button=False).open, confirmations=Confirmations())
+    thread, results = _run_in_thread(engine)
+    _until(lambda: engine.confirmations.pending, "the first prompt")
+    assert engine.request_abort().wait(10) is S.ABORTED
+    thread.join(10)
+    assert results[0].state is S.ABORTED and not results[0].resumable
+
+
+def test_a_pause_that_cannot_take_effect_is_refused_or_reported(tmp_path):
+    engine = Engine(make_profile(tmp_path), open_devices=FakeRig().open)
+    refused: list[str] = []
+
+    def progress(status):
+        if status.state is S.EXTRACTING and not refused:
+            with pytest.raises(StateError) as info:
+                engine.request_pause()
+            refused.append(str(info.value))
+
+    engine.progress = progress
+    assert engine.run().state is S.DONE
+    assert refused == ["cannot pause the session: it is extracting (every frame is captured and the matte is being "
+                       "extracted; it ends on its own)"]
+    with pytest.raises(StateError, match="it is done"):
+        engine.request_pause()
 
 
 def test_an_interrupted_session_is_recorded_as_failed_then_resumed(tmp_path):
