@@ -240,4 +240,5 @@ def _checked_raw(session, entry) -> RawFrame:
         )
     if size - offset != shape[0] * shape[1] * 3 * dtype.itemsize:
         raise SessionFormatError(f"{name} is cut short; capture it again")
-    return RawFrame(session.root, entry.path, tuple(shape), dtype.str, offset)
+    # Absolute: a cluster's worker reads it from its own working directory.
+    return RawFrame(Path(os.path.abspath(session.root)), entry.path, tuple(shape), dtype.str, offset)
