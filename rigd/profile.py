@@ -181,7 +181,7 @@ class ExtractionPoolConfig(_Strict):
     tile_pixels: Optional[int] = Field(
         ExtractionSettings.tile_pixels, ge=64, le=1 << 22,
         description="covered pixels per tile, the unit of work (default 16384); with frames stored as npy "
-        "it bounds what a worker holds, about 2 kB a covered pixel",
+        "it bounds what a worker holds, about 40 bytes a covered pixel per photograph",
     )
 
     @field_validator("address")
