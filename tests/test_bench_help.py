@@ -6,15 +6,18 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def test_bench_core_help_needs_no_matplotlib():
+@pytest.mark.parametrize("name, option", [("bench_core.py", "--quick"), ("bench_scale.py", "--tile-pixels")])
+def test_bench_help_needs_no_matplotlib(name, option):
     # sys.modules[...] = None makes every import of matplotlib fail, installed or not
     script = (
         "import runpy, sys; sys.modules['matplotlib'] = None; "
-        f"sys.argv = ['bench_core.py', '--help']; runpy.run_path({str(ROOT / 'benchmarks' / 'bench_core.py')!r}, run_name='__main__')"
+        f"sys.argv = [{name!r}, '--help']; runpy.run_path({str(ROOT / 'benchmarks' / name)!r}, run_name='__main__')"
     )
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert done.returncode == 0, done.stderr
-    assert "usage: bench_core.py" in done.stdout and "--quick" in done.stdout
+    assert f"usage: {name}" in done.stdout and option in done.stdout

@@ -1,4 +1,4 @@
-"""bench_scale runs end to end on a tiny session, and its --help needs no matplotlib."""
+"""bench_scale runs end to end on a tiny session (its --help: test_bench_help.py)."""
 
 from __future__ import annotations
 
@@ -11,16 +11,6 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "benchmarks" / "bench_scale.py"
-
-
-def test_bench_scale_help_needs_no_matplotlib():
-    script = (
-        "import runpy, sys; sys.modules['matplotlib'] = None; "
-        f"sys.argv = ['bench_scale.py', '--help']; runpy.run_path({str(SCRIPT)!r}, run_name='__main__')"
-    )
-    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=ROOT, timeout=120)
-    assert done.returncode == 0, done.stderr
-    assert "--sizes" in done.stdout and "--tile-pixels" in done.stdout
 
 
 def test_a_tiny_box_session_extracts_from_disk_as_in_memory(tmp_path):
