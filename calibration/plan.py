@@ -98,7 +98,7 @@ def calibration_plan(
     >>> [s.key for s in plan][:4]
     ['back/grey-0.000@0.005', 'back/grey-0.500@0.005', 'back/grey-1.000@0.005', 'back/grey-0.000@0.0075']
     >>> len(plan), plan[-1]
-    (28, Shot(face='left', name='stripe-1', level=(0.0, 1.0, 0.0), exposure_s=0.01))
+    (28, Shot(face='left', name='stripe-1', level=(0.0, 1.0, 0.0), exposure_s=0.01, pattern=None))
     """
     if not faces or len(set(faces)) != len(faces):
         raise UsageError(f"faces must be distinct names, the reference face first; got {list(faces)}")

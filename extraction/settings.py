@@ -48,6 +48,10 @@ class ExtractionSettings:
         Also fit each face an axis-aligned Gaussian footprint (the seed's
         section 5, :mod:`extraction.gaussian`) and keep it where it explains
         the photographs better than the box.
+    tile_pixels : int or None
+        Covered pixels per tile, the unit of work of the extraction pool;
+        with photographs read by windows it bounds what a worker holds
+        (:mod:`extraction.windows`). None: :data:`extraction.extract.TILE_PIXELS`.
     """
 
     eps: float = 0.03
@@ -59,6 +63,7 @@ class ExtractionSettings:
     subtexel: int = 3
     select: bool = True
     gaussian: bool = False
+    tile_pixels: int | None = None
 
     def __post_init__(self) -> None:
         for name in ("eps", "guard", "r_min"):
@@ -76,6 +81,8 @@ class ExtractionSettings:
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 1):
                 raise UsageError(f"extraction setting {name} must be an integer >= 1, got {value!r}")
+        if self.tile_pixels is not None and not (isinstance(self.tile_pixels, int) and self.tile_pixels >= 1):
+            raise UsageError(f"extraction setting tile_pixels must be None or an integer >= 1, got {self.tile_pixels!r}")
         if self.depth is not None and not (isinstance(self.depth, int) and self.depth >= 0):
             raise UsageError(f"extraction setting depth must be None or an integer >= 0, got {self.depth!r}")
 

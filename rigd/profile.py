@@ -171,6 +171,11 @@ class ExtractionPoolConfig(_Strict):
     eps: float = Field(ExtractionSettings.eps, ge=0, le=1)
     coarse_cells: int = Field(ExtractionSettings.coarse_cells, ge=1, le=1 << 16)
     depth: Optional[int] = Field(ExtractionSettings.depth, ge=0, le=32)
+    tile_pixels: Optional[int] = Field(
+        ExtractionSettings.tile_pixels, ge=64, le=1 << 22,
+        description="covered pixels per tile, the unit of work (default 16384); with frames stored as npy "
+        "it bounds what a worker holds, about 40 bytes a covered pixel per photograph",
+    )
 
     @field_validator("address")
     @classmethod
@@ -184,6 +189,11 @@ class ExtractionPoolConfig(_Strict):
 class StorageConfig(_Strict):
     root: Path = Field(Path("sessions"), description="sessions are stored under this directory")
     reuse_reference: bool = Field(True, description="reuse a stored reference pass of the same rig and calibration")
+    frame_files: Literal["png", "npy"] = Field(
+        "png",
+        description="how frames are stored: png (compressed) or npy (uncompressed; extraction reads them tile by "
+        "tile in bounded memory, for camera-sized sessions)",
+    )
 
 
 class DaemonConfig(_Strict):

@@ -46,12 +46,14 @@ def virtual_profile(
     sequence: PatternSequence,
     settings: ExtractionSettings | None = None,
     calibration: str | os.PathLike | None = None,
+    frame_files: str = "png",
 ) -> RigProfile:
     """The profile of ``rig``: its monitors, a virtual camera and operator, sessions under ``storage``.
 
     Extraction runs in the engine's own threads (``executor: serial``), as
     :func:`rigd.extract.extract_session` does; ``calibration`` is a
-    ``calibration.json`` whose measured response new sessions record.
+    ``calibration.json`` whose measured response new sessions record;
+    ``frame_files`` how frames are stored (``storage.frame_files``).
     """
     n = sequence.resolution
     s = settings or ExtractionSettings()
@@ -70,7 +72,7 @@ def virtual_profile(
         },
         "timing": {"settle_s": 0.0, "capture_timeout_s": _TIMEOUT_S, "retries": 1, "prompt_timeout_s": _TIMEOUT_S},
         "extraction": {"executor": "serial", "eps": s.eps, "coarse_cells": s.coarse_cells, "depth": s.depth},
-        "storage": {"root": str(storage), "reuse_reference": False},
+        "storage": {"root": str(storage), "reuse_reference": False, "frame_files": frame_files},
     })
 
 
@@ -144,9 +146,10 @@ def simulate_session(
     *,
     sequence: PatternSequence,
     progress: Callable[[int, int], None] | None = None,
+    frame_files: str = "png",
 ) -> Session:
     """:func:`simulate`, returning the stored session (``matte.npz`` is in it)."""
-    return Session.open(simulate(rig, root, sequence=sequence, progress=progress).session)
+    return Session.open(simulate(rig, root, sequence=sequence, progress=progress, frame_files=frame_files).session)
 
 
 def calibrate_rig(rig: VirtualRig, storage: str | os.PathLike, *, sequence: PatternSequence) -> CalibrationResult:
