@@ -21,6 +21,14 @@ The contract (other code relies on it)
   ``v = (0.5 - y) N`` (as a person inside the box sees the screens). The
   sides lie outside the camera frustum: the camera sees them only through
   the object.
+* The backdrop at a depth: the stage moves the backdrop back along ``+z``
+  by ``offset`` (:attr:`MonitorShape.offset`; ``MM_PER_UNIT`` millimetres
+  per rig unit), the camera stays. The texture-aligned camera's backdrop
+  grows with the distance (:func:`view_scale`) so that it still fills the
+  view, and photographs stay in its texture frame: with no object a pixel
+  sees its own cell at every depth, and texture fractions at a depth are
+  fractions of the camera's view there. A rig like a real one moves its
+  monitor as it is.
 * Monitors emit radiance equal to the displayed linear RGB value in
   ``[0, 1]``, from their front side only; their backs are black. Objects sit
   near the origin, about 0.3 in radius.
@@ -65,11 +73,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from drivers.virtual.optics import dot, normalize
+from envmatte.errors import SimulationError
 
 #: Distance of the pinhole in front of the box centre (the camera is at z = -Zc).
 CAMERA_DISTANCE = 3.0
 #: Half the side of the monitor box: monitors lie on the planes |x|, z = 0.5.
 BOX_HALF = 0.5
+#: Millimetres per rig unit (the monitors are 500 mm wide), for stage positions.
+MM_PER_UNIT = 500.0
 
 Interval = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 """``(t_in, t_out, n_in, n_out)``: entry and exit ray parameters ``(N,)`` and
@@ -440,6 +451,16 @@ class MonitorShape:
         it (within ``4 sagitta**3`` of a circular arc), straight along its
         height. 0 is off (flat).
 
+    offset : float
+        How far the stage has moved the monitor back from its face of the
+        contract, along the face's untilted ``-emit`` (away from the camera
+        for the backdrop), in rig units. 0 is the contract's plane.
+    scale : float
+        Size of a flat screen relative to the contract's (1 is a side of 1):
+        the texture-aligned rig's backdrop moved back grows with
+        :func:`view_scale` so that it still fills the camera's view and its
+        photographs stay in its texture frame.
+
     Texture coordinates stay on the screen's own surface: ``u`` is the arc
     length from the left edge over the whole arc, ``v`` the distance down
     from the top edge; the corners stay where the flat screen's were (tilted
@@ -448,6 +469,12 @@ class MonitorShape:
 
     tilt_deg: tuple[float, float] = (0.0, 0.0)
     sagitta: float = 0.0
+    offset: float = 0.0
+    scale: float = 1.0
+
+    def center(self, face: MonitorFace) -> np.ndarray:
+        """The centre of the screen, its face's centre moved back by ``offset``; ``(3,) float64``."""
+        return face.center - self.offset * np.asarray(face.emit, dtype=np.float64)
 
     def frame(self, face: MonitorFace) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Unit ``across``, ``up`` and ``emit`` axes of the tilted screen, each ``(3,) float64``."""
@@ -466,8 +493,21 @@ class MonitorShape:
         (top left, top right, bottom right, bottom left).
         """
         across, up, _ = self.frame(face)
-        signs = np.array([[-1.0, 1.0], [1.0, 1.0], [1.0, -1.0], [-1.0, -1.0]]) * BOX_HALF
-        return face.center + signs[:, :1] * across + signs[:, 1:] * up
+        signs = np.array([[-1.0, 1.0], [1.0, 1.0], [1.0, -1.0], [-1.0, -1.0]]) * BOX_HALF * self.scale
+        return self.center(face) + signs[:, :1] * across + signs[:, 1:] * up
+
+
+def view_scale(offset: float, camera_distance: float = CAMERA_DISTANCE) -> float:
+    """Side of a backdrop moved back by ``offset`` that fills the texture-aligned camera's view.
+
+    The pinhole at ``z = -Zc`` sees the unit square at ``z = BOX_HALF``; at
+    ``BOX_HALF + offset`` the same view is ``(Zc + BOX_HALF + offset) / (Zc + BOX_HALF)``
+    wide.
+
+    >>> view_scale(0.0), view_scale(3.5)
+    (1.0, 2.0)
+    """
+    return (camera_distance + BOX_HALF + offset) / (camera_distance + BOX_HALF)
 
 
 #: Every monitor exactly as the contract states.
@@ -530,9 +570,11 @@ def monitor_coordinates(
         spec = FACES[name]
         shape = FLAT if shapes is None else shapes.get(name, FLAT)
         across, up, emit = shape.frame(spec)
-        center = spec.center
+        center = shape.center(spec)
         rate = d @ emit
         s = shape.sagitta
+        if s != 0.0 and shape.scale != 1.0:
+            raise SimulationError(f"monitor {name!r}: a curved screen keeps its size (scale 1), got {shape.scale}")
         if s == 0.0:
             # The plane through the centre; written so an untilted face of the
             # contract gets exactly the same numbers as the plain plane test.
@@ -553,13 +595,13 @@ def monitor_coordinates(
         p = o[near] + t[near, None] * d[near]
         a = (p - center) @ across
         if s == 0.0:
-            u = a + 0.5
+            u = a / shape.scale + 0.5
             front = rate[near] < 0.0
         else:
             u = 0.5 + _arc(a, 8.0 * abs(s)) / (2.0 * _arc(np.array(BOX_HALF), 8.0 * abs(s)))
             # The screen's normal toward the viewer is along (8 s a) across + emit.
             front = rate[near] + 8.0 * s * a * da[near] < 0.0
-        v = 0.5 - (p - center) @ up
+        v = 0.5 - (p - center) @ up / shape.scale
         inside = (u >= 0.0) & (u < 1.0) & (v >= 0.0) & (v < 1.0)
         on = near[inside]
         nearest[on] = t[on]

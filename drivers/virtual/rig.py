@@ -15,6 +15,14 @@ Example::
     ref = rig.photograph({"back": pattern}, with_object=False)   # the reference image
     truth = rig.ground_truth({"back": new_background})           # (32, 32, 3) float32
 
+The backdrop at a depth
+-----------------------
+``backdrop_depth_mm`` moves the backdrop back by that many millimetres of the
+stage (the geometry moves, the camera does not; see
+:mod:`drivers.virtual.geometry`); :meth:`VirtualRig.at_depth` is the same rig
+with the backdrop elsewhere, traced afresh, so its :meth:`ground_truth` is
+the physics of a background at that depth.
+
 A rig like a real one
 ---------------------
 Given ``realism`` (a :class:`~drivers.virtual.realism.Realism`, e.g.
@@ -38,17 +46,21 @@ cross-talk), ``rig.realism.monitor(face)`` (monitor photometry) and
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import replace
 from functools import cached_property
 
 import numpy as np
 
 from drivers.virtual.camera import VirtualCamera
-from drivers.virtual.geometry import CAMERA_DISTANCE, FACES, camera_rays, monitor_coordinates
+from drivers.virtual.geometry import (
+    CAMERA_DISTANCE, FACES, FLAT, MM_PER_UNIT, MonitorShape, camera_rays, monitor_coordinates, view_scale,
+)
 from drivers.virtual.projection import PinholeCamera
 from drivers.virtual.realism import Realism
 from drivers.virtual.scenes import Scene, build_scene
 from drivers.virtual.sensor import RealisticSensor
 from drivers.virtual.transport import LightTransport, build_transport, check_rig
+from envmatte.errors import SimulationError
 
 
 class VirtualRig:
@@ -78,6 +90,9 @@ class VirtualRig:
     realism : Realism, optional
         A camera and monitors like a real rig's (see the module notes); None
         for the texture-aligned camera and ideal monitors of the contract.
+    backdrop_depth_mm : float
+        How far the stage has moved the backdrop back from the contract's
+        plane, in millimetres, 0 or more.
 
     Raises
     ------
@@ -97,7 +112,13 @@ class VirtualRig:
         camera_distance: float = CAMERA_DISTANCE,
         *,
         realism: Realism | None = None,
+        backdrop_depth_mm: float = 0.0,
     ) -> None:
+        if not backdrop_depth_mm >= 0.0:
+            raise SimulationError(
+                f"the stage moves the backdrop back: backdrop_depth_mm must be 0 or more, got {backdrop_depth_mm}"
+            )
+        self.backdrop_depth_mm = float(backdrop_depth_mm)
         self.scene = build_scene(scene) if isinstance(scene, str) else scene
         self.shape = (resolution, resolution) if isinstance(resolution, int) else tuple(resolution)
         self.texture_resolution = self.shape[1] if texture_resolution is None else texture_resolution
@@ -128,8 +149,26 @@ class VirtualRig:
             self.seed,
             self.camera_distance,
             camera=self.optics,
-            shapes=None if self.realism is None else self.realism.shapes,
+            shapes=self.shapes,
         )
+
+    @cached_property
+    def shapes(self) -> dict[str, MonitorShape] | None:
+        """Each monitor's departure from the contract (tilt, curvature, the backdrop's depth), or None for none."""
+        shapes = {} if self.realism is None else dict(self.realism.shapes)
+        if self.backdrop_depth_mm and "back" in self.faces:
+            offset = self.backdrop_depth_mm / MM_PER_UNIT
+            # A real monitor keeps its size; the texture-aligned one keeps filling the view.
+            scale = 1.0 if self.realism is not None else view_scale(offset, self.camera_distance)
+            shapes["back"] = replace(shapes.get("back", FLAT), offset=offset, scale=scale)
+        return shapes or None
+
+    def at_depth(self, backdrop_depth_mm: float) -> "VirtualRig":
+        """This rig (scene, camera, sensor, seed) with the backdrop moved to ``backdrop_depth_mm``."""
+        return VirtualRig(
+            self.scene, self.shape, self.texture_resolution, self.spp, self.faces, self.camera, self.seed,
+            self.camera_distance, realism=self.realism, backdrop_depth_mm=backdrop_depth_mm,
+        )  # fmt: skip
 
     @cached_property
     def transport(self) -> LightTransport:
@@ -211,7 +250,7 @@ class VirtualRig:
         if self.optics is None:
             h, w = self.shape
             return np.array([[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]]) - 0.5
-        return self.optics.project(self.realism.monitor("back").shape.corners(FACES["back"]))
+        return self.optics.project(self.shapes.get("back", FLAT).corners(FACES["back"]))
 
     def texture_coordinates(self, *, corners: bool = False) -> np.ndarray:
         """Where each pixel centre sees the backdrop, with the object absent: the truth of registration.
@@ -243,7 +282,7 @@ class VirtualRig:
             ii, jj = np.divmod(np.arange(rows * cols), cols)
             grid = np.stack([jj + shift, ii + shift], axis=-1)[:, None, :] / np.array([w, h])
             o, d = camera_rays((1, 1), np.zeros(rows * cols, np.int64), grid, self.camera_distance)
-        face, u, v = monitor_coordinates(o, d, self.faces, None if self.realism is None else self.realism.shapes)
+        face, u, v = monitor_coordinates(o, d, self.faces, self.shapes)
         uv = np.stack([u, v], axis=-1) * self.texture_resolution
         back = self.faces.index("back") if "back" in self.faces else -3
         uv[face != back] = np.nan

@@ -151,6 +151,18 @@ def _magnifier() -> Scene:
     )
 
 
+def _thick_lens() -> Scene:
+    # f ~0.58: the pinhole's rays through it meet ~0.72 behind it, so moving the
+    # backdrop back from 0.5 magnifies more and more until, past ~110 mm of the
+    # stage, the image flips (the seed paper's figure 10).
+    return Scene(
+        "thick-lens",
+        "a strong thick biconvex glass lens (f ~0.58, rim radius ~0.29): upright and magnified ~4x, "
+        "more with the backdrop moved back, flipped past ~110 mm",
+        (SceneObject(lens((0.0, 0.0, 0.0), curvature_radius=0.55, thickness=0.16), CLEAR_GLASS),),
+    )
+
+
 def _glass_cylinder() -> Scene:
     return Scene(
         "glass-cylinder",
@@ -219,6 +231,7 @@ def _diffuse() -> Scene:
 SCENES: dict[str, Callable[[], Scene]] = {
     "glass-sphere": _glass_sphere,
     "magnifier": _magnifier,
+    "thick-lens": _thick_lens,
     "glass-cylinder": _glass_cylinder,
     "tinted-glasses": _tinted_glasses,
     "rough-glass": _rough_glass,
