@@ -21,15 +21,30 @@ An environment matte holds, per pixel of an ``H x W`` image (Zongker et al.
   grid has it (from registration); without it pixel ``(i, j)`` sees its own
   cell ``[j/W, (j+1)/W) x [i/H, (i+1)/H)`` (the backdrop's texture frame).
 
+A depth-corrected matte (:mod:`extraction.depth`, the seed paper's section 6)
+also holds, for the faces the stage moved (the backdrop), the same per face
+at a second, far depth: ``A_far (m, H, W, 4)`` (which may reach past the
+texture, where the pixel's light leaves the face) and ``R_far (m, H, W, 3)``,
+and the foreground colour there, ``F_far (H, W, 3)``;
+``flip (m, H, W, 2)`` 1 where the beam joining a pixel's two rectangles is
+flipped (a focal point between the depths) along columns, rows, else 0; and
+``beam (m, H, W)`` 1 where the two depths agree and the beam is used, 0
+where they disagree beyond the noise and the nearest depth's rectangle is
+kept. ``depth`` (in ``meta.json``) records the depths and stage positions
+(:func:`check_depth_record`). Faces without a second depth carry
+``A_far = A``, ``R_far = R``, ``beam = 0``.
+
 ``faces`` names each face (``"back"`` first, then sidedrops such as ``"left"``,
 ``"right"``); ``meta`` is free JSON-able provenance (session, settings, times).
 
 File format (``.npz``-compatible zip, no pickle anywhere): members
 ``meta.json`` (``{"format": "envmatte", "version": 2, "faces": [...],
-"shape": [H, W], "meta": {...}}``) and one ``.npy`` file per array (``F``,
-``alpha``, ``R``, ``A``, ``residual``, and ``direct`` where there is one).
-``numpy.load(path)`` can read the arrays; :func:`load_matte` also checks
-CRCs, shapes, dtypes and ranges. Version 1 files (no ``direct``) still load.
+"shape": [H, W], "meta": {...}}``, and ``"depth": {...}`` in a
+depth-corrected matte) and one ``.npy`` file per array (``F``, ``alpha``,
+``R``, ``A``, ``residual``, and ``direct``, ``A_far``, ``R_far``, ``F_far``, ``flip``,
+``beam`` where there are). ``numpy.load(path)`` can read the arrays;
+:func:`load_matte` also checks CRCs, shapes, dtypes and ranges. Version 3
+added the depth members; versions 1 (no ``direct``) and 2 still load.
 
 :func:`load_matte` bounds its memory before it decompresses or allocates
 anything: the file must be a regular file, the zip may hold only these
@@ -50,11 +65,15 @@ from envmatte.errors import MatteFormatError
 from envmatte.npyzip import NpyZipFormat, read_npy_zip, write_npy_zip
 
 FORMAT = "envmatte"
-VERSION = 2
-#: Versions this software reads: 1 had no ``direct`` member.
-READABLE = (1, 2)
+VERSION = 3
+#: Versions this software reads: 1 had no ``direct`` member, 2 no depth members.
+READABLE = (1, 2, 3)
 _ARRAYS = ("F", "alpha", "R", "A", "residual")
 _OPTIONAL = ("direct",)
+#: Members of a depth-corrected matte: all of them or none.
+_DEPTH = ("A_far", "R_far", "F_far", "flip", "beam")
+#: How a depth-corrected matte's beams were connected: by the profile's flag, or per pixel from a third depth.
+CONNECTIONS = ("straight", "flipped", "per-pixel")
 #: Default cap on a matte's arrays in memory: a 4096 x 4096 matte of three faces with ``direct`` is 2 GiB.
 MAX_MATTE_BYTES = 2 << 30
 MAX_FACES = 64
@@ -64,6 +83,7 @@ MAX_SIDE = 1 << 16
 def _shapes(h: int, w: int, m: int) -> dict[str, tuple[int, ...]]:
     return {
         "F": (h, w, 3), "alpha": (h, w), "R": (m, h, w, 3), "A": (m, h, w, 4), "residual": (m, h, w), "direct": (h, w, 4),
+        "A_far": (m, h, w, 4), "R_far": (m, h, w, 3), "F_far": (h, w, 3), "flip": (m, h, w, 2), "beam": (m, h, w),
     }
 
 
@@ -79,10 +99,24 @@ class EnvironmentMatte:
     faces: tuple[str, ...]
     meta: dict = field(default_factory=dict)
     direct: np.ndarray | None = None
+    A_far: np.ndarray | None = None
+    R_far: np.ndarray | None = None
+    F_far: np.ndarray | None = None
+    flip: np.ndarray | None = None
+    beam: np.ndarray | None = None
+    #: The depth record of a depth-corrected matte (:func:`check_depth_record`), else None.
+    depth: dict | None = None
 
     def __post_init__(self) -> None:
         self.faces = tuple(self.faces)
         problems = _check_arrays(self.arrays(), len(self.faces))
+        present = [k for k in _DEPTH if getattr(self, k) is not None]
+        if present and (len(present) < len(_DEPTH) or self.depth is None):
+            problems.append(f"a depth-corrected matte needs all of {', '.join(_DEPTH)} and its depth record")
+        elif self.depth is not None:
+            problems += check_depth_record(self.depth, list(self.faces)) if present else [
+                f"a depth record needs the members {', '.join(_DEPTH)}"
+            ]
         if problems:
             raise MatteFormatError("inconsistent environment matte: " + "; ".join(problems))
 
@@ -93,7 +127,7 @@ class EnvironmentMatte:
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The matte's arrays by member name, ``direct`` only where there is one."""
-        names = _ARRAYS + tuple(k for k in _OPTIONAL if getattr(self, k) is not None)
+        names = _ARRAYS + tuple(k for k in _OPTIONAL + _DEPTH if getattr(self, k) is not None)
         return {k: getattr(self, k) for k in names}
 
     def face_index(self, name: str) -> int:
@@ -126,14 +160,59 @@ def _check_arrays(arrays: dict[str, np.ndarray], m: int) -> list[str]:
         return problems
     if alpha.min() < 0 or alpha.max() > 1:
         problems.append("alpha lies outside [0, 1]")
-    for name in ("A", "direct"):
+    for name in ("A", "direct", "A_far"):
         A = arrays.get(name)
         if A is None:
             continue
-        if A.size and (A.min() < 0 or A.max() > 1):
+        # A far cross-section may reach past the texture: light that leaves the face there.
+        if name != "A_far" and A.size and (A.min() < 0 or A.max() > 1):
             problems.append(f"rectangles {name} lie outside the unit square")
         if np.any(A[..., 1] < A[..., 0]) or np.any(A[..., 3] < A[..., 2]):
             problems.append(f"some rectangles {name} have r < l or b < t")
+    for name in ("flip", "beam"):
+        flags = arrays.get(name)
+        if flags is not None and not np.all((flags == 0) | (flags == 1)):
+            problems.append(f"{name} must hold only 0 and 1")
+    return problems
+
+
+def check_depth_record(record: object, faces: list) -> list[str]:
+    """Problems with a depth-corrected matte's ``depth`` record, as messages (empty if none).
+
+    The record is a JSON object: ``faces`` (the faces the stage moved, a
+    non-empty subset of the matte's), ``depths_mm`` ``[near, far]`` (the
+    stage positions the two captures were planned at, distinct),
+    ``positions_mm`` (the positions read back, one per captured depth, the
+    third depth's last), ``middle_mm`` (the third depth, or null),
+    ``perspective_mm`` (the distance from the camera's centre of projection
+    to the near depth when texture fractions are fractions of the camera's
+    view, or null when they are of a monitor that keeps its size; positive)
+    and ``connection`` (one of :data:`CONNECTIONS`).
+    """
+    if not isinstance(record, dict):
+        return ["must be an object"]
+    problems = []
+
+    def number(x: object) -> bool:
+        return isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x)
+
+    moved = record.get("faces")
+    if not isinstance(moved, list) or not moved or not set(moved) <= set(faces):
+        problems.append(f"'faces' must be a non-empty list of the matte's faces ({', '.join(faces)})")
+    depths = record.get("depths_mm")
+    if not isinstance(depths, list) or len(depths) != 2 or not all(map(number, depths)) or depths[0] == depths[1]:
+        problems.append("'depths_mm' must be two distinct numbers, [near, far]")
+    positions = record.get("positions_mm")
+    if not isinstance(positions, list) or not 2 <= len(positions) <= 3 or not all(map(number, positions)):
+        problems.append("'positions_mm' must be the 2 or 3 stage positions read back")
+    middle = record.get("middle_mm")
+    if middle is not None and not number(middle):
+        problems.append("'middle_mm' must be a number or null")
+    perspective = record.get("perspective_mm")
+    if perspective is not None and not (number(perspective) and perspective > 0):
+        problems.append("'perspective_mm' must be a positive number or null")
+    if record.get("connection") not in CONNECTIONS:
+        problems.append(f"'connection' must be one of {', '.join(CONNECTIONS)}")
     return problems
 
 
@@ -146,6 +225,8 @@ def save_matte(matte: EnvironmentMatte, path: str | os.PathLike) -> Path:
         "shape": list(matte.shape),
         "meta": matte.meta,
     }
+    if matte.depth is not None:
+        header["depth"] = matte.depth
     return write_npy_zip(path, header, matte.arrays())
 
 
@@ -171,7 +252,12 @@ def load_matte(path: str | os.PathLike, *, max_bytes: int = MAX_MATTE_BYTES) -> 
     problems = _check_arrays(arrays, len(header["faces"]))
     if problems:
         raise MatteFormatError(f"environment matte {Path(path)} is inconsistent: " + "; ".join(problems))
-    return EnvironmentMatte(**arrays, faces=tuple(header["faces"]), meta=header.get("meta", {}))
+    try:
+        return EnvironmentMatte(
+            **arrays, faces=tuple(header["faces"]), meta=header.get("meta", {}), depth=header.get("depth")
+        )
+    except MatteFormatError as exc:
+        raise MatteFormatError(f"environment matte {Path(path)}: {exc}") from None
 
 
 def _check_header(header: dict, where: str) -> None:
@@ -195,7 +281,7 @@ def _declare(header: dict) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
 
 
 _FILE = NpyZipFormat(
-    kind="environment matte", format=FORMAT, versions=READABLE, required=_ARRAYS, optional=_OPTIONAL,
+    kind="environment matte", format=FORMAT, versions=READABLE, required=_ARRAYS, optional=_OPTIONAL + _DEPTH,
     error=MatteFormatError, redo="extract it again from its session", limit="load_matte(max_bytes=...)",
     check=_check_header, declare=_declare,
 )  # fmt: skip

@@ -59,6 +59,7 @@ from drivers.virtual.projection import PinholeCamera
 from drivers.virtual.realism import Realism
 from drivers.virtual.scenes import Scene, build_scene
 from drivers.virtual.sensor import RealisticSensor
+from drivers.virtual.tracer import trace
 from drivers.virtual.transport import LightTransport, build_transport, check_rig
 from envmatte.errors import SimulationError
 
@@ -236,6 +237,42 @@ class VirtualRig:
         """
         return self.transport.render(images)
 
+    def landings(self, offsets: np.ndarray, *, texels: int = 1 << 12) -> np.ndarray:
+        """Where the brightest path of each pixel's ray through a given sub-pixel point lands on the backdrop.
+
+        One ray per pixel and offset, traced through the scene like the
+        photographs' rays: the truth of which way a pixel's footprint faces
+        (e.g. whether it flips between two depths of the backdrop).
+
+        Parameters
+        ----------
+        offsets : (K, 2) float
+            Points ``(a, b)`` in ``[0, 1)^2`` of every pixel (``a`` along columns).
+        texels : int
+            Precision: landings are texel centres of a ``texels``-square grid.
+
+        Returns
+        -------
+        (K, H, W, 2) float64
+            ``(u, v)`` in texture fractions; NaN where no path of the ray
+            reaches the backdrop's front.
+        """
+        h, w = self.shape
+        out = np.full((len(offsets), h * w, 2), np.nan)
+        for k, offset in enumerate(np.asarray(offsets, np.float64)):
+            result = trace(
+                self.scene, self.shape, texels, 1, self.faces, self.seed, camera=_FixedPoint(self, offset),
+                shapes=self.shapes,
+            )  # fmt: skip
+            hits = result.deposits.get("back")
+            if hits is None or not len(hits.pixel):
+                continue
+            order = np.lexsort((hits.weight.sum(axis=1), hits.pixel))  # by pixel, brightest last
+            best = order[np.r_[hits.pixel[order][1:] != hits.pixel[order][:-1], True]]
+            row, col = np.divmod(hits.texel[best], texels)
+            out[k, hits.pixel[best]] = np.stack([col + 0.5, row + 0.5], axis=-1) / texels
+        return out.reshape(len(offsets), h, w, 2)
+
     def backdrop_corners(self) -> np.ndarray:
         """Where the backdrop's corners are in the image, with the object absent.
 
@@ -287,3 +324,17 @@ class VirtualRig:
         back = self.faces.index("back") if "back" in self.faces else -3
         uv[face != back] = np.nan
         return uv.reshape(rows, cols, 2)
+
+
+class _FixedPoint:
+    """The rig's camera shooting every pixel's ray through one sub-pixel point, whatever jitter it is given."""
+
+    def __init__(self, rig: VirtualRig, offset: np.ndarray) -> None:
+        self.rig = rig
+        self.offset = offset
+
+    def rays(self, pixels: np.ndarray, jitter: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        fixed = np.broadcast_to(self.offset, jitter.shape)
+        if self.rig.optics is not None:
+            return self.rig.optics.rays(pixels, fixed)
+        return camera_rays(self.rig.shape, pixels, fixed, self.rig.camera_distance)

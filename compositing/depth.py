@@ -1,0 +1,124 @@
+"""Compositing a depth-corrected matte with each face's background at any depth (Zongker et al. 1999, section 6).
+
+:func:`matte_at_depth` cuts each pixel's beam (:mod:`extraction.depth`)
+where the face's new background stands, giving an ordinary matte; the
+composite is then equation (1) of :mod:`compositing.composite`, unchanged.
+At the near captured depth the matte is the near matte exactly, so a
+composite there is the single-depth composite.
+
+Between the captured depths ``F`` and a moved face's ``R`` are interpolated
+linearly in depth, and beyond them held at the nearest: both change only
+where a pixel's light moves on or off the moved face (the fraction of light
+the object passes does not depend on where the background stands). Where a
+cross-section reaches past the texture, that part of the pixel's light
+misses the face, so ``R`` is scaled by the part that lands on it. Flagged
+pixels (``beam == 0``) keep the rectangle and ``R`` of the captured depth
+nearest the new one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+
+from compositing.composite import composite
+from envmatte.errors import UsageError
+from extraction.depth import rectangles_at
+from extraction.matte import EnvironmentMatte
+
+
+def matte_at_depth(matte: EnvironmentMatte, depths_mm: Mapping[str, float]) -> EnvironmentMatte:
+    """The single-depth matte of ``matte`` with face ``f``'s background at ``depths_mm[f]``.
+
+    Parameters
+    ----------
+    matte : EnvironmentMatte
+        A depth-corrected matte (or any matte, given only its faces' captured depths).
+    depths_mm : mapping of face name to float
+        Stage positions in millimetres, as the profile's ``stage.depths_mm``;
+        a face left out stays at its captured (near) depth.
+
+    Returns
+    -------
+    EnvironmentMatte
+        ``alpha``, ``residual`` and ``direct`` of ``matte``; ``F``, ``R`` and
+        ``A`` at those depths; no depth members.
+
+    Raises
+    ------
+    UsageError
+        Naming the face, if the matte has no such face, or was not captured
+        at two depths for it and the depth asked is not its captured one.
+    """
+    record = matte.depth or {}
+    moved = record.get("faces", [])
+    near_mm, far_mm = record.get("depths_mm", (0.0, None))
+    F, R, A = matte.F, matte.R.copy(), matte.A.copy()
+    for face, depth in depths_mm.items():
+        if face not in matte.faces:
+            raise UsageError(f"this matte has no face {face!r}; it has: {', '.join(matte.faces)}")
+        depth = float(depth)
+        if face not in moved:
+            if depth != near_mm:
+                where = f"only at {near_mm:g} mm" if moved else "at one depth only"
+                raise UsageError(
+                    f"face {face!r} of this matte was captured {where}: composite it there, or capture the "
+                    "session with stage.depths_mm listing two depths or more"
+                )
+            continue
+        if depth == near_mm:
+            continue
+        i = matte.face_index(face)
+        t = float(np.clip((depth - near_mm) / (far_mm - near_mm), 0.0, 1.0))
+        # F belongs to the pixel, not a face: the first moved face's depth sets it.
+        if face == moved[0]:
+            F = ((1.0 - t) * matte.F + t * matte.F_far).astype(np.float32)
+        use_far = abs(depth - far_mm) < abs(depth - near_mm)
+        beam = (matte.beam[i] > 0.5)[..., None]
+        cut = rectangles_at(
+            matte.A[i], matte.A_far[i], matte.flip[i] > 0.5, (near_mm, far_mm), depth,
+            perspective_mm=record.get("perspective_mm"), clip=False,
+        )  # fmt: skip
+        cut = np.where(beam, cut, matte.A_far[i] if use_far else matte.A[i])
+        through = np.where(beam, (1.0 - t) * matte.R[i] + t * matte.R_far[i], matte.R_far[i] if use_far else matte.R[i])
+        A[i] = np.clip(cut, 0.0, 1.0)
+        R[i] = through * _on_texture(cut)[..., None]
+    return EnvironmentMatte(
+        F=F, alpha=matte.alpha, R=R, A=A, residual=matte.residual, faces=matte.faces,
+        meta=matte.meta, direct=matte.direct,
+    )  # fmt: skip
+
+
+def _on_texture(rect: np.ndarray) -> np.ndarray:
+    """Fraction of each rectangle ``(..., 4)`` inside the unit square, per axis multiplied; ``(...)``.
+
+    A degenerate axis (a point) counts 1 inside and 0 outside.
+    """
+    out = np.ones(rect.shape[:-1])
+    for lo, hi in ((rect[..., 0], rect[..., 1]), (rect[..., 2], rect[..., 3])):
+        inside = np.clip(hi, 0.0, 1.0) - np.clip(lo, 0.0, 1.0)
+        span = hi - lo
+        point = ((lo >= 0.0) & (lo <= 1.0)).astype(np.float64)
+        out *= np.where(span > 0, inside / np.where(span > 0, span, 1.0), point)
+    return out
+
+
+def composite_at_depth(
+    matte: EnvironmentMatte, textures: Mapping[str, np.ndarray], depths_mm: Mapping[str, float]
+) -> np.ndarray:
+    """Equation (1) with face ``f``'s texture standing at ``depths_mm[f]``.
+
+    Parameters
+    ----------
+    matte : EnvironmentMatte
+    textures : mapping of face name to (Ht, Wt, 3) float
+        As for :func:`compositing.composite.composite`.
+    depths_mm : mapping of face name to float
+        See :func:`matte_at_depth`.
+
+    Returns
+    -------
+    (H, W, 3) float32
+    """
+    return composite(matte_at_depth(matte, depths_mm), textures)

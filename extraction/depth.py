@@ -1,0 +1,343 @@
+"""Depth-corrected mattes: each pixel's rectangles at two depths joined into a beam (Zongker et al. 1999, section 6).
+
+A matte captured with the backdrop at one distance is right only there. With
+the backdrop captured at a near depth ``z0`` and a far depth ``z1``, each
+axis of a pixel's rectangle (columns ``[l, r]``, rows ``[t, b]``) at the two
+depths is joined into a beam whose centre and size are linear in depth:
+``l`` joined to ``l'`` and ``r`` to ``r'`` (*straight*), or ``l`` to ``r'``
+and ``r`` to ``l'`` (*flipped*: a focal point lies between the depths, and
+the size passes through zero). The rectangle at any depth ``z`` is the
+beam's cross-section there (:func:`rectangles_at`), the two edges'
+lines evaluated at ``z`` and sorted.
+
+The connection comes from a profile flag for every pixel (the paper), or per
+pixel from a third depth ``zm`` (the paper's future work,
+:func:`choose_connection`): the connection whose cross-section at ``zm`` is
+nearer the rectangle captured there. Where the depths disagree beyond the
+noise (a rectangle empty at one depth, ``R`` changed, the third depth far
+from both connections) the pixel is flagged and keeps the nearest depth's
+rectangle (:func:`join_mattes`).
+
+Light that leaves the face
+--------------------------
+A beam that spreads or moves past the texture's edge is cut there: the
+rectangle captured at that depth is clipped, and ``R`` falls to the part
+that still lands on the face. Taken at face value the depths then disagree,
+and the glass sphere's outer pixels (two fifths of them) lost the beam. So
+a rectangle against the edge whose ``R`` has fallen is first extended past
+the edge until the part inside is that fraction of the whole
+(:func:`unclip`), with the near depth's ``R``; a pixel whose light has left
+the face altogether by the far depth gets the beam through the near and
+third depths, extrapolated. Compositing
+(:func:`compositing.depth.matte_at_depth`) scales ``R`` back by the part of
+each cross-section on the face.
+
+Texture fractions and metric positions
+--------------------------------------
+Rays leave the object along straight lines, so the beam is linear in a
+frame fixed in the world. A monitor that keeps its size as the stage moves
+it has texture fractions that are such a frame (``perspective_mm = None``).
+A camera-aligned texture frame (the virtual rig's, whose backdrop fills the
+camera's view at every depth) is a fraction of the view, which widens with
+distance: a fraction ``f`` at depth ``z`` is the position
+``(f - 0.5) (1 + (z - z0) / P)`` (in widths of the view at ``z0``), ``P``
+the distance from the camera's centre of projection to the near depth,
+the view's centre at ``f = 0.5``.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from envmatte.errors import ExtractionError
+from extraction.matte import EnvironmentMatte
+
+#: Default noise tolerance, in texels, of a third depth's rectangle edges against the beam through the other two.
+TOLERANCE_TEXELS = 2.0
+#: Default largest change of ``R`` between the depths, as a fraction of its size, for the beam to be used.
+R_TOLERANCE = 0.15
+
+
+def _scale(z: float, z0: float, perspective_mm: float | None) -> float:
+    """Width of the texture frame at depth ``z`` in widths at ``z0`` (1 for a monitor that keeps its size)."""
+    return 1.0 if perspective_mm is None else 1.0 + (z - z0) / perspective_mm
+
+
+def rectangles_at(
+    near: np.ndarray,
+    far: np.ndarray,
+    flip: np.ndarray,
+    depths_mm: tuple[float, float],
+    depth_mm: float,
+    *,
+    perspective_mm: float | None = None,
+    clip: bool = True,
+) -> np.ndarray:
+    """Cross-sections at ``depth_mm`` of the beams through rectangles at two depths.
+
+    Parameters
+    ----------
+    near, far : (..., 4) float
+        Rectangles ``(l, r, t, b)`` in texture fractions at ``depths_mm[0]``
+        and ``depths_mm[1]``.
+    flip : (..., 2) bool
+        True where the beam is flipped along columns (``[..., 0]``), rows
+        (``[..., 1]``).
+    depths_mm : (z0, z1)
+        The two captured depths, distinct.
+    depth_mm : float
+        Where to cut the beams: between, or beyond either depth (extrapolated).
+    perspective_mm : float, optional
+        See the module notes; None for fractions of a monitor that keeps its size.
+    clip : bool
+        Clip to the unit square (the texture); False to see how far a
+        cross-section reaches past it.
+
+    Returns
+    -------
+    (..., 4) float64
+        ``(l, r, t, b)``.
+
+    Examples
+    --------
+    A rectangle that doubles in width from one depth to the next is three
+    times as wide twice as far; flipped, it passes through a point between.
+
+    >>> near, far = np.array([0.4, 0.5, 0.0, 1.0]), np.array([0.4, 0.6, 0.0, 1.0])
+    >>> rectangles_at(near, far, np.array([False, False]), (0.0, 10.0), 20.0).round(3).tolist()
+    [0.4, 0.7, 0.0, 1.0]
+    >>> rectangles_at(near, far, np.array([True, False]), (0.0, 10.0), 10 / 3).round(3).tolist()
+    [0.467, 0.467, 0.0, 1.0]
+    """
+    z0, z1 = depths_mm
+    t = (depth_mm - z0) / (z1 - z0)
+    s0, s1, s = (_scale(z, z0, perspective_mm) for z in (z0, z1, depth_mm))
+    near = np.asarray(near, np.float64)
+    far = np.asarray(far, np.float64)
+    lo0, hi0 = (near[..., 0::2] - 0.5) * s0, (near[..., 1::2] - 0.5) * s0
+    lo1, hi1 = (far[..., 0::2] - 0.5) * s1, (far[..., 1::2] - 0.5) * s1
+    lo1, hi1 = np.where(flip, hi1, lo1), np.where(flip, lo1, hi1)
+    a = lo0 + t * (lo1 - lo0)
+    b = hi0 + t * (hi1 - hi0)
+    out = np.empty(np.broadcast_shapes(near.shape, far.shape))
+    out[..., 0::2] = np.minimum(a, b) / s + 0.5
+    out[..., 1::2] = np.maximum(a, b) / s + 0.5
+    return np.clip(out, 0.0, 1.0) if clip else out
+
+
+def choose_connection(
+    near: np.ndarray,
+    far: np.ndarray,
+    middle: np.ndarray,
+    depths_mm: tuple[float, float, float],
+    *,
+    perspective_mm: float | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per pixel and axis, the connection the rectangle captured at a third depth agrees with.
+
+    Parameters
+    ----------
+    near, far, middle : (..., 4) float
+        Rectangles in texture fractions at ``depths_mm`` ``(z0, z1, zm)``.
+    depths_mm : (z0, z1, zm)
+        ``zm`` anywhere other than ``z0`` and ``z1`` (between them is best:
+        the two connections differ most there).
+    perspective_mm : float, optional
+        See :func:`rectangles_at`.
+
+    Returns
+    -------
+    flip : (..., 2) bool
+        True where the flipped beam is nearer ``middle`` along columns, rows.
+    error : (..., 2) float64
+        The chosen beam's largest edge distance from ``middle`` at ``zm``, in
+        texture fractions: how far the third depth is from the beam.
+    """
+    z0, z1, zm = depths_mm
+    errors = []
+    for flipped in (False, True):
+        guess = rectangles_at(near, far, np.full(2, flipped), (z0, z1), zm, perspective_mm=perspective_mm, clip=False)
+        gap = np.abs(guess - np.asarray(middle, np.float64))
+        errors.append(np.maximum(gap[..., 0::2], gap[..., 1::2]))
+    flip = errors[1] < errors[0]
+    return flip, np.where(flip, errors[1], errors[0])
+
+
+def unclip(A: np.ndarray, R: np.ndarray, R_ref: np.ndarray, *, least: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+    """Rectangles cut by the texture's edge, extended past it so that the part inside is ``|R| / |R_ref|``.
+
+    Parameters
+    ----------
+    A : (..., 4) float
+        Rectangles ``(l, r, t, b)`` in texture fractions.
+    R, R_ref : (..., 3) float
+        Their coefficients, and those of the same pixels where all the light
+        lands on the face (the near depth).
+    least : float
+        Smallest fraction inside that is extended; below it too little is
+        left to say how far the rectangle reaches.
+
+    Returns
+    -------
+    A : (..., 4) float64
+        Extended along the axes that touch an edge (each axis by the same
+        factor when both do), elsewhere unchanged.
+    R : (..., 3) float64
+        ``R_ref`` where extended, else ``R``.
+
+    Examples
+    --------
+    Half of the light still lands on the face: the rectangle reaches as far
+    past the left edge as it lies inside.
+
+    >>> A, R = unclip(np.array([0.0, 0.2, 0.4, 0.5]), np.full(3, 0.4), np.full(3, 0.8))
+    >>> A.round(3).tolist(), R.tolist()
+    ([-0.2, 0.2, 0.4, 0.5], [0.8, 0.8, 0.8])
+    """
+    A = np.array(A, np.float64)
+    R = np.asarray(R, np.float64)
+    ref = np.abs(np.asarray(R_ref, np.float64)).mean(axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inside = np.abs(R).mean(axis=-1) / ref
+    lo, hi = A[..., 0::2], A[..., 1::2]
+    touch = ((lo <= 0.0) | (hi >= 1.0)) & (hi > lo)
+    n = touch.sum(axis=-1)
+    grow = _nonempty(A) & (n > 0) & (inside >= least) & (inside < 1.0)
+    per_axis = np.where(grow, inside, 1.0) ** (1.0 / np.maximum(n, 1))
+    size = hi - lo
+    extra = np.where(touch & grow[..., None], size / per_axis[..., None] - size, 0.0)
+    both = (lo <= 0.0) & (hi >= 1.0)
+    A[..., 0::2] = lo - np.where(both, extra / 2, np.where(lo <= 0.0, extra, 0.0))
+    A[..., 1::2] = hi + np.where(both, extra / 2, np.where(hi >= 1.0, extra, 0.0))
+    return A, np.where(grow[..., None], R_ref, R)
+
+
+def join_mattes(
+    near: EnvironmentMatte,
+    far: EnvironmentMatte,
+    *,
+    depths_mm: tuple[float, float],
+    positions_mm: Sequence[float],
+    texels: int,
+    connection: str = "per-pixel",
+    middle: EnvironmentMatte | None = None,
+    middle_mm: float | None = None,
+    perspective_mm: float | None = None,
+    tolerance_texels: float = TOLERANCE_TEXELS,
+    r_tolerance: float = R_TOLERANCE,
+) -> EnvironmentMatte:
+    """The depth-corrected matte of mattes captured with the backdrop at two (or three) depths.
+
+    Parameters
+    ----------
+    near : EnvironmentMatte
+        The matte at ``depths_mm[0]``, every face: its ``F``, ``alpha``,
+        ``R``, ``A`` are the result's (a composite at that depth is the
+        single-depth composite).
+    far : EnvironmentMatte
+        The matte at ``depths_mm[1]`` of the faces the stage moved (the
+        backdrop), the same size as ``near``.
+    depths_mm : (z0, z1)
+        The planned stage positions of the two captures.
+    positions_mm : sequence of float
+        The positions read back, near, far (and middle): recorded.
+    texels : int
+        Texels per side of the moved faces' textures, for ``tolerance_texels``.
+    connection : {"per-pixel", "straight", "flipped"}
+        Per pixel from ``middle`` (needed then), or the profile's flag for all pixels.
+    middle, middle_mm : EnvironmentMatte and float, optional
+        The matte of the moved faces at a third depth. With a flag it only
+        flags the pixels where it disagrees.
+    perspective_mm : float, optional
+        See the module notes.
+    tolerance_texels : float
+        Largest distance (texels) of the middle rectangle's edges from the
+        chosen beam for the beam to be used.
+    r_tolerance : float
+        Largest change of ``R`` between the depths, relative to its size.
+
+    Returns
+    -------
+    EnvironmentMatte
+        ``near`` with ``A_far``, ``R_far``, ``F_far``, ``flip``, ``beam`` and the
+        ``depth`` record (see :mod:`extraction.matte`).
+
+    Raises
+    ------
+    ExtractionError
+        Naming what is wrong: mattes of other sizes, a moved face the near
+        matte lacks, a per-pixel connection without a middle depth.
+    """
+    if far.shape != near.shape or (middle is not None and middle.shape != near.shape):
+        raise ExtractionError(
+            f"the mattes at each depth must be the same size: near {near.shape}, far {far.shape}"
+            + ("" if middle is None else f", middle {middle.shape}")
+        )
+    missing = [f for f in far.faces if f not in near.faces]
+    if missing:
+        raise ExtractionError(f"the near matte lacks the face(s) captured at the far depth: {', '.join(missing)}")
+    if connection == "per-pixel" and (middle is None or middle_mm is None):
+        raise ExtractionError(
+            "a per-pixel connection needs a third depth: list three depths in the profile's stage.depths_mm, "
+            "or set the connection to straight or flipped"
+        )
+    if (middle is None) != (middle_mm is None):
+        raise ExtractionError("give both the middle matte and its depth, or neither")
+    z0, z1 = (float(z) for z in depths_mm)
+    A_far, R_far = near.A.copy(), near.R.copy()
+    flip = np.zeros((*near.R.shape[:3], 2), np.float32)
+    beam = np.zeros(near.R.shape[:3], np.float32)
+    flagged = np.full(flip.shape[1:], connection == "flipped")
+    for face in far.faces:
+        i, k = near.face_index(face), far.face_index(face)
+        A0, R0 = near.A[i], near.R[i]
+        A1, R1 = unclip(far.A[k], far.R[k], R0)
+        A_far[i], R_far[i] = A1, R1
+        ok = _agree(A0, R0, A1, R1, r_tolerance)
+        chosen = flagged
+        if middle is not None:
+            m = middle.face_index(face)
+            zm = float(middle_mm)
+            Am, Rm = unclip(middle.A[m], middle.R[m], R0)
+            if connection == "per-pixel":
+                chosen, error = choose_connection(A0, A1, Am, (z0, z1, zm), perspective_mm=perspective_mm)
+            else:
+                gap = np.abs(rectangles_at(A0, A1, chosen, (z0, z1), zm, perspective_mm=perspective_mm, clip=False) - Am)
+                error = np.maximum(gap[..., 0::2], gap[..., 1::2])
+            with_middle = _agree(A0, R0, Am, Rm, r_tolerance)
+            ok &= with_middle & np.all(error * texels <= tolerance_texels, axis=-1)
+            gone = with_middle & ~_nonempty(far.A[k]) & ~ok
+            beyond = rectangles_at(A0, Am, flagged, (z0, zm), z1, perspective_mm=perspective_mm, clip=False)
+            A_far[i][gone], R_far[i][gone] = beyond[gone], R0[gone]
+            chosen = np.where(gone[..., None], flagged, chosen)
+            ok |= gone
+        flip[i] = chosen
+        beam[i] = ok
+    record = {
+        "faces": list(far.faces),
+        "depths_mm": [z0, z1],
+        "positions_mm": [float(p) for p in positions_mm],
+        "middle_mm": None if middle_mm is None else float(middle_mm),
+        "perspective_mm": None if perspective_mm is None else float(perspective_mm),
+        "connection": connection,
+        "tolerance_texels": float(tolerance_texels),
+        "r_tolerance": float(r_tolerance),
+    }
+    return EnvironmentMatte(
+        F=near.F, alpha=near.alpha, R=near.R, A=near.A, residual=near.residual, faces=near.faces,
+        meta=dict(near.meta), direct=near.direct, A_far=A_far.astype(np.float32), R_far=R_far.astype(np.float32),
+        F_far=far.F, flip=flip, beam=beam, depth=record,
+    )  # fmt: skip
+
+
+def _nonempty(A: np.ndarray) -> np.ndarray:
+    return (A[..., 1] > A[..., 0]) & (A[..., 3] > A[..., 2])
+
+
+def _agree(A0: np.ndarray, R0: np.ndarray, A1: np.ndarray, R1: np.ndarray, r_tolerance: float) -> np.ndarray:
+    """Pixels whose rectangles are non-empty at both depths and whose ``R`` is the same within ``r_tolerance``."""
+    full = _nonempty(A0) & _nonempty(A1)
+    size = np.maximum(np.abs(R0).max(axis=-1), np.abs(R1).max(axis=-1))
+    return full & (np.abs(R1 - R0).max(axis=-1) <= r_tolerance * size) & (size > 0)

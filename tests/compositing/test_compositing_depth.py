@@ -1,0 +1,77 @@
+"""Compositing a depth-corrected matte with the background at any depth."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from compositing.composite import composite
+from compositing.depth import composite_at_depth, matte_at_depth
+from envmatte.errors import UsageError
+from extraction.depth import join_mattes
+from extraction.matte import EnvironmentMatte
+
+
+def _matte(A, R, faces=("back", "left"), F=0.05) -> EnvironmentMatte:
+    h, w = A.shape[1:3]
+    return EnvironmentMatte(
+        F=np.full((h, w, 3), F, np.float32), alpha=np.full((h, w), 0.5, np.float32),
+        R=np.asarray(R, np.float32), A=np.asarray(A, np.float32),
+        residual=np.zeros(A.shape[:3], np.float32), faces=faces,
+    )  # fmt: skip
+
+
+@pytest.fixture
+def joined():
+    rng = np.random.default_rng(0)
+    h, w = 6, 7
+    lo = rng.uniform(0.1, 0.5, (2, h, w, 2))
+    near_A = np.stack([lo[..., 0], lo[..., 0] + 0.2, lo[..., 1], lo[..., 1] + 0.1], axis=-1)
+    far_A = near_A[:1] + 0.1
+    R = rng.uniform(0.3, 0.9, (2, h, w, 3))
+    near = _matte(near_A, R)
+    far = _matte(far_A, R[:1] * 0.95, faces=("back",), F=0.07)
+    return near, far, join_mattes(near, far, depths_mm=(10.0, 60.0), positions_mm=[10.0, 60.0], texels=32, connection="straight")
+
+
+def _textures(n=32):
+    rng = np.random.default_rng(1)
+    return {"back": rng.uniform(0, 1, (n, n, 3)).astype(np.float32), "left": rng.uniform(0, 1, (n, n, 3)).astype(np.float32)}
+
+
+def test_at_the_captured_depths_the_single_depth_composites_come_back(joined):
+    near, far, matte = joined
+    textures = _textures()
+    np.testing.assert_array_equal(composite_at_depth(matte, textures, {"back": 10.0}), composite(near, textures))
+    np.testing.assert_array_equal(composite_at_depth(matte, textures, {}), composite(near, textures))
+    at_far = matte_at_depth(matte, {"back": 60.0})
+    np.testing.assert_allclose(at_far.A[0], far.A[0], atol=1e-6)
+    np.testing.assert_allclose(at_far.R[0], far.R[0], rtol=1e-6)
+    np.testing.assert_allclose(at_far.F, far.F, rtol=1e-6)
+
+
+def test_between_the_depths_the_rectangles_move_linearly_and_F_and_R_are_interpolated(joined):
+    near, far, matte = joined
+    half = matte_at_depth(matte, {"back": 35.0})
+    np.testing.assert_allclose(half.A[0], (near.A[0] + far.A[0]) / 2, atol=1e-6)
+    np.testing.assert_allclose(half.R[0], (near.R[0] + far.R[0]) / 2, rtol=1e-6)
+    np.testing.assert_allclose(half.F, 0.06, rtol=1e-6)
+    np.testing.assert_array_equal(half.A[1], near.A[1])  # the sidedrop did not move
+
+
+def test_a_cross_section_past_the_texture_loses_the_light_that_misses_it(joined):
+    _, _, matte = joined
+    far = matte_at_depth(matte, {"back": 60.0 + 50.0 * 8})  # every rectangle moved 0.8 right
+    on = (far.A[0, ..., 1] - far.A[0, ..., 0]) / 0.2
+    np.testing.assert_allclose(far.R[0], matte.R_far[0] * on[..., None], rtol=1e-5)
+    assert (on < 1).any() and (far.A[0] <= 1).all()
+
+
+def test_a_face_captured_at_one_depth_cannot_be_moved(joined):
+    near, _, matte = joined
+    with pytest.raises(UsageError, match="'left'.*only at 10 mm"):
+        matte_at_depth(matte, {"left": 30.0})
+    with pytest.raises(UsageError, match="one depth only"):
+        matte_at_depth(near, {"back": 30.0})
+    with pytest.raises(UsageError, match="no face 'top'"):
+        matte_at_depth(matte, {"top": 10.0})

@@ -1,0 +1,146 @@
+"""Beams through rectangles at two depths (the seed paper's section 6), against known straight-ray geometry."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from envmatte.errors import ExtractionError, MatteFormatError
+from extraction.depth import choose_connection, join_mattes, rectangles_at, unclip
+from extraction.matte import EnvironmentMatte, load_matte, save_matte
+
+P = 1750.0  # the virtual rig's pinhole to its backdrop, mm
+
+
+def _fractions(x: np.ndarray, z: float, z0: float = 0.0) -> np.ndarray:
+    """Texture fractions at depth ``z`` of view positions ``x`` (widths of the view at ``z0``)."""
+    return x / (1.0 + (z - z0) / P) + 0.5
+
+
+def _rays(rng: np.random.Generator, n: int, flipped: bool):
+    """Two straight edge rays per pixel and axis: position ``x0 + slope z`` in view widths, ``(n, 2)`` each."""
+    x0 = rng.uniform(-0.3, 0.3, (n, 2))
+    width = rng.uniform(0.01, 0.05, (n, 2))
+    # Flipped beams have a focal point at 40..160 mm, between the captured depths 0 and 200.
+    focus = rng.uniform(40.0, 160.0, (n, 2)) if flipped else rng.uniform(-900.0, -300.0, (n, 2))
+    slope = rng.uniform(-1e-4, 1e-4, (n, 2))
+    # Edge rays cross at `focus`: a = x0 + s z and b = x0 + width + (s - width / focus) z.
+    return (x0, slope), (x0 + width, slope - width / focus)
+
+
+def _rect(edges, z: float) -> np.ndarray:
+    (a0, sa), (b0, sb) = edges
+    a, b = a0 + sa * z, b0 + sb * z
+    lo, hi = _fractions(np.minimum(a, b), z), _fractions(np.maximum(a, b), z)
+    return np.stack([lo[:, 0], hi[:, 0], lo[:, 1], hi[:, 1]], axis=-1)
+
+
+@pytest.mark.parametrize("flipped", [False, True])
+def test_cross_sections_follow_straight_rays_at_any_depth(flipped):
+    edges = _rays(np.random.default_rng(3), 200, flipped)
+    near, far = _rect(edges, 0.0), _rect(edges, 200.0)
+    flip = np.full((200, 2), flipped)
+    for z in (0.0, 37.0, 100.0, 200.0, 320.0):
+        got = rectangles_at(near, far, flip, (0.0, 200.0), z, perspective_mm=P)
+        np.testing.assert_allclose(got, np.clip(_rect(edges, z), 0, 1), atol=1e-12)
+    # The wrong connection is wrong between the depths.
+    wrong = rectangles_at(near, far, ~flip, (0.0, 200.0), 100.0, perspective_mm=P)
+    assert np.abs(wrong - _rect(edges, 100.0)).max() > 0.005
+
+
+def test_a_third_depth_picks_each_pixels_connection():
+    rng = np.random.default_rng(4)
+    straight, flipped = _rays(rng, 300, False), _rays(rng, 300, True)
+    truth = np.concatenate([np.zeros(300, bool), np.ones(300, bool)])
+    near, far, middle = (np.concatenate([_rect(straight, z), _rect(flipped, z)]) for z in (0.0, 200.0, 90.0))
+    flip, error = choose_connection(near, far, middle, (0.0, 200.0, 90.0), perspective_mm=P)
+    assert (flip == truth[:, None]).all()
+    assert error.max() < 1e-9
+
+
+def test_unclip_restores_the_part_of_a_rectangle_past_the_edge():
+    A = np.array([[0.8, 1.0, 0.0, 0.1], [0.2, 0.3, 0.4, 0.5]])
+    R = np.array([[0.2] * 3, [0.2] * 3])
+    ref = np.array([[0.8] * 3, [0.8] * 3])
+    out, R_out = unclip(A, R, ref)
+    # A quarter inside, both axes at an edge: each axis keeps half.
+    np.testing.assert_allclose(out[0], [0.8, 1.2, -0.1, 0.1])
+    np.testing.assert_allclose(R_out[0], 0.8)
+    # Away from the edges a fallen R is not light leaving the face: unchanged.
+    np.testing.assert_allclose(out[1], A[1])
+    np.testing.assert_allclose(R_out[1], 0.2)
+
+
+def _matte(A: np.ndarray, R: float = 0.9, faces=("back",)) -> EnvironmentMatte:
+    h, w = A.shape[:2]
+    m = len(faces)
+    return EnvironmentMatte(
+        F=np.full((h, w, 3), 0.05, np.float32),
+        alpha=np.ones((h, w), np.float32),
+        R=np.full((m, h, w, 3), R, np.float32),
+        A=np.broadcast_to(A.astype(np.float32), (m, h, w, 4)).copy(),
+        residual=np.zeros((m, h, w), np.float32),
+        faces=faces,
+    )
+
+
+def _pair():
+    rng = np.random.default_rng(5)
+    edges = _rays(rng, 12, True)
+    near, far, middle = (_rect(edges, z).reshape(3, 4, 4) for z in (0.0, 200.0, 90.0))
+    return near, far, middle
+
+
+def test_joined_matte_records_depths_and_round_trips(tmp_path):
+    near, far, middle = _pair()
+    joined = join_mattes(
+        _matte(near, faces=("back", "left")), _matte(far), depths_mm=(0.0, 200.0), positions_mm=[0.02, 199.97, 90.01],
+        texels=64, middle=_matte(middle), middle_mm=90.0, perspective_mm=P,
+    )  # fmt: skip
+    assert joined.depth["depths_mm"] == [0.0, 200.0] and joined.depth["positions_mm"] == [0.02, 199.97, 90.01]
+    assert joined.beam[0].all() and joined.flip[0].all()
+    assert not joined.beam[1].any(), "the sidedrop was captured at one depth"
+    again = load_matte(save_matte(joined, tmp_path / "d.npz"))
+    assert again.depth == joined.depth
+    for name in ("A_far", "R_far", "F_far", "flip", "beam"):
+        np.testing.assert_array_equal(getattr(again, name), getattr(joined, name))
+
+
+def test_depths_that_disagree_are_flagged():
+    near, far, middle = _pair()
+    far[0, 0] = 0.0  # nothing of the face at the far depth (and the middle sees it: not light leaving)
+    far_matte = _matte(far)
+    far_matte.R[0, 1, 1] = 0.3  # R changed between the depths
+    joined = join_mattes(
+        _matte(near), far_matte, depths_mm=(0.0, 200.0), positions_mm=[0.0, 200.0], texels=64,
+        connection="flipped", middle=_matte(middle), middle_mm=90.0, perspective_mm=P,
+    )  # fmt: skip
+    flagged = joined.beam[0] == 0
+    assert flagged[1, 1] and flagged.sum() == 1
+    # Pixel (0, 0)'s light left the face by the far depth: its beam runs through the near and middle depths.
+    beyond = rectangles_at(near[0, 0], middle[0, 0], np.ones(2, bool), (0.0, 90.0), 200.0, perspective_mm=P, clip=False)
+    np.testing.assert_allclose(joined.A_far[0, 0, 0], beyond, atol=1e-6)
+    middle[2, 2] += [0.1, 0.1, 0.0, 0.0]  # the third depth far from the beam
+    joined = join_mattes(
+        _matte(near), _matte(far), depths_mm=(0.0, 200.0), positions_mm=[0.0, 200.0], texels=64,
+        middle=_matte(middle), middle_mm=90.0, perspective_mm=P,
+    )  # fmt: skip
+    assert joined.beam[0, 2, 2] == 0 and joined.beam[0].sum() == 11
+
+
+def test_a_per_pixel_connection_needs_a_third_depth():
+    near, far, _ = _pair()
+    with pytest.raises(ExtractionError, match="third depth"):
+        join_mattes(_matte(near), _matte(far), depths_mm=(0.0, 200.0), positions_mm=[0.0, 200.0], texels=64)
+
+
+def test_a_depth_matte_missing_a_member_or_with_a_bad_record_is_refused():
+    near, far, _ = _pair()
+    joined = join_mattes(
+        _matte(near), _matte(far), depths_mm=(0.0, 200.0), positions_mm=[0.0, 200.0], texels=64, connection="straight"
+    )
+    arrays = joined.arrays()
+    with pytest.raises(MatteFormatError, match="needs all of"):
+        EnvironmentMatte(**{k: v for k, v in arrays.items() if k != "flip"}, faces=joined.faces, depth=joined.depth)
+    with pytest.raises(MatteFormatError, match="depths_mm"):
+        EnvironmentMatte(**arrays, faces=joined.faces, depth={**joined.depth, "depths_mm": [5.0, 5.0]})
