@@ -3,6 +3,15 @@
 The same plan drives the real rig, the virtual rig, dry runs (list the
 commands), progress (count the captures) and resume (skip captures whose
 frames are stored, :func:`remaining`).
+
+Several backdrop depths (the seed paper's section 6): the stage moves the
+backdrop to each depth of the profile's ``stage.depths_mm`` for the
+backdrop's passes; the sidedrops, which do not move, are photographed once,
+at the first depth. The reference passes run from the first depth to the
+last, the object passes back from the last to the first, so the stage never
+travels twice between two depths and waits for the operator only once.
+A capture at a depth other than the first names it (``Capture.depth_mm``):
+its frame belongs to that depth's part of the session.
 """
 
 from __future__ import annotations
@@ -29,6 +38,8 @@ class Capture:
     face: str
     pass_: Literal["reference", "object"]
     pattern: str
+    #: The stage depth of a capture at a depth other than the session's first; None at the first.
+    depth_mm: float | None = None
 
 
 @dataclass(frozen=True)
@@ -55,7 +66,8 @@ class Move:
 
 
 Command = Union[Show, Settle, Capture, Prompt, Move]
-FrameKey = tuple[str, str, str]  # (face, pass, pattern), as the session keys frames
+#: (face, pass, pattern) as the session keys frames, and the depth in mm after them at a further depth.
+FrameKey = Union[tuple[str, str, str], tuple[str, str, str, float]]
 
 
 def capture_plan(
@@ -63,7 +75,7 @@ def capture_plan(
     faces: Sequence[tuple[str, str]],
     *,
     settle_s: float | None = None,
-    stage: tuple[str, float] | None = None,
+    stage: tuple[str, float | Sequence[float]] | None = None,
 ) -> Iterator[Command]:
     """Commands of a whole session.
 
@@ -75,35 +87,67 @@ def capture_plan(
         The backdrop first (role ``"backdrop"``), then sidedrops.
     settle_s : float, optional
         If given, a ``Settle(settle_s)`` follows every ``Show``.
-    stage : (name, position_mm), optional
-        If given, the plan starts by moving that stage there. (One depth:
-        a session of version 1 has no depth axis; several depths need a
-        format that names them.)
+    stage : (name, position_mm or positions_mm), optional
+        If given, the plan starts by moving that stage to the (first)
+        position; with several positions, the backdrop's passes are captured
+        at each (see the module notes).
 
     Yields
     ------
-    Show, Capture or Prompt
-        The reference pass (backdrop alone), an operator prompt to place the
-        object, then the object pass over every face.
+    Move, Show, Settle, Capture or Prompt
+        The reference pass (backdrop alone) at each depth, an operator
+        prompt to place the object, then the object pass: the backdrop at
+        each depth, back to the first, then the sidedrops.
+
+    Examples
+    --------
+    >>> from extraction.patterns import PatternSequence
+    >>> plan = capture_plan(PatternSequence(4), [("back", "backdrop")], stage=("stage", [0.0, 40.0]))
+    >>> [describe(c) for c in plan if not isinstance(c, (Show, Capture))]  # doctest: +NORMALIZE_WHITESPACE
+    ['move     stage to 0 mm', 'prompt   Remove the object from the rig. (object absent)',
+     'move     stage to 40 mm', 'prompt   Place the object in the rig. (object present)',
+     'move     stage to 0 mm']
     """
 
-    def shot(face: str, pass_: Literal["reference", "object"], pattern: str) -> Iterator[Command]:
+    def shot(face: str, pass_: Literal["reference", "object"], pattern: str, depth: float | None) -> Iterator[Command]:
         yield Show(face, pattern)
         if settle_s is not None:
             yield Settle(settle_s)
-        yield Capture(face, pass_, pattern)
+        yield Capture(face, pass_, pattern, depth)
 
-    if stage is not None:
-        yield Move(*stage)
+    name, positions = (None, [None]) if stage is None else (stage[0], _positions(stage[1]))
+    # Captures at the first depth are the session's own (depth_mm None).
+    depths = [(p, None if k == 0 else p) for k, p in enumerate(positions)]
+    backdrops = [f for f, role in faces if role == "backdrop"]  # the camera cannot see a sidedrop: no reference
+    at = None
+
+    def move(position: float | None) -> Iterator[Command]:
+        nonlocal at
+        if position is not None and position != at:
+            yield Move(name, position)
+        at = position
+
+    yield from move(positions[0])
     yield Prompt(REMOVE, object_present=False)
-    for name, role in faces:
-        if role == "backdrop":  # the camera cannot see a sidedrop: no reference
+    for position, depth in depths:
+        yield from move(position)
+        for face in backdrops:
             for pattern in sequence:
-                yield from shot(name, "reference", pattern.name)
+                yield from shot(face, "reference", pattern.name, depth)
     yield Prompt(PLACE, object_present=True)
-    for name, _ in faces:
-        for pattern in sequence:
-            yield from shot(name, "object", pattern.name)
+    for position, depth in reversed(depths):
+        yield from move(position)
+        for face in backdrops:
+            for pattern in sequence:
+                yield from shot(face, "object", pattern.name, depth)
+    for face, role in faces:
+        if role != "backdrop":
+            for pattern in sequence:
+                yield from shot(face, "object", pattern.name, None)
+
+
+def _positions(positions: float | Sequence[float]) -> list[float]:
+    return [float(positions)] if isinstance(positions, (int, float)) else [float(p) for p in positions]
 
 
 REMOVE = "Remove the object from the rig."
@@ -111,8 +155,10 @@ PLACE = "Place the object in the rig."
 
 
 def frame_key(capture: Capture) -> FrameKey:
-    """The session's key of the frame a Capture stores."""
-    return (capture.face, capture.pass_, capture.pattern)
+    """The session's key of the frame a Capture stores (with its depth at a depth other than the first)."""
+    if capture.depth_mm is None:
+        return (capture.face, capture.pass_, capture.pattern)
+    return (capture.face, capture.pass_, capture.pattern, capture.depth_mm)
 
 
 def remaining(plan: Iterable[Command], stored: Collection[FrameKey]) -> list[Command]:
@@ -124,12 +170,14 @@ def remaining(plan: Iterable[Command], stored: Collection[FrameKey]) -> list[Com
     * a ``Prompt`` is kept if any capture is left before the next prompt,
       so the object is where the remaining captures need it (a resumed
       object pass asks again for the object to be placed);
-    * a ``Move`` is kept if any capture is left after it.
+    * a ``Move`` is kept if any capture is left before the next move, so a
+      resumed session moves the stage straight to the depth of its first
+      missing frame (and every later move is kept).
 
     Parameters
     ----------
     plan : iterable of Command
-    stored : collection of (face, pass, pattern)
+    stored : collection of FrameKey
 
     Returns
     -------
@@ -160,9 +208,8 @@ def remaining(plan: Iterable[Command], stored: Collection[FrameKey]) -> list[Com
         head = block[0]
         if isinstance(head, (Prompt, Move)):
             later = kept[i + 1 :]
-            if isinstance(head, Prompt):  # up to the next prompt only
-                stop = next((j for j, b in enumerate(later) if isinstance(b[0], Prompt)), len(later))
-                later = later[:stop]
+            stop = next((j for j, b in enumerate(later) if isinstance(b[0], type(head))), len(later))
+            later = later[:stop]
             if not any(isinstance(b[0], Show) for b in later):
                 continue
         out.extend(block)
@@ -181,7 +228,8 @@ def describe(command: Command) -> str:
     if isinstance(command, Settle):
         return f"settle   {command.seconds:.3g} s"
     if isinstance(command, Capture):
-        return f"capture  {command.face}/{command.pass_}/{command.pattern}"
+        at = "" if command.depth_mm is None else f" at {command.depth_mm:g} mm"
+        return f"capture  {command.face}/{command.pass_}/{command.pattern}{at}"
     if isinstance(command, Prompt):
         return f"prompt   {command.message} (object {'present' if command.object_present else 'absent'})"
     if isinstance(command, Move):
