@@ -10,10 +10,23 @@ the size passes through zero). The rectangle at any depth ``z`` is the
 beam's cross-section there (:func:`rectangles_at`), the two edges'
 lines evaluated at ``z`` and sorted.
 
-The connection comes from a profile flag for every pixel (the paper), or per
-pixel from a third depth ``zm`` (the paper's future work,
-:func:`choose_connection`): the connection whose cross-section at ``zm`` is
-nearer the rectangle captured there. Where the depths disagree beyond the
+The connection (``connection=``) comes from a profile flag for every pixel
+(``"straight"``, ``"flipped"``: the paper), or per pixel:
+
+* ``"third-depth"`` (the paper's future work, :func:`choose_connection`):
+  the connection whose cross-section at a third depth ``zm`` is nearer the
+  rectangle captured there. That test needs footprints wider than a camera
+  pixel: a rectangle is never narrower than one pixel's cell, so where a
+  lens magnifies, both connections predict about the same one-cell
+  rectangle at ``zm``; on the thick lens it picked the tracer's connection
+  for under half of the pixels.
+* ``"orientation"`` (the default, :func:`orientation_flips`): a pixel's
+  footprint runs from its neighbours' on one side to theirs on the other,
+  so it turns over between two depths where the image around it does; the
+  rates come from the neighbours' centres, which resolve far less than a
+  cell. On the thick lens it agrees with the tracer for about 90% of the
+  pixels. A third depth then checks each beam (flagging the pixels it
+  misses), but does not overrule it: doing so halved the agreement there. Where the depths disagree beyond the
 noise (a rectangle empty at one depth, ``R`` changed, the third depth far
 from both connections) the pixel is flagged and keeps the nearest depth's
 rectangle (:func:`join_mattes`).
@@ -52,7 +65,7 @@ from typing import Sequence
 import numpy as np
 
 from envmatte.errors import ExtractionError
-from extraction.matte import EnvironmentMatte
+from extraction.matte import CONNECTIONS, EnvironmentMatte
 
 #: Default noise tolerance, in texels, of a third depth's rectangle edges against the beam through the other two.
 TOLERANCE_TEXELS = 2.0
@@ -155,12 +168,8 @@ def choose_connection(
         The chosen beam's largest edge distance from ``middle`` at ``zm``, in
         texture fractions: how far the third depth is from the beam.
     """
-    z0, z1, zm = depths_mm
-    errors = []
-    for flipped in (False, True):
-        guess = rectangles_at(near, far, np.full(2, flipped), (z0, z1), zm, perspective_mm=perspective_mm, clip=False)
-        gap = np.abs(guess - np.asarray(middle, np.float64))
-        errors.append(np.maximum(gap[..., 0::2], gap[..., 1::2]))
+    middle = np.asarray(middle, np.float64)
+    errors = [_gap(near, far, middle, np.full(2, f), depths_mm, perspective_mm) for f in (False, True)]
     flip = errors[1] < errors[0]
     return flip, np.where(flip, errors[1], errors[0])
 
@@ -214,6 +223,66 @@ def unclip(A: np.ndarray, R: np.ndarray, R_ref: np.ndarray, *, least: float = 0.
     return A, np.where(grow[..., None], R_ref, R)
 
 
+def orientation_flips(near: np.ndarray, far: np.ndarray, *, reach: int = 3) -> np.ndarray:
+    """Per pixel and axis, whether the image around the pixel turns over between two depths.
+
+    The centres of a pixel's neighbours along each axis (up to ``reach``
+    pixels either side, non-empty rectangles only) give, by least squares,
+    the rate at which the seen position moves per pixel; its sign at the two
+    depths differs where the footprint flips.
+
+    Parameters
+    ----------
+    near, far : (H, W, 4) float
+        One face's rectangles at the two depths.
+    reach : int
+        Neighbours used on each side.
+
+    Returns
+    -------
+    (H, W, 2) bool
+        True where flipped along columns, rows; False where a rate is 0
+        (no neighbours, or a focal point at one of the depths).
+
+    Examples
+    --------
+    >>> j = np.arange(5.0) / 10
+    >>> near = np.stack(np.broadcast_arrays(j, j + 0.1, 0.0, 0.1), axis=-1)[None]
+    >>> far = near[:, ::-1].copy()
+    >>> orientation_flips(near, far)[0, :, 0].tolist()
+    [True, True, True, True, True]
+    """
+    rates = []
+    for A in (np.asarray(near, np.float64), np.asarray(far, np.float64)):
+        valid = _nonempty(A)
+        rate = np.zeros((*A.shape[:2], 2))
+        for axis in (0, 1):
+            centre = (A[..., 2 * axis] + A[..., 2 * axis + 1]) / 2
+            along = 1 - axis  # columns vary along the image's axis 1, rows along 0
+            sxy = np.zeros(centre.shape)
+            sxx = np.zeros(centre.shape)
+            for o in (*range(-reach, 0), *range(1, reach + 1)):
+                other, other_valid = _shifted(centre, o, along), _shifted(valid, o, along)
+                ok = valid & other_valid
+                sxy += np.where(ok, o * (other - centre), 0.0)
+                sxx += np.where(ok, o * o, 0.0)
+            rate[..., axis] = np.where(sxx > 0, sxy / np.maximum(sxx, 1.0), 0.0)
+        rates.append(rate)
+    return np.sign(rates[0]) * np.sign(rates[1]) < 0
+
+
+def _shifted(a: np.ndarray, offset: int, axis: int) -> np.ndarray:
+    """``a`` moved so that entry ``i`` holds ``a[i + offset]`` along ``axis``; zero (False) past the ends."""
+    out = np.zeros_like(a)
+    n = a.shape[axis]
+    src = [slice(None)] * a.ndim
+    dst = [slice(None)] * a.ndim
+    src[axis] = slice(max(offset, 0), n + min(offset, 0))
+    dst[axis] = slice(max(-offset, 0), n + min(-offset, 0))
+    out[tuple(dst)] = a[tuple(src)]
+    return out
+
+
 def join_mattes(
     near: EnvironmentMatte,
     far: EnvironmentMatte,
@@ -221,7 +290,7 @@ def join_mattes(
     depths_mm: tuple[float, float],
     positions_mm: Sequence[float],
     texels: int,
-    connection: str = "per-pixel",
+    connection: str = "orientation",
     middle: EnvironmentMatte | None = None,
     middle_mm: float | None = None,
     perspective_mm: float | None = None,
@@ -245,8 +314,9 @@ def join_mattes(
         The positions read back, near, far (and middle): recorded.
     texels : int
         Texels per side of the moved faces' textures, for ``tolerance_texels``.
-    connection : {"per-pixel", "straight", "flipped"}
-        Per pixel from ``middle`` (needed then), or the profile's flag for all pixels.
+    connection : {"orientation", "third-depth", "straight", "flipped"}
+        Per pixel (see the module notes; ``"third-depth"`` needs ``middle``),
+        or the profile's flag for all pixels.
     middle, middle_mm : EnvironmentMatte and float, optional
         The matte of the moved faces at a third depth. With a flag it only
         flags the pixels where it disagrees.
@@ -268,7 +338,7 @@ def join_mattes(
     ------
     ExtractionError
         Naming what is wrong: mattes of other sizes, a moved face the near
-        matte lacks, a per-pixel connection without a middle depth.
+        matte lacks, an unknown connection, a third-depth connection without a middle depth.
     """
     if far.shape != near.shape or (middle is not None and middle.shape != near.shape):
         raise ExtractionError(
@@ -278,10 +348,12 @@ def join_mattes(
     missing = [f for f in far.faces if f not in near.faces]
     if missing:
         raise ExtractionError(f"the near matte lacks the face(s) captured at the far depth: {', '.join(missing)}")
-    if connection == "per-pixel" and (middle is None or middle_mm is None):
+    if connection not in CONNECTIONS:
+        raise ExtractionError(f"unknown connection {connection!r}; one of: {', '.join(CONNECTIONS)}")
+    if connection == "third-depth" and (middle is None or middle_mm is None):
         raise ExtractionError(
-            "a per-pixel connection needs a third depth: list three depths in the profile's stage.depths_mm, "
-            "or set the connection to straight or flipped"
+            "a third-depth connection needs a third depth: list three depths in the profile's stage.depths_mm, "
+            "or choose the orientation connection"
         )
     if (middle is None) != (middle_mm is None):
         raise ExtractionError("give both the middle matte and its depth, or neither")
@@ -296,16 +368,15 @@ def join_mattes(
         A1, R1 = unclip(far.A[k], far.R[k], R0)
         A_far[i], R_far[i] = A1, R1
         ok = _agree(A0, R0, A1, R1, r_tolerance)
-        chosen = flagged
+        chosen = orientation_flips(A0, A1) if connection == "orientation" else flagged
         if middle is not None:
             m = middle.face_index(face)
             zm = float(middle_mm)
             Am, Rm = unclip(middle.A[m], middle.R[m], R0)
-            if connection == "per-pixel":
+            if connection == "third-depth":
                 chosen, error = choose_connection(A0, A1, Am, (z0, z1, zm), perspective_mm=perspective_mm)
             else:
-                gap = np.abs(rectangles_at(A0, A1, chosen, (z0, z1), zm, perspective_mm=perspective_mm, clip=False) - Am)
-                error = np.maximum(gap[..., 0::2], gap[..., 1::2])
+                error = _gap(A0, A1, Am, chosen, (z0, z1, zm), perspective_mm)
             with_middle = _agree(A0, R0, Am, Rm, r_tolerance)
             ok &= with_middle & np.all(error * texels <= tolerance_texels, axis=-1)
             gone = with_middle & ~_nonempty(far.A[k]) & ~ok
@@ -330,6 +401,13 @@ def join_mattes(
         meta=dict(near.meta), direct=near.direct, A_far=A_far.astype(np.float32), R_far=R_far.astype(np.float32),
         F_far=far.F, flip=flip, beam=beam, depth=record,
     )  # fmt: skip
+
+
+def _gap(near, far, middle, flip, depths_mm, perspective_mm) -> np.ndarray:
+    """Largest edge distance per axis of the beams ``flip`` from ``middle`` at the third depth, ``(..., 2)``."""
+    z0, z1, zm = depths_mm
+    gap = np.abs(rectangles_at(near, far, flip, (z0, z1), zm, perspective_mm=perspective_mm, clip=False) - middle)
+    return np.maximum(gap[..., 0::2], gap[..., 1::2])
 
 
 def _nonempty(A: np.ndarray) -> np.ndarray:

@@ -73,7 +73,7 @@ _OPTIONAL = ("direct",)
 #: Members of a depth-corrected matte: all of them or none.
 _DEPTH = ("A_far", "R_far", "F_far", "flip", "beam")
 #: How a depth-corrected matte's beams were connected: by the profile's flag, or per pixel from a third depth.
-CONNECTIONS = ("straight", "flipped", "per-pixel")
+CONNECTIONS = ("orientation", "third-depth", "straight", "flipped")
 #: Default cap on a matte's arrays in memory: a 4096 x 4096 matte of three faces with ``direct`` is 2 GiB.
 MAX_MATTE_BYTES = 2 << 30
 MAX_FACES = 64

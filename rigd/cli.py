@@ -137,6 +137,10 @@ def _cmd_composite(args: argparse.Namespace) -> None:
     if not video:
         image_format(out, args.bit_depth)  # refuse an unknown format before the work
     matte = load_matte(args.matte)
+    if args.depth is not None:
+        from compositing.depth import matte_at_depth
+
+        matte = matte_at_depth(matte, {matte.faces[0]: args.depth})
     faces = _face_images(args)
     for name, path in faces.items():
         if name not in matte.faces:
@@ -300,6 +304,10 @@ def build_parser() -> argparse.ArgumentParser:
     comp.add_argument("--left", help="image for the left sidedrop")
     comp.add_argument("--right", help="image for the right sidedrop")
     comp.add_argument("--face", action="append", metavar="NAME=IMAGE", help="image for any other face")
+    comp.add_argument(
+        "--depth", type=float, metavar="MM",
+        help="the backdrop's stage position, for a matte captured at several depths (default: its first depth)",
+    )
     comp.add_argument(
         "-o", "--output", required=True,
         help="output image, in an existing folder: .png, .tif, .jpg (sRGB; .tif --bit-depth 32 float32 linear) or .exr "

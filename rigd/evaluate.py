@@ -9,6 +9,7 @@ same two solid photographs) are both scored by PSNR over the object's pixels.
 from __future__ import annotations
 
 import os
+from pathlib import Path
 from dataclasses import dataclass
 from typing import Mapping, Sequence
 
@@ -297,3 +298,77 @@ def accuracy_table(results: Mapping[str, list[Score]]) -> str:
         for scene, scores in results.items()
     ]
     return "\n".join([head, rule, *rows])
+
+
+@dataclass(frozen=True)
+class DepthScore:
+    """PSNR (dB over the object's pixels, mean over the smooth backgrounds) with the backdrop at a depth not captured.
+
+    ``corrected``: the depth-corrected matte of the captured depths;
+    ``there``: a matte captured at that very depth; ``single``: the matte of
+    the first depth alone, composited as if the backdrop had not moved.
+    """
+
+    depth_mm: float
+    corrected_db: float
+    there_db: float
+    single_db: float
+
+
+def evaluate_depths(
+    scene: str,
+    root: str | os.PathLike,
+    *,
+    captured_mm: Sequence[float] = (0.0, 300.0, 120.0),
+    at_mm: Sequence[float] = (60.0, 150.0, 220.0, 380.0, 450.0),
+    resolution: int = 32,
+    spp: int = 16,
+    seed: int = 0,
+):
+    """Capture ``scene`` with the backdrop at each of ``captured_mm``, join the mattes, and score it at ``at_mm``.
+
+    Each depth is a session of its own on the texture-aligned virtual rig
+    (16-bit frames through a gamma camera, stored, read back, extracted);
+    the truth at each depth of ``at_mm`` is the ray-traced light transport
+    with the backdrop there.
+
+    Returns
+    -------
+    scores : list of DepthScore
+    matte : EnvironmentMatte
+        The depth-corrected matte.
+    rig : VirtualRig
+        The rig at the first depth.
+    """
+    from compositing.depth import composite_at_depth
+    from drivers.virtual.backgrounds import SMOOTH
+    from rigd.depths import join_depths
+
+    # The backdrop alone: moved back, it would uncover the sidedrops' fronts to light the matte never saw there.
+    rig = VirtualRig(
+        scene, resolution=resolution, spp=spp, faces=("back",), camera=VirtualCamera(gamma=2.2, seed=seed), seed=seed
+    )
+    sequence = PatternSequence(resolution)
+
+    def matte_at(depth: float) -> EnvironmentMatte:
+        session = simulate_session(rig.at_depth(depth), Path(root) / f"{depth:g}mm", sequence=sequence)
+        return extract_session(session)
+
+    mattes = {float(d): matte_at(float(d)) for d in captured_mm}
+    near = mattes[float(captured_mm[0])]
+    joined = join_depths(mattes, list(mattes), texels=resolution, perspective_mm=rig.perspective_mm)
+    mask = object_mask(rig)
+    scores = []
+    for depth in at_mm:
+        there, moved = matte_at(float(depth)), rig.at_depth(float(depth))
+        dbs = []
+        for name in SMOOTH:
+            env = environments(rig.faces, resolution)[name]
+            expected = moved.ground_truth(env)
+            dbs.append([
+                psnr(composite_at_depth(joined, env, {rig.faces[0]: float(depth)}), expected, mask),
+                psnr(composite(there, env), expected, mask),
+                psnr(composite(near, env), expected, mask),
+            ])  # fmt: skip
+        scores.append(DepthScore(float(depth), *np.mean(dbs, axis=0).tolist()))
+    return scores, joined, rig

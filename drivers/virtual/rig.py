@@ -53,7 +53,7 @@ import numpy as np
 
 from drivers.virtual.camera import VirtualCamera
 from drivers.virtual.geometry import (
-    CAMERA_DISTANCE, FACES, FLAT, MM_PER_UNIT, MonitorShape, camera_rays, monitor_coordinates, view_scale,
+    BOX_HALF, CAMERA_DISTANCE, FACES, FLAT, MM_PER_UNIT, MonitorShape, camera_rays, monitor_coordinates, view_scale,
 )
 from drivers.virtual.projection import PinholeCamera
 from drivers.virtual.realism import Realism
@@ -163,6 +163,16 @@ class VirtualRig:
             scale = 1.0 if self.realism is not None else view_scale(offset, self.camera_distance)
             shapes["back"] = replace(shapes.get("back", FLAT), offset=offset, scale=scale)
         return shapes or None
+
+    @property
+    def perspective_mm(self) -> float | None:
+        """How texture fractions scale with the backdrop's depth, for :func:`extraction.depth.join_mattes`.
+
+        The texture-aligned camera's fractions are of its view, which widens
+        with distance: the pinhole's distance to the backdrop at stage 0, in
+        mm. A rig like a real one moves a monitor that keeps its size: None.
+        """
+        return (self.camera_distance + BOX_HALF) * MM_PER_UNIT if self.realism is None else None
 
     def at_depth(self, backdrop_depth_mm: float) -> "VirtualRig":
         """This rig (scene, camera, sensor, seed) with the backdrop moved to ``backdrop_depth_mm``."""

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from envmatte.errors import ExtractionError, MatteFormatError
-from extraction.depth import choose_connection, join_mattes, rectangles_at, unclip
+from extraction.depth import choose_connection, join_mattes, orientation_flips, rectangles_at, unclip
 from extraction.matte import EnvironmentMatte, load_matte, save_matte
 
 P = 1750.0  # the virtual rig's pinhole to its backdrop, mm
@@ -95,7 +95,7 @@ def test_joined_matte_records_depths_and_round_trips(tmp_path):
     near, far, middle = _pair()
     joined = join_mattes(
         _matte(near, faces=("back", "left")), _matte(far), depths_mm=(0.0, 200.0), positions_mm=[0.02, 199.97, 90.01],
-        texels=64, middle=_matte(middle), middle_mm=90.0, perspective_mm=P,
+        texels=64, connection="third-depth", middle=_matte(middle), middle_mm=90.0, perspective_mm=P,
     )  # fmt: skip
     assert joined.depth["depths_mm"] == [0.0, 200.0] and joined.depth["positions_mm"] == [0.02, 199.97, 90.01]
     assert joined.beam[0].all() and joined.flip[0].all()
@@ -123,15 +123,20 @@ def test_depths_that_disagree_are_flagged():
     middle[2, 2] += [0.1, 0.1, 0.0, 0.0]  # the third depth far from the beam
     joined = join_mattes(
         _matte(near), _matte(far), depths_mm=(0.0, 200.0), positions_mm=[0.0, 200.0], texels=64,
-        middle=_matte(middle), middle_mm=90.0, perspective_mm=P,
+        connection="third-depth", middle=_matte(middle), middle_mm=90.0, perspective_mm=P,
     )  # fmt: skip
     assert joined.beam[0, 2, 2] == 0 and joined.beam[0].sum() == 11
 
 
-def test_a_per_pixel_connection_needs_a_third_depth():
+def test_a_third_depth_connection_needs_a_third_depth():
     near, far, _ = _pair()
     with pytest.raises(ExtractionError, match="third depth"):
-        join_mattes(_matte(near), _matte(far), depths_mm=(0.0, 200.0), positions_mm=[0.0, 200.0], texels=64)
+        join_mattes(
+            _matte(near), _matte(far), depths_mm=(0.0, 200.0), positions_mm=[0.0, 200.0], texels=64,
+            connection="third-depth",
+        )  # fmt: skip
+    with pytest.raises(ExtractionError, match="unknown connection 'auto'"):
+        join_mattes(_matte(near), _matte(far), depths_mm=(0.0, 200.0), positions_mm=[0.0, 200.0], texels=64, connection="auto")
 
 
 def test_a_depth_matte_missing_a_member_or_with_a_bad_record_is_refused():
@@ -144,3 +149,14 @@ def test_a_depth_matte_missing_a_member_or_with_a_bad_record_is_refused():
         EnvironmentMatte(**{k: v for k, v in arrays.items() if k != "flip"}, faces=joined.faces, depth=joined.depth)
     with pytest.raises(MatteFormatError, match="depths_mm"):
         EnvironmentMatte(**arrays, faces=joined.faces, depth={**joined.depth, "depths_mm": [5.0, 5.0]})
+
+
+def test_the_orientation_of_the_image_around_each_pixel_gives_its_connection():
+    # An image that magnifies upright at the near depth and turns over (about a focal point) at the far one.
+    j = np.arange(9.0)
+    cells = np.stack(np.broadcast_arrays(j[None, :], j[:, None]), axis=-1)  # column, row of each pixel
+    near = np.concatenate([0.4 + 0.01 * cells, 0.4 + 0.01 * cells + 0.01], axis=-1)[..., [0, 2, 1, 3]]
+    far = near.copy()
+    far[..., :2] = 0.9 - near[..., 1::-1]  # columns reversed, rows kept
+    flips = orientation_flips(near, far)
+    assert flips[..., 0].all() and not flips[..., 1].any()
