@@ -319,13 +319,16 @@ def evaluate_depths(
     scene: str,
     root: str | os.PathLike,
     *,
-    captured_mm: Sequence[float] = (0.0, 300.0, 120.0),
+    captured_mm: Sequence[float] = (0.0, 120.0, 300.0),
     at_mm: Sequence[float] = (60.0, 150.0, 220.0, 380.0, 450.0),
     resolution: int = 32,
     spp: int = 16,
     seed: int = 0,
 ):
     """Capture ``scene`` with the backdrop at each of ``captured_mm``, join the mattes, and score it at ``at_mm``.
+
+    ``captured_mm`` is in the order of a profile's ``stage.depths_mm``: near,
+    far, or near, third, far (:func:`rigd.depths.join_depths`).
 
     Each depth is a session of its own on the texture-aligned virtual rig
     (16-bit frames through a gamma camera, stored, read back, extracted);

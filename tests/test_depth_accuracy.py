@@ -9,7 +9,7 @@ from rigd.evaluate import evaluate_depths, object_mask
 
 pytestmark = pytest.mark.slow
 
-CAPTURED = (0.0, 300.0, 120.0)
+CAPTURED = (0.0, 120.0, 300.0)  # near, third, far
 AT = (60.0, 220.0, 450.0)
 
 
