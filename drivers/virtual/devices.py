@@ -43,7 +43,10 @@ stage
     ``speed_mm_s`` (20), ``min_mm`` (0), ``max_mm`` (300) soft limits,
     ``home_mm`` (0), ``start_mm`` (``home_mm``: position at power-on),
     ``require_home`` (false: true refuses moves until ``home``);
-    ``faults``: ``fail_open``.
+    ``faults``: ``fail_open``, ``alarm_on`` (move indices: the move stops
+    half way in alarm, and the stage must be homed again). The stage moves
+    the rig's backdrop: photographs show it at the stage's position
+    (:meth:`VirtualWorld.rig_at`).
 button (the virtual operator)
     ``delay_s`` (0: time to place or remove the object), ``confirm``
     (true; false: never confirms, every prompt times out);
@@ -149,6 +152,12 @@ class OpenFaults(_Settings):
     """Faults every virtual device can inject."""
 
     fail_open: Optional[str] = Field(None, description="open() raises DeviceError with this message")
+
+
+class StageFaults(OpenFaults):
+    alarm_on: frozenset[int] = Field(
+        frozenset(), description="move indices (homing included, from 0 after open) that stop in alarm, as at a limit switch"
+    )
 
 
 class CameraFaults(OpenFaults):
@@ -293,7 +302,7 @@ class StageSettings(_Settings):
     home_mm: float = 0.0
     start_mm: Optional[float] = None
     require_home: bool = False
-    faults: OpenFaults = OpenFaults()
+    faults: StageFaults = StageFaults()
 
     @model_validator(mode="after")
     def _inside_limits(self) -> "StageSettings":
@@ -373,6 +382,9 @@ class VirtualWorld:
         self.camera_name: str | None = None
         self.sensor: VirtualCamera | RealisticSensor | None = None
         self.rig: VirtualRig | None = None
+        #: Where the stage has put the backdrop, mm (0 on a rig without a stage).
+        self.stage_mm = 0.0
+        self._at_depth: dict[float, VirtualRig] = {}
         self.events: deque[tuple[float, str, str]] = deque(maxlen=EVENTS_KEPT)
 
     @classmethod
@@ -489,6 +501,18 @@ class VirtualWorld:
                 self.rig = rig
             return self.rig
 
+    def rig_at(self, depth_mm: float) -> VirtualRig:
+        """The rig with the backdrop at ``depth_mm`` (traced once per depth)."""
+        rig = self.build_rig()
+        if depth_mm == 0.0:
+            return rig
+        with self._lock:
+            if depth_mm not in self._at_depth:
+                moved = rig.at_depth(depth_mm)
+                moved.transport, moved.empty  # noqa: B018
+                self._at_depth[depth_mm] = moved
+            return self._at_depth[depth_mm]
+
     def _read_screens(self, faces: tuple[str, ...]) -> dict[str, np.ndarray]:
         """What each registered screen of the rig has on screen now (closed ones left out: dark)."""
         n = self.texture_resolution
@@ -520,7 +544,7 @@ class VirtualWorld:
         a frame retaken (after a retry, a crash and resume) is the same frame,
         byte for byte: sessions become reproducible whatever their history.
         """
-        rig = self.build_rig()
+        rig = self.rig_at(self.stage_mm)
         live = self._read_screens(rig.faces) if self.screens else {}
         with self._lock:
             screens = {**self._screens, **live}
@@ -870,6 +894,8 @@ class VirtualStage(_VirtualDevice):
         # The current move: from, to, start time, end time (a stationary stage has t0 == t1).
         self._motion = (start, start, 0.0, 0.0)
         self.homed = False
+        self._moves = 0
+        world.stage_mm = start
 
     def position(self) -> float:
         """Current position in millimetres (between the ends while moving)."""
@@ -918,20 +944,36 @@ class VirtualStage(_VirtualDevice):
                 duration = abs(target - origin) / self.settings.speed_mm_s
                 self._motion = (origin, target, now, now + duration)
             self.world.record(self.name, f"{what} to {target:g} mm")
+            index, self._moves = self._moves, self._moves + 1
+            if index in self.settings.faults.alarm_on:
+                _sleep_until(now + min(duration, timeout) / 2)
+                with self._lock:
+                    stopped = self._at(now + duration / 2)
+                    self._motion = (stopped, stopped, 0.0, 0.0)
+                self.homed = False
+                self.world.stage_mm = stopped
+                raise DeviceError(
+                    self.name,
+                    f"ALARM: {what} to {target:g} mm stopped at {stopped:.2f} mm on a limit switch (injected fault "
+                    f"alarm_on={sorted(self.settings.faults.alarm_on)}); clear the stage's path, home it, then resume",
+                )
             if duration > timeout:
                 time.sleep(max(0.0, timeout))
                 with self._lock:
                     stopped = self._at(now + timeout)
                     self._motion = (stopped, stopped, 0.0, 0.0)
+                self.world.stage_mm = stopped
                 raise DeviceTimeout(
                     self.name,
                     f"{what} to {target:g} mm takes {duration:.2f} s at {self.settings.speed_mm_s:g} mm/s, longer than "
                     f"the {timeout:g} s timeout; stopped at {stopped:.2f} mm",
                 )
             _sleep_until(now + duration)
+            self.world.stage_mm = target
 
     def _opened(self) -> None:
         self.homed = False
+        self._moves = 0
 
 
 class VirtualOperator(_VirtualDevice):
