@@ -736,6 +736,17 @@ class VirtualCameraDevice(_VirtualDevice):
         return "texture" if self.settings.camera_model == "texture" else "camera"
 
     @property
+    def perspective_mm(self) -> float | None:
+        """How the texture frame scales with the backdrop's depth (see :attr:`VirtualRig.perspective_mm`).
+
+        The texture-aligned camera's frame is its view of the backdrop at
+        every depth (the backdrop grows with distance): the pinhole's distance
+        to the backdrop at stage 0. The realistic camera sees a monitor that
+        keeps its size: None.
+        """
+        return self.settings.build_rig(("back",), self.world.sensor).perspective_mm  # built, not traced
+
+    @property
     def response(self) -> Mapping[str, Any]:
         """The virtual sensor's response, ``{"kind": "gamma", "gamma": g, "white": w}``.
 

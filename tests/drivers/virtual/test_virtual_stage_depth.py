@@ -22,6 +22,7 @@ def test_photographs_show_the_backdrop_where_the_stage_put_it():
     np.testing.assert_array_equal(near, direct.photograph({"back": pattern}, with_object=True))
     np.testing.assert_array_equal(far, direct.at_depth(300.0).photograph({"back": pattern}, with_object=True))
     assert not np.array_equal(near, far), "the sphere's view of the backdrop changes with its depth"
+    assert rig.camera.perspective_mm == direct.perspective_mm == 1750.0
 
 
 def test_an_alarm_stops_the_move_part_way_and_unhomes_the_stage():
