@@ -66,8 +66,8 @@ class Move:
 
 
 Command = Union[Show, Settle, Capture, Prompt, Move]
-#: (face, pass, pattern) as the session keys frames, and the depth in mm after them at a further depth.
-FrameKey = Union[tuple[str, str, str], tuple[str, str, str, float]]
+#: (face, pass, pattern) as the session keys frames, and :func:`depth_key` after them at a further depth.
+FrameKey = Union[tuple[str, str, str], tuple[str, str, str, str]]
 
 
 def capture_plan(
@@ -158,7 +158,12 @@ def frame_key(capture: Capture) -> FrameKey:
     """The session's key of the frame a Capture stores (with its depth at a depth other than the first)."""
     if capture.depth_mm is None:
         return (capture.face, capture.pass_, capture.pattern)
-    return (capture.face, capture.pass_, capture.pattern, capture.depth_mm)
+    return (capture.face, capture.pass_, capture.pattern, depth_key(capture.depth_mm))
+
+
+def depth_key(depth_mm: float) -> str:
+    """The last part of a frame's key at a further depth (so ``"/".join(key)`` names it): ``"120mm"``."""
+    return f"{depth_mm:g}mm"
 
 
 def remaining(plan: Iterable[Command], stored: Collection[FrameKey]) -> list[Command]:
