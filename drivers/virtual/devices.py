@@ -968,6 +968,8 @@ class VirtualStage(_VirtualDevice):
                     f"ALARM: {what} to {target:g} mm stopped at {stopped:.2f} mm on a limit switch (injected fault "
                     f"alarm_on={sorted(self.settings.faults.alarm_on)}); clear the stage's path, home it, then resume",
                 )
+            if self.world.settings is not None and what == "the move" and duration <= timeout:
+                self.world.rig_at(target)  # traced while the stage travels, as a real rig's optics cost nothing
             if duration > timeout:
                 time.sleep(max(0.0, timeout))
                 with self._lock:
