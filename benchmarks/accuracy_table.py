@@ -9,6 +9,7 @@ seeds and settings); larger resolutions show how they scale.
 from __future__ import annotations
 
 import argparse
+import re
 import tempfile
 import time
 from pathlib import Path
@@ -94,6 +95,10 @@ def main() -> None:
             ]
             print(table)
     parts.append(FAILURES)
+    # benchmarks/depth_accuracy.py's section between its markers is kept.
+    old = Path(args.output).read_text() if Path(args.output).exists() else ""
+    depth = re.search(r"<!-- depth: .*?<!-- /depth -->", old, re.S)
+    parts += [] if depth is None else ["", depth.group(0), ""]
     atomic_write_text(args.output, "\n".join(parts))
     print(f"wrote {args.output}")
 
