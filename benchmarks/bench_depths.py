@@ -71,11 +71,10 @@ def main(argv: list[str] | None = None) -> int:
               f"depths {', '.join(f'{d:g}' for d in args.depths)} mm, {frames} frames")
         print(f"device-bound minimum: {minimum:.2f} s ({serial:.2f} s of frames, {moves:.2f} s of stage moves)")
         r = run_once(profile, True)
-    overhead = 100.0 * (r["capture"] - minimum) / minimum
-    ok = overhead < 10.0
-    print(f"capture {r['capture']:.2f} s ({overhead:+.1f}% against the minimum, {'within' if ok else 'MISSES'} the 10% "
-          f"floor); preparing {r['preparing']:.2f} s, after the last frame {r['after_last_frame']:.2f} s")
-    return 0 if ok else 1
+    overhead = 100.0 * (r["capture"] / minimum - 1.0)
+    print(f"capture {r['capture']:.2f} s: {overhead:+.1f}% against the minimum (the floor: under 10%); "
+          f"preparing {r['preparing']:.2f} s, after the last frame (extraction of every depth) {r['after_last_frame']:.2f} s")
+    return int(overhead >= 10.0)
 
 
 if __name__ == "__main__":
