@@ -11,7 +11,10 @@ backdrop: the backdrop's passes at every depth (out with the rig empty, back
 with the object), the sidedrops once. The device-bound minimum is that of
 ``bench_session.py`` for this plan (every show, settle, trigger, exposure
 and download) plus every stage move at the stage's speed; the capture's
-overhead against it should stay under 10 %. Exits 1 if it does not.
+overhead against it should stay under 10 % (exits 1 if not). The pipelined
+bound (each download hidden behind the next frame, moves included) is the
+least any engine can spend: every frame of a depth is stored before the
+stage moves, so each move costs one download more than that.
 """
 
 from __future__ import annotations
@@ -64,15 +67,17 @@ def main(argv: list[str] | None = None) -> int:
                {"show_s": 0.010, "settle_s": 0.050, "trigger_s": 0.005, "exposure_s": 0.033, "download_s": 0.060}.items()}
     with tempfile.TemporaryDirectory() as tmp:
         profile = with_stage(make_profile(args.resolution, args.spp, latency, Path(tmp) / "sessions"), args.depths, args.speed)
-        serial, _, frames = bounds(profile, latency)
+        serial, piped, frames = bounds(profile, latency)
         moves = move_seconds(profile, args.speed)
-        minimum = serial + moves
+        minimum, least = serial + moves, piped + moves
         print(f"virtual rig: {profile.camera.settings['scene']}, {args.resolution} texels, {len(profile.monitors)} faces, "
               f"depths {', '.join(f'{d:g}' for d in args.depths)} mm, {frames} frames")
-        print(f"device-bound minimum: {minimum:.2f} s ({serial:.2f} s of frames, {moves:.2f} s of stage moves)")
+        print(f"device-bound minimum: {minimum:.2f} s ({serial:.2f} s of frames, {moves:.2f} s of stage moves); "
+              f"pipelined bound (downloads hidden): {least:.2f} s")
         r = run_once(profile, True)
     overhead = 100.0 * (r["capture"] / minimum - 1.0)
-    print(f"capture {r['capture']:.2f} s: {overhead:+.1f}% against the minimum (the floor: under 10%); "
+    print(f"capture {r['capture']:.2f} s: {overhead:+.1f}% against the minimum (the floor: under 10%), "
+          f"{100.0 * (r['capture'] / least - 1.0):+.1f}% against the pipelined bound; "
           f"preparing {r['preparing']:.2f} s, after the last frame (extraction of every depth) {r['after_last_frame']:.2f} s")
     return int(overhead >= 10.0)
 
