@@ -82,10 +82,11 @@ from rigd.calibrations import session_response
 from rigd.downloads import FrameStorage, InFlight
 from rigd.face_extraction import FaceExtractor
 from rigd.frame_checks import FrameChecker
-from rigd.plan import Capture, Command, Move, Prompt, Settle, Show, capture_plan, counts, frame_key, remaining
+from rigd.plan import Capture, Command, Move, Prompt, Settle, Show, capture_plan, counts, depth_key, frame_key, remaining
 from rigd.pool import extraction_settings, make_executor
 from rigd.profile import RigProfile
-from rigd.session import rig_faces
+from rigd.extract import join_session_depths
+from rigd.session import DepthsEntry, rig_faces
 from rigd.states import ACTIVE, FINAL, State, StateMachine, Transition
 from rigd.store import (
     Event, EventLog, EventStream, SessionStore, StoredSession, find_session, fingerprint, last_state, storing,
@@ -313,7 +314,7 @@ def full_plan(profile: RigProfile) -> list[Command]:
     faces = [(f.name, f.role) for f in rig_faces([m.role for m in profile.monitors])]
     stage = None
     if profile.stage is not None:
-        stage = ("stage", profile.stage.depths_mm[0])
+        stage = ("stage", profile.stage.depths_mm)
     return list(capture_plan(sequence_of(profile), faces, settle_s=profile.timing.settle_s, stage=stage))
 
 
@@ -333,7 +334,7 @@ def dry_run(
     source = store.reference_source(fingerprint(profile)) if profile.storage.reuse_reference else None
     if source is None:
         return plan
-    return remaining(plan, {k for k in source.stored() if k[1] == "reference"})
+    return remaining(plan, {k for k in source.stored() if k[1] == "reference" and len(k) == 3})
 
 
 def plan_summary(plan: list[Command]) -> str:
@@ -471,6 +472,8 @@ class Engine:
         # Faces lit now; None until the first Show, when nothing is known about the screens.
         self._lit: set[str] | None = None
         self._homed = False
+        self._stage_mm: float | None = None  # read back after each Move
+        self._stage_at: dict[tuple, float | None] = {}
         self._retaking = False
         self._patterns: dict[str, np.ndarray] = {}
         self._screens: dict[tuple[str, str], dict[str, np.ndarray | None]] = {}
@@ -638,7 +641,7 @@ class Engine:
                     store=self._store_frame, check=check, shape=self.frame_shape, dtype=self.frame_dtype,
                 )
             self.events.publish(
-                "plan", frames_total=sum(len(k) for k in self._face_keys.values()), frames_done=len(self.stored.stored())
+                "plan", frames_total=sum(isinstance(c, Capture) for c in plan), frames_done=len(self.stored.stored())
             )
             for command in todo:
                 self._check_requests()
@@ -649,7 +652,7 @@ class Engine:
             self.machine.transition(State.REGISTERING)
             self._register()
             self.machine.transition(State.EXTRACTING)
-            matte = self._extractor.finish()
+            matte = join_session_depths(self.stored.session, self._extractor.finish(), extraction_settings(self.profile.extraction))
             paths = self._save(matte)
             self.machine.transition(State.DONE, matte=str(paths["matte"]))
             return paths
@@ -680,9 +683,10 @@ class Engine:
         )
         self.status.session = str(self.stored.root)
         if self.profile.stage is not None and len(self.profile.stage.depths_mm) > 1:
-            # Session format 1 has no depth axis; the other depths need format 2.
-            self.stored.record("depths_skipped", captured=self.profile.stage.depths_mm[0], skipped=self.profile.stage.depths_mm[1:])
-            log.warning("only the first stage depth (%s mm) is captured", self.profile.stage.depths_mm[0])
+            self.stored.session.set_depths(DepthsEntry(
+                depths_mm=self.profile.stage.depths_mm, connection=self.profile.stage.connection,
+                perspective_mm=getattr(self._devices.camera, "perspective_mm", None),
+            ))  # fmt: skip
         if self.profile.storage.reuse_reference:
             source = self.store.reference_source(fingerprint(self.profile), exclude=self.stored.root)
             if source is not None:
@@ -705,11 +709,15 @@ class Engine:
 
     def _register(self) -> None:
         """Check the session is complete. Registration into the texture frame is the identity in format 1."""
-        missing = self.stored.session.missing_frames()
+        session = self.stored.session
+        missing = session.missing_frames()
+        for depth in session.further_depths():
+            other = session.at_depth(depth)
+            expected = other.missing_frames() if other is not None else [(session.backdrop, p, q.name) for p in ("reference", "object") for q in self.sequence]
+            missing += [(*key, depth_key(depth)) for key in expected]
         if missing:
-            face, pass_, pattern = missing[0]
             raise SessionFormatError(
-                f"the plan ran but {len(missing)} frame(s) are missing, the first {face}/{pass_}/{pattern}; resume to take them"
+                f"the plan ran but {len(missing)} frame(s) are missing, the first {'/'.join(missing[0])}; resume to take them"
             )
         self.stored.record("registered", frame=self.stored.session.manifest.frame)
 
@@ -835,8 +843,11 @@ class Engine:
 
     def _store_frame(self, cmd: Capture, image: np.ndarray, fields: dict[str, Any]) -> None:
         """The storage worker's sink: store a checked frame durably (its event counts it), then start its face's extraction."""
-        self.stored.store_frame(cmd.face, cmd.pass_, cmd.pattern, image, **fields)
-        if self._face_complete(cmd.face) and self._extractor is not None:
+        self.stored.store_frame(
+            cmd.face, cmd.pass_, cmd.pattern, image, depth_mm=cmd.depth_mm, stage_mm=self._stage_at.get(frame_key(cmd)), **fields
+        )
+        # A further depth's frames are extracted with the session (join_session_depths), not face by face.
+        if cmd.depth_mm is None and self._face_complete(cmd.face) and self._extractor is not None:
             self._extractor.submit(cmd.face)
 
     # -- handlers ---------------------------------------------------------------------
@@ -886,6 +897,7 @@ class Engine:
         if self._run_start is None:
             self._run_start = time.monotonic()
         self._shots[key] = list(self._shot)
+        self._stage_at[key] = self._stage_mm  # where the stage was when this frame was exposed
         with self._status_lock:
             self.status.frame = "/".join(key)
         camera = self._devices.camera
@@ -986,10 +998,14 @@ class Engine:
         if stage is None:
             raise DeviceError(cmd.stage, "the plan moves the stage, but the rig has none")
         timeout = self.timing.capture_timeout_s
+        # Every frame of this depth stored (and retaken) before the stage leaves it.
+        self._sync(drain=True)
         if not self._homed:
             stage.home(timeout=timeout)
             self._homed = True
         stage.move_to(cmd.position_mm, timeout=timeout)
+        self._stage_mm = float(stage.position())  # read back: stored with every frame taken here
+        self.stored.record("moved", stage=cmd.stage, to_mm=cmd.position_mm, at_mm=self._stage_mm)
 
 
 # -- entry points ---------------------------------------------------------------------

@@ -17,7 +17,9 @@ from extraction.frame import CameraFrame
 from extraction.matte import EnvironmentMatte
 from extraction.patterns import FIRST_SOLID, SECOND_SOLID
 from extraction.settings import ExtractionSettings
-from rigd.session import REGISTRATION_REPORT, Session
+from envmatte.errors import MissingFrameError
+from rigd.depths import join_depths
+from rigd.session import REGISTRATION_REPORT, Session, depth_dir
 
 
 def load_face(session: Session, face: str, patterns: Sequence[str] | None = None) -> FacePhotos:
@@ -140,4 +142,41 @@ def extract_session(
         executor=executor,
     )
     matte.meta["session"] = {"path": str(session.root), "rig": session.manifest.rig}
-    return matte
+    return join_session_depths(session, matte, settings, executor=executor)
+
+
+def join_session_depths(
+    session: Session,
+    near: EnvironmentMatte,
+    settings: ExtractionSettings | None = None,
+    *,
+    executor: Executor | None = None,
+) -> EnvironmentMatte:
+    """``near`` (the matte of the session's own, first depth) joined with its further depths' mattes.
+
+    A session of one depth gives ``near`` back. Each further depth's session
+    (the backdrop alone) is extracted here, registered first if it is in
+    the camera's frame; the stage positions recorded are the median read
+    back over each depth's frames.
+    """
+    depths = session.manifest.depths
+    if depths is None:
+        return near
+    first = depths.depths_mm[0]
+    mattes, positions = {first: near}, [session.stage_position(first)]
+    for depth in depths.depths_mm[1:]:
+        other = session.at_depth(depth)
+        if other is None:
+            raise MissingFrameError(
+                f"{session.root}: nothing was captured at {depth:g} mm (its folder {depth_dir(depth)} is missing); "
+                "resume the session to take it"
+            )
+        faces = face_photos(other)
+        mattes[depth] = extract_matte(
+            other.sequence, faces, settings or ExtractionSettings(), frame=camera_frame(other, faces[0]), executor=executor
+        )
+        positions.append(other.stage_position(depth))
+    return join_depths(
+        mattes, positions, texels=session.sequence.resolution, connection=depths.connection,
+        perspective_mm=depths.perspective_mm,
+    )  # fmt: skip

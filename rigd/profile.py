@@ -163,7 +163,22 @@ class PatternConfig(_Strict):
 
 
 class StageConfig(DriverConfig):
-    depths_mm: list[Millimetres] = Field(min_length=1, max_length=1000, description="backdrop positions to capture at, in millimetres")
+    depths_mm: list[Millimetres] = Field(
+        min_length=1, max_length=3,
+        description="backdrop positions to capture at, in millimetres: one, or near and far (and a third between)",
+    )
+    connection: Literal["orientation", "third-depth", "straight", "flipped"] = Field(
+        "orientation",
+        description="how each pixel's rectangles at two depths are joined: per pixel from the image's orientation "
+        "or from the third depth, or the same for every pixel (flipped: a focal point between the depths)",
+    )
+
+    @field_validator("depths_mm")
+    @classmethod
+    def _distinct(cls, depths: list[float]) -> list[float]:
+        if len(set(depths)) != len(depths):
+            raise ValueError("the depths must differ from one another")
+        return depths
 
 
 class ButtonConfig(DriverConfig):

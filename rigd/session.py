@@ -7,6 +7,8 @@ Layout (documented for technicians in ``docs/session-format.md``)::
       back/reference/solid-0.png         backdrop alone, pattern solid-0
       back/object/stripe-x-8.png         object in front of the backdrop
       left/object/solid-0.png            object, the left sidedrop lit
+      depth-120mm/                       the backdrop at a further stage depth (format 3):
+        manifest.json, back/...            a session of its own, the backdrop alone
 
 A frame is written (atomically) before the manifest that lists it, and the
 manifest is rewritten atomically after each frame, so after a crash the
@@ -107,13 +109,34 @@ class FrameEntry(_Strict):
     pattern: str
     path: SessionPath
     sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+    #: The stage's position read back when the frame was taken, mm (version 3; None: no stage).
+    stage_mm: Optional[float] = None
+
+
+class DepthsEntry(_Strict):
+    """A session captured with the backdrop at several stage depths (version 3).
+
+    The first depth's frames are the session's own; each further depth's
+    are a session of their own, the backdrop alone, in :func:`depth_dir`.
+    """
+
+    depths_mm: list[float] = Field(min_length=2, max_length=3)
+    #: How each pixel's two rectangles are joined (extraction.depth.join_mattes).
+    connection: Literal["orientation", "third-depth", "straight", "flipped"] = "orientation"
+    #: How texture fractions scale with depth (extraction.depth); None for a monitor that keeps its size.
+    perspective_mm: Optional[float] = Field(None, gt=0)
+
+
+def depth_dir(depth_mm: float) -> str:
+    """The folder, inside a session, of the backdrop's frames at a further depth: ``depth-120mm``."""
+    return f"depth-{depth_mm:g}mm"
 
 
 class Manifest(_Strict):
     """``manifest.json``: the contract between a rig (or a renderer) and extraction."""
 
     format: Literal["envmatte-session"] = FORMAT
-    version: Literal[1, 2] = VERSION
+    version: Literal[1, 2, 3] = VERSION
     created: str
     #: "texture": photographs are already in the backdrop's texture frame
     #: (pixel (i, j) sees backdrop cell (i, j)). "camera" (version 2): raw
@@ -128,11 +151,15 @@ class Manifest(_Strict):
     #: inside the session and the SHA-256 of its bytes.
     registration: Optional[StoredFile] = None
     rig: dict[str, Any] = {}
+    #: The stage depths of a session captured at several (version 3).
+    depths: Optional[DepthsEntry] = None
 
     @model_validator(mode="after")
     def _frame_needs_version_2(self) -> "Manifest":
         if self.version == 1 and self.frame != "texture":
             raise ValueError("camera-frame photographs need version 2 of the session format")
+        if self.version < 3 and (self.depths is not None or any(f.stage_mm is not None for f in self.frames)):
+            raise ValueError("stage depths and positions need version 3 of the session format")
         if self.registration is not None and self.frame != "camera":
             raise ValueError("only a camera-frame session has a registration")
         return self
@@ -377,12 +404,16 @@ class Session:
 
     # -- frames ----------------------------------------------------------------
 
-    def add_frame(self, face: str, pass_: Pass, pattern: str, image: np.ndarray) -> FrameEntry:
-        """Store a photograph, then list it in the manifest (both atomically)."""
+    def add_frame(
+        self, face: str, pass_: Pass, pattern: str, image: np.ndarray, *, stage_mm: float | None = None
+    ) -> FrameEntry:
+        """Store a photograph, then list it in the manifest (both atomically), with the stage's position."""
         rel = frame_path(face, pass_, pattern)
         dest = make_folders(self.root, f"{face}/{pass_}") / f"{pattern}.png"
         digest = write_png(dest, image)
-        entry = FrameEntry(face=face, pass_=pass_, pattern=pattern, path=rel, sha256=digest)
+        entry = FrameEntry(face=face, pass_=pass_, pattern=pattern, path=rel, sha256=digest, stage_mm=stage_mm)
+        if stage_mm is not None:
+            self.manifest.version = 3
         self._frames[(face, pass_, pattern)] = entry
         self.manifest.frames = list(self._frames.values())
         self._write_manifest()
@@ -452,6 +483,40 @@ class Session:
         if self._frames.pop((face, pass_, pattern), None) is not None:
             self.manifest.frames = list(self._frames.values())
             self._write_manifest()
+
+    # -- several stage depths (version 3) ----------------------------------------
+
+    def set_depths(self, depths: DepthsEntry) -> None:
+        """Record that the backdrop is captured at ``depths`` (the first this directory's own)."""
+        self.manifest.version = 3
+        self.manifest.depths = depths
+        self._write_manifest()
+
+    def further_depths(self) -> list[float]:
+        """The depths after the first, mm (none for a session of one depth)."""
+        return [] if self.manifest.depths is None else list(self.manifest.depths.depths_mm[1:])
+
+    def at_depth(self, depth_mm: float, *, create: bool = False) -> "Session | None":
+        """The session of the backdrop's frames at a further depth; None if it has none yet (unless ``create``)."""
+        if depth_mm not in self.further_depths():
+            raise SessionFormatError(
+                f"{self.root / MANIFEST}: the session has no further depth {depth_mm:g} mm; it has "
+                + (", ".join(f"{d:g}" for d in self.further_depths()) or "none")
+            )
+        root = self.root / depth_dir(depth_mm)
+        if (root / MANIFEST).exists():
+            return Session.open(root)
+        if not create:
+            return None
+        m = self.manifest
+        return Session.create(
+            root, sequence=self.sequence, faces=[m.faces[0]], response=m.response, frame=m.frame, rig={"depth_mm": depth_mm}
+        )
+
+    def stage_position(self, default: float) -> float:
+        """The median stage position its frames were taken at, mm; ``default`` when none was read back."""
+        positions = [f.stage_mm for f in self.manifest.frames if f.stage_mm is not None]
+        return float(np.median(positions)) if positions else float(default)
 
     def update_rig(self, **fields: Any) -> None:
         """Add provenance to the manifest's ``rig`` (rewritten atomically)."""

@@ -43,6 +43,7 @@ from pydantic import ValidationError
 from envmatte.atomic import atomic_write_text
 from envmatte.errors import EnvMatteError, SessionFormatError, StateError, StorageError
 from rigd.profile import RigProfile
+from rigd.plan import depth_key
 from rigd.session import MANIFEST, Frame, FrameEntry, Pass, Session, open_inside, read_inside, rig_faces
 from rigd.states import ACTIVE, State
 
@@ -286,9 +287,14 @@ class StoredSession:
     def name(self) -> str:
         return self.session.root.name
 
-    def stored(self) -> set[tuple[str, str, str]]:
-        """Keys (face, pass, pattern) of the frames stored so far."""
-        return {(f.face, f.pass_, f.pattern) for f in self.session.manifest.frames}
+    def stored(self) -> set[tuple]:
+        """Keys (face, pass, pattern) of the frames stored so far, and (face, pass, pattern, depth) at further depths."""
+        keys: set[tuple] = {(f.face, f.pass_, f.pattern) for f in self.session.manifest.frames}
+        for depth in self.session.further_depths():
+            other = self.session.at_depth(depth)
+            if other is not None:
+                keys |= {(f.face, f.pass_, f.pattern, depth_key(depth)) for f in other.manifest.frames}
+        return keys
 
     def state(self) -> State | None:
         return last_state(EventLog.read(self.root / EVENTS))
@@ -299,11 +305,20 @@ class StoredSession:
     def record(self, kind: str, **fields: Any) -> dict[str, Any]:
         return self.events.append(kind, **fields)
 
-    def store_frame(self, face: str, pass_: Pass, pattern: str, image: np.ndarray, **fields: Any) -> FrameEntry:
-        """Store a photograph durably, then log it; return only when all of that is on disk."""
+    def store_frame(
+        self, face: str, pass_: Pass, pattern: str, image: np.ndarray, *, depth_mm: float | None = None,
+        stage_mm: float | None = None, **fields: Any,
+    ) -> FrameEntry:
+        """Store a photograph durably (at a further depth in that depth's session), then log it; return only when all of that is on disk."""
         with storing(self.root):
-            entry = self.session.add_frame(face, pass_, pattern, image)
-        self.events.append("frame", face=face, **{"pass": pass_}, pattern=pattern, path=entry.path, sha256=entry.sha256, **fields)
+            target = self.session if depth_mm is None else self.session.at_depth(depth_mm, create=True)
+            entry = target.add_frame(face, pass_, pattern, image, stage_mm=stage_mm)
+        where = {} if depth_mm is None else {"depth_mm": depth_mm}
+        if stage_mm is not None:
+            where["stage_mm"] = stage_mm
+        self.events.append(
+            "frame", face=face, **{"pass": pass_}, pattern=pattern, path=entry.path, sha256=entry.sha256, **where, **fields
+        )
         return entry
 
     # -- exclusive access --------------------------------------------------------

@@ -584,8 +584,14 @@ def test_the_stage_is_homed_and_moved_to_the_first_depth_before_capturing(tmp_pa
     result = run(profile, rig)
     assert result.state is S.DONE and rig.stage.at == 12.5
     assert result.executed[0] == Move("stage", 12.5)
-    skipped = next(e for e in events(result.session) if e["kind"] == "depths_skipped")
-    assert skipped["skipped"] == [40.0]  # a version-1 session has one depth
+    # Out to the far depth with the rig empty, back with the object: every frame knows where the stage was.
+    assert [c.position_mm for c in result.executed if isinstance(c, Move)] == [12.5, 40.0, 12.5]
+    from rigd.session import Session
+
+    session = Session.open(result.session)
+    assert session.manifest.depths.depths_mm == [12.5, 40.0]
+    assert all(f.stage_mm == 12.5 for f in session.manifest.frames)
+    assert all(f.stage_mm == 40.0 for f in session.at_depth(40.0).manifest.frames)
 
 
 def test_resume_takes_again_a_stored_frame_that_was_damaged(tmp_path):
