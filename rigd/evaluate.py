@@ -9,7 +9,6 @@ same two solid photographs) are both scored by PSNR over the object's pixels.
 from __future__ import annotations
 
 import os
-from pathlib import Path
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -336,8 +335,7 @@ def evaluate_depths(
     sequence = PatternSequence(resolution)
 
     def matte_at(depth: float) -> EnvironmentMatte:
-        session = simulate_session(rig.at_depth(depth), Path(root) / f"{depth:g}mm", sequence=sequence)
-        return extract_session(session)
+        return load_matte(simulate(rig.at_depth(depth), Path(root) / f"{depth:g}mm", sequence=sequence).matte)
 
     mattes = {float(d): matte_at(float(d)) for d in captured_mm}
     near = mattes[float(captured_mm[0])]
