@@ -15,7 +15,10 @@
 # camera       settings applied before every session: ISO, shutter (a fraction
 #              as a string), aperture (f-number); vendor_id/product_id pick the
 #              camera when several are attached (optional).
-# stage        depths_mm: the backdrop positions captured, in millimetres from home.
+# stage        depths_mm: the backdrop positions captured, in millimetres from home:
+#              near and far (and a third between), joined into a depth-corrected
+#              matte; connection (orientation, third-depth, straight, flipped)
+#              says how each pixel's two rectangles are joined.
 # button       a USB HID foot pedal: its ids and which bit of which report byte
 #              is the press.
 

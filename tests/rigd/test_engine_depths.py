@@ -9,6 +9,7 @@ import numpy as np
 from compositing.depth import composite_at_depth
 from extraction.matte import load_matte
 from rigd.engine import Engine, resume_session
+from rigd.extract import extract_session
 from rigd.plan import Capture, Move
 from rigd.profile import load_profile
 from rigd.session import Session, depth_dir
@@ -50,6 +51,10 @@ def test_every_frame_records_the_stage_position_and_the_matte_joins_the_depths(t
     assert matte.depth["perspective_mm"] == 1750.0 and matte.beam[0].any()
     env = {"back": np.random.default_rng(0).uniform(0, 1, (RES, RES, 3)).astype(np.float32)}
     assert np.isfinite(composite_at_depth(matte, env, {"back": 30.0})).all()
+    # rigctl extract joins the depths the same way.
+    again = extract_session(session)
+    assert again.depth == matte.depth
+    np.testing.assert_array_equal(again.A_far, matte.A_far)
 
 
 def test_a_stage_alarm_between_depths_leaves_a_resumable_session_that_resumes_there(tmp_path):
