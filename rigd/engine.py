@@ -595,11 +595,17 @@ class Engine:
         removed = self.stored.remove_temporaries()
         if removed:
             self.stored.record("cleanup", removed=removed)
-        for key, why in self.stored.session.damaged_frames():
-            # A frame that cannot be used is taken again rather than failing extraction on every resume.
-            self.stored.session.forget_frame(*key)
-            self.stored.record("frame_dropped", frame="/".join(key), reason=why)
-            log.warning("frame %s %s; it will be taken again", "/".join(key), why)
+        session = self.stored.session
+        parts = [(session, ())] + [
+            (other, (depth_key(d),)) for d in session.further_depths() if (other := session.at_depth(d)) is not None
+        ]
+        for part, suffix in parts:
+            for key, why in part.damaged_frames():
+                # A frame that cannot be used is taken again rather than failing extraction on every resume.
+                part.forget_frame(*key)
+                name = "/".join((*key, *suffix))
+                self.stored.record("frame_dropped", frame=name, reason=why)
+                log.warning("frame %s %s; it will be taken again", name, why)
         if state in (None, State.IDLE):  # no state recorded (laid out by hand, or older): as failed
             self.machine = StateMachine(State.FAILED, hooks=[self._on_transition])
         else:

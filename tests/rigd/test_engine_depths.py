@@ -76,3 +76,20 @@ def test_a_stage_alarm_between_depths_leaves_a_resumable_session_that_resumes_th
     assert captures[0].depth_mm == 60.0
     assert len(Session.open(result.session).manifest.frames) == near + sum(c.depth_mm is None for c in captures)
     assert load_matte(result.session / "matte.npz").depth is not None
+
+
+def test_a_damaged_frame_at_a_further_depth_is_taken_again_on_resume(tmp_path):
+    profile = _profile(tmp_path)
+    engine = Engine(profile)
+    # Pause once the reference pass at the far depth has begun.
+    engine.progress = lambda status: status.frames_done == 14 and engine.request_pause()
+    paused = engine.run()
+    assert paused.state is State.PAUSED, paused.error
+    far = Session.open(paused.session).at_depth(60.0)
+    damaged = far.manifest.frames[0]
+    (far.root / damaged.path).write_bytes(b"not a png")
+    done = resume_session(paused.session, profile=profile)
+    assert done.state is State.DONE, done.error
+    dropped = [e for e in _events(paused.session) if e["kind"] == "frame_dropped"]
+    assert [e["frame"] for e in dropped] == [f"back/{damaged.pass_}/{damaged.pattern}/60mm"]
+    assert not Session.open(paused.session).at_depth(60.0).damaged_frames()
