@@ -26,6 +26,7 @@ from drivers.virtual.devices import (
     VirtualWorld,
 )
 from drivers.virtual.rig import VirtualRig
+from envmatte.frame_code import margin_rows
 from drivers.virtual.scenes import scene_names
 from extraction.patterns import PatternSequence
 from extraction.settings import ExtractionSettings
@@ -54,10 +55,13 @@ def virtual_profile(
     """
     n = sequence.resolution
     s = settings or ExtractionSettings()
+    below = margin_rows(n) if sequence.frame_code else 0  # the backdrop's margin, where the frame code is drawn
     return RigProfile.model_validate({
         "name": "virtual",
         "object": rig.scene.name,
-        "monitors": [{"role": face, "driver": "virtual", "resolution": [n, n]} for face in rig.faces],
+        "monitors": [
+            {"role": face, "driver": "virtual", "resolution": [n, n + below], "region": [0, 0, n, n]} for face in rig.faces
+        ],
         "camera": {"driver": "virtual", "calibration": "none" if calibration is None else str(calibration)},
         "button": {"driver": "virtual"},
         "patterns": {
@@ -91,7 +95,10 @@ def rig_devices(rig: VirtualRig) -> Callable[[RigProfile], RigDevices]:
 
     def open_devices(profile: RigProfile) -> RigDevices:
         world = VirtualWorld()
-        displays = {m.role: VirtualDisplay(f"{m.role} monitor", world, m.role, DisplaySettings()) for m in profile.monitors}
+        displays = {
+            m.role: VirtualDisplay(f"{m.role} monitor", world, m.role, DisplaySettings(monitor=m.model_dump(include={"resolution", "region"})))
+            for m in profile.monitors
+        }
         camera = VirtualCameraDevice("camera", world, settings)
         world.sensor, world.rig = rig.camera, rig
         devices = RigDevices(displays=displays, camera=camera, button=VirtualOperator("operator", world, OperatorSettings()))
