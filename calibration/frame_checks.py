@@ -6,7 +6,8 @@ Two checks, both pure functions of linear photographs:
   (:func:`read_code`);
 * **alignment** of the backdrop's object photographs, against the reference
   photograph of the same pattern over the pixels the object leaves alone
-  (:func:`background_mask`, :func:`disagreement`): a camera or monitor
+  (:func:`background_mask`, :func:`disagreement`), beyond the noise
+  measured on the backdrop (:func:`backdrop_noise`): a camera or monitor
   knocked by a texel changes every stripe edge there.
 
 Reading the code
@@ -33,9 +34,16 @@ import numpy as np
 
 from envmatte.errors import FrameMismatch
 from envmatte.frame_code import CELLS, cell_size, code_box, decode
+from extraction.coverage import noise_level
 
 #: Of each code cell only the middle is read: this fraction of its side is left off at each edge.
 INSET = 0.25
+
+#: Standard deviations of the difference of two photographs beyond which a pixel disagrees.
+SIGMAS = 5.0
+
+#: Fewer lit row triples than this and the backdrop's noise is not measured on its own.
+MIN_MEASURED = 50
 
 
 def locate_backdrop(white: np.ndarray, resolution: int, *, camera: str = "camera") -> tuple[np.ndarray, np.ndarray]:
@@ -151,10 +159,59 @@ def read_code(photo: np.ndarray, u: np.ndarray, v: np.ndarray, resolution: int, 
     return CodeReading(value, contrast, why)
 
 
+def backdrop_noise(white: np.ndarray, black: np.ndarray) -> float:
+    """The camera noise on the lit backdrop, from its reference photographs of the two solids.
+
+    The noise of the photographs the alignment check compares: measured, as
+    :func:`~extraction.coverage.noise_level` does, by second differences
+    along rows, but only where three neighbours all see the lit monitor, on
+    the white solid (shot noise makes it the noisiest level), and in the
+    noisiest channel. Over a whole camera-frame photograph the median is
+    the dark room's, which is quieter: on a 64 x 48 camera the backdrop's
+    noise is half as large again.
+
+    Parameters
+    ----------
+    white, black : (H, W, 3) float
+        Linear reference photographs of ``solid-0`` and ``solid-1``.
+
+    Returns
+    -------
+    float
+        Standard deviation of one photograph's noise; that of the whole
+        photograph where too little of the backdrop is lit to measure it.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> black = np.zeros((60, 80, 3)); white = black.copy(); white[10:50, 20:60] = 0.9
+    >>> noisy = white + rng.normal(0, 0.001, white.shape); noisy[10:50, 20:60] += rng.normal(0, 0.01, (40, 40, 3))
+    >>> round(backdrop_noise(noisy, black), 3), round(noise_level(noisy), 3)
+    (0.01, 0.002)
+    """
+    white = np.asarray(white, np.float64)
+    lit = _lit(white, black)
+    triples = lit[:, :-2] & lit[:, 1:-1] & lit[:, 2:]
+    if triples.sum() < MIN_MEASURED:
+        return noise_level(white)
+    d = np.diff(white, n=2, axis=1)[triples]
+    mad = np.median(np.abs(d - np.median(d, axis=0)), axis=0)
+    return float(np.max(mad) * 1.4826 / np.sqrt(6.0))
+
+
+def _lit(white: np.ndarray, black: np.ndarray) -> np.ndarray:
+    """Pixels that see the lit monitor: brighter in white than in black by half the backdrop's usual contrast."""
+    contrast = (np.asarray(white, np.float64) - np.asarray(black, np.float64)).max(axis=-1)
+    return contrast > 0.5 * np.percentile(contrast, 99)
+
+
 def background_mask(
     objects: tuple[np.ndarray, np.ndarray], references: tuple[np.ndarray, np.ndarray], *, threshold: float, margin: int = 2
 ) -> np.ndarray:
-    """Pixels that see the backdrop straight past the object, from the two solids.
+    """Backdrop pixels that the object leaves alone, from the two solids.
+
+    Only pixels that see the lit monitor count: the room around it shows
+    the same in every pattern and so says nothing about alignment.
 
     Parameters
     ----------
@@ -174,11 +231,39 @@ def background_mask(
         differs |= np.any(np.abs(np.asarray(obj) - np.asarray(ref)) > threshold, axis=-1)
     size = 2 * margin + 1
     grown = cv2.dilate(differs.astype(np.uint8), np.ones((size, size), np.uint8)) > 0
-    return ~grown
+    return ~grown & _lit(*references)
 
 
-def disagreement(photo: np.ndarray, reference: np.ndarray, mask: np.ndarray, *, threshold: float) -> float:
-    """Fraction of ``mask`` pixels where ``photo`` and ``reference`` differ by more than ``threshold``.
+@dataclass(frozen=True)
+class Alignment:
+    """How an object photograph of the backdrop compares with its reference.
+
+    Attributes
+    ----------
+    disagreeing : int
+        Pixels of the mask where the two differ beyond the noise.
+    pixels : int
+        Pixels in the mask.
+    """
+
+    disagreeing: int
+    pixels: int
+
+    @property
+    def fraction(self) -> float:
+        """Disagreeing pixels as a fraction of the mask (0 for an empty mask)."""
+        return self.disagreeing / self.pixels if self.pixels else 0.0
+
+
+def disagreement(photo: np.ndarray, reference: np.ndarray, mask: np.ndarray, *, noise: float, floor: float = 0.0) -> Alignment:
+    """Where ``photo`` and ``reference`` differ by more than their noise allows, over ``mask``.
+
+    A pixel disagrees where any channel of the difference exceeds
+    :data:`SIGMAS` times its standard deviation (``sqrt(2) * noise``: both
+    photographs are noisy), and ``floor``. For Gaussian noise that is about
+    two pixels in a million (three channels), so an aligned photograph of a
+    few hundred backdrop pixels shows none; a photograph shifted by a
+    texel disagrees along every stripe edge.
 
     Parameters
     ----------
@@ -187,14 +272,15 @@ def disagreement(photo: np.ndarray, reference: np.ndarray, mask: np.ndarray, *, 
         the same pattern.
     mask : (H, W) bool
         From :func:`background_mask`.
+    noise : float
+        One photograph's noise on the backdrop (:func:`backdrop_noise`).
+    floor : float
+        Differences up to this always agree (the coverage threshold's floor).
 
     Returns
     -------
-    float
-        0 for an aligned photograph up to noise; a photograph shifted by a
-        texel disagrees along every stripe edge.
+    Alignment
     """
-    if not mask.any():
-        return 0.0
+    threshold = max(floor, SIGMAS * np.sqrt(2.0) * noise)
     differs = np.any(np.abs(np.asarray(photo)[mask] - np.asarray(reference)[mask]) > threshold, axis=-1)
-    return float(differs.mean())
+    return Alignment(int(differs.sum()), int(mask.sum()))

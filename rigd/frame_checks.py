@@ -26,7 +26,7 @@ import threading
 
 import numpy as np
 
-from calibration.frame_checks import background_mask, disagreement, locate_backdrop, read_code
+from calibration.frame_checks import backdrop_noise, background_mask, disagreement, locate_backdrop, read_code
 from calibration.photometry import linearize
 from envmatte.errors import FrameMismatch
 from extraction.coverage import coverage_threshold, noise_level
@@ -36,16 +36,26 @@ from extraction.settings import ExtractionSettings
 from rigd.plan import Capture
 from rigd.session import Session
 
-#: A backdrop photograph of the object may disagree with its reference on
-#: at most this fraction of the pixels the object leaves alone (noise stays
-#: far below it; a shift of one texel crosses it on every stripe edge).
+#: A backdrop photograph of the object is misaligned where it disagrees with
+#: its reference beyond the noise (:func:`calibration.frame_checks.disagreement`)
+#: on more than this fraction of the lit backdrop the object leaves alone
+#: and on at least :data:`MIN_DISAGREEING` pixels. The noise alone reaches
+#: neither; a shift of one texel crosses both on every stripe edge.
 #: Known limit: "left alone" is judged from the two solids, so a clear part
 #: of the object that dims the backdrop by less than the coverage threshold
 #: but shifts it (a thick, tilted, anti-reflection coated plate: n = 1.1 in
-#: the virtual rig; plain glass loses 8% and is left out) disagrees on 3 to
-#: 16% and is taken for a knocked camera until the retries run out
-#: (tests/rigd/test_frame_checks.py, the plate scenes).
+#: the virtual rig; plain glass loses 8% and is left out) disagrees on 10 to
+#: 40% and is taken for a knocked camera; such a session needs
+#: ``capture.check_alignment: false`` (tests/rigd/test_frame_checks.py, the plate scenes).
 MISALIGNED = 0.005
+
+#: Fewer disagreeing pixels than this are never a shift, however small the
+#: backdrop: one stripe edge of a shifted photograph runs across the whole
+#: backdrop, tens of pixels on the smallest useful camera, while the chance
+#: that noise alone reaches this many on a backdrop of a million pixels is
+#: below one in a thousand (about two in a million per pixel,
+#: :data:`calibration.frame_checks.SIGMAS`).
+MIN_DISAGREEING = 10
 
 
 class FrameChecker:
@@ -68,7 +78,7 @@ class FrameChecker:
         self._names = [p.name for p in session.sequence]
         self._coordinates: tuple[np.ndarray, np.ndarray] | None = None
         self._mask: np.ndarray | None = None
-        self._threshold: float | None = None
+        self._noise = 0.0
         self._lock = threading.Lock()
 
     def __call__(self, cmd: Capture, image: np.ndarray) -> None:
@@ -99,12 +109,13 @@ class FrameChecker:
             mask = self._background()
             if mask is not None:
                 reference = linearize(self.session.read_frame(cmd.face, "reference", cmd.pattern), self.session.manifest.response)
-                off = disagreement(photo, reference, mask, threshold=self._threshold)
-                if off > MISALIGNED:
+                off = disagreement(photo, reference, mask, noise=self._noise, floor=self.eps)
+                if off.disagreeing >= MIN_DISAGREEING and off.fraction > MISALIGNED:
                     raise FrameMismatch(
                         self.camera,
-                        f"frame {name} disagrees with its reference on {100 * off:.1f}% of the pixels the object "
-                        "leaves alone: the camera or the monitor moved (check the mounts); taking it again",
+                        f"frame {name} disagrees with its reference on {100 * off.fraction:.1f}% ({off.disagreeing}) "
+                        "of the backdrop's pixels the object leaves alone: the camera or the monitor moved "
+                        "(check the mounts); taking it again",
                     )
 
     def _frame_of(self, value: int) -> str:
@@ -139,6 +150,7 @@ class FrameChecker:
                 if not all(session.has_frame(*k) for k in keys):
                     return None
                 obj, ref = ([linearize(session.read_frame(*k), session.manifest.response) for k in keys[i : i + 2]] for i in (0, 2))
-                self._threshold = coverage_threshold(self.eps, noise_level(ref[0]))
-                self._mask = background_mask(tuple(obj), tuple(ref), threshold=self._threshold)
+                self._noise = backdrop_noise(*ref)
+                threshold = coverage_threshold(self.eps, noise_level(ref[0]))
+                self._mask = background_mask(tuple(obj), tuple(ref), threshold=threshold)
             return self._mask

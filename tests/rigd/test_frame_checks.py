@@ -14,10 +14,11 @@ import json
 import numpy as np
 import pytest
 
-from calibration.frame_checks import background_mask, disagreement, locate_backdrop, read_code
+from calibration.frame_checks import backdrop_noise, background_mask, disagreement, locate_backdrop, read_code
 from calibration.photometry import linearize
 from drivers.virtual.camera import VirtualCamera
 from drivers.virtual.geometry import box, rotation
+from drivers.virtual.realism import PRESETS
 from drivers.virtual.rig import VirtualRig
 from drivers.virtual.scenes import Dielectric, Scene, SceneObject
 from extraction.coverage import coverage_threshold, noise_level
@@ -26,7 +27,8 @@ from extraction.matte import load_matte
 from extraction.patterns import PatternSequence
 from envmatte.errors import ProfileError
 from rigd.engine import Engine
-from rigd.frame_checks import MISALIGNED
+from rigd.evaluate import evaluate_scene
+from rigd.frame_checks import MIN_DISAGREEING, MISALIGNED
 from rigd.profile import load_profile
 from rigd.session import Session
 from rigd.states import State
@@ -155,5 +157,20 @@ def test_a_clear_plate_behind_the_silhouette_shifts_the_stripes_the_alignment_ch
     (white, white_ref), (black, black_ref) = shots("solid-0"), shots("solid-1")
     threshold = coverage_threshold(0.03, noise_level(white_ref))
     mask = background_mask((white, black), (white_ref, black_ref), threshold=threshold)
-    worst = max(disagreement(*shots(p.name), mask, threshold=threshold) for p in sequence.stripes("x"))
-    assert (worst > MISALIGNED) is alarm, worst
+    noise = backdrop_noise(white_ref, black_ref)
+    worst = max((disagreement(*shots(p.name), mask, noise=noise, floor=0.03) for p in sequence.stripes("x")), key=lambda a: a.fraction)
+    assert (worst.fraction > MISALIGNED and worst.disagreeing >= MIN_DISAGREEING) is alarm, worst
+
+
+def test_a_small_coarse_camera_frame_session_raises_no_false_alarm(tmp_path):
+    """The noise on the lit backdrop, not the dark room's, sets what disagrees.
+
+    At 32 texels on a 64 x 48 camera with every imperfection on, the room's
+    quieter pixels made the measured noise half the backdrop's, so ten or so
+    backdrop pixels of every stripe photograph crossed it (0.5 to 0.7%), the
+    same again on each retake, and the session failed.
+    """
+    evaluate_scene("glass-sphere", tmp_path / "s", resolution=32, spp=2, seed=2, realism=PRESETS["realistic"],
+                   camera_shape=(48, 64), calibrated=True)
+    lines = (tmp_path / "s" / "events.jsonl").read_text().splitlines()
+    assert not [e for e in map(json.loads, lines) if e["kind"] == "retry"]
