@@ -18,6 +18,11 @@
 # stage        depths_mm: the backdrop positions captured, in millimetres from home.
 # button       a USB HID foot pedal: its ids and which bit of which report byte
 #              is the press.
+# capture      check_alignment: each backdrop photograph of the object is compared
+#              with its reference and taken again where a knocked camera or
+#              monitor shows; false for an object that shifts the backdrop
+#              without dimming it (a coated, tilted plate). The frame code is
+#              read either way.
 
 name: lab-3monitor
 
@@ -76,6 +81,9 @@ timing:
   capture_timeout_s: 10.0
   retries: 2
   prompt_timeout_s: 3600.0
+
+capture:
+  check_alignment: true
 
 extraction:
   executor: process

@@ -632,7 +632,10 @@ class Engine:
                     self._extractor.submit(face)
             if self._devices is not None:
                 camera = self._devices.camera
-                check = FrameChecker(self.stored.session, camera.name, eps=self.profile.extraction.eps) if self.check_frames else None
+                check = FrameChecker(
+                    self.stored.session, camera.name, eps=self.profile.extraction.eps,
+                    alignment=self.profile.capture.check_alignment,
+                ) if self.check_frames else None
                 self._storage = FrameStorage(
                     camera, self.timing.capture_timeout_s, self.max_pending,
                     store=self._store_frame, check=check, shape=self.frame_shape, dtype=self.frame_dtype,

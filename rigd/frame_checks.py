@@ -44,8 +44,8 @@ from rigd.session import Session
 #: Known limit: "left alone" is judged from the two solids, so a clear part
 #: of the object that dims the backdrop by less than the coverage threshold
 #: but shifts it (a thick, tilted, anti-reflection coated plate: n = 1.1 in
-#: the virtual rig; plain glass loses 8% and is left out) disagrees on 10 to
-#: 40% and is taken for a knocked camera; such a session needs
+#: the virtual rig; plain glass loses 8% and is left out) disagrees on 3 to
+#: 17% and is taken for a knocked camera; such a session needs
 #: ``capture.check_alignment: false`` (tests/rigd/test_frame_checks.py, the plate scenes).
 MISALIGNED = 0.005
 
@@ -68,12 +68,17 @@ class FrameChecker:
         The camera's name, for messages.
     eps : float
         The coverage threshold's floor (the camera noise may raise it).
+    alignment : bool
+        Check the backdrop's object photographs against their references
+        (the profile's ``capture.check_alignment``); the frame code is read
+        either way.
     """
 
-    def __init__(self, session: Session, camera: str, *, eps: float = ExtractionSettings().eps) -> None:
+    def __init__(self, session: Session, camera: str, *, eps: float = ExtractionSettings().eps, alignment: bool = True) -> None:
         self.session = session
         self.camera = camera
         self.eps = eps
+        self.alignment = alignment
         self._faces = [f.name for f in session.faces]
         self._names = [p.name for p in session.sequence]
         self._coordinates: tuple[np.ndarray, np.ndarray] | None = None
@@ -105,7 +110,7 @@ class FrameChecker:
                     f"frame {name} shows the code of {self._frame_of(reading.value)}, not its own "
                     "(a stale, repeated or swapped photograph); taking it again",
                 )
-        if cmd.pass_ == "object" and cmd.face == self._faces[0] and cmd.pattern.startswith("stripe-"):
+        if self.alignment and cmd.pass_ == "object" and cmd.face == self._faces[0] and cmd.pattern.startswith("stripe-"):
             mask = self._background()
             if mask is not None:
                 reference = linearize(self.session.read_frame(cmd.face, "reference", cmd.pattern), self.session.manifest.response)

@@ -134,6 +134,17 @@ class TimingConfig(_Strict):
     prompt_timeout_s: float = Field(3600.0, gt=0, le=7 * 86400, description="longest to wait for the operator")
 
 
+class CaptureConfig(_Strict):
+    """How each photograph is checked before it is stored (rigd/frame_checks.py)."""
+
+    check_alignment: bool = Field(
+        True,
+        description="compare each backdrop photograph of the object with its reference where the object leaves the "
+        "backdrop alone, and take it again where they disagree (a knocked camera or monitor); false for an object "
+        "that shifts the backdrop without dimming it, such as a coated tilted plate (the frame code is read either way)",
+    )
+
+
 class PatternConfig(_Strict):
     resolution: int = Field(512, ge=2, le=16384, description="pattern texels per side")
     levels: int = Field(0, ge=0, le=16, description="Gray-code levels per axis; 0 = one-texel resolution")
@@ -213,6 +224,7 @@ class RigProfile(_Strict):
     monitors: list[MonitorConfig] = Field(min_length=1)
     camera: CameraConfig
     timing: TimingConfig = TimingConfig()
+    capture: CaptureConfig = CaptureConfig()
     patterns: PatternConfig = PatternConfig()
     stage: Optional[StageConfig] = None
     button: Optional[ButtonConfig] = None

@@ -74,12 +74,13 @@ def virtual_profile(
     })
 
 
-def rig_devices(rig: VirtualRig) -> Callable[[RigProfile], RigDevices]:
+def rig_devices(rig: VirtualRig, *, faults: dict[str, Any] | None = None) -> Callable[[RigProfile], RigDevices]:
     """``open_devices`` for the engine: opens virtual displays, camera and operator that photograph ``rig``.
 
     The world photographs ``rig`` itself (traced once, its sensor and exposure
     as given) instead of one built from camera settings; those settings only
-    say what the camera device reports (its frame, exposure and seed).
+    say what the camera device reports (its frame, exposure and seed), and
+    the ``faults`` it injects (:class:`~drivers.virtual.devices.CameraFaults`).
     """
     realistic = rig.realism is not None
     h, w = rig.shape
@@ -91,6 +92,7 @@ def rig_devices(rig: VirtualRig) -> Callable[[RigProfile], RigDevices]:
         exposure=rig.camera.exposure,
         seed=rig.seed,
         camera_model="realistic" if realistic else "texture",
+        faults=faults or {},
     )
 
     def open_devices(profile: RigProfile) -> RigDevices:

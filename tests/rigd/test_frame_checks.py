@@ -29,8 +29,9 @@ from envmatte.errors import ProfileError
 from rigd.engine import Engine
 from rigd.evaluate import evaluate_scene
 from rigd.frame_checks import MIN_DISAGREEING, MISALIGNED
-from rigd.profile import load_profile
+from rigd.profile import CaptureConfig, load_profile
 from rigd.session import Session
+from rigd.simulate import rig_devices, virtual_profile
 from rigd.states import State
 
 from .conftest import write_profile
@@ -174,3 +175,24 @@ def test_a_small_coarse_camera_frame_session_raises_no_false_alarm(tmp_path):
                    camera_shape=(48, 64), calibrated=True)
     lines = (tmp_path / "s" / "events.jsonl").read_text().splitlines()
     assert not [e for e in map(json.loads, lines) if e["kind"] == "retry"]
+
+
+def plate_session(tmp_path, *, check_alignment, faults=None):
+    """A camera-frame session of the coated plate (n = 1.1) on the realistic camera, run by the engine."""
+    plate = SceneObject(box((0.0, 0.0, 0.0), (0.2, 0.2, 0.15), rotation((0.0, 1.0, 0.0), 35.0)), Dielectric(1.1))
+    rig = VirtualRig(Scene("plate", "a coated plate, turned", (plate,)), CAMERA["resolution"][::-1], texture_resolution=RES,
+                     spp=1, realism=PRESETS["realistic"])
+    profile = virtual_profile(rig, tmp_path, sequence=PatternSequence(RES, frame_code=True))
+    profile = profile.model_copy(update={"capture": CaptureConfig(check_alignment=check_alignment)})
+    return Engine(profile, open_devices=rig_devices(rig, faults=faults), directory=tmp_path / "s").run()
+
+
+def test_a_coated_plate_needs_the_alignment_check_off_and_keeps_the_code(tmp_path):
+    """The plate shifts the backdrop as a knocked camera would: with the check, every retake disagrees again."""
+    failed = plate_session(tmp_path / "on", check_alignment=True)
+    assert failed.state is State.FAILED and "disagrees with its reference" in str(failed.error)
+    result = plate_session(tmp_path / "off", check_alignment=False, faults={"swap_on": [2 * J + 3]})
+    assert result.state is State.DONE, result.error
+    retries = events(result, "retry")
+    assert len(retries) == 2 and "shows the code of left/stripe-x-3" in retries[0]["error"], [r["error"] for r in retries]
+    assert load_profile(write_profile(tmp_path, capture={"check_alignment": False})).capture.check_alignment is False

@@ -101,6 +101,7 @@ def test_every_default():
                       "resolution": (8, 8), "region": None}],
         "camera": {"driver": "c", "settings": {}, "calibration": "none", "calibration_max_age_days": 30.0},
         "timing": {"settle_s": 0.2, "capture_timeout_s": 10.0, "retries": 2, "prompt_timeout_s": 3600.0},
+        "capture": {"check_alignment": True},
         "patterns": {"resolution": 512, "levels": 0, "solid_colors": ((1.0, 1.0, 1.0), (0.0, 0.0, 0.0)),
                      "stripe_colors": ((1.0, 0.0, 1.0), (0.0, 1.0, 0.0)), "frame_code": False},
         "stage": None,
