@@ -177,14 +177,31 @@ def test_a_small_coarse_camera_frame_session_raises_no_false_alarm(tmp_path):
     assert not [e for e in map(json.loads, lines) if e["kind"] == "retry"]
 
 
+def session_of(tmp_path, rig, sequence, *, check_alignment=True, faults=None):
+    """A session of ``rig`` run by the engine on virtual devices, ``faults`` injected by its camera."""
+    profile = virtual_profile(rig, tmp_path, sequence=sequence)
+    profile = profile.model_copy(update={"capture": CaptureConfig(check_alignment=check_alignment)})
+    return Engine(profile, open_devices=rig_devices(rig, faults=faults), directory=tmp_path / "s").run()
+
+
+@pytest.mark.parametrize("faults, why", [
+    ({"shift_on": {12 + 4: [1.0, 0.0]}}, "disagrees with its reference"),  # one camera pixel, 1.3 texels
+    ({"stale_on": [12 + 5]}, "disagrees with its reference"),  # no frame code at 32 texels
+], ids=["shifted", "stale"])
+def test_a_small_coarse_camera_frame_session_still_catches_a_bad_frame(tmp_path, faults, why):
+    rig = VirtualRig("glass-sphere", (48, 64), texture_resolution=32, spp=2, seed=2, realism=PRESETS["realistic"])
+    result = session_of(tmp_path, rig, PatternSequence(32), faults=faults)
+    assert result.state is State.DONE, result.error
+    (retry,) = events(result, "retry")
+    assert why in retry["error"]
+
+
 def plate_session(tmp_path, *, check_alignment, faults=None):
-    """A camera-frame session of the coated plate (n = 1.1) on the realistic camera, run by the engine."""
+    """A camera-frame session of the coated plate (n = 1.1) on the realistic camera."""
     plate = SceneObject(box((0.0, 0.0, 0.0), (0.2, 0.2, 0.15), rotation((0.0, 1.0, 0.0), 35.0)), Dielectric(1.1))
     rig = VirtualRig(Scene("plate", "a coated plate, turned", (plate,)), CAMERA["resolution"][::-1], texture_resolution=RES,
                      spp=1, realism=PRESETS["realistic"])
-    profile = virtual_profile(rig, tmp_path, sequence=PatternSequence(RES, frame_code=True))
-    profile = profile.model_copy(update={"capture": CaptureConfig(check_alignment=check_alignment)})
-    return Engine(profile, open_devices=rig_devices(rig, faults=faults), directory=tmp_path / "s").run()
+    return session_of(tmp_path, rig, PatternSequence(RES, frame_code=True), check_alignment=check_alignment, faults=faults)
 
 
 def test_a_coated_plate_needs_the_alignment_check_off_and_keeps_the_code(tmp_path):
