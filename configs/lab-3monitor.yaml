@@ -21,6 +21,11 @@
 #              says how each pixel's two rectangles are joined.
 # button       a USB HID foot pedal: its ids and which bit of which report byte
 #              is the press.
+# capture      check_alignment: each backdrop photograph of the object is compared
+#              with its reference and taken again where a knocked camera or
+#              monitor shows; false for an object that shifts the backdrop
+#              without dimming it (a coated, tilted plate). The frame code is
+#              read either way.
 
 name: lab-3monitor
 
@@ -79,6 +84,9 @@ timing:
   capture_timeout_s: 10.0
   retries: 2
   prompt_timeout_s: 3600.0
+
+capture:
+  check_alignment: true
 
 extraction:
   executor: process

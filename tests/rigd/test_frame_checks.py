@@ -14,10 +14,11 @@ import json
 import numpy as np
 import pytest
 
-from calibration.frame_checks import background_mask, disagreement, locate_backdrop, read_code
+from calibration.frame_checks import backdrop_noise, background_mask, disagreement, locate_backdrop, read_code
 from calibration.photometry import linearize
 from drivers.virtual.camera import VirtualCamera
 from drivers.virtual.geometry import box, rotation
+from drivers.virtual.realism import PRESETS
 from drivers.virtual.rig import VirtualRig
 from drivers.virtual.scenes import Dielectric, Scene, SceneObject
 from extraction.coverage import coverage_threshold, noise_level
@@ -26,9 +27,11 @@ from extraction.matte import load_matte
 from extraction.patterns import PatternSequence
 from envmatte.errors import ProfileError
 from rigd.engine import Engine
-from rigd.frame_checks import MISALIGNED
-from rigd.profile import load_profile
+from rigd.evaluate import evaluate_scene
+from rigd.frame_checks import MIN_DISAGREEING, MISALIGNED
+from rigd.profile import CaptureConfig, load_profile
 from rigd.session import Session
+from rigd.simulate import rig_devices, virtual_profile
 from rigd.states import State
 
 from .conftest import write_profile
@@ -155,5 +158,58 @@ def test_a_clear_plate_behind_the_silhouette_shifts_the_stripes_the_alignment_ch
     (white, white_ref), (black, black_ref) = shots("solid-0"), shots("solid-1")
     threshold = coverage_threshold(0.03, noise_level(white_ref))
     mask = background_mask((white, black), (white_ref, black_ref), threshold=threshold)
-    worst = max(disagreement(*shots(p.name), mask, threshold=threshold) for p in sequence.stripes("x"))
-    assert (worst > MISALIGNED) is alarm, worst
+    noise = backdrop_noise(white_ref, black_ref)
+    worst = max((disagreement(*shots(p.name), mask, noise=noise, floor=0.03) for p in sequence.stripes("x")), key=lambda a: a.fraction)
+    assert (worst.fraction > MISALIGNED and worst.disagreeing >= MIN_DISAGREEING) is alarm, worst
+
+
+def test_a_small_coarse_camera_frame_session_raises_no_false_alarm(tmp_path):
+    """The noise on the lit backdrop, not the dark room's, sets what disagrees.
+
+    At 32 texels on a 64 x 48 camera with every imperfection on, the room's
+    quieter pixels made the measured noise half the backdrop's, so ten or so
+    backdrop pixels of every stripe photograph crossed it (0.5 to 0.7%), the
+    same again on each retake, and the session failed.
+    """
+    evaluate_scene("glass-sphere", tmp_path / "s", resolution=32, spp=2, seed=2, realism=PRESETS["realistic"],
+                   camera_shape=(48, 64), calibrated=True)
+    lines = (tmp_path / "s" / "events.jsonl").read_text().splitlines()
+    assert not [e for e in map(json.loads, lines) if e["kind"] == "retry"]
+
+
+def session_of(tmp_path, rig, sequence, *, check_alignment=True, faults=None):
+    """A session of ``rig`` run by the engine on virtual devices, ``faults`` injected by its camera."""
+    profile = virtual_profile(rig, tmp_path, sequence=sequence)
+    profile = profile.model_copy(update={"capture": CaptureConfig(check_alignment=check_alignment)})
+    return Engine(profile, open_devices=rig_devices(rig, faults=faults), directory=tmp_path / "s").run()
+
+
+@pytest.mark.parametrize("faults, why", [
+    ({"shift_on": {12 + 4: [1.0, 0.0]}}, "disagrees with its reference"),  # one camera pixel, 1.3 texels
+    ({"stale_on": [12 + 5]}, "disagrees with its reference"),  # no frame code at 32 texels
+], ids=["shifted", "stale"])
+def test_a_small_coarse_camera_frame_session_still_catches_a_bad_frame(tmp_path, faults, why):
+    rig = VirtualRig("glass-sphere", (48, 64), texture_resolution=32, spp=2, seed=2, realism=PRESETS["realistic"])
+    result = session_of(tmp_path, rig, PatternSequence(32), faults=faults)
+    assert result.state is State.DONE, result.error
+    (retry,) = events(result, "retry")
+    assert why in retry["error"]
+
+
+def plate_session(tmp_path, *, check_alignment, faults=None):
+    """A camera-frame session of the coated plate (n = 1.1) on the realistic camera."""
+    plate = SceneObject(box((0.0, 0.0, 0.0), (0.2, 0.2, 0.15), rotation((0.0, 1.0, 0.0), 35.0)), Dielectric(1.1))
+    rig = VirtualRig(Scene("plate", "a coated plate, turned", (plate,)), CAMERA["resolution"][::-1], texture_resolution=RES,
+                     spp=1, realism=PRESETS["realistic"])
+    return session_of(tmp_path, rig, PatternSequence(RES, frame_code=True), check_alignment=check_alignment, faults=faults)
+
+
+def test_a_coated_plate_needs_the_alignment_check_off_and_keeps_the_code(tmp_path):
+    """The plate shifts the backdrop as a knocked camera would: with the check, every retake disagrees again."""
+    failed = plate_session(tmp_path / "on", check_alignment=True)
+    assert failed.state is State.FAILED and "disagrees with its reference" in str(failed.error)
+    result = plate_session(tmp_path / "off", check_alignment=False, faults={"swap_on": [2 * J + 3]})
+    assert result.state is State.DONE, result.error
+    retries = events(result, "retry")
+    assert len(retries) == 2 and "shows the code of left/stripe-x-3" in retries[0]["error"], [r["error"] for r in retries]
+    assert load_profile(write_profile(tmp_path, capture={"check_alignment": False})).capture.check_alignment is False
