@@ -57,6 +57,25 @@ can read the arrays; :func:`load_matte` also checks CRCs, shapes, dtypes and
 ranges. Version 3 added ``model``, ``footprint`` and the depth members;
 versions 1 (no ``direct``) and 2 still load.
 
+The compact form (version 4, ``save_matte(..., compact=True)``) stores per
+pixel only what its model uses, and :func:`load_matte` reads it back into
+the same dense matte, bit for bit. ``pixels`` (``(ceil(H W / 8),) uint8``,
+:func:`numpy.packbits` of the flat pixel order) marks the pixels that store
+``F`` and ``alpha`` (and ``F_far``); ``entries`` (``(m, ceil(H W / 8))
+uint8``) marks per face the pixels that store ``R`` and ``A`` (and
+``footprint``, ``A_far``, ``R_far``, ``flip``, ``beam``). Those members then
+hold only the marked values: ``F (n, 3)``, ``alpha (n,)``, ``R (e, 3)``,
+``A (e, 4)``, ..., the entries face after face, each face's in pixel order;
+every other value is 0. A pixel or entry is marked where any of its values
+is not 0, so an extracted matte's background pixels store nothing, its
+opaque ones ``F`` and ``alpha``, its box and Gaussian ones ``R``, ``A`` (and
+the footprint code) of the faces they use. ``residual`` (the confidence map,
+nonzero at every pixel), ``direct`` (where the backdrop is seen, at every
+pixel) and ``model`` stay dense. ``meta.json`` declares the counts,
+``"compact": {"pixels": n, "entries": [e_0, ..., e_m-1]}``; the loader
+checks them against the image's size before reading and against the marks
+after, and bounds the dense matte it builds by ``max_bytes`` too.
+
 :func:`load_matte` bounds its memory before it decompresses or allocates
 anything: the file must be a regular file, the zip may hold only these
 members, stored or deflated, and each ``.npy`` member's declared size and
@@ -77,16 +96,24 @@ from envmatte.npyzip import NpyZipFormat, read_npy_zip, write_npy_zip
 
 FORMAT = "envmatte"
 VERSION = 3
+#: The compact form's version (module notes); dense mattes are still written as :data:`VERSION`.
+COMPACT_VERSION = 4
 #: Versions this software reads: 1 had no ``direct`` member, 2 no ``model``, ``footprint`` or depth members.
-READABLE = (1, 2, 3)
+READABLE = (1, 2, 3, 4)
 _ARRAYS = ("F", "alpha", "R", "A", "residual")
 _OPTIONAL = ("direct", "model", "footprint")
 #: Members of a depth-corrected matte: all of them or none.
 _DEPTH = ("A_far", "R_far", "F_far", "flip", "beam")
 #: How a depth-corrected matte's beams were connected: by the profile's flag, or per pixel from a third depth.
 CONNECTIONS = ("orientation", "third-depth", "straight", "flipped")
+#: Members the compact form stores at marked pixels, and at marked entries of each face.
+_PIXEL = ("F", "alpha", "F_far")
+_ENTRY = ("R", "A", "footprint", "A_far", "R_far", "flip", "beam")
+#: The compact form's marks.
+_MARKS = ("pixels", "entries")
 #: Members of another dtype than float32.
-_DTYPES = {"model": np.dtype(np.uint8), "footprint": np.dtype(np.uint8)}
+_DTYPES = {"model": np.dtype(np.uint8), "footprint": np.dtype(np.uint8), "pixels": np.dtype(np.uint8),
+           "entries": np.dtype(np.uint8)}  # fmt: skip
 #: Codes of the ``model`` member.
 BACKGROUND, OPAQUE, BOX, GAUSSIAN = 0, 1, 2, 3
 #: Added to a ``model`` code where no model explains the pixel's photographs.
@@ -243,29 +270,66 @@ def check_depth_record(record: object, faces: list) -> list[str]:
     return problems
 
 
-def save_matte(matte: EnvironmentMatte, path: str | os.PathLike) -> Path:
-    """Write ``matte`` atomically to ``path`` (conventionally ``*.npz``)."""
+def save_matte(matte: EnvironmentMatte, path: str | os.PathLike, *, compact: bool = False) -> Path:
+    """Write ``matte`` atomically to ``path`` (conventionally ``*.npz``).
+
+    ``compact=True`` writes the compact form (version 4, module notes),
+    which :func:`load_matte` reads back into the same matte exactly; else
+    the dense form (version 3), which older software reads too.
+    """
     header = {
         "format": FORMAT,
-        "version": VERSION,
+        "version": COMPACT_VERSION if compact else VERSION,
         "faces": list(matte.faces),
         "shape": list(matte.shape),
         "meta": matte.meta,
     }
     if matte.depth is not None:
         header["depth"] = matte.depth
-    return write_npy_zip(path, header, matte.arrays())
+    arrays = matte.arrays()
+    if compact:
+        arrays, header["compact"] = _compacted(arrays, len(matte.faces))
+    return write_npy_zip(path, header, arrays)
+
+
+def _nonzero(a: np.ndarray, rows: int) -> np.ndarray:
+    """``(rows,) bool``: where a row of ``a`` (split into ``rows`` along its first axes) has a bit set, -0.0 too."""
+    return np.ascontiguousarray(a).view(np.uint8).reshape(rows, -1).any(axis=1)
+
+
+def _compacted(arrays: dict[str, np.ndarray], m: int) -> tuple[dict[str, np.ndarray], dict]:
+    """The compact form's members and its ``meta.json`` counts (module notes)."""
+    h, w = arrays["alpha"].shape
+    n = h * w
+    pixel = np.zeros(n, bool)
+    entry = np.zeros(m * n, bool)
+    for name, a in arrays.items():
+        if name in _PIXEL:
+            pixel |= _nonzero(a, n)
+        elif name in _ENTRY:
+            entry |= _nonzero(a, m * n)
+    out = {name: a for name, a in arrays.items() if name not in _PIXEL + _ENTRY}
+    out["pixels"] = np.packbits(pixel)
+    out["entries"] = np.packbits(entry.reshape(m, n), axis=1)
+    for name, a in arrays.items():
+        if name in _PIXEL:
+            out[name] = a.reshape(n, *a.shape[2:])[pixel]
+        elif name in _ENTRY:
+            out[name] = a.reshape(m * n, *a.shape[3:])[entry]
+    counts = {"pixels": int(pixel.sum()), "entries": entry.reshape(m, n).sum(axis=1).tolist()}
+    return out, counts
 
 
 def load_matte(path: str | os.PathLike, *, max_bytes: int = MAX_MATTE_BYTES) -> EnvironmentMatte:
-    """Read a matte written by :func:`save_matte`, refusing anything damaged.
+    """Read a matte written by :func:`save_matte`, dense or compact, refusing anything damaged.
 
     Parameters
     ----------
     path : path
         The matte file (a regular file, not a device or pipe).
     max_bytes : int
-        Largest total size of the arrays to load (default 2 GiB).
+        Largest total size of the arrays to load (default 2 GiB), those in
+        the file and, for a compact one, the dense matte built from them.
 
     Raises
     ------
@@ -273,18 +337,67 @@ def load_matte(path: str | os.PathLike, *, max_bytes: int = MAX_MATTE_BYTES) -> 
         If the file is missing, not a regular file, truncated, fails a CRC,
         is of another format or version, declares arrays larger than
         ``max_bytes`` or members that disagree with its ``meta.json``, or
-        holds arrays of the wrong shape, dtype or range.
+        holds arrays of the wrong shape, dtype or range, or (compact) marks
+        other counts of values than it declares.
     """
+    where = f"environment matte {Path(path)}"
     header, arrays = read_npy_zip(path, _FILE, max_bytes=max_bytes)
+    if header["version"] == COMPACT_VERSION:
+        arrays = _expanded(header, arrays, where, max_bytes)
+    elif set(_MARKS) & set(arrays):
+        raise MatteFormatError(
+            f"{where} holds {' and '.join(sorted(set(_MARKS) & set(arrays)))} but is of dense version "
+            f"{header['version']}; it is damaged or forged: {_FILE.redo}"
+        )
     problems = _check_arrays(arrays, len(header["faces"]))
     if problems:
-        raise MatteFormatError(f"environment matte {Path(path)} is inconsistent: " + "; ".join(problems))
+        raise MatteFormatError(f"{where} is inconsistent: " + "; ".join(problems))
     try:
         return EnvironmentMatte(
             **arrays, faces=tuple(header["faces"]), meta=header.get("meta", {}), depth=header.get("depth")
         )
     except MatteFormatError as exc:
-        raise MatteFormatError(f"environment matte {Path(path)}: {exc}") from None
+        raise MatteFormatError(f"{where}: {exc}") from None
+
+
+def _expanded(header: dict, arrays: dict[str, np.ndarray], where: str, max_bytes: int) -> dict[str, np.ndarray]:
+    """The dense arrays of a compact matte's members, its marks checked against its values first."""
+    missing = [name for name in _MARKS if name not in arrays]
+    if missing:
+        raise MatteFormatError(f"{where} lacks the member {missing[0]}.npy; it is incomplete")
+    (h, w), m = header["shape"], len(header["faces"])
+    n = h * w
+    shapes = _shapes(h, w, m)
+    dense = sum(
+        int(np.prod(shapes[name])) * _DTYPES.get(name, np.dtype(np.float32)).itemsize
+        for name in arrays if name not in _MARKS
+    )  # fmt: skip
+    if dense > max_bytes:
+        raise MatteFormatError(
+            f"{where} expands to {dense / 2**30:.1f} GiB of arrays, more than the {max_bytes / 2**30:.1f} GiB "
+            f"allowed ({_FILE.limit})"
+        )
+    counts = {"pixels": [header["compact"]["pixels"]], "entries": header["compact"]["entries"]}
+    marks = {}
+    for name, declared in counts.items():
+        bits = np.unpackbits(arrays[name].reshape(len(declared), -1), axis=1)
+        if bits[:, n:].any():
+            raise MatteFormatError(f"{where}: {name}.npy marks pixels past the image's {n}; it is damaged or forged")
+        marked = bits[:, :n].sum(axis=1).tolist()
+        if marked != declared:
+            raise MatteFormatError(
+                f"{where}: {name}.npy marks {marked} values where meta.json declares {declared}; "
+                "it is damaged or forged"
+            )
+        marks[name] = bits[:, :n].reshape(-1).astype(bool)
+    out = {name: a for name, a in arrays.items() if name not in _PIXEL + _ENTRY + _MARKS}
+    for name, a in arrays.items():
+        if name in _PIXEL + _ENTRY:
+            rows = marks["pixels" if name in _PIXEL else "entries"]
+            full = np.zeros((len(rows), *a.shape[1:]), a.dtype)
+            full[rows] = a
+            out[name] = full.reshape(shapes[name])
+    return out
 
 
 def _check_header(header: dict, where: str) -> None:
@@ -300,15 +413,45 @@ def _check_header(header: dict, where: str) -> None:
         raise MatteFormatError(f"{where}: meta.json 'shape' must be [H, W], each 1 to {MAX_SIDE}")
     if not isinstance(header.get("meta", {}), dict):
         raise MatteFormatError(f"{where}: meta.json 'meta' must be an object")
+    counts = header.get("compact")
+    if header["version"] != COMPACT_VERSION:
+        if counts is not None:
+            raise MatteFormatError(
+                f"{where}: meta.json 'compact' belongs to version {COMPACT_VERSION}, not {header['version']}"
+            )
+        return
+    n = shape[0] * shape[1]
+
+    def count(x: object) -> bool:  # untrusted: at most one value a pixel
+        return type(x) is int and 0 <= x <= n
+
+    if (
+        not isinstance(counts, dict)
+        or not count(counts.get("pixels"))
+        or not isinstance(counts.get("entries"), list)
+        or len(counts["entries"]) != len(faces)
+        or not all(map(count, counts["entries"]))
+    ):
+        raise MatteFormatError(
+            f"{where}: meta.json 'compact' must be {{'pixels': n, 'entries': [one per face]}}, "
+            f"each a count of 0 to the {n} pixels"
+        )
 
 
 def _declare(header: dict) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
     (h, w), m = header["shape"], len(header["faces"])
-    return {name: (shape, _DTYPES.get(name, np.dtype(np.float32))) for name, shape in _shapes(h, w, m).items()}
+    shapes = _shapes(h, w, m)
+    packed = -(-h * w // 8)
+    shapes.update(pixels=(packed,), entries=(m, packed))
+    if header["version"] == COMPACT_VERSION:
+        pixels, entries = header["compact"]["pixels"], sum(header["compact"]["entries"])
+        shapes.update({name: (pixels, *shapes[name][2:]) for name in _PIXEL})
+        shapes.update({name: (entries, *shapes[name][3:]) for name in _ENTRY})
+    return {name: (shape, _DTYPES.get(name, np.dtype(np.float32))) for name, shape in shapes.items()}
 
 
 _FILE = NpyZipFormat(
-    kind="environment matte", format=FORMAT, versions=READABLE, required=_ARRAYS, optional=_OPTIONAL + _DEPTH,
+    kind="environment matte", format=FORMAT, versions=READABLE, required=_ARRAYS, optional=_OPTIONAL + _DEPTH + _MARKS,
     error=MatteFormatError, redo="extract it again from its session", limit="load_matte(max_bytes=...)",
     check=_check_header, declare=_declare,
 )  # fmt: skip
