@@ -177,3 +177,40 @@ def test_a_compact_file_that_would_expand_past_the_cap_is_refused(tmp_path):
     # a few kB of marks and a dense residual, but 9 MB once expanded
     _refused(path, "expands to", max_bytes=2 << 20)
     _same(matte, load_matte(path))
+
+
+def test_mutated_compact_files_raise_only_matte_errors(compact):
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    path, members, header = compact
+    good = path.read_bytes()
+    counts = st.integers(-2, 1 << 40) | st.booleans() | st.none() | st.floats() | st.text(max_size=3)
+
+    @settings(max_examples=60, deadline=None, derandomize=True, database=None, suppress_health_check=list(HealthCheck))
+    @given(st.data())
+    def mutated(data):
+        draw = data.draw
+        how = draw(st.sampled_from(["bytes", "counts", "member"]))
+        if how == "bytes":
+            content = bytearray(good)
+            for _ in range(draw(st.integers(1, 8))):
+                content[draw(st.integers(0, len(content) - 1))] = draw(st.integers(0, 255))
+            path.write_bytes(bytes(content))
+        else:
+            changed = dict(members)
+            if how == "counts":
+                compact = {"pixels": draw(counts), "entries": draw(st.lists(counts, max_size=3) | counts)}
+                changed["meta.json"] = json.dumps({**header, "compact": compact}).encode()
+            else:
+                name = draw(st.sampled_from(["pixels.npy", "entries.npy", "F.npy", "R.npy", "alpha.npy"]))
+                shape = tuple(draw(st.lists(st.integers(0, 300), max_size=3)))
+                dtype = np.uint8 if name in ("pixels.npy", "entries.npy") else np.float32
+                changed[name] = _npy(np.full(shape, draw(st.integers(0, 255)), dtype))
+            _rezip(path, changed)
+        try:
+            load_matte(path)
+        except MatteFormatError as exc:
+            assert "\n" not in str(exc) and str(path) in str(exc)
+
+    mutated()
