@@ -110,7 +110,7 @@ def _extract(args: argparse.Namespace, session, out: Path):
     settings = ExtractionSettings(eps=args.eps, coarse_cells=args.coarse_cells, depth=args.depth)
     with Progress("extracting", "tile") as progress:
         matte = extract_session(session, settings, progress=progress)
-    save_matte(matte, out)
+    save_matte(matte, out, compact=True)
     print(f"environment matte ({', '.join(matte.faces)}) written to {out}")
     for path, scale in write_matte_maps(matte, out).items():
         print(f"  {path.name}: {scale}")

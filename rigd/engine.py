@@ -739,7 +739,7 @@ class Engine:
         env = preview_environment(matte.faces, self.sequence.resolution)
         composite_path = root / f"composite-{PREVIEW}.png"
         with storing(root):  # a full disk is a StorageError, the frames are kept
-            matte_path = save_matte(matte, root / "matte.npz")
+            matte_path = save_matte(matte, root / "matte.npz", compact=True)
             write_image(composite_path, enlarge(composite(matte, env), PREVIEW_SIDE))
         self.stored.record("matte", path=matte_path.name, composite=composite_path.name)
         return {"matte": matte_path, "composite": composite_path}
