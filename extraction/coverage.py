@@ -27,6 +27,7 @@ about 39 dB to the alpha matte's 54 dB.
 from __future__ import annotations
 
 from collections.abc import Iterable
+from statistics import NormalDist
 
 import cv2
 import numpy as np
@@ -116,6 +117,16 @@ def residual_variance(
     robustly; with fewer than :data:`MIN_BACKGROUND` background pixels it
     is ``2 noise^2``, from one solid.
 
+    A sensor clipped at its black or white (the patterns' full-scale
+    channels can sit right there) holds part of the noise at the clip and
+    varies less than it would between them, where an object's pixels are: a
+    normal clipped at its mean varies 0.34 times as much. Each photograph's
+    values near its darkest and near its brightest value are a group (one
+    group where they lie close, as in a solid's photograph); where
+    at least :data:`CLIPPED_SHARE` of a group sits exactly at the clip, its
+    squared differences are divided by the variance ratio of a normal of
+    which that share lies beyond the clip (:func:`clipped_variance_ratio`).
+
     Parameters
     ----------
     pairs : iterable of (reference, object), each (H, W, 3) float32
@@ -133,12 +144,57 @@ def residual_variance(
     >>> shots = [(rng.normal(0.5, 0.01, (40, 40, 3)), rng.normal(0.5, 0.01, (40, 40, 3))) for _ in range(4)]
     >>> round(residual_variance(shots, np.ones((40, 40), bool), noise=0.0) / (2 * 0.01**2), 1)
     1.0
+    >>> clipped = [(np.clip(a + 0.5, 0, 1), np.clip(b + 0.5, 0, 1)) for a, b in shots]  # white at the clip
+    >>> round(residual_variance(clipped, np.ones((40, 40), bool), noise=0.0) / (2 * 0.01**2), 2)
+    0.93
     """
     if np.count_nonzero(background) < MIN_BACKGROUND:
         return 2.0 * noise**2
-    squares = np.mean([np.mean((obj[background] - ref[background]) ** 2, axis=-1) for ref, obj in pairs], axis=0)
+    squares = np.mean([_unclipped_squares(ref[background], obj[background]) for ref, obj in pairs], axis=0)
     # The median of a mean of chi-square values sits a little below their mean; 1.05 undoes it at ~60 values.
     return float(np.median(squares)) * 1.05
+
+
+#: Share of a group of values at the photograph's extreme from which it is taken for the sensor's clip.
+CLIPPED_SHARE = 0.01
+#: A photograph's values form two groups (stripes) where its extremes lie this many r.m.s. differences apart.
+LEVELS_APART = 12.0
+#: Most share of a group taken as clipped: beyond it the group says little about the noise.
+CLIPPED_MOST = 0.9
+
+
+def clipped_variance_ratio(share: float) -> float:
+    """Variance of a normal clipped where ``share`` of it lies beyond the clip, over the normal's variance.
+
+    Examples
+    --------
+    >>> round(clipped_variance_ratio(0.5), 3)  # clipped at its mean: 1/2 - 1/(2 pi)
+    0.341
+    >>> clipped_variance_ratio(0.0)
+    1.0
+    """
+    if share < CLIPPED_SHARE:
+        return 1.0
+    unit = NormalDist()
+    z = unit.inv_cdf(1.0 - min(share, CLIPPED_MOST))  # the mean's distance from the clip, in deviations
+    cdf, pdf = unit.cdf(z), unit.pdf(z)
+    return (z * z + 1.0) * cdf + z * pdf - (z * cdf + pdf) ** 2
+
+
+def _unclipped_squares(ref: np.ndarray, obj: np.ndarray) -> np.ndarray:
+    """``(N,)`` mean over channels of ``(obj - ref)^2``, each group's corrected for clipping (see above)."""
+    squares = (obj.astype(np.float64) - ref) ** 2
+    for c in range(ref.shape[-1]):
+        r, o = ref[:, c], obj[:, c]
+        lo, hi = min(r.min(), o.min()), max(r.max(), o.max())
+        # two levels (stripes) only where they lie far apart against the noise; one (a solid) else
+        two = hi - lo > LEVELS_APART * np.sqrt(np.mean(squares[:, c]))
+        dark = (r + o < lo + hi) if two else np.zeros(len(r), bool)
+        for group, clip in ((dark, lo), (~dark, hi)):
+            if group.any():
+                share = (np.count_nonzero(r[group] == clip) + np.count_nonzero(o[group] == clip)) / (2 * group.sum())
+                squares[group, c] /= clipped_variance_ratio(share)
+    return squares.mean(axis=-1)
 
 
 def coverage_threshold(eps: float, noise: float) -> float:

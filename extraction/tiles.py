@@ -107,10 +107,10 @@ MARGIN = 4.0
 #: Parameters of the box model of one face: ``R`` (3) and four sides.
 BOX_PARAMETERS = 7
 #: A face is unexplained where its mean squared residual exceeds this many
-#: times a residual's noise variance: the mean of 27 squared unit normals
-#: exceeds 3 by chance in under 1e-6, and the noise grows with the light (a
-#: bright pixel's is up to a few times the measured one).
-UNEXPLAINED = 10.0
+#: times a residual's noise variance (measured as if unclipped,
+#: :func:`extraction.coverage.residual_variance`): the mean of 27 squared
+#: unit normals exceeds 3 by chance in under 1e-6.
+UNEXPLAINED = 3.5
 #: Floor of the noise variance for the criteria, so a noiseless synthetic
 #: camera still prefers the smaller of two exact models.
 VARIANCE_FLOOR = 1e-8

@@ -78,3 +78,25 @@ def test_noise_level_measures_the_camera_not_the_picture():
         assert noise_level(noisy) == pytest.approx(sigma, rel=0.1)
     assert noise_level(vignetted) < 1e-3  # a smooth fall-off is not noise
     assert coverage_threshold(0.03, 0.001) == 0.03 and coverage_threshold(0.03, 0.02) == pytest.approx(0.14)
+
+
+def test_residual_variance_sees_through_a_sensor_clipped_at_black_and_white():
+    """Stripes at full scale, as the virtual camera photographs them: half of every value's noise is clipped."""
+    from extraction.coverage import residual_variance
+
+    rng = np.random.default_rng(7)
+    sigma = 0.02
+    pairs = []
+    for k in range(12):
+        level = (np.indices((64, 64))[1][..., None] >> (k % 6) & 1) * np.ones(3)  # 0 or 1, the clip's two ends
+        ref, obj = (np.clip(level + rng.normal(0, sigma, level.shape), 0, 1).astype(np.float32) for _ in range(2))
+        pairs.append((ref, obj))
+    plain = np.mean([np.mean((o - r) ** 2) for r, o in pairs])
+    assert 0.3 < plain / (2 * sigma**2) < 0.4  # what the clipped values show
+    v = residual_variance(pairs, np.ones((64, 64), bool), noise=0.0)
+    assert v == pytest.approx(2 * sigma**2, rel=0.1)
+    # the same stripes between the clips are left as they are
+    mid = [tuple((0.3 + 0.4 * (r > 0.5) + rng.normal(0, sigma, r.shape)).astype(np.float32) for _ in "ro") for r, _ in pairs]
+    assert residual_variance(mid, np.ones((64, 64), bool), noise=0.0) == pytest.approx(
+        np.median(np.mean([np.mean((o - r) ** 2, axis=-1) for r, o in mid], axis=0)) * 1.05
+    )
