@@ -28,7 +28,7 @@ Printed: bytes on disk (and of them, those of the members every form
 stores at every pixel: ``residual``, ``direct``, ``model``), the members'
 bytes uncompressed (in memory), median milliseconds of ``load_matte``, and median
 frames/s of :class:`compositing.composite.Compositor` over new random
-textures every frame, which lists only the boxes a pixel uses (nonzero
+textures every frame (the best of :data:`ROUNDS` rounds in turn), which lists only the boxes a pixel uses (nonzero
 ``R``, non-empty rectangle): it skips background pixels and unused faces,
 so the largest model everywhere costs what a compositor that does not skip
 would. The compact file's loading is checked to give back the matte bit for
@@ -57,6 +57,8 @@ ROOT = Path(__file__).resolve().parents[1]
 VIRTUAL = ROOT / "configs" / "virtual.yaml"
 #: Members every form stores at every pixel.
 DENSE = ("residual.npy", "direct.npy", "model.npy")
+#: Rounds of compositing each matte, taking turns.
+ROUNDS = 3
 #: Coefficient of the boxes that stand in for the largest model: far below any texel's rounding.
 NEGLIGIBLE = 1e-20
 
@@ -103,30 +105,33 @@ def largest_everywhere(matte: EnvironmentMatte, texels: int) -> EnvironmentMatte
 
 def measure(name: str, matte: EnvironmentMatte, texels: int, root: Path, repeats: Repeats, frames: int) -> list[str]:
     """One table row per form of ``matte``."""
-    rows = []
     faces = [f for f in FACES if f in matte.faces]
     forms = {
         "compact": (matte, True),
         "dense": (matte, False),
         "largest everywhere": (largest_everywhere(matte, texels), False),
     }
+    cells, loaded = {}, {}
     for form, (m, compact) in forms.items():
         path = save_matte(m, root / f"{name}-{form}.npz".replace(" ", "-"), compact=compact)
-        loaded, seconds = median_time(lambda: load_matte(path), repeats)
+        loaded[form], seconds = median_time(lambda: load_matte(path), repeats)
         if form == "compact":
-            assert all(getattr(loaded, k).tobytes() == a.tobytes() for k, a in m.arrays().items()), "not exact"
+            assert all(getattr(loaded[form], k).tobytes() == a.tobytes() for k, a in m.arrays().items()), "not exact"
         with zipfile.ZipFile(path) as z:
             infos = z.infolist()
         raw = sum(i.file_size for i in infos)
         everywhere = sum(i.compress_size for i in infos if i.filename in DENSE)
         boxes = int(np.sum(np.any(m.R != 0, axis=-1) & (m.A[..., 1] > m.A[..., 0])))
-        # both forms load into the same matte, which composites alike
-        fps = "as compact" if form == "dense" else f"{frame_rate(loaded, faces, texels, frames):.0f}"
-        rows.append(
-            f"| {name} | {form} | {path.stat().st_size:,} | {everywhere:,} | {raw:,} | {seconds * 1e3:.1f} "
-            f"| {boxes:,} | {fps} |"
-        )
-    return rows
+        size = path.stat().st_size
+        cells[form] = f"| {name} | {form} | {size:,} | {everywhere:,} | {raw:,} | {seconds * 1e3:.1f} | {boxes:,} "
+    # Both forms load into the same matte, which composites alike; the two mattes take turns, and each
+    # keeps its best round, so a busy machine slows both alike.
+    rates: dict[str, list[float]] = {"compact": [], "largest everywhere": []}
+    for _ in range(ROUNDS):
+        for form, got in rates.items():
+            got.append(frame_rate(loaded[form], faces, texels, frames))
+    fps = {"dense": "as compact", **{form: f"{max(got):.0f}" for form, got in rates.items()}}
+    return [cells[form] + f"| {fps[form]} |" for form in forms]
 
 
 def main(argv: Sequence[str] | None = None) -> int:
