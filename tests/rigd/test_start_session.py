@@ -214,7 +214,7 @@ def test_a_full_disk_at_the_matte_fails_the_session_in_one_line_and_keeps_the_fr
 
     import rigd.engine
 
-    def full(matte, path):
+    def full(matte, path, **options):
         raise OSError(errno.ENOSPC, "No space left on device", str(path))
 
     monkeypatch.setattr(rigd.engine, "save_matte", full)
