@@ -23,7 +23,7 @@ from typing import Mapping, Sequence
 import cv2
 import numpy as np
 
-from compositing.composite import alpha_composite
+from compositing.composite import alpha_composite, composite
 from compositing.footprints import render
 from drivers.virtual.backgrounds import BACKGROUNDS, background
 from drivers.virtual.camera import VirtualCamera
