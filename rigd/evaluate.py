@@ -357,7 +357,7 @@ def evaluate_depths(
     rig : VirtualRig
         The rig at the first depth.
     """
-    from compositing.depth import composite_at_depth
+    from compositing.depth import matte_at_depth
     from drivers.virtual.backgrounds import SMOOTH
     from rigd.depths import join_depths
 
@@ -380,11 +380,11 @@ def evaluate_depths(
         dbs = []
         for name in SMOOTH:
             env = environments(rig.faces, resolution)[name]
-            expected = moved.ground_truth(env)
+            expected, fine = moved.ground_truth(env), finer(env)
             dbs.append([
-                psnr(composite_at_depth(joined, env, {rig.faces[0]: float(depth)}), expected, mask),
-                psnr(composite(there, env), expected, mask),
-                psnr(composite(near, env), expected, mask),
+                psnr(render(matte_at_depth(joined, {rig.faces[0]: float(depth)}), fine), expected, mask),
+                psnr(render(there, fine), expected, mask),
+                psnr(render(near, fine), expected, mask),
             ])  # fmt: skip
         scores.append(DepthScore(float(depth), *np.mean(dbs, axis=0).tolist()))
     return scores, joined, rig
