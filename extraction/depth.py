@@ -71,6 +71,8 @@ from extraction.matte import CONNECTIONS, EnvironmentMatte
 TOLERANCE_TEXELS = 2.0
 #: Default largest change of ``R`` between the depths, as a fraction of its size, for the beam to be used.
 R_TOLERANCE = 0.15
+#: Distance (texels) from the texture's edge within which a rectangle whose ``R`` fell is taken as cut by the edge.
+EDGE_TEXELS = 1.0
 
 
 def _scale(z: float, z0: float, perspective_mm: float | None) -> float:
@@ -174,7 +176,9 @@ def choose_connection(
     return flip, np.where(flip, errors[1], errors[0])
 
 
-def unclip(A: np.ndarray, R: np.ndarray, R_ref: np.ndarray, *, least: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+def unclip(
+    A: np.ndarray, R: np.ndarray, R_ref: np.ndarray, *, least: float = 0.1, margin: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
     """Rectangles cut by the texture's edge, extended past it so that the part inside is ``|R| / |R_ref|``.
 
     Parameters
@@ -187,6 +191,10 @@ def unclip(A: np.ndarray, R: np.ndarray, R_ref: np.ndarray, *, least: float = 0.
     least : float
         Smallest fraction inside that is extended; below it too little is
         left to say how far the rectangle reaches.
+    margin : float
+        A side within this distance of an edge (texture fractions) counts as
+        touching it: a texel only partly lit at the edge may be left out of
+        the rectangle found.
 
     Returns
     -------
@@ -211,15 +219,16 @@ def unclip(A: np.ndarray, R: np.ndarray, R_ref: np.ndarray, *, least: float = 0.
     with np.errstate(divide="ignore", invalid="ignore"):
         inside = np.abs(R).mean(axis=-1) / ref
     lo, hi = A[..., 0::2], A[..., 1::2]
-    touch = ((lo <= 0.0) | (hi >= 1.0)) & (hi > lo)
+    at_lo, at_hi = lo <= margin, hi >= 1.0 - margin
+    touch = (at_lo | at_hi) & (hi > lo)
     n = touch.sum(axis=-1)
     grow = _nonempty(A) & (n > 0) & (inside >= least) & (inside < 1.0)
     per_axis = np.where(grow, inside, 1.0) ** (1.0 / np.maximum(n, 1))
     size = hi - lo
     extra = np.where(touch & grow[..., None], size / per_axis[..., None] - size, 0.0)
-    both = (lo <= 0.0) & (hi >= 1.0)
-    A[..., 0::2] = lo - np.where(both, extra / 2, np.where(lo <= 0.0, extra, 0.0))
-    A[..., 1::2] = hi + np.where(both, extra / 2, np.where(hi >= 1.0, extra, 0.0))
+    both = at_lo & at_hi
+    A[..., 0::2] = lo - np.where(both, extra / 2, np.where(at_lo, extra, 0.0))
+    A[..., 1::2] = hi + np.where(both, extra / 2, np.where(at_hi, extra, 0.0))
     return A, np.where(grow[..., None], R_ref, R)
 
 
@@ -365,24 +374,26 @@ def join_mattes(
     for face in far.faces:
         i, k = near.face_index(face), far.face_index(face)
         A0, R0 = near.A[i], near.R[i]
-        A1, R1 = unclip(far.A[k], far.R[k], R0)
+        A1, R1 = unclip(far.A[k], far.R[k], R0, margin=EDGE_TEXELS / texels)
         A_far[i], R_far[i] = A1, R1
         ok = _agree(A0, R0, A1, R1, r_tolerance)
         chosen = orientation_flips(A0, A1) if connection == "orientation" else flagged
         if middle is not None:
             m = middle.face_index(face)
             zm = float(middle_mm)
-            Am, Rm = unclip(middle.A[m], middle.R[m], R0)
+            Am, Rm = unclip(middle.A[m], middle.R[m], R0, margin=EDGE_TEXELS / texels)
             if connection == "third-depth":
                 chosen, error = choose_connection(A0, A1, Am, (z0, z1, zm), perspective_mm=perspective_mm)
             else:
                 error = _gap(A0, A1, Am, chosen, (z0, z1, zm), perspective_mm)
             with_middle = _agree(A0, R0, Am, Rm, r_tolerance)
             ok &= with_middle & np.all(error * texels <= tolerance_texels, axis=-1)
-            gone = with_middle & ~_nonempty(far.A[k]) & ~ok
-            beyond = rectangles_at(A0, Am, flagged, (z0, zm), z1, perspective_mm=perspective_mm, clip=False)
+            # The far depth disagrees, or the third is off the beam: the two depths that agree hold.
+            gone = with_middle & ~ok
+            inner = orientation_flips(A0, Am) if connection == "orientation" else flagged
+            beyond, turned = _extended(A0, Am, inner, (z0, zm), z1, perspective_mm)
             A_far[i][gone], R_far[i][gone] = beyond[gone], R0[gone]
-            chosen = np.where(gone[..., None], flagged, chosen)
+            chosen = np.where(gone[..., None], turned, chosen)
             ok |= gone
         flip[i] = chosen
         beam[i] = ok
@@ -401,6 +412,21 @@ def join_mattes(
         meta=dict(near.meta), direct=near.direct, model=near.model, footprint=near.footprint, A_far=A_far.astype(np.float32), R_far=R_far.astype(np.float32),
         F_far=far.F, flip=flip, beam=beam, depth=record,
     )  # fmt: skip
+
+
+def _extended(near, middle, flip, depths_mm, depth_mm, perspective_mm) -> tuple[np.ndarray, np.ndarray]:
+    """The beam through ``near`` and ``middle`` cut at ``depth_mm``, and its connection from ``near`` to that cut.
+
+    The cut's sides are sorted, so the beam from ``near`` to it is flipped
+    where its sides cross before ``depth_mm``: where the signed width, linear
+    in depth, has turned negative there. Returns ``(..., 4)`` and ``(..., 2) bool``.
+    """
+    z0, zm = depths_mm
+    s0, sm = _scale(z0, z0, perspective_mm), _scale(zm, z0, perspective_mm)
+    w0 = (near[..., 1::2] - near[..., 0::2]) * s0
+    wm = (middle[..., 1::2] - middle[..., 0::2]) * sm * np.where(flip, -1.0, 1.0)
+    crossed = w0 + (depth_mm - z0) / (zm - z0) * (wm - w0) < 0
+    return rectangles_at(near, middle, flip, depths_mm, depth_mm, perspective_mm=perspective_mm, clip=False), crossed
 
 
 def _gap(near, far, middle, flip, depths_mm, perspective_mm) -> np.ndarray:

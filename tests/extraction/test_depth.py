@@ -69,6 +69,9 @@ def test_unclip_restores_the_part_of_a_rectangle_past_the_edge():
     # Away from the edges a fallen R is not light leaving the face: unchanged.
     np.testing.assert_allclose(out[1], A[1])
     np.testing.assert_allclose(R_out[1], 0.2)
+    # Within a margin of the edge (a texel partly lit there left out of the rectangle) it is extended too.
+    near_edge, _ = unclip(np.array([0.02, 0.1, 0.4, 0.5]), np.full(3, 0.4), np.full(3, 0.8), margin=0.05)
+    np.testing.assert_allclose(near_edge, [-0.06, 0.1, 0.4, 0.5])
 
 
 def _matte(A: np.ndarray, R: float = 0.9, faces=("back",)) -> EnvironmentMatte:
@@ -109,23 +112,29 @@ def test_joined_matte_records_depths_and_round_trips(tmp_path):
 def test_depths_that_disagree_are_flagged():
     near, far, middle = _pair()
     far[0, 0] = 0.0  # nothing of the face at the far depth (and the middle sees it: not light leaving)
-    far_matte = _matte(far)
-    far_matte.R[0, 1, 1] = 0.3  # R changed between the depths
+    far_matte, middle_matte = _matte(far), _matte(middle)
+    far_matte.R[0, 1, 1] = 0.3  # R changed between the near and far depths, the middle agreeing with the near
+    far_matte.R[0, 1, 2] = middle_matte.R[0, 1, 2] = 0.3  # R changed by the middle depth too
     joined = join_mattes(
         _matte(near), far_matte, depths_mm=(0.0, 200.0), positions_mm=[0.0, 200.0], texels=64,
-        connection="flipped", middle=_matte(middle), middle_mm=90.0, perspective_mm=P,
+        connection="flipped", middle=middle_matte, middle_mm=90.0, perspective_mm=P,
     )  # fmt: skip
     flagged = joined.beam[0] == 0
-    assert flagged[1, 1] and flagged.sum() == 1
-    # Pixel (0, 0)'s light left the face by the far depth: its beam runs through the near and middle depths.
-    beyond = rectangles_at(near[0, 0], middle[0, 0], np.ones(2, bool), (0.0, 90.0), 200.0, perspective_mm=P, clip=False)
-    np.testing.assert_allclose(joined.A_far[0, 0, 0], beyond, atol=1e-6)
-    middle[2, 2] += [0.1, 0.1, 0.0, 0.0]  # the third depth far from the beam
+    assert flagged[1, 2] and flagged.sum() == 1
+    # Pixels (0, 0) (light gone from the face by the far depth) and (1, 1) (the far depth disagreeing)
+    # get the beam through the near and middle depths, with the near R.
+    for i, j in ((0, 0), (1, 1)):
+        beyond = rectangles_at(near[i, j], middle[i, j], np.ones(2, bool), (0.0, 90.0), 200.0, perspective_mm=P, clip=False)
+        np.testing.assert_allclose(joined.A_far[0, i, j], beyond, atol=1e-6)
+        np.testing.assert_allclose(joined.R_far[0, i, j], 0.9)
+    middle[2, 2] += [0.1, 0.1, 0.0, 0.0]  # the third depth far from the beam: the beam runs through it
     joined = join_mattes(
         _matte(near), _matte(far), depths_mm=(0.0, 200.0), positions_mm=[0.0, 200.0], texels=64,
         connection="third-depth", middle=_matte(middle), middle_mm=90.0, perspective_mm=P,
     )  # fmt: skip
-    assert joined.beam[0, 2, 2] == 0 and joined.beam[0].sum() == 11
+    assert joined.beam[0].all()
+    through = rectangles_at(near[2, 2], joined.A_far[0, 2, 2], joined.flip[0, 2, 2] > 0, (0.0, 200.0), 90.0, perspective_mm=P)
+    np.testing.assert_allclose(through, middle[2, 2], atol=1e-6)
 
 
 def test_a_third_depth_connection_needs_a_third_depth():
