@@ -15,21 +15,37 @@ The connection (``connection=``) comes from a profile flag for every pixel
 
 * ``"third-depth"`` (the paper's future work, :func:`choose_connection`):
   the connection whose cross-section at a third depth ``zm`` is nearer the
-  rectangle captured there. That test needs footprints wider than a camera
-  pixel: a rectangle is never narrower than one pixel's cell, so where a
-  lens magnifies, both connections predict about the same one-cell
-  rectangle at ``zm``; on the thick lens it picked the tracer's connection
-  for under half of the pixels.
+  rectangle captured there. That test needs footprints wider than their
+  edges' uncertainty: where a lens magnifies, both connections predict
+  about the same sub-texel rectangle at ``zm``; on the thick lens it picks
+  the tracer's connection for about 40% of the pixels (sub-texel sides
+  did not change that).
 * ``"orientation"`` (the default, :func:`orientation_flips`): a pixel's
   footprint runs from its neighbours' on one side to theirs on the other,
   so it turns over between two depths where the image around it does; the
   rates come from the neighbours' centres, which resolve far less than a
-  cell. On the thick lens it agrees with the tracer for about 90% of the
-  pixels. A third depth then checks each beam (flagging the pixels it
-  misses), but does not overrule it: doing so halved the agreement there. Where the depths disagree beyond the
-noise (a rectangle empty at one depth, ``R`` changed, the third depth far
-from both connections) the pixel is flagged and keeps the nearest depth's
-rectangle (:func:`join_mattes`).
+  cell. With two depths it agrees with the tracer for about 90% of the
+  thick lens's pixels: the misses ring the lens where a focal point lies
+  near the near depth and the rate there is too small to read. With a
+  third depth the three depths' rates are fitted by a line in depth (they
+  are linear in it) and read at the near and far depths: 99% there.
+
+A third depth then checks each beam. Where the far depth disagrees (a
+rectangle empty there, ``R`` changed by more than ``r_tolerance``) or the
+third depth is off the beam (``tolerance_texels``) while the near and third
+depths agree, the beam runs through those two, extrapolated to the far
+depth; its connection is then where its sides cross. This was worth 2 to 8
+dB on the glass sphere (whose rim light changes course between the
+depths), against keeping the nearest captured depth's rectangle. Pixels
+where the near and third depths disagree too are flagged and keep the
+nearest depth's rectangle (:func:`join_mattes`).
+
+Where a footprint lies on the pixel's own cell, extraction may put part of
+the light through the object into the pixel's direct view, ``(1 - alpha)
+B``, instead of ``R`` (both fall by the sub-texel quantum, an eighth), and
+not at every depth alike. The result keeps the near depth's ``alpha``, so
+the far depth's ``R`` is first split as the near depth splits it; on the
+thick lens this was worth up to 3 dB between and beyond the depths.
 
 Light that leaves the face
 --------------------------
@@ -37,7 +53,8 @@ A beam that spreads or moves past the texture's edge is cut there: the
 rectangle captured at that depth is clipped, and ``R`` falls to the part
 that still lands on the face. Taken at face value the depths then disagree,
 and the glass sphere's outer pixels (two fifths of them) lost the beam. So
-a rectangle against the edge whose ``R`` has fallen is first extended past
+a rectangle against the edge (within ``EDGE_TEXELS``: a texel only partly
+lit there may be left out of it) whose ``R`` has fallen is first extended past
 the edge until the part inside is that fraction of the whole
 (:func:`unclip`), with the near depth's ``R``; a pixel whose light has left
 the face altogether by the far depth gets the beam through the near and
@@ -70,9 +87,13 @@ from extraction.matte import CONNECTIONS, EnvironmentMatte
 #: Default noise tolerance, in texels, of a third depth's rectangle edges against the beam through the other two.
 TOLERANCE_TEXELS = 2.0
 #: Default largest change of ``R`` between the depths, as a fraction of its size, for the beam to be used.
-R_TOLERANCE = 0.15
+#: Extraction's ``R`` moves by its sub-texel quantum (an eighth) between depths; 0.15 flagged such pixels and
+#: cost the thick lens 1 to 4 dB.
+R_TOLERANCE = 0.3
 #: Distance (texels) from the texture's edge within which a rectangle whose ``R`` fell is taken as cut by the edge.
 EDGE_TEXELS = 1.0
+#: Neighbours either side whose centres give the rates of :func:`orientation_flips` fitted through three depths.
+FIT_REACH = 2
 
 
 def _scale(z: float, z0: float, perspective_mm: float | None) -> float:
@@ -232,13 +253,29 @@ def unclip(
     return A, np.where(grow[..., None], R_ref, R)
 
 
-def orientation_flips(near: np.ndarray, far: np.ndarray, *, reach: int = 3) -> np.ndarray:
+def orientation_flips(
+    near: np.ndarray,
+    far: np.ndarray,
+    *,
+    reach: int = 3,
+    middle: np.ndarray | None = None,
+    depths_mm: tuple[float, float, float] | None = None,
+    perspective_mm: float | None = None,
+) -> np.ndarray:
     """Per pixel and axis, whether the image around the pixel turns over between two depths.
 
     The centres of a pixel's neighbours along each axis (up to ``reach``
     pixels either side, non-empty rectangles only) give, by least squares,
-    the rate at which the seen position moves per pixel; its sign at the two
-    depths differs where the footprint flips.
+    the rate at which the seen position moves per pixel (:func:`image_rates`);
+    its sign at the two depths differs where the footprint flips.
+
+    With a third depth the rates are fitted first: rays leave the object
+    along straight lines, so in a frame fixed in the world a neighbour's
+    offset, and the rate, are linear in depth. The line through the three
+    depths' rates (least squares) is then read at the near and far depths:
+    where a focal point lies near a captured depth its own rate is too small
+    to resolve, and the other two carry it. On the thick lens this agrees
+    with the tracer for 99% of the pixels (the two-depth test: about 90%).
 
     Parameters
     ----------
@@ -246,6 +283,12 @@ def orientation_flips(near: np.ndarray, far: np.ndarray, *, reach: int = 3) -> n
         One face's rectangles at the two depths.
     reach : int
         Neighbours used on each side.
+    middle : (H, W, 4) float, optional
+        The rectangles at a third depth.
+    depths_mm : (z0, z1, zm), optional
+        The three depths, with ``middle``.
+    perspective_mm : float, optional
+        See :func:`rectangles_at`.
 
     Returns
     -------
@@ -260,24 +303,53 @@ def orientation_flips(near: np.ndarray, far: np.ndarray, *, reach: int = 3) -> n
     >>> far = near[:, ::-1].copy()
     >>> orientation_flips(near, far)[0, :, 0].tolist()
     [True, True, True, True, True]
+
+    Where the near rate is too small to resolve (every centre the same), the
+    line through the three depths still turns over between near and far:
+
+    >>> still = np.broadcast_to([0.5, 0.51, 0.0, 0.1], near.shape)
+    >>> mid, far = near.copy(), near.copy()
+    >>> mid[..., :2] = 0.3 - 0.2 * j[:, None] + [0.0, 0.01]
+    >>> far[..., :2] = 0.5 - 0.6 * j[:, None] + [0.0, 0.01]
+    >>> orientation_flips(still, far)[0, :, 0].tolist()
+    [False, False, False, False, False]
+    >>> orientation_flips(still, far, middle=mid, depths_mm=(0.0, 2.0, 1.0))[0, :, 0].tolist()
+    [True, True, True, True, True]
     """
-    rates = []
-    for A in (np.asarray(near, np.float64), np.asarray(far, np.float64)):
-        valid = _nonempty(A)
-        rate = np.zeros((*A.shape[:2], 2))
-        for axis in (0, 1):
-            centre = (A[..., 2 * axis] + A[..., 2 * axis + 1]) / 2
-            along = 1 - axis  # columns vary along the image's axis 1, rows along 0
-            sxy = np.zeros(centre.shape)
-            sxx = np.zeros(centre.shape)
-            for o in (*range(-reach, 0), *range(1, reach + 1)):
-                other, other_valid = _shifted(centre, o, along), _shifted(valid, o, along)
-                ok = valid & other_valid
-                sxy += np.where(ok, o * (other - centre), 0.0)
-                sxx += np.where(ok, o * o, 0.0)
-            rate[..., axis] = np.where(sxx > 0, sxy / np.maximum(sxx, 1.0), 0.0)
-        rates.append(rate)
-    return np.sign(rates[0]) * np.sign(rates[1]) < 0
+    if middle is None:
+        return np.sign(image_rates(near, reach=reach)) * np.sign(image_rates(far, reach=reach)) < 0
+    z = np.asarray(depths_mm, np.float64)
+    rates = np.stack([
+        image_rates(A, reach=reach) * _scale(d, z[0], perspective_mm) for A, d in zip((near, far, middle), z)
+    ])  # fmt: skip
+    dz = z - z.mean()
+    slope = np.tensordot(dz, rates - rates.mean(axis=0), axes=(0, 0)) / (dz**2).sum()
+    at_near = rates.mean(axis=0) + slope * dz[0]
+    at_far = rates.mean(axis=0) + slope * dz[1]
+    return np.sign(at_near) * np.sign(at_far) < 0
+
+
+def image_rates(A: np.ndarray, *, reach: int = 3) -> np.ndarray:
+    """Per pixel and axis, how fast the centre of the footprint moves per pixel: ``(H, W, 2)`` float64.
+
+    By least squares over up to ``reach`` neighbours either side with
+    non-empty rectangles; 0 where there are none. ``A`` is ``(H, W, 4)``.
+    """
+    A = np.asarray(A, np.float64)
+    valid = _nonempty(A)
+    rate = np.zeros((*A.shape[:2], 2))
+    for axis in (0, 1):
+        centre = (A[..., 2 * axis] + A[..., 2 * axis + 1]) / 2
+        along = 1 - axis  # columns vary along the image's axis 1, rows along 0
+        sxy = np.zeros(centre.shape)
+        sxx = np.zeros(centre.shape)
+        for o in (*range(-reach, 0), *range(1, reach + 1)):
+            other, other_valid = _shifted(centre, o, along), _shifted(valid, o, along)
+            ok = valid & other_valid
+            sxy += np.where(ok, o * (other - centre), 0.0)
+            sxx += np.where(ok, o * o, 0.0)
+        rate[..., axis] = np.where(sxx > 0, sxy / np.maximum(sxx, 1.0), 0.0)
+    return rate
 
 
 def _shifted(a: np.ndarray, offset: int, axis: int) -> np.ndarray:
@@ -375,13 +447,17 @@ def join_mattes(
         i, k = near.face_index(face), far.face_index(face)
         A0, R0 = near.A[i], near.R[i]
         A1, R1 = unclip(far.A[k], far.R[k], R0, margin=EDGE_TEXELS / texels)
-        A_far[i], R_far[i] = A1, R1
+        A_far[i], R_far[i] = A1, _split_as(far, near, R1)
         ok = _agree(A0, R0, A1, R1, r_tolerance)
         chosen = orientation_flips(A0, A1) if connection == "orientation" else flagged
         if middle is not None:
             m = middle.face_index(face)
             zm = float(middle_mm)
             Am, Rm = unclip(middle.A[m], middle.R[m], R0, margin=EDGE_TEXELS / texels)
+            if connection == "orientation":
+                chosen = orientation_flips(
+                    A0, A1, reach=FIT_REACH, middle=Am, depths_mm=(z0, z1, zm), perspective_mm=perspective_mm
+                )
             if connection == "third-depth":
                 chosen, error = choose_connection(A0, A1, Am, (z0, z1, zm), perspective_mm=perspective_mm)
             else:
@@ -427,6 +503,18 @@ def _extended(near, middle, flip, depths_mm, depth_mm, perspective_mm) -> tuple[
     wm = (middle[..., 1::2] - middle[..., 0::2]) * sm * np.where(flip, -1.0, 1.0)
     crossed = w0 + (depth_mm - z0) / (zm - z0) * (wm - w0) < 0
     return rectangles_at(near, middle, flip, depths_mm, depth_mm, perspective_mm=perspective_mm, clip=False), crossed
+
+
+def _split_as(other: EnvironmentMatte, near: EnvironmentMatte, R: np.ndarray) -> np.ndarray:
+    """``R`` of ``other`` with the light it puts in the pixel's direct view (``1 - alpha``) moved as ``near`` does.
+
+    Where a footprint lies on the pixel's own cell, extraction may put part
+    of the light through the object into ``(1 - alpha) B`` instead of ``R``
+    (alpha and ``R`` fall together, in steps of the sub-texel quantum); the
+    split differs from depth to depth, and a beam must join like with like:
+    the near depth's ``alpha`` is the result's. ``(..., 3)``, not below 0.
+    """
+    return np.maximum(R + (near.alpha - other.alpha)[..., None], 0.0)
 
 
 def _gap(near, far, middle, flip, depths_mm, perspective_mm) -> np.ndarray:

@@ -169,3 +169,17 @@ def test_the_orientation_of_the_image_around_each_pixel_gives_its_connection():
     far[..., :2] = 0.9 - near[..., 1::-1]  # columns reversed, rows kept
     flips = orientation_flips(near, far)
     assert flips[..., 0].all() and not flips[..., 1].any()
+
+
+def test_light_put_in_the_direct_view_at_one_depth_is_joined_as_the_near_depth_splits_it():
+    near, far, middle = _pair()
+    far_matte = _matte(far)
+    # At the far depth extraction put an eighth of the light through the object in (1 - alpha) B.
+    far_matte.alpha[1, 2] = 0.875
+    far_matte.R[0, 1, 2] -= 0.125
+    joined = join_mattes(
+        _matte(near), far_matte, depths_mm=(0.0, 200.0), positions_mm=[0.0, 200.0], texels=64,
+        connection="flipped", middle=_matte(middle), middle_mm=90.0, perspective_mm=P,
+    )  # fmt: skip
+    np.testing.assert_allclose(joined.R_far[0], 0.9, atol=1e-6)
+    assert joined.beam[0].all()
