@@ -40,11 +40,15 @@ def section(rows: list[str], args: argparse.Namespace, seconds: float) -> str:
         "|---|---:|---:|---:|---:|",
         *rows,
         "",
-        f"({seconds:.0f} s on this machine.) Where it falls short: each depth's rectangles are whole camera "
-        "cells, so a beam through two of them is off by up to half a cell wherever the truth lies between cells "
-        "(the matte captured there picks the best cell), and the error grows when extrapolated; pixels whose "
-        "light leaves the backdrop between the depths (the sphere's rim) keep the nearest depth's rectangle "
-        "unless the third depth shows how far it reaches.",
+        f"({seconds:.0f} s on this machine.) Composites are scored over the backgrounds 8 times finer than the "
+        "monitor, as the single-depth table above; rectangles have sub-texel sides. Where the rest is lost "
+        "(measured against the tracer): not the rectangles' cross-sections, whose centres are within 0.2 to 0.3 "
+        "texels of the true footprints' (median, as close as the matte captured there); replacing the cut matte's "
+        "rectangles by those captured there gains only 1 to 3 dB. Most of it is in `alpha` and `R`: taking those "
+        "from the matte captured there gains 2 to 4 dB on the lens and 5 to 9 dB on the sphere, and on the sphere "
+        "86 to 94% of the error at 60 and 150 mm lies in the outer sixth of its radius, where light through "
+        "the rim changes course between depths and one rectangle per face cannot follow it. On the lens beyond "
+        "the far depth, 60% of the error is in pixels whose light leaves the backdrop there.",
         END,
     ])  # fmt: skip
 

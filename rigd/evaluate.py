@@ -347,7 +347,8 @@ def evaluate_depths(
     Each depth is a session of its own on the texture-aligned virtual rig
     (16-bit frames through a gamma camera, stored, read back, extracted);
     the truth at each depth of ``at_mm`` is the ray-traced light transport
-    with the backdrop there.
+    with the backdrop there. Composites are over the backgrounds made
+    :data:`SUPERSAMPLE` times finer (:func:`finer`), as in :func:`score`.
 
     Returns
     -------

@@ -124,7 +124,9 @@ def test_depths_that_disagree_are_flagged():
     # Pixels (0, 0) (light gone from the face by the far depth) and (1, 1) (the far depth disagreeing)
     # get the beam through the near and middle depths, with the near R.
     for i, j in ((0, 0), (1, 1)):
-        beyond = rectangles_at(near[i, j], middle[i, j], np.ones(2, bool), (0.0, 90.0), 200.0, perspective_mm=P, clip=False)
+        beyond = rectangles_at(
+            near[i, j], middle[i, j], np.ones(2, bool), (0.0, 90.0), 200.0, perspective_mm=P, clip=False
+        )
         np.testing.assert_allclose(joined.A_far[0, i, j], beyond, atol=1e-6)
         np.testing.assert_allclose(joined.R_far[0, i, j], 0.9)
     middle[2, 2] += [0.1, 0.1, 0.0, 0.0]  # the third depth far from the beam: the beam runs through it
@@ -133,7 +135,8 @@ def test_depths_that_disagree_are_flagged():
         connection="third-depth", middle=_matte(middle), middle_mm=90.0, perspective_mm=P,
     )  # fmt: skip
     assert joined.beam[0].all()
-    through = rectangles_at(near[2, 2], joined.A_far[0, 2, 2], joined.flip[0, 2, 2] > 0, (0.0, 200.0), 90.0, perspective_mm=P)
+    flip = joined.flip[0, 2, 2] > 0
+    through = rectangles_at(near[2, 2], joined.A_far[0, 2, 2], flip, (0.0, 200.0), 90.0, perspective_mm=P)
     np.testing.assert_allclose(through, middle[2, 2], atol=1e-6)
 
 
