@@ -16,14 +16,19 @@ Compared, on the same matte, boxes and textures:
 * **before**: the compositor as it was, numba ``parallel=True`` loops for
   the tables and the gather (kept below as the baseline), with numba's
   threads and with one;
-* **now**: :class:`compositing.composite.Compositor`: ``uint32``
-  fixed-point tables (:func:`compositing.sat.fixed_point_table`), one
-  32-byte record a box, serial numba gathers shared out as small jobs, with
-  the default threads and with one. Its largest difference from "before"
-  (float64 tables) is printed: within half a fixed-point step per unit of
-  ``R`` and ``1 - alpha``; and the same with the float64 tables
+* **now**: :class:`compositing.composite.Compositor` with
+  ``fractional=False``, boxes snapped to whole texels as "before":
+  ``uint32`` fixed-point tables (:func:`compositing.sat.fixed_point_table`),
+  one 32-byte record a box, serial numba gathers shared out as small jobs,
+  with the default threads and with one. Its largest difference from
+  "before" (float64 tables) is printed: within half a fixed-point step per
+  unit of ``R`` and ``1 - alpha``; and the same with the float64 tables
   (``cv2.integral``) it takes for textures that fixed point cannot hold, as
-  the compositor before it built every frame.
+  the compositor before it built every frame;
+* **fractional**: the compositor's default, exact means over the
+  rectangles' fractional edges (sixteen table reads a box, 48-byte
+  records), with the default threads and with one: the price of exactness
+  against "now".
 
 For each ``--load N`` the script starts ``N`` busy processes
 (``while True: pass``), times the variants in interleaved rounds (each
@@ -154,9 +159,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     shapes = {face: (n, n) for face in FACES}
     rng = np.random.default_rng(2)
     pool = [{face: rng.random((n, n, 3), dtype=np.float32) for face in FACES} for _ in range(POOL)]
-    now = Compositor(matte, shapes, threads=threads)
-    now_serial = Compositor(matte, shapes, threads=1)
-    float64 = Compositor(matte, shapes, threads=threads)
+    now = Compositor(matte, shapes, threads=threads, fractional=False)
+    now_serial = Compositor(matte, shapes, threads=1, fractional=False)
+    float64 = Compositor(matte, shapes, threads=threads, fractional=False)
+    fractional = Compositor(matte, shapes, threads=threads)
+    fractional_serial = Compositor(matte, shapes, threads=1)
     for tables in float64._tables.values():  # as if fixed point could not hold the textures
         tables.levels = 0
     before = Baseline(matte, shapes)
@@ -167,6 +174,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"now: fixed-point tables + jobs, {threads} thr.": lambda k: now(pool[k % POOL]),
         "now: fixed-point tables + jobs, 1 thread": lambda k: now_serial(pool[k % POOL]),
         f"now with float64 tables, {threads} threads": lambda k: float64(pool[k % POOL]),
+        f"fractional: exact edges, {threads} threads": lambda k: fractional(pool[k % POOL]),
+        "fractional: exact edges, 1 thread": lambda k: fractional_serial(pool[k % POOL]),
     }
     print(f"{n} x {n} matte, {len(FACES)} faces, {n} x {n} textures, every pixel using every face")
     print(f"numba threads {threads} ({numba.threading_layer() if error >= 0 else ''} layer); "
@@ -180,7 +189,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"  {name:<42}{fps:8.1f}/s  {fps / rates[baseline][0]:5.2f} x before  {cpu:6.1f} ms CPU a frame")
         target = TARGETS.get(load)
         if target is not None and n == TARGET_RESOLUTION:
-            best = max(rates[name][0] for name in cases if name.startswith("now"))
+            best = max(rates[name][0] for name in cases if name.startswith(("now", "fractional")))
             print(f"  target {target:.0f}/s: {'met' if best >= target else 'missed'} ({best:.1f}/s)")
     return 0
 

@@ -9,10 +9,14 @@ rectangle ``A_i`` and ``B`` is the mean of the backdrop texture (the matte's
 first face, ``"back"``) over the rectangle the pixel sees directly: the
 matte's ``direct`` rectangle, from registration, for a matte on a camera's
 pixel grid, or else its own cell ``[j/W, (j+1)/W) x [i/H, (i+1)/H)``; the
-backdrop seen directly through the uncovered part of the pixel. Rectangles and cells become texels by the one
-rule of :func:`compositing.sat.texel_bounds`; means come from summed-area
-tables, so textures may have any resolution (higher than the matte's for
-objects that magnify, section 4).
+backdrop seen directly through the uncovered part of the pixel. Means are
+exact over the rectangles as they are, fractional edges and all, for
+textures of constant texels (:func:`compositing.sat.fractional_box_mean`):
+a pixel straddling a texel edge gets both texels in proportion. Built with
+``fractional=False``, a compositor snaps rectangles to whole texels by the
+rule of :func:`compositing.sat.texel_bounds` instead, as the GPU compositor
+does. Means come from summed-area tables, so textures may have any
+resolution (higher than the matte's for objects that magnify, section 4).
 
 :class:`Compositor` does the per-matte work once and then composites frame
 after frame; :func:`composite` is the one-shot form and
@@ -46,17 +50,27 @@ class _Boxes(NamedTuple):
     weight: np.ndarray  # (n, 3) float32 colour coefficient / box area
 
 
-class _Pass(NamedTuple):
-    """A pass's boxes as the gather reads them, one 32-byte record a box.
+class _Rects(NamedTuple):
+    """The rectangles one pass means over, one per listed pixel."""
 
-    ``records[k]`` is ``uint32`` flat table indices of the corners (r0, c0),
-    (r0, c1), (r1, c0), (r1, c1), then the weights as float32 (``weights``
-    views the same memory), then the pixel: one stream instead of three.
+    pixel: np.ndarray  # (n,) flat pixel index, ascending, each at most once
+    rect: tuple[np.ndarray, ...]  # l, r, t, b, each (n,): fractions of the texture
+    coefficient: np.ndarray  # (n, 3) colour coefficient of the mean
+
+
+class _Pass(NamedTuple):
+    """A pass's boxes as the gather reads them, one record a box.
+
+    Snapped (32 bytes): ``records[k]`` is ``uint32`` flat table indices of
+    the corners (r0, c0), (r0, c1), (r1, c0), (r1, c1), then the weights as
+    float32 (``weights`` views the same memory), then the pixel: one stream
+    instead of three. Fractional (48 bytes): see :func:`_fractional_pass`.
     """
 
-    records: np.ndarray  # (n, 8) uint32
-    weights: np.ndarray  # (n, 8) float32, the same memory; columns 4-6 are used
+    records: np.ndarray  # (n, 8) or (n, 12) uint32
+    weights: np.ndarray  # float32, the same memory
     starts: np.ndarray  # (bands + 1,) int64: the first box of each band
+    stride: int  # table entries a texel row, for fractional records; 0 for snapped ones
 
 
 class _Tables:
@@ -88,6 +102,11 @@ class Compositor:
     threads : int, keyword-only
         Threads a frame may use, the calling one included; by default
         numba's thread count (the cores, or ``NUMBA_NUM_THREADS``).
+    fractional : bool, keyword-only
+        Mean over each rectangle exactly, its fractional edges included
+        (the default); or, if False, over the whole texels of
+        :func:`compositing.sat.texel_bounds`, as the GPU compositor does
+        (four table reads a box instead of sixteen).
 
     Raises
     ------
@@ -144,7 +163,12 @@ class Compositor:
     """
 
     def __init__(
-        self, matte: EnvironmentMatte, texture_shapes: Mapping[str, tuple[int, int]], *, threads: int | None = None
+        self,
+        matte: EnvironmentMatte,
+        texture_shapes: Mapping[str, tuple[int, int]],
+        *,
+        threads: int | None = None,
+        fractional: bool = True,
     ):
         self.matte = matte
         self.texture_shapes = {face: _checked_shape(matte, face, s) for face, s in texture_shapes.items()}
@@ -153,6 +177,7 @@ class Compositor:
         if not isinstance(threads, int) or isinstance(threads, bool) or threads < 1:
             raise UsageError(f"a compositor needs threads of 1 or more, got {threads!r}")
         self.threads = threads
+        self.fractional = bool(fractional)
         h, w = matte.shape
         for face, (ht, wt) in self.texture_shapes.items():
             if max((ht + 1) * (wt + 1), h * w) > 2**32 - 1:
@@ -165,9 +190,10 @@ class Compositor:
         # backdrop the backdrop seen directly.
         self._bands = np.linspace(0, h * w, -(-h * w // BAND_PIXELS) + 1).astype(np.int64)
         back = matte.faces[0]
+        build = _fractional_pass if self.fractional else _snapped_pass
         self._passes = {
-            face: [_pass(_face_boxes(matte, face, shape), shape, self._bands)]
-            + ([_pass(_background_boxes(matte, shape), shape, self._bands)] if face == back else [])
+            face: [build(_face_rects(matte, face), shape, self._bands)]
+            + ([build(_background_rects(matte), shape, self._bands)] if face == back else [])
             for face, shape in self.texture_shapes.items()
         }
         self._tables = {face: _Tables(shape) for face, shape in self.texture_shapes.items()}
@@ -233,9 +259,9 @@ class Compositor:
                 table, step = _table(image, self._tables[face])
                 reflections, *background = self._passes[face]
                 faces[face] = np.zeros_like(self._F)
-                _gather(faces[face], table, *reflections[:2], step, 0, len(reflections.records))
+                _run(faces[face], table, reflections, step, 0, len(reflections.records))
                 for direct in background:
-                    _gather(base, table, *direct[:2], step, 0, len(direct.records))
+                    _run(base, table, direct, step, 0, len(direct.records))
         return base.reshape(shape), {face: term.reshape(shape) for face, term in faces.items()}
 
 
@@ -336,8 +362,8 @@ class _Frame:
         if self.failure is not None:
             return
         table, step = self.tables[face]
-        for records, weights, starts in self.compositor._passes[face]:
-            _gather(self.out, table, records, weights, step, starts[band], starts[band + 1])
+        for boxes in self.compositor._passes[face]:
+            _run(self.out, table, boxes, step, boxes.starts[band], boxes.starts[band + 1])
         with self.finished:
             self.added[band] += 1
             self.finished.notify_all()
@@ -483,67 +509,123 @@ def _checked_shape(matte: EnvironmentMatte, face: str, shape) -> tuple[int, int]
     return ht, wt
 
 
-def _cells(shape: tuple[int, int], texture_shape: tuple[int, int]):
-    """Texel rows ``(r0, r1)`` of each pixel row and columns ``(c0, c1)`` of
-    each pixel column: the pixel cells on the texture, by the rectangle rule."""
-    return tuple(
-        texel_bounds(np.arange(n) / n, np.arange(1, n + 1) / n, nt)
-        for n, nt in zip(shape, texture_shape)
-    )
-
-
-def _face_boxes(matte: EnvironmentMatte, face: str, shape: tuple[int, int]) -> _Boxes:
-    """Boxes of the pixels that use this face, weighted by their ``R``."""
+def _face_rects(matte: EnvironmentMatte, face: str) -> _Rects:
+    """Rectangles of the pixels that use this face, weighted by their ``R``."""
     i = matte.faces.index(face)
     R = matte.R[i].reshape(-1, 3)
     l, r, t, b = matte.A[i].reshape(-1, 4).T
     pixel = np.flatnonzero(np.any(R != 0, axis=1) & (r > l) & (b > t))
-    ht, wt = shape
-    rows = texel_bounds(t[pixel], b[pixel], ht)
-    cols = texel_bounds(l[pixel], r[pixel], wt)
-    return _boxes(pixel, rows, cols, R[pixel], shape)
+    return _Rects(pixel, (l[pixel], r[pixel], t[pixel], b[pixel]), R[pixel])
 
 
-def _background_boxes(matte: EnvironmentMatte, shape: tuple[int, int]) -> _Boxes:
-    """Directly seen boxes of the pixels not fully covered, weighted by ``1 - alpha``."""
+def _background_rects(matte: EnvironmentMatte) -> _Rects:
+    """Directly seen rectangles of the pixels not fully covered, weighted by ``1 - alpha``:
+    the ``direct`` rectangles of a camera-grid matte, else the pixels' own cells."""
     alpha = matte.alpha.reshape(-1)
+    h, w = matte.shape
     if matte.direct is None:
-        (r0, r1), (c0, c1) = _cells(matte.shape, shape)
         pixel = np.flatnonzero(alpha < 1)
-        y, x = np.divmod(pixel, matte.shape[1])
-        rows, cols = (r0[y], r1[y]), (c0[x], c1[x])
+        y, x = np.divmod(pixel, w)
+        rect = (x / w, (x + 1) / w, y / h, (y + 1) / h)
     else:
         l, r, t, b = matte.direct.reshape(-1, 4).T
         # A pixel that sees no backdrop (the room around the monitor) gets no background.
         pixel = np.flatnonzero((alpha < 1) & (r > l) & (b > t))
-        rows = texel_bounds(t[pixel], b[pixel], shape[0])
-        cols = texel_bounds(l[pixel], r[pixel], shape[1])
-    weight = np.repeat(1 - alpha[pixel, None], 3, axis=1)
-    return _boxes(pixel, rows, cols, weight, shape)
+        rect = (l[pixel], r[pixel], t[pixel], b[pixel])
+    return _Rects(pixel, rect, np.repeat(1 - alpha[pixel, None], 3, axis=1))
 
 
-def _boxes(pixel, rows, cols, coefficient, shape: tuple[int, int]) -> _Boxes:
-    """Boxes ``rows x cols`` of a table, weighted by ``coefficient / area``."""
-    (r0, r1), (c0, c1) = rows, cols
+def _face_boxes(matte: EnvironmentMatte, face: str, shape: tuple[int, int]) -> _Boxes:
+    """Whole-texel boxes of the pixels that use this face, weighted by their ``R``."""
+    return _snapped(_face_rects(matte, face), shape)
+
+
+def _background_boxes(matte: EnvironmentMatte, shape: tuple[int, int]) -> _Boxes:
+    """Whole-texel directly seen boxes of the pixels not fully covered, weighted by ``1 - alpha``."""
+    return _snapped(_background_rects(matte), shape)
+
+
+def _snapped(rects: _Rects, shape: tuple[int, int]) -> _Boxes:
+    """Rectangles as boxes of whole texels (:func:`texel_bounds`), weighted by ``coefficient / area``."""
+    l, r, t, b = rects.rect
     ht, wt = shape
+    (r0, r1), (c0, c1) = texel_bounds(t, b, ht), texel_bounds(l, r, wt)
     stride = wt + 1
     # int32 indices stream faster; only a table or image past 2**31 needs int64.
-    index = np.int32 if max((ht + 1) * stride, pixel.max(initial=0) + 1) < 2**31 else np.int64
+    index = np.int32 if max((ht + 1) * stride, rects.pixel.max(initial=0) + 1) < 2**31 else np.int64
     corners = np.stack([r0 * stride + c0, r1 * stride + c1, c1 - c0], axis=1).astype(index)
     area = (r1 - r0) * (c1 - c0)
-    weight = (coefficient / area[:, None]).astype(np.float32)
-    return _Boxes(pixel.astype(index), corners, weight)
+    weight = (rects.coefficient / area[:, None]).astype(np.float32)
+    return _Boxes(rects.pixel.astype(index), corners, weight)
 
 
-def _pass(boxes: _Boxes, shape: tuple[int, int], bands: np.ndarray) -> _Pass:
-    """The records of a pass's boxes on a table of a texture of ``shape``, and where each band starts."""
+def _snapped_pass(rects: _Rects, shape: tuple[int, int], bands: np.ndarray) -> _Pass:
+    """The 32-byte records of a pass's whole-texel boxes on a texture of ``shape``, and where each band starts."""
+    boxes = _snapped(rects, shape)
     records = np.empty((len(boxes.pixel), 8), np.uint32)
     a, d, w = boxes.corners.T
     records[:, :4] = np.stack([a, a + w, d - w, d], axis=1)
     weights = records.view(np.float32)
     weights[:, 4:7] = boxes.weight
     records[:, 7] = boxes.pixel
-    return _Pass(records, weights, np.searchsorted(boxes.pixel, bands).astype(np.int64))
+    return _Pass(records, weights, np.searchsorted(boxes.pixel, bands).astype(np.int64), 0)
+
+
+def _axis(lo: np.ndarray, hi: np.ndarray, n: int):
+    """One axis of fractional boxes, in texels: the first texel, the offset
+    to the last, the weights of the first and last, and the extent.
+
+    The rectangle ``[x0, x1]`` (clipped to ``[0, n]``) covers its first
+    texel ``j0`` by ``j0 + 1 - x0``, the texels between whole, and its last
+    ``j1`` by ``x1 - j1``; one inside a single texel (or empty) takes that
+    texel whole, with last weight 0 and extent 1, so its mean is the texel.
+    """
+    x0 = np.clip(np.asarray(lo, np.float64) * n, 0, n)
+    x1 = np.clip(np.asarray(hi, np.float64) * n, 0, n)
+    j0 = np.minimum(np.floor(x0), n - 1)
+    j1 = np.maximum(np.ceil(x1) - 1, j0)
+    single = j1 == j0
+    first = np.where(single, 1.0, j0 + 1 - x0)
+    last = np.where(single, 0.0, x1 - j1)
+    extent = np.where(single, 1.0, x1 - x0)
+    offset = np.where(single, 1, j1 - j0)
+    return j0.astype(np.int64), offset.astype(np.int64), first, last, extent
+
+
+def _fractional_pass(rects: _Rects, shape: tuple[int, int], bands: np.ndarray) -> _Pass:
+    """The 48-byte records of a pass's fractional boxes on a texture of ``shape``.
+
+    ``records[k]`` is ``uint32`` ``a``, the flat table index of the first
+    texel's corner (y0, x0); ``dx``, the columns to the last texel's corner;
+    ``dy``, the flat offset to the last texel's row; the pixel; then as
+    float32 the first and last texels' weights along x, then along y, and
+    the colour coefficient over the area, three. :func:`_gather_fractional`
+    reads the table at rows ``y0, y0 + 1, y0 + dy, y0 + dy + 1`` and columns
+    ``x0, x0 + 1, x0 + dx, x0 + dx + 1`` (the last of each only where the
+    last weight is nonzero, so that no read leaves the table).
+    """
+    l, r, t, b = rects.rect
+    ht, wt = shape
+    stride = wt + 1
+    x0, dx, fx, lx, ex = _axis(l, r, wt)
+    y0, dy, fy, ly, ey = _axis(t, b, ht)
+    records = np.zeros((len(rects.pixel), 12), np.uint32)
+    records[:, 0] = y0 * stride + x0
+    records[:, 1] = dx
+    records[:, 2] = dy * stride
+    records[:, 3] = rects.pixel
+    weights = records.view(np.float32)
+    weights[:, 4:8] = np.stack([fx, lx, fy, ly], axis=1)
+    weights[:, 8:11] = rects.coefficient / (ex * ey)[:, None]
+    return _Pass(records, weights, np.searchsorted(rects.pixel, bands).astype(np.int64), stride)
+
+
+def _run(out, table, boxes: _Pass, step, start, stop) -> None:
+    """Add the boxes ``start <= k < stop`` of a pass to ``out``."""
+    if boxes.stride:
+        _gather_fractional(out, table, boxes.records, boxes.weights, step, np.uint32(boxes.stride), start, stop)
+    else:
+        _gather(out, table, boxes.records, boxes.weights, step, start, stop)
 
 
 @njit(cache=True, nogil=True)
@@ -558,3 +640,33 @@ def _gather(out, table, records, weights, step, start, stop):
         for ch in range(3):
             box = (table[d, ch] - table[b, ch]) - (table[c, ch] - table[a, ch])
             out[p, ch] += weights[k, 4 + ch] * (box * step)
+
+
+@njit(cache=True, nogil=True)
+def _gather_fractional(out, table, records, weights, step, stride, start, stop):
+    # out[pixel] += coefficient * step * (the exact sum over the box): the
+    # table interpolated bilinearly at the four corners. Along x the box
+    # reads columns x0, x0 + 1, x0 + dx, x0 + dx + ex with coefficients
+    # -first, first - inner, inner - last, last (inner 1, or 0 with ex = 0
+    # for a box in one texel), and likewise along y: 16 reads a channel. In
+    # float64 the cancellation of the large totals costs nothing a float32
+    # image would show (2**32 * 2**-53 of a fixed-point step).
+    one, zero = np.uint32(1), np.uint32(0)  # unsigned, as the indices
+    for k in range(start, stop):
+        a, dx, dy, p = records[k, 0], records[k, 1], records[k, 2], records[k, 3]
+        fx, lx, fy, ly = np.float64(weights[k, 4]), np.float64(weights[k, 5]), np.float64(weights[k, 6]), np.float64(weights[k, 7])
+        ex, mx = (one, 1.0) if lx > 0 else (zero, 0.0)
+        ey, my = (stride, 1.0) if ly > 0 else (zero, 0.0)
+        x1, x2, x3 = one, dx, dx + ex
+        cx0, cx1, cx2, cx3 = -fx, fx - mx, mx - lx, lx
+        y1, y2 = a + stride, a + dy
+        y3 = y2 + ey
+        cy0, cy1, cy2, cy3 = -fy, fy - my, my - ly, ly
+        for ch in range(3):
+            total = (
+                cy0 * (cx0 * table[a, ch] + cx1 * table[a + x1, ch] + cx2 * table[a + x2, ch] + cx3 * table[a + x3, ch])
+                + cy1 * (cx0 * table[y1, ch] + cx1 * table[y1 + x1, ch] + cx2 * table[y1 + x2, ch] + cx3 * table[y1 + x3, ch])
+                + cy2 * (cx0 * table[y2, ch] + cx1 * table[y2 + x1, ch] + cx2 * table[y2 + x2, ch] + cx3 * table[y2 + x3, ch])
+                + cy3 * (cx0 * table[y3, ch] + cx1 * table[y3 + x1, ch] + cx2 * table[y3 + x2, ch] + cx3 * table[y3 + x3, ch])
+            )
+            out[p, ch] += weights[k, 8 + ch] * (total * step)

@@ -20,8 +20,17 @@ centre at ``(k + 1/2)/n``; the rectangle takes the texels whose centres lie in
 that is, rounding to the nearest texel boundary with ties going down, so a
 boundary exactly on a texel centre keeps the half-open sense of the rectangle.
 :func:`texel_bounds` is the one implementation of this rule; the compositor
-uses it for every face rectangle and for the pixel cells through which the
-backdrop is seen directly.
+uses it when built with ``fractional=False``.
+
+Fractional rectangles
+---------------------
+Texels are constant cells, so the mean over a rectangle with fractional
+edges is exact too: the table's integral ``I(y, x)`` of the texture over
+``[0, y) x [0, x)`` is bilinear within each cell, so interpolating ``S``
+bilinearly at the four fractional corners gives the exact sum
+(:func:`fractional_box_mean`). A camera pixel a third of a texel wide that
+straddles a texel edge then sees both texels, in proportion; a rectangle
+inside one texel gets that texel's value. This is the compositor's default.
 """
 
 from __future__ import annotations
@@ -279,3 +288,63 @@ def box_mean(
     total = sat[r1, c1] - sat[r0, c1] - sat[r1, c0] + sat[r0, c0]
     area = ((r1 - r0) * (c1 - c0)).astype(np.float64)
     return total / (area[..., None] if sat.ndim == 3 else area)
+
+
+def fractional_box_mean(
+    sat: np.ndarray, left: np.ndarray, right: np.ndarray, top: np.ndarray, bottom: np.ndarray
+) -> np.ndarray:
+    """Exact means of an image of constant texels over rectangles with fractional edges.
+
+    Parameters
+    ----------
+    sat : ndarray, shape (Ht + 1, Wt + 1, C) or (Ht + 1, Wt + 1)
+        Table from :func:`summed_area_table` (float64).
+    left, right, top, bottom : array_like of float, broadcastable to one shape ``S``
+        Rectangles ``left <= x < right``, ``top <= y < bottom`` as fractions
+        of the image, as a matte's ``A`` gives them; clipped to the image.
+        An edge pair that is empty after clipping (``right <= left``) means
+        the texel at that edge, as a rectangle inside one texel does.
+
+    Returns
+    -------
+    ndarray of float64, shape ``S + (C,)`` (``S`` for a 2-D table)
+        The integral of the image over each rectangle over its area: the
+        bilinear interpolation of ``sat`` at the four corners (see the module
+        documentation).
+
+    Examples
+    --------
+    >>> T = np.array([[0.0, 3.0]])  # two texels; a rectangle over the middle half
+    >>> float(fractional_box_mean(summed_area_table(T), 0.25, 0.75, 0.0, 1.0))
+    1.5
+    >>> round(float(fractional_box_mean(summed_area_table(T), 0.6, 0.7, 0.2, 0.3)), 12)  # inside texel 1
+    3.0
+    """
+    h, w = sat.shape[0] - 1, sat.shape[1] - 1
+    y0, y1 = _cell_extent(top, bottom, h)
+    x0, x1 = _cell_extent(left, right, w)
+    y0, y1, x0, x1 = np.broadcast_arrays(y0, y1, x0, x1)
+    total = _integral(sat, y1, x1) - _integral(sat, y0, x1) - _integral(sat, y1, x0) + _integral(sat, y0, x0)
+    area = (y1 - y0) * (x1 - x0)
+    return total / (area[..., None] if sat.ndim == 3 else area)
+
+
+def _cell_extent(lo, hi, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Edges ``lo, hi`` in texels, clipped to ``[0, n]``; an empty pair becomes the texel at ``lo``."""
+    x0 = np.clip(np.asarray(lo, np.float64) * n, 0, n)
+    x1 = np.clip(np.asarray(hi, np.float64) * n, 0, n)
+    k = np.minimum(np.floor(x0), n - 1)
+    empty = x1 <= x0
+    return np.where(empty, k, x0), np.where(empty, k + 1, x1)
+
+
+def _integral(sat: np.ndarray, y: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``sat`` interpolated bilinearly at texel coordinates ``(y, x)`` inside the image."""
+    i = np.minimum(np.floor(y), sat.shape[0] - 2).astype(np.intp)
+    j = np.minimum(np.floor(x), sat.shape[1] - 2).astype(np.intp)
+    fy, fx = y - i, x - j
+    if sat.ndim == 3:
+        fy, fx = fy[..., None], fx[..., None]
+    top = sat[i, j] + fx * (sat[i, j + 1] - sat[i, j])
+    bottom = sat[i + 1, j] + fx * (sat[i + 1, j + 1] - sat[i + 1, j])
+    return top + fy * (bottom - top)

@@ -53,53 +53,71 @@ def random_texture(rng: np.random.Generator, shape, dtype) -> np.ndarray:
     return (rng.random((*shape, 3)) * scale).astype(dtype)
 
 
-def _texels(lo: float, hi: float, n: int) -> tuple[int, int]:
+def _texels(lo: float, hi: float, n: int) -> np.ndarray:
+    """Weights of the ``n`` texels in the snapped mean over ``[lo, hi)``: whole texels by the centre rule."""
     k0 = min(max(math.ceil(lo * n - 0.5), 0), n - 1)
-    return k0, min(max(math.ceil(hi * n - 0.5), k0 + 1), n)
+    k1 = min(max(math.ceil(hi * n - 0.5), k0 + 1), n)
+    weight = np.zeros(n)
+    weight[k0:k1] = 1 / (k1 - k0)
+    return weight
 
 
-def _mean(T: np.ndarray, l: float, r: float, t: float, b: float) -> np.ndarray:
-    r0, r1 = _texels(t, b, T.shape[0])
-    c0, c1 = _texels(l, r, T.shape[1])
-    return T[r0:r1, c0:c1].astype(np.float64).mean(axis=(0, 1))
+def _overlaps(lo: float, hi: float, n: int) -> np.ndarray:
+    """Weights of the ``n`` texels in the exact mean over ``[lo, hi)``: each texel's overlap over the length;
+    the texel at ``lo`` for an empty (clipped) range."""
+    x0, x1 = min(max(lo * n, 0), n), min(max(hi * n, 0), n)
+    weight = np.zeros(n)
+    if x1 <= x0:
+        weight[min(math.floor(x0), n - 1)] = 1
+        return weight
+    k = np.arange(n)
+    weight = np.clip(np.minimum(x1, k + 1) - np.maximum(x0, k), 0, None)
+    return weight / weight.sum()
 
 
-def brute_force(matte: EnvironmentMatte, textures) -> np.ndarray:
-    """Equation (1), one pixel at a time."""
+def _mean(T: np.ndarray, l: float, r: float, t: float, b: float, fractional: bool) -> np.ndarray:
+    rule = _overlaps if fractional else _texels
+    return np.einsum("y,x,yxc->c", rule(t, b, T.shape[0]), rule(l, r, T.shape[1]), T.astype(np.float64))
+
+
+def brute_force(matte: EnvironmentMatte, textures, *, fractional: bool = True) -> np.ndarray:
+    """Equation (1), one pixel at a time: exact means over the rectangles, or over whole texels."""
     h, w = matte.shape
     C = matte.F.astype(np.float64)
     for y in range(h):
         for x in range(w):
             if "back" in textures:
                 C[y, x] += (1 - float(matte.alpha[y, x])) * _mean(
-                    textures["back"], x / w, (x + 1) / w, y / h, (y + 1) / h
+                    textures["back"], x / w, (x + 1) / w, y / h, (y + 1) / h, fractional
                 )
             for i, face in enumerate(matte.faces):
                 l, r, t, b = (float(v) for v in matte.A[i, y, x])
                 if face in textures and np.any(matte.R[i, y, x] != 0) and r > l and b > t:
-                    C[y, x] += matte.R[i, y, x] * _mean(textures[face], l, r, t, b)
+                    C[y, x] += matte.R[i, y, x] * _mean(textures[face], l, r, t, b, fractional)
     return C
 
 
 RATIOS = {"1x": (1.0, 1.0), "2x": (2.0, 2.0), "non-integer": (1.7, 2.3), "smaller": (0.6, 0.45)}
 
 
+@pytest.mark.parametrize("fractional", [True, False], ids=["fractional", "snapped"])
 @pytest.mark.parametrize("dtype", [np.float32, np.float64, np.uint8])
 @pytest.mark.parametrize("ratio", RATIOS, ids=list(RATIOS))
-def test_composite_equals_brute_force(ratio, dtype) -> None:
+def test_composite_equals_brute_force(ratio, dtype, fractional) -> None:
     rng = np.random.default_rng(list(RATIOS).index(ratio))
     matte = random_matte(rng)
     sy, sx = RATIOS[ratio]
     # Faces of different sizes in one matte, around the ratio under test.
     shapes = {f: (max(1, round(H * sy)) + k, max(1, round(W * sx)) + 2 * k) for k, f in enumerate(FACES)}
-    compositor = Compositor(matte, shapes)
+    compositor = Compositor(matte, shapes, fractional=fractional)
     for _ in range(2):  # one compositor, frame after frame
         textures = {f: random_texture(rng, s, dtype) for f, s in shapes.items()}
         got = compositor(textures)
         assert got.shape == (H, W, 3) and got.dtype == np.float32
-        want = brute_force(matte, textures)
+        want = brute_force(matte, textures, fractional=fractional)
         np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
-    np.testing.assert_allclose(composite(matte, textures), want, rtol=1e-5, atol=1e-5)
+    if fractional:  # the one-shot form is the default compositor
+        np.testing.assert_allclose(composite(matte, textures), want, rtol=1e-5, atol=1e-5)
 
 
 def test_faces_without_textures_are_dark() -> None:
@@ -310,3 +328,28 @@ def test_integer_textures_composite_exactly_and_negative_ones_in_float64() -> No
     # A negative texel: float64 tables, as accurate as ever.
     signed = {f: image.astype(np.float32) - 128 for f, image in textures.items()}
     np.testing.assert_allclose(compositor(signed), brute_force(matte, signed), rtol=1e-5, atol=1e-4)
+
+
+@pytest.mark.parametrize("fractional", [True, False], ids=["fractional", "snapped"])
+def test_a_camera_pixel_straddling_a_texel_edge_sees_both_texels(fractional) -> None:
+    # A camera-grid matte: pixels a third of a texel wide see the backdrop
+    # directly; the middle one straddles the edge between a black and a white
+    # texel, a quarter of it over the white one. Its face rectangle (R = 1)
+    # straddles the same edge.
+    third = 1 / 6  # of a texture two texels wide
+    l = np.float32([[0.5 - 2 * third, 0.5 - 0.75 * third, 0.5 + third]])
+    direct = np.stack([l, l + third, np.zeros_like(l), np.ones_like(l)], axis=-1).astype(np.float32)
+    alpha = np.float32([[0.0, 0.0, 0.5]])
+    matte = EnvironmentMatte(
+        F=np.zeros((1, 3, 3), np.float32), alpha=alpha, R=np.ones((1, 1, 3, 3), np.float32),
+        A=direct[None], residual=np.zeros((1, 1, 3), np.float32), faces=("back",), direct=direct,
+    )
+    texture = np.zeros((1, 2, 3), np.float32)
+    texture[0, 1] = 1.0  # black | white
+    got = Compositor(matte, {"back": (1, 2)}, fractional=fractional)({"back": texture})[0, :, 0]
+    base = (1 - alpha[0]) * [0.0, 0.25, 1.0]  # (1 - alpha) B: black, the mix, white
+    reflection = np.float32([0.0, 0.25, 1.0])  # R M(T, A), over the same rectangles
+    if fractional:
+        np.testing.assert_allclose(got, base + reflection, atol=1e-6)
+    else:  # snapped, the straddling pixel gets one texel, all black or all white
+        assert got[1] in (0.0, 2.0)

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from compositing.sat import box_mean, fixed_point_table, summed_area_table, texel_bounds
+from compositing.sat import box_mean, fixed_point_table, fractional_box_mean, summed_area_table, texel_bounds
 from envmatte.errors import UsageError
 
 
@@ -111,3 +111,29 @@ def test_fixed_point_table_refuses_what_it_cannot_hold(bad) -> None:
     T = np.ones((4, 5, 3), np.float32)
     T[2, 3, 1] = bad
     assert fixed_point_table(T) is None
+
+
+def test_fractional_box_means_equal_supersampled_means() -> None:
+    # Edges on a grid 8 times finer than the texels: the texture repeated 8 x 8
+    # times has whole sub-texels there, so plain slices give the exact means.
+    rng = np.random.default_rng(4)
+    k, (h, w) = 8, (5, 7)
+    T = rng.random((h, w, 3))
+    fine = np.repeat(np.repeat(T, k, axis=0), k, axis=1)
+    y0 = rng.integers(0, h * k, 60)
+    y1 = y0 + 1 + rng.integers(0, h * k - y0)
+    x0 = rng.integers(0, w * k, 60)
+    x1 = x0 + 1 + rng.integers(0, w * k - x0)
+    got = fractional_box_mean(summed_area_table(T), x0 / (w * k), x1 / (w * k), y0 / (h * k), y1 / (h * k))
+    want = [fine[a:b, c:d].mean(axis=(0, 1)) for a, b, c, d in zip(y0, y1, x0, x1)]
+    np.testing.assert_allclose(got, want, rtol=1e-10)
+    # Some boxes straddle texel edges without covering a texel: snapping could not give these.
+    assert np.any((x1 - x0 < k) & (x0 // k != (x1 - 1) // k))
+
+
+def test_fractional_box_inside_one_texel_or_empty_is_that_texel() -> None:
+    T = np.arange(12.0).reshape(3, 4)
+    S = summed_area_table(T)
+    # Inside texel (1, 2); empty in x at 0.6 (texel column 2); clipped off the right edge (column 3).
+    got = fractional_box_mean(S, [0.51, 0.6, 1.2], [0.74, 0.6, 1.5], [0.34, 0.4, 0.0], [0.6, 0.5, 1 / 3])
+    np.testing.assert_allclose(got, [T[1, 2], T[1, 2], T[0, 3]], rtol=1e-12)
