@@ -25,10 +25,13 @@ with float64 tables is the float32 rounding of the output: at most 1.8e-7 on
 [0, 1] textures (``benchmarks/bench_viewer.py``); its fixed-point tables add
 up to half their step, 3e-5 on 512 x 512 [0, 1] textures.
 
-The boxes themselves, table corners and weights ``R / area`` (and
-``(1 - alpha) / area`` for the backdrop seen directly), are the CPU
-compositor's own, computed once per matte by the same code and uploaded as
-per-pixel textures, so both compositors use one rectangle rule.
+The boxes themselves, the first texel's table corner, the offsets to the
+last, the edge texels' weights and ``R / area`` (and ``(1 - alpha) / area``
+for the backdrop seen directly), are the CPU compositor's own fractional
+records, computed once per matte by the same code and uploaded as per-pixel
+textures, so both compositors take the exact means over fractional
+rectangles (sixteen table reads a box; the CPU compositor's
+``fractional=False`` rule has no GPU counterpart).
 """
 
 from __future__ import annotations
@@ -38,7 +41,7 @@ from collections.abc import Mapping
 import moderngl
 import numpy as np
 
-from compositing.composite import _Boxes, _background_boxes, _checked_shape, _face_boxes, check_textures
+from compositing.composite import _background_rects, _checked_shape, _face_rects, _fractional_pass, _Pass, check_textures
 from envmatte.errors import UsageError
 from envmatte.shaders import full_screen_vertex
 from extraction.matte import EnvironmentMatte
@@ -91,18 +94,22 @@ void main() {
 }
 """
 
-# Layers 0 .. FACES - 1 of `corners` and `weight` are the faces' reflection
-# boxes, layer FACES the backdrop seen directly (read from face 0's table).
-# A box is (a, d, w, used): flat table indices of its first and last corners
-# and its width, as in compositing.composite._Boxes.
+# Layers 0 .. FACES - 1 of `corners`, `edges` and `weight` are the faces'
+# reflection boxes, layer FACES the backdrop seen directly (read from face
+# 0's table). A box is (a, dx, dy, used) and its edges (first, last along x,
+# then y), as compositing.composite._fractional_pass and _gather_fractional:
+# the table read at rows a, a + stride, a + dy, a + dy + ey and columns
+# 0, 1, dx, dx + ex from there, ex and ey 0 for a box inside one texel.
 _COMPOSITE = """
 #version 430
 #define FACES {faces}
 layout(std430, binding = 0) buffer Tables {{ double table[]; }};
 uniform sampler2D foreground;
 uniform isampler2DArray corners;
+uniform sampler2DArray edges;
 uniform sampler2DArray weight;
 uniform int base[FACES];
+uniform int stride[FACES];
 uniform bool present[FACES];
 uniform bool base_terms;
 uniform bool reflections;
@@ -111,10 +118,22 @@ out vec4 colour;
 vec3 box(int layer, int face, ivec2 p) {{
     ivec4 k = texelFetch(corners, ivec3(p, layer), 0);
     if (k.w == 0 || !present[face]) return vec3(0.0);
-    int a = base[face] + 3 * k.x, d = base[face] + 3 * k.y, w = 3 * k.z;
-    dvec3 sum;
-    for (int ch = 0; ch < 3; ch++)
-        sum[ch] = table[d + ch] - table[d - w + ch] - table[a + w + ch] + table[a + ch];
+    dvec4 e = dvec4(texelFetch(edges, ivec3(p, layer), 0));
+    double mx = e.y > 0.0 ? 1.0 : 0.0, my = e.w > 0.0 ? 1.0 : 0.0;
+    double cx[4] = double[4](-e.x, e.x - mx, mx - e.y, e.y);
+    double cy[4] = double[4](-e.z, e.z - my, my - e.w, e.w);
+    int s = stride[face];
+    int ox[4] = int[4](0, 1, k.y, k.y + int(mx));
+    int oy[4] = int[4](0, s, k.z, k.z + s * int(my));
+    dvec3 sum = dvec3(0.0);
+    for (int i = 0; i < 4; i++) {{
+        dvec3 row = dvec3(0.0);
+        for (int j = 0; j < 4; j++) {{
+            int at = base[face] + 3 * (k.x + oy[i] + ox[j]);
+            row += cx[j] * dvec3(table[at], table[at + 1], table[at + 2]);
+        }}
+        sum += cy[i] * row;
+    }}
     return vec3(dvec3(texelFetch(weight, ivec3(p, layer), 0).rgb) * sum);
 }}
 
@@ -201,16 +220,22 @@ class GpuCompositor:
                 f"{limit / 2**20:.0f} MiB storage buffer; give smaller texture_shapes"
             )
         corners = np.zeros((m + 1, h, w, 4), np.int32)
+        edges = np.zeros((m + 1, h, w, 4), np.float32)
         weights = np.zeros((m + 1, h, w, 3), np.float32)
+        whole = np.array([0, h * w])  # one band
+        self._stride = [0] * m
         for i, face in enumerate(matte.faces):
             if face in self.texture_shapes:
-                _scatter(corners[i], weights[i], _face_boxes(matte, face, self.texture_shapes[face]))
+                shape = self.texture_shapes[face]
+                self._stride[i] = shape[1] + 1
+                _scatter(corners[i], edges[i], weights[i], _fractional_pass(_face_rects(matte, face), shape, whole))
         if matte.faces[0] in self.texture_shapes:
-            _scatter(corners[m], weights[m], _background_boxes(matte, self.texture_shapes[matte.faces[0]]))
+            shape = self.texture_shapes[matte.faces[0]]
+            _scatter(corners[m], edges[m], weights[m], _fractional_pass(_background_rects(matte), shape, whole))
         with self.ctx:
-            self._upload(total, corners, weights)
+            self._upload(total, corners, edges, weights)
 
-    def _upload(self, total: int, corners: np.ndarray, weights: np.ndarray) -> None:
+    def _upload(self, total: int, corners: np.ndarray, edges: np.ndarray, weights: np.ndarray) -> None:
         """Create the GPU objects: the matte's textures, the tables' buffer, the shaders."""
         ctx = self.ctx
         h, w = self.matte.shape
@@ -221,16 +246,19 @@ class GpuCompositor:
         }
         self._foreground = ctx.texture((w, h), 3, np.ascontiguousarray(self.matte.F), dtype="f4")
         self._corners = ctx.texture_array((w, h, m + 1), 4, corners, dtype="i4")
+        self._edges = ctx.texture_array((w, h, m + 1), 4, edges, dtype="f4")
         self._weight = ctx.texture_array((w, h, m + 1), 3, weights, dtype="f4")
-        for t in (self._foreground, self._corners, self._weight, *self._images.values()):
+        for t in (self._foreground, self._corners, self._edges, self._weight, *self._images.values()):
             t.filter = (moderngl.NEAREST, moderngl.NEAREST)
         self._rows = ctx.compute_shader(_ROWS)
         self._columns = ctx.compute_shader(_COLUMNS)
         self._program = ctx.program(vertex_shader=FULL_SCREEN_VERTEX, fragment_shader=_COMPOSITE.format(faces=m))
         self._program["foreground"].value = 0
         self._program["corners"].value = 1
-        self._program["weight"].value = 2
+        self._program["edges"].value = 2
+        self._program["weight"].value = 3
         self._program["base"].value = self._base
+        self._program["stride"].value = self._stride
         self._vao = ctx.vertex_array(self._program, [])
         #: The composite of the last frame, ``W x H`` RGBA32F, matte row 0 at GL row 0.
         self.texture = ctx.texture((w, h), 4, dtype="f4")
@@ -282,7 +310,8 @@ class GpuCompositor:
         self._program["reflections"].value = terms != "base"
         self._foreground.use(0)
         self._corners.use(1)
-        self._weight.use(2)
+        self._edges.use(2)
+        self._weight.use(3)
         self._fbo.use()
         self._vao.render(moderngl.TRIANGLES, vertices=3)
 
@@ -322,16 +351,17 @@ class GpuCompositor:
     def _release(self) -> None:
         for obj in (
             self._fbo, self.texture, self._vao, self._program, self._rows, self._columns,
-            self._foreground, self._corners, self._weight, self._tables, *self._images.values(),
+            self._foreground, self._corners, self._edges, self._weight, self._tables, *self._images.values(),
         ):
             obj.release()
 
 
-def _scatter(corners: np.ndarray, weights: np.ndarray, boxes: _Boxes) -> None:
-    """Per-pixel ``(a, d, w, 1)`` and weight of each listed box; others stay unused (0)."""
-    if boxes.corners.dtype != np.int32:
-        raise UsageError("a texture this large needs 64-bit table indices; give smaller texture_shapes")
+def _scatter(corners: np.ndarray, edges: np.ndarray, weights: np.ndarray, boxes: _Pass) -> None:
+    """Per-pixel ``(a, dx, dy, 1)``, edge weights and weight of each listed box; others stay unused (0)."""
+    # int32 in GLSL: the tables' total (checked before) bounds every index.
+    pixel = boxes.records[:, 3]
     flat_c = corners.reshape(-1, 4)
-    flat_c[boxes.pixel, :3] = boxes.corners
-    flat_c[boxes.pixel, 3] = 1
-    weights.reshape(-1, 3)[boxes.pixel] = boxes.weight
+    flat_c[pixel, :3] = boxes.records[:, :3]
+    flat_c[pixel, 3] = 1
+    edges.reshape(-1, 4)[pixel] = boxes.weights[:, 4:8]
+    weights.reshape(-1, 3)[pixel] = boxes.weights[:, 8:11]
