@@ -1,4 +1,4 @@
-"""Where a camera-frame session loses PSNR against a texture-aligned one: silhouette or interior, and the direct view.
+"""Where a camera-frame session loses PSNR against a texture-aligned one: whole-texel snapping, the silhouette, the interior.
 
 Run from the repository root::
 
@@ -7,13 +7,18 @@ Run from the repository root::
 
 Each scene is captured texture-aligned and by the on-axis camera that frames
 the backdrop exactly (``benchmarks/camera_frame_accuracy.py``'s second
-column: same noise, registered, extracted on the camera's grid). Per test
-background the table splits the camera-frame composite's squared error
-between the silhouette (pixels the object covers only in part, from the
-ray tracer) and the interior, and scores it again with the ``(1 - alpha) B``
-term taken exactly over each pixel's direct rectangle instead of over the
-whole texels the compositor snaps it to: a camera pixel a third of a texel
-wide that straddles a texel edge sees both texels, the snapped one only one.
+column: same noise, registered, extracted on the camera's grid). The
+texture-aligned column is :func:`rigd.evaluate.evaluate_scene`'s score
+(over backgrounds :data:`rigd.evaluate.SUPERSAMPLE` times finer). The
+camera-frame matte is composited three ways: over the backgrounds at the
+monitors' own resolution with rectangles snapped to whole texels
+(``Compositor(fractional=False)``, the compositor before exact fractional
+means: a camera pixel a third of a texel wide that straddles a texel edge
+sees one texel, not both); the same with exact fractional means (the
+default); and as scored, over the finer backgrounds. Per test background the
+table also splits the fractional composite's squared error between the
+silhouette (pixels the object covers only in part, from the ray tracer) and
+the interior.
 """
 
 from __future__ import annotations
@@ -24,35 +29,12 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-import scipy.ndimage
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.camera_frame_accuracy import variants  # noqa: E402
-from compositing.composite import composite  # noqa: E402
-from compositing.sat import summed_area_table, texel_bounds  # noqa: E402
+from compositing.composite import Compositor  # noqa: E402
 from rigd.evaluate import environments, evaluate_scene, object_mask, psnr, truth  # noqa: E402
-
-
-def direct_mean(direct: np.ndarray, texture: np.ndarray, *, exact: bool) -> np.ndarray:
-    """Mean of ``texture`` over each ``(l, r, t, b)`` rectangle, ``(H, W, 3)``: exactly, or over whole texels as the compositor does.
-
-    The summed-area table of a texture of constant texels is bilinear
-    within each texel, so interpolating it linearly gives the exact integral
-    over a rectangle with fractional edges.
-    """
-    rows, cols = texture.shape[:2]
-    l, r, t, b = (direct[..., i].astype(np.float64) for i in range(4))
-    table = summed_area_table(texture)
-    if exact:
-        def at(y, x):
-            return np.stack([scipy.ndimage.map_coordinates(table[..., c], [y * rows, x * cols], order=1) for c in range(3)], -1)
-        area = ((r - l) * cols * (b - t) * rows)[..., None]
-        return (at(b, r) - at(t, r) - at(b, l) + at(t, l)) / np.maximum(area, 1e-12)
-    r0, r1 = texel_bounds(t, b, rows)
-    c0, c1 = texel_bounds(l, r, cols)
-    total = table[r1, c1] - table[r0, c1] - table[r1, c0] + table[r0, c0]
-    return total / ((r1 - r0) * (c1 - c0))[..., None]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -65,9 +47,9 @@ def main(argv: list[str] | None = None) -> int:
     label, realism = list(variants().items())[0]
     print(f"Camera-frame ({label}) against texture-aligned: PSNR (dB) over the object's pixels; "
           f"{args.texels} texels, camera {args.camera[0]} x {args.camera[1]}, {args.spp} rays a pixel.\n")
-    print("| scene | background | texture-aligned | camera-frame | silhouette's share of the squared error "
-          "| silhouette / interior | direct view exact |")
-    print("|---|---|---|---|---|---|---|")
+    print("| scene | background | texture-aligned | camera-frame, snapped | camera-frame, fractional "
+          "| fractional, 8x finer backgrounds | silhouette's share of the squared error | silhouette / interior |")
+    print("|---|---|---|---|---|---|---|---|")
     for scene in args.scenes:
         with tempfile.TemporaryDirectory() as tmp:
             aligned, _, _ = evaluate_scene(scene, Path(tmp) / "t", resolution=args.texels, spp=args.spp)
@@ -78,19 +60,20 @@ def main(argv: list[str] | None = None) -> int:
         mask = object_mask(rig)
         silhouette = mask & (rig.transport.coverage < 1)
         interior = mask & ~silhouette
-        open_part = (1 - matte.alpha)[..., None]
-        means = [[], []]
+        shapes = {face: (args.texels, args.texels) for face in rig.faces}
+        snapped, fractional = Compositor(matte, shapes, fractional=False), Compositor(matte, shapes)
+        differences = []
         for base, ours, (name, env) in zip(aligned, scores, environments(rig.faces, rig.texture_resolution).items()):
-            expected, image = truth(rig, env), composite(matte, env)
+            expected = truth(rig, env)
+            image = fractional(env)
             err = ((image - expected) ** 2).sum(axis=-1)
-            exact = image + open_part * (direct_mean(matte.direct, env["back"], exact=True)
-                                         - direct_mean(matte.direct, env["back"], exact=False))
-            fixed = psnr(exact, expected, mask)
-            means[0].append(ours.matte_db - base.matte_db)
-            means[1].append(fixed - base.matte_db)
-            print(f"| {scene} | {name} | {base.matte_db:.1f} | {ours.matte_db:.1f} | {err[silhouette].sum() / err[mask].sum():.2f} "
-                  f"| {psnr(image, expected, silhouette):.1f} / {psnr(image, expected, interior):.1f} | {fixed:.1f} |")
-        print(f"| {scene} | mean difference | | {np.mean(means[0]):+.1f} | | | {np.mean(means[1]):+.1f} |")
+            row = [psnr(snapped(env), expected, mask), psnr(image, expected, mask), ours.matte_db]
+            differences.append([db - base.matte_db for db in row])
+            print(f"| {scene} | {name} | {base.matte_db:.1f} | {row[0]:.1f} | {row[1]:.1f} | {row[2]:.1f} "
+                  f"| {err[silhouette].sum() / err[mask].sum():.2f} "
+                  f"| {psnr(image, expected, silhouette):.1f} / {psnr(image, expected, interior):.1f} |")
+        mean = np.mean(differences, axis=0)
+        print(f"| {scene} | mean difference | | {mean[0]:+.1f} | {mean[1]:+.1f} | {mean[2]:+.1f} | | |")
     return 0
 
 
