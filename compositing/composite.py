@@ -648,7 +648,8 @@ def _gather_fractional(out, table, records, weights, step, stride, start, stop):
     # table interpolated bilinearly at the four corners. Along x the box
     # reads columns x0, x0 + 1, x0 + dx, x0 + dx + ex with coefficients
     # -first, first - inner, inner - last, last (inner 1, or 0 with ex = 0
-    # for a box in one texel), and likewise along y: 16 reads a channel. In
+    # for a box in one texel), and likewise along y: 16 reads a channel,
+    # without branches (a branch for boxes in one texel measured slower). In
     # float64 the cancellation of the large totals costs nothing a float32
     # image would show (2**32 * 2**-53 of a fixed-point step).
     one, zero = np.uint32(1), np.uint32(0)  # unsigned, as the indices
