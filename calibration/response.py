@@ -90,6 +90,25 @@ def _hat_rows(z: np.ndarray, knots: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return k, (z - knots[k]) / (knots[k + 1] - knots[k])
 
 
+def _black_level(grid: np.ndarray, g: np.ndarray) -> float:
+    """The stored value at zero exposure: where the table's lowest rise, extended down, reaches zero.
+
+    The lowest rise is the chord from the first knot to the first knot above
+    it: the isotonic regression often pools the first knots of a noisy toe
+    into a flat step, and a flat segment reaches zero nowhere. (Putting the
+    black level just below the first knot instead made a segment so steep
+    that a dark pixel read thousands of times the white below it.) Not below
+    0, and at least 1e-3 below the first knot (the table's values increase
+    strictly); where ``g`` starts at zero the table is 0 up to that knot.
+    """
+    lo = float(grid[0])
+    rises = np.nonzero(g > g[0])[0]
+    if g[0] <= 0 or rises.size == 0:
+        return lo - 1e-3
+    slope = (g[rises[0]] - g[0]) / (grid[rises[0]] - lo)
+    return float(np.clip(lo - g[0] / slope, 0.0, lo - 1e-3))
+
+
 def recover_channel(
     stack: np.ndarray,
     exposures_s: np.ndarray,
@@ -161,9 +180,7 @@ def recover_channel(
     g = np.linalg.solve(q, c)
     g /= c @ g
     g = _pava(g, np.bincount(k, minlength=knots) + np.bincount(k + 1, minlength=knots) + 1.0)
-    # The black level: where the lowest segment, extended, reaches zero exposure.
-    slope = (g[1] - g[0]) / (grid[1] - grid[0])
-    black = float(np.clip(lo - g[0] / slope, 0.0, lo - 1e-3)) if slope > 0 and g[0] > 0 else lo - 1e-3
+    black = _black_level(grid, g)
     return ChannelTable(
         values=[black, *grid.tolist()],
         linear=[0.0, *np.maximum(g, 0.0).tolist()],
