@@ -26,6 +26,8 @@ from calibration.stored import MonitorCalibration, PhotometricCalibration
 from envmatte.errors import CalibrationError
 
 Photos = Mapping[Shot, np.ndarray]
+#: The monitor gammas :func:`fit_monitor` scans; a fit at either end is no monitor's.
+GAMMA_RANGE = (0.3, 6.0)
 
 
 def fit_monitor(levels: np.ndarray, light: np.ndarray) -> tuple[float, float, float]:
@@ -60,7 +62,7 @@ def fit_monitor(levels: np.ndarray, light: np.ndarray) -> tuple[float, float, fl
         coef = np.linalg.lstsq(a, y, rcond=None)[0]
         return float(np.sum((a @ coef - y) ** 2)), coef
 
-    scan = np.linspace(0.3, 6.0, 115)
+    scan = np.linspace(*GAMMA_RANGE, 115)
     best = int(np.argmin([solve(g)[0] for g in scan]))
     lo, hi = scan[max(best - 1, 0)], scan[min(best + 1, len(scan) - 1)]
     ratio = (np.sqrt(5) - 1) / 2
@@ -78,6 +80,46 @@ def _need(photos: Photos, face: str, name: str, exposure_s: float) -> np.ndarray
         if shot.face == face and shot.name == name and np.isclose(shot.exposure_s, exposure_s, rtol=1e-9):
             return image
     raise CalibrationError(f"the calibration lacks shot {Shot(face, name, (0, 0, 0), exposure_s).key}; take it again")
+
+
+#: The reference face's black may read below zero by this fraction of its white (noise), no more.
+BLACK_FLOOR = -0.05
+#: The reference face's white at the base exposure may clip in this fraction of its pixels, no more.
+WHITE_CLIPPED = 0.01
+
+
+def clipped_fractions(photos: Photos, clip: np.ndarray) -> dict[str, float]:
+    """Per shot key, the fraction of pixels at or above ``clip`` (per channel, ``(3,)``) in any channel."""
+    return {s.key: float(np.mean(np.any(np.asarray(im) >= clip, axis=-1))) for s, im in photos.items()}
+
+
+def _check_reference(face: str, photos: Photos, base: float, ends: tuple[str, str], mask: np.ndarray,
+                     tables, mean: Mapping[str, np.ndarray]) -> None:
+    """Refuse a response that the reference face's own black and white contradict.
+
+    Its white must not clip at the base exposure (sessions use it), and its
+    black, linearised, must not read far below zero: a table whose toe the
+    bracket did not reach extends its first segment down to the black, and a
+    steep one turns a dark pixel into a large negative light, so that every
+    channel's white balance is off by that much.
+    """
+    white = _need(photos, face, ends[1], base)[mask]
+    black = _need(photos, face, ends[0], base)[mask]
+    for c, (name, table) in enumerate(zip("RGB", tables)):
+        clipped = float(np.mean(white[:, c] >= table.clip))
+        if clipped > WHITE_CLIPPED:
+            raise CalibrationError(
+                f"face {face}: its white clips in camera channel {name} at the base exposure "
+                f"({100 * clipped:.0f}% of its pixels): lower the camera's exposure (sessions use it too) and calibrate again"
+            )
+        ratio = mean[ends[0]][c] / (mean[ends[1]][c] - mean[ends[0]][c])
+        if not ratio >= BLACK_FLOOR:
+            raise CalibrationError(
+                f"face {face}: its black reads {ratio:+.2f} of its white in camera channel {name}: the bracket "
+                f"does not determine the response near black (its table starts at stored value {table.valid[0]:.0f}, "
+                f"the face's black is at {np.median(black[:, c]):.0f}); photograph more stops or grey steps (the plan's stops, greys), "
+                "or use a camera with more pixels on the backdrop"
+            )
 
 
 def face_mask(white: np.ndarray, black: np.ndarray) -> np.ndarray:
@@ -113,7 +155,11 @@ def calibrate(
     Raises
     ------
     CalibrationError
-        Naming a missing shot, or when the primaries cannot be un-mixed.
+        Naming a missing shot; when the photographs cannot determine the
+        response (too few unclipped points, the reference face's white
+        clipped at the base exposure or its black read far below zero) or a
+        monitor's (a ramp that fits no gamma); when the primaries cannot be
+        un-mixed. The message says what to change: exposure, plan, camera.
     """
     shots = list(photos)
     if not shots:
@@ -149,6 +195,7 @@ def calibrate(
         raise CalibrationError(
             f"face {ref}: its white is not brighter than its black in every channel; check the monitor"
         )
+    _check_reference(ref, photos, base, ends, masks[ref], raw, mean)
     tables = tuple(scaled(t, 1.0 / g) for t, g in zip(raw, gains))
     mean = face_means(ref, TableResponse(channels=tables), (ends[0], *PRIMARIES))
     crosstalk = np.stack([mean[p] - mean[ends[0]] for p in PRIMARIES], axis=1)
@@ -162,6 +209,12 @@ def calibrate(
         mean = face_means(face, response, [grey_name(v) for v in ramp] + list(PRIMARIES) + stripes)
         ramp_light = [float(mean[grey_name(v)].mean()) for v in ramp]
         gamma, black, _ = fit_monitor(np.array(ramp), np.array(ramp_light))
+        if not (GAMMA_RANGE[0] < gamma < GAMMA_RANGE[1] and black >= BLACK_FLOOR):
+            raise CalibrationError(
+                f"face {face}: its grey ramp fits no monitor response (gamma {gamma:.2f}, black {100 * black:+.1f}% "
+                f"of white; light {', '.join(f'{v:.3g}' for v in ramp_light)}): check that the face was shown and "
+                "unclipped at the base exposure"
+            )
         primaries = np.stack([mean[p] - mean[ends[0]] for p in PRIMARIES], axis=1) / (1.0 - black)
         monitors.append(
             MonitorCalibration(
@@ -176,8 +229,7 @@ def calibrate(
                 stripes=tuple(tuple(mean[n].tolist()) for n in stripes),
             )
         )
-    clip = np.array([t.clip for t in tables])
-    clipped = {s.key: float(np.mean(np.any(np.asarray(im) >= clip, axis=-1))) for s, im in photos.items()}
+    clipped = clipped_fractions(photos, np.array([t.clip for t in tables]))
     try:
         return PhotometricCalibration(
             created=created or datetime.now(timezone.utc),

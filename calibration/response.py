@@ -35,12 +35,14 @@ from typing import Sequence
 import numpy as np
 
 from calibration.photometry import ChannelTable
-from envmatte.errors import UsageError
+from envmatte.errors import CalibrationError, UsageError
 
 #: The largest value is the clip when at least this fraction of all samples pile up on it...
 CLIP_FRACTION = 1e-3
 #: ...and this many times as many as on each value just below it.
 CLIP_PILE = 4.0
+#: Fewest scene points seen unclipped at two exposures or more (only those link exposures to the response).
+MIN_LINKED = 32
 
 
 def clip_point(values: np.ndarray, full_scale: float) -> float:
@@ -140,6 +142,11 @@ def recover_channel(
     -------
     ChannelTable
         ``linear`` normalised to 1 at the middle of the valid range.
+
+    Raises
+    ------
+    CalibrationError
+        When fewer than ``MIN_LINKED`` scene points are unclipped at two exposures or more.
     """
     z = stack.astype(np.float64)
     clip = clip_point(z, full_scale)
@@ -151,6 +158,13 @@ def recover_channel(
     ok = _blocks(bad.astype(np.float64), block).reshape(len(z), -1).T == 0
     t = np.broadcast_to(np.asarray(exposures_s, dtype=np.float64), zb.shape)[ok]
     zs, point = zb[ok], np.nonzero(ok)[0]
+    linked = int(np.count_nonzero(ok.sum(axis=1) >= 2))
+    if linked < MIN_LINKED:
+        raise CalibrationError(
+            f"only {linked} of {len(zb)} scene points are unclipped at two exposures or more (at least "
+            f"{MIN_LINKED} needed): the bracket cannot determine the response; lower the base exposure "
+            "if the reference face's grey ramp clips, or photograph more stops"
+        )
     lo, hi = float(zs.min()), float(zs.max())
     if hi - lo < 1e-3 * full_scale:
         raise UsageError("the bracket shows one stored value only; photograph a scene with light in it")
@@ -209,6 +223,11 @@ def recover_response(
     -------
     tuple of three ChannelTable
         Red, green, blue; each scaled to 1 at its mid-range value.
+
+    Raises
+    ------
+    CalibrationError
+        Naming the channel whose response the photographs cannot determine.
     """
     if len(images) != len(exposures_s) or len(images) < 2:
         raise UsageError(f"need at least two images with one exposure each, got {len(images)} and {len(exposures_s)}")
@@ -217,7 +236,13 @@ def recover_response(
         raise UsageError(f"expected (H, W, 3) uint8 or uint16 images of one shape, got {stack.shape} {stack.dtype}")
     full_scale = float(np.iinfo(stack.dtype).max)
     t = np.asarray(exposures_s, dtype=np.float64)
-    return tuple(recover_channel(stack[..., c], t, full_scale=full_scale, **options) for c in range(3))
+    tables = []
+    for c, name in enumerate("RGB"):
+        try:
+            tables.append(recover_channel(stack[..., c], t, full_scale=full_scale, **options))
+        except CalibrationError as exc:
+            raise CalibrationError(f"camera channel {name}: {exc}") from None
+    return tuple(tables)
 
 
 def scaled(table: ChannelTable, factor: float) -> ChannelTable:
