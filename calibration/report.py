@@ -1,5 +1,8 @@
 """A photometric calibration as a technician reads it: a text summary and a PNG of the curves.
 
+A calibration refused (its photographs cannot determine a response) gets a
+text report too (:func:`refusal_text`): why, and the clipped shots.
+
 The PNG is drawn with OpenCV (no plotting library): on top the three
 channels' recovered responses (stored value -> linear exposure) with their
 valid ranges, below the fraction of clipped pixels of every shot, one bar each
@@ -13,6 +16,7 @@ cross-check and focus figure (:class:`calibration.charuco.BoardCheck`) in the te
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from pathlib import Path
 
 import cv2
@@ -49,12 +53,35 @@ def report_text(calibration: PhotometricCalibration, *, board: BoardCheck | None
             f"  {m.face}: gamma {m.gamma:.3f}, black {100 * m.black:.2f}% of white, white {fmt(m.white)}, "
             f"stripes {fmt(m.stripes[0])} / {fmt(m.stripes[1])}"
         )
-    clipped = {k: v for k, v in c.clipped.items() if v > 0}
-    lines.append(f"clipped pixels: {len(clipped)} of {len(c.clipped)} shots have some")
-    lines += [f"  {k}: {100 * v:.1f}%" for k, v in clipped.items()]
+    lines += _clipped_lines(c.clipped)
     if board is not None:
         lines += board.lines()
     return "\n".join(lines) + "\n"
+
+
+def refusal_text(reason: str, clipped: Mapping[str, float]) -> str:
+    """A plain-text report of a calibration that was refused: why, and each shot's clipped fraction.
+
+    Parameters
+    ----------
+    reason : str
+        The refusal (a :class:`~envmatte.errors.CalibrationError`'s message).
+    clipped : mapping of shot key to float
+        Fraction of clipped pixels per shot, in plan order.
+
+    Examples
+    --------
+    >>> print(refusal_text("too dark", {"back/grey-0.000@1": 0.0, "back/grey-1.000@1": 0.25}), end="")
+    photometric calibration refused: too dark
+    clipped pixels: 1 of 2 shots have some
+      back/grey-1.000@1: 25.0%
+    """
+    return f"photometric calibration refused: {reason}\n" + "\n".join(_clipped_lines(clipped)) + "\n"
+
+
+def _clipped_lines(clipped: Mapping[str, float]) -> list[str]:
+    some = {k: v for k, v in clipped.items() if v > 0}
+    return [f"clipped pixels: {len(some)} of {len(clipped)} shots have some"] + [f"  {k}: {100 * v:.1f}%" for k, v in some.items()]
 
 
 def _frame(image: np.ndarray, box: tuple[int, int, int, int], title: str) -> None:

@@ -50,13 +50,14 @@ from typing import Any, Callable, Iterable, Iterator, Mapping, Union
 
 import numpy as np
 
-from calibration.calibrate import calibrate, face_mask, linearize_with
+from calibration.calibrate import calibrate, clipped_fractions, face_mask, linearize_with
 from calibration.charuco import BOARD_SQUARES, BoardCheck, board_fits, board_name, board_squares, check_board, render_charuco
 from calibration.plan import Shot, calibration_plan, grey_name
 from calibration.registration import register
-from calibration.report import write_report
+from calibration.report import refusal_text, write_report
 from calibration.stored import PhotometricCalibration, save_calibration
 from drivers.protocols import ExposureTime
+from envmatte.atomic import atomic_write_text
 from envmatte.errors import CalibrationError, DeviceError, EnvMatteError, RegistrationError, StateError, UsageError
 from envmatte.images import write_png
 from extraction.patterns import FIRST_SOLID, SECOND_SOLID, Color
@@ -286,6 +287,8 @@ class CalibrationJob:
             calibration = calibrate(self._photos, profile_hash=fp, created=self.created, **self.response_options)
         except EnvMatteError as exc:
             self.events.append("error", error=str(exc), type=type(exc).__name__)
+            if isinstance(exc, CalibrationError) and self._photos and len(self._photos) == self._total:
+                self._refused(str(exc))
             kept = f"the {len(self._photos)} photographs taken are kept in" if self._photos else "its event log is in"
             raise CalibrationError(f"{exc} ({kept} {self._work})") from exc
         return self._store(calibration)
@@ -426,6 +429,12 @@ class CalibrationJob:
         if note:
             check = replace(check, note=f"{check.note}; {note}" if check.note else note)
         return check, (photos[FIRST_SOLID], registration) if registration is not None else None
+
+    def _refused(self, reason: str) -> None:
+        """Every photograph was taken but they give no calibration: say why in ``report.txt`` beside them."""
+        first = next(iter(self._photos.values()))
+        clipped = clipped_fractions(self._photos, np.full(3, np.iinfo(first.dtype).max))
+        atomic_write_text(self._work / "report.txt", refusal_text(reason, clipped))
 
     def _store(self, calibration: PhotometricCalibration) -> CalibrationResult:
         work = self._work

@@ -9,6 +9,7 @@ from pydantic import TypeAdapter
 
 from calibration.calibrate import calibrate, fit_monitor, linearize_with
 from calibration.photometry import Response, linearize
+from calibration.response import recover_response
 from calibration.stored import load_calibration, save_calibration
 from envmatte.errors import CalibrationError, FileFormatError
 from extraction.patterns import PatternSequence
@@ -180,3 +181,18 @@ def test_a_missing_shot_is_named(rig):
     del photos[gone]
     with pytest.raises(CalibrationError, match="lacks shot left/stripe-1@0.01"):
         calibrate(photos, profile_hash="x")
+
+
+def test_a_base_exposure_that_clips_the_white_is_refused_naming_the_exposure(rig):
+    photos = rig.calibration_photos(4 * BASE_S, seed=5)  # the back face's white clips at 4x
+    with pytest.raises(CalibrationError, match=r"face back: its white clips in camera channel R at the base exposure "
+                       r"\(\d+% of its pixels\): lower the camera's exposure"):
+        calibrate(photos, profile_hash="x")
+
+
+def test_a_bracket_that_clips_all_but_one_exposure_is_refused_naming_the_channel():
+    ramp = np.linspace(0.02, 1.0, 64)[None, :, None] * np.ones((16, 1, 3))
+    images = [np.minimum(np.rint(ramp * t * 65535), 65535).astype(np.uint16) for t in (1.0, 50.0, 100.0)]
+    with pytest.raises(CalibrationError, match=r"camera channel R: only 0 of 1024 scene points are unclipped at two "
+                       r"exposures or more .*lower the base exposure"):
+        recover_response(images, [1.0, 50.0, 100.0], block=1)

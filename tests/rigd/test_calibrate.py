@@ -20,14 +20,19 @@ from calibration.plan import calibration_plan
 from calibration.stored import load_calibration, save_calibration
 from drivers.registry import open_rig
 from drivers.virtual.devices import WORLD_KEY
+from drivers.virtual.realism import PRESETS
+from drivers.virtual.rig import VirtualRig
 from envmatte.errors import CalibrationError
 from envmatte.images import read_image
+from extraction.patterns import PatternSequence
 from rigd.calibrate import CalibrationJob, Fill, Photograph, SetExposure, dry_run, profile_shots, run_calibration
 from rigd.calibrations import calibrations_root, choose_calibration, session_response, stored_calibrations
 from rigd.cli import main
 from rigd.engine import sequence_of, start_session
+from rigd.evaluate import HEADROOM
 from rigd.plan import Show
 from rigd.profile import load_profile
+from rigd.simulate import calibrate_rig
 from rigd.store import EventLog, fingerprint
 
 from .conftest import write_profile
@@ -57,24 +62,38 @@ def calibrated(tmp_path_factory):
     return tmp, profile, result, worlds[0]
 
 
+def response_errors(calibration, sensor) -> list[tuple[float, float]]:
+    """Per channel the largest and the rms relative error of the table against the sensor's true curve.
+
+    Above 2% of full scale (below it the toe, slope 0 at black, turns noise
+    into a bias), the table's free scale fitted by least squares.
+    """
+    errors = []
+    for table in calibration.channels:
+        z = np.linspace(table.valid[0], table.valid[1], 400)
+        true = sensor.curve.inverse(z / sensor.white)
+        m = true > 0.02 * true.max()
+        scale = np.sum(apply_table(z[m], table) * true[m]) / np.sum(true[m] ** 2)
+        error = apply_table(z[m], table) / (scale * true[m]) - 1
+        errors.append((float(np.abs(error).max()), float(np.sqrt(np.mean(error**2)))))
+    return errors
+
+
+def assert_crosstalk(calibration, sensor, realism) -> None:
+    """The calibration's cross-talk is the camera's seen through the reference monitor's primaries,
+    white-balanced (rows sum to 1): measured 0.0004, asserted 0.005."""
+    seen = sensor.crosstalk @ np.asarray(realism.monitor("back").primaries)
+    np.testing.assert_allclose(calibration.crosstalk, seen / seen.sum(axis=1, keepdims=True), atol=0.005)
+
+
 def test_the_job_recovers_the_virtual_cameras_response_and_crosstalk(calibrated):
     _, profile, result, world = calibrated
     sensor = world.sensor
     c = result.calibration
     assert c.profile_hash == fingerprint(profile) and c.exposure_s == 1.0  # the virtual gain the profile sets
-    for table in c.channels:
-        z = np.linspace(table.valid[0], table.valid[1], 400)
-        true = sensor.curve.inverse(z / sensor.white)
-        # Above 2% of full scale: below it the toe (slope 0 at black) turns noise into a bias.
-        m = true > 0.02 * true.max()
-        scale = np.sum(apply_table(z[m], table) * true[m]) / np.sum(true[m] ** 2)
-        error = apply_table(z[m], table) / (scale * true[m]) - 1
-        assert np.abs(error).max() < 0.03 and np.sqrt(np.mean(error**2)) < 0.01
-    # The calibration's cross-talk is the camera's seen through the reference monitor's primaries,
-    # white-balanced (rows sum to 1): measured 0.0004, asserted 0.005.
-    back = world.rig.realism.monitor("back")
-    seen = sensor.crosstalk @ np.asarray(back.primaries)
-    np.testing.assert_allclose(c.crosstalk, seen / seen.sum(axis=1, keepdims=True), atol=0.005)
+    for worst, rms in response_errors(c, sensor):
+        assert worst < 0.03 and rms < 0.01
+    assert_crosstalk(c, sensor, world.rig.realism)
     # Against the camera's own: the monitor's primaries are not pure (0.01-0.03 of the others), which
     # moves the entries by up to 0.055.
     np.testing.assert_allclose(c.crosstalk, sensor.crosstalk, atol=0.06)
@@ -225,6 +244,39 @@ def test_a_camera_that_keeps_failing_stops_the_job_and_keeps_its_photographs(tmp
     [partial] = calibrations_root(profile).iterdir()
     assert len(list((partial / "frames").rglob("*.png"))) == 4 and stored_calibrations(partial.parent) == []
     assert worlds[0].sensor.exposure == 1.0  # put back from 0.75 to the base exposure
+
+
+def test_a_64x48_camera_without_a_black_level_is_calibrated(tmp_path):
+    """The rig of the accuracy benchmark's ``response_gamma`` row, whose tables came out 1/2000 of the truth.
+
+    The sensor stores 0 at black, so its darkest values are the noise's upper
+    half and the response's first knots pool into a flat step; the black
+    level is found from the table's lowest rise. Measured 4.5% worst and
+    1.0% rms (the same rig at 192 x 144: 4.7% and 0.7%, the toe's noise bias).
+    """
+    photometric = ("vignetting", "toe", "shoulder", "black_level", "crosstalk", "gamma", "black", "primaries")
+    realism = PRESETS["realistic"].without(*photometric)
+    rig = VirtualRig("glass-sphere", resolution=(48, 64), texture_resolution=32, spp=2, seed=0, realism=realism)
+    rig.sensor.exposure = HEADROOM
+    c = calibrate_rig(rig, tmp_path, sequence=PatternSequence(32)).calibration
+    for (worst, rms), table in zip(response_errors(c, rig.sensor), c.channels):
+        assert worst < 0.05 and rms < 0.012
+        assert 1.0 < table.linear[-1] < 1.5  # the white at the base exposure is 1, with the headroom above it
+    assert_crosstalk(c, rig.sensor, realism)
+    for monitor in c.monitors:
+        assert monitor.gamma == pytest.approx(1.0, abs=0.03) and abs(monitor.black) < 0.02  # ideal monitors
+
+
+def test_a_calibration_its_photographs_cannot_determine_is_refused_with_a_report(tmp_path):
+    """Exposed 4 times too long the backdrop's white clips at the base exposure: refused, the report says why."""
+    profile = load_profile(_profile(tmp_path, settings={"exposure": 4.0}))
+    with pytest.raises(CalibrationError, match=r"face back: its white clips in camera channel . at the base exposure "
+                       r"\(\d+% of its pixels\): lower the camera's exposure.*photographs taken are kept in .*\.partial-"):
+        CalibrationJob(profile, greys=3, stops=1).run()
+    [partial] = calibrations_root(profile).iterdir()
+    text = (partial / "report.txt").read_text()
+    assert text.startswith("photometric calibration refused: face back: its white clips")
+    assert "  back/grey-1.000@4: " in text and stored_calibrations(partial.parent) == []
 
 
 def test_a_ptp_body_is_bracketed_through_its_shutter_speeds(tmp_path):
