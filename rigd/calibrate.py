@@ -260,8 +260,9 @@ class CalibrationJob:
         ------
         EnvMatteError
             A device that fails (after its retries), an unconfirmed prompt, a
-            calibration that does not validate; the message names the folder
-            that keeps the photographs already taken.
+            calibration that does not validate or that its photographs cannot
+            determine; the message names the folder that keeps the photographs
+            already taken (with a ``report.txt`` of why, when all were taken).
         """
         profile_shots(self.profile, exposure_s=1.0, greys=self.greys, stops=self.stops)  # a bad plan fails here
         root = calibrations_root(self.profile)
