@@ -110,15 +110,16 @@ def _check_reference(face: str, photos: Photos, base: float, ends: tuple[str, st
         if clipped > WHITE_CLIPPED:
             raise CalibrationError(
                 f"face {face}: its white clips in camera channel {name} at the base exposure "
-                f"({100 * clipped:.0f}% of its pixels): lower the camera's exposure (sessions use it too) and calibrate again"
+                f"({100 * clipped:.0f}% of its pixels): lower the camera's exposure (sessions use it too) "
+                "and calibrate again"
             )
         ratio = mean[ends[0]][c] / (mean[ends[1]][c] - mean[ends[0]][c])
         if not ratio >= BLACK_FLOOR:
             raise CalibrationError(
                 f"face {face}: its black reads {ratio:+.2f} of its white in camera channel {name}: the bracket "
-                f"does not determine the response near black (its table starts at stored value {table.valid[0]:.0f}, "
-                f"the face's black is at {np.median(black[:, c]):.0f}); photograph more stops or grey steps (the plan's stops, greys), "
-                "or use a camera with more pixels on the backdrop"
+                f"does not determine the response near black (its table starts at stored value "
+                f"{table.valid[0]:.0f}, the face's black is at {np.median(black[:, c]):.0f}); photograph more "
+                "stops or grey steps (the plan's stops, greys), or use a camera with more pixels on the backdrop"
             )
 
 

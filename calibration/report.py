@@ -81,7 +81,8 @@ def refusal_text(reason: str, clipped: Mapping[str, float]) -> str:
 
 def _clipped_lines(clipped: Mapping[str, float]) -> list[str]:
     some = {k: v for k, v in clipped.items() if v > 0}
-    return [f"clipped pixels: {len(some)} of {len(clipped)} shots have some"] + [f"  {k}: {100 * v:.1f}%" for k, v in some.items()]
+    lines = [f"clipped pixels: {len(some)} of {len(clipped)} shots have some"]
+    return lines + [f"  {k}: {100 * v:.1f}%" for k, v in some.items()]
 
 
 def _frame(image: np.ndarray, box: tuple[int, int, int, int], title: str) -> None:

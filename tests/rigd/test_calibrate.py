@@ -270,8 +270,8 @@ def test_a_64x48_camera_without_a_black_level_is_calibrated(tmp_path):
 def test_a_calibration_its_photographs_cannot_determine_is_refused_with_a_report(tmp_path):
     """Exposed 4 times too long the backdrop's white clips at the base exposure: refused, the report says why."""
     profile = load_profile(_profile(tmp_path, settings={"exposure": 4.0}))
-    with pytest.raises(CalibrationError, match=r"face back: its white clips in camera channel . at the base exposure "
-                       r"\(\d+% of its pixels\): lower the camera's exposure.*photographs taken are kept in .*\.partial-"):
+    refused = r"face back: its white clips in camera channel . at the base exposure \(\d+% of its pixels\): "
+    with pytest.raises(CalibrationError, match=refused + r"lower the camera's exposure.*photographs taken are kept in .*\.partial-"):
         CalibrationJob(profile, greys=3, stops=1).run()
     [partial] = calibrations_root(profile).iterdir()
     text = (partial / "report.txt").read_text()
