@@ -35,12 +35,14 @@ from typing import Sequence
 import numpy as np
 
 from calibration.photometry import ChannelTable
-from envmatte.errors import UsageError
+from envmatte.errors import CalibrationError, UsageError
 
 #: The largest value is the clip when at least this fraction of all samples pile up on it...
 CLIP_FRACTION = 1e-3
 #: ...and this many times as many as on each value just below it.
 CLIP_PILE = 4.0
+#: Fewest scene points seen unclipped at two exposures or more (only those link exposures to the response).
+MIN_LINKED = 32
 
 
 def clip_point(values: np.ndarray, full_scale: float) -> float:
@@ -90,6 +92,25 @@ def _hat_rows(z: np.ndarray, knots: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return k, (z - knots[k]) / (knots[k + 1] - knots[k])
 
 
+def _black_level(grid: np.ndarray, g: np.ndarray) -> float:
+    """The stored value at zero exposure: where the table's lowest rise, extended down, reaches zero.
+
+    The lowest rise is the chord from the first knot to the first knot above
+    it: the isotonic regression often pools the first knots of a noisy toe
+    into a flat step, and a flat segment reaches zero nowhere. (Putting the
+    black level just below the first knot instead made a segment so steep
+    that a dark pixel read thousands of times the white below it.) Not below
+    0, and at least 1e-3 below the first knot (the table's values increase
+    strictly); where ``g`` starts at zero the table is 0 up to that knot.
+    """
+    lo = float(grid[0])
+    rises = np.nonzero(g > g[0])[0]
+    if g[0] <= 0 or rises.size == 0:
+        return lo - 1e-3
+    slope = (g[rises[0]] - g[0]) / (grid[rises[0]] - lo)
+    return float(np.clip(lo - g[0] / slope, 0.0, lo - 1e-3))
+
+
 def recover_channel(
     stack: np.ndarray,
     exposures_s: np.ndarray,
@@ -121,6 +142,11 @@ def recover_channel(
     -------
     ChannelTable
         ``linear`` normalised to 1 at the middle of the valid range.
+
+    Raises
+    ------
+    CalibrationError
+        When fewer than ``MIN_LINKED`` scene points are unclipped at two exposures or more.
     """
     z = stack.astype(np.float64)
     clip = clip_point(z, full_scale)
@@ -132,6 +158,13 @@ def recover_channel(
     ok = _blocks(bad.astype(np.float64), block).reshape(len(z), -1).T == 0
     t = np.broadcast_to(np.asarray(exposures_s, dtype=np.float64), zb.shape)[ok]
     zs, point = zb[ok], np.nonzero(ok)[0]
+    linked = int(np.count_nonzero(ok.sum(axis=1) >= 2))
+    if linked < MIN_LINKED:
+        raise CalibrationError(
+            f"only {linked} of {len(zb)} scene points are unclipped at two exposures or more (at least "
+            f"{MIN_LINKED} needed): the bracket cannot determine the response; lower the base exposure "
+            "if the reference face's grey ramp clips, or photograph more stops"
+        )
     lo, hi = float(zs.min()), float(zs.max())
     if hi - lo < 1e-3 * full_scale:
         raise UsageError("the bracket shows one stored value only; photograph a scene with light in it")
@@ -161,9 +194,7 @@ def recover_channel(
     g = np.linalg.solve(q, c)
     g /= c @ g
     g = _pava(g, np.bincount(k, minlength=knots) + np.bincount(k + 1, minlength=knots) + 1.0)
-    # The black level: where the lowest segment, extended, reaches zero exposure.
-    slope = (g[1] - g[0]) / (grid[1] - grid[0])
-    black = float(np.clip(lo - g[0] / slope, 0.0, lo - 1e-3)) if slope > 0 and g[0] > 0 else lo - 1e-3
+    black = _black_level(grid, g)
     return ChannelTable(
         values=[black, *grid.tolist()],
         linear=[0.0, *np.maximum(g, 0.0).tolist()],
@@ -192,6 +223,11 @@ def recover_response(
     -------
     tuple of three ChannelTable
         Red, green, blue; each scaled to 1 at its mid-range value.
+
+    Raises
+    ------
+    CalibrationError
+        Naming the channel whose response the photographs cannot determine.
     """
     if len(images) != len(exposures_s) or len(images) < 2:
         raise UsageError(f"need at least two images with one exposure each, got {len(images)} and {len(exposures_s)}")
@@ -200,7 +236,13 @@ def recover_response(
         raise UsageError(f"expected (H, W, 3) uint8 or uint16 images of one shape, got {stack.shape} {stack.dtype}")
     full_scale = float(np.iinfo(stack.dtype).max)
     t = np.asarray(exposures_s, dtype=np.float64)
-    return tuple(recover_channel(stack[..., c], t, full_scale=full_scale, **options) for c in range(3))
+    tables = []
+    for c, name in enumerate("RGB"):
+        try:
+            tables.append(recover_channel(stack[..., c], t, full_scale=full_scale, **options))
+        except CalibrationError as exc:
+            raise CalibrationError(f"camera channel {name}: {exc}") from None
+    return tuple(tables)
 
 
 def scaled(table: ChannelTable, factor: float) -> ChannelTable:

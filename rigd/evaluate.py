@@ -23,7 +23,7 @@ from typing import Mapping, Sequence
 import cv2
 import numpy as np
 
-from compositing.composite import alpha_composite
+from compositing.composite import alpha_composite, composite
 from compositing.footprints import render
 from drivers.virtual.backgrounds import BACKGROUNDS, background
 from drivers.virtual.camera import VirtualCamera
@@ -347,7 +347,8 @@ def evaluate_depths(
     Each depth is a session of its own on the texture-aligned virtual rig
     (16-bit frames through a gamma camera, stored, read back, extracted);
     the truth at each depth of ``at_mm`` is the ray-traced light transport
-    with the backdrop there.
+    with the backdrop there. Composites are over the backgrounds made
+    :data:`SUPERSAMPLE` times finer (:func:`finer`), as in :func:`score`.
 
     Returns
     -------
@@ -357,7 +358,7 @@ def evaluate_depths(
     rig : VirtualRig
         The rig at the first depth.
     """
-    from compositing.depth import composite_at_depth
+    from compositing.depth import matte_at_depth
     from drivers.virtual.backgrounds import SMOOTH
     from rigd.depths import join_depths
 
@@ -380,11 +381,11 @@ def evaluate_depths(
         dbs = []
         for name in SMOOTH:
             env = environments(rig.faces, resolution)[name]
-            expected = moved.ground_truth(env)
+            expected, fine = moved.ground_truth(env), finer(env)
             dbs.append([
-                psnr(composite_at_depth(joined, env, {rig.faces[0]: float(depth)}), expected, mask),
-                psnr(composite(there, env), expected, mask),
-                psnr(composite(near, env), expected, mask),
+                psnr(render(matte_at_depth(joined, {rig.faces[0]: float(depth)}), fine), expected, mask),
+                psnr(render(there, fine), expected, mask),
+                psnr(render(near, fine), expected, mask),
             ])  # fmt: skip
         scores.append(DepthScore(float(depth), *np.mean(dbs, axis=0).tolist()))
     return scores, joined, rig
