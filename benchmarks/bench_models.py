@@ -4,6 +4,7 @@ Run from the repository root::
 
     python benchmarks/bench_models.py            # 512 x 512 timing, every scene at 64, curves at 64
     python benchmarks/bench_models.py --quick    # 128 x 128 timing, three scenes at 64: a smoke check
+    python benchmarks/bench_models.py --noise-loss glass-sphere   # where the noise sweep's loss sits (section 4)
 
 The models (:mod:`extraction.tiles`):
 
@@ -28,6 +29,9 @@ The models (:mod:`extraction.tiles`):
    model at the default camera noise and, for ``selection``, per camera
    noise, on the sweep scenes; drawn as ``models_vs_time.png`` (matplotlib)
    with a CSV and JSON of every point, in the output directory.
+4. **Where the noise costs** (``--noise-loss SCENE``, alone): the matte of
+   the noisiest photographs with members taken from the quietest one's
+   (:func:`noise_loss`).
 """
 
 from __future__ import annotations
@@ -52,6 +56,7 @@ from drivers.virtual.rig import VirtualRig
 from drivers.virtual.scenes import scene_names
 from envmatte.errors import EnvMatteError
 from extraction.extract import extract_matte
+from extraction.matte import EnvironmentMatte
 from extraction.patterns import PatternSequence, full_levels
 from extraction.settings import ExtractionSettings
 from rigd.evaluate import environments, finer, object_mask, score, truth
@@ -194,12 +199,53 @@ def table(points: Sequence[Point]) -> str:
     return "\n".join([head, "|---|---|---|---|---|", *rows])
 
 
+def noise_loss(scene: str, resolution: int) -> str:
+    """Where ``selection`` loses between the lowest and the highest noise: a table of swaps.
+
+    The matte of the noisiest photographs composited with some of its
+    members taken from the quietest one's: the dB a member gets back is the
+    loss it carries (members interact: ``F`` is solved with ``alpha`` and
+    ``R``). Also the squared error over the smooth backgrounds per region.
+    """
+    rig = rig_of(scene, resolution, NOISES[0])
+    sequence = PatternSequence(resolution)
+    mattes = {}
+    for noise in (NOISES[0], NOISES[-1]):
+        rig.camera.noise = noise
+        shots = capture(rig, sequence)
+        mattes[noise] = (extract_matte(sequence, shots.photos, MODELS["selection"]), shots.baseline)
+    (quiet, _), (noisy, baseline) = mattes[NOISES[0]], mattes[NOISES[-1]]
+    parts = regions(rig)
+    envs = {name: env for name, env in environments(rig.faces, rig.texture_resolution).items() if name in SMOOTH}
+    truths = {name: truth(rig, env) for name, env in envs.items()}
+    rows = []
+    swaps = ((), ("alpha",), ("F",), ("R",), ("A",), ("F", "R"), ("F", "R", "A"), ("alpha", "F", "R"), ("alpha", "F", "R", "A"))
+    for swap in swaps:
+        arrays = {**noisy.arrays(), **{k: getattr(quiet, k) for k in swap}}
+        matte = EnvironmentMatte(**arrays, faces=noisy.faces)
+        scores, _ = score(rig, matte, baseline)
+        error = sum(np.sum((render(matte, finer(env)) - truths[name]) ** 2, axis=-1) for name, env in envs.items())
+        shares = " / ".join(f"{float(error[m].sum()) / len(envs):.3f}" for m in parts.values())
+        db = np.mean([s.matte_db for s in scores if s.background in SMOOTH])
+        rows.append(f"| {', '.join(swap) or 'none'} | {db:.2f} | {shares} |")
+    head = f"| members from noise {NOISES[0]} | smooth (dB) | squared error: silhouette / rims / interior |"
+    return "\n".join([head, "|---|---|---|", *rows])
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="128 x 128 timing, three scenes at 64 (a smoke check)")
     parser.add_argument("--resolution", type=int, default=64, help="of the accuracy table and curves (default 64)")
     parser.add_argument("-o", "--output", type=Path, default=DEFAULT_OUTPUT, help="where the chart, CSV and JSON go")
+    parser.add_argument(
+        "--noise-loss", metavar="SCENE", help=f"only where SCENE loses from noise {NOISES[0]} to {NOISES[-1]}"
+    )
     args = parser.parse_args(argv)
+    if args.noise_loss:
+        n = args.resolution
+        print(f"## {args.noise_loss} at {n} x {n}: noise {NOISES[-1]}, members from {NOISES[0]}\n")
+        print(noise_loss(args.noise_loss, args.resolution))
+        return 0
     face, resolution = (128, 64) if args.quick else (512, args.resolution)
     scenes = SWEEP_SCENES if args.quick else tuple(scene_names())
     repeats = Repeats(1, 0.0) if args.quick else Repeats(3, 1.0)
