@@ -219,7 +219,9 @@ def noise_loss(scene: str, resolution: int) -> str:
     envs = {name: env for name, env in environments(rig.faces, rig.texture_resolution).items() if name in SMOOTH}
     truths = {name: truth(rig, env) for name, env in envs.items()}
     rows = []
-    swaps = ((), ("alpha",), ("F",), ("R",), ("A",), ("F", "R"), ("F", "R", "A"), ("alpha", "F", "R"), ("alpha", "F", "R", "A"))
+    swaps = (
+        (), ("alpha",), ("F",), ("R",), ("A",), ("F", "R"), ("F", "R", "A"), ("alpha", "F", "R"), ("alpha", "F", "R", "A"),
+    )  # fmt: skip
     for swap in swaps:
         arrays = {**noisy.arrays(), **{k: getattr(quiet, k) for k in swap}}
         matte = EnvironmentMatte(**arrays, faces=noisy.faces)
