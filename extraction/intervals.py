@@ -58,7 +58,9 @@ crosses no edge keeps its whole cell instead of a width the noise picked.
 
 from __future__ import annotations
 
+import hashlib
 import math
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -69,6 +71,9 @@ from numba import njit
 BEAM = 2
 #: Each end tries this many steps either side of its best value so far.
 WINDOW = 2
+#: :func:`face_table` keeps this many tables per process: a face's two axes
+#: (every face of a session shares the backdrop's profiles).
+KEPT_TABLES = 2
 
 
 def profiles(references: Sequence[np.ndarray], axis: str, *, keep: np.ndarray | None = None) -> np.ndarray:
@@ -195,6 +200,50 @@ def mean_table(prefix: np.ndarray) -> np.ndarray:
                 m = (prefix[hi, i] - prefix[lo, i]) * inv
                 table[lo, hi, i % 3] += m * m
     return table
+
+
+_tables: dict[tuple, np.ndarray] = {}
+_tables_lock = threading.Lock()
+
+
+def face_table(prefix: np.ndarray) -> np.ndarray:
+    """:func:`mean_table` of ``prefix``, built once per process and shared by every tile that asks.
+
+    The table depends only on the face's profiles, and at 4096 cells it is
+    about 400 MB and most of a second to build: every tile building its own
+    dominated the cost of a camera-sized face. Keyed by the contents of
+    ``prefix``, so tiles that arrive in a process or cluster worker with
+    their own copy of a face's setup (only the small prefix sums travel)
+    find the table built by the worker's first tile of that face. Threads
+    wait for one build.
+
+    Parameters
+    ----------
+    prefix : (n + 1, J * 3) float64
+        From :func:`prefix_sums`.
+
+    Returns
+    -------
+    (n + 1, n + 1, 3) float64
+        Read-only; the same values as ``mean_table(prefix)``.
+
+    Examples
+    --------
+    >>> pre = prefix_sums(np.arange(12.0).reshape(1, 4, 3))
+    >>> face_table(pre) is face_table(pre.copy()), bool(np.array_equal(face_table(pre), mean_table(pre)))
+    (True, True)
+    """
+    prefix = np.ascontiguousarray(prefix, dtype=np.float64)
+    key = (prefix.shape, hashlib.blake2b(prefix.tobytes(), digest_size=16).digest())
+    with _tables_lock:
+        table = _tables.get(key)
+        if table is None:
+            table = mean_table(prefix)
+            table.flags.writeable = False
+            while len(_tables) >= KEPT_TABLES:
+                del _tables[next(iter(_tables))]  # the oldest
+            _tables[key] = table
+        return table
 
 
 @njit(cache=True, nogil=True, fastmath=True)

@@ -97,7 +97,7 @@ import numpy as np
 
 from extraction import gaussian
 from extraction.coefficients import backdrop_reflectance, color_ratio, foreground
-from extraction.intervals import AxisGrid, interval_error, interval_means, mean_table, refine_fraction, search
+from extraction.intervals import AxisGrid, face_table, interval_error, interval_means, refine_fraction, search
 
 #: Errors (mean squared, per photograph) closer than this count as a tie.
 TIE = 1e-9
@@ -289,7 +289,7 @@ def _search(
     setup: FaceSetup, tile: PixelTile, q: np.ndarray, solved: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Each pixel's best ``alpha`` of the grid (1 off the boundary), with its ``R``, rectangle and error."""
-    tables = [mean_table(axis.prefix) for axis in setup.axes]
+    tables = [face_table(axis.prefix) for axis in setup.axes]
     npix = len(q)
     best_e = np.full(npix, np.inf)
     best_r2 = np.zeros(npix)
