@@ -34,22 +34,28 @@ import numpy as np
 from envmatte.errors import ExtractionError
 from extraction.coefficients import foreground
 from extraction.coverage import (
-    BACKGROUND, BOUNDARY, classify, coverage_threshold, covered, noise_level, residual_variance,
+    BACKGROUND, BOUNDARY, classify, coverage_threshold, noise_level, squares_variance,
 )
 from extraction.frame import CameraFrame, camera_profiles, cell_bounds, own_cells, stripe_fractions
 from extraction.gaussian import blurred_table, sigmas
-from extraction.intervals import axis_grid, prefix_sums, profiles
+from extraction.intervals import axis_grid, prefix_sums
 from extraction.matte import BOX, GAUSSIAN, OPAQUE, UNEXPLAINED, EnvironmentMatte
 from extraction.patterns import FIRST_SOLID, SECOND_SOLID, PatternSequence
 from extraction.settings import ExtractionSettings
 from extraction.tiles import AxisSetup, FaceSetup, PixelTile, TileResult, solve_tile
-from extraction.windows import Each, FaceFrames, Frame, WindowTask, Whole, bands, pixel_tile, solve_window
+from extraction.windows import (
+    BandStatistics, BandTask, FaceFrames, Frame, WindowTask, Whole, bands, pixel_tile, prepare_band, solve_window,
+)
 
 #: Covered pixels per tile unless the settings say (``tile_pixels``): large
 #: enough that a tile's fixed costs (its ``Q`` tables, pickling for a process
 #: pool) stay small, small enough to keep a few cores busy and a progress
 #: bar moving.
 TILE_PIXELS = 16384
+#: Pixels per band (whole rows) of the backdrop's preparation (:func:`prepare`):
+#: bounds what a band holds, a few photographs' bands at a time; an image
+#: of up to this many pixels is one band.
+PREPARE_PIXELS = 1 << 20
 #: Background pixels per piece of the empty model's residual of a face given
 #: as :class:`~extraction.windows.FaceFrames`: bounds what that step holds.
 RESIDUAL_PIXELS = 1 << 18
@@ -124,6 +130,9 @@ class Preparation:
         was given so: tiles then read their pixels themselves
         (:mod:`extraction.windows`), and ``backdrop`` reads whole
         photographs only when asked for one.
+    empty : (H*W,) float32 or None
+        The backdrop's residual of the empty model at every pixel, the
+        backdrop seen straight through (its background pixels' residual).
     """
 
     sequence: PatternSequence
@@ -141,6 +150,7 @@ class Preparation:
     seconds: float
     variance: float = 0.0
     frames: FaceFrames | None = None
+    empty: np.ndarray | None = None
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -203,6 +213,7 @@ def prepare(
     settings: ExtractionSettings = ExtractionSettings(),
     *,
     frame: CameraFrame | None = None,
+    executor: concurrent.futures.Executor | None = None,
 ) -> Preparation:
     """Coverage, classes, texture profiles and tiles from the backdrop's photographs (stages 1 and 2).
 
@@ -210,13 +221,17 @@ def prepare(
     ----------
     sequence, backdrop, settings
         As for :func:`extract_matte`. A backdrop given as
-        :class:`~extraction.windows.FaceFrames` is read one or two whole
-        photographs at a time, and its faces' tiles read their own pixels.
+        :class:`~extraction.windows.FaceFrames` is read band by band of
+        rows (:func:`~extraction.windows.prepare_band`), over ``executor``
+        if one is given, and its faces' tiles read their own pixels.
     frame : CameraFrame, optional
         Where the camera's pixels see the backdrop (from registration); the
         photographs are then on the camera's pixel grid and rectangles are
         searched over texels (:mod:`extraction.frame`). Without it the
         photographs are in the backdrop's texture frame.
+    executor : concurrent.futures.Executor, optional
+        Runs the bands of a backdrop given as frames; photographs in memory
+        are prepared here.
 
     Raises
     ------
@@ -235,10 +250,22 @@ def prepare(
     noise = noise_level(first)
     del first  # a frame read whole is not kept
     threshold = coverage_threshold(settings.eps, noise)
-    labels = classify(covered(((refs[p.name], back.objects[p.name]) for p in sequence), eps=threshold))
+    stripes = tuple(tuple(p.name for p in sequence.stripes(axis)) for axis in "xy") if frame is None else ((), ())
+    rows = max(1, PREPARE_PIXELS // shape[1])
+    photos = frames or back
+    tasks = [
+        (BandTask(photos.name, photos.objects, photos.references, tuple(p.name for p in sequence), stripes,
+                  (top, min(top + rows, shape[0])), shape[1], threshold),)
+        for top in range(0, shape[0], rows)
+    ]
+    stats: list[BandStatistics] = _run(prepare_band, tasks, executor if frames is not None else None, None)
+    labels = classify(np.concatenate([s.covered for s in stats]))
     if frame is None:
         colors = None
-        tables = [profiles(Each(refs, [p.name for p in sequence.stripes(axis)]), axis) for axis in "xy"]
+        across = stats[0].sums[0]
+        for s in stats[1:]:  # band after band, in order: the same sums whatever ran them
+            across = across + s.sums[0]
+        tables = [across / shape[0], np.concatenate([s.sums[1] for s in stats], axis=1)]
         direct = own_cells(shape)
     else:
         if frame.shape != shape:
@@ -260,9 +287,9 @@ def prepare(
         )
         for table in tables
     )
-    pixels = np.flatnonzero(labels.ravel() != BACKGROUND)
-    pairs = ((refs[p.name], back.objects[p.name]) for p in sequence)
-    variance = residual_variance(pairs, labels == BACKGROUND, noise=noise)
+    flat = labels.ravel()
+    pixels = np.flatnonzero(flat != BACKGROUND)
+    variance = squares_variance(np.concatenate([s.squares for s in stats])[flat == BACKGROUND], noise=noise)
     size = settings.tile_pixels or TILE_PIXELS
     return Preparation(
         sequence=sequence,
@@ -280,6 +307,7 @@ def prepare(
         seconds=time.perf_counter() - start,
         variance=variance,
         frames=frames,
+        empty=np.concatenate([s.empty for s in stats]),
     )
 
 
@@ -388,7 +416,9 @@ def _solution(
             F[chunk] = result.F
     back = np.flatnonzero(prep.labels.ravel() == BACKGROUND)
     names = [p.name for p in prep.sequence]
-    if isinstance(face, FacePhotos):
+    if backdrop and prep.empty is not None:
+        residual[back] = prep.empty[back]
+    elif isinstance(face, FacePhotos):
         residual[back] = _empty_residual(lambda photos, name: photos[name].reshape(-1, 3)[back], face, prep.backdrop, backdrop, names)
     else:  # piece by piece, each photograph read at those pixels only
         for piece in bands(back, RESIDUAL_PIXELS):
@@ -527,7 +557,7 @@ def extract_matte(
     """
     start = time.perf_counter()
     images = _checked(sequence, faces)
-    prep = prepare(sequence, images[0], settings, frame=frame)
+    prep = prepare(sequence, images[0], settings, frame=frame, executor=executor)
     # Every face's tiles at once (not face by face), so a pool stays busy.
     faces = [prep.frames or prep.backdrop, *images[1:]]
     per_face = [_face_tasks(prep, face, i == 0) for i, face in enumerate(faces)]

@@ -14,13 +14,14 @@ by the same :func:`pixel_tile` as in memory, so the matte is the same.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 
 from envmatte.errors import ExtractionError
+from extraction.coverage import residual_squares
 from extraction.patterns import FIRST_SOLID, SECOND_SOLID
 from extraction.tiles import FaceSetup, PixelTile, TileResult, solve_tile
 
@@ -79,26 +80,6 @@ class Whole(Mapping):
 
     def __len__(self) -> int:
         return len(self.frames)
-
-
-class Each(Sequence):
-    """The photographs ``names`` of ``photos`` as a sequence, each looked up when asked for.
-
-    Over :class:`Whole` photographs a function that goes through them one by
-    one (:func:`extraction.intervals.profiles`) holds one at a time.
-    """
-
-    def __init__(self, photos: Mapping[str, np.ndarray], names: Sequence[str]) -> None:
-        self.photos = photos
-        self.names = list(names)
-
-    def __getitem__(self, i):
-        if isinstance(i, slice):
-            return [self.photos[name] for name in self.names[i]]
-        return self.photos[self.names[i]]
-
-    def __len__(self) -> int:
-        return len(self.names)
 
 
 def pixel_tile(
@@ -197,6 +178,106 @@ def solve_window(setup: FaceSetup, task: WindowTask) -> TileResult:
         gather, task.objects, task.references, task.stripes, boundary=task.boundary, own=task.own, camera=task.camera
     )
     return solve_tile(setup, tile)
+
+
+@dataclass(frozen=True)
+class BandTask:
+    """One band of rows of the backdrop's photographs, for :func:`prepare_band`.
+
+    Attributes
+    ----------
+    face : str
+    objects, references : mapping of pattern name to Frame or (H, W, 3) float32
+        The backdrop's photographs: frames read themselves (in the worker
+        that runs the band), arrays are sliced.
+    names : tuple of str
+        Every pattern, in the sequence's order (the order of the sums).
+    stripes : (x names, y names)
+        The stripe patterns whose profiles to sum; empty where the profiles
+        come from elsewhere (a camera's frame).
+    rows : (top, bottom)
+    width : int
+    eps : float
+        The coverage threshold (:func:`extraction.coverage.covered`).
+    """
+
+    face: str
+    objects: Mapping[str, Frame | np.ndarray]
+    references: Mapping[str, Frame | np.ndarray]
+    names: tuple[str, ...]
+    stripes: tuple[tuple[str, ...], tuple[str, ...]]
+    rows: tuple[int, int]
+    width: int
+    eps: float
+
+
+@dataclass(frozen=True)
+class BandStatistics:
+    """What :func:`prepare_band` found in one band of ``h`` rows.
+
+    Attributes
+    ----------
+    covered : (h, W) bool
+        :func:`extraction.coverage.covered`.
+    sums : ((Jx, W, 3), (Jy, h, 3)) float64 or (None, None)
+        The stripe references summed over the band's rows (``x``) and
+        averaged over each row (``y``): the profiles' pieces
+        (:func:`extraction.intervals.profiles`); None without stripes.
+    squares : (h * W,) float32
+        :func:`extraction.coverage.residual_squares` of every pixel.
+    empty : (h * W,) float32
+        The empty model's residual of every pixel: the backdrop seen
+        straight through, ``C^j = B^j``, the mean over photographs of the
+        squared difference summed over channels.
+    """
+
+    covered: np.ndarray
+    sums: tuple[np.ndarray, np.ndarray]
+    squares: np.ndarray
+    empty: np.ndarray
+
+
+def prepare_band(task: BandTask) -> BandStatistics:
+    """Coverage, profile sums and residuals of one band, each photograph read once.
+
+    Every value but the profile sums is per pixel, so bands give the
+    whole image's; the sums over rows are added band after band, in order.
+
+    Raises
+    ------
+    ExtractionError
+        If a photograph holds NaN or infinite values in the band.
+    """
+    top, bottom = task.rows
+    pixels = np.arange(top * task.width, bottom * task.width)
+
+    def read(photos: Mapping, name: str, kind: str) -> np.ndarray:
+        photo = photos[name]
+        if isinstance(photo, np.ndarray):
+            return photo[top:bottom]
+        values = photo.at(pixels).reshape(bottom - top, task.width, 3)
+        if not np.all(np.isfinite(values)):
+            raise ExtractionError(f"the {kind} photograph of pattern {name!r} of face {task.face!r} holds NaN or infinite values")
+        return values
+
+    mask, squares, empty, sums = None, [], [], {}
+    everywhere = np.ones((bottom - top, task.width), bool)
+    for name in task.names:
+        ref, obj = read(task.references, name, "reference"), read(task.objects, name, "object")
+        differs = np.any(np.abs(obj - ref) > task.eps, axis=2)
+        mask = differs if mask is None else mask | differs
+        squares.append(residual_squares([(ref, obj)], everywhere))
+        empty.append(np.sum((obj - ref).reshape(-1, 3) ** 2, axis=1))
+        if name in task.stripes[0]:
+            sums[name] = np.sum(ref, axis=0, dtype=np.float64)
+        elif name in task.stripes[1]:
+            sums[name] = np.mean(ref, axis=1, dtype=np.float64)
+    return BandStatistics(
+        covered=mask,
+        sums=tuple(np.stack([sums[name] for name in names]) if names else None for names in task.stripes),
+        squares=np.mean(squares, axis=0),
+        empty=np.mean(empty, axis=0),
+    )
 
 
 def bands(pixels: np.ndarray, size: int) -> list[np.ndarray]:

@@ -88,7 +88,9 @@ class FaceExtractor:
             if face == self.backdrop:
                 try:
                     session = stored.session
-                    prep = prepare(session.sequence, photos, self.settings, frame=camera_frame(session, photos))
+                    prep = prepare(
+                        session.sequence, photos, self.settings, frame=camera_frame(session, photos), executor=self.pool
+                    )
                 except BaseException as exc:
                     self._publish(exc)
                     raise
