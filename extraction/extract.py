@@ -48,9 +48,11 @@ from extraction.windows import (
 )
 
 #: Covered pixels per tile unless the settings say (``tile_pixels``): large
-#: enough that a tile's fixed costs (its ``Q`` tables, pickling for a process
-#: pool) stay small, small enough to keep a few cores busy and a progress
-#: bar moving.
+#: enough that a tile's fixed costs (pickling its setup for a process pool,
+#: reading its rows of every frame) stay small; small enough that a face of
+#: a million covered pixels makes dozens of tiles, which balance over a
+#: pool's workers (9 tiles over 2 do not), and keep a progress bar moving.
+#: The interval tables are built once per face and worker, not per tile.
 TILE_PIXELS = 16384
 #: Pixels per band (whole rows) of the backdrop's preparation (:func:`prepare`):
 #: bounds what a band holds, a few photographs' bands at a time; an image
