@@ -215,17 +215,7 @@ def face_table(prefix: np.ndarray) -> np.ndarray:
     ``prefix``, so tiles that arrive in a process or cluster worker with
     their own copy of a face's setup (only the small prefix sums travel)
     find the table built by the worker's first tile of that face. Threads
-    wait for one build.
-
-    Parameters
-    ----------
-    prefix : (n + 1, J * 3) float64
-        From :func:`prefix_sums`.
-
-    Returns
-    -------
-    (n + 1, n + 1, 3) float64
-        Read-only; the same values as ``mean_table(prefix)``.
+    wait for one build. The table returned is read-only.
 
     Examples
     --------

@@ -3,12 +3,13 @@
 A camera-sized face (38 photographs of 24 megapixels) does not fit in
 memory as linear float32 images. Given as :class:`FaceFrames`, whose
 photographs are :class:`Frame` objects that read themselves (whole, or at
-a set of pixels), extraction reads a photograph whole only to prepare
-(coverage, texture profiles), one or two at a time, and each tile reads
-only its own pixels of every photograph, in the worker that solves it.
-A tile's task (:class:`WindowTask`) then carries where to read, not the
-pixels, so it can go to another process or a cluster's worker that sees
-the same storage. The tile's :class:`~extraction.tiles.PixelTile` is built
+a set of pixels), extraction prepares the backdrop band by band of rows
+(:func:`prepare_band`: coverage, texture profiles, residuals; only the
+noise level, and a camera frame's stripe colours, read a photograph
+whole), and each tile reads only its own pixels of every photograph, in
+the worker that solves it. A band's or tile's task (:class:`BandTask`,
+:class:`WindowTask`) carries where to read, not the pixels, so it can go
+to another process or a cluster's worker that sees the same storage. The tile's :class:`~extraction.tiles.PixelTile` is built
 by the same :func:`pixel_tile` as in memory, so the matte is the same.
 """
 
