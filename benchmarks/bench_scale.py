@@ -10,7 +10,8 @@ Sessions are stored in ``.npy`` frames (``storage.frame_files: npy``) and
 extracted from disk tile by tile (:mod:`rigd.frames`), one run per
 executor in a process of its own, so its peak memory (the resident memory
 of its whole process tree, pool workers included, sampled every 50 ms) is
-its own.
+its own. ``prepare`` is the part of the seconds spent preparing the
+backdrop (coverage, profiles, residuals; band by band, over the pool).
 
 - **box**: one backdrop face of synthetic box-model photographs
   (:func:`extraction.synthetic.box_rows`) at the glass sphere's coverage,
@@ -247,8 +248,8 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="bench-scale-") as tmp:
         data = args.data or Path(tmp)
         rows = []
-        print(f"{'data':8} {'size':>5} {'covered':>9} {'executor':10} {'seconds':>8} {'covered px/s':>12} "
-              f"{'peak MB':>8} {'identical':>9}")
+        print(f"{'data':8} {'size':>5} {'covered':>9} {'executor':10} {'seconds':>8} {'prepare':>8} "
+              f"{'covered px/s':>12} {'peak MB':>8} {'identical':>9}")
         for kind, sizes, make in (("box", args.sizes, box_session), ("virtual", args.virtual_sizes, virtual_session)):
             for n in sizes:
                 made = time.perf_counter()
@@ -278,8 +279,8 @@ def _row(kind: str, n: int, executor: str, result: dict, same: bool | None) -> d
     row = {"data": kind, "size": n, "executor": executor, **result, "identical": same}
     rate = result["covered"] / result["seconds"] if result["seconds"] else float("nan")
     mark = "-" if same is None else ("yes" if same else "NO")
-    print(f"{kind:8} {n:5d} {result['covered']:9d} {executor:10} {result['seconds']:8.2f} {rate:12,.0f} "
-          f"{result['peak_mb']:8.0f} {mark:>9}", flush=True)
+    print(f"{kind:8} {n:5d} {result['covered']:9d} {executor:10} {result['seconds']:8.2f} {result['prepare_s']:8.2f} "
+          f"{rate:12,.0f} {result['peak_mb']:8.0f} {mark:>9}", flush=True)
     return row
 
 
