@@ -134,26 +134,17 @@ def residual_variance(
     >>> round(residual_variance(shots, np.ones((40, 40), bool), noise=0.0) / (2 * 0.01**2), 1)
     1.0
     """
-    return squares_variance(residual_squares(pairs, background), noise=noise)
-
-
-def residual_squares(pairs: Iterable[tuple[np.ndarray, np.ndarray]], where: np.ndarray) -> np.ndarray:
-    """Per pixel of ``where``, the squared object-minus-reference difference, mean over channels and pairs.
-
-    Each pixel's value depends on that pixel alone, so pieces of an image
-    give the same values as the whole (:func:`residual_variance` of a
-    camera-sized face is gathered band by band).
-
-    Returns
-    -------
-    (N,) float32 or float64
-        As the photographs; ``N`` pixels of ``where``, in its order.
-    """
-    return np.mean([np.mean((obj[where] - ref[where]) ** 2, axis=-1) for ref, obj in pairs], axis=0)
+    squares = np.mean([np.mean((obj[background] - ref[background]) ** 2, axis=-1) for ref, obj in pairs], axis=0)
+    return squares_variance(squares, noise=noise)
 
 
 def squares_variance(squares: np.ndarray, *, noise: float) -> float:
-    """:func:`residual_variance` from the background pixels' :func:`residual_squares`."""
+    """:func:`residual_variance` from its squares, one per background pixel, in any order.
+
+    A pixel's square (object minus reference, squared, the mean over
+    channels and photographs) is its own, so a camera-sized face's are
+    gathered band by band (:func:`extraction.windows.prepare_band`).
+    """
     if len(squares) < MIN_BACKGROUND:
         return 2.0 * noise**2
     # The median of a mean of chi-square values sits a little below their mean; 1.05 undoes it at ~60 values.

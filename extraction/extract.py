@@ -118,7 +118,8 @@ class Preparation:
         The covered pixels' flat indices, one array per tile.
     noise : float
         The camera noise measured on the backdrop's reference photograph of
-        ``solid-0`` (:func:`extraction.coverage.noise_level`).
+        ``solid-0``, its first band of rows (:data:`PREPARE_PIXELS`,
+        :func:`extraction.coverage.noise_level`).
     variance : float
         The noise variance of a residual value, measured on the background
         pixels (:func:`extraction.coverage.residual_variance`): what the
@@ -247,14 +248,17 @@ def prepare(
     if frames is not None:
         back = _read_whole(frames)
     refs = back.references
-    first = refs[FIRST_SOLID]
-    shape = first.shape[:2]
-    noise = noise_level(first)
-    del first  # a frame read whole is not kept
+    photos = frames or back
+    shape = _shape(photos.references[FIRST_SOLID])[:2]
+    rows = max(1, PREPARE_PIXELS // shape[1])
+    # The noise from the first band's rows: a reference photograph is the same backdrop all over, and a
+    # camera-sized one read whole (in float64, as noise_level works) would be gigabytes.
+    first = photos.references[FIRST_SOLID]
+    top = first[:rows] if isinstance(first, np.ndarray) else first.at(np.arange(min(rows, shape[0]) * shape[1]))
+    noise = noise_level(top.reshape(-1, shape[1], 3))
+    del first, top
     threshold = coverage_threshold(settings.eps, noise)
     stripes = tuple(tuple(p.name for p in sequence.stripes(axis)) for axis in "xy") if frame is None else ((), ())
-    rows = max(1, PREPARE_PIXELS // shape[1])
-    photos = frames or back
     tasks = [
         (BandTask(photos.name, photos.objects, photos.references, tuple(p.name for p in sequence), stripes,
                   (top, min(top + rows, shape[0])), shape[1], threshold),)

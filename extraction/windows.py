@@ -22,7 +22,6 @@ from typing import Protocol
 import numpy as np
 
 from envmatte.errors import ExtractionError
-from extraction.coverage import residual_squares
 from extraction.patterns import FIRST_SOLID, SECOND_SOLID
 from extraction.tiles import FaceSetup, PixelTile, TileResult, solve_tile
 
@@ -225,7 +224,7 @@ class BandStatistics:
         averaged over each row (``y``): the profiles' pieces
         (:func:`extraction.intervals.profiles`); None without stripes.
     squares : (h * W,) float32
-        :func:`extraction.coverage.residual_squares` of every pixel.
+        :func:`extraction.coverage.residual_variance`'s square of every pixel.
     empty : (h * W,) float32
         The empty model's residual of every pixel: the backdrop seen
         straight through, ``C^j = B^j``, the mean over photographs of the
@@ -262,19 +261,20 @@ def prepare_band(task: BandTask) -> BandStatistics:
         return values
 
     mask, squares, empty, sums = None, [], [], {}
-    everywhere = np.ones((bottom - top, task.width), bool)
     for name in task.names:
         ref, obj = read(task.references, name, "reference"), read(task.objects, name, "object")
-        differs = np.any(np.abs(obj - ref) > task.eps, axis=2)
+        diff = (obj - ref).reshape(-1, 3)
+        differs = np.any(np.abs(diff) > task.eps, axis=1)
         mask = differs if mask is None else mask | differs
-        squares.append(residual_squares([(ref, obj)], everywhere))
-        empty.append(np.sum((obj - ref).reshape(-1, 3) ** 2, axis=1))
+        total = np.sum(diff * diff, axis=1)
+        empty.append(total)
+        squares.append(total / 3)  # the mean over channels, to the bit
         if name in task.stripes[0]:
             sums[name] = np.sum(ref, axis=0, dtype=np.float64)
         elif name in task.stripes[1]:
             sums[name] = np.mean(ref, axis=1, dtype=np.float64)
     return BandStatistics(
-        covered=mask,
+        covered=mask.reshape(bottom - top, task.width),
         sums=tuple(np.stack([sums[name] for name in names]) if names else None for names in task.stripes),
         squares=np.mean(squares, axis=0),
         empty=np.mean(empty, axis=0),

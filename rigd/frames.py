@@ -112,6 +112,8 @@ class RawFrame:
             if len(pixels) == 0:
                 return flat[pixels]
             lo, hi = int(pixels.min()), int(pixels.max()) + 1
+            if hi - lo == len(pixels) and np.all(np.diff(pixels) == 1):  # a band of whole rows: read as it lies
+                return np.array(flat[lo:hi])
             if hi - lo > _SPAN * len(pixels):  # scattered: read only those pixels' pages
                 return flat[pixels]
             # Close together (a tile's rows): one sequential read of the span, picked in memory.
