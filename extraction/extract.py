@@ -254,9 +254,9 @@ def prepare(
     # The noise from the first band's rows: a reference photograph is the same backdrop all over, and a
     # camera-sized one read whole (in float64, as noise_level works) would be gigabytes.
     first = photos.references[FIRST_SOLID]
-    top = first[:rows] if isinstance(first, np.ndarray) else first.at(np.arange(min(rows, shape[0]) * shape[1]))
-    noise = noise_level(top.reshape(-1, shape[1], 3))
-    del first, top
+    head = first[:rows] if isinstance(first, np.ndarray) else first.at(np.arange(min(rows, shape[0]) * shape[1]))
+    noise = noise_level(head.reshape(-1, shape[1], 3))
+    del first, head
     threshold = coverage_threshold(settings.eps, noise)
     stripes = tuple(tuple(p.name for p in sequence.stripes(axis)) for axis in "xy") if frame is None else ((), ())
     tasks = [
