@@ -148,9 +148,20 @@ def residual_variance(
     >>> round(residual_variance(clipped, np.ones((40, 40), bool), noise=0.0) / (2 * 0.01**2), 2)
     0.93
     """
-    if np.count_nonzero(background) < MIN_BACKGROUND:
+    squares = np.mean([unclipped_squares(ref[background], obj[background]) for ref, obj in pairs], axis=0)
+    return squares_variance(squares, noise=noise)
+
+
+def squares_variance(squares: np.ndarray, *, noise: float) -> float:
+    """:func:`residual_variance` from its squares, one per background pixel, in any order.
+
+    A pixel's square (object minus reference, squared, corrected for the
+    clip by :func:`unclipped_squares`, the mean over channels and
+    photographs) is its own, so a camera-sized face's are gathered band by
+    band (:func:`extraction.windows.prepare_band`).
+    """
+    if len(squares) < MIN_BACKGROUND:
         return 2.0 * noise**2
-    squares = np.mean([_unclipped_squares(ref[background], obj[background]) for ref, obj in pairs], axis=0)
     # The median of a mean of chi-square values sits a little below their mean; 1.05 undoes it at ~60 values.
     return float(np.median(squares)) * 1.05
 
@@ -181,18 +192,28 @@ def clipped_variance_ratio(share: float) -> float:
     return (z * z + 1.0) * cdf + z * pdf - (z * cdf + pdf) ** 2
 
 
-def _unclipped_squares(ref: np.ndarray, obj: np.ndarray) -> np.ndarray:
-    """``(N,)`` mean over channels of ``(obj - ref)^2``, each group's corrected for clipping (see above)."""
+def unclipped_squares(ref: np.ndarray, obj: np.ndarray, *, where: np.ndarray | None = None) -> np.ndarray:
+    """``(N,)`` mean over channels of ``(obj - ref)^2``, each group's corrected for clipping (see above).
+
+    ``ref`` and ``obj`` are ``(N, 3)``; the groups' levels and clipped
+    shares are measured on the rows ``where`` (all where None: the
+    background's), and every row is corrected by its group's.
+    """
     squares = (obj.astype(np.float64) - ref) ** 2
     for c in range(ref.shape[-1]):
         r, o = ref[:, c], obj[:, c]
-        lo, hi = min(r.min(), o.min()), max(r.max(), o.max())
+        rs, os_ = (r, o) if where is None else (r[where], o[where])
+        if len(rs) == 0:
+            continue
+        lo, hi = min(rs.min(), os_.min()), max(rs.max(), os_.max())
         # two levels (stripes) only where they lie far apart against the noise; one (a solid) else
-        two = hi - lo > LEVELS_APART * np.sqrt(np.mean(squares[:, c]))
+        seen = squares[:, c] if where is None else squares[where, c]
+        two = hi - lo > LEVELS_APART * np.sqrt(np.mean(seen))
         dark = (r + o < lo + hi) if two else np.zeros(len(r), bool)
         for group, clip in ((dark, lo), (~dark, hi)):
-            if group.any():
-                share = (np.count_nonzero(r[group] == clip) + np.count_nonzero(o[group] == clip)) / (2 * group.sum())
+            measured = group if where is None else group & where
+            if measured.any():
+                share = (np.count_nonzero(r[measured] == clip) + np.count_nonzero(o[measured] == clip)) / (2 * measured.sum())
                 squares[group, c] /= clipped_variance_ratio(share)
     return squares.mean(axis=-1)
 
