@@ -471,9 +471,8 @@ def refine_fraction(
 
     Parameters
     ----------
-    d : (P, J, 3) float
-    R : (P, 3) float
-    prefix : (n + 1, J * 3) float64
+    d, R, prefix
+        As for :func:`interval_error`.
     lo, hi : (P,) int or float
         Intervals from :func:`search`, in cells.
     error : (P,) float
