@@ -6,14 +6,16 @@ composite is then equation (1) of :mod:`compositing.composite`, unchanged.
 At the near captured depth the matte is the near matte exactly, so a
 composite there is the single-depth composite.
 
-Between the captured depths ``F`` and a moved face's ``R`` are interpolated
-linearly in depth, and beyond them held at the nearest: both change only
-where a pixel's light moves on or off the moved face (the fraction of light
-the object passes does not depend on where the background stands). Where a
+Between the captured depths ``F``, ``alpha`` (where the matte has
+``alpha_far``) and a moved face's ``R`` are interpolated linearly in depth,
+and beyond them held at the nearest: they change only where a pixel's light
+moves on or off the moved face, or extraction splits it otherwise between
+``R`` and the direct view (the fraction of light the object passes does not
+depend on where the background stands). Where a
 cross-section reaches past the texture, that part of the pixel's light
 misses the face, so ``R`` is scaled by the part that lands on it. Flagged
-pixels (``beam == 0``) keep the rectangle and ``R`` of the captured depth
-nearest the new one.
+pixels (``beam == 0``) keep the rectangle, ``R`` (and ``alpha``) of the
+captured depth nearest the new one.
 """
 
 from __future__ import annotations
@@ -42,7 +44,7 @@ def matte_at_depth(matte: EnvironmentMatte, depths_mm: Mapping[str, float]) -> E
     Returns
     -------
     EnvironmentMatte
-        ``alpha``, ``residual`` and ``direct`` of ``matte``; ``F``, ``R`` and
+        ``residual`` and ``direct`` of ``matte``; ``F``, ``alpha``, ``R`` and
         ``A`` at those depths; no depth members.
 
     Raises
@@ -54,7 +56,7 @@ def matte_at_depth(matte: EnvironmentMatte, depths_mm: Mapping[str, float]) -> E
     record = matte.depth or {}
     moved = record.get("faces", [])
     near_mm, far_mm = record.get("depths_mm", (0.0, None))
-    F, R, A = matte.F, matte.R.copy(), matte.A.copy()
+    F, alpha, R, A = matte.F, matte.alpha, matte.R.copy(), matte.A.copy()
     for face, depth in depths_mm.items():
         if face not in matte.faces:
             raise UsageError(f"this matte has no face {face!r}; it has: {', '.join(matte.faces)}")
@@ -71,11 +73,15 @@ def matte_at_depth(matte: EnvironmentMatte, depths_mm: Mapping[str, float]) -> E
             continue
         i = matte.face_index(face)
         t = float(np.clip((depth - near_mm) / (far_mm - near_mm), 0.0, 1.0))
-        # F belongs to the pixel, not a face: the first moved face's depth sets it.
-        if face == moved[0]:
-            F = ((1.0 - t) * matte.F + t * matte.F_far).astype(np.float32)
         use_far = abs(depth - far_mm) < abs(depth - near_mm)
         beam = (matte.beam[i] > 0.5)[..., None]
+        # F and alpha belong to the pixel, not a face: the first moved face's depth sets them.
+        if face == moved[0]:
+            F = ((1.0 - t) * matte.F + t * matte.F_far).astype(np.float32)
+            if matte.alpha_far is not None:
+                nearest = matte.alpha_far if use_far else matte.alpha
+                alpha = np.where(beam[..., 0], (1.0 - t) * matte.alpha + t * matte.alpha_far, nearest)
+                alpha = alpha.astype(np.float32)
         cut = rectangles_at(
             matte.A[i], matte.A_far[i], matte.flip[i] > 0.5, (near_mm, far_mm), depth,
             perspective_mm=record.get("perspective_mm"), clip=False,
@@ -85,7 +91,7 @@ def matte_at_depth(matte: EnvironmentMatte, depths_mm: Mapping[str, float]) -> E
         A[i] = np.clip(cut, 0.0, 1.0)
         R[i] = through * _on_texture(cut)[..., None]
     return EnvironmentMatte(
-        F=F, alpha=matte.alpha, R=R, A=A, residual=matte.residual, faces=matte.faces,
+        F=F, alpha=alpha, R=R, A=A, residual=matte.residual, faces=matte.faces,
         meta=matte.meta, direct=matte.direct, model=matte.model, footprint=matte.footprint,
     )  # fmt: skip
 

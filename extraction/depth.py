@@ -43,9 +43,12 @@ nearest depth's rectangle (:func:`join_mattes`).
 Where a footprint lies on the pixel's own cell, extraction may put part of
 the light through the object into the pixel's direct view, ``(1 - alpha)
 B``, instead of ``R`` (both fall by the sub-texel quantum, an eighth), and
-not at every depth alike. The result keeps the near depth's ``alpha``, so
-the far depth's ``R`` is first split as the near depth splits it; on the
-thick lens this was worth up to 3 dB between and beyond the depths.
+not at every depth alike. The result keeps each depth's split: the far
+depth's ``alpha`` as ``alpha_far`` with its own ``R``, both interpolated in
+depth by compositing. A far ``R`` taken from the near depth (a rectangle
+extended past the edge, a beam through the near and third depths) is split
+as the far depth splits it. The depths are compared split alike (the far
+``R`` as the near depth splits it).
 
 Light that leaves the face
 --------------------------
@@ -412,7 +415,7 @@ def join_mattes(
     Returns
     -------
     EnvironmentMatte
-        ``near`` with ``A_far``, ``R_far``, ``F_far``, ``flip``, ``beam`` and the
+        ``near`` with ``A_far``, ``R_far``, ``F_far``, ``alpha_far``, ``flip``, ``beam`` and the
         ``depth`` record (see :mod:`extraction.matte`).
 
     Raises
@@ -446,9 +449,10 @@ def join_mattes(
     for face in far.faces:
         i, k = near.face_index(face), far.face_index(face)
         A0, R0 = near.A[i], near.R[i]
-        A1, R1 = unclip(far.A[k], far.R[k], R0, margin=EDGE_TEXELS / texels)
-        A_far[i], R_far[i] = A1, _split_as(far, near, R1)
-        ok = _agree(A0, R0, A1, R1, r_tolerance)
+        R0_far = _split_as(near, far, R0)
+        A1, R1 = unclip(far.A[k], far.R[k], R0_far, margin=EDGE_TEXELS / texels)
+        A_far[i], R_far[i] = A1, R1
+        ok = _agree(A0, R0, A1, _split_as(far, near, R1), r_tolerance)
         chosen = orientation_flips(A0, A1) if connection == "orientation" else flagged
         if middle is not None:
             m = middle.face_index(face)
@@ -468,7 +472,7 @@ def join_mattes(
             gone = with_middle & ~ok
             inner = orientation_flips(A0, Am) if connection == "orientation" else flagged
             beyond, turned = _extended(A0, Am, inner, (z0, zm), z1, perspective_mm)
-            A_far[i][gone], R_far[i][gone] = beyond[gone], R0[gone]
+            A_far[i][gone], R_far[i][gone] = beyond[gone], R0_far[gone]
             chosen = np.where(gone[..., None], turned, chosen)
             ok |= gone
         flip[i] = chosen
@@ -486,7 +490,7 @@ def join_mattes(
     return EnvironmentMatte(
         F=near.F, alpha=near.alpha, R=near.R, A=near.A, residual=near.residual, faces=near.faces,
         meta=dict(near.meta), direct=near.direct, model=near.model, footprint=near.footprint, A_far=A_far.astype(np.float32), R_far=R_far.astype(np.float32),
-        F_far=far.F, flip=flip, beam=beam, depth=record,
+        F_far=far.F, alpha_far=far.alpha, flip=flip, beam=beam, depth=record,
     )  # fmt: skip
 
 
@@ -505,16 +509,16 @@ def _extended(near, middle, flip, depths_mm, depth_mm, perspective_mm) -> tuple[
     return rectangles_at(near, middle, flip, depths_mm, depth_mm, perspective_mm=perspective_mm, clip=False), crossed
 
 
-def _split_as(other: EnvironmentMatte, near: EnvironmentMatte, R: np.ndarray) -> np.ndarray:
-    """``R`` of ``other`` with the light it puts in the pixel's direct view (``1 - alpha``) moved as ``near`` does.
+def _split_as(other: EnvironmentMatte, to: EnvironmentMatte, R: np.ndarray) -> np.ndarray:
+    """``R`` of ``other`` with the light it puts in the pixel's direct view (``1 - alpha``) moved as ``to`` does.
 
     Where a footprint lies on the pixel's own cell, extraction may put part
     of the light through the object into ``(1 - alpha) B`` instead of ``R``
     (alpha and ``R`` fall together, in steps of the sub-texel quantum); the
-    split differs from depth to depth, and a beam must join like with like:
-    the near depth's ``alpha`` is the result's. ``(..., 3)``, not below 0.
+    split differs from depth to depth, and ``R`` goes with its own depth's
+    ``alpha``. ``(..., 3)``, not below 0.
     """
-    return np.maximum(R + (near.alpha - other.alpha)[..., None], 0.0)
+    return np.maximum(R + (to.alpha - other.alpha)[..., None], 0.0)
 
 
 def _gap(near, far, middle, flip, depths_mm, perspective_mm) -> np.ndarray:

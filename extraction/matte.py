@@ -35,7 +35,10 @@ A depth-corrected matte (:mod:`extraction.depth`, the seed paper's section 6)
 also holds, for the faces the stage moved (the backdrop), the same per face
 at a second, far depth: ``A_far (m, H, W, 4)`` (which may reach past the
 texture, where the pixel's light leaves the face) and ``R_far (m, H, W, 3)``,
-and the foreground colour there, ``F_far (H, W, 3)``;
+and the foreground colour and coverage there, ``F_far (H, W, 3)`` and
+``alpha_far (H, W)`` (optional within the set: a matte joined before it
+existed has ``R_far`` split with the near ``alpha``, and composites keep
+that ``alpha`` at every depth);
 ``flip (m, H, W, 2)`` 1 where the beam joining a pixel's two rectangles is
 flipped (a focal point between the depths) along columns, rows, else 0; and
 ``beam (m, H, W)`` 1 where the two depths agree and the beam is used, 0
@@ -52,7 +55,7 @@ File format (``.npz``-compatible zip, no pickle anywhere): members
 "shape": [H, W], "meta": {...}}``, and ``"depth": {...}`` in a
 depth-corrected matte) and one ``.npy`` file per array (``F``, ``alpha``,
 ``R``, ``A``, ``residual``, and ``direct``, ``model``, ``footprint``, ``A_far``,
-``R_far``, ``F_far``, ``flip``, ``beam`` where there are). ``numpy.load(path)``
+``R_far``, ``F_far``, ``alpha_far``, ``flip``, ``beam`` where there are). ``numpy.load(path)``
 can read the arrays; :func:`load_matte` also checks CRCs, shapes, dtypes and
 ranges. Version 3 added ``model``, ``footprint`` and the depth members;
 versions 1 (no ``direct``) and 2 still load.
@@ -61,7 +64,7 @@ The compact form (version 4, ``save_matte(..., compact=True)``) stores per
 pixel only what its model uses, and :func:`load_matte` reads it back into
 the same dense matte, bit for bit. ``pixels`` (``(ceil(H W / 8),) uint8``,
 :func:`numpy.packbits` of the flat pixel order) marks the pixels that store
-``F`` and ``alpha`` (and ``F_far``); ``entries`` (``(m, ceil(H W / 8))
+``F`` and ``alpha`` (and ``F_far``, ``alpha_far``); ``entries`` (``(m, ceil(H W / 8))
 uint8``) marks per face the pixels that store ``R`` and ``A`` (and
 ``footprint``, ``A_far``, ``R_far``, ``flip``, ``beam``). Those members then
 hold only the marked values: ``F (n, 3)``, ``alpha (n,)``, ``R (e, 3)``,
@@ -102,12 +105,14 @@ COMPACT_VERSION = 4
 READABLE = (1, 2, 3, 4)
 _ARRAYS = ("F", "alpha", "R", "A", "residual")
 _OPTIONAL = ("direct", "model", "footprint")
-#: Members of a depth-corrected matte: all of them or none.
+#: Members of a depth-corrected matte: all of them or none (but :data:`_DEPTH_OPTIONAL`).
 _DEPTH = ("A_far", "R_far", "F_far", "flip", "beam")
+#: Depth members a depth-corrected matte may lack: mattes joined before ``alpha_far`` existed still load.
+_DEPTH_OPTIONAL = ("alpha_far",)
 #: How a depth-corrected matte's beams were connected: by the profile's flag, or per pixel from a third depth.
 CONNECTIONS = ("orientation", "third-depth", "straight", "flipped")
 #: Members the compact form stores at marked pixels, and at marked entries of each face.
-_PIXEL = ("F", "alpha", "F_far")
+_PIXEL = ("F", "alpha", "F_far", "alpha_far")
 _ENTRY = ("R", "A", "footprint", "A_far", "R_far", "flip", "beam")
 #: The compact form's marks.
 _MARKS = ("pixels", "entries")
@@ -129,6 +134,7 @@ def _shapes(h: int, w: int, m: int) -> dict[str, tuple[int, ...]]:
         "F": (h, w, 3), "alpha": (h, w), "R": (m, h, w, 3), "A": (m, h, w, 4), "residual": (m, h, w), "direct": (h, w, 4),
         "model": (h, w), "footprint": (m, h, w),
         "A_far": (m, h, w, 4), "R_far": (m, h, w, 3), "F_far": (h, w, 3), "flip": (m, h, w, 2), "beam": (m, h, w),
+        "alpha_far": (h, w),
     }
 
 
@@ -149,6 +155,7 @@ class EnvironmentMatte:
     A_far: np.ndarray | None = None
     R_far: np.ndarray | None = None
     F_far: np.ndarray | None = None
+    alpha_far: np.ndarray | None = None
     flip: np.ndarray | None = None
     beam: np.ndarray | None = None
     #: The depth record of a depth-corrected matte (:func:`check_depth_record`), else None.
@@ -158,6 +165,8 @@ class EnvironmentMatte:
         self.faces = tuple(self.faces)
         problems = _check_arrays(self.arrays(), len(self.faces))
         present = [k for k in _DEPTH if getattr(self, k) is not None]
+        if self.alpha_far is not None and not present:
+            problems.append(f"alpha_far belongs to a depth-corrected matte, with {', '.join(_DEPTH)}")
         if present and (len(present) < len(_DEPTH) or self.depth is None):
             problems.append(f"a depth-corrected matte needs all of {', '.join(_DEPTH)} and its depth record")
         elif self.depth is not None:
@@ -174,7 +183,7 @@ class EnvironmentMatte:
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The matte's arrays by member name, the optional ones only where there are."""
-        names = _ARRAYS + tuple(k for k in _OPTIONAL + _DEPTH if getattr(self, k) is not None)
+        names = _ARRAYS + tuple(k for k in _OPTIONAL + _DEPTH + _DEPTH_OPTIONAL if getattr(self, k) is not None)
         return {k: getattr(self, k) for k in names}
 
     def face_index(self, name: str) -> int:
@@ -206,8 +215,10 @@ def _check_arrays(arrays: dict[str, np.ndarray], m: int) -> list[str]:
             problems.append(f"{name} holds NaN or infinite values")
     if problems:
         return problems
-    if alpha.min() < 0 or alpha.max() > 1:
-        problems.append("alpha lies outside [0, 1]")
+    for name in ("alpha", "alpha_far"):
+        a = arrays.get(name)
+        if a is not None and (a.min() < 0 or a.max() > 1):
+            problems.append(f"{name} lies outside [0, 1]")
     model = arrays.get("model")
     if model is not None and np.any((model & ~np.uint8(UNEXPLAINED)) > GAUSSIAN):
         problems.append(f"model holds codes other than {BACKGROUND} to {GAUSSIAN} (+{UNEXPLAINED})")
@@ -451,7 +462,7 @@ def _declare(header: dict) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
 
 
 _FILE = NpyZipFormat(
-    kind="environment matte", format=FORMAT, versions=READABLE, required=_ARRAYS, optional=_OPTIONAL + _DEPTH + _MARKS,
+    kind="environment matte", format=FORMAT, versions=READABLE, required=_ARRAYS, optional=_OPTIONAL + _DEPTH + _DEPTH_OPTIONAL + _MARKS,
     error=MatteFormatError, redo="extract it again from its session", limit="load_matte(max_bytes=...)",
     check=_check_header, declare=_declare,
 )  # fmt: skip

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -57,6 +59,23 @@ def test_between_the_depths_the_rectangles_move_linearly_and_F_and_R_are_interpo
     np.testing.assert_allclose(half.R[0], (near.R[0] + far.R[0]) / 2, rtol=1e-6)
     np.testing.assert_allclose(half.F, 0.06, rtol=1e-6)
     np.testing.assert_array_equal(half.A[1], near.A[1])  # the sidedrop did not move
+
+
+def test_alpha_is_interpolated_with_R_where_extraction_split_the_light_otherwise_at_the_far_depth(joined):
+    near, far, _ = joined
+    far.alpha[:] = 0.375  # an eighth of the light through the object in (1 - alpha) B at the far depth
+    far.R[0] -= 0.125
+    matte = join_mattes(near, far, depths_mm=(10.0, 60.0), positions_mm=[10.0, 60.0], texels=32, connection="straight")
+    assert matte.beam[0].all()
+    for depth, alpha in ((10.0, 0.5), (35.0, 0.4375), (60.0, 0.375), (200.0, 0.375)):
+        np.testing.assert_allclose(matte_at_depth(matte, {"back": depth}).alpha, alpha, rtol=1e-6)
+    np.testing.assert_allclose(matte_at_depth(matte, {"back": 60.0}).R[0], far.R[0], rtol=1e-6)
+    # A flagged pixel keeps the nearest captured depth's alpha with its R.
+    matte.beam[0, 0, 0] = 0
+    assert matte_at_depth(matte, {"back": 45.0}).alpha[0, 0] == 0.375
+    assert matte_at_depth(matte, {"back": 20.0}).alpha[0, 0] == 0.5
+    # A matte joined before alpha_far keeps the near alpha at every depth.
+    np.testing.assert_array_equal(matte_at_depth(dataclasses.replace(matte, alpha_far=None), {"back": 45.0}).alpha, 0.5)
 
 
 def test_a_cross_section_past_the_texture_loses_the_light_that_misses_it(joined):

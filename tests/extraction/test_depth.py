@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -105,7 +107,7 @@ def test_joined_matte_records_depths_and_round_trips(tmp_path):
     assert not joined.beam[1].any(), "the sidedrop was captured at one depth"
     again = load_matte(save_matte(joined, tmp_path / "d.npz"))
     assert again.depth == joined.depth
-    for name in ("A_far", "R_far", "F_far", "flip", "beam"):
+    for name in ("A_far", "R_far", "F_far", "alpha_far", "flip", "beam"):
         np.testing.assert_array_equal(getattr(again, name), getattr(joined, name))
 
 
@@ -161,6 +163,23 @@ def test_a_depth_matte_missing_a_member_or_with_a_bad_record_is_refused():
         EnvironmentMatte(**{k: v for k, v in arrays.items() if k != "flip"}, faces=joined.faces, depth=joined.depth)
     with pytest.raises(MatteFormatError, match="depths_mm"):
         EnvironmentMatte(**arrays, faces=joined.faces, depth={**joined.depth, "depths_mm": [5.0, 5.0]})
+    with pytest.raises(MatteFormatError, match="alpha_far lies outside"):
+        EnvironmentMatte(**{**arrays, "alpha_far": arrays["alpha_far"] + 1}, faces=joined.faces, depth=joined.depth)
+    with pytest.raises(MatteFormatError, match="alpha_far belongs to a depth-corrected matte"):
+        alone = ("F", "alpha", "R", "A", "residual", "alpha_far")
+        EnvironmentMatte(**{k: arrays[k] for k in alone}, faces=joined.faces)
+
+
+@pytest.mark.parametrize("compact", [False, True])
+def test_a_depth_matte_joined_before_alpha_far_still_loads(tmp_path, compact):
+    near, far, _ = _pair()
+    joined = join_mattes(
+        _matte(near), _matte(far), depths_mm=(0.0, 200.0), positions_mm=[0.0, 200.0], texels=64, connection="straight"
+    )
+    older = dataclasses.replace(joined, alpha_far=None)
+    again = load_matte(save_matte(older, tmp_path / "old.npz", compact=compact))
+    assert again.alpha_far is None and again.depth == joined.depth
+    np.testing.assert_array_equal(again.R_far, joined.R_far)
 
 
 def test_the_orientation_of_the_image_around_each_pixel_gives_its_connection():
@@ -174,15 +193,20 @@ def test_the_orientation_of_the_image_around_each_pixel_gives_its_connection():
     assert flips[..., 0].all() and not flips[..., 1].any()
 
 
-def test_light_put_in_the_direct_view_at_one_depth_is_joined_as_the_near_depth_splits_it():
+def test_light_put_in_the_direct_view_at_one_depth_keeps_that_depths_split():
     near, far, middle = _pair()
+    far[0, 0] = 0.0  # nothing of the face at the far depth: its far R comes from the near depth
     far_matte = _matte(far)
     # At the far depth extraction put an eighth of the light through the object in (1 - alpha) B.
-    far_matte.alpha[1, 2] = 0.875
+    far_matte.alpha[1, 2] = far_matte.alpha[0, 0] = 0.875
     far_matte.R[0, 1, 2] -= 0.125
     joined = join_mattes(
         _matte(near), far_matte, depths_mm=(0.0, 200.0), positions_mm=[0.0, 200.0], texels=64,
         connection="flipped", middle=_matte(middle), middle_mm=90.0, perspective_mm=P,
     )  # fmt: skip
-    np.testing.assert_allclose(joined.R_far[0], 0.9, atol=1e-6)
-    assert joined.beam[0].all()
+    assert joined.beam[0].all(), "the depths agree once split alike"
+    np.testing.assert_array_equal(joined.alpha_far, far_matte.alpha)
+    np.testing.assert_array_equal(joined.alpha, 1.0)
+    # Each depth's R goes with its own alpha (they fall together), the R taken from the near depth too.
+    np.testing.assert_allclose(joined.R_far[0] - joined.alpha_far[..., None], 0.9 - 1.0, atol=1e-6)
+    assert joined.R_far[0, 0, 0, 0] < 0.8 and joined.R_far[0, 1, 1, 0] > 0.85

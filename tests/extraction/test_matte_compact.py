@@ -41,6 +41,7 @@ def _sparse(h=7, w=9, faces=("back", "left"), *, depth=False):
     if depth:
         arrays.update(
             A_far=A + np.float32(0.01) * used[..., None], R_far=R.copy(), F_far=F * np.float32(0.5),
+            alpha_far=arrays["alpha"] * np.float32(0.5),
             flip=np.zeros((m, h, w, 2), np.float32), beam=used.astype(np.float32) * (np.arange(m) == 0)[:, None, None],
         )  # fmt: skip
     return EnvironmentMatte(**arrays, faces=faces, meta={"note": "sparse"}, depth=DEPTH if depth else None)
