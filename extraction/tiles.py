@@ -61,11 +61,18 @@ The two solids give ``R`` (and so ``F``) whatever the footprint's shape,
 but from two photographs, so with all of their noise. Given the box, every
 photograph is ``C^k - beta B^k = F + R m^k`` per channel, ``m^k`` the
 texture's mean over the box, and a straight-line fit over all of them has
-far less noise but carries any mismatch of the footprint. The two are
-weighted by their inverse variances: the solids' from the measured noise,
-the fit's from what its own residual leaves (noise and mismatch). On the
-glass sphere at camera noise 0.02 this gains 1.3 to 1.5 dB; at 0.002 the
-solids keep almost all the weight.
+far less noise but carries any mismatch of the footprint. Between the two
+lie the photographs whose stripes are all on or all off over the cells
+the box touches: there the pattern's value over the box is known exactly,
+as a solid's is, so their line carries only the mismatch of a footprint
+that reaches past its box. The three estimates (solids, uniform
+photographs, all photographs) are weighted by their inverse variances:
+the solids' from the measured noise, the others' from what their own
+residuals leave (noise and mismatch). On the glass sphere at camera noise
+0.02 the fit over all photographs gains 1.3 to 1.5 dB and the uniform
+photographs another 0.2 (a guard of cells around the box, against
+footprints that reach past it, measured worse); at 0.002 the solids keep
+almost all the weight.
 
 The least model that explains the photographs
 ---------------------------------------------
@@ -399,31 +406,89 @@ def _colour_fit(
     b = beta[rows, None, None]
     ys = [(tile.C[rows] - b[:, 0] * tile.S[rows])[:, None], (tile.C2[rows] - b[:, 0] * tile.S2[rows])[:, None]]
     ms = [tile.S[rows][:, None].astype(np.float64), tile.S2[rows][:, None].astype(np.float64)]
+    flat = [np.ones((len(rows), 2, 3), bool)]  # a solid is uniform over any footprint
     for k, axis in enumerate(setup.axes):
-        m = interval_means(axis.prefix, bounds[rows, 2 * k], bounds[rows, 2 * k + 1]).reshape(len(rows), -1, 3)
+        lo, hi = bounds[rows, 2 * k], bounds[rows, 2 * k + 1]
+        m = interval_means(axis.prefix, lo, hi).reshape(len(rows), -1, 3)
         if tile.gain is not None:
             m = tile.offset[rows][:, None] + tile.gain[rows][:, None] * m
         y = tile.objects[k][rows].astype(np.float64)
         ys.append(y - b * tile.references[k][rows] if setup.backdrop else y)
         ms.append(m)
-    y, m = np.concatenate(ys, axis=1), np.concatenate(ms, axis=1)
-    dm, dy = m - m.mean(axis=1, keepdims=True), y - y.mean(axis=1, keepdims=True)
-    spread = np.sum(dm**2, axis=1)
+        flat.append(_uniform(axis.prefix, lo, hi).reshape(m.shape))
+    y, m, flat = np.concatenate(ys, axis=1), np.concatenate(ms, axis=1), np.concatenate(flat, axis=1)
+    r_all, y_all, m_all, spread, left = _line(y, m, np.ones(flat.shape, bool))
+    r_flat, y_flat, m_flat, spread_flat, left_flat = _line(y, m, flat)
     fit = solved[rows] & (spread > 1e-12)
-    spread = np.where(fit, spread, 1.0)
-    r = np.sum(dm * dy, axis=1) / spread
-    # Each estimate weighted by its inverse variance: the solids' from the noise alone (exact for any
-    # footprint), the fit's from what its residual leaves (noise and the footprint's mismatch).
-    left = np.sum((dy - r[:, None] * dm) ** 2, axis=1) / max(y.shape[1] - 2, 1) / spread
+    # Inverse-variance weights: the solids' from the noise alone (exact for any footprint), the others'
+    # from what their residuals leave (noise and the footprint's mismatch).
+    noise = max(setup.variance, VARIANCE_FLOOR)
     gap = (tile.S[rows] - tile.S2[rows]).astype(np.float64) ** 2
-    noise = max(setup.variance, VARIANCE_FLOOR) / np.maximum(gap, 1e-12)
-    w = noise / (noise + np.maximum(left, 1e-300))
-    r = np.where(fit, w * r + (1.0 - w) * R[rows], R[rows])
-    f = w * (y.mean(axis=1) - r * m.mean(axis=1)) + (1.0 - w) * foreground(tile.C[rows], tile.S[rows], seen[rows], r)
+    w_solid = np.maximum(gap, 1e-12) / noise
+    # A residual value differs two photographs, so one photograph's noise is half of ``noise``.
+    w_flat = 1.0 / np.maximum(noise / 2.0 / np.maximum(spread_flat, 1e-12), left_flat)
+    w_all = 1.0 / np.maximum(left, 1e-300)
+    total = w_solid + w_flat + w_all
+    r = np.where(fit, (w_solid * R[rows] + w_flat * r_flat + w_all * r_all) / total, R[rows])
+    f_solid = tile.C[rows] - b[:, 0] * tile.S[rows] - r * tile.S[rows]  # equation (3) with this r
+    f = (w_solid * f_solid + w_flat * (y_flat - r * m_flat) + w_all * (y_all - r * m_all)) / total
     R[rows] = r
     F[rows] = np.where(fit, f, F[rows])
     error[rows] = np.sum((y - F[rows][:, None] - R[rows][:, None] * m) ** 2, axis=(1, 2))
     return F
+
+
+def _line(
+    y: np.ndarray, m: np.ndarray, use: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per channel the straight line ``y = f + r m`` through the photographs ``use`` keeps.
+
+    Parameters
+    ----------
+    y, m : (P, K, 3) float64
+    use : (P, K, 3) bool
+
+    Returns
+    -------
+    r : (P, 3) float64
+        The slope (0 where ``m`` does not vary).
+    y_mean, m_mean : (P, 3) float64
+        The means the line passes through, ``f = y_mean - r m_mean``.
+    spread : (P, 3) float64
+        ``sum (m - mean m)^2`` over the photographs used.
+    left : (P, 3) float64
+        The residual's variance per photograph over ``spread``: the slope's variance.
+    """
+    count = np.maximum(use.sum(axis=1), 1)
+    my, mm = np.sum(y * use, axis=1) / count, np.sum(m * use, axis=1) / count
+    dm, dy = (m - mm[:, None]) * use, (y - my[:, None]) * use
+    spread = np.sum(dm**2, axis=1)
+    safe = np.where(spread > 1e-12, spread, 1.0)
+    r = np.sum(dm * dy, axis=1) / safe
+    left = np.sum((dy - r[:, None] * dm) ** 2, axis=1) / np.maximum(count - 2, 1) / safe
+    return r, my, mm, spread, left
+
+
+def _uniform(prefix: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Whether each profile is all on or all off over the cells ``[lo, hi)`` touch, ``(P, J * 3) bool``.
+
+    Each profile is split at the midpoint of its range (the stripes' two
+    colours), so a noisy reference profile counts as its stripes do.
+
+    >>> from extraction.intervals import prefix_sums
+    >>> pre = prefix_sums(np.array([[0, 0, 1, 1]] * 3, float).T[None])
+    >>> _uniform(pre, np.array([0, 1, 2.5]), np.array([2, 3, 4])).tolist()
+    [[True, True, True], [False, False, False], [True, True, True]]
+    """
+    cells = np.diff(prefix, axis=0)
+    on = cells > (cells.max(axis=0) + cells.min(axis=0)) / 2.0
+    count = np.zeros(prefix.shape)
+    count[1:] = np.cumsum(on, axis=0)
+    n = len(cells)
+    a = np.clip(np.floor(lo).astype(np.int64), 0, n)
+    b = np.clip(np.ceil(hi).astype(np.int64), 0, n)
+    inside = count[b] - count[a]
+    return (inside == 0) | (inside == (b - a)[:, None])
 
 
 def _select(
