@@ -27,8 +27,11 @@ Compared, on the same matte, boxes and textures:
   the compositor before it built every frame;
 * **fractional**: the compositor's default, exact means over the
   rectangles' fractional edges (sixteen table reads a box, 48-byte
-  records), with the default threads and with one: the price of exactness
-  against "now".
+  records, their differences the integer sums over the nine texel boxes of
+  first, inner and last texels), with the default threads and with one:
+  the price of exactness against "now"; and **fractional before**, the
+  same compositor with its gather as it was (the table interpolated at
+  the four corners, kept below), with the default threads.
 
 For each ``--load N`` the script starts ``N`` busy processes
 (``while True: pass``), times the variants in interleaved rounds (each
@@ -57,6 +60,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 # The viewer's benchmark: the same matte, textures and busy processes.
 from bench_viewer import FACES, POOL, busy_processes, worst_case_matte  # noqa: E402
+from compositing import composite  # noqa: E402
 from compositing.composite import Compositor, _background_boxes, _face_boxes  # noqa: E402
 from extraction.matte import EnvironmentMatte  # noqa: E402
 
@@ -118,6 +122,53 @@ class Baseline:
         return out.reshape(h, w, 3)
 
 
+@njit(cache=True, nogil=True)
+def _corner_gather(out, table, records, weights, step, stride, start, stop, wide):
+    # The fractional gather as it was (``wide`` unused): out[pixel] +=
+    # coefficient * step * (the exact sum over the box), the table
+    # interpolated bilinearly at the four corners. Along x the box
+    # reads columns x0, x0 + 1, x0 + dx, x0 + dx + ex with coefficients
+    # -first, first - inner, inner - last, last (inner 1, or 0 with ex = 0
+    # for a box in one texel), and likewise along y: 16 reads a channel,
+    # without branches (a branch for boxes in one texel measured slower). In
+    # float64 the cancellation of the large totals costs nothing a float32
+    # image would show (2**32 * 2**-53 of a fixed-point step).
+    one, zero = np.uint32(1), np.uint32(0)  # unsigned, as the indices
+    for k in range(start, stop):
+        a, dx, dy, p = records[k, 0], records[k, 1], records[k, 2], records[k, 3]
+        fx, lx, fy, ly = np.float64(weights[k, 4]), np.float64(weights[k, 5]), np.float64(weights[k, 6]), np.float64(weights[k, 7])
+        ex, mx = (one, 1.0) if lx > 0 else (zero, 0.0)
+        ey, my = (stride, 1.0) if ly > 0 else (zero, 0.0)
+        x1, x2, x3 = one, dx, dx + ex
+        cx0, cx1, cx2, cx3 = -fx, fx - mx, mx - lx, lx
+        y1, y2 = a + stride, a + dy
+        y3 = y2 + ey
+        cy0, cy1, cy2, cy3 = -fy, fy - my, my - ly, ly
+        for ch in range(3):
+            total = (
+                cy0 * (cx0 * table[a, ch] + cx1 * table[a + x1, ch] + cx2 * table[a + x2, ch] + cx3 * table[a + x3, ch])
+                + cy1 * (cx0 * table[y1, ch] + cx1 * table[y1 + x1, ch] + cx2 * table[y1 + x2, ch] + cx3 * table[y1 + x3, ch])
+                + cy2 * (cx0 * table[y2, ch] + cx1 * table[y2 + x1, ch] + cx2 * table[y2 + x2, ch] + cx3 * table[y2 + x3, ch])
+                + cy3 * (cx0 * table[y3, ch] + cx1 * table[y3 + x1, ch] + cx2 * table[y3 + x2, ch] + cx3 * table[y3 + x3, ch])
+            )
+            out[p, ch] += weights[k, 8 + ch] * (total * step)
+
+
+class CornerInterpolation:
+    """A fractional compositor with the gather as it was: 16 interpolated reads and 20 multiplications a channel."""
+
+    def __init__(self, compositor: Compositor):
+        self.compositor = compositor
+
+    def __call__(self, textures: dict[str, np.ndarray]) -> np.ndarray:
+        kept = composite._gather_fractional
+        composite._gather_fractional = _corner_gather  # _run looks it up at each call
+        try:
+            return self.compositor(textures)
+        finally:
+            composite._gather_fractional = kept
+
+
 # --- timing ---------------------------------------------------------------------------------------
 
 
@@ -167,6 +218,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     for tables in float64._tables.values():  # as if fixed point could not hold the textures
         tables.levels = 0
     before = Baseline(matte, shapes)
+    corners = CornerInterpolation(Compositor(matte, shapes, threads=threads))
+    corners_error = max(float(np.abs(fractional(t) - corners(t)).max()) for t in pool)
     error = max(float(np.abs(now(t) - before(t, threads)).max()) for t in pool)
     cases = {
         f"before: numba parallel, {threads} threads": lambda k: before(pool[k % POOL], threads),
@@ -176,10 +229,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"now with float64 tables, {threads} threads": lambda k: float64(pool[k % POOL]),
         f"fractional: exact edges, {threads} threads": lambda k: fractional(pool[k % POOL]),
         "fractional: exact edges, 1 thread": lambda k: fractional_serial(pool[k % POOL]),
+        f"fractional before: corners, {threads} threads": lambda k: corners(pool[k % POOL]),
     }
     print(f"{n} x {n} matte, {len(FACES)} faces, {n} x {n} textures, every pixel using every face")
     print(f"numba threads {threads} ({numba.threading_layer() if error >= 0 else ''} layer); "
-          f"largest |now - before| over {POOL} frames: {error:.2e}")
+          f"largest |now - before| over {POOL} frames: {error:.2e}; "
+          f"|fractional - fractional before|: {corners_error:.2e}")
     baseline = next(iter(cases))
     for load in args.load:
         with busy_processes(load):

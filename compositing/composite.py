@@ -629,7 +629,9 @@ def _fractional_pass(rects: _Rects, shape: tuple[int, int], bands: np.ndarray) -
 def _run(out, table, boxes: _Pass, step, start, stop) -> None:
     """Add the boxes ``start <= k < stop`` of a pass to ``out``."""
     if boxes.stride:
-        _gather_fractional(out, table, boxes.records, boxes.weights, step, np.uint32(boxes.stride), start, stop)
+        # Differences in int64 from a fixed-point table, exact; in float64 from a float64 one.
+        wide = np.int64(0) if table.dtype == np.uint32 else 0.0
+        _gather_fractional(out, table, boxes.records, boxes.weights, step, np.uint32(boxes.stride), start, stop, wide)
     else:
         _gather(out, table, boxes.records, boxes.weights, step, start, stop)
 
@@ -649,31 +651,41 @@ def _gather(out, table, records, weights, step, start, stop):
 
 
 @njit(cache=True, nogil=True)
-def _gather_fractional(out, table, records, weights, step, stride, start, stop):
-    # out[pixel] += coefficient * step * (the exact sum over the box): the
-    # table interpolated bilinearly at the four corners. Along x the box
-    # reads columns x0, x0 + 1, x0 + dx, x0 + dx + ex with coefficients
-    # -first, first - inner, inner - last, last (inner 1, or 0 with ex = 0
-    # for a box in one texel), and likewise along y: 16 reads a channel,
-    # without branches (a branch for boxes in one texel measured slower). In
-    # float64 the cancellation of the large totals costs nothing a float32
-    # image would show (2**32 * 2**-53 of a fixed-point step).
+def _gather_fractional(out, table, records, weights, step, stride, start, stop, wide):
+    # out[pixel] += coefficient * step * (the exact sum over the box). Along
+    # x the box reads columns x0, x0 + 1, x0 + dx, x0 + dx + ex (ex 0 for a
+    # box in one texel, whose last weight is 0), and likewise rows along y:
+    # the differences of those 4 x 4 reads are the sums over the 3 x 3 texel
+    # boxes of the first, inner and last texels along each axis, which the
+    # edge weights combine: 9 conversions and 6 multiplications a channel
+    # where interpolating the corners took 16 and 20, and only the 9 box
+    # sums are rounded; no branches (one for boxes in one texel measured
+    # slower). ``wide`` is a zero of the type the differences
+    # are taken in.
     one, zero = np.uint32(1), np.uint32(0)  # unsigned, as the indices
     for k in range(start, stop):
         a, dx, dy, p = records[k, 0], records[k, 1], records[k, 2], records[k, 3]
         fx, lx, fy, ly = np.float64(weights[k, 4]), np.float64(weights[k, 5]), np.float64(weights[k, 6]), np.float64(weights[k, 7])
-        ex, mx = (one, 1.0) if lx > 0 else (zero, 0.0)
-        ey, my = (stride, 1.0) if ly > 0 else (zero, 0.0)
-        x1, x2, x3 = one, dx, dx + ex
-        cx0, cx1, cx2, cx3 = -fx, fx - mx, mx - lx, lx
+        ex = one if lx > 0 else zero
+        ey = stride if ly > 0 else zero
+        x2, x3 = dx, dx + ex
         y1, y2 = a + stride, a + dy
         y3 = y2 + ey
-        cy0, cy1, cy2, cy3 = -fy, fy - my, my - ly, ly
         for ch in range(3):
-            total = (
-                cy0 * (cx0 * table[a, ch] + cx1 * table[a + x1, ch] + cx2 * table[a + x2, ch] + cx3 * table[a + x3, ch])
-                + cy1 * (cx0 * table[y1, ch] + cx1 * table[y1 + x1, ch] + cx2 * table[y1 + x2, ch] + cx3 * table[y1 + x3, ch])
-                + cy2 * (cx0 * table[y2, ch] + cx1 * table[y2 + x1, ch] + cx2 * table[y2 + x2, ch] + cx3 * table[y2 + x3, ch])
-                + cy3 * (cx0 * table[y3, ch] + cx1 * table[y3 + x1, ch] + cx2 * table[y3 + x2, ch] + cx3 * table[y3 + x3, ch])
-            )
-            out[p, ch] += weights[k, 8 + ch] * (total * step)
+            # Per row, the sums up to that row over the first, inner and last columns.
+            f0, i0, l0 = _columns(table, a, x2, x3, ch, wide)
+            f1, i1, l1 = _columns(table, y1, x2, x3, ch, wide)
+            f2, i2, l2 = _columns(table, y2, x2, x3, ch, wide)
+            f3, i3, l3 = _columns(table, y3, x2, x3, ch, wide)
+            first = fx * (f1 - f0) + (i1 - i0) + lx * (l1 - l0)
+            inner = fx * (f2 - f1) + (i2 - i1) + lx * (l2 - l1)
+            last = fx * (f3 - f2) + (i3 - i2) + lx * (l3 - l2)
+            out[p, ch] += weights[k, 8 + ch] * ((fy * first + inner + ly * last) * step)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _columns(table, row, x2, x3, ch, wide):
+    # The row's table differences over the first column, the inner ones and the last.
+    s0, s1 = wide + table[row, ch], wide + table[row + np.uint32(1), ch]
+    s2, s3 = wide + table[row + x2, ch], wide + table[row + x3, ch]
+    return s1 - s0, s2 - s1, s3 - s2
