@@ -29,9 +29,11 @@ Compared, on the same matte, boxes and textures:
   rectangles' fractional edges (sixteen table reads a box, 48-byte
   records, their differences the integer sums over the nine texel boxes of
   first, inner and last texels), with the default threads and with one:
-  the price of exactness against "now"; and **fractional before**, the
-  same compositor with its gather as it was (the table interpolated at
-  the four corners, kept below), with the default threads.
+  the price of exactness against "now" (rectangles on whole texels, such
+  as the backdrop through each pixel's own cell here, take the four reads
+  of "now"); and **fractional before**, the fractional compositor as it
+  was (every box fractional, the table interpolated at the four corners,
+  kept below), with the default threads.
 
 For each ``--load N`` the script starts ``N`` busy processes
 (``while True: pass``), times the variants in interleaved rounds (each
@@ -61,7 +63,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 # The viewer's benchmark: the same matte, textures and busy processes.
 from bench_viewer import FACES, POOL, busy_processes, worst_case_matte  # noqa: E402
 from compositing import composite  # noqa: E402
-from compositing.composite import Compositor, _background_boxes, _face_boxes  # noqa: E402
+from compositing.composite import (  # noqa: E402
+    Compositor,
+    _background_boxes,
+    _background_rects,
+    _face_boxes,
+    _face_rects,
+    _fractional_pass,
+)
 from extraction.matte import EnvironmentMatte  # noqa: E402
 
 TARGETS = {0: 150.0, 2: 60.0}  # frames/s at 512 x 512 by busy processes
@@ -155,10 +164,17 @@ def _corner_gather(out, table, records, weights, step, stride, start, stop, wide
 
 
 class CornerInterpolation:
-    """A fractional compositor with the gather as it was: 16 interpolated reads and 20 multiplications a channel."""
+    """The fractional compositor as it was: every box fractional, its gather 16 interpolated reads and 20
+    multiplications a channel."""
 
-    def __init__(self, compositor: Compositor):
-        self.compositor = compositor
+    def __init__(self, matte: EnvironmentMatte, shapes: dict[str, tuple[int, int]], threads: int):
+        self.compositor = Compositor(matte, shapes, threads=threads)
+        bands, back = self.compositor._bands, matte.faces[0]
+        self.compositor._passes = {
+            face: [[_fractional_pass(_face_rects(matte, face), shape, bands)]]
+            + ([[_fractional_pass(_background_rects(matte), shape, bands)]] if face == back else [])
+            for face, shape in shapes.items()
+        }
 
     def __call__(self, textures: dict[str, np.ndarray]) -> np.ndarray:
         kept = composite._gather_fractional
@@ -218,7 +234,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     for tables in float64._tables.values():  # as if fixed point could not hold the textures
         tables.levels = 0
     before = Baseline(matte, shapes)
-    corners = CornerInterpolation(Compositor(matte, shapes, threads=threads))
+    corners = CornerInterpolation(matte, shapes, threads)
     corners_error = max(float(np.abs(fractional(t) - corners(t)).max()) for t in pool)
     error = max(float(np.abs(now(t) - before(t, threads)).max()) for t in pool)
     cases = {

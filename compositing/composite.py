@@ -122,12 +122,15 @@ class Compositor:
     box's area; the backdrop also gets one box per pixel with ``alpha < 1``,
     its direct rectangle or own cell weighted by ``1 - alpha``. A frame then
     costs one summed-area table per texture and, per listed box, sixteen
-    look-ups a channel (fractional: the table at the four fractional corners,
-    each interpolated from four entries) or four (snapped), so a sparse matte
-    costs in proportion to what it uses. On the worst case of
+    look-ups a channel (fractional: the table at the rows and columns of the
+    first and last texels, combined as the integer sums over the nine boxes
+    of first, inner and last texels) or four (snapped, and fractional boxes
+    whose edges all lie on texel edges), so a sparse matte costs in
+    proportion to what it uses. On the worst case of
     ``benchmarks/bench_composite.py`` (512 x 512, three faces, every pixel
-    using every face) the fractional gather measured about four times the
-    CPU time of the snapped one (72 against 17 ms a frame). Faces are
+    using every face) a fractional frame measured about 2.5 times the CPU
+    time of a snapped one (a quarter less than interpolating the four
+    corners). Faces are
     gathered one after another, each pass reading a single table at random:
     one pass per pixel over all tables at once measured half as fast (the
     look-ups are bound by memory latency, so the smaller working set wins).
@@ -193,10 +196,10 @@ class Compositor:
                 )
         self._F = np.ascontiguousarray(matte.F.reshape(h * w, 3))
         # Bands of pixels, and each face's passes: its reflections, and for the
-        # backdrop the backdrop seen directly.
+        # backdrop the backdrop seen directly, each one or two lists of records.
         self._bands = np.linspace(0, h * w, -(-h * w // BAND_PIXELS) + 1).astype(np.int64)
         back = matte.faces[0]
-        build = _fractional_pass if self.fractional else _snapped_pass
+        build = _exact_passes if self.fractional else _snapped_passes
         self._passes = {
             face: [build(_face_rects(matte, face), shape, self._bands)]
             + ([build(_background_rects(matte), shape, self._bands)] if face == back else [])
@@ -265,9 +268,10 @@ class Compositor:
                 table, step = _table(image, self._tables[face])
                 reflections, *background = self._passes[face]
                 faces[face] = np.zeros_like(self._F)
-                _run(faces[face], table, reflections, step, 0, len(reflections.records))
-                for direct in background:
-                    _run(base, table, direct, step, 0, len(direct.records))
+                for boxes in reflections:
+                    _run(faces[face], table, boxes, step, 0, len(boxes.records))
+                for boxes in itertools.chain(*background):
+                    _run(base, table, boxes, step, 0, len(boxes.records))
         return base.reshape(shape), {face: term.reshape(shape) for face, term in faces.items()}
 
 
@@ -368,7 +372,7 @@ class _Frame:
         if self.failure is not None:
             return
         table, step = self.tables[face]
-        for boxes in self.compositor._passes[face]:
+        for boxes in itertools.chain(*self.compositor._passes[face]):
             _run(self.out, table, boxes, step, boxes.starts[band], boxes.starts[band + 1])
         with self.finished:
             self.added[band] += 1
@@ -575,6 +579,46 @@ def _snapped_pass(rects: _Rects, shape: tuple[int, int], bands: np.ndarray) -> _
     weights[:, 4:7] = boxes.weight
     records[:, 7] = boxes.pixel
     return _Pass(records, weights, np.searchsorted(boxes.pixel, bands).astype(np.int64), 0)
+
+
+def _snapped_passes(rects: _Rects, shape: tuple[int, int], bands: np.ndarray) -> list[_Pass]:
+    """A pass's rectangles as whole-texel boxes, in one list of records."""
+    return [_snapped_pass(rects, shape, bands)]
+
+
+def _exact_passes(rects: _Rects, shape: tuple[int, int], bands: np.ndarray) -> list[_Pass]:
+    """A pass's rectangles for exact means, in up to two lists of records.
+
+    Rectangles whose edges all lie on texel edges (within
+    :data:`WHOLE_TEXEL` of a texel), as a texture at the matte's resolution
+    gives the backdrop seen through each pixel's own cell, get the
+    four-read records of whole texels, the same texels
+    (:func:`compositing.sat.texel_bounds` rounds such edges to themselves);
+    the others fractional ones.
+    """
+    l, r, t, b = rects.rect
+    ht, wt = shape
+    whole = _on_texel_edges(l, r, wt) & _on_texel_edges(t, b, ht)
+    parts = ((_snapped_pass, whole), (_fractional_pass, ~whole))
+    return [build(_subset(rects, chosen), shape, bands) for build, chosen in parts if chosen.any()]
+
+
+#: How near, in texels, an edge must be to a texel edge for the exact mean to
+#: take whole texels: a billionth of a texel changes a mean by less than
+#: float32 resolves.
+WHOLE_TEXEL = 1e-9
+
+
+def _on_texel_edges(lo: np.ndarray, hi: np.ndarray, n: int) -> np.ndarray:
+    """Whether each ``[lo, hi)``, clipped to the texture, spans one or more whole texels of ``n``."""
+    x0 = np.clip(np.asarray(lo, np.float64) * n, 0, n)
+    x1 = np.clip(np.asarray(hi, np.float64) * n, 0, n)
+    k0, k1 = np.rint(x0), np.rint(x1)
+    return (np.abs(x0 - k0) <= WHOLE_TEXEL) & (np.abs(x1 - k1) <= WHOLE_TEXEL) & (k1 > k0)
+
+
+def _subset(rects: _Rects, chosen: np.ndarray) -> _Rects:
+    return _Rects(rects.pixel[chosen], tuple(edge[chosen] for edge in rects.rect), rects.coefficient[chosen])
 
 
 def _axis(lo: np.ndarray, hi: np.ndarray, n: int):

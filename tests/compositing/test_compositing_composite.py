@@ -353,3 +353,27 @@ def test_a_camera_pixel_straddling_a_texel_edge_sees_both_texels(fractional) -> 
         np.testing.assert_allclose(got, base + reflection, atol=1e-6)
     else:  # snapped, the straddling pixel gets one texel, all black or all white
         assert got[1] in (0.0, 2.0)
+
+
+def test_rectangles_on_texel_edges_and_just_off_them_get_exact_means() -> None:
+    # Rectangles on whole texels of an 8 x 8 texture (read as whole-texel
+    # boxes), and the same moved a thousandth of a texel (read fractionally),
+    # which must show: a texture of 0 and 1 texels moves a one-texel mean by
+    # about 1e-3.
+    rng = np.random.default_rng(7)
+    n, (h, w) = 8, (8, 4)  # own cells of 1 x 2 texels
+    k0 = rng.integers(0, n - 1, (1, h, w, 2))  # the last texel edge left free for the nudge
+    k1 = k0 + 1 + rng.integers(0, n - k0 - 2, (1, h, w, 2), endpoint=True)
+    nudge = np.where(rng.random((1, h, w, 1)) < 0.5, 1e-3, 0.0)  # half the pixels move
+    lo, hi = (k0 + nudge) / n, (k1 + nudge) / n
+    A = np.stack([lo[..., 0], hi[..., 0], lo[..., 1], hi[..., 1]], axis=-1).astype(np.float32)
+    matte = EnvironmentMatte(
+        F=np.zeros((h, w, 3), np.float32), alpha=np.full((h, w), 0.5, np.float32),
+        R=np.ones((1, h, w, 3), np.float32), A=A, residual=np.zeros((1, h, w), np.float32), faces=("back",),
+    )
+    compositor = Compositor(matte, {"back": (n, n)})
+    texture = rng.integers(0, 2, (n, n, 3)).astype(np.float32)
+    np.testing.assert_allclose(compositor({"back": texture}), brute_force(matte, {"back": texture}), atol=1e-6)
+    reflections, background = compositor._passes["back"]
+    assert [len(p.records) for p in reflections] == [np.sum(nudge == 0), np.sum(nudge != 0)]
+    assert [p.stride for p in background] == [0]  # each pixel's own cell: whole texels
