@@ -69,6 +69,7 @@ from compositing.composite import (  # noqa: E402
     _background_rects,
     _face_boxes,
     _face_rects,
+    _fractional_box,
     _fractional_pass,
 )
 from extraction.matte import EnvironmentMatte  # noqa: E402
@@ -142,16 +143,11 @@ def _corner_gather(out, table, records, weights, step, stride, start, stop, wide
     # without branches (a branch for boxes in one texel measured slower). In
     # float64 the cancellation of the large totals costs nothing a float32
     # image would show (2**32 * 2**-53 of a fixed-point step).
-    one, zero = np.uint32(1), np.uint32(0)  # unsigned, as the indices
+    x1 = np.uint32(1)
     for k in range(start, stop):
-        a, dx, dy, p = records[k, 0], records[k, 1], records[k, 2], records[k, 3]
-        fx, lx, fy, ly = np.float64(weights[k, 4]), np.float64(weights[k, 5]), np.float64(weights[k, 6]), np.float64(weights[k, 7])
-        ex, mx = (one, 1.0) if lx > 0 else (zero, 0.0)
-        ey, my = (stride, 1.0) if ly > 0 else (zero, 0.0)
-        x1, x2, x3 = one, dx, dx + ex
+        p, a, y1, y2, y3, x2, x3, fx, lx, fy, ly = _fractional_box(records, weights, k, stride)
+        mx, my = (1.0 if lx > 0 else 0.0), (1.0 if ly > 0 else 0.0)
         cx0, cx1, cx2, cx3 = -fx, fx - mx, mx - lx, lx
-        y1, y2 = a + stride, a + dy
-        y3 = y2 + ey
         cy0, cy1, cy2, cy3 = -fy, fy - my, my - ly, ly
         for ch in range(3):
             total = (

@@ -704,17 +704,9 @@ def _gather_fractional(out, table, records, weights, step, stride, start, stop, 
     # edge weights combine: 9 conversions and 6 multiplications a channel
     # where interpolating the corners took 16 and 20, and only the 9 box
     # sums are rounded; no branches (one for boxes in one texel measured
-    # slower). ``wide`` is a zero of the type the differences
-    # are taken in.
-    one, zero = np.uint32(1), np.uint32(0)  # unsigned, as the indices
+    # slower). ``wide`` is a zero of the type the differences are taken in.
     for k in range(start, stop):
-        a, dx, dy, p = records[k, 0], records[k, 1], records[k, 2], records[k, 3]
-        fx, lx, fy, ly = np.float64(weights[k, 4]), np.float64(weights[k, 5]), np.float64(weights[k, 6]), np.float64(weights[k, 7])
-        ex = one if lx > 0 else zero
-        ey = stride if ly > 0 else zero
-        x2, x3 = dx, dx + ex
-        y1, y2 = a + stride, a + dy
-        y3 = y2 + ey
+        p, a, y1, y2, y3, x2, x3, fx, lx, fy, ly = _fractional_box(records, weights, k, stride)
         for ch in range(3):
             # Per row, the sums up to that row over the first, inner and last columns.
             f0, i0, l0 = _columns(table, a, x2, x3, ch, wide)
@@ -725,6 +717,21 @@ def _gather_fractional(out, table, records, weights, step, stride, start, stop, 
             inner = fx * (f2 - f1) + (i2 - i1) + lx * (l2 - l1)
             last = fx * (f3 - f2) + (i3 - i2) + lx * (l3 - l2)
             out[p, ch] += weights[k, 8 + ch] * ((fy * first + inner + ly * last) * step)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _fractional_box(records, weights, k, stride):
+    # Box k of a fractional pass: its pixel; the flat table indices of its
+    # rows a, a + stride, a + dy, a + dy + ey and the offsets dx, dx + ex of
+    # its last columns (ex and ey 0 where the last weight is, so that no read
+    # leaves the table); the first and last weights along x and along y.
+    # Unsigned, as numba checks signed indices for negative values.
+    one, zero = np.uint32(1), np.uint32(0)
+    a, dx, dy, p = records[k, 0], records[k, 1], records[k, 2], records[k, 3]
+    fx, lx, fy, ly = np.float64(weights[k, 4]), np.float64(weights[k, 5]), np.float64(weights[k, 6]), np.float64(weights[k, 7])
+    ex = one if lx > 0 else zero
+    ey = stride if ly > 0 else zero
+    return p, a, a + stride, a + dy, a + dy + ey, dx, dx + ex, fx, lx, fy, ly
 
 
 @njit(cache=True, nogil=True, inline="always")
