@@ -35,7 +35,9 @@ from typing import NamedTuple
 
 import numba
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.core.extending import intrinsic
 
 from compositing.sat import fixed_point_table, summed_area_table, texel_bounds
 from envmatte.errors import UsageError
@@ -705,7 +707,16 @@ def _gather_fractional(out, table, records, weights, step, stride, start, stop, 
     # where interpolating the corners took 16 and 20, and only the 9 box
     # sums are rounded; no branches (one for boxes in one texel measured
     # slower). ``wide`` is a zero of the type the differences are taken in.
+    # Asking the cache for the rows of a box a few ahead took a fifth off
+    # the gather at 512 x 512 textures: the 16 reads touch about twice the
+    # cache lines of 4, and without it their misses wait box by box.
+    columns = np.uint64(table.shape[1])
     for k in range(start, stop):
+        if k + PREFETCH_AHEAD < stop:
+            _, ra, r1, r2, r3, rx, _, _, _, _, _ = _fractional_box(records, weights, k + PREFETCH_AHEAD, stride)
+            for row in (np.uint64(ra), r1, r2, r3):  # its first and last columns
+                _prefetch(table, row * columns)
+                _prefetch(table, (row + rx) * columns)
         p, a, y1, y2, y3, x2, x3, fx, lx, fy, ly = _fractional_box(records, weights, k, stride)
         for ch in range(3):
             # Per row, the sums up to that row over the first, inner and last columns.
@@ -717,6 +728,28 @@ def _gather_fractional(out, table, records, weights, step, stride, start, stop, 
             inner = fx * (f2 - f1) + (i2 - i1) + lx * (l2 - l1)
             last = fx * (f3 - f2) + (i3 - i2) + lx * (l3 - l2)
             out[p, ch] += weights[k, 8 + ch] * ((fy * first + inner + ly * last) * step)
+
+
+#: Boxes ahead whose table entries the fractional gather asks the cache for
+#: (2 to 4 measured alike, 8 and 16 a third of the gain less).
+PREFETCH_AHEAD = 4
+
+
+@intrinsic
+def _prefetch(typingctx, array, index):
+    # Ask the cache for element ``index`` of a contiguous array, to be read
+    # soon: LLVM's prefetch, a hint that never faults.
+    def codegen(context, builder, signature, args):
+        data = context.make_array(signature.args[0])(context, builder, args[0]).data
+        byte, word = ir.IntType(8).as_pointer(), ir.IntType(32)
+        hint = builder.module.declare_intrinsic(
+            "llvm.prefetch", fnty=ir.FunctionType(ir.VoidType(), [byte, word, word, word])
+        )
+        # A read (0), kept in every cache level (3), of data (1).
+        builder.call(hint, [builder.bitcast(builder.gep(data, [args[1]]), byte), word(0), word(3), word(1)])
+        return context.get_dummy_value()
+
+    return types.void(array, index), codegen
 
 
 @njit(cache=True, nogil=True, inline="always")
