@@ -688,8 +688,13 @@ def _gather(out, table, records, weights, step, start, stop):
     # boxes start <= k < stop. Sums as (S[r1, c1] - S[r0, c1]) - (S[r1, c0] -
     # S[r0, c0]), in which nothing is negative, so that fixed-point tables
     # need no wrap-around. Unsigned indices, as numba checks signed ones for
-    # negative values: that check took a quarter of the time.
+    # negative values: that check took a quarter of the time. Asking the
+    # cache for the corners of a box a few ahead took a sixth off.
+    columns = np.uint64(table.shape[1])
     for k in range(start, stop):
+        if k + PREFETCH_AHEAD < stop:
+            for corner in range(4):
+                _prefetch(table, np.uint64(records[k + PREFETCH_AHEAD, corner]) * columns)
         a, b, c, d, p = records[k, 0], records[k, 1], records[k, 2], records[k, 3], records[k, 7]
         for ch in range(3):
             box = (table[d, ch] - table[b, ch]) - (table[c, ch] - table[a, ch])
