@@ -130,9 +130,9 @@ class Compositor:
     whose edges all lie on texel edges), so a sparse matte costs in
     proportion to what it uses. On the worst case of
     ``benchmarks/bench_composite.py`` (512 x 512, three faces, every pixel
-    using every face) a fractional frame measured about 2.5 times the CPU
-    time of a snapped one (a quarter less than interpolating the four
-    corners). Faces are
+    using every face) a fractional frame measured about 2.4 times the CPU
+    time of a snapped one (0.6 of the time the table interpolated at the
+    four corners took). Faces are
     gathered one after another, each pass reading a single table at random:
     one pass per pixel over all tables at once measured half as fast (the
     look-ups are bound by memory latency, so the smaller working set wins).
