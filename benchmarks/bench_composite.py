@@ -28,7 +28,8 @@ Compared, on the same matte, boxes and textures:
 * **fractional**: the compositor's default, exact means over the
   rectangles' fractional edges (sixteen table reads a box, 48-byte
   records, their differences the integer sums over the nine texel boxes of
-  first, inner and last texels), with the default threads and with one:
+  first, inner and last texels, the table rows of the box four ahead
+  prefetched), with the default threads and with one:
   the price of exactness against "now" (rectangles on whole texels, such
   as the backdrop through each pixel's own cell here, take the four reads
   of "now"); and **fractional before**, the fractional compositor as it
