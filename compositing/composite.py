@@ -35,7 +35,9 @@ from typing import NamedTuple
 
 import numba
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.core.extending import intrinsic
 
 from compositing.sat import fixed_point_table, summed_area_table, texel_bounds
 from envmatte.errors import UsageError
@@ -122,12 +124,15 @@ class Compositor:
     box's area; the backdrop also gets one box per pixel with ``alpha < 1``,
     its direct rectangle or own cell weighted by ``1 - alpha``. A frame then
     costs one summed-area table per texture and, per listed box, sixteen
-    look-ups a channel (fractional: the table at the four fractional corners,
-    each interpolated from four entries) or four (snapped), so a sparse matte
-    costs in proportion to what it uses. On the worst case of
+    look-ups a channel (fractional: the table at the rows and columns of the
+    first and last texels, combined as the integer sums over the nine boxes
+    of first, inner and last texels) or four (snapped, and fractional boxes
+    whose edges all lie on texel edges), so a sparse matte costs in
+    proportion to what it uses. On the worst case of
     ``benchmarks/bench_composite.py`` (512 x 512, three faces, every pixel
-    using every face) the fractional gather measured about four times the
-    CPU time of the snapped one (72 against 17 ms a frame). Faces are
+    using every face) a fractional frame measured about 2.4 times the CPU
+    time of a snapped one (0.6 of the time the table interpolated at the
+    four corners took). Faces are
     gathered one after another, each pass reading a single table at random:
     one pass per pixel over all tables at once measured half as fast (the
     look-ups are bound by memory latency, so the smaller working set wins).
@@ -193,10 +198,10 @@ class Compositor:
                 )
         self._F = np.ascontiguousarray(matte.F.reshape(h * w, 3))
         # Bands of pixels, and each face's passes: its reflections, and for the
-        # backdrop the backdrop seen directly.
+        # backdrop the backdrop seen directly, each one or two lists of records.
         self._bands = np.linspace(0, h * w, -(-h * w // BAND_PIXELS) + 1).astype(np.int64)
         back = matte.faces[0]
-        build = _fractional_pass if self.fractional else _snapped_pass
+        build = _exact_passes if self.fractional else _snapped_passes
         self._passes = {
             face: [build(_face_rects(matte, face), shape, self._bands)]
             + ([build(_background_rects(matte), shape, self._bands)] if face == back else [])
@@ -265,9 +270,10 @@ class Compositor:
                 table, step = _table(image, self._tables[face])
                 reflections, *background = self._passes[face]
                 faces[face] = np.zeros_like(self._F)
-                _run(faces[face], table, reflections, step, 0, len(reflections.records))
-                for direct in background:
-                    _run(base, table, direct, step, 0, len(direct.records))
+                for boxes in reflections:
+                    _run(faces[face], table, boxes, step, 0, len(boxes.records))
+                for boxes in itertools.chain(*background):
+                    _run(base, table, boxes, step, 0, len(boxes.records))
         return base.reshape(shape), {face: term.reshape(shape) for face, term in faces.items()}
 
 
@@ -368,7 +374,7 @@ class _Frame:
         if self.failure is not None:
             return
         table, step = self.tables[face]
-        for boxes in self.compositor._passes[face]:
+        for boxes in itertools.chain(*self.compositor._passes[face]):
             _run(self.out, table, boxes, step, boxes.starts[band], boxes.starts[band + 1])
         with self.finished:
             self.added[band] += 1
@@ -577,6 +583,46 @@ def _snapped_pass(rects: _Rects, shape: tuple[int, int], bands: np.ndarray) -> _
     return _Pass(records, weights, np.searchsorted(boxes.pixel, bands).astype(np.int64), 0)
 
 
+def _snapped_passes(rects: _Rects, shape: tuple[int, int], bands: np.ndarray) -> list[_Pass]:
+    """A pass's rectangles as whole-texel boxes, in one list of records."""
+    return [_snapped_pass(rects, shape, bands)]
+
+
+def _exact_passes(rects: _Rects, shape: tuple[int, int], bands: np.ndarray) -> list[_Pass]:
+    """A pass's rectangles for exact means, in up to two lists of records.
+
+    Rectangles whose edges all lie on texel edges (within
+    :data:`WHOLE_TEXEL` of a texel), as a texture at the matte's resolution
+    gives the backdrop seen through each pixel's own cell, get the
+    four-read records of whole texels, the same texels
+    (:func:`compositing.sat.texel_bounds` rounds such edges to themselves);
+    the others fractional ones.
+    """
+    l, r, t, b = rects.rect
+    ht, wt = shape
+    whole = _on_texel_edges(l, r, wt) & _on_texel_edges(t, b, ht)
+    parts = ((_snapped_pass, whole), (_fractional_pass, ~whole))
+    return [build(_subset(rects, chosen), shape, bands) for build, chosen in parts if chosen.any()]
+
+
+#: How near, in texels, an edge must be to a texel edge for the exact mean to
+#: take whole texels: a billionth of a texel changes a mean by less than
+#: float32 resolves.
+WHOLE_TEXEL = 1e-9
+
+
+def _on_texel_edges(lo: np.ndarray, hi: np.ndarray, n: int) -> np.ndarray:
+    """Whether each ``[lo, hi)``, clipped to the texture, spans one or more whole texels of ``n``."""
+    x0 = np.clip(np.asarray(lo, np.float64) * n, 0, n)
+    x1 = np.clip(np.asarray(hi, np.float64) * n, 0, n)
+    k0, k1 = np.rint(x0), np.rint(x1)
+    return (np.abs(x0 - k0) <= WHOLE_TEXEL) & (np.abs(x1 - k1) <= WHOLE_TEXEL) & (k1 > k0)
+
+
+def _subset(rects: _Rects, chosen: np.ndarray) -> _Rects:
+    return _Rects(rects.pixel[chosen], tuple(edge[chosen] for edge in rects.rect), rects.coefficient[chosen])
+
+
 def _axis(lo: np.ndarray, hi: np.ndarray, n: int):
     """One axis of fractional boxes, in texels: the first texel, the offset
     to the last, the weights of the first and last, and the extent.
@@ -629,7 +675,9 @@ def _fractional_pass(rects: _Rects, shape: tuple[int, int], bands: np.ndarray) -
 def _run(out, table, boxes: _Pass, step, start, stop) -> None:
     """Add the boxes ``start <= k < stop`` of a pass to ``out``."""
     if boxes.stride:
-        _gather_fractional(out, table, boxes.records, boxes.weights, step, np.uint32(boxes.stride), start, stop)
+        # Differences in int64 from a fixed-point table, exact; in float64 from a float64 one.
+        wide = np.int64(0) if table.dtype == np.uint32 else 0.0
+        _gather_fractional(out, table, boxes.records, boxes.weights, step, np.uint32(boxes.stride), start, stop, wide)
     else:
         _gather(out, table, boxes.records, boxes.weights, step, start, stop)
 
@@ -640,8 +688,13 @@ def _gather(out, table, records, weights, step, start, stop):
     # boxes start <= k < stop. Sums as (S[r1, c1] - S[r0, c1]) - (S[r1, c0] -
     # S[r0, c0]), in which nothing is negative, so that fixed-point tables
     # need no wrap-around. Unsigned indices, as numba checks signed ones for
-    # negative values: that check took a quarter of the time.
+    # negative values: that check took a quarter of the time. Asking the
+    # cache for the corners of a box a few ahead took a sixth off.
+    columns = np.uint64(table.shape[1])
     for k in range(start, stop):
+        if k + PREFETCH_AHEAD < stop:
+            for corner in range(4):
+                _prefetch(table, np.uint64(records[k + PREFETCH_AHEAD, corner]) * columns)
         a, b, c, d, p = records[k, 0], records[k, 1], records[k, 2], records[k, 3], records[k, 7]
         for ch in range(3):
             box = (table[d, ch] - table[b, ch]) - (table[c, ch] - table[a, ch])
@@ -649,31 +702,79 @@ def _gather(out, table, records, weights, step, start, stop):
 
 
 @njit(cache=True, nogil=True)
-def _gather_fractional(out, table, records, weights, step, stride, start, stop):
-    # out[pixel] += coefficient * step * (the exact sum over the box): the
-    # table interpolated bilinearly at the four corners. Along x the box
-    # reads columns x0, x0 + 1, x0 + dx, x0 + dx + ex with coefficients
-    # -first, first - inner, inner - last, last (inner 1, or 0 with ex = 0
-    # for a box in one texel), and likewise along y: 16 reads a channel,
-    # without branches (a branch for boxes in one texel measured slower). In
-    # float64 the cancellation of the large totals costs nothing a float32
-    # image would show (2**32 * 2**-53 of a fixed-point step).
-    one, zero = np.uint32(1), np.uint32(0)  # unsigned, as the indices
+def _gather_fractional(out, table, records, weights, step, stride, start, stop, wide):
+    # out[pixel] += coefficient * step * (the exact sum over the box). Along
+    # x the box reads columns x0, x0 + 1, x0 + dx, x0 + dx + ex (ex 0 for a
+    # box in one texel, whose last weight is 0), and likewise rows along y:
+    # the differences of those 4 x 4 reads are the sums over the 3 x 3 texel
+    # boxes of the first, inner and last texels along each axis, which the
+    # edge weights combine: 9 conversions and 6 multiplications a channel
+    # where interpolating the corners took 16 and 20, and only the 9 box
+    # sums are rounded; no branches (one for boxes in one texel measured
+    # slower). ``wide`` is a zero of the type the differences are taken in.
+    # Asking the cache for the rows of a box a few ahead took a fifth off
+    # the gather at 512 x 512 textures: the 16 reads touch about twice the
+    # cache lines of 4, and without it their misses wait box by box.
+    columns = np.uint64(table.shape[1])
     for k in range(start, stop):
-        a, dx, dy, p = records[k, 0], records[k, 1], records[k, 2], records[k, 3]
-        fx, lx, fy, ly = np.float64(weights[k, 4]), np.float64(weights[k, 5]), np.float64(weights[k, 6]), np.float64(weights[k, 7])
-        ex, mx = (one, 1.0) if lx > 0 else (zero, 0.0)
-        ey, my = (stride, 1.0) if ly > 0 else (zero, 0.0)
-        x1, x2, x3 = one, dx, dx + ex
-        cx0, cx1, cx2, cx3 = -fx, fx - mx, mx - lx, lx
-        y1, y2 = a + stride, a + dy
-        y3 = y2 + ey
-        cy0, cy1, cy2, cy3 = -fy, fy - my, my - ly, ly
+        if k + PREFETCH_AHEAD < stop:
+            _, ra, r1, r2, r3, rx, _, _, _, _, _ = _fractional_box(records, weights, k + PREFETCH_AHEAD, stride)
+            for row in (np.uint64(ra), r1, r2, r3):  # its first and last columns
+                _prefetch(table, row * columns)
+                _prefetch(table, (row + rx) * columns)
+        p, a, y1, y2, y3, x2, x3, fx, lx, fy, ly = _fractional_box(records, weights, k, stride)
         for ch in range(3):
-            total = (
-                cy0 * (cx0 * table[a, ch] + cx1 * table[a + x1, ch] + cx2 * table[a + x2, ch] + cx3 * table[a + x3, ch])
-                + cy1 * (cx0 * table[y1, ch] + cx1 * table[y1 + x1, ch] + cx2 * table[y1 + x2, ch] + cx3 * table[y1 + x3, ch])
-                + cy2 * (cx0 * table[y2, ch] + cx1 * table[y2 + x1, ch] + cx2 * table[y2 + x2, ch] + cx3 * table[y2 + x3, ch])
-                + cy3 * (cx0 * table[y3, ch] + cx1 * table[y3 + x1, ch] + cx2 * table[y3 + x2, ch] + cx3 * table[y3 + x3, ch])
-            )
-            out[p, ch] += weights[k, 8 + ch] * (total * step)
+            # Per row, the sums up to that row over the first, inner and last columns.
+            f0, i0, l0 = _columns(table, a, x2, x3, ch, wide)
+            f1, i1, l1 = _columns(table, y1, x2, x3, ch, wide)
+            f2, i2, l2 = _columns(table, y2, x2, x3, ch, wide)
+            f3, i3, l3 = _columns(table, y3, x2, x3, ch, wide)
+            first = fx * (f1 - f0) + (i1 - i0) + lx * (l1 - l0)
+            inner = fx * (f2 - f1) + (i2 - i1) + lx * (l2 - l1)
+            last = fx * (f3 - f2) + (i3 - i2) + lx * (l3 - l2)
+            out[p, ch] += weights[k, 8 + ch] * ((fy * first + inner + ly * last) * step)
+
+
+#: Boxes ahead whose table entries the fractional gather asks the cache for
+#: (2 to 4 measured alike, 8 and 16 a third of the gain less).
+PREFETCH_AHEAD = 4
+
+
+@intrinsic
+def _prefetch(typingctx, array, index):
+    # Ask the cache for element ``index`` of a contiguous array, to be read
+    # soon: LLVM's prefetch, a hint that never faults.
+    def codegen(context, builder, signature, args):
+        data = context.make_array(signature.args[0])(context, builder, args[0]).data
+        byte, word = ir.IntType(8).as_pointer(), ir.IntType(32)
+        hint = builder.module.declare_intrinsic(
+            "llvm.prefetch", fnty=ir.FunctionType(ir.VoidType(), [byte, word, word, word])
+        )
+        # A read (0), kept in every cache level (3), of data (1).
+        builder.call(hint, [builder.bitcast(builder.gep(data, [args[1]]), byte), word(0), word(3), word(1)])
+        return context.get_dummy_value()
+
+    return types.void(array, index), codegen
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _fractional_box(records, weights, k, stride):
+    # Box k of a fractional pass: its pixel; the flat table indices of its
+    # rows a, a + stride, a + dy, a + dy + ey and the offsets dx, dx + ex of
+    # its last columns (ex and ey 0 where the last weight is, so that no read
+    # leaves the table); the first and last weights along x and along y.
+    # Unsigned, as numba checks signed indices for negative values.
+    one, zero = np.uint32(1), np.uint32(0)
+    a, dx, dy, p = records[k, 0], records[k, 1], records[k, 2], records[k, 3]
+    fx, lx, fy, ly = np.float64(weights[k, 4]), np.float64(weights[k, 5]), np.float64(weights[k, 6]), np.float64(weights[k, 7])
+    ex = one if lx > 0 else zero
+    ey = stride if ly > 0 else zero
+    return p, a, a + stride, a + dy, a + dy + ey, dx, dx + ex, fx, lx, fy, ly
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _columns(table, row, x2, x3, ch, wide):
+    # The row's table differences over the first column, the inner ones and the last.
+    s0, s1 = wide + table[row, ch], wide + table[row + np.uint32(1), ch]
+    s2, s3 = wide + table[row + x2, ch], wide + table[row + x3, ch]
+    return s1 - s0, s2 - s1, s3 - s2
