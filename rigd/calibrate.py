@@ -147,21 +147,23 @@ def dry_run(profile: RigProfile, *, greys: int = 6, stops: int = 4) -> list[Cali
     return list(calibration_commands(profile_shots(profile, exposure_s=1.0, greys=greys, stops=stops), settle_s=profile.timing.settle_s))
 
 
+#: One dry-run line per kind of calibration command; ``base`` is appended to exposures.
+_LINES: dict[type, Callable[[Any, str], str]] = {
+    Fill: lambda c, base: f"fill     {c.face:8s} ({', '.join(f'{v:.3f}' for v in c.level)})",
+    Show: lambda c, base: f"show     {c.face:8s} {c.pattern}",
+    SetExposure: lambda c, base: f"exposure {c.seconds:.6g}{base}",
+    Photograph: lambda c, base: f"photo    {c.shot.key}",
+    Settle: lambda c, base: f"settle   {c.seconds:.3g} s",
+    Prompt: lambda c, base: f"prompt   {c.message}",
+}
+
+
 def describe(command: CalibrationCommand, *, base: str = "") -> str:
     """One line for dry runs and logs; ``base`` is appended to exposures (``" x base"``)."""
-    if isinstance(command, Fill):
-        return f"fill     {command.face:8s} ({', '.join(f'{v:.3f}' for v in command.level)})"
-    if isinstance(command, Show):
-        return f"show     {command.face:8s} {command.pattern}"
-    if isinstance(command, SetExposure):
-        return f"exposure {command.seconds:.6g}{base}"
-    if isinstance(command, Photograph):
-        return f"photo    {command.shot.key}"
-    if isinstance(command, Settle):
-        return f"settle   {command.seconds:.3g} s"
-    if isinstance(command, Prompt):
-        return f"prompt   {command.message}"
-    raise TypeError(f"not a calibration command: {command!r}")
+    line = _LINES.get(type(command))
+    if line is None:
+        raise TypeError(f"not a calibration command: {command!r}")
+    return line(command, base)
 
 
 # -- the job --------------------------------------------------------------------
