@@ -199,23 +199,27 @@ def unclipped_squares(ref: np.ndarray, obj: np.ndarray, *, where: np.ndarray | N
     shares are measured on the rows ``where`` (all where None: the
     background's), and every row is corrected by its group's.
     """
-    squares = (obj.astype(np.float64) - ref) ** 2
-    for c in range(ref.shape[-1]):
-        r, o = ref[:, c], obj[:, c]
+    # Channel by channel on contiguous copies: this runs on every photograph of every band.
+    refs, objs = np.ascontiguousarray(ref.T), np.ascontiguousarray(obj.T)
+    squares = (objs.astype(np.float64) - refs) ** 2
+    for r, o, sq in zip(refs, objs, squares):
         rs, os_ = (r, o) if where is None else (r[where], o[where])
         if len(rs) == 0:
             continue
         lo, hi = min(rs.min(), os_.min()), max(rs.max(), os_.max())
         # two levels (stripes) only where they lie far apart against the noise; one (a solid) else
-        seen = squares[:, c] if where is None else squares[where, c]
+        seen = sq if where is None else sq[where]
         two = hi - lo > LEVELS_APART * np.sqrt(np.mean(seen))
         dark = (r + o < lo + hi) if two else np.zeros(len(r), bool)
         for group, clip in ((dark, lo), (~dark, hi)):
             measured = group if where is None else group & where
-            if measured.any():
-                share = (np.count_nonzero(r[measured] == clip) + np.count_nonzero(o[measured] == clip)) / (2 * measured.sum())
-                squares[group, c] /= clipped_variance_ratio(share)
-    return squares.mean(axis=-1)
+            size = np.count_nonzero(measured)
+            if size:
+                at_clip = np.count_nonzero((r == clip) & measured) + np.count_nonzero((o == clip) & measured)
+                ratio = clipped_variance_ratio(at_clip / (2 * size))
+                if ratio != 1.0:
+                    sq[group] /= ratio
+    return squares.mean(axis=0)
 
 
 def coverage_threshold(eps: float, noise: float) -> float:
