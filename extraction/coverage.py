@@ -31,6 +31,7 @@ from statistics import NormalDist
 
 import cv2
 import numpy as np
+from numba import njit
 
 #: Coverage classes, as stored in a label image.
 BACKGROUND, BOUNDARY, FOREGROUND = 0, 1, 2
@@ -199,27 +200,110 @@ def unclipped_squares(ref: np.ndarray, obj: np.ndarray, *, where: np.ndarray | N
     shares are measured on the rows ``where`` (all where None: the
     background's), and every row is corrected by its group's.
     """
-    # Channel by channel on contiguous copies: this runs on every photograph of every band.
-    refs, objs = np.ascontiguousarray(ref.T), np.ascontiguousarray(obj.T)
-    squares = (objs.astype(np.float64) - refs) ** 2
-    for r, o, sq in zip(refs, objs, squares):
-        rs, os_ = (r, o) if where is None else (r[where], o[where])
-        if len(rs) == 0:
-            continue
-        lo, hi = min(rs.min(), os_.min()), max(rs.max(), os_.max())
-        # two levels (stripes) only where they lie far apart against the noise; one (a solid) else
-        seen = sq if where is None else sq[where]
-        two = hi - lo > LEVELS_APART * np.sqrt(np.mean(seen))
-        dark = (r + o < lo + hi) if two else np.zeros(len(r), bool)
-        for group, clip in ((dark, lo), (~dark, hi)):
-            measured = group if where is None else group & where
-            size = np.count_nonzero(measured)
-            if size:
-                at_clip = np.count_nonzero((r == clip) & measured) + np.count_nonzero((o == clip) & measured)
-                ratio = clipped_variance_ratio(at_clip / (2 * size))
-                if ratio != 1.0:
-                    sq[group] /= ratio
-    return squares.mean(axis=0)
+    # This runs on every photograph of every band: a few compiled passes, no full-size temporaries.
+    dtype = np.result_type(ref, obj)
+    ref, obj = (np.ascontiguousarray(a, dtype=dtype).reshape(-1, 3) for a in (ref, obj))
+    where = np.ones(len(ref), bool) if where is None else np.ascontiguousarray(where, dtype=bool)
+    lo, hi, mean = np.zeros(3, dtype), np.zeros(3, dtype), np.full(3, np.nan)
+    _clip_levels(ref, obj, where, lo, hi, mean)
+    # two levels (stripes) only where they lie far apart against the noise; one (a solid) else
+    two = np.array([hi[c] - lo[c] > LEVELS_APART * np.sqrt(mean[c]) for c in range(3)])
+    group = np.empty(len(ref), np.uint8)
+    _groups(ref, obj, two, lo, hi, group)
+    sizes, at_clip = np.zeros((3, 2), np.int64), np.zeros((3, 2), np.int64)
+    _clip_counts(ref, obj, where, group, lo, hi, sizes, at_clip)
+    ratio = np.ones((3, 2))
+    for c, g in zip(*np.nonzero(sizes)):
+        ratio[c, g] = clipped_variance_ratio(at_clip[c, g] / (2 * sizes[c, g]))
+    squares = np.empty(len(ref))
+    _corrected_mean(ref, obj, group, ratio, squares)
+    return squares
+
+
+@njit(cache=True, nogil=True)
+def _pairwise_sum(a, n):
+    """``np.sum`` of ``a[:n]`` float64, in numpy's own pairwise order (the same to the bit)."""
+    if n < 8:
+        total = 0.0
+        for i in range(n):
+            total += a[i]
+        return total
+    if n <= 128:
+        r = a[:8].copy()
+        i = 8
+        while i < n - n % 8:
+            for j in range(8):
+                r[j] += a[i + j]
+            i += 8
+        total = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+        for k in range(i, n):
+            total += a[k]
+        return total
+    half = n // 2
+    half -= half % 8
+    return _pairwise_sum(a, half) + _pairwise_sum(a[half:], n - half)
+
+
+@njit(cache=True, nogil=True)
+def _clip_levels(ref, obj, where, lo, hi, mean):
+    """Per channel, over the rows ``where``: the lowest and highest value and the mean of ``(obj - ref)^2``."""
+    seen = np.empty((3, ref.shape[0]))
+    n = 0
+    for i in range(ref.shape[0]):
+        if where[i]:
+            for c in range(3):
+                r, o = ref[i, c], obj[i, c]
+                if n == 0:
+                    lo[c], hi[c] = min(r, o), max(r, o)
+                else:
+                    lo[c], hi[c] = min(lo[c], min(r, o)), max(hi[c], max(r, o))
+                diff = np.float64(o) - np.float64(r)
+                seen[c, n] = diff * diff
+            n += 1
+    if n:
+        for c in range(3):
+            mean[c] = _pairwise_sum(seen[c], n) / n
+
+
+@njit(cache=True, nogil=True)
+def _groups(ref, obj, two, lo, hi, group):
+    """Each row's group per channel (0 dark, clipped at ``lo``; 1 bright, at ``hi``), as bit ``c`` of ``group``."""
+    for i in range(ref.shape[0]):
+        bits = 0
+        for c in range(3):
+            bright = not (two[c] and ref[i, c] + obj[i, c] < lo[c] + hi[c])
+            bits |= np.uint8(bright) << c
+        group[i] = bits
+
+
+@njit(cache=True, nogil=True)
+def _clip_counts(ref, obj, where, group, lo, hi, sizes, at_clip):
+    """Per channel and group, over the rows ``where``: how many rows, and how many values sit exactly at
+    the group's clip."""
+    for c in range(3):
+        low, high = lo[c], hi[c]
+        rows = bright = dark_hits = bright_hits = 0
+        for i in range(ref.shape[0]):
+            if where[i]:
+                rows += 1
+                if (group[i] >> c) & 1:
+                    bright += 1
+                    bright_hits += (ref[i, c] == high) + (obj[i, c] == high)
+                else:
+                    dark_hits += (ref[i, c] == low) + (obj[i, c] == low)
+        sizes[c, 0], sizes[c, 1] = rows - bright, bright
+        at_clip[c, 0], at_clip[c, 1] = dark_hits, bright_hits
+
+
+@njit(cache=True, nogil=True)
+def _corrected_mean(ref, obj, group, ratio, out):
+    """Every row's ``(obj - ref)^2`` divided by its group's variance ratio, the mean over channels."""
+    for i in range(ref.shape[0]):
+        total = 0.0
+        for c in range(3):
+            diff = np.float64(obj[i, c]) - np.float64(ref[i, c])
+            total += diff * diff / ratio[c, (group[i] >> c) & 1]
+        out[i] = total / 3.0
 
 
 def coverage_threshold(eps: float, noise: float) -> float:

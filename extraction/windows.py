@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
+from numba import njit
 
 from envmatte.errors import ExtractionError
 from extraction.coverage import unclipped_squares
@@ -262,26 +263,48 @@ def prepare_band(task: BandTask) -> BandStatistics:
             raise ExtractionError(f"the {kind} photograph of pattern {name!r} of face {task.face!r} holds NaN or infinite values")
         return values
 
-    mask, squares, empty, sums = None, [], [], {}
+    n = (bottom - top) * task.width
+    mask, background, sums = np.zeros(n, bool), np.empty(n, bool), {}
+    squares, empty = np.zeros(n), None
     for name in task.names:
         ref, obj = read(task.references, name, "reference"), read(task.objects, name, "object")
-        diff = (obj - ref).reshape(-1, 3)
-        differs = np.any(np.abs(diff) > task.eps, axis=1)
-        mask = differs if mask is None else mask | differs
-        total = np.sum(diff * diff, axis=1)
-        empty.append(total)
+        ref, obj = (np.ascontiguousarray(a).reshape(-1, 3) for a in (ref, obj))
+        if empty is None:
+            empty = np.zeros(n, ref.dtype)
+        _difference(ref, obj, ref.dtype.type(task.eps), mask, background, empty)
         # the clip's share measured where this photograph shows no object (the band's background)
-        squares.append(unclipped_squares(ref.reshape(-1, 3), obj.reshape(-1, 3), where=~differs))
+        squares += unclipped_squares(ref, obj, where=background)
         if name in task.stripes[0]:
-            sums[name] = np.sum(ref, axis=0, dtype=np.float64)
+            sums[name] = np.sum(ref.reshape(-1, task.width, 3), axis=0, dtype=np.float64)
         elif name in task.stripes[1]:
-            sums[name] = np.mean(ref, axis=1, dtype=np.float64)
+            sums[name] = np.mean(ref.reshape(-1, task.width, 3), axis=1, dtype=np.float64)
+    count = len(task.names)
     return BandStatistics(
         covered=mask.reshape(bottom - top, task.width),
         sums=tuple(np.stack([sums[name] for name in names]) if names else None for names in task.stripes),
-        squares=np.mean(squares, axis=0),
-        empty=np.mean(empty, axis=0),
+        squares=squares / count,
+        empty=empty / empty.dtype.type(count),
     )
+
+
+@njit(cache=True, nogil=True)
+def _difference(ref, obj, eps, covered, background, empty):
+    """One photograph's ``obj - ref`` of ``(N, 3)``: pixels it differs at by more than ``eps`` in a channel
+    (or-ed into ``covered``; ``background`` the others) and its squared sum over channels (added to ``empty``).
+
+    In the photographs' own precision, as the same steps in numpy: the sums are the same to the bit.
+    """
+    for i in range(ref.shape[0]):
+        d = obj[i, 0] - ref[i, 0]
+        differs = abs(d) > eps
+        total = d * d
+        for c in range(1, 3):
+            d = obj[i, c] - ref[i, c]
+            differs |= abs(d) > eps
+            total += d * d
+        covered[i] |= differs
+        background[i] = not differs
+        empty[i] += total
 
 
 def bands(pixels: np.ndarray, size: int) -> list[np.ndarray]:
