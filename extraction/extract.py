@@ -392,44 +392,60 @@ def solve_face(
     start = time.perf_counter()
     face, backdrop = _checked_face(prep, face)
     solve, tasks = _face_tasks(prep, face, backdrop)
-    results = _run(solve, tasks, executor, progress)
-    return _solution(prep, face, backdrop, results, time.perf_counter() - start)
+    solution = _Solution(prep, face, backdrop)
+    _run(solve, tasks, executor, progress, take=lambda i, result: solution.add(prep.chunks[i], result))
+    return solution.finish(time.perf_counter() - start)
 
 
-def _solution(
-    prep: Preparation, face: FacePhotos | FaceFrames, backdrop: bool, results: list[TileResult], seconds: float
-) -> FaceSolution:
-    """Scatter one face's tile results into full-image arrays."""
-    h, w = prep.shape
-    alpha = np.zeros(h * w, np.float32) if backdrop else None
-    R = np.zeros((h * w, 3), np.float32)
-    A = np.zeros((h * w, 4), np.float32)
-    residual = np.zeros(h * w, np.float32)
-    unexplained = np.zeros(h * w, bool)
-    gaussian = np.zeros(h * w, bool)
-    F = np.zeros((h * w, 3), np.float32) if backdrop else None
-    nx, ny = prep.cells
-    scale = np.float64([nx, nx, ny, ny])
-    for chunk, result in zip(prep.chunks, results):
-        if backdrop:
-            alpha[chunk] = result.alpha
-        R[chunk] = result.R
-        A[chunk] = result.bounds / scale
-        residual[chunk] = result.residual
-        unexplained[chunk] = result.unexplained
-        gaussian[chunk] = result.gaussian
-        if backdrop and result.F is not None:
-            F[chunk] = result.F
-    back = np.flatnonzero(prep.labels.ravel() == BACKGROUND)
-    names = [p.name for p in prep.sequence]
-    if backdrop and prep.empty is not None:
-        residual[back] = prep.empty[back]
-    elif isinstance(face, FacePhotos):
-        residual[back] = _empty_residual(lambda photos, name: photos[name].reshape(-1, 3)[back], face, prep.backdrop, backdrop, names)
-    else:  # piece by piece, each photograph read at those pixels only
-        for piece in bands(back, RESIDUAL_PIXELS):
-            residual[piece] = _empty_residual(lambda frames, name: frames[name].at(piece), face, prep.frames, backdrop, names)
-    return FaceSolution(face.name, alpha, R, A, residual, len(results), seconds, unexplained, gaussian, F)
+class _Solution:
+    """One face's full-image arrays, each tile's result scattered into them as it comes (and not kept)."""
+
+    def __init__(self, prep: Preparation, face: FacePhotos | FaceFrames, backdrop: bool) -> None:
+        h, w = prep.shape
+        self.prep, self.face, self.backdrop, self.tiles = prep, face, backdrop, 0
+        self.alpha = np.zeros(h * w, np.float32) if backdrop else None
+        self.R = np.zeros((h * w, 3), np.float32)
+        self.A = np.zeros((h * w, 4), np.float32)
+        self.residual = np.zeros(h * w, np.float32)
+        self.unexplained = np.zeros(h * w, bool)
+        self.gaussian = np.zeros(h * w, bool)
+        self.F = np.zeros((h * w, 3), np.float32) if backdrop else None
+        nx, ny = prep.cells
+        self.scale = np.float64([nx, nx, ny, ny])
+
+    def add(self, chunk: np.ndarray, result: TileResult) -> None:
+        """One tile's result at its flat pixel indices ``chunk``."""
+        if self.backdrop:
+            self.alpha[chunk] = result.alpha
+        self.R[chunk] = result.R
+        self.A[chunk] = result.bounds / self.scale
+        self.residual[chunk] = result.residual
+        self.unexplained[chunk] = result.unexplained
+        self.gaussian[chunk] = result.gaussian
+        if self.backdrop and result.F is not None:
+            self.F[chunk] = result.F
+        self.tiles += 1
+
+    def finish(self, seconds: float) -> FaceSolution:
+        """The solution, with the empty model's residual on the background pixels."""
+        prep, face, backdrop, residual = self.prep, self.face, self.backdrop, self.residual
+        back = np.flatnonzero(prep.labels.ravel() == BACKGROUND)
+        names = [p.name for p in prep.sequence]
+        if backdrop and prep.empty is not None:
+            residual[back] = prep.empty[back]
+        elif isinstance(face, FacePhotos):
+            residual[back] = _empty_residual(
+                lambda photos, name: photos[name].reshape(-1, 3)[back], face, prep.backdrop, backdrop, names
+            )
+        else:  # piece by piece, each photograph read at those pixels only
+            for piece in bands(back, RESIDUAL_PIXELS):
+                residual[piece] = _empty_residual(
+                    lambda frames, name: frames[name].at(piece), face, prep.frames, backdrop, names
+                )
+        return FaceSolution(
+            face.name, self.alpha, self.R, self.A, residual, self.tiles, seconds, self.unexplained, self.gaussian,
+            self.F,
+        )
 
 
 def _empty_residual(
@@ -470,20 +486,29 @@ def assemble(prep: Preparation, solutions: Sequence[FaceSolution]) -> Environmen
     back = prep.labels.ravel() == BACKGROUND
     refs = prep.backdrop.references
     if solutions[0].F is not None:
-        F = solutions[0].F.copy()
+        F = solutions[0].F  # only covered pixels were solved: its background is 0 already
     else:
         F = foreground(
             prep.backdrop.objects[FIRST_SOLID].reshape(-1, 3), refs[FIRST_SOLID].reshape(-1, 3), alpha, solutions[0].R
         )
-    F[back] = 0.0
+        F[back] = 0.0
     m = len(solutions)
-    model = np.where(back, 0, np.where(np.any([s.A[:, 1] > s.A[:, 0] for s in solutions], axis=0), BOX, OPAQUE))
+    # In bytes, face by face: a camera-sized face's full-image temporaries add up.
+    boxed = np.zeros(h * w, bool)
+    for s in solutions:
+        boxed |= s.A[:, 1] > s.A[:, 0]
+    model = np.where(boxed, np.uint8(BOX), np.uint8(OPAQUE))
+    model[back] = 0
+    del boxed
     footprint = None
     if prep.settings.gaussian and all(s.gaussian is not None for s in solutions):
         footprint = np.stack([s.gaussian for s in solutions]).astype(np.uint8).reshape(m, h, w)
-        model = np.where(np.any(footprint, axis=0).ravel(), GAUSSIAN, model)
+        model[np.any(footprint, axis=0).ravel()] = GAUSSIAN
     if all(s.unexplained is not None for s in solutions):
-        model += UNEXPLAINED * (np.any([s.unexplained for s in solutions], axis=0) & ~back)
+        flagged = np.zeros(h * w, bool)
+        for s in solutions:
+            flagged |= s.unexplained
+        model[flagged & ~back] += UNEXPLAINED
     matte = EnvironmentMatte(
         F=F.reshape(h, w, 3),
         alpha=alpha.reshape(h, w),
@@ -492,7 +517,7 @@ def assemble(prep: Preparation, solutions: Sequence[FaceSolution]) -> Environmen
         residual=_stacked([s.residual for s in solutions]).reshape(m, h, w),
         faces=tuple(names),
         direct=None if prep.frame is None else prep.frame.direct,
-        model=model.astype(np.uint8).reshape(h, w),
+        model=model.reshape(h, w),
         footprint=footprint,
     )
     matte.meta.update(
@@ -568,10 +593,16 @@ def extract_matte(
     faces = [prep.frames or prep.backdrop, *images[1:]]
     per_face = [_face_tasks(prep, face, i == 0) for i, face in enumerate(faces)]
     prepared = time.perf_counter()
-    results = _run(per_face[0][0], [task for _, tasks in per_face for task in tasks], executor, progress)
-    solved = time.perf_counter()
     n = len(prep.chunks)
-    solutions = [_solution(prep, face, i == 0, results[i * n : (i + 1) * n], 0.0) for i, face in enumerate(faces)]
+    outputs = [_Solution(prep, face, i == 0) for i, face in enumerate(faces)]
+    _run(
+        per_face[0][0], [task for _, tasks in per_face for task in tasks], executor, progress,
+        take=lambda i, result: outputs[i // n].add(prep.chunks[i % n], result),
+    )
+    del per_face
+    solved = time.perf_counter()
+    solutions = [output.finish(0.0) for output in outputs]
+    del outputs
     matte = assemble(prep, solutions)
     matte.meta.update(
         seconds={
@@ -585,23 +616,33 @@ def extract_matte(
 
 def _run(
     solve: Callable[..., TileResult],
-    tasks: list[tuple[FaceSetup, PixelTile | WindowTask]],
+    tasks: list[tuple],
     executor: concurrent.futures.Executor | None,
     progress: Callable[[int, int], None] | None,
-) -> list[TileResult]:
-    """``solve`` every task, serially or over ``executor``, reporting progress."""
+    *,
+    take: Callable[[int, object], None] | None = None,
+) -> list:
+    """``solve`` every task, serially or over ``executor``, reporting progress.
+
+    Each result is handed to ``take(i, result)`` as it comes, in any order,
+    and not kept (a camera-sized face's tile results would be hundreds of
+    megabytes beside the arrays they go into); without ``take`` they are
+    returned in the order of ``tasks``.
+    """
     report = progress or (lambda done, total: None)
     total = len(tasks)
     report(0, total)
-    results: list[TileResult | None] = [None] * total
+    results: list = [None] * total
+    keep = take or results.__setitem__
     if executor is None:
         for i, task in enumerate(tasks):
-            results[i] = solve(*task)
+            keep(i, solve(*task))
             report(i + 1, total)
         return results
     futures = {executor.submit(solve, *task): i for i, task in enumerate(tasks)}
     for done, future in enumerate(concurrent.futures.as_completed(futures), 1):
-        results[futures[future]] = future.result()
+        i = futures.pop(future)
+        keep(i, future.result())
         report(done, total)
     return results
 
