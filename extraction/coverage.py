@@ -204,10 +204,15 @@ def unclipped_squares(ref: np.ndarray, obj: np.ndarray, *, where: np.ndarray | N
     dtype = np.result_type(ref, obj)
     ref, obj = (np.ascontiguousarray(a, dtype=dtype).reshape(-1, 3) for a in (ref, obj))
     where = np.ones(len(ref), bool) if where is None else np.ascontiguousarray(where, dtype=bool)
-    lo, hi, mean = np.zeros(3, dtype), np.zeros(3, dtype), np.full(3, np.nan)
-    _clip_levels(ref, obj, where, lo, hi, mean)
+    lo, hi, total = np.zeros(3, dtype), np.zeros(3, dtype), np.zeros(3)
+    rows = _clip_levels(ref, obj, where, lo, hi, total)
     # two levels (stripes) only where they lie far apart against the noise; one (a solid) else
-    two = np.array([hi[c] - lo[c] > LEVELS_APART * np.sqrt(mean[c]) for c in range(3)])
+    two = np.zeros(3, bool)
+    for c in range(3 if rows else 0):
+        apart, noise = hi[c] - lo[c], LEVELS_APART * np.sqrt(total[c] / rows)
+        if abs(apart - noise) <= 1e-6 * noise:  # too close to call on a sum in row order: numpy's mean
+            noise = LEVELS_APART * np.sqrt(_exact_mean(ref, obj, where, c))
+        two[c] = apart > noise
     group = np.empty(len(ref), np.uint8)
     _groups(ref, obj, two, lo, hi, group)
     sizes, at_clip = np.zeros((3, 2), np.int64), np.zeros((3, 2), np.int64)
@@ -245,9 +250,9 @@ def _pairwise_sum(a, n):
 
 
 @njit(cache=True, nogil=True)
-def _clip_levels(ref, obj, where, lo, hi, mean):
-    """Per channel, over the rows ``where``: the lowest and highest value and the mean of ``(obj - ref)^2``."""
-    seen = np.empty((3, ref.shape[0]))
+def _clip_levels(ref, obj, where, lo, hi, total):
+    """Per channel, over the rows ``where``: the lowest and highest value and the sum of ``(obj - ref)^2``
+    (in row order; :func:`_exact_mean` gives numpy's own); returns how many rows."""
     n = 0
     for i in range(ref.shape[0]):
         if where[i]:
@@ -258,11 +263,22 @@ def _clip_levels(ref, obj, where, lo, hi, mean):
                 else:
                     lo[c], hi[c] = min(lo[c], min(r, o)), max(hi[c], max(r, o))
                 diff = np.float64(o) - np.float64(r)
-                seen[c, n] = diff * diff
+                total[c] += diff * diff
             n += 1
-    if n:
-        for c in range(3):
-            mean[c] = _pairwise_sum(seen[c], n) / n
+    return n
+
+
+@njit(cache=True, nogil=True)
+def _exact_mean(ref, obj, where, c):
+    """``np.mean`` of channel ``c``'s ``(obj - ref)^2`` over the rows ``where``, to the bit."""
+    seen = np.empty(ref.shape[0])
+    n = 0
+    for i in range(ref.shape[0]):
+        if where[i]:
+            diff = np.float64(obj[i, c]) - np.float64(ref[i, c])
+            seen[n] = diff * diff
+            n += 1
+    return _pairwise_sum(seen, n) / n
 
 
 @njit(cache=True, nogil=True)
@@ -302,7 +318,8 @@ def _corrected_mean(ref, obj, group, ratio, out):
         total = 0.0
         for c in range(3):
             diff = np.float64(obj[i, c]) - np.float64(ref[i, c])
-            total += diff * diff / ratio[c, (group[i] >> c) & 1]
+            r = ratio[c, (group[i] >> c) & 1]
+            total += diff * diff if r == 1.0 else diff * diff / r  # most groups are not clipped
         out[i] = total / 3.0
 
 

@@ -43,8 +43,9 @@ class Frame(Protocol):
     def whole(self) -> np.ndarray:
         """The photograph, ``(H, W, 3) float32``, linear."""
 
-    def at(self, pixels: np.ndarray) -> np.ndarray:
-        """The photograph at flat pixel indices ``(P,) int``, ``(P, 3) float32``."""
+    def at(self, pixels: np.ndarray | slice) -> np.ndarray:
+        """The photograph at flat pixel indices ``(P,) int``, ``(P, 3) float32``; a ``slice`` of them
+        (step 1) reads a band of whole rows."""
 
 
 @dataclass(frozen=True)
@@ -252,32 +253,29 @@ def prepare_band(task: BandTask) -> BandStatistics:
         If a photograph holds NaN or infinite values in the band.
     """
     top, bottom = task.rows
-    pixels = np.arange(top * task.width, bottom * task.width)
+    pixels = slice(top * task.width, bottom * task.width)
 
-    def read(photos: Mapping, name: str, kind: str) -> np.ndarray:
+    def read(photos: Mapping, name: str) -> np.ndarray:
         photo = photos[name]
-        if isinstance(photo, np.ndarray):
-            return photo[top:bottom]
-        values = photo.at(pixels).reshape(bottom - top, task.width, 3)
-        if not np.all(np.isfinite(values)):
-            raise ExtractionError(f"the {kind} photograph of pattern {name!r} of face {task.face!r} holds NaN or infinite values")
-        return values
+        return np.ascontiguousarray(photo[top:bottom] if isinstance(photo, np.ndarray) else photo.at(pixels)).reshape(-1, 3)
 
     n = (bottom - top) * task.width
     mask, background, sums = np.zeros(n, bool), np.empty(n, bool), {}
     squares, empty = np.zeros(n), None
     for name in task.names:
-        ref, obj = read(task.references, name, "reference"), read(task.objects, name, "object")
-        ref, obj = (np.ascontiguousarray(a).reshape(-1, 3) for a in (ref, obj))
+        ref, obj = read(task.references, name), read(task.objects, name)
         if empty is None:
             empty = np.zeros(n, ref.dtype)
-        _difference(ref, obj, ref.dtype.type(task.eps), mask, background, empty)
+        bad = _difference(ref, obj, ref.dtype.type(task.eps), mask, background, empty)
+        if bad:
+            kind = "reference" if bad == 1 else "object"
+            raise ExtractionError(f"the {kind} photograph of pattern {name!r} of face {task.face!r} holds NaN or infinite values")
         # the clip's share measured where this photograph shows no object (the band's background)
         squares += unclipped_squares(ref, obj, where=background)
         if name in task.stripes[0]:
             sums[name] = np.sum(ref.reshape(-1, task.width, 3), axis=0, dtype=np.float64)
         elif name in task.stripes[1]:
-            sums[name] = np.mean(ref.reshape(-1, task.width, 3), axis=1, dtype=np.float64)
+            sums[name] = _row_means(ref.reshape(-1, task.width, 3))
     count = len(task.names)
     return BandStatistics(
         covered=mask.reshape(bottom - top, task.width),
@@ -288,12 +286,32 @@ def prepare_band(task: BandTask) -> BandStatistics:
 
 
 @njit(cache=True, nogil=True)
+def _row_means(band):
+    """``np.mean(band, axis=1, dtype=np.float64)`` of an ``(h, W, 3)`` band, to the bit: numpy's own casts
+    in buffers and takes several times as long."""
+    out = np.empty((band.shape[0], 3))
+    for r in range(band.shape[0]):
+        for c in range(3):
+            total = 0.0
+            for w in range(band.shape[1]):
+                total += band[r, w, c]
+            out[r, c] = total / band.shape[1]
+    return out
+
+
+@njit(cache=True, nogil=True)
 def _difference(ref, obj, eps, covered, background, empty):
     """One photograph's ``obj - ref`` of ``(N, 3)``: pixels it differs at by more than ``eps`` in a channel
     (or-ed into ``covered``; ``background`` the others) and its squared sum over channels (added to ``empty``).
 
     In the photographs' own precision, as the same steps in numpy: the sums are the same to the bit.
+    Returns 0, or 1 (``ref``) or 2 (``obj``) where one holds a NaN or an infinity, and does nothing then.
     """
+    for code, photo in ((1, ref), (2, obj)):
+        for i in range(photo.shape[0]):
+            for c in range(3):
+                if not np.isfinite(photo[i, c]):
+                    return code
     for i in range(ref.shape[0]):
         d = obj[i, 0] - ref[i, 0]
         differs = abs(d) > eps
@@ -305,6 +323,7 @@ def _difference(ref, obj, eps, covered, background, empty):
         covered[i] |= differs
         background[i] = not differs
         empty[i] += total
+    return 0
 
 
 def bands(pixels: np.ndarray, size: int) -> list[np.ndarray]:

@@ -98,8 +98,9 @@ class RawFrame:
     dtype: str
     offset: int
 
-    def values(self, pixels: np.ndarray | None = None) -> np.ndarray:
-        """The samples, whole ``(H, W, 3)`` or at flat pixel indices ``(P, 3)``; only those are read."""
+    def values(self, pixels: np.ndarray | slice | None = None) -> np.ndarray:
+        """The samples, whole ``(H, W, 3)`` or at flat pixel indices ``(P, 3)`` (an array, or a slice of
+        consecutive ones: a band of whole rows); only those are read."""
         from rigd.session import open_inside
 
         fd = open_inside(self.root, self.path)
@@ -109,6 +110,8 @@ class RawFrame:
             if pixels is None:
                 return np.array(mapped)
             flat = mapped.reshape(-1, 3)
+            if isinstance(pixels, slice):  # read as it lies
+                return np.array(flat[pixels])
             if len(pixels) == 0:
                 return flat[pixels]
             lo, hi = int(pixels.min()), int(pixels.max()) + 1
@@ -152,10 +155,10 @@ class SessionFrame:
     def whole(self) -> np.ndarray:
         return self._linear(None)
 
-    def at(self, pixels: np.ndarray) -> np.ndarray:
-        return self._linear(np.asarray(pixels))
+    def at(self, pixels: np.ndarray | slice) -> np.ndarray:
+        return self._linear(pixels if isinstance(pixels, slice) else np.asarray(pixels))
 
-    def _linear(self, pixels: np.ndarray | None) -> np.ndarray:
+    def _linear(self, pixels: np.ndarray | slice | None) -> np.ndarray:
         image = linearize(self.raw.values(pixels), self.response)
         if self.white is None:
             return image

@@ -100,3 +100,41 @@ def test_residual_variance_sees_through_a_sensor_clipped_at_black_and_white():
     assert residual_variance(mid, np.ones((64, 64), bool), noise=0.0) == pytest.approx(
         np.median(np.mean([np.mean((o - r) ** 2, axis=-1) for r, o in mid], axis=0)) * 1.05
     )
+
+
+def _squares_by_groups(ref, obj, where):
+    """The clip-corrected squares straight from their definition, group by group, in numpy."""
+    from extraction.coverage import LEVELS_APART, clipped_variance_ratio
+
+    squares = (obj.astype(np.float64) - ref) ** 2
+    for c in range(3):
+        r, o, sq = ref[:, c], obj[:, c], squares[:, c]
+        lo, hi = min(r[where].min(), o[where].min()), max(r[where].max(), o[where].max())
+        two = hi - lo > LEVELS_APART * np.sqrt(np.mean(sq[where]))
+        dark = (r + o < lo + hi) if two else np.zeros(len(r), bool)
+        for group, clip in ((dark, lo), (~dark, hi)):
+            size = np.count_nonzero(group & where)
+            if size:
+                at_clip = np.count_nonzero((r == clip) & group & where) + np.count_nonzero((o == clip) & group & where)
+                sq[group] /= clipped_variance_ratio(at_clip / (2 * size))
+    return squares.mean(axis=1)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_unclipped_squares_are_those_of_each_group_to_the_bit(dtype):
+    """Stripes and solids, clipped or not, with and without rows left out of the measure."""
+    from extraction.coverage import unclipped_squares
+
+    rng = np.random.default_rng(3)
+    for k in range(12):
+        n = 500 + 97 * k
+        level = rng.choice([0.0, 1.0], (n, 3)) if k % 3 else np.full((n, 3), rng.uniform(0.0, 1.0))
+        ref, obj = (np.clip(level + rng.normal(0, 0.01, level.shape), 0, 1).astype(dtype) for _ in range(2))
+        where = np.ones(n, bool) if k % 2 else rng.uniform(size=n) < 0.7
+        assert np.array_equal(unclipped_squares(ref, obj, where=where), _squares_by_groups(ref, obj, where))
+    assert np.array_equal(unclipped_squares(ref, obj), _squares_by_groups(ref, obj, np.ones(n, bool)))
+    # a gap between the levels right at the noise threshold: decided on numpy's own mean
+    ref = np.zeros((144, 3), dtype)
+    obj = ref.copy()
+    obj[0] = 0.5
+    assert np.array_equal(unclipped_squares(ref, obj), _squares_by_groups(ref, obj, np.ones(144, bool)))
