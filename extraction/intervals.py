@@ -431,7 +431,11 @@ def _refine(d, R, prefix, lo, hi, error, steps, margin, lo_out, hi_out, e_out):
     phi = np.empty((nshift, k))
     xlo = np.empty(nshift)
     xhi = np.empty(nshift)
+    rk = np.empty(k)
     for p in range(d.shape[0]):
+        for i in range(k):  # R per value, so the sums below run in vector lanes
+            rk[i] = R[p, i % 3]
+        dp = d[p]
         blo, bhi, be = float(lo[p]), float(hi[p]), error[p]
         for s in range(steps.shape[0]):
             step = steps[s]
@@ -449,7 +453,7 @@ def _refine(d, R, prefix, lo, hi, error, steps, margin, lo_out, hi_out, e_out):
                     inv = 1.0 / (x1 - x0)
                     e = 0.0
                     for i in range(k):
-                        r = d[p, i] - R[p, i % 3] * (phi[b, i] - plo[a, i]) * inv
+                        r = dp[i] - rk[i] * (phi[b, i] - plo[a, i]) * inv
                         e += r * r
                     if e < be - margin[p]:
                         blo, bhi, be = x0, x1, e
