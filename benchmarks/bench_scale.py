@@ -12,6 +12,10 @@ executor in a process of its own, so its peak memory (the resident memory
 of its whole process tree, pool workers included, sampled every 50 ms) is
 its own. ``prepare`` is the part of the seconds spent preparing the
 backdrop (coverage, profiles, residuals; band by band, over the pool).
+``cpu s`` is the CPU time of that process tree (user and system, pool
+workers included, the session's loading and the pool's start too; sampled
+with the memory, so a process's last 50 ms are lost): on a shared machine
+the seconds depend on the others' load, the CPU time much less.
 
 - **box**: one backdrop face of synthetic box-model photographs
   (:func:`extraction.synthetic.box_rows`) at the glass sphere's coverage,
@@ -175,6 +179,7 @@ def measured(session_dir: Path, executor: str, workers: int, tile_pixels: int, *
     command += ["--in-memory"] if in_memory else []
     child = subprocess.Popen(command, stdout=subprocess.PIPE, text=True, cwd=ROOT)
     peak = [0]
+    cpu: dict[int, float] = {}  # pid -> its CPU seconds when last seen
 
     def sample() -> None:
         proc = psutil.Process(child.pid)
@@ -182,6 +187,7 @@ def measured(session_dir: Path, executor: str, workers: int, tile_pixels: int, *
             try:
                 tree = [proc, *proc.children(recursive=True)]
                 peak[0] = max(peak[0], sum(_rss(p) for p in tree))
+                cpu.update((p.pid, _cpu(p, cpu.get(p.pid, 0.0))) for p in tree)
             except psutil.Error:
                 pass
             time.sleep(0.05)
@@ -192,7 +198,18 @@ def measured(session_dir: Path, executor: str, workers: int, tile_pixels: int, *
     sampler.join()
     if child.returncode != 0:
         raise SystemExit(f"extraction of {session_dir} with {executor} failed (exit {child.returncode})")
-    return {**json.loads(out.strip().splitlines()[-1]), "peak_mb": peak[0] / 2**20}
+    return {**json.loads(out.strip().splitlines()[-1]), "peak_mb": peak[0] / 2**20, "cpu_s": sum(cpu.values())}
+
+
+def _cpu(process, last: float) -> float:
+    """A process's CPU seconds so far (user and system); ``last`` if it has gone (its last 50 ms are lost)."""
+    import psutil
+
+    try:
+        times = process.cpu_times()
+        return times.user + times.system
+    except psutil.Error:
+        return last
 
 
 def _rss(process) -> int:
@@ -248,7 +265,7 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="bench-scale-") as tmp:
         data = args.data or Path(tmp)
         rows = []
-        print(f"{'data':8} {'size':>5} {'covered':>9} {'executor':10} {'seconds':>8} {'prepare':>8} "
+        print(f"{'data':8} {'size':>5} {'covered':>9} {'executor':10} {'seconds':>8} {'prepare':>8} {'cpu s':>8} "
               f"{'covered px/s':>12} {'peak MB':>8} {'identical':>9}")
         for kind, sizes, make in (("box", args.sizes, box_session), ("virtual", args.virtual_sizes, virtual_session)):
             for n in sizes:
@@ -280,7 +297,7 @@ def _row(kind: str, n: int, executor: str, result: dict, same: bool | None) -> d
     rate = result["covered"] / result["seconds"] if result["seconds"] else float("nan")
     mark = "-" if same is None else ("yes" if same else "NO")
     print(f"{kind:8} {n:5d} {result['covered']:9d} {executor:10} {result['seconds']:8.2f} {result['prepare_s']:8.2f} "
-          f"{rate:12,.0f} {result['peak_mb']:8.0f} {mark:>9}", flush=True)
+          f"{result['cpu_s']:8.1f} {rate:12,.0f} {result['peak_mb']:8.0f} {mark:>9}", flush=True)
     return row
 
 
