@@ -254,7 +254,7 @@ def prepare(
     # The noise from the first band's rows: a reference photograph is the same backdrop all over, and a
     # camera-sized one read whole (in float64, as noise_level works) would be gigabytes.
     first = photos.references[FIRST_SOLID]
-    head = first[:rows] if isinstance(first, np.ndarray) else first.at(np.arange(min(rows, shape[0]) * shape[1]))
+    head = first[:rows] if isinstance(first, np.ndarray) else first.at(slice(0, min(rows, shape[0]) * shape[1]))
     noise = noise_level(head.reshape(-1, shape[1], 3))
     del first, head
     threshold = coverage_threshold(settings.eps, noise)
@@ -293,9 +293,15 @@ def prepare(
         )
         for table in tables
     )
-    flat = labels.ravel()
-    pixels = np.flatnonzero(flat != BACKGROUND)
-    variance = squares_variance(np.concatenate([s.squares for s in stats])[flat == BACKGROUND], noise=noise)
+    pixels = np.flatnonzero(labels.ravel() != BACKGROUND)
+    # Band by band, the full-image arrays of a camera-sized face not made: the background's squares, and
+    # the covered pixels' own cells (from one band's pixels at a time).
+    squares = [s.squares[labels[slice(*t.rows)].ravel() == BACKGROUND] for s, (t,) in zip(stats, tasks)]
+    variance = squares_variance(np.concatenate(squares), noise=noise)
+    cells = tuple(t.shape[1] for t in tables)
+    own = [cell_bounds(direct.reshape(-1, 4)[piece], cells) for piece in bands(pixels, PREPARE_PIXELS)]
+    empty = np.concatenate([s.empty for s in stats])
+    del squares, stats, direct
     size = settings.tile_pixels or TILE_PIXELS
     return Preparation(
         sequence=sequence,
@@ -304,7 +310,7 @@ def prepare(
         labels=labels,
         axes=axes,
         frame=frame,
-        own=cell_bounds(direct.reshape(-1, 4)[pixels], tuple(t.shape[1] for t in tables)),
+        own=np.concatenate(own) if own else np.zeros((0, 4), np.int64),
         colors=colors,
         alphas=np.linspace(0.0, 1.0, settings.alpha_steps + 1),
         chunks=bands(pixels, size),
@@ -313,7 +319,7 @@ def prepare(
         seconds=time.perf_counter() - start,
         variance=variance,
         frames=frames,
-        empty=np.concatenate([s.empty for s in stats]),
+        empty=empty,
     )
 
 
