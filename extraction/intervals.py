@@ -382,13 +382,25 @@ def interval_means(prefix: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.nda
     (P, J * 3) float64
     """
 
-    def at(x):
-        x = np.asarray(x, np.float64)
-        i = np.minimum(np.floor(x).astype(np.int64), prefix.shape[0] - 2)
-        return prefix[i] + (x - i)[:, None] * (prefix[i + 1] - prefix[i])
+    lo, hi = (np.ascontiguousarray(x, dtype=np.float64).reshape(-1) for x in (lo, hi))
+    out = np.zeros((len(lo), prefix.shape[1]))
+    _means(np.ascontiguousarray(prefix, dtype=np.float64), lo, hi, out)
+    return out
 
-    width = (np.asarray(hi, np.float64) - lo)[:, None]
-    return np.divide(at(hi) - at(lo), width, out=np.zeros((len(lo), prefix.shape[1])), where=width > 0)
+
+@njit(cache=True, nogil=True)
+def _means(prefix, lo, hi, out):
+    """:func:`interval_means` into ``out``, pixel by pixel (the same steps as in numpy, the same bits)."""
+    top = prefix.shape[0] - 2
+    for p in range(lo.shape[0]):
+        width = hi[p] - lo[p]
+        if width > 0:
+            a, b = min(int(np.floor(lo[p])), top), min(int(np.floor(hi[p])), top)
+            fa, fb = lo[p] - a, hi[p] - b
+            for c in range(prefix.shape[1]):
+                start = prefix[a, c] + fa * (prefix[a + 1, c] - prefix[a, c])
+                end = prefix[b, c] + fb * (prefix[b + 1, c] - prefix[b, c])
+                out[p, c] = (end - start) / width
 
 
 def interval_error(d: np.ndarray, R: np.ndarray, prefix: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
