@@ -581,22 +581,21 @@ class GrblStage:
                 # read(1) blocks at most READ_SLICE_S (the port's timeout), so deadlines hold to within that.
                 self._rx += self._port.read(waiting or 1)
             except (serial.SerialException, OSError) as exc:
-                raise DeviceError(
-                    self.name,
-                    f"reading from {self.settings.port} failed during {self._doing}: {exc}; {_CHECKS} "
-                    "(was it unplugged?), then open the stage again",
-                ) from exc
+                raise self._port_failed("reading from", exc) from exc
 
     def _write(self, data: bytes) -> None:
         log.debug("%s -> %r", self.name, data)
         try:
             self._port.write(data)
         except (serial.SerialException, OSError) as exc:
-            raise DeviceError(
-                self.name,
-                f"writing to {self.settings.port} failed during {self._doing}: {exc}; {_CHECKS} "
-                "(was it unplugged?), then open the stage again",
-            ) from exc
+            raise self._port_failed("writing to", exc) from exc
+
+    def _port_failed(self, doing: str, exc: Exception) -> DeviceError:
+        return DeviceError(
+            self.name,
+            f"{doing} {self.settings.port} failed during {self._doing}: {exc}; {_CHECKS} "
+            "(was it unplugged?), then open the stage again",
+        )
 
     # --- helpers ----------------------------------------------------------------
 

@@ -19,9 +19,9 @@ from __future__ import annotations
 
 import re
 import struct
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from datetime import datetime, timedelta, timezone
-from typing import Any, Sequence
+from typing import Any, ClassVar, Self, Sequence
 
 from drivers.ptp.codes import ARRAY_MASK, ContainerType, DataType, Format
 from drivers.ptp.errors import PTPProtocolError
@@ -288,174 +288,112 @@ def pack_u32_array(values: Sequence[int]) -> bytes:
     return pack_array(DataType.UINT32, values)
 
 
+def _ptp(dtype: int, default: Any) -> Any:
+    """A dataset field of PTP data type ``dtype``; the field order is the wire order."""
+    return field(default=default, metadata={"ptp": dtype})
+
+
+def _u16(default: int = 0) -> Any:
+    return _ptp(DataType.UINT16, default)
+
+
+def _u32(default: int = 0) -> Any:
+    return _ptp(DataType.UINT32, default)
+
+
+def _u64(default: int = 0) -> Any:
+    return _ptp(DataType.UINT64, default)
+
+
+def _str() -> Any:
+    return _ptp(DataType.STR, "")
+
+
+def _au16() -> Any:
+    return _ptp(ARRAY_MASK | DataType.UINT16, ())
+
+
+class _Dataset:
+    """A PTP dataset read and written field by field in declaration order (PIMA 15740 section 5.5).
+
+    Each field carries its PTP data type, so one declaration serves parsing and packing alike.
+    """
+
+    @classmethod
+    def parse(cls, data: bytes | bytearray | memoryview) -> Self:
+        r = Reader(data, cls.__name__)
+        return cls(**{f.name: r.value(f.metadata["ptp"]) for f in fields(cls)})  # type: ignore[arg-type]
+
+    def pack(self) -> bytes:
+        return b"".join(pack_value(f.metadata["ptp"], self._packed(f.name)) for f in fields(self))  # type: ignore[arg-type]
+
+    def _packed(self, name: str) -> Any:
+        return getattr(self, name)
+
+
 @dataclass(frozen=True)
-class DeviceInfo:
-    standard_version: int = 100
-    vendor_extension_id: int = 0
-    vendor_extension_version: int = 0
-    vendor_extension_desc: str = ""
-    functional_mode: int = 0
-    operations: tuple[int, ...] = ()
-    events: tuple[int, ...] = ()
-    properties: tuple[int, ...] = ()
-    capture_formats: tuple[int, ...] = ()
-    image_formats: tuple[int, ...] = ()
-    manufacturer: str = ""
-    model: str = ""
-    device_version: str = ""
-    serial_number: str = ""
+class DeviceInfo(_Dataset):
+    standard_version: int = _u16(100)
+    vendor_extension_id: int = _u32()
+    vendor_extension_version: int = _u16()
+    vendor_extension_desc: str = _str()
+    functional_mode: int = _u16()
+    operations: tuple[int, ...] = _au16()
+    events: tuple[int, ...] = _au16()
+    properties: tuple[int, ...] = _au16()
+    capture_formats: tuple[int, ...] = _au16()
+    image_formats: tuple[int, ...] = _au16()
+    manufacturer: str = _str()
+    model: str = _str()
+    device_version: str = _str()
+    serial_number: str = _str()
 
     def supports(self, op: int) -> bool:
         return op in self.operations
 
-    @classmethod
-    def parse(cls, data: bytes | bytearray | memoryview) -> "DeviceInfo":
-        r = Reader(data, "DeviceInfo")
-        return cls(
-            standard_version=r.u16(),
-            vendor_extension_id=r.u32(),
-            vendor_extension_version=r.u16(),
-            vendor_extension_desc=r.string(),
-            functional_mode=r.u16(),
-            operations=r.array(DataType.UINT16),
-            events=r.array(DataType.UINT16),
-            properties=r.array(DataType.UINT16),
-            capture_formats=r.array(DataType.UINT16),
-            image_formats=r.array(DataType.UINT16),
-            manufacturer=r.string(),
-            model=r.string(),
-            device_version=r.string(),
-            serial_number=r.string(),
-        )
-
-    def pack(self) -> bytes:
-        u16 = DataType.UINT16
-        return b"".join(
-            [
-                struct.pack("<HIH", self.standard_version, self.vendor_extension_id, self.vendor_extension_version),
-                pack_string(self.vendor_extension_desc),
-                struct.pack("<H", self.functional_mode),
-                pack_array(u16, self.operations),
-                pack_array(u16, self.events),
-                pack_array(u16, self.properties),
-                pack_array(u16, self.capture_formats),
-                pack_array(u16, self.image_formats),
-                pack_string(self.manufacturer),
-                pack_string(self.model),
-                pack_string(self.device_version),
-                pack_string(self.serial_number),
-            ]
-        )
-
 
 @dataclass(frozen=True)
-class ObjectInfo:
-    storage_id: int = 0
-    format: int = Format.Undefined
-    protection: int = 0
-    compressed_size: int = 0
-    thumb_format: int = 0
-    thumb_compressed_size: int = 0
-    thumb_width: int = 0
-    thumb_height: int = 0
-    image_width: int = 0
-    image_height: int = 0
-    image_bit_depth: int = 0
-    parent: int = 0
-    association_type: int = 0
-    association_desc: int = 0
-    sequence_number: int = 0
-    filename: str = ""
-    capture_date: str = ""
-    modification_date: str = ""
-    keywords: str = ""
+class ObjectInfo(_Dataset):
+    storage_id: int = _u32()
+    format: int = _u16(Format.Undefined)
+    protection: int = _u16()
+    compressed_size: int = _u32()
+    thumb_format: int = _u16()
+    thumb_compressed_size: int = _u32()
+    thumb_width: int = _u32()
+    thumb_height: int = _u32()
+    image_width: int = _u32()
+    image_height: int = _u32()
+    image_bit_depth: int = _u32()
+    parent: int = _u32()
+    association_type: int = _u16()
+    association_desc: int = _u32()
+    sequence_number: int = _u32()
+    filename: str = _str()
+    capture_date: str = _str()
+    modification_date: str = _str()
+    keywords: str = _str()
 
     @property
     def is_folder(self) -> bool:
         return self.format == Format.Association
 
-    @classmethod
-    def parse(cls, data: bytes | bytearray | memoryview) -> "ObjectInfo":
-        r = Reader(data, "ObjectInfo")
-        return cls(
-            storage_id=r.u32(),
-            format=r.u16(),
-            protection=r.u16(),
-            compressed_size=r.u32(),
-            thumb_format=r.u16(),
-            thumb_compressed_size=r.u32(),
-            thumb_width=r.u32(),
-            thumb_height=r.u32(),
-            image_width=r.u32(),
-            image_height=r.u32(),
-            image_bit_depth=r.u32(),
-            parent=r.u32(),
-            association_type=r.u16(),
-            association_desc=r.u32(),
-            sequence_number=r.u32(),
-            filename=r.string(),
-            capture_date=r.string(),
-            modification_date=r.string(),
-            keywords=r.string(),
-        )
-
-    def pack(self) -> bytes:
-        return (
-            struct.pack(
-                "<IHHIHIIIIIIIHII",
-                self.storage_id,
-                self.format,
-                self.protection,
-                min(self.compressed_size, 0xFFFFFFFF),
-                self.thumb_format,
-                self.thumb_compressed_size,
-                self.thumb_width,
-                self.thumb_height,
-                self.image_width,
-                self.image_height,
-                self.image_bit_depth,
-                self.parent,
-                self.association_type,
-                self.association_desc,
-                self.sequence_number,
-            )
-            + pack_string(self.filename)
-            + pack_string(self.capture_date)
-            + pack_string(self.modification_date)
-            + pack_string(self.keywords)
-        )
+    def _packed(self, name: str) -> Any:
+        # An object of 4 GiB or more reports 0xFFFFFFFF; its size comes from GetObject's data phase.
+        value = getattr(self, name)
+        return min(value, 0xFFFFFFFF) if name == "compressed_size" else value
 
 
 @dataclass(frozen=True)
-class StorageInfo:
-    storage_type: int = 0
-    filesystem_type: int = 0
-    access_capability: int = 0
-    max_capacity: int = 0
-    free_space_bytes: int = 0
-    free_space_images: int = 0
-    description: str = ""
-    volume_label: str = ""
-
-    @classmethod
-    def parse(cls, data: bytes | bytearray | memoryview) -> "StorageInfo":
-        r = Reader(data, "StorageInfo")
-        return cls(r.u16(), r.u16(), r.u16(), r.u64(), r.u64(), r.u32(), r.string(), r.string())
-
-    def pack(self) -> bytes:
-        return (
-            struct.pack(
-                "<HHHQQI",
-                self.storage_type,
-                self.filesystem_type,
-                self.access_capability,
-                self.max_capacity,
-                self.free_space_bytes,
-                self.free_space_images,
-            )
-            + pack_string(self.description)
-            + pack_string(self.volume_label)
-        )
+class StorageInfo(_Dataset):
+    storage_type: int = _u16()
+    filesystem_type: int = _u16()
+    access_capability: int = _u16()
+    max_capacity: int = _u64()
+    free_space_bytes: int = _u64()
+    free_space_images: int = _u32()
+    description: str = _str()
+    volume_label: str = _str()
 
 
 @dataclass(frozen=True)

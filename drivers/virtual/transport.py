@@ -165,25 +165,11 @@ def build_transport(
 ) -> LightTransport:
     """Trace ``scene`` and gather its light transport.
 
-    Parameters
-    ----------
-    scene : Scene
-    shape : (H, W)
-        Camera image size.
-    texture_resolution : int
-        Texels per monitor side, ``N``.
-    spp : int
-        Rays per pixel.
-    faces : tuple of str
-        Monitors present, distinct, from ``"back"``, ``"left"``, ``"right"``.
-    seed : int
-    camera_distance : float
-        ``Zc``; the pinhole must be outside the monitor box.
-    camera : RayCamera, optional
-        A camera of its own (e.g. :class:`~drivers.virtual.projection.PinholeCamera`)
-        instead of the texture-aligned one; ``shape`` must be its image size.
-    shapes : mapping of face name to MonitorShape, optional
-        Tilted or curved monitors.
+    The parameters are :func:`~drivers.virtual.tracer.trace`'s, checked
+    first: ``faces`` distinct, from ``"back"``, ``"left"``, ``"right"``; the
+    pinhole at ``camera_distance`` outside the monitor box; a ``camera`` of
+    its own (e.g. :class:`~drivers.virtual.projection.PinholeCamera`) has
+    ``shape`` as its image size.
 
     Raises
     ------

@@ -183,24 +183,32 @@ def test_bodies_missing_an_event_are_learned_once(make, ptplog, quirk, logged):
 # --------------------------------------------------------------------------- reported clearly
 
 
-def test_an_unplug_without_replug_is_reported_not_hung(shot):
+@pytest.mark.parametrize(
+    "fault, where, error, said",
+    [
+        # unplugged and never replugged: reported, not hung
+        (
+            "unplug",
+            {"op": Op.GetObject, "after_bytes": 200_000},
+            PTPDisconnected,
+            ("cam: GetObject (0x1009) failed (tried: USB reset and reopen)", "did not come back on the USB bus", "cable"),
+        ),
+        # never answers: what was tried, and what to check
+        (
+            "timeout",
+            {"op": Op.GetObjectInfo, "count": 10},
+            PTPTimeout,
+            ("tried: Device Reset, USB reset and reopen", "check the USB cable", "power-cycle"),
+        ),
+    ],
+)
+def test_a_lost_camera_is_reported_with_what_was_tried_and_what_to_check(shot, fault, where, error, said):
     cam, emu, big = shot
-    emu.add_fault("unplug", op=Op.GetObject, after_bytes=200_000)
-    with _Clock(), pytest.raises(PTPDisconnected) as info:
+    emu.add_fault(fault, **where)
+    with _Clock(), pytest.raises(error) as info:
         _fetch(cam, big)
     message = str(info.value)
-    assert message.startswith("cam: GetObject (0x1009) failed (tried: USB reset and reopen)")
-    assert "did not come back on the USB bus" in message and "cable" in message
-
-
-def test_a_camera_that_never_answers_fails_with_what_to_check(shot):
-    cam, emu, big = shot
-    emu.add_fault("timeout", op=Op.GetObjectInfo, count=10)
-    with _Clock(), pytest.raises(PTPTimeout) as info:
-        _fetch(cam, big)
-    message = str(info.value)
-    assert "tried: Device Reset, USB reset and reopen" in message
-    assert "check the USB cable" in message and "power-cycle" in message
+    assert all(part in message for part in said), message
 
 
 def test_without_recovery_a_fault_is_a_single_attempt(make, ptplog):
