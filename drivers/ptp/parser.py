@@ -21,7 +21,7 @@ import re
 import struct
 from dataclasses import dataclass, field, fields
 from datetime import datetime, timedelta, timezone
-from typing import Any, ClassVar, Self, Sequence
+from typing import Any, Sequence, TypeVar
 
 from drivers.ptp.codes import ARRAY_MASK, ContainerType, DataType, Format
 from drivers.ptp.errors import PTPProtocolError
@@ -313,6 +313,9 @@ def _au16() -> Any:
     return _ptp(ARRAY_MASK | DataType.UINT16, ())
 
 
+_D = TypeVar("_D", bound="_Dataset")
+
+
 class _Dataset:
     """A PTP dataset read and written field by field in declaration order (PIMA 15740 section 5.5).
 
@@ -320,7 +323,7 @@ class _Dataset:
     """
 
     @classmethod
-    def parse(cls, data: bytes | bytearray | memoryview) -> Self:
+    def parse(cls: type[_D], data: bytes | bytearray | memoryview) -> _D:
         r = Reader(data, cls.__name__)
         return cls(**{f.name: r.value(f.metadata["ptp"]) for f in fields(cls)})  # type: ignore[arg-type]
 
