@@ -21,6 +21,7 @@ captured depth nearest the new one.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import NamedTuple
 
 import numpy as np
 
@@ -72,28 +73,74 @@ def matte_at_depth(matte: EnvironmentMatte, depths_mm: Mapping[str, float]) -> E
         if depth == near_mm:
             continue
         i = matte.face_index(face)
-        t = float(np.clip((depth - near_mm) / (far_mm - near_mm), 0.0, 1.0))
-        use_far = abs(depth - far_mm) < abs(depth - near_mm)
+        knots = _knots(matte, i)
+        weights = _weights([k.depth_mm for k in knots], depth)
+        nearest = min(knots, key=lambda k: abs(depth - k.depth_mm))
         beam = (matte.beam[i] > 0.5)[..., None]
+        through_alpha = sum(w * k.alpha for w, k in zip(weights, knots))
+        through = sum(w * k.R for w, k in zip(weights, knots))
+        if len(knots) == 3 and (depth - far_mm) * (far_mm - near_mm) > 0:
+            # Past the far depth no depth says how extraction splits the light: the median of three drops an odd one.
+            split = np.median([k.alpha for k in knots], axis=0)
+            through = np.maximum(through + (split - through_alpha)[..., None], 0.0)
+            through_alpha = split
         # F and alpha belong to the pixel, not a face: the first moved face's depth sets them.
         if face == moved[0]:
-            F = ((1.0 - t) * matte.F + t * matte.F_far).astype(np.float32)
-            if matte.alpha_far is not None:
-                nearest = matte.alpha_far if use_far else matte.alpha
-                alpha = np.where(beam[..., 0], (1.0 - t) * matte.alpha + t * matte.alpha_far, nearest)
-                alpha = alpha.astype(np.float32)
+            F = sum(w * k.F for w, k in zip(weights, knots)).astype(np.float32)
+            alpha = np.where(beam[..., 0], through_alpha, nearest.alpha).astype(np.float32)
         cut = rectangles_at(
             matte.A[i], matte.A_far[i], matte.flip[i] > 0.5, (near_mm, far_mm), depth,
             perspective_mm=record.get("perspective_mm"), clip=False,
         )  # fmt: skip
-        cut = np.where(beam, cut, matte.A_far[i] if use_far else matte.A[i])
-        through = np.where(beam, (1.0 - t) * matte.R[i] + t * matte.R_far[i], matte.R_far[i] if use_far else matte.R[i])
+        cut = np.where(beam, cut, nearest.A)
+        through = np.where(beam, through, nearest.R)
         A[i] = np.clip(cut, 0.0, 1.0)
         R[i] = through * _on_texture(cut)[..., None]
     return EnvironmentMatte(
         F=F, alpha=alpha, R=R, A=A, residual=matte.residual, faces=matte.faces,
         meta=matte.meta, direct=matte.direct, model=matte.model, footprint=matte.footprint,
     )  # fmt: skip
+
+
+class _Knot(NamedTuple):
+    """One captured depth of a face of a depth-corrected matte."""
+
+    depth_mm: float
+    A: np.ndarray
+    R: np.ndarray
+    alpha: np.ndarray
+    F: np.ndarray
+
+
+def _knots(matte: EnvironmentMatte, i: int) -> list[_Knot]:
+    """Face ``i`` at the near and far depths, and the third where the matte has it.
+
+    A matte joined before ``alpha_far`` keeps the near ``alpha`` at every depth.
+    """
+    record = matte.depth
+    near_mm, far_mm = record["depths_mm"]
+    alpha_far = matte.alpha if matte.alpha_far is None else matte.alpha_far
+    knots = [
+        _Knot(near_mm, matte.A[i], matte.R[i], matte.alpha, matte.F),
+        _Knot(far_mm, matte.A_far[i], matte.R_far[i], alpha_far, matte.F_far),
+    ]
+    if matte.A_mid is not None:
+        knots.append(_Knot(record["middle_mm"], matte.A_mid[i], matte.R_mid[i], matte.alpha_mid, matte.F_mid))
+    return knots
+
+
+def _weights(depths_mm: list[float], depth_mm: float) -> list[float]:
+    """Weights of values at ``depths_mm`` that interpolate them piecewise linearly at ``depth_mm``, held past the ends.
+
+    >>> [round(w, 3) for w in _weights([0.0, 300.0, 120.0], 150.0)]
+    [0.0, 0.167, 0.833]
+    """
+    order = np.argsort(depths_mm)
+    zs = np.asarray(depths_mm, np.float64)[order]
+    weights = [0.0] * len(depths_mm)
+    for rank, k in enumerate(order):
+        weights[k] = float(np.interp(depth_mm, zs, np.eye(len(zs))[rank]))
+    return weights
 
 
 def _on_texture(rect: np.ndarray) -> np.ndarray:

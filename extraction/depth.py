@@ -443,6 +443,7 @@ def join_mattes(
         raise ExtractionError("give both the middle matte and its depth, or neither")
     z0, z1 = (float(z) for z in depths_mm)
     A_far, R_far = near.A.copy(), near.R.copy()
+    A_mid, R_mid = near.A.copy(), near.R.copy()
     flip = np.zeros((*near.R.shape[:3], 2), np.float32)
     beam = np.zeros(near.R.shape[:3], np.float32)
     flagged = np.full(flip.shape[1:], connection == "flipped")
@@ -458,6 +459,7 @@ def join_mattes(
             m = middle.face_index(face)
             zm = float(middle_mm)
             Am, Rm = unclip(middle.A[m], middle.R[m], R0, margin=EDGE_TEXELS / texels)
+            A_mid[i], R_mid[i] = Am, Rm
             if connection == "orientation":
                 chosen = orientation_flips(
                     A0, A1, reach=FIT_REACH, middle=Am, depths_mm=(z0, z1, zm), perspective_mm=perspective_mm
@@ -487,10 +489,13 @@ def join_mattes(
         "tolerance_texels": float(tolerance_texels),
         "r_tolerance": float(r_tolerance),
     }
+    third = {} if middle is None else {
+        "A_mid": A_mid.astype(np.float32), "R_mid": R_mid.astype(np.float32), "F_mid": middle.F, "alpha_mid": middle.alpha,
+    }
     return EnvironmentMatte(
         F=near.F, alpha=near.alpha, R=near.R, A=near.A, residual=near.residual, faces=near.faces,
         meta=dict(near.meta), direct=near.direct, model=near.model, footprint=near.footprint, A_far=A_far.astype(np.float32), R_far=R_far.astype(np.float32),
-        F_far=far.F, alpha_far=far.alpha, flip=flip, beam=beam, depth=record,
+        F_far=far.F, alpha_far=far.alpha, flip=flip, beam=beam, depth=record, **third,
     )  # fmt: skip
 
 

@@ -38,7 +38,10 @@ texture, where the pixel's light leaves the face) and ``R_far (m, H, W, 3)``,
 and the foreground colour and coverage there, ``F_far (H, W, 3)`` and
 ``alpha_far (H, W)`` (optional within the set: a matte joined before it
 existed has ``R_far`` split with the near ``alpha``, and composites keep
-that ``alpha`` at every depth);
+that ``alpha`` at every depth); where a third depth was captured, the
+same at that depth, ``A_mid``, ``R_mid``, ``F_mid`` and ``alpha_mid``
+(optional, all four or none, with the record's ``middle_mm``: composites
+interpolate through them);
 ``flip (m, H, W, 2)`` 1 where the beam joining a pixel's two rectangles is
 flipped (a focal point between the depths) along columns, rows, else 0; and
 ``beam (m, H, W)`` 1 where the two depths agree and the beam is used, 0
@@ -55,7 +58,8 @@ File format (``.npz``-compatible zip, no pickle anywhere): members
 "shape": [H, W], "meta": {...}}``, and ``"depth": {...}`` in a
 depth-corrected matte) and one ``.npy`` file per array (``F``, ``alpha``,
 ``R``, ``A``, ``residual``, and ``direct``, ``model``, ``footprint``, ``A_far``,
-``R_far``, ``F_far``, ``alpha_far``, ``flip``, ``beam`` where there are). ``numpy.load(path)``
+``R_far``, ``F_far``, ``alpha_far``, ``A_mid``, ``R_mid``, ``F_mid``, ``alpha_mid``, ``flip``, ``beam``
+where there are). ``numpy.load(path)``
 can read the arrays; :func:`load_matte` also checks CRCs, shapes, dtypes and
 ranges. Version 3 added ``model``, ``footprint`` and the depth members;
 versions 1 (no ``direct``) and 2 still load.
@@ -64,9 +68,9 @@ The compact form (version 4, ``save_matte(..., compact=True)``) stores per
 pixel only what its model uses, and :func:`load_matte` reads it back into
 the same dense matte, bit for bit. ``pixels`` (``(ceil(H W / 8),) uint8``,
 :func:`numpy.packbits` of the flat pixel order) marks the pixels that store
-``F`` and ``alpha`` (and ``F_far``, ``alpha_far``); ``entries`` (``(m, ceil(H W / 8))
+``F`` and ``alpha`` (and ``F_far``, ``alpha_far``, ``F_mid``, ``alpha_mid``); ``entries`` (``(m, ceil(H W / 8))
 uint8``) marks per face the pixels that store ``R`` and ``A`` (and
-``footprint``, ``A_far``, ``R_far``, ``flip``, ``beam``). Those members then
+``footprint``, ``A_far``, ``R_far``, ``A_mid``, ``R_mid``, ``flip``, ``beam``). Those members then
 hold only the marked values: ``F (n, 3)``, ``alpha (n,)``, ``R (e, 3)``,
 ``A (e, 4)``, ..., the entries face after face, each face's in pixel order;
 every other value is 0. A pixel or entry is marked where any of its values
@@ -107,13 +111,16 @@ _ARRAYS = ("F", "alpha", "R", "A", "residual")
 _OPTIONAL = ("direct", "model", "footprint")
 #: Members of a depth-corrected matte: all of them or none (but :data:`_DEPTH_OPTIONAL`).
 _DEPTH = ("A_far", "R_far", "F_far", "flip", "beam")
-#: Depth members a depth-corrected matte may lack: mattes joined before ``alpha_far`` existed still load.
-_DEPTH_OPTIONAL = ("alpha_far",)
+#: The third depth's members: all or none, with the record's ``middle_mm``.
+_DEPTH_MIDDLE = ("A_mid", "R_mid", "F_mid", "alpha_mid")
+#: Depth members a depth-corrected matte may lack: mattes joined before ``alpha_far`` or the third depth's
+#: members existed still load.
+_DEPTH_OPTIONAL = ("alpha_far", *_DEPTH_MIDDLE)
 #: How a depth-corrected matte's beams were connected: by the profile's flag, or per pixel from a third depth.
 CONNECTIONS = ("orientation", "third-depth", "straight", "flipped")
 #: Members the compact form stores at marked pixels, and at marked entries of each face.
-_PIXEL = ("F", "alpha", "F_far", "alpha_far")
-_ENTRY = ("R", "A", "footprint", "A_far", "R_far", "flip", "beam")
+_PIXEL = ("F", "alpha", "F_far", "alpha_far", "F_mid", "alpha_mid")
+_ENTRY = ("R", "A", "footprint", "A_far", "R_far", "A_mid", "R_mid", "flip", "beam")
 #: The compact form's marks.
 _MARKS = ("pixels", "entries")
 #: Members of another dtype than float32.
@@ -134,7 +141,7 @@ def _shapes(h: int, w: int, m: int) -> dict[str, tuple[int, ...]]:
         "F": (h, w, 3), "alpha": (h, w), "R": (m, h, w, 3), "A": (m, h, w, 4), "residual": (m, h, w), "direct": (h, w, 4),
         "model": (h, w), "footprint": (m, h, w),
         "A_far": (m, h, w, 4), "R_far": (m, h, w, 3), "F_far": (h, w, 3), "flip": (m, h, w, 2), "beam": (m, h, w),
-        "alpha_far": (h, w),
+        "alpha_far": (h, w), "A_mid": (m, h, w, 4), "R_mid": (m, h, w, 3), "F_mid": (h, w, 3), "alpha_mid": (h, w),
     }
 
 
@@ -156,6 +163,10 @@ class EnvironmentMatte:
     R_far: np.ndarray | None = None
     F_far: np.ndarray | None = None
     alpha_far: np.ndarray | None = None
+    A_mid: np.ndarray | None = None
+    R_mid: np.ndarray | None = None
+    F_mid: np.ndarray | None = None
+    alpha_mid: np.ndarray | None = None
     flip: np.ndarray | None = None
     beam: np.ndarray | None = None
     #: The depth record of a depth-corrected matte (:func:`check_depth_record`), else None.
@@ -167,6 +178,9 @@ class EnvironmentMatte:
         present = [k for k in _DEPTH if getattr(self, k) is not None]
         if self.alpha_far is not None and not present:
             problems.append(f"alpha_far belongs to a depth-corrected matte, with {', '.join(_DEPTH)}")
+        middle = [k for k in _DEPTH_MIDDLE if getattr(self, k) is not None]
+        if middle and (len(middle) < len(_DEPTH_MIDDLE) or not present or (self.depth or {}).get("middle_mm") is None):
+            problems.append(f"{', '.join(_DEPTH_MIDDLE)} belong together to a matte joined with a third depth")
         if present and (len(present) < len(_DEPTH) or self.depth is None):
             problems.append(f"a depth-corrected matte needs all of {', '.join(_DEPTH)} and its depth record")
         elif self.depth is not None:
@@ -215,7 +229,7 @@ def _check_arrays(arrays: dict[str, np.ndarray], m: int) -> list[str]:
             problems.append(f"{name} holds NaN or infinite values")
     if problems:
         return problems
-    for name in ("alpha", "alpha_far"):
+    for name in ("alpha", "alpha_far", "alpha_mid"):
         a = arrays.get(name)
         if a is not None and (a.min() < 0 or a.max() > 1):
             problems.append(f"{name} lies outside [0, 1]")
@@ -225,12 +239,12 @@ def _check_arrays(arrays: dict[str, np.ndarray], m: int) -> list[str]:
     footprint = arrays.get("footprint")
     if footprint is not None and np.any(footprint > 1):
         problems.append("footprint holds codes other than 0 (box) and 1 (Gaussian)")
-    for name in ("A", "direct", "A_far"):
+    for name in ("A", "direct", "A_far", "A_mid"):
         A = arrays.get(name)
         if A is None:
             continue
-        # A far cross-section may reach past the texture: light that leaves the face there.
-        if name != "A_far" and A.size and (A.min() < 0 or A.max() > 1):
+        # A cross-section at another depth may reach past the texture: light that leaves the face there.
+        if name in ("A", "direct") and A.size and (A.min() < 0 or A.max() > 1):
             problems.append(f"rectangles {name} lie outside the unit square")
         if np.any(A[..., 1] < A[..., 0]) or np.any(A[..., 3] < A[..., 2]):
             problems.append(f"some rectangles {name} have r < l or b < t")

@@ -94,3 +94,32 @@ def test_a_face_captured_at_one_depth_cannot_be_moved(joined):
         matte_at_depth(near, {"back": 30.0})
     with pytest.raises(UsageError, match="no face 'top'"):
         matte_at_depth(matte, {"top": 10.0})
+
+
+def test_a_third_depth_is_interpolated_through_and_past_the_far_depth_the_median_split_holds(joined):
+    near, far, _ = joined
+    middle = _matte(near.A[:1] + 0.04, near.R[:1] * 0.8, faces=("back",), F=0.09)  # on the beam, at 30 mm
+    far.alpha[:] = 0.375  # an eighth of the light in (1 - alpha) B at the far depth only
+    far.R[0] -= 0.125
+    matte = join_mattes(
+        near, far, depths_mm=(10.0, 60.0), positions_mm=[10.0, 60.0, 30.0], texels=32, connection="straight",
+        middle=middle, middle_mm=30.0,
+    )  # fmt: skip
+    assert matte.beam[0].all()
+    between = matte_at_depth(matte, {"back": 20.0})
+    np.testing.assert_allclose(between.R[0], (near.R[0] + middle.R[0]) / 2, rtol=1e-6)
+    np.testing.assert_allclose(between.F, 0.07, rtol=1e-6)
+    np.testing.assert_allclose(between.A[0], near.A[0] + 0.02, atol=1e-6)
+    beyond = matte_at_depth(matte, {"back": 45.0})
+    np.testing.assert_allclose(beyond.R[0], (middle.R[0] + far.R[0]) / 2, rtol=1e-6)
+    np.testing.assert_allclose(beyond.alpha, 0.4375, rtol=1e-6)
+    np.testing.assert_allclose(beyond.F, 0.08, rtol=1e-6)
+    # Past the far depth two depths of three split the light alike: theirs holds, the far R with its eighth back.
+    past = matte_at_depth(matte, {"back": 70.0})
+    np.testing.assert_allclose(past.alpha, 0.5, rtol=1e-6)
+    np.testing.assert_allclose(past.R[0], far.R[0] + 0.125, rtol=1e-6)
+    # A flagged pixel keeps the nearest of the three depths.
+    matte.beam[0, 0, 0] = 0
+    flagged = matte_at_depth(matte, {"back": 35.0})
+    np.testing.assert_allclose(flagged.A[0, 0, 0], middle.A[0, 0, 0], atol=1e-6)
+    np.testing.assert_allclose(flagged.R[0, 0, 0], middle.R[0, 0, 0], rtol=1e-6)

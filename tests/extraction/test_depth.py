@@ -96,18 +96,25 @@ def _pair():
     return near, far, middle
 
 
-def test_joined_matte_records_depths_and_round_trips(tmp_path):
+@pytest.mark.parametrize("compact", [False, True])
+def test_joined_matte_records_depths_and_round_trips(tmp_path, compact):
     near, far, middle = _pair()
+    middle_matte = _matte(middle)
+    middle_matte.alpha[0, 1] = 0.875
     joined = join_mattes(
         _matte(near, faces=("back", "left")), _matte(far), depths_mm=(0.0, 200.0), positions_mm=[0.02, 199.97, 90.01],
-        texels=64, connection="third-depth", middle=_matte(middle), middle_mm=90.0, perspective_mm=P,
+        texels=64, connection="third-depth", middle=middle_matte, middle_mm=90.0, perspective_mm=P,
     )  # fmt: skip
     assert joined.depth["depths_mm"] == [0.0, 200.0] and joined.depth["positions_mm"] == [0.02, 199.97, 90.01]
     assert joined.beam[0].all() and joined.flip[0].all()
     assert not joined.beam[1].any(), "the sidedrop was captured at one depth"
-    again = load_matte(save_matte(joined, tmp_path / "d.npz"))
+    # The third depth is kept for compositing: its rectangles, R, alpha and F.
+    np.testing.assert_allclose(joined.A_mid[0], middle, atol=1e-6)
+    np.testing.assert_array_equal(joined.A_mid[1], joined.A[1])
+    np.testing.assert_array_equal(joined.alpha_mid, middle_matte.alpha)
+    again = load_matte(save_matte(joined, tmp_path / "d.npz", compact=compact))
     assert again.depth == joined.depth
-    for name in ("A_far", "R_far", "F_far", "alpha_far", "flip", "beam"):
+    for name in ("A_far", "R_far", "F_far", "alpha_far", "A_mid", "R_mid", "F_mid", "alpha_mid", "flip", "beam"):
         np.testing.assert_array_equal(getattr(again, name), getattr(joined, name))
 
 
@@ -168,6 +175,13 @@ def test_a_depth_matte_missing_a_member_or_with_a_bad_record_is_refused():
     with pytest.raises(MatteFormatError, match="alpha_far belongs to a depth-corrected matte"):
         alone = ("F", "alpha", "R", "A", "residual", "alpha_far")
         EnvironmentMatte(**{k: arrays[k] for k in alone}, faces=joined.faces)
+    # The third depth's members come together, and only with the third depth recorded.
+    third = {"A_mid": arrays["A_far"], "R_mid": arrays["R_far"], "F_mid": arrays["F_far"], "alpha_mid": arrays["alpha_far"]}
+    with pytest.raises(MatteFormatError, match="belong together to a matte joined with a third depth"):
+        EnvironmentMatte(**arrays, **third, faces=joined.faces, depth=joined.depth)
+    with pytest.raises(MatteFormatError, match="belong together"):
+        part = {k: third[k] for k in ("A_mid", "R_mid", "F_mid")}
+        EnvironmentMatte(**arrays, **part, faces=joined.faces, depth={**joined.depth, "middle_mm": 90.0})
 
 
 @pytest.mark.parametrize("compact", [False, True])
@@ -178,7 +192,7 @@ def test_a_depth_matte_joined_before_alpha_far_still_loads(tmp_path, compact):
     )
     older = dataclasses.replace(joined, alpha_far=None)
     again = load_matte(save_matte(older, tmp_path / "old.npz", compact=compact))
-    assert again.alpha_far is None and again.depth == joined.depth
+    assert again.alpha_far is None and again.A_mid is None and again.depth == joined.depth
     np.testing.assert_array_equal(again.R_far, joined.R_far)
 
 
