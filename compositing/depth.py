@@ -27,7 +27,7 @@ import numpy as np
 
 from compositing.composite import composite
 from envmatte.errors import UsageError
-from extraction.depth import rectangles_at
+from extraction.depth import on_texture, rectangles_at
 from extraction.matte import EnvironmentMatte
 
 
@@ -95,7 +95,7 @@ def matte_at_depth(matte: EnvironmentMatte, depths_mm: Mapping[str, float]) -> E
         cut = np.where(beam, cut, nearest.A)
         through = np.where(beam, through, nearest.R)
         A[i] = np.clip(cut, 0.0, 1.0)
-        R[i] = through * _on_texture(cut)[..., None]
+        R[i] = through * on_texture(cut)[..., None]
     return EnvironmentMatte(
         F=F, alpha=alpha, R=R, A=A, residual=matte.residual, faces=matte.faces,
         meta=matte.meta, direct=matte.direct, model=matte.model, footprint=matte.footprint,
@@ -141,20 +141,6 @@ def _weights(depths_mm: list[float], depth_mm: float) -> list[float]:
     for rank, k in enumerate(order):
         weights[k] = float(np.interp(depth_mm, zs, np.eye(len(zs))[rank]))
     return weights
-
-
-def _on_texture(rect: np.ndarray) -> np.ndarray:
-    """Fraction of each rectangle ``(..., 4)`` inside the unit square, per axis multiplied; ``(...)``.
-
-    A degenerate axis (a point) counts 1 inside and 0 outside.
-    """
-    out = np.ones(rect.shape[:-1])
-    for lo, hi in ((rect[..., 0], rect[..., 1]), (rect[..., 2], rect[..., 3])):
-        inside = np.clip(hi, 0.0, 1.0) - np.clip(lo, 0.0, 1.0)
-        span = hi - lo
-        point = ((lo >= 0.0) & (lo <= 1.0)).astype(np.float64)
-        out *= np.where(span > 0, inside / np.where(span > 0, span, 1.0), point)
-    return out
 
 
 def composite_at_depth(

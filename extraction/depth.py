@@ -474,7 +474,10 @@ def join_mattes(
             gone = with_middle & ~ok
             inner = orientation_flips(A0, Am) if connection == "orientation" else flagged
             beyond, turned = _extended(A0, Am, inner, (z0, zm), z1, perspective_mm)
-            A_far[i][gone], R_far[i][gone] = beyond[gone], R0_far[gone]
+            # Of the light that would land on the face by the beam, what the far depth saw there.
+            would = np.abs(R0_far).mean(axis=-1) * on_texture(beyond)
+            seen = np.where(would > 0, np.clip(np.abs(far.R[k]).mean(axis=-1) / np.where(would > 0, would, 1.0), 0, 1), 1.0)
+            A_far[i][gone], R_far[i][gone] = beyond[gone], (R0_far * seen[..., None])[gone]
             chosen = np.where(gone[..., None], turned, chosen)
             ok |= gone
         flip[i] = chosen
@@ -512,6 +515,23 @@ def _extended(near, middle, flip, depths_mm, depth_mm, perspective_mm) -> tuple[
     wm = (middle[..., 1::2] - middle[..., 0::2]) * sm * np.where(flip, -1.0, 1.0)
     crossed = w0 + (depth_mm - z0) / (zm - z0) * (wm - w0) < 0
     return rectangles_at(near, middle, flip, depths_mm, depth_mm, perspective_mm=perspective_mm, clip=False), crossed
+
+
+def on_texture(rect: np.ndarray) -> np.ndarray:
+    """Fraction of each rectangle ``(..., 4)`` inside the unit square, per axis multiplied; ``(...)`` float64.
+
+    A degenerate axis (a point) counts 1 inside and 0 outside.
+
+    >>> on_texture(np.array([[-0.2, 0.2, 0.4, 0.5], [0.3, 0.3, 0.5, 0.5]])).round(3).tolist()
+    [0.5, 1.0]
+    """
+    out = np.ones(rect.shape[:-1])
+    for lo, hi in ((rect[..., 0], rect[..., 1]), (rect[..., 2], rect[..., 3])):
+        inside = np.clip(hi, 0.0, 1.0) - np.clip(lo, 0.0, 1.0)
+        span = hi - lo
+        point = ((lo >= 0.0) & (lo <= 1.0)).astype(np.float64)
+        out *= np.where(span > 0, inside / np.where(span > 0, span, 1.0), point)
+    return out
 
 
 def _split_as(other: EnvironmentMatte, to: EnvironmentMatte, R: np.ndarray) -> np.ndarray:

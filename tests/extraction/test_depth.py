@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from envmatte.errors import ExtractionError, MatteFormatError
-from extraction.depth import choose_connection, join_mattes, orientation_flips, rectangles_at, unclip
+from extraction.depth import choose_connection, join_mattes, on_texture, orientation_flips, rectangles_at, unclip
 from extraction.matte import EnvironmentMatte, load_matte, save_matte
 
 P = 1750.0  # the virtual rig's pinhole to its backdrop, mm
@@ -122,6 +122,7 @@ def test_depths_that_disagree_are_flagged():
     near, far, middle = _pair()
     far[0, 0] = 0.0  # nothing of the face at the far depth (and the middle sees it: not light leaving)
     far_matte, middle_matte = _matte(far), _matte(middle)
+    far_matte.R[0, 0, 0] = 0.0
     far_matte.R[0, 1, 1] = 0.3  # R changed between the near and far depths, the middle agreeing with the near
     far_matte.R[0, 1, 2] = middle_matte.R[0, 1, 2] = 0.3  # R changed by the middle depth too
     joined = join_mattes(
@@ -131,13 +132,16 @@ def test_depths_that_disagree_are_flagged():
     flagged = joined.beam[0] == 0
     assert flagged[1, 2] and flagged.sum() == 1
     # Pixels (0, 0) (light gone from the face by the far depth) and (1, 1) (the far depth disagreeing)
-    # get the beam through the near and middle depths, with the near R.
+    # get the beam through the near and middle depths, with the near R cut to what the far depth saw
+    # of the beam's light on the face: none at (0, 0), a third at (1, 1).
     for i, j in ((0, 0), (1, 1)):
         beyond = rectangles_at(
             near[i, j], middle[i, j], np.ones(2, bool), (0.0, 90.0), 200.0, perspective_mm=P, clip=False
         )
         np.testing.assert_allclose(joined.A_far[0, i, j], beyond, atol=1e-6)
-        np.testing.assert_allclose(joined.R_far[0, i, j], 0.9)
+        assert on_texture(beyond) == 1.0
+    np.testing.assert_allclose(joined.R_far[0, 0, 0], 0.0)
+    np.testing.assert_allclose(joined.R_far[0, 1, 1], 0.3, rtol=1e-6)
     middle[2, 2] += [0.1, 0.1, 0.0, 0.0]  # the third depth far from the beam: the beam runs through it
     joined = join_mattes(
         _matte(near), _matte(far), depths_mm=(0.0, 200.0), positions_mm=[0.0, 200.0], texels=64,
