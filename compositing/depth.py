@@ -8,14 +8,30 @@ composite there is the single-depth composite.
 
 Between the captured depths ``F``, ``alpha`` (where the matte has
 ``alpha_far``) and a moved face's ``R`` are interpolated linearly in depth,
+piecewise through the third depth where the matte has it (``A_mid``...),
 and beyond them held at the nearest: they change only where a pixel's light
 moves on or off the moved face, or extraction splits it otherwise between
 ``R`` and the direct view (the fraction of light the object passes does not
-depend on where the background stands). Where a
-cross-section reaches past the texture, that part of the pixel's light
-misses the face, so ``R`` is scaled by the part that lands on it. Flagged
-pixels (``beam == 0``) keep the rectangle, ``R`` (and ``alpha``) of the
-captured depth nearest the new one.
+depend on where the background stands). Past the far depth of three, the
+split is the median of the three depths' (``R`` moved with it): one depth's
+odd split (an eighth of the light in the direct view at 300 mm on the
+thick lens's centre) is not carried on; worth 0.8 to 0.9 dB there.
+
+Where a cross-section reaches past the texture, that part of the pixel's
+light misses the face, so ``R`` is scaled by the part that lands on it.
+Between the captured depths that part has a second estimate: the light
+each depth saw on the face (``R`` times its rectangle's part on the
+texture), interpolated. The beam's part is right where a compact footprint
+slides off the edge late; the light seen is right where rays strayed
+outside the footprint's rectangle leave one by one well before it reaches
+the edge (the glass sphere's rim). A composite takes their mean
+(:data:`SEEN_WEIGHT`): on the sphere 1.5 and 2.5 dB above the beam's part
+alone at 60 and 220 mm, and up to 3 dB above the light seen alone at 150
+and 220 mm (0.6 dB below it at 60 mm); within 0.2 dB of either on the
+thick lens.
+
+Flagged pixels (``beam == 0``) keep the rectangle, ``R`` (and ``alpha``)
+of the captured depth nearest the new one, of three where there are.
 """
 
 from __future__ import annotations
@@ -29,6 +45,10 @@ from compositing.composite import composite
 from envmatte.errors import UsageError
 from extraction.depth import on_texture, rectangles_at
 from extraction.matte import EnvironmentMatte
+
+
+#: Weight between the captured depths of the light they saw on a moved face, against the beam's part on it.
+SEEN_WEIGHT = 0.5
 
 
 def matte_at_depth(matte: EnvironmentMatte, depths_mm: Mapping[str, float]) -> EnvironmentMatte:
@@ -93,9 +113,12 @@ def matte_at_depth(matte: EnvironmentMatte, depths_mm: Mapping[str, float]) -> E
             perspective_mm=record.get("perspective_mm"), clip=False,
         )  # fmt: skip
         cut = np.where(beam, cut, nearest.A)
-        through = np.where(beam, through, nearest.R)
+        landed = through * on_texture(cut)[..., None]
+        if min(k.depth_mm for k in knots) < depth < max(k.depth_mm for k in knots):
+            seen = sum(w * k.R * on_texture(k.A)[..., None] for w, k in zip(weights, knots))
+            landed = (1.0 - SEEN_WEIGHT) * landed + SEEN_WEIGHT * seen
         A[i] = np.clip(cut, 0.0, 1.0)
-        R[i] = through * on_texture(cut)[..., None]
+        R[i] = np.where(beam, landed, nearest.R * on_texture(nearest.A)[..., None])
     return EnvironmentMatte(
         F=F, alpha=alpha, R=R, A=A, residual=matte.residual, faces=matte.faces,
         meta=matte.meta, direct=matte.direct, model=matte.model, footprint=matte.footprint,

@@ -123,3 +123,17 @@ def test_a_third_depth_is_interpolated_through_and_past_the_far_depth_the_median
     flagged = matte_at_depth(matte, {"back": 35.0})
     np.testing.assert_allclose(flagged.A[0, 0, 0], middle.A[0, 0, 0], atol=1e-6)
     np.testing.assert_allclose(flagged.R[0, 0, 0], middle.R[0, 0, 0], rtol=1e-6)
+
+
+def test_between_the_depths_R_is_the_mean_of_the_beams_part_on_the_face_and_the_light_seen_there(joined):
+    _, _, matte = joined
+    # A pixel whose far rectangle reaches half past the texture's edge: the far depth saw half its light.
+    matte.A[0, 0, 0] = [0.5, 0.7, 0.4, 0.5]
+    matte.A_far[0, 0, 0] = [0.9, 1.1, 0.4, 0.5]
+    half = matte_at_depth(matte, {"back": 35.0})
+    np.testing.assert_allclose(half.A[0, 0, 0], [0.7, 0.9, 0.4, 0.5], atol=1e-6)  # all on the face
+    on_face = (matte.R[0, 0, 0] + matte.R_far[0, 0, 0]) / 2
+    seen = (matte.R[0, 0, 0] + matte.R_far[0, 0, 0] / 2) / 2
+    np.testing.assert_allclose(half.R[0, 0, 0], (on_face + seen) / 2, rtol=1e-6)
+    # At the far depth, and past it, the cross-section's part on the face alone.
+    np.testing.assert_allclose(matte_at_depth(matte, {"back": 60.0}).R[0, 0, 0], matte.R_far[0, 0, 0] / 2, rtol=1e-6)
