@@ -38,7 +38,12 @@ depth; its connection is then where its sides cross. This was worth 2 to 8
 dB on the glass sphere (whose rim light changes course between the
 depths), against keeping the nearest captured depth's rectangle. Pixels
 where the near and third depths disagree too are flagged and keep the
-nearest depth's rectangle (:func:`join_mattes`).
+nearest depth's rectangle (:func:`join_mattes`). So are those where the
+near depth is the odd one: the third and far depths agree, and the
+rectangle jumps from the near depth to the third (:data:`JUMP` times as
+fast as on to the far one: the light through the sphere's rim takes
+another path); the beam through the near and third depths would carry it
+off the face. Worth 0.6 dB on the lens at 220 mm, 0.2 to 0.3 on the sphere.
 
 Where a footprint lies on the pixel's own cell, extraction may put part of
 the light through the object into the pixel's direct view, ``(1 - alpha)
@@ -97,6 +102,9 @@ R_TOLERANCE = 0.3
 EDGE_TEXELS = 1.0
 #: Neighbours either side whose centres give the rates of :func:`orientation_flips` fitted through three depths.
 FIT_REACH = 2
+#: How many times faster than from the third depth to the far one a rectangle moves from the near depth to the
+#: third where its light changed path between them (rather than leaving the beam by the far depth).
+JUMP = 4.0
 
 
 def _scale(z: float, z0: float, perspective_mm: float | None) -> float:
@@ -472,6 +480,9 @@ def join_mattes(
             ok &= with_middle & np.all(error * texels <= tolerance_texels, axis=-1)
             # The far depth disagrees, or the third is off the beam: the two depths that agree hold.
             gone = with_middle & ~ok
+            # Unless the far depth agrees with the third and the near one jumped to it: the near one is odd.
+            jump = _speed(A0, Am, (z0, zm), perspective_mm) > JUMP * _speed(Am, A1, (zm, z1), perspective_mm)
+            gone &= ~(jump & _agree(Am, Rm, A1, _split_as(far, middle, R1), r_tolerance))
             inner = orientation_flips(A0, Am) if connection == "orientation" else flagged
             beyond, turned = _extended(A0, Am, inner, (z0, zm), z1, perspective_mm)
             # Of the light that would land on the face by the beam, what the far depth saw there.
@@ -532,6 +543,13 @@ def on_texture(rect: np.ndarray) -> np.ndarray:
         point = ((lo >= 0.0) & (lo <= 1.0)).astype(np.float64)
         out *= np.where(span > 0, inside / np.where(span > 0, span, 1.0), point)
     return out
+
+
+def _speed(a: np.ndarray, b: np.ndarray, depths_mm: tuple[float, float], perspective_mm: float | None) -> np.ndarray:
+    """How fast the centre of a rectangle moves from ``a`` to ``b`` (``(..., 4)``), the faster axis, per mm; ``(...)``."""
+    za, zb = depths_mm
+    ca, cb = (((A[..., 0::2] + A[..., 1::2]) / 2 - 0.5) * _scale(z, za, perspective_mm) for A, z in ((a, za), (b, zb)))
+    return np.abs(cb - ca).max(axis=-1) / abs(zb - za)
 
 
 def _split_as(other: EnvironmentMatte, to: EnvironmentMatte, R: np.ndarray) -> np.ndarray:

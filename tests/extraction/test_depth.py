@@ -142,6 +142,14 @@ def test_depths_that_disagree_are_flagged():
         assert on_texture(beyond) == 1.0
     np.testing.assert_allclose(joined.R_far[0, 0, 0], 0.0)
     np.testing.assert_allclose(joined.R_far[0, 1, 1], 0.3, rtol=1e-6)
+    # The near depth the odd one: its light took another path, and the third and far depths agree.
+    jumped_middle, jumped_far = middle.copy(), far.copy()
+    jumped_middle[2, 1] = jumped_far[2, 1] = [0.8, 0.85, 0.1, 0.15]
+    joined = join_mattes(
+        _matte(near), _matte(jumped_far), depths_mm=(0.0, 200.0), positions_mm=[0.0, 200.0], texels=64,
+        connection="flipped", middle=_matte(jumped_middle), middle_mm=90.0, perspective_mm=P,
+    )  # fmt: skip
+    assert joined.beam[0, 2, 1] == 0 and joined.beam[0].sum() == joined.beam[0].size - 1
     middle[2, 2] += [0.1, 0.1, 0.0, 0.0]  # the third depth far from the beam: the beam runs through it
     joined = join_mattes(
         _matte(near), _matte(far), depths_mm=(0.0, 200.0), positions_mm=[0.0, 200.0], texels=64,
