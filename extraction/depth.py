@@ -44,6 +44,12 @@ rectangle jumps from the near depth to the third (:data:`JUMP` times as
 fast as on to the far one: the light through the sphere's rim takes
 another path); the beam through the near and third depths would carry it
 off the face. Worth 0.6 dB on the lens at 220 mm, 0.2 to 0.3 on the sphere.
+The result keeps the third depth (``A_mid``, ``R_mid``, ``F_mid``,
+``alpha_mid``): composites interpolate ``R``, ``alpha`` and ``F`` through it,
+and flagged pixels take the nearest of the three depths
+(:mod:`compositing.depth`). The rectangles stay on the near and far
+depths' beam: cut piecewise through the third depth they came within 0.7
+dB of it and fell below it past the far depth on the lens.
 
 Where a footprint lies on the pixel's own cell, extraction may put part of
 the light through the object into the pixel's direct view, ``(1 - alpha)
@@ -424,7 +430,9 @@ def join_mattes(
     -------
     EnvironmentMatte
         ``near`` with ``A_far``, ``R_far``, ``F_far``, ``alpha_far``, ``flip``, ``beam`` and the
-        ``depth`` record (see :mod:`extraction.matte`).
+        ``depth`` record (see :mod:`extraction.matte`); with ``middle``, also its ``A_mid``
+        (extended past the texture's edge as the far depth's, :func:`unclip`), ``R_mid``,
+        ``F_mid`` and ``alpha_mid``, which composites interpolate through.
 
     Raises
     ------
@@ -487,7 +495,8 @@ def join_mattes(
             beyond, turned = _extended(A0, Am, inner, (z0, zm), z1, perspective_mm)
             # Of the light that would land on the face by the beam, what the far depth saw there.
             would = np.abs(R0_far).mean(axis=-1) * on_texture(beyond)
-            seen = np.where(would > 0, np.clip(np.abs(far.R[k]).mean(axis=-1) / np.where(would > 0, would, 1.0), 0, 1), 1.0)
+            saw = np.abs(far.R[k]).mean(axis=-1)
+            seen = np.where(would > 0, np.clip(saw / np.where(would > 0, would, 1.0), 0.0, 1.0), 1.0)
             A_far[i][gone], R_far[i][gone] = beyond[gone], (R0_far * seen[..., None])[gone]
             chosen = np.where(gone[..., None], turned, chosen)
             ok |= gone
@@ -504,7 +513,8 @@ def join_mattes(
         "r_tolerance": float(r_tolerance),
     }
     third = {} if middle is None else {
-        "A_mid": A_mid.astype(np.float32), "R_mid": R_mid.astype(np.float32), "F_mid": middle.F, "alpha_mid": middle.alpha,
+        "A_mid": A_mid.astype(np.float32), "R_mid": R_mid.astype(np.float32),
+        "F_mid": middle.F, "alpha_mid": middle.alpha,
     }
     return EnvironmentMatte(
         F=near.F, alpha=near.alpha, R=near.R, A=near.A, residual=near.residual, faces=near.faces,
@@ -546,7 +556,7 @@ def on_texture(rect: np.ndarray) -> np.ndarray:
 
 
 def _speed(a: np.ndarray, b: np.ndarray, depths_mm: tuple[float, float], perspective_mm: float | None) -> np.ndarray:
-    """How fast the centre of a rectangle moves from ``a`` to ``b`` (``(..., 4)``), the faster axis, per mm; ``(...)``."""
+    """How fast a rectangle's centre moves from ``a`` to ``b`` (``(..., 4)``), the faster axis, per mm; ``(...)``."""
     za, zb = depths_mm
     ca, cb = (((A[..., 0::2] + A[..., 1::2]) / 2 - 0.5) * _scale(z, za, perspective_mm) for A, z in ((a, za), (b, zb)))
     return np.abs(cb - ca).max(axis=-1) / abs(zb - za)

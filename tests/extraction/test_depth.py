@@ -188,7 +188,7 @@ def test_a_depth_matte_missing_a_member_or_with_a_bad_record_is_refused():
         alone = ("F", "alpha", "R", "A", "residual", "alpha_far")
         EnvironmentMatte(**{k: arrays[k] for k in alone}, faces=joined.faces)
     # The third depth's members come together, and only with the third depth recorded.
-    third = {"A_mid": arrays["A_far"], "R_mid": arrays["R_far"], "F_mid": arrays["F_far"], "alpha_mid": arrays["alpha_far"]}
+    third = {f"{k}_mid": arrays[f"{k}_far"] for k in ("A", "R", "F", "alpha")}
     with pytest.raises(MatteFormatError, match="belong together to a matte joined with a third depth"):
         EnvironmentMatte(**arrays, **third, faces=joined.faces, depth=joined.depth)
     with pytest.raises(MatteFormatError, match="belong together"):
