@@ -16,25 +16,27 @@ Compared, on the same matte, boxes and textures:
 * **before**: the compositor as it was, numba ``parallel=True`` loops for
   the tables and the gather (kept below as the baseline), with numba's
   threads and with one;
-* **now**: :class:`compositing.composite.Compositor` with
+* **now: snapped**: :class:`compositing.composite.Compositor` with
   ``fractional=False``, boxes snapped to whole texels as "before":
   ``uint32`` fixed-point tables (:func:`compositing.sat.fixed_point_table`),
-  one 32-byte record a box, serial numba gathers shared out as small jobs,
-  with the default threads and with one. Its largest difference from
-  "before" (float64 tables) is printed: within half a fixed-point step per
-  unit of ``R`` and ``1 - alpha``; and the same with the float64 tables
-  (``cv2.integral``) it takes for textures that fixed point cannot hold, as
-  the compositor before it built every frame;
-* **fractional**: the compositor's default, exact means over the
+  one 32-byte record a box, serial numba gathers that sum the three
+  channels in one vector operation, shared out as small jobs, with the
+  default threads and with one. Its largest difference from "before"
+  (float64 tables) is printed: within half a fixed-point step per unit of
+  ``R`` and ``1 - alpha``; and the same with ``fixed_point=False``, the
+  float64 tables (``cv2.integral``) it takes for textures that fixed point
+  cannot hold;
+* **now: fractional**: the compositor's default, exact means over the
   rectangles' fractional edges (sixteen table reads a box, 48-byte
   records, their differences the integer sums over the nine texel boxes of
-  first, inner and last texels, the table rows of the box four ahead
-  prefetched), with the default threads and with one:
-  the price of exactness against "now" (rectangles on whole texels, such
-  as the backdrop through each pixel's own cell here, take the four reads
-  of "now"); and **fractional before**, the fractional compositor as it
-  was (every box fractional, the table interpolated at the four corners,
-  kept below), with the default threads.
+  first, inner and last texels), with the default threads and with one:
+  the price of exactness against the snapped path (rectangles on whole
+  texels, such as the backdrop through each pixel's own cell here, take
+  its four reads);
+* **scalar gathers**: both paths with the gathers as they were before
+  they summed the channels as vectors (channel after channel, kept below),
+  on the same tables: whether the vector ones give the same bits is
+  printed.
 
 For each ``--load N`` the script starts ``N`` busy processes
 (``while True: pass``), times the variants in interleaved rounds (each
@@ -67,11 +69,8 @@ from compositing import composite  # noqa: E402
 from compositing.composite import (  # noqa: E402
     Compositor,
     _background_boxes,
-    _background_rects,
     _face_boxes,
-    _face_rects,
     _fractional_box,
-    _fractional_pass,
 )
 from extraction.matte import EnvironmentMatte  # noqa: E402
 
@@ -134,52 +133,70 @@ class Baseline:
 
 
 @njit(cache=True, nogil=True)
-def _corner_gather(out, table, records, weights, step, stride, start, stop, wide):
-    # The fractional gather as it was (``wide`` unused): out[pixel] +=
-    # coefficient * step * (the exact sum over the box), the table
-    # interpolated bilinearly at the four corners. Along x the box
-    # reads columns x0, x0 + 1, x0 + dx, x0 + dx + ex with coefficients
-    # -first, first - inner, inner - last, last (inner 1, or 0 with ex = 0
-    # for a box in one texel), and likewise along y: 16 reads a channel,
-    # without branches (a branch for boxes in one texel measured slower). In
-    # float64 the cancellation of the large totals costs nothing a float32
-    # image would show (2**32 * 2**-53 of a fixed-point step).
-    x1 = np.uint32(1)
+def _scalar_gather(out, table, records, weights, step, start, stop):
+    # The snapped gather as it was: the channels one after another, in
+    # int64 (float64 for a float64 table), the corners of the box four ahead
+    # prefetched.
+    columns = np.uint64(table.shape[1])
     for k in range(start, stop):
-        p, a, y1, y2, y3, x2, x3, fx, lx, fy, ly = _fractional_box(records, weights, k, stride)
-        mx, my = (1.0 if lx > 0 else 0.0), (1.0 if ly > 0 else 0.0)
-        cx0, cx1, cx2, cx3 = -fx, fx - mx, mx - lx, lx
-        cy0, cy1, cy2, cy3 = -fy, fy - my, my - ly, ly
+        if k + composite.PREFETCH_AHEAD < stop:
+            for corner in range(4):
+                composite._prefetch(table, np.uint64(records[k + composite.PREFETCH_AHEAD, corner]) * columns)
+        a, b, c, d, p = records[k, 0], records[k, 1], records[k, 2], records[k, 3], records[k, 7]
         for ch in range(3):
-            total = (
-                cy0 * (cx0 * table[a, ch] + cx1 * table[a + x1, ch] + cx2 * table[a + x2, ch] + cx3 * table[a + x3, ch])
-                + cy1 * (cx0 * table[y1, ch] + cx1 * table[y1 + x1, ch] + cx2 * table[y1 + x2, ch] + cx3 * table[y1 + x3, ch])
-                + cy2 * (cx0 * table[y2, ch] + cx1 * table[y2 + x1, ch] + cx2 * table[y2 + x2, ch] + cx3 * table[y2 + x3, ch])
-                + cy3 * (cx0 * table[y3, ch] + cx1 * table[y3 + x1, ch] + cx2 * table[y3 + x2, ch] + cx3 * table[y3 + x3, ch])
-            )
-            out[p, ch] += weights[k, 8 + ch] * (total * step)
+            box = (table[d, ch] - table[b, ch]) - (table[c, ch] - table[a, ch])
+            out[p, ch] += weights[k, 4 + ch] * (box * step)
 
 
-class CornerInterpolation:
-    """The fractional compositor as it was: every box fractional, its gather 16 interpolated reads and 20
-    multiplications a channel."""
+@njit(cache=True, nogil=True)
+def _scalar_gather_fractional(out, table, records, weights, step, stride, start, stop, wide):
+    # The fractional gather as it was: the sums over the nine texel boxes
+    # channel after channel, the differences in the type of ``wide`` (int64
+    # for a fixed-point table, float64 for a float64 one), the rows of the
+    # box four ahead prefetched.
+    columns = np.uint64(table.shape[1])
+    for k in range(start, stop):
+        if k + composite.PREFETCH_AHEAD < stop:
+            _, ra, r1, r2, r3, rx, _, _, _, _, _ = _fractional_box(records, weights, k + composite.PREFETCH_AHEAD, stride)
+            for row in (np.uint64(ra), r1, r2, r3):
+                composite._prefetch(table, row * columns)
+                composite._prefetch(table, (row + rx) * columns)
+        p, a, y1, y2, y3, x2, x3, fx, lx, fy, ly = _fractional_box(records, weights, k, stride)
+        for ch in range(3):
+            f0, i0, l0 = _columns(table, a, x2, x3, ch, wide)
+            f1, i1, l1 = _columns(table, y1, x2, x3, ch, wide)
+            f2, i2, l2 = _columns(table, y2, x2, x3, ch, wide)
+            f3, i3, l3 = _columns(table, y3, x2, x3, ch, wide)
+            first = fx * (f1 - f0) + (i1 - i0) + lx * (l1 - l0)
+            inner = fx * (f2 - f1) + (i2 - i1) + lx * (l2 - l1)
+            last = fx * (f3 - f2) + (i3 - i2) + lx * (l3 - l2)
+            out[p, ch] += weights[k, 8 + ch] * ((fy * first + inner + ly * last) * step)
 
-    def __init__(self, matte: EnvironmentMatte, shapes: dict[str, tuple[int, int]], threads: int):
-        self.compositor = Compositor(matte, shapes, threads=threads)
-        bands, back = self.compositor._bands, matte.faces[0]
-        self.compositor._passes = {
-            face: [[_fractional_pass(_face_rects(matte, face), shape, bands)]]
-            + ([[_fractional_pass(_background_rects(matte), shape, bands)]] if face == back else [])
-            for face, shape in shapes.items()
-        }
+
+@njit(cache=True, nogil=True, inline="always")
+def _columns(table, row, x2, x3, ch, wide):
+    s0, s1 = wide + table[row, ch], wide + table[row + np.uint32(1), ch]
+    s2, s3 = wide + table[row + x2, ch], wide + table[row + x3, ch]
+    return s1 - s0, s2 - s1, s3 - s2
+
+
+def _scalar_fractional(out, table, *args) -> None:
+    _scalar_gather_fractional(out, table, *args, np.int64(0) if table.dtype == np.uint32 else 0.0)
+
+
+class ScalarGathers:
+    """The compositor with the gathers as they were: scalar channel loops over the same records and tables."""
+
+    def __init__(self, compositor: Compositor):
+        self.compositor = compositor
 
     def __call__(self, textures: dict[str, np.ndarray]) -> np.ndarray:
-        kept = composite._gather_fractional
-        composite._gather_fractional = _corner_gather  # _run looks it up at each call
+        kept = composite._gather, composite._gather_fractional
+        composite._gather, composite._gather_fractional = _scalar_gather, _scalar_fractional  # _run looks them up
         try:
             return self.compositor(textures)
         finally:
-            composite._gather_fractional = kept
+            composite._gather, composite._gather_fractional = kept
 
 
 # --- timing ---------------------------------------------------------------------------------------
@@ -225,29 +242,30 @@ def main(argv: Sequence[str] | None = None) -> int:
     pool = [{face: rng.random((n, n, 3), dtype=np.float32) for face in FACES} for _ in range(POOL)]
     now = Compositor(matte, shapes, threads=threads, fractional=False)
     now_serial = Compositor(matte, shapes, threads=1, fractional=False)
-    float64 = Compositor(matte, shapes, threads=threads, fractional=False)
+    float64 = Compositor(matte, shapes, threads=threads, fractional=False, fixed_point=False)
     fractional = Compositor(matte, shapes, threads=threads)
     fractional_serial = Compositor(matte, shapes, threads=1)
-    for tables in float64._tables.values():  # as if fixed point could not hold the textures
-        tables.levels = 0
     before = Baseline(matte, shapes)
-    corners = CornerInterpolation(matte, shapes, threads)
-    corners_error = max(float(np.abs(fractional(t) - corners(t)).max()) for t in pool)
+    scalar = ScalarGathers(Compositor(matte, shapes, threads=threads, fractional=False))
+    scalar_fractional = ScalarGathers(Compositor(matte, shapes, threads=threads))
+    # The vector gathers do the scalar ones' arithmetic in their order: the same bits.
+    same = all(np.array_equal(a(t), b(t)) for t in pool for a, b in ((now, scalar), (fractional, scalar_fractional)))
     error = max(float(np.abs(now(t) - before(t, threads)).max()) for t in pool)
     cases = {
         f"before: numba parallel, {threads} threads": lambda k: before(pool[k % POOL], threads),
         "before: numba parallel, 1 thread": lambda k: before(pool[k % POOL], 1),
-        f"now: fixed-point tables + jobs, {threads} thr.": lambda k: now(pool[k % POOL]),
-        "now: fixed-point tables + jobs, 1 thread": lambda k: now_serial(pool[k % POOL]),
-        f"now with float64 tables, {threads} threads": lambda k: float64(pool[k % POOL]),
-        f"fractional: exact edges, {threads} threads": lambda k: fractional(pool[k % POOL]),
-        "fractional: exact edges, 1 thread": lambda k: fractional_serial(pool[k % POOL]),
-        f"fractional before: corners, {threads} threads": lambda k: corners(pool[k % POOL]),
+        f"scalar gathers, snapped, {threads} threads": lambda k: scalar(pool[k % POOL]),
+        f"now: snapped, {threads} threads": lambda k: now(pool[k % POOL]),
+        "now: snapped, 1 thread": lambda k: now_serial(pool[k % POOL]),
+        f"now: snapped, float64 tables, {threads} thr.": lambda k: float64(pool[k % POOL]),
+        f"scalar gathers, fractional, {threads} threads": lambda k: scalar_fractional(pool[k % POOL]),
+        f"now: fractional, {threads} threads": lambda k: fractional(pool[k % POOL]),
+        "now: fractional, 1 thread": lambda k: fractional_serial(pool[k % POOL]),
     }
     print(f"{n} x {n} matte, {len(FACES)} faces, {n} x {n} textures, every pixel using every face")
     print(f"numba threads {threads} ({numba.threading_layer() if error >= 0 else ''} layer); "
           f"largest |now - before| over {POOL} frames: {error:.2e}; "
-          f"|fractional - fractional before|: {corners_error:.2e}")
+          f"vector gathers equal to the scalar ones: {same}")
     baseline = next(iter(cases))
     for load in args.load:
         with busy_processes(load):
@@ -257,7 +275,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"  {name:<42}{fps:8.1f}/s  {fps / rates[baseline][0]:5.2f} x before  {cpu:6.1f} ms CPU a frame")
         target = TARGETS.get(load)
         if target is not None and n == TARGET_RESOLUTION:
-            best = max(rates[name][0] for name in cases if name.startswith(("now", "fractional")))
+            best = max(rates[name][0] for name in cases if name.startswith("now"))
             print(f"  target {target:.0f}/s: {'met' if best >= target else 'missed'} ({best:.1f}/s)")
     return 0
 

@@ -77,17 +77,21 @@ class _Pass(NamedTuple):
 
 class _Tables:
     """One face's summed-area tables, kept from frame to frame (fresh memory
-    each frame costs page faults): fixed point, or float64 where needed."""
+    each frame costs page faults): fixed point, or float64 where needed or
+    asked for. Each is followed in memory by one unused channel, which the
+    gathers' 4-lane loads of its last entry read."""
 
-    def __init__(self, shape: tuple[int, int]):
+    def __init__(self, shape: tuple[int, int], fixed_point: bool):
         ht, wt = shape
         self.shape = (ht + 1, wt + 1, 3)
+        self.fixed_point = fixed_point
         self.levels = (2**32 - 1) // (ht * wt)  # steps up to the largest texel in fixed point
         self._arrays: dict[type, np.ndarray] = {}
 
     def array(self, dtype: type) -> np.ndarray:
         if dtype not in self._arrays:
-            self._arrays[dtype] = np.empty(self.shape, dtype)
+            size = int(np.prod(self.shape))
+            self._arrays[dtype] = np.empty(size + 1, dtype)[:size].reshape(self.shape)
         return self._arrays[dtype]
 
 
@@ -109,6 +113,11 @@ class Compositor:
         (the default); or, if False, over the whole texels of
         :func:`compositing.sat.texel_bounds`, as the GPU compositor does
         (four table reads a box instead of sixteen).
+    fixed_point : bool, keyword-only
+        Sum textures in ``uint32`` fixed-point tables where that keeps their
+        precision (the default; see the notes), or, if False, always in
+        float64 tables (``cv2.integral``), as textures that fixed point
+        cannot hold get anyway: slower, and exact to float64 rounding.
 
     Raises
     ------
@@ -180,6 +189,7 @@ class Compositor:
         *,
         threads: int | None = None,
         fractional: bool = True,
+        fixed_point: bool = True,
     ):
         self.matte = matte
         self.texture_shapes = {face: _checked_shape(matte, face, s) for face, s in texture_shapes.items()}
@@ -189,6 +199,7 @@ class Compositor:
             raise UsageError(f"a compositor needs threads of 1 or more, got {threads!r}")
         self.threads = threads
         self.fractional = bool(fractional)
+        self.fixed_point = bool(fixed_point)
         h, w = matte.shape
         for face, (ht, wt) in self.texture_shapes.items():
             if max((ht + 1) * (wt + 1), h * w) > 2**32 - 1:
@@ -207,7 +218,7 @@ class Compositor:
             + ([build(_background_rects(matte), shape, self._bands)] if face == back else [])
             for face, shape in self.texture_shapes.items()
         }
-        self._tables = {face: _Tables(shape) for face, shape in self.texture_shapes.items()}
+        self._tables = {face: _Tables(shape, self.fixed_point) for face, shape in self.texture_shapes.items()}
         self._lock = threading.Lock()
 
     def __call__(self, textures: Mapping[str, np.ndarray]) -> np.ndarray:
@@ -291,7 +302,7 @@ FIXED_POINT_LEVELS = 2048
 def _table(image: np.ndarray, tables: _Tables) -> tuple[np.ndarray, float]:
     """A texture's summed-area table as (texels, 3), and the step of its sums (1 for float64)."""
     image = np.asarray(image)
-    if tables.levels >= FIXED_POINT_LEVELS or image.dtype.kind in "ui":
+    if tables.fixed_point and (tables.levels >= FIXED_POINT_LEVELS or image.dtype.kind in "ui"):
         fixed = fixed_point_table(image, out=tables.array(np.uint32))
         if fixed is not None and (tables.levels >= FIXED_POINT_LEVELS or fixed[1] == 1.0):
             return fixed[0].reshape(-1, 3), fixed[1]
@@ -673,11 +684,9 @@ def _fractional_pass(rects: _Rects, shape: tuple[int, int], bands: np.ndarray) -
 
 
 def _run(out, table, boxes: _Pass, step, start, stop) -> None:
-    """Add the boxes ``start <= k < stop`` of a pass to ``out``."""
+    """Add the boxes ``start <= k < stop`` of a pass to ``out``, from a table of :class:`_Tables`."""
     if boxes.stride:
-        # Differences in int64 from a fixed-point table, exact; in float64 from a float64 one.
-        wide = np.int64(0) if table.dtype == np.uint32 else 0.0
-        _gather_fractional(out, table, boxes.records, boxes.weights, step, np.uint32(boxes.stride), start, stop, wide)
+        _gather_fractional(out, table, boxes.records, boxes.weights, step, np.uint32(boxes.stride), start, stop)
     else:
         _gather(out, table, boxes.records, boxes.weights, step, start, stop)
 
@@ -685,58 +694,43 @@ def _run(out, table, boxes: _Pass, step, start, stop) -> None:
 @njit(cache=True, nogil=True)
 def _gather(out, table, records, weights, step, start, stop):
     # out[pixel] += weight * step * (the table's sum over the box), for the
-    # boxes start <= k < stop. Sums as (S[r1, c1] - S[r0, c1]) - (S[r1, c0] -
-    # S[r0, c0]), in which nothing is negative, so that fixed-point tables
-    # need no wrap-around. Unsigned indices, as numba checks signed ones for
-    # negative values: that check took a quarter of the time. Asking the
-    # cache for the corners of a box a few ahead took a sixth off.
+    # boxes start <= k < stop, the three channels at once (_add_box).
+    # Unsigned indices, as numba checks signed ones for negative values: that
+    # check took a quarter of the time. Asking the cache for the corners of a
+    # box a few ahead took a sixth off.
     columns = np.uint64(table.shape[1])
+    row = np.uint64(weights.shape[1])
     for k in range(start, stop):
         if k + PREFETCH_AHEAD < stop:
             for corner in range(4):
                 _prefetch(table, np.uint64(records[k + PREFETCH_AHEAD, corner]) * columns)
         a, b, c, d, p = records[k, 0], records[k, 1], records[k, 2], records[k, 3], records[k, 7]
-        for ch in range(3):
-            box = (table[d, ch] - table[b, ch]) - (table[c, ch] - table[a, ch])
-            out[p, ch] += weights[k, 4 + ch] * (box * step)
+        _add_box(out, table, weights, p, a, b, c, d, np.uint64(k) * row + np.uint64(4), step)
 
 
 @njit(cache=True, nogil=True)
-def _gather_fractional(out, table, records, weights, step, stride, start, stop, wide):
-    # out[pixel] += coefficient * step * (the exact sum over the box). Along
-    # x the box reads columns x0, x0 + 1, x0 + dx, x0 + dx + ex (ex 0 for a
-    # box in one texel, whose last weight is 0), and likewise rows along y:
-    # the differences of those 4 x 4 reads are the sums over the 3 x 3 texel
-    # boxes of the first, inner and last texels along each axis, which the
-    # edge weights combine: 9 conversions and 6 multiplications a channel
-    # where interpolating the corners took 16 and 20, and only the 9 box
-    # sums are rounded; no branches (one for boxes in one texel measured
-    # slower). ``wide`` is a zero of the type the differences are taken in.
-    # Asking the cache for the rows of a box a few ahead took a fifth off
-    # the gather at 512 x 512 textures: the 16 reads touch about twice the
-    # cache lines of 4, and without it their misses wait box by box.
+def _gather_fractional(out, table, records, weights, step, stride, start, stop):
+    # out[pixel] += coefficient * step * (the exact sum over the box), the
+    # three channels at once (_add_fractional_box). Asking the cache for the
+    # rows of a box a few ahead took a fifth off the gather at 512 x 512
+    # textures: the 16 reads touch about twice the cache lines of 4, and
+    # without it their misses wait box by box.
     columns = np.uint64(table.shape[1])
+    row = np.uint64(weights.shape[1])
     for k in range(start, stop):
         if k + PREFETCH_AHEAD < stop:
             _, ra, r1, r2, r3, rx, _, _, _, _, _ = _fractional_box(records, weights, k + PREFETCH_AHEAD, stride)
-            for row in (np.uint64(ra), r1, r2, r3):  # its first and last columns
-                _prefetch(table, row * columns)
-                _prefetch(table, (row + rx) * columns)
+            for r in (np.uint64(ra), r1, r2, r3):  # its first and last columns
+                _prefetch(table, r * columns)
+                _prefetch(table, (r + rx) * columns)
         p, a, y1, y2, y3, x2, x3, fx, lx, fy, ly = _fractional_box(records, weights, k, stride)
-        for ch in range(3):
-            # Per row, the sums up to that row over the first, inner and last columns.
-            f0, i0, l0 = _columns(table, a, x2, x3, ch, wide)
-            f1, i1, l1 = _columns(table, y1, x2, x3, ch, wide)
-            f2, i2, l2 = _columns(table, y2, x2, x3, ch, wide)
-            f3, i3, l3 = _columns(table, y3, x2, x3, ch, wide)
-            first = fx * (f1 - f0) + (i1 - i0) + lx * (l1 - l0)
-            inner = fx * (f2 - f1) + (i2 - i1) + lx * (l2 - l1)
-            last = fx * (f3 - f2) + (i3 - i2) + lx * (l3 - l2)
-            out[p, ch] += weights[k, 8 + ch] * ((fy * first + inner + ly * last) * step)
+        _add_fractional_box(
+            out, table, weights, p, a, y1, y2, y3, x2, x3, fx, lx, fy, ly, np.uint64(k) * row + np.uint64(8), step
+        )
 
 
-#: Boxes ahead whose table entries the fractional gather asks the cache for
-#: (2 to 4 measured alike, 8 and 16 a third of the gain less).
+#: Boxes ahead whose table entries the gathers ask the cache for (2 to 4
+#: measured alike, 8 and 16 a third of the gain less).
 PREFETCH_AHEAD = 4
 
 
@@ -772,9 +766,133 @@ def _fractional_box(records, weights, k, stride):
     return p, a, a + stride, a + dy, a + dy + ey, dx, dx + ex, fx, lx, fy, ly
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _columns(table, row, x2, x3, ch, wide):
-    # The row's table differences over the first column, the inner ones and the last.
-    s0, s1 = wide + table[row, ch], wide + table[row + np.uint32(1), ch]
-    s2, s3 = wide + table[row + x2, ch], wide + table[row + x3, ch]
-    return s1 - s0, s2 - s1, s3 - s2
+# --- the box sums of all three channels at once, as LLVM vectors -------------------------------
+#
+# numba compiles the channel loops to scalar code; these build the same
+# arithmetic on 4-lane vectors (the three channels and one unused lane):
+# one 16-byte load a table entry instead of three, and one vector operation
+# where there were three. The operations and their order are those of the
+# scalar code, in float64, so the sums are bit for bit the same. A table
+# entry's load reads the first channel of the next entry too, which is why
+# the tables of :class:`_Tables` have room after their end.
+
+_I32, _I64, _F32, _F64 = ir.IntType(32), ir.IntType(64), ir.FloatType(), ir.DoubleType()
+_LANES = 4
+
+
+def _lanes(*picks: int) -> ir.Constant:
+    """A shuffle mask taking these lanes."""
+    return ir.Constant(ir.VectorType(_I32, len(picks)), list(picks))
+
+
+def _int64(builder, value):
+    return builder.zext(value, _I64) if value.type.width < 64 else value
+
+
+def _address(builder, data, offset, vector):
+    """``data + offset`` (elements) as a pointer to ``vector``."""
+    return builder.bitcast(builder.gep(data, [_int64(builder, offset)]), vector.as_pointer())
+
+
+def _entry(builder, table, index):
+    """Table entry ``index`` (three channels, then the next entry's first) as 4 lanes of the table's type."""
+    offset = builder.mul(_int64(builder, index), _I64(3))
+    return builder.load(_address(builder, table, offset, ir.VectorType(table.type.pointee, _LANES)), align=4)
+
+
+def _difference(builder, high, low):
+    """``high - low``; in uint32 modulo 2**32, exact for the non-negative box sums of a fixed-point table."""
+    return builder.fsub(high, low) if high.type.element == _F64 else builder.sub(high, low)
+
+
+def _float64(builder, value):
+    """A box sum as 4 lanes of float64 (from uint32 exactly, as numba converts the scalar)."""
+    return value if value.type.element == _F64 else builder.uitofp(value, ir.VectorType(_F64, _LANES))
+
+
+def _splat(builder, scalar):
+    """A float64 in every lane."""
+    vector = ir.VectorType(_F64, _LANES)
+    one = builder.insert_element(ir.Constant(vector, ir.Undefined), scalar, _I32(0))
+    return builder.shuffle_vector(one, ir.Constant(vector, ir.Undefined), _lanes(*[0] * _LANES))
+
+
+def _rgb(builder, data, offset):
+    """The three float32 at ``data[offset:offset + 3]`` as 4 lanes of float64, the last 0."""
+    three = ir.VectorType(_F32, 3)
+    value = builder.load(_address(builder, data, offset, three), align=4)
+    padded = builder.shuffle_vector(value, ir.Constant(three, [0.0] * 3), _lanes(*range(_LANES)))
+    return builder.fpext(padded, ir.VectorType(_F64, _LANES))
+
+
+def _add_rgb(builder, out, pixel, value):
+    """``out[pixel] += value`` in float64, rounded to float32, as numba adds a float64 to a float32 element."""
+    three = ir.VectorType(_F32, 3)
+    address = _address(builder, out, builder.mul(_int64(builder, pixel), _I64(3)), three)
+    old = builder.fpext(builder.load(address, align=4), ir.VectorType(_F64, 3))
+    value = builder.shuffle_vector(value, value, _lanes(0, 1, 2))  # the unused lane dropped
+    builder.store(builder.fptrunc(builder.fadd(old, value), three), address, align=4)
+
+
+def _contiguous(*arrays) -> bool:
+    """Whether every array is C-contiguous: the vector code indexes their memory directly."""
+    return all(isinstance(a, types.Array) and a.layout == "C" for a in arrays)
+
+
+def _data(context, builder, signature, args, k):
+    return context.make_array(signature.args[k])(context, builder, args[k]).data
+
+
+@intrinsic
+def _add_box(typingctx, out, table, weights, pixel, a, b, c, d, weight, step):
+    # out[pixel] += weights[weight:weight + 3] * ((S[d] - S[b]) - (S[c] - S[a])) * step),
+    # the corners' bracketed differences never negative, so that fixed-point
+    # tables need no wrap-around.
+    if not _contiguous(out, table, weights):
+        return None
+
+    def codegen(context, builder, signature, args):
+        o, t, w = (_data(context, builder, signature, args, k) for k in range(3))
+        p, a, b, c, d, offset, step = args[3:]
+        A, B, C, D = (_entry(builder, t, corner) for corner in (a, b, c, d))
+        box = _float64(builder, _difference(builder, _difference(builder, D, B), _difference(builder, C, A)))
+        _add_rgb(builder, o, p, builder.fmul(_rgb(builder, w, offset), builder.fmul(box, _splat(builder, step))))
+        return context.get_dummy_value()
+
+    return types.void(out, table, weights, pixel, a, b, c, d, weight, step), codegen
+
+
+@intrinsic
+def _add_fractional_box(typingctx, out, table, weights, pixel, a, y1, y2, y3, x2, x3, fx, lx, fy, ly, weight, step):
+    # out[pixel] += weights[weight:weight + 3] * (the exact sum over the box) * step.
+    # Along x the box reads columns x0, x0 + 1, x0 + x2, x0 + x3 (x3 = x2 for
+    # a box in one texel, whose last weight is 0), and likewise rows a, y1,
+    # y2, y3: the differences of those 4 x 4 reads are the sums over the 3 x 3
+    # texel boxes of the first, inner and last texels along each axis, which
+    # the edge weights combine: 9 conversions and 6 multiplications where
+    # interpolating the corners took 16 and 20, and only the 9 box sums are
+    # rounded; no branches (one for boxes in one texel measured slower).
+    if not _contiguous(out, table, weights):
+        return None
+
+    def codegen(context, builder, signature, args):
+        o, t, w = (_data(context, builder, signature, args, k) for k in range(3))
+        p, rows, (x2, x3), edges, (offset, step) = args[3], args[4:8], args[8:10], args[10:14], args[14:]
+        fx, lx, fy, ly = (_splat(builder, edge) for edge in edges)
+
+        def columns(row):  # the row's table differences over the first column, the inner ones and the last
+            row = _int64(builder, row)
+            s = [_entry(builder, t, builder.add(row, _int64(builder, x))) for x in (_I64(0), _I64(1), x2, x3)]
+            return [_difference(builder, s[m + 1], s[m]) for m in range(3)]
+
+        def strip(low, high):  # the sum over the rows between, the columns weighted
+            first, inner, last = (_float64(builder, _difference(builder, h, l)) for l, h in zip(low, high))
+            return builder.fadd(builder.fadd(builder.fmul(fx, first), inner), builder.fmul(lx, last))
+
+        r0, r1, r2, r3 = (columns(row) for row in rows)
+        first, inner, last = strip(r0, r1), strip(r1, r2), strip(r2, r3)
+        total = builder.fadd(builder.fadd(builder.fmul(fy, first), inner), builder.fmul(ly, last))
+        _add_rgb(builder, o, p, builder.fmul(_rgb(builder, w, offset), builder.fmul(total, _splat(builder, step))))
+        return context.get_dummy_value()
+
+    return types.void(out, table, weights, pixel, a, y1, y2, y3, x2, x3, fx, lx, fy, ly, weight, step), codegen

@@ -317,6 +317,22 @@ def test_fixed_point_tables_stay_within_half_a_step_of_float64_means() -> None:
     assert 0.3 < error.max() / bound.max() < 1  # the bound is close: fixed point was used
 
 
+@pytest.mark.parametrize("fractional", [True, False], ids=["fractional", "snapped"])
+def test_float64_tables_on_request_lose_no_fixed_point_steps(fractional) -> None:
+    # Bright 512 x 512 textures, whose fixed-point step (the largest texel
+    # over 16383) is coarse: asked for float64 tables, every box mean is the
+    # brute-force one to float32 rounding, far inside half a step.
+    n, rng = 512, np.random.default_rng(22)
+    matte = random_matte(rng, shape=(4, 6))
+    textures = {f: (rng.random((n, n, 3)) * 300).astype(np.float32) for f in FACES}
+    shapes = {f: (n, n) for f in FACES}
+    want = brute_force(matte, textures, fractional=fractional)
+    got = Compositor(matte, shapes, fractional=fractional, fixed_point=False)(textures)
+    np.testing.assert_allclose(got, want, rtol=2e-6, atol=0)
+    fixed = Compositor(matte, shapes, fractional=fractional)(textures)
+    assert np.abs(fixed - want).max() > 30 * np.abs(got - want).max()  # the option changed the tables
+
+
 def test_integer_textures_composite_exactly_and_negative_ones_in_float64() -> None:
     rng = np.random.default_rng(21)
     matte = random_matte(rng)
