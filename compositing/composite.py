@@ -39,7 +39,7 @@ from llvmlite import ir
 from numba import njit, types
 from numba.core.extending import intrinsic
 
-from compositing.sat import fixed_point_table, summed_area_table, texel_bounds
+from compositing.sat import fixed_point_table, summable, summed_area_table, texel_bounds
 from envmatte.errors import UsageError
 from extraction.matte import EnvironmentMatte
 
@@ -67,12 +67,14 @@ class _Pass(NamedTuple):
     the corners (r0, c0), (r0, c1), (r1, c0), (r1, c1), then the weights as
     float32 (``weights`` views the same memory), then the pixel: one stream
     instead of three. Fractional (48 bytes): see :func:`_fractional_pass`.
+    Boxes of one texel (20 bytes): see :func:`_texel_pass`.
     """
 
-    records: np.ndarray  # (n, 8) or (n, 12) uint32
+    records: np.ndarray  # (n, 8), (n, 12) or (n, 5) uint32
     weights: np.ndarray  # float32, the same memory
     starts: np.ndarray  # (bands + 1,) int64: the first box of each band
-    stride: int  # table entries a texel row, for fractional records; 0 for snapped ones
+    stride: int  # table entries a texel row, for fractional records; 0 for the others
+    texel: bool = False  # boxes of one texel, read from the texture itself
 
 
 class _Tables:
@@ -278,13 +280,13 @@ class Compositor:
         faces = {}
         with self._lock:  # the tables are the compositor's
             for face, image in textures.items():
-                table, step = _table(image, self._tables[face])
+                sums = _table(image, self._tables[face])
                 reflections, *background = self._passes[face]
                 faces[face] = np.zeros_like(self._F)
                 for boxes in reflections:
-                    _run(faces[face], table, boxes, step, 0, len(boxes.records))
+                    _run(faces[face], sums, boxes, 0, len(boxes.records))
                 for boxes in itertools.chain(*background):
-                    _run(base, table, boxes, step, 0, len(boxes.records))
+                    _run(base, sums, boxes, 0, len(boxes.records))
         return base.reshape(shape), {face: term.reshape(shape) for face, term in faces.items()}
 
 
@@ -299,14 +301,23 @@ BAND_PIXELS = 16384
 FIXED_POINT_LEVELS = 2048
 
 
-def _table(image: np.ndarray, tables: _Tables) -> tuple[np.ndarray, float]:
-    """A texture's summed-area table as (texels, 3), and the step of its sums (1 for float64)."""
+class _Sums(NamedTuple):
+    """What a frame's gathers read of one texture."""
+
+    table: np.ndarray  # (entries, 3): the summed-area table, uint32 fixed point or float64
+    step: float  # of the table's sums (1 for float64)
+    texels: np.ndarray  # (Ht * Wt, 3): the texture itself, for boxes of one texel
+
+
+def _table(image: np.ndarray, tables: _Tables) -> _Sums:
+    """A texture's summed-area table, the step of its sums, and its texels."""
     image = np.asarray(image)
+    texels = summable(image).reshape(-1, 3)  # for boxes of one texel
     if tables.fixed_point and (tables.levels >= FIXED_POINT_LEVELS or image.dtype.kind in "ui"):
         fixed = fixed_point_table(image, out=tables.array(np.uint32))
         if fixed is not None and (tables.levels >= FIXED_POINT_LEVELS or fixed[1] == 1.0):
-            return fixed[0].reshape(-1, 3), fixed[1]
-    return summed_area_table(image, out=tables.array(np.float64)).reshape(-1, 3), 1.0
+            return _Sums(fixed[0].reshape(-1, 3), fixed[1], texels)
+    return _Sums(summed_area_table(image, out=tables.array(np.float64)).reshape(-1, 3), 1.0, texels)
 
 
 class _Frame:
@@ -326,7 +337,7 @@ class _Frame:
         self.textures = textures
         self.threads = threads
         self.out = compositor._F.copy()
-        self.tables: dict[str, tuple[np.ndarray, float]] = {}
+        self.tables: dict[str, _Sums] = {}
         self.ready = {face: threading.Event() for face in textures}
         bands = range(len(compositor._bands) - 1)
         self.added = [0] * len(bands)  # per band, how many faces are in it: they go in order
@@ -384,9 +395,8 @@ class _Frame:
             self.finished.wait_for(lambda: self.added[band] == i or self.failure is not None)
         if self.failure is not None:
             return
-        table, step = self.tables[face]
         for boxes in itertools.chain(*self.compositor._passes[face]):
-            _run(self.out, table, boxes, step, boxes.starts[band], boxes.starts[band + 1])
+            _run(self.out, self.tables[face], boxes, boxes.starts[band], boxes.starts[band + 1])
         with self.finished:
             self.added[band] += 1
             self.finished.notify_all()
@@ -595,25 +605,55 @@ def _snapped_pass(rects: _Rects, shape: tuple[int, int], bands: np.ndarray) -> _
 
 
 def _snapped_passes(rects: _Rects, shape: tuple[int, int], bands: np.ndarray) -> list[_Pass]:
-    """A pass's rectangles as whole-texel boxes, in one list of records."""
-    return [_snapped_pass(rects, shape, bands)]
+    """A pass's rectangles as whole-texel boxes, in up to two lists of records: boxes of one texel, the others."""
+    l, r, t, b = rects.rect
+    ht, wt = shape
+    (r0, r1), (c0, c1) = texel_bounds(t, b, ht), texel_bounds(l, r, wt)
+    single = (r1 - r0 == 1) & (c1 - c0 == 1)
+    return _texel_passes(rects, single, r0 * wt + c0, bands) + _passes(rects, shape, bands, [(_snapped_pass, ~single)])
 
 
 def _exact_passes(rects: _Rects, shape: tuple[int, int], bands: np.ndarray) -> list[_Pass]:
-    """A pass's rectangles for exact means, in up to two lists of records.
+    """A pass's rectangles for exact means, in up to three lists of records.
 
-    Rectangles whose edges all lie on texel edges (within
-    :data:`WHOLE_TEXEL` of a texel), as a texture at the matte's resolution
-    gives the backdrop seen through each pixel's own cell, get the
-    four-read records of whole texels, the same texels
-    (:func:`compositing.sat.texel_bounds` rounds such edges to themselves);
-    the others fractional ones.
+    Rectangles inside one texel (or exactly on one), whose mean is that
+    texel, read it from the texture. Rectangles whose edges all lie on texel
+    edges (within :data:`WHOLE_TEXEL` of a texel) get the four-read records
+    of whole texels, the same texels (:func:`compositing.sat.texel_bounds`
+    rounds such edges to themselves); the others fractional ones.
     """
     l, r, t, b = rects.rect
     ht, wt = shape
-    whole = _on_texel_edges(l, r, wt) & _on_texel_edges(t, b, ht)
-    parts = ((_snapped_pass, whole), (_fractional_pass, ~whole))
+    (_, _, x, x_last), (_, _, y, y_last) = _texel_span(l, r, wt), _texel_span(t, b, ht)
+    single = (x_last == x) & (y_last == y)
+    whole = ~single & _on_texel_edges(l, r, wt) & _on_texel_edges(t, b, ht)
+    parts = [(_snapped_pass, whole), (_fractional_pass, ~single & ~whole)]
+    return _texel_passes(rects, single, (y * wt + x).astype(np.int64), bands) + _passes(rects, shape, bands, parts)
+
+
+def _passes(rects: _Rects, shape: tuple[int, int], bands: np.ndarray, parts) -> list[_Pass]:
+    """The records of each ``(build, chosen)`` part of the rectangles that chose any."""
     return [build(_subset(rects, chosen), shape, bands) for build, chosen in parts if chosen.any()]
+
+
+def _texel_passes(rects: _Rects, chosen: np.ndarray, texel: np.ndarray, bands: np.ndarray) -> list[_Pass]:
+    """The records of the chosen rectangles, each of one texel (flat indices ``texel``), if any."""
+    return [_texel_pass(_subset(rects, chosen), texel[chosen], bands)] if chosen.any() else []
+
+
+def _texel_pass(rects: _Rects, texel: np.ndarray, bands: np.ndarray) -> _Pass:
+    """The 20-byte records of boxes of one texel each: ``uint32`` the texel's
+    flat index in the texture, the colour coefficient as float32, three,
+    and the pixel. The mean over one texel is the texel, read as it is
+    (no fixed-point step), in one read a channel where a box takes four or
+    sixteen, and in the texture's order where the rectangles are the
+    pixels' own cells at the matte's resolution."""
+    records = np.empty((len(rects.pixel), 5), np.uint32)
+    records[:, 0] = texel
+    weights = records.view(np.float32)
+    weights[:, 1:4] = rects.coefficient
+    records[:, 4] = rects.pixel
+    return _Pass(records, weights, np.searchsorted(rects.pixel, bands).astype(np.int64), 0, texel=True)
 
 
 #: How near, in texels, an edge must be to a texel edge for the exact mean to
@@ -634,6 +674,15 @@ def _subset(rects: _Rects, chosen: np.ndarray) -> _Rects:
     return _Rects(rects.pixel[chosen], tuple(edge[chosen] for edge in rects.rect), rects.coefficient[chosen])
 
 
+def _texel_span(lo: np.ndarray, hi: np.ndarray, n: int):
+    """Edges ``[lo, hi)`` in texels, clipped to ``[0, n]``, and the first and
+    last texels they touch, ``j0 <= j1`` (``j1 = j0`` for an empty range)."""
+    x0 = np.clip(np.asarray(lo, np.float64) * n, 0, n)
+    x1 = np.clip(np.asarray(hi, np.float64) * n, 0, n)
+    j0 = np.minimum(np.floor(x0), n - 1)
+    return x0, x1, j0, np.maximum(np.ceil(x1) - 1, j0)
+
+
 def _axis(lo: np.ndarray, hi: np.ndarray, n: int):
     """One axis of fractional boxes, in texels: the first texel, the offset
     to the last, the weights of the first and last, and the extent.
@@ -643,10 +692,7 @@ def _axis(lo: np.ndarray, hi: np.ndarray, n: int):
     ``j1`` by ``x1 - j1``; one inside a single texel (or empty) takes that
     texel whole, with last weight 0 and extent 1, so its mean is the texel.
     """
-    x0 = np.clip(np.asarray(lo, np.float64) * n, 0, n)
-    x1 = np.clip(np.asarray(hi, np.float64) * n, 0, n)
-    j0 = np.minimum(np.floor(x0), n - 1)
-    j1 = np.maximum(np.ceil(x1) - 1, j0)
+    x0, x1, j0, j1 = _texel_span(lo, hi, n)
     single = j1 == j0
     first = np.where(single, 1.0, j0 + 1 - x0)
     last = np.where(single, 0.0, x1 - j1)
@@ -683,12 +729,23 @@ def _fractional_pass(rects: _Rects, shape: tuple[int, int], bands: np.ndarray) -
     return _Pass(records, weights, np.searchsorted(rects.pixel, bands).astype(np.int64), stride)
 
 
-def _run(out, table, boxes: _Pass, step, start, stop) -> None:
+def _run(out, sums: _Sums, boxes: _Pass, start, stop) -> None:
     """Add the boxes ``start <= k < stop`` of a pass to ``out``, from a table of :class:`_Tables`."""
-    if boxes.stride:
-        _gather_fractional(out, table, boxes.records, boxes.weights, step, np.uint32(boxes.stride), start, stop)
+    if boxes.texel:
+        _gather_texels(out, sums.texels, boxes.records, boxes.weights, start, stop)
+    elif boxes.stride:
+        _gather_fractional(out, sums.table, boxes.records, boxes.weights, sums.step, np.uint32(boxes.stride), start, stop)
     else:
-        _gather(out, table, boxes.records, boxes.weights, step, start, stop)
+        _gather(out, sums.table, boxes.records, boxes.weights, sums.step, start, stop)
+
+
+@njit(cache=True, nogil=True)
+def _gather_texels(out, texels, records, weights, start, stop):
+    # out[pixel] += coefficient * texel, in float64 as the other gathers add.
+    for k in range(start, stop):
+        t, p = records[k, 0], records[k, 4]
+        for ch in range(3):
+            out[p, ch] += np.float64(weights[k, 1 + ch]) * np.float64(texels[t, ch])
 
 
 @njit(cache=True, nogil=True)

@@ -142,14 +142,13 @@ def summed_area_table(
         out = np.empty(shape, dtype)
     elif out.shape != shape or out.dtype != np.dtype(dtype) or not out.flags.c_contiguous:
         raise UsageError(f"a summed-area table of this image needs out of shape {shape} and dtype {np.dtype(dtype)}")
-    if image.dtype == np.float16:  # neither OpenCV nor numba sums half precision
-        image = image.astype(np.float32)
+    texels, table = summable(image), out if image.ndim == 3 else out[..., None]
     if out.dtype == np.float64:
-        if image.dtype not in _INTEGRAL_DEPTHS:
-            image = image.astype(np.float64)  # exact for the integers an image holds
-        cv2.integral(np.ascontiguousarray(image), sum=out, sdepth=cv2.CV_64F)
+        if texels.dtype not in _INTEGRAL_DEPTHS:
+            texels = texels.astype(np.float64)  # exact for the integers an image holds
+        cv2.integral(texels if image.ndim == 3 else texels[..., 0], sum=out, sdepth=cv2.CV_64F)
         return out
-    _fill_sat(_channels(image), out if image.ndim == 3 else out[..., None], 1.0, 0.0)
+    _fill_sat(texels, table, 1.0, 0.0)
     return out
 
 
@@ -163,9 +162,27 @@ def _table_shape(image: np.ndarray) -> tuple[int, ...]:
     return (image.shape[0] + 1, image.shape[1] + 1, *image.shape[2:])
 
 
-def _channels(image: np.ndarray) -> np.ndarray:
-    """The image as a C-contiguous (H, W, C) array, as :func:`_fill_sat` reads it."""
-    return np.ascontiguousarray(image if image.ndim == 3 else image[..., None])
+def summable(image: np.ndarray) -> np.ndarray:
+    """An image as a C-contiguous ``(H, W, C)`` array of a dtype that numba sums.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W, C) or (H, W)
+        Of any real numeric dtype.
+
+    Returns
+    -------
+    ndarray, shape (H, W, C) (C = 1 for a 2-D image)
+        The image itself where it already is one, else a copy; float16
+        (which neither numba nor OpenCV sums) as float32, exactly.
+
+    Examples
+    --------
+    >>> summable(np.ones((2, 3), np.float16)).shape, summable(np.ones((2, 3), np.float16)).dtype
+    ((2, 3, 1), dtype('float32'))
+    """
+    dtype = np.float32 if image.dtype == np.float16 else image.dtype
+    return np.ascontiguousarray(image if image.ndim == 3 else image[..., None], dtype)
 
 
 #: Sample types ``cv2.integral`` sums into a float64 table.
@@ -269,7 +286,7 @@ def fixed_point_table(image: np.ndarray, *, out: np.ndarray | None = None) -> tu
     # Integers that fit stay integers; otherwise the largest texel becomes ``levels``.
     step = 1.0 if top == 0 or (image.dtype.kind in "ui" and top <= levels) else top / levels
     # Rounded to q <= levels, so that no sum passes 2**32 - 1.
-    _fill_sat(_channels(image), out if image.ndim == 3 else out[..., None], 1.0 / step, 0.5)
+    _fill_sat(summable(image), out if image.ndim == 3 else out[..., None], 1.0 / step, 0.5)
     return out, step
 
 

@@ -290,15 +290,15 @@ def test_a_job_that_fails_fails_the_frame_without_hanging_a_thread(monkeypatch) 
 
 def test_fixed_point_tables_stay_within_half_a_step_of_float64_means() -> None:
     # 512 x 512 textures, where the fixed-point step is coarse (the largest
-    # texel over 16383), and boxes of one texel (where a float32 table would
-    # lose about three digits) and of the whole face.
+    # texel over 16383), and boxes over parts of two texels (where a float32
+    # table would lose about three digits) and of the whole face.
     n, (h, w) = 512, (4, 6)
     rng = np.random.default_rng(20)
     kind = rng.integers(0, 3, (len(FACES), h, w))
-    k0 = rng.integers(0, n, (len(FACES), h, w, 2))
-    one_texel = [(k0 + 0.25) / n, (k0 + 0.75) / n]  # inside one texel
+    k0 = rng.integers(0, n - 1, (len(FACES), h, w, 2))
+    two_texels = [(k0 + 0.75) / n, (k0 + 1.25) / n]  # half of each
     lo, hi = (np.where(kind[..., None] == 0, t, np.where(kind[..., None] == 1, e, r)) for t, e, r in zip(
-        one_texel, (0.0, 1.0), np.sort(rng.random((2, len(FACES), h, w, 2)), axis=0)))
+        two_texels, (0.0, 1.0), np.sort(rng.random((2, len(FACES), h, w, 2)), axis=0)))
     A = np.stack([lo[..., 0], hi[..., 0], lo[..., 1], hi[..., 1]], axis=-1).astype(np.float32)
     R = rng.uniform(0.5, 2.0, (len(FACES), h, w, 3)).astype(np.float32)
     alpha = rng.random((h, w)).astype(np.float32)
@@ -330,7 +330,31 @@ def test_float64_tables_on_request_lose_no_fixed_point_steps(fractional) -> None
     got = Compositor(matte, shapes, fractional=fractional, fixed_point=False)(textures)
     np.testing.assert_allclose(got, want, rtol=2e-6, atol=0)
     fixed = Compositor(matte, shapes, fractional=fractional)(textures)
-    assert np.abs(fixed - want).max() > 30 * np.abs(got - want).max()  # the option changed the tables
+    assert np.abs(fixed - want).max() > 5 * np.abs(got - want).max()  # the option changed the tables
+
+
+@pytest.mark.parametrize("fractional", [True, False], ids=["fractional", "snapped"])
+@pytest.mark.parametrize("dtype", [np.float32, np.float16])
+def test_boxes_of_one_texel_are_the_texel_however_coarse_the_fixed_point_step(fractional, dtype) -> None:
+    # Bright textures (a 512 x 512 one's fixed-point step is 300 / 16383),
+    # rectangles inside one texel or exactly on one, and a backdrop at the
+    # matte's resolution, whose own cells are single texels: the means are
+    # the texels to float32 rounding, not to half a step.
+    (h, w), rng = (64, 2), np.random.default_rng(23)
+    shapes = {"back": (h, w), "left": (512, 512), "right": (512, 512)}
+    A = []
+    for ht, wt in shapes.values():
+        x, y = rng.integers(0, wt, (h, w)), rng.integers(0, ht, (h, w))
+        inset = rng.choice([0.0, 0.3], (h, w))  # on the texel's edges, or inside them
+        A.append(np.stack([(x + inset) / wt, (x + 1 - inset) / wt, (y + inset) / ht, (y + 1 - inset) / ht], -1))
+    matte = EnvironmentMatte(
+        F=np.zeros((h, w, 3), np.float32), alpha=np.full((h, w), 0.5, np.float32),
+        R=rng.uniform(0.5, 2.0, (len(FACES), h, w, 3)).astype(np.float32), A=np.float32(A),
+        residual=np.zeros((len(FACES), h, w), np.float32), faces=FACES,
+    )
+    textures = {f: (rng.random((*shape, 3)) * 300).astype(dtype) for f, shape in shapes.items()}
+    got = Compositor(matte, shapes, fractional=fractional)(textures)
+    np.testing.assert_allclose(got, brute_force(matte, textures, fractional=fractional), rtol=1e-6, atol=0)
 
 
 def test_integer_textures_composite_exactly_and_negative_ones_in_float64() -> None:
@@ -391,5 +415,8 @@ def test_rectangles_on_texel_edges_and_just_off_them_get_exact_means() -> None:
     texture = rng.integers(0, 2, (n, n, 3)).astype(np.float32)
     np.testing.assert_allclose(compositor({"back": texture}), brute_force(matte, {"back": texture}), atol=1e-6)
     reflections, background = compositor._passes["back"]
-    assert [len(p.records) for p in reflections] == [np.sum(nudge == 0), np.sum(nudge != 0)]
-    assert [p.stride for p in background] == [0]  # each pixel's own cell: whole texels
+    one = (nudge[..., 0] == 0) & np.all(k1 - k0 == 1, axis=-1)  # one texel, read from the texture
+    counts = [np.sum(one), np.sum(nudge[..., 0] == 0) - np.sum(one), np.sum(nudge != 0)]
+    assert [(len(p.records), p.texel, p.stride > 0) for p in reflections] == [
+        (counts[0], True, False), (counts[1], False, False), (counts[2], False, True)]
+    assert [(p.texel, p.stride) for p in background] == [(False, 0)]  # each pixel's own cell: whole texels

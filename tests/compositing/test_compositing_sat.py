@@ -87,8 +87,8 @@ def test_texel_bounds_of_float32_fractions_scale_in_float64() -> None:
     assert k0.tolist() == [2]
 
 
-@pytest.mark.parametrize("dtype", [np.float32, np.float64, np.uint8, np.uint16])
-@pytest.mark.parametrize("shape", [(1, 1, 3), (6, 5, 3), (300, 400)])
+@pytest.mark.parametrize("dtype", [np.float16, np.float32, np.float64, np.uint8, np.uint16])
+@pytest.mark.parametrize("shape", [(1, 1, 3), (6, 5, 3), (6, 5, 2), (300, 400)])
 def test_fixed_point_table_sums_the_texels_within_half_a_step(shape, dtype) -> None:
     rng = np.random.default_rng(sum(shape))
     top = {np.uint8: 255, np.uint16: 60000}.get(dtype, 3.5)  # 16-bit: too large for step 1 on 300 x 400
