@@ -33,10 +33,11 @@ Compared, on the same matte, boxes and textures:
   the price of exactness against the snapped path (rectangles on whole
   texels, such as the backdrop through each pixel's own cell here, take
   its four reads);
-* **scalar gathers**: both paths with the gathers as they were before
-  they summed the channels as vectors (channel after channel, kept below),
-  on the same tables: whether the vector ones give the same bits is
-  printed.
+* **previous**: both paths as they were before the gathers summed the
+  channels as vectors and boxes of one texel read the texture (scalar
+  channel loops and the passes as they were, kept below; today's tables,
+  0.65 of the time they took), with the default threads: whether the vector
+  gathers give the same bits on the same passes is printed.
 
 For each ``--load N`` the script starts ``N`` busy processes
 (``while True: pass``), times the variants in interleaved rounds (each
@@ -69,7 +70,9 @@ from compositing import composite  # noqa: E402
 from compositing.composite import (  # noqa: E402
     Compositor,
     _background_boxes,
+    _background_rects,
     _face_boxes,
+    _face_rects,
     _fractional_box,
 )
 from extraction.matte import EnvironmentMatte  # noqa: E402
@@ -157,7 +160,8 @@ def _scalar_gather_fractional(out, table, records, weights, step, stride, start,
     columns = np.uint64(table.shape[1])
     for k in range(start, stop):
         if k + composite.PREFETCH_AHEAD < stop:
-            _, ra, r1, r2, r3, rx, _, _, _, _, _ = _fractional_box(records, weights, k + composite.PREFETCH_AHEAD, stride)
+            ahead = k + composite.PREFETCH_AHEAD
+            _, ra, r1, r2, r3, rx, _, _, _, _, _ = _fractional_box(records, weights, ahead, stride)
             for row in (np.uint64(ra), r1, r2, r3):
                 composite._prefetch(table, row * columns)
                 composite._prefetch(table, (row + rx) * columns)
@@ -184,19 +188,38 @@ def _scalar_fractional(out, table, *args) -> None:
     _scalar_gather_fractional(out, table, *args, np.int64(0) if table.dtype == np.uint32 else 0.0)
 
 
-class ScalarGathers:
-    """The compositor with the gathers as they were: scalar channel loops over the same records and tables."""
+class Previous:
+    """The compositor as it was before its gathers summed the channels as vectors and boxes of one texel
+    read the texture: scalar channel loops (above), over the passes as they were; its tables are today's."""
 
-    def __init__(self, compositor: Compositor):
-        self.compositor = compositor
+    def __init__(self, matte: EnvironmentMatte, shapes: dict[str, tuple[int, int]], threads: int, fractional: bool):
+        self.compositor = Compositor(matte, shapes, threads=threads, fractional=fractional)
+        bands, back = self.compositor._bands, matte.faces[0]
+        self.compositor._passes = {
+            face: [_previous_passes(_face_rects(matte, face), shape, bands, fractional)]
+            + ([_previous_passes(_background_rects(matte), shape, bands, fractional)] if face == back else [])
+            for face, shape in shapes.items()
+        }
 
-    def __call__(self, textures: dict[str, np.ndarray]) -> np.ndarray:
+    def __call__(self, textures: dict[str, np.ndarray], *, scalar: bool = True) -> np.ndarray:
+        """One frame, with the scalar gathers or (``scalar=False``) today's vector ones."""
         kept = composite._gather, composite._gather_fractional
-        composite._gather, composite._gather_fractional = _scalar_gather, _scalar_fractional  # _run looks them up
+        if scalar:  # _run looks them up at each call
+            composite._gather, composite._gather_fractional = _scalar_gather, _scalar_fractional
         try:
             return self.compositor(textures)
         finally:
             composite._gather, composite._gather_fractional = kept
+
+
+def _previous_passes(rects, shape: tuple[int, int], bands: np.ndarray, fractional: bool) -> list:
+    """A pass's records as they were: every box snapped, or fractional except those on whole texels."""
+    if not fractional:
+        return [composite._snapped_pass(rects, shape, bands)]
+    (l, r, t, b), (ht, wt) = rects.rect, shape
+    whole = composite._on_texel_edges(l, r, wt) & composite._on_texel_edges(t, b, ht)
+    parts = ((composite._snapped_pass, whole), (composite._fractional_pass, ~whole))
+    return composite._passes(rects, shape, bands, parts)
 
 
 # --- timing ---------------------------------------------------------------------------------------
@@ -246,19 +269,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     fractional = Compositor(matte, shapes, threads=threads)
     fractional_serial = Compositor(matte, shapes, threads=1)
     before = Baseline(matte, shapes)
-    scalar = ScalarGathers(Compositor(matte, shapes, threads=threads, fractional=False))
-    scalar_fractional = ScalarGathers(Compositor(matte, shapes, threads=threads))
+    previous = Previous(matte, shapes, threads, fractional=False)
+    previous_fractional = Previous(matte, shapes, threads, fractional=True)
     # The vector gathers do the scalar ones' arithmetic in their order: the same bits.
-    same = all(np.array_equal(a(t), b(t)) for t in pool for a, b in ((now, scalar), (fractional, scalar_fractional)))
+    same = all(np.array_equal(c(t), c(t, scalar=False)) for t in pool for c in (previous, previous_fractional))
     error = max(float(np.abs(now(t) - before(t, threads)).max()) for t in pool)
     cases = {
         f"before: numba parallel, {threads} threads": lambda k: before(pool[k % POOL], threads),
         "before: numba parallel, 1 thread": lambda k: before(pool[k % POOL], 1),
-        f"scalar gathers, snapped, {threads} threads": lambda k: scalar(pool[k % POOL]),
+        f"previous: snapped, {threads} threads": lambda k: previous(pool[k % POOL]),
         f"now: snapped, {threads} threads": lambda k: now(pool[k % POOL]),
         "now: snapped, 1 thread": lambda k: now_serial(pool[k % POOL]),
         f"now: snapped, float64 tables, {threads} thr.": lambda k: float64(pool[k % POOL]),
-        f"scalar gathers, fractional, {threads} threads": lambda k: scalar_fractional(pool[k % POOL]),
+        f"previous: fractional, {threads} threads": lambda k: previous_fractional(pool[k % POOL]),
         f"now: fractional, {threads} threads": lambda k: fractional(pool[k % POOL]),
         "now: fractional, 1 thread": lambda k: fractional_serial(pool[k % POOL]),
     }
@@ -273,6 +296,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"\n{load} busy processes: median frames/s over {rounds} x {block} frames each")
         for name, (fps, cpu) in rates.items():
             print(f"  {name:<42}{fps:8.1f}/s  {fps / rates[baseline][0]:5.2f} x before  {cpu:6.1f} ms CPU a frame")
+        cpu = {name: c for name, (_, c) in rates.items()}
+        ratios = (f"{path} {cpu[f'now: {path}, {threads} threads'] / cpu[f'previous: {path}, {threads} threads']:.2f}"
+                  for path in ("snapped", "fractional"))
+        print(f"  CPU a frame, now / previous ({threads} threads): {', '.join(ratios)}")
         target = TARGETS.get(load)
         if target is not None and n == TARGET_RESOLUTION:
             best = max(rates[name][0] for name in cases if name.startswith("now"))

@@ -734,7 +734,8 @@ def _run(out, sums: _Sums, boxes: _Pass, start, stop) -> None:
     if boxes.texel:
         _gather_texels(out, sums.texels, boxes.records, boxes.weights, start, stop)
     elif boxes.stride:
-        _gather_fractional(out, sums.table, boxes.records, boxes.weights, sums.step, np.uint32(boxes.stride), start, stop)
+        stride = np.uint32(boxes.stride)
+        _gather_fractional(out, sums.table, boxes.records, boxes.weights, sums.step, stride, start, stop)
     else:
         _gather(out, sums.table, boxes.records, boxes.weights, sums.step, start, stop)
 
