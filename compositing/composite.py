@@ -742,11 +742,10 @@ def _run(out, sums: _Sums, boxes: _Pass, start, stop) -> None:
 
 @njit(cache=True, nogil=True)
 def _gather_texels(out, texels, records, weights, start, stop):
-    # out[pixel] += coefficient * texel, in float64 as the other gathers add.
+    # out[pixel] += coefficient * texel, the three channels at once (_add_texel).
+    row = np.uint64(weights.shape[1])
     for k in range(start, stop):
-        t, p = records[k, 0], records[k, 4]
-        for ch in range(3):
-            out[p, ch] += np.float64(weights[k, 1 + ch]) * np.float64(texels[t, ch])
+        _add_texel(out, texels, weights, records[k, 4], records[k, 0], np.uint64(k) * row + np.uint64(1))
 
 
 @njit(cache=True, nogil=True)
@@ -875,12 +874,18 @@ def _splat(builder, scalar):
     return builder.shuffle_vector(one, ir.Constant(vector, ir.Undefined), _lanes(*[0] * _LANES))
 
 
-def _rgb(builder, data, offset):
-    """The three float32 at ``data[offset:offset + 3]`` as 4 lanes of float64, the last 0."""
-    three = ir.VectorType(_F32, 3)
-    value = builder.load(_address(builder, data, offset, three), align=4)
-    padded = builder.shuffle_vector(value, ir.Constant(three, [0.0] * 3), _lanes(*range(_LANES)))
-    return builder.fpext(padded, ir.VectorType(_F64, _LANES))
+def _rgb(builder, data, offset, signed=False):
+    """The three numbers at ``data[offset:offset + 3]`` as 4 lanes of float64, the last 0 (integers
+    ``signed`` or not), converted as numba converts each."""
+    element = data.type.pointee
+    three, wide = ir.VectorType(element, 3), ir.VectorType(_F64, _LANES)
+    value = builder.load(_address(builder, data, offset, three), align=1)
+    padded = builder.shuffle_vector(value, ir.Constant(three, None), _lanes(*range(_LANES)))
+    if element == _F64:
+        return padded
+    if element == _F32:
+        return builder.fpext(padded, wide)
+    return builder.sitofp(padded, wide) if signed else builder.uitofp(padded, wide)
 
 
 def _add_rgb(builder, out, pixel, value):
@@ -899,6 +904,23 @@ def _contiguous(*arrays) -> bool:
 
 def _data(context, builder, signature, args, k):
     return context.make_array(signature.args[k])(context, builder, args[k]).data
+
+
+@intrinsic
+def _add_texel(typingctx, out, texels, weights, pixel, texel, weight):
+    # out[pixel] += weights[weight:weight + 3] * texels[texel], any real dtype of texels.
+    if not _contiguous(out, texels, weights):
+        return None
+    signed = isinstance(texels.dtype, types.Integer) and texels.dtype.signed
+
+    def codegen(context, builder, signature, args):
+        o, t, w = (_data(context, builder, signature, args, k) for k in range(3))
+        p, texel, offset = args[3:]
+        value = _rgb(builder, t, builder.mul(_int64(builder, texel), _I64(3)), signed)
+        _add_rgb(builder, o, p, builder.fmul(_rgb(builder, w, offset), value))
+        return context.get_dummy_value()
+
+    return types.void(out, texels, weights, pixel, texel, weight), codegen
 
 
 @intrinsic
