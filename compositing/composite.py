@@ -336,7 +336,9 @@ class _Frame:
         self.compositor = compositor
         self.textures = textures
         self.threads = threads
-        self.out = compositor._F.copy()
+        # F goes into each band with its first face (as a job, while the band
+        # is in the cache, on any thread), or here if there is none.
+        self.out = np.empty_like(compositor._F) if textures else compositor._F.copy()
         self.tables: dict[str, _Sums] = {}
         self.ready = {face: threading.Event() for face in textures}
         bands = range(len(compositor._bands) - 1)
@@ -395,6 +397,9 @@ class _Frame:
             self.finished.wait_for(lambda: self.added[band] == i or self.failure is not None)
         if self.failure is not None:
             return
+        if i == 0:
+            pixels = slice(*self.compositor._bands[band : band + 2])
+            self.out[pixels] = self.compositor._F[pixels]
         for boxes in itertools.chain(*self.compositor._passes[face]):
             _run(self.out, self.tables[face], boxes, boxes.starts[band], boxes.starts[band + 1])
         with self.finished:
