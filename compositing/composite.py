@@ -92,9 +92,15 @@ class _Tables:
 
     def array(self, dtype: type) -> np.ndarray:
         if dtype not in self._arrays:
-            size = int(np.prod(self.shape))
-            self._arrays[dtype] = np.empty(size + 1, dtype)[:size].reshape(self.shape)
+            self._arrays[dtype] = _padded(self.shape, dtype)
         return self._arrays[dtype]
+
+
+def _padded(shape: tuple[int, ...], dtype: type) -> np.ndarray:
+    """An empty C-contiguous array with room for one more element after its end, which the vector code's
+    4-lane loads of the last three channels read (and never write)."""
+    size = int(np.prod(shape))
+    return np.empty(size + 1, dtype)[:size].reshape(shape)
 
 
 class Compositor:
@@ -276,13 +282,15 @@ class Compositor:
         """
         shape = (*self.matte.shape, 3)
         check_textures(self.matte, self.texture_shapes, textures)
-        base = self._F.copy()
+        base = _padded(self._F.shape, np.float32)
+        base[:] = self._F
         faces = {}
         with self._lock:  # the tables are the compositor's
             for face, image in textures.items():
                 sums = _table(image, self._tables[face])
                 reflections, *background = self._passes[face]
-                faces[face] = np.zeros_like(self._F)
+                faces[face] = _padded(self._F.shape, np.float32)
+                faces[face][:] = 0
                 for boxes in reflections:
                     _run(faces[face], sums, boxes, 0, len(boxes.records))
                 for boxes in itertools.chain(*background):
@@ -338,7 +346,9 @@ class _Frame:
         self.threads = threads
         # F goes into each band with its first face (as a job, while the band
         # is in the cache, on any thread), or here if there is none.
-        self.out = np.empty_like(compositor._F) if textures else compositor._F.copy()
+        self.out = _padded(compositor._F.shape, np.float32)
+        if not textures:
+            self.out[:] = compositor._F
         self.tables: dict[str, _Sums] = {}
         self.ready = {face: threading.Event() for face in textures}
         bands = range(len(compositor._bands) - 1)
@@ -894,12 +904,16 @@ def _rgb(builder, data, offset, signed=False):
 
 
 def _add_rgb(builder, out, pixel, value):
-    """``out[pixel] += value`` in float64, rounded to float32, as numba adds a float64 to a float32 element."""
-    three = ir.VectorType(_F32, 3)
-    address = _address(builder, out, builder.mul(_int64(builder, pixel), _I64(3)), three)
-    old = builder.fpext(builder.load(address, align=4), ir.VectorType(_F64, 3))
-    value = builder.shuffle_vector(value, value, _lanes(0, 1, 2))  # the unused lane dropped
-    builder.store(builder.fptrunc(builder.fadd(old, value), three), address, align=4)
+    """``out[pixel] += value`` in float64, rounded to float32, as numba adds a float64 to a float32 element.
+
+    One 4-lane load (the next pixel's first channel too: ``out`` has room
+    after its end), and a store of the three lanes only, as another thread
+    may be adding to the next pixel."""
+    offset = builder.mul(_int64(builder, pixel), _I64(3))
+    old = builder.load(_address(builder, out, offset, ir.VectorType(_F32, _LANES)), align=4)
+    total = builder.fptrunc(builder.fadd(builder.fpext(old, value.type), value), old.type)
+    three = builder.shuffle_vector(total, total, _lanes(0, 1, 2))
+    builder.store(three, _address(builder, out, offset, three.type), align=4)
 
 
 def _contiguous(*arrays) -> bool:
