@@ -866,10 +866,12 @@ def _address(builder, data, offset, vector):
     return builder.bitcast(builder.gep(data, [_int64(builder, offset)]), vector.as_pointer())
 
 
-def _entry(builder, table, index):
-    """Table entry ``index`` (three channels, then the next entry's first) as 4 lanes of the table's type."""
-    offset = builder.mul(_int64(builder, index), _I64(3))
-    return builder.load(_address(builder, table, offset, ir.VectorType(table.type.pointee, _LANES)), align=4)
+def _entry(builder, table, index, offset=None):
+    """Table entry ``index`` (three channels, then the next entry's first) as 4 lanes of the table's type;
+    or, given ``offset``, the one that many elements after ``table + 3 index``."""
+    row = builder.gep(table, [builder.mul(_int64(builder, index), _I64(3))])
+    vector = ir.VectorType(table.type.pointee, _LANES)
+    return builder.load(_address(builder, row, _I64(0) if offset is None else offset, vector), align=4)
 
 
 def _difference(builder, high, low):
@@ -979,9 +981,12 @@ def _add_fractional_box(typingctx, out, table, weights, pixel, a, y1, y2, y3, x2
         p, rows, (x2, x3), edges, (offset, step) = args[3], args[4:8], args[8:10], args[10:14], args[14:]
         fx, lx, fy, ly = (_splat(builder, edge) for edge in edges)
 
+        # The columns as element offsets from a row's first entry, so that each
+        # read is that row's address plus one of them.
+        offsets = [_I64(0), _I64(3)] + [builder.mul(_int64(builder, x), _I64(3)) for x in (x2, x3)]
+
         def columns(row):  # the row's table differences over the first column, the inner ones and the last
-            row = _int64(builder, row)
-            s = [_entry(builder, t, builder.add(row, _int64(builder, x))) for x in (_I64(0), _I64(1), x2, x3)]
+            s = [_entry(builder, t, row, offset) for offset in offsets]
             return [_difference(builder, s[m + 1], s[m]) for m in range(3)]
 
         def strip(low, high):  # the sum over the rows between, the columns weighted
