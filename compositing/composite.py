@@ -141,18 +141,22 @@ class Compositor:
     box's area; the backdrop also gets one box per pixel with ``alpha < 1``,
     its direct rectangle or own cell weighted by ``1 - alpha``. A frame then
     costs one summed-area table per texture and, per listed box, sixteen
-    look-ups a channel (fractional: the table at the rows and columns of the
+    table entries (fractional: the table at the rows and columns of the
     first and last texels, combined as the integer sums over the nine boxes
     of first, inner and last texels) or four (snapped, and fractional boxes
-    whose edges all lie on texel edges), so a sparse matte costs in
-    proportion to what it uses. On the worst case of
+    whose edges all lie on texel edges), or one texel of the texture itself
+    for a box of one texel (inside one, or on one: exact, with no
+    fixed-point step), so a sparse matte costs in proportion to what it
+    uses. Each entry's three channels are one 4-lane vector (LLVM IR built
+    in this module: numba compiles the channel loops to scalar code), the
+    same arithmetic in the same order. On the worst case of
     ``benchmarks/bench_composite.py`` (512 x 512, three faces, every pixel
-    using every face) a fractional frame measured about 2.4 times the CPU
-    time of a snapped one (0.6 of the time the table interpolated at the
-    four corners took). Faces are
+    using every face) a fractional frame measured about twice the CPU time
+    of a snapped one. Faces are
     gathered one after another, each pass reading a single table at random:
-    one pass per pixel over all tables at once measured half as fast (the
-    look-ups are bound by memory latency, so the smaller working set wins).
+    one pass per pixel over all tables at once measured half as fast, and
+    all faces band by band or boxes sorted by table row within a band
+    slower too (the smaller working set, and pixels in order, win).
 
     The tables are in ``uint32`` fixed point
     (:func:`compositing.sat.fixed_point_table`), half the bytes of float64
