@@ -34,10 +34,10 @@ Compared, on the same matte, boxes and textures:
   texels, such as the backdrop through each pixel's own cell here, take
   its four reads);
 * **previous**: both paths as they were before the gathers summed the
-  channels as vectors and boxes of one texel read the texture (scalar
-  channel loops and the passes as they were, kept below; today's tables,
-  0.65 of the time they took), with the default threads: whether the vector
-  gathers give the same bits on the same passes is printed.
+  channels as vectors, boxes of one texel read the texture and the tables
+  summed three channels at once (the scalar loops and the passes as they
+  were, kept below), with the default threads: whether the vector gathers
+  and today's tables give the same bits on the same passes is printed.
 
 For each ``--load N`` the script starts ``N`` busy processes
 (``while True: pass``), times the variants in interleaved rounds (each
@@ -66,7 +66,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 # The viewer's benchmark: the same matte, textures and busy processes.
 from bench_viewer import FACES, POOL, busy_processes, worst_case_matte  # noqa: E402
-from compositing import composite  # noqa: E402
+from compositing import composite, sat  # noqa: E402
 from compositing.composite import (  # noqa: E402
     Compositor,
     _background_boxes,
@@ -188,9 +188,25 @@ def _scalar_fractional(out, table, *args) -> None:
     _scalar_gather_fractional(out, table, *args, np.int64(0) if table.dtype == np.uint32 else 0.0)
 
 
+@njit(cache=True, nogil=True)
+def _previous_fill_sat(image, out, scale, half):
+    # The tables as they were summed: channel after channel, each texel cast and added in one loop.
+    h, w, c = image.shape
+    out[0, :, :] = 0
+    for i in range(h):
+        out[i + 1, 0, :] = 0
+        for k in range(c):
+            run = out[i + 1, 0, k]
+            for j in range(w):
+                out[i + 1, j + 1, k] = image[i, j, k] * scale + half
+                run += out[i + 1, j + 1, k]
+                out[i + 1, j + 1, k] = out[i, j + 1, k] + run
+
+
 class Previous:
-    """The compositor as it was before its gathers summed the channels as vectors and boxes of one texel
-    read the texture: scalar channel loops (above), over the passes as they were; its tables are today's."""
+    """The compositor as it was before its gathers summed the channels as vectors, boxes of one texel read
+    the texture and tables summed three channels at once: the scalar loops above, over the passes as they
+    were."""
 
     def __init__(self, matte: EnvironmentMatte, shapes: dict[str, tuple[int, int]], threads: int, fractional: bool):
         self.compositor = Compositor(matte, shapes, threads=threads, fractional=fractional)
@@ -203,13 +219,14 @@ class Previous:
 
     def __call__(self, textures: dict[str, np.ndarray], *, scalar: bool = True) -> np.ndarray:
         """One frame, with the scalar gathers or (``scalar=False``) today's vector ones."""
-        kept = composite._gather, composite._gather_fractional
-        if scalar:  # _run looks them up at each call
+        kept = composite._gather, composite._gather_fractional, sat._fill_sat
+        if scalar:  # looked up at each call
             composite._gather, composite._gather_fractional = _scalar_gather, _scalar_fractional
+            sat._fill_sat = _previous_fill_sat
         try:
             return self.compositor(textures)
         finally:
-            composite._gather, composite._gather_fractional = kept
+            composite._gather, composite._gather_fractional, sat._fill_sat = kept
 
 
 def _previous_passes(rects, shape: tuple[int, int], bands: np.ndarray, fractional: bool) -> list:
