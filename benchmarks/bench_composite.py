@@ -288,7 +288,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     before = Baseline(matte, shapes)
     previous = Previous(matte, shapes, threads, fractional=False)
     previous_fractional = Previous(matte, shapes, threads, fractional=True)
-    # The vector gathers do the scalar ones' arithmetic in their order: the same bits.
+    # The vector gathers and today's tables do the arithmetic of the scalar loops in their order: the same bits.
     same = all(np.array_equal(c(t), c(t, scalar=False)) for t in pool for c in (previous, previous_fractional))
     error = max(float(np.abs(now(t) - before(t, threads)).max()) for t in pool)
     cases = {
@@ -305,7 +305,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"{n} x {n} matte, {len(FACES)} faces, {n} x {n} textures, every pixel using every face")
     print(f"numba threads {threads} ({numba.threading_layer() if error >= 0 else ''} layer); "
           f"largest |now - before| over {POOL} frames: {error:.2e}; "
-          f"vector gathers equal to the scalar ones: {same}")
+          f"today's gathers and tables on the previous passes give its bits: {same}")
     baseline = next(iter(cases))
     for load in args.load:
         with busy_processes(load):
