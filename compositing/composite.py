@@ -790,15 +790,21 @@ def _gather_fractional(out, table, records, weights, step, stride, start, stop):
     # three channels at once (_add_fractional_box). Asking the cache for the
     # rows of a box a few ahead took a fifth off the gather at 512 x 512
     # textures: the 16 reads touch about twice the cache lines of 4, and
-    # without it their misses wait box by box.
+    # without it their misses wait box by box. The rows and columns to ask
+    # for come from the records alone (a row past the last texel where its
+    # weight is 0: a prefetch never faults), a tenth less time than decoding
+    # the box ahead.
     columns = np.uint64(table.shape[1])
     row = np.uint64(weights.shape[1])
+    below = np.uint64(stride)
     for k in range(start, stop):
         if k + PREFETCH_AHEAD < stop:
-            _, ra, r1, r2, r3, rx, _, _, _, _, _ = _fractional_box(records, weights, k + PREFETCH_AHEAD, stride)
-            for r in (np.uint64(ra), r1, r2, r3):  # its first and last columns
+            ahead = k + PREFETCH_AHEAD
+            first, across = np.uint64(records[ahead, 0]), np.uint64(records[ahead, 1])
+            down = np.uint64(records[ahead, 2])
+            for r in (first, first + below, first + down, first + down + below):  # its first and last columns
                 _prefetch(table, r * columns)
-                _prefetch(table, (r + rx) * columns)
+                _prefetch(table, (r + across) * columns)
         p, a, y1, y2, y3, x2, x3, fx, lx, fy, ly = _fractional_box(records, weights, k, stride)
         _add_fractional_box(
             out, table, weights, p, a, y1, y2, y3, x2, x3, fx, lx, fy, ly, np.uint64(k) * row + np.uint64(8), step
