@@ -236,7 +236,7 @@ def _previous_passes(rects, shape: tuple[int, int], bands: np.ndarray, fractiona
     (l, r, t, b), (ht, wt) = rects.rect, shape
     whole = composite._on_texel_edges(l, r, wt) & composite._on_texel_edges(t, b, ht)
     parts = ((composite._snapped_pass, whole), (composite._fractional_pass, ~whole))
-    return composite._passes(rects, shape, bands, parts)
+    return composite._parts(rects, shape, bands, parts)
 
 
 # --- timing ---------------------------------------------------------------------------------------

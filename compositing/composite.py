@@ -291,7 +291,7 @@ class Compositor:
         faces = {}
         with self._lock:  # the tables are the compositor's
             for face, image in textures.items():
-                sums = _table(image, self._tables[face])
+                sums = _table(image, self._tables[face], self._passes[face])
                 reflections, *background = self._passes[face]
                 faces[face] = _padded(self._F.shape, np.float32)
                 faces[face][:] = 0
@@ -318,13 +318,14 @@ class _Sums(NamedTuple):
 
     table: np.ndarray  # (entries, 3): the summed-area table, uint32 fixed point or float64
     step: float  # of the table's sums (1 for float64)
-    texels: np.ndarray  # (Ht * Wt, 3): the texture itself, for boxes of one texel
+    texels: np.ndarray  # (Ht * Wt, 3): the texture itself, for boxes of one texel (empty if none)
 
 
-def _table(image: np.ndarray, tables: _Tables) -> _Sums:
-    """A texture's summed-area table, the step of its sums, and its texels."""
+def _table(image: np.ndarray, tables: _Tables, passes: list[list[_Pass]]) -> _Sums:
+    """A texture's summed-area table, the step of its sums, and its texels if its passes read them."""
     image = np.asarray(image)
-    texels = summable(image).reshape(-1, 3)  # for boxes of one texel
+    reads = any(boxes.texel for boxes in itertools.chain(*passes))
+    texels = summable(image).reshape(-1, 3) if reads else np.zeros((0, 3), np.float32)
     if tables.fixed_point and (tables.levels >= FIXED_POINT_LEVELS or image.dtype.kind in "ui"):
         fixed = fixed_point_table(image, out=tables.array(np.uint32))
         if fixed is not None and (tables.levels >= FIXED_POINT_LEVELS or fixed[1] == 1.0):
@@ -402,7 +403,7 @@ class _Frame:
                     self.finished.notify_all()
 
     def _table(self, face: str) -> None:
-        self.tables[face] = _table(self.textures[face], self.compositor._tables[face])
+        self.tables[face] = _table(self.textures[face], self.compositor._tables[face], self.compositor._passes[face])
         self.ready[face].set()
 
     def _gather(self, i: int, face: str, band: int) -> None:
@@ -629,7 +630,8 @@ def _snapped_passes(rects: _Rects, shape: tuple[int, int], bands: np.ndarray) ->
     ht, wt = shape
     (r0, r1), (c0, c1) = texel_bounds(t, b, ht), texel_bounds(l, r, wt)
     single = (r1 - r0 == 1) & (c1 - c0 == 1)
-    return _texel_passes(rects, single, r0 * wt + c0, bands) + _passes(rects, shape, bands, [(_snapped_pass, ~single)])
+    others = _parts(rects, shape, bands, [(_snapped_pass, ~single)])
+    return _texel_passes(rects, single, r0 * wt + c0, bands) + others
 
 
 def _exact_passes(rects: _Rects, shape: tuple[int, int], bands: np.ndarray) -> list[_Pass]:
@@ -646,11 +648,11 @@ def _exact_passes(rects: _Rects, shape: tuple[int, int], bands: np.ndarray) -> l
     (_, _, x, x_last), (_, _, y, y_last) = _texel_span(l, r, wt), _texel_span(t, b, ht)
     single = (x_last == x) & (y_last == y)
     whole = ~single & _on_texel_edges(l, r, wt) & _on_texel_edges(t, b, ht)
-    parts = [(_snapped_pass, whole), (_fractional_pass, ~single & ~whole)]
-    return _texel_passes(rects, single, (y * wt + x).astype(np.int64), bands) + _passes(rects, shape, bands, parts)
+    others = _parts(rects, shape, bands, [(_snapped_pass, whole), (_fractional_pass, ~single & ~whole)])
+    return _texel_passes(rects, single, (y * wt + x).astype(np.int64), bands) + others
 
 
-def _passes(rects: _Rects, shape: tuple[int, int], bands: np.ndarray, parts) -> list[_Pass]:
+def _parts(rects: _Rects, shape: tuple[int, int], bands: np.ndarray, parts) -> list[_Pass]:
     """The records of each ``(build, chosen)`` part of the rectangles that chose any."""
     return [build(_subset(rects, chosen), shape, bands) for build, chosen in parts if chosen.any()]
 

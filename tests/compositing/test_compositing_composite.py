@@ -276,10 +276,10 @@ def test_a_job_that_fails_fails_the_frame_without_hanging_a_thread(monkeypatch) 
     compositor = Compositor(matte, shapes, threads=2)
     real = module._table
 
-    def broken(image, tables):
+    def broken(image, *args):
         if image is textures["left"]:
             raise MemoryError("no room for the table")
-        return real(image, tables)
+        return real(image, *args)
 
     monkeypatch.setattr(module, "_table", broken)
     with pytest.raises(MemoryError, match="no room"):
