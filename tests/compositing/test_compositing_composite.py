@@ -365,9 +365,12 @@ def test_integer_textures_composite_exactly_and_negative_ones_in_float64() -> No
     compositor = Compositor(matte, {f: (n, n) for f in FACES})
     want = brute_force(matte, textures)
     np.testing.assert_allclose(compositor(textures), want, rtol=1e-6, atol=0)  # float32 rounding only
-    # A negative texel: float64 tables, as accurate as ever.
-    signed = {f: image.astype(np.float32) - 128 for f, image in textures.items()}
-    np.testing.assert_allclose(compositor(signed), brute_force(matte, signed), rtol=1e-5, atol=1e-4)
+    # A negative texel: float64 tables, as accurate as ever; signed integers
+    # read as such where a box of one texel reads the texture itself.
+    for dtype in (np.float32, np.int16):
+        signed = {f: image.astype(dtype) - dtype(128) for f, image in textures.items()}
+        assert compositor._passes["left"][0][0].texel  # boxes of one texel among them
+        np.testing.assert_allclose(compositor(signed), brute_force(matte, signed), rtol=1e-5, atol=1e-4)
 
 
 @pytest.mark.parametrize("fractional", [True, False], ids=["fractional", "snapped"])
