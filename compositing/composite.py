@@ -765,25 +765,25 @@ def _run(out, sums: _Sums, boxes: _Pass, start, stop) -> None:
 def _gather_texels(out, texels, records, weights, start, stop):
     # out[pixel] += coefficient * texel, the three channels at once (_add_texel).
     row = np.uint64(weights.shape[1])
-    for k in range(start, stop):
-        _add_texel(out, texels, weights, records[k, 4], records[k, 0], np.uint64(k) * row + np.uint64(1))
+    for k in range(np.uint64(start), np.uint64(stop)):
+        _add_texel(out, texels, weights, records[k, 4], records[k, 0], k * row + np.uint64(1))
 
 
 @njit(cache=True, nogil=True)
 def _gather(out, table, records, weights, step, start, stop):
     # out[pixel] += weight * step * (the table's sum over the box), for the
     # boxes start <= k < stop, the three channels at once (_add_box).
-    # Unsigned indices, as numba checks signed ones for negative values: that
-    # check took a quarter of the time. Asking the cache for the corners of a
-    # box a few ahead took a sixth off.
-    columns = np.uint64(table.shape[1])
-    row = np.uint64(weights.shape[1])
-    for k in range(start, stop):
-        if k + PREFETCH_AHEAD < stop:
+    # Unsigned indices, boxes included, as numba checks signed ones for
+    # negative values: that check took a quarter of the time, and for the
+    # box index a sixth of the vector code's. Asking the cache for the
+    # corners of a box a few ahead took a sixth off.
+    row, ahead, end = np.uint64(weights.shape[1]), np.uint64(PREFETCH_AHEAD), np.uint64(stop)
+    for k in range(np.uint64(start), end):
+        if k + ahead < end:
             for corner in range(4):
-                _prefetch(table, np.uint64(records[k + PREFETCH_AHEAD, corner]) * columns)
+                _prefetch(table, np.uint64(records[k + ahead, corner]) * _CHANNELS)
         a, b, c, d, p = records[k, 0], records[k, 1], records[k, 2], records[k, 3], records[k, 7]
-        _add_box(out, table, weights, p, a, b, c, d, np.uint64(k) * row + np.uint64(4), step)
+        _add_box(out, table, weights, p, a, b, c, d, k * row + np.uint64(4), step)
 
 
 @njit(cache=True, nogil=True)
@@ -796,26 +796,26 @@ def _gather_fractional(out, table, records, weights, step, stride, start, stop):
     # for come from the records alone (a row past the last texel where its
     # weight is 0: a prefetch never faults), a tenth less time than decoding
     # the box ahead.
-    columns = np.uint64(table.shape[1])
-    row = np.uint64(weights.shape[1])
-    below = np.uint64(stride)
-    for k in range(start, stop):
-        if k + PREFETCH_AHEAD < stop:
-            ahead = k + PREFETCH_AHEAD
+    row, below, end = np.uint64(weights.shape[1]), np.uint64(stride), np.uint64(stop)
+    for k in range(np.uint64(start), end):
+        if k + np.uint64(PREFETCH_AHEAD) < end:
+            ahead = k + np.uint64(PREFETCH_AHEAD)
             first, across = np.uint64(records[ahead, 0]), np.uint64(records[ahead, 1])
             down = np.uint64(records[ahead, 2])
             for r in (first, first + below, first + down, first + down + below):  # its first and last columns
-                _prefetch(table, r * columns)
-                _prefetch(table, (r + across) * columns)
+                _prefetch(table, r * _CHANNELS)
+                _prefetch(table, (r + across) * _CHANNELS)
         p, a, y1, y2, y3, x2, x3, fx, lx, fy, ly = _fractional_box(records, weights, k, stride)
-        _add_fractional_box(
-            out, table, weights, p, a, y1, y2, y3, x2, x3, fx, lx, fy, ly, np.uint64(k) * row + np.uint64(8), step
-        )
+        _add_fractional_box(out, table, weights, p, a, y1, y2, y3, x2, x3, fx, lx, fy, ly, k * row + np.uint64(8), step)
 
 
 #: Boxes ahead whose table entries the gathers ask the cache for (2 to 4
 #: measured alike, 8 and 16 a third of the gain less).
 PREFETCH_AHEAD = 4
+
+#: Elements a table entry (the channels), as an unsigned constant: the
+#: table's flat index of entry ``e`` is ``_CHANNELS * e``.
+_CHANNELS = np.uint64(3)
 
 
 @intrinsic
