@@ -318,22 +318,10 @@ class GpuCompositor:
     def __call__(self, textures: Mapping[str, np.ndarray], *, terms: str = "all") -> np.ndarray:
         """Composite over one frame's textures and read the result back.
 
-        Parameters
-        ----------
-        textures : Mapping[str, ndarray (Ht, Wt, 3)]
-            As for :class:`~compositing.composite.Compositor`; sent to the GPU as float32.
-        terms : {"all", "base", "reflections"}, keyword-only
-            As for :meth:`render`.
-
-        Returns
-        -------
-        ndarray, shape (H, W, 3), float32
-            ``C`` of equation (1).
-
-        Raises
-        ------
-        UsageError
-            Naming the face, as for :class:`~compositing.composite.Compositor`.
+        ``textures`` are as for :class:`~compositing.composite.Compositor`
+        (sent to the GPU as float32), and so are the result, ``C`` of
+        equation (1) as (H, W, 3) float32, and the UsageError that names a
+        face; ``terms`` is as for :meth:`render`.
         """
         self.render(textures, terms=terms)
         h, w = self.matte.shape

@@ -323,9 +323,7 @@ def box_mean(
     h, w = sat.shape[0] - 1, sat.shape[1] - 1
     if np.any((r0 < 0) | (r1 <= r0) | (r1 > h) | (c0 < 0) | (c1 <= c0) | (c1 > w)):
         raise UsageError(f"box_mean needs non-empty boxes inside the {h} x {w} image")
-    total = sat[r1, c1] - sat[r0, c1] - sat[r1, c0] + sat[r0, c0]
-    area = ((r1 - r0) * (c1 - c0)).astype(np.float64)
-    return total / (area[..., None] if sat.ndim == 3 else area)
+    return _corner_mean(sat, lambda y, x: sat[y, x], r0, r1, c0, c1)
 
 
 def fractional_box_mean(
@@ -335,8 +333,8 @@ def fractional_box_mean(
 
     Parameters
     ----------
-    sat : ndarray, shape (Ht + 1, Wt + 1, C) or (Ht + 1, Wt + 1)
-        Table from :func:`summed_area_table` (float64).
+    sat : ndarray
+        As for :func:`box_mean` (float64).
     left, right, top, bottom : array_like of float, broadcastable to one shape ``S``
         Rectangles ``left <= x < right``, ``top <= y < bottom`` as fractions
         of the image, as a matte's ``A`` gives them; clipped to the image.
@@ -362,8 +360,13 @@ def fractional_box_mean(
     y0, y1 = _cell_extent(top, bottom, h)
     x0, x1 = _cell_extent(left, right, w)
     y0, y1, x0, x1 = np.broadcast_arrays(y0, y1, x0, x1)
-    total = _integral(sat, y1, x1) - _integral(sat, y0, x1) - _integral(sat, y1, x0) + _integral(sat, y0, x0)
-    area = (y1 - y0) * (x1 - x0)
+    return _corner_mean(sat, lambda y, x: _integral(sat, y, x), y0, y1, x0, x1)
+
+
+def _corner_mean(sat: np.ndarray, at, y0, y1, x0, x1) -> np.ndarray:
+    """The integral over ``[y0, y1) x [x0, x1)`` from ``at`` (the table at a corner) over the box's area."""
+    total = at(y1, x1) - at(y0, x1) - at(y1, x0) + at(y0, x0)
+    area = ((y1 - y0) * (x1 - x0)).astype(np.float64)
     return total / (area[..., None] if sat.ndim == 3 else area)
 
 
