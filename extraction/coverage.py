@@ -222,6 +222,64 @@ def unclipped_squares(ref: np.ndarray, obj: np.ndarray, *, where: np.ndarray | N
     return squares.mean(axis=0)
 
 
+#: A mean this close to a clip is taken as at it (:func:`censored_level`): prefix sums' rounding.
+AT_CLIP = 1e-9
+
+
+def clipped_mean(level: np.ndarray, sigma: float, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Mean of ``N(level, sigma^2)`` clipped to ``[lo, hi]`` (either may be infinite), elementwise."""
+    from scipy.special import ndtr
+
+    def beyond(gap: np.ndarray) -> np.ndarray:  # E[(X - c)+] where gap = (level - c) / sigma
+        gap = np.maximum(np.nan_to_num(gap, nan=-40.0, neginf=-40.0), -40.0)  # no clip: nothing beyond it
+        return sigma * (gap * ndtr(gap) + np.exp(-0.5 * gap * gap) / np.sqrt(2 * np.pi))
+
+    return level + beyond((lo - level) / sigma) - beyond((level - hi) / sigma)
+
+
+def censored_level(mean: np.ndarray, sigma: float, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """The level whose noise clipped to ``[lo, hi]`` has ``mean``: :func:`clipped_mean` inverted.
+
+    A clipped sensor holds the noise at its clip, so the mean of values
+    near a clip sits inside it by up to ``0.4 sigma`` (0.008 at a noise of
+    0.02 where the light is at the clip). Bisection on the monotone
+    :func:`clipped_mean`, no further beyond a clip than where
+    :data:`CLIPPED_MOST` of the values sit at it; a mean at the clip itself
+    (every value there) is kept.
+
+    Parameters
+    ----------
+    mean : (...) float
+        Means of clipped values, each over many values of one level.
+    sigma : float
+        The noise of one value, as if unclipped.
+    lo, hi : float or (...) float
+        The clips, broadcast against ``mean``; ``-inf``, ``inf`` where none.
+
+    Examples
+    --------
+    >>> round(float(censored_level(np.array(0.4 * 0.02), 0.02, 0.0, np.inf)), 4)  # a black at the clip
+    0.0
+    >>> round(float(censored_level(np.array(0.5), 0.02, 0.0, 1.0)), 6)
+    0.5
+    """
+    mean = np.asarray(mean, np.float64)
+    lo, hi = np.broadcast_to(lo, mean.shape), np.broadcast_to(hi, mean.shape)
+    if sigma <= 0:
+        return mean.copy()
+    # No further beyond a clip than where CLIPPED_MOST of the values would sit at it.
+    reach = -NormalDist().inv_cdf(1.0 - CLIPPED_MOST) * sigma
+    a = np.where(np.isfinite(lo), lo - reach, mean - 6 * sigma)
+    b = np.where(np.isfinite(hi), hi + reach, mean + 6 * sigma)
+    for _ in range(48):
+        mid = (a + b) / 2
+        below = clipped_mean(mid, sigma, lo, hi) < mean
+        a, b = np.where(below, mid, a), np.where(below, b, mid)
+    # Every value at the clip (a noiseless camera, or light far beyond it; to the rounding of sums of
+    # them) tells no level: the clip's own.
+    return np.where((mean <= lo + AT_CLIP) | (mean >= hi - AT_CLIP), mean, (a + b) / 2)
+
+
 def coverage_threshold(eps: float, noise: float) -> float:
     """The threshold :func:`covered` uses: ``eps``, raised above the noise where the camera is noisier."""
     return max(eps, NOISE_MARGIN * noise)

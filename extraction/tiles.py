@@ -29,6 +29,26 @@ defines ``F``) and the second leaves ``(C' - C) + (beta + R)(S - S')``,
 which is 0 wherever the channel is solved; the stripe photographs of each
 axis go to :func:`extraction.intervals.search`.
 
+References at the sensor's clip
+-------------------------------
+The solids' white and black, and each stripe channel's on and off, can sit
+right at the sensor's clip, which holds the noise there: their mean sits
+``0.4 sigma`` inside the clip (0.008 at a noise of 0.02), the gap
+``S - S'`` and the profiles' contrast come out 1.6% short and ``R`` that
+much too large. Before the solve (:func:`_unclipped`; the texture frame,
+whose profiles are the reference photographs), each profile value and, per
+channel, each solid whose tile shows at least
+:data:`~extraction.coverage.CLIPPED_SHARE` of its values at the clip (and
+at most :data:`~extraction.coverage.CLIPPED_MOST`) is
+replaced by the level whose clipped noise has its mean
+(:func:`extraction.coverage.censored_level`; one level a tile for a
+clipped solid: near a clip the light is within a few deviations of it
+wherever it is, and one clipped value does not tell its level). The noise
+is a residual's, as if unclipped. On the glass sphere at camera noise 0.02
+this is +0.3 dB, on the mirror +1.4, nothing lost at 0.002 (a clipped
+object photograph, fitted as censored by EM, measured worse: the faint
+reflections of the sidedrops carry too little above the clip).
+
 Giving each pixel no more model than it needs
 ---------------------------------------------
 Where ``|R| < r_min`` in every channel the face gets ``R = 0`` and no
@@ -98,11 +118,12 @@ rim that sees two regions, rough glass, a misregistered frame).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from extraction import gaussian
+from extraction.coverage import CLIPPED_MOST, CLIPPED_SHARE, censored_level
 from extraction.coefficients import backdrop_reflectance, color_ratio, foreground
 from extraction.intervals import AxisGrid, face_table, interval_error, interval_means, refine_fraction, search
 
@@ -266,6 +287,7 @@ def solve_tile(setup: FaceSetup, tile: PixelTile) -> TileResult:
     -------
     TileResult
     """
+    setup, tile = _unclipped(setup, tile)
     q, solved = color_ratio(tile.C, tile.C2, tile.S, tile.S2, guard=setup.guard)
     alpha, R, bounds, error = _search(setup, tile, q, solved)
     if setup.backdrop:
@@ -290,6 +312,63 @@ def solve_tile(setup: FaceSetup, tile: PixelTile) -> TileResult:
         gaussian=footprint,
         F=F.astype(np.float32) if setup.backdrop else None,
     )
+
+
+def _unclipped(setup: FaceSetup, tile: PixelTile) -> tuple[FaceSetup, PixelTile]:
+    """The references' levels where the sensor clipped them, as if it had not (module notes).
+
+    Only where the profiles are the reference photographs themselves (the
+    texture frame); a camera's stripe fractions are left as they are.
+    """
+    if tile.gain is not None:
+        return setup, tile
+    low, high, lo, hi = _clips(np.stack([tile.S, tile.S2], axis=1))
+    if not (np.isfinite(lo).any() or np.isfinite(hi).any()):
+        return setup, tile
+    sigma = np.sqrt(max(setup.variance, VARIANCE_FLOOR) / 2.0)  # one photograph's noise
+    solids = []
+    for k, S in enumerate((tile.S, tile.S2)):
+        share = np.mean(low[:, k] | high[:, k], axis=0)
+        at = (share >= CLIPPED_SHARE) & (share <= CLIPPED_MOST)  # beyond: nothing tells its level
+        level = censored_level(S.mean(axis=0, dtype=np.float64), sigma, lo, hi)
+        solids.append(np.where(at, level, S).astype(np.float32))
+    axes = []
+    for axis in setup.axes:
+        cells = censored_level(np.diff(axis.prefix, axis=0), sigma, np.tile(lo, axis.prefix.shape[1] // 3),
+                               np.tile(hi, axis.prefix.shape[1] // 3))
+        axes.append(replace(axis, prefix=np.concatenate([np.zeros((1, cells.shape[1])), np.cumsum(cells, axis=0)])))
+    return replace(setup, axes=tuple(axes)), replace(tile, S=solids[0], S2=solids[1])
+
+
+def _clips(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Which photographed values sit at the sensor's clip: per channel the least and greatest value,
+    where at least :data:`~extraction.coverage.CLIPPED_SHARE` of the values sit exactly there.
+
+    Parameters
+    ----------
+    raw : (P, K, 3) float
+        Photographs at a tile's pixels.
+
+    Returns
+    -------
+    low, high : (P, K, 3) bool
+        Values at the lower and at the upper clip.
+    lo, hi : (3,) float64
+        The clips (-inf, +inf in a channel with none).
+
+    Examples
+    --------
+    >>> raw = np.array([0.0, 0.0, 0.3, 0.7, 1.0] * 20).reshape(-1, 1, 1).repeat(3, axis=2)
+    >>> low, high, lo, hi = _clips(raw)
+    >>> int(low.sum()), int(high.sum()), lo.tolist(), hi.tolist()
+    (120, 60, [0.0, 0.0, 0.0], [1.0, 1.0, 1.0])
+    """
+    flat = raw.reshape(-1, raw.shape[-1])
+    lo, hi = flat.min(axis=0).astype(np.float64), flat.max(axis=0).astype(np.float64)
+    size = max(len(flat), 1)
+    lo = np.where(np.count_nonzero(flat == lo.astype(flat.dtype), axis=0) >= CLIPPED_SHARE * size, lo, -np.inf)
+    hi = np.where(np.count_nonzero(flat == hi.astype(flat.dtype), axis=0) >= CLIPPED_SHARE * size, hi, np.inf)
+    return raw <= lo, raw >= hi, lo, hi
 
 
 def _search(

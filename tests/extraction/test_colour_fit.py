@@ -41,3 +41,28 @@ def test_a_footprint_its_box_does_not_match_gets_r_with_less_noise_than_the_soli
     rms = float(np.sqrt(np.mean(error**2)))
     assert rms < 0.6 * solids, (rms, solids)
     assert abs(float(np.mean(error))) < 0.1 * solids  # and without the mismatch's bias
+
+
+def test_references_clipped_at_the_sensors_black_and_white_leave_r_unbiased():
+    # A sensor clips the solids' white at 1 and black at 0, and the stripes' channels too: the noise held at
+    # the clip moves their means 0.4 sigma inwards (0.008 at 0.02), and R from them is 1.6% too large.
+    rng = np.random.default_rng(3)
+    n, noise = 32, 0.02
+    alpha = np.zeros((n, n))
+    alpha[:, 12:] = 1.0  # a background on the left, where the noise is measured
+    F = rng.uniform(0.15, 0.3, (n, n, 3)) * alpha[..., None]  # the object's own photographs stay off the clip
+    R = rng.uniform(0.4, 0.6, (1, n, n, 3)) * alpha[..., None]
+    lo, width = rng.integers(0, n - 9, (n, n, 2)), rng.integers(2, 8, (n, n, 2))
+    A = np.stack([lo[..., 0], lo[..., 0] + width[..., 0], lo[..., 1], lo[..., 1] + width[..., 1]], -1)[None] / n
+    seq = PatternSequence(n)
+    (face,) = box_photos(seq, F, alpha, R, A * alpha[None, ..., None])
+
+    def sensor(photos):
+        return {k: np.clip(v + rng.normal(0, noise, v.shape), 0, 1).astype(np.float32) for k, v in photos.items()}
+
+    matte = extract_matte(seq, [FacePhotos("back", sensor(face.objects), sensor(face.references))])
+    inside = np.zeros((n, n), bool)
+    inside[:, 16:] = True  # clear of the silhouette's boundary band
+    error = (matte.R[0] - R[0])[inside]
+    assert abs(float(np.mean(error))) < 0.001  # 0.008 with the clipped means
+    assert abs(float(np.mean((matte.F - F)[inside]))) < 0.001  # -0.004
