@@ -25,6 +25,7 @@ each face's photographs arrive, and :func:`assemble` at the end;
 from __future__ import annotations
 
 import concurrent.futures
+import dataclasses
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -42,7 +43,7 @@ from extraction.intervals import axis_grid, prefix_sums
 from extraction.matte import BOX, GAUSSIAN, OPAQUE, UNEXPLAINED, EnvironmentMatte
 from extraction.patterns import FIRST_SOLID, SECOND_SOLID, PatternSequence
 from extraction.settings import ExtractionSettings
-from extraction.tiles import AxisSetup, FaceSetup, PixelTile, TileResult, solve_tile
+from extraction.tiles import AxisSetup, FaceSetup, PixelTile, TileResult, pin_to_black, solve_tile
 from extraction.windows import (
     BandStatistics, BandTask, FaceFrames, Frame, WindowTask, Whole, bands, pixel_tile, prepare_band, solve_window,
 )
@@ -196,6 +197,12 @@ class FaceSolution:
     F : (H*W, 3) float32 or None
         The backdrop's foreground colour from its solve (:mod:`.tiles`);
         None for a sidedrop, or to take equation (3) from the solids.
+    black : (H*W, 3) float32 or None
+        The backdrop's colour of every pixel with every monitor black
+        (:attr:`~extraction.tiles.TileResult.black`); None for a sidedrop.
+    sums : ((n,) int64, (n, 7, 3) float64) or None
+        A sidedrop's pixels with a colour fit and its sums, for
+        :func:`~extraction.tiles.pin_to_black` in :func:`assemble`.
     """
 
     name: str
@@ -208,6 +215,8 @@ class FaceSolution:
     unexplained: np.ndarray | None = None
     gaussian: np.ndarray | None = None
     F: np.ndarray | None = None
+    black: np.ndarray | None = None
+    sums: tuple[np.ndarray, np.ndarray] | None = None
 
 
 def prepare(
@@ -408,6 +417,8 @@ def _solution(
     unexplained = np.zeros(h * w, bool)
     gaussian = np.zeros(h * w, bool)
     F = np.zeros((h * w, 3), np.float32) if backdrop else None
+    black = np.zeros((h * w, 3), np.float32) if backdrop else None
+    fitted = []
     nx, ny = prep.cells
     scale = np.float64([nx, nx, ny, ny])
     for chunk, result in zip(prep.chunks, results):
@@ -420,6 +431,11 @@ def _solution(
         gaussian[chunk] = result.gaussian
         if backdrop and result.F is not None:
             F[chunk] = result.F
+        if result.black is not None:
+            black[chunk] = result.black
+        if result.sums is not None:
+            keep = np.flatnonzero(result.sums[:, 1].any(axis=1))
+            fitted.append((chunk[keep], result.sums[keep]))
     back = np.flatnonzero(prep.labels.ravel() == BACKGROUND)
     names = [p.name for p in prep.sequence]
     if backdrop and prep.empty is not None:
@@ -429,7 +445,8 @@ def _solution(
     else:  # piece by piece, each photograph read at those pixels only
         for piece in bands(back, RESIDUAL_PIXELS):
             residual[piece] = _empty_residual(lambda frames, name: frames[name].at(piece), face, prep.frames, backdrop, names)
-    return FaceSolution(face.name, alpha, R, A, residual, len(results), seconds, unexplained, gaussian, F)
+    sums = (np.concatenate([c for c, _ in fitted]), np.concatenate([v for _, v in fitted])) if fitted else None
+    return FaceSolution(face.name, alpha, R, A, residual, len(results), seconds, unexplained, gaussian, F, black, sums)
 
 
 def _empty_residual(
@@ -476,6 +493,7 @@ def assemble(prep: Preparation, solutions: Sequence[FaceSolution]) -> Environmen
             prep.backdrop.objects[FIRST_SOLID].reshape(-1, 3), refs[FIRST_SOLID].reshape(-1, 3), alpha, solutions[0].R
         )
     F[back] = 0.0
+    solutions = [solutions[0], *(_pinned(prep, solutions[0], s) for s in solutions[1:])]
     m = len(solutions)
     model = np.where(back, 0, np.where(np.any([s.A[:, 1] > s.A[:, 0] for s in solutions], axis=0), BOX, OPAQUE))
     footprint = None
@@ -509,6 +527,19 @@ def assemble(prep: Preparation, solutions: Sequence[FaceSolution]) -> Environmen
     if prep.colors is not None:
         matte.meta["stripe_fractions"] = prep.colors.tolist()
     return matte
+
+
+def _pinned(prep: Preparation, backdrop: FaceSolution, side: FaceSolution) -> FaceSolution:
+    """A sidedrop's solution with its ``R`` through the backdrop's all-black colour
+    (:func:`~extraction.tiles.pin_to_black`), where the idle monitors show the black solid."""
+    if side.sums is None or backdrop.black is None or np.any(np.asarray(prep.sequence.solid_colors[1]) != 0):
+        return side
+    rows, sums = side.sums
+    R, residual, unexplained = side.R.copy(), side.residual.copy(), side.unexplained.copy()
+    R[rows], residual[rows], unexplained[rows] = pin_to_black(
+        R[rows], sums, backdrop.black[rows], photos=len(prep.sequence), variance=prep.variance
+    )
+    return dataclasses.replace(side, R=R, residual=residual, unexplained=unexplained)
 
 
 def _stacked(arrays: list[np.ndarray]) -> np.ndarray:

@@ -264,6 +264,17 @@ class TileResult:
         centre (:mod:`extraction.gaussian`); else a box.
     F : (P, 3) float32 or None
         The backdrop's foreground colour (module notes); None for a sidedrop.
+    black : (P, 3) float64 or None
+        The backdrop's model of the photograph with every monitor black,
+        ``F + (1 - alpha + R) S'``; None for a sidedrop.
+    sums : (P, 7, 3) float64 or None
+        A sidedrop's colour fit, for :func:`pin_to_black` once the
+        backdrop's ``black`` is known, per channel: its three estimates of
+        ``R`` summed with their weights, the weights' sum, then over the
+        photographs the sums of ``y``, ``y^2``, ``y m``, ``m``, ``m^2``
+        (``y`` the photograph, ``m`` the texture's mean over the box less
+        the black solid's); all 0 where ``R`` is not fitted. None for the
+        backdrop.
     """
 
     alpha: np.ndarray
@@ -273,6 +284,8 @@ class TileResult:
     unexplained: np.ndarray
     gaussian: np.ndarray
     F: np.ndarray | None = None
+    black: np.ndarray | None = None
+    sums: np.ndarray | None = None
 
 
 def solve_tile(setup: FaceSetup, tile: PixelTile) -> TileResult:
@@ -301,17 +314,73 @@ def solve_tile(setup: FaceSetup, tile: PixelTile) -> TileResult:
     if setup.select:
         _select(setup, tile, q, solved, alpha, R, bounds, error)
         footprint &= bounds[:, 1] > bounds[:, 0]
-    F = _colour_fit(setup, tile, solved, alpha, R, bounds, error, footprint)
-    variance = max(setup.variance, VARIANCE_FLOOR)
+    F, sums = _colour_fit(setup, tile, solved, alpha, R, bounds, error, footprint)
     return TileResult(
         alpha=alpha.astype(np.float32),
         R=R.astype(np.float32),
         bounds=bounds,
         residual=(error / setup.photos).astype(np.float32),
-        unexplained=error / (3 * (setup.photos - 1)) > UNEXPLAINED * variance,
+        unexplained=_unexplained(error, setup.photos, setup.variance),
         gaussian=footprint,
         F=F.astype(np.float32) if setup.backdrop else None,
+        black=F + (1.0 - alpha[:, None] + R) * tile.S2 if setup.backdrop else None,
+        sums=None if setup.backdrop else sums,
     )
+
+
+def _unexplained(error: np.ndarray, photos: int, variance: float) -> np.ndarray:
+    """Where the squared error of a face's photographs is more than noise (module notes)."""
+    return error / (3 * (photos - 1)) > UNEXPLAINED * max(variance, VARIANCE_FLOOR)
+
+
+def pin_to_black(
+    R: np.ndarray, sums: np.ndarray, black: np.ndarray, *, photos: int, variance: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A sidedrop's ``R`` with a fourth estimate: its line through the backdrop's all-black colour.
+
+    A sidedrop's photographs are ``black + R (m - m')`` per channel, with
+    ``black`` the pixel's colour while every monitor is black (the other
+    monitors show black while a face shows its patterns) and ``m'`` the
+    black solid's level. The backdrop's fit gives ``black`` from all of its
+    photographs; the sidedrop's own line (:func:`_colour_fit`) spends its
+    photographs on it as well. Through that point the line has one
+    unknown, and its slope about twice the weight (module notes). It joins
+    the three estimates of the colour fit by its inverse variance, from
+    what its residual leaves (noise, and a ``black`` that misses).
+
+    Parameters
+    ----------
+    R : (n, 3) float
+        The sidedrop's coefficients from its tiles, kept where there is no fit.
+    sums : (n, 7, 3) float64
+        :attr:`TileResult.sums`.
+    black : (n, 3) float
+        :attr:`TileResult.black` of the backdrop at the same pixels.
+    photos : int
+        Photographs of the face.
+    variance : float
+        A residual's noise variance.
+
+    Returns
+    -------
+    R : (n, 3) float32
+    residual : (n,) float32
+        Mean squared error per photograph of the line of slope ``R`` through the photographs' means.
+    unexplained : (n,) bool
+    """
+    partial, weight, sy, syy, sym, sm, smm = (sums[:, k] for k in range(7))
+    f = np.asarray(black, np.float64)
+    fit = (weight > 0) & (smm > 1e-12)
+    across = sym - f * sm  # sum (y - black) m over the photographs
+    r_pin = across / np.where(fit, smm, 1.0)
+    square = syy - 2.0 * f * sy + photos * f * f  # sum (y - black)^2
+    w_pin = np.where(fit, smm, 1.0) * (photos - 1) / np.maximum(square - r_pin * across, 1e-300)
+    r = np.where(fit, (partial + w_pin * r_pin) / np.where(fit, weight + w_pin, 1.0), R)
+    # The residual of the line of that slope through the photographs' means (its best intercept: the
+    # sidedrop's own F is not kept), as the tile's was; a black that misses does not count in it.
+    spread_y, spread_ym, spread_m = syy - sy * sy / photos, sym - sy * sm / photos, smm - sm * sm / photos
+    error = np.sum(np.maximum(spread_y - 2.0 * r * spread_ym + r * r * spread_m, 0.0), axis=1)
+    return r.astype(np.float32), (error / photos).astype(np.float32), _unexplained(error, photos, variance)
 
 
 def _unclipped(setup: FaceSetup, tile: PixelTile) -> tuple[FaceSetup, PixelTile]:
@@ -470,18 +539,19 @@ def _colour_fit(
     bounds: np.ndarray,
     error: np.ndarray,
     skip: np.ndarray,
-) -> np.ndarray:
-    """``R`` (in place) and ``F`` (returned) from every photograph as well as the solids; see the module notes.
+) -> tuple[np.ndarray, np.ndarray]:
+    """``R`` (in place) and ``F`` from every photograph as well as the solids; see the module notes.
 
     Rows without a box, and ``skip`` (Gaussian footprints), keep their
-    ``R`` and equation (3).
+    ``R`` and equation (3). Also returns :attr:`TileResult.sums`, ``(P, 7, 3)``.
     """
     seen = alpha if setup.backdrop else np.ones(len(alpha))  # a sidedrop's F is the backdrop's: only R counts
     beta = 1.0 - seen
     F = foreground(tile.C, tile.S, seen, R)
     rows = np.flatnonzero((bounds[:, 1] > bounds[:, 0]) & ~skip)
+    sums = np.zeros((len(alpha), 7, 3))
     if len(rows) == 0:
-        return F
+        return F, sums
     b = beta[rows, None, None]
     ys = [(tile.C[rows] - b[:, 0] * tile.S[rows])[:, None], (tile.C2[rows] - b[:, 0] * tile.S2[rows])[:, None]]
     ms = [tile.S[rows][:, None].astype(np.float64), tile.S2[rows][:, None].astype(np.float64)]
@@ -508,13 +578,20 @@ def _colour_fit(
     w_flat = 1.0 / np.maximum(noise / 2.0 / np.maximum(spread_flat, 1e-12), left_flat)
     w_all = 1.0 / np.maximum(left, 1e-300)
     total = w_solid + w_flat + w_all
-    r = np.where(fit, (w_solid * R[rows] + w_flat * r_flat + w_all * r_all) / total, R[rows])
+    R_solid = R[rows]
+    r = np.where(fit, (w_solid * R_solid + w_flat * r_flat + w_all * r_all) / total, R[rows])
     f_solid = tile.C[rows] - b[:, 0] * tile.S[rows] - r * tile.S[rows]  # equation (3) with this r
     f = (w_solid * f_solid + w_flat * (y_flat - r * m_flat) + w_all * (y_all - r * m_all)) / total
     R[rows] = r
     F[rows] = np.where(fit, f, F[rows])
     error[rows] = np.sum((y - F[rows][:, None] - R[rows][:, None] * m) ** 2, axis=(1, 2))
-    return F
+    # The line through the all-black colour runs in the black solid's units: m - m' (pin_to_black).
+    above = m - m[:, 1:2]
+    sums[rows] = np.stack([
+        np.where(fit, w_solid * R_solid + w_flat * r_flat + w_all * r_all, 0.0), np.where(fit, total, 0.0),
+        y.sum(axis=1), (y * y).sum(axis=1), (y * above).sum(axis=1), above.sum(axis=1), (above * above).sum(axis=1),
+    ], axis=1)
+    return F, sums
 
 
 def _line(
