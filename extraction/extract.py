@@ -43,7 +43,7 @@ from extraction.intervals import axis_grid, prefix_sums
 from extraction.matte import BOX, GAUSSIAN, OPAQUE, UNEXPLAINED, EnvironmentMatte
 from extraction.patterns import FIRST_SOLID, SECOND_SOLID, PatternSequence
 from extraction.settings import ExtractionSettings
-from extraction.tiles import AxisSetup, FaceSetup, PixelTile, TileResult, pin_to_black, solve_tile
+from extraction.tiles import AxisSetup, FaceSetup, PixelTile, TileResult, box_penalty, pin_to_black, solve_tile
 from extraction.windows import (
     BandStatistics, BandTask, FaceFrames, Frame, WindowTask, Whole, bands, pixel_tile, prepare_band, solve_window,
 )
@@ -171,6 +171,7 @@ class Preparation:
         return FaceSetup(
             axes=self.axes, backdrop=backdrop, alphas=self.alphas, guard=s.guard, r_min=s.r_min,
             photos=len(self.sequence), subtexel=s.subtexel, variance=self.variance, select=s.select,
+            pin=not backdrop and not s.gaussian and not np.any(np.asarray(self.sequence.solid_colors[1])),
         )
 
 
@@ -434,7 +435,7 @@ def _solution(
         if result.black is not None:
             black[chunk] = result.black
         if result.sums is not None:
-            keep = np.flatnonzero(result.sums[:, 1].any(axis=1))
+            keep = np.flatnonzero(result.sums.any(axis=(1, 2)))  # the pixels with a box
             fitted.append((chunk[keep], result.sums[keep]))
     back = np.flatnonzero(prep.labels.ravel() == BACKGROUND)
     names = [p.name for p in prep.sequence]
@@ -530,16 +531,21 @@ def assemble(prep: Preparation, solutions: Sequence[FaceSolution]) -> Environmen
 
 
 def _pinned(prep: Preparation, backdrop: FaceSolution, side: FaceSolution) -> FaceSolution:
-    """A sidedrop's solution with its ``R`` through the backdrop's all-black colour
-    (:func:`~extraction.tiles.pin_to_black`), where the idle monitors show the black solid."""
-    if side.sums is None or backdrop.black is None or np.any(np.asarray(prep.sequence.solid_colors[1]) != 0):
+    """A sidedrop's solution with its ``R`` through the backdrop's all-black colour, and its boxes
+    judged there (:func:`~extraction.tiles.pin_to_black`; :attr:`~extraction.tiles.FaceSetup.pin`)."""
+    if side.sums is None:
         return side
+    if backdrop.black is None:
+        raise ExtractionError(f"sidedrop {side.name!r} needs the backdrop's all-black colour; solve the backdrop again")
     rows, sums = side.sums
-    R, residual, unexplained = side.R.copy(), side.residual.copy(), side.unexplained.copy()
-    R[rows], residual[rows], unexplained[rows] = pin_to_black(
-        R[rows], sums, backdrop.black[rows], photos=len(prep.sequence), variance=prep.variance
+    R, A, residual, unexplained = side.R.copy(), side.A.copy(), side.residual.copy(), side.unexplained.copy()
+    photos = len(prep.sequence)
+    penalty = box_penalty(prep.cells, 3 * (photos - 1)) if prep.settings.select else None
+    R[rows], residual[rows], unexplained[rows], keep = pin_to_black(
+        R[rows], sums, backdrop.black[rows], photos=photos, variance=prep.variance, penalty=penalty
     )
-    return dataclasses.replace(side, R=R, residual=residual, unexplained=unexplained)
+    A[rows[~keep]] = 0.0
+    return dataclasses.replace(side, R=R, A=A, residual=residual, unexplained=unexplained)
 
 
 def _stacked(arrays: list[np.ndarray]) -> np.ndarray:

@@ -114,6 +114,28 @@ the boundary the ``alpha`` that fits the two solids with ``R = 0``
 best model still leaves a mean squared residual above :data:`UNEXPLAINED`
 times the noise's is flagged: no model of this extraction explains it (a
 rim that sees two regions, rough glass, a misregistered frame).
+
+A sidedrop through the backdrop's black
+---------------------------------------
+While a face shows its patterns the other monitors are black, so a
+sidedrop's photographs are ``black + R (m - m')`` per channel, ``black``
+the pixel's colour with every monitor black and ``m'`` the black solid's
+level: the photograph the backdrop's fit models as ``F + (1 - alpha + R) S'``
+from all of its photographs (:attr:`TileResult.black`). Through that
+point a sidedrop's line has one unknown, where its own colour fit spends
+its photographs on the intercept as well; where the idle monitors show the
+black solid (:attr:`FaceSetup.pin`), :func:`extraction.extract.assemble`
+adds that line as a fourth estimate (:func:`pin_to_black`, from the sums
+the tiles return). Its ``R`` is also what judges a sidedrop's box, in
+place of :func:`_select`'s ``R`` from the two solids: the box stays where
+the ``chi^2`` of ``R`` through ``black`` against its own noise pays for it,
+:func:`box_penalty` (``ln n`` for each of ``R``'s numbers, and for each
+axis ``2 ln N``, the chi-square that noise alone gains as the best of the
+``N`` intervals the search tries: a sidedrop's faint reflections are
+where noise invents boxes). At camera noise 0.02 (64 x 64) this takes the
+glass sphere from 35.3 to 36.1 dB over the smooth backgrounds, the
+magnifier from 35.7 to 37.7, the mirror from 35.2 to 36.4; at 0.002
+nothing moves by more than 0.1 dB but the mirror (+0.3).
 """
 
 from __future__ import annotations
@@ -134,6 +156,8 @@ TIE = 1e-9
 MARGIN = 4.0
 #: Parameters of the box model of one face: ``R`` (3) and four sides.
 BOX_PARAMETERS = 7
+#: Of them, the colour's, fitted as numbers (:func:`box_penalty`).
+BOX_COLOURS = 3
 #: A face is unexplained where its mean squared residual exceeds this many
 #: times a residual's noise variance (measured as if unclipped,
 #: :func:`extraction.coverage.residual_variance`): the mean of 27 squared
@@ -191,6 +215,10 @@ class FaceSetup:
         (:func:`extraction.coverage.residual_variance`).
     select : bool
         Drop rectangles that do not pay for their parameters (module notes).
+    pin : bool
+        A sidedrop whose idle monitors show its black solid: its colour
+        fit's sums go to :func:`pin_to_black`, which also judges its boxes
+        where ``select`` (the tile keeps every one).
     """
 
     axes: tuple[AxisSetup, AxisSetup]
@@ -202,6 +230,7 @@ class FaceSetup:
     subtexel: int = 0
     variance: float = 0.0
     select: bool = False
+    pin: bool = False
 
 
 @dataclass(frozen=True)
@@ -311,7 +340,7 @@ def solve_tile(setup: FaceSetup, tile: PixelTile) -> TileResult:
     footprint = np.zeros(len(q), bool)  # True: a Gaussian footprint
     if setup.axes[0].blurred is not None:
         footprint = _gaussian_sides(setup, tile, alpha, R, bounds, error)
-    if setup.select:
+    if setup.select and not setup.pin:
         _select(setup, tile, q, solved, alpha, R, bounds, error)
         footprint &= bounds[:, 1] > bounds[:, 0]
     F, sums = _colour_fit(setup, tile, solved, alpha, R, bounds, error, footprint)
@@ -324,7 +353,7 @@ def solve_tile(setup: FaceSetup, tile: PixelTile) -> TileResult:
         gaussian=footprint,
         F=F.astype(np.float32) if setup.backdrop else None,
         black=F + (1.0 - alpha[:, None] + R) * tile.S2 if setup.backdrop else None,
-        sums=None if setup.backdrop else sums,
+        sums=sums if setup.pin else None,
     )
 
 
@@ -334,8 +363,8 @@ def _unexplained(error: np.ndarray, photos: int, variance: float) -> np.ndarray:
 
 
 def pin_to_black(
-    R: np.ndarray, sums: np.ndarray, black: np.ndarray, *, photos: int, variance: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    R: np.ndarray, sums: np.ndarray, black: np.ndarray, *, photos: int, variance: float, penalty: float | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """A sidedrop's ``R`` with a fourth estimate: its line through the backdrop's all-black colour.
 
     A sidedrop's photographs are ``black + R (m - m')`` per channel, with
@@ -346,7 +375,11 @@ def pin_to_black(
     photographs on it as well. Through that point the line has one
     unknown, and its slope about twice the weight (module notes). It joins
     the three estimates of the colour fit by its inverse variance, from
-    what its residual leaves (noise, and a ``black`` that misses).
+    what its residual leaves (noise, and a ``black`` that misses). The box
+    is then kept where that line's slope, against its own noise
+    (``chi^2`` of ``R`` through ``black``), pays for the box
+    (``penalty``): this judges a sidedrop's faint reflections instead of
+    :func:`_select`'s ``R`` from the two solids alone (module notes).
 
     Parameters
     ----------
@@ -360,6 +393,8 @@ def pin_to_black(
         Photographs of the face.
     variance : float
         A residual's noise variance.
+    penalty : float or None
+        What a box costs (:func:`box_penalty`); None keeps every box.
 
     Returns
     -------
@@ -367,6 +402,8 @@ def pin_to_black(
     residual : (n,) float32
         Mean squared error per photograph of the line of slope ``R`` through the photographs' means.
     unexplained : (n,) bool
+    keep : (n,) bool
+        False where the box no longer pays for itself: ``R`` is 0 there, and the rectangle is to go.
     """
     partial, weight, sy, syy, sym, sm, smm = (sums[:, k] for k in range(7))
     f = np.asarray(black, np.float64)
@@ -379,8 +416,12 @@ def pin_to_black(
     # The residual of the line of that slope through the photographs' means (its best intercept: the
     # sidedrop's own F is not kept), as the tile's was; a black that misses does not count in it.
     spread_y, spread_ym, spread_m = syy - sy * sy / photos, sym - sy * sm / photos, smm - sm * sm / photos
+    # Where the box is judged here (module notes): R through black against its noise, by what the box costs.
+    chi = np.sum(np.where(fit, r_pin * r_pin * w_pin, 0.0), axis=1)
+    keep = np.ones(len(r), bool) if penalty is None else chi > penalty
+    r[~keep] = 0.0
     error = np.sum(np.maximum(spread_y - 2.0 * r * spread_ym + r * r * spread_m, 0.0), axis=1)
-    return r.astype(np.float32), (error / photos).astype(np.float32), _unexplained(error, photos, variance)
+    return r.astype(np.float32), (error / photos).astype(np.float32), _unexplained(error, photos, variance), keep
 
 
 def _unclipped(setup: FaceSetup, tile: PixelTile) -> tuple[FaceSetup, PixelTile]:
@@ -675,6 +716,22 @@ def _select(
     drop = e / variance <= error[rows] / variance + BOX_PARAMETERS * np.log(n)
     take = rows[drop]
     alpha[take], R[take], bounds[take], error[take] = a[drop], 0.0, 0.0, e[drop]
+
+
+def box_penalty(cells: tuple[int, int], values: int) -> float:
+    """What a sidedrop's box costs in :func:`pin_to_black`, in squared residuals over their noise variance.
+
+    ``R`` is three numbers fitted to ``values`` values, ``ln values`` each
+    (BIC). The sides are no numbers fitted but the best of every interval
+    the search tries: noise alone lowers the best one's error by about
+    ``2 ln N`` for ``N`` intervals (the greatest of ``N`` chi-square
+    values), so each axis costs that, the length of the interval's name
+    (MDL).
+
+    >>> round(float(box_penalty((64, 64), 39)), 1)  # against 7 ln 39 = 25.6 for seven numbers fitted
+    41.6
+    """
+    return BOX_COLOURS * np.log(values) + sum(2.0 * np.log(n * (n + 1) / 2.0) for n in cells)
 
 
 def _fold_own_cells(
