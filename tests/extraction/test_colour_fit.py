@@ -66,3 +66,56 @@ def test_references_clipped_at_the_sensors_black_and_white_leave_r_unbiased():
     error = (matte.R[0] - R[0])[inside]
     assert abs(float(np.mean(error))) < 0.001  # 0.008 with the clipped means
     assert abs(float(np.mean((matte.F - F)[inside]))) < 0.001  # -0.004
+
+
+def test_a_faint_sidedrop_reflection_is_kept_and_noise_invents_fewer_through_the_backdrops_black():
+    # The sidedrop's line through the backdrop's all-black colour has one unknown: R with less noise, and
+    # boxes judged by that R against what the search's choice of interval costs.
+    rng = np.random.default_rng(11)
+    n, noise = 32, 0.02
+    alpha = np.zeros((n, n))
+    alpha[:, 8:] = 1.0
+    F = rng.uniform(0.1, 0.2, (n, n, 3)) * alpha[..., None]
+    R = np.zeros((2, n, n, 3))
+    R[0] = rng.uniform(0.5, 0.8, (n, n, 3)) * alpha[..., None]
+    seen = np.zeros((n, n), bool)
+    seen[::2, 8:] = True  # a faint reflection of the sidedrop in every other row
+    R[1][seen] = 0.08
+    lo, width = rng.integers(0, n - 9, (2, n, n, 2)), rng.integers(2, 8, (2, n, n, 2))
+    A = np.stack([lo[..., 0], lo[..., 0] + width[..., 0], lo[..., 1], lo[..., 1] + width[..., 1]], -1) / n
+    A *= (R.max(axis=-1) > 0)[..., None]
+    seq = PatternSequence(n)
+
+    def sensor(photos):
+        if photos is None:
+            return None
+        return {k: np.clip(v + rng.normal(0, noise, v.shape), 0, 1).astype(np.float32) for k, v in photos.items()}
+
+    faces = box_photos(seq, F, alpha, R, A, faces=("back", "left"))
+    matte = extract_matte(seq, [FacePhotos(f.name, sensor(f.objects), sensor(f.references)) for f in faces])
+    box = matte.A[1, ..., 1] > matte.A[1, ..., 0]
+    inside = np.zeros((n, n), bool)
+    inside[:, 10:] = True  # clear of the boundary band
+    assert np.mean(box[seen & inside]) > 0.95
+    assert np.mean(box[~seen & inside]) < 0.12  # 0.18 with the boxes judged by R from the solids
+    error = (matte.R[1] - R[1])[seen & inside & box]
+    # The solids alone: (C - C') / (S - S'), noise sigma sqrt 2 over a gap of 1.
+    assert float(np.sqrt(np.mean(error**2))) < 0.6 * noise * np.sqrt(2)  # 0.70 of it through the sidedrop's own line
+
+
+def test_pin_to_black_recovers_r_through_an_exact_black_and_drops_what_does_not_pay():
+    from extraction.tiles import pin_to_black
+
+    m = np.array([1.0, 0.0, 1, 0, 1, 1, 0, 0, 1, 0])[None, :, None].repeat(3, axis=2)  # the texture over the box
+    black, R = np.full((2, 3), 0.1), np.array([[0.3, 0.2, 0.1], [0.0, 0.0, 0.0]])
+    y = black[:, None] + R[:, None] * m
+    k = m.shape[1]
+    weight = np.ones((2, 3))
+    sums = np.stack([0.5 * weight, weight, y.sum(1), (y * y).sum(1), (y * m).sum(1), m.sum(1).repeat(2, 0),
+                     (m * m).sum(1).repeat(2, 0)], axis=1)  # the colour fit's own estimate: 0.5, weight 1
+    r, residual, unexplained, keep = pin_to_black(
+        np.zeros((2, 3)), sums, black, photos=k, variance=1e-4, penalty=10.0
+    )
+    np.testing.assert_allclose(r[0], R[0], atol=1e-6)  # the exact line outweighs the fit's estimate
+    assert keep.tolist() == [True, False] and np.all(r[1] == 0)
+    assert residual.max() < 1e-10 and not unexplained.any()
