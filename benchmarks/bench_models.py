@@ -4,7 +4,7 @@ Run from the repository root::
 
     python benchmarks/bench_models.py            # 512 x 512 timing, every scene at 64, curves at 64
     python benchmarks/bench_models.py --quick    # 128 x 128 timing, three scenes at 64: a smoke check
-    python benchmarks/bench_models.py --noise-loss glass-sphere   # where the noise sweep's loss sits (section 4)
+    python benchmarks/bench_models.py --noise-loss glass-sphere   # the noise sweep's loss and where it sits (section 4)
 
 The models (:mod:`extraction.tiles`):
 
@@ -29,8 +29,10 @@ The models (:mod:`extraction.tiles`):
    model at the default camera noise and, for ``selection``, per camera
    noise, on the sweep scenes; drawn as ``models_vs_time.png`` (matplotlib)
    with a CSV and JSON of every point, in the output directory.
-4. **Where the noise costs** (``--noise-loss SCENE``, alone): the matte of
-   the noisiest photographs with members taken from the quietest one's
+4. **Where the noise costs** (``--noise-loss SCENE``, alone): the dB that
+   ``selection`` loses from the quietest camera to the noisiest (the
+   issue's noise sweep: at most 3 dB on the glass sphere), then the matte
+   of the noisiest photographs with members taken from the quietest one's
    (:func:`noise_loss`).
 """
 
@@ -218,7 +220,7 @@ def noise_loss(scene: str, resolution: int) -> str:
     parts = regions(rig)
     envs = {name: env for name, env in environments(rig.faces, rig.texture_resolution).items() if name in SMOOTH}
     truths = {name: truth(rig, env) for name, env in envs.items()}
-    rows = []
+    rows, dbs = [], []
     swaps = (
         (), ("alpha",), ("F",), ("R",), ("A",), ("F", "R"), ("F", "R", "A"), ("alpha", "F", "R"), ("alpha", "F", "R", "A"),
     )  # fmt: skip
@@ -229,9 +231,15 @@ def noise_loss(scene: str, resolution: int) -> str:
         error = sum(np.sum((render(matte, finer(env)) - truths[name]) ** 2, axis=-1) for name, env in envs.items())
         shares = " / ".join(f"{float(error[m].sum()) / len(envs):.3f}" for m in parts.values())
         db = np.mean([s.matte_db for s in scores if s.background in SMOOTH])
+        dbs.append(db)
         rows.append(f"| {', '.join(swap) or 'none'} | {db:.2f} | {shares} |")
     head = f"| members from noise {NOISES[0]} | smooth (dB) | squared error: silhouette / rims / interior |"
-    return "\n".join([head, "|---|---|---|", *rows])
+    noisy_db, quiet_db = dbs[0], dbs[-1]  # no member swapped, and all of them: the quietest matte itself
+    loss = (
+        f"selection over the smooth backgrounds: {quiet_db:.2f} dB at noise {NOISES[0]}, "
+        f"{noisy_db:.2f} dB at {NOISES[-1]}: {quiet_db - noisy_db:.2f} dB lost\n\n"
+    )
+    return loss + "\n".join([head, "|---|---|---|", *rows])
 
 
 def main(argv: Sequence[str] | None = None) -> int:
