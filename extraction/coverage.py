@@ -226,24 +226,27 @@ def unclipped_squares(ref: np.ndarray, obj: np.ndarray, *, where: np.ndarray | N
 AT_CLIP = 1e-9
 
 
-def clipped_mean(level: np.ndarray, sigma: float, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Mean of ``N(level, sigma^2)`` clipped to ``[lo, hi]`` (either may be infinite), elementwise."""
-    from scipy.special import ndtr
+def _censored_table() -> tuple[np.ndarray, np.ndarray]:
+    """``g(z) = z Phi(z) + phi(z)``, the mean of a unit normal of mean ``z`` clipped below at 0, on a grid
+    of ``z`` from where :data:`CLIPPED_MOST` of it sits at the clip to where the clip no longer counts."""
+    unit = NormalDist()
+    z = np.linspace(unit.inv_cdf(1.0 - CLIPPED_MOST), 8.0, 2048)
+    g = np.array([x * unit.cdf(x) + unit.pdf(x) for x in z])
+    return g, z
 
-    def beyond(gap: np.ndarray) -> np.ndarray:  # E[(X - c)+] where gap = (level - c) / sigma
-        gap = np.maximum(np.nan_to_num(gap, nan=-40.0, neginf=-40.0), -40.0)  # no clip: nothing beyond it
-        return sigma * (gap * ndtr(gap) + np.exp(-0.5 * gap * gap) / np.sqrt(2 * np.pi))
 
-    return level + beyond((lo - level) / sigma) - beyond((level - hi) / sigma)
+_CENSORED = _censored_table()
 
 
 def censored_level(mean: np.ndarray, sigma: float, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """The level whose noise clipped to ``[lo, hi]`` has ``mean``: :func:`clipped_mean` inverted.
+    """The level whose noise clipped to ``[lo, hi]`` has ``mean``, elementwise.
 
     A clipped sensor holds the noise at its clip, so the mean of values
     near a clip sits inside it by up to ``0.4 sigma`` (0.008 at a noise of
-    0.02 where the light is at the clip). Bisection on the monotone
-    :func:`clipped_mean`, no further beyond a clip than where
+    0.02 where the light is at the clip). Per value the nearer clip
+    counts (the clips lie many deviations apart): the mean, in deviations
+    inside it, is ``g`` of the level's (:func:`_censored_table`), inverted
+    by interpolation; no further beyond a clip than where
     :data:`CLIPPED_MOST` of the values sit at it; a mean at the clip itself
     (every value there) is kept.
 
@@ -260,6 +263,8 @@ def censored_level(mean: np.ndarray, sigma: float, lo: np.ndarray, hi: np.ndarra
     --------
     >>> round(float(censored_level(np.array(0.4 * 0.02), 0.02, 0.0, np.inf)), 4)  # a black at the clip
     0.0
+    >>> round(float(censored_level(np.array(1 - 0.4 * 0.02), 0.02, 0.0, 1.0)), 4)  # a white at the clip
+    1.0
     >>> round(float(censored_level(np.array(0.5), 0.02, 0.0, 1.0)), 6)
     0.5
     """
@@ -267,17 +272,14 @@ def censored_level(mean: np.ndarray, sigma: float, lo: np.ndarray, hi: np.ndarra
     lo, hi = np.broadcast_to(lo, mean.shape), np.broadcast_to(hi, mean.shape)
     if sigma <= 0:
         return mean.copy()
-    # No further beyond a clip than where CLIPPED_MOST of the values would sit at it.
-    reach = -NormalDist().inv_cdf(1.0 - CLIPPED_MOST) * sigma
-    a = np.where(np.isfinite(lo), lo - reach, mean - 6 * sigma)
-    b = np.where(np.isfinite(hi), hi + reach, mean + 6 * sigma)
-    for _ in range(48):
-        mid = (a + b) / 2
-        below = clipped_mean(mid, sigma, lo, hi) < mean
-        a, b = np.where(below, mid, a), np.where(below, b, mid)
+    low = mean - lo <= hi - mean
+    inside = np.where(low, mean - lo, hi - mean) / sigma  # deviations from the nearer clip, inwards
+    g, z = _CENSORED
+    depth = np.where(inside >= g[-1], inside, np.interp(np.nan_to_num(inside, posinf=g[-1]), g, z))
+    level = np.where(low, lo + depth * sigma, hi - depth * sigma)
     # Every value at the clip (a noiseless camera, or light far beyond it; to the rounding of sums of
-    # them) tells no level: the clip's own.
-    return np.where((mean <= lo + AT_CLIP) | (mean >= hi - AT_CLIP), mean, (a + b) / 2)
+    # them) tells no level: the clip's own. Far from both clips (none: infinite) the mean is the level.
+    return np.where((inside <= AT_CLIP / sigma) | ~np.isfinite(inside), mean, level)
 
 
 def coverage_threshold(eps: float, noise: float) -> float:
