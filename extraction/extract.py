@@ -473,6 +473,10 @@ def _empty_residual(
 def assemble(prep: Preparation, solutions: Sequence[FaceSolution]) -> EnvironmentMatte:
     """The matte from the solved faces, the backdrop first; ``F`` by equation (3) (stage 4).
 
+    Sidedrops solved with :attr:`~extraction.tiles.FaceSetup.pin` get their
+    ``R`` through the backdrop's all-black colour, and their boxes judged
+    there (:func:`~extraction.tiles.pin_to_black`).
+
     Raises
     ------
     ExtractionError
