@@ -7,6 +7,12 @@ from extraction.patterns import PatternSequence
 from extraction.synthetic import box_photos
 
 
+def _rectangles(rng, n, faces):
+    """Per face and pixel a rectangle 2 to 7 texels a side, ``(faces, n, n, 4)`` in texture fractions."""
+    lo, width = rng.integers(0, n - 9, (faces, n, n, 2)), rng.integers(2, 8, (faces, n, n, 2))
+    return np.stack([lo[..., 0], lo[..., 0] + width[..., 0], lo[..., 1], lo[..., 1] + width[..., 1]], -1) / n
+
+
 def _blurred_footprint_photos(rng, n, noise):
     """Photographs of footprints that are two boxes of half weight, one a texel right of the other.
 
@@ -15,9 +21,7 @@ def _blurred_footprint_photos(rng, n, noise):
     """
     F = rng.uniform(0, 0.3, (n, n, 3))
     R = rng.uniform(0.4, 0.9, (1, n, n, 3))
-    lo = rng.integers(0, n - 9, (n, n, 2))
-    width = rng.integers(2, 8, (n, n, 2))
-    A = np.stack([lo[..., 0], lo[..., 0] + width[..., 0], lo[..., 1], lo[..., 1] + width[..., 1]], -1)[None] / n
+    A = _rectangles(rng, n, 1)
     seq = PatternSequence(n)
     shifted = A + np.array([1, 1, 0, 0]) / n
     halves = [box_photos(seq, F / 2, np.ones((n, n)), R / 2, a)[0] for a in (A, shifted)]
@@ -52,8 +56,7 @@ def test_references_clipped_at_the_sensors_black_and_white_leave_r_unbiased():
     alpha[:, 12:] = 1.0  # a background on the left, where the noise is measured
     F = rng.uniform(0.15, 0.3, (n, n, 3)) * alpha[..., None]  # the object's own photographs stay off the clip
     R = rng.uniform(0.4, 0.6, (1, n, n, 3)) * alpha[..., None]
-    lo, width = rng.integers(0, n - 9, (n, n, 2)), rng.integers(2, 8, (n, n, 2))
-    A = np.stack([lo[..., 0], lo[..., 0] + width[..., 0], lo[..., 1], lo[..., 1] + width[..., 1]], -1)[None] / n
+    A = _rectangles(rng, n, 1)
     seq = PatternSequence(n)
     (face,) = box_photos(seq, F, alpha, R, A * alpha[None, ..., None])
 
@@ -81,9 +84,7 @@ def test_a_faint_sidedrop_reflection_is_kept_and_noise_invents_fewer_through_the
     seen = np.zeros((n, n), bool)
     seen[::2, 8:] = True  # a faint reflection of the sidedrop in every other row
     R[1][seen] = 0.08
-    lo, width = rng.integers(0, n - 9, (2, n, n, 2)), rng.integers(2, 8, (2, n, n, 2))
-    A = np.stack([lo[..., 0], lo[..., 0] + width[..., 0], lo[..., 1], lo[..., 1] + width[..., 1]], -1) / n
-    A *= (R.max(axis=-1) > 0)[..., None]
+    A = _rectangles(rng, n, 2) * (R.max(axis=-1) > 0)[..., None]
     seq = PatternSequence(n)
 
     def sensor(photos):
