@@ -150,7 +150,7 @@ def run_one(session_dir: str, executor: str, workers: int, tile_pixels: int, in_
         if in_memory:
             faces = face_photos(session)
             matte = extract_matte(
-                session.sequence, faces, settings, frame=camera_frame(session, faces[0]), executor=pool
+                session.sequence, faces, settings, frame=camera_frame(session), executor=pool
             )
         else:
             matte = extract_session(session, settings, executor=pool)

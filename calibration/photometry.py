@@ -186,3 +186,107 @@ def flat_field(image: np.ndarray, white: np.ndarray, black: np.ndarray, *, guard
     gap = np.asarray(white, np.float32) - np.asarray(black, np.float32)
     gain = np.where(gap >= guard, gap, np.float32(1.0))
     return (np.asarray(image, np.float32) / gain).astype(np.float32)
+
+
+#: Standard deviation, in camera pixels, of the Gaussian window over which
+#: :func:`smooth_solid` fits each pixel's quadratic.
+SMOOTHING = 4.0
+#: A pixel further than this many noise deviations from its neighbourhood's
+#: median sees an edge (of the monitor, of the room) and is not smoothed.
+EDGE = 4.0
+#: The powers ``(a, b)`` of ``row**a * col**b`` of a quadratic in the pixel's offsets.
+_QUADRATIC = ((0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2))
+
+
+def smooth_solid(image: np.ndarray, seen: np.ndarray, *, sigma: float = SMOOTHING) -> np.ndarray:
+    """A photograph of a solid backdrop with its noise smoothed out where the backdrop is even.
+
+    A reference photograph of a solid (the backdrop's white or black) is a
+    smooth field: the monitor's light through the camera's vignetting. Its
+    pixels' noise is inherited by every value a flat field divides by it;
+    a quadratic fitted to each pixel's neighbourhood (weighted by a
+    Gaussian of ``sigma`` pixels, over pixels that see the backdrop evenly)
+    removes it. A quadratic, not a mean or a plane, leaves the vignetting's
+    gradient and curvature unbiased, up to the backdrop's edge. A pixel
+    further than :data:`EDGE` noise deviations from the median of its
+    5 x 5 neighbourhood sees an edge (the monitor's, the room's, a speck)
+    and keeps its own value, as do pixels outside ``seen``.
+
+    Parameters
+    ----------
+    image : (H, W, C) float
+        Linear.
+    seen : (H, W) bool
+        Pixels that see the backdrop (the others keep their values).
+    sigma : float
+        Of the Gaussian window, in pixels; 0 returns ``image`` unchanged.
+
+    Returns
+    -------
+    (H, W, C) float32
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> ramp = np.linspace(0.5, 0.9, 64)[None, :, None] * np.ones((48, 1, 3))
+    >>> noisy = ramp + rng.normal(0.0, 0.01, ramp.shape)
+    >>> smooth = smooth_solid(noisy, np.ones((48, 64), bool))
+    >>> bool(np.std(smooth - ramp) < 0.2 * np.std(noisy - ramp))
+    True
+    """
+    from scipy import ndimage
+
+    image = np.asarray(image, np.float64)
+    if sigma <= 0:
+        return image.astype(np.float32)
+    median = ndimage.median_filter(image, size=(5, 5, 1), mode="nearest")
+    deviation = image - median
+    spread = np.median(np.abs(deviation[seen]), axis=0) * 1.4826 if np.any(seen) else np.zeros(image.shape[2])
+    even = seen & np.all(np.abs(deviation) <= EDGE * np.maximum(spread, 1e-12), axis=-1)
+    w = even.astype(np.float64)
+    radius = int(3.0 * sigma + 0.5)
+    offsets = np.arange(-radius, radius + 1, dtype=np.float64)
+    gauss = np.exp(-0.5 * (offsets / sigma) ** 2)
+
+    def moment(values: np.ndarray, a: int, b: int) -> np.ndarray:
+        """Sum over the window of ``gauss * row_offset**a * col_offset**b * values``: separable, in local offsets."""
+        along = ndimage.correlate1d(values, gauss * offsets**a, axis=0, mode="constant")
+        return ndimage.correlate1d(along, gauss * offsets**b, axis=1, mode="constant")
+
+    fit = even & (moment(w, 0, 0) > 0.25 * (gauss.sum() ** 2))  # a quarter of the window sees the backdrop evenly
+    if not np.any(fit):
+        return image.astype(np.float32)
+    moments = {(a, b): moment(w, a, b)[fit] for a in range(5) for b in range(5 - a)}
+    normal = np.stack([np.stack([moments[a + c, b + d] for c, d in _QUADRATIC], -1) for a, b in _QUADRATIC], -2)
+    scale = np.array([sigma ** (a + b) for a, b in _QUADRATIC])  # offsets in units of sigma: well conditioned
+    normal = normal / np.outer(scale, scale)
+    rhs = np.stack([
+        np.stack([moment(w * image[..., c], a, b)[fit] for a, b in _QUADRATIC], -1) / scale
+        for c in range(image.shape[2])
+    ], -1)  # fmt: skip
+    out = image.copy()
+    out[fit] = np.linalg.solve(normal, rhs)[:, 0, :]
+    return out.astype(np.float32)
+
+
+def smoothed_solids(white: np.ndarray, black: np.ndarray, *, guard: float) -> tuple[np.ndarray, np.ndarray]:
+    """The backdrop's reference solids with their noise smoothed out (:func:`smooth_solid`) where they differ.
+
+    Every value of a camera-frame session is divided by what its pixel sees
+    of the white above the black (:func:`flat_field`), and ``R`` by the
+    solids' difference again: one photograph's noise in each, inherited by
+    the whole matte. Pixels where ``white - black < guard`` in a channel
+    (the room) keep their values.
+
+    Parameters
+    ----------
+    white, black : (H, W, 3) float
+        Linear photographs of ``solid-0`` and ``solid-1``.
+    guard : float
+
+    Returns
+    -------
+    white, black : (H, W, 3) float32
+    """
+    seen = np.all(np.asarray(white, np.float32) - np.asarray(black, np.float32) >= guard, axis=-1)
+    return smooth_solid(white, seen), smooth_solid(black, seen)

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 from concurrent.futures import Executor
-from typing import Callable, Mapping, Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
-from calibration.photometry import flat_field, linearize
+from calibration.photometry import flat_field, linearize, smoothed_solids
 from calibration.registration import Registration, register
 from calibration.registration_report import registration_image
 from envmatte.errors import MissingFrameError
@@ -24,13 +24,19 @@ from rigd.frames import face_frames
 from rigd.session import REGISTRATION_REPORT, Session, depth_dir
 
 
-def load_face(session: Session, face: str, patterns: Sequence[str] | None = None) -> FacePhotos:
+def load_face(
+    session: Session, face: str, patterns: Sequence[str] | None = None, *, smooth: bool = True
+) -> FacePhotos:
     """One face's stored photographs, checked against their checksums, linearised and, in a camera's frame, flat-fielded.
 
     A camera-frame session's photographs are divided by each pixel's view of
     the backdrop's white above its black (:func:`calibration.photometry.flat_field`),
-    so vignetting leaves the matte. ``patterns`` reads only those (every
-    pattern of the sequence by default).
+    so vignetting leaves the matte; the solids are smoothed first
+    (:func:`calibration.photometry.smoothed_solids`, unless ``smooth`` is
+    False), and stand as the backdrop's references of ``solid-0`` and
+    ``solid-1``, so their noise is not inherited by every value of the
+    matte. ``patterns`` reads only those (every pattern of the sequence by
+    default).
 
     Raises
     ------
@@ -49,8 +55,12 @@ def load_face(session: Session, face: str, patterns: Sequence[str] | None = None
     if session.manifest.frame == "camera":
         has_solids = references is not None and {FIRST_SOLID, SECOND_SOLID} <= set(references)
         solids = references if has_solids else load(session.backdrop, "reference", (FIRST_SOLID, SECOND_SOLID))
-        white, black = solids[FIRST_SOLID], solids[SECOND_SOLID]
         guard = ExtractionSettings().guard
+        white, black = solids[FIRST_SOLID], solids[SECOND_SOLID]
+        if smooth:
+            white, black = smoothed_solids(white, black, guard=guard)
+            if references is not None:
+                references = {**references, FIRST_SOLID: white, SECOND_SOLID: black}
         objects, references = (
             None if photos is None else {k: flat_field(v, white, black, guard=guard) for k, v in photos.items()}
             for photos in (objects, references)
@@ -64,15 +74,12 @@ def stored_face(session: Session, face: str) -> FacePhotos | FaceFrames:
     return face_frames(session, face) or load_face(session, face)
 
 
-def registration_of(session: Session, references: Mapping[str, np.ndarray] | None = None) -> Registration:
+def registration_of(session: Session) -> Registration:
     """A camera-frame session's registration: the stored one, or one made now and stored with the session.
 
-    Parameters
-    ----------
-    session : Session
-        In the camera's frame.
-    references : mapping of pattern name to (H, W, 3) float32, optional
-        The backdrop's linear reference photographs, if already loaded.
+    It is made from the backdrop's reference photographs as each pixel
+    photographed them (:func:`load_face` with ``smooth=False``): the
+    decoding measures the camera's noise on the solids.
 
     Raises
     ------
@@ -82,8 +89,7 @@ def registration_of(session: Session, references: Mapping[str, np.ndarray] | Non
     path = session.stored_registration()
     if path is not None:
         return Registration.load(path)
-    if references is None:
-        references = load_face(session, session.backdrop).references
+    references = load_face(session, session.backdrop, smooth=False).references
     registration = register(references, session.sequence)
     registration.save(session.registration_path)
     session.list_registration()
@@ -92,16 +98,11 @@ def registration_of(session: Session, references: Mapping[str, np.ndarray] | Non
     return registration
 
 
-def camera_frame(session: Session, backdrop: FacePhotos | FaceFrames) -> CameraFrame | None:
-    """Where the camera's pixels see the backdrop; None for a session in the texture frame.
-
-    A registration not stored yet is made from the backdrop's references,
-    read whole if ``backdrop`` is frames.
-    """
+def camera_frame(session: Session) -> CameraFrame | None:
+    """Where the camera's pixels see the backdrop (:func:`registration_of`); None for a session in the texture frame."""
     if session.manifest.frame == "texture":
         return None
-    references = backdrop.references if isinstance(backdrop, FacePhotos) else None
-    return CameraFrame(registration_of(session, references).footprint)
+    return CameraFrame(registration_of(session).footprint)
 
 
 def face_photos(session: Session) -> list[FacePhotos]:
@@ -158,7 +159,7 @@ def extract_session(
         session.sequence,
         faces,
         settings or ExtractionSettings(),
-        frame=camera_frame(session, faces[0]),
+        frame=camera_frame(session),
         progress=progress,
         executor=executor,
     )
@@ -194,7 +195,7 @@ def join_session_depths(
             )
         faces = face_photos(other)
         mattes[depth] = extract_matte(
-            other.sequence, faces, settings or ExtractionSettings(), frame=camera_frame(other, faces[0]), executor=executor
+            other.sequence, faces, settings or ExtractionSettings(), frame=camera_frame(other), executor=executor
         )
         positions.append(other.stage_position(depth))
     return join_depths(

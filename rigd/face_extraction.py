@@ -89,7 +89,7 @@ class FaceExtractor:
                 try:
                     session = stored.session
                     prep = prepare(
-                        session.sequence, photos, self.settings, frame=camera_frame(session, photos), executor=self.pool
+                        session.sequence, photos, self.settings, frame=camera_frame(session), executor=self.pool
                     )
                 except BaseException as exc:
                     self._publish(exc)

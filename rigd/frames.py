@@ -16,6 +16,7 @@ windows of it; a window read later is not checked again.
 from __future__ import annotations
 
 import concurrent.futures
+import functools
 import hashlib
 import io
 import os
@@ -23,8 +24,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from pydantic import TypeAdapter
 
-from calibration.photometry import Response, flat_field, linearize
+from calibration.photometry import Response, flat_field, linearize, smoothed_solids
 from envmatte.atomic import atomic_write_bytes
 from envmatte.errors import SessionFormatError
 from extraction.patterns import FIRST_SOLID, SECOND_SOLID
@@ -156,11 +158,24 @@ class SessionFrame:
         return self._linear(np.asarray(pixels))
 
     def _linear(self, pixels: np.ndarray | None) -> np.ndarray:
-        image = linearize(self.raw.values(pixels), self.response)
         if self.white is None:
-            return image
-        white, black = (linearize(f.values(pixels), self.response) for f in (self.white, self.black))
+            return linearize(self.raw.values(pixels), self.response)
+        # The smoothed solids (rigd.extract.load_face) need whole photographs: made once per process.
+        solids = _smoothed(self.white, self.black, self.response.model_dump_json(), self.guard)
+        white, black = (s if pixels is None else s.reshape(-1, 3)[pixels] for s in solids)
+        stand_in = {self.white: white, self.black: black}.get(self.raw)  # the backdrop's reference solids
+        image = linearize(self.raw.values(pixels), self.response) if stand_in is None else stand_in
         return flat_field(image, white, black, guard=self.guard)
+
+
+@functools.lru_cache(maxsize=2)
+def _smoothed(white: RawFrame, black: RawFrame, response: str, guard: float) -> tuple[np.ndarray, np.ndarray]:
+    """The linear solids of ``white`` and ``black`` smoothed (:func:`calibration.photometry.smoothed_solids`), read-only."""
+    model = TypeAdapter(Response).validate_json(response)
+    solids = smoothed_solids(linearize(white.values(), model), linearize(black.values(), model), guard=guard)
+    for s in solids:
+        s.setflags(write=False)
+    return solids
 
 
 def face_frames(session, face: str) -> FaceFrames | None:

@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 from pydantic import TypeAdapter, ValidationError
+from scipy import ndimage
 
 from calibration.photometry import GammaResponse, LinearResponse, Response, linearize
 
@@ -23,3 +24,54 @@ def test_linear_response_and_discriminated_union():
         TypeAdapter(Response).validate_python({"kind": "gamma"})
     with pytest.raises(ValidationError, match="extra"):
         TypeAdapter(Response).validate_python({"kind": "linear", "whte": 3})
+
+
+def _vignetted_backdrop(rng, noise):
+    """A camera's photograph of a white backdrop: vignetting, the monitor a rectangle in a dark room, noise."""
+    rows, cols = np.mgrid[:96, :128].astype(np.float64)
+    falloff = 1.0 - 0.3 * (((rows - 48) / 60) ** 2 + ((cols - 64) / 80) ** 2)
+    inside = (rows >= 10) & (rows < 86) & (cols >= 20) & (cols < 108)
+    truth = np.where(inside, 0.8 * falloff, 0.01)[..., None] * np.ones(3)
+    return truth, truth + rng.normal(0.0, noise, truth.shape), inside
+
+
+def test_smoothed_solid_removes_the_noise_without_bias_up_to_the_monitors_edge():
+    from calibration.photometry import smooth_solid
+
+    rng = np.random.default_rng(3)
+    truth, photo, inside = _vignetted_backdrop(rng, 0.004)
+    smooth = smooth_solid(photo, inside)
+    err = smooth - truth
+    # a quadratic over ~200 pixels: the noise falls sevenfold, the vignetting leaves no bias
+    assert np.std(err[inside]) < 0.2 * 0.004 and abs(np.mean(err[inside])) < 0.02 * 0.004
+    edge = inside & ~ndimage.binary_erosion(inside)  # the monitor's outermost pixels: a one-sided window
+    assert abs(np.mean(err[edge])) < 0.1 * 0.004 and np.std(err[edge]) < 0.5 * 0.004
+    assert np.array_equal(smooth[~inside], photo[~inside].astype(np.float32))
+
+
+def test_smoothed_solid_keeps_a_pixel_that_sees_an_edge():
+    from calibration.photometry import smooth_solid
+
+    rng = np.random.default_rng(4)
+    truth, photo, inside = _vignetted_backdrop(rng, 0.002)
+    photo[40, 50] *= 0.5  # a pixel half covered by a bezel, a speck of dust
+    smooth = smooth_solid(photo, inside)
+    assert smooth[40, 50, 0] == np.float32(photo[40, 50, 0])
+    near = np.abs(smooth[38:43, 48:53] - truth[38:43, 48:53]).max(axis=-1)
+    near[2, 2] = 0.0
+    assert np.all(near < 0.001)  # its neighbours ignore it
+
+
+def test_smoothed_solids_flat_field_a_noisy_camera_to_its_white():
+    """Dividing by the smoothed solids: the flat-fielded white is 1 within a tenth of one photograph's noise."""
+    from calibration.photometry import flat_field, smoothed_solids
+
+    rng = np.random.default_rng(5)
+    truth, white, inside = _vignetted_backdrop(rng, 0.004)
+    black = np.where(inside, 0.02, 0.01)[..., None] * np.ones(3) + rng.normal(0.0, 0.004, truth.shape)
+    sw, sb = smoothed_solids(white, black, guard=0.05)
+    gain = (truth - np.where(inside, 0.02, 0.01)[..., None])[inside]
+    object_photo = 0.5 * truth  # a grey card's light, noiseless: what remains is the flat field's error
+    for w, b, bound in ((white, black, 0.004), (sw, sb, 0.0006)):
+        ff = flat_field(object_photo, w, b, guard=0.05)[inside]
+        assert np.std(ff - 0.5 * truth[inside] / gain) < bound * 0.5 / 0.56 * 1.5

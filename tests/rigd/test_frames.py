@@ -112,7 +112,7 @@ def test_a_camera_frame_session_in_npy_frames_extracts_as_in_memory(tmp_path):
 def _frame(session):
     from rigd.extract import camera_frame
 
-    return camera_frame(session, face_photos(session)[0])
+    return camera_frame(session)
 
 
 def test_a_damaged_npy_frame_is_refused_by_name_before_extraction(tmp_path, scene):
