@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal, Optional, Union
 
+import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -191,33 +192,70 @@ def flat_field(image: np.ndarray, white: np.ndarray, black: np.ndarray, *, guard
 #: Standard deviation, in camera pixels, of the Gaussian window over which
 #: :func:`smooth_solid` fits each pixel's quadratic.
 SMOOTHING = 4.0
-#: A pixel further than this many noise deviations from its neighbourhood's
-#: median sees an edge (of the monitor, of the room) and is not smoothed.
-EDGE = 4.0
+#: A pixel whose 3 x 3 neighbourhood spans more than this many noise
+#: deviations sees an edge (of the monitor, of the room, a speck): noise
+#: alone spans that much in under one window in a hundred.
+EDGE = 7.0
 #: The powers ``(a, b)`` of ``row**a * col**b`` of a quadratic in the pixel's offsets.
 _QUADRATIC = ((0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2))
 
 
-def smooth_solid(image: np.ndarray, seen: np.ndarray, *, sigma: float = SMOOTHING) -> np.ndarray:
-    """A photograph of a solid backdrop with its noise smoothed out where the backdrop is even.
+def even_pixels(image: np.ndarray, seen: np.ndarray) -> np.ndarray:
+    """Pixels of ``seen`` whose 3 x 3 neighbourhood, all in ``seen``, shows one level up to the noise.
 
-    A reference photograph of a solid (the backdrop's white or black) is a
-    smooth field: the monitor's light through the camera's vignetting. Its
-    pixels' noise is inherited by every value a flat field divides by it;
-    a quadratic fitted to each pixel's neighbourhood (weighted by a
-    Gaussian of ``sigma`` pixels, over pixels that see the backdrop evenly)
-    removes it. A quadratic, not a mean or a plane, leaves the vignetting's
-    gradient and curvature unbiased, up to the backdrop's edge. A pixel
-    further than :data:`EDGE` noise deviations from the median of its
-    5 x 5 neighbourhood sees an edge (the monitor's, the room's, a speck)
-    and keeps its own value, as do pixels outside ``seen``.
+    The others see an edge (the monitor's, the room's, a bezel, a speck):
+    a pixel that sees the backdrop in part is darker than its neighbours by
+    what it misses, so it and the pixels up to two away are left out.
 
     Parameters
     ----------
     image : (H, W, C) float
         Linear.
     seen : (H, W) bool
-        Pixels that see the backdrop (the others keep their values).
+
+    Returns
+    -------
+    (H, W) bool
+
+    Examples
+    --------
+    >>> image = np.full((7, 12, 1), 0.8); image[:, 6:] = 0.2
+    >>> image += np.random.default_rng(0).normal(0.0, 0.01, image.shape)
+    >>> even_pixels(image, np.ones((7, 12), bool)).astype(int)[3].tolist()
+    [0, 1, 1, 1, 0, 0, 0, 0, 1, 1, 1, 0]
+    """
+    image = np.asarray(image, np.float32)
+    square = np.ones((3, 3), np.uint8)
+    inner = cv2.erode(seen.astype(np.uint8), square, borderValue=0).astype(bool)
+    if not np.any(inner):
+        return inner
+    # The channels' mean less its 3 x 3 neighbourhood's mean: noise and edges, no gradient (vignetting) left.
+    grey = np.ascontiguousarray(image.mean(axis=-1))
+    deviation = grey - cv2.blur(grey, (3, 3), borderType=cv2.BORDER_REPLICATE)
+    noise = float(np.median(np.abs(deviation[inner]))) * 1.4826
+    span = cv2.dilate(deviation, square) - cv2.erode(deviation, square)
+    return inner & (span <= EDGE * max(noise, 1e-12))
+
+
+def smooth_solid(image: np.ndarray, even: np.ndarray, *, sigma: float = SMOOTHING) -> np.ndarray:
+    """A photograph of a solid backdrop with its noise smoothed out where the backdrop is even.
+
+    A reference photograph of a solid (the backdrop's white or black) is a
+    smooth field: the monitor's light through the camera's vignetting. Its
+    pixels' noise is inherited by every value a flat field divides by it;
+    a quadratic fitted to each pixel's neighbourhood (weighted by a
+    Gaussian of ``sigma`` pixels, over the ``even`` pixels) removes it. A
+    quadratic, not a mean or a plane, leaves the vignetting's gradient and
+    curvature unbiased, up to the backdrop's edge. Pixels not ``even``
+    (:func:`even_pixels`) keep their values, as do those with less than a
+    quarter of their window even.
+
+    Parameters
+    ----------
+    image : (H, W, C) float
+        Linear.
+    even : (H, W) bool
+        Pixels that see the backdrop evenly.
     sigma : float
         Of the Gaussian window, in pixels; 0 returns ``image`` unchanged.
 
@@ -234,38 +272,38 @@ def smooth_solid(image: np.ndarray, seen: np.ndarray, *, sigma: float = SMOOTHIN
     >>> bool(np.std(smooth - ramp) < 0.2 * np.std(noisy - ramp))
     True
     """
-    from scipy import ndimage
-
     image = np.asarray(image, np.float64)
     if sigma <= 0:
         return image.astype(np.float32)
-    median = ndimage.median_filter(image, size=(5, 5, 1), mode="nearest")
-    deviation = image - median
-    spread = np.median(np.abs(deviation[seen]), axis=0) * 1.4826 if np.any(seen) else np.zeros(image.shape[2])
-    even = seen & np.all(np.abs(deviation) <= EDGE * np.maximum(spread, 1e-12), axis=-1)
     w = even.astype(np.float64)
     radius = int(3.0 * sigma + 0.5)
-    offsets = np.arange(-radius, radius + 1, dtype=np.float64)
-    gauss = np.exp(-0.5 * (offsets / sigma) ** 2)
+    t = np.arange(-radius, radius + 1, dtype=np.float64) / sigma  # offsets in units of sigma: well conditioned
+    gauss = np.exp(-0.5 * t**2)
 
     def moment(values: np.ndarray, a: int, b: int) -> np.ndarray:
         """Sum over the window of ``gauss * row_offset**a * col_offset**b * values``: separable, in local offsets."""
-        along = ndimage.correlate1d(values, gauss * offsets**a, axis=0, mode="constant")
-        return ndimage.correlate1d(along, gauss * offsets**b, axis=1, mode="constant")
+        return cv2.sepFilter2D(values, cv2.CV_64F, gauss * t**b, gauss * t**a, borderType=cv2.BORDER_CONSTANT)
 
-    fit = even & (moment(w, 0, 0) > 0.25 * (gauss.sum() ** 2))  # a quarter of the window sees the backdrop evenly
-    if not np.any(fit):
-        return image.astype(np.float32)
-    moments = {(a, b): moment(w, a, b)[fit] for a in range(5) for b in range(5 - a)}
-    normal = np.stack([np.stack([moments[a + c, b + d] for c, d in _QUADRATIC], -1) for a, b in _QUADRATIC], -2)
-    scale = np.array([sigma ** (a + b) for a, b in _QUADRATIC])  # offsets in units of sigma: well conditioned
-    normal = normal / np.outer(scale, scale)
-    rhs = np.stack([
-        np.stack([moment(w * image[..., c], a, b)[fit] for a, b in _QUADRATIC], -1) / scale
-        for c in range(image.shape[2])
-    ], -1)  # fmt: skip
+    weight = moment(w, 0, 0)
+    fit = even & (weight > 0.25 * gauss.sum() ** 2)  # a quarter of the window sees the backdrop evenly
+    full = fit & (weight > gauss.sum() ** 2 * (1.0 - 1e-9))
     out = image.copy()
-    out[fit] = np.linalg.solve(normal, rhs)[:, 0, :]
+    # Where the whole window is even the fit is one fixed kernel: the quadratic's value at the centre.
+    mu = [float(np.sum(gauss * t**k)) for k in range(5)]
+    normal = np.array([[mu[a + c] * mu[b + d] for c, d in _QUADRATIC] for a, b in _QUADRATIC])
+    e = np.linalg.solve(normal, np.eye(len(_QUADRATIC))[0])
+    for c in range(image.shape[2]):
+        plane = np.ascontiguousarray(image[..., c])
+        kernel = sum(e[k] * moment(plane, a, b) for k, (a, b) in enumerate(_QUADRATIC) if abs(e[k]) > 1e-12)
+        out[..., c][full] = kernel[full]
+    part = fit & ~full  # near an edge: a quadratic of its own, from the window's even pixels
+    if np.any(part):
+        moments = {(a, b): moment(w, a, b)[part] for a in range(5) for b in range(5 - a)}
+        normals = np.stack([np.stack([moments[a + c, b + d] for c, d in _QUADRATIC], -1) for a, b in _QUADRATIC], -2)
+        rhs = np.stack([
+            np.stack([moment(w * image[..., c], a, b)[part] for a, b in _QUADRATIC], -1) for c in range(image.shape[2])
+        ], -1)  # fmt: skip
+        out[part] = np.linalg.solve(normals, rhs)[:, 0, :]
     return out.astype(np.float32)
 
 
@@ -289,4 +327,5 @@ def smoothed_solids(white: np.ndarray, black: np.ndarray, *, guard: float) -> tu
     white, black : (H, W, 3) float32
     """
     seen = np.all(np.asarray(white, np.float32) - np.asarray(black, np.float32) >= guard, axis=-1)
-    return smooth_solid(white, seen), smooth_solid(black, seen)
+    even = even_pixels(white, seen) & even_pixels(black, seen)
+    return smooth_solid(white, even), smooth_solid(black, even)

@@ -36,30 +36,37 @@ def _vignetted_backdrop(rng, noise):
 
 
 def test_smoothed_solid_removes_the_noise_without_bias_up_to_the_monitors_edge():
-    from calibration.photometry import smooth_solid
+    from calibration.photometry import even_pixels, smooth_solid
 
     rng = np.random.default_rng(3)
     truth, photo, inside = _vignetted_backdrop(rng, 0.004)
-    smooth = smooth_solid(photo, inside)
+    even = even_pixels(photo, inside)
+    assert np.mean(even[ndimage.binary_erosion(inside, iterations=3)]) > 0.99  # noise alone is seldom an edge
+    smooth = smooth_solid(photo, even)
     err = smooth - truth
     # a quadratic over ~200 pixels: the noise falls sevenfold, the vignetting leaves no bias
-    assert np.std(err[inside]) < 0.2 * 0.004 and abs(np.mean(err[inside])) < 0.02 * 0.004
-    edge = inside & ~ndimage.binary_erosion(inside)  # the monitor's outermost pixels: a one-sided window
+    assert np.std(err[even]) < 0.2 * 0.004 and abs(np.mean(err[even])) < 0.02 * 0.004
+    edge = even & ~ndimage.binary_erosion(even)  # the outermost pixels smoothed: a one-sided window
     assert abs(np.mean(err[edge])) < 0.1 * 0.004 and np.std(err[edge]) < 0.5 * 0.004
     assert np.array_equal(smooth[~inside], photo[~inside].astype(np.float32))
 
 
-def test_smoothed_solid_keeps_a_pixel_that_sees_an_edge():
-    from calibration.photometry import smooth_solid
+def test_a_pixel_that_sees_an_edge_keeps_its_value_and_does_not_bias_its_neighbours():
+    from calibration.photometry import even_pixels, smooth_solid
 
     rng = np.random.default_rng(4)
     truth, photo, inside = _vignetted_backdrop(rng, 0.002)
-    photo[40, 50] *= 0.5  # a pixel half covered by a bezel, a speck of dust
-    smooth = smooth_solid(photo, inside)
-    assert smooth[40, 50, 0] == np.float32(photo[40, 50, 0])
-    near = np.abs(smooth[38:43, 48:53] - truth[38:43, 48:53]).max(axis=-1)
-    near[2, 2] = 0.0
-    assert np.all(near < 0.001)  # its neighbours ignore it
+    photo[40, 50] *= 0.8  # a pixel a fifth covered by a bezel, a speck of dust
+    even = even_pixels(photo, inside)
+    assert not even[39:42, 49:52].any()
+    smooth = smooth_solid(photo, even)
+    assert np.array_equal(smooth[40, 50], photo[40, 50].astype(np.float32))
+    ring = np.zeros(inside.shape, bool)
+    ring[34:47, 44:57] = True
+    ring[39:42, 49:52] = False
+    assert abs(np.mean((smooth - truth)[ring])) < 0.1 * 0.002
+    # the monitor's edge: the room's pixels and the monitor's outermost keep their values
+    assert not even[~ndimage.binary_erosion(inside)].any()
 
 
 def test_smoothed_solids_flat_field_a_noisy_camera_to_its_white():
@@ -72,6 +79,9 @@ def test_smoothed_solids_flat_field_a_noisy_camera_to_its_white():
     sw, sb = smoothed_solids(white, black, guard=0.05)
     gain = (truth - np.where(inside, 0.02, 0.01)[..., None])[inside]
     object_photo = 0.5 * truth  # a grey card's light, noiseless: what remains is the flat field's error
+    even = np.all(sw != white.astype(np.float32), axis=-1)  # the pixels smoothed: not the room, nor the monitor's rim
+    assert np.mean(even[inside]) > 0.85
     for w, b, bound in ((white, black, 0.004), (sw, sb, 0.0006)):
-        ff = flat_field(object_photo, w, b, guard=0.05)[inside]
-        assert np.std(ff - 0.5 * truth[inside] / gain) < bound * 0.5 / 0.56 * 1.5
+        err = flat_field(object_photo, w, b, guard=0.05)[inside] - 0.5 * truth[inside] / gain
+        # one photograph's noise of white and black, over a gain of about 0.6
+        assert np.std(err[even[inside]]) < bound * 0.5 / 0.6 * 1.5
