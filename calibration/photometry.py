@@ -328,4 +328,5 @@ def smoothed_solids(white: np.ndarray, black: np.ndarray, *, guard: float) -> tu
     """
     seen = np.all(np.asarray(white, np.float32) - np.asarray(black, np.float32) >= guard, axis=-1)
     even = even_pixels(white, seen) & even_pixels(black, seen)
-    return smooth_solid(white, even), smooth_solid(black, even)
+    both = smooth_solid(np.concatenate([white, black], axis=-1), even)  # one window's fit serves both
+    return np.ascontiguousarray(both[..., :3]), np.ascontiguousarray(both[..., 3:])
