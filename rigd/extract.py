@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import functools
 from concurrent.futures import Executor
+from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
@@ -22,6 +24,9 @@ from extraction.windows import FaceFrames
 from rigd.depths import join_depths
 from rigd.frames import face_frames
 from rigd.session import REGISTRATION_REPORT, Session, depth_dir
+
+#: The backdrop's solid photographs, which flat-field a camera-frame session.
+SOLIDS = (FIRST_SOLID, SECOND_SOLID)
 
 
 def load_face(
@@ -53,19 +58,36 @@ def load_face(
     objects = load(face, "object", names)
     references = load(face, "reference", names) if entry.has_reference else None
     if session.manifest.frame == "camera":
-        has_solids = references is not None and {FIRST_SOLID, SECOND_SOLID} <= set(references)
-        solids = references if has_solids else load(session.backdrop, "reference", (FIRST_SOLID, SECOND_SOLID))
         guard = ExtractionSettings().guard
-        white, black = solids[FIRST_SOLID], solids[SECOND_SOLID]
         if smooth:
-            white, black = smoothed_solids(white, black, guard=guard)
+            digests = tuple(session.frame_entry(session.backdrop, "reference", n).sha256 for n in SOLIDS)
+            white, black = _smoothed_backdrop(session.root, digests, guard)
             if references is not None:
                 references = {**references, FIRST_SOLID: white, SECOND_SOLID: black}
+        else:
+            has_solids = references is not None and set(SOLIDS) <= set(references)
+            solids = references if has_solids else load(session.backdrop, "reference", SOLIDS)
+            white, black = solids[FIRST_SOLID], solids[SECOND_SOLID]
         objects, references = (
             None if photos is None else {k: flat_field(v, white, black, guard=guard) for k, v in photos.items()}
             for photos in (objects, references)
         )
     return FacePhotos(name=face, objects=objects, references=references)
+
+
+@functools.lru_cache(maxsize=2)
+def _smoothed_backdrop(root: Path, digests: tuple[str, str], guard: float) -> tuple[np.ndarray, np.ndarray]:
+    """The smoothed solids of the session at ``root``, read-only: made once for all its faces.
+
+    Keyed by the solids' checksums as well, so solids taken again are smoothed again.
+    """
+    session = Session.open(root)
+    white, black = (linearize(session.read_frame(session.backdrop, "reference", n), session.manifest.response)
+                    for n in SOLIDS)  # fmt: skip
+    solids = smoothed_solids(white, black, guard=guard)
+    for image in solids:
+        image.setflags(write=False)
+    return solids
 
 
 def stored_face(session: Session, face: str) -> FacePhotos | FaceFrames:

@@ -85,3 +85,31 @@ def test_smoothed_solids_flat_field_a_noisy_camera_to_its_white():
         err = flat_field(object_photo, w, b, guard=0.05)[inside] - 0.5 * truth[inside] / gain
         # one photograph's noise of white and black, over a gain of about 0.6
         assert np.std(err[even[inside]]) < bound * 0.5 / 0.6 * 1.5
+
+
+def test_the_realistic_rigs_solids_smoothed_against_its_noiseless_photographs():
+    """The realistic camera (vignetting, lens, tilted and bulging monitor, the room, cross-talk, noise): the
+    smoothed solids' difference against the same rig's noiseless photographs, where the backdrop is even."""
+    from calibration.photometry import smoothed_solids
+    from drivers.virtual.realism import PRESETS
+    from drivers.virtual.rig import VirtualRig
+    from extraction.patterns import PatternSequence
+
+    sequence = PatternSequence(32)
+    solids = {}
+    for label, realism in (("noisy", PRESETS["realistic"]),
+                           ("noiseless", PRESETS["realistic"].updated({"camera": {"read_noise": 0, "shot_noise": 0}}))):
+        rig = VirtualRig("diffuse", resolution=(96, 128), texture_resolution=32, spp=1, realism=realism)
+        curve, white = rig.camera.curve, rig.camera.white
+        solids[label] = [
+            curve.inverse(rig.photograph({"back": sequence.render(p)}, with_object=False) / white)
+            for p in sequence if p.name in ("solid-0", "solid-1")
+        ]  # fmt: skip
+    (w, b), (w0, b0) = solids["noisy"], solids["noiseless"]
+    sw, sb = smoothed_solids(w.astype(np.float32), b.astype(np.float32), guard=0.05)
+    smoothed = np.all(sw != w.astype(np.float32), axis=-1)
+    seen = np.all(w0 - b0 >= 0.05, axis=-1)
+    assert smoothed[seen].mean() > 0.75 and not smoothed[~seen].any()
+    raw_err = ((w - b) - (w0 - b0))[smoothed]
+    err = ((sw - sb) - (w0 - b0))[smoothed]
+    assert np.sqrt(np.mean(err**2)) < 0.25 * np.sqrt(np.mean(raw_err**2))
