@@ -130,9 +130,11 @@ def make_executor(config: ExtractionPoolConfig) -> Iterator[concurrent.futures.E
         with contextlib.ExitStack() as stack:
             try:
                 if config.address is None:
+                    # ":0": the scheduler's HTTP server takes a free port; with None it still
+                    # tries 8787 and fails to start where another cluster holds it.
                     cluster = stack.enter_context(
                         distributed.LocalCluster(
-                            n_workers=config.workers, threads_per_worker=1, dashboard_address=None, processes=True
+                            n_workers=config.workers, threads_per_worker=1, dashboard_address=":0", processes=True
                         )
                     )
                     client = stack.enter_context(distributed.Client(cluster))
