@@ -39,7 +39,7 @@ from llvmlite import ir
 from numba import njit, types
 from numba.core.extending import intrinsic
 
-from compositing.sat import fixed_point_table, summed_area_table, texel_bounds
+from compositing.sat import fixed_point_table, summable, summed_area_table, texel_bounds
 from envmatte.errors import UsageError
 from extraction.matte import EnvironmentMatte
 
@@ -67,28 +67,40 @@ class _Pass(NamedTuple):
     the corners (r0, c0), (r0, c1), (r1, c0), (r1, c1), then the weights as
     float32 (``weights`` views the same memory), then the pixel: one stream
     instead of three. Fractional (48 bytes): see :func:`_fractional_pass`.
+    Boxes of one texel (20 bytes): see :func:`_texel_pass`.
     """
 
-    records: np.ndarray  # (n, 8) or (n, 12) uint32
+    records: np.ndarray  # (n, 8), (n, 12) or (n, 5) uint32
     weights: np.ndarray  # float32, the same memory
     starts: np.ndarray  # (bands + 1,) int64: the first box of each band
-    stride: int  # table entries a texel row, for fractional records; 0 for snapped ones
+    stride: int  # table entries a texel row, for fractional records; 0 for the others
+    texel: bool = False  # boxes of one texel, read from the texture itself
 
 
 class _Tables:
     """One face's summed-area tables, kept from frame to frame (fresh memory
-    each frame costs page faults): fixed point, or float64 where needed."""
+    each frame costs page faults): fixed point, or float64 where needed or
+    asked for. Each is followed in memory by one unused channel, which the
+    gathers' 4-lane loads of its last entry read."""
 
-    def __init__(self, shape: tuple[int, int]):
+    def __init__(self, shape: tuple[int, int], fixed_point: bool):
         ht, wt = shape
         self.shape = (ht + 1, wt + 1, 3)
+        self.fixed_point = fixed_point
         self.levels = (2**32 - 1) // (ht * wt)  # steps up to the largest texel in fixed point
         self._arrays: dict[type, np.ndarray] = {}
 
     def array(self, dtype: type) -> np.ndarray:
         if dtype not in self._arrays:
-            self._arrays[dtype] = np.empty(self.shape, dtype)
+            self._arrays[dtype] = _padded(self.shape, dtype)
         return self._arrays[dtype]
+
+
+def _padded(shape: tuple[int, ...], dtype: type) -> np.ndarray:
+    """An empty C-contiguous array with room for one more element after its end, which the vector code's
+    4-lane loads of the last three channels read (and never write)."""
+    size = int(np.prod(shape))
+    return np.empty(size + 1, dtype)[:size].reshape(shape)
 
 
 class Compositor:
@@ -109,6 +121,11 @@ class Compositor:
         (the default); or, if False, over the whole texels of
         :func:`compositing.sat.texel_bounds`, as the GPU compositor does
         (four table reads a box instead of sixteen).
+    fixed_point : bool, keyword-only
+        Sum textures in ``uint32`` fixed-point tables where that keeps their
+        precision (the default; see the notes), or, if False, always in
+        float64 tables (``cv2.integral``), as textures that fixed point
+        cannot hold get anyway: slower, and exact to float64 rounding.
 
     Raises
     ------
@@ -124,18 +141,22 @@ class Compositor:
     box's area; the backdrop also gets one box per pixel with ``alpha < 1``,
     its direct rectangle or own cell weighted by ``1 - alpha``. A frame then
     costs one summed-area table per texture and, per listed box, sixteen
-    look-ups a channel (fractional: the table at the rows and columns of the
+    table entries (fractional: the table at the rows and columns of the
     first and last texels, combined as the integer sums over the nine boxes
     of first, inner and last texels) or four (snapped, and fractional boxes
-    whose edges all lie on texel edges), so a sparse matte costs in
-    proportion to what it uses. On the worst case of
+    whose edges all lie on texel edges), or one texel of the texture itself
+    for a box of one texel (inside one, or on one: exact, with no
+    fixed-point step), so a sparse matte costs in proportion to what it
+    uses. Each entry's three channels are one 4-lane vector (LLVM IR built
+    in this module: numba compiles the channel loops to scalar code), the
+    same arithmetic in the same order. On the worst case of
     ``benchmarks/bench_composite.py`` (512 x 512, three faces, every pixel
-    using every face) a fractional frame measured about 2.4 times the CPU
-    time of a snapped one (0.6 of the time the table interpolated at the
-    four corners took). Faces are
+    using every face) a fractional frame measured about twice the CPU time
+    of a snapped one. Faces are
     gathered one after another, each pass reading a single table at random:
-    one pass per pixel over all tables at once measured half as fast (the
-    look-ups are bound by memory latency, so the smaller working set wins).
+    one pass per pixel over all tables at once measured half as fast, and
+    all faces band by band or boxes sorted by table row within a band
+    slower too (the smaller working set, and pixels in order, win).
 
     The tables are in ``uint32`` fixed point
     (:func:`compositing.sat.fixed_point_table`), half the bytes of float64
@@ -180,6 +201,7 @@ class Compositor:
         *,
         threads: int | None = None,
         fractional: bool = True,
+        fixed_point: bool = True,
     ):
         self.matte = matte
         self.texture_shapes = {face: _checked_shape(matte, face, s) for face, s in texture_shapes.items()}
@@ -189,6 +211,7 @@ class Compositor:
             raise UsageError(f"a compositor needs threads of 1 or more, got {threads!r}")
         self.threads = threads
         self.fractional = bool(fractional)
+        self.fixed_point = bool(fixed_point)
         h, w = matte.shape
         for face, (ht, wt) in self.texture_shapes.items():
             if max((ht + 1) * (wt + 1), h * w) > 2**32 - 1:
@@ -207,7 +230,7 @@ class Compositor:
             + ([build(_background_rects(matte), shape, self._bands)] if face == back else [])
             for face, shape in self.texture_shapes.items()
         }
-        self._tables = {face: _Tables(shape) for face, shape in self.texture_shapes.items()}
+        self._tables = {face: _Tables(shape, self.fixed_point) for face, shape in self.texture_shapes.items()}
         self._lock = threading.Lock()
 
     def __call__(self, textures: Mapping[str, np.ndarray]) -> np.ndarray:
@@ -263,17 +286,19 @@ class Compositor:
         """
         shape = (*self.matte.shape, 3)
         check_textures(self.matte, self.texture_shapes, textures)
-        base = self._F.copy()
+        base = _padded(self._F.shape, np.float32)
+        base[:] = self._F
         faces = {}
         with self._lock:  # the tables are the compositor's
             for face, image in textures.items():
-                table, step = _table(image, self._tables[face])
+                sums = _table(image, self._tables[face], self._passes[face])
                 reflections, *background = self._passes[face]
-                faces[face] = np.zeros_like(self._F)
+                faces[face] = _padded(self._F.shape, np.float32)
+                faces[face][:] = 0
                 for boxes in reflections:
-                    _run(faces[face], table, boxes, step, 0, len(boxes.records))
+                    _run(faces[face], sums, boxes, 0, len(boxes.records))
                 for boxes in itertools.chain(*background):
-                    _run(base, table, boxes, step, 0, len(boxes.records))
+                    _run(base, sums, boxes, 0, len(boxes.records))
         return base.reshape(shape), {face: term.reshape(shape) for face, term in faces.items()}
 
 
@@ -288,14 +313,24 @@ BAND_PIXELS = 16384
 FIXED_POINT_LEVELS = 2048
 
 
-def _table(image: np.ndarray, tables: _Tables) -> tuple[np.ndarray, float]:
-    """A texture's summed-area table as (texels, 3), and the step of its sums (1 for float64)."""
+class _Sums(NamedTuple):
+    """What a frame's gathers read of one texture."""
+
+    table: np.ndarray  # (entries, 3): the summed-area table, uint32 fixed point or float64
+    step: float  # of the table's sums (1 for float64)
+    texels: np.ndarray  # (Ht * Wt, 3): the texture itself, for boxes of one texel (empty if none)
+
+
+def _table(image: np.ndarray, tables: _Tables, passes: list[list[_Pass]]) -> _Sums:
+    """A texture's summed-area table, the step of its sums, and its texels if its passes read them."""
     image = np.asarray(image)
-    if tables.levels >= FIXED_POINT_LEVELS or image.dtype.kind in "ui":
+    reads = any(boxes.texel for boxes in itertools.chain(*passes))
+    texels = summable(image).reshape(-1, 3) if reads else np.zeros((0, 3), np.float32)
+    if tables.fixed_point and (tables.levels >= FIXED_POINT_LEVELS or image.dtype.kind in "ui"):
         fixed = fixed_point_table(image, out=tables.array(np.uint32))
         if fixed is not None and (tables.levels >= FIXED_POINT_LEVELS or fixed[1] == 1.0):
-            return fixed[0].reshape(-1, 3), fixed[1]
-    return summed_area_table(image, out=tables.array(np.float64)).reshape(-1, 3), 1.0
+            return _Sums(fixed[0].reshape(-1, 3), fixed[1], texels)
+    return _Sums(summed_area_table(image, out=tables.array(np.float64)).reshape(-1, 3), 1.0, texels)
 
 
 class _Frame:
@@ -314,8 +349,12 @@ class _Frame:
         self.compositor = compositor
         self.textures = textures
         self.threads = threads
-        self.out = compositor._F.copy()
-        self.tables: dict[str, tuple[np.ndarray, float]] = {}
+        # F goes into each band with its first face (as a job, while the band
+        # is in the cache, on any thread), or here if there is none.
+        self.out = _padded(compositor._F.shape, np.float32)
+        if not textures:
+            self.out[:] = compositor._F
+        self.tables: dict[str, _Sums] = {}
         self.ready = {face: threading.Event() for face in textures}
         bands = range(len(compositor._bands) - 1)
         self.added = [0] * len(bands)  # per band, how many faces are in it: they go in order
@@ -364,7 +403,7 @@ class _Frame:
                     self.finished.notify_all()
 
     def _table(self, face: str) -> None:
-        self.tables[face] = _table(self.textures[face], self.compositor._tables[face])
+        self.tables[face] = _table(self.textures[face], self.compositor._tables[face], self.compositor._passes[face])
         self.ready[face].set()
 
     def _gather(self, i: int, face: str, band: int) -> None:
@@ -373,9 +412,11 @@ class _Frame:
             self.finished.wait_for(lambda: self.added[band] == i or self.failure is not None)
         if self.failure is not None:
             return
-        table, step = self.tables[face]
+        if i == 0:
+            pixels = slice(*self.compositor._bands[band : band + 2])
+            self.out[pixels] = self.compositor._F[pixels]
         for boxes in itertools.chain(*self.compositor._passes[face]):
-            _run(self.out, table, boxes, step, boxes.starts[band], boxes.starts[band + 1])
+            _run(self.out, self.tables[face], boxes, boxes.starts[band], boxes.starts[band + 1])
         with self.finished:
             self.added[band] += 1
             self.finished.notify_all()
@@ -584,25 +625,56 @@ def _snapped_pass(rects: _Rects, shape: tuple[int, int], bands: np.ndarray) -> _
 
 
 def _snapped_passes(rects: _Rects, shape: tuple[int, int], bands: np.ndarray) -> list[_Pass]:
-    """A pass's rectangles as whole-texel boxes, in one list of records."""
-    return [_snapped_pass(rects, shape, bands)]
+    """A pass's rectangles as whole-texel boxes, in up to two lists of records: boxes of one texel, the others."""
+    l, r, t, b = rects.rect
+    ht, wt = shape
+    (r0, r1), (c0, c1) = texel_bounds(t, b, ht), texel_bounds(l, r, wt)
+    single = (r1 - r0 == 1) & (c1 - c0 == 1)
+    others = _parts(rects, shape, bands, [(_snapped_pass, ~single)])
+    return _texel_passes(rects, single, r0 * wt + c0, bands) + others
 
 
 def _exact_passes(rects: _Rects, shape: tuple[int, int], bands: np.ndarray) -> list[_Pass]:
-    """A pass's rectangles for exact means, in up to two lists of records.
+    """A pass's rectangles for exact means, in up to three lists of records.
 
-    Rectangles whose edges all lie on texel edges (within
-    :data:`WHOLE_TEXEL` of a texel), as a texture at the matte's resolution
-    gives the backdrop seen through each pixel's own cell, get the
-    four-read records of whole texels, the same texels
-    (:func:`compositing.sat.texel_bounds` rounds such edges to themselves);
-    the others fractional ones.
+    Rectangles inside one texel (or exactly on one), whose mean is that
+    texel, read it from the texture. Rectangles whose edges all lie on texel
+    edges (within :data:`WHOLE_TEXEL` of a texel) get the four-read records
+    of whole texels, the same texels (:func:`compositing.sat.texel_bounds`
+    rounds such edges to themselves); the others fractional ones.
     """
     l, r, t, b = rects.rect
     ht, wt = shape
-    whole = _on_texel_edges(l, r, wt) & _on_texel_edges(t, b, ht)
-    parts = ((_snapped_pass, whole), (_fractional_pass, ~whole))
+    (_, _, x, x_last), (_, _, y, y_last) = _texel_span(l, r, wt), _texel_span(t, b, ht)
+    single = (x_last == x) & (y_last == y)
+    whole = ~single & _on_texel_edges(l, r, wt) & _on_texel_edges(t, b, ht)
+    others = _parts(rects, shape, bands, [(_snapped_pass, whole), (_fractional_pass, ~single & ~whole)])
+    return _texel_passes(rects, single, (y * wt + x).astype(np.int64), bands) + others
+
+
+def _parts(rects: _Rects, shape: tuple[int, int], bands: np.ndarray, parts) -> list[_Pass]:
+    """The records of each ``(build, chosen)`` part of the rectangles that chose any."""
     return [build(_subset(rects, chosen), shape, bands) for build, chosen in parts if chosen.any()]
+
+
+def _texel_passes(rects: _Rects, chosen: np.ndarray, texel: np.ndarray, bands: np.ndarray) -> list[_Pass]:
+    """The records of the chosen rectangles, each of one texel (flat indices ``texel``), if any."""
+    return [_texel_pass(_subset(rects, chosen), texel[chosen], bands)] if chosen.any() else []
+
+
+def _texel_pass(rects: _Rects, texel: np.ndarray, bands: np.ndarray) -> _Pass:
+    """The 20-byte records of boxes of one texel each: ``uint32`` the texel's
+    flat index in the texture, the colour coefficient as float32, three,
+    and the pixel. The mean over one texel is the texel, read as it is
+    (no fixed-point step), in one read a channel where a box takes four or
+    sixteen, and in the texture's order where the rectangles are the
+    pixels' own cells at the matte's resolution."""
+    records = np.empty((len(rects.pixel), 5), np.uint32)
+    records[:, 0] = texel
+    weights = records.view(np.float32)
+    weights[:, 1:4] = rects.coefficient
+    records[:, 4] = rects.pixel
+    return _Pass(records, weights, np.searchsorted(rects.pixel, bands).astype(np.int64), 0, texel=True)
 
 
 #: How near, in texels, an edge must be to a texel edge for the exact mean to
@@ -623,6 +695,15 @@ def _subset(rects: _Rects, chosen: np.ndarray) -> _Rects:
     return _Rects(rects.pixel[chosen], tuple(edge[chosen] for edge in rects.rect), rects.coefficient[chosen])
 
 
+def _texel_span(lo: np.ndarray, hi: np.ndarray, n: int):
+    """Edges ``[lo, hi)`` in texels, clipped to ``[0, n]``, and the first and
+    last texels they touch, ``j0 <= j1`` (``j1 = j0`` for an empty range)."""
+    x0 = np.clip(np.asarray(lo, np.float64) * n, 0, n)
+    x1 = np.clip(np.asarray(hi, np.float64) * n, 0, n)
+    j0 = np.minimum(np.floor(x0), n - 1)
+    return x0, x1, j0, np.maximum(np.ceil(x1) - 1, j0)
+
+
 def _axis(lo: np.ndarray, hi: np.ndarray, n: int):
     """One axis of fractional boxes, in texels: the first texel, the offset
     to the last, the weights of the first and last, and the extent.
@@ -632,10 +713,7 @@ def _axis(lo: np.ndarray, hi: np.ndarray, n: int):
     ``j1`` by ``x1 - j1``; one inside a single texel (or empty) takes that
     texel whole, with last weight 0 and extent 1, so its mean is the texel.
     """
-    x0 = np.clip(np.asarray(lo, np.float64) * n, 0, n)
-    x1 = np.clip(np.asarray(hi, np.float64) * n, 0, n)
-    j0 = np.minimum(np.floor(x0), n - 1)
-    j1 = np.maximum(np.ceil(x1) - 1, j0)
+    x0, x1, j0, j1 = _texel_span(lo, hi, n)
     single = j1 == j0
     first = np.where(single, 1.0, j0 + 1 - x0)
     last = np.where(single, 0.0, x1 - j1)
@@ -672,72 +750,72 @@ def _fractional_pass(rects: _Rects, shape: tuple[int, int], bands: np.ndarray) -
     return _Pass(records, weights, np.searchsorted(rects.pixel, bands).astype(np.int64), stride)
 
 
-def _run(out, table, boxes: _Pass, step, start, stop) -> None:
-    """Add the boxes ``start <= k < stop`` of a pass to ``out``."""
-    if boxes.stride:
-        # Differences in int64 from a fixed-point table, exact; in float64 from a float64 one.
-        wide = np.int64(0) if table.dtype == np.uint32 else 0.0
-        _gather_fractional(out, table, boxes.records, boxes.weights, step, np.uint32(boxes.stride), start, stop, wide)
+def _run(out, sums: _Sums, boxes: _Pass, start, stop) -> None:
+    """Add the boxes ``start <= k < stop`` of a pass to ``out``, from a table of :class:`_Tables`."""
+    if boxes.texel:
+        _gather_texels(out, sums.texels, boxes.records, boxes.weights, start, stop)
+    elif boxes.stride:
+        stride = np.uint32(boxes.stride)
+        _gather_fractional(out, sums.table, boxes.records, boxes.weights, sums.step, stride, start, stop)
     else:
-        _gather(out, table, boxes.records, boxes.weights, step, start, stop)
+        _gather(out, sums.table, boxes.records, boxes.weights, sums.step, start, stop)
+
+
+@njit(cache=True, nogil=True)
+def _gather_texels(out, texels, records, weights, start, stop):
+    # out[pixel] += coefficient * texel, the three channels at once (_add_texel).
+    row = np.uint64(weights.shape[1])
+    for k in range(np.uint64(start), np.uint64(stop)):
+        _add_texel(out, texels, weights, records[k, 4], records[k, 0], k * row + np.uint64(1))
 
 
 @njit(cache=True, nogil=True)
 def _gather(out, table, records, weights, step, start, stop):
     # out[pixel] += weight * step * (the table's sum over the box), for the
-    # boxes start <= k < stop. Sums as (S[r1, c1] - S[r0, c1]) - (S[r1, c0] -
-    # S[r0, c0]), in which nothing is negative, so that fixed-point tables
-    # need no wrap-around. Unsigned indices, as numba checks signed ones for
-    # negative values: that check took a quarter of the time. Asking the
-    # cache for the corners of a box a few ahead took a sixth off.
-    columns = np.uint64(table.shape[1])
-    for k in range(start, stop):
-        if k + PREFETCH_AHEAD < stop:
+    # boxes start <= k < stop, the three channels at once (_add_box).
+    # Unsigned indices, boxes included, as numba checks signed ones for
+    # negative values: that check took a quarter of the time, and for the
+    # box index a sixth of the vector code's. Asking the cache for the
+    # corners of a box a few ahead took a sixth off.
+    row, ahead, end = np.uint64(weights.shape[1]), np.uint64(PREFETCH_AHEAD), np.uint64(stop)
+    for k in range(np.uint64(start), end):
+        if k + ahead < end:
             for corner in range(4):
-                _prefetch(table, np.uint64(records[k + PREFETCH_AHEAD, corner]) * columns)
+                _prefetch(table, np.uint64(records[k + ahead, corner]) * _CHANNELS)
         a, b, c, d, p = records[k, 0], records[k, 1], records[k, 2], records[k, 3], records[k, 7]
-        for ch in range(3):
-            box = (table[d, ch] - table[b, ch]) - (table[c, ch] - table[a, ch])
-            out[p, ch] += weights[k, 4 + ch] * (box * step)
+        _add_box(out, table, weights, p, a, b, c, d, k * row + np.uint64(4), step)
 
 
 @njit(cache=True, nogil=True)
-def _gather_fractional(out, table, records, weights, step, stride, start, stop, wide):
-    # out[pixel] += coefficient * step * (the exact sum over the box). Along
-    # x the box reads columns x0, x0 + 1, x0 + dx, x0 + dx + ex (ex 0 for a
-    # box in one texel, whose last weight is 0), and likewise rows along y:
-    # the differences of those 4 x 4 reads are the sums over the 3 x 3 texel
-    # boxes of the first, inner and last texels along each axis, which the
-    # edge weights combine: 9 conversions and 6 multiplications a channel
-    # where interpolating the corners took 16 and 20, and only the 9 box
-    # sums are rounded; no branches (one for boxes in one texel measured
-    # slower). ``wide`` is a zero of the type the differences are taken in.
-    # Asking the cache for the rows of a box a few ahead took a fifth off
-    # the gather at 512 x 512 textures: the 16 reads touch about twice the
-    # cache lines of 4, and without it their misses wait box by box.
-    columns = np.uint64(table.shape[1])
-    for k in range(start, stop):
-        if k + PREFETCH_AHEAD < stop:
-            _, ra, r1, r2, r3, rx, _, _, _, _, _ = _fractional_box(records, weights, k + PREFETCH_AHEAD, stride)
-            for row in (np.uint64(ra), r1, r2, r3):  # its first and last columns
-                _prefetch(table, row * columns)
-                _prefetch(table, (row + rx) * columns)
+def _gather_fractional(out, table, records, weights, step, stride, start, stop):
+    # out[pixel] += coefficient * step * (the exact sum over the box), the
+    # three channels at once (_add_fractional_box). Asking the cache for the
+    # rows of a box a few ahead took a fifth off the gather at 512 x 512
+    # textures: the 16 reads touch about twice the cache lines of 4, and
+    # without it their misses wait box by box. The rows and columns to ask
+    # for come from the records alone (a row past the last texel where its
+    # weight is 0: a prefetch never faults), a tenth less time than decoding
+    # the box ahead.
+    row, below, end = np.uint64(weights.shape[1]), np.uint64(stride), np.uint64(stop)
+    for k in range(np.uint64(start), end):
+        if k + np.uint64(PREFETCH_AHEAD) < end:
+            ahead = k + np.uint64(PREFETCH_AHEAD)
+            first, across = np.uint64(records[ahead, 0]), np.uint64(records[ahead, 1])
+            down = np.uint64(records[ahead, 2])
+            for r in (first, first + below, first + down, first + down + below):  # its first and last columns
+                _prefetch(table, r * _CHANNELS)
+                _prefetch(table, (r + across) * _CHANNELS)
         p, a, y1, y2, y3, x2, x3, fx, lx, fy, ly = _fractional_box(records, weights, k, stride)
-        for ch in range(3):
-            # Per row, the sums up to that row over the first, inner and last columns.
-            f0, i0, l0 = _columns(table, a, x2, x3, ch, wide)
-            f1, i1, l1 = _columns(table, y1, x2, x3, ch, wide)
-            f2, i2, l2 = _columns(table, y2, x2, x3, ch, wide)
-            f3, i3, l3 = _columns(table, y3, x2, x3, ch, wide)
-            first = fx * (f1 - f0) + (i1 - i0) + lx * (l1 - l0)
-            inner = fx * (f2 - f1) + (i2 - i1) + lx * (l2 - l1)
-            last = fx * (f3 - f2) + (i3 - i2) + lx * (l3 - l2)
-            out[p, ch] += weights[k, 8 + ch] * ((fy * first + inner + ly * last) * step)
+        _add_fractional_box(out, table, weights, p, a, y1, y2, y3, x2, x3, fx, lx, fy, ly, k * row + np.uint64(8), step)
 
 
-#: Boxes ahead whose table entries the fractional gather asks the cache for
-#: (2 to 4 measured alike, 8 and 16 a third of the gain less).
+#: Boxes ahead whose table entries the gathers ask the cache for (2 to 4
+#: measured alike, 8 and 16 a third of the gain less).
 PREFETCH_AHEAD = 4
+
+#: Elements a table entry (the channels), as an unsigned constant: the
+#: table's flat index of entry ``e`` is ``_CHANNELS * e``.
+_CHANNELS = np.uint64(3)
 
 
 @intrinsic
@@ -772,9 +850,165 @@ def _fractional_box(records, weights, k, stride):
     return p, a, a + stride, a + dy, a + dy + ey, dx, dx + ex, fx, lx, fy, ly
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _columns(table, row, x2, x3, ch, wide):
-    # The row's table differences over the first column, the inner ones and the last.
-    s0, s1 = wide + table[row, ch], wide + table[row + np.uint32(1), ch]
-    s2, s3 = wide + table[row + x2, ch], wide + table[row + x3, ch]
-    return s1 - s0, s2 - s1, s3 - s2
+# --- the box sums of all three channels at once, as LLVM vectors -------------------------------
+#
+# numba compiles the channel loops to scalar code; these build the same
+# arithmetic on 4-lane vectors (the three channels and one unused lane):
+# one 16-byte load a table entry instead of three, and one vector operation
+# where there were three. The operations and their order are those of the
+# scalar code, in float64, so the sums are bit for bit the same. A table
+# entry's load reads the first channel of the next entry too, which is why
+# the tables of :class:`_Tables` have room after their end.
+
+_I32, _I64, _F32, _F64 = ir.IntType(32), ir.IntType(64), ir.FloatType(), ir.DoubleType()
+_LANES = 4
+
+
+def _lanes(*picks: int) -> ir.Constant:
+    """A shuffle mask taking these lanes."""
+    return ir.Constant(ir.VectorType(_I32, len(picks)), list(picks))
+
+
+def _int64(builder, value):
+    return builder.zext(value, _I64) if value.type.width < 64 else value
+
+
+def _address(builder, data, offset, vector):
+    """``data + offset`` (elements) as a pointer to ``vector``."""
+    return builder.bitcast(builder.gep(data, [_int64(builder, offset)]), vector.as_pointer())
+
+
+def _entry(builder, table, index, offset=None):
+    """Table entry ``index`` (three channels, then the next entry's first) as 4 lanes of the table's type;
+    or, given ``offset``, the one that many elements after ``table + 3 index``."""
+    row = builder.gep(table, [builder.mul(_int64(builder, index), _I64(3))])
+    vector = ir.VectorType(table.type.pointee, _LANES)
+    return builder.load(_address(builder, row, _I64(0) if offset is None else offset, vector), align=4)
+
+
+def _difference(builder, high, low):
+    """``high - low``; in uint32 modulo 2**32, exact for the non-negative box sums of a fixed-point table."""
+    return builder.fsub(high, low) if high.type.element == _F64 else builder.sub(high, low)
+
+
+def _float64(builder, value):
+    """A box sum as 4 lanes of float64 (from uint32 exactly, as numba converts the scalar)."""
+    return value if value.type.element == _F64 else builder.uitofp(value, ir.VectorType(_F64, _LANES))
+
+
+def _splat(builder, scalar):
+    """A float64 in every lane."""
+    vector = ir.VectorType(_F64, _LANES)
+    one = builder.insert_element(ir.Constant(vector, ir.Undefined), scalar, _I32(0))
+    return builder.shuffle_vector(one, ir.Constant(vector, ir.Undefined), _lanes(*[0] * _LANES))
+
+
+def _rgb(builder, data, offset, signed=False):
+    """The three numbers at ``data[offset:offset + 3]`` as 4 lanes of float64, the last 0 (integers
+    ``signed`` or not), converted as numba converts each."""
+    element = data.type.pointee
+    three, wide = ir.VectorType(element, 3), ir.VectorType(_F64, _LANES)
+    value = builder.load(_address(builder, data, offset, three), align=1)
+    padded = builder.shuffle_vector(value, ir.Constant(three, None), _lanes(*range(_LANES)))
+    if element == _F64:
+        return padded
+    if element == _F32:
+        return builder.fpext(padded, wide)
+    return builder.sitofp(padded, wide) if signed else builder.uitofp(padded, wide)
+
+
+def _add_rgb(builder, out, pixel, value):
+    """``out[pixel] += value`` in float64, rounded to float32, as numba adds a float64 to a float32 element.
+
+    One 4-lane load (the next pixel's first channel too: ``out`` has room
+    after its end), and a store of the three lanes only, as another thread
+    may be adding to the next pixel."""
+    offset = builder.mul(_int64(builder, pixel), _I64(3))
+    old = builder.load(_address(builder, out, offset, ir.VectorType(_F32, _LANES)), align=4)
+    total = builder.fptrunc(builder.fadd(builder.fpext(old, value.type), value), old.type)
+    three = builder.shuffle_vector(total, total, _lanes(0, 1, 2))
+    builder.store(three, _address(builder, out, offset, three.type), align=4)
+
+
+def _contiguous(*arrays) -> bool:
+    """Whether every array is C-contiguous: the vector code indexes their memory directly."""
+    return all(isinstance(a, types.Array) and a.layout == "C" for a in arrays)
+
+
+def _data(context, builder, signature, args, k):
+    return context.make_array(signature.args[k])(context, builder, args[k]).data
+
+
+@intrinsic
+def _add_texel(typingctx, out, texels, weights, pixel, texel, weight):
+    # out[pixel] += weights[weight:weight + 3] * texels[texel], any real dtype of texels.
+    if not _contiguous(out, texels, weights):
+        return None
+    signed = isinstance(texels.dtype, types.Integer) and texels.dtype.signed
+
+    def codegen(context, builder, signature, args):
+        o, t, w = (_data(context, builder, signature, args, k) for k in range(3))
+        p, texel, offset = args[3:]
+        value = _rgb(builder, t, builder.mul(_int64(builder, texel), _I64(3)), signed)
+        _add_rgb(builder, o, p, builder.fmul(_rgb(builder, w, offset), value))
+        return context.get_dummy_value()
+
+    return types.void(out, texels, weights, pixel, texel, weight), codegen
+
+
+@intrinsic
+def _add_box(typingctx, out, table, weights, pixel, a, b, c, d, weight, step):
+    # out[pixel] += weights[weight:weight + 3] * ((S[d] - S[b]) - (S[c] - S[a])) * step),
+    # the corners' bracketed differences never negative, so that fixed-point
+    # tables need no wrap-around.
+    if not _contiguous(out, table, weights):
+        return None
+
+    def codegen(context, builder, signature, args):
+        o, t, w = (_data(context, builder, signature, args, k) for k in range(3))
+        p, a, b, c, d, offset, step = args[3:]
+        A, B, C, D = (_entry(builder, t, corner) for corner in (a, b, c, d))
+        box = _float64(builder, _difference(builder, _difference(builder, D, B), _difference(builder, C, A)))
+        _add_rgb(builder, o, p, builder.fmul(_rgb(builder, w, offset), builder.fmul(box, _splat(builder, step))))
+        return context.get_dummy_value()
+
+    return types.void(out, table, weights, pixel, a, b, c, d, weight, step), codegen
+
+
+@intrinsic
+def _add_fractional_box(typingctx, out, table, weights, pixel, a, y1, y2, y3, x2, x3, fx, lx, fy, ly, weight, step):
+    # out[pixel] += weights[weight:weight + 3] * (the exact sum over the box) * step.
+    # Along x the box reads columns x0, x0 + 1, x0 + x2, x0 + x3 (x3 = x2 for
+    # a box in one texel, whose last weight is 0), and likewise rows a, y1,
+    # y2, y3: the differences of those 4 x 4 reads are the sums over the 3 x 3
+    # texel boxes of the first, inner and last texels along each axis, which
+    # the edge weights combine: 9 conversions and 6 multiplications where
+    # interpolating the corners took 16 and 20, and only the 9 box sums are
+    # rounded; no branches (one for boxes in one texel measured slower).
+    if not _contiguous(out, table, weights):
+        return None
+
+    def codegen(context, builder, signature, args):
+        o, t, w = (_data(context, builder, signature, args, k) for k in range(3))
+        p, rows, (x2, x3), edges, (offset, step) = args[3], args[4:8], args[8:10], args[10:14], args[14:]
+        fx, lx, fy, ly = (_splat(builder, edge) for edge in edges)
+
+        # The columns as element offsets from a row's first entry, so that each
+        # read is that row's address plus one of them.
+        offsets = [_I64(0), _I64(3)] + [builder.mul(_int64(builder, x), _I64(3)) for x in (x2, x3)]
+
+        def columns(row):  # the row's table differences over the first column, the inner ones and the last
+            s = [_entry(builder, t, row, offset) for offset in offsets]
+            return [_difference(builder, s[m + 1], s[m]) for m in range(3)]
+
+        def strip(low, high):  # the sum over the rows between, the columns weighted
+            first, inner, last = (_float64(builder, _difference(builder, h, l)) for l, h in zip(low, high))
+            return builder.fadd(builder.fadd(builder.fmul(fx, first), inner), builder.fmul(lx, last))
+
+        r0, r1, r2, r3 = (columns(row) for row in rows)
+        first, inner, last = strip(r0, r1), strip(r1, r2), strip(r2, r3)
+        total = builder.fadd(builder.fadd(builder.fmul(fy, first), inner), builder.fmul(ly, last))
+        _add_rgb(builder, o, p, builder.fmul(_rgb(builder, w, offset), builder.fmul(total, _splat(builder, step))))
+        return context.get_dummy_value()
+
+    return types.void(out, table, weights, pixel, a, y1, y2, y3, x2, x3, fx, lx, fy, ly, weight, step), codegen

@@ -142,14 +142,13 @@ def summed_area_table(
         out = np.empty(shape, dtype)
     elif out.shape != shape or out.dtype != np.dtype(dtype) or not out.flags.c_contiguous:
         raise UsageError(f"a summed-area table of this image needs out of shape {shape} and dtype {np.dtype(dtype)}")
-    if image.dtype == np.float16:  # neither OpenCV nor numba sums half precision
-        image = image.astype(np.float32)
+    texels, table = summable(image), out if image.ndim == 3 else out[..., None]
     if out.dtype == np.float64:
-        if image.dtype not in _INTEGRAL_DEPTHS:
-            image = image.astype(np.float64)  # exact for the integers an image holds
-        cv2.integral(np.ascontiguousarray(image), sum=out, sdepth=cv2.CV_64F)
+        if texels.dtype not in _INTEGRAL_DEPTHS:
+            texels = texels.astype(np.float64)  # exact for the integers an image holds
+        cv2.integral(texels if image.ndim == 3 else texels[..., 0], sum=out, sdepth=cv2.CV_64F)
         return out
-    _fill_sat(image if image.ndim == 3 else image[..., None], out if image.ndim == 3 else out[..., None], 1.0, 0.0)
+    _fill_sat(texels, table, 1.0, 0.0)
     return out
 
 
@@ -163,6 +162,29 @@ def _table_shape(image: np.ndarray) -> tuple[int, ...]:
     return (image.shape[0] + 1, image.shape[1] + 1, *image.shape[2:])
 
 
+def summable(image: np.ndarray) -> np.ndarray:
+    """An image as a C-contiguous ``(H, W, C)`` array of a dtype that numba sums.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W, C) or (H, W)
+        Of any real numeric dtype.
+
+    Returns
+    -------
+    ndarray, shape (H, W, C) (C = 1 for a 2-D image)
+        The image itself where it already is one, else a copy; float16
+        (which neither numba nor OpenCV sums) as float32, exactly.
+
+    Examples
+    --------
+    >>> summable(np.ones((2, 3), np.float16)).shape, summable(np.ones((2, 3), np.float16)).dtype
+    ((2, 3, 1), dtype('float32'))
+    """
+    dtype = np.float32 if image.dtype == np.float16 else image.dtype
+    return np.ascontiguousarray(image if image.ndim == 3 else image[..., None], dtype)
+
+
 #: Sample types ``cv2.integral`` sums into a float64 table.
 _INTEGRAL_DEPTHS = tuple(np.dtype(t) for t in (np.uint8, np.uint16, np.int16, np.float32, np.float64))
 
@@ -172,16 +194,32 @@ def _fill_sat(image, out, scale, half):
     # Prefix sums along each row plus the row above, as cv2.integral sums, of
     # the texels image * scale + half cast to the table's dtype (for integer
     # tables with half = 0.5, rounded): the cast is a store into the table.
+    # Row by row: first the texels in one flat loop that the compiler
+    # vectorizes, then the running sums, for three channels three at once
+    # (their additions overlap): 0.7 of the time channel after channel.
     h, w, c = image.shape
-    out[0, :, :] = 0
+    texels, table = image.reshape(h, w * c), out.reshape(h + 1, (w + 1) * c)
+    table[0, :] = 0
     for i in range(h):
-        out[i + 1, 0, :] = 0
-        for k in range(c):
-            run = out[i + 1, 0, k]  # a zero of the table's dtype
-            for j in range(w):
-                out[i + 1, j + 1, k] = image[i, j, k] * scale + half
-                run += out[i + 1, j + 1, k]
-                out[i + 1, j + 1, k] = out[i, j + 1, k] + run
+        row, above, source = table[i + 1], table[i], texels[i]
+        row[:c] = 0
+        for m in range(w * c):
+            row[c + m] = source[m] * scale + half
+        if c == 3:
+            r0 = r1 = r2 = row[0]  # a zero of the table's dtype
+            for j in range(1, w + 1):
+                r0 += row[3 * j]
+                r1 += row[3 * j + 1]
+                r2 += row[3 * j + 2]
+                row[3 * j] = above[3 * j] + r0
+                row[3 * j + 1] = above[3 * j + 1] + r1
+                row[3 * j + 2] = above[3 * j + 2] + r2
+        else:
+            for k in range(c):
+                run = row[k]
+                for m in range(c + k, c * (w + 1), c):
+                    run += row[m]
+                    row[m] = above[m] + run
 
 
 def fixed_point_table(image: np.ndarray, *, out: np.ndarray | None = None) -> tuple[np.ndarray, float] | None:
@@ -248,7 +286,7 @@ def fixed_point_table(image: np.ndarray, *, out: np.ndarray | None = None) -> tu
     # Integers that fit stay integers; otherwise the largest texel becomes ``levels``.
     step = 1.0 if top == 0 or (image.dtype.kind in "ui" and top <= levels) else top / levels
     # Rounded to q <= levels, so that no sum passes 2**32 - 1.
-    _fill_sat(image if image.ndim == 3 else image[..., None], out if image.ndim == 3 else out[..., None], 1.0 / step, 0.5)
+    _fill_sat(summable(image), out if image.ndim == 3 else out[..., None], 1.0 / step, 0.5)
     return out, step
 
 
@@ -285,9 +323,7 @@ def box_mean(
     h, w = sat.shape[0] - 1, sat.shape[1] - 1
     if np.any((r0 < 0) | (r1 <= r0) | (r1 > h) | (c0 < 0) | (c1 <= c0) | (c1 > w)):
         raise UsageError(f"box_mean needs non-empty boxes inside the {h} x {w} image")
-    total = sat[r1, c1] - sat[r0, c1] - sat[r1, c0] + sat[r0, c0]
-    area = ((r1 - r0) * (c1 - c0)).astype(np.float64)
-    return total / (area[..., None] if sat.ndim == 3 else area)
+    return _corner_mean(sat, lambda y, x: sat[y, x], r0, r1, c0, c1)
 
 
 def fractional_box_mean(
@@ -297,8 +333,8 @@ def fractional_box_mean(
 
     Parameters
     ----------
-    sat : ndarray, shape (Ht + 1, Wt + 1, C) or (Ht + 1, Wt + 1)
-        Table from :func:`summed_area_table` (float64).
+    sat : ndarray
+        As for :func:`box_mean` (float64).
     left, right, top, bottom : array_like of float, broadcastable to one shape ``S``
         Rectangles ``left <= x < right``, ``top <= y < bottom`` as fractions
         of the image, as a matte's ``A`` gives them; clipped to the image.
@@ -324,8 +360,13 @@ def fractional_box_mean(
     y0, y1 = _cell_extent(top, bottom, h)
     x0, x1 = _cell_extent(left, right, w)
     y0, y1, x0, x1 = np.broadcast_arrays(y0, y1, x0, x1)
-    total = _integral(sat, y1, x1) - _integral(sat, y0, x1) - _integral(sat, y1, x0) + _integral(sat, y0, x0)
-    area = (y1 - y0) * (x1 - x0)
+    return _corner_mean(sat, lambda y, x: _integral(sat, y, x), y0, y1, x0, x1)
+
+
+def _corner_mean(sat: np.ndarray, at, y0, y1, x0, x1) -> np.ndarray:
+    """The integral over ``[y0, y1) x [x0, x1)`` from ``at`` (the table at a corner) over the box's area."""
+    total = at(y1, x1) - at(y0, x1) - at(y1, x0) + at(y0, x0)
+    area = ((y1 - y0) * (x1 - x0)).astype(np.float64)
     return total / (area[..., None] if sat.ndim == 3 else area)
 
 

@@ -323,6 +323,66 @@ def _corrected_mean(ref, obj, group, ratio, out):
         out[i] = total / 3.0
 
 
+#: A mean this close to a clip is taken as at it (:func:`censored_level`): prefix sums' rounding.
+AT_CLIP = 1e-9
+
+
+def _censored_table() -> tuple[np.ndarray, np.ndarray]:
+    """``g(z) = z Phi(z) + phi(z)``, the mean of a unit normal of mean ``z`` clipped below at 0, on a grid
+    of ``z`` from where :data:`CLIPPED_MOST` of it sits at the clip to where the clip no longer counts."""
+    unit = NormalDist()
+    z = np.linspace(unit.inv_cdf(1.0 - CLIPPED_MOST), 8.0, 2048)
+    g = np.array([x * unit.cdf(x) + unit.pdf(x) for x in z])
+    return g, z
+
+
+_CENSORED = _censored_table()
+
+
+def censored_level(mean: np.ndarray, sigma: float, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """The level whose noise clipped to ``[lo, hi]`` has ``mean``, elementwise.
+
+    A clipped sensor holds the noise at its clip, so the mean of values
+    near a clip sits inside it by up to ``0.4 sigma`` (0.008 at a noise of
+    0.02 where the light is at the clip). Per value the nearer clip
+    counts (the clips lie many deviations apart): the mean, in deviations
+    inside it, is ``g`` of the level's (:func:`_censored_table`), inverted
+    by interpolation; no further beyond a clip than where
+    :data:`CLIPPED_MOST` of the values sit at it; a mean at the clip itself
+    (every value there) is kept.
+
+    Parameters
+    ----------
+    mean : (...) float
+        Means of clipped values, each over many values of one level.
+    sigma : float
+        The noise of one value, as if unclipped.
+    lo, hi : float or (...) float
+        The clips, broadcast against ``mean``; ``-inf``, ``inf`` where none.
+
+    Examples
+    --------
+    >>> round(float(censored_level(np.array(0.4 * 0.02), 0.02, 0.0, np.inf)), 4)  # a black at the clip
+    0.0
+    >>> round(float(censored_level(np.array(1 - 0.4 * 0.02), 0.02, 0.0, 1.0)), 4)  # a white at the clip
+    1.0
+    >>> round(float(censored_level(np.array(0.5), 0.02, 0.0, 1.0)), 6)
+    0.5
+    """
+    mean = np.asarray(mean, np.float64)
+    lo, hi = np.broadcast_to(lo, mean.shape), np.broadcast_to(hi, mean.shape)
+    if sigma <= 0:
+        return mean.copy()
+    low = mean - lo <= hi - mean
+    inside = np.where(low, mean - lo, hi - mean) / sigma  # deviations from the nearer clip, inwards
+    g, z = _CENSORED
+    depth = np.where(inside >= g[-1], inside, np.interp(np.nan_to_num(inside, posinf=g[-1]), g, z))
+    level = np.where(low, lo + depth * sigma, hi - depth * sigma)
+    # Every value at the clip (a noiseless camera, or light far beyond it; to the rounding of sums of
+    # them) tells no level: the clip's own. Far from both clips (none: infinite) the mean is the level.
+    return np.where((inside <= AT_CLIP / sigma) | ~np.isfinite(inside), mean, level)
+
+
 def coverage_threshold(eps: float, noise: float) -> float:
     """The threshold :func:`covered` uses: ``eps``, raised above the noise where the camera is noisier."""
     return max(eps, NOISE_MARGIN * noise)

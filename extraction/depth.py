@@ -38,7 +38,18 @@ depth; its connection is then where its sides cross. This was worth 2 to 8
 dB on the glass sphere (whose rim light changes course between the
 depths), against keeping the nearest captured depth's rectangle. Pixels
 where the near and third depths disagree too are flagged and keep the
-nearest depth's rectangle (:func:`join_mattes`).
+nearest depth's rectangle (:func:`join_mattes`). So are those where the
+near depth is the odd one: the third and far depths agree, and the
+rectangle jumps from the near depth to the third (:data:`JUMP` times as
+fast as on to the far one: the light through the sphere's rim takes
+another path); the beam through the near and third depths would carry it
+off the face. Worth 0.6 dB on the lens at 220 mm, 0.2 to 0.3 on the sphere.
+The result keeps the third depth (``A_mid``, ``R_mid``, ``F_mid``,
+``alpha_mid``): composites interpolate ``R``, ``alpha`` and ``F`` through it,
+and flagged pixels take the nearest of the three depths
+(:mod:`compositing.depth`). The rectangles stay on the near and far
+depths' beam: cut piecewise through the third depth they came within 0.7
+dB of it and fell below it past the far depth on the lens.
 
 Where a footprint lies on the pixel's own cell, extraction may put part of
 the light through the object into the pixel's direct view, ``(1 - alpha)
@@ -97,6 +108,9 @@ R_TOLERANCE = 0.3
 EDGE_TEXELS = 1.0
 #: Neighbours either side whose centres give the rates of :func:`orientation_flips` fitted through three depths.
 FIT_REACH = 2
+#: How many times faster than from the third depth to the far one a rectangle moves from the near depth to the
+#: third where its light changed path between them (rather than leaving the beam by the far depth).
+JUMP = 4.0
 
 
 def _scale(z: float, z0: float, perspective_mm: float | None) -> float:
@@ -416,7 +430,9 @@ def join_mattes(
     -------
     EnvironmentMatte
         ``near`` with ``A_far``, ``R_far``, ``F_far``, ``alpha_far``, ``flip``, ``beam`` and the
-        ``depth`` record (see :mod:`extraction.matte`).
+        ``depth`` record (see :mod:`extraction.matte`); with ``middle``, also its ``A_mid``
+        (extended past the texture's edge as the far depth's, :func:`unclip`), ``R_mid``,
+        ``F_mid`` and ``alpha_mid``, which composites interpolate through.
 
     Raises
     ------
@@ -443,6 +459,7 @@ def join_mattes(
         raise ExtractionError("give both the middle matte and its depth, or neither")
     z0, z1 = (float(z) for z in depths_mm)
     A_far, R_far = near.A.copy(), near.R.copy()
+    A_mid, R_mid = near.A.copy(), near.R.copy()
     flip = np.zeros((*near.R.shape[:3], 2), np.float32)
     beam = np.zeros(near.R.shape[:3], np.float32)
     flagged = np.full(flip.shape[1:], connection == "flipped")
@@ -458,6 +475,7 @@ def join_mattes(
             m = middle.face_index(face)
             zm = float(middle_mm)
             Am, Rm = unclip(middle.A[m], middle.R[m], R0, margin=EDGE_TEXELS / texels)
+            A_mid[i], R_mid[i] = Am, Rm
             if connection == "orientation":
                 chosen = orientation_flips(
                     A0, A1, reach=FIT_REACH, middle=Am, depths_mm=(z0, z1, zm), perspective_mm=perspective_mm
@@ -470,9 +488,16 @@ def join_mattes(
             ok &= with_middle & np.all(error * texels <= tolerance_texels, axis=-1)
             # The far depth disagrees, or the third is off the beam: the two depths that agree hold.
             gone = with_middle & ~ok
+            # Unless the far depth agrees with the third and the near one jumped to it: the near one is odd.
+            jump = _speed(A0, Am, (z0, zm), perspective_mm) > JUMP * _speed(Am, A1, (zm, z1), perspective_mm)
+            gone &= ~(jump & _agree(Am, Rm, A1, _split_as(far, middle, R1), r_tolerance))
             inner = orientation_flips(A0, Am) if connection == "orientation" else flagged
             beyond, turned = _extended(A0, Am, inner, (z0, zm), z1, perspective_mm)
-            A_far[i][gone], R_far[i][gone] = beyond[gone], R0_far[gone]
+            # Of the light that would land on the face by the beam, what the far depth saw there.
+            would = np.abs(R0_far).mean(axis=-1) * on_texture(beyond)
+            saw = np.abs(far.R[k]).mean(axis=-1)
+            seen = np.where(would > 0, np.clip(saw / np.where(would > 0, would, 1.0), 0.0, 1.0), 1.0)
+            A_far[i][gone], R_far[i][gone] = beyond[gone], (R0_far * seen[..., None])[gone]
             chosen = np.where(gone[..., None], turned, chosen)
             ok |= gone
         flip[i] = chosen
@@ -487,10 +512,14 @@ def join_mattes(
         "tolerance_texels": float(tolerance_texels),
         "r_tolerance": float(r_tolerance),
     }
+    third = {} if middle is None else {
+        "A_mid": A_mid.astype(np.float32), "R_mid": R_mid.astype(np.float32),
+        "F_mid": middle.F, "alpha_mid": middle.alpha,
+    }
     return EnvironmentMatte(
         F=near.F, alpha=near.alpha, R=near.R, A=near.A, residual=near.residual, faces=near.faces,
         meta=dict(near.meta), direct=near.direct, model=near.model, footprint=near.footprint, A_far=A_far.astype(np.float32), R_far=R_far.astype(np.float32),
-        F_far=far.F, alpha_far=far.alpha, flip=flip, beam=beam, depth=record,
+        F_far=far.F, alpha_far=far.alpha, flip=flip, beam=beam, depth=record, **third,
     )  # fmt: skip
 
 
@@ -507,6 +536,30 @@ def _extended(near, middle, flip, depths_mm, depth_mm, perspective_mm) -> tuple[
     wm = (middle[..., 1::2] - middle[..., 0::2]) * sm * np.where(flip, -1.0, 1.0)
     crossed = w0 + (depth_mm - z0) / (zm - z0) * (wm - w0) < 0
     return rectangles_at(near, middle, flip, depths_mm, depth_mm, perspective_mm=perspective_mm, clip=False), crossed
+
+
+def on_texture(rect: np.ndarray) -> np.ndarray:
+    """Fraction of each rectangle ``(..., 4)`` inside the unit square, per axis multiplied; ``(...)`` float64.
+
+    A degenerate axis (a point) counts 1 inside and 0 outside.
+
+    >>> on_texture(np.array([[-0.2, 0.2, 0.4, 0.5], [0.3, 0.3, 0.5, 0.5]])).round(3).tolist()
+    [0.5, 1.0]
+    """
+    out = np.ones(rect.shape[:-1])
+    for lo, hi in ((rect[..., 0], rect[..., 1]), (rect[..., 2], rect[..., 3])):
+        inside = np.clip(hi, 0.0, 1.0) - np.clip(lo, 0.0, 1.0)
+        span = hi - lo
+        point = ((lo >= 0.0) & (lo <= 1.0)).astype(np.float64)
+        out *= np.where(span > 0, inside / np.where(span > 0, span, 1.0), point)
+    return out
+
+
+def _speed(a: np.ndarray, b: np.ndarray, depths_mm: tuple[float, float], perspective_mm: float | None) -> np.ndarray:
+    """How fast a rectangle's centre moves from ``a`` to ``b`` (``(..., 4)``), the faster axis, per mm; ``(...)``."""
+    za, zb = depths_mm
+    ca, cb = (((A[..., 0::2] + A[..., 1::2]) / 2 - 0.5) * _scale(z, za, perspective_mm) for A, z in ((a, za), (b, zb)))
+    return np.abs(cb - ca).max(axis=-1) / abs(zb - za)
 
 
 def _split_as(other: EnvironmentMatte, to: EnvironmentMatte, R: np.ndarray) -> np.ndarray:

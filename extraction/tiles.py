@@ -29,6 +29,26 @@ defines ``F``) and the second leaves ``(C' - C) + (beta + R)(S - S')``,
 which is 0 wherever the channel is solved; the stripe photographs of each
 axis go to :func:`extraction.intervals.search`.
 
+References at the sensor's clip
+-------------------------------
+The solids' white and black, and each stripe channel's on and off, can sit
+right at the sensor's clip, which holds the noise there: their mean sits
+``0.4 sigma`` inside the clip (0.008 at a noise of 0.02), the gap
+``S - S'`` and the profiles' contrast come out 1.6% short and ``R`` that
+much too large. Before the solve (:func:`_unclipped`; the texture frame,
+whose profiles are the reference photographs), each profile value and, per
+channel, each solid whose tile shows at least
+:data:`~extraction.coverage.CLIPPED_SHARE` of its values at the clip (and
+at most :data:`~extraction.coverage.CLIPPED_MOST`) is
+replaced by the level whose clipped noise has its mean
+(:func:`extraction.coverage.censored_level`; one level a tile for a
+clipped solid: near a clip the light is within a few deviations of it
+wherever it is, and one clipped value does not tell its level). The noise
+is a residual's, as if unclipped. On the glass sphere at camera noise 0.02
+this is +0.3 dB, on the mirror +1.4, nothing lost at 0.002 (a clipped
+object photograph, fitted as censored by EM, measured worse: the faint
+reflections of the sidedrops carry too little above the clip).
+
 Giving each pixel no more model than it needs
 ---------------------------------------------
 Where ``|R| < r_min`` in every channel the face gets ``R = 0`` and no
@@ -94,15 +114,38 @@ the boundary the ``alpha`` that fits the two solids with ``R = 0``
 best model still leaves a mean squared residual above :data:`UNEXPLAINED`
 times the noise's is flagged: no model of this extraction explains it (a
 rim that sees two regions, rough glass, a misregistered frame).
+
+A sidedrop through the backdrop's black
+---------------------------------------
+While a face shows its patterns the other monitors are black, so a
+sidedrop's photographs are ``black + R (m - m')`` per channel, ``black``
+the pixel's colour with every monitor black and ``m'`` the black solid's
+level: the photograph the backdrop's fit models as ``F + (1 - alpha + R) S'``
+from all of its photographs (:attr:`TileResult.black`). Through that
+point a sidedrop's line has one unknown, where its own colour fit spends
+its photographs on the intercept as well; where the idle monitors show the
+black solid (:attr:`FaceSetup.pin`), :func:`extraction.extract.assemble`
+adds that line as a fourth estimate (:func:`pin_to_black`, from the sums
+the tiles return). Its ``R`` is also what judges a sidedrop's box, in
+place of :func:`_select`'s ``R`` from the two solids: the box stays where
+the ``chi^2`` of ``R`` through ``black`` against its own noise pays for it,
+:func:`box_penalty` (``ln n`` for each of ``R``'s numbers, and for each
+axis ``2 ln N``, the chi-square that noise alone gains as the best of the
+``N`` intervals the search tries: a sidedrop's faint reflections are
+where noise invents boxes). At camera noise 0.02 (64 x 64) this takes the
+glass sphere from 35.3 to 36.1 dB over the smooth backgrounds, the
+magnifier from 35.7 to 37.7, the mirror from 35.2 to 36.4; at 0.002
+nothing moves by more than 0.1 dB but the mirror (+0.3).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from extraction import gaussian
+from extraction.coverage import CLIPPED_MOST, CLIPPED_SHARE, censored_level
 from extraction.coefficients import backdrop_reflectance, color_ratio, foreground
 from extraction.intervals import AxisGrid, face_table, interval_error, interval_means, refine_fraction, search
 
@@ -113,6 +156,8 @@ TIE = 1e-9
 MARGIN = 4.0
 #: Parameters of the box model of one face: ``R`` (3) and four sides.
 BOX_PARAMETERS = 7
+#: Of them, the colour's, fitted as numbers (:func:`box_penalty`).
+BOX_COLOURS = 3
 #: A face is unexplained where its mean squared residual exceeds this many
 #: times a residual's noise variance (measured as if unclipped,
 #: :func:`extraction.coverage.residual_variance`): the mean of 27 squared
@@ -170,6 +215,10 @@ class FaceSetup:
         (:func:`extraction.coverage.residual_variance`).
     select : bool
         Drop rectangles that do not pay for their parameters (module notes).
+    pin : bool
+        A sidedrop whose idle monitors show its black solid: its colour
+        fit's sums go to :func:`pin_to_black`, which also judges its boxes
+        where ``select`` (the tile keeps every one).
     """
 
     axes: tuple[AxisSetup, AxisSetup]
@@ -181,6 +230,7 @@ class FaceSetup:
     subtexel: int = 0
     variance: float = 0.0
     select: bool = False
+    pin: bool = False
 
 
 @dataclass(frozen=True)
@@ -243,6 +293,17 @@ class TileResult:
         centre (:mod:`extraction.gaussian`); else a box.
     F : (P, 3) float32 or None
         The backdrop's foreground colour (module notes); None for a sidedrop.
+    black : (P, 3) float64 or None
+        The backdrop's model of the photograph with every monitor black,
+        ``F + (1 - alpha + R) S'``; None for a sidedrop.
+    sums : (P, 7, 3) float64 or None
+        A sidedrop's colour fit, for :func:`pin_to_black` once the
+        backdrop's ``black`` is known, per channel: its three estimates of
+        ``R`` summed with their weights, the weights' sum, then over the
+        photographs the sums of ``y``, ``y^2``, ``y m``, ``m``, ``m^2``
+        (``y`` the photograph, ``m`` the texture's mean over the box less
+        the black solid's); all 0 where ``R`` is not fitted. None for the
+        backdrop.
     """
 
     alpha: np.ndarray
@@ -252,6 +313,8 @@ class TileResult:
     unexplained: np.ndarray
     gaussian: np.ndarray
     F: np.ndarray | None = None
+    black: np.ndarray | None = None
+    sums: np.ndarray | None = None
 
 
 def solve_tile(setup: FaceSetup, tile: PixelTile) -> TileResult:
@@ -266,6 +329,7 @@ def solve_tile(setup: FaceSetup, tile: PixelTile) -> TileResult:
     -------
     TileResult
     """
+    setup, tile = _unclipped(setup, tile)
     q, solved = color_ratio(tile.C, tile.C2, tile.S, tile.S2, guard=setup.guard)
     alpha, R, bounds, error = _search(setup, tile, q, solved)
     if setup.backdrop:
@@ -276,20 +340,145 @@ def solve_tile(setup: FaceSetup, tile: PixelTile) -> TileResult:
     footprint = np.zeros(len(q), bool)  # True: a Gaussian footprint
     if setup.axes[0].blurred is not None:
         footprint = _gaussian_sides(setup, tile, alpha, R, bounds, error)
-    if setup.select:
+    if setup.select and not setup.pin:
         _select(setup, tile, q, solved, alpha, R, bounds, error)
         footprint &= bounds[:, 1] > bounds[:, 0]
-    F = _colour_fit(setup, tile, solved, alpha, R, bounds, error, footprint)
-    variance = max(setup.variance, VARIANCE_FLOOR)
+    F, sums = _colour_fit(setup, tile, solved, alpha, R, bounds, error, footprint)
     return TileResult(
         alpha=alpha.astype(np.float32),
         R=R.astype(np.float32),
         bounds=bounds,
         residual=(error / setup.photos).astype(np.float32),
-        unexplained=error / (3 * (setup.photos - 1)) > UNEXPLAINED * variance,
+        unexplained=_unexplained(error, setup.photos, setup.variance),
         gaussian=footprint,
         F=F.astype(np.float32) if setup.backdrop else None,
+        black=F + (1.0 - alpha[:, None] + R) * tile.S2 if setup.backdrop else None,
+        sums=sums if setup.pin else None,
     )
+
+
+def _unexplained(error: np.ndarray, photos: int, variance: float) -> np.ndarray:
+    """Where the squared error of a face's photographs is more than noise (module notes)."""
+    return error / (3 * (photos - 1)) > UNEXPLAINED * max(variance, VARIANCE_FLOOR)
+
+
+def pin_to_black(
+    R: np.ndarray, sums: np.ndarray, black: np.ndarray, *, photos: int, variance: float, penalty: float | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A sidedrop's ``R`` with a fourth estimate: its line through the backdrop's all-black colour.
+
+    A sidedrop's photographs are ``black + R (m - m')`` per channel, with
+    ``black`` the pixel's colour while every monitor is black (the other
+    monitors show black while a face shows its patterns) and ``m'`` the
+    black solid's level. The backdrop's fit gives ``black`` from all of its
+    photographs; the sidedrop's own line (:func:`_colour_fit`) spends its
+    photographs on it as well. Through that point the line has one
+    unknown, and its slope about twice the weight (module notes). It joins
+    the three estimates of the colour fit by its inverse variance, from
+    what its residual leaves (noise, and a ``black`` that misses). The box
+    is then kept where that line's slope, against its own noise
+    (``chi^2`` of ``R`` through ``black``), pays for the box
+    (``penalty``): this judges a sidedrop's faint reflections instead of
+    :func:`_select`'s ``R`` from the two solids alone (module notes).
+
+    Parameters
+    ----------
+    R : (n, 3) float
+        The sidedrop's coefficients from its tiles, kept where there is no fit.
+    sums : (n, 7, 3) float64
+        :attr:`TileResult.sums`.
+    black : (n, 3) float
+        :attr:`TileResult.black` of the backdrop at the same pixels.
+    photos : int
+        Photographs of the face.
+    variance : float
+        A residual's noise variance.
+    penalty : float or None
+        What a box costs (:func:`box_penalty`); None keeps every box.
+
+    Returns
+    -------
+    R : (n, 3) float32
+    residual : (n,) float32
+        Mean squared error per photograph of the line of slope ``R`` through the photographs' means.
+    unexplained : (n,) bool
+    keep : (n,) bool
+        False where the box no longer pays for itself: ``R`` is 0 there, and the rectangle is to go.
+    """
+    partial, weight, sy, syy, sym, sm, smm = (sums[:, k] for k in range(7))
+    f = np.asarray(black, np.float64)
+    fit = (weight > 0) & (smm > 1e-12)
+    across = sym - f * sm  # sum (y - black) m over the photographs
+    r_pin = across / np.where(fit, smm, 1.0)
+    square = syy - 2.0 * f * sy + photos * f * f  # sum (y - black)^2
+    w_pin = np.where(fit, smm, 1.0) * (photos - 1) / np.maximum(square - r_pin * across, 1e-300)
+    r = np.where(fit, (partial + w_pin * r_pin) / np.where(fit, weight + w_pin, 1.0), R)
+    # The residual of the line of that slope through the photographs' means (its best intercept: the
+    # sidedrop's own F is not kept), as the tile's was; a black that misses does not count in it.
+    spread_y, spread_ym, spread_m = syy - sy * sy / photos, sym - sy * sm / photos, smm - sm * sm / photos
+    # Where the box is judged here (module notes): R through black against its noise, by what the box costs.
+    chi = np.sum(np.where(fit, r_pin * r_pin * w_pin, 0.0), axis=1)
+    keep = np.ones(len(r), bool) if penalty is None else chi > penalty
+    r[~keep] = 0.0
+    error = np.sum(np.maximum(spread_y - 2.0 * r * spread_ym + r * r * spread_m, 0.0), axis=1)
+    return r.astype(np.float32), (error / photos).astype(np.float32), _unexplained(error, photos, variance), keep
+
+
+def _unclipped(setup: FaceSetup, tile: PixelTile) -> tuple[FaceSetup, PixelTile]:
+    """The references' levels where the sensor clipped them, as if it had not (module notes).
+
+    Only where the profiles are the reference photographs themselves (the
+    texture frame); a camera's stripe fractions are left as they are.
+    """
+    if tile.gain is not None:
+        return setup, tile
+    low, high, lo, hi = _clips(np.stack([tile.S, tile.S2], axis=1))
+    if not (np.isfinite(lo).any() or np.isfinite(hi).any()):
+        return setup, tile
+    sigma = np.sqrt(max(setup.variance, VARIANCE_FLOOR) / 2.0)  # one photograph's noise
+    solids = []
+    for k, S in enumerate((tile.S, tile.S2)):
+        share = np.mean(low[:, k] | high[:, k], axis=0)
+        at = (share >= CLIPPED_SHARE) & (share <= CLIPPED_MOST)  # beyond: nothing tells its level
+        level = censored_level(S.mean(axis=0, dtype=np.float64), sigma, lo, hi)
+        solids.append(np.where(at, level, S).astype(np.float32))
+    axes = []
+    for axis in setup.axes:
+        cells = censored_level(np.diff(axis.prefix, axis=0), sigma, np.tile(lo, axis.prefix.shape[1] // 3),
+                               np.tile(hi, axis.prefix.shape[1] // 3))
+        axes.append(replace(axis, prefix=np.concatenate([np.zeros((1, cells.shape[1])), np.cumsum(cells, axis=0)])))
+    return replace(setup, axes=tuple(axes)), replace(tile, S=solids[0], S2=solids[1])
+
+
+def _clips(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Which photographed values sit at the sensor's clip: per channel the least and greatest value,
+    where at least :data:`~extraction.coverage.CLIPPED_SHARE` of the values sit exactly there.
+
+    Parameters
+    ----------
+    raw : (P, K, 3) float
+        Photographs at a tile's pixels.
+
+    Returns
+    -------
+    low, high : (P, K, 3) bool
+        Values at the lower and at the upper clip.
+    lo, hi : (3,) float64
+        The clips (-inf, +inf in a channel with none).
+
+    Examples
+    --------
+    >>> raw = np.array([0.0, 0.0, 0.3, 0.7, 1.0] * 20).reshape(-1, 1, 1).repeat(3, axis=2)
+    >>> low, high, lo, hi = _clips(raw)
+    >>> int(low.sum()), int(high.sum()), lo.tolist(), hi.tolist()
+    (120, 60, [0.0, 0.0, 0.0], [1.0, 1.0, 1.0])
+    """
+    flat = raw.reshape(-1, raw.shape[-1])
+    lo, hi = flat.min(axis=0).astype(np.float64), flat.max(axis=0).astype(np.float64)
+    size = max(len(flat), 1)
+    lo = np.where(np.count_nonzero(flat == lo.astype(flat.dtype), axis=0) >= CLIPPED_SHARE * size, lo, -np.inf)
+    hi = np.where(np.count_nonzero(flat == hi.astype(flat.dtype), axis=0) >= CLIPPED_SHARE * size, hi, np.inf)
+    return raw <= lo, raw >= hi, lo, hi
 
 
 def _search(
@@ -391,18 +580,19 @@ def _colour_fit(
     bounds: np.ndarray,
     error: np.ndarray,
     skip: np.ndarray,
-) -> np.ndarray:
-    """``R`` (in place) and ``F`` (returned) from every photograph as well as the solids; see the module notes.
+) -> tuple[np.ndarray, np.ndarray]:
+    """``R`` (in place) and ``F`` from every photograph as well as the solids; see the module notes.
 
     Rows without a box, and ``skip`` (Gaussian footprints), keep their
-    ``R`` and equation (3).
+    ``R`` and equation (3). Also returns :attr:`TileResult.sums`, ``(P, 7, 3)``.
     """
     seen = alpha if setup.backdrop else np.ones(len(alpha))  # a sidedrop's F is the backdrop's: only R counts
     beta = 1.0 - seen
     F = foreground(tile.C, tile.S, seen, R)
     rows = np.flatnonzero((bounds[:, 1] > bounds[:, 0]) & ~skip)
+    sums = np.zeros((len(alpha), 7, 3))
     if len(rows) == 0:
-        return F
+        return F, sums
     b = beta[rows, None, None]
     ys = [(tile.C[rows] - b[:, 0] * tile.S[rows])[:, None], (tile.C2[rows] - b[:, 0] * tile.S2[rows])[:, None]]
     ms = [tile.S[rows][:, None].astype(np.float64), tile.S2[rows][:, None].astype(np.float64)]
@@ -429,13 +619,20 @@ def _colour_fit(
     w_flat = 1.0 / np.maximum(noise / 2.0 / np.maximum(spread_flat, 1e-12), left_flat)
     w_all = 1.0 / np.maximum(left, 1e-300)
     total = w_solid + w_flat + w_all
-    r = np.where(fit, (w_solid * R[rows] + w_flat * r_flat + w_all * r_all) / total, R[rows])
+    R_solid = R[rows]
+    r = np.where(fit, (w_solid * R_solid + w_flat * r_flat + w_all * r_all) / total, R[rows])
     f_solid = tile.C[rows] - b[:, 0] * tile.S[rows] - r * tile.S[rows]  # equation (3) with this r
     f = (w_solid * f_solid + w_flat * (y_flat - r * m_flat) + w_all * (y_all - r * m_all)) / total
     R[rows] = r
     F[rows] = np.where(fit, f, F[rows])
     error[rows] = np.sum((y - F[rows][:, None] - R[rows][:, None] * m) ** 2, axis=(1, 2))
-    return F
+    # The line through the all-black colour runs in the black solid's units: m - m' (pin_to_black).
+    above = m - m[:, 1:2]
+    sums[rows] = np.stack([
+        np.where(fit, w_solid * R_solid + w_flat * r_flat + w_all * r_all, 0.0), np.where(fit, total, 0.0),
+        y.sum(axis=1), (y * y).sum(axis=1), (y * above).sum(axis=1), above.sum(axis=1), (above * above).sum(axis=1),
+    ], axis=1)
+    return F, sums
 
 
 def _line(
@@ -519,6 +716,22 @@ def _select(
     drop = e / variance <= error[rows] / variance + BOX_PARAMETERS * np.log(n)
     take = rows[drop]
     alpha[take], R[take], bounds[take], error[take] = a[drop], 0.0, 0.0, e[drop]
+
+
+def box_penalty(cells: tuple[int, int], values: int) -> float:
+    """What a sidedrop's box costs in :func:`pin_to_black`, in squared residuals over their noise variance.
+
+    ``R`` is three numbers fitted to ``values`` values, ``ln values`` each
+    (BIC). The sides are no numbers fitted but the best of every interval
+    the search tries: noise alone lowers the best one's error by about
+    ``2 ln N`` for ``N`` intervals (the greatest of ``N`` chi-square
+    values), so each axis costs that, the length of the interval's name
+    (MDL).
+
+    >>> round(float(box_penalty((64, 64), 39)), 1)  # against 7 ln 39 = 25.6 for seven numbers fitted
+    41.6
+    """
+    return BOX_COLOURS * np.log(values) + sum(2.0 * np.log(n * (n + 1) / 2.0) for n in cells)
 
 
 def _fold_own_cells(

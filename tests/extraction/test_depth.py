@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from envmatte.errors import ExtractionError, MatteFormatError
-from extraction.depth import choose_connection, join_mattes, orientation_flips, rectangles_at, unclip
+from extraction.depth import choose_connection, join_mattes, on_texture, orientation_flips, rectangles_at, unclip
 from extraction.matte import EnvironmentMatte, load_matte, save_matte
 
 P = 1750.0  # the virtual rig's pinhole to its backdrop, mm
@@ -96,18 +96,25 @@ def _pair():
     return near, far, middle
 
 
-def test_joined_matte_records_depths_and_round_trips(tmp_path):
+@pytest.mark.parametrize("compact", [False, True])
+def test_joined_matte_records_depths_and_round_trips(tmp_path, compact):
     near, far, middle = _pair()
+    middle_matte = _matte(middle)
+    middle_matte.alpha[0, 1] = 0.875
     joined = join_mattes(
         _matte(near, faces=("back", "left")), _matte(far), depths_mm=(0.0, 200.0), positions_mm=[0.02, 199.97, 90.01],
-        texels=64, connection="third-depth", middle=_matte(middle), middle_mm=90.0, perspective_mm=P,
+        texels=64, connection="third-depth", middle=middle_matte, middle_mm=90.0, perspective_mm=P,
     )  # fmt: skip
     assert joined.depth["depths_mm"] == [0.0, 200.0] and joined.depth["positions_mm"] == [0.02, 199.97, 90.01]
     assert joined.beam[0].all() and joined.flip[0].all()
     assert not joined.beam[1].any(), "the sidedrop was captured at one depth"
-    again = load_matte(save_matte(joined, tmp_path / "d.npz"))
+    # The third depth is kept for compositing: its rectangles, R, alpha and F.
+    np.testing.assert_allclose(joined.A_mid[0], middle, atol=1e-6)
+    np.testing.assert_array_equal(joined.A_mid[1], joined.A[1])
+    np.testing.assert_array_equal(joined.alpha_mid, middle_matte.alpha)
+    again = load_matte(save_matte(joined, tmp_path / "d.npz", compact=compact))
     assert again.depth == joined.depth
-    for name in ("A_far", "R_far", "F_far", "alpha_far", "flip", "beam"):
+    for name in ("A_far", "R_far", "F_far", "alpha_far", "A_mid", "R_mid", "F_mid", "alpha_mid", "flip", "beam"):
         np.testing.assert_array_equal(getattr(again, name), getattr(joined, name))
 
 
@@ -115,6 +122,7 @@ def test_depths_that_disagree_are_flagged():
     near, far, middle = _pair()
     far[0, 0] = 0.0  # nothing of the face at the far depth (and the middle sees it: not light leaving)
     far_matte, middle_matte = _matte(far), _matte(middle)
+    far_matte.R[0, 0, 0] = 0.0
     far_matte.R[0, 1, 1] = 0.3  # R changed between the near and far depths, the middle agreeing with the near
     far_matte.R[0, 1, 2] = middle_matte.R[0, 1, 2] = 0.3  # R changed by the middle depth too
     joined = join_mattes(
@@ -124,13 +132,24 @@ def test_depths_that_disagree_are_flagged():
     flagged = joined.beam[0] == 0
     assert flagged[1, 2] and flagged.sum() == 1
     # Pixels (0, 0) (light gone from the face by the far depth) and (1, 1) (the far depth disagreeing)
-    # get the beam through the near and middle depths, with the near R.
+    # get the beam through the near and middle depths, with the near R cut to what the far depth saw
+    # of the beam's light on the face: none at (0, 0), a third at (1, 1).
     for i, j in ((0, 0), (1, 1)):
         beyond = rectangles_at(
             near[i, j], middle[i, j], np.ones(2, bool), (0.0, 90.0), 200.0, perspective_mm=P, clip=False
         )
         np.testing.assert_allclose(joined.A_far[0, i, j], beyond, atol=1e-6)
-        np.testing.assert_allclose(joined.R_far[0, i, j], 0.9)
+        assert on_texture(beyond) == 1.0
+    np.testing.assert_allclose(joined.R_far[0, 0, 0], 0.0)
+    np.testing.assert_allclose(joined.R_far[0, 1, 1], 0.3, rtol=1e-6)
+    # The near depth the odd one: its light took another path, and the third and far depths agree.
+    jumped_middle, jumped_far = middle.copy(), far.copy()
+    jumped_middle[2, 1] = jumped_far[2, 1] = [0.8, 0.85, 0.1, 0.15]
+    joined = join_mattes(
+        _matte(near), _matte(jumped_far), depths_mm=(0.0, 200.0), positions_mm=[0.0, 200.0], texels=64,
+        connection="flipped", middle=_matte(jumped_middle), middle_mm=90.0, perspective_mm=P,
+    )  # fmt: skip
+    assert joined.beam[0, 2, 1] == 0 and joined.beam[0].sum() == joined.beam[0].size - 1
     middle[2, 2] += [0.1, 0.1, 0.0, 0.0]  # the third depth far from the beam: the beam runs through it
     joined = join_mattes(
         _matte(near), _matte(far), depths_mm=(0.0, 200.0), positions_mm=[0.0, 200.0], texels=64,
@@ -168,6 +187,13 @@ def test_a_depth_matte_missing_a_member_or_with_a_bad_record_is_refused():
     with pytest.raises(MatteFormatError, match="alpha_far belongs to a depth-corrected matte"):
         alone = ("F", "alpha", "R", "A", "residual", "alpha_far")
         EnvironmentMatte(**{k: arrays[k] for k in alone}, faces=joined.faces)
+    # The third depth's members come together, and only with the third depth recorded.
+    third = {f"{k}_mid": arrays[f"{k}_far"] for k in ("A", "R", "F", "alpha")}
+    with pytest.raises(MatteFormatError, match="belong together to a matte joined with a third depth"):
+        EnvironmentMatte(**arrays, **third, faces=joined.faces, depth=joined.depth)
+    with pytest.raises(MatteFormatError, match="belong together"):
+        part = {k: third[k] for k in ("A_mid", "R_mid", "F_mid")}
+        EnvironmentMatte(**arrays, **part, faces=joined.faces, depth={**joined.depth, "middle_mm": 90.0})
 
 
 @pytest.mark.parametrize("compact", [False, True])
@@ -178,7 +204,7 @@ def test_a_depth_matte_joined_before_alpha_far_still_loads(tmp_path, compact):
     )
     older = dataclasses.replace(joined, alpha_far=None)
     again = load_matte(save_matte(older, tmp_path / "old.npz", compact=compact))
-    assert again.alpha_far is None and again.depth == joined.depth
+    assert again.alpha_far is None and again.A_mid is None and again.depth == joined.depth
     np.testing.assert_array_equal(again.R_far, joined.R_far)
 
 
