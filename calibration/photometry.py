@@ -13,11 +13,14 @@ response; this module inverts it. Three kinds are known:
 
 from __future__ import annotations
 
+from statistics import NormalDist
 from typing import Annotated, Literal, Optional, Union
 
 import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from extraction.coverage import CLIPPED_MOST, CLIPPED_SHARE, censored_level
 
 Row3 = tuple[float, float, float]
 
@@ -329,4 +332,59 @@ def smoothed_solids(white: np.ndarray, black: np.ndarray, *, guard: float) -> tu
     seen = np.all(np.asarray(white, np.float32) - np.asarray(black, np.float32) >= guard, axis=-1)
     even = even_pixels(white, seen) & even_pixels(black, seen)
     both = smooth_solid(np.concatenate([white, black], axis=-1), even)  # one window's fit serves both
-    return np.ascontiguousarray(both[..., :3]), np.ascontiguousarray(both[..., 3:])
+    return np.ascontiguousarray(both[..., :3]), unclipped_black(black, both[..., 3:], even)
+
+
+def unclipped_black(black: np.ndarray, smoothed: np.ndarray, even: np.ndarray) -> np.ndarray:
+    """The smoothed black solid where the sensor clipped its noise at its black: the level as if it had not.
+
+    A black monitor sends a camera with no black level little light; the
+    sensor holds the noise at its zero, so the smoothed mean sits up to
+    ``0.4 sigma`` above the level, and every flat-fielded value comes out
+    that much too bright over the white above the black (0.1% at a read
+    noise of 0.002 against a white at 80%). Per channel where at least
+    :data:`~extraction.coverage.CLIPPED_SHARE` of the ``even`` pixels sit
+    at the least value (and at most :data:`~extraction.coverage.CLIPPED_MOST`),
+    the noise's deviation follows from that share ``p`` and the values'
+    mean ``m`` (a level nearly even over the monitor, as a black is):
+    ``z = -Phi^-1(p)`` deviations above the clip and ``sigma = (m - clip) / g(z)``,
+    ``g(z) = z Phi(z) + phi(z)`` the censored mean; the smoothed values of
+    the ``even`` pixels are then replaced by their censored-normal levels
+    (:func:`extraction.coverage.censored_level`).
+
+    Parameters
+    ----------
+    black : (H, W, 3) float
+        The linear photograph of ``solid-1``, as photographed.
+    smoothed : (H, W, 3) float
+        The same smoothed (:func:`smooth_solid`).
+    even : (H, W) bool
+
+    Returns
+    -------
+    (H, W, 3) float32
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> black = np.maximum(rng.normal(0.001, 0.002, (64, 64, 3)), 0.0)
+    >>> smoothed = np.full(black.shape, black.mean())  # the clipped mean, 0.2 sigma above here
+    >>> level = unclipped_black(black, smoothed, np.ones((64, 64), bool))
+    >>> round(float(smoothed[0, 0, 0]), 4), round(float(level[0, 0, 0]), 4)
+    (0.0014, 0.001)
+    """
+    out = np.array(smoothed, np.float32)
+    unit = NormalDist()
+    for c in range(out.shape[-1]):
+        values = np.asarray(black[..., c], np.float64)[even]
+        if values.size == 0:
+            continue
+        clip = values.min()
+        share = float(np.mean(values == clip))
+        if not CLIPPED_SHARE <= share <= CLIPPED_MOST:
+            continue
+        z = -unit.inv_cdf(share)
+        sigma = (values.mean() - clip) / (z * unit.cdf(z) + unit.pdf(z))
+        plane = out[..., c]
+        plane[even] = censored_level(plane[even], sigma, clip, np.inf)
+    return out

@@ -204,6 +204,9 @@ class FaceSolution:
     sums : ((n,) int64, (n, 7, 3) float64) or None
         A sidedrop's pixels with a colour fit and its sums, for
         :func:`~extraction.tiles.pin_to_black` in :func:`assemble`.
+    level : (H*W, 3) float32 or None
+        ``F`` as this face's photographs alone tell it where it has no
+        rectangle (:attr:`~extraction.tiles.TileResult.level`).
     """
 
     name: str
@@ -218,6 +221,7 @@ class FaceSolution:
     F: np.ndarray | None = None
     black: np.ndarray | None = None
     sums: tuple[np.ndarray, np.ndarray] | None = None
+    level: np.ndarray | None = None
 
 
 def prepare(
@@ -419,6 +423,7 @@ def _solution(
     gaussian = np.zeros(h * w, bool)
     F = np.zeros((h * w, 3), np.float32) if backdrop else None
     black = np.zeros((h * w, 3), np.float32) if backdrop else None
+    level = np.zeros((h * w, 3), np.float32)
     fitted = []
     nx, ny = prep.cells
     scale = np.float64([nx, nx, ny, ny])
@@ -434,6 +439,8 @@ def _solution(
             F[chunk] = result.F
         if result.black is not None:
             black[chunk] = result.black
+        if result.level is not None:
+            level[chunk] = result.level
         if result.sums is not None:
             keep = np.flatnonzero(result.sums.any(axis=(1, 2)))  # the pixels with a box
             fitted.append((chunk[keep], result.sums[keep]))
@@ -447,7 +454,9 @@ def _solution(
         for piece in bands(back, RESIDUAL_PIXELS):
             residual[piece] = _empty_residual(lambda frames, name: frames[name].at(piece), face, prep.frames, backdrop, names)
     sums = (np.concatenate([c for c, _ in fitted]), np.concatenate([v for _, v in fitted])) if fitted else None
-    return FaceSolution(face.name, alpha, R, A, residual, len(results), seconds, unexplained, gaussian, F, black, sums)
+    return FaceSolution(
+        face.name, alpha, R, A, residual, len(results), seconds, unexplained, gaussian, F, black, sums, level
+    )
 
 
 def _empty_residual(
@@ -497,10 +506,12 @@ def assemble(prep: Preparation, solutions: Sequence[FaceSolution]) -> Environmen
         F = foreground(
             prep.backdrop.objects[FIRST_SOLID].reshape(-1, 3), refs[FIRST_SOLID].reshape(-1, 3), alpha, solutions[0].R
         )
-    F[back] = 0.0
     solutions = [solutions[0], *(_pinned(prep, solutions[0], s) for s in solutions[1:])]
     m = len(solutions)
-    model = np.where(back, 0, np.where(np.any([s.A[:, 1] > s.A[:, 0] for s in solutions], axis=0), BOX, OPAQUE))
+    boxed = np.any([s.A[:, 1] > s.A[:, 0] for s in solutions], axis=0)
+    _opaque_level(F, alpha, boxed, solutions)
+    F[back] = 0.0
+    model = np.where(back, 0, np.where(boxed, BOX, OPAQUE))
     footprint = None
     if prep.settings.gaussian and all(s.gaussian is not None for s in solutions):
         footprint = np.stack([s.gaussian for s in solutions]).astype(np.uint8).reshape(m, h, w)
@@ -532,6 +543,30 @@ def assemble(prep: Preparation, solutions: Sequence[FaceSolution]) -> Environmen
     if prep.colors is not None:
         matte.meta["stripe_fractions"] = prep.colors.tolist()
     return matte
+
+
+def _opaque_level(F: np.ndarray, alpha: np.ndarray, boxed: np.ndarray, solutions: Sequence[FaceSolution]) -> None:
+    """``F`` of the pixels that see no monitor, in place: the mean of every face's photographs.
+
+    With ``alpha = 1`` and no face's rectangle, every photograph of every
+    face shows ``F`` (a sidedrop's, the backdrop's black through the
+    object: ``F``), so ``F`` is the mean of the faces' levels
+    (:attr:`~extraction.tiles.TileResult.level`, each the clip-aware mean
+    of as many photographs), with ``1 / (faces * photos)`` of one
+    photograph's noise variance.
+
+    Parameters
+    ----------
+    F : (H*W, 3) float32
+    alpha : (H*W,) float32
+    boxed : (H*W,) bool
+        Some face has a rectangle.
+    solutions : the faces, the backdrop first
+    """
+    if any(s.level is None for s in solutions):
+        return
+    rows = np.flatnonzero((alpha == 1.0) & ~boxed)
+    F[rows] = np.mean([s.level[rows] for s in solutions], axis=0, dtype=np.float64)
 
 
 def _pinned(prep: Preparation, backdrop: FaceSolution, side: FaceSolution) -> FaceSolution:

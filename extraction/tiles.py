@@ -304,6 +304,11 @@ class TileResult:
         (``y`` the photograph, ``m`` the texture's mean over the box less
         the black solid's); all 0 where ``R`` is not fitted. None for the
         backdrop.
+    level : (P, 3) float32 or None
+        ``F`` as this face alone tells it where it has no rectangle: the
+        mean of all its photographs, clip-aware (:func:`_plain_level`); a
+        sidedrop's is the backdrop's black. :func:`extraction.extract.assemble`
+        joins every face's where none has one and ``alpha = 1``.
     """
 
     alpha: np.ndarray
@@ -315,6 +320,7 @@ class TileResult:
     F: np.ndarray | None = None
     black: np.ndarray | None = None
     sums: np.ndarray | None = None
+    level: np.ndarray | None = None
 
 
 def solve_tile(setup: FaceSetup, tile: PixelTile) -> TileResult:
@@ -343,7 +349,8 @@ def solve_tile(setup: FaceSetup, tile: PixelTile) -> TileResult:
     if setup.select and not setup.pin:
         _select(setup, tile, q, solved, alpha, R, bounds, error)
         footprint &= bounds[:, 1] > bounds[:, 0]
-    F, sums = _colour_fit(setup, tile, solved, alpha, R, bounds, error, footprint)
+    level = _plain_level(setup, tile, alpha)
+    F, sums = _colour_fit(setup, tile, solved, alpha, R, bounds, error, footprint, level)
     return TileResult(
         alpha=alpha.astype(np.float32),
         R=R.astype(np.float32),
@@ -354,6 +361,7 @@ def solve_tile(setup: FaceSetup, tile: PixelTile) -> TileResult:
         F=F.astype(np.float32) if setup.backdrop else None,
         black=F + (1.0 - alpha[:, None] + R) * tile.S2 if setup.backdrop else None,
         sums=sums if setup.pin else None,
+        level=level.astype(np.float32),
     )
 
 
@@ -580,16 +588,20 @@ def _colour_fit(
     bounds: np.ndarray,
     error: np.ndarray,
     skip: np.ndarray,
+    level: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
     """``R`` (in place) and ``F`` from every photograph as well as the solids; see the module notes.
 
-    Rows without a box, and ``skip`` (Gaussian footprints), keep their
-    ``R`` and equation (3). Also returns :attr:`TileResult.sums`, ``(P, 7, 3)``.
+    Rows without a box get ``F = level`` (:func:`_plain_level`); ``skip``
+    (Gaussian footprints) keep their ``R`` and equation (3). Also returns
+    :attr:`TileResult.sums`, ``(P, 7, 3)``.
     """
     seen = alpha if setup.backdrop else np.ones(len(alpha))  # a sidedrop's F is the backdrop's: only R counts
     beta = 1.0 - seen
     F = foreground(tile.C, tile.S, seen, R)
-    rows = np.flatnonzero((bounds[:, 1] > bounds[:, 0]) & ~skip)
+    empty = bounds[:, 1] <= bounds[:, 0]
+    F[empty] = level[empty]
+    rows = np.flatnonzero(~empty & ~skip)
     sums = np.zeros((len(alpha), 7, 3))
     if len(rows) == 0:
         return F, sums
@@ -633,6 +645,43 @@ def _colour_fit(
         y.sum(axis=1), (y * y).sum(axis=1), (y * above).sum(axis=1), above.sum(axis=1), (above * above).sum(axis=1),
     ], axis=1)
     return F, sums
+
+
+def _plain_level(setup: FaceSetup, tile: PixelTile, alpha: np.ndarray) -> np.ndarray:
+    """``F`` of a pixel where this face has no rectangle: the mean over all of the face's photographs.
+
+    There every photograph is ``C^j = F + beta B^j`` (``beta = 1 - alpha``
+    over the backdrop, 0 over a sidedrop, whose photographs all show the
+    backdrop's black), so ``F`` is the mean of ``C^j - beta B^j``, with
+    ``1 / photos`` of one photograph's noise variance (module notes). Where
+    ``beta = 0`` the values are photographed ones, and a channel the sensor
+    clipped in some of them gives the censored-normal level of their mean
+    (:func:`extraction.coverage.censored_level`; the clips as
+    :func:`_clips` finds them in the tile's photographs, the texture frame
+    only: a camera frame's flat-fielded clips differ pixel by pixel).
+
+    Parameters
+    ----------
+    alpha : (P,) float
+
+    Returns
+    -------
+    (P, 3) float64
+    """
+    photos = np.concatenate([tile.C[:, None], tile.C2[:, None], *tile.objects], axis=1)
+    mean = photos.mean(axis=1, dtype=np.float64)
+    if setup.backdrop:
+        beta = 1.0 - np.asarray(alpha, np.float64)
+        refs = np.concatenate([tile.S[:, None], tile.S2[:, None], *tile.references], axis=1)
+        mean -= beta[:, None] * refs.mean(axis=1, dtype=np.float64)
+    else:
+        beta = np.zeros(len(mean))
+    _, _, lo, hi = _clips(photos)
+    opaque = beta == 0.0
+    if tile.gain is None and opaque.any() and (np.isfinite(lo).any() or np.isfinite(hi).any()):
+        sigma = np.sqrt(max(setup.variance, VARIANCE_FLOOR) / 2.0)  # one photograph's noise
+        mean[opaque] = censored_level(mean[opaque], sigma, lo, hi)
+    return mean
 
 
 def _line(
