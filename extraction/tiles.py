@@ -94,6 +94,27 @@ photographs another 0.2 (a guard of cells around the box, against
 footprints that reach past it, measured worse); at 0.002 the solids keep
 almost all the weight.
 
+Colour where a face has no rectangle
+------------------------------------
+There every photograph of the face is ``C^j = F + (1 - alpha) B^j``
+(a sidedrop's, with ``beta = 0``: the backdrop's black through the
+object), so ``F`` is the mean over all of them, not equation (3)'s one
+photograph (:func:`_plain_level`). Where ``alpha = 1`` the values are as
+photographed, and a channel clipped at the sensor's black or white in
+some of them gives the censored-normal level of the mean
+(:func:`extraction.coverage.censored_level`): the mean of noise clipped at
+a level ``z`` deviations inside the clip is biased by up to ``0.4 sigma``;
+leaving the clipped values out biases it more (from ``+0.8 sigma`` at the
+clip itself), the censored level by under ``0.03 sigma`` at any level.
+Where no face has a rectangle and ``alpha = 1``, every photograph of every
+face shows ``F``: :func:`extraction.extract.assemble` takes the mean of
+the faces' (:attr:`TileResult.level`), ``1 / (faces * photos)`` of one
+photograph's noise variance. On the diffuse object (64 texels, 14
+photographs a face, three faces) this is 53.9 -> 68.4 dB texture-aligned
+(65.0 from the backdrop's photographs alone), 52.2 -> 66.8 in the camera's
+frame (with the flat field's black solid unclipped,
+:func:`calibration.photometry.unclipped_black`); the mirror 52.4 -> 55.2.
+
 The least model that explains the photographs
 ---------------------------------------------
 Each face of each pixel then keeps its rectangle only where it explains the
@@ -102,13 +123,16 @@ Bayesian information criterion against the noise variance ``v`` of a
 residual value, measured where the empty model is exact (object minus
 reference photographs on the background pixels,
 :func:`extraction.coverage.residual_variance`). Over ``n = 3 (photos - 1)``
-values (the first solid defines ``F`` and is fitted exactly), a model of
-``k`` parameters scores::
-
-    BIC = E / v + k ln(n)
-
-with ``k = 7`` for a box (``R`` and four sides) and 0 for none, where the
-pixel is ``F + (1 - alpha) B`` alone: ``alpha = 1`` off the boundary, and on
+values (the first solid defines ``F`` and is fitted exactly), a model
+scores ``E / v`` plus what it costs: nothing for none, and for a box
+:func:`box_penalty`, ``ln n`` for each of ``R``'s three numbers and, for
+each axis, ``2 ln N``, what noise alone gains as the best of the ``N``
+intervals the search tries (BIC's ``ln n`` for each side as if it were a
+number fitted, 7 ln n in all, kept a box that noise invented at 17% of an
+opaque object's pixels at camera noise 0.02, 6% now; the diffuse object at
+that noise 40.6 -> 43.3 dB, nothing else by more than 0.15 dB, and at the
+default noise nothing but the posed camera's diffuse object, +0.3). None
+is the pixel as ``F + (1 - alpha) B`` alone: ``alpha = 1`` off the boundary, and on
 the boundary the ``alpha`` that fits the two solids with ``R = 0``
 (``1 - alpha`` the mean of ``q`` over the solved channels). A face whose
 best model still leaves a mean squared residual above :data:`UNEXPLAINED`
@@ -154,9 +178,7 @@ TIE = 1e-9
 #: A sub-cell move of a rectangle's side must lower the squared error by
 #: more than this many times a residual's noise variance.
 MARGIN = 4.0
-#: Parameters of the box model of one face: ``R`` (3) and four sides.
-BOX_PARAMETERS = 7
-#: Of them, the colour's, fitted as numbers (:func:`box_penalty`).
+#: Numbers of the box model of one face fitted as numbers: ``R``'s (:func:`box_penalty`).
 BOX_COLOURS = 3
 #: A face is unexplained where its mean squared residual exceeds this many
 #: times a residual's noise variance (measured as if unclipped,
@@ -762,13 +784,15 @@ def _select(
     e += sum(np.sum(d**2, axis=(1, 2)) for d in offsets)
     n = 3 * (setup.photos - 1)
     variance = max(setup.variance, VARIANCE_FLOOR)
-    drop = e / variance <= error[rows] / variance + BOX_PARAMETERS * np.log(n)
+    penalty = box_penalty(tuple(axis.prefix.shape[0] - 1 for axis in setup.axes), n)
+    drop = e / variance <= error[rows] / variance + penalty
     take = rows[drop]
     alpha[take], R[take], bounds[take], error[take] = a[drop], 0.0, 0.0, e[drop]
 
 
 def box_penalty(cells: tuple[int, int], values: int) -> float:
-    """What a sidedrop's box costs in :func:`pin_to_black`, in squared residuals over their noise variance.
+    """What a box costs (:func:`_select`, and a sidedrop's in :func:`pin_to_black`), in squared residuals
+    over their noise variance.
 
     ``R`` is three numbers fitted to ``values`` values, ``ln values`` each
     (BIC). The sides are no numbers fitted but the best of every interval

@@ -113,3 +113,21 @@ def test_the_realistic_rigs_solids_smoothed_against_its_noiseless_photographs():
     raw_err = ((w - b) - (w0 - b0))[smoothed]
     err = ((sw - sb) - (w0 - b0))[smoothed]
     assert np.sqrt(np.mean(err**2)) < 0.25 * np.sqrt(np.mean(raw_err**2))
+
+
+def test_smoothed_solids_flat_field_unbiased_where_the_black_solids_noise_is_clipped_at_the_sensors_zero():
+    """A black monitor at the sensor's zero: half its noise clipped to 0, its smoothed mean 0.4 sigma too high
+    (0.0008 at 0.002), and every flat-fielded value that much too bright over the gap; the black's censored
+    level takes the bias out."""
+    from calibration.photometry import flat_field, smoothed_solids
+
+    rng = np.random.default_rng(8)
+    noise = 0.002
+    truth, white, inside = _vignetted_backdrop(rng, noise)
+    black = np.maximum(rng.normal(0.0, noise, truth.shape), 0.0)  # the monitor's black sends no light
+    sw, sb = smoothed_solids(white, black, guard=0.05)
+    even = np.all(sw != white.astype(np.float32), axis=-1) & inside
+    assert np.mean(even[inside]) > 0.85
+    ratio = flat_field(0.5 * truth, sw, sb, guard=0.05)[even] / 0.5  # a grey card: 1 wherever the gap is right
+    assert abs(float(np.mean(ratio)) - 1.0) < 2e-4  # 1.1e-3 with the clipped mean
+    assert abs(float(np.mean(sb[even]))) < 1e-4  # the black's level, 0 (0.0008)
