@@ -88,7 +88,12 @@ as a solid's is, so their line carries only the mismatch of a footprint
 that reaches past its box. The three estimates (solids, uniform
 photographs, all photographs) are weighted by their inverse variances:
 the solids' from the measured noise, the others' from what their own
-residuals leave (noise and mismatch). On the glass sphere at camera noise
+residuals leave (noise and mismatch); ``F`` given that ``R`` likewise by
+its own estimates' (the solid one photograph, each line's mean point a
+mean over its photographs: weighted as ``R``'s, the solids kept nearly all
+of ``F``'s weight at low noise; now +0.1 to +0.2 dB on the posed camera's
+glass sphere, magnifier and thick lens, up to +0.1 at noise 0.02,
+nothing lost). On the glass sphere at camera noise
 0.02 the fit over all photographs gains 1.3 to 1.5 dB and the uniform
 photographs another 0.2 (a guard of cells around the box, against
 footprints that reach past it, measured worse); at 0.002 the solids keep
@@ -656,7 +661,12 @@ def _colour_fit(
     R_solid = R[rows]
     r = np.where(fit, (w_solid * R_solid + w_flat * r_flat + w_all * r_all) / total, R[rows])
     f_solid = tile.C[rows] - b[:, 0] * tile.S[rows] - r * tile.S[rows]  # equation (3) with this r
-    f = (w_solid * f_solid + w_flat * (y_flat - r * m_flat) + w_all * (y_all - r * m_all)) / total
+    # F given r by its own estimates' inverse variances (not R's): the solid is one photograph, each line's
+    # mean point the mean of its photographs' residuals (noise and mismatch, each at least one photograph's noise).
+    one = noise / 2.0
+    v_flat = flat.sum(axis=1) / np.maximum(one, left_flat * spread_flat)
+    v_all = flat.shape[1] / np.maximum(one, left * spread)
+    f = (f_solid / one + v_flat * (y_flat - r * m_flat) + v_all * (y_all - r * m_all)) / (1.0 / one + v_flat + v_all)
     R[rows] = r
     F[rows] = np.where(fit, f, F[rows])
     error[rows] = np.sum((y - F[rows][:, None] - R[rows][:, None] * m) ** 2, axis=(1, 2))
