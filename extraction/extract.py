@@ -9,7 +9,8 @@ The four stages of section 3, per call of :func:`extract_matte`:
 3. per tile of covered pixels and per face, ``R`` from the two solids
    (equation 2), then the rectangle and, on the boundary, ``alpha``
    (:func:`.tiles.solve_tile`), mapped over an executor if one is given;
-4. ``F`` by equation (3) from the backdrop's ``alpha`` and ``R_1``.
+4. ``F`` from the backdrop's solve (:mod:`.tiles`), and where no face has
+   a rectangle and ``alpha = 1`` the mean of every face's photographs.
 
 Background pixels get ``alpha = 0``, ``F = 0``, and ``R = 0`` with no
 rectangle for every face. Their residual is that of this empty model: the
@@ -480,7 +481,11 @@ def _empty_residual(
 
 
 def assemble(prep: Preparation, solutions: Sequence[FaceSolution]) -> EnvironmentMatte:
-    """The matte from the solved faces, the backdrop first; ``F`` by equation (3) (stage 4).
+    """The matte from the solved faces, the backdrop first; ``F`` (stage 4).
+
+    ``F`` is the backdrop's solve's (equation (3) without one), and at the
+    pixels that see no monitor the mean of every face's photographs
+    (:func:`_opaque_level`).
 
     Sidedrops solved with :attr:`~extraction.tiles.FaceSetup.pin` get their
     ``R`` through the backdrop's all-black colour, and their boxes judged
