@@ -116,7 +116,7 @@ face shows ``F``: :func:`extraction.extract.assemble` takes the mean of
 the faces' (:attr:`TileResult.level`), ``1 / (faces * photos)`` of one
 photograph's noise variance. On the diffuse object (64 texels, 14
 photographs a face, three faces) this is 53.9 -> 68.4 dB texture-aligned
-(65.0 from the backdrop's photographs alone), 52.2 -> 66.8 in the camera's
+(65.0 from the backdrop's photographs alone), 52.2 -> 67.0 in the camera's
 frame (with the flat field's black solid unclipped,
 :func:`calibration.photometry.unclipped_black`); the mirror 52.4 -> 55.2.
 
@@ -183,7 +183,7 @@ TIE = 1e-9
 #: A sub-cell move of a rectangle's side must lower the squared error by
 #: more than this many times a residual's noise variance.
 MARGIN = 4.0
-#: Numbers of the box model of one face fitted as numbers: ``R``'s (:func:`box_penalty`).
+#: Of a box's parameters, those fitted as numbers: ``R``'s three (:func:`box_penalty`).
 BOX_COLOURS = 3
 #: A face is unexplained where its mean squared residual exceeds this many
 #: times a residual's noise variance (measured as if unclipped,
