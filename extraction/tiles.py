@@ -88,11 +88,37 @@ as a solid's is, so their line carries only the mismatch of a footprint
 that reaches past its box. The three estimates (solids, uniform
 photographs, all photographs) are weighted by their inverse variances:
 the solids' from the measured noise, the others' from what their own
-residuals leave (noise and mismatch). On the glass sphere at camera noise
+residuals leave (noise and mismatch); ``F`` given that ``R`` likewise by
+its own estimates' (the solid one photograph, each line's mean point a
+mean over its photographs: weighted as ``R``'s, the solids kept nearly all
+of ``F``'s weight at low noise; now +0.1 to +0.2 dB on the posed camera's
+glass sphere, magnifier and thick lens, up to +0.1 at noise 0.02,
+nothing lost). On the glass sphere at camera noise
 0.02 the fit over all photographs gains 1.3 to 1.5 dB and the uniform
 photographs another 0.2 (a guard of cells around the box, against
 footprints that reach past it, measured worse); at 0.002 the solids keep
 almost all the weight.
+
+Colour where a face has no rectangle
+------------------------------------
+There every photograph of the face is ``C^j = F + (1 - alpha) B^j``
+(a sidedrop's, with ``beta = 0``: the backdrop's black through the
+object), so ``F`` is the mean over all of them, not equation (3)'s one
+photograph (:func:`_plain_level`). Where ``alpha = 1`` the values are as
+photographed, and a channel clipped at the sensor's black or white in
+some of them gives the censored-normal level of the mean
+(:func:`extraction.coverage.censored_level`): the mean of noise clipped at
+a level ``z`` deviations inside the clip is biased by up to ``0.4 sigma``;
+leaving the clipped values out biases it more (from ``+0.8 sigma`` at the
+clip itself), the censored level by under ``0.03 sigma`` at any level.
+Where no face has a rectangle and ``alpha = 1``, every photograph of every
+face shows ``F``: :func:`extraction.extract.assemble` takes the mean of
+the faces' (:attr:`TileResult.level`), ``1 / (faces * photos)`` of one
+photograph's noise variance. On the diffuse object (64 texels, 14
+photographs a face, three faces) this is 53.9 -> 68.4 dB texture-aligned
+(65.0 from the backdrop's photographs alone), 52.2 -> 67.0 in the camera's
+frame (with the flat field's black solid unclipped,
+:func:`calibration.photometry.unclipped_black`); the mirror 52.4 -> 55.2.
 
 The least model that explains the photographs
 ---------------------------------------------
@@ -102,13 +128,16 @@ Bayesian information criterion against the noise variance ``v`` of a
 residual value, measured where the empty model is exact (object minus
 reference photographs on the background pixels,
 :func:`extraction.coverage.residual_variance`). Over ``n = 3 (photos - 1)``
-values (the first solid defines ``F`` and is fitted exactly), a model of
-``k`` parameters scores::
-
-    BIC = E / v + k ln(n)
-
-with ``k = 7`` for a box (``R`` and four sides) and 0 for none, where the
-pixel is ``F + (1 - alpha) B`` alone: ``alpha = 1`` off the boundary, and on
+values (the first solid defines ``F`` and is fitted exactly), a model
+scores ``E / v`` plus what it costs: nothing for none, and for a box
+:func:`box_penalty`, ``ln n`` for each of ``R``'s three numbers and, for
+each axis, ``2 ln N``, what noise alone gains as the best of the ``N``
+intervals the search tries (BIC's ``ln n`` for each side as if it were a
+number fitted, 7 ln n in all, kept a box that noise invented at 17% of an
+opaque object's pixels at camera noise 0.02, 6% now; the diffuse object at
+that noise 40.6 -> 43.3 dB, nothing else by more than 0.15 dB, and at the
+default noise nothing but the posed camera's diffuse object, +0.3). None
+is the pixel as ``F + (1 - alpha) B`` alone: ``alpha = 1`` off the boundary, and on
 the boundary the ``alpha`` that fits the two solids with ``R = 0``
 (``1 - alpha`` the mean of ``q`` over the solved channels). A face whose
 best model still leaves a mean squared residual above :data:`UNEXPLAINED`
@@ -154,9 +183,7 @@ TIE = 1e-9
 #: A sub-cell move of a rectangle's side must lower the squared error by
 #: more than this many times a residual's noise variance.
 MARGIN = 4.0
-#: Parameters of the box model of one face: ``R`` (3) and four sides.
-BOX_PARAMETERS = 7
-#: Of them, the colour's, fitted as numbers (:func:`box_penalty`).
+#: Of a box's parameters, those fitted as numbers: ``R``'s three (:func:`box_penalty`).
 BOX_COLOURS = 3
 #: A face is unexplained where its mean squared residual exceeds this many
 #: times a residual's noise variance (measured as if unclipped,
@@ -304,6 +331,11 @@ class TileResult:
         (``y`` the photograph, ``m`` the texture's mean over the box less
         the black solid's); all 0 where ``R`` is not fitted. None for the
         backdrop.
+    level : (P, 3) float32 or None
+        ``F`` as this face alone tells it where it has no rectangle: the
+        mean of all its photographs, clip-aware (:func:`_plain_level`); a
+        sidedrop's is the backdrop's black. :func:`extraction.extract.assemble`
+        joins every face's where none has one and ``alpha = 1``.
     """
 
     alpha: np.ndarray
@@ -315,6 +347,7 @@ class TileResult:
     F: np.ndarray | None = None
     black: np.ndarray | None = None
     sums: np.ndarray | None = None
+    level: np.ndarray | None = None
 
 
 def solve_tile(setup: FaceSetup, tile: PixelTile) -> TileResult:
@@ -343,7 +376,8 @@ def solve_tile(setup: FaceSetup, tile: PixelTile) -> TileResult:
     if setup.select and not setup.pin:
         _select(setup, tile, q, solved, alpha, R, bounds, error)
         footprint &= bounds[:, 1] > bounds[:, 0]
-    F, sums = _colour_fit(setup, tile, solved, alpha, R, bounds, error, footprint)
+    level = _plain_level(setup, tile, alpha)
+    F, sums = _colour_fit(setup, tile, solved, alpha, R, bounds, error, footprint, level)
     return TileResult(
         alpha=alpha.astype(np.float32),
         R=R.astype(np.float32),
@@ -354,6 +388,7 @@ def solve_tile(setup: FaceSetup, tile: PixelTile) -> TileResult:
         F=F.astype(np.float32) if setup.backdrop else None,
         black=F + (1.0 - alpha[:, None] + R) * tile.S2 if setup.backdrop else None,
         sums=sums if setup.pin else None,
+        level=level.astype(np.float32),
     )
 
 
@@ -580,16 +615,20 @@ def _colour_fit(
     bounds: np.ndarray,
     error: np.ndarray,
     skip: np.ndarray,
+    level: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
     """``R`` (in place) and ``F`` from every photograph as well as the solids; see the module notes.
 
-    Rows without a box, and ``skip`` (Gaussian footprints), keep their
-    ``R`` and equation (3). Also returns :attr:`TileResult.sums`, ``(P, 7, 3)``.
+    Rows without a box get ``F = level`` (:func:`_plain_level`); ``skip``
+    (Gaussian footprints) keep their ``R`` and equation (3). Also returns
+    :attr:`TileResult.sums`, ``(P, 7, 3)``.
     """
     seen = alpha if setup.backdrop else np.ones(len(alpha))  # a sidedrop's F is the backdrop's: only R counts
     beta = 1.0 - seen
     F = foreground(tile.C, tile.S, seen, R)
-    rows = np.flatnonzero((bounds[:, 1] > bounds[:, 0]) & ~skip)
+    empty = bounds[:, 1] <= bounds[:, 0]
+    F[empty] = level[empty]
+    rows = np.flatnonzero(~empty & ~skip)
     sums = np.zeros((len(alpha), 7, 3))
     if len(rows) == 0:
         return F, sums
@@ -622,7 +661,12 @@ def _colour_fit(
     R_solid = R[rows]
     r = np.where(fit, (w_solid * R_solid + w_flat * r_flat + w_all * r_all) / total, R[rows])
     f_solid = tile.C[rows] - b[:, 0] * tile.S[rows] - r * tile.S[rows]  # equation (3) with this r
-    f = (w_solid * f_solid + w_flat * (y_flat - r * m_flat) + w_all * (y_all - r * m_all)) / total
+    # F given r by its own estimates' inverse variances (not R's): the solid is one photograph, each line's
+    # mean point the mean of its photographs' residuals (noise and mismatch, each at least one photograph's noise).
+    one = noise / 2.0
+    v_flat = flat.sum(axis=1) / np.maximum(one, left_flat * spread_flat)
+    v_all = flat.shape[1] / np.maximum(one, left * spread)
+    f = (f_solid / one + v_flat * (y_flat - r * m_flat) + v_all * (y_all - r * m_all)) / (1.0 / one + v_flat + v_all)
     R[rows] = r
     F[rows] = np.where(fit, f, F[rows])
     error[rows] = np.sum((y - F[rows][:, None] - R[rows][:, None] * m) ** 2, axis=(1, 2))
@@ -633,6 +677,43 @@ def _colour_fit(
         y.sum(axis=1), (y * y).sum(axis=1), (y * above).sum(axis=1), above.sum(axis=1), (above * above).sum(axis=1),
     ], axis=1)
     return F, sums
+
+
+def _plain_level(setup: FaceSetup, tile: PixelTile, alpha: np.ndarray) -> np.ndarray:
+    """``F`` of a pixel where this face has no rectangle: the mean over all of the face's photographs.
+
+    There every photograph is ``C^j = F + beta B^j`` (``beta = 1 - alpha``
+    over the backdrop, 0 over a sidedrop, whose photographs all show the
+    backdrop's black), so ``F`` is the mean of ``C^j - beta B^j``, with
+    ``1 / photos`` of one photograph's noise variance (module notes). Where
+    ``beta = 0`` the values are photographed ones, and a channel the sensor
+    clipped in some of them gives the censored-normal level of their mean
+    (:func:`extraction.coverage.censored_level`; the clips as
+    :func:`_clips` finds them in the tile's photographs, the texture frame
+    only: a camera frame's flat-fielded clips differ pixel by pixel).
+
+    Parameters
+    ----------
+    alpha : (P,) float
+
+    Returns
+    -------
+    (P, 3) float64
+    """
+    photos = np.concatenate([tile.C[:, None], tile.C2[:, None], *tile.objects], axis=1)
+    mean = photos.mean(axis=1, dtype=np.float64)
+    if setup.backdrop:
+        beta = 1.0 - np.asarray(alpha, np.float64)
+        refs = np.concatenate([tile.S[:, None], tile.S2[:, None], *tile.references], axis=1)
+        mean -= beta[:, None] * refs.mean(axis=1, dtype=np.float64)
+    else:
+        beta = np.zeros(len(mean))
+    _, _, lo, hi = _clips(photos)
+    opaque = beta == 0.0
+    if tile.gain is None and opaque.any() and (np.isfinite(lo).any() or np.isfinite(hi).any()):
+        sigma = np.sqrt(max(setup.variance, VARIANCE_FLOOR) / 2.0)  # one photograph's noise
+        mean[opaque] = censored_level(mean[opaque], sigma, lo, hi)
+    return mean
 
 
 def _line(
@@ -713,13 +794,15 @@ def _select(
     e += sum(np.sum(d**2, axis=(1, 2)) for d in offsets)
     n = 3 * (setup.photos - 1)
     variance = max(setup.variance, VARIANCE_FLOOR)
-    drop = e / variance <= error[rows] / variance + BOX_PARAMETERS * np.log(n)
+    penalty = box_penalty(tuple(axis.prefix.shape[0] - 1 for axis in setup.axes), n)
+    drop = e / variance <= error[rows] / variance + penalty
     take = rows[drop]
     alpha[take], R[take], bounds[take], error[take] = a[drop], 0.0, 0.0, e[drop]
 
 
 def box_penalty(cells: tuple[int, int], values: int) -> float:
-    """What a sidedrop's box costs in :func:`pin_to_black`, in squared residuals over their noise variance.
+    """What a box costs (:func:`_select`, and a sidedrop's in :func:`pin_to_black`), in squared residuals
+    over their noise variance.
 
     ``R`` is three numbers fitted to ``values`` values, ``ln values`` each
     (BIC). The sides are no numbers fitted but the best of every interval
