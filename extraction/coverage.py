@@ -376,11 +376,13 @@ def censored_level(mean: np.ndarray, sigma: float, lo: np.ndarray, hi: np.ndarra
     low = mean - lo <= hi - mean
     inside = np.where(low, mean - lo, hi - mean) / sigma  # deviations from the nearer clip, inwards
     g, z = _CENSORED
-    depth = np.where(inside >= g[-1], inside, np.interp(np.nan_to_num(inside, posinf=g[-1]), g, z))
-    level = np.where(low, lo + depth * sigma, hi - depth * sigma)
     # Every value at the clip (a noiseless camera, or light far beyond it; to the rounding of sums of
     # them) tells no level: the clip's own. Far from both clips (none: infinite) the mean is the level.
-    return np.where((inside <= AT_CLIP / sigma) | ~np.isfinite(inside), mean, level)
+    keep = (inside <= AT_CLIP / sigma) | ~np.isfinite(inside)
+    near = np.where(keep, 0.0, np.where(low, lo, hi))  # finite wherever the level is taken from a clip
+    depth = np.where(inside >= g[-1], inside, np.interp(np.where(keep, 0.0, inside), g, z))
+    level = np.where(low, near + depth * sigma, near - depth * sigma)
+    return np.where(keep, mean, level)
 
 
 def coverage_threshold(eps: float, noise: float) -> float:
