@@ -131,12 +131,14 @@ def make_executor(config: ExtractionPoolConfig) -> Iterator[concurrent.futures.E
             try:
                 if config.address is None:
                     # ":0": the scheduler's HTTP server takes a free port; with None it still
-                    # tries 8787 and fails to start where another cluster holds it.
-                    cluster = stack.enter_context(
-                        distributed.LocalCluster(
-                            n_workers=config.workers, threads_per_worker=1, dashboard_address=":0", processes=True
+                    # tries 8787 and fails to start where another cluster holds it. The workers'
+                    # sampling profiler costs extraction CPU that a rig PC does not have to spare.
+                    with importlib.import_module("dask").config.set({"distributed.worker.profile.enabled": False}):
+                        cluster = stack.enter_context(
+                            distributed.LocalCluster(
+                                n_workers=config.workers, threads_per_worker=1, dashboard_address=":0", processes=True
+                            )
                         )
-                    )
                     client = stack.enter_context(distributed.Client(cluster))
                 else:
                     client = stack.enter_context(distributed.Client(config.address, timeout="10s"))
