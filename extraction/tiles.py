@@ -172,6 +172,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
+from numba import njit
 
 from extraction import gaussian
 from extraction.coverage import CLIPPED_MOST, CLIPPED_SHARE, censored_level
@@ -669,14 +670,63 @@ def _colour_fit(
     f = (f_solid / one + v_flat * (y_flat - r * m_flat) + v_all * (y_all - r * m_all)) / (1.0 / one + v_flat + v_all)
     R[rows] = r
     F[rows] = np.where(fit, f, F[rows])
-    error[rows] = np.sum((y - F[rows][:, None] - R[rows][:, None] * m) ** 2, axis=(1, 2))
-    # The line through the all-black colour runs in the black solid's units: m - m' (pin_to_black).
-    above = m - m[:, 1:2]
-    sums[rows] = np.stack([
-        np.where(fit, w_solid * R_solid + w_flat * r_flat + w_all * r_all, 0.0), np.where(fit, total, 0.0),
-        y.sum(axis=1), (y * y).sum(axis=1), (y * above).sum(axis=1), above.sum(axis=1), (above * above).sum(axis=1),
-    ], axis=1)
+    fitted = np.empty((len(rows), 7, 3))
+    fitted[:, 0], fitted[:, 1] = np.where(fit, w_solid * R_solid + w_flat * r_flat + w_all * r_all, 0.0), np.where(fit, total, 0.0)
+    e = np.empty(len(rows))
+    _residual_sums(y, m, F[rows], R[rows], e, fitted)
+    error[rows], sums[rows] = e, fitted
     return F, sums
+
+
+@njit(cache=True, nogil=True)
+def _residual_sums(y, m, F, R, error, sums):
+    """:func:`_colour_fit`'s squared error of ``y = F + R m`` per pixel, and :attr:`TileResult.sums` 2 to 6.
+
+    ``error`` ``(P,)`` and ``sums`` ``(P, 7, 3)`` are written; the error is
+    summed as numpy sums a row (pairwise), the others in order from the
+    first photograph, so both are numpy's to the bit. The line through the
+    all-black colour runs in the black solid's units, ``m - m'``
+    (:func:`pin_to_black`).
+    """
+    npix, k, channels = y.shape
+    squares = np.empty(k * channels)
+    for p in range(npix):
+        for j in range(k):
+            for c in range(channels):
+                e = y[p, j, c] - np.float64(F[p, c]) - R[p, c] * m[p, j, c]
+                squares[j * channels + c] = e * e
+        error[p] = _pairwise(squares, 0, len(squares))
+        for c in range(channels):
+            for j in range(k):
+                v, above = y[p, j, c], m[p, j, c] - m[p, 1, c]
+                if j == 0:
+                    sy, syy, sya, sa, saa = v, v * v, v * above, above, above * above
+                else:
+                    sy, syy, sya, sa, saa = sy + v, syy + v * v, sya + v * above, sa + above, saa + above * above
+            sums[p, 2, c], sums[p, 3, c], sums[p, 4, c], sums[p, 5, c], sums[p, 6, c] = sy, syy, sya, sa, saa
+
+
+@njit(cache=True, nogil=True)
+def _pairwise(a, start, n):
+    """numpy's pairwise sum of ``a[start:start + n]``, in its order (eight partial sums a block of 128)."""
+    if n < 8:
+        total = 0.0
+        for i in range(start, start + n):
+            total += a[i]
+        return total
+    if n <= 128:
+        r = a[start : start + 8].copy()
+        blocks = n - n % 8
+        for i in range(8, blocks, 8):
+            for j in range(8):
+                r[j] += a[start + i + j]
+        total = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+        for i in range(start + blocks, start + n):
+            total += a[i]
+        return total
+    half = n // 2
+    half -= half % 8
+    return _pairwise(a, start, half) + _pairwise(a, start + half, n - half)
 
 
 def _plain_level(setup: FaceSetup, tile: PixelTile, alpha: np.ndarray) -> np.ndarray:
@@ -737,14 +787,45 @@ def _line(
     left : (P, 3) float64
         The residual's variance per photograph over ``spread``: the slope's variance.
     """
-    count = np.maximum(use.sum(axis=1), 1)
-    my, mm = np.sum(y * use, axis=1) / count, np.sum(m * use, axis=1) / count
-    dm, dy = (m - mm[:, None]) * use, (y - my[:, None]) * use
-    spread = np.sum(dm**2, axis=1)
-    safe = np.where(spread > 1e-12, spread, 1.0)
-    r = np.sum(dm * dy, axis=1) / safe
-    left = np.sum((dy - r[:, None] * dm) ** 2, axis=1) / np.maximum(count - 2, 1) / safe
-    return r, my, mm, spread, left
+    out = np.empty((5, *y.shape[::2]))
+    _line_rows(y, m, use, out)
+    return out[0], out[1], out[2], out[3], out[4]
+
+
+@njit(cache=True, nogil=True)
+def _line_rows(y, m, use, out):
+    """:func:`_line` into ``out`` ``(5, P, 3)``: one pass a sum instead of numpy's temporaries.
+
+    Each sum runs over the photographs in order from the first, as numpy's
+    sums over the middle axis do, and ``use`` multiplies as numpy's does, so
+    the results are numpy's to the bit.
+    """
+    npix, k, channels = y.shape
+    for p in range(npix):
+        for c in range(channels):
+            count = 0
+            sy, sm = y[p, 0, c] * use[p, 0, c], m[p, 0, c] * use[p, 0, c]
+            for j in range(k):
+                count += use[p, j, c]
+                if j > 0:
+                    sy += y[p, j, c] * use[p, j, c]
+                    sm += m[p, j, c] * use[p, j, c]
+            count = max(count, 1)
+            my, mm = sy / count, sm / count
+            spread, cross = 0.0, 0.0
+            for j in range(k):
+                dm, dy = (m[p, j, c] - mm) * use[p, j, c], (y[p, j, c] - my) * use[p, j, c]
+                spread = dm * dm if j == 0 else spread + dm * dm
+                cross = dm * dy if j == 0 else cross + dm * dy
+            safe = spread if spread > 1e-12 else 1.0
+            r = cross / safe
+            left = 0.0
+            for j in range(k):
+                dm, dy = (m[p, j, c] - mm) * use[p, j, c], (y[p, j, c] - my) * use[p, j, c]
+                e = dy - r * dm
+                left = e * e if j == 0 else left + e * e
+            out[0, p, c], out[1, p, c], out[2, p, c], out[3, p, c] = r, my, mm, spread
+            out[4, p, c] = left / max(count - 2, 1) / safe
 
 
 def _uniform(prefix: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
