@@ -509,12 +509,34 @@ def _clips(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndar
     >>> int(low.sum()), int(high.sum()), lo.tolist(), hi.tolist()
     (120, 60, [0.0, 0.0, 0.0], [1.0, 1.0, 1.0])
     """
-    flat = raw.reshape(-1, raw.shape[-1])
-    lo, hi = flat.min(axis=0).astype(np.float64), flat.max(axis=0).astype(np.float64)
-    size = max(len(flat), 1)
-    lo = np.where(np.count_nonzero(flat == lo.astype(flat.dtype), axis=0) >= CLIPPED_SHARE * size, lo, -np.inf)
-    hi = np.where(np.count_nonzero(flat == hi.astype(flat.dtype), axis=0) >= CLIPPED_SHARE * size, hi, np.inf)
+    lo, hi = _clip_levels(raw)
     return raw <= lo, raw >= hi, lo, hi
+
+
+def _clip_levels(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_clips`' ``lo, hi`` alone, ``(3,) float64``: two passes over ``raw`` and no temporaries."""
+    flat = raw.reshape(-1, raw.shape[-1])
+    if len(flat) == 0:
+        return np.full(flat.shape[1], -np.inf), np.full(flat.shape[1], np.inf)
+    lo, hi, at_lo, at_hi = _extremes(flat)
+    lo, hi = lo.astype(np.float64), hi.astype(np.float64)
+    size = len(flat)
+    return np.where(at_lo >= CLIPPED_SHARE * size, lo, -np.inf), np.where(at_hi >= CLIPPED_SHARE * size, hi, np.inf)
+
+
+@njit(cache=True, nogil=True)
+def _extremes(flat):
+    """Per column of ``flat`` ``(n, c)`` its least and greatest value and how many values equal each."""
+    lo, hi = flat[0].copy(), flat[0].copy()
+    for i in range(flat.shape[0]):
+        for c in range(flat.shape[1]):
+            lo[c], hi[c] = min(lo[c], flat[i, c]), max(hi[c], flat[i, c])
+    at_lo, at_hi = np.zeros(flat.shape[1], np.int64), np.zeros(flat.shape[1], np.int64)
+    for i in range(flat.shape[0]):
+        for c in range(flat.shape[1]):
+            at_lo[c] += flat[i, c] == lo[c]
+            at_hi[c] += flat[i, c] == hi[c]
+    return lo, hi, at_lo, at_hi
 
 
 def _search(
@@ -695,7 +717,7 @@ def _residual_sums(y, m, F, R, error, sums):
             for c in range(channels):
                 e = y[p, j, c] - np.float64(F[p, c]) - R[p, c] * m[p, j, c]
                 squares[j * channels + c] = e * e
-        error[p] = _pairwise(squares, 0, len(squares))
+        error[p] = _pairwise(squares)
         for c in range(channels):
             for j in range(k):
                 v, above = y[p, j, c], m[p, j, c] - m[p, 1, c]
@@ -707,26 +729,51 @@ def _residual_sums(y, m, F, R, error, sums):
 
 
 @njit(cache=True, nogil=True)
-def _pairwise(a, start, n):
-    """numpy's pairwise sum of ``a[start:start + n]``, in its order (eight partial sums a block of 128)."""
+def _pairwise(a):
+    """numpy's pairwise sum of ``a`` ``(n,)``, in its order: halves (of multiples of 8) down to 128 values.
+
+    Without recursion (a cached recursive function crashes numba on loading); a stack of ranges, each
+    split in two, then their sums joined.
+    """
+    ranges = np.empty((128, 3), np.int64)  # start, length, 1 once split
+    sums = np.empty(64)
+    top, done = 0, 0
+    ranges[0] = 0, len(a), 0
+    while top >= 0:
+        start, n, split = ranges[top]
+        top -= 1
+        if n <= 128:
+            sums[done] = _block_sum(a, start, n)
+            done += 1
+        elif split:
+            done -= 1
+            sums[done - 1] += sums[done]
+        else:
+            half = n // 2 - (n // 2) % 8
+            ranges[top + 1] = start, n, 1
+            ranges[top + 2] = start + half, n - half, 0
+            ranges[top + 3] = start, half, 0
+            top += 3
+    return sums[0]
+
+
+@njit(cache=True, nogil=True)
+def _block_sum(a, start, n):
+    """numpy's sum of at most 128 values ``a[start:start + n]``: eight partial sums from 8 values up."""
     if n < 8:
         total = 0.0
         for i in range(start, start + n):
             total += a[i]
         return total
-    if n <= 128:
-        r = a[start : start + 8].copy()
-        blocks = n - n % 8
-        for i in range(8, blocks, 8):
-            for j in range(8):
-                r[j] += a[start + i + j]
-        total = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
-        for i in range(start + blocks, start + n):
-            total += a[i]
-        return total
-    half = n // 2
-    half -= half % 8
-    return _pairwise(a, start, half) + _pairwise(a, start + half, n - half)
+    r = a[start : start + 8].copy()
+    blocks = n - n % 8
+    for i in range(8, blocks, 8):
+        for j in range(8):
+            r[j] += a[start + i + j]
+    total = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+    for i in range(start + blocks, start + n):
+        total += a[i]
+    return total
 
 
 def _plain_level(setup: FaceSetup, tile: PixelTile, alpha: np.ndarray) -> np.ndarray:
@@ -758,7 +805,7 @@ def _plain_level(setup: FaceSetup, tile: PixelTile, alpha: np.ndarray) -> np.nda
         mean -= beta[:, None] * refs.mean(axis=1, dtype=np.float64)
     else:
         beta = np.zeros(len(mean))
-    _, _, lo, hi = _clips(photos)
+    lo, hi = _clip_levels(photos)
     opaque = beta == 0.0
     if tile.gain is None and opaque.any() and (np.isfinite(lo).any() or np.isfinite(hi).any()):
         sigma = np.sqrt(max(setup.variance, VARIANCE_FLOOR) / 2.0)  # one photograph's noise
