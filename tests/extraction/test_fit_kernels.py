@@ -1,0 +1,73 @@
+"""The compiled loops of extraction.tiles' colour fit and clips against plain numpy formulas, to the bit."""
+
+import numpy as np
+import pytest
+
+from extraction.coverage import CLIPPED_SHARE
+from extraction.tiles import _clip_levels, _line, _pairwise, _residual_sums
+
+
+def _numpy_line(y, m, use):
+    """The straight line per channel as numpy temporaries write it."""
+    count = np.maximum(use.sum(axis=1), 1)
+    my, mm = np.sum(y * use, axis=1) / count, np.sum(m * use, axis=1) / count
+    dm, dy = (m - mm[:, None]) * use, (y - my[:, None]) * use
+    spread = np.sum(dm**2, axis=1)
+    safe = np.where(spread > 1e-12, spread, 1.0)
+    r = np.sum(dm * dy, axis=1) / safe
+    left = np.sum((dy - r[:, None] * dm) ** 2, axis=1) / np.maximum(count - 2, 1) / safe
+    return r, my, mm, spread, left
+
+
+def _photos(rng, pixels, k):
+    """Lines ``y = f + r m`` with noise, some with a constant ``m`` (no slope), and random photographs left out."""
+    m = rng.uniform(0.0, 1.0, (pixels, k, 3))
+    m[: pixels // 8] = 0.5
+    y = rng.uniform(0, 0.2, (pixels, 1, 3)) + rng.uniform(-1, 1, (pixels, 1, 3)) * m
+    y += rng.normal(0, 0.01, y.shape)
+    use = rng.random((pixels, k, 3)) < 0.6
+    use[:, :2] = True
+    return y, m, use
+
+
+@pytest.mark.parametrize("k", [3, 22, 50])
+def test_the_line_is_numpys_to_the_bit(k):
+    y, m, use = _photos(np.random.default_rng(k), 400, k)
+    for mask in (use, np.ones(use.shape, bool)):
+        for got, want in zip(_line(y, m, mask), _numpy_line(y, m, mask)):
+            np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("k", [2, 22, 50])
+def test_the_residual_and_the_sums_are_numpys_to_the_bit(k):
+    rng = np.random.default_rng(10 + k)
+    y, m, _ = _photos(rng, 300, k)
+    F, R = rng.uniform(0, 0.3, (300, 3)).astype(np.float32), rng.uniform(-1, 1, (300, 3))
+    error, sums = np.empty(300), np.zeros((300, 7, 3))
+    _residual_sums(y, m, F, R, error, sums)
+    np.testing.assert_array_equal(error, np.sum((y - F[:, None] - R[:, None] * m) ** 2, axis=(1, 2)))
+    above = m - m[:, 1:2]
+    want = [y.sum(axis=1), (y * y).sum(axis=1), (y * above).sum(axis=1), above.sum(axis=1), (above * above).sum(axis=1)]
+    np.testing.assert_array_equal(sums[:, 2:], np.stack(want, axis=1))
+    assert not sums[:, :2].any()  # the weighted estimates are the caller's
+
+
+@pytest.mark.parametrize("n", [1, 7, 8, 127, 128, 129, 300, 1000, 5000])
+def test_the_pairwise_sum_is_numpys(n):
+    a = np.random.default_rng(n).standard_normal(n)
+    assert _pairwise(a) == np.sum(a)
+
+
+def test_the_clip_levels_are_the_least_and_greatest_values_where_enough_sit_there():
+    rng = np.random.default_rng(3)
+    raw = rng.uniform(0.1, 0.9, (500, 9, 3)).astype(np.float32)
+    raw[rng.random(raw.shape) < 0.2] = 0.0
+    raw[..., 1][rng.random(raw.shape[:2]) < 0.3] = 1.0
+    raw[0, 0, 2] = 0.95  # one value at the top of channel 2: too few for a clip
+    lo, hi = _clip_levels(raw)
+    flat = raw.reshape(-1, 3)
+    least, most = flat.min(axis=0).astype(np.float64), flat.max(axis=0).astype(np.float64)
+    enough = CLIPPED_SHARE * len(flat)
+    np.testing.assert_array_equal(lo, np.where(np.sum(flat == least.astype(np.float32), 0) >= enough, least, -np.inf))
+    np.testing.assert_array_equal(hi, np.where(np.sum(flat == most.astype(np.float32), 0) >= enough, most, np.inf))
+    assert lo.tolist() == [0.0, 0.0, 0.0] and hi[1] == 1.0 and hi[2] == np.inf
