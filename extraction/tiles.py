@@ -1001,11 +1001,27 @@ def _offsets(
     error = np.sum((tile.C2[rows] - C + u * (S - tile.S2[rows])) ** 2, axis=1)
     offsets = []
     for k in range(2):
-        d = tile.objects[k][rows] - C[:, None] + (u * S)[:, None]
-        if setup.backdrop:
-            d -= beta[:, None, None] * tile.references[k][rows]
+        d = np.empty((len(rows), *tile.objects[k].shape[1:]))
+        refs = tile.references[k] if setup.backdrop else tile.objects[k]
+        _offset_rows(tile.objects[k], refs, setup.backdrop, rows, C, u * S, beta, d)
         offsets.append(d)
     return error, offsets
+
+
+@njit(cache=True, nogil=True)
+def _offset_rows(objects, references, backdrop, rows, C, uS, beta, out):
+    """:func:`_offsets`' ``d^j`` into ``out``: ``C^j - C + u S``, less ``beta B^j`` over the backdrop.
+
+    The same operations in the same order as numpy's, without its copies of the rows.
+    """
+    for i in range(len(rows)):
+        p = rows[i]
+        for j in range(objects.shape[1]):
+            for c in range(objects.shape[2]):
+                d = np.float64(objects[p, j, c]) - C[i, c] + uS[i, c]
+                if backdrop:
+                    d -= beta[i] * np.float64(references[p, j, c])
+                out[i, j, c] = d
 
 
 def _profile_units(
