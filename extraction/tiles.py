@@ -798,11 +798,11 @@ def _plain_level(setup: FaceSetup, tile: PixelTile, alpha: np.ndarray) -> np.nda
     (P, 3) float64
     """
     photos = np.concatenate([tile.C[:, None], tile.C2[:, None], *tile.objects], axis=1)
-    mean = photos.mean(axis=1, dtype=np.float64)
+    mean = _photo_means(photos)
     if setup.backdrop:
         beta = 1.0 - np.asarray(alpha, np.float64)
         refs = np.concatenate([tile.S[:, None], tile.S2[:, None], *tile.references], axis=1)
-        mean -= beta[:, None] * refs.mean(axis=1, dtype=np.float64)
+        mean -= beta[:, None] * _photo_means(refs)
     else:
         beta = np.zeros(len(mean))
     lo, hi = _clip_levels(photos)
@@ -811,6 +811,21 @@ def _plain_level(setup: FaceSetup, tile: PixelTile, alpha: np.ndarray) -> np.nda
         sigma = np.sqrt(max(setup.variance, VARIANCE_FLOOR) / 2.0)  # one photograph's noise
         mean[opaque] = censored_level(mean[opaque], sigma, lo, hi)
     return mean
+
+
+
+@njit(cache=True, nogil=True)
+def _photo_means(photos):
+    """``photos.mean(axis=1, dtype=np.float64)`` of ``(P, K, 3)``, in numpy's order, without its buffers."""
+    npix, k, channels = photos.shape
+    out = np.empty((npix, channels))
+    for p in range(npix):
+        for c in range(channels):
+            total = np.float64(photos[p, 0, c])
+            for j in range(1, k):
+                total += photos[p, j, c]
+            out[p, c] = total / k
+    return out
 
 
 def _line(

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from extraction.coverage import CLIPPED_SHARE
-from extraction.tiles import _clip_levels, _line, _pairwise, _residual_sums
+from extraction.tiles import _clip_levels, _line, _pairwise, _photo_means, _residual_sums
 
 
 def _numpy_line(y, m, use):
@@ -71,3 +71,9 @@ def test_the_clip_levels_are_the_least_and_greatest_values_where_enough_sit_ther
     np.testing.assert_array_equal(lo, np.where(np.sum(flat == least.astype(np.float32), 0) >= enough, least, -np.inf))
     np.testing.assert_array_equal(hi, np.where(np.sum(flat == most.astype(np.float32), 0) >= enough, most, np.inf))
     assert lo.tolist() == [0.0, 0.0, 0.0] and hi[1] == 1.0 and hi[2] == np.inf
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_the_photographs_means_are_numpys_to_the_bit(dtype):
+    photos = np.random.default_rng(5).uniform(0, 1, (700, 21, 3)).astype(dtype)
+    np.testing.assert_array_equal(_photo_means(photos), photos.mean(axis=1, dtype=np.float64))
