@@ -656,8 +656,10 @@ def _colour_fit(
     if len(rows) == 0:
         return F, sums
     b = beta[rows, None, None]
-    ys = [(tile.C[rows] - b[:, 0] * tile.S[rows])[:, None], (tile.C2[rows] - b[:, 0] * tile.S2[rows])[:, None]]
-    ms = [tile.S[rows][:, None].astype(np.float64), tile.S2[rows][:, None].astype(np.float64)]
+    C, S, S2 = tile.C[rows], tile.S[rows], tile.S2[rows]
+    y_solid = C - b[:, 0] * S
+    ys = [y_solid[:, None], (tile.C2[rows] - b[:, 0] * S2)[:, None]]
+    ms = [S[:, None].astype(np.float64), S2[:, None].astype(np.float64)]
     flat = [np.ones((len(rows), 2, 3), bool)]  # a solid is uniform over any footprint
     for k, axis in enumerate(setup.axes):
         lo, hi = bounds[rows, 2 * k], bounds[rows, 2 * k + 1]
@@ -675,15 +677,16 @@ def _colour_fit(
     # Inverse-variance weights: the solids' from the noise alone (exact for any footprint), the others'
     # from what their residuals leave (noise and the footprint's mismatch).
     noise = max(setup.variance, VARIANCE_FLOOR)
-    gap = (tile.S[rows] - tile.S2[rows]).astype(np.float64) ** 2
+    gap = (S - S2).astype(np.float64) ** 2
     w_solid = np.maximum(gap, 1e-12) / noise
     # A residual value differs two photographs, so one photograph's noise is half of ``noise``.
     w_flat = 1.0 / np.maximum(noise / 2.0 / np.maximum(spread_flat, 1e-12), left_flat)
     w_all = 1.0 / np.maximum(left, 1e-300)
     total = w_solid + w_flat + w_all
     R_solid = R[rows]
-    r = np.where(fit, (w_solid * R_solid + w_flat * r_flat + w_all * r_all) / total, R[rows])
-    f_solid = tile.C[rows] - b[:, 0] * tile.S[rows] - r * tile.S[rows]  # equation (3) with this r
+    partial = w_solid * R_solid + w_flat * r_flat + w_all * r_all
+    r = np.where(fit, partial / total, R_solid)
+    f_solid = y_solid - r * S  # equation (3) with this r
     # F given r by its own estimates' inverse variances (not R's): the solid is one photograph, each line's
     # mean point the mean of its photographs' residuals (noise and mismatch, each at least one photograph's noise).
     one = noise / 2.0
@@ -693,7 +696,7 @@ def _colour_fit(
     R[rows] = r
     F[rows] = np.where(fit, f, F[rows])
     fitted = np.empty((len(rows), 7, 3))
-    fitted[:, 0], fitted[:, 1] = np.where(fit, w_solid * R_solid + w_flat * r_flat + w_all * r_all, 0.0), np.where(fit, total, 0.0)
+    fitted[:, 0], fitted[:, 1] = np.where(fit, partial, 0.0), np.where(fit, total, 0.0)
     e = np.empty(len(rows))
     _residual_sums(y, m, F[rows], R[rows], e, fitted)
     error[rows], sums[rows] = e, fitted
@@ -903,13 +906,23 @@ def _uniform(prefix: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """
     cells = np.diff(prefix, axis=0)
     on = cells > (cells.max(axis=0) + cells.min(axis=0)) / 2.0
-    count = np.zeros(prefix.shape)
+    count = np.zeros(prefix.shape, np.int64)
     count[1:] = np.cumsum(on, axis=0)
     n = len(cells)
     a = np.clip(np.floor(lo).astype(np.int64), 0, n)
     b = np.clip(np.ceil(hi).astype(np.int64), 0, n)
-    inside = count[b] - count[a]
-    return (inside == 0) | (inside == (b - a)[:, None])
+    return _uniform_rows(count, a, b)
+
+
+@njit(cache=True, nogil=True)
+def _uniform_rows(count, a, b):
+    """:func:`_uniform` from the profiles' running counts of cells on: none or all of ``[a, b)`` on."""
+    out = np.empty((len(a), count.shape[1]), np.bool_)
+    for p in range(len(a)):
+        for col in range(count.shape[1]):
+            inside = count[b[p], col] - count[a[p], col]
+            out[p, col] = inside == 0 or inside == b[p] - a[p]
+    return out
 
 
 def _select(

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from extraction.coverage import CLIPPED_SHARE
-from extraction.tiles import _clip_levels, _line, _pairwise, _photo_means, _residual_sums
+from extraction.intervals import prefix_sums
+from extraction.tiles import _clip_levels, _line, _pairwise, _photo_means, _residual_sums, _uniform
 
 
 def _numpy_line(y, m, use):
@@ -77,3 +78,15 @@ def test_the_clip_levels_are_the_least_and_greatest_values_where_enough_sit_ther
 def test_the_photographs_means_are_numpys_to_the_bit(dtype):
     photos = np.random.default_rng(5).uniform(0, 1, (700, 21, 3)).astype(dtype)
     np.testing.assert_array_equal(_photo_means(photos), photos.mean(axis=1, dtype=np.float64))
+
+
+def test_uniform_is_where_no_cell_or_every_cell_the_box_touches_is_on():
+    rng = np.random.default_rng(6)
+    stripes = (rng.random((9, 40, 3)) < 0.5) + rng.normal(0, 0.05, (9, 40, 3))  # 9 profiles of 40 cells
+    prefix = prefix_sums(stripes)
+    lo = rng.uniform(-1, 38, 500)
+    hi = lo + rng.uniform(0.5, 6, 500)
+    on = stripes.transpose(1, 0, 2).reshape(40, -1) > 0.5
+    a, b = np.clip(np.floor(lo), 0, 40).astype(int), np.clip(np.ceil(hi), 0, 40).astype(int)
+    want = [on[i:j].all(axis=0) | ~on[i:j].any(axis=0) for i, j in zip(a, b)]
+    np.testing.assert_array_equal(_uniform(prefix, lo, hi), np.array(want))
