@@ -561,7 +561,7 @@ def _search(
         box = np.zeros((len(rows), 4), np.int64)
         look = np.flatnonzero(~none)
         for k, (axis, table, d) in enumerate(zip(setup.axes, tables, offsets)):
-            e_axis = np.sum(d**2, axis=(1, 2))
+            e_axis = _squares(d)
             lo, hi, e_look = search(d[look], r_t[look], axis.prefix, table, axis.grid)
             box[look, 2 * k], box[look, 2 * k + 1], e_axis[look] = lo, hi, e_look
             e += e_axis
@@ -730,6 +730,19 @@ def _residual_sums(y, m, F, R, error, sums):
                     sy, syy, sya, sa, saa = sy + v, syy + v * v, sya + v * above, sa + above, saa + above * above
             sums[p, 2, c], sums[p, 3, c], sums[p, 4, c], sums[p, 5, c], sums[p, 6, c] = sy, syy, sya, sa, saa
 
+
+
+@njit(cache=True, nogil=True)
+def _squares(d):
+    """``np.sum(d**2, axis=(1, 2))`` of ``(P, J, 3)``, numpy's sum to the bit, without the squares' temporary."""
+    out = np.empty(d.shape[0])
+    squares = np.empty(d.shape[1] * d.shape[2])
+    for p in range(d.shape[0]):
+        for j in range(d.shape[1]):
+            for c in range(d.shape[2]):
+                squares[j * d.shape[2] + c] = d[p, j, c] * d[p, j, c]
+        out[p] = _pairwise(squares)
+    return out
 
 @njit(cache=True, nogil=True)
 def _pairwise(a):
@@ -947,7 +960,7 @@ def _select(
         a = np.where(edge, 1.0 - beta, a)
     none = np.zeros((len(rows), 3))
     e, offsets = _offsets(setup, tile, rows, a, none)
-    e += sum(np.sum(d**2, axis=(1, 2)) for d in offsets)
+    e += sum(_squares(d) for d in offsets)
     n = 3 * (setup.photos - 1)
     variance = max(setup.variance, VARIANCE_FLOOR)
     penalty = box_penalty(tuple(axis.prefix.shape[0] - 1 for axis in setup.axes), n)

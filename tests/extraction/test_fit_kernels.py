@@ -5,7 +5,7 @@ import pytest
 
 from extraction.coverage import CLIPPED_SHARE
 from extraction.intervals import prefix_sums
-from extraction.tiles import _clip_levels, _line, _pairwise, _photo_means, _residual_sums, _uniform
+from extraction.tiles import _clip_levels, _line, _pairwise, _photo_means, _residual_sums, _squares, _uniform
 
 
 def _numpy_line(y, m, use):
@@ -90,3 +90,9 @@ def test_uniform_is_where_no_cell_or_every_cell_the_box_touches_is_on():
     a, b = np.clip(np.floor(lo), 0, 40).astype(int), np.clip(np.ceil(hi), 0, 40).astype(int)
     want = [on[i:j].all(axis=0) | ~on[i:j].any(axis=0) for i, j in zip(a, b)]
     np.testing.assert_array_equal(_uniform(prefix, lo, hi), np.array(want))
+
+
+@pytest.mark.parametrize("k", [1, 9, 50])
+def test_the_squares_are_numpys_to_the_bit(k):
+    d = np.random.default_rng(k).standard_normal((200, k, 3))
+    np.testing.assert_array_equal(_squares(d), np.sum(d**2, axis=(1, 2)))
