@@ -751,6 +751,8 @@ def _pairwise(a):
     Without recursion (a cached recursive function crashes numba on loading); a stack of ranges, each
     split in two, then their sums joined.
     """
+    if len(a) <= 128:
+        return _block_sum(a, 0, len(a))
     ranges = np.empty((128, 3), np.int64)  # start, length, 1 once split
     sums = np.empty(64)
     top, done = 0, 0
@@ -781,12 +783,12 @@ def _block_sum(a, start, n):
         for i in range(start, start + n):
             total += a[i]
         return total
-    r = a[start : start + 8].copy()
+    r0, r1, r2, r3, r4, r5, r6, r7 = a[start : start + 8]
     blocks = n - n % 8
-    for i in range(8, blocks, 8):
-        for j in range(8):
-            r[j] += a[start + i + j]
-    total = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+    for i in range(start + 8, start + blocks, 8):
+        r0, r1, r2, r3 = r0 + a[i], r1 + a[i + 1], r2 + a[i + 2], r3 + a[i + 3]
+        r4, r5, r6, r7 = r4 + a[i + 4], r5 + a[i + 5], r6 + a[i + 6], r7 + a[i + 7]
+    total = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
     for i in range(start + blocks, start + n):
         total += a[i]
     return total
