@@ -172,6 +172,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
+from numba import njit
 
 from extraction import gaussian
 from extraction.coverage import CLIPPED_MOST, CLIPPED_SHARE, censored_level
@@ -508,12 +509,34 @@ def _clips(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndar
     >>> int(low.sum()), int(high.sum()), lo.tolist(), hi.tolist()
     (120, 60, [0.0, 0.0, 0.0], [1.0, 1.0, 1.0])
     """
-    flat = raw.reshape(-1, raw.shape[-1])
-    lo, hi = flat.min(axis=0).astype(np.float64), flat.max(axis=0).astype(np.float64)
-    size = max(len(flat), 1)
-    lo = np.where(np.count_nonzero(flat == lo.astype(flat.dtype), axis=0) >= CLIPPED_SHARE * size, lo, -np.inf)
-    hi = np.where(np.count_nonzero(flat == hi.astype(flat.dtype), axis=0) >= CLIPPED_SHARE * size, hi, np.inf)
+    lo, hi = _clip_levels(raw)
     return raw <= lo, raw >= hi, lo, hi
+
+
+def _clip_levels(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_clips`' ``lo, hi`` alone, ``(3,) float64``: two passes over ``raw`` and no temporaries."""
+    flat = raw.reshape(-1, raw.shape[-1])
+    if len(flat) == 0:
+        return np.full(flat.shape[1], -np.inf), np.full(flat.shape[1], np.inf)
+    lo, hi, at_lo, at_hi = _extremes(flat)
+    lo, hi = lo.astype(np.float64), hi.astype(np.float64)
+    size = len(flat)
+    return np.where(at_lo >= CLIPPED_SHARE * size, lo, -np.inf), np.where(at_hi >= CLIPPED_SHARE * size, hi, np.inf)
+
+
+@njit(cache=True, nogil=True)
+def _extremes(flat):
+    """Per column of ``flat`` ``(n, c)`` its least and greatest value and how many values equal each."""
+    lo, hi = flat[0].copy(), flat[0].copy()
+    for i in range(flat.shape[0]):
+        for c in range(flat.shape[1]):
+            lo[c], hi[c] = min(lo[c], flat[i, c]), max(hi[c], flat[i, c])
+    at_lo, at_hi = np.zeros(flat.shape[1], np.int64), np.zeros(flat.shape[1], np.int64)
+    for i in range(flat.shape[0]):
+        for c in range(flat.shape[1]):
+            at_lo[c] += flat[i, c] == lo[c]
+            at_hi[c] += flat[i, c] == hi[c]
+    return lo, hi, at_lo, at_hi
 
 
 def _search(
@@ -538,7 +561,7 @@ def _search(
         box = np.zeros((len(rows), 4), np.int64)
         look = np.flatnonzero(~none)
         for k, (axis, table, d) in enumerate(zip(setup.axes, tables, offsets)):
-            e_axis = np.sum(d**2, axis=(1, 2))
+            e_axis = _squares(d)
             lo, hi, e_look = search(d[look], r_t[look], axis.prefix, table, axis.grid)
             box[look, 2 * k], box[look, 2 * k + 1], e_axis[look] = lo, hi, e_look
             e += e_axis
@@ -633,8 +656,10 @@ def _colour_fit(
     if len(rows) == 0:
         return F, sums
     b = beta[rows, None, None]
-    ys = [(tile.C[rows] - b[:, 0] * tile.S[rows])[:, None], (tile.C2[rows] - b[:, 0] * tile.S2[rows])[:, None]]
-    ms = [tile.S[rows][:, None].astype(np.float64), tile.S2[rows][:, None].astype(np.float64)]
+    C, S, S2 = tile.C[rows], tile.S[rows], tile.S2[rows]
+    y_solid = C - b[:, 0] * S
+    ys = [y_solid[:, None], (tile.C2[rows] - b[:, 0] * S2)[:, None]]
+    ms = [S[:, None].astype(np.float64), S2[:, None].astype(np.float64)]
     flat = [np.ones((len(rows), 2, 3), bool)]  # a solid is uniform over any footprint
     for k, axis in enumerate(setup.axes):
         lo, hi = bounds[rows, 2 * k], bounds[rows, 2 * k + 1]
@@ -652,15 +677,16 @@ def _colour_fit(
     # Inverse-variance weights: the solids' from the noise alone (exact for any footprint), the others'
     # from what their residuals leave (noise and the footprint's mismatch).
     noise = max(setup.variance, VARIANCE_FLOOR)
-    gap = (tile.S[rows] - tile.S2[rows]).astype(np.float64) ** 2
+    gap = (S - S2).astype(np.float64) ** 2
     w_solid = np.maximum(gap, 1e-12) / noise
     # A residual value differs two photographs, so one photograph's noise is half of ``noise``.
     w_flat = 1.0 / np.maximum(noise / 2.0 / np.maximum(spread_flat, 1e-12), left_flat)
     w_all = 1.0 / np.maximum(left, 1e-300)
     total = w_solid + w_flat + w_all
     R_solid = R[rows]
-    r = np.where(fit, (w_solid * R_solid + w_flat * r_flat + w_all * r_all) / total, R[rows])
-    f_solid = tile.C[rows] - b[:, 0] * tile.S[rows] - r * tile.S[rows]  # equation (3) with this r
+    partial = w_solid * R_solid + w_flat * r_flat + w_all * r_all
+    r = np.where(fit, partial / total, R_solid)
+    f_solid = y_solid - r * S  # equation (3) with this r
     # F given r by its own estimates' inverse variances (not R's): the solid is one photograph, each line's
     # mean point the mean of its photographs' residuals (noise and mismatch, each at least one photograph's noise).
     one = noise / 2.0
@@ -669,14 +695,103 @@ def _colour_fit(
     f = (f_solid / one + v_flat * (y_flat - r * m_flat) + v_all * (y_all - r * m_all)) / (1.0 / one + v_flat + v_all)
     R[rows] = r
     F[rows] = np.where(fit, f, F[rows])
-    error[rows] = np.sum((y - F[rows][:, None] - R[rows][:, None] * m) ** 2, axis=(1, 2))
-    # The line through the all-black colour runs in the black solid's units: m - m' (pin_to_black).
-    above = m - m[:, 1:2]
-    sums[rows] = np.stack([
-        np.where(fit, w_solid * R_solid + w_flat * r_flat + w_all * r_all, 0.0), np.where(fit, total, 0.0),
-        y.sum(axis=1), (y * y).sum(axis=1), (y * above).sum(axis=1), above.sum(axis=1), (above * above).sum(axis=1),
-    ], axis=1)
+    fitted = np.empty((len(rows), 7, 3))
+    fitted[:, 0], fitted[:, 1] = np.where(fit, partial, 0.0), np.where(fit, total, 0.0)
+    e = np.empty(len(rows))
+    _residual_sums(y, m, F[rows], R[rows], e, fitted)
+    error[rows], sums[rows] = e, fitted
     return F, sums
+
+
+@njit(cache=True, nogil=True)
+def _residual_sums(y, m, F, R, error, sums):
+    """:func:`_colour_fit`'s squared error of ``y = F + R m`` per pixel, and :attr:`TileResult.sums` 2 to 6.
+
+    ``error`` ``(P,)`` and ``sums`` ``(P, 7, 3)`` are written; the error is
+    summed as numpy sums a row (pairwise), the others in order from the
+    first photograph, so both are numpy's to the bit. The line through the
+    all-black colour runs in the black solid's units, ``m - m'``
+    (:func:`pin_to_black`).
+    """
+    npix, k, channels = y.shape
+    squares = np.empty(k * channels)
+    for p in range(npix):
+        for j in range(k):
+            for c in range(channels):
+                e = y[p, j, c] - np.float64(F[p, c]) - R[p, c] * m[p, j, c]
+                squares[j * channels + c] = e * e
+        error[p] = _pairwise(squares)
+        for c in range(channels):
+            for j in range(k):
+                v, above = y[p, j, c], m[p, j, c] - m[p, 1, c]
+                if j == 0:
+                    sy, syy, sya, sa, saa = v, v * v, v * above, above, above * above
+                else:
+                    sy, syy, sya, sa, saa = sy + v, syy + v * v, sya + v * above, sa + above, saa + above * above
+            sums[p, 2, c], sums[p, 3, c], sums[p, 4, c], sums[p, 5, c], sums[p, 6, c] = sy, syy, sya, sa, saa
+
+
+
+@njit(cache=True, nogil=True)
+def _squares(d):
+    """``np.sum(d**2, axis=(1, 2))`` of ``(P, J, 3)``, numpy's sum to the bit, without the squares' temporary."""
+    out = np.empty(d.shape[0])
+    squares = np.empty(d.shape[1] * d.shape[2])
+    for p in range(d.shape[0]):
+        for j in range(d.shape[1]):
+            for c in range(d.shape[2]):
+                squares[j * d.shape[2] + c] = d[p, j, c] * d[p, j, c]
+        out[p] = _pairwise(squares)
+    return out
+
+@njit(cache=True, nogil=True)
+def _pairwise(a):
+    """numpy's pairwise sum of ``a`` ``(n,)``, in its order: halves (of multiples of 8) down to 128 values.
+
+    Without recursion (a cached recursive function crashes numba on loading); a stack of ranges, each
+    split in two, then their sums joined.
+    """
+    if len(a) <= 128:
+        return _block_sum(a, 0, len(a))
+    ranges = np.empty((128, 3), np.int64)  # start, length, 1 once split
+    sums = np.empty(64)
+    top, done = 0, 0
+    ranges[0] = 0, len(a), 0
+    while top >= 0:
+        start, n, split = ranges[top]
+        top -= 1
+        if n <= 128:
+            sums[done] = _block_sum(a, start, n)
+            done += 1
+        elif split:
+            done -= 1
+            sums[done - 1] += sums[done]
+        else:
+            half = n // 2 - (n // 2) % 8
+            ranges[top + 1] = start, n, 1
+            ranges[top + 2] = start + half, n - half, 0
+            ranges[top + 3] = start, half, 0
+            top += 3
+    return sums[0]
+
+
+@njit(cache=True, nogil=True)
+def _block_sum(a, start, n):
+    """numpy's sum of at most 128 values ``a[start:start + n]``: eight partial sums from 8 values up."""
+    if n < 8:
+        total = 0.0
+        for i in range(start, start + n):
+            total += a[i]
+        return total
+    r0, r1, r2, r3, r4, r5, r6, r7 = a[start : start + 8]
+    blocks = n - n % 8
+    for i in range(start + 8, start + blocks, 8):
+        r0, r1, r2, r3 = r0 + a[i], r1 + a[i + 1], r2 + a[i + 2], r3 + a[i + 3]
+        r4, r5, r6, r7 = r4 + a[i + 4], r5 + a[i + 5], r6 + a[i + 6], r7 + a[i + 7]
+    total = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    for i in range(start + blocks, start + n):
+        total += a[i]
+    return total
 
 
 def _plain_level(setup: FaceSetup, tile: PixelTile, alpha: np.ndarray) -> np.ndarray:
@@ -701,19 +816,34 @@ def _plain_level(setup: FaceSetup, tile: PixelTile, alpha: np.ndarray) -> np.nda
     (P, 3) float64
     """
     photos = np.concatenate([tile.C[:, None], tile.C2[:, None], *tile.objects], axis=1)
-    mean = photos.mean(axis=1, dtype=np.float64)
+    mean = _photo_means(photos)
     if setup.backdrop:
         beta = 1.0 - np.asarray(alpha, np.float64)
         refs = np.concatenate([tile.S[:, None], tile.S2[:, None], *tile.references], axis=1)
-        mean -= beta[:, None] * refs.mean(axis=1, dtype=np.float64)
+        mean -= beta[:, None] * _photo_means(refs)
     else:
         beta = np.zeros(len(mean))
-    _, _, lo, hi = _clips(photos)
+    lo, hi = _clip_levels(photos)
     opaque = beta == 0.0
     if tile.gain is None and opaque.any() and (np.isfinite(lo).any() or np.isfinite(hi).any()):
         sigma = np.sqrt(max(setup.variance, VARIANCE_FLOOR) / 2.0)  # one photograph's noise
         mean[opaque] = censored_level(mean[opaque], sigma, lo, hi)
     return mean
+
+
+
+@njit(cache=True, nogil=True)
+def _photo_means(photos):
+    """``photos.mean(axis=1, dtype=np.float64)`` of ``(P, K, 3)``, in numpy's order, without its buffers."""
+    npix, k, channels = photos.shape
+    out = np.empty((npix, channels))
+    for p in range(npix):
+        for c in range(channels):
+            total = np.float64(photos[p, 0, c])
+            for j in range(1, k):
+                total += photos[p, j, c]
+            out[p, c] = total / k
+    return out
 
 
 def _line(
@@ -737,14 +867,45 @@ def _line(
     left : (P, 3) float64
         The residual's variance per photograph over ``spread``: the slope's variance.
     """
-    count = np.maximum(use.sum(axis=1), 1)
-    my, mm = np.sum(y * use, axis=1) / count, np.sum(m * use, axis=1) / count
-    dm, dy = (m - mm[:, None]) * use, (y - my[:, None]) * use
-    spread = np.sum(dm**2, axis=1)
-    safe = np.where(spread > 1e-12, spread, 1.0)
-    r = np.sum(dm * dy, axis=1) / safe
-    left = np.sum((dy - r[:, None] * dm) ** 2, axis=1) / np.maximum(count - 2, 1) / safe
-    return r, my, mm, spread, left
+    out = np.empty((5, *y.shape[::2]))
+    _line_rows(y, m, use, out)
+    return out[0], out[1], out[2], out[3], out[4]
+
+
+@njit(cache=True, nogil=True)
+def _line_rows(y, m, use, out):
+    """:func:`_line` into ``out`` ``(5, P, 3)``: one pass a sum instead of numpy's temporaries.
+
+    Each sum runs over the photographs in order from the first, as numpy's
+    sums over the middle axis do, and ``use`` multiplies as numpy's does, so
+    the results are numpy's to the bit.
+    """
+    npix, k, channels = y.shape
+    for p in range(npix):
+        for c in range(channels):
+            count = 0
+            sy, sm = y[p, 0, c] * use[p, 0, c], m[p, 0, c] * use[p, 0, c]
+            for j in range(k):
+                count += use[p, j, c]
+                if j > 0:
+                    sy += y[p, j, c] * use[p, j, c]
+                    sm += m[p, j, c] * use[p, j, c]
+            count = max(count, 1)
+            my, mm = sy / count, sm / count
+            spread, cross = 0.0, 0.0
+            for j in range(k):
+                dm, dy = (m[p, j, c] - mm) * use[p, j, c], (y[p, j, c] - my) * use[p, j, c]
+                spread = dm * dm if j == 0 else spread + dm * dm
+                cross = dm * dy if j == 0 else cross + dm * dy
+            safe = spread if spread > 1e-12 else 1.0
+            r = cross / safe
+            left = 0.0
+            for j in range(k):
+                dm, dy = (m[p, j, c] - mm) * use[p, j, c], (y[p, j, c] - my) * use[p, j, c]
+                e = dy - r * dm
+                left = e * e if j == 0 else left + e * e
+            out[0, p, c], out[1, p, c], out[2, p, c], out[3, p, c] = r, my, mm, spread
+            out[4, p, c] = left / max(count - 2, 1) / safe
 
 
 def _uniform(prefix: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -760,13 +921,23 @@ def _uniform(prefix: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """
     cells = np.diff(prefix, axis=0)
     on = cells > (cells.max(axis=0) + cells.min(axis=0)) / 2.0
-    count = np.zeros(prefix.shape)
+    count = np.zeros(prefix.shape, np.int64)
     count[1:] = np.cumsum(on, axis=0)
     n = len(cells)
     a = np.clip(np.floor(lo).astype(np.int64), 0, n)
     b = np.clip(np.ceil(hi).astype(np.int64), 0, n)
-    inside = count[b] - count[a]
-    return (inside == 0) | (inside == (b - a)[:, None])
+    return _uniform_rows(count, a, b)
+
+
+@njit(cache=True, nogil=True)
+def _uniform_rows(count, a, b):
+    """:func:`_uniform` from the profiles' running counts of cells on: none or all of ``[a, b)`` on."""
+    out = np.empty((len(a), count.shape[1]), np.bool_)
+    for p in range(len(a)):
+        for col in range(count.shape[1]):
+            inside = count[b[p], col] - count[a[p], col]
+            out[p, col] = inside == 0 or inside == b[p] - a[p]
+    return out
 
 
 def _select(
@@ -791,7 +962,7 @@ def _select(
         a = np.where(edge, 1.0 - beta, a)
     none = np.zeros((len(rows), 3))
     e, offsets = _offsets(setup, tile, rows, a, none)
-    e += sum(np.sum(d**2, axis=(1, 2)) for d in offsets)
+    e += sum(_squares(d) for d in offsets)
     n = 3 * (setup.photos - 1)
     variance = max(setup.variance, VARIANCE_FLOOR)
     penalty = box_penalty(tuple(axis.prefix.shape[0] - 1 for axis in setup.axes), n)
@@ -873,11 +1044,27 @@ def _offsets(
     error = np.sum((tile.C2[rows] - C + u * (S - tile.S2[rows])) ** 2, axis=1)
     offsets = []
     for k in range(2):
-        d = tile.objects[k][rows] - C[:, None] + (u * S)[:, None]
-        if setup.backdrop:
-            d -= beta[:, None, None] * tile.references[k][rows]
+        d = np.empty((len(rows), *tile.objects[k].shape[1:]))
+        refs = tile.references[k] if setup.backdrop else tile.objects[k]
+        _offset_rows(tile.objects[k], refs, setup.backdrop, rows, C, u * S, beta, d)
         offsets.append(d)
     return error, offsets
+
+
+@njit(cache=True, nogil=True)
+def _offset_rows(objects, references, backdrop, rows, C, uS, beta, out):
+    """:func:`_offsets`' ``d^j`` into ``out``: ``C^j - C + u S``, less ``beta B^j`` over the backdrop.
+
+    The same operations in the same order as numpy's, without its copies of the rows.
+    """
+    for i in range(len(rows)):
+        p = rows[i]
+        for j in range(objects.shape[1]):
+            for c in range(objects.shape[2]):
+                d = np.float64(objects[p, j, c]) - C[i, c] + uS[i, c]
+                if backdrop:
+                    d -= beta[i] * np.float64(references[p, j, c])
+                out[i, j, c] = d
 
 
 def _profile_units(
