@@ -731,7 +731,6 @@ def _residual_sums(y, m, F, R, error, sums):
             sums[p, 2, c], sums[p, 3, c], sums[p, 4, c], sums[p, 5, c], sums[p, 6, c] = sy, syy, sya, sa, saa
 
 
-
 @njit(cache=True, nogil=True)
 def _squares(d):
     """``np.sum(d**2, axis=(1, 2))`` of ``(P, J, 3)``, numpy's sum to the bit, without the squares' temporary."""
@@ -743,6 +742,7 @@ def _squares(d):
                 squares[j * d.shape[2] + c] = d[p, j, c] * d[p, j, c]
         out[p] = _pairwise(squares)
     return out
+
 
 @njit(cache=True, nogil=True)
 def _pairwise(a):
@@ -829,7 +829,6 @@ def _plain_level(setup: FaceSetup, tile: PixelTile, alpha: np.ndarray) -> np.nda
         sigma = np.sqrt(max(setup.variance, VARIANCE_FLOOR) / 2.0)  # one photograph's noise
         mean[opaque] = censored_level(mean[opaque], sigma, lo, hi)
     return mean
-
 
 
 @njit(cache=True, nogil=True)

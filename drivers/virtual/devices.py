@@ -353,7 +353,6 @@ def _check_screen(source: Any, face: str, n: int, camera: str) -> None:
         )
 
 
-
 class VirtualWorld:
     """What every virtual device of one rig shares.
 
