@@ -226,7 +226,8 @@ class Compositor:
         back = matte.faces[0]
         build = _exact_passes if self.fractional else _snapped_passes
         self._passes = {
-            face: [build(_face_rects(matte, face), shape, self._bands)]
+            face: [build(_face_rects(matte, face), shape, self._bands)
+                   + (build(_face_rects(matte, face, second=True), shape, self._bands) if matte.A2 is not None else [])]
             + ([build(_background_rects(matte), shape, self._bands)] if face == back else [])
             for face, shape in self.texture_shapes.items()
         }
@@ -562,11 +563,12 @@ def _checked_shape(matte: EnvironmentMatte, face: str, shape) -> tuple[int, int]
     return ht, wt
 
 
-def _face_rects(matte: EnvironmentMatte, face: str) -> _Rects:
-    """Rectangles of the pixels that use this face, weighted by their ``R``."""
+def _face_rects(matte: EnvironmentMatte, face: str, *, second: bool = False) -> _Rects:
+    """Rectangles of the pixels that use this face, weighted by their ``R``; or (``second``) the second
+    regions' (``A2``, ``R2``), one more pass of the face's reflections."""
     i = matte.faces.index(face)
-    R = matte.R[i].reshape(-1, 3)
-    l, r, t, b = matte.A[i].reshape(-1, 4).T
+    R = (matte.R2 if second else matte.R)[i].reshape(-1, 3)
+    l, r, t, b = (matte.A2 if second else matte.A)[i].reshape(-1, 4).T
     pixel = np.flatnonzero(np.any(R != 0, axis=1) & (r > l) & (b > t))
     return _Rects(pixel, (l[pixel], r[pixel], t[pixel], b[pixel]), R[pixel])
 

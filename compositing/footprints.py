@@ -70,7 +70,7 @@ def render(matte: EnvironmentMatte, textures: Mapping[str, np.ndarray], *, rende
     first = dataclasses.replace(matte, R=np.where(gaussian[..., None], R_gauss, matte.R), A=rects[0])
     out = composite(first, textures).astype(np.float64)
     rest = dataclasses.replace(
-        matte, F=np.zeros_like(matte.F), alpha=np.ones_like(matte.alpha), R=R_gauss, direct=None,
+        matte, F=np.zeros_like(matte.F), alpha=np.ones_like(matte.alpha), R=R_gauss, direct=None, A2=None, R2=None,
     )
     for rect in rects[1:]:
         out += composite(dataclasses.replace(rest, A=rect), textures)

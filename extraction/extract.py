@@ -41,7 +41,7 @@ from extraction.coverage import (
 from extraction.frame import CameraFrame, camera_profiles, cell_bounds, own_cells, stripe_fractions
 from extraction.gaussian import blurred_table, sigmas
 from extraction.intervals import axis_grid, prefix_sums
-from extraction.matte import BOX, GAUSSIAN, OPAQUE, UNEXPLAINED, EnvironmentMatte
+from extraction.matte import BOX, GAUSSIAN, OPAQUE, TWO_BOXES, UNEXPLAINED, EnvironmentMatte
 from extraction.patterns import FIRST_SOLID, SECOND_SOLID, PatternSequence
 from extraction.settings import ExtractionSettings
 from extraction.tiles import AxisSetup, FaceSetup, PixelTile, TileResult, box_penalty, pin_to_black, solve_tile
@@ -173,6 +173,7 @@ class Preparation:
             axes=self.axes, backdrop=backdrop, alphas=self.alphas, guard=s.guard, r_min=s.r_min,
             photos=len(self.sequence), subtexel=s.subtexel, variance=self.variance, select=s.select,
             pin=not backdrop and not s.gaussian and not np.any(np.asarray(self.sequence.solid_colors[1])),
+            regions=s.regions,
         )
 
 
@@ -208,6 +209,9 @@ class FaceSolution:
     level : (H*W, 3) float32 or None
         ``F`` as this face's photographs alone tell it where it has no
         rectangle (:attr:`~extraction.tiles.TileResult.level`).
+    R2, A2 : (H*W, 3) and (H*W, 4) float32, or None
+        A second region's coefficient and rectangle (texture fractions)
+        where a pixel sees two (:mod:`.regions`), else 0; None where none was searched.
     """
 
     name: str
@@ -223,6 +227,8 @@ class FaceSolution:
     black: np.ndarray | None = None
     sums: tuple[np.ndarray, np.ndarray] | None = None
     level: np.ndarray | None = None
+    R2: np.ndarray | None = None
+    A2: np.ndarray | None = None
 
 
 def prepare(
@@ -434,6 +440,8 @@ class _Solution:
         self.black = np.zeros((h * w, 3), np.float32) if backdrop else None
         self.level = np.zeros((h * w, 3), np.float32)
         self.fitted: list[tuple[np.ndarray, np.ndarray]] = []
+        self.R2: np.ndarray | None = None  # made where a tile searched second regions
+        self.A2: np.ndarray | None = None
         nx, ny = prep.cells
         self.scale = np.float64([nx, nx, ny, ny])
 
@@ -452,6 +460,11 @@ class _Solution:
             self.black[chunk] = result.black
         if result.level is not None:
             self.level[chunk] = result.level
+        if result.R2 is not None:
+            if self.R2 is None:
+                self.R2, self.A2 = np.zeros_like(self.R), np.zeros_like(self.A)
+            self.R2[chunk] = result.R2
+            self.A2[chunk] = result.bounds2 / self.scale
         if result.sums is not None:
             keep = np.flatnonzero(result.sums.any(axis=(1, 2)))  # the pixels with a box
             self.fitted.append((chunk[keep], result.sums[keep]))
@@ -477,7 +490,7 @@ class _Solution:
         sums = (np.concatenate([c for c, _ in fitted]), np.concatenate([v for _, v in fitted])) if fitted else None
         return FaceSolution(
             face.name, self.alpha, self.R, self.A, residual, self.tiles, seconds, self.unexplained, self.gaussian,
-            self.F, self.black, sums, self.level,
+            self.F, self.black, sums, self.level, self.R2, self.A2,
         )
 
 
@@ -548,6 +561,11 @@ def assemble(prep: Preparation, solutions: Sequence[FaceSolution]) -> Environmen
     if prep.settings.gaussian and all(s.gaussian is not None for s in solutions):
         footprint = np.stack([s.gaussian for s in solutions]).astype(np.uint8).reshape(m, h, w)
         model[np.any(footprint, axis=0).ravel()] = GAUSSIAN
+    A2 = R2 = None
+    if any(s.A2 is not None for s in solutions):
+        A2 = _stacked([np.zeros_like(s.A) if s.A2 is None else s.A2 for s in solutions]).reshape(m, h, w, 4)
+        R2 = _stacked([np.zeros_like(s.R) if s.R2 is None else s.R2 for s in solutions]).reshape(m, h, w, 3)
+        model[np.any(A2[..., 1] > A2[..., 0], axis=0).ravel()] = TWO_BOXES
     if all(s.unexplained is not None for s in solutions):
         flagged = np.zeros(h * w, bool)
         for s in solutions:
@@ -563,6 +581,8 @@ def assemble(prep: Preparation, solutions: Sequence[FaceSolution]) -> Environmen
         direct=None if prep.frame is None else prep.frame.direct,
         model=model.reshape(h, w),
         footprint=footprint,
+        A2=A2,
+        R2=R2,
     )
     matte.meta.update(
         settings=prep.settings.to_dict(),

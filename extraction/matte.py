@@ -29,7 +29,14 @@ An environment matte holds, per pixel of an ``H x W`` image (Zongker et al.
 * ``footprint`` optionally, per face and pixel ``(m, H, W) uint8``: 1 where
   the rectangle ``A`` is a Gaussian footprint's, 3 sigma either side of its
   centre (:mod:`extraction.gaussian`; composited by
-  :mod:`compositing.footprints`), 0 a box.
+  :mod:`compositing.footprints`), 0 a box;
+* ``A2`` and ``R2`` optionally, both or neither: per face a second
+  rectangle ``(m, H, W, 4)`` and its coefficient ``(m, H, W, 3)``, where a
+  pixel sees two separated regions of that face (the seed's figure 9,
+  :mod:`extraction.regions`); ``R`` and ``A`` are then the first region's,
+  and equation (1) sums ``R2 M(T, A2)`` as one more term of the face. Empty
+  (``l == r``, ``R2 = 0``) where a pixel sees one region; such pixels'
+  ``model`` is :data:`TWO_BOXES`.
 
 A depth-corrected matte (:mod:`extraction.depth`, the seed paper's section 6)
 also holds, for the faces the stage moved (the backdrop), the same per face
@@ -57,11 +64,12 @@ File format (``.npz``-compatible zip, no pickle anywhere): members
 ``meta.json`` (``{"format": "envmatte", "version": 3, "faces": [...],
 "shape": [H, W], "meta": {...}}``, and ``"depth": {...}`` in a
 depth-corrected matte) and one ``.npy`` file per array (``F``, ``alpha``,
-``R``, ``A``, ``residual``, and ``direct``, ``model``, ``footprint``, ``A_far``,
+``R``, ``A``, ``residual``, and ``direct``, ``model``, ``footprint``, ``A2``, ``R2``, ``A_far``,
 ``R_far``, ``F_far``, ``alpha_far``, ``A_mid``, ``R_mid``, ``F_mid``, ``alpha_mid``, ``flip``, ``beam``
 where there are). ``numpy.load(path)``
 can read the arrays; :func:`load_matte` also checks CRCs, shapes, dtypes and
-ranges. Version 3 added ``model``, ``footprint`` and the depth members;
+ranges. Version 3 added ``model``, ``footprint`` and the depth members
+(and later, optional within it, ``A2`` and ``R2``);
 versions 1 (no ``direct``) and 2 still load.
 
 The compact form (version 4, ``save_matte(..., compact=True)``) stores per
@@ -108,7 +116,9 @@ COMPACT_VERSION = 4
 #: Versions this software reads: 1 had no ``direct`` member, 2 no ``model``, ``footprint`` or depth members.
 READABLE = (1, 2, 3, 4)
 _ARRAYS = ("F", "alpha", "R", "A", "residual")
-_OPTIONAL = ("direct", "model", "footprint")
+_OPTIONAL = ("direct", "model", "footprint", "A2", "R2")
+#: Optional members that belong together: a second region's rectangle and coefficient.
+_SECOND = ("A2", "R2")
 #: Members of a depth-corrected matte: all of them or none (but :data:`_DEPTH_OPTIONAL`).
 _DEPTH = ("A_far", "R_far", "F_far", "flip", "beam")
 #: The third depth's members: all or none, with the record's ``middle_mm``.
@@ -120,14 +130,14 @@ _DEPTH_OPTIONAL = ("alpha_far", *_DEPTH_MIDDLE)
 CONNECTIONS = ("orientation", "third-depth", "straight", "flipped")
 #: Members the compact form stores at marked pixels, and at marked entries of each face.
 _PIXEL = ("F", "alpha", "F_far", "alpha_far", "F_mid", "alpha_mid")
-_ENTRY = ("R", "A", "footprint", "A_far", "R_far", "A_mid", "R_mid", "flip", "beam")
+_ENTRY = ("R", "A", "footprint", "A2", "R2", "A_far", "R_far", "A_mid", "R_mid", "flip", "beam")
 #: The compact form's marks.
 _MARKS = ("pixels", "entries")
 #: Members of another dtype than float32.
 _DTYPES = {"model": np.dtype(np.uint8), "footprint": np.dtype(np.uint8), "pixels": np.dtype(np.uint8),
            "entries": np.dtype(np.uint8)}  # fmt: skip
 #: Codes of the ``model`` member.
-BACKGROUND, OPAQUE, BOX, GAUSSIAN = 0, 1, 2, 3
+BACKGROUND, OPAQUE, BOX, GAUSSIAN, TWO_BOXES = 0, 1, 2, 3, 4
 #: Added to a ``model`` code where no model explains the pixel's photographs.
 UNEXPLAINED = 128
 #: Default cap on a matte's arrays in memory: a 4096 x 4096 matte of three faces with ``direct`` is 2 GiB.
@@ -139,7 +149,7 @@ MAX_SIDE = 1 << 16
 def _shapes(h: int, w: int, m: int) -> dict[str, tuple[int, ...]]:
     return {
         "F": (h, w, 3), "alpha": (h, w), "R": (m, h, w, 3), "A": (m, h, w, 4), "residual": (m, h, w), "direct": (h, w, 4),
-        "model": (h, w), "footprint": (m, h, w),
+        "model": (h, w), "footprint": (m, h, w), "A2": (m, h, w, 4), "R2": (m, h, w, 3),
         "A_far": (m, h, w, 4), "R_far": (m, h, w, 3), "F_far": (h, w, 3), "flip": (m, h, w, 2), "beam": (m, h, w),
         "alpha_far": (h, w), "A_mid": (m, h, w, 4), "R_mid": (m, h, w, 3), "F_mid": (h, w, 3), "alpha_mid": (h, w),
     }
@@ -159,6 +169,8 @@ class EnvironmentMatte:
     direct: np.ndarray | None = None
     model: np.ndarray | None = None
     footprint: np.ndarray | None = None
+    A2: np.ndarray | None = None
+    R2: np.ndarray | None = None
     A_far: np.ndarray | None = None
     R_far: np.ndarray | None = None
     F_far: np.ndarray | None = None
@@ -175,6 +187,8 @@ class EnvironmentMatte:
     def __post_init__(self) -> None:
         self.faces = tuple(self.faces)
         problems = _check_arrays(self.arrays(), len(self.faces))
+        if sum(getattr(self, k) is None for k in _SECOND) == 1:
+            problems.append(f"{' and '.join(_SECOND)} belong together: a second region's rectangle and coefficient")
         present = [k for k in _DEPTH if getattr(self, k) is not None]
         if self.alpha_far is not None and not present:
             problems.append(f"alpha_far belongs to a depth-corrected matte, with {', '.join(_DEPTH)}")
@@ -234,17 +248,17 @@ def _check_arrays(arrays: dict[str, np.ndarray], m: int) -> list[str]:
         if a is not None and (a.min() < 0 or a.max() > 1):
             problems.append(f"{name} lies outside [0, 1]")
     model = arrays.get("model")
-    if model is not None and np.any((model & ~np.uint8(UNEXPLAINED)) > GAUSSIAN):
-        problems.append(f"model holds codes other than {BACKGROUND} to {GAUSSIAN} (+{UNEXPLAINED})")
+    if model is not None and np.any((model & ~np.uint8(UNEXPLAINED)) > TWO_BOXES):
+        problems.append(f"model holds codes other than {BACKGROUND} to {TWO_BOXES} (+{UNEXPLAINED})")
     footprint = arrays.get("footprint")
     if footprint is not None and np.any(footprint > 1):
         problems.append("footprint holds codes other than 0 (box) and 1 (Gaussian)")
-    for name in ("A", "direct", "A_far", "A_mid"):
+    for name in ("A", "direct", "A2", "A_far", "A_mid"):
         A = arrays.get(name)
         if A is None:
             continue
         # A cross-section at another depth may reach past the texture: light that leaves the face there.
-        if name in ("A", "direct") and A.size and (A.min() < 0 or A.max() > 1):
+        if name in ("A", "direct", "A2") and A.size and (A.min() < 0 or A.max() > 1):
             problems.append(f"rectangles {name} lie outside the unit square")
         if np.any(A[..., 1] < A[..., 0]) or np.any(A[..., 3] < A[..., 2]):
             problems.append(f"some rectangles {name} have r < l or b < t")

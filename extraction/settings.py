@@ -48,6 +48,10 @@ class ExtractionSettings:
         Also fit each face an axis-aligned Gaussian footprint (the seed's
         section 5, :mod:`extraction.gaussian`) and keep it where it explains
         the photographs better than the box.
+    regions : bool
+        Pixels one box leaves unexplained may take two rectangles of a face
+        with their own coefficients, where they pay for themselves (the
+        seed's figure 9, :mod:`extraction.regions`).
     tile_pixels : int or None
         Covered pixels per tile, the unit of work of the extraction pool;
         with photographs read by windows it bounds what a worker holds
@@ -63,6 +67,7 @@ class ExtractionSettings:
     subtexel: int = 3
     select: bool = True
     gaussian: bool = False
+    regions: bool = False
     tile_pixels: int | None = None
 
     def __post_init__(self) -> None:
@@ -72,7 +77,7 @@ class ExtractionSettings:
                 raise UsageError(f"extraction setting {name} must be a number >= 0, got {value!r}")
         if self.guard <= 0:
             raise UsageError(f"extraction setting guard must be > 0 (it guards a division), got {self.guard!r}")
-        for name in ("select", "gaussian"):
+        for name in ("select", "gaussian", "regions"):
             if not isinstance(getattr(self, name), bool):
                 raise UsageError(f"extraction setting {name} must be true or false, got {getattr(self, name)!r}")
         if not (isinstance(self.subtexel, int) and 0 <= self.subtexel <= 8):

@@ -174,7 +174,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numba import njit
 
-from extraction import gaussian
+from extraction import gaussian, regions
 from extraction.coverage import CLIPPED_MOST, CLIPPED_SHARE, censored_level
 from extraction.coefficients import backdrop_reflectance, color_ratio, foreground
 from extraction.intervals import AxisGrid, face_table, interval_error, interval_means, refine_fraction, search
@@ -247,6 +247,9 @@ class FaceSetup:
         A sidedrop whose idle monitors show its black solid: its colour
         fit's sums go to :func:`pin_to_black`, which also judges its boxes
         where ``select`` (the tile keeps every one).
+    regions : bool
+        Pixels one box leaves unexplained may take two (:mod:`extraction.regions`;
+        not on a ``pin`` face, whose boxes are judged later).
     """
 
     axes: tuple[AxisSetup, AxisSetup]
@@ -259,6 +262,7 @@ class FaceSetup:
     variance: float = 0.0
     select: bool = False
     pin: bool = False
+    regions: bool = False
 
 
 @dataclass(frozen=True)
@@ -337,6 +341,10 @@ class TileResult:
         mean of all its photographs, clip-aware (:func:`_plain_level`); a
         sidedrop's is the backdrop's black. :func:`extraction.extract.assemble`
         joins every face's where none has one and ``alpha = 1``.
+    R2, bounds2 : (P, 3) float32 and (P, 4) float64, or None
+        A second region's coefficient and rectangle where the pixel sees
+        two (:mod:`extraction.regions`; ``R`` and ``bounds`` are the
+        first's), 0 elsewhere; None where :attr:`FaceSetup.regions` is off.
     """
 
     alpha: np.ndarray
@@ -349,6 +357,8 @@ class TileResult:
     black: np.ndarray | None = None
     sums: np.ndarray | None = None
     level: np.ndarray | None = None
+    R2: np.ndarray | None = None
+    bounds2: np.ndarray | None = None
 
 
 def solve_tile(setup: FaceSetup, tile: PixelTile) -> TileResult:
@@ -377,8 +387,13 @@ def solve_tile(setup: FaceSetup, tile: PixelTile) -> TileResult:
     if setup.select and not setup.pin:
         _select(setup, tile, q, solved, alpha, R, bounds, error)
         footprint &= bounds[:, 1] > bounds[:, 0]
+    R2, bounds2 = _second_regions(setup, tile, alpha, R, bounds, error, footprint)
+    two = np.zeros(len(q), bool) if R2 is None else bounds2[:, 1] > bounds2[:, 0]
     level = _plain_level(setup, tile, alpha)
-    F, sums = _colour_fit(setup, tile, solved, alpha, R, bounds, error, footprint, level)
+    F, sums = _colour_fit(setup, tile, solved, alpha, R, bounds, error, footprint | two, level)
+    total = R if R2 is None else R + R2
+    if setup.backdrop:  # equation (3) with both regions' light
+        F[two] = foreground(tile.C[two], tile.S[two], alpha[two], total[two])
     return TileResult(
         alpha=alpha.astype(np.float32),
         R=R.astype(np.float32),
@@ -387,10 +402,51 @@ def solve_tile(setup: FaceSetup, tile: PixelTile) -> TileResult:
         unexplained=_unexplained(error, setup.photos, setup.variance),
         gaussian=footprint,
         F=F.astype(np.float32) if setup.backdrop else None,
-        black=F + (1.0 - alpha[:, None] + R) * tile.S2 if setup.backdrop else None,
+        black=F + (1.0 - alpha[:, None] + total) * tile.S2 if setup.backdrop else None,
         sums=sums if setup.pin else None,
         level=level.astype(np.float32),
+        R2=None if R2 is None else R2.astype(np.float32),
+        bounds2=bounds2,
     )
+
+
+def _second_regions(
+    setup: FaceSetup, tile: PixelTile, alpha: np.ndarray, R: np.ndarray, bounds: np.ndarray, error: np.ndarray,
+    skip: np.ndarray,
+) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Where one box leaves the face unexplained, two boxes where they pay (:mod:`extraction.regions`).
+
+    ``R``, ``bounds`` and ``error`` become the first region's and the
+    pair's, in place; returns the second's ``R2 (P, 3)`` and ``bounds2
+    (P, 4)``, 0 where a pixel keeps one box (None where the setup searches
+    none). ``skip``: Gaussian footprints, and a pixel's own cell, keep theirs.
+    """
+    if not setup.regions or setup.pin:
+        return None, None
+    R2, bounds2 = np.zeros_like(R), np.zeros_like(bounds)
+    boxed = (bounds[:, 1] > bounds[:, 0]) & ~skip & ~np.all(bounds == tile.own, axis=1)
+    rows = np.flatnonzero(boxed & _unexplained(error, setup.photos, setup.variance))
+    if len(rows) == 0:
+        return R2, bounds2
+    e, offsets = _offsets(setup, tile, rows, alpha[rows], R[rows])
+    r_t, offsets = _profile_units(tile, rows, R[rows], offsets)
+    one = sum(interval_error(d, r_t, axis.prefix, bounds[rows, 2 * k], bounds[rows, 2 * k + 1])
+              for k, (axis, d) in enumerate(zip(setup.axes, offsets)))  # fmt: skip
+    fit = regions.two_boxes(
+        offsets, r_t, [(axis.prefix, face_table(axis.prefix), axis.grid) for axis in setup.axes], one,
+        variance=max(setup.variance, VARIANCE_FLOOR), r_min=setup.r_min, subtexel=setup.subtexel,
+        penalty=box_penalty(tuple(axis.prefix.shape[0] - 1 for axis in setup.axes), 3 * (setup.photos - 1)),
+        margin=max(MARGIN * setup.variance, TIE * setup.photos),
+    )
+    take = rows[fit.take]
+    r1 = fit.R1[fit.take]
+    if tile.gain is not None:  # back from the profiles' units (:func:`_profile_units`)
+        gain = tile.gain[take]
+        r1 = np.where(np.abs(gain) > 1e-9, r1 / np.where(np.abs(gain) > 1e-9, gain, 1.0), R[take] / 2.0)
+    R2[take], R[take] = R[take] - r1, r1
+    bounds[take], bounds2[take] = fit.bounds1[fit.take], fit.bounds2[fit.take]
+    error[take] = e[fit.take] + fit.error[fit.take]
+    return R2, bounds2
 
 
 def _unexplained(error: np.ndarray, photos: int, variance: float) -> np.ndarray:

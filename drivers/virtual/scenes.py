@@ -214,6 +214,26 @@ def _mirror() -> Scene:
     )
 
 
+def _tilted_plate() -> Scene:
+    # Seen 70 degrees off its normal, the front face reflects about a quarter of the light (Fresnel at grazing
+    # incidence) 40 degrees aside, onto the backdrop's other half, while the rest passes through the plate to
+    # the backdrop behind it: each covered pixel sees two separated regions of the backdrop (the seed's
+    # figure 9, a tilted drinking glass). The tilt of 12 degrees about x parts the regions in rows as well as
+    # columns; the tint colours the light that crossed the glass, not the reflection, so the two regions'
+    # coefficients differ in colour.
+    return Scene(
+        "tilted-plate",
+        "a plate of tinted glass seen 70 degrees off its normal: the backdrop through it and, a quarter as "
+        "bright and white, reflected in its face (two regions a pixel)",
+        (
+            SceneObject(
+                box((0.15, 0.0, 0.0), (0.3, 0.22, 0.03), rotation((0.0, 1.0, 0.0), 70.0) @ rotation((1.0, 0.0, 0.0), 12.0)),
+                Dielectric(1.5, absorption=(6.0, 0.5, 3.0)),
+            ),
+        ),
+    )
+
+
 def _diffuse() -> Scene:
     return Scene(
         "diffuse",
@@ -237,6 +257,7 @@ SCENES: dict[str, Callable[[], Scene]] = {
     "rough-glass": _rough_glass,
     "mirror": _mirror,
     "diffuse": _diffuse,
+    "tilted-plate": _tilted_plate,
 }
 
 

@@ -16,6 +16,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.ndimage
 import scipy.sparse
 
 from drivers.virtual.geometry import BOX_HALF, CAMERA_DISTANCE, FACES, MonitorShape
@@ -122,6 +123,24 @@ class LightTransport:
         """
         sums = [np.asarray(m.sum(axis=1)).ravel() for m in self.matrices[face]]
         return np.stack(sums, axis=-1).reshape(*self.shape, 3).astype(np.float32)
+
+    def regions(self, face: str, *, least: float = 0.05) -> np.ndarray:
+        """How many separated regions of a face each pixel sees: texels it draws light from that touch
+        (eight-connected) are one region, counted where it carries at least ``least`` of the light (the
+        channels' mean), ``(H, W) int64``. A pixel that sees a monitor through an object and in a
+        reflection on it sees two (the seed's figure 9)."""
+        n = self.texture_resolution
+        weight = sum(self.matrices[face]).tocsr() / 3.0
+        out = np.zeros(self.shape[0] * self.shape[1], np.int64)
+        image = np.zeros((n, n))
+        for p in np.flatnonzero(np.diff(weight.indptr)):
+            row = slice(weight.indptr[p], weight.indptr[p + 1])
+            texels = weight.indices[row]
+            image.flat[texels] = weight.data[row]
+            labels, count = scipy.ndimage.label(image > 0, structure=np.ones((3, 3)))
+            out[p] = np.sum(scipy.ndimage.sum_labels(image, labels, np.arange(1, count + 1)) >= least)
+            image.flat[texels] = 0.0
+        return out.reshape(self.shape)
 
 
 def check_rig(

@@ -1,0 +1,479 @@
+"""Two regions of one face per pixel (the seed's figure 9): two rectangles with their own coefficients.
+
+A pixel that sees one monitor both through the object and in a reflection
+on it (a tilted glass plate, a glass's rim) sees two separated regions of
+that monitor, each with its own colour coefficient::
+
+    C = F + (1 - alpha) B + R_1 M(T, A_1) + R_2 M(T, A_2)
+
+The solids fix the sum ``R_1 + R_2 = R`` (a solid is uniform over any
+footprint), so the split is what the stripes must tell.
+
+Why one axis at a time is not enough
+------------------------------------
+Stripes vary along one axis, so each axis' photographs see only the two
+regions' projections: along ``x``, ``d^j = R_1 M(T^j, [l_1, r_1)) + R_2
+M(T^j, [l_2, r_2))``, and likewise along ``y``. With ``R_1 = R_2`` the
+model is symmetric in the two intervals and binary stripes admit many pairs
+with the same means (a pair's sum tells which stripes both, one or neither
+region sees, not which region sees which); fitted axis by axis, two boxes
+explain the photographs ten times better than one and composite worse.
+
+Pairing the axes by their coefficients
+--------------------------------------
+What ties the axes together is that each region has one coefficient, the
+same in the ``x`` and the ``y`` profiles. The search therefore
+
+1. finds per axis the single interval that explains the most with a free
+   coefficient ``c`` (exhaustively: :func:`dominant`), the region the
+   pixel sees most of, and the second interval that explains the rest with
+   the coefficient ``R - c`` (:func:`extraction.intervals.search`);
+2. pairs the ``y`` intervals with the ``x`` ones so that the coefficients
+   agree: the ``x`` axis' dominant region goes with whichever of the ``y``
+   axis' two has its coefficient nearer ``c_x``;
+3. solves ``R_1`` by least squares over both axes' photographs at once
+   (``d - R M_2 = R_1 (M_1 - M_2)``, per channel), then alternates: each
+   region's intervals searched again with the other region's light taken
+   away and its own coefficient fixed, and ``R_1`` solved again
+   (:data:`ROUNDS` rounds); sides are refined below a cell as one box's
+   are (:func:`extraction.intervals.refine_fraction`).
+
+A pixel takes the two boxes (:func:`two_boxes`) only where it is
+unexplained by one (its residual far above the noise, the caller's choice
+of pixels), where the two rectangles are apart (a gap of at least
+:data:`GAP` cells on one axis: rectangles that touch are one region, which
+one box already has), where each coefficient is light, not a correction
+(no channel below ``-r_min``, some channel above ``r_min``), and where the
+lower error pays for the second box by the penalised residual
+(:func:`extraction.tiles.box_penalty` once more: three more numbers and a
+second pick among the intervals of each axis). Where the coefficients are
+equal the pairing does not matter to the composite (either pairing gives
+the same sum), and where they differ the stripes tell the regions apart.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from extraction.intervals import AxisGrid, interval_means, refine_fraction, search
+
+#: Rounds of the alternating search after the first pairing.
+ROUNDS = 3
+#: Intervals nearest the colours' plane tried in pairs per axis (:func:`subspace`), and starts per axis of
+#: each round (:func:`_pairs`).
+STARTS = 12
+#: Of :func:`subspace`'s ranking: a floor under the squared length of an interval's fractions, so that one
+#: almost all in the second colour (near the origin, near any plane) does not rank first by chance.
+FLOOR = 0.1
+#: Two rectangles are two regions where, on one axis at least, this many cells lie between them.
+GAP = 1.0
+
+
+@dataclass(frozen=True)
+class TwoBoxes:
+    """The two-box fit of some pixels of one face.
+
+    Attributes
+    ----------
+    take : (n,) bool
+        Where the two boxes pay for themselves (module notes).
+    R1, R2 : (n, 3) float64
+        The regions' coefficients, in the profiles' units; ``R1 + R2`` is the ``R`` given.
+    bounds1, bounds2 : (n, 4) float64
+        ``(lo_x, hi_x, lo_y, hi_y)`` of each region, in cells.
+    error : (n,) float64
+        The squared error of the stripe photographs with both boxes.
+    """
+
+    take: np.ndarray
+    R1: np.ndarray
+    R2: np.ndarray
+    bounds1: np.ndarray
+    bounds2: np.ndarray
+    error: np.ndarray
+
+
+def two_boxes(
+    offsets: list[np.ndarray],
+    R: np.ndarray,
+    axes: list[tuple[np.ndarray, np.ndarray, AxisGrid]],
+    one_error: np.ndarray,
+    *,
+    variance: float,
+    penalty: float,
+    r_min: float,
+    subtexel: int = 0,
+    margin: float = 0.0,
+) -> TwoBoxes:
+    """Two boxes of one face for each pixel, and where they pay for themselves (module notes).
+
+    Parameters
+    ----------
+    offsets : [(n, Jx, 3), (n, Jy, 3)] float64
+        ``d^j`` of each axis' stripe photographs (:mod:`extraction.tiles`).
+    R : (n, 3) float
+        The face's coefficient from the solids: the two regions' sum.
+    axes : [(prefix, table, grid), (prefix, table, grid)]
+        Per axis the profiles' prefix sums ``(N + 1, J * 3)``, their
+        :func:`~extraction.intervals.face_table` ``(N + 1, N + 1, 3)`` and
+        :class:`~extraction.intervals.AxisGrid`.
+    one_error : (n,) float
+        The stripe photographs' squared error with the pixel's one box.
+    variance : float
+        A residual value's noise variance.
+    penalty : float
+        What the second box costs, in squared residuals over ``variance``
+        (:func:`extraction.tiles.box_penalty`).
+    r_min : float
+    subtexel : int
+        Halvings of a cell by which sides are refined (0: whole cells).
+    margin : float
+        A sub-cell move must lower the error by more than this.
+
+    Returns
+    -------
+    TwoBoxes
+
+    Examples
+    --------
+    A pixel that sees, on 16 texels of magenta and green Gray-code stripes,
+    columns ``[3, 4)`` and rows ``[5, 7)`` with one colour and ``[12, 13)``,
+    ``[1, 2)`` with another:
+
+    >>> from extraction.intervals import axis_grid, face_table, interval_means, prefix_sums
+    >>> from extraction.patterns import PatternSequence
+    >>> seq = PatternSequence(16)
+    >>> prefix = prefix_sums(np.stack([seq.profile(p) for p in seq.stripes("x")]).astype(float))
+    >>> axis = (prefix, face_table(prefix), axis_grid(16, texels=16, coarse_cells=16, depth=None))
+    >>> r1, r2 = np.array([[0.5, 0.3, 0.1]]), np.array([[0.1, 0.2, 0.4]])
+    >>> def seen(lo, hi, r):
+    ...     return r[:, None] * interval_means(prefix, np.array([lo]), np.array([hi])).reshape(1, -1, 3)
+    >>> d = [seen(3, 4, r1) + seen(12, 13, r2), seen(5, 7, r1) + seen(1, 2, r2)]
+    >>> fit = two_boxes(d, r1 + r2, [axis, axis], np.ones(1), variance=1e-6, penalty=40.0, r_min=0.01)
+    >>> bool(fit.take[0]), fit.bounds1[0].tolist(), fit.bounds2[0].tolist(), np.round(fit.R1[0], 3).tolist()
+    (True, [3.0, 4.0, 5.0, 7.0], [12.0, 13.0, 1.0, 2.0], [0.5, 0.3, 0.1])
+    """
+    R = np.asarray(R, np.float64)
+    n = len(R)
+    prefixes = [prefix for prefix, _, _ in axes]
+    # 1. per axis the dominant intervals with a free coefficient, and the rest with R - c
+    first, second, coefficient = [], [], []
+    for d, (prefix, table, grid) in zip(offsets, axes):
+        one, two, c = _best_pair(d, R, prefix, *subspace(d, R, prefix, keep=STARTS))
+        first.append(one)
+        second.append(two)
+        coefficient.append(c)
+    # 2. pair y's intervals with x's by their coefficients
+    c_x, c_y = coefficient
+    swap = np.sum((c_x - (R - c_y)) ** 2, axis=1) < np.sum((c_x - c_y) ** 2, axis=1)
+    (lo_y, hi_y), (lo2_y, hi2_y) = first[1], second[1]
+    first[1] = (np.where(swap, lo2_y, lo_y), np.where(swap, hi2_y, hi_y))
+    second[1] = (np.where(swap, lo_y, lo2_y), np.where(swap, hi_y, hi2_y))
+    a = _split(offsets, R, prefixes, first, second)
+    # 3. alternate: each region searched with the other's light taken away, the coefficients shared
+    for _ in range(ROUNDS):
+        for k, (d, (prefix, table, grid)) in enumerate(zip(offsets, axes)):
+            lo, hi, c = dominant(d, prefix, table, keep=STARTS, coefficient=a)
+            starts = (np.concatenate([first[k][0][:, None], lo], axis=1),
+                      np.concatenate([first[k][1][:, None], hi], axis=1), np.concatenate([a[:, None], c], axis=1))
+            first[k], second[k], _ = _pairs(d, R, starts, prefix, table, grid)
+        a = _split(offsets, R, prefixes, first, second)
+    if subtexel:
+        for k, (d, prefix) in enumerate(zip(offsets, prefixes)):
+            for mine, other, r_mine, r_other in ((first, second, a, R - a), (second, first, R - a, a)):
+                rest = d - _light(prefix, *other[k], r_other, d.shape)
+                lo, hi = mine[k]
+                e = _squared(rest - _light(prefix, lo, hi, r_mine, d.shape))
+                mine[k] = refine_fraction(rest, r_mine, prefix, lo, hi, e, levels=subtexel, margin=margin)[:2]
+        a = _split(offsets, R, prefixes, first, second)
+    b = R - a
+    error = sum(
+        _squared(d - _light(prefix, *first[k], a, d.shape) - _light(prefix, *second[k], b, d.shape))
+        for k, (d, prefix) in enumerate(zip(offsets, prefixes))
+    )
+    bounds1 = np.stack([*first[0], *first[1]], axis=1).astype(np.float64)
+    bounds2 = np.stack([*second[0], *second[1]], axis=1).astype(np.float64)
+    light = np.all(a >= -r_min, axis=1) & np.all(b >= -r_min, axis=1)
+    light &= np.any(a > r_min, axis=1) & np.any(b > r_min, axis=1)
+    v = max(variance, 1e-300)
+    take = apart(bounds1, bounds2) & light & (error / v + penalty < np.asarray(one_error, np.float64) / v)
+    return TwoBoxes(take=take.reshape(n), R1=a, R2=b, bounds1=bounds1, bounds2=bounds2, error=error)
+
+
+def apart(bounds1: np.ndarray, bounds2: np.ndarray, *, gap: float = GAP) -> np.ndarray:
+    """Whether two rectangles ``(n, 4)`` ``(lo_x, hi_x, lo_y, hi_y)`` have ``gap`` cells between them on an axis.
+
+    >>> apart(np.array([[0, 2, 0, 2.0]]), np.array([[3, 4, 1, 2.0], [2, 4, 0, 2.0]])).tolist()
+    [True, False]
+    """
+    between = [np.maximum(bounds2[:, 2 * k] - bounds1[:, 2 * k + 1], bounds1[:, 2 * k] - bounds2[:, 2 * k + 1])
+               for k in range(2)]  # fmt: skip
+    return (between[0] >= gap) | (between[1] >= gap)
+
+
+def dominant(
+    d: np.ndarray, prefix: np.ndarray, table: np.ndarray, *, keep: int = 1, coefficient: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per pixel the ``keep`` intervals that explain the most of ``d``, with a free coefficient per channel
+    or a given one.
+
+    Every interval is tried: with ``s = sum_j d^j M^j`` and ``Q = sum_j
+    (M^j)^2`` per channel (O(1) per interval from the pixel's weights
+    against the prefix sums and the face's
+    :func:`~extraction.intervals.mean_table`), the free coefficient
+    ``s / Q`` lowers the error by ``s^2 / Q``, a given ``a`` by ``2 a s - a^2 Q``.
+
+    Parameters
+    ----------
+    d : (n, J, 3) float
+    prefix : (N + 1, J * 3) float64
+    table : (N + 1, N + 1, 3) float64
+    keep : int
+    coefficient : (n, 3) float or None
+
+    Returns
+    -------
+    lo, hi : (n, keep) int64
+        The best first.
+    coefficient : (n, keep, 3) float64
+
+    Examples
+    --------
+    >>> from extraction.intervals import face_table, prefix_sums
+    >>> prof = np.zeros((2, 4, 3)); prof[0, 2:] = 1.0; prof[1, 1::2] = 1.0
+    >>> pre = prefix_sums(prof)
+    >>> lo, hi, c = dominant(0.4 * prof[:, 2][None], pre, face_table(pre))
+    >>> int(lo[0, 0]), int(hi[0, 0]), np.round(c[0, 0], 3).tolist()
+    (2, 3, [0.4, 0.4, 0.4])
+    """
+    npix, J, _ = d.shape
+    flat = np.ascontiguousarray(d, dtype=np.float64).reshape(npix, J * 3)
+    given = coefficient is not None
+    c = np.empty((npix, keep, 3))
+    if given:
+        c[:] = np.asarray(coefficient, np.float64)[:, None]
+    lo, hi = np.zeros((npix, keep), np.int64), np.ones((npix, keep), np.int64)
+    _dominant(flat, np.ascontiguousarray(prefix, dtype=np.float64), table, given, lo, hi, c)
+    return lo, hi, c
+
+
+@njit(cache=True, nogil=True)
+def _dominant(d, prefix, table, given, lo_out, hi_out, c_out):
+    """:func:`dominant` pixel by pixel: the weights against every interval end, then every interval."""
+    n1, k = prefix.shape
+    keep = lo_out.shape[1]
+    g = np.empty((n1, 3))
+    gains = np.empty(keep)
+    for p in range(d.shape[0]):
+        for x in range(n1):
+            g[x, 0] = g[x, 1] = g[x, 2] = 0.0
+            for i in range(k):
+                g[x, i % 3] += d[p, i] * prefix[x, i]
+        gains[:] = -np.inf
+        for lo in range(n1):
+            for hi in range(lo + 1, n1):
+                inv = 1.0 / (hi - lo)
+                gain = 0.0
+                for c in range(3):
+                    q = table[lo, hi, c]
+                    s = (g[hi, c] - g[lo, c]) * inv
+                    if given:
+                        a = c_out[p, 0, c]
+                        gain += 2.0 * a * s - a * a * q
+                    elif q > 1e-300:
+                        gain += s * s / q
+                if gain > gains[keep - 1]:
+                    j = keep - 1
+                    while j > 0 and gains[j - 1] < gain:
+                        gains[j], lo_out[p, j], hi_out[p, j] = gains[j - 1], lo_out[p, j - 1], hi_out[p, j - 1]
+                        j -= 1
+                    gains[j], lo_out[p, j], hi_out[p, j] = gain, lo, hi
+        if not given:
+            for j in range(keep):
+                blo, bhi = lo_out[p, j], hi_out[p, j]
+                inv = 1.0 / (bhi - blo)
+                for c in range(3):
+                    q = table[blo, bhi, c]
+                    c_out[p, j, c] = (g[bhi, c] - g[blo, c]) * inv / q if q > 1e-300 else 0.0
+
+
+def subspace(d: np.ndarray, R: np.ndarray, prefix: np.ndarray, *, keep: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per pixel the ``keep`` intervals whose stripe fractions lie nearest the plane the colours span.
+
+    Each channel's profile is two levels, a stripe's two colours: the mean
+    over an interval is ``base_c + span_c f`` with ``f^j`` the fraction of
+    the interval in the first colour at photograph ``j``. So a pixel that sees two
+    regions has ``z_c = (d_c - R_c base_c) / span_c = R_1c f_1 + R_2c f_2``:
+    where the regions' colours differ, the three channels' ``z`` span the
+    plane of ``f_1`` and ``f_2``, whose intervals lie in it (the rest of its
+    top two singular directions is noise). Intervals are ranked by their
+    fractions' squared distance from that plane over their squared length.
+
+    Parameters
+    ----------
+    d : (n, J, 3) float
+    R : (n, 3) float
+    prefix : (N + 1, J * 3) float64
+    keep : int
+
+    Returns
+    -------
+    lo, hi : (n, keep) int64
+    """
+    n, J, _ = d.shape
+    cells = np.diff(prefix, axis=0).reshape(-1, J, 3)
+    low, high = cells.min(axis=(0, 1)), cells.max(axis=(0, 1))
+    flat = cells.reshape(-1, 3) - cells.reshape(-1, 3).mean(axis=0)
+    first = int(np.argmax(high - low))
+    sign = np.where(flat.T @ flat[:, first] >= 0.0, 1.0, -1.0)
+    base = np.where(sign > 0, low, high)
+    span = np.where(high - low > 1e-9, sign * (high - low), np.inf)
+    fractions = (cells[:, :, first] - base[first]) / span[first]  # (N, J)
+    z = (np.asarray(d, np.float64) - R[:, None, :] * base) / span  # (n, J, 3); a flat channel gives 0
+    plane = np.linalg.svd(z, full_matrices=False)[0][:, :, :2]  # (n, J, 2)
+    table = np.zeros((len(fractions) + 1, J))
+    table[1:] = np.cumsum(fractions, axis=0)
+    lo, hi = np.zeros((n, keep), np.int64), np.ones((n, keep), np.int64)
+    _nearest(table, np.ascontiguousarray(plane), lo, hi)
+    return lo, hi
+
+
+@njit(cache=True, nogil=True)
+def _nearest(table, plane, lo_out, hi_out):
+    """:func:`subspace`'s ranking of every interval, pixel by pixel, keeping the nearest."""
+    n1, J = table.shape
+    keep = lo_out.shape[1]
+    f = np.empty(J)
+    scores = np.empty(keep)
+    for p in range(plane.shape[0]):
+        scores[:] = np.inf
+        for lo in range(n1):
+            for hi in range(lo + 1, n1):
+                inv = 1.0 / (hi - lo)
+                length, u, v = 0.0, 0.0, 0.0
+                for j in range(J):
+                    f[j] = (table[hi, j] - table[lo, j]) * inv
+                    length += f[j] * f[j]
+                    u += plane[p, j, 0] * f[j]
+                    v += plane[p, j, 1] * f[j]
+                score = max(length - u * u - v * v, 0.0) / (length + FLOOR)
+                if score < scores[keep - 1]:
+                    k = keep - 1
+                    while k > 0 and scores[k - 1] > score:
+                        scores[k], lo_out[p, k], hi_out[p, k] = scores[k - 1], lo_out[p, k - 1], hi_out[p, k - 1]
+                        k -= 1
+                    scores[k], lo_out[p, k], hi_out[p, k] = score, lo, hi
+
+
+def _best_pair(
+    d: np.ndarray, R: np.ndarray, prefix: np.ndarray, lo: np.ndarray, hi: np.ndarray
+) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray], np.ndarray]:
+    """Of every two of the intervals ``(n, K)``, the pair whose split of ``R`` explains ``d`` best.
+
+    Returns the first and second intervals, ``((n,) int64, (n,) int64)`` each, and the first's coefficient ``(n, 3)``.
+    """
+    n, K = lo.shape
+    m = interval_means(prefix, lo.reshape(-1), hi.reshape(-1)).reshape(n, K, *d.shape[1:])
+    best = np.full(n, np.inf)
+    pick = np.zeros((n, 2), np.int64)
+    coefficient = np.zeros((n, 3))
+    rows = np.arange(n)
+    for i in range(K):
+        for j in range(i + 1, K):
+            diff = m[:, i] - m[:, j]
+            rest = d - R[:, None, :] * m[:, j]
+            bottom = np.sum(diff * diff, axis=1)
+            a = np.where(bottom > 1e-12, np.sum(rest * diff, axis=1) / np.where(bottom > 1e-12, bottom, 1.0), R / 2.0)
+            e = _squared(rest - a[:, None, :] * diff)
+            better = e < best
+            best[better], pick[better], coefficient[better] = e[better], (i, j), a[better]
+    first = (lo[rows, pick[:, 0]], hi[rows, pick[:, 0]])
+    second = (lo[rows, pick[:, 1]], hi[rows, pick[:, 1]])
+    return first, second, coefficient
+
+
+def _free(d: np.ndarray, prefix: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Intervals ``(n, K)`` with each one's free coefficient ``(n, K, 3)``, the least-squares one per channel."""
+    n, K = lo.shape
+    m = interval_means(prefix, lo.reshape(-1), hi.reshape(-1)).reshape(n, K, *d.shape[1:])
+    top = np.einsum("njc,nkjc->nkc", d, m)
+    bottom = np.einsum("nkjc,nkjc->nkc", m, m)
+    return lo, hi, np.where(bottom > 1e-12, top / np.where(bottom > 1e-12, bottom, 1.0), 0.0)
+
+
+def _pairs(
+    d: np.ndarray,
+    R: np.ndarray,
+    starts: tuple[np.ndarray, np.ndarray, np.ndarray],
+    prefix: np.ndarray,
+    table: np.ndarray,
+    grid: AxisGrid,
+) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray], np.ndarray]:
+    """One axis' best pair of intervals from several starts of the first region's.
+
+    From each start ``[lo_k, hi_k)`` with coefficient ``c_k``, the second
+    interval that explains the rest with ``R - c_k``, then the first again
+    with the second's light taken away; the pair of least error wins.
+
+    Parameters
+    ----------
+    d : (n, J, 3) float64
+    R : (n, 3) float64
+    starts : (lo, hi, c)
+        ``(n, K)`` int, ``(n, K)`` int and ``(n, K, 3)`` float: the first region's starts.
+
+    Returns
+    -------
+    first, second : ((n,) int64, (n,) int64)
+    coefficient : (n, 3) float64
+        The first region's.
+    """
+    lo_s, hi_s, c_s = starts
+    n = len(R)
+    best = np.full(n, np.inf)
+    first = (np.zeros(n, np.int64), np.ones(n, np.int64))
+    second = (np.zeros(n, np.int64), np.ones(n, np.int64))
+    coefficient = np.zeros((n, 3))
+    for k in range(lo_s.shape[1]):
+        c = c_s[:, k]
+        rest = d - _light(prefix, lo_s[:, k], hi_s[:, k], c, d.shape)
+        lo2, hi2, _ = search(rest, R - c, prefix, table, grid)
+        rest = d - _light(prefix, lo2, hi2, R - c, d.shape)
+        lo1, hi1, e = search(rest, c, prefix, table, grid)
+        better = e < best
+        best[better] = e[better]
+        for out, new in ((first, (lo1, hi1)), (second, (lo2, hi2))):
+            for side, value in zip(out, new):
+                side[better] = value[better]
+        coefficient[better] = c[better]
+    return first, second, coefficient
+
+
+def _light(prefix: np.ndarray, lo: np.ndarray, hi: np.ndarray, R: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """``R M(T^j, [lo, hi))`` of every stripe photograph, ``shape`` ``(n, J, 3)``."""
+    return R[:, None, :] * interval_means(prefix, lo, hi).reshape(shape)
+
+
+def _squared(e: np.ndarray) -> np.ndarray:
+    return np.sum(e * e, axis=(1, 2))
+
+
+def _split(
+    offsets: list[np.ndarray], R: np.ndarray, prefixes: list[np.ndarray], first: list, second: list
+) -> np.ndarray:
+    """The first region's coefficient ``(n, 3)``: per channel least squares over both axes' photographs.
+
+    ``d - R M_2 = R_1 (M_1 - M_2)``, the same ``R_1`` for both axes (module notes).
+    """
+    top = np.zeros_like(R)
+    bottom = np.zeros_like(R)
+    for d, prefix, one, two in zip(offsets, prefixes, first, second):
+        m1 = interval_means(prefix, *one).reshape(d.shape)
+        m2 = interval_means(prefix, *two).reshape(d.shape)
+        diff = m1 - m2
+        top += np.sum((d - R[:, None, :] * m2) * diff, axis=1)
+        bottom += np.sum(diff * diff, axis=1)
+    return np.where(bottom > 1e-12, top / np.where(bottom > 1e-12, bottom, 1.0), R / 2.0)
