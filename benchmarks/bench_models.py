@@ -5,6 +5,7 @@ Run from the repository root::
     python benchmarks/bench_models.py            # 512 x 512 timing, every scene at 64, curves at 64
     python benchmarks/bench_models.py --quick    # 128 x 128 timing, three scenes at 64: a smoke check
     python benchmarks/bench_models.py --noise-loss glass-sphere   # the noise sweep's loss and where it sits (section 4)
+    python benchmarks/bench_models.py --regions  # two boxes a pixel: the two-region pixels, every scene (section 5)
 
 The models (:mod:`extraction.tiles`):
 
@@ -15,7 +16,10 @@ The models (:mod:`extraction.tiles`):
   and sub-texel box that explains its photographs (BIC against the noise);
 - ``selection with Gaussians``: and a Gaussian footprint per face where it
   fits better than the box (``gaussian=True``, the seed's section 5),
-  composited with nested boxes (:mod:`compositing.footprints`).
+  composited with nested boxes (:mod:`compositing.footprints`);
+- ``selection with two boxes``: and two boxes of a face where one leaves a
+  pixel unexplained and two pay for themselves (``regions=True``, the
+  seed's figure 9, :mod:`extraction.regions`).
 
 1. **Extraction time** of one backdrop face of synthetic box photographs in
    which every pixel is covered, per model, the median of a few runs, and
@@ -34,6 +38,11 @@ The models (:mod:`extraction.tiles`):
    issue's noise sweep: at most 3 dB on the glass sphere), then the matte
    of the noisiest photographs with members taken from the quietest one's
    (:func:`noise_loss`).
+5. **Two regions a pixel** (``--regions``, alone): per scene, PSNR over the
+   pixels whose traced transport has two or more separated regions of the
+   backdrop (:meth:`~drivers.virtual.transport.LightTransport.regions`) and
+   over the whole object, per model, with how many pixels took two boxes
+   and how many of those truly see two regions (:func:`two_regions`).
 """
 
 from __future__ import annotations
@@ -58,17 +67,20 @@ from drivers.virtual.rig import VirtualRig
 from drivers.virtual.scenes import scene_names
 from envmatte.errors import EnvMatteError
 from extraction.extract import extract_matte
-from extraction.matte import EnvironmentMatte
+from extraction.matte import TWO_BOXES, UNEXPLAINED, EnvironmentMatte
 from extraction.patterns import PatternSequence, full_levels
 from extraction.settings import ExtractionSettings
-from rigd.evaluate import environments, finer, object_mask, score, truth
+from rigd.evaluate import environments, finer, object_mask, psnr, score, truth
 
 MODELS = {
     "box": ExtractionSettings(subtexel=0, select=False),
     "sub-texel box": ExtractionSettings(select=False),
     "selection": ExtractionSettings(),
     "selection with Gaussians": ExtractionSettings(gaussian=True),
+    "selection with two boxes": ExtractionSettings(regions=True),
 }
+#: The models of the two-region table (section 5).
+REGION_MODELS = ("box", "selection", "selection with two boxes")
 NOISES = (0.002, 0.006, 0.02)
 SWEEP_SCENES = ("glass-sphere", "magnifier", "rough-glass")
 SPP = 16
@@ -242,6 +254,38 @@ def noise_loss(scene: str, resolution: int) -> str:
     return loss + "\n".join([head, "|---|---|---|", *rows])
 
 
+def two_regions(scenes: Sequence[str], resolution: int) -> str:
+    """Section 5: per scene and model, PSNR over the two-region pixels and over the object (a markdown table)."""
+    rows = []
+    for scene in scenes:
+        rig = rig_of(scene, resolution, NOISES[0])
+        sequence = PatternSequence(resolution)
+        shots = capture(rig, sequence)
+        inside = object_mask(rig)
+        two = inside & (rig.transport.regions(rig.faces[0]) >= 2)
+        envs = environments(rig.faces, rig.texture_resolution)
+        truths = {name: truth(rig, env) for name, env in envs.items()}
+        for model in REGION_MODELS:
+            matte, seconds = median_time(lambda: extract_matte(sequence, shots.photos, MODELS[model]), Repeats(1, 0.0))
+            images = {name: render(matte, finer(env)) for name, env in envs.items()}
+
+            def mean(mask: np.ndarray, names: Sequence[str]) -> float:
+                if not mask.any():
+                    return float("nan")
+                return float(np.mean([psnr(images[n], truths[n], mask) for n in names]))
+
+            chosen = (matte.model & ~np.uint8(UNEXPLAINED)) == TWO_BOXES
+            rows.append(
+                f"| {scene} | {model} | {int(two.sum())} of {int(inside.sum())} | {mean(two, SMOOTH):.1f} / "
+                f"{mean(two, ('checker',)):.1f} | {mean(inside, SMOOTH):.1f} / {mean(inside, ('checker',)):.1f} | "
+                f"{int(chosen.sum())} ({int((chosen & two).sum())}) | {seconds:.2f} |"
+            )
+        print(f"two regions {scene}: done", flush=True)
+    head = ("| scene | model | two-region pixels | two-region pixels: smooth / checker (dB) | "
+            "object: smooth / checker (dB) | two boxes (on two-region pixels) | extraction (s) |")  # fmt: skip
+    return "\n".join([head, "|---|---|---|---|---|---|---|", *rows])
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="128 x 128 timing, three scenes at 64 (a smoke check)")
@@ -250,7 +294,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--noise-loss", metavar="SCENE", help=f"only where SCENE loses from noise {NOISES[0]} to {NOISES[-1]}"
     )
+    parser.add_argument("--regions", action="store_true", help="only the two-region pixels of every scene (section 5)")
     args = parser.parse_args(argv)
+    if args.regions:
+        n = args.resolution
+        print(f"## Two regions a pixel at {n} x {n}, {SPP} rays a pixel, camera noise {NOISES[0]}\n")
+        print(two_regions(tuple(scene_names()), n))
+        return 0
     if args.noise_loss:
         n = args.resolution
         print(f"## {args.noise_loss} at {n} x {n}: noise {NOISES[-1]}, members from {NOISES[0]}\n")

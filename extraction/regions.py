@@ -24,19 +24,30 @@ Pairing the axes by their coefficients
 What ties the axes together is that each region has one coefficient, the
 same in the ``x`` and the ``y`` profiles. The search therefore
 
-1. finds per axis the single interval that explains the most with a free
-   coefficient ``c`` (exhaustively: :func:`dominant`), the region the
-   pixel sees most of, and the second interval that explains the rest with
-   the coefficient ``R - c`` (:func:`extraction.intervals.search`);
+1. finds per axis a pair of intervals and the first one's coefficient
+   ``c`` (the second's ``R - c``). Each channel's profile has two levels
+   (the stripes' colours), so per channel ``d`` is ``R_1 f_1 + R_2 f_2``
+   in units of the stripes, ``f`` an interval's fractions of the first
+   colour: where the regions' colours differ, the three channels span the
+   plane of ``f_1`` and ``f_2``. The :data:`STARTS` intervals nearest that
+   plane (:func:`subspace`) are tried two by two, each pair with its
+   least-squares split of ``R``. (The interval that alone explains the
+   most, :func:`dominant`, held one of the two planted regions in its best
+   6 for a third of random two-region pixels, the plane's best 12 held
+   both in all);
 2. pairs the ``y`` intervals with the ``x`` ones so that the coefficients
-   agree: the ``x`` axis' dominant region goes with whichever of the ``y``
+   agree: the ``x`` axis' first region goes with whichever of the ``y``
    axis' two has its coefficient nearer ``c_x``;
 3. solves ``R_1`` by least squares over both axes' photographs at once
    (``d - R M_2 = R_1 (M_1 - M_2)``, per channel), then alternates: each
    region's intervals searched again with the other region's light taken
-   away and its own coefficient fixed, and ``R_1`` solved again
-   (:data:`ROUNDS` rounds); sides are refined below a cell as one box's
-   are (:func:`extraction.intervals.refine_fraction`).
+   away and the coefficients fixed (from the pair so far and the
+   :data:`ROUND_STARTS` intervals :func:`dominant` ranks best with ``R_1``),
+   and ``R_1`` solved again (:data:`ROUNDS` rounds); sides are refined
+   below a cell as one box's are (:func:`extraction.intervals.refine_fraction`).
+
+On 400 random pixels of two regions (1 to 4 texels wide, random colours,
+64 texels, noise 0.002) this finds both rectangles exactly at 96% of them.
 
 A pixel takes the two boxes (:func:`two_boxes`) only where it is
 unexplained by one (its residual far above the noise, the caller's choice
@@ -46,7 +57,11 @@ one box already has), where each coefficient is light, not a correction
 (no channel below ``-r_min``, some channel above ``r_min``), and where the
 lower error pays for the second box by the penalised residual
 (:func:`extraction.tiles.box_penalty` once more: three more numbers and a
-second pick among the intervals of each axis). Where the coefficients are
+second pick among the intervals of each axis), and where they take away
+most of what one box leaves (at most ``1 /`` :data:`EXPLAINS` of its
+error): rough glass, whose lobes are no boxes, gains a factor of two to
+four from any second box and composited 0.3 dB worse with it, a pixel
+that truly sees two regions much more. Where the coefficients are
 equal the pairing does not matter to the composite (either pairing gives
 the same sum), and where they differ the stripes tell the regions apart.
 """
@@ -61,13 +76,16 @@ from numba import njit
 from extraction.intervals import AxisGrid, interval_means, refine_fraction, search
 
 #: Rounds of the alternating search after the first pairing.
-ROUNDS = 3
-#: Intervals nearest the colours' plane tried in pairs per axis (:func:`subspace`), and starts per axis of
-#: each round (:func:`_pairs`).
+ROUNDS = 2
+#: Intervals nearest the colours' plane tried in pairs per axis (:func:`subspace`).
 STARTS = 12
+#: Starts per axis of each round besides the pair so far (:func:`dominant` with the shared coefficient, :func:`_pairs`).
+ROUND_STARTS = 3
 #: Of :func:`subspace`'s ranking: a floor under the squared length of an interval's fractions, so that one
 #: almost all in the second colour (near the origin, near any plane) does not rank first by chance.
 FLOOR = 0.1
+#: Two boxes must leave at most this fraction's inverse of the error one box leaves (module notes).
+EXPLAINS = 8.0
 #: Two rectangles are two regions where, on one axis at least, this many cells lie between them.
 GAP = 1.0
 
@@ -159,7 +177,7 @@ def two_boxes(
     R = np.asarray(R, np.float64)
     n = len(R)
     prefixes = [prefix for prefix, _, _ in axes]
-    # 1. per axis the dominant intervals with a free coefficient, and the rest with R - c
+    # 1. per axis the best pair of the intervals nearest the colours' plane
     first, second, coefficient = [], [], []
     for d, (prefix, table, grid) in zip(offsets, axes):
         one, two, c = _best_pair(d, R, prefix, *subspace(d, R, prefix, keep=STARTS))
@@ -176,7 +194,7 @@ def two_boxes(
     # 3. alternate: each region searched with the other's light taken away, the coefficients shared
     for _ in range(ROUNDS):
         for k, (d, (prefix, table, grid)) in enumerate(zip(offsets, axes)):
-            lo, hi, c = dominant(d, prefix, table, keep=STARTS, coefficient=a)
+            lo, hi, c = dominant(d, prefix, table, keep=ROUND_STARTS, coefficient=a)
             starts = (np.concatenate([first[k][0][:, None], lo], axis=1),
                       np.concatenate([first[k][1][:, None], hi], axis=1), np.concatenate([a[:, None], c], axis=1))
             first[k], second[k], _ = _pairs(d, R, starts, prefix, table, grid)
@@ -198,12 +216,12 @@ def two_boxes(
     bounds2 = np.stack([*second[0], *second[1]], axis=1).astype(np.float64)
     light = np.all(a >= -r_min, axis=1) & np.all(b >= -r_min, axis=1)
     light &= np.any(a > r_min, axis=1) & np.any(b > r_min, axis=1)
-    v = max(variance, 1e-300)
-    take = apart(bounds1, bounds2) & light & (error / v + penalty < np.asarray(one_error, np.float64) / v)
+    v, one_error = max(variance, 1e-300), np.asarray(one_error, np.float64)
+    take = apart(bounds1, bounds2) & light & (error / v + penalty < one_error / v) & (EXPLAINS * error <= one_error)
     return TwoBoxes(take=take.reshape(n), R1=a, R2=b, bounds1=bounds1, bounds2=bounds2, error=error)
 
 
-def apart(bounds1: np.ndarray, bounds2: np.ndarray, *, gap: float = GAP) -> np.ndarray:
+def apart(bounds1: np.ndarray, bounds2: np.ndarray, *, gap: float | None = None) -> np.ndarray:
     """Whether two rectangles ``(n, 4)`` ``(lo_x, hi_x, lo_y, hi_y)`` have ``gap`` cells between them on an axis.
 
     >>> apart(np.array([[0, 2, 0, 2.0]]), np.array([[3, 4, 1, 2.0], [2, 4, 0, 2.0]])).tolist()
@@ -211,6 +229,7 @@ def apart(bounds1: np.ndarray, bounds2: np.ndarray, *, gap: float = GAP) -> np.n
     """
     between = [np.maximum(bounds2[:, 2 * k] - bounds1[:, 2 * k + 1], bounds1[:, 2 * k] - bounds2[:, 2 * k + 1])
                for k in range(2)]  # fmt: skip
+    gap = GAP if gap is None else gap
     return (between[0] >= gap) | (between[1] >= gap)
 
 
