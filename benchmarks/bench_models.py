@@ -42,7 +42,8 @@ The models (:mod:`extraction.tiles`):
    pixels whose traced transport has two or more separated regions of the
    backdrop (:meth:`~drivers.virtual.transport.LightTransport.regions`) and
    over the whole object, per model, with how many pixels took two boxes
-   and how many of those truly see two regions (:func:`two_regions`).
+   and how many of those truly see two regions, and the CPU seconds of
+   the extraction (:func:`two_regions`).
 """
 
 from __future__ import annotations
@@ -52,6 +53,7 @@ import csv
 import importlib.util
 import json
 import sys
+import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -266,7 +268,9 @@ def two_regions(scenes: Sequence[str], resolution: int) -> str:
         envs = environments(rig.faces, rig.texture_resolution)
         truths = {name: truth(rig, env) for name, env in envs.items()}
         for model in REGION_MODELS:
-            matte, seconds = median_time(lambda: extract_matte(sequence, shots.photos, MODELS[model]), Repeats(1, 0.0))
+            start = time.process_time()
+            matte = extract_matte(sequence, shots.photos, MODELS[model])
+            seconds = time.process_time() - start
             images = {name: render(matte, finer(env)) for name, env in envs.items()}
 
             def mean(mask: np.ndarray, names: Sequence[str]) -> float:
@@ -282,7 +286,7 @@ def two_regions(scenes: Sequence[str], resolution: int) -> str:
             )
         print(f"two regions {scene}: done", flush=True)
     head = ("| scene | model | two-region pixels | two-region pixels: smooth / checker (dB) | "
-            "object: smooth / checker (dB) | two boxes (on two-region pixels) | extraction (s) |")  # fmt: skip
+            "object: smooth / checker (dB) | two boxes (on two-region pixels) | extraction, CPU (s) |")  # fmt: skip
     return "\n".join([head, "|---|---|---|---|---|---|---|", *rows])
 
 

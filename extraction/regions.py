@@ -84,6 +84,9 @@ ROUND_STARTS = 3
 #: Of :func:`subspace`'s ranking: a floor under the squared length of an interval's fractions, so that one
 #: almost all in the second colour (near the origin, near any plane) does not rank first by chance.
 FLOOR = 0.1
+#: Axes of up to this many cells are searched exhaustively by :func:`dominant` and :func:`subspace`;
+#: longer ones on a grid of about this many cells (each costs the square of its ends a pixel).
+EXHAUSTIVE = 64
 #: Two boxes must leave at most this fraction's inverse of the error one box leaves (module notes).
 EXPLAINS = 8.0
 #: Two rectangles are two regions where, on one axis at least, this many cells lie between them.
@@ -275,12 +278,12 @@ def dominant(
     if given:
         c[:] = np.asarray(coefficient, np.float64)[:, None]
     lo, hi = np.zeros((npix, keep), np.int64), np.ones((npix, keep), np.int64)
-    _dominant(flat, np.ascontiguousarray(prefix, dtype=np.float64), table, given, lo, hi, c)
+    _dominant(flat, np.ascontiguousarray(prefix, dtype=np.float64), table, _ends(len(prefix) - 1), given, lo, hi, c)
     return lo, hi, c
 
 
 @njit(cache=True, nogil=True)
-def _dominant(d, prefix, table, given, lo_out, hi_out, c_out):
+def _dominant(d, prefix, table, ends, given, lo_out, hi_out, c_out):
     """:func:`dominant` pixel by pixel: the weights against every interval end, then every interval."""
     n1, k = prefix.shape
     keep = lo_out.shape[1]
@@ -292,8 +295,9 @@ def _dominant(d, prefix, table, given, lo_out, hi_out, c_out):
             for i in range(k):
                 g[x, i % 3] += d[p, i] * prefix[x, i]
         gains[:] = -np.inf
-        for lo in range(n1):
-            for hi in range(lo + 1, n1):
+        for a_end in range(len(ends)):
+            for b_end in range(a_end + 1, len(ends)):
+                lo, hi = ends[a_end], ends[b_end]
                 inv = 1.0 / (hi - lo)
                 gain = 0.0
                 for c in range(3):
@@ -356,12 +360,12 @@ def subspace(d: np.ndarray, R: np.ndarray, prefix: np.ndarray, *, keep: int) -> 
     table = np.zeros((len(fractions) + 1, J))
     table[1:] = np.cumsum(fractions, axis=0)
     lo, hi = np.zeros((n, keep), np.int64), np.ones((n, keep), np.int64)
-    _nearest(table, np.ascontiguousarray(plane), lo, hi)
+    _nearest(table, np.ascontiguousarray(plane), _ends(len(fractions)), lo, hi)
     return lo, hi
 
 
 @njit(cache=True, nogil=True)
-def _nearest(table, plane, lo_out, hi_out):
+def _nearest(table, plane, ends, lo_out, hi_out):
     """:func:`subspace`'s ranking of every interval, pixel by pixel, keeping the nearest."""
     n1, J = table.shape
     keep = lo_out.shape[1]
@@ -369,8 +373,9 @@ def _nearest(table, plane, lo_out, hi_out):
     scores = np.empty(keep)
     for p in range(plane.shape[0]):
         scores[:] = np.inf
-        for lo in range(n1):
-            for hi in range(lo + 1, n1):
+        for a_end in range(len(ends)):
+            for b_end in range(a_end + 1, len(ends)):
+                lo, hi = ends[a_end], ends[b_end]
                 inv = 1.0 / (hi - lo)
                 length, u, v = 0.0, 0.0, 0.0
                 for j in range(J):
@@ -396,22 +401,38 @@ def _best_pair(
     """
     n, K = lo.shape
     m = interval_means(prefix, lo.reshape(-1), hi.reshape(-1)).reshape(n, K, *d.shape[1:])
-    best = np.full(n, np.inf)
-    pick = np.zeros((n, 2), np.int64)
-    coefficient = np.zeros((n, 3))
+    pick, coefficient = np.zeros((n, 2), np.int64), np.zeros((n, 3))
+    _pair_rows(np.ascontiguousarray(d, dtype=np.float64), np.ascontiguousarray(R, dtype=np.float64), m, pick, coefficient)
     rows = np.arange(n)
-    for i in range(K):
-        for j in range(i + 1, K):
-            diff = m[:, i] - m[:, j]
-            rest = d - R[:, None, :] * m[:, j]
-            bottom = np.sum(diff * diff, axis=1)
-            a = np.where(bottom > 1e-12, np.sum(rest * diff, axis=1) / np.where(bottom > 1e-12, bottom, 1.0), R / 2.0)
-            e = _squared(rest - a[:, None, :] * diff)
-            better = e < best
-            best[better], pick[better], coefficient[better] = e[better], (i, j), a[better]
     first = (lo[rows, pick[:, 0]], hi[rows, pick[:, 0]])
     second = (lo[rows, pick[:, 1]], hi[rows, pick[:, 1]])
     return first, second, coefficient
+
+
+@njit(cache=True, nogil=True)
+def _pair_rows(d, R, m, pick, coefficient):
+    """:func:`_best_pair` pixel by pixel: per pair and channel ``R_1`` from ``d - R M_2 = R_1 (M_1 - M_2)``."""
+    npix, K, J, channels = m.shape
+    a = np.empty(channels)
+    for p in range(npix):
+        best = np.inf
+        for i in range(K):
+            for j in range(i + 1, K):
+                e = 0.0
+                for c in range(channels):
+                    top, bottom = 0.0, 0.0
+                    for k in range(J):
+                        diff = m[p, i, k, c] - m[p, j, k, c]
+                        top += (d[p, k, c] - R[p, c] * m[p, j, k, c]) * diff
+                        bottom += diff * diff
+                    a[c] = top / bottom if bottom > 1e-12 else R[p, c] / 2.0
+                    for k in range(J):
+                        r = d[p, k, c] - R[p, c] * m[p, j, k, c] - a[c] * (m[p, i, k, c] - m[p, j, k, c])
+                        e += r * r
+                if e < best:
+                    best = e
+                    pick[p, 0], pick[p, 1] = i, j
+                    coefficient[p] = a
 
 
 def _free(d: np.ndarray, prefix: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -469,6 +490,17 @@ def _pairs(
                 side[better] = value[better]
         coefficient[better] = c[better]
     return first, second, coefficient
+
+
+def _ends(n: int) -> np.ndarray:
+    """The interval ends :func:`dominant` and :func:`subspace` try on an axis of ``n`` cells: every cell's
+    up to :data:`EXHAUSTIVE` cells, else a grid of about that many (the rounds' searches refine them).
+
+    >>> _ends(8).tolist(), _ends(512)[:3].tolist(), len(_ends(512))
+    ([0, 1, 2, 3, 4, 5, 6, 7, 8], [0, 8, 16], 65)
+    """
+    step = -(-n // EXHAUSTIVE)
+    return np.unique(np.append(np.arange(0, n, step), n)).astype(np.int64)
 
 
 def _light(prefix: np.ndarray, lo: np.ndarray, hi: np.ndarray, R: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
