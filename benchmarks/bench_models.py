@@ -19,7 +19,9 @@ The models (:mod:`extraction.tiles`):
   composited with nested boxes (:mod:`compositing.footprints`);
 - ``selection with two boxes``: and two boxes of a face where one leaves a
   pixel unexplained and two pay for themselves (``regions=True``, the
-  seed's figure 9, :mod:`extraction.regions`).
+  seed's figure 9, :mod:`extraction.regions`);
+- ``every model``: background, opaque, box, Gaussian and two boxes, each
+  pixel the least that explains it (``gaussian=True, regions=True``).
 
 1. **Extraction time** of one backdrop face of synthetic box photographs in
    which every pixel is covered, per model, the median of a few runs, and
@@ -80,9 +82,10 @@ MODELS = {
     "selection": ExtractionSettings(),
     "selection with Gaussians": ExtractionSettings(gaussian=True),
     "selection with two boxes": ExtractionSettings(regions=True),
+    "every model": ExtractionSettings(gaussian=True, regions=True),
 }
 #: The models of the two-region table (section 5).
-REGION_MODELS = ("box", "selection", "selection with two boxes")
+REGION_MODELS = ("box", "selection", "selection with Gaussians", "selection with two boxes", "every model")
 NOISES = (0.002, 0.006, 0.02)
 SWEEP_SCENES = ("glass-sphere", "magnifier", "rough-glass")
 SPP = 16

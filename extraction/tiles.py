@@ -387,7 +387,7 @@ def solve_tile(setup: FaceSetup, tile: PixelTile) -> TileResult:
     if setup.select and not setup.pin:
         _select(setup, tile, q, solved, alpha, R, bounds, error)
         footprint &= bounds[:, 1] > bounds[:, 0]
-    R2, bounds2 = _second_regions(setup, tile, alpha, R, bounds, error, footprint)
+    R2, bounds2 = _second_regions(setup, tile, alpha, R, bounds, error, footprint)  # footprint too, in place
     two = np.zeros(len(q), bool) if R2 is None else bounds2[:, 1] > bounds2[:, 0]
     level = _plain_level(setup, tile, alpha)
     F, sums = _colour_fit(setup, tile, solved, alpha, R, bounds, error, footprint | two, level)
@@ -412,26 +412,26 @@ def solve_tile(setup: FaceSetup, tile: PixelTile) -> TileResult:
 
 def _second_regions(
     setup: FaceSetup, tile: PixelTile, alpha: np.ndarray, R: np.ndarray, bounds: np.ndarray, error: np.ndarray,
-    skip: np.ndarray,
+    footprint: np.ndarray,
 ) -> tuple[np.ndarray | None, np.ndarray | None]:
-    """Where one box leaves the face unexplained, two boxes where they pay (:mod:`extraction.regions`).
+    """Where one box (or Gaussian) leaves the face unexplained, two boxes where they pay against it
+    (:mod:`extraction.regions`).
 
-    ``R``, ``bounds`` and ``error`` become the first region's and the
-    pair's, in place; returns the second's ``R2 (P, 3)`` and ``bounds2
-    (P, 4)``, 0 where a pixel keeps one box (None where the setup searches
-    none). ``skip``: Gaussian footprints, and a pixel's own cell, keep theirs.
+    ``R``, ``bounds``, ``error`` and ``footprint`` become the first region's
+    and the pair's, in place; returns the second's ``R2 (P, 3)`` and
+    ``bounds2 (P, 4)``, 0 where a pixel keeps one (None where the setup
+    searches none). A pixel that sees its own cell keeps it.
     """
     if not setup.regions or setup.pin:
         return None, None
     R2, bounds2 = np.zeros_like(R), np.zeros_like(bounds)
-    boxed = (bounds[:, 1] > bounds[:, 0]) & ~skip & ~np.all(bounds == tile.own, axis=1)
+    boxed = (bounds[:, 1] > bounds[:, 0]) & ~np.all(bounds == tile.own, axis=1)
     rows = np.flatnonzero(boxed & _unexplained(error, setup.photos, setup.variance))
     if len(rows) == 0:
         return R2, bounds2
     e, offsets = _offsets(setup, tile, rows, alpha[rows], R[rows])
     r_t, offsets = _profile_units(tile, rows, R[rows], offsets)
-    one = sum(interval_error(d, r_t, axis.prefix, bounds[rows, 2 * k], bounds[rows, 2 * k + 1])
-              for k, (axis, d) in enumerate(zip(setup.axes, offsets)))  # fmt: skip
+    one = error[rows] - e  # the stripes' part of the error the pixel's box or Gaussian leaves
     fit = regions.two_boxes(
         offsets, r_t, [(axis.prefix, face_table(axis.prefix), axis.grid) for axis in setup.axes], one,
         variance=max(setup.variance, VARIANCE_FLOOR), r_min=setup.r_min, subtexel=setup.subtexel,
@@ -446,6 +446,7 @@ def _second_regions(
     R2[take], R[take] = R[take] - r1, r1
     bounds[take], bounds2[take] = fit.bounds1[fit.take], fit.bounds2[fit.take]
     error[take] = e[fit.take] + fit.error[fit.take]
+    footprint[take] = False
     return R2, bounds2
 
 
