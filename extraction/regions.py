@@ -59,9 +59,10 @@ lower error pays for the second box by the penalised residual
 (:func:`extraction.tiles.box_penalty` once more: three more numbers and a
 second pick among the intervals of each axis), and where they take away
 most of what one box leaves (at most ``1 /`` :data:`EXPLAINS` of its
-error): rough glass, whose lobes are no boxes, gains a factor of two to
-four from any second box and composited 0.3 dB worse with it, a pixel
-that truly sees two regions much more. Where the coefficients are
+error): of the pixels that took two boxes without this gate (64 x 64),
+the tilted plate's saw their error cut 8 times or more at 89%, rough
+glass's, whose lobes are no boxes and which composited 0.3 dB worse with
+them, at 42%. Where the coefficients are
 equal the pairing does not matter to the composite (either pairing gives
 the same sum), and where they differ the stripes tell the regions apart.
 """
