@@ -132,14 +132,13 @@ class LightTransport:
         n = self.texture_resolution
         weight = sum(self.matrices[face]).tocsr() / 3.0
         out = np.zeros(self.shape[0] * self.shape[1], np.int64)
-        image = np.zeros((n, n))
         for p in np.flatnonzero(np.diff(weight.indptr)):
             row = slice(weight.indptr[p], weight.indptr[p + 1])
-            texels = weight.indices[row]
-            image.flat[texels] = weight.data[row]
+            v, u = np.divmod(weight.indices[row], n)
+            image = np.zeros((np.ptp(v) + 1, np.ptp(u) + 1))  # the texels' bounding box
+            np.add.at(image, (v - v.min(), u - u.min()), weight.data[row])
             labels, count = scipy.ndimage.label(image > 0, structure=np.ones((3, 3)))
             out[p] = np.sum(scipy.ndimage.sum_labels(image, labels, np.arange(1, count + 1)) >= least)
-            image.flat[texels] = 0.0
         return out.reshape(self.shape)
 
 
