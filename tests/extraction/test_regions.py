@@ -13,7 +13,6 @@ from drivers.virtual.backgrounds import SMOOTH
 from drivers.virtual.camera import VirtualCamera
 from drivers.virtual.rig import VirtualRig
 from envmatte.errors import MatteFormatError
-from extraction.extract import extract_matte
 from extraction.intervals import axis_grid, face_table, interval_means, prefix_sums
 from extraction.matte import TWO_BOXES, EnvironmentMatte, load_matte, save_matte
 from extraction.patterns import PatternSequence
