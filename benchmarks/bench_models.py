@@ -5,6 +5,7 @@ Run from the repository root::
     python benchmarks/bench_models.py            # 512 x 512 timing, every scene at 64, curves at 64
     python benchmarks/bench_models.py --quick    # 128 x 128 timing, three scenes at 64: a smoke check
     python benchmarks/bench_models.py --noise-loss glass-sphere   # the noise sweep's loss and where it sits (section 4)
+    python benchmarks/bench_models.py --regions  # two boxes a pixel: the two-region pixels, every scene (section 5)
 
 The models (:mod:`extraction.tiles`):
 
@@ -15,11 +16,20 @@ The models (:mod:`extraction.tiles`):
   and sub-texel box that explains its photographs (BIC against the noise);
 - ``selection with Gaussians``: and a Gaussian footprint per face where it
   fits better than the box (``gaussian=True``, the seed's section 5),
-  composited with nested boxes (:mod:`compositing.footprints`).
+  composited with nested boxes (:mod:`compositing.footprints`);
+- ``selection with two boxes``: and two boxes of a face where one leaves a
+  pixel unexplained and two pay for themselves (``regions=True``, the
+  seed's figure 9, :mod:`extraction.regions`);
+- ``every model``: background, opaque, box, Gaussian and two boxes, each
+  pixel the least that explains it (``gaussian=True, regions=True``).
 
 1. **Extraction time** of one backdrop face of synthetic box photographs in
    which every pixel is covered, per model, the median of a few runs, and
    its ratio to ``box`` (model selection must cost at most 3 times it).
+   That face is noiseless and its rectangles' sides are no eighths of a
+   texel, so every pixel is unexplained against the variance floor and
+   the models with two boxes search every pixel: they are timed once, on
+   a face of at most :data:`REGION_FACE` texels, their worst case.
 2. **Accuracy** of every scene per model, scored as the accuracy table is
    (``rigd.evaluate.score``): mean PSNR over the smooth backgrounds and over
    the checker, and where the squared error sits over the smooth
@@ -34,6 +44,12 @@ The models (:mod:`extraction.tiles`):
    issue's noise sweep: at most 3 dB on the glass sphere), then the matte
    of the noisiest photographs with members taken from the quietest one's
    (:func:`noise_loss`).
+5. **Two regions a pixel** (``--regions``, alone): per scene, PSNR over the
+   pixels whose traced transport has two or more separated regions of the
+   backdrop (:meth:`~drivers.virtual.transport.LightTransport.regions`) and
+   over the whole object, per model, with how many pixels took two boxes
+   and how many of those truly see two regions, and the CPU seconds of
+   the extraction (:func:`two_regions`).
 """
 
 from __future__ import annotations
@@ -43,6 +59,7 @@ import csv
 import importlib.util
 import json
 import sys
+import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -58,17 +75,23 @@ from drivers.virtual.rig import VirtualRig
 from drivers.virtual.scenes import scene_names
 from envmatte.errors import EnvMatteError
 from extraction.extract import extract_matte
-from extraction.matte import EnvironmentMatte
+from extraction.matte import TWO_BOXES, UNEXPLAINED, EnvironmentMatte
 from extraction.patterns import PatternSequence, full_levels
 from extraction.settings import ExtractionSettings
-from rigd.evaluate import environments, finer, object_mask, score, truth
+from rigd.evaluate import environments, finer, object_mask, psnr, score, truth
 
 MODELS = {
     "box": ExtractionSettings(subtexel=0, select=False),
     "sub-texel box": ExtractionSettings(select=False),
     "selection": ExtractionSettings(),
     "selection with Gaussians": ExtractionSettings(gaussian=True),
+    "selection with two boxes": ExtractionSettings(regions=True),
+    "every model": ExtractionSettings(gaussian=True, regions=True),
 }
+#: Side of the synthetic face on which the models with two boxes are timed (section 1).
+REGION_FACE = 128
+#: The models of the two-region table (section 5).
+REGION_MODELS = ("box", "selection", "selection with Gaussians", "selection with two boxes", "every model")
 NOISES = (0.002, 0.006, 0.02)
 SWEEP_SCENES = ("glass-sphere", "magnifier", "rough-glass")
 SPP = 16
@@ -119,12 +142,18 @@ def rig_of(scene: str, resolution: int, noise: float) -> VirtualRig:
     return VirtualRig(scene, resolution=resolution, spp=SPP, faces=FACES, camera=VirtualCamera(noise=noise, gamma=2.2))
 
 
-def timings(resolution: int, repeats: Repeats) -> dict[str, float]:
-    """Median seconds of one fully covered backdrop face per model."""
+def timings(resolution: int, repeats: Repeats, names: Sequence[str]) -> dict[str, float]:
+    """Median seconds of one fully covered backdrop face per model of ``names``, and ``box``."""
     sequence = PatternSequence(resolution)
     photos = synthetic_backdrop(sequence)
     extract_matte(sequence, photos, MODELS["selection"])  # numba compiles on first call
-    return {name: median_time(lambda: extract_matte(sequence, photos, s), repeats)[1] for name, s in MODELS.items()}
+    return {name: median_time(lambda: extract_matte(sequence, photos, MODELS[name]), repeats)[1]
+            for name in ("box", *(n for n in names if n != "box"))}  # fmt: skip
+
+
+def timing_table(seconds: dict[str, float]) -> str:
+    rows = [f"| {name} | {s:.2f} | {s / seconds['box']:.2f}x |" for name, s in seconds.items()]
+    return "\n".join(["| model | seconds | against box |", "|---|---|---|", *rows])
 
 
 def accuracy(scenes: Sequence[str], resolution: int) -> list[Point]:
@@ -242,6 +271,40 @@ def noise_loss(scene: str, resolution: int) -> str:
     return loss + "\n".join([head, "|---|---|---|", *rows])
 
 
+def two_regions(scenes: Sequence[str], resolution: int) -> str:
+    """Section 5: per scene and model, PSNR over the two-region pixels and over the object (a markdown table)."""
+    rows = []
+    for scene in scenes:
+        rig = rig_of(scene, resolution, NOISES[0])
+        sequence = PatternSequence(resolution)
+        shots = capture(rig, sequence)
+        inside = object_mask(rig)
+        two = inside & (rig.transport.regions(rig.faces[0]) >= 2)
+        envs = environments(rig.faces, rig.texture_resolution)
+        truths = {name: truth(rig, env) for name, env in envs.items()}
+        for model in REGION_MODELS:
+            start = time.process_time()
+            matte = extract_matte(sequence, shots.photos, MODELS[model])
+            seconds = time.process_time() - start
+            images = {name: render(matte, finer(env)) for name, env in envs.items()}
+
+            def mean(mask: np.ndarray, names: Sequence[str]) -> float:
+                if not mask.any():
+                    return float("nan")
+                return float(np.mean([psnr(images[n], truths[n], mask) for n in names]))
+
+            chosen = (matte.model & ~np.uint8(UNEXPLAINED)) == TWO_BOXES
+            rows.append(
+                f"| {scene} | {model} | {int(two.sum())} of {int(inside.sum())} | {mean(two, SMOOTH):.1f} / "
+                f"{mean(two, ('checker',)):.1f} | {mean(inside, SMOOTH):.1f} / {mean(inside, ('checker',)):.1f} | "
+                f"{int(chosen.sum())} ({int((chosen & two).sum())}) | {seconds:.2f} |"
+            )
+        print(f"two regions {scene}: done", flush=True)
+    head = ("| scene | model | two-region pixels | two-region pixels: smooth / checker (dB) | "
+            "object: smooth / checker (dB) | two boxes (on two-region pixels) | extraction, CPU (s) |")  # fmt: skip
+    return "\n".join([head, "|---|---|---|---|---|---|---|", *rows])
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="128 x 128 timing, three scenes at 64 (a smoke check)")
@@ -250,7 +313,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--noise-loss", metavar="SCENE", help=f"only where SCENE loses from noise {NOISES[0]} to {NOISES[-1]}"
     )
+    parser.add_argument("--regions", action="store_true", help="only the two-region pixels of every scene (section 5)")
     args = parser.parse_args(argv)
+    if args.regions:
+        n = args.resolution
+        print(f"## Two regions a pixel at {n} x {n}, {SPP} rays a pixel, camera noise {NOISES[0]}\n")
+        print(two_regions(tuple(scene_names()), n))
+        return 0
     if args.noise_loss:
         n = args.resolution
         print(f"## {args.noise_loss} at {n} x {n}: noise {NOISES[-1]}, members from {NOISES[0]}\n")
@@ -259,11 +328,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     face, resolution = (128, 64) if args.quick else (512, args.resolution)
     scenes = SWEEP_SCENES if args.quick else tuple(scene_names())
     repeats = Repeats(1, 0.0) if args.quick else Repeats(3, 1.0)
-    seconds = timings(face, repeats)
+    # The noiseless synthetic face leaves every pixel unexplained against the variance floor (its sides are
+    # no eighths of a texel), so two boxes are searched at every pixel: timed once, on a small face.
+    searched = [name for name, s in MODELS.items() if s.regions]
+    seconds = timings(face, repeats, [name for name in MODELS if name not in searched])
     print(f"## Extraction of one {face} x {face} face, every pixel covered (median seconds)\n")
-    print("| model | seconds | against box |\n|---|---|---|")
-    for name, s in seconds.items():
-        print(f"| {name} | {s:.2f} | {s / seconds['box']:.2f}x |")
+    print(timing_table(seconds))
+    small = min(face, REGION_FACE)
+    worst = timings(small, Repeats(1, 0.0), searched)
+    print(f"\n## The same, {small} x {small}, two boxes searched at every pixel (one run)\n")
+    print(timing_table(worst))
     points = accuracy(scenes, resolution)
     print(f"\n## Accuracy at {resolution} x {resolution}, {SPP} rays a pixel, camera noise {NOISES[0]}\n")
     print(table(points))
@@ -274,7 +348,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
-    (args.output / "models_vs_time.json").write_text(json.dumps({"timing": seconds, "points": rows}, indent=1))
+    timing = {"face": seconds, "two boxes searched at every pixel": worst}
+    (args.output / "models_vs_time.json").write_text(json.dumps({"timing": timing, "points": rows}, indent=1))
     if importlib.util.find_spec("matplotlib") is None:
         print("chart not drawn (it needs matplotlib: pip install -e '.[bench]')")
     else:
