@@ -121,7 +121,7 @@ def matte_at_depth(matte: EnvironmentMatte, depths_mm: Mapping[str, float]) -> E
         R[i] = np.where(beam, landed, nearest.R * on_texture(nearest.A)[..., None])
     return EnvironmentMatte(
         F=F, alpha=alpha, R=R, A=A, residual=matte.residual, faces=matte.faces,
-        meta=matte.meta, direct=matte.direct, model=matte.model, footprint=matte.footprint,
+        meta=matte.meta, direct=matte.direct, model=matte.model, footprint=matte.footprint, A2=matte.A2, R2=matte.R2,
     )  # fmt: skip
 
 

@@ -12,6 +12,9 @@ face ``f``:
   texture fractions (columns ``l <= x < r``, rows ``t <= y < b``, row 0 at
   the top), always float32;
 * ``residual.f``: the fitting residual;
+* ``R2_f.R``, ``R2_f.G``, ``R2_f.B`` and ``A2_f.l`` ... ``A2_f.b``: where the
+  matte has them, the second region's coefficient and rectangle (pixels
+  that see two regions of the face; zero elsewhere);
 * ``direct.l``, ``direct.r``, ``direct.t``, ``direct.b``: where the matte has
   one, the backdrop rectangle each pixel sees directly.
 
@@ -84,6 +87,9 @@ def matte_layers(matte: EnvironmentMatte, *, half: bool = False) -> dict[str, np
         layers |= rgb(f"R_{face}.", matte.R[i])
         layers |= rectangle(f"A_{face}", matte.A[i])
         layers[f"residual.{face}"] = matte.residual[i].astype(colour)
+        if matte.A2 is not None:
+            layers |= rgb(f"R2_{face}.", matte.R2[i])
+            layers |= rectangle(f"A2_{face}", matte.A2[i])
     if matte.direct is not None:
         layers |= rectangle("direct", matte.direct)
     return layers

@@ -96,13 +96,15 @@ void main() {
 
 # Layers 0 .. FACES - 1 of `corners`, `edges` and `weight` are the faces'
 # reflection boxes, layer FACES the backdrop seen directly (read from face
-# 0's table). A box is (a, dx, dy, used) and its edges (first, last along x,
+# 0's table), layers FACES + 1 .. FACES + SECOND the faces' second regions
+# (a matte's A2 and R2; SECOND is FACES or 0). A box is (a, dx, dy, used) and its edges (first, last along x,
 # then y), as compositing.composite._fractional_pass and _gather_fractional:
 # the table read at rows a, a + stride, a + dy, a + dy + ey and columns
 # 0, 1, dx, dx + ex from there, ex and ey 0 for a box inside one texel.
 _COMPOSITE = """
 #version 430
 #define FACES {faces}
+#define SECOND {second}
 layout(std430, binding = 0) buffer Tables {{ double table[]; }};
 uniform sampler2D foreground;
 uniform isampler2DArray corners;
@@ -142,6 +144,8 @@ void main() {{
     vec3 c = base_terms ? texelFetch(foreground, p, 0).rgb + box(FACES, 0, p) : vec3(0.0);
     if (reflections)
         for (int i = 0; i < FACES; i++) c += box(i, i, p);
+    if (reflections)
+        for (int i = 0; i < SECOND; i++) c += box(FACES + 1 + i, i, p);
     colour = vec4(c, 1.0);
 }}
 """
@@ -219,9 +223,10 @@ class GpuCompositor:
                 f"the textures' summed-area tables need {total * 8 / 2**20:.0f} MiB, more than this OpenGL's "
                 f"{limit / 2**20:.0f} MiB storage buffer; give smaller texture_shapes"
             )
-        corners = np.zeros((m + 1, h, w, 4), np.int32)
-        edges = np.zeros((m + 1, h, w, 4), np.float32)
-        weights = np.zeros((m + 1, h, w, 3), np.float32)
+        layers = m + 1 + (m if matte.A2 is not None else 0)
+        corners = np.zeros((layers, h, w, 4), np.int32)
+        edges = np.zeros((layers, h, w, 4), np.float32)
+        weights = np.zeros((layers, h, w, 3), np.float32)
         whole = np.array([0, h * w])  # one band
         self._stride = [0] * m
         for i, face in enumerate(matte.faces):
@@ -229,6 +234,9 @@ class GpuCompositor:
                 shape = self.texture_shapes[face]
                 self._stride[i] = shape[1] + 1
                 _scatter(corners[i], edges[i], weights[i], _fractional_pass(_face_rects(matte, face), shape, whole))
+                if matte.A2 is not None:
+                    second = _fractional_pass(_face_rects(matte, face, second=True), shape, whole)
+                    _scatter(corners[m + 1 + i], edges[m + 1 + i], weights[m + 1 + i], second)
         if matte.faces[0] in self.texture_shapes:
             shape = self.texture_shapes[matte.faces[0]]
             _scatter(corners[m], edges[m], weights[m], _fractional_pass(_background_rects(matte), shape, whole))
@@ -245,14 +253,15 @@ class GpuCompositor:
             face: ctx.texture((wt, ht), 3, dtype="f4") for face, (ht, wt) in self.texture_shapes.items()
         }
         self._foreground = ctx.texture((w, h), 3, np.ascontiguousarray(self.matte.F), dtype="f4")
-        self._corners = ctx.texture_array((w, h, m + 1), 4, corners, dtype="i4")
-        self._edges = ctx.texture_array((w, h, m + 1), 4, edges, dtype="f4")
-        self._weight = ctx.texture_array((w, h, m + 1), 3, weights, dtype="f4")
+        layers = corners.shape[0]
+        self._corners = ctx.texture_array((w, h, layers), 4, corners, dtype="i4")
+        self._edges = ctx.texture_array((w, h, layers), 4, edges, dtype="f4")
+        self._weight = ctx.texture_array((w, h, layers), 3, weights, dtype="f4")
         for t in (self._foreground, self._corners, self._edges, self._weight, *self._images.values()):
             t.filter = (moderngl.NEAREST, moderngl.NEAREST)
         self._rows = ctx.compute_shader(_ROWS)
         self._columns = ctx.compute_shader(_COLUMNS)
-        self._program = ctx.program(vertex_shader=FULL_SCREEN_VERTEX, fragment_shader=_COMPOSITE.format(faces=m))
+        self._program = ctx.program(vertex_shader=FULL_SCREEN_VERTEX, fragment_shader=_COMPOSITE.format(faces=m, second=layers - m - 1))
         self._program["foreground"].value = 0
         self._program["corners"].value = 1
         self._program["edges"].value = 2

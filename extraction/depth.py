@@ -457,6 +457,12 @@ def join_mattes(
         )
     if (middle is None) != (middle_mm is None):
         raise ExtractionError("give both the middle matte and its depth, or neither")
+    if any(m is not None and m.A2 is not None for m in (near, far, middle)):
+        # A beam joins one rectangle per depth; which of two regions continues which is not known.
+        raise ExtractionError(
+            "mattes with second regions (extraction.regions) cannot be joined over depths yet; "
+            "extract the depths with extraction.regions: false"
+        )
     z0, z1 = (float(z) for z in depths_mm)
     A_far, R_far = near.A.copy(), near.R.copy()
     A_mid, R_mid = near.A.copy(), near.R.copy()

@@ -107,7 +107,9 @@ def _extract(args: argparse.Namespace, session, out: Path):
     from extraction.settings import ExtractionSettings
     from rigd.extract import extract_session
 
-    settings = ExtractionSettings(eps=args.eps, coarse_cells=args.coarse_cells, depth=args.depth)
+    settings = ExtractionSettings(
+        eps=args.eps, coarse_cells=args.coarse_cells, depth=args.depth, gaussian=args.gaussian, regions=args.regions
+    )
     with Progress("extracting", "tile") as progress:
         matte = extract_session(session, settings, progress=progress)
     save_matte(matte, out, compact=True)
@@ -327,6 +329,10 @@ def _add_extraction_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--coarse-cells", type=int, default=defaults.coarse_cells, help="cells of the exhaustive coarse search")
     p.add_argument("--depth", type=int, default=defaults.depth, help="refinement levels (default: down to one texel)")
+    p.add_argument("--gaussian", action="store_true", help="also fit Gaussian footprints, kept where they explain a pixel better")
+    p.add_argument(
+        "--regions", action="store_true", help="two rectangles of a face where one leaves a pixel unexplained (slower)"
+    )
 
 
 class _Parser(argparse.ArgumentParser):

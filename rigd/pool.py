@@ -189,7 +189,8 @@ class _ClusterExecutor(concurrent.futures.Executor):
 def extraction_settings(config: ExtractionPoolConfig) -> ExtractionSettings:
     """The extraction thresholds of a profile's ``extraction`` section."""
     return ExtractionSettings(
-        eps=config.eps, coarse_cells=config.coarse_cells, depth=config.depth, tile_pixels=config.tile_pixels
+        eps=config.eps, coarse_cells=config.coarse_cells, depth=config.depth, tile_pixels=config.tile_pixels,
+        gaussian=config.gaussian, regions=config.regions,
     )
 
 

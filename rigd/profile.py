@@ -202,6 +202,15 @@ class ExtractionPoolConfig(_Strict):
         description="covered pixels per tile, the unit of work (default 16384); with frames stored as npy "
         "it bounds what a worker holds, about 40 bytes a covered pixel per photograph",
     )
+    gaussian: bool = Field(
+        ExtractionSettings.gaussian,
+        description="also fit Gaussian footprints (the seed's section 5), kept where they explain a pixel better than a box",
+    )
+    regions: bool = Field(
+        ExtractionSettings.regions,
+        description="a pixel one box leaves unexplained may take two rectangles of a face (the seed's figure 9); "
+        "slower where many pixels are unexplained; not with several stage depths",
+    )
 
     @field_validator("address")
     @classmethod
@@ -645,6 +654,11 @@ def _rig_problems(profile: RigProfile, parsed: dict[tuple, BaseModel]) -> list[t
             for i, depth in enumerate(profile.stage.depths_mm)
             if not low <= depth <= high
         ]
+    if profile.extraction.regions and profile.stage is not None and len(profile.stage.depths_mm) > 1:
+        problems.append(_at(
+            ("extraction", "regions"), "second regions cannot be joined over the stage's depths yet; set "
+            "extraction.regions false or list one depth in stage.depths_mm",
+        ))
     first: dict[str, int] = {}
     for i, monitor in enumerate(profile.monitors):
         if monitor.match is None:

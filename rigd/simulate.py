@@ -71,7 +71,10 @@ def virtual_profile(
             "stripe_colors": sequence.stripe_colors, "frame_code": sequence.frame_code,
         },
         "timing": {"settle_s": 0.0, "capture_timeout_s": _TIMEOUT_S, "retries": 1, "prompt_timeout_s": _TIMEOUT_S},
-        "extraction": {"executor": "serial", "eps": s.eps, "coarse_cells": s.coarse_cells, "depth": s.depth},
+        "extraction": {
+            "executor": "serial", "eps": s.eps, "coarse_cells": s.coarse_cells, "depth": s.depth,
+            "gaussian": s.gaussian, "regions": s.regions,
+        },
         "storage": {"root": str(storage), "reuse_reference": False, "frame_files": frame_files},
     })
 

@@ -86,6 +86,14 @@ def test_a_cross_section_past_the_texture_loses_the_light_that_misses_it(joined)
     assert (on < 1).any() and (far.A[0] <= 1).all()
 
 
+def test_a_single_depth_matte_with_second_regions_composites_at_its_depth_unchanged(joined):
+    near, _, _ = joined
+    two = dataclasses.replace(near, A2=near.A[:, ::-1].copy(), R2=near.R * 0.5)
+    textures = _textures()
+    np.testing.assert_array_equal(composite_at_depth(two, textures, {"back": 0.0}), composite(two, textures))
+    assert np.abs(composite(two, textures) - composite(near, textures)).max() > 0.05
+
+
 def test_a_face_captured_at_one_depth_cannot_be_moved(joined):
     near, _, matte = joined
     with pytest.raises(UsageError, match="'left'.*only at 10 mm"):

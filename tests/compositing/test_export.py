@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import OpenEXR
 import pytest
@@ -37,6 +39,9 @@ def expected_layers(m: EnvironmentMatte) -> dict[str, np.ndarray]:
         want |= {f"R_{face}.{c}": m.R[i, ..., k] for k, c in enumerate("RGB")}
         want |= {f"A_{face}.{c}": m.A[i, ..., k] for k, c in enumerate("lrtb")}
         want[f"residual.{face}"] = m.residual[i]
+        if m.A2 is not None:
+            want |= {f"R2_{face}.{c}": m.R2[i, ..., k] for k, c in enumerate("RGB")}
+            want |= {f"A2_{face}.{c}": m.A2[i, ..., k] for k, c in enumerate("lrtb")}
     if m.direct is not None:
         want |= {f"direct.{c}": m.direct[..., k] for k, c in enumerate("lrtb")}
     return want
@@ -56,6 +61,17 @@ def test_every_member_is_a_named_layer_equal_to_the_matte(tmp_path, direct):
     assert header["envmatte:faces"] == "back,left,right"
     assert '"session": "s1"' in header["envmatte:meta"]
     assert [p.name for p in tmp_path.iterdir()] == ["m.exr"]  # no temporary left behind
+
+
+def test_second_regions_are_layers_of_their_own(tmp_path):
+    one = matte(np.random.default_rng(3), direct=False)
+    m = dataclasses.replace(one, A2=one.A[:, ::-1].copy(), R2=one.R[:, :, ::-1] * 0.5)
+    export_matte(m, tmp_path / "m.exr")
+    channels, _ = read(tmp_path / "m.exr")
+    assert len(channels) == 4 + 15 * len(FACES)
+    for name, values in expected_layers(m).items():
+        np.testing.assert_array_equal(channels[name], values, err_msg=name)
+    np.testing.assert_array_equal(channels["A2_left.r"], m.A2[1, ..., 1])
 
 
 def test_half_stores_colours_in_half_and_keeps_rectangles_exact(tmp_path):

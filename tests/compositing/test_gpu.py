@@ -85,6 +85,16 @@ def test_gpu_agrees_with_the_cpu_compositor(ctx, matte, direct, shapes):
     compositor.release()
 
 
+def test_second_regions_agree_with_the_cpu_compositor(ctx, matte):
+    """A2 and R2 (two regions of a face, extraction.regions) add one more box per face, on the GPU as on the CPU."""
+    shapes = {"back": (48, 40), "left": (32, 32), "right": (32, 32)}
+    second = replace(matte, A2=matte.A[:, ::-1].copy(), R2=matte.R[:, :, ::-1] * 0.5)
+    tex = textures(shapes)
+    got = gpu.GpuCompositor(second, shapes, ctx=ctx)(tex)
+    np.testing.assert_allclose(got, Compositor(second, shapes)(tex), atol=TOLERANCE, rtol=0)
+    assert np.abs(got - Compositor(matte, shapes)(tex)).max() > 0.05  # the second regions count
+
+
 def test_a_face_left_out_is_dark_and_uint8_is_not_rescaled(ctx, matte):
     shapes = {"back": (40, 40), "left": (24, 24)}
     tex = {"back": (textures(shapes)["back"] * 255).astype(np.uint8)}

@@ -170,6 +170,10 @@ def test_a_third_depth_connection_needs_a_third_depth():
         )  # fmt: skip
     with pytest.raises(ExtractionError, match="unknown connection 'auto'"):
         join_mattes(_matte(near), _matte(far), depths_mm=(0.0, 200.0), positions_mm=[0.0, 200.0], texels=64, connection="auto")
+    two = _matte(near)
+    two = dataclasses.replace(two, A2=two.A.copy(), R2=two.R.copy())
+    with pytest.raises(ExtractionError, match="second regions"):
+        join_mattes(two, _matte(far), depths_mm=(0.0, 200.0), positions_mm=[0.0, 200.0], texels=64)
 
 
 def test_a_depth_matte_missing_a_member_or_with_a_bad_record_is_refused():

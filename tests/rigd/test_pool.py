@@ -85,8 +85,9 @@ def test_dask_without_dask_installed_says_how_to_install_it(monkeypatch):
 
 
 def test_settings_and_descriptions_come_from_the_profile_section():
-    config = ExtractionPoolConfig(executor="process", workers=3, eps=0.05, coarse_cells=8, depth=2)
+    config = ExtractionPoolConfig(executor="process", workers=3, eps=0.05, coarse_cells=8, depth=2, regions=True)
     settings = extraction_settings(config)
-    assert (settings.eps, settings.coarse_cells, settings.depth) == (0.05, 8, 2)
+    assert (settings.eps, settings.coarse_cells, settings.depth, settings.regions) == (0.05, 8, 2, True)
+    assert extraction_settings(ExtractionPoolConfig(gaussian=True)).gaussian
     assert describe(config) == "process pool of 3 workers"
     assert describe(ExtractionPoolConfig(executor="dask", address="tcp://10.0.0.5:8786")) == "dask at tcp://10.0.0.5:8786"

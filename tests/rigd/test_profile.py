@@ -107,7 +107,7 @@ def test_every_default():
         "stage": None,
         "button": None,
         "extraction": {"executor": "process", "workers": 2, "address": None, "eps": 0.03, "coarse_cells": 16,
-                       "depth": None, "tile_pixels": None},
+                       "depth": None, "tile_pixels": None, "gaussian": False, "regions": False},
         "storage": {"root": Path("sessions"), "reuse_reference": True, "frame_files": "png"},
         "daemon": {"socket": None, "group": "rig", "user": "rigd"},
     }

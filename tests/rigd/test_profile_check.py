@@ -60,8 +60,10 @@ def refused(path: Path, capsys) -> str:
         ("mask: 0x01", "mask: 0x100", "mask:", "button.settings.mask: Input should be less than or equal to 255"),
         ("    aperture: 8.0", "    aperture: 8.0\n    vendor: sony", "vendor:",
          "camera.settings.vendor: use one of auto, canon, nikon, standard"),
+        ("  workers: 2\n", "  workers: 2\n  regions: true\n", "regions:",
+         "extraction.regions: second regions cannot be joined over the stage's depths yet"),
     ],
-    ids=["driver", "key", "type", "depth", "match", "shutter-unit", "exposure", "button-range", "vendor"],
+    ids=["driver", "key", "type", "depth", "match", "shutter-unit", "exposure", "button-range", "vendor", "regions"],
 )
 def test_a_lab_profile_its_drivers_would_refuse_is_refused_with_file_line_and_field(tmp_path, capsys, old, new, at, words):
     path = variant(tmp_path, LAB, old, new)
