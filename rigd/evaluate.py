@@ -50,7 +50,8 @@ def psnr(image: np.ndarray, truth: np.ndarray, mask: np.ndarray) -> float:
     return float("inf") if mse == 0 else 10.0 * np.log10(1.0 / mse)
 
 
-#: Exposure of the realistic camera in scored sessions: an ideal monitor's white at 80% of full scale.
+#: Exposure of the realistic camera in scored sessions: an ideal monitor's white at 80% of full scale,
+#: where its shoulder has not yet rolled off and a measured response is still valid.
 HEADROOM = 0.8
 
 
@@ -248,6 +249,7 @@ def evaluate_scene(
     calibrated: bool = False,
     frame_code: bool = False,
     settings: ExtractionSettings | None = None,
+    exposure: float | None = None,
 ):
     """Capture ``scene`` on the virtual rig into ``root``, extract it and score it.
 
@@ -275,6 +277,11 @@ def evaluate_scene(
     settings : ExtractionSettings, optional
         Extract the stored session again with these (the engine extracts
         with the profile's, which carry only some of them).
+    exposure : float, optional
+        The ideal monitor's white as a fraction of the sensor's full scale:
+        by default :data:`HEADROOM` for a camera with ``realism`` and 1 for
+        the texture-aligned camera. Two captures compared for their frame
+        alone take the same exposure, so the same read noise weighs the same.
 
     Returns
     -------
@@ -283,13 +290,13 @@ def evaluate_scene(
     rig : VirtualRig
     """
     if realism is None:
-        rig = VirtualRig(scene, resolution=resolution, spp=spp, camera=VirtualCamera(gamma=2.2, seed=seed), seed=seed)
+        camera = VirtualCamera(gamma=2.2, exposure=1.0 if exposure is None else exposure, seed=seed)
+        rig = VirtualRig(scene, resolution=resolution, spp=spp, camera=camera, seed=seed)
     else:
         shape = camera_shape or (resolution, resolution)
         rig = VirtualRig(scene, resolution=shape, texture_resolution=resolution, spp=spp, seed=seed, realism=realism)
-        # As a technician exposes a rig: the brightest white well below clipping, where a
-        # measured response is still valid.
-        rig.sensor.exposure = HEADROOM
+        # As a technician exposes a rig: the brightest white well below clipping.
+        rig.sensor.exposure = HEADROOM if exposure is None else exposure
     root = Path(root)
     sequence = PatternSequence(resolution, levels=levels, frame_code=frame_code)
     calibration = calibrate_rig(rig, root.parent, sequence=sequence).path if calibrated else None
