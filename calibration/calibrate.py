@@ -19,7 +19,7 @@ from datetime import datetime, timezone
 
 import numpy as np
 
-from calibration.photometry import TableResponse, linearize
+from calibration.photometry import TableResponse, even_pixels, linearize
 from calibration.plan import PRIMARIES, Shot, grey_name
 from calibration.response import recover_response, scaled
 from calibration.stored import MonitorCalibration, PhotometricCalibration
@@ -177,8 +177,11 @@ def calibrate(
             "through a bracket of 2 exposures or more, and the primaries); take the plan's shots"
         )
     images = [np.concatenate([_need(photos, ref, grey_name(v), t) for v in ramp], axis=1) for t in bracket]
-    raw = recover_response(images, bracket, **options)
     masks = dict(masks or {})
+    # The response from the face's even interior only: a block on its edge averages the grey with the room.
+    white, black = (_need(photos, ref, grey_name(v), base) for v in (ramp[-1], ramp[0]))
+    even = even_pixels(white.astype(np.float32), np.ones(white.shape[:2], bool))
+    raw = recover_response(images, bracket, seen=np.concatenate([even] * len(ramp), axis=1), **options)
 
     def face_means(face: str, response: TableResponse, names) -> dict[str, np.ndarray]:
         """Each named shot of a face at the base exposure, linearised and averaged over the face."""

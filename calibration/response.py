@@ -24,7 +24,12 @@ Exposure ratios must not all be powers of one number: if every ``t_j`` is
 well as ``g`` (the calibration plan's bracket steps x1.5 and x4/3 in turn).
 
 Points are ``block`` x ``block`` pixel means (less noise); blocks touching a
-clipped pixel are left out. A final isotonic regression keeps the table
+clipped pixel are left out, and so, where a caller names the pixels that
+see the scene evenly, are blocks of several pixels not wholly among them: a
+block that straddles an edge (a monitor's against the dark room) averages
+stored values of two exposures, which no one exposure gives through a
+non-linear response (its pixels one by one would be consistent, but their
+noise biases the table more). A final isotonic regression keeps the table
 monotone.
 """
 
@@ -43,6 +48,10 @@ CLIP_FRACTION = 1e-3
 CLIP_PILE = 4.0
 #: Fewest scene points seen unclipped at two exposures or more (only those link exposures to the response).
 MIN_LINKED = 32
+#: Weight of the table's curvature: from 1e-4, the worst error of the virtual rig's tables (off axis,
+#: 48 x 36 to 192 x 144) fell from 2.7-4.7% to 0.8-2.5%; the filmic test camera's (a sharper shoulder)
+#: rose from 0.46% to 0.6% (0.1: 1.0%).
+SMOOTHING = 3e-2
 
 
 def clip_point(values: np.ndarray, full_scale: float) -> float:
@@ -119,7 +128,8 @@ def recover_channel(
     block: int = 4,
     points: int = 4096,
     knots: int = 128,
-    smoothing: float = 1e-4,
+    smoothing: float = SMOOTHING,
+    seen: np.ndarray | None = None,
 ) -> ChannelTable:
     """One channel's inverse response from a bracket.
 
@@ -137,6 +147,10 @@ def recover_channel(
         Knots of the table, evenly spaced over the valid range.
     smoothing : float
         Weight of the table's curvature against the data.
+    seen : ndarray of shape (H, W), bool, optional
+        The pixels that see one level each, away from any edge: blocks of
+        several pixels are points only wholly among them (by default every
+        block is).
 
     Returns
     -------
@@ -154,6 +168,8 @@ def recover_channel(
     # A pixel on the clip (or on zero, where a black level of 0 cuts noise off) carries no exposure.
     bad = (z >= clip) | ((z <= floor) & (floor <= 0))
     block = max(block, int(np.ceil(np.sqrt(z.shape[1] * z.shape[2] / points))))
+    if seen is not None and block > 1:  # one pixel sums its light linearly: a point even on an edge
+        bad |= ~np.asarray(seen, bool)
     zb = _blocks(z, block).reshape(len(z), -1).T  # (points, J)
     ok = _blocks(bad.astype(np.float64), block).reshape(len(z), -1).T == 0
     t = np.broadcast_to(np.asarray(exposures_s, dtype=np.float64), zb.shape)[ok]
@@ -205,7 +221,7 @@ def recover_channel(
 
 
 def recover_response(
-    images: Sequence[np.ndarray], exposures_s: Sequence[float], **options
+    images: Sequence[np.ndarray], exposures_s: Sequence[float], *, seen: np.ndarray | None = None, **options
 ) -> tuple[ChannelTable, ChannelTable, ChannelTable]:
     """Each channel's inverse response from photographs of one static scene.
 
@@ -216,6 +232,9 @@ def recover_response(
         steps) may be laid side by side in one image.
     exposures_s : sequence of float
         Exposure time of each image, seconds (only ratios matter).
+    seen : ndarray of shape (H, W), bool, optional
+        The pixels that see one level each, away from any edge (see
+        :func:`recover_channel`).
     **options
         ``block``, ``points``, ``knots``, ``smoothing`` of :func:`recover_channel`.
 
@@ -235,11 +254,13 @@ def recover_response(
     if stack.ndim != 4 or stack.shape[-1] != 3 or stack.dtype not in (np.uint8, np.uint16):
         raise UsageError(f"expected (H, W, 3) uint8 or uint16 images of one shape, got {stack.shape} {stack.dtype}")
     full_scale = float(np.iinfo(stack.dtype).max)
+    if seen is not None and np.shape(seen) != stack.shape[1:3]:
+        raise UsageError(f"seen must be one (H, W) mask of the images' shape {stack.shape[1:3]}, got {np.shape(seen)}")
     t = np.asarray(exposures_s, dtype=np.float64)
     tables = []
     for c, name in enumerate("RGB"):
         try:
-            tables.append(recover_channel(stack[..., c], t, full_scale=full_scale, **options))
+            tables.append(recover_channel(stack[..., c], t, full_scale=full_scale, seen=seen, **options))
         except CalibrationError as exc:
             raise CalibrationError(f"camera channel {name}: {exc}") from None
     return tuple(tables)

@@ -9,7 +9,9 @@ bits.) Its channels see an ideal RGB through a cross-talk matrix.
 
 Monitors: each primary emits ``brightness * (black + (1 - black) * d**gamma)``
 for a drive ``d`` in [0, 1]; each monitor's primaries are its own mix of the
-ideal RGB; the camera sees them through a radial vignetting ``1 - 0.35 r**2``.
+ideal RGB; the camera sees them through a radial vignetting ``1 - 0.35 r**2``,
+over the whole frame or (``framed``) over a centred square with the dark room
+around it.
 """
 
 from __future__ import annotations
@@ -98,6 +100,20 @@ class Rig:
     size: int = 64
     #: Exposure of the back monitor's white at the centre for 1 s.
     gain: float = 30.0
+    #: Side in pixels of the centred square that sees the monitor (None: the whole frame) ...
+    framed: int | None = None
+    #: ... and the exposure for 1 s of the room around it.
+    room: float = 0.3
+
+    @property
+    def face(self) -> np.ndarray:
+        """(H, W) bool: the pixels that see the monitor."""
+        inside = np.ones((self.size, self.size), bool)
+        if self.framed is not None:
+            lo = (self.size - self.framed) // 2
+            inside[:] = False
+            inside[lo:lo + self.framed, lo:lo + self.framed] = True
+        return inside
 
     @property
     def vignetting(self) -> np.ndarray:
@@ -111,15 +127,16 @@ class Rig:
     def exposure(self, face: str, drive, exposure_s: float) -> np.ndarray:
         """(H, W, 3) true camera exposure of a face showing ``drive`` (an RGB or an (H, W, 3) image)."""
         light = np.broadcast_to(self.monitors[face].light(drive), (self.size, self.size, 3))
-        return self.gain * exposure_s * self.vignetting[..., None] * (light @ self.channels(face).T)
+        x = self.gain * exposure_s * self.vignetting[..., None] * (light @ self.channels(face).T)
+        return np.where(self.face[..., None], x, self.room * exposure_s * self.vignetting[..., None])
 
     def photograph(self, face, drive, exposure_s, rng) -> np.ndarray:
         return self.camera.store(self.exposure(face, drive, exposure_s), rng)
 
     def unit(self, base_s: float) -> float:
-        """Light of the back face's white minus black per primary, averaged over the frame, at ``base_s``."""
+        """Light of the back face's white minus black per primary, averaged over the face, at ``base_s``."""
         back = self.monitors["back"]
-        return self.gain * base_s * self.vignetting.mean() * back.brightness * (1 - back.black)
+        return self.gain * base_s * self.vignetting[self.face].mean() * back.brightness * (1 - back.black)
 
     def true_crosstalk(self) -> np.ndarray:
         """Back primaries -> camera channels, each row scaled to sum to 1 (white balanced)."""
@@ -128,7 +145,7 @@ class Rig:
 
     def true_unmixed(self, face: str, drive, exposure_s: float, base_s: float) -> np.ndarray:
         """What a calibration at ``base_s`` should turn a photograph into: light in the back
-        monitor's primaries, 1 = the back face's white-minus-black averaged over the frame."""
+        monitor's primaries, 1 = the back face's white-minus-black averaged over the face."""
         x = self.exposure(face, drive, exposure_s)
         return x @ np.linalg.inv(self.channels("back")).T / self.unit(base_s)
 

@@ -8,7 +8,7 @@ import pytest
 from pydantic import TypeAdapter
 
 from calibration.calibrate import calibrate, fit_monitor, linearize_with
-from calibration.photometry import Response, linearize
+from calibration.photometry import Response, apply_table, linearize
 from calibration.response import recover_response
 from calibration.stored import load_calibration, save_calibration
 from envmatte.errors import CalibrationError, FileFormatError
@@ -59,6 +59,30 @@ def test_other_cameras_are_recovered_as_well(camera, toe_error):
     rig = Rig(camera=camera)
     calibration = calibrate(rig.calibration_photos(BASE_S, seed=3), profile_hash="x")  # faces masked automatically
     assert_response_and_crosstalk(rig, calibration, black_codes=0.01 * camera.full, toe_error=toe_error)
+
+
+def test_a_face_framed_by_the_dark_room_is_recovered_from_its_even_pixels():
+    """4 x 4 blocks on the face's edge average the grey with the room: stored values of two exposures.
+
+    Measured: 1.5% worst above 1% of saturation, cross-talk 0.005 (the face spans less vignetting than
+    the whole frame, 0.3%, so fewer exposures); with every block a point, 19%, the most below 10% of it.
+    """
+    rig = Rig(framed=58)  # the edge off the blocks' grid
+    photos = rig.calibration_photos(BASE_S, seed=11)
+    calibration = calibrate(photos, profile_hash="x")
+    for c, table in enumerate(calibration.channels):
+        assert rig.response_error(table, c, BASE_S)["relative"] < 0.02
+    assert np.abs(np.asarray(calibration.crosstalk) - rig.true_crosstalk()).max() < 0.01
+    # The same photographs with every block a point, as before the face's edge was left out:
+    shots = [s for s in photos if s.face == "back" and s.name.startswith("grey-")]
+    bracket = sorted({s.exposure_s for s in shots})
+    images = [np.concatenate([photos[s] for s in shots if s.exposure_s == t], axis=1) for t in bracket]
+    for c, table in enumerate(recover_response(images, bracket)):
+        z = np.linspace(*table.valid, 2000)
+        x = rig.camera.true_inverse(z)
+        bright = x > 0.01
+        ratio = apply_table(z, table)[bright] / x[bright]
+        assert np.abs(ratio / np.median(ratio) - 1).max() > 0.05
 
 
 def test_each_monitor_gamma_and_black_level(rig, calibration):
