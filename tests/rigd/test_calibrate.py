@@ -251,8 +251,8 @@ def test_a_64x48_camera_without_a_black_level_is_calibrated(tmp_path):
 
     The sensor stores 0 at black, so its darkest values are the noise's upper
     half and the response's first knots pool into a flat step; the black
-    level is found from the table's lowest rise. Measured 4.5% worst and
-    1.0% rms (the same rig at 192 x 144: 4.7% and 0.7%, the toe's noise bias).
+    level is found from the table's lowest rise. Measured 2.6% worst and
+    0.6% rms (the same rig at 192 x 144: 1.5% and 0.4%, the toe's noise bias).
     """
     photometric = ("vignetting", "toe", "shoulder", "black_level", "crosstalk", "gamma", "black", "primaries")
     realism = PRESETS["realistic"].without(*photometric)
