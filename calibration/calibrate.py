@@ -178,9 +178,9 @@ def calibrate(
         )
     images = [np.concatenate([_need(photos, ref, grey_name(v), t) for v in ramp], axis=1) for t in bracket]
     masks = dict(masks or {})
-    # The response from the face's even interior only: a block on its edge averages the grey with the room.
-    white, black = (_need(photos, ref, grey_name(v), base) for v in (ramp[-1], ramp[0]))
-    even = even_pixels(white.astype(np.float32), np.ones(white.shape[:2], bool))
+    # Blocks from pixels that see one level: one on an edge (the face's, the room's) averages two exposures.
+    white = _need(photos, ref, grey_name(ramp[-1]), base).astype(np.float32)
+    even = even_pixels(white, np.ones(white.shape[:2], bool))
     raw = recover_response(images, bracket, seen=np.concatenate([even] * len(ramp), axis=1), **options)
 
     def face_means(face: str, response: TableResponse, names) -> dict[str, np.ndarray]:
