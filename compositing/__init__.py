@@ -7,7 +7,8 @@ look-ups through summed-area tables:
   and :func:`~compositing.composite.alpha_composite` (the traditional
   baseline) in :mod:`compositing.composite`;
 * :func:`~compositing.sat.summed_area_table`,
-  :func:`~compositing.sat.fixed_point_table`, :func:`~compositing.sat.box_mean`,
+  :func:`~compositing.sat.fixed_point_table` (by strips: :func:`~compositing.sat.fixed_point_rows`),
+  :func:`~compositing.sat.box_mean`,
   the exact means over fractional rectangles
   :func:`~compositing.sat.fractional_box_mean` and the whole-texel rule
   :func:`~compositing.sat.texel_bounds` in :mod:`compositing.sat`;

@@ -39,7 +39,7 @@ from llvmlite import ir
 from numba import njit, types
 from numba.core.extending import intrinsic
 
-from compositing.sat import fixed_point_table, summable, summed_area_table, texel_bounds
+from compositing.sat import fixed_point_rows, fixed_point_step, summable, summed_area_table, texel_bounds
 from envmatte.errors import UsageError
 from extraction.matte import EnvironmentMatte
 
@@ -171,15 +171,18 @@ class Compositor:
     ``R`` for 512 x 512 textures. Other textures (larger, or with a negative
     or non-finite texel) get float64 tables.
 
-    A frame is a list of small jobs that the threads take in turn: first the
-    tables, then each face's boxes in bands of
-    :data:`BAND_PIXELS` pixels. A thread the system takes away for a while
-    holds up one small job, not the frame: numba's parallel loops split the
-    work evenly in advance and wait for the slowest share, which fell from
-    59 to 12 frames/s beside two busy processes on two cores. The result
-    does not depend on the threads (each pixel adds its faces in one order).
-    The tables live in arrays kept from frame to frame (fresh memory each
-    frame costs page faults), so calls from several threads take turns.
+    A frame is a list of small jobs that the threads take as they become
+    ready: each face's table step, its table in strips of rows
+    (:func:`compositing.sat.fixed_point_rows`, one a thread), then its boxes
+    in bands of :data:`BAND_PIXELS` pixels (:class:`_Frame`). A thread the
+    system takes away for a while holds up one small job and what waits for
+    it, not the frame: numba's parallel loops split the work evenly in
+    advance and wait for the slowest share, which fell from 59 to 12
+    frames/s beside two busy processes on two cores. The result does not
+    depend on the threads (each pixel adds its faces in one order, and
+    strips sum to the very integers of a whole table). The tables live in
+    arrays kept from frame to frame (fresh memory each frame costs page
+    faults), so calls from several threads take turns.
 
     Examples
     --------
@@ -231,6 +234,7 @@ class Compositor:
             for face, shape in self.texture_shapes.items()
         }
         self._tables = {face: _Tables(shape, self.fixed_point) for face, shape in self.texture_shapes.items()}
+        self._plans: dict[tuple[str, ...], _Plan] = {}  # a frame's jobs by its faces
         self._lock = threading.Lock()
 
     def __call__(self, textures: Mapping[str, np.ndarray]) -> np.ndarray:
@@ -256,8 +260,11 @@ class Compositor:
             a real 3-channel image.
         """
         check_textures(self.matte, self.texture_shapes, textures)
-        frame = _Frame(self, textures, self.threads)
         with self._lock:  # one frame at a time in the tables
+            faces = tuple(textures)
+            if faces not in self._plans:
+                self._plans[faces] = _plan(self, faces, self.threads)
+            frame = _Frame(self, textures, self._plans[faces])
             frame.run()
         return frame.out.reshape(*self.matte.shape, 3)
 
@@ -291,7 +298,7 @@ class Compositor:
         faces = {}
         with self._lock:  # the tables are the compositor's
             for face, image in textures.items():
-                sums = _table(image, self._tables[face], self._passes[face])
+                sums = _table(image, self._tables[face])
                 reflections, *background = self._passes[face]
                 faces[face] = _padded(self._F.shape, np.float32)
                 faces[face][:] = 0
@@ -318,108 +325,191 @@ class _Sums(NamedTuple):
 
     table: np.ndarray  # (entries, 3): the summed-area table, uint32 fixed point or float64
     step: float  # of the table's sums (1 for float64)
-    texels: np.ndarray  # (Ht * Wt, 3): the texture itself, for boxes of one texel (empty if none)
+    texels: np.ndarray  # (Ht * Wt, 3): the texture itself (summable), for boxes of one texel and the table
 
 
-def _table(image: np.ndarray, tables: _Tables, passes: list[list[_Pass]]) -> _Sums:
-    """A texture's summed-area table, the step of its sums, and its texels if its passes read them."""
+def _prepare(image: np.ndarray, tables: _Tables) -> _Sums:
+    """A texture's summed-area table to fill (:func:`_fill`): fixed point where that keeps its precision,
+    else float64; the step of its sums, and its texels."""
     image = np.asarray(image)
-    reads = any(boxes.texel for boxes in itertools.chain(*passes))
-    texels = summable(image).reshape(-1, 3) if reads else np.zeros((0, 3), np.float32)
+    texels = summable(image).reshape(-1, 3)
     if tables.fixed_point and (tables.levels >= FIXED_POINT_LEVELS or image.dtype.kind in "ui"):
-        fixed = fixed_point_table(image, out=tables.array(np.uint32))
-        if fixed is not None and (tables.levels >= FIXED_POINT_LEVELS or fixed[1] == 1.0):
-            return _Sums(fixed[0].reshape(-1, 3), fixed[1], texels)
-    return _Sums(summed_area_table(image, out=tables.array(np.float64)).reshape(-1, 3), 1.0, texels)
+        step = fixed_point_step(image)
+        if step is not None and (tables.levels >= FIXED_POINT_LEVELS or step == 1.0):
+            return _Sums(tables.array(np.uint32).reshape(-1, 3), step, texels)
+    return _Sums(tables.array(np.float64).reshape(-1, 3), 1.0, texels)
+
+
+def _fill(sums: _Sums, tables: _Tables, start: int, stop: int) -> None:
+    """Rows ``start .. stop - 1`` of a texture's table: a strip of a fixed-point table, or the whole
+    float64 table for the strip from row 0 (``cv2.integral`` has no strips)."""
+    image = sums.texels.reshape(tables.shape[0] - 1, tables.shape[1] - 1, 3)
+    if sums.table.dtype == np.uint32:
+        fixed_point_rows(image, sums.step, start, stop, out=tables.array(np.uint32))
+    elif start == 0:
+        summed_area_table(image, out=tables.array(np.float64))
+
+
+def _table(image: np.ndarray, tables: _Tables) -> _Sums:
+    """A texture's summed-area table, filled at once, the step of its sums and its texels."""
+    sums = _prepare(image, tables)
+    _fill(sums, tables, 0, tables.shape[0])
+    return sums
+
+
+def _strips(rows: int, count: int) -> list[tuple[int, int]]:
+    """``count`` strips of a table's ``rows`` (fewer if it has fewer) that cost alike to fill: a strip
+    also sums the texels above it, at :data:`ROW_ABOVE_COST` of a row's cost a row.
+
+    >>> _strips(513, 2), _strips(2, 3)
+    ([(0, 285), (285, 513)], [(0, 1), (1, 2)])
+    """
+    count = max(1, min(count, rows))
+    shrink = 1 - ROW_ABOVE_COST
+    edges = [round(rows * (1 - shrink**s) / (1 - shrink**count)) for s in range(count + 1)]
+    return list(zip(edges[:-1], edges[1:]))
+
+
+#: What summing a texture row into the row above a strip costs (the int32
+#: casts vectorize), against filling a table row: measured 0.2 at 512 x 512.
+ROW_ABOVE_COST = 0.2
+
+
+class _Plan(NamedTuple):
+    """A frame's jobs over one list of faces, built once (see :class:`_Frame`)."""
+
+    jobs: list[tuple[Callable, tuple]]  # a method of _Frame, and its arguments
+    waits: list[int]  # per job, how many jobs it waits for
+    then: list[list[int]]  # per job, the jobs that wait for it
+    threads: int  # the threads that take them
+
+
+def _plan(compositor: Compositor, faces: tuple[str, ...], threads: int) -> _Plan:
+    """The jobs of a frame over ``faces``: per face its step, its table's strips and its bands."""
+    bands = range(len(compositor._bands) - 1)
+    threads = min(threads, len(bands))  # a helper per band at most: a frame of one band is not worth waking one
+    plan = _Plan([], [], [], threads)
+
+    def job(method: Callable, args: tuple, after: list[int]) -> int:
+        plan.jobs.append((method, args))
+        plan.waits.append(len(after))
+        plan.then.append([])
+        for j in after:
+            plan.then[j].append(len(plan.jobs) - 1)
+        return len(plan.jobs) - 1
+
+    # The steps first: each reads a whole texture, and the strips of every table wait for one.
+    steps = [job(_Frame._prepare, (face,), []) for face in faces]
+    before: list[int] = []  # per band, its job of the face before
+    for i, face in enumerate(faces):
+        rows = compositor._tables[face].shape[0]
+        strips = [job(_Frame._fill, (face, *strip), [steps[i]]) for strip in _strips(rows, threads)]
+        before = [job(_Frame._gather, (i, face, band), strips + before[band : band + 1]) for band in bands]
+    return plan
 
 
 class _Frame:
-    """One call's jobs: each face's table, and that face's boxes band by band.
+    """One call's jobs (a :class:`_Plan`): the steps of the faces' tables, then face by face its table in
+    strips of rows and its boxes in bands of pixels.
 
-    The calling thread and the helpers take the jobs in turn. A face's
-    bands wait for its table, and a band takes its faces in their order, so
-    that every pixel sums in one order whatever the threads (the jobs of one
-    band are a whole face apart in the list, so this waits only for a thread
-    that stalls). Faces go one
-    after another, each over all bands, as the smaller working set of one
-    table at a time is twice as fast as all faces per band.
+    The calling thread and the helpers each take the first job of the list
+    whose jobs it waits for are done, and sleep only where none is: a face's
+    strips wait for its step, its bands for its strips, and a band for the
+    same band of the face before (a band takes its faces in their order, so
+    that every pixel sums in one order whatever the threads). So a thread
+    the system takes away holds up only what waits for its job, where taking
+    jobs in the list's order held up the other thread at the next job that
+    waited. Faces go one after another, each table filled by all threads
+    and then gathered by all of them band by band: one table at a time in
+    the caches measured twice as fast as all faces per band. The list and
+    what waits for what are built once per set of faces; a job costs a few
+    microseconds of Python, and a frame of no boxes half the CPU time it
+    took when each frame built its list.
     """
 
-    def __init__(self, compositor: Compositor, textures: Mapping[str, np.ndarray], threads: int):
+    def __init__(self, compositor: Compositor, textures: Mapping[str, np.ndarray], plan: _Plan):
         self.compositor = compositor
         self.textures = textures
-        self.threads = threads
+        self.plan = plan
         # F goes into each band with its first face (as a job, while the band
         # is in the cache, on any thread), or here if there is none.
         self.out = _padded(compositor._F.shape, np.float32)
         if not textures:
             self.out[:] = compositor._F
-        self.tables: dict[str, _Sums] = {}
-        self.ready = {face: threading.Event() for face in textures}
-        bands = range(len(compositor._bands) - 1)
-        self.added = [0] * len(bands)  # per band, how many faces are in it: they go in order
-        # Each face's bands right after its table, while the table is still in
-        # the cache; with helpers the next face's table comes first, so that
-        # one thread builds it while the others gather.
-        faces = list(textures)
-        ahead = 1 if threads > 1 else 0
-        self.jobs = [(self._table, (face,)) for face in faces[:ahead]]
-        for i, face in enumerate(faces):
-            self.jobs += [(self._table, (f,)) for f in faces[i + ahead : i + ahead + 1]]
-            self.jobs += [(self._gather, (i, face, band)) for band in bands]
-        self.taken = itertools.count()  # next() is atomic under the GIL
-        self.left = len(self.jobs)
-        self.finished = threading.Condition()
+        self.sums: dict[str, _Sums] = {}
+        self.waits = list(plan.waits)  # per job, how many of the jobs it waits for are not done
+        self.taken = [False] * len(plan.jobs)
+        self.first = 0  # every job before it is taken
+        self.done = self.running = self.asleep = 0
+        self.changed = threading.Condition(threading.Lock())  # a job done or failed
         self.failure: BaseException | None = None
 
     def run(self) -> None:
-        # A helper per band at most: a frame of one band is not worth waking one.
-        helpers = min(self.threads, len(self.added), len(self.jobs)) - 1
-        for _ in range(helpers):
-            _helpers(helpers).submit(self._work)
+        for _ in range(self.plan.threads - 1):
+            _helpers(self.plan.threads - 1).submit(self._work)
         self._work()
-        with self.finished:  # helpers that never started a job are not waited for
-            self.finished.wait_for(lambda: self.left == 0 or self.failure is not None)
+        with self.changed:  # a failed frame's other jobs end before it is given up
+            while self.running:
+                self._sleep()
         if self.failure is not None:
             raise self.failure
 
     def _work(self) -> None:
-        for k in iter(self.taken.__next__, None):
-            if k >= len(self.jobs) or self.failure is not None:
-                return
-            job, args = self.jobs[k]
-            try:
-                job(*args)
-            except BaseException as exc:  # the calling thread raises it
-                with self.finished:
-                    self.failure = exc
-                    self.finished.notify_all()
-                for event in self.ready.values():  # no thread waits for a table that will not come
-                    event.set()
-                return
-            with self.finished:
-                self.left -= 1
-                if self.left == 0:
-                    self.finished.notify_all()
+        jobs, then = self.plan.jobs, self.plan.then
+        with self.changed:
+            while self.failure is None and self.done < len(jobs):
+                k = self._ready()
+                if k is None:
+                    self._sleep()
+                    continue
+                self.taken[k] = True
+                self.running += 1
+                job, args = jobs[k]
+                self.changed.release()
+                try:
+                    job(self, *args)
+                    failed = None
+                except BaseException as exc:  # the calling thread raises it
+                    failed = exc
+                self.changed.acquire()
+                self.running -= 1
+                if failed is not None:
+                    self.failure = self.failure or failed
+                else:
+                    self.done += 1
+                    for j in then[k]:
+                        self.waits[j] -= 1
+                if self.asleep:
+                    self.changed.notify_all()
 
-    def _table(self, face: str) -> None:
-        self.tables[face] = _table(self.textures[face], self.compositor._tables[face], self.compositor._passes[face])
-        self.ready[face].set()
+    def _sleep(self) -> None:
+        """Wait for a job to end (the lock held)."""
+        self.asleep += 1
+        self.changed.wait()
+        self.asleep -= 1
+
+    def _ready(self) -> int | None:
+        """The first job not taken whose jobs it waits for are done, if any (the lock held)."""
+        taken, waits, count = self.taken, self.waits, len(self.taken)
+        while self.first < count and taken[self.first]:
+            self.first += 1
+        for k in range(self.first, count):
+            if not taken[k] and waits[k] == 0:
+                return k
+        return None
+
+    def _prepare(self, face: str) -> None:
+        self.sums[face] = _prepare(self.textures[face], self.compositor._tables[face])
+
+    def _fill(self, face: str, start: int, stop: int) -> None:
+        _fill(self.sums[face], self.compositor._tables[face], start, stop)
 
     def _gather(self, i: int, face: str, band: int) -> None:
-        self.ready[face].wait()
-        with self.finished:
-            self.finished.wait_for(lambda: self.added[band] == i or self.failure is not None)
-        if self.failure is not None:
-            return
         if i == 0:
             pixels = slice(*self.compositor._bands[band : band + 2])
             self.out[pixels] = self.compositor._F[pixels]
         for boxes in itertools.chain(*self.compositor._passes[face]):
-            _run(self.out, self.tables[face], boxes, boxes.starts[band], boxes.starts[band + 1])
-        with self.finished:
-            self.added[band] += 1
-            self.finished.notify_all()
+            _run(self.out, self.sums[face], boxes, boxes.starts[band], boxes.starts[band + 1])
 
 
 _POOL: tuple[ThreadPoolExecutor, int, int] | None = None  # the helpers, their number, their process

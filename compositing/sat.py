@@ -191,17 +191,33 @@ _INTEGRAL_DEPTHS = tuple(np.dtype(t) for t in (np.uint8, np.uint16, np.int16, np
 
 @njit(cache=True, nogil=True)
 def _fill_sat(image, out, scale, half):
-    # Prefix sums along each row plus the row above, as cv2.integral sums, of
-    # the texels image * scale + half cast to the table's dtype (for integer
-    # tables with half = 0.5, rounded): the cast is a store into the table.
-    # Row by row: first the texels in one flat loop that the compiler
-    # vectorizes, then the running sums, for three channels three at once
-    # (their additions overlap): 0.7 of the time channel after channel.
+    # The whole table.
+    _fill_rows(image, out, scale, half, 0, image.shape[0] + 1)
+
+
+@njit(cache=True, nogil=True)
+def _fill_rows(image, out, scale, half, start, stop):
+    # Table rows start .. stop - 1, of the texels image * scale + half cast
+    # to the table's dtype (for integer tables with half = 0.5, rounded): the
+    # cast is a store into the table. Row 0 is zero, and any other first row
+    # is summed from the texels above it, not from the rows before it, so that
+    # strips of rows fill at once on several threads; integer tables get the
+    # very sums of one call. Then row by row, prefix sums along the row plus
+    # the row above, as cv2.integral sums: first the texels in one flat loop
+    # that the compiler vectorizes, then the running sums, for three channels
+    # three at once (their additions overlap): 0.7 of the time channel after
+    # channel. Unsigned row indices, and the row above always the table's:
+    # with signed ones (numba checks them for negative values), or the row
+    # above chosen in the loop, the rows took 1.7 times as long.
     h, w, c = image.shape
     texels, table = image.reshape(h, w * c), out.reshape(h + 1, (w + 1) * c)
-    table[0, :] = 0
-    for i in range(h):
-        row, above, source = table[i + 1], table[i], texels[i]
+    if start == 0:
+        table[0, :] = 0
+    elif start < stop:
+        _row_above(texels, table[start], scale, half, start, c)
+    for k in range(max(stop - start - 1, 0)):
+        i = np.uint64(start) + np.uint64(k)
+        row, above, source = table[i + np.uint64(1)], table[i], texels[i]
         row[:c] = 0
         for m in range(w * c):
             row[c + m] = source[m] * scale + half
@@ -215,11 +231,34 @@ def _fill_sat(image, out, scale, half):
                 row[3 * j + 1] = above[3 * j + 1] + r1
                 row[3 * j + 2] = above[3 * j + 2] + r2
         else:
-            for k in range(c):
-                run = row[k]
-                for m in range(c + k, c * (w + 1), c):
+            for ch in range(c):
+                run = row[ch]
+                for m in range(c + ch, c * (w + 1), c):
                     run += row[m]
                     row[m] = above[m] + run
+
+
+@njit(cache=True, nogil=True)
+def _row_above(texels, row, scale, half, start, c):
+    # Table row ``start`` from the texels of rows 0 .. start - 1: each
+    # column's sum, then their running sums. Only for fixed-point tables,
+    # whose texels (at most ``levels``) are below 2**31 once there are two:
+    # cast to int32 they are what a uint32 store makes of them, and int32
+    # casts vectorize (five times as fast); the sums wrap as the table's do.
+    # A table of one texel has one such row, the texel, cast by a store.
+    n = texels.shape[1]
+    row[:c] = 0
+    if texels.shape[0] * n == c:
+        row[c:] = texels[0] * scale + half
+        return
+    columns = np.zeros(n, np.int32)
+    for i in range(start):
+        source = texels[i]
+        for m in range(n):
+            columns[m] += np.int32(source[m] * scale + half)
+    row[c:] = columns
+    for m in range(2 * c, n + c):
+        row[m] += row[m - c]
 
 
 def fixed_point_table(image: np.ndarray, *, out: np.ndarray | None = None) -> tuple[np.ndarray, float] | None:
@@ -229,7 +268,7 @@ def fixed_point_table(image: np.ndarray, *, out: np.ndarray | None = None) -> tu
     ``q = round(T / step)``, and the table sums the integers ``q`` exactly;
     ``step`` is the finest for which the whole table stays below ``2**32``
     (the largest texel becomes ``levels = (2**32 - 1) // (Ht Wt)``), or 1
-    for an integer texture that fits.
+    for an integer texture that fits (:func:`fixed_point_step`).
     A box sum of the texture is then ``step`` times the integer
     ``(S[r1, c1] - S[r0, c1]) - (S[r1, c0] - S[r0, c0])``, in which neither
     bracket can be negative, and a box mean is within ``step / 2`` of the
@@ -272,11 +311,46 @@ def fixed_point_table(image: np.ndarray, *, out: np.ndarray | None = None) -> tu
     (True, 16383)
     """
     image = np.asarray(image)
+    out = _fixed_point_out(image, out)
+    step = fixed_point_step(image)
+    if step is None:
+        return None
+    fixed_point_rows(image, step, 0, image.shape[0] + 1, out=out)
+    return out, step
+
+
+def _fixed_point_out(image: np.ndarray, out: np.ndarray | None) -> np.ndarray:
+    """``out``, checked to fit the image's fixed-point table, or a new array for it."""
     shape = _table_shape(image)
     if out is None:
-        out = np.empty(shape, np.uint32)
-    elif out.shape != shape or out.dtype != np.uint32 or not out.flags.c_contiguous:
+        return np.empty(shape, np.uint32)
+    if out.shape != shape or out.dtype != np.uint32 or not out.flags.c_contiguous:
         raise UsageError(f"a fixed-point table of this image needs out of shape {shape} and dtype uint32")
+    return out
+
+
+def fixed_point_step(image: np.ndarray) -> float | None:
+    """The step of a texture's fixed-point table (:func:`fixed_point_table`), or None where it has none.
+
+    Parameters
+    ----------
+    image : ndarray, shape (Ht, Wt, C) or (Ht, Wt)
+        Texture of any real numeric dtype.
+
+    Returns
+    -------
+    float or None
+        1 for an integer texture whose largest texel is at most ``levels =
+        (2**32 - 1) // (Ht Wt)``, else the largest texel over ``levels``
+        (1 for a texture of zeros); None for an empty texture, a negative or
+        non-finite texel, or ``2**32`` texels or more.
+
+    Examples
+    --------
+    >>> fixed_point_step(np.full((512, 512), 0.5)) * 16383, fixed_point_step(np.full((2, 2), -1.0))
+    (0.5, None)
+    """
+    image = np.asarray(image)
     if image.size == 0:
         return None
     top, least = float(image.max()), float(image.min())  # NaN fails both tests below
@@ -284,10 +358,49 @@ def fixed_point_table(image: np.ndarray, *, out: np.ndarray | None = None) -> tu
     if not (least >= 0 and np.isfinite(top)) or levels < 1:
         return None
     # Integers that fit stay integers; otherwise the largest texel becomes ``levels``.
-    step = 1.0 if top == 0 or (image.dtype.kind in "ui" and top <= levels) else top / levels
+    return 1.0 if top == 0 or (image.dtype.kind in "ui" and top <= levels) else top / levels
+
+
+def fixed_point_rows(image: np.ndarray, step: float, start: int, stop: int, *, out: np.ndarray) -> None:
+    """Fill rows ``start .. stop - 1`` of a texture's fixed-point table (:func:`fixed_point_table`).
+
+    Strips of rows that together cover the table's ``0 .. Ht`` give the
+    table of :func:`fixed_point_table`, bit for bit, in any order and on
+    any threads at once: a strip sums the texels above it itself (reading
+    them again, a fifth of the cost of summing them into the table).
+
+    Parameters
+    ----------
+    image : ndarray, shape (Ht, Wt, C) or (Ht, Wt)
+        Texture of any real numeric dtype.
+    step : float
+        Its :func:`fixed_point_step`.
+    start, stop : int
+        ``0 <= start <= stop <= Ht + 1``: the table's rows to fill.
+    out : ndarray, keyword-only
+        The C-contiguous ``uint32`` table, shape (Ht + 1, Wt + 1, C) or (Ht + 1, Wt + 1).
+
+    Raises
+    ------
+    UsageError
+        If ``out`` does not fit the image or the rows are not in the table.
+
+    Examples
+    --------
+    >>> T = np.random.default_rng(1).random((6, 5, 3))
+    >>> S, step = fixed_point_table(T)
+    >>> strips = np.empty_like(S)
+    >>> for start, stop in ((3, 7), (0, 3)):
+    ...     fixed_point_rows(T, step, start, stop, out=strips)
+    >>> bool(np.array_equal(strips, S))
+    True
+    """
+    image = np.asarray(image)
+    out = _fixed_point_out(image, out)
+    if not 0 <= start <= stop <= image.shape[0] + 1:
+        raise UsageError(f"rows {start} to {stop} are not in the table's {image.shape[0] + 1}")
     # Rounded to q <= levels, so that no sum passes 2**32 - 1.
-    _fill_sat(summable(image), out if image.ndim == 3 else out[..., None], 1.0 / step, 0.5)
-    return out, step
+    _fill_rows(summable(image), out if image.ndim == 3 else out[..., None], 1.0 / step, 0.5, start, stop)
 
 
 def box_mean(

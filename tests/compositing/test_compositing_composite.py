@@ -274,18 +274,50 @@ def test_a_job_that_fails_fails_the_frame_without_hanging_a_thread(monkeypatch) 
     shapes = {face: (8, 8) for face in FACES}
     textures = {face: random_texture(rng, (8, 8), np.float32) for face in FACES}
     compositor = Compositor(matte, shapes, threads=2)
-    real = module._table
+    real = module._prepare
 
     def broken(image, *args):
         if image is textures["left"]:
             raise MemoryError("no room for the table")
         return real(image, *args)
 
-    monkeypatch.setattr(module, "_table", broken)
+    monkeypatch.setattr(module, "_prepare", broken)
     with pytest.raises(MemoryError, match="no room"):
         compositor(textures)
-    monkeypatch.setattr(module, "_table", real)
+    monkeypatch.setattr(module, "_prepare", real)
     np.testing.assert_array_equal(compositor(textures), Compositor(matte, shapes, threads=1)(textures))
+
+
+def test_a_thread_held_up_holds_up_only_what_waits_for_its_job(monkeypatch) -> None:
+    # The first band of the first face waits until the last band of the last
+    # face is done: the other thread must take every other job meanwhile
+    # (taking jobs in the list's order, it would wait at the first band of
+    # the second face, which waits for the held one).
+    import threading
+
+    import compositing.composite as module
+
+    rng = np.random.default_rng(23)
+    matte = random_matte(rng, shape=(150, 3 * module.BAND_PIXELS // 150 + 1))
+    shapes = {face: (16, 16) for face in FACES}
+    textures = {face: random_texture(rng, (16, 16), np.float32) for face in FACES}
+    compositor = Compositor(matte, shapes, threads=2)
+    last_band = len(compositor._bands) - 2
+    done = threading.Event()
+    real = module._Frame._gather
+
+    def gather(frame, i, face, band):
+        if (i, band) == (0, 0):
+            assert done.wait(timeout=30), "the other thread stopped at a job that waited"
+        real(frame, i, face, band)
+        if (i, band) == (len(FACES) - 1, last_band):
+            done.set()
+
+    monkeypatch.setattr(module._Frame, "_gather", gather)
+    compositor._plans.clear()  # the plan holds the methods
+    got = compositor(textures)
+    monkeypatch.undo()
+    np.testing.assert_array_equal(got, Compositor(matte, shapes, threads=1)(textures))
 
 
 def test_fixed_point_tables_stay_within_half_a_step_of_float64_means() -> None:

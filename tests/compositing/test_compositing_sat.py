@@ -7,7 +7,15 @@ import math
 import numpy as np
 import pytest
 
-from compositing.sat import box_mean, fixed_point_table, fractional_box_mean, summed_area_table, texel_bounds
+from compositing.sat import (
+    box_mean,
+    fixed_point_rows,
+    fixed_point_step,
+    fixed_point_table,
+    fractional_box_mean,
+    summed_area_table,
+    texel_bounds,
+)
 from envmatte.errors import UsageError
 
 
@@ -111,6 +119,33 @@ def test_fixed_point_table_refuses_what_it_cannot_hold(bad) -> None:
     T = np.ones((4, 5, 3), np.float32)
     T[2, 3, 1] = bad
     assert fixed_point_table(T) is None
+
+
+@pytest.mark.parametrize("dtype", [np.float16, np.float32, np.uint8, np.uint16])
+@pytest.mark.parametrize("shape", [(1, 1, 3), (2, 1, 3), (7, 5, 3), (9, 4, 2), (6, 5), (64, 48, 3)])
+def test_strips_of_rows_fill_the_very_table(shape, dtype) -> None:
+    # Any cut of the table's rows into strips, filled in any order over a
+    # table of garbage, gives the whole table's integers bit for bit.
+    rng = np.random.default_rng(sum(shape) + 1)
+    top = {np.uint8: 255, np.uint16: 60000}.get(dtype, 3.5)
+    T = (rng.random(shape) * top).astype(dtype)
+    whole, step = fixed_point_table(T)
+    assert fixed_point_step(T) == step
+    rows = shape[0] + 1
+    for cuts in ([], [1], [rows - 1], sorted({rows // 3, rows // 2, rows - 1}), list(range(1, rows))):
+        edges = [0, *cuts, rows]
+        strips = rng.integers(0, 2**32, whole.shape, dtype=np.uint64).astype(np.uint32)
+        for start, stop in reversed(list(zip(edges[:-1], edges[1:]))):
+            fixed_point_rows(T, step, start, stop, out=strips)
+        np.testing.assert_array_equal(strips, whole)
+
+
+def test_strips_refuse_rows_outside_the_table_and_tables_that_do_not_fit() -> None:
+    T = np.ones((4, 5, 3), np.float32)
+    with pytest.raises(UsageError, match="rows 2 to 6"):
+        fixed_point_rows(T, 1.0, 2, 6, out=np.zeros((5, 6, 3), np.uint32))
+    with pytest.raises(UsageError, match="uint32"):
+        fixed_point_rows(T, 1.0, 0, 5, out=np.zeros((5, 6, 3), np.float64))
 
 
 def test_fractional_box_means_equal_supersampled_means() -> None:
