@@ -48,6 +48,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import importlib.util
+import os
 import statistics
 import subprocess
 import sys
@@ -57,9 +58,13 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from types import ModuleType
 
-import numba
-import numpy as np
-from numba import njit, prange
+# Before numba loads OpenMP: its threads otherwise spin some 10 ms of CPU
+# after each of the baseline's parallel loops, taken from the next variant.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import numba  # noqa: E402
+import numpy as np  # noqa: E402
+from numba import njit, prange  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 

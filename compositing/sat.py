@@ -353,8 +353,10 @@ def fixed_point_step(image: np.ndarray) -> float | None:
     image = np.asarray(image)
     if image.size == 0:
         return None
-    top, least = float(image.max()), float(image.min())  # NaN fails both tests below
     levels = (2**32 - 1) // (image.shape[0] * image.shape[1])  # the largest q a texel may have
+    if image.dtype.kind == "u" and np.iinfo(image.dtype).max <= levels:
+        return 1.0  # 8-bit textures up to 4096 x 4096: nothing to read
+    top, least = float(image.max()), float(image.min())  # NaN fails both tests below
     if not (least >= 0 and np.isfinite(top)) or levels < 1:
         return None
     # Integers that fit stay integers; otherwise the largest texel becomes ``levels``.
