@@ -266,13 +266,20 @@ def test_bad_thread_counts_are_refused(threads) -> None:
         Compositor(random_matte(np.random.default_rng(18)), {"back": (4, 4)}, threads=threads)
 
 
+def banded(seed: int, side: int) -> tuple[EnvironmentMatte, dict, dict]:
+    """A matte of more than three bands of compositing.composite.BAND_PIXELS, so that helpers take jobs,
+    its texture shapes and textures."""
+    from compositing.composite import BAND_PIXELS
+
+    rng = np.random.default_rng(seed)
+    matte = random_matte(rng, shape=(150, 3 * BAND_PIXELS // 150 + 1))
+    return matte, {f: (side, side) for f in FACES}, {f: random_texture(rng, (side, side), np.float32) for f in FACES}
+
+
 def test_a_job_that_fails_fails_the_frame_without_hanging_a_thread(monkeypatch) -> None:
     import compositing.composite as module
 
-    rng = np.random.default_rng(19)
-    matte = random_matte(rng, shape=(150, 3 * module.BAND_PIXELS // 150 + 1))
-    shapes = {face: (8, 8) for face in FACES}
-    textures = {face: random_texture(rng, (8, 8), np.float32) for face in FACES}
+    matte, shapes, textures = banded(19, 8)
     compositor = Compositor(matte, shapes, threads=2)
     real = module._prepare
 
@@ -297,10 +304,7 @@ def test_a_thread_held_up_holds_up_only_what_waits_for_its_job(monkeypatch) -> N
 
     import compositing.composite as module
 
-    rng = np.random.default_rng(23)
-    matte = random_matte(rng, shape=(150, 3 * module.BAND_PIXELS // 150 + 1))
-    shapes = {face: (16, 16) for face in FACES}
-    textures = {face: random_texture(rng, (16, 16), np.float32) for face in FACES}
+    matte, shapes, textures = banded(23, 16)
     compositor = Compositor(matte, shapes, threads=2)
     last_band = len(compositor._bands) - 2
     done = threading.Event()
