@@ -356,11 +356,32 @@ def fixed_point_step(image: np.ndarray) -> float | None:
     levels = (2**32 - 1) // (image.shape[0] * image.shape[1])  # the largest q a texel may have
     if image.dtype.kind == "u" and np.iinfo(image.dtype).max <= levels:
         return 1.0  # 8-bit textures up to 4096 x 4096: nothing to read
-    top, least = float(image.max()), float(image.min())  # NaN fails both tests below
-    if not (least >= 0 and np.isfinite(top)) or levels < 1:
+    top = _finite_non_negative_top(image)
+    if top is None:  # some texel may be negative, infinite or NaN: both ends, by value
+        top, least = float(image.max()), float(image.min())  # NaN fails both tests below
+        if not (least >= 0 and np.isfinite(top)):
+            return None
+    if levels < 1:
         return None
     # Integers that fit stay integers; otherwise the largest texel becomes ``levels``.
     return 1.0 if top == 0 or (image.dtype.kind in "ui" and top <= levels) else top / levels
+
+
+def _finite_non_negative_top(image: np.ndarray) -> float | None:
+    """The largest texel of a float32 or float64 texture in one pass, if every texel is finite and has
+    its sign bit clear; else (and for other dtypes) None.
+
+    As unsigned integers of their width, such floats order as their values,
+    and every negative, infinite or NaN one is above them all: one reduction
+    where the largest and least by value take two (half the time).
+    """
+    bits = {np.dtype(np.float32): np.uint32, np.dtype(np.float64): np.uint64}.get(image.dtype)
+    if bits is None:
+        return None
+    top = image.view(bits).max()
+    if top >= np.array(np.inf, image.dtype).view(bits):
+        return None
+    return float(np.array(top, bits).view(image.dtype))
 
 
 def fixed_point_rows(image: np.ndarray, step: float, start: int, stop: int, *, out: np.ndarray) -> None:

@@ -140,6 +140,19 @@ def test_strips_of_rows_fill_the_very_table(shape, dtype) -> None:
         np.testing.assert_array_equal(strips, whole)
 
 
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_fixed_point_step_is_the_largest_texel_over_the_levels_whatever_the_sign_bits(dtype) -> None:
+    T = np.random.default_rng(5).random((40, 30, 3)).astype(dtype)
+    levels = (2**32 - 1) // (40 * 30)
+    assert fixed_point_step(T) == float(T.max()) / levels
+    T[3, 4, 1] = -0.0  # the sign bit set, the value 0: still a texture fixed point holds
+    assert fixed_point_step(T) == float(T.max()) / levels
+    assert fixed_point_step(T[:, ::-2]) == float(T[:, ::-2].max()) / ((2**32 - 1) // (40 * 15))  # a view
+    for bad in (-1e-30, -np.nan, np.nan, np.inf):
+        T[7, 8, 2] = bad
+        assert fixed_point_step(T) is None
+
+
 def test_strips_refuse_rows_outside_the_table_and_tables_that_do_not_fit() -> None:
     T = np.ones((4, 5, 3), np.float32)
     with pytest.raises(UsageError, match="rows 2 to 6"):
