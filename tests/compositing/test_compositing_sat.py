@@ -153,6 +153,20 @@ def test_fixed_point_step_is_the_largest_texel_over_the_levels_whatever_the_sign
         assert fixed_point_step(T) is None
 
 
+@pytest.mark.parametrize("shape", [(5, 1, 3), (3, 2), (4, 3, 3)])
+def test_strips_of_a_table_summing_past_2_to_the_31_wrap_as_the_table_does(shape) -> None:
+    # Every texel the largest: a column's texels above a strip sum past the
+    # int32 range that the strips' casts use.
+    T = np.full(shape, 2.5, np.float32)
+    whole, step = fixed_point_table(T)
+    assert whole.max() > 2**31
+    for cut in range(1, shape[0] + 1):
+        strips = np.zeros_like(whole)
+        fixed_point_rows(T, step, cut, shape[0] + 1, out=strips)
+        fixed_point_rows(T, step, 0, cut, out=strips)
+        np.testing.assert_array_equal(strips, whole)
+
+
 def test_strips_refuse_rows_outside_the_table_and_tables_that_do_not_fit() -> None:
     T = np.ones((4, 5, 3), np.float32)
     with pytest.raises(UsageError, match="rows 2 to 6"):
