@@ -238,7 +238,8 @@ def _compare(args, n, threads, matte, shapes, pool, rounds, block, then: ModuleT
         for name, (fps, cpu) in rates.items():
             past = rates.get(name.replace("now", "then", 1)) if name.startswith("now") else None
             ratio = f"{fps / past[0]:5.2f} x then" if past else " " * 11
-            print(f"  {name:<44}{fps:8.1f}/s  {ratio}  {cpu:6.1f} ms CPU a frame")
+            cpu_ratio = f"  ({cpu / past[1]:4.2f} x then)" if past else ""
+            print(f"  {name:<44}{fps:8.1f}/s  {ratio}  {cpu:6.1f} ms CPU a frame{cpu_ratio}")
         target = TARGETS.get(load)
         if target is not None and n == TARGET_RESOLUTION:
             best = max(rates[name][0] for name in cases if name.startswith("now"))
