@@ -266,26 +266,62 @@ def test_bad_thread_counts_are_refused(threads) -> None:
         Compositor(random_matte(np.random.default_rng(18)), {"back": (4, 4)}, threads=threads)
 
 
+def banded(seed: int, side: int) -> tuple[EnvironmentMatte, dict, dict]:
+    """A matte of more than three bands of compositing.composite.BAND_PIXELS, so that helpers take jobs,
+    its texture shapes and textures."""
+    from compositing.composite import BAND_PIXELS
+
+    rng = np.random.default_rng(seed)
+    matte = random_matte(rng, shape=(150, 3 * BAND_PIXELS // 150 + 1))
+    return matte, {f: (side, side) for f in FACES}, {f: random_texture(rng, (side, side), np.float32) for f in FACES}
+
+
 def test_a_job_that_fails_fails_the_frame_without_hanging_a_thread(monkeypatch) -> None:
     import compositing.composite as module
 
-    rng = np.random.default_rng(19)
-    matte = random_matte(rng, shape=(150, 3 * module.BAND_PIXELS // 150 + 1))
-    shapes = {face: (8, 8) for face in FACES}
-    textures = {face: random_texture(rng, (8, 8), np.float32) for face in FACES}
+    matte, shapes, textures = banded(19, 8)
     compositor = Compositor(matte, shapes, threads=2)
-    real = module._table
+    real = module._prepare
 
     def broken(image, *args):
         if image is textures["left"]:
             raise MemoryError("no room for the table")
         return real(image, *args)
 
-    monkeypatch.setattr(module, "_table", broken)
+    monkeypatch.setattr(module, "_prepare", broken)
     with pytest.raises(MemoryError, match="no room"):
         compositor(textures)
-    monkeypatch.setattr(module, "_table", real)
+    monkeypatch.setattr(module, "_prepare", real)
     np.testing.assert_array_equal(compositor(textures), Compositor(matte, shapes, threads=1)(textures))
+
+
+def test_a_thread_held_up_holds_up_only_what_waits_for_its_job(monkeypatch) -> None:
+    # The first band of the first face waits until the last band of the last
+    # face is done: the other thread must take every other job meanwhile
+    # (taking jobs in the list's order, it would wait at the first band of
+    # the second face, which waits for the held one).
+    import threading
+
+    import compositing.composite as module
+
+    matte, shapes, textures = banded(23, 16)
+    compositor = Compositor(matte, shapes, threads=2)
+    last_band = len(compositor._bands) - 2
+    done = threading.Event()
+    real = module._Frame._gather
+
+    def gather(frame, i, face, band):
+        if (i, band) == (0, 0):
+            assert done.wait(timeout=30), "the other thread stopped at a job that waited"
+        real(frame, i, face, band)
+        if (i, band) == (len(FACES) - 1, last_band):
+            done.set()
+
+    monkeypatch.setattr(module._Frame, "_gather", gather)
+    compositor._plans.clear()  # the plan holds the methods
+    got = compositor(textures)
+    monkeypatch.undo()
+    np.testing.assert_array_equal(got, Compositor(matte, shapes, threads=1)(textures))
 
 
 def test_fixed_point_tables_stay_within_half_a_step_of_float64_means() -> None:
