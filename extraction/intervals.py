@@ -267,13 +267,28 @@ def _keep(blo, bhi, be, lo, hi, e):
 
 @njit(cache=True, nogil=True)
 def _search(d, R, prefix, table, coarse, offsets, beam, lo_out, hi_out, e_out):
-    """The multiresolution search of every pixel; see :func:`search`."""
+    """The multiresolution search of every pixel; see :func:`search`.
+
+    Each end's ``G`` is computed once per pixel: the beam's centres and
+    the levels come back to the same ends (a quarter of those tried are
+    new).
+    """
     npix, k = d.shape
     n = prefix.shape[0] - 1
     nc = coarse.shape[0]
     levels, nshift = offsets.shape
+    # The coarse candidates' widths and table entries, contiguous: the same for every pixel.
+    width = np.ones((nc, nc))
+    cq = np.zeros((nc, nc, 3))
+    for a in range(nc):
+        for b in range(a + 1, nc):
+            width[a, b] = coarse[b] - coarse[a]
+            cq[a, b] = table[coarse[a], coarse[b]]
+    e_coarse = np.empty(nc)
     w = np.empty(k)
     g_coarse = np.empty(nc)
+    g_end = np.empty(n + 1)
+    g_pixel = np.full(n + 1, -1, np.int64)  # the pixel whose G is in g_end
     xlo = np.empty(nshift, np.int64)
     xhi = np.empty(nshift, np.int64)
     glo = np.empty(nshift)
@@ -293,13 +308,14 @@ def _search(d, R, prefix, table, coarse, offsets, beam, lo_out, hi_out, e_out):
         blo[:] = -1
         bhi[:] = -1
         for a in range(nc):
-            g_coarse[a] = _end_sum(w, prefix, coarse[a])
+            g_coarse[a] = g_end[coarse[a]] = _end_sum(w, prefix, coarse[a])
+            g_pixel[coarse[a]] = p
         for a in range(nc):
             for b in range(a + 1, nc):
-                lo, hi = coarse[a], coarse[b]
-                q = table[lo, hi]
-                e = dd - 2.0 * (g_coarse[b] - g_coarse[a]) / (hi - lo) + r0 * q[0] + r1 * q[1] + r2 * q[2]
-                _keep(blo, bhi, be, lo, hi, e)
+                q = cq[a, b]
+                e_coarse[b] = dd - 2.0 * (g_coarse[b] - g_coarse[a]) / width[a, b] + r0 * q[0] + r1 * q[1] + r2 * q[2]
+            for b in range(a + 1, nc):
+                _keep(blo, bhi, be, coarse[a], coarse[b], e_coarse[b])
         for level in range(levels):
             clo[:] = blo
             chi[:] = bhi
@@ -312,13 +328,18 @@ def _search(d, R, prefix, table, coarse, offsets, beam, lo_out, hi_out, e_out):
             bhi[:] = -1
             for c in range(centres):
                 for s in range(nshift):
-                    xlo[s] = min(max(clo[c] + offsets[level, s], 0), n)
-                    xhi[s] = min(max(chi[c] + offsets[level, s], 0), n)
-                    glo[s] = _end_sum(w, prefix, xlo[s])
-                    ghi[s] = _end_sum(w, prefix, xhi[s])
+                    xlo[s] = x = min(max(clo[c] + offsets[level, s], 0), n)
+                    if g_pixel[x] != p:
+                        g_end[x], g_pixel[x] = _end_sum(w, prefix, x), p
+                    glo[s] = g_end[x]
+                    xhi[s] = x = min(max(chi[c] + offsets[level, s], 0), n)
+                    if g_pixel[x] != p:
+                        g_end[x], g_pixel[x] = _end_sum(w, prefix, x), p
+                    ghi[s] = g_end[x]
                 for a in range(nshift):
+                    lo = xlo[a]
                     for b in range(nshift):
-                        lo, hi = xlo[a], xhi[b]
+                        hi = xhi[b]
                         if lo < hi:
                             q = table[lo, hi]
                             e = dd - 2.0 * (ghi[b] - glo[a]) / (hi - lo) + r0 * q[0] + r1 * q[1] + r2 * q[2]
