@@ -28,8 +28,8 @@ Search
 First an exhaustive search over every interval whose ends lie on a coarse
 grid, then levels that halve the grid step and try each end within two steps
 of its best value so far (the previous step either side), down to one pixel.
-A small beam (the :data:`BEAM` best distinct intervals) is carried from level
-to level, since with noise the coarse best is not always in the basin of the
+A small beam (the two best distinct intervals) is carried from level to
+level, since with noise the coarse best is not always in the basin of the
 global one.
 
 The coarse cells are power-of-two blocks of texels, the blocks on which the
@@ -67,8 +67,6 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-#: Distinct candidate intervals carried from one level to the next.
-BEAM = 2
 #: Each end tries this many steps either side of its best value so far.
 WINDOW = 2
 #: :func:`face_table` keeps this many tables per process: a face's two axes
@@ -250,28 +248,14 @@ def _end_sum(w: np.ndarray, prefix: np.ndarray, x: int) -> float:
 
 
 @njit(cache=True, nogil=True)
-def _keep(blo, bhi, be, lo, hi, e):
-    """Insert ``[lo, hi)`` of energy ``e`` into the sorted beam, if distinct and good enough."""
-    size = be.shape[0]
-    if e >= be[size - 1]:
-        return
-    for k in range(size):
-        if blo[k] == lo and bhi[k] == hi:
-            return
-    k = size - 1
-    while k > 0 and be[k - 1] > e:
-        blo[k], bhi[k], be[k] = blo[k - 1], bhi[k - 1], be[k - 1]
-        k -= 1
-    blo[k], bhi[k], be[k] = lo, hi, e
-
-
-@njit(cache=True, nogil=True)
-def _search(d, R, prefix, table, coarse, offsets, beam, lo_out, hi_out, e_out):
+def _search(d, R, prefix, table, coarse, offsets, lo_out, hi_out, e_out):
     """The multiresolution search of every pixel; see :func:`search`.
 
-    Each end's ``G`` is computed once per pixel: the beam's centres and
-    the levels come back to the same ends (a quarter of those tried are
-    new).
+    The beam is two scalar slots, ``(e0, lo0, hi0)`` the best; a candidate
+    enters where it beats the second and is neither, and ties keep the
+    one found first. Each end's ``G`` is computed once per pixel: the
+    beam's centres and the levels come back to the same ends (a quarter of
+    those tried are new).
     """
     npix, k = d.shape
     n = prefix.shape[0] - 1
@@ -279,11 +263,12 @@ def _search(d, R, prefix, table, coarse, offsets, beam, lo_out, hi_out, e_out):
     levels, nshift = offsets.shape
     # The coarse candidates' widths and table entries, contiguous: the same for every pixel.
     width = np.ones((nc, nc))
-    cq = np.zeros((nc, nc, 3))
+    cq = np.zeros((3, nc, nc))
     for a in range(nc):
         for b in range(a + 1, nc):
             width[a, b] = coarse[b] - coarse[a]
-            cq[a, b] = table[coarse[a], coarse[b]]
+            for c in range(3):
+                cq[c, a, b] = table[coarse[a], coarse[b], c]
     e_coarse = np.empty(nc)
     w = np.empty(k)
     g_coarse = np.empty(nc)
@@ -293,46 +278,43 @@ def _search(d, R, prefix, table, coarse, offsets, beam, lo_out, hi_out, e_out):
     xhi = np.empty(nshift, np.int64)
     glo = np.empty(nshift)
     ghi = np.empty(nshift)
-    blo = np.empty(beam, np.int64)
-    bhi = np.empty(beam, np.int64)
-    be = np.empty(beam)
-    clo = np.empty(beam, np.int64)
-    chi = np.empty(beam, np.int64)
     for p in range(npix):
         dd = 0.0
         for i in range(k):
             w[i] = R[p, i % 3] * d[p, i]
             dd += d[p, i] * d[p, i]
         r0, r1, r2 = R[p, 0] ** 2, R[p, 1] ** 2, R[p, 2] ** 2
-        be[:] = np.inf
-        blo[:] = -1
-        bhi[:] = -1
         for a in range(nc):
             g_coarse[a] = g_end[coarse[a]] = _end_sum(w, prefix, coarse[a])
             g_pixel[coarse[a]] = p
+        e0, e1, lo0, hi0, lo1, hi1 = np.inf, np.inf, -1, -1, -1, -1
         for a in range(nc):
             for b in range(a + 1, nc):
-                q = cq[a, b]
-                e_coarse[b] = dd - 2.0 * (g_coarse[b] - g_coarse[a]) / width[a, b] + r0 * q[0] + r1 * q[1] + r2 * q[2]
-            for b in range(a + 1, nc):
-                _keep(blo, bhi, be, coarse[a], coarse[b], e_coarse[b])
+                e_coarse[b] = (
+                    dd - 2.0 * (g_coarse[b] - g_coarse[a]) / width[a, b]
+                    + r0 * cq[0, a, b] + r1 * cq[1, a, b] + r2 * cq[2, a, b]
+                )
+            for b in range(a + 1, nc):  # the coarse candidates are distinct
+                e = e_coarse[b]
+                if e < e1:
+                    if e < e0:
+                        e1, lo1, hi1 = e0, lo0, hi0
+                        e0, lo0, hi0 = e, coarse[a], coarse[b]
+                    else:
+                        e1, lo1, hi1 = e, coarse[a], coarse[b]
         for level in range(levels):
-            clo[:] = blo
-            chi[:] = bhi
-            centres = 0
-            for c in range(beam):
-                if clo[c] >= 0:
-                    centres += 1
-            be[:] = np.inf
-            blo[:] = -1
-            bhi[:] = -1
-            for c in range(centres):
+            centres = (lo0, hi0, lo1, hi1)
+            e0, e1, lo0, hi0, lo1, hi1 = np.inf, np.inf, -1, -1, -1, -1
+            for c in range(2):
+                clo, chi = centres[2 * c], centres[2 * c + 1]
+                if clo < 0:
+                    break
                 for s in range(nshift):
-                    xlo[s] = x = min(max(clo[c] + offsets[level, s], 0), n)
+                    xlo[s] = x = min(max(clo + offsets[level, s], 0), n)
                     if g_pixel[x] != p:
                         g_end[x], g_pixel[x] = _end_sum(w, prefix, x), p
                     glo[s] = g_end[x]
-                    xhi[s] = x = min(max(chi[c] + offsets[level, s], 0), n)
+                    xhi[s] = x = min(max(chi + offsets[level, s], 0), n)
                     if g_pixel[x] != p:
                         g_end[x], g_pixel[x] = _end_sum(w, prefix, x), p
                     ghi[s] = g_end[x]
@@ -340,11 +322,17 @@ def _search(d, R, prefix, table, coarse, offsets, beam, lo_out, hi_out, e_out):
                     lo = xlo[a]
                     for b in range(nshift):
                         hi = xhi[b]
-                        if lo < hi:
-                            q = table[lo, hi]
-                            e = dd - 2.0 * (ghi[b] - glo[a]) / (hi - lo) + r0 * q[0] + r1 * q[1] + r2 * q[2]
-                            _keep(blo, bhi, be, lo, hi, e)
-        lo, hi = blo[0], bhi[0]
+                        if lo >= hi:
+                            continue
+                        q = table[lo, hi]
+                        e = dd - 2.0 * (ghi[b] - glo[a]) / (hi - lo) + r0 * q[0] + r1 * q[1] + r2 * q[2]
+                        if e < e1 and not (lo == lo0 and hi == hi0) and not (lo == lo1 and hi == hi1):
+                            if e < e0:
+                                e1, lo1, hi1 = e0, lo0, hi0
+                                e0, lo0, hi0 = e, lo, hi
+                            else:
+                                e1, lo1, hi1 = e, lo, hi
+        lo, hi = lo0, hi0
         # The expanded form cancels large terms; report the error summed directly.
         inv = 1.0 / (hi - lo)
         e = 0.0
@@ -385,7 +373,7 @@ def search(
     error = np.empty(npix)
     flat = np.ascontiguousarray(d, dtype=np.float64).reshape(npix, J * 3)
     R = np.ascontiguousarray(R, dtype=np.float64)
-    _search(flat, R, prefix, table, grid.coarse, grid.offsets, BEAM, lo, hi, error)
+    _search(flat, R, prefix, table, grid.coarse, grid.offsets, lo, hi, error)
     return lo, hi, error
 
 
