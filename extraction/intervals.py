@@ -247,6 +247,16 @@ def _end_sum(w: np.ndarray, prefix: np.ndarray, x: int) -> float:
     return g
 
 
+@njit(cache=True, nogil=True, fastmath=True)
+def _end_sums(w: np.ndarray, prefix: np.ndarray, x: int, y: int) -> tuple[float, float]:
+    """``G[x]`` and ``G[y]`` in one loop: two independent sums, each running while the other waits on an addition."""
+    g = h = 0.0
+    for i in range(w.shape[0]):
+        g += w[i] * prefix[x, i]
+        h += w[i] * prefix[y, i]
+    return g, h
+
+
 @njit(cache=True, nogil=True)
 def _search(d, R, prefix, table, coarse, offsets, lo_out, hi_out, e_out):
     """The multiresolution search of every pixel; see :func:`search`.
@@ -284,9 +294,12 @@ def _search(d, R, prefix, table, coarse, offsets, lo_out, hi_out, e_out):
             w[i] = R[p, i % 3] * d[p, i]
             dd += d[p, i] * d[p, i]
         r0, r1, r2 = R[p, 0] ** 2, R[p, 1] ** 2, R[p, 2] ** 2
+        for a in range(0, nc - 1, 2):
+            g_coarse[a], g_coarse[a + 1] = _end_sums(w, prefix, coarse[a], coarse[a + 1])
+        if nc % 2:
+            g_coarse[nc - 1] = _end_sum(w, prefix, coarse[nc - 1])
         for a in range(nc):
-            g_coarse[a] = g_end[coarse[a]] = _end_sum(w, prefix, coarse[a])
-            g_pixel[coarse[a]] = p
+            g_end[coarse[a]], g_pixel[coarse[a]] = g_coarse[a], p
         e0, e1, lo0, hi0, lo1, hi1 = np.inf, np.inf, -1, -1, -1, -1
         for a in range(nc):
             for b in range(a + 1, nc):
@@ -311,13 +324,17 @@ def _search(d, R, prefix, table, coarse, offsets, lo_out, hi_out, e_out):
                     break
                 for s in range(nshift):
                     xlo[s] = x = min(max(clo + offsets[level, s], 0), n)
-                    if g_pixel[x] != p:
-                        g_end[x], g_pixel[x] = _end_sum(w, prefix, x), p
+                    xhi[s] = y = min(max(chi + offsets[level, s], 0), n)
+                    if g_pixel[x] != p and g_pixel[y] != p and x != y:
+                        g_end[x], g_end[y] = _end_sums(w, prefix, x, y)
+                        g_pixel[x] = g_pixel[y] = p
+                    else:
+                        if g_pixel[x] != p:
+                            g_end[x], g_pixel[x] = _end_sum(w, prefix, x), p
+                        if g_pixel[y] != p:
+                            g_end[y], g_pixel[y] = _end_sum(w, prefix, y), p
                     glo[s] = g_end[x]
-                    xhi[s] = x = min(max(chi + offsets[level, s], 0), n)
-                    if g_pixel[x] != p:
-                        g_end[x], g_pixel[x] = _end_sum(w, prefix, x), p
-                    ghi[s] = g_end[x]
+                    ghi[s] = g_end[y]
                 for a in range(nshift):
                     lo = xlo[a]
                     for b in range(nshift):
