@@ -446,7 +446,73 @@ def interval_error(d: np.ndarray, R: np.ndarray, prefix: np.ndarray, lo: np.ndar
     (P,) float64
     """
     means = interval_means(prefix, lo, hi)
-    return np.sum((d - R[:, None, :] * means.reshape(d.shape)) ** 2, axis=(1, 2))
+    out = np.empty(len(d))
+    _residual_squares(np.ascontiguousarray(d, np.float64), np.ascontiguousarray(R, np.float64), means, out)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _residual_squares(d, R, means, out):
+    """``np.sum((d - R[:, None, :] * means.reshape(d.shape)) ** 2, axis=(1, 2))`` into ``out``, numpy's to the bit
+    (its operations, then its pairwise sum of each pixel's squares), without its temporaries."""
+    npix, J, channels = d.shape
+    squares = np.empty(J * channels)
+    for p in range(npix):
+        for j in range(J):
+            for c in range(channels):
+                r = d[p, j, c] - R[p, c] * means[p, j * channels + c]
+                squares[j * channels + c] = r * r
+        out[p] = _pairwise(squares)
+
+
+@njit(cache=True, nogil=True)
+def _pairwise(a):
+    """numpy's pairwise sum of ``a`` ``(n,)``, in its order: halves (of multiples of 8) down to 128 values.
+
+    Without recursion (a cached recursive function crashes numba on loading); a stack of ranges, each
+    split in two, then their sums joined.
+    """
+    if len(a) <= 128:
+        return _block_sum(a, 0, len(a))
+    ranges = np.empty((128, 3), np.int64)  # start, length, 1 once split
+    sums = np.empty(64)
+    top, done = 0, 0
+    ranges[0] = 0, len(a), 0
+    while top >= 0:
+        start, n, split = ranges[top]
+        top -= 1
+        if n <= 128:
+            sums[done] = _block_sum(a, start, n)
+            done += 1
+        elif split:
+            done -= 1
+            sums[done - 1] += sums[done]
+        else:
+            half = n // 2 - (n // 2) % 8
+            ranges[top + 1] = start, n, 1
+            ranges[top + 2] = start + half, n - half, 0
+            ranges[top + 3] = start, half, 0
+            top += 3
+    return sums[0]
+
+
+@njit(cache=True, nogil=True)
+def _block_sum(a, start, n):
+    """numpy's sum of at most 128 values ``a[start:start + n]``: eight partial sums from 8 values up."""
+    if n < 8:
+        total = 0.0
+        for i in range(start, start + n):
+            total += a[i]
+        return total
+    r0, r1, r2, r3, r4, r5, r6, r7 = a[start : start + 8]
+    blocks = n - n % 8
+    for i in range(start + 8, start + blocks, 8):
+        r0, r1, r2, r3 = r0 + a[i], r1 + a[i + 1], r2 + a[i + 2], r3 + a[i + 3]
+        r4, r5, r6, r7 = r4 + a[i + 4], r5 + a[i + 5], r6 + a[i + 6], r7 + a[i + 7]
+    total = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    for i in range(start + blocks, start + n):
+        total += a[i]
+    return total
 
 
 @njit(cache=True, nogil=True)

@@ -177,7 +177,15 @@ from numba import njit
 from extraction import gaussian
 from extraction.coverage import CLIPPED_MOST, CLIPPED_SHARE, censored_level
 from extraction.coefficients import backdrop_reflectance, color_ratio, foreground
-from extraction.intervals import AxisGrid, face_table, interval_error, interval_means, refine_fraction, search
+from extraction.intervals import (
+    AxisGrid,
+    _pairwise,
+    face_table,
+    interval_error,
+    interval_means,
+    refine_fraction,
+    search,
+)
 
 #: Errors (mean squared, per photograph) closer than this count as a tie.
 TIE = 1e-9
@@ -742,56 +750,6 @@ def _squares(d):
                 squares[j * d.shape[2] + c] = d[p, j, c] * d[p, j, c]
         out[p] = _pairwise(squares)
     return out
-
-
-@njit(cache=True, nogil=True)
-def _pairwise(a):
-    """numpy's pairwise sum of ``a`` ``(n,)``, in its order: halves (of multiples of 8) down to 128 values.
-
-    Without recursion (a cached recursive function crashes numba on loading); a stack of ranges, each
-    split in two, then their sums joined.
-    """
-    if len(a) <= 128:
-        return _block_sum(a, 0, len(a))
-    ranges = np.empty((128, 3), np.int64)  # start, length, 1 once split
-    sums = np.empty(64)
-    top, done = 0, 0
-    ranges[0] = 0, len(a), 0
-    while top >= 0:
-        start, n, split = ranges[top]
-        top -= 1
-        if n <= 128:
-            sums[done] = _block_sum(a, start, n)
-            done += 1
-        elif split:
-            done -= 1
-            sums[done - 1] += sums[done]
-        else:
-            half = n // 2 - (n // 2) % 8
-            ranges[top + 1] = start, n, 1
-            ranges[top + 2] = start + half, n - half, 0
-            ranges[top + 3] = start, half, 0
-            top += 3
-    return sums[0]
-
-
-@njit(cache=True, nogil=True)
-def _block_sum(a, start, n):
-    """numpy's sum of at most 128 values ``a[start:start + n]``: eight partial sums from 8 values up."""
-    if n < 8:
-        total = 0.0
-        for i in range(start, start + n):
-            total += a[i]
-        return total
-    r0, r1, r2, r3, r4, r5, r6, r7 = a[start : start + 8]
-    blocks = n - n % 8
-    for i in range(start + 8, start + blocks, 8):
-        r0, r1, r2, r3 = r0 + a[i], r1 + a[i + 1], r2 + a[i + 2], r3 + a[i + 3]
-        r4, r5, r6, r7 = r4 + a[i + 4], r5 + a[i + 5], r6 + a[i + 6], r7 + a[i + 7]
-    total = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    for i in range(start + blocks, start + n):
-        total += a[i]
-    return total
 
 
 def _plain_level(setup: FaceSetup, tile: PixelTile, alpha: np.ndarray) -> np.ndarray:

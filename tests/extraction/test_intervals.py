@@ -149,3 +149,19 @@ def test_with_noise_the_beam_almost_always_reaches_the_global_optimum():
     ])
     missed = np.sum(error > best + 1e-9)
     assert missed <= 4  # a greedy search without the beam misses about twenty
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_the_compiled_interval_error_is_numpys_sum_to_the_bit(dtype):
+    rng = np.random.default_rng(7)
+    prefix, _, _ = _setup(64, 64)
+    lo = rng.uniform(0, 40, 300)
+    hi = lo + rng.uniform(0, 20, 300)
+    hi[:10] = lo[:10]  # empty: nothing explained
+    d = rng.normal(0, 0.5, (300, prefix.shape[1] // 3, 3)).astype(dtype)
+    R = rng.uniform(-0.2, 1.0, (300, 3)).astype(dtype)
+    means = intervals.interval_means(prefix, lo, hi).reshape(d.shape)
+    expected = np.sum((d - R[:, None, :] * means) ** 2, axis=(1, 2))
+    got = intervals.interval_error(d, R, prefix, lo, hi)
+    assert np.array_equal(got, expected)
+    assert np.array_equal(got[:10], np.sum(d[:10].astype(np.float64) ** 2, axis=(1, 2)))
