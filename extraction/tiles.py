@@ -626,7 +626,8 @@ def _search(
         box = np.zeros((len(rows), 4), np.int64)
         look = np.flatnonzero(~none)
         for k, (axis, table, d) in enumerate(zip(setup.axes, tables, offsets)):
-            e_axis = _squares(d)
+            e_axis = np.empty(len(rows))
+            e_axis[none] = _squares(d[none])  # no rectangle: all of d is left
             lo, hi, e_look = search(d[look], r_t[look], axis.prefix, table, axis.grid)
             box[look, 2 * k], box[look, 2 * k + 1], e_axis[look] = lo, hi, e_look
             e += e_axis
