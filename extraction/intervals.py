@@ -462,11 +462,11 @@ def _residual_squares(d, R, means, out):
             for c in range(channels):
                 r = d[p, j, c] - R[p, c] * means[p, j * channels + c]
                 squares[j * channels + c] = r * r
-        out[p] = _pairwise(squares)
+        out[p] = pairwise_sum(squares)
 
 
 @njit(cache=True, nogil=True)
-def _pairwise(a):
+def pairwise_sum(a):
     """numpy's pairwise sum of ``a`` ``(n,)``, in its order: halves (of multiples of 8) down to 128 values.
 
     Without recursion (a cached recursive function crashes numba on loading); a stack of ranges, each

@@ -179,10 +179,10 @@ from extraction.coverage import CLIPPED_MOST, CLIPPED_SHARE, censored_level
 from extraction.coefficients import backdrop_reflectance, color_ratio, foreground
 from extraction.intervals import (
     AxisGrid,
-    _pairwise,
     face_table,
     interval_error,
     interval_means,
+    pairwise_sum,
     refine_fraction,
     search,
 )
@@ -786,7 +786,7 @@ def _residual_sums(y, m, F, R, error, sums):
             for c in range(channels):
                 e = y[p, j, c] - np.float64(F[p, c]) - R[p, c] * m[p, j, c]
                 squares[j * channels + c] = e * e
-        error[p] = _pairwise(squares)
+        error[p] = pairwise_sum(squares)
         for c in range(channels):
             for j in range(k):
                 v, above = y[p, j, c], m[p, j, c] - m[p, 1, c]
@@ -806,7 +806,7 @@ def _squares(d):
         for j in range(d.shape[1]):
             for c in range(d.shape[2]):
                 squares[j * d.shape[2] + c] = d[p, j, c] * d[p, j, c]
-        out[p] = _pairwise(squares)
+        out[p] = pairwise_sum(squares)
     return out
 
 

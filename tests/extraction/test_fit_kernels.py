@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from extraction.coverage import CLIPPED_SHARE
-from extraction.intervals import prefix_sums
-from extraction.tiles import _clip_levels, _line, _pairwise, _photo_means, _residual_sums, _squares, _uniform
+from extraction.intervals import pairwise_sum, prefix_sums
+from extraction.tiles import _clip_levels, _line, _photo_means, _residual_sums, _squares, _uniform
 
 
 def _numpy_line(y, m, use):
@@ -56,7 +56,7 @@ def test_the_residual_and_the_sums_are_numpys_to_the_bit(k):
 @pytest.mark.parametrize("n", [1, 7, 8, 127, 128, 129, 300, 1000, 5000])
 def test_the_pairwise_sum_is_numpys(n):
     a = np.random.default_rng(n).standard_normal(n)
-    assert _pairwise(a) == np.sum(a)
+    assert pairwise_sum(a) == np.sum(a)
 
 
 def test_the_clip_levels_are_the_least_and_greatest_values_where_enough_sit_there():
