@@ -28,8 +28,8 @@ Search
 First an exhaustive search over every interval whose ends lie on a coarse
 grid, then levels that halve the grid step and try each end within two steps
 of its best value so far (the previous step either side), down to one pixel.
-A small beam (the :data:`BEAM` best distinct intervals) is carried from level
-to level, since with noise the coarse best is not always in the basin of the
+A small beam (the two best distinct intervals) is carried from level to
+level, since with noise the coarse best is not always in the basin of the
 global one.
 
 The coarse cells are power-of-two blocks of texels, the blocks on which the
@@ -67,8 +67,6 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-#: Distinct candidate intervals carried from one level to the next.
-BEAM = 2
 #: Each end tries this many steps either side of its best value so far.
 WINDOW = 2
 #: :func:`face_table` keeps this many tables per process: a face's two axes
@@ -249,81 +247,109 @@ def _end_sum(w: np.ndarray, prefix: np.ndarray, x: int) -> float:
     return g
 
 
-@njit(cache=True, nogil=True)
-def _keep(blo, bhi, be, lo, hi, e):
-    """Insert ``[lo, hi)`` of energy ``e`` into the sorted beam, if distinct and good enough."""
-    size = be.shape[0]
-    if e >= be[size - 1]:
-        return
-    for k in range(size):
-        if blo[k] == lo and bhi[k] == hi:
-            return
-    k = size - 1
-    while k > 0 and be[k - 1] > e:
-        blo[k], bhi[k], be[k] = blo[k - 1], bhi[k - 1], be[k - 1]
-        k -= 1
-    blo[k], bhi[k], be[k] = lo, hi, e
+@njit(cache=True, nogil=True, fastmath=True)
+def _end_sums(w: np.ndarray, prefix: np.ndarray, x: int, y: int) -> tuple[float, float]:
+    """``G[x]`` and ``G[y]`` in one loop: two independent sums, each running while the other waits on an addition."""
+    g = h = 0.0
+    for i in range(w.shape[0]):
+        g += w[i] * prefix[x, i]
+        h += w[i] * prefix[y, i]
+    return g, h
 
 
 @njit(cache=True, nogil=True)
-def _search(d, R, prefix, table, coarse, offsets, beam, lo_out, hi_out, e_out):
-    """The multiresolution search of every pixel; see :func:`search`."""
+def _search(d, R, prefix, table, coarse, offsets, lo_out, hi_out, e_out):
+    """The multiresolution search of every pixel; see :func:`search`.
+
+    The beam is two scalar slots, ``(e0, lo0, hi0)`` the best; a candidate
+    enters where it beats the second and is neither, and ties keep the
+    one found first. Each end's ``G`` is computed once per pixel: the
+    beam's centres and the levels come back to the same ends (a quarter of
+    those tried are new).
+    """
     npix, k = d.shape
     n = prefix.shape[0] - 1
     nc = coarse.shape[0]
     levels, nshift = offsets.shape
+    # The coarse candidates' widths and table entries, contiguous: the same for every pixel.
+    width = np.ones((nc, nc))
+    cq = np.zeros((3, nc, nc))
+    for a in range(nc):
+        for b in range(a + 1, nc):
+            width[a, b] = coarse[b] - coarse[a]
+            for c in range(3):
+                cq[c, a, b] = table[coarse[a], coarse[b], c]
+    e_coarse = np.empty(nc)
     w = np.empty(k)
     g_coarse = np.empty(nc)
+    g_end = np.empty(n + 1)
+    g_pixel = np.full(n + 1, -1, np.int64)  # the pixel whose G is in g_end
     xlo = np.empty(nshift, np.int64)
     xhi = np.empty(nshift, np.int64)
     glo = np.empty(nshift)
     ghi = np.empty(nshift)
-    blo = np.empty(beam, np.int64)
-    bhi = np.empty(beam, np.int64)
-    be = np.empty(beam)
-    clo = np.empty(beam, np.int64)
-    chi = np.empty(beam, np.int64)
     for p in range(npix):
         dd = 0.0
         for i in range(k):
             w[i] = R[p, i % 3] * d[p, i]
             dd += d[p, i] * d[p, i]
         r0, r1, r2 = R[p, 0] ** 2, R[p, 1] ** 2, R[p, 2] ** 2
-        be[:] = np.inf
-        blo[:] = -1
-        bhi[:] = -1
+        for a in range(0, nc - 1, 2):
+            g_coarse[a], g_coarse[a + 1] = _end_sums(w, prefix, coarse[a], coarse[a + 1])
+        if nc % 2:
+            g_coarse[nc - 1] = _end_sum(w, prefix, coarse[nc - 1])
         for a in range(nc):
-            g_coarse[a] = _end_sum(w, prefix, coarse[a])
+            g_end[coarse[a]], g_pixel[coarse[a]] = g_coarse[a], p
+        e0, e1, lo0, hi0, lo1, hi1 = np.inf, np.inf, -1, -1, -1, -1
         for a in range(nc):
             for b in range(a + 1, nc):
-                lo, hi = coarse[a], coarse[b]
-                q = table[lo, hi]
-                e = dd - 2.0 * (g_coarse[b] - g_coarse[a]) / (hi - lo) + r0 * q[0] + r1 * q[1] + r2 * q[2]
-                _keep(blo, bhi, be, lo, hi, e)
+                e_coarse[b] = (
+                    dd - 2.0 * (g_coarse[b] - g_coarse[a]) / width[a, b]
+                    + r0 * cq[0, a, b] + r1 * cq[1, a, b] + r2 * cq[2, a, b]
+                )
+            for b in range(a + 1, nc):  # the coarse candidates are distinct
+                e = e_coarse[b]
+                if e < e1:
+                    if e < e0:
+                        e1, lo1, hi1 = e0, lo0, hi0
+                        e0, lo0, hi0 = e, coarse[a], coarse[b]
+                    else:
+                        e1, lo1, hi1 = e, coarse[a], coarse[b]
         for level in range(levels):
-            clo[:] = blo
-            chi[:] = bhi
-            centres = 0
-            for c in range(beam):
-                if clo[c] >= 0:
-                    centres += 1
-            be[:] = np.inf
-            blo[:] = -1
-            bhi[:] = -1
-            for c in range(centres):
+            centres = (lo0, hi0, lo1, hi1)
+            e0, e1, lo0, hi0, lo1, hi1 = np.inf, np.inf, -1, -1, -1, -1
+            for c in range(2):
+                clo, chi = centres[2 * c], centres[2 * c + 1]
+                if clo < 0:
+                    break
                 for s in range(nshift):
-                    xlo[s] = min(max(clo[c] + offsets[level, s], 0), n)
-                    xhi[s] = min(max(chi[c] + offsets[level, s], 0), n)
-                    glo[s] = _end_sum(w, prefix, xlo[s])
-                    ghi[s] = _end_sum(w, prefix, xhi[s])
+                    xlo[s] = x = min(max(clo + offsets[level, s], 0), n)
+                    xhi[s] = y = min(max(chi + offsets[level, s], 0), n)
+                    if g_pixel[x] != p and g_pixel[y] != p and x != y:
+                        g_end[x], g_end[y] = _end_sums(w, prefix, x, y)
+                        g_pixel[x] = g_pixel[y] = p
+                    else:
+                        if g_pixel[x] != p:
+                            g_end[x], g_pixel[x] = _end_sum(w, prefix, x), p
+                        if g_pixel[y] != p:
+                            g_end[y], g_pixel[y] = _end_sum(w, prefix, y), p
+                    glo[s] = g_end[x]
+                    ghi[s] = g_end[y]
                 for a in range(nshift):
+                    lo = xlo[a]
                     for b in range(nshift):
-                        lo, hi = xlo[a], xhi[b]
-                        if lo < hi:
-                            q = table[lo, hi]
-                            e = dd - 2.0 * (ghi[b] - glo[a]) / (hi - lo) + r0 * q[0] + r1 * q[1] + r2 * q[2]
-                            _keep(blo, bhi, be, lo, hi, e)
-        lo, hi = blo[0], bhi[0]
+                        hi = xhi[b]
+                        if lo >= hi:
+                            continue
+                        q = table[lo, hi]
+                        e = dd - 2.0 * (ghi[b] - glo[a]) / (hi - lo) + r0 * q[0] + r1 * q[1] + r2 * q[2]
+                        if e < e1 and not (lo == lo0 and hi == hi0) and not (lo == lo1 and hi == hi1):
+                            if e < e0:
+                                e1, lo1, hi1 = e0, lo0, hi0
+                                e0, lo0, hi0 = e, lo, hi
+                            else:
+                                e1, lo1, hi1 = e, lo, hi
+        lo, hi = lo0, hi0
         # The expanded form cancels large terms; report the error summed directly.
         inv = 1.0 / (hi - lo)
         e = 0.0
@@ -364,7 +390,7 @@ def search(
     error = np.empty(npix)
     flat = np.ascontiguousarray(d, dtype=np.float64).reshape(npix, J * 3)
     R = np.ascontiguousarray(R, dtype=np.float64)
-    _search(flat, R, prefix, table, grid.coarse, grid.offsets, BEAM, lo, hi, error)
+    _search(flat, R, prefix, table, grid.coarse, grid.offsets, lo, hi, error)
     return lo, hi, error
 
 
@@ -420,7 +446,73 @@ def interval_error(d: np.ndarray, R: np.ndarray, prefix: np.ndarray, lo: np.ndar
     (P,) float64
     """
     means = interval_means(prefix, lo, hi)
-    return np.sum((d - R[:, None, :] * means.reshape(d.shape)) ** 2, axis=(1, 2))
+    out = np.empty(len(d))
+    _residual_squares(np.ascontiguousarray(d, np.float64), np.ascontiguousarray(R, np.float64), means, out)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _residual_squares(d, R, means, out):
+    """``np.sum((d - R[:, None, :] * means.reshape(d.shape)) ** 2, axis=(1, 2))`` into ``out``, numpy's to the bit
+    (its operations, then its pairwise sum of each pixel's squares), without its temporaries."""
+    npix, J, channels = d.shape
+    squares = np.empty(J * channels)
+    for p in range(npix):
+        for j in range(J):
+            for c in range(channels):
+                r = d[p, j, c] - R[p, c] * means[p, j * channels + c]
+                squares[j * channels + c] = r * r
+        out[p] = pairwise_sum(squares)
+
+
+@njit(cache=True, nogil=True)
+def pairwise_sum(a):
+    """numpy's pairwise sum of ``a`` ``(n,)``, in its order: halves (of multiples of 8) down to 128 values.
+
+    Without recursion (a cached recursive function crashes numba on loading); a stack of ranges, each
+    split in two, then their sums joined.
+    """
+    if len(a) <= 128:
+        return _block_sum(a, 0, len(a))
+    ranges = np.empty((128, 3), np.int64)  # start, length, 1 once split
+    sums = np.empty(64)
+    top, done = 0, 0
+    ranges[0] = 0, len(a), 0
+    while top >= 0:
+        start, n, split = ranges[top]
+        top -= 1
+        if n <= 128:
+            sums[done] = _block_sum(a, start, n)
+            done += 1
+        elif split:
+            done -= 1
+            sums[done - 1] += sums[done]
+        else:
+            half = n // 2 - (n // 2) % 8
+            ranges[top + 1] = start, n, 1
+            ranges[top + 2] = start + half, n - half, 0
+            ranges[top + 3] = start, half, 0
+            top += 3
+    return sums[0]
+
+
+@njit(cache=True, nogil=True)
+def _block_sum(a, start, n):
+    """numpy's sum of at most 128 values ``a[start:start + n]``: eight partial sums from 8 values up."""
+    if n < 8:
+        total = 0.0
+        for i in range(start, start + n):
+            total += a[i]
+        return total
+    r0, r1, r2, r3, r4, r5, r6, r7 = a[start : start + 8]
+    blocks = n - n % 8
+    for i in range(start + 8, start + blocks, 8):
+        r0, r1, r2, r3 = r0 + a[i], r1 + a[i + 1], r2 + a[i + 2], r3 + a[i + 3]
+        r4, r5, r6, r7 = r4 + a[i + 4], r5 + a[i + 5], r6 + a[i + 6], r7 + a[i + 7]
+    total = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    for i in range(start + blocks, start + n):
+        total += a[i]
+    return total
 
 
 @njit(cache=True, nogil=True)

@@ -177,7 +177,15 @@ from numba import njit
 from extraction import gaussian, regions
 from extraction.coverage import CLIPPED_MOST, CLIPPED_SHARE, censored_level
 from extraction.coefficients import backdrop_reflectance, color_ratio, foreground
-from extraction.intervals import AxisGrid, face_table, interval_error, interval_means, refine_fraction, search
+from extraction.intervals import (
+    AxisGrid,
+    face_table,
+    interval_error,
+    interval_means,
+    pairwise_sum,
+    refine_fraction,
+    search,
+)
 
 #: Errors (mean squared, per photograph) closer than this count as a tie.
 TIE = 1e-9
@@ -618,7 +626,8 @@ def _search(
         box = np.zeros((len(rows), 4), np.int64)
         look = np.flatnonzero(~none)
         for k, (axis, table, d) in enumerate(zip(setup.axes, tables, offsets)):
-            e_axis = _squares(d)
+            e_axis = np.empty(len(rows))
+            e_axis[none] = _squares(d[none])  # no rectangle: all of d is left
             lo, hi, e_look = search(d[look], r_t[look], axis.prefix, table, axis.grid)
             box[look, 2 * k], box[look, 2 * k + 1], e_axis[look] = lo, hi, e_look
             e += e_axis
@@ -777,7 +786,7 @@ def _residual_sums(y, m, F, R, error, sums):
             for c in range(channels):
                 e = y[p, j, c] - np.float64(F[p, c]) - R[p, c] * m[p, j, c]
                 squares[j * channels + c] = e * e
-        error[p] = _pairwise(squares)
+        error[p] = pairwise_sum(squares)
         for c in range(channels):
             for j in range(k):
                 v, above = y[p, j, c], m[p, j, c] - m[p, 1, c]
@@ -797,58 +806,8 @@ def _squares(d):
         for j in range(d.shape[1]):
             for c in range(d.shape[2]):
                 squares[j * d.shape[2] + c] = d[p, j, c] * d[p, j, c]
-        out[p] = _pairwise(squares)
+        out[p] = pairwise_sum(squares)
     return out
-
-
-@njit(cache=True, nogil=True)
-def _pairwise(a):
-    """numpy's pairwise sum of ``a`` ``(n,)``, in its order: halves (of multiples of 8) down to 128 values.
-
-    Without recursion (a cached recursive function crashes numba on loading); a stack of ranges, each
-    split in two, then their sums joined.
-    """
-    if len(a) <= 128:
-        return _block_sum(a, 0, len(a))
-    ranges = np.empty((128, 3), np.int64)  # start, length, 1 once split
-    sums = np.empty(64)
-    top, done = 0, 0
-    ranges[0] = 0, len(a), 0
-    while top >= 0:
-        start, n, split = ranges[top]
-        top -= 1
-        if n <= 128:
-            sums[done] = _block_sum(a, start, n)
-            done += 1
-        elif split:
-            done -= 1
-            sums[done - 1] += sums[done]
-        else:
-            half = n // 2 - (n // 2) % 8
-            ranges[top + 1] = start, n, 1
-            ranges[top + 2] = start + half, n - half, 0
-            ranges[top + 3] = start, half, 0
-            top += 3
-    return sums[0]
-
-
-@njit(cache=True, nogil=True)
-def _block_sum(a, start, n):
-    """numpy's sum of at most 128 values ``a[start:start + n]``: eight partial sums from 8 values up."""
-    if n < 8:
-        total = 0.0
-        for i in range(start, start + n):
-            total += a[i]
-        return total
-    r0, r1, r2, r3, r4, r5, r6, r7 = a[start : start + 8]
-    blocks = n - n % 8
-    for i in range(start + 8, start + blocks, 8):
-        r0, r1, r2, r3 = r0 + a[i], r1 + a[i + 1], r2 + a[i + 2], r3 + a[i + 3]
-        r4, r5, r6, r7 = r4 + a[i + 4], r5 + a[i + 5], r6 + a[i + 6], r7 + a[i + 7]
-    total = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    for i in range(start + blocks, start + n):
-        total += a[i]
-    return total
 
 
 def _plain_level(setup: FaceSetup, tile: PixelTile, alpha: np.ndarray) -> np.ndarray:
