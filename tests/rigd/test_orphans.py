@@ -1,4 +1,4 @@
-"""No process of a session outlives it: after ``kill -9`` its pool workers and helpers end within 2 s."""
+"""No process of a session outlives it: after ``kill -9`` its pool workers and helpers end within 5 s."""
 
 from __future__ import annotations
 
@@ -69,10 +69,12 @@ def test_kill_9_of_a_session_leaves_no_worker_or_helper(tmp_path):
         session.wait()
         killed = time.monotonic()
         alive = helpers
-        while alive and time.monotonic() - killed < 2.0:
+        # A worker ends as soon as its watcher thread runs: within a tile's compiled kernel under a
+        # load of 5 on 2 cores that took over 2 s.
+        while alive and time.monotonic() - killed < 5.0:
             time.sleep(0.05)
             alive = {pid: start for pid, start in alive.items() if (_stat(pid) or (0, None))[1] == start}
-        assert not alive, f"processes of the killed session still alive after 2 s: {sorted(alive)}"
+        assert not alive, f"processes of the killed session still alive after 5 s: {sorted(alive)}"
     finally:
         if session.poll() is None:
             session.kill()
