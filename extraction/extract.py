@@ -178,7 +178,8 @@ class Preparation:
 
 @dataclass(frozen=True)
 class FaceSolution:
-    """One face of the matte, solved: full-image arrays ready to assemble.
+    """One face of the matte, solved: full-image arrays ready to assemble, and what only
+    :func:`assemble` reads, at the covered pixels alone.
 
     Attributes
     ----------
@@ -199,15 +200,17 @@ class FaceSolution:
     F : (H*W, 3) float32 or None
         The backdrop's foreground colour from its solve (:mod:`.tiles`);
         None for a sidedrop, or to take equation (3) from the solids.
-    black : (H*W, 3) float32 or None
-        The backdrop's colour of every pixel with every monitor black
-        (:attr:`~extraction.tiles.TileResult.black`); None for a sidedrop.
+    black : (N, 3) float32 or None
+        The backdrop's colour of every covered pixel with every monitor
+        black (:attr:`~extraction.tiles.TileResult.black`), in the order of
+        :attr:`Preparation.chunks` joined; None for a sidedrop.
     sums : ((n,) int64, (n, 7, 3) float64) or None
         A sidedrop's pixels with a colour fit and its sums, for
         :func:`~extraction.tiles.pin_to_black` in :func:`assemble`.
-    level : (H*W, 3) float32 or None
+    level : (N, 3) float32 or None
         ``F`` as this face's photographs alone tell it where it has no
-        rectangle (:attr:`~extraction.tiles.TileResult.level`).
+        rectangle (:attr:`~extraction.tiles.TileResult.level`), at the
+        covered pixels as ``black``.
     """
 
     name: str
@@ -414,16 +417,23 @@ def solve_face(
     face, backdrop = _checked_face(prep, face)
     solve, tasks = _face_tasks(prep, face, backdrop)
     solution = _Solution(prep, face, backdrop)
-    _run(solve, tasks, executor, progress, take=lambda i, result: solution.add(prep.chunks[i], result))
+    _run(solve, tasks, executor, progress, take=solution.add)
     return solution.finish(time.perf_counter() - start)
 
 
 class _Solution:
-    """One face's full-image arrays, each tile's result scattered into them as it comes (and not kept)."""
+    """One face's arrays, each tile's result scattered into them as it comes (and not kept).
+
+    What becomes the matte is full-image; what only :func:`assemble` reads
+    (``black``, ``level``) is kept at the covered pixels alone, a quarter of
+    the bytes at the glass sphere's coverage.
+    """
 
     def __init__(self, prep: Preparation, face: FacePhotos | FaceFrames, backdrop: bool) -> None:
         h, w = prep.shape
         self.prep, self.face, self.backdrop, self.tiles = prep, face, backdrop, 0
+        self.starts = np.cumsum([0, *map(len, prep.chunks)])  # tile i is covered pixels starts[i]..starts[i + 1]
+        covered = int(self.starts[-1])
         self.alpha = np.zeros(h * w, np.float32) if backdrop else None
         self.R = np.zeros((h * w, 3), np.float32)
         self.A = np.zeros((h * w, 4), np.float32)
@@ -431,14 +441,15 @@ class _Solution:
         self.unexplained = np.zeros(h * w, bool)
         self.gaussian = np.zeros(h * w, bool)
         self.F = np.zeros((h * w, 3), np.float32) if backdrop else None
-        self.black = np.zeros((h * w, 3), np.float32) if backdrop else None
-        self.level = np.zeros((h * w, 3), np.float32)
+        self.black = np.zeros((covered, 3), np.float32) if backdrop else None
+        self.level = np.zeros((covered, 3), np.float32)
         self.fitted: list[tuple[np.ndarray, np.ndarray]] = []
         nx, ny = prep.cells
         self.scale = np.float64([nx, nx, ny, ny])
 
-    def add(self, chunk: np.ndarray, result: TileResult) -> None:
-        """One tile's result at its flat pixel indices ``chunk``."""
+    def add(self, i: int, result: TileResult) -> None:
+        """The result of tile ``i`` (of ``prep.chunks``)."""
+        chunk, covered = self.prep.chunks[i], slice(self.starts[i], self.starts[i + 1])
         if self.backdrop:
             self.alpha[chunk] = result.alpha
         self.R[chunk] = result.R
@@ -449,9 +460,9 @@ class _Solution:
         if self.backdrop and result.F is not None:
             self.F[chunk] = result.F
         if result.black is not None:
-            self.black[chunk] = result.black
+            self.black[covered] = result.black
         if result.level is not None:
-            self.level[chunk] = result.level
+            self.level[covered] = result.level
         if result.sums is not None:
             keep = np.flatnonzero(result.sums.any(axis=(1, 2)))  # the pixels with a box
             self.fitted.append((chunk[keep], result.sums[keep]))
@@ -460,11 +471,13 @@ class _Solution:
     def finish(self, seconds: float) -> FaceSolution:
         """The solution, with the empty model's residual on the background pixels."""
         prep, face, backdrop, residual = self.prep, self.face, self.backdrop, self.residual
-        back = np.flatnonzero(prep.labels.ravel() == BACKGROUND)
+        background = prep.labels.ravel() == BACKGROUND
         names = [p.name for p in prep.sequence]
         if backdrop and prep.empty is not None:
-            residual[back] = prep.empty[back]
-        elif isinstance(face, FacePhotos):
+            np.copyto(residual, prep.empty, where=background)  # no index array of the background's pixels
+            return self._solution(seconds)
+        back = np.flatnonzero(background)
+        if isinstance(face, FacePhotos):
             residual[back] = _empty_residual(
                 lambda photos, name: photos[name].reshape(-1, 3)[back], face, prep.backdrop, backdrop, names
             )
@@ -473,11 +486,14 @@ class _Solution:
                 residual[piece] = _empty_residual(
                     lambda frames, name: frames[name].at(piece), face, prep.frames, backdrop, names
                 )
+        return self._solution(seconds)
+
+    def _solution(self, seconds: float) -> FaceSolution:
         fitted = self.fitted
         sums = (np.concatenate([c for c, _ in fitted]), np.concatenate([v for _, v in fitted])) if fitted else None
         return FaceSolution(
-            face.name, self.alpha, self.R, self.A, residual, self.tiles, seconds, self.unexplained, self.gaussian,
-            self.F, self.black, sums, self.level,
+            self.face.name, self.alpha, self.R, self.A, self.residual, self.tiles, seconds, self.unexplained,
+            self.gaussian, self.F, self.black, sums, self.level,
         )
 
 
@@ -533,13 +549,14 @@ def assemble(prep: Preparation, solutions: Sequence[FaceSolution]) -> Environmen
         F = foreground(
             prep.backdrop.objects[FIRST_SOLID].reshape(-1, 3), refs[FIRST_SOLID].reshape(-1, 3), alpha, solutions[0].R
         )
-    solutions = [solutions[0], *(_pinned(prep, solutions[0], s) for s in solutions[1:])]
+    covered = np.concatenate(prep.chunks) if prep.chunks else np.zeros(0, np.int64)  # the order of black and level
+    solutions = [solutions[0], *(_pinned(prep, covered, solutions[0], s) for s in solutions[1:])]
     m = len(solutions)
     # In bytes, face by face: a camera-sized face's full-image temporaries add up.
     boxed = np.zeros(h * w, bool)
     for s in solutions:
         boxed |= s.A[:, 1] > s.A[:, 0]
-    _opaque_level(F, alpha, boxed, solutions)
+    _opaque_level(F, alpha, boxed, covered, solutions)
     F[back] = 0.0
     model = np.where(boxed, np.uint8(BOX), np.uint8(OPAQUE))
     model[back] = 0
@@ -580,7 +597,9 @@ def assemble(prep: Preparation, solutions: Sequence[FaceSolution]) -> Environmen
     return matte
 
 
-def _opaque_level(F: np.ndarray, alpha: np.ndarray, boxed: np.ndarray, solutions: Sequence[FaceSolution]) -> None:
+def _opaque_level(
+    F: np.ndarray, alpha: np.ndarray, boxed: np.ndarray, covered: np.ndarray, solutions: Sequence[FaceSolution]
+) -> None:
     """``F`` of the pixels that see no monitor, in place: the mean of every face's photographs.
 
     With ``alpha = 1`` and no face's rectangle, every photograph of every
@@ -596,15 +615,17 @@ def _opaque_level(F: np.ndarray, alpha: np.ndarray, boxed: np.ndarray, solutions
     alpha : (H*W,) float32
     boxed : (H*W,) bool
         Some face has a rectangle.
+    covered : (N,) int64
+        The covered pixels' flat indices, in the order of the solutions' ``level``.
     solutions : the faces, the backdrop first
     """
     if any(s.level is None for s in solutions):
         return
-    rows = np.flatnonzero((alpha == 1.0) & ~boxed)
-    F[rows] = np.mean([s.level[rows] for s in solutions], axis=0, dtype=np.float64)
+    plain = (alpha[covered] == 1.0) & ~boxed[covered]  # alpha is 0 where not covered
+    F[covered[plain]] = np.mean([s.level[plain] for s in solutions], axis=0, dtype=np.float64)
 
 
-def _pinned(prep: Preparation, backdrop: FaceSolution, side: FaceSolution) -> FaceSolution:
+def _pinned(prep: Preparation, covered: np.ndarray, backdrop: FaceSolution, side: FaceSolution) -> FaceSolution:
     """A sidedrop's solution with its ``R`` through the backdrop's all-black colour, and its boxes
     judged there (:func:`~extraction.tiles.pin_to_black`; :attr:`~extraction.tiles.FaceSetup.pin`)."""
     if side.sums is None:
@@ -616,7 +637,7 @@ def _pinned(prep: Preparation, backdrop: FaceSolution, side: FaceSolution) -> Fa
     photos = len(prep.sequence)
     penalty = box_penalty(prep.cells, 3 * (photos - 1)) if prep.settings.select else None
     R[rows], residual[rows], unexplained[rows], keep = pin_to_black(
-        R[rows], sums, backdrop.black[rows], photos=photos, variance=prep.variance, penalty=penalty
+        R[rows], sums, backdrop.black[np.searchsorted(covered, rows)], photos=photos, variance=prep.variance, penalty=penalty
     )
     A[rows[~keep]] = 0.0
     return dataclasses.replace(side, R=R, A=A, residual=residual, unexplained=unexplained)
@@ -683,7 +704,7 @@ def extract_matte(
     outputs = [_Solution(prep, face, i == 0) for i, face in enumerate(faces)]
     _run(
         per_face[0][0], [task for _, tasks in per_face for task in tasks], executor, progress,
-        take=lambda i, result: outputs[i // n].add(prep.chunks[i % n], result),
+        take=lambda i, result: outputs[i // n].add(i % n, result),
     )
     del per_face
     solved = time.perf_counter()
