@@ -131,7 +131,7 @@ class FaceExtractor:
                 ) from None
             except EnvMatteError:
                 raise
-            except Exception as exc:  # a worker process died (BrokenProcessPool), a lost dask worker...
+            except Exception as exc:  # the extraction process died (a ConnectionError), a lost dask worker...
                 raise ExtractionError(
                     f"extraction of face {face!r} failed in the worker pool: {type(exc).__name__}: {exc}; "
                     "resume the session to extract it again"

@@ -9,7 +9,7 @@ executor   what runs the tiles
 ========== ====================================================================
 serial     the calling thread (None: no executor)
 thread     a ThreadPoolExecutor of ``workers`` threads (numba releases the GIL)
-process    a ProcessPoolExecutor of ``workers`` processes (the default)
+process    ``workers`` threads of one extraction process (the default)
 dask       a ``dask.distributed.Client(address)``'s workers, or a LocalCluster
            of ``workers`` processes when no address is given; an optional
            extra: ``pip install 'envmatte[dask]'``
@@ -22,12 +22,23 @@ a cluster's workers must see the sessions at the same path
 (``docs/install.md``). A worker lost mid-run costs only its tiles: the
 scheduler runs them again elsewhere, and the matte is the same.
 
-Process workers die with the process that started the pool, even after a
-``kill -9`` of it: a thread in each worker waits on that process (a pidfd on
-Linux, else a poll). ``PR_SET_PDEATHSIG`` would not do: a worker's parent is
-the forkserver, and the forkserver waits for its workers, which hold its
-"alive" pipe open. Once the workers are gone the forkserver and the
-resource tracker see their pipes close and exit too.
+``process`` keeps extraction's CPU work off the rig's interpreter, as a
+pool of processes would, but its workers are threads of one process, as
+``thread``'s are: what every tile of a face shares, the interval tables
+(:func:`extraction.intervals.face_table`, about 800 MB at 4096 texels), is
+built and held once, not once per worker process, beside one interpreter,
+not ``workers``. A camera-sized face extracts at the thread pool's speed,
+within its memory plus one interpreter (``docs/performance.md``).
+
+The extraction process dies with the process that started it, even after a
+``kill -9`` of it: a thread in it waits on that process (a pidfd on Linux,
+else a poll), started before anything heavy is imported (this module
+imports only the standard library and the project's error and settings
+modules, so the wait begins within a fraction of a second).
+``PR_SET_PDEATHSIG`` would not do: its parent is the forkserver, and the
+forkserver waits for its children, which hold its "alive" pipe open. Once
+it is gone the forkserver and the resource tracker see their pipes close
+and exit too.
 """
 
 from __future__ import annotations
@@ -36,16 +47,18 @@ import concurrent.futures
 import contextlib
 import importlib
 import multiprocessing
+import multiprocessing.managers
 import os
 import select
 import threading
 import time
-from typing import Iterator
+from typing import TYPE_CHECKING, Iterator
 
 from envmatte.errors import UsageError
 from extraction.settings import ExtractionSettings
-from extraction.tiles import FaceSetup
-from rigd.profile import ExtractionPoolConfig
+
+if TYPE_CHECKING:  # not imported at run time: the extraction process imports this module first (module notes)
+    from rigd.profile import ExtractionPoolConfig
 
 
 def _process_context():
@@ -121,9 +134,7 @@ def make_executor(config: ExtractionPoolConfig) -> Iterator[concurrent.futures.E
         with concurrent.futures.ThreadPoolExecutor(config.workers, thread_name_prefix="extract") as pool:
             yield pool
     elif kind == "process":
-        with concurrent.futures.ProcessPoolExecutor(
-            config.workers, mp_context=_process_context(), initializer=_die_with_owner, initargs=(os.getpid(),)
-        ) as pool:
+        with _ProcessThreads(config.workers) as pool:
             yield pool
     elif kind == "dask":
         distributed = _dask()
@@ -150,13 +161,53 @@ def make_executor(config: ExtractionPoolConfig) -> Iterator[concurrent.futures.E
         raise UsageError(f"unknown extraction executor {kind!r}; use serial, thread, process or dask")
 
 
+class _Tiles:
+    """What the extraction process serves: a call of a tile's (or a band's) function."""
+
+    def run(self, fn, args, kwargs):
+        return fn(*args, **kwargs)
+
+
+class _TileServer(multiprocessing.managers.BaseManager):
+    pass
+
+
+_TileServer.register("Tiles", _Tiles)
+
+
+class _ProcessThreads(concurrent.futures.Executor):
+    """``workers`` threads of one extraction process (module notes).
+
+    The process is a :class:`multiprocessing.managers.BaseManager`'s
+    server, which serves each client thread's connection on a thread of
+    its own: this side's ``workers`` threads each wait on one call there,
+    so ``workers`` tiles are solved at once. A task's arguments and result
+    are pickled as a process pool's are. If the process dies, the calls
+    under way and every later one raise (a ``ConnectionError`` or
+    ``EOFError``), as a broken process pool's do.
+    """
+
+    def __init__(self, workers: int) -> None:
+        self._server = _TileServer(ctx=_process_context())
+        self._server.start(_die_with_owner, (os.getpid(),))
+        self._tiles = self._server.Tiles()
+        self._threads = concurrent.futures.ThreadPoolExecutor(workers, thread_name_prefix="extract")
+
+    def submit(self, fn, /, *args, **kwargs):
+        return self._threads.submit(self._tiles.run, fn, args, kwargs)
+
+    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
+        self._threads.shutdown(wait=wait, cancel_futures=cancel_futures)
+        self._server.shutdown()
+
+
 def _held(value):
     """The task that hands a shared argument to the tasks that need it (see :class:`_ClusterExecutor`)."""
     return value
 
 
 class _ClusterExecutor(concurrent.futures.Executor):
-    """A dask client's executor that sends each face's :class:`FaceSetup` to the cluster once.
+    """A dask client's executor that sends each face's :class:`~extraction.tiles.FaceSetup` to the cluster once.
 
     Every tile of a face shares its setup (the texture profiles' prefix
     sums, megabytes at camera sizes); sent with every tile it would cross
@@ -168,13 +219,15 @@ class _ClusterExecutor(concurrent.futures.Executor):
     def __init__(self, client) -> None:
         self._client = client
         self._executor = client.get_executor(pure=False)
-        self._shared: dict[int, tuple[FaceSetup, object]] = {}  # id -> (the setup, kept alive; its future)
+        self._shared: dict[int, tuple[object, object]] = {}  # id -> (the FaceSetup, kept alive; its future)
         self._lock = threading.Lock()
 
     def submit(self, fn, /, *args, **kwargs):
         return self._executor.submit(fn, *(self._share(a) for a in args), **kwargs)
 
     def _share(self, arg):
+        from extraction.tiles import FaceSetup  # numba's compiler: not in the extraction process's first import
+
         if not isinstance(arg, FaceSetup):
             return arg
         with self._lock:
@@ -194,9 +247,11 @@ def extraction_settings(config: ExtractionPoolConfig) -> ExtractionSettings:
 
 
 def describe(config: ExtractionPoolConfig) -> str:
-    """A few words for logs and dry runs: ``process pool of 2 workers``."""
+    """A few words for logs and dry runs: ``extraction process of 2 worker threads``."""
     if config.executor == "serial":
         return "serial (in the engine's own thread)"
+    if config.executor == "process":
+        return f"extraction process of {config.workers} worker threads"
     if config.executor == "dask":
         return f"dask at {config.address}" if config.address else f"dask local cluster of {config.workers} workers"
     return f"{config.executor} pool of {config.workers} workers"

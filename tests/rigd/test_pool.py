@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import concurrent.futures
 import importlib.util
+import os
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -88,5 +91,26 @@ def test_settings_and_descriptions_come_from_the_profile_section():
     config = ExtractionPoolConfig(executor="process", workers=3, eps=0.05, coarse_cells=8, depth=2)
     settings = extraction_settings(config)
     assert (settings.eps, settings.coarse_cells, settings.depth) == (0.05, 8, 2)
-    assert describe(config) == "process pool of 3 workers"
+    assert describe(config) == "extraction process of 3 worker threads"
     assert describe(ExtractionPoolConfig(executor="dask", address="tcp://10.0.0.5:8786")) == "dask at tcp://10.0.0.5:8786"
+
+
+def test_the_process_executor_runs_its_workers_as_threads_of_one_other_process():
+    # One process: what the tiles of a face share (the interval tables) is held once, not per worker.
+    with make_executor(ExtractionPoolConfig(executor="process", workers=2)) as pool:
+        pids = {f.result() for f in [pool.submit(os.getpid) for _ in range(4)]}
+        assert len(pids) == 1 and os.getpid() not in pids
+        start = time.monotonic()
+        naps = [pool.submit(time.sleep, 1.0) for _ in range(2)]
+        concurrent.futures.wait(naps)
+        assert time.monotonic() - start < 1.9  # both at once, not one after the other
+        with pytest.raises(ValueError, match="invalid literal"):  # a task's own error, as raised there
+            pool.submit(int, "x").result()
+
+
+def test_a_dead_extraction_process_fails_its_tasks_instead_of_hanging():
+    with make_executor(ExtractionPoolConfig(executor="process", workers=2)) as pool:
+        with pytest.raises((EOFError, ConnectionError)):
+            pool.submit(os._exit, 1).result(timeout=30)
+        with pytest.raises((EOFError, ConnectionError)):
+            pool.submit(os.getpid).result(timeout=30)
