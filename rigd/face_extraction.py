@@ -15,7 +15,6 @@ memory per worker, not the whole face's, however large the camera.
 from __future__ import annotations
 
 import concurrent.futures
-import resource
 import threading
 import time
 from typing import Callable
@@ -25,6 +24,7 @@ from extraction.extract import FaceSolution, Preparation, assemble, prepare, sol
 from extraction.matte import EnvironmentMatte
 from extraction.settings import ExtractionSettings
 from rigd.extract import camera_frame, stored_face
+from rigd.pool import peak_rss_mb, pool_peak_rss_mb
 from rigd.store import StoredSession
 
 
@@ -34,6 +34,11 @@ class FaceExtractor:
     One thread per face coordinates (loads and linearises the frames, then
     waits on the tiles); the tiles run in the pool. A sidedrop's thread
     waits for the backdrop's :class:`~extraction.extract.Preparation`.
+
+    Each face's ``extraction_done`` event records the peak resident memory
+    so far of this process (``peak_rss_mb``) and of the pool's extraction
+    process (``pool_peak_rss_mb``, :func:`rigd.pool.pool_peak_rss_mb`; null
+    where the tiles run here or on a cluster), MiB.
 
     Parameters
     ----------
@@ -111,7 +116,7 @@ class FaceExtractor:
         self.report(face, "done")
         stored.record(
             "extraction_done", face=face, tiles=solution.tiles, seconds=round(time.monotonic() - start, 3),
-            peak_rss_mb=_peak_rss_mb(),
+            peak_rss_mb=peak_rss_mb(), pool_peak_rss_mb=pool_peak_rss_mb(self.pool),
         )
         return solution
 
@@ -159,8 +164,3 @@ class FaceExtractor:
         self._publish(ExtractionError("the session stopped before the backdrop was extracted"))
         # Jobs not started are dropped; a running one finishes its tiles (they cannot be interrupted).
         self._threads.shutdown(wait=True, cancel_futures=True)
-
-
-def _peak_rss_mb() -> float:
-    """This process's peak resident memory so far, MiB (the pool's workers not included)."""
-    return round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)

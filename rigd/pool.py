@@ -49,6 +49,7 @@ import importlib
 import multiprocessing
 import multiprocessing.managers
 import os
+import resource
 import select
 import threading
 import time
@@ -162,10 +163,13 @@ def make_executor(config: ExtractionPoolConfig) -> Iterator[concurrent.futures.E
 
 
 class _Tiles:
-    """What the extraction process serves: a call of a tile's (or a band's) function."""
+    """What the extraction process serves: a call of a tile's (or a band's) function, and its peak memory."""
 
     def run(self, fn, args, kwargs):
         return fn(*args, **kwargs)
+
+    def peak_rss_mb(self) -> float:
+        return peak_rss_mb()
 
 
 class _TileServer(multiprocessing.managers.BaseManager):
@@ -196,9 +200,27 @@ class _ProcessThreads(concurrent.futures.Executor):
     def submit(self, fn, /, *args, **kwargs):
         return self._threads.submit(self._tiles.run, fn, args, kwargs)
 
+    def peak_rss_mb(self) -> float:
+        """The extraction process's peak resident memory so far, MiB."""
+        return self._tiles.peak_rss_mb()
+
     def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
         self._threads.shutdown(wait=wait, cancel_futures=cancel_futures)
         self._server.shutdown()
+
+
+def peak_rss_mb() -> float:
+    """This process's peak resident memory so far, MiB."""
+    return round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
+
+
+def pool_peak_rss_mb(pool: concurrent.futures.Executor | None) -> float | None:
+    """The peak resident memory of ``pool``'s extraction process so far, MiB (``executor: process``).
+
+    None where the tiles run in this process (``thread``, ``serial``: in
+    :func:`peak_rss_mb`) or on a cluster's workers (Dask reports those).
+    """
+    return pool.peak_rss_mb() if isinstance(pool, _ProcessThreads) else None
 
 
 def _held(value):
@@ -257,4 +279,4 @@ def describe(config: ExtractionPoolConfig) -> str:
     return f"{config.executor} pool of {config.workers} workers"
 
 
-__all__ = ["make_executor", "extraction_settings", "describe"]
+__all__ = ["make_executor", "extraction_settings", "describe", "peak_rss_mb", "pool_peak_rss_mb"]

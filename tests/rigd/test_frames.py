@@ -185,6 +185,7 @@ def test_a_rig_storing_npy_frames_extracts_each_face_from_disk_while_the_next_is
     log = [json.loads(line) for line in (result.session / "events.jsonl").read_text().splitlines()]
     kinds = [(e["kind"], e.get("face")) for e in log]
     assert kinds.index(("extraction_started", "back")) < max(i for i, (k, _) in enumerate(kinds) if k == "frame")
-    assert all(e["peak_rss_mb"] > 0 for e in log if e["kind"] == "extraction_done")
+    # The thread pool's tiles are this process's: no extraction process of their own to report.
+    assert all(e["peak_rss_mb"] > 0 and e["pool_peak_rss_mb"] is None for e in log if e["kind"] == "extraction_done")
     in_memory = extract_matte(session.sequence, face_photos(session), ExtractionSettings(tile_pixels=64))
     _same(load_matte(result.matte), in_memory)

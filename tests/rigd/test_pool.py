@@ -16,7 +16,7 @@ from extraction import extract as extract_module
 from extraction.extract import assemble, extract_matte, prepare, solve_face
 from extraction.patterns import PatternSequence
 from extraction.synthetic import box_photos
-from rigd.pool import describe, extraction_settings, make_executor
+from rigd.pool import describe, extraction_settings, make_executor, peak_rss_mb, pool_peak_rss_mb
 from rigd.profile import ExtractionPoolConfig
 
 FIELDS = ("F", "alpha", "R", "A", "residual")
@@ -114,3 +114,13 @@ def test_a_dead_extraction_process_fails_its_tasks_instead_of_hanging():
             pool.submit(os._exit, 1).result(timeout=30)
         with pytest.raises((EOFError, ConnectionError)):
             pool.submit(os.getpid).result(timeout=30)
+
+
+def test_the_pool_reports_its_extraction_process_peak_memory():
+    with make_executor(ExtractionPoolConfig(executor="thread", workers=2)) as pool:
+        assert pool_peak_rss_mb(pool) is None  # the tiles' memory is this process's own: peak_rss_mb()
+    with make_executor(ExtractionPoolConfig(executor="process", workers=2)) as pool:
+        before = pool_peak_rss_mb(pool)
+        assert len(pool.submit(os.urandom, 64 << 20).result()) == 64 << 20  # 64 MiB there (and a copy here)
+        assert pool_peak_rss_mb(pool) >= before + 60
+    assert pool_peak_rss_mb(None) is None and peak_rss_mb() > 0
