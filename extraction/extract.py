@@ -26,7 +26,6 @@ each face's photographs arrive, and :func:`assemble` at the end;
 from __future__ import annotations
 
 import concurrent.futures
-import dataclasses
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -198,8 +197,9 @@ class FaceSolution:
     gaussian : (H*W,) bool or None
         Pixels whose rectangle is a Gaussian footprint's.
     F : (H*W, 3) float32 or None
-        The backdrop's foreground colour from its solve (:mod:`.tiles`);
-        None for a sidedrop, or to take equation (3) from the solids.
+        The backdrop's foreground colour from its solve (:mod:`.tiles`), 0
+        at background pixels; None for a sidedrop, or to take equation (3)
+        from the solids.
     black : (N, 3) float32 or None
         The backdrop's colour of every covered pixel with every monitor
         black (:attr:`~extraction.tiles.TileResult.black`), in the order of
@@ -527,7 +527,8 @@ def assemble(prep: Preparation, solutions: Sequence[FaceSolution]) -> Environmen
 
     Sidedrops solved with :attr:`~extraction.tiles.FaceSetup.pin` get their
     ``R`` through the backdrop's all-black colour, and their boxes judged
-    there (:func:`~extraction.tiles.pin_to_black`).
+    there (:func:`~extraction.tiles.pin_to_black`), in their solutions'
+    arrays (assembling the same solutions again gives the same matte).
 
     Raises
     ------
@@ -549,6 +550,7 @@ def assemble(prep: Preparation, solutions: Sequence[FaceSolution]) -> Environmen
         F = foreground(
             prep.backdrop.objects[FIRST_SOLID].reshape(-1, 3), refs[FIRST_SOLID].reshape(-1, 3), alpha, solutions[0].R
         )
+        F[back] = 0.0  # the solve's is 0 there already, its pages never written (not resident)
     covered = np.concatenate(prep.chunks) if prep.chunks else np.zeros(0, np.int64)  # the order of black and level
     solutions = [solutions[0], *(_pinned(prep, covered, solutions[0], s) for s in solutions[1:])]
     m = len(solutions)
@@ -557,7 +559,6 @@ def assemble(prep: Preparation, solutions: Sequence[FaceSolution]) -> Environmen
     for s in solutions:
         boxed |= s.A[:, 1] > s.A[:, 0]
     _opaque_level(F, alpha, boxed, covered, solutions)
-    F[back] = 0.0
     model = np.where(boxed, np.uint8(BOX), np.uint8(OPAQUE))
     model[back] = 0
     del boxed
@@ -627,20 +628,24 @@ def _opaque_level(
 
 def _pinned(prep: Preparation, covered: np.ndarray, backdrop: FaceSolution, side: FaceSolution) -> FaceSolution:
     """A sidedrop's solution with its ``R`` through the backdrop's all-black colour, and its boxes
-    judged there (:func:`~extraction.tiles.pin_to_black`; :attr:`~extraction.tiles.FaceSetup.pin`)."""
+    judged there (:func:`~extraction.tiles.pin_to_black`; :attr:`~extraction.tiles.FaceSetup.pin`).
+
+    In place, not copied (a camera-sized face's arrays are hundreds of megabytes each); pinning
+    again gives the same (the pinned values depend only on the sums and the backdrop's black).
+    """
     if side.sums is None:
         return side
     if backdrop.black is None:
         raise ExtractionError(f"sidedrop {side.name!r} needs the backdrop's all-black colour; solve the backdrop again")
     rows, sums = side.sums
-    R, A, residual, unexplained = side.R.copy(), side.A.copy(), side.residual.copy(), side.unexplained.copy()
+    R, A, residual, unexplained = side.R, side.A, side.residual, side.unexplained
     photos = len(prep.sequence)
     penalty = box_penalty(prep.cells, 3 * (photos - 1)) if prep.settings.select else None
     R[rows], residual[rows], unexplained[rows], keep = pin_to_black(
         R[rows], sums, backdrop.black[np.searchsorted(covered, rows)], photos=photos, variance=prep.variance, penalty=penalty
     )
     A[rows[~keep]] = 0.0
-    return dataclasses.replace(side, R=R, A=A, residual=residual, unexplained=unexplained)
+    return side
 
 
 def _stacked(arrays: list[np.ndarray]) -> np.ndarray:

@@ -68,6 +68,7 @@ def test_faces_solved_one_by_one_assemble_to_the_same_matte(scene, monkeypatch):
         sides = [solve_face(prep, face, executor=pool) for face in photos[1:]]
         back = solve_face(prep, photos[0], executor=pool)
     _same(assemble(prep, [back, *sides]), whole)
+    _same(assemble(prep, [back, *sides]), whole)  # completed in the solutions' arrays, the same again
 
 
 @pytest.mark.skipif(importlib.util.find_spec("distributed") is None, reason="dask.distributed is not installed")
