@@ -400,12 +400,21 @@ def solve_face(
     *,
     progress: Callable[[int, int], None] | None = None,
     executor: concurrent.futures.Executor | None = None,
+    out: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> FaceSolution:
     """Solve one face (stage 3) over ``executor``: the backdrop (by name: ``prep.backdrop``) or a sidedrop.
 
     A sidedrop needs only its own object photographs and ``prep``; so faces
     can be solved one by one as their photographs arrive, and
     :func:`assemble` joins them.
+
+    Parameters
+    ----------
+    out : (R, A, residual), optional
+        Zeroed float32 arrays the face's ``R (H*W, 3)``, ``A (H*W, 4)`` and
+        ``residual (H*W,)`` are solved into: row ``i`` of each of
+        :func:`face_stacks`' arrays for the ``i``-th face, so that
+        :func:`assemble` stacks the faces without a copy.
 
     Raises
     ------
@@ -416,7 +425,7 @@ def solve_face(
     start = time.perf_counter()
     face, backdrop = _checked_face(prep, face)
     solve, tasks = _face_tasks(prep, face, backdrop)
-    solution = _Solution(prep, face, backdrop)
+    solution = _Solution(prep, face, backdrop, out)
     _run(solve, tasks, executor, progress, take=solution.add)
     return solution.finish(time.perf_counter() - start)
 
@@ -429,15 +438,19 @@ class _Solution:
     the bytes at the glass sphere's coverage.
     """
 
-    def __init__(self, prep: Preparation, face: FacePhotos | FaceFrames, backdrop: bool) -> None:
+    def __init__(
+        self,
+        prep: Preparation,
+        face: FacePhotos | FaceFrames,
+        backdrop: bool,
+        out: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    ) -> None:
         h, w = prep.shape
         self.prep, self.face, self.backdrop, self.tiles = prep, face, backdrop, 0
         self.starts = np.cumsum([0, *map(len, prep.chunks)])  # tile i is covered pixels starts[i]..starts[i + 1]
         covered = int(self.starts[-1])
         self.alpha = np.zeros(h * w, np.float32) if backdrop else None
-        self.R = np.zeros((h * w, 3), np.float32)
-        self.A = np.zeros((h * w, 4), np.float32)
-        self.residual = np.zeros(h * w, np.float32)
+        self.R, self.A, self.residual = out or (s[0] for s in face_stacks(prep, 1))
         self.unexplained = np.zeros(h * w, bool)
         self.gaussian = np.zeros(h * w, bool)
         self.F = np.zeros((h * w, 3), np.float32) if backdrop else None
@@ -648,9 +661,30 @@ def _pinned(prep: Preparation, covered: np.ndarray, backdrop: FaceSolution, side
     return side
 
 
+def face_stacks(prep: Preparation, faces: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Zeroed arrays of ``faces`` faces' ``R``, ``A`` and residual, for :func:`solve_face`'s ``out``.
+
+    Returns
+    -------
+    R : (faces, H*W, 3) float32
+    A : (faces, H*W, 4) float32
+    residual : (faces, H*W) float32
+    """
+    n = prep.labels.size
+    return np.zeros((faces, n, 3), np.float32), np.zeros((faces, n, 4), np.float32), np.zeros((faces, n), np.float32)
+
+
 def _stacked(arrays: list[np.ndarray]) -> np.ndarray:
-    """``np.stack(arrays)``; of one face, a view (a camera-sized face's arrays are not copied)."""
-    return arrays[0][None] if len(arrays) == 1 else np.stack(arrays)
+    """``np.stack(arrays)``, but not copied where the arrays are the rows of one array, in order
+    (:func:`face_stacks`), or there is one (a camera-sized face's arrays are hundreds of megabytes)."""
+    base = arrays[0].base
+    if len(arrays) == 1:
+        return arrays[0][None]
+    if isinstance(base, np.ndarray) and len(base) == len(arrays) and all(
+        a.base is base and a.__array_interface__ == base[i].__array_interface__ for i, a in enumerate(arrays)
+    ):
+        return base
+    return np.stack(arrays)
 
 
 def extract_matte(
@@ -706,7 +740,8 @@ def extract_matte(
     per_face = [_face_tasks(prep, face, i == 0) for i, face in enumerate(faces)]
     prepared = time.perf_counter()
     n = len(prep.chunks)
-    outputs = [_Solution(prep, face, i == 0) for i, face in enumerate(faces)]
+    stacks = face_stacks(prep, len(faces))
+    outputs = [_Solution(prep, face, i == 0, tuple(s[i] for s in stacks)) for i, face in enumerate(faces)]
     _run(
         per_face[0][0], [task for _, tasks in per_face for task in tasks], executor, progress,
         take=lambda i, result: outputs[i // n].add(i % n, result),

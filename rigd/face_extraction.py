@@ -19,8 +19,10 @@ import threading
 import time
 from typing import Callable
 
+import numpy as np
+
 from envmatte.errors import EnvMatteError, ExtractionError
-from extraction.extract import FaceSolution, Preparation, assemble, prepare, solve_face
+from extraction.extract import FaceSolution, Preparation, assemble, face_stacks, prepare, solve_face
 from extraction.matte import EnvironmentMatte
 from extraction.settings import ExtractionSettings
 from rigd.extract import camera_frame, stored_face
@@ -74,6 +76,7 @@ class FaceExtractor:
         self._jobs: dict[str, concurrent.futures.Future[FaceSolution]] = {}
         self._threads = concurrent.futures.ThreadPoolExecutor(len(self.faces), thread_name_prefix="rigd-extract")
         self._lock = threading.Lock()
+        self._stacks: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # every face's R, A, residual
 
     def submit(self, face: str) -> None:
         """Start ``face``'s extraction (once)."""
@@ -108,7 +111,7 @@ class FaceExtractor:
                     raise ExtractionError(
                         f"face {face!r} waited {self.timeout:g} s for the backdrop's extraction to prepare"
                     ) from None
-            solution = solve_face(prep, photos, executor=self.pool)
+            solution = solve_face(prep, photos, executor=self.pool, out=self._rows(prep, face))
         except BaseException as exc:
             self.report(face, "failed")
             stored.record("extraction_failed", face=face, error=f"{type(exc).__name__}: {exc}")
@@ -119,6 +122,14 @@ class FaceExtractor:
             peak_rss_mb=peak_rss_mb(), pool_peak_rss_mb=pool_peak_rss_mb(self.pool),
         )
         return solution
+
+    def _rows(self, prep: Preparation, face: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``face``'s rows of the matte's ``R``, ``A`` and residual, solved into in place: assembled without a copy."""
+        with self._lock:
+            if self._stacks is None:
+                self._stacks = face_stacks(prep, len(self.faces))
+        i = self.faces.index(face)
+        return tuple(s[i] for s in self._stacks)
 
     def finish(self) -> EnvironmentMatte:
         """Every face's solution (starting any not yet started), assembled into the matte."""

@@ -13,7 +13,7 @@ import pytest
 
 from envmatte.errors import UsageError
 from extraction import extract as extract_module
-from extraction.extract import assemble, extract_matte, prepare, solve_face
+from extraction.extract import assemble, extract_matte, face_stacks, prepare, solve_face
 from extraction.patterns import PatternSequence
 from extraction.synthetic import box_photos
 from rigd.pool import describe, extraction_settings, make_executor, peak_rss_mb, pool_peak_rss_mb
@@ -69,6 +69,17 @@ def test_faces_solved_one_by_one_assemble_to_the_same_matte(scene, monkeypatch):
         back = solve_face(prep, photos[0], executor=pool)
     _same(assemble(prep, [back, *sides]), whole)
     _same(assemble(prep, [back, *sides]), whole)  # completed in the solutions' arrays, the same again
+
+
+def test_faces_solved_into_the_rows_of_one_stack_assemble_without_a_copy(scene, monkeypatch):
+    monkeypatch.setattr(extract_module, "TILE_PIXELS", 29)
+    seq, photos = scene
+    prep = prepare(seq, photos[0])
+    stacks = face_stacks(prep, len(photos))
+    matte = assemble(prep, [solve_face(prep, face, out=tuple(s[i] for s in stacks)) for i, face in enumerate(photos)])
+    _same(matte, extract_matte(seq, photos))
+    for name, stack in zip(("R", "A", "residual"), stacks):  # the matte's arrays are the stacks themselves
+        assert np.shares_memory(getattr(matte, name), stack), name
 
 
 @pytest.mark.skipif(importlib.util.find_spec("distributed") is None, reason="dask.distributed is not installed")
