@@ -654,8 +654,9 @@ def _pinned(prep: Preparation, covered: np.ndarray, backdrop: FaceSolution, side
     R, A, residual, unexplained = side.R, side.A, side.residual, side.unexplained
     photos = len(prep.sequence)
     penalty = box_penalty(prep.cells, 3 * (photos - 1)) if prep.settings.select else None
+    black = backdrop.black[np.searchsorted(covered, rows)]  # the covered pixels' order (FaceSolution.black)
     R[rows], residual[rows], unexplained[rows], keep = pin_to_black(
-        R[rows], sums, backdrop.black[np.searchsorted(covered, rows)], photos=photos, variance=prep.variance, penalty=penalty
+        R[rows], sums, black, photos=photos, variance=prep.variance, penalty=penalty
     )
     A[rows[~keep]] = 0.0
     return side
