@@ -26,7 +26,6 @@ each face's photographs arrive, and :func:`assemble` at the end;
 from __future__ import annotations
 
 import concurrent.futures
-import dataclasses
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -179,7 +178,8 @@ class Preparation:
 
 @dataclass(frozen=True)
 class FaceSolution:
-    """One face of the matte, solved: full-image arrays ready to assemble.
+    """One face of the matte, solved: full-image arrays ready to assemble, and what only
+    :func:`assemble` reads, at the covered pixels alone.
 
     Attributes
     ----------
@@ -198,17 +198,20 @@ class FaceSolution:
     gaussian : (H*W,) bool or None
         Pixels whose rectangle is a Gaussian footprint's.
     F : (H*W, 3) float32 or None
-        The backdrop's foreground colour from its solve (:mod:`.tiles`);
-        None for a sidedrop, or to take equation (3) from the solids.
-    black : (H*W, 3) float32 or None
-        The backdrop's colour of every pixel with every monitor black
-        (:attr:`~extraction.tiles.TileResult.black`); None for a sidedrop.
+        The backdrop's foreground colour from its solve (:mod:`.tiles`), 0
+        at background pixels; None for a sidedrop, or to take equation (3)
+        from the solids.
+    black : (N, 3) float32 or None
+        The backdrop's colour of every covered pixel with every monitor
+        black (:attr:`~extraction.tiles.TileResult.black`), in the order of
+        :attr:`Preparation.chunks` joined; None for a sidedrop.
     sums : ((n,) int64, (n, 7, 3) float64) or None
         A sidedrop's pixels with a colour fit and its sums, for
         :func:`~extraction.tiles.pin_to_black` in :func:`assemble`.
-    level : (H*W, 3) float32 or None
+    level : (N, 3) float32 or None
         ``F`` as this face's photographs alone tell it where it has no
-        rectangle (:attr:`~extraction.tiles.TileResult.level`).
+        rectangle (:attr:`~extraction.tiles.TileResult.level`), at the
+        covered pixels as ``black``.
     R2, A2 : (H*W, 3) and (H*W, 4) float32, or None
         A second region's coefficient and rectangle (texture fractions)
         where a pixel sees two (:mod:`.regions`), else 0; None where none was searched.
@@ -403,12 +406,21 @@ def solve_face(
     *,
     progress: Callable[[int, int], None] | None = None,
     executor: concurrent.futures.Executor | None = None,
+    out: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> FaceSolution:
     """Solve one face (stage 3) over ``executor``: the backdrop (by name: ``prep.backdrop``) or a sidedrop.
 
     A sidedrop needs only its own object photographs and ``prep``; so faces
     can be solved one by one as their photographs arrive, and
     :func:`assemble` joins them.
+
+    Parameters
+    ----------
+    out : (R, A, residual), optional
+        Zeroed float32 arrays the face's ``R (H*W, 3)``, ``A (H*W, 4)`` and
+        ``residual (H*W,)`` are solved into: row ``i`` of each of
+        :func:`face_stacks`' arrays for the ``i``-th face, so that
+        :func:`assemble` stacks the faces without a copy.
 
     Raises
     ------
@@ -419,34 +431,46 @@ def solve_face(
     start = time.perf_counter()
     face, backdrop = _checked_face(prep, face)
     solve, tasks = _face_tasks(prep, face, backdrop)
-    solution = _Solution(prep, face, backdrop)
-    _run(solve, tasks, executor, progress, take=lambda i, result: solution.add(prep.chunks[i], result))
+    solution = _Solution(prep, face, backdrop, out)
+    _run(solve, tasks, executor, progress, take=solution.add)
     return solution.finish(time.perf_counter() - start)
 
 
 class _Solution:
-    """One face's full-image arrays, each tile's result scattered into them as it comes (and not kept)."""
+    """One face's arrays, each tile's result scattered into them as it comes (and not kept).
 
-    def __init__(self, prep: Preparation, face: FacePhotos | FaceFrames, backdrop: bool) -> None:
+    What becomes the matte is full-image; what only :func:`assemble` reads
+    (``black``, ``level``) is kept at the covered pixels alone, a quarter of
+    the bytes at the glass sphere's coverage.
+    """
+
+    def __init__(
+        self,
+        prep: Preparation,
+        face: FacePhotos | FaceFrames,
+        backdrop: bool,
+        out: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    ) -> None:
         h, w = prep.shape
         self.prep, self.face, self.backdrop, self.tiles = prep, face, backdrop, 0
+        self.starts = np.cumsum([0, *map(len, prep.chunks)])  # tile i is covered pixels starts[i]..starts[i + 1]
+        covered = int(self.starts[-1])
         self.alpha = np.zeros(h * w, np.float32) if backdrop else None
-        self.R = np.zeros((h * w, 3), np.float32)
-        self.A = np.zeros((h * w, 4), np.float32)
-        self.residual = np.zeros(h * w, np.float32)
+        self.R, self.A, self.residual = out or (s[0] for s in face_stacks(prep, 1))
         self.unexplained = np.zeros(h * w, bool)
         self.gaussian = np.zeros(h * w, bool)
         self.F = np.zeros((h * w, 3), np.float32) if backdrop else None
-        self.black = np.zeros((h * w, 3), np.float32) if backdrop else None
-        self.level = np.zeros((h * w, 3), np.float32)
+        self.black = np.zeros((covered, 3), np.float32) if backdrop else None
+        self.level = np.zeros((covered, 3), np.float32)
         self.fitted: list[tuple[np.ndarray, np.ndarray]] = []
         self.R2: np.ndarray | None = None  # made where a tile searched second regions
         self.A2: np.ndarray | None = None
         nx, ny = prep.cells
         self.scale = np.float64([nx, nx, ny, ny])
 
-    def add(self, chunk: np.ndarray, result: TileResult) -> None:
-        """One tile's result at its flat pixel indices ``chunk``."""
+    def add(self, i: int, result: TileResult) -> None:
+        """The result of tile ``i`` (of ``prep.chunks``)."""
+        chunk, covered = self.prep.chunks[i], slice(self.starts[i], self.starts[i + 1])
         if self.backdrop:
             self.alpha[chunk] = result.alpha
         self.R[chunk] = result.R
@@ -457,9 +481,9 @@ class _Solution:
         if self.backdrop and result.F is not None:
             self.F[chunk] = result.F
         if result.black is not None:
-            self.black[chunk] = result.black
+            self.black[covered] = result.black
         if result.level is not None:
-            self.level[chunk] = result.level
+            self.level[covered] = result.level
         if result.R2 is not None:
             if self.R2 is None:
                 self.R2, self.A2 = np.zeros_like(self.R), np.zeros_like(self.A)
@@ -473,11 +497,13 @@ class _Solution:
     def finish(self, seconds: float) -> FaceSolution:
         """The solution, with the empty model's residual on the background pixels."""
         prep, face, backdrop, residual = self.prep, self.face, self.backdrop, self.residual
-        back = np.flatnonzero(prep.labels.ravel() == BACKGROUND)
+        background = prep.labels.ravel() == BACKGROUND
         names = [p.name for p in prep.sequence]
         if backdrop and prep.empty is not None:
-            residual[back] = prep.empty[back]
-        elif isinstance(face, FacePhotos):
+            np.copyto(residual, prep.empty, where=background)  # no index array of the background's pixels
+            return self._solution(seconds)
+        back = np.flatnonzero(background)
+        if isinstance(face, FacePhotos):
             residual[back] = _empty_residual(
                 lambda photos, name: photos[name].reshape(-1, 3)[back], face, prep.backdrop, backdrop, names
             )
@@ -486,11 +512,14 @@ class _Solution:
                 residual[piece] = _empty_residual(
                     lambda frames, name: frames[name].at(piece), face, prep.frames, backdrop, names
                 )
+        return self._solution(seconds)
+
+    def _solution(self, seconds: float) -> FaceSolution:
         fitted = self.fitted
         sums = (np.concatenate([c for c, _ in fitted]), np.concatenate([v for _, v in fitted])) if fitted else None
         return FaceSolution(
-            face.name, self.alpha, self.R, self.A, residual, self.tiles, seconds, self.unexplained, self.gaussian,
-            self.F, self.black, sums, self.level, self.R2, self.A2,
+            self.face.name, self.alpha, self.R, self.A, self.residual, self.tiles, seconds, self.unexplained,
+            self.gaussian, self.F, self.black, sums, self.level, self.R2, self.A2,
         )
 
 
@@ -524,7 +553,8 @@ def assemble(prep: Preparation, solutions: Sequence[FaceSolution]) -> Environmen
 
     Sidedrops solved with :attr:`~extraction.tiles.FaceSetup.pin` get their
     ``R`` through the backdrop's all-black colour, and their boxes judged
-    there (:func:`~extraction.tiles.pin_to_black`).
+    there (:func:`~extraction.tiles.pin_to_black`), in their solutions'
+    arrays (assembling the same solutions again gives the same matte).
 
     Raises
     ------
@@ -546,14 +576,15 @@ def assemble(prep: Preparation, solutions: Sequence[FaceSolution]) -> Environmen
         F = foreground(
             prep.backdrop.objects[FIRST_SOLID].reshape(-1, 3), refs[FIRST_SOLID].reshape(-1, 3), alpha, solutions[0].R
         )
-    solutions = [solutions[0], *(_pinned(prep, solutions[0], s) for s in solutions[1:])]
+        F[back] = 0.0  # the solve's is 0 there already, its pages never written (not resident)
+    covered = np.concatenate(prep.chunks) if prep.chunks else np.zeros(0, np.int64)  # the order of black and level
+    solutions = [solutions[0], *(_pinned(prep, covered, solutions[0], s) for s in solutions[1:])]
     m = len(solutions)
     # In bytes, face by face: a camera-sized face's full-image temporaries add up.
     boxed = np.zeros(h * w, bool)
     for s in solutions:
         boxed |= s.A[:, 1] > s.A[:, 0]
-    _opaque_level(F, alpha, boxed, solutions)
-    F[back] = 0.0
+    _opaque_level(F, alpha, boxed, covered, solutions)
     model = np.where(boxed, np.uint8(BOX), np.uint8(OPAQUE))
     model[back] = 0
     del boxed
@@ -600,7 +631,9 @@ def assemble(prep: Preparation, solutions: Sequence[FaceSolution]) -> Environmen
     return matte
 
 
-def _opaque_level(F: np.ndarray, alpha: np.ndarray, boxed: np.ndarray, solutions: Sequence[FaceSolution]) -> None:
+def _opaque_level(
+    F: np.ndarray, alpha: np.ndarray, boxed: np.ndarray, covered: np.ndarray, solutions: Sequence[FaceSolution]
+) -> None:
     """``F`` of the pixels that see no monitor, in place: the mean of every face's photographs.
 
     With ``alpha = 1`` and no face's rectangle, every photograph of every
@@ -616,35 +649,63 @@ def _opaque_level(F: np.ndarray, alpha: np.ndarray, boxed: np.ndarray, solutions
     alpha : (H*W,) float32
     boxed : (H*W,) bool
         Some face has a rectangle.
+    covered : (N,) int64
+        The covered pixels' flat indices, in the order of the solutions' ``level``.
     solutions : the faces, the backdrop first
     """
     if any(s.level is None for s in solutions):
         return
-    rows = np.flatnonzero((alpha == 1.0) & ~boxed)
-    F[rows] = np.mean([s.level[rows] for s in solutions], axis=0, dtype=np.float64)
+    plain = (alpha[covered] == 1.0) & ~boxed[covered]  # alpha is 0 where not covered
+    F[covered[plain]] = np.mean([s.level[plain] for s in solutions], axis=0, dtype=np.float64)
 
 
-def _pinned(prep: Preparation, backdrop: FaceSolution, side: FaceSolution) -> FaceSolution:
+def _pinned(prep: Preparation, covered: np.ndarray, backdrop: FaceSolution, side: FaceSolution) -> FaceSolution:
     """A sidedrop's solution with its ``R`` through the backdrop's all-black colour, and its boxes
-    judged there (:func:`~extraction.tiles.pin_to_black`; :attr:`~extraction.tiles.FaceSetup.pin`)."""
+    judged there (:func:`~extraction.tiles.pin_to_black`; :attr:`~extraction.tiles.FaceSetup.pin`).
+
+    In place, not copied (a camera-sized face's arrays are hundreds of megabytes each); pinning
+    again gives the same (the pinned values depend only on the sums and the backdrop's black).
+    """
     if side.sums is None:
         return side
     if backdrop.black is None:
         raise ExtractionError(f"sidedrop {side.name!r} needs the backdrop's all-black colour; solve the backdrop again")
     rows, sums = side.sums
-    R, A, residual, unexplained = side.R.copy(), side.A.copy(), side.residual.copy(), side.unexplained.copy()
+    R, A, residual, unexplained = side.R, side.A, side.residual, side.unexplained
     photos = len(prep.sequence)
     penalty = box_penalty(prep.cells, 3 * (photos - 1)) if prep.settings.select else None
+    black = backdrop.black[np.searchsorted(covered, rows)]  # the covered pixels' order (FaceSolution.black)
     R[rows], residual[rows], unexplained[rows], keep = pin_to_black(
-        R[rows], sums, backdrop.black[rows], photos=photos, variance=prep.variance, penalty=penalty
+        R[rows], sums, black, photos=photos, variance=prep.variance, penalty=penalty
     )
     A[rows[~keep]] = 0.0
-    return dataclasses.replace(side, R=R, A=A, residual=residual, unexplained=unexplained)
+    return side
+
+
+def face_stacks(prep: Preparation, faces: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Zeroed arrays of ``faces`` faces' ``R``, ``A`` and residual, for :func:`solve_face`'s ``out``.
+
+    Returns
+    -------
+    R : (faces, H*W, 3) float32
+    A : (faces, H*W, 4) float32
+    residual : (faces, H*W) float32
+    """
+    n = prep.labels.size
+    return np.zeros((faces, n, 3), np.float32), np.zeros((faces, n, 4), np.float32), np.zeros((faces, n), np.float32)
 
 
 def _stacked(arrays: list[np.ndarray]) -> np.ndarray:
-    """``np.stack(arrays)``; of one face, a view (a camera-sized face's arrays are not copied)."""
-    return arrays[0][None] if len(arrays) == 1 else np.stack(arrays)
+    """``np.stack(arrays)``, but not copied where the arrays are the rows of one array, in order
+    (:func:`face_stacks`), or there is one (a camera-sized face's arrays are hundreds of megabytes)."""
+    base = arrays[0].base
+    if len(arrays) == 1:
+        return arrays[0][None]
+    if isinstance(base, np.ndarray) and len(base) == len(arrays) and all(
+        a.base is base and a.__array_interface__ == base[i].__array_interface__ for i, a in enumerate(arrays)
+    ):
+        return base
+    return np.stack(arrays)
 
 
 def extract_matte(
@@ -700,10 +761,11 @@ def extract_matte(
     per_face = [_face_tasks(prep, face, i == 0) for i, face in enumerate(faces)]
     prepared = time.perf_counter()
     n = len(prep.chunks)
-    outputs = [_Solution(prep, face, i == 0) for i, face in enumerate(faces)]
+    stacks = face_stacks(prep, len(faces))
+    outputs = [_Solution(prep, face, i == 0, tuple(s[i] for s in stacks)) for i, face in enumerate(faces)]
     _run(
         per_face[0][0], [task for _, tasks in per_face for task in tasks], executor, progress,
-        take=lambda i, result: outputs[i // n].add(prep.chunks[i % n], result),
+        take=lambda i, result: outputs[i // n].add(i % n, result),
     )
     del per_face
     solved = time.perf_counter()

@@ -15,16 +15,18 @@ memory per worker, not the whole face's, however large the camera.
 from __future__ import annotations
 
 import concurrent.futures
-import resource
 import threading
 import time
 from typing import Callable
 
+import numpy as np
+
 from envmatte.errors import EnvMatteError, ExtractionError
-from extraction.extract import FaceSolution, Preparation, assemble, prepare, solve_face
+from extraction.extract import FaceSolution, Preparation, assemble, face_stacks, prepare, solve_face
 from extraction.matte import EnvironmentMatte
 from extraction.settings import ExtractionSettings
 from rigd.extract import camera_frame, stored_face
+from rigd.pool import peak_rss_mb, pool_peak_rss_mb
 from rigd.store import StoredSession
 
 
@@ -34,6 +36,11 @@ class FaceExtractor:
     One thread per face coordinates (loads and linearises the frames, then
     waits on the tiles); the tiles run in the pool. A sidedrop's thread
     waits for the backdrop's :class:`~extraction.extract.Preparation`.
+
+    Each face's ``extraction_done`` event records the peak resident memory
+    so far of this process (``peak_rss_mb``) and of the pool's extraction
+    process (``pool_peak_rss_mb``, :func:`rigd.pool.pool_peak_rss_mb`; null
+    where the tiles run here or on a cluster), MiB.
 
     Parameters
     ----------
@@ -69,6 +76,7 @@ class FaceExtractor:
         self._jobs: dict[str, concurrent.futures.Future[FaceSolution]] = {}
         self._threads = concurrent.futures.ThreadPoolExecutor(len(self.faces), thread_name_prefix="rigd-extract")
         self._lock = threading.Lock()
+        self._stacks: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # every face's R, A, residual
 
     def submit(self, face: str) -> None:
         """Start ``face``'s extraction (once)."""
@@ -103,7 +111,7 @@ class FaceExtractor:
                     raise ExtractionError(
                         f"face {face!r} waited {self.timeout:g} s for the backdrop's extraction to prepare"
                     ) from None
-            solution = solve_face(prep, photos, executor=self.pool)
+            solution = solve_face(prep, photos, executor=self.pool, out=self._rows(prep, face))
         except BaseException as exc:
             self.report(face, "failed")
             stored.record("extraction_failed", face=face, error=f"{type(exc).__name__}: {exc}")
@@ -111,9 +119,17 @@ class FaceExtractor:
         self.report(face, "done")
         stored.record(
             "extraction_done", face=face, tiles=solution.tiles, seconds=round(time.monotonic() - start, 3),
-            peak_rss_mb=_peak_rss_mb(),
+            peak_rss_mb=peak_rss_mb(), pool_peak_rss_mb=pool_peak_rss_mb(self.pool),
         )
         return solution
+
+    def _rows(self, prep: Preparation, face: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``face``'s rows of the matte's ``R``, ``A`` and residual, solved into in place: assembled without a copy."""
+        with self._lock:
+            if self._stacks is None:
+                self._stacks = face_stacks(prep, len(self.faces))
+        i = self.faces.index(face)
+        return tuple(s[i] for s in self._stacks)
 
     def finish(self) -> EnvironmentMatte:
         """Every face's solution (starting any not yet started), assembled into the matte."""
@@ -131,7 +147,7 @@ class FaceExtractor:
                 ) from None
             except EnvMatteError:
                 raise
-            except Exception as exc:  # a worker process died (BrokenProcessPool), a lost dask worker...
+            except Exception as exc:  # the extraction process died (a ConnectionError), a lost dask worker...
                 raise ExtractionError(
                     f"extraction of face {face!r} failed in the worker pool: {type(exc).__name__}: {exc}; "
                     "resume the session to extract it again"
@@ -159,8 +175,3 @@ class FaceExtractor:
         self._publish(ExtractionError("the session stopped before the backdrop was extracted"))
         # Jobs not started are dropped; a running one finishes its tiles (they cannot be interrupted).
         self._threads.shutdown(wait=True, cancel_futures=True)
-
-
-def _peak_rss_mb() -> float:
-    """This process's peak resident memory so far, MiB (the pool's workers not included)."""
-    return round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)

@@ -2,18 +2,21 @@
 
 from __future__ import annotations
 
+import concurrent.futures
 import importlib.util
+import os
 import sys
+import time
 
 import numpy as np
 import pytest
 
 from envmatte.errors import UsageError
 from extraction import extract as extract_module
-from extraction.extract import assemble, extract_matte, prepare, solve_face
+from extraction.extract import assemble, extract_matte, face_stacks, prepare, solve_face
 from extraction.patterns import PatternSequence
 from extraction.synthetic import box_photos
-from rigd.pool import describe, extraction_settings, make_executor
+from rigd.pool import describe, extraction_settings, make_executor, peak_rss_mb, pool_peak_rss_mb
 from rigd.profile import ExtractionPoolConfig
 
 FIELDS = ("F", "alpha", "R", "A", "residual")
@@ -65,6 +68,18 @@ def test_faces_solved_one_by_one_assemble_to_the_same_matte(scene, monkeypatch):
         sides = [solve_face(prep, face, executor=pool) for face in photos[1:]]
         back = solve_face(prep, photos[0], executor=pool)
     _same(assemble(prep, [back, *sides]), whole)
+    _same(assemble(prep, [back, *sides]), whole)  # completed in the solutions' arrays, the same again
+
+
+def test_faces_solved_into_the_rows_of_one_stack_assemble_without_a_copy(scene, monkeypatch):
+    monkeypatch.setattr(extract_module, "TILE_PIXELS", 29)
+    seq, photos = scene
+    prep = prepare(seq, photos[0])
+    stacks = face_stacks(prep, len(photos))
+    matte = assemble(prep, [solve_face(prep, face, out=tuple(s[i] for s in stacks)) for i, face in enumerate(photos)])
+    _same(matte, extract_matte(seq, photos))
+    for name, stack in zip(("R", "A", "residual"), stacks):  # the matte's arrays are the stacks themselves
+        assert np.shares_memory(getattr(matte, name), stack), name
 
 
 @pytest.mark.skipif(importlib.util.find_spec("distributed") is None, reason="dask.distributed is not installed")
@@ -89,5 +104,36 @@ def test_settings_and_descriptions_come_from_the_profile_section():
     settings = extraction_settings(config)
     assert (settings.eps, settings.coarse_cells, settings.depth, settings.regions) == (0.05, 8, 2, True)
     assert extraction_settings(ExtractionPoolConfig(gaussian=True)).gaussian
-    assert describe(config) == "process pool of 3 workers"
+    assert describe(config) == "extraction process of 3 worker threads"
     assert describe(ExtractionPoolConfig(executor="dask", address="tcp://10.0.0.5:8786")) == "dask at tcp://10.0.0.5:8786"
+
+
+def test_the_process_executor_runs_its_workers_as_threads_of_one_other_process():
+    # One process: what the tiles of a face share (the interval tables) is held once, not per worker.
+    with make_executor(ExtractionPoolConfig(executor="process", workers=2)) as pool:
+        pids = {f.result() for f in [pool.submit(os.getpid) for _ in range(4)]}
+        assert len(pids) == 1 and os.getpid() not in pids
+        start = time.monotonic()
+        naps = [pool.submit(time.sleep, 1.0) for _ in range(2)]
+        concurrent.futures.wait(naps)
+        assert time.monotonic() - start < 1.9  # both at once, not one after the other
+        with pytest.raises(ValueError, match="invalid literal"):  # a task's own error, as raised there
+            pool.submit(int, "x").result()
+
+
+def test_a_dead_extraction_process_fails_its_tasks_instead_of_hanging():
+    with make_executor(ExtractionPoolConfig(executor="process", workers=2)) as pool:
+        with pytest.raises((EOFError, ConnectionError)):
+            pool.submit(os._exit, 1).result(timeout=30)
+        with pytest.raises((EOFError, ConnectionError)):
+            pool.submit(os.getpid).result(timeout=30)
+
+
+def test_the_pool_reports_its_extraction_process_peak_memory():
+    with make_executor(ExtractionPoolConfig(executor="thread", workers=2)) as pool:
+        assert pool_peak_rss_mb(pool) is None  # the tiles' memory is this process's own: peak_rss_mb()
+    with make_executor(ExtractionPoolConfig(executor="process", workers=2)) as pool:
+        before = pool_peak_rss_mb(pool)
+        assert len(pool.submit(os.urandom, 64 << 20).result()) == 64 << 20  # 64 MiB there (and a copy here)
+        assert pool_peak_rss_mb(pool) >= before + 60
+    assert pool_peak_rss_mb(None) is None and peak_rss_mb() > 0
