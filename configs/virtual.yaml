@@ -39,7 +39,7 @@
 #                     prompt at once (placing or removing the object as asked).
 # timing              short: nothing physical must settle, the operator is instant.
 # stage               none: the virtual backdrop stays at one depth.
-# extraction          two worker processes.
+# extraction          one extraction process of two worker threads.
 # storage.root        sessions are stored under ./sessions.
 
 name: virtual
