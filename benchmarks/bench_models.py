@@ -95,6 +95,10 @@ REGION_MODELS = ("box", "selection", "selection with Gaussians", "selection with
 NOISES = (0.002, 0.006, 0.02)
 SWEEP_SCENES = ("glass-sphere", "magnifier", "rough-glass")
 SPP = 16
+#: The ray-count table (section 6): scenes, rays a pixel and models.
+RAY_SCENES = ("rough-glass", "glass-sphere")
+RAYS = (16, 64, 256)
+RAY_MODELS = ("box", "selection", "selection with Gaussians", "selection with two boxes")
 DEFAULT_OUTPUT = Path(__file__).resolve().parent / "out"
 
 
@@ -138,8 +142,8 @@ def point(rig: VirtualRig, sequence: PatternSequence, shots: Captured, model: st
     return Point(rig.scene.name, model, noise, sequence.levels, seconds, mean(SMOOTH), mean(("checker",)), **share)
 
 
-def rig_of(scene: str, resolution: int, noise: float) -> VirtualRig:
-    return VirtualRig(scene, resolution=resolution, spp=SPP, faces=FACES, camera=VirtualCamera(noise=noise, gamma=2.2))
+def rig_of(scene: str, resolution: int, noise: float, spp: int = SPP) -> VirtualRig:
+    return VirtualRig(scene, resolution=resolution, spp=spp, faces=FACES, camera=VirtualCamera(noise=noise, gamma=2.2))
 
 
 def timings(resolution: int, repeats: Repeats, names: Sequence[str]) -> dict[str, float]:
@@ -305,6 +309,25 @@ def two_regions(scenes: Sequence[str], resolution: int) -> str:
     return "\n".join([head, "|---|---|---|---|---|---|---|", *rows])
 
 
+def ray_counts(scenes: Sequence[str], resolution: int, counts: Sequence[int]) -> str:
+    """Section 6: per scene, model and rays a pixel, PSNR and where the error sits (a markdown table)."""
+    rows = []
+    for scene in scenes:
+        for spp in counts:
+            rig = rig_of(scene, resolution, NOISES[0], spp)
+            sequence = PatternSequence(resolution)
+            shots = capture(rig, sequence)
+            for model in RAY_MODELS:
+                p = point(rig, sequence, shots, model, NOISES[0])
+                rows.append(
+                    f"| {scene} | {spp} | {model} | {p.smooth_db:.1f} | {p.checker_db:.1f} | "
+                    f"{p.silhouette:.0%} / {p.rims:.0%} / {p.interior:.0%} |"
+                )
+            print(f"rays {scene} {spp}: done", flush=True)
+    head = "| scene | rays a pixel | model | smooth (dB) | checker (dB) | error: silhouette / rims / interior |"
+    return "\n".join([head, "|---|---|---|---|---|---|", *rows])
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="128 x 128 timing, three scenes at 64 (a smoke check)")
@@ -314,7 +337,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--noise-loss", metavar="SCENE", help=f"only where SCENE loses from noise {NOISES[0]} to {NOISES[-1]}"
     )
     parser.add_argument("--regions", action="store_true", help="only the two-region pixels of every scene (section 5)")
+    parser.add_argument("--rays", action="store_true", help="only the ray-count table of rough glass and the sphere (section 6)")
     args = parser.parse_args(argv)
+    if args.rays:
+        n = args.resolution
+        print(f"## Rays a pixel at {n} x {n}, camera noise {NOISES[0]}\n")
+        print(ray_counts(RAY_SCENES, n, RAYS))
+        return 0
     if args.regions:
         n = args.resolution
         print(f"## Two regions a pixel at {n} x {n}, {SPP} rays a pixel, camera noise {NOISES[0]}\n")
