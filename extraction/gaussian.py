@@ -15,7 +15,12 @@ profiles filtered by truncated, renormalised Gaussians), so a candidate
 costs as little as a box's. :func:`search` starts from a pixel's box,
 ``[lo, hi)``: the Gaussian of the same variance has ``sigma = (hi - lo) /
 sqrt(12)``, and centres within half the box and sigmas within a factor two
-of it are tried.
+of it are tried. From the best of those the search steps down the table to
+a local minimum and then puts the centre and sigma at the vertices of the
+parabolas through it and its neighbours: the table's steps (a quarter cell,
+19% in sigma) cost rough glass 0.6 dB where its lobe is sampled finely
+enough to matter (``benchmarks/bench_models.py --rays``), and finer tables
+would cost four times their memory.
 
 A box narrower than :data:`MIN_CELLS` is left alone: such a footprint is
 below what the stripes resolve, and a box and a Gaussian of it composite
@@ -99,7 +104,7 @@ def _search(d, R, table, ladder, lo, hi, error, mu_out, sigma_out, e_out):
         s0 = width / math.sqrt(12.0)
         centre = 0.5 * (lo[p] + hi[p])
         shift = max(width / 16.0, 1.0 / steps)
-        best = np.inf
+        best, kb, mb = np.inf, -1, -1
         for kk in range(K):
             if ladder[kk] < 0.5 * s0 or ladder[kk] > 2.0 * s0:
                 continue
@@ -107,14 +112,50 @@ def _search(d, R, table, ladder, lo, hi, error, mu_out, sigma_out, e_out):
                 m = int(round((centre + a * shift) * steps))
                 if m < 0 or m >= grid:
                     continue
-                e = 0.0
-                for i in range(k):
-                    r = d[p, i] - R[p, i % 3] * table[kk, m, i]
-                    e += r * r
+                e = _error(d, R, table, p, kk, m)
                 if e < best:
-                    best = e
-                    mu_out[p], sigma_out[p] = m / steps, ladder[kk]
+                    best, kb, mb = e, kk, m
+        if kb < 0:
+            e_out[p] = best
+            continue
+        # The centres tried are up to width / 16 apart: down the table's finer steps to a local minimum first.
+        moved = True
+        while moved:
+            moved = False
+            for dk, dm in ((0, -1), (0, 1), (-1, 0), (1, 0)):
+                kk, m = kb + dk, mb + dm
+                if 0 <= kk < K and 0 <= m < grid:
+                    e = _error(d, R, table, p, kk, m)
+                    if e < best:
+                        best, kb, mb, moved = e, kk, m, True
         e_out[p] = best
+        # Between the table's entries: the vertex of the parabola through the best one and its neighbours.
+        mu_out[p] = (mb + _vertex(d, R, table, p, kb, mb, best, 0)) / steps
+        sigma_out[p] = ladder[kb] * RUNG ** _vertex(d, R, table, p, kb, mb, best, 1)
+
+
+@njit(cache=True, nogil=True, fastmath=True)
+def _error(d, R, table, p, kk, m):
+    """``E`` of pixel ``p`` for the table's entry ``[kk, m]``."""
+    e = 0.0
+    for i in range(d.shape[1]):
+        r = d[p, i] - R[p, i % 3] * table[kk, m, i]
+        e += r * r
+    return e
+
+
+@njit(cache=True, nogil=True, fastmath=True)
+def _vertex(d, R, table, p, kb, mb, best, axis):
+    """Offset in grid steps, within half a step, of the parabola's vertex along ``axis`` (0: centre, 1: sigma)."""
+    K, grid, _ = table.shape
+    k0, m0, k1, m1 = (kb, mb - 1, kb, mb + 1) if axis == 0 else (kb - 1, mb, kb + 1, mb)
+    if k0 < 0 or m0 < 0 or k1 >= K or m1 >= grid:
+        return 0.0
+    low, high = _error(d, R, table, p, k0, m0), _error(d, R, table, p, k1, m1)
+    curve = low - 2.0 * best + high
+    if curve <= 0.0:
+        return 0.0
+    return min(max(0.5 * (low - high) / curve, -0.5), 0.5)
 
 
 def search(
@@ -137,9 +178,10 @@ def search(
     Returns
     -------
     mu, sigma : (P,) float64
-        Centre and sigma in cells; -1 where the box is narrower than :data:`MIN_CELLS`.
+        Centre and sigma in cells, between the table's entries; -1 where the
+        box is narrower than :data:`MIN_CELLS`.
     error : (P,) float64
-        ``E`` of the Gaussian (the box's where none was tried).
+        ``E`` of the Gaussian at the table's best entry (the box's where none was tried).
     """
     npix, J, _ = d.shape
     flat = np.ascontiguousarray(d, dtype=np.float64).reshape(npix, J * 3)

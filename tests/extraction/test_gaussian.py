@@ -55,6 +55,25 @@ def test_the_search_finds_a_planted_gaussian_from_its_box():
     assert np.median(e) < 0.1 * np.median(box_e)
 
 
+def test_the_search_finds_centres_and_sigmas_between_the_tables_entries():
+    profile = _profiles()
+    ladder = gaussian.sigmas(N)
+    table = gaussian.blurred_table(profile, ladder)
+    prefix = intervals.prefix_sums(profile)
+    rng = np.random.default_rng(2)
+    mu = rng.uniform(20, 44, 200)
+    # Half a rung from the ladder's sigmas, a centre anywhere between the quarter cells.
+    sigma = ladder[rng.integers(12, 18, 200)] * gaussian.RUNG**0.5
+    R = np.full((200, 3), 0.9)
+    d = np.stack([_weighted(profile, m, s) for m, s in zip(mu, sigma)]).reshape(200, -1, 3) * R[:, None, :]
+    half = np.sqrt(3.0) * sigma
+    lo, hi = np.round(mu - half), np.round(mu + half)
+    box_e = intervals.interval_error(d, R, prefix, lo, hi)
+    found_mu, found_sigma, _ = gaussian.search(d, R, table, ladder, lo, hi, box_e)
+    assert np.median(np.abs(found_mu - mu)) < 0.25 / gaussian.STEPS_PER_CELL
+    assert np.median(np.abs(np.log(found_sigma / sigma))) < 0.25 * np.log(gaussian.RUNG)
+
+
 @pytest.mark.slow
 def test_gaussian_footprints_fit_rough_glass_better_than_boxes(tmp_path):
     """Many rays a pixel, so the tracer's lobe is smooth enough for its shape to matter."""
