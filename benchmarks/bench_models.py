@@ -98,7 +98,7 @@ SPP = 16
 #: The ray-count table (section 6): scenes, rays a pixel and models.
 RAY_SCENES = ("rough-glass", "glass-sphere")
 RAYS = (16, 64, 256)
-RAY_MODELS = ("box", "selection", "selection with Gaussians", "selection with two boxes")
+RAY_MODELS = ("box", "selection", "selection with Gaussians", "selection with two boxes", "every model")
 DEFAULT_OUTPUT = Path(__file__).resolve().parent / "out"
 
 

@@ -24,7 +24,11 @@ would cost four times their memory.
 
 A box narrower than :data:`MIN_CELLS` is left alone: such a footprint is
 below what the stripes resolve, and a box and a Gaussian of it composite
-alike.
+alike. Nor is a Gaussian tried whose :data:`SIDES` sigmas cross either end
+of the axis: its rectangle would be cut at the texture's edge, and a
+renderer would take the cut rectangle's centre and width for the
+Gaussian's (on the glass sphere at 16 rays a pixel, such rim pixels cost
+the Gaussians 0.4 dB).
 """
 
 from __future__ import annotations
@@ -110,7 +114,7 @@ def _search(d, R, table, ladder, lo, hi, error, mu_out, sigma_out, e_out):
                 continue
             for a in range(-8, 9):
                 m = int(round((centre + a * shift) * steps))
-                if m < 0 or m >= grid:
+                if not _inside(m, ladder[kk], grid):
                     continue
                 e = _error(d, R, table, p, kk, m)
                 if e < best:
@@ -124,14 +128,27 @@ def _search(d, R, table, ladder, lo, hi, error, mu_out, sigma_out, e_out):
             moved = False
             for dk, dm in ((0, -1), (0, 1), (-1, 0), (1, 0)):
                 kk, m = kb + dk, mb + dm
-                if 0 <= kk < K and 0 <= m < grid:
+                if 0 <= kk < K and _inside(m, ladder[kk], grid):
                     e = _error(d, R, table, p, kk, m)
                     if e < best:
                         best, kb, mb, moved = e, kk, m, True
         e_out[p] = best
         # Between the table's entries: the vertex of the parabola through the best one and its neighbours.
-        mu_out[p] = (mb + _vertex(d, R, table, p, kb, mb, best, 0)) / steps
-        sigma_out[p] = ladder[kb] * RUNG ** _vertex(d, R, table, p, kb, mb, best, 1)
+        mu = (mb + _vertex(d, R, table, p, kb, mb, best, 0)) / steps
+        mu_out[p] = mu
+        sigma_out[p] = min(ladder[kb] * RUNG ** _vertex(d, R, table, p, kb, mb, best, 1), _edge(mu, grid) / SIDES)
+
+
+@njit(cache=True, nogil=True)
+def _edge(mu, grid):
+    """Cells from centre ``mu`` to the nearer end of an axis of ``(grid - 1) / STEPS_PER_CELL`` cells."""
+    return min(mu, (grid - 1) / STEPS_PER_CELL - mu)
+
+
+@njit(cache=True, nogil=True)
+def _inside(m, sigma, grid):
+    """Whether a footprint at entry ``m`` spans its :data:`SIDES` sigmas within the axis (module notes)."""
+    return 0 <= m < grid and SIDES * sigma <= _edge(m / STEPS_PER_CELL, grid)
 
 
 @njit(cache=True, nogil=True, fastmath=True)

@@ -74,6 +74,25 @@ def test_the_search_finds_centres_and_sigmas_between_the_tables_entries():
     assert np.median(np.abs(np.log(found_sigma / sigma))) < 0.25 * np.log(gaussian.RUNG)
 
 
+def test_no_footprint_found_spans_past_the_axis_ends():
+    """A rectangle cut at the texture's edge would move the centre and narrow the sigma a renderer reads."""
+    profile = _profiles()
+    ladder = gaussian.sigmas(N)
+    table = gaussian.blurred_table(profile, ladder)
+    prefix = intervals.prefix_sums(profile)
+    mu = np.array([2.0, 4.0, 60.0, 62.5])
+    sigma = np.full(4, ladder[12])
+    R = np.full((4, 3), 0.9)
+    d = np.stack([_weighted(profile, m, s) for m, s in zip(mu, sigma)]).reshape(4, -1, 3) * R[:, None, :]
+    lo, hi = np.clip(np.round(mu - 2 * sigma), 0, N), np.clip(np.round(mu + 2 * sigma), 0, N)
+    box_e = intervals.interval_error(d, R, prefix, lo, hi)
+    found_mu, found_sigma, _ = gaussian.search(d, R, table, ladder, lo, hi, box_e)
+    tried = found_sigma > 0
+    assert tried.any()
+    reach = gaussian.SIDES * found_sigma[tried]
+    assert np.all(found_mu[tried] - reach >= -1e-9) and np.all(found_mu[tried] + reach <= N + 1e-9)
+
+
 @pytest.mark.slow
 def test_gaussian_footprints_fit_rough_glass_better_than_boxes(tmp_path):
     """Many rays a pixel, so the tracer's lobe is smooth enough for its shape to matter."""
