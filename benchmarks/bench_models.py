@@ -6,6 +6,7 @@ Run from the repository root::
     python benchmarks/bench_models.py --quick    # 128 x 128 timing, three scenes at 64: a smoke check
     python benchmarks/bench_models.py --noise-loss glass-sphere   # the noise sweep's loss and where it sits (section 4)
     python benchmarks/bench_models.py --regions  # two boxes a pixel: the two-region pixels, every scene (section 5)
+    python benchmarks/bench_models.py --rays --resolution 32   # rough glass and the sphere against rays a pixel (section 6)
 
 The models (:mod:`extraction.tiles`):
 
@@ -31,7 +32,8 @@ The models (:mod:`extraction.tiles`):
    the models with two boxes search every pixel: they are timed once, on
    a face of at most :data:`REGION_FACE` texels, their worst case.
 2. **Accuracy** of every scene per model, scored as the accuracy table is
-   (``rigd.evaluate.score``): mean PSNR over the smooth backgrounds and over
+   (``rigd.evaluate.score``), at 16 rays a pixel but rough glass at
+   :data:`SCENE_SPP` (section 6): mean PSNR over the smooth backgrounds and over
    the checker, and where the squared error sits over the smooth
    backgrounds: the silhouette (pixels the object only partly covers), the
    rims (covered pixels within three pixels of it) and the interior.
@@ -50,6 +52,11 @@ The models (:mod:`extraction.tiles`):
    over the whole object, per model, with how many pixels took two boxes
    and how many of those truly see two regions, and the CPU seconds of
    the extraction (:func:`two_regions`).
+6. **Rays a pixel** (``--rays``, alone): rough glass and the glass sphere
+   per model at 16 to 1024 rays a pixel (:data:`RAYS`), PSNR and where
+   the error sits (:func:`ray_counts`). The truth is traced with the same
+   rays as the photographs, so a lobe of a few spikes is what the models
+   must fit and what they are scored against.
 """
 
 from __future__ import annotations
@@ -95,9 +102,13 @@ REGION_MODELS = ("box", "selection", "selection with Gaussians", "selection with
 NOISES = (0.002, 0.006, 0.02)
 SWEEP_SCENES = ("glass-sphere", "magnifier", "rough-glass")
 SPP = 16
+#: Scenes scored at more rays a pixel: rough glass's traced lobe is a few spikes at 16, which no footprint model
+#: fits and the truth then holds; from 1024 its box and selection figures move by 0.1 dB (section 6).
+SCENE_SPP = {"rough-glass": 1024}
+RAYS_NOTE = f"{SPP} rays a pixel ({', '.join(f'{k} {v}' for k, v in SCENE_SPP.items())})"
 #: The ray-count table (section 6): scenes, rays a pixel and models.
 RAY_SCENES = ("rough-glass", "glass-sphere")
-RAYS = (16, 64, 256)
+RAYS = (16, 64, 256, 1024)
 RAY_MODELS = ("box", "selection", "selection with Gaussians", "selection with two boxes", "every model")
 DEFAULT_OUTPUT = Path(__file__).resolve().parent / "out"
 
@@ -142,7 +153,8 @@ def point(rig: VirtualRig, sequence: PatternSequence, shots: Captured, model: st
     return Point(rig.scene.name, model, noise, sequence.levels, seconds, mean(SMOOTH), mean(("checker",)), **share)
 
 
-def rig_of(scene: str, resolution: int, noise: float, spp: int = SPP) -> VirtualRig:
+def rig_of(scene: str, resolution: int, noise: float, spp: int | None = None) -> VirtualRig:
+    spp = spp or SCENE_SPP.get(scene, SPP)
     return VirtualRig(scene, resolution=resolution, spp=spp, faces=FACES, camera=VirtualCamera(noise=noise, gamma=2.2))
 
 
@@ -218,7 +230,7 @@ def chart(points: Sequence[Point], path: Path, resolution: int) -> None:
     for ax in axes[-1]:
         ax.set_xlabel("extraction time, three faces (s, log scale); points: stripe levels 3..")
     axes[0][0].legend(fontsize=7, loc="lower right")
-    fig.suptitle(f"Models against extraction time, {resolution} x {resolution}, {SPP} rays a pixel")
+    fig.suptitle(f"Models against extraction time, {resolution} x {resolution}, {RAYS_NOTE}")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -346,7 +358,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     if args.regions:
         n = args.resolution
-        print(f"## Two regions a pixel at {n} x {n}, {SPP} rays a pixel, camera noise {NOISES[0]}\n")
+        print(f"## Two regions a pixel at {n} x {n}, {RAYS_NOTE}, camera noise {NOISES[0]}\n")
         print(two_regions(tuple(scene_names()), n))
         return 0
     if args.noise_loss:
@@ -368,7 +380,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"\n## The same, {small} x {small}, two boxes searched at every pixel (one run)\n")
     print(timing_table(worst))
     points = accuracy(scenes, resolution)
-    print(f"\n## Accuracy at {resolution} x {resolution}, {SPP} rays a pixel, camera noise {NOISES[0]}\n")
+    print(f"\n## Accuracy at {resolution} x {resolution}, {RAYS_NOTE}, camera noise {NOISES[0]}\n")
     print(table(points))
     swept = curves(SWEEP_SCENES[:2] if args.quick else SWEEP_SCENES, resolution, NOISES)
     args.output.mkdir(parents=True, exist_ok=True)
