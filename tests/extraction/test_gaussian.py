@@ -95,15 +95,16 @@ def test_no_footprint_found_spans_past_the_axis_ends():
 
 @pytest.mark.slow
 def test_gaussian_footprints_fit_rough_glass_better_than_boxes(tmp_path):
-    """Many rays a pixel, so the tracer's lobe is smooth enough for its shape to matter."""
+    """Many rays a pixel, so the tracer's lobe is smooth enough for its shape to matter (``bench_models.py --rays
+    --resolution 32``: 35.6 dB as boxes, 38.8 as Gaussians at 256 rays; 31.4 and 31.6 at 16, a lobe of spikes)."""
 
     def smooth(**settings) -> float:
         scores, matte, _ = evaluate_scene(
-            "rough-glass", tmp_path / str(settings), resolution=32, spp=64, settings=ExtractionSettings(**settings)
+            "rough-glass", tmp_path / str(settings), resolution=32, spp=256, settings=ExtractionSettings(**settings)
         )
         return float(np.mean([s.matte_db for s in scores if s.background in SMOOTH])), matte
 
     box, _ = smooth()
     gauss, matte = smooth(gaussian=True)
-    assert gauss > box + 0.5, (box, gauss)
+    assert gauss > box + 2.5, (box, gauss)
     assert matte.footprint is not None and matte.footprint[0].mean() > 0.1
