@@ -35,58 +35,44 @@ def test_the_table_holds_gaussian_weighted_means_of_the_profiles():
         np.testing.assert_allclose(table[k, m], _weighted(profile, mu, ladder[k]), atol=0.03)
 
 
-def test_the_search_finds_a_planted_gaussian_from_its_box():
+def _planted(mu: np.ndarray, sigma: np.ndarray, R: np.ndarray, half: np.ndarray):
+    """The search's centre, sigma and error for pixels that see Gaussians, from boxes ``mu -+ half``; and the
+    boxes' error."""
     profile = _profiles()
     ladder = gaussian.sigmas(N)
     table = gaussian.blurred_table(profile, ladder)
-    prefix = intervals.prefix_sums(profile)
+    d = np.stack([_weighted(profile, m, s) for m, s in zip(mu, sigma)]).reshape(len(mu), -1, 3) * R[:, None, :]
+    lo, hi = np.clip(np.round(mu - half), 0, N), np.clip(np.round(mu + half), 0, N)
+    box_e = intervals.interval_error(d, R, intervals.prefix_sums(profile), lo, hi)
+    return (*gaussian.search(d, R, table, ladder, lo, hi, box_e), box_e)
+
+
+def test_the_search_finds_a_planted_gaussian_from_its_box():
     rng = np.random.default_rng(1)
     mu = rng.uniform(15, 49, 200)
-    sigma = ladder[rng.integers(10, 18, 200)]
-    R = rng.uniform(0.3, 1.0, (200, 3))
-    d = np.stack([_weighted(profile, m, s) for m, s in zip(mu, sigma)]).reshape(200, -1, 3) * R[:, None, :]
+    sigma = gaussian.sigmas(N)[rng.integers(10, 18, 200)]
     # The box of the same variance, as the box search would roughly find it.
-    half = np.sqrt(3.0) * sigma
-    lo, hi = np.round(mu - half), np.round(mu + half)
-    box_e = intervals.interval_error(d, R, prefix, lo, hi)
-    found_mu, found_sigma, e = gaussian.search(d, R, table, ladder, lo, hi, box_e)
+    found_mu, found_sigma, e, box_e = _planted(mu, sigma, rng.uniform(0.3, 1.0, (200, 3)), np.sqrt(3.0) * sigma)
     assert np.median(np.abs(found_mu - mu)) < 0.3
     assert np.median(np.abs(np.log(found_sigma / sigma))) < 0.15
     assert np.median(e) < 0.1 * np.median(box_e)
 
 
 def test_the_search_finds_centres_and_sigmas_between_the_tables_entries():
-    profile = _profiles()
-    ladder = gaussian.sigmas(N)
-    table = gaussian.blurred_table(profile, ladder)
-    prefix = intervals.prefix_sums(profile)
     rng = np.random.default_rng(2)
     mu = rng.uniform(20, 44, 200)
     # Half a rung from the ladder's sigmas, a centre anywhere between the quarter cells.
-    sigma = ladder[rng.integers(12, 18, 200)] * gaussian.RUNG**0.5
-    R = np.full((200, 3), 0.9)
-    d = np.stack([_weighted(profile, m, s) for m, s in zip(mu, sigma)]).reshape(200, -1, 3) * R[:, None, :]
-    half = np.sqrt(3.0) * sigma
-    lo, hi = np.round(mu - half), np.round(mu + half)
-    box_e = intervals.interval_error(d, R, prefix, lo, hi)
-    found_mu, found_sigma, _ = gaussian.search(d, R, table, ladder, lo, hi, box_e)
+    sigma = gaussian.sigmas(N)[rng.integers(12, 18, 200)] * gaussian.RUNG**0.5
+    found_mu, found_sigma, _, _ = _planted(mu, sigma, np.full((200, 3), 0.9), np.sqrt(3.0) * sigma)
     assert np.median(np.abs(found_mu - mu)) < 0.25 / gaussian.STEPS_PER_CELL
     assert np.median(np.abs(np.log(found_sigma / sigma))) < 0.25 * np.log(gaussian.RUNG)
 
 
 def test_no_footprint_found_spans_past_the_axis_ends():
     """A rectangle cut at the texture's edge would move the centre and narrow the sigma a renderer reads."""
-    profile = _profiles()
-    ladder = gaussian.sigmas(N)
-    table = gaussian.blurred_table(profile, ladder)
-    prefix = intervals.prefix_sums(profile)
     mu = np.array([2.0, 4.0, 60.0, 62.5])
-    sigma = np.full(4, ladder[12])
-    R = np.full((4, 3), 0.9)
-    d = np.stack([_weighted(profile, m, s) for m, s in zip(mu, sigma)]).reshape(4, -1, 3) * R[:, None, :]
-    lo, hi = np.clip(np.round(mu - 2 * sigma), 0, N), np.clip(np.round(mu + 2 * sigma), 0, N)
-    box_e = intervals.interval_error(d, R, prefix, lo, hi)
-    found_mu, found_sigma, _ = gaussian.search(d, R, table, ladder, lo, hi, box_e)
+    sigma = np.full(4, gaussian.sigmas(N)[12])
+    found_mu, found_sigma, _, _ = _planted(mu, sigma, np.full((4, 3), 0.9), 2 * sigma)
     tried = found_sigma > 0
     assert tried.any()
     reach = gaussian.SIDES * found_sigma[tried]
