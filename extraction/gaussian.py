@@ -97,7 +97,7 @@ def blurred_table(profile: np.ndarray, ladder: np.ndarray) -> np.ndarray:
 @njit(cache=True, nogil=True, fastmath=True)
 def _search(d, R, table, ladder, lo, hi, error, mu_out, sigma_out, e_out):
     """Every pixel's best Gaussian near its box; see :func:`search`."""
-    npix, k = d.shape
+    npix = d.shape[0]
     K, grid, _ = table.shape
     steps = STEPS_PER_CELL
     for p in range(npix):
@@ -196,7 +196,8 @@ def search(
     -------
     mu, sigma : (P,) float64
         Centre and sigma in cells, between the table's entries; -1 where the
-        box is narrower than :data:`MIN_CELLS`.
+        box is narrower than :data:`MIN_CELLS` or no Gaussian near it keeps
+        its :data:`SIDES` sigmas within the axis.
     error : (P,) float64
         ``E`` of the Gaussian at the table's best entry (the box's where none was tried).
     """
