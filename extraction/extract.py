@@ -171,7 +171,7 @@ class Preparation:
         return FaceSetup(
             axes=self.axes, backdrop=backdrop, alphas=self.alphas, guard=s.guard, r_min=s.r_min,
             photos=len(self.sequence), subtexel=s.subtexel, variance=self.variance, select=s.select,
-            pin=not backdrop and not s.gaussian and not np.any(np.asarray(self.sequence.solid_colors[1])),
+            pin=not backdrop and not np.any(np.asarray(self.sequence.solid_colors[1])),
             regions=s.regions,
         )
 

@@ -254,7 +254,8 @@ class FaceSetup:
     pin : bool
         A sidedrop whose idle monitors show its black solid: its colour
         fit's sums go to :func:`pin_to_black`, which also judges its boxes
-        where ``select`` (the tile keeps every one).
+        where ``select`` (the tile keeps every one), and which are boxes,
+        never Gaussians.
     regions : bool
         Pixels one box leaves unexplained may take two (:mod:`extraction.regions`;
         not on a ``pin`` face, whose boxes are judged later).
@@ -390,7 +391,9 @@ def solve_tile(setup: FaceSetup, tile: PixelTile) -> TileResult:
     if setup.subtexel:
         _refine_sides(setup, tile, alpha, R, bounds, error)
     footprint = np.zeros(len(q), bool)  # True: a Gaussian footprint
-    if setup.axes[0].blurred is not None:
+    # A pinned sidedrop's boxes are judged through the backdrop's black from their colour fit, which a
+    # Gaussian's pixels have none of: its reflections keep boxes.
+    if setup.axes[0].blurred is not None and not setup.pin:
         footprint = _gaussian_sides(setup, tile, alpha, R, bounds, error)
     if setup.select and not setup.pin:
         _select(setup, tile, q, solved, alpha, R, bounds, error)
