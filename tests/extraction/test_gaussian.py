@@ -94,3 +94,17 @@ def test_gaussian_footprints_fit_rough_glass_better_than_boxes(tmp_path):
     gauss, matte = smooth(gaussian=True)
     assert gauss > box + 2.5, (box, gauss)
     assert matte.footprint is not None and matte.footprint[0].mean() > 0.1
+
+
+def test_a_sidedrops_reflections_keep_their_boxes_with_gaussians_on(tmp_path):
+    """Sidedrops' boxes are judged through the backdrop's black (``FaceSetup.pin``) whether or not the backdrop
+    takes Gaussians: the mirror's reflections of the left sidedrop come out the same (64 x 64: 48.66 dB both)."""
+    mattes = {
+        g: evaluate_scene("mirror", tmp_path / str(g), resolution=24, spp=4, settings=ExtractionSettings(gaussian=g))[1]
+        for g in (False, True)
+    }
+    left = mattes[False].faces.index("left")
+    assert np.abs(mattes[False].R[left]).max() > 0.3  # the mirror does reflect the left sidedrop
+    np.testing.assert_array_equal(mattes[True].R[left], mattes[False].R[left])
+    np.testing.assert_array_equal(mattes[True].A[left], mattes[False].A[left])
+    assert not mattes[True].footprint[left].any()
