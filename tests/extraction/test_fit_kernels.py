@@ -96,3 +96,20 @@ def test_uniform_is_where_no_cell_or_every_cell_the_box_touches_is_on():
 def test_the_squares_are_numpys_to_the_bit(k):
     d = np.random.default_rng(k).standard_normal((200, k, 3))
     np.testing.assert_array_equal(_squares(d), np.sum(d**2, axis=(1, 2)))
+
+
+def test_the_unclipped_profiles_are_made_once_for_every_tile_that_asks():
+    """Each cell's level censored as if unclipped, and the same sums (one read-only array) for a copy."""
+    from extraction.coverage import censored_level
+    from extraction.tiles import unclipped_prefix
+
+    rng = np.random.default_rng(4)
+    clipped = np.clip(rng.choice([0.0, 1.0], (2, 40, 3)) + rng.normal(0, 0.02, (2, 40, 3)), 0.0, 1.0)
+    prefix = prefix_sums(clipped)
+    lo, hi = np.zeros(3), np.ones(3)
+    made = unclipped_prefix(prefix, 0.02, lo, hi)
+    cells = censored_level(np.diff(prefix, axis=0), 0.02, np.zeros(6), np.ones(6))
+    np.testing.assert_array_equal(made, np.concatenate([np.zeros((1, 6)), np.cumsum(cells, axis=0)]))
+    assert np.any(made != prefix)  # the clipped cells' levels moved
+    assert unclipped_prefix(prefix.copy(), 0.02, lo, hi) is made and not made.flags.writeable
+    assert unclipped_prefix(prefix, 0.03, lo, hi) is not made  # another noise, other levels
