@@ -781,8 +781,8 @@ def _colour_fit(
         ms.append(m)
         flat.append(_uniform(axis.prefix, lo, hi).reshape(m.shape))
     y, m, flat = np.concatenate(ys, axis=1), np.concatenate(ms, axis=1), np.concatenate(flat, axis=1)
-    r_all, y_all, m_all, spread, left = _line(y, m, np.ones(flat.shape, bool))
-    r_flat, y_flat, m_flat, spread_flat, left_flat = _line(y, m, flat)
+    r_all, y_all, m_all, spread, left, _ = _line(y, m, np.ones(flat.shape, bool))
+    r_flat, y_flat, m_flat, spread_flat, left_flat, used = _line(y, m, flat)
     fit = solved[rows] & (spread > 1e-12)
     # Inverse-variance weights: the solids' from the noise alone (exact for any footprint), the others'
     # from what their residuals leave (noise and the footprint's mismatch).
@@ -800,7 +800,7 @@ def _colour_fit(
     # F given r by its own estimates' inverse variances (not R's): the solid is one photograph, each line's
     # mean point the mean of its photographs' residuals (noise and mismatch, each at least one photograph's noise).
     one = noise / 2.0
-    v_flat = flat.sum(axis=1) / np.maximum(one, left_flat * spread_flat)
+    v_flat = used / np.maximum(one, left_flat * spread_flat)
     v_all = flat.shape[1] / np.maximum(one, left * spread)
     f = (f_solid / one + v_flat * (y_flat - r * m_flat) + v_all * (y_all - r * m_all)) / (1.0 / one + v_flat + v_all)
     R[rows] = r
@@ -907,7 +907,7 @@ def _photo_means(photos):
 
 def _line(
     y: np.ndarray, m: np.ndarray, use: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Per channel the straight line ``y = f + r m`` through the photographs ``use`` keeps.
 
     Parameters
@@ -925,15 +925,18 @@ def _line(
         ``sum (m - mean m)^2`` over the photographs used.
     left : (P, 3) float64
         The residual's variance per photograph over ``spread``: the slope's variance.
+    used : (P, 3) float64
+        How many photographs ``use`` keeps (counted here, where numpy's sum of ``use`` took as long as
+        the line).
     """
-    out = np.empty((5, *y.shape[::2]))
+    out = np.empty((6, *y.shape[::2]))
     _line_rows(y, m, use, out)
-    return out[0], out[1], out[2], out[3], out[4]
+    return out[0], out[1], out[2], out[3], out[4], out[5]
 
 
 @njit(cache=True, nogil=True)
 def _line_rows(y, m, use, out):
-    """:func:`_line` into ``out`` ``(5, P, 3)``: one pass a sum instead of numpy's temporaries.
+    """:func:`_line` into ``out`` ``(6, P, 3)``: one pass a sum instead of numpy's temporaries.
 
     Each sum runs over the photographs in order from the first, as numpy's
     sums over the middle axis do, and ``use`` multiplies as numpy's does, so
@@ -942,14 +945,14 @@ def _line_rows(y, m, use, out):
     npix, k, channels = y.shape
     for p in range(npix):
         for c in range(channels):
-            count = 0
+            used = 0
             sy, sm = y[p, 0, c] * use[p, 0, c], m[p, 0, c] * use[p, 0, c]
             for j in range(k):
-                count += use[p, j, c]
+                used += use[p, j, c]
                 if j > 0:
                     sy += y[p, j, c] * use[p, j, c]
                     sm += m[p, j, c] * use[p, j, c]
-            count = max(count, 1)
+            count = max(used, 1)
             my, mm = sy / count, sm / count
             spread, cross = 0.0, 0.0
             for j in range(k):
@@ -964,7 +967,7 @@ def _line_rows(y, m, use, out):
                 e = dy - r * dm
                 left = e * e if j == 0 else left + e * e
             out[0, p, c], out[1, p, c], out[2, p, c], out[3, p, c] = r, my, mm, spread
-            out[4, p, c] = left / max(count - 2, 1) / safe
+            out[4, p, c], out[5, p, c] = left / max(count - 2, 1) / safe, used
 
 
 def _uniform(prefix: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:

@@ -10,14 +10,15 @@ from extraction.tiles import _clip_levels, _line, _photo_means, _residual_sums, 
 
 def _numpy_line(y, m, use):
     """The straight line per channel as numpy temporaries write it."""
-    count = np.maximum(use.sum(axis=1), 1)
+    used = use.sum(axis=1)
+    count = np.maximum(used, 1)
     my, mm = np.sum(y * use, axis=1) / count, np.sum(m * use, axis=1) / count
     dm, dy = (m - mm[:, None]) * use, (y - my[:, None]) * use
     spread = np.sum(dm**2, axis=1)
     safe = np.where(spread > 1e-12, spread, 1.0)
     r = np.sum(dm * dy, axis=1) / safe
     left = np.sum((dy - r[:, None] * dm) ** 2, axis=1) / np.maximum(count - 2, 1) / safe
-    return r, my, mm, spread, left
+    return r, my, mm, spread, left, used
 
 
 def _photos(rng, pixels, k):
@@ -35,8 +36,10 @@ def _photos(rng, pixels, k):
 def test_the_line_is_numpys_to_the_bit(k):
     y, m, use = _photos(np.random.default_rng(k), 400, k)
     for mask in (use, np.ones(use.shape, bool)):
-        for got, want in zip(_line(y, m, mask), _numpy_line(y, m, mask)):
-            np.testing.assert_array_equal(got, want)
+        got, want = _line(y, m, mask), _numpy_line(y, m, mask)
+        assert len(got) == len(want) == 6
+        for a, b in zip(got, want):
+            np.testing.assert_array_equal(a, b)
 
 
 @pytest.mark.parametrize("k", [2, 22, 50])
