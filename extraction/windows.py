@@ -305,21 +305,21 @@ def _difference(ref, obj, eps, covered, background, empty):
     (or-ed into ``covered``; ``background`` the others) and its squared sum over channels (added to ``empty``).
 
     In the photographs' own precision, as the same steps in numpy: the sums are the same to the bit.
-    Returns 0, or 1 (``ref``) or 2 (``obj``) where one holds a NaN or an infinity, and does nothing then.
+    Returns 0, or 1 (``ref``) or 2 (``obj``) where one holds a NaN or an infinity (the outputs are then
+    part written): the one pass finds those too, where a difference is not finite.
     """
-    for code, photo in ((1, ref), (2, obj)):
-        for i in range(photo.shape[0]):
-            for c in range(3):
-                if not np.isfinite(photo[i, c]):
-                    return code
     for i in range(ref.shape[0]):
-        d = obj[i, 0] - ref[i, 0]
-        differs = abs(d) > eps
-        total = d * d
-        for c in range(1, 3):
+        differs = False
+        total = ref.dtype.type(0.0)
+        for c in range(3):
             d = obj[i, c] - ref[i, c]
+            if not np.isfinite(d):
+                if not np.isfinite(ref[i, c]):
+                    return 1
+                if not np.isfinite(obj[i, c]):
+                    return 2
             differs |= abs(d) > eps
-            total += d * d
+            total = d * d if c == 0 else total + d * d
         covered[i] |= differs
         background[i] = not differs
         empty[i] += total

@@ -101,3 +101,14 @@ def test_a_band_that_reads_nan_names_the_photograph(scene, monkeypatch):
     monkeypatch.setattr(extract_module, "PREPARE_PIXELS", 5 * 32)
     with pytest.raises(ExtractionError, match="object photograph of pattern 'solid-1' of face 'back' holds NaN"):
         prepare(seq, frames)
+
+
+def test_a_band_whose_reference_reads_infinity_names_the_reference(scene, monkeypatch):
+    seq, photos = scene
+    frames = _frames(photos[0])
+    spoilt = frames.references["stripe-x-2"].image.copy()
+    spoilt[17, 7, 1] = np.inf
+    frames.references["stripe-x-2"] = ArrayFrame(spoilt)
+    monkeypatch.setattr(extract_module, "PREPARE_PIXELS", 5 * 32)
+    with pytest.raises(ExtractionError, match="reference photograph of pattern 'stripe-x-2' of face 'back' holds NaN"):
+        prepare(seq, frames)
