@@ -765,10 +765,15 @@ def _colour_fit(
     sums = np.zeros((len(alpha), 7, 3))
     if len(rows) == 0:
         return F, sums
-    b = beta[rows, None, None]
-    C, S, S2 = tile.C[rows], tile.S[rows], tile.S2[rows]
-    y_solid = C - b[:, 0] * S
-    ys = [y_solid[:, None], (tile.C2[rows] - b[:, 0] * S2)[:, None]]
+    S, S2 = tile.S[rows], tile.S2[rows]
+    # The photographs y = C^k - beta B^k, solids first (over a sidedrop, beta = 0).
+    y, b = np.empty((len(rows), 2 + sum(o.shape[1] for o in tile.objects), 3)), beta[rows]
+    at = 0
+    for obj, ref, backdrop in ((tile.C[:, None], tile.S[:, None], True), (tile.C2[:, None], tile.S2[:, None], True),
+                               *zip(tile.objects, tile.references or tile.objects, (setup.backdrop,) * 2)):
+        _photo_rows(obj, ref, backdrop, rows, b, y, at)
+        at += obj.shape[1]
+    y_solid = y[:, 0]
     ms = [S[:, None].astype(np.float64), S2[:, None].astype(np.float64)]
     flat = [np.ones((len(rows), 2, 3), bool)]  # a solid is uniform over any footprint
     for k, axis in enumerate(setup.axes):
@@ -776,11 +781,9 @@ def _colour_fit(
         m = interval_means(axis.prefix, lo, hi).reshape(len(rows), -1, 3)
         if tile.gain is not None:
             m = tile.offset[rows][:, None] + tile.gain[rows][:, None] * m
-        y = tile.objects[k][rows].astype(np.float64)
-        ys.append(y - b * tile.references[k][rows] if setup.backdrop else y)
         ms.append(m)
         flat.append(_uniform(axis.prefix, lo, hi).reshape(m.shape))
-    y, m, flat = np.concatenate(ys, axis=1), np.concatenate(ms, axis=1), np.concatenate(flat, axis=1)
+    m, flat = np.concatenate(ms, axis=1), np.concatenate(flat, axis=1)
     r_all, y_all, m_all, spread, left, _ = _line(y, m, np.ones(flat.shape, bool))
     r_flat, y_flat, m_flat, spread_flat, left_flat, used = _line(y, m, flat)
     fit = solved[rows] & (spread > 1e-12)
@@ -811,6 +814,18 @@ def _colour_fit(
     _residual_sums(y, m, F[rows], R[rows], e, fitted)
     error[rows], sums[rows] = e, fitted
     return F, sums
+
+
+@njit(cache=True, nogil=True)
+def _photo_rows(objects, references, backdrop, rows, beta, out, at):
+    """``objects - beta references`` ``(P, J, 3)`` at ``rows`` into ``out[:, at:at + J]`` (``objects`` alone
+    where not ``backdrop``): numpy's operations on the float64 of the photographs, without its copies of the rows."""
+    for i in range(len(rows)):
+        p, b = rows[i], beta[i]
+        for j in range(objects.shape[1]):
+            for c in range(objects.shape[2]):
+                v = np.float64(objects[p, j, c])
+                out[i, at + j, c] = v - b * np.float64(references[p, j, c]) if backdrop else v
 
 
 @njit(cache=True, nogil=True)

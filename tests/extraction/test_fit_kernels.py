@@ -116,3 +116,19 @@ def test_the_unclipped_profiles_are_made_once_for_every_tile_that_asks():
     assert np.any(made != prefix)  # the clipped cells' levels moved
     assert unclipped_prefix(prefix.copy(), 0.02, lo, hi) is made and not made.flags.writeable
     assert unclipped_prefix(prefix, 0.03, lo, hi) is not made  # another noise, other levels
+
+
+@pytest.mark.parametrize("backdrop", [True, False])
+def test_the_colour_fits_photographs_are_numpys_to_the_bit(backdrop):
+    from extraction.tiles import _photo_rows
+
+    rng = np.random.default_rng(7)
+    objects, references = (rng.uniform(0, 1, (50, 6, 3)).astype(np.float32) for _ in range(2))
+    rows = np.sort(rng.choice(50, 30, replace=False))
+    beta = rng.uniform(0, 1, 30)
+    out = np.full((30, 9, 3), np.nan)
+    _photo_rows(objects, references, backdrop, rows, beta, out, 2)
+    y = objects[rows].astype(np.float64)
+    want = y - beta[:, None, None] * references[rows] if backdrop else y
+    np.testing.assert_array_equal(out[:, 2:8], want)
+    assert np.all(np.isnan(out[:, :2])) and np.all(np.isnan(out[:, 8:]))  # only its own columns
