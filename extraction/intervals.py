@@ -394,7 +394,7 @@ def search(
     return lo, hi, error
 
 
-def interval_means(prefix: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+def interval_means(prefix: np.ndarray, lo: np.ndarray, hi: np.ndarray, *, out: np.ndarray | None = None) -> np.ndarray:
     """Mean of every profile over given intervals, fractional ends interpolated linearly.
 
     Parameters
@@ -402,14 +402,20 @@ def interval_means(prefix: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.nda
     prefix : (n + 1, J * 3) float64
     lo, hi : (P,) int or float
         In cells; an empty interval has mean 0.
+    out : (P, J * 3) float64, optional
+        Written instead of a new array (a view into a larger one: no copy after).
 
     Returns
     -------
     (P, J * 3) float64
+        ``out`` where given.
     """
 
     lo, hi = (np.ascontiguousarray(x, dtype=np.float64).reshape(-1) for x in (lo, hi))
-    out = np.zeros((len(lo), prefix.shape[1]))
+    if out is None:
+        out = np.zeros((len(lo), prefix.shape[1]))
+    else:
+        out[:] = 0.0
     _means(np.ascontiguousarray(prefix, dtype=np.float64), lo, hi, out)
     return out
 

@@ -774,16 +774,20 @@ def _colour_fit(
         _photo_rows(obj, ref, backdrop, rows, b, y, at)
         at += obj.shape[1]
     y_solid = y[:, 0]
-    ms = [S[:, None].astype(np.float64), S2[:, None].astype(np.float64)]
+    # The texture's means over the box, in the same columns: the solids', then each axis' (interval_means).
+    m = np.empty(y.shape)
+    m[:, 0], m[:, 1] = S, S2
     flat = [np.ones((len(rows), 2, 3), bool)]  # a solid is uniform over any footprint
-    for k, axis in enumerate(setup.axes):
+    at = 2
+    for k, (axis, stripes) in enumerate(zip(setup.axes, tile.objects)):
         lo, hi = bounds[rows, 2 * k], bounds[rows, 2 * k + 1]
-        m = interval_means(axis.prefix, lo, hi).reshape(len(rows), -1, 3)
+        means = m[:, at : at + stripes.shape[1]]
+        interval_means(axis.prefix, lo, hi, out=means.reshape(len(rows), -1))
         if tile.gain is not None:
-            m = tile.offset[rows][:, None] + tile.gain[rows][:, None] * m
-        ms.append(m)
-        flat.append(_uniform(axis.prefix, lo, hi).reshape(m.shape))
-    m, flat = np.concatenate(ms, axis=1), np.concatenate(flat, axis=1)
+            means[:] = tile.offset[rows][:, None] + tile.gain[rows][:, None] * means
+        flat.append(_uniform(axis.prefix, lo, hi).reshape(means.shape))
+        at += stripes.shape[1]
+    flat = np.concatenate(flat, axis=1)
     r_all, y_all, m_all, spread, left, _ = _line(y, m, np.ones(flat.shape, bool))
     r_flat, y_flat, m_flat, spread_flat, left_flat, used = _line(y, m, flat)
     fit = solved[rows] & (spread > 1e-12)
