@@ -169,6 +169,8 @@ nothing moves by more than 0.1 dB but the mirror (+0.3).
 
 from __future__ import annotations
 
+import hashlib
+import threading
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -178,6 +180,7 @@ from extraction import gaussian, regions
 from extraction.coverage import CLIPPED_MOST, CLIPPED_SHARE, censored_level
 from extraction.coefficients import backdrop_reflectance, color_ratio, foreground
 from extraction.intervals import (
+    KEPT_TABLES,
     AxisGrid,
     face_table,
     interval_error,
@@ -546,12 +549,53 @@ def _unclipped(setup: FaceSetup, tile: PixelTile) -> tuple[FaceSetup, PixelTile]
         at = (share >= CLIPPED_SHARE) & (share <= CLIPPED_MOST)  # beyond: nothing tells its level
         level = censored_level(S.mean(axis=0, dtype=np.float64), sigma, lo, hi)
         solids.append(np.where(at, level, S).astype(np.float32))
-    axes = []
-    for axis in setup.axes:
-        cells = censored_level(np.diff(axis.prefix, axis=0), sigma, np.tile(lo, axis.prefix.shape[1] // 3),
-                               np.tile(hi, axis.prefix.shape[1] // 3))
-        axes.append(replace(axis, prefix=np.concatenate([np.zeros((1, cells.shape[1])), np.cumsum(cells, axis=0)])))
-    return replace(setup, axes=tuple(axes)), replace(tile, S=solids[0], S2=solids[1])
+    axes = tuple(replace(axis, prefix=unclipped_prefix(axis.prefix, sigma, lo, hi)) for axis in setup.axes)
+    return replace(setup, axes=axes), replace(tile, S=solids[0], S2=solids[1])
+
+
+_unclipped_prefixes: dict[tuple, np.ndarray] = {}
+_unclipped_lock = threading.Lock()
+
+
+def unclipped_prefix(prefix: np.ndarray, sigma: float, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Prefix sums of the profiles whose every cell is unclipped (:func:`~extraction.coverage.censored_level`).
+
+    Every tile of a face with the same clips asks for the same sums (a
+    camera-sized face's profiles are 4096 cells of 33 values: most of a
+    tile's :func:`_unclipped`), so each process keeps the last
+    :data:`~extraction.intervals.KEPT_TABLES` it made, keyed by contents
+    as :func:`~extraction.intervals.face_table` is. The array returned is
+    read-only.
+
+    Parameters
+    ----------
+    prefix : (n + 1, J * 3) float64
+    sigma : float
+        One photograph's noise.
+    lo, hi : (3,) float64
+        The clips per channel (:func:`_clips`).
+
+    Returns
+    -------
+    (n + 1, J * 3) float64
+    """
+    prefix = np.ascontiguousarray(prefix, dtype=np.float64)
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+    digest = hashlib.blake2b(prefix.tobytes(), digest_size=16)
+    digest.update(np.float64(sigma).tobytes() + lo.tobytes() + hi.tobytes())
+    key = (prefix.shape, digest.digest())
+    with _unclipped_lock:
+        made = _unclipped_prefixes.get(key)
+    if made is not None:
+        return made
+    repeat = prefix.shape[1] // 3
+    cells = censored_level(np.diff(prefix, axis=0), sigma, np.tile(lo, repeat), np.tile(hi, repeat))
+    made = np.concatenate([np.zeros((1, cells.shape[1])), np.cumsum(cells, axis=0)])
+    made.flags.writeable = False
+    with _unclipped_lock:
+        while len(_unclipped_prefixes) >= KEPT_TABLES:
+            del _unclipped_prefixes[next(iter(_unclipped_prefixes))]  # the oldest
+        return _unclipped_prefixes.setdefault(key, made)
 
 
 def _clips(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -724,24 +768,31 @@ def _colour_fit(
     sums = np.zeros((len(alpha), 7, 3))
     if len(rows) == 0:
         return F, sums
-    b = beta[rows, None, None]
-    C, S, S2 = tile.C[rows], tile.S[rows], tile.S2[rows]
-    y_solid = C - b[:, 0] * S
-    ys = [y_solid[:, None], (tile.C2[rows] - b[:, 0] * S2)[:, None]]
-    ms = [S[:, None].astype(np.float64), S2[:, None].astype(np.float64)]
+    S, S2 = tile.S[rows], tile.S2[rows]
+    # The photographs y = C^k - beta B^k, solids first (over a sidedrop, beta = 0).
+    y, b = np.empty((len(rows), 2 + sum(o.shape[1] for o in tile.objects), 3)), beta[rows]
+    at = 0
+    for obj, ref, backdrop in ((tile.C[:, None], tile.S[:, None], True), (tile.C2[:, None], tile.S2[:, None], True),
+                               *zip(tile.objects, tile.references or tile.objects, (setup.backdrop,) * 2)):
+        _photo_rows(obj, ref, backdrop, rows, b, y, at)
+        at += obj.shape[1]
+    y_solid = y[:, 0]
+    # The texture's means over the box, in the same columns: the solids', then each axis' (interval_means).
+    m = np.empty(y.shape)
+    m[:, 0], m[:, 1] = S, S2
     flat = [np.ones((len(rows), 2, 3), bool)]  # a solid is uniform over any footprint
-    for k, axis in enumerate(setup.axes):
+    at = 2
+    for k, (axis, stripes) in enumerate(zip(setup.axes, tile.objects)):
         lo, hi = bounds[rows, 2 * k], bounds[rows, 2 * k + 1]
-        m = interval_means(axis.prefix, lo, hi).reshape(len(rows), -1, 3)
+        means = m[:, at : at + stripes.shape[1]]
+        interval_means(axis.prefix, lo, hi, out=means.reshape(len(rows), -1))
         if tile.gain is not None:
-            m = tile.offset[rows][:, None] + tile.gain[rows][:, None] * m
-        y = tile.objects[k][rows].astype(np.float64)
-        ys.append(y - b * tile.references[k][rows] if setup.backdrop else y)
-        ms.append(m)
-        flat.append(_uniform(axis.prefix, lo, hi).reshape(m.shape))
-    y, m, flat = np.concatenate(ys, axis=1), np.concatenate(ms, axis=1), np.concatenate(flat, axis=1)
-    r_all, y_all, m_all, spread, left = _line(y, m, np.ones(flat.shape, bool))
-    r_flat, y_flat, m_flat, spread_flat, left_flat = _line(y, m, flat)
+            means[:] = tile.offset[rows][:, None] + tile.gain[rows][:, None] * means
+        flat.append(_uniform(axis.prefix, lo, hi).reshape(means.shape))
+        at += stripes.shape[1]
+    flat = np.concatenate(flat, axis=1)
+    r_all, y_all, m_all, spread, left, _ = _line(y, m, np.ones(flat.shape, bool))
+    r_flat, y_flat, m_flat, spread_flat, left_flat, used = _line(y, m, flat)
     fit = solved[rows] & (spread > 1e-12)
     # Inverse-variance weights: the solids' from the noise alone (exact for any footprint), the others'
     # from what their residuals leave (noise and the footprint's mismatch).
@@ -759,7 +810,7 @@ def _colour_fit(
     # F given r by its own estimates' inverse variances (not R's): the solid is one photograph, each line's
     # mean point the mean of its photographs' residuals (noise and mismatch, each at least one photograph's noise).
     one = noise / 2.0
-    v_flat = flat.sum(axis=1) / np.maximum(one, left_flat * spread_flat)
+    v_flat = used / np.maximum(one, left_flat * spread_flat)
     v_all = flat.shape[1] / np.maximum(one, left * spread)
     f = (f_solid / one + v_flat * (y_flat - r * m_flat) + v_all * (y_all - r * m_all)) / (1.0 / one + v_flat + v_all)
     R[rows] = r
@@ -770,6 +821,18 @@ def _colour_fit(
     _residual_sums(y, m, F[rows], R[rows], e, fitted)
     error[rows], sums[rows] = e, fitted
     return F, sums
+
+
+@njit(cache=True, nogil=True)
+def _photo_rows(objects, references, backdrop, rows, beta, out, at):
+    """``objects - beta references`` ``(P, J, 3)`` at ``rows`` into ``out[:, at:at + J]`` (``objects`` alone
+    where not ``backdrop``): numpy's operations on the float64 of the photographs, without its copies of the rows."""
+    for i in range(len(rows)):
+        p, b = rows[i], beta[i]
+        for j in range(objects.shape[1]):
+            for c in range(objects.shape[2]):
+                v = np.float64(objects[p, j, c])
+                out[i, at + j, c] = v - b * np.float64(references[p, j, c]) if backdrop else v
 
 
 @njit(cache=True, nogil=True)
@@ -866,7 +929,7 @@ def _photo_means(photos):
 
 def _line(
     y: np.ndarray, m: np.ndarray, use: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Per channel the straight line ``y = f + r m`` through the photographs ``use`` keeps.
 
     Parameters
@@ -884,15 +947,18 @@ def _line(
         ``sum (m - mean m)^2`` over the photographs used.
     left : (P, 3) float64
         The residual's variance per photograph over ``spread``: the slope's variance.
+    used : (P, 3) float64
+        How many photographs ``use`` keeps (counted here, where numpy's sum of ``use`` took as long as
+        the line).
     """
-    out = np.empty((5, *y.shape[::2]))
+    out = np.empty((6, *y.shape[::2]))
     _line_rows(y, m, use, out)
-    return out[0], out[1], out[2], out[3], out[4]
+    return out[0], out[1], out[2], out[3], out[4], out[5]
 
 
 @njit(cache=True, nogil=True)
 def _line_rows(y, m, use, out):
-    """:func:`_line` into ``out`` ``(5, P, 3)``: one pass a sum instead of numpy's temporaries.
+    """:func:`_line` into ``out`` ``(6, P, 3)``: one pass a sum instead of numpy's temporaries.
 
     Each sum runs over the photographs in order from the first, as numpy's
     sums over the middle axis do, and ``use`` multiplies as numpy's does, so
@@ -901,14 +967,14 @@ def _line_rows(y, m, use, out):
     npix, k, channels = y.shape
     for p in range(npix):
         for c in range(channels):
-            count = 0
+            used = 0
             sy, sm = y[p, 0, c] * use[p, 0, c], m[p, 0, c] * use[p, 0, c]
             for j in range(k):
-                count += use[p, j, c]
+                used += use[p, j, c]
                 if j > 0:
                     sy += y[p, j, c] * use[p, j, c]
                     sm += m[p, j, c] * use[p, j, c]
-            count = max(count, 1)
+            count = max(used, 1)
             my, mm = sy / count, sm / count
             spread, cross = 0.0, 0.0
             for j in range(k):
@@ -923,7 +989,7 @@ def _line_rows(y, m, use, out):
                 e = dy - r * dm
                 left = e * e if j == 0 else left + e * e
             out[0, p, c], out[1, p, c], out[2, p, c], out[3, p, c] = r, my, mm, spread
-            out[4, p, c] = left / max(count - 2, 1) / safe
+            out[4, p, c], out[5, p, c] = left / max(count - 2, 1) / safe, used
 
 
 def _uniform(prefix: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:

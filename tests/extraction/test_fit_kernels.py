@@ -10,14 +10,15 @@ from extraction.tiles import _clip_levels, _line, _photo_means, _residual_sums, 
 
 def _numpy_line(y, m, use):
     """The straight line per channel as numpy temporaries write it."""
-    count = np.maximum(use.sum(axis=1), 1)
+    used = use.sum(axis=1)
+    count = np.maximum(used, 1)
     my, mm = np.sum(y * use, axis=1) / count, np.sum(m * use, axis=1) / count
     dm, dy = (m - mm[:, None]) * use, (y - my[:, None]) * use
     spread = np.sum(dm**2, axis=1)
     safe = np.where(spread > 1e-12, spread, 1.0)
     r = np.sum(dm * dy, axis=1) / safe
     left = np.sum((dy - r[:, None] * dm) ** 2, axis=1) / np.maximum(count - 2, 1) / safe
-    return r, my, mm, spread, left
+    return r, my, mm, spread, left, used
 
 
 def _photos(rng, pixels, k):
@@ -35,8 +36,10 @@ def _photos(rng, pixels, k):
 def test_the_line_is_numpys_to_the_bit(k):
     y, m, use = _photos(np.random.default_rng(k), 400, k)
     for mask in (use, np.ones(use.shape, bool)):
-        for got, want in zip(_line(y, m, mask), _numpy_line(y, m, mask)):
-            np.testing.assert_array_equal(got, want)
+        got, want = _line(y, m, mask), _numpy_line(y, m, mask)
+        assert len(got) == len(want) == 6
+        for a, b in zip(got, want):
+            np.testing.assert_array_equal(a, b)
 
 
 @pytest.mark.parametrize("k", [2, 22, 50])
@@ -96,3 +99,36 @@ def test_uniform_is_where_no_cell_or_every_cell_the_box_touches_is_on():
 def test_the_squares_are_numpys_to_the_bit(k):
     d = np.random.default_rng(k).standard_normal((200, k, 3))
     np.testing.assert_array_equal(_squares(d), np.sum(d**2, axis=(1, 2)))
+
+
+def test_the_unclipped_profiles_are_made_once_for_every_tile_that_asks():
+    """Each cell's level censored as if unclipped, and the same sums (one read-only array) for a copy."""
+    from extraction.coverage import censored_level
+    from extraction.tiles import unclipped_prefix
+
+    rng = np.random.default_rng(4)
+    clipped = np.clip(rng.choice([0.0, 1.0], (2, 40, 3)) + rng.normal(0, 0.02, (2, 40, 3)), 0.0, 1.0)
+    prefix = prefix_sums(clipped)
+    lo, hi = np.zeros(3), np.ones(3)
+    made = unclipped_prefix(prefix, 0.02, lo, hi)
+    cells = censored_level(np.diff(prefix, axis=0), 0.02, np.zeros(6), np.ones(6))
+    np.testing.assert_array_equal(made, np.concatenate([np.zeros((1, 6)), np.cumsum(cells, axis=0)]))
+    assert np.any(made != prefix)  # the clipped cells' levels moved
+    assert unclipped_prefix(prefix.copy(), 0.02, lo, hi) is made and not made.flags.writeable
+    assert unclipped_prefix(prefix, 0.03, lo, hi) is not made  # another noise, other levels
+
+
+@pytest.mark.parametrize("backdrop", [True, False])
+def test_the_colour_fits_photographs_are_numpys_to_the_bit(backdrop):
+    from extraction.tiles import _photo_rows
+
+    rng = np.random.default_rng(7)
+    objects, references = (rng.uniform(0, 1, (50, 6, 3)).astype(np.float32) for _ in range(2))
+    rows = np.sort(rng.choice(50, 30, replace=False))
+    beta = rng.uniform(0, 1, 30)
+    out = np.full((30, 9, 3), np.nan)
+    _photo_rows(objects, references, backdrop, rows, beta, out, 2)
+    y = objects[rows].astype(np.float64)
+    want = y - beta[:, None, None] * references[rows] if backdrop else y
+    np.testing.assert_array_equal(out[:, 2:8], want)
+    assert np.all(np.isnan(out[:, :2])) and np.all(np.isnan(out[:, 8:]))  # only its own columns
