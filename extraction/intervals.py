@@ -200,8 +200,38 @@ def mean_table(prefix: np.ndarray) -> np.ndarray:
     return table
 
 
-_tables: dict[tuple, np.ndarray] = {}
-_tables_lock = threading.Lock()
+class KeptArrays:
+    """The last :data:`KEPT_TABLES` arrays a process built, keyed by the contents they were built from.
+
+    For what every tile of a face asks for alike (:func:`face_table`,
+    :func:`extraction.tiles.unclipped_prefix`): tiles that arrive in a
+    process or cluster worker with their own copies of a face's setup find
+    what the worker's first tile of that face built. Threads wait for one
+    build. The arrays returned are read-only.
+    """
+
+    def __init__(self) -> None:
+        self._made: dict[tuple, np.ndarray] = {}
+        self._lock = threading.Lock()
+
+    def get(self, sources: Sequence[np.ndarray], build) -> np.ndarray:
+        """``build()``, or what it gave for ``sources`` of the same contents before."""
+        digest = hashlib.blake2b(digest_size=16)
+        for a in sources:
+            digest.update(np.ascontiguousarray(a).tobytes())
+        key = (tuple(np.shape(a) for a in sources), digest.digest())
+        with self._lock:
+            made = self._made.get(key)
+            if made is None:
+                made = build()
+                made.flags.writeable = False
+                while len(self._made) >= KEPT_TABLES:
+                    del self._made[next(iter(self._made))]  # the oldest
+                self._made[key] = made
+            return made
+
+
+_tables = KeptArrays()
 
 
 def face_table(prefix: np.ndarray) -> np.ndarray:
@@ -210,10 +240,8 @@ def face_table(prefix: np.ndarray) -> np.ndarray:
     The table depends only on the face's profiles, and at 4096 cells it is
     about 400 MB and most of a second to build: every tile building its own
     dominated the cost of a camera-sized face. Keyed by the contents of
-    ``prefix``, so tiles that arrive in a process or cluster worker with
-    their own copy of a face's setup (only the small prefix sums travel)
-    find the table built by the worker's first tile of that face. Threads
-    wait for one build. The table returned is read-only.
+    ``prefix`` (:class:`KeptArrays`), so only the small prefix sums travel
+    with a tile. The table returned is read-only.
 
     Examples
     --------
@@ -222,16 +250,7 @@ def face_table(prefix: np.ndarray) -> np.ndarray:
     (True, True)
     """
     prefix = np.ascontiguousarray(prefix, dtype=np.float64)
-    key = (prefix.shape, hashlib.blake2b(prefix.tobytes(), digest_size=16).digest())
-    with _tables_lock:
-        table = _tables.get(key)
-        if table is None:
-            table = mean_table(prefix)
-            table.flags.writeable = False
-            while len(_tables) >= KEPT_TABLES:
-                del _tables[next(iter(_tables))]  # the oldest
-            _tables[key] = table
-        return table
+    return _tables.get([prefix], lambda: mean_table(prefix))
 
 
 @njit(cache=True, nogil=True, fastmath=True)

@@ -169,8 +169,6 @@ nothing moves by more than 0.1 dB but the mirror (+0.3).
 
 from __future__ import annotations
 
-import hashlib
-import threading
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -180,8 +178,8 @@ from extraction import gaussian, regions
 from extraction.coverage import CLIPPED_MOST, CLIPPED_SHARE, censored_level
 from extraction.coefficients import backdrop_reflectance, color_ratio, foreground
 from extraction.intervals import (
-    KEPT_TABLES,
     AxisGrid,
+    KeptArrays,
     face_table,
     interval_error,
     interval_means,
@@ -553,8 +551,7 @@ def _unclipped(setup: FaceSetup, tile: PixelTile) -> tuple[FaceSetup, PixelTile]
     return replace(setup, axes=axes), replace(tile, S=solids[0], S2=solids[1])
 
 
-_unclipped_prefixes: dict[tuple, np.ndarray] = {}
-_unclipped_lock = threading.Lock()
+_unclipped_prefixes = KeptArrays()
 
 
 def unclipped_prefix(prefix: np.ndarray, sigma: float, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -562,9 +559,8 @@ def unclipped_prefix(prefix: np.ndarray, sigma: float, lo: np.ndarray, hi: np.nd
 
     Every tile of a face with the same clips asks for the same sums (a
     camera-sized face's profiles are 4096 cells of 33 values: most of a
-    tile's :func:`_unclipped`), so each process keeps the last
-    :data:`~extraction.intervals.KEPT_TABLES` it made, keyed by contents
-    as :func:`~extraction.intervals.face_table` is. The array returned is
+    tile's :func:`_unclipped`), so each process keeps the last it made
+    (:class:`~extraction.intervals.KeptArrays`). The array returned is
     read-only.
 
     Parameters
@@ -581,21 +577,13 @@ def unclipped_prefix(prefix: np.ndarray, sigma: float, lo: np.ndarray, hi: np.nd
     """
     prefix = np.ascontiguousarray(prefix, dtype=np.float64)
     lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
-    digest = hashlib.blake2b(prefix.tobytes(), digest_size=16)
-    digest.update(np.float64(sigma).tobytes() + lo.tobytes() + hi.tobytes())
-    key = (prefix.shape, digest.digest())
-    with _unclipped_lock:
-        made = _unclipped_prefixes.get(key)
-    if made is not None:
-        return made
-    repeat = prefix.shape[1] // 3
-    cells = censored_level(np.diff(prefix, axis=0), sigma, np.tile(lo, repeat), np.tile(hi, repeat))
-    made = np.concatenate([np.zeros((1, cells.shape[1])), np.cumsum(cells, axis=0)])
-    made.flags.writeable = False
-    with _unclipped_lock:
-        while len(_unclipped_prefixes) >= KEPT_TABLES:
-            del _unclipped_prefixes[next(iter(_unclipped_prefixes))]  # the oldest
-        return _unclipped_prefixes.setdefault(key, made)
+
+    def build() -> np.ndarray:
+        repeat = prefix.shape[1] // 3
+        cells = censored_level(np.diff(prefix, axis=0), sigma, np.tile(lo, repeat), np.tile(hi, repeat))
+        return np.concatenate([np.zeros((1, cells.shape[1])), np.cumsum(cells, axis=0)])
+
+    return _unclipped_prefixes.get([prefix, np.float64(sigma), lo, hi], build)
 
 
 def _clips(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
