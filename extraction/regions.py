@@ -62,9 +62,11 @@ most of what one box leaves (at most ``1 /`` :data:`EXPLAINS` of its
 error): of the pixels that took two boxes without this gate (64 x 64),
 the tilted plate's saw their error cut 8 times or more at 89%, rough
 glass's, whose lobes are no boxes and which composited 0.3 dB worse with
-them, at 42%. Where the coefficients are
-equal the pairing does not matter to the composite (either pairing gives
-the same sum), and where they differ the stripes tell the regions apart.
+them, at 42%. Where the coefficients differ they tell the pairing; where
+they are equal nothing in the photographs does (each axis' stripes see only
+its own intervals, so both pairings explain them alike), and the pairing
+taken is right only by chance: the composite is then right over
+backgrounds that vary along one axis, not over others.
 """
 
 from __future__ import annotations
