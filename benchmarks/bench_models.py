@@ -25,12 +25,12 @@ The models (:mod:`extraction.tiles`):
   pixel the least that explains it (``gaussian=True, regions=True``).
 
 1. **Extraction time** of one backdrop face of synthetic box photographs in
-   which every pixel is covered, per model, the median of a few runs, and
-   its ratio to ``box`` (model selection must cost at most 3 times it).
-   That face is noiseless and its rectangles' sides are no eighths of a
-   texel, so every pixel is unexplained against the variance floor and
-   the models with two boxes search every pixel: they are timed once, on
-   a face of at most :data:`REGION_FACE` texels, their worst case.
+   which every pixel is covered, per model, the median CPU seconds of a few
+   rounds (each round every model once), and its ratio to ``box`` (model
+   selection must cost at most 3 times it). That face is noiseless and its
+   rectangles' sides are no eighths of a texel: what the stored sides leave
+   (:func:`extraction.regions.rounding`) is all that one box leaves, so two
+   boxes are searched almost nowhere.
 2. **Accuracy** of every scene per model, scored as the accuracy table is
    (``rigd.evaluate.score``), at 16 rays a pixel but rough glass at
    :data:`SCENE_SPP` (section 6): mean PSNR over the smooth backgrounds and over
@@ -95,8 +95,6 @@ MODELS = {
     "selection with two boxes": ExtractionSettings(regions=True),
     "every model": ExtractionSettings(gaussian=True, regions=True),
 }
-#: Side of the synthetic face on which the models with two boxes are timed (section 1).
-REGION_FACE = 128
 #: The models of the two-region table (section 5).
 REGION_MODELS = ("box", "selection", "selection with Gaussians", "selection with two boxes", "every model")
 NOISES = (0.002, 0.006, 0.02)
@@ -158,18 +156,24 @@ def rig_of(scene: str, resolution: int, noise: float, spp: int | None = None) ->
     return VirtualRig(scene, resolution=resolution, spp=spp, faces=FACES, camera=VirtualCamera(noise=noise, gamma=2.2))
 
 
-def timings(resolution: int, repeats: Repeats, names: Sequence[str]) -> dict[str, float]:
-    """Median seconds of one fully covered backdrop face per model of ``names``, and ``box``."""
+def timings(resolution: int, rounds: int) -> dict[str, float]:
+    """Median CPU seconds of one fully covered backdrop face per model, the models taken in turn each round
+    (so a change of the machine's load falls on all of them alike)."""
     sequence = PatternSequence(resolution)
     photos = synthetic_backdrop(sequence)
-    extract_matte(sequence, photos, MODELS["selection"])  # numba compiles on first call
-    return {name: median_time(lambda: extract_matte(sequence, photos, MODELS[name]), repeats)[1]
-            for name in ("box", *(n for n in names if n != "box"))}  # fmt: skip
+    extract_matte(sequence, photos, MODELS["every model"])  # numba compiles on first call
+    seconds: dict[str, list[float]] = {name: [] for name in MODELS}
+    for _ in range(rounds):
+        for name, settings in MODELS.items():
+            start = time.process_time()
+            extract_matte(sequence, photos, settings)
+            seconds[name].append(time.process_time() - start)
+    return {name: float(np.median(s)) for name, s in seconds.items()}
 
 
 def timing_table(seconds: dict[str, float]) -> str:
     rows = [f"| {name} | {s:.2f} | {s / seconds['box']:.2f}x |" for name, s in seconds.items()]
-    return "\n".join(["| model | seconds | against box |", "|---|---|---|", *rows])
+    return "\n".join(["| model | CPU seconds | against box |", "|---|---|---|", *rows])
 
 
 def accuracy(scenes: Sequence[str], resolution: int) -> list[Point]:
@@ -368,17 +372,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     face, resolution = (128, 64) if args.quick else (512, args.resolution)
     scenes = SWEEP_SCENES if args.quick else tuple(scene_names())
-    repeats = Repeats(1, 0.0) if args.quick else Repeats(3, 1.0)
-    # The noiseless synthetic face leaves every pixel unexplained against the variance floor (its sides are
-    # no eighths of a texel), so two boxes are searched at every pixel: timed once, on a small face.
-    searched = [name for name, s in MODELS.items() if s.regions]
-    seconds = timings(face, repeats, [name for name in MODELS if name not in searched])
-    print(f"## Extraction of one {face} x {face} face, every pixel covered (median seconds)\n")
+    seconds = timings(face, 1 if args.quick else 3)
+    print(f"## Extraction of one {face} x {face} face, every pixel covered (median CPU seconds)\n")
     print(timing_table(seconds))
-    small = min(face, REGION_FACE)
-    worst = timings(small, Repeats(1, 0.0), searched)
-    print(f"\n## The same, {small} x {small}, two boxes searched at every pixel (one run)\n")
-    print(timing_table(worst))
     points = accuracy(scenes, resolution)
     print(f"\n## Accuracy at {resolution} x {resolution}, {RAYS_NOTE}, camera noise {NOISES[0]}\n")
     print(table(points))
@@ -389,8 +385,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
-    timing = {"face": seconds, "two boxes searched at every pixel": worst}
-    (args.output / "models_vs_time.json").write_text(json.dumps({"timing": timing, "points": rows}, indent=1))
+    (args.output / "models_vs_time.json").write_text(json.dumps({"timing": seconds, "points": rows}, indent=1))
     if importlib.util.find_spec("matplotlib") is None:
         print("chart not drawn (it needs matplotlib: pip install -e '.[bench]')")
     else:

@@ -50,8 +50,12 @@ On 400 random pixels of two regions (1 to 4 texels wide, random colours,
 64 texels, noise 0.002) this finds both rectangles exactly at 96% of them.
 
 A pixel takes the two boxes (:func:`two_boxes`) only where it is
-unexplained by one (its residual far above the noise, the caller's choice
-of pixels), where the two rectangles are apart (a gap of at least
+unexplained by one (the caller's choice of pixels: its residual, less what
+its box's sides stored to ``2**-subtexel`` of a cell must leave,
+:func:`rounding`, far above the noise; on noiseless photographs of one box
+a pixel whose sides are no eighths, every pixel's residual is above the
+variance floor, and the rounding is all of it at 4066 of 4096 at 64 x
+64: those are no longer searched), where the two rectangles are apart (a gap of at least
 :data:`GAP` cells on one axis: rectangles that touch are one region, which
 one box already has), where each coefficient is light, not a correction
 (no channel below ``-r_min``, some channel above ``r_min``), and where the
@@ -76,7 +80,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from extraction.intervals import AxisGrid, interval_means, refine_fraction, search
+from extraction.intervals import AxisGrid, interval_error, interval_means, refine_fraction, search
 
 #: Rounds of the alternating search after the first pairing.
 ROUNDS = 2
@@ -225,6 +229,60 @@ def two_boxes(
     v, one_error = max(variance, 1e-300), np.asarray(one_error, np.float64)
     take = apart(bounds1, bounds2) & light & (error / v + penalty < one_error / v) & (EXPLAINS * error <= one_error)
     return TwoBoxes(take=take.reshape(n), R1=a, R2=b, bounds1=bounds1, bounds2=bounds2, error=error)
+
+
+def rounding(
+    offsets: list[np.ndarray], R: np.ndarray, prefixes: list[np.ndarray], bounds: np.ndarray, *, step: float
+) -> np.ndarray:
+    """About the most of one box's squared error that its sides' rounding to ``step`` cells leaves.
+
+    A side's true position ``s*`` lies within ``step / 2`` of the stored
+    one ``g``, and near it the error is about quadratic in the side,
+    ``e(s) = e* + k (s - s*)^2``: rounding leaves ``e(g) - e* <= k step^2 /
+    4``, and the larger of ``e(g +- step) - e(g) = k (step^2 +- 2 step (g -
+    s*))`` is at least ``k step^2``. So each side adds a quarter of the
+    larger rise of the error one step either way (other sides held; their
+    cross terms left out). Where a side sits within a cell's edge the
+    curvature changes there and this may fall short (1.5% of random boxes
+    0.3 to 5 cells wide on 64 cells, all narrow ones with a side near an edge).
+
+    Parameters
+    ----------
+    offsets : [(n, Jx, 3), (n, Jy, 3)] float64
+    R : (n, 3) float
+    prefixes : [(Nx + 1, Jx * 3), (Ny + 1, Jy * 3)] float64
+    bounds : (n, 4) float
+        ``(lo_x, hi_x, lo_y, hi_y)`` in cells.
+    step : float
+
+    Returns
+    -------
+    (n,) float64
+
+    Examples
+    --------
+    A pixel that sees cells ``[1, 2.3)`` of a step profile, its box stored as ``[1, 2.25)``:
+
+    >>> from extraction.intervals import prefix_sums
+    >>> prof = np.zeros((1, 4, 3)); prof[0, 2:] = 1.0
+    >>> pre = prefix_sums(prof)
+    >>> d = interval_means(pre, np.array([1.0]), np.array([2.3])).reshape(1, 1, 3)
+    >>> box = np.array([[1.0, 2.25, 1.0, 2.3]])
+    >>> left = interval_error(d, np.ones((1, 3)), pre, box[:, 0], box[:, 1])
+    >>> bool(left[0] <= rounding([d, d], np.ones((1, 3)), [pre, pre], box, step=0.25)[0])
+    True
+    """
+    total = np.zeros(len(R))
+    for k, (d, prefix) in enumerate(zip(offsets, prefixes)):
+        lo, hi, n = bounds[:, 2 * k], bounds[:, 2 * k + 1], len(prefix) - 1
+        here = interval_error(d, R, prefix, lo, hi)
+        # a side moved one step each way, not past the other (the interval keeps half a step) nor the axis' ends
+        los = [np.clip(lo + move, 0.0, hi - step / 2) for move in (-step, step)]
+        his = [np.clip(hi + move, lo + step / 2, n) for move in (-step, step)]
+        for moved in ([(a, hi) for a in los], [(lo, b) for b in his]):
+            rise = np.maximum(*(interval_error(d, R, prefix, *ends) for ends in moved)) - here
+            total += np.maximum(rise, 0.0) / 4.0
+    return total
 
 
 def apart(bounds1: np.ndarray, bounds2: np.ndarray, *, gap: float | None = None) -> np.ndarray:

@@ -439,13 +439,19 @@ def _second_regions(
     R2, bounds2 = np.zeros_like(R), np.zeros_like(bounds)
     boxed = (bounds[:, 1] > bounds[:, 0]) & ~np.all(bounds == tile.own, axis=1)
     rows = np.flatnonzero(boxed & _unexplained(error, setup.photos, setup.variance))
-    if len(rows) == 0:
-        return R2, bounds2
     e, offsets = _offsets(setup, tile, rows, alpha[rows], R[rows])
     r_t, offsets = _profile_units(tile, rows, R[rows], offsets)
+    # What a box's sides stored to 2**-subtexel cells must leave is no second region (regions.rounding)
+    prefixes = [axis.prefix for axis in setup.axes]
+    stored = regions.rounding(offsets, r_t, prefixes, bounds[rows], step=0.5**setup.subtexel)
+    stored[footprint[rows]] = 0.0  # a Gaussian's sides are no stored box's
+    left = _unexplained(error[rows] - stored, setup.photos, setup.variance)
+    rows, e, r_t, offsets = rows[left], e[left], r_t[left], [d[left] for d in offsets]
+    if len(rows) == 0:
+        return R2, bounds2
     one = error[rows] - e  # the stripes' part of the error the pixel's box or Gaussian leaves
     fit = regions.two_boxes(
-        offsets, r_t, [(axis.prefix, face_table(axis.prefix), axis.grid) for axis in setup.axes], one,
+        offsets, r_t, [(prefix, face_table(prefix), axis.grid) for prefix, axis in zip(prefixes, setup.axes)], one,
         variance=max(setup.variance, VARIANCE_FLOOR), r_min=setup.r_min, subtexel=setup.subtexel,
         penalty=box_penalty(tuple(axis.prefix.shape[0] - 1 for axis in setup.axes), 3 * (setup.photos - 1)),
         margin=max(MARGIN * setup.variance, TIE * setup.photos),

@@ -13,11 +13,14 @@ from drivers.virtual.backgrounds import SMOOTH
 from drivers.virtual.camera import VirtualCamera
 from drivers.virtual.rig import VirtualRig
 from envmatte.errors import MatteFormatError
-from extraction.intervals import axis_grid, face_table, interval_means, prefix_sums
+from extraction import regions as regions_module
+from extraction.extract import extract_matte
+from extraction.intervals import axis_grid, face_table, interval_error, interval_means, prefix_sums
 from extraction.matte import TWO_BOXES, EnvironmentMatte, load_matte, save_matte
 from extraction.patterns import PatternSequence
-from extraction.regions import apart, two_boxes
+from extraction.regions import apart, rounding, two_boxes
 from extraction.settings import ExtractionSettings
+from extraction.synthetic import box_photos
 from rigd.evaluate import environments, finer, object_mask, psnr, truth
 from rigd.extract import extract_session
 from rigd.session import Session
@@ -76,6 +79,46 @@ def test_a_pixel_that_sees_one_region_does_not_pay_for_a_second():
     one = np.sum((dx - _light(prefix, x, R)) ** 2, axis=(1, 2)) + np.sum((dy - _light(prefix, y, R)) ** 2, axis=(1, 2))
     fit = two_boxes([dx, dy], R, [axis, axis], one, variance=2 * NOISE**2, penalty=40.0, r_min=0.01)
     assert fit.take.mean() <= 0.02
+
+
+def test_what_rounding_a_boxs_sides_leaves_is_bounded():
+    """Known geometry: boxes with sides anywhere, stored on eighths of a cell; the bound against the error left."""
+    prefix = _axis()[0]
+    rng = np.random.default_rng(6)
+    count = 400
+    lo = rng.uniform(0, N - 6, (count, 2))
+    hi = lo + rng.uniform(0.3, 5.0, (count, 2))
+    R = rng.uniform(0.1, 0.9, (count, 3))
+    d = [_light(prefix, (lo[:, k], hi[:, k]), R) for k in range(2)]
+    stored = np.round(np.stack([lo[:, 0], hi[:, 0], lo[:, 1], hi[:, 1]], axis=1) * 8) / 8
+    left = sum(interval_error(d[k], R, prefix, stored[:, 2 * k], stored[:, 2 * k + 1]) for k in range(2))
+    bound = rounding(d, R, [prefix, prefix], stored, step=1 / 8)
+    assert np.mean(bound >= left) >= 0.95
+    assert np.median(left / np.maximum(bound, 1e-300)) > 0.05  # a bound, not a wall
+
+
+def test_a_face_of_one_box_a_pixel_searches_almost_no_second_region(monkeypatch):
+    """Noiseless photographs of one box a pixel whose sides are no eighths of a texel: every pixel's error is
+    above the variance floor, yet what its stored sides leave is all of it."""
+    n = 32
+    rng = np.random.default_rng(8)
+    width = np.exp(rng.uniform(np.log(1 / n), np.log(0.25), (2, n, n)))
+    start = rng.uniform(0.0, 1.0 - width)
+    A = np.stack([start[0], start[0] + width[0], start[1], start[1] + width[1]], axis=-1)[None]
+    R = rng.uniform(0.2, 0.8, (1, n, n, 3))
+    F = rng.uniform(0.0, 0.1, (n, n, 3))
+    seq = PatternSequence(n)
+    photos = box_photos(seq, F, np.ones((n, n)), R, A)
+    searched = []
+
+    def counted(offsets, *args, **kwargs):
+        searched.append(len(offsets[0]))
+        return two_boxes(offsets, *args, **kwargs)
+
+    monkeypatch.setattr(regions_module, "two_boxes", counted)
+    matte = extract_matte(seq, photos, ExtractionSettings(regions=True))
+    assert sum(searched) <= 0.05 * n * n, searched
+    assert np.mean((matte.model & 127) == TWO_BOXES) <= 0.005
 
 
 def test_rectangles_apart_need_a_cell_between_them_on_one_axis():
