@@ -43,8 +43,16 @@ same in the ``x`` and the ``y`` profiles. The search therefore
    region's intervals searched again with the other region's light taken
    away and the coefficients fixed (from the pair so far and the
    :data:`ROUND_STARTS` intervals :func:`dominant` ranks best with ``R_1``),
-   and ``R_1`` solved again (:data:`ROUNDS` rounds); sides are refined
-   below a cell as one box's are (:func:`extraction.intervals.refine_fraction`).
+   and ``R_1`` solved again (:data:`ROUNDS` rounds). In the last round
+   every start's pair has its sides refined below a cell as one box's are
+   (:func:`extraction.intervals.refine_fraction`) before the best is
+   taken: where regions are a texel or two wide their sides lie within
+   texels, and whole cells ranked the pairs wrongly (the tilted plate at 32
+   x 32: a reflection seen over rows ``[12, 13.5)`` and a refraction over
+   ``[15, 16.5)`` left the rows' photographs 0.038 at whole cells ``[12,
+   14)`` and ``[15, 17)``, a wrong pair 0.009, and 0.0007 once refined;
+   refining only the best pair kept the wrong one, 0.9 dB below one box
+   over the checker).
 
 On 400 random pixels of two regions (1 to 4 texels wide, random colours,
 64 texels, noise 0.002) this finds both rectangles exactly at 96% of them.
@@ -66,7 +74,30 @@ most of what one box leaves (at most ``1 /`` :data:`EXPLAINS` of its
 error): of the pixels that took two boxes without this gate (64 x 64),
 the tilted plate's saw their error cut 8 times or more at 89%, rough
 glass's, whose lobes are no boxes and which composited 0.3 dB worse with
-them, at 42%. Where the coefficients differ they tell the pairing; where
+them, at 42%.
+
+Regions of one colour
+---------------------
+Clear glass reflects and refracts the backdrop in one colour. Where the
+two coefficients are parallel (:func:`one_colour`), the colours' plane of
+step 1 is a line and each stripe photograph says one number about the
+pair, ``a f_1 + (1 - a) f_2`` in the stripes' first colour: ``Jx + Jy``
+values for its 8 sides and one split, where differing colours give twice
+as many values for 8 sides and 3 numbers. So a pair is taken only where
+the photographs hold more values than it has unknowns and one (at 32
+texels, 5 stripe photographs an axis, no pair of one colour is: its least
+squares fit any photographs, the small-sample criterion AICc is infinite),
+and a pair of one colour only where it explains the photographs to the
+noise (the caller's ``explained``): nothing else says that it sees two
+regions. Of 200 planted grey pairs (1 to 4 texels, 64 texels, noise
+0.002) the search found 12% exactly, the others at about 100 times the
+planted pair's error; it had taken 77%, 15% of them right, and takes 17%
+now, 68% of them right. At 32 x 32 the glass sphere's pairs (clear glass)
+composited 0.3 dB below one box over the smooth backgrounds: their second
+boxes lay where the pixel sees nothing (a streak of light sampled by 16
+rays, fitted as two boxes by 5 numbers an axis).
+
+Where the coefficients differ they tell the pairing; where
 they are equal nothing in the photographs does (each axis' stripes see only
 its own intervals, so both pairings explain them alike), and the pairing
 taken is right only by chance: the composite is then right over
@@ -98,6 +129,9 @@ EXHAUSTIVE = 64
 EXPLAINS = 8.0
 #: Two rectangles are two regions where, on one axis at least, this many cells lie between them.
 GAP = 1.0
+#: Two regions' colours differ where the chi-square of the second's part across their sum exceeds this:
+#: noise alone (two degrees of freedom) reaches ``2 ln 1000`` at one pair in a thousand (:func:`one_colour`).
+COLOURS = 2.0 * np.log(1000.0)
 
 
 @dataclass(frozen=True)
@@ -133,6 +167,7 @@ def two_boxes(
     variance: float,
     penalty: float,
     r_min: float,
+    explained: float = np.inf,
     subtexel: int = 0,
     margin: float = 0.0,
 ) -> TwoBoxes:
@@ -156,6 +191,10 @@ def two_boxes(
         What the second box costs, in squared residuals over ``variance``
         (:func:`extraction.tiles.box_penalty`).
     r_min : float
+    explained : float
+        A fit whose mean squared residual a value is at most this explains
+        the photographs (the caller's criterion against the noise); a pair
+        of one colour must (module notes).
     subtexel : int
         Halvings of a cell by which sides are refined (0: whole cells).
     margin : float
@@ -201,21 +240,14 @@ def two_boxes(
     first[1] = (np.where(swap, lo2_y, lo_y), np.where(swap, hi2_y, hi_y))
     second[1] = (np.where(swap, lo_y, lo2_y), np.where(swap, hi_y, hi2_y))
     a = _split(offsets, R, prefixes, first, second)
-    # 3. alternate: each region searched with the other's light taken away, the coefficients shared
-    for _ in range(ROUNDS):
+    # 3. alternate: each region searched with the other's light taken away, the coefficients shared; in the
+    # last round every start's pair refined below a cell before the best is taken (module notes)
+    for round_ in range(ROUNDS):
+        levels = subtexel if round_ == ROUNDS - 1 else 0
         for k, (d, (prefix, table, grid)) in enumerate(zip(offsets, axes)):
-            lo, hi, c = dominant(d, prefix, table, keep=ROUND_STARTS, coefficient=a)
-            starts = (np.concatenate([first[k][0][:, None], lo], axis=1),
-                      np.concatenate([first[k][1][:, None], hi], axis=1), np.concatenate([a[:, None], c], axis=1))
-            first[k], second[k], _ = _pairs(d, R, starts, prefix, table, grid)
-        a = _split(offsets, R, prefixes, first, second)
-    if subtexel:
-        for k, (d, prefix) in enumerate(zip(offsets, prefixes)):
-            for mine, other, r_mine, r_other in ((first, second, a, R - a), (second, first, R - a, a)):
-                rest = d - _light(prefix, *other[k], r_other, d.shape)
-                lo, hi = mine[k]
-                e = _squared(rest - _light(prefix, lo, hi, r_mine, d.shape))
-                mine[k] = refine_fraction(rest, r_mine, prefix, lo, hi, e, levels=subtexel, margin=margin)[:2]
+            lo, hi, _ = dominant(d, prefix, table, keep=ROUND_STARTS, coefficient=a)
+            starts = (np.concatenate([first[k][0][:, None], lo], axis=1), np.concatenate([first[k][1][:, None], hi], axis=1))
+            first[k], second[k] = _pairs(d, R, a, starts, prefix, table, grid, levels=levels, margin=margin)
         a = _split(offsets, R, prefixes, first, second)
     b = R - a
     error = sum(
@@ -228,6 +260,13 @@ def two_boxes(
     light &= np.any(a > r_min, axis=1) & np.any(b > r_min, axis=1)
     v, one_error = max(variance, 1e-300), np.asarray(one_error, np.float64)
     take = apart(bounds1, bounds2) & light & (error / v + penalty < one_error / v) & (EXPLAINS * error <= one_error)
+    # Where the colours are one, each stripe photograph says one number about the pair, and only a fit to
+    # the noise tells that it sees two regions (module notes)
+    single = one_colour(offsets, R, b, prefixes, bounds1, bounds2, variance=v)
+    photographs = sum(d.shape[1] for d in offsets)
+    values = np.where(single, 1, 2) * photographs
+    unknowns = 8 + np.where(single, 1, 3)  # the sides and the split
+    take &= (values > unknowns + 1) & (~single | (error <= explained * 3 * photographs))
     return TwoBoxes(take=take.reshape(n), R1=a, R2=b, bounds1=bounds1, bounds2=bounds2, error=error)
 
 
@@ -283,6 +322,43 @@ def rounding(
             rise = np.maximum(*(interval_error(d, R, prefix, *ends) for ends in moved)) - here
             total += np.maximum(rise, 0.0) / 4.0
     return total
+
+
+def one_colour(
+    offsets: list[np.ndarray], R: np.ndarray, R2: np.ndarray, prefixes: list[np.ndarray],
+    bounds1: np.ndarray, bounds2: np.ndarray, *, variance: float
+) -> np.ndarray:
+    """Where a pair's two regions have one colour: ``R_2`` parallel to ``R`` within the noise.
+
+    The colours differ where the chi-square of ``R_2``'s part across ``R``
+    (two numbers, each of least-squares variance ``v / sum (M_1 - M_2)^2``
+    per channel over every stripe photograph) exceeds :data:`COLOURS`. A
+    pair that misplaces regions of one colour still has coefficients of
+    that colour: each channel's photographs are the same fractions of the
+    stripes' colours, so the least-squares split is the same share of
+    ``R`` in every channel, and only noise moves it off.
+
+    Parameters
+    ----------
+    offsets : [(n, Jx, 3), (n, Jy, 3)] float64
+    R, R2 : (n, 3) float64
+        The face's coefficient and the second region's.
+    prefixes : [(Nx + 1, Jx * 3), (Ny + 1, Jy * 3)] float64
+    bounds1, bounds2 : (n, 4) float64
+    variance : float
+
+    Returns
+    -------
+    (n,) bool
+    """
+    direction = R / np.maximum(np.linalg.norm(R, axis=1, keepdims=True), 1e-300)
+    across = R2 - np.sum(R2 * direction, axis=1, keepdims=True) * direction
+    spread = np.zeros(len(R))
+    for k, (d, prefix) in enumerate(zip(offsets, prefixes)):
+        m1 = interval_means(prefix, bounds1[:, 2 * k], bounds1[:, 2 * k + 1]).reshape(d.shape)
+        m2 = interval_means(prefix, bounds2[:, 2 * k], bounds2[:, 2 * k + 1]).reshape(d.shape)
+        spread += np.sum((m1 - m2) ** 2, axis=(1, 2)) / 3.0
+    return np.sum(across**2, axis=1) * spread / variance <= COLOURS
 
 
 def apart(bounds1: np.ndarray, bounds2: np.ndarray, *, gap: float | None = None) -> np.ndarray:
@@ -508,49 +584,59 @@ def _free(d: np.ndarray, prefix: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> 
 def _pairs(
     d: np.ndarray,
     R: np.ndarray,
-    starts: tuple[np.ndarray, np.ndarray, np.ndarray],
+    a: np.ndarray,
+    starts: tuple[np.ndarray, np.ndarray],
     prefix: np.ndarray,
     table: np.ndarray,
     grid: AxisGrid,
-) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray], np.ndarray]:
+    *,
+    levels: int = 0,
+    margin: float = 0.0,
+) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
     """One axis' best pair of intervals from several starts of the first region's.
 
-    From each start ``[lo_k, hi_k)`` with coefficient ``c_k``, the second
-    interval that explains the rest with ``R - c_k``, then the first again
-    with the second's light taken away; the pair of least error wins.
+    From each start ``[lo_k, hi_k)`` with the first region's coefficient
+    ``a``, the second interval that explains the rest with ``R - a``, then
+    the first again with the second's light taken away; with ``levels``,
+    each pair's sides are then refined below a cell (the first's with the
+    second's light taken away, then the second's), and the pair of least
+    error wins.
 
     Parameters
     ----------
     d : (n, J, 3) float64
-    R : (n, 3) float64
-    starts : (lo, hi, c)
-        ``(n, K)`` int, ``(n, K)`` int and ``(n, K, 3)`` float: the first region's starts.
+    R, a : (n, 3) float64
+    starts : (lo, hi)
+        ``(n, K)`` int each: the first region's starts.
+    levels : int
+        Halvings of a cell by which sides are refined (0: whole cells).
+    margin : float
+        A sub-cell move must lower the error by more than this.
 
     Returns
     -------
-    first, second : ((n,) int64, (n,) int64)
-    coefficient : (n, 3) float64
-        The first region's.
+    first, second : ((n,) int64 or float64, (n,) int64 or float64)
     """
-    lo_s, hi_s, c_s = starts
+    lo_s, hi_s = starts
     n = len(R)
     best = np.full(n, np.inf)
-    first = (np.zeros(n, np.int64), np.ones(n, np.int64))
-    second = (np.zeros(n, np.int64), np.ones(n, np.int64))
-    coefficient = np.zeros((n, 3))
+    first = (np.zeros(n), np.ones(n))
+    second = (np.zeros(n), np.ones(n))
     for k in range(lo_s.shape[1]):
-        c = c_s[:, k]
-        rest = d - _light(prefix, lo_s[:, k], hi_s[:, k], c, d.shape)
-        lo2, hi2, _ = search(rest, R - c, prefix, table, grid)
-        rest = d - _light(prefix, lo2, hi2, R - c, d.shape)
-        lo1, hi1, e = search(rest, c, prefix, table, grid)
+        rest = d - _light(prefix, lo_s[:, k], hi_s[:, k], a, d.shape)
+        lo2, hi2, _ = search(rest, R - a, prefix, table, grid)
+        rest = d - _light(prefix, lo2, hi2, R - a, d.shape)
+        lo1, hi1, e = search(rest, a, prefix, table, grid)
+        if levels:
+            lo1, hi1, e = refine_fraction(rest, a, prefix, lo1, hi1, e, levels=levels, margin=margin)
+            rest = d - _light(prefix, lo1, hi1, a, d.shape)
+            lo2, hi2, e = refine_fraction(rest, R - a, prefix, lo2, hi2, e, levels=levels, margin=margin)
         better = e < best
         best[better] = e[better]
         for out, new in ((first, (lo1, hi1)), (second, (lo2, hi2))):
             for side, value in zip(out, new):
                 side[better] = value[better]
-        coefficient[better] = c[better]
-    return first, second, coefficient
+    return first, second
 
 
 def _ends(n: int) -> np.ndarray:

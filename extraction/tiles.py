@@ -453,6 +453,7 @@ def _second_regions(
     fit = regions.two_boxes(
         offsets, r_t, [(prefix, face_table(prefix), axis.grid) for prefix, axis in zip(prefixes, setup.axes)], one,
         variance=max(setup.variance, VARIANCE_FLOOR), r_min=setup.r_min, subtexel=setup.subtexel,
+        explained=UNEXPLAINED * max(setup.variance, VARIANCE_FLOOR),
         penalty=box_penalty(tuple(axis.prefix.shape[0] - 1 for axis in setup.axes), 3 * (setup.photos - 1)),
         margin=max(MARGIN * setup.variance, TIE * setup.photos),
     )

@@ -66,6 +66,39 @@ def test_two_planted_regions_of_different_colours_are_found_exactly():
     np.testing.assert_allclose(fit.R1 + fit.R2, r1 + r2)
 
 
+@pytest.mark.parametrize("texels", [32, 64])
+def test_pairs_of_one_colour_are_taken_only_where_the_photographs_tell_them(texels):
+    """Known geometry: two grey regions, 1 to 4 texels each. Each stripe photograph then says one number about the
+    pair: at 32 texels (5 a axis) no more than a pair's 9 unknowns and one, at 64 a fit to the noise must say it."""
+    seq = PatternSequence(texels)
+    prefix = prefix_sums(np.stack([seq.profile(p) for p in seq.stripes("x")]).astype(np.float64))
+    axis = (prefix, face_table(prefix), axis_grid(texels, texels=texels, coarse_cells=16, depth=None))
+    rng = np.random.default_rng(3)
+    count = 200
+
+    def planted():
+        lo = rng.integers(0, texels - 4, count)
+        return lo, lo + rng.integers(1, 5, count)
+
+    x1, x2, y1, y2 = (planted() for _ in range(4))
+    grey = rng.uniform(0.3, 0.9, (count, 1)) * np.ones(3)
+    share = rng.uniform(0.2, 0.8, (count, 1))
+    r1, r2 = share * grey, (1 - share) * grey
+    J = len(seq.stripes("x"))
+    dx = _light(prefix, x1, r1) + _light(prefix, x2, r2) + rng.normal(0, NOISE, (count, J, 3))
+    dy = _light(prefix, y1, r1) + _light(prefix, y2, r2) + rng.normal(0, NOISE, (count, J, 3))
+    variance = 2 * NOISE**2
+    fit = two_boxes([dx, dy], r1 + r2, [axis, axis], np.full(count, np.inf), variance=variance, penalty=40.0,
+                    r_min=0.01, explained=3.5 * variance)  # fmt: skip
+    one, two = np.stack([*x1, *y1], axis=1), np.stack([*x2, *y2], axis=1)
+    right = np.all(fit.bounds1 == one, axis=1) & np.all(fit.bounds2 == two, axis=1)
+    right |= np.all(fit.bounds1 == two, axis=1) & np.all(fit.bounds2 == one, axis=1)
+    if texels == 32:
+        assert not fit.take.any()
+    else:
+        assert fit.take.sum() >= 10 and np.mean(right[fit.take]) >= 0.5, (fit.take.sum(), np.mean(right[fit.take]))
+
+
 def test_a_pixel_that_sees_one_region_does_not_pay_for_a_second():
     axis = _axis()
     prefix = axis[0]
@@ -196,3 +229,17 @@ def test_two_boxes_composite_the_tilted_plates_two_region_pixels_better_than_one
         whole.append(psnr(images[True], expected, inside) - psnr(images[False], expected, inside))
     assert min(gains) > 2.0, gains
     assert min(whole) > 1.0, whole
+
+
+@pytest.mark.slow
+def test_two_boxes_cost_the_glass_sphere_nothing_at_32_texels(tmp_path):
+    """Against the tracer's truth: clear glass, its reflections and refractions of one colour, 5 stripes an axis.
+    The pairs the search found there composited 0.3 dB below one box over the smooth backgrounds."""
+    rig = VirtualRig("glass-sphere", resolution=32, spp=16, camera=VirtualCamera(noise=NOISE, gamma=2.2))
+    session = Session.open(simulate(rig, tmp_path / "sphere", sequence=PatternSequence(32)).session)
+    inside = object_mask(rig)
+    mattes = {on: extract_session(session, ExtractionSettings(regions=on)) for on in (False, True)}
+    for name, env in environments(rig.faces, rig.texture_resolution).items():
+        expected = truth(rig, env)
+        scores = {on: psnr(composite(m, finer(env)), expected, inside) for on, m in mattes.items()}
+        assert scores[True] >= scores[False] - 0.05, (name, scores)
