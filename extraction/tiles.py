@@ -437,18 +437,10 @@ def _second_regions(
     if not setup.regions or setup.pin:
         return None, None
     R2, bounds2 = np.zeros_like(R), np.zeros_like(bounds)
-    boxed = (bounds[:, 1] > bounds[:, 0]) & ~np.all(bounds == tile.own, axis=1)
-    rows = np.flatnonzero(boxed & _unexplained(error, setup.photos, setup.variance))
-    e, offsets = _offsets(setup, tile, rows, alpha[rows], R[rows])
-    r_t, offsets = _profile_units(tile, rows, R[rows], offsets)
-    # What a box's sides stored to 2**-subtexel cells must leave is no second region (regions.rounding)
-    prefixes = [axis.prefix for axis in setup.axes]
-    stored = regions.rounding(offsets, r_t, prefixes, bounds[rows], step=0.5**setup.subtexel)
-    stored[footprint[rows]] = 0.0  # a Gaussian's sides are no stored box's
-    left = _unexplained(error[rows] - stored, setup.photos, setup.variance)
-    rows, e, r_t, offsets = rows[left], e[left], r_t[left], [d[left] for d in offsets]
+    rows, e, r_t, offsets = _left_by_box(setup, tile, alpha, R, bounds, error, footprint)
     if len(rows) == 0:
         return R2, bounds2
+    prefixes = [axis.prefix for axis in setup.axes]
     one = error[rows] - e  # the stripes' part of the error the pixel's box or Gaussian leaves
     fit = regions.two_boxes(
         offsets, r_t, [(prefix, face_table(prefix), axis.grid) for prefix, axis in zip(prefixes, setup.axes)], one,
@@ -704,19 +696,45 @@ def _refine_sides(
     error[rows] = e
 
 
+def _left_by_box(
+    setup: FaceSetup, tile: PixelTile, alpha: np.ndarray, R: np.ndarray, bounds: np.ndarray, error: np.ndarray,
+    footprint: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[np.ndarray]]:
+    """Pixels whose box (not their own cell) leaves them unexplained by more than its stored sides must leave.
+
+    What a box's sides stored to ``2**-subtexel`` cells leave
+    (:func:`extraction.regions.rounding`) is no footprint the box missed: a
+    Gaussian or a second box fits it no better. ``footprint`` (Gaussians'
+    sides, no stored box's) are judged on their error alone. Returns the
+    rows, :func:`_offsets`' error there and ``R`` and ``d^j`` in the
+    profiles' units (:func:`_profile_units`).
+    """
+    boxed = (bounds[:, 1] > bounds[:, 0]) & ~np.all(bounds == tile.own, axis=1)
+    rows = np.flatnonzero(boxed & _unexplained(error, setup.photos, setup.variance))
+    e, offsets = _offsets(setup, tile, rows, alpha[rows], R[rows])
+    r_t, offsets = _profile_units(tile, rows, R[rows], offsets)
+    prefixes = [axis.prefix for axis in setup.axes]
+    stored = regions.rounding(offsets, r_t, prefixes, bounds[rows], step=0.5**setup.subtexel)
+    stored[footprint[rows]] = 0.0
+    left = _unexplained(error[rows] - stored, setup.photos, setup.variance)
+    return rows[left], e[left], r_t[left], [d[left] for d in offsets]
+
+
 def _gaussian_sides(
     setup: FaceSetup, tile: PixelTile, alpha: np.ndarray, R: np.ndarray, bounds: np.ndarray, error: np.ndarray
 ) -> np.ndarray:
     """Where a Gaussian footprint fits better than the box, its rectangle instead, in place; which pixels.
 
-    Both have ``R`` and four numbers per face, so the lower error wins.
+    Both have ``R`` and four numbers per face, so the lower error wins; only
+    pixels the box leaves unexplained (:func:`_left_by_box`) are searched:
+    where the box explains the photographs to the noise, the lower error a
+    Gaussian of the same four numbers may reach is noise the photographs
+    cannot tell from it, and the least model keeps the box.
     """
     chosen = np.zeros(len(alpha), bool)
-    rows = np.flatnonzero((bounds[:, 1] > bounds[:, 0]) & ~np.all(bounds == tile.own, axis=1))
+    rows, _, r_t, offsets = _left_by_box(setup, tile, alpha, R, bounds, error, chosen)
     if len(rows) == 0:
         return chosen
-    e, offsets = _offsets(setup, tile, rows, alpha[rows], R[rows])
-    r_t, offsets = _profile_units(tile, rows, R[rows], offsets)
     box_e, gauss_e, sides = np.zeros(len(rows)), np.zeros(len(rows)), []
     tried = np.ones(len(rows), bool)
     for k, (axis, d) in enumerate(zip(setup.axes, offsets)):
