@@ -7,8 +7,10 @@ import pytest
 
 from drivers.virtual.backgrounds import SMOOTH
 from extraction import gaussian, intervals
+from extraction.extract import extract_matte
 from extraction.patterns import PatternSequence
 from extraction.settings import ExtractionSettings
+from extraction.synthetic import box_photos
 from rigd.evaluate import evaluate_scene
 
 N = 64
@@ -108,3 +110,59 @@ def test_a_sidedrops_reflections_keep_their_boxes_with_gaussians_on(tmp_path):
     np.testing.assert_array_equal(mattes[True].R[left], mattes[False].R[left])
     np.testing.assert_array_equal(mattes[True].A[left], mattes[False].A[left])
     assert not mattes[True].footprint[left].any()
+
+
+def _disc_photos(sigma: float | None, rng: np.random.Generator):
+    """A refracting disc inside an opaque ring on a 32-texel rig, its pixels seeing boxes (``sigma`` None) or
+    Gaussians of ``sigma`` cells at random centres; the glass mask and true centres ``(H, W, 2)`` in cells.
+
+    A Gaussian is a mixture of uniforms (Khintchine): the centred box of half-width ``a`` weighted by ``a^2
+    exp(-a^2 / 2 sigma^2)``, the chi distribution of three degrees of freedom. So its photographs are sums of box
+    photographs, rendered by :mod:`extraction.synthetic` from the patterns, not from the profiles or tables."""
+    n = 32
+    y, x = np.mgrid[:n, :n]
+    r = np.hypot(x - n / 2 + 0.5, y - n / 2 + 0.5)
+    alpha, glass = (r < 12).astype(np.float64), r < 7
+    F = np.where(alpha[..., None] > 0, 0.2, 0.0) * np.ones(3)
+    centre = rng.uniform(10, 22, (n, n, 2))
+    seq = PatternSequence(n)
+    R = np.where(glass[None, ..., None], 0.7, 0.0)
+    if sigma is None:
+        A = np.concatenate([centre[..., :1] - 1.5, centre[..., :1] + 1.5, centre[..., 1:] - 1, centre[..., 1:] + 1], -1)
+        return seq, box_photos(seq, F, alpha, R, (A / n)[None], noise=0.002, rng=rng), glass, centre
+    (photos,) = box_photos(seq, F, alpha, np.zeros_like(R), np.zeros((1, n, n, 4)), noise=0.002, rng=rng)
+    half = (np.arange(24) + 0.5) / 24 * 3.5 * sigma
+    weight = half**2 * np.exp(-0.5 * (half / sigma) ** 2)
+    for a, w in zip(half, weight / weight.sum()):
+        A = np.concatenate([centre[..., :1] - a, centre[..., :1] + a, centre[..., 1:] - a, centre[..., 1:] + a], -1)
+        (ring,) = box_photos(seq, np.zeros_like(F), np.ones_like(alpha), w * R, (A / n)[None])
+        for name in photos.objects:
+            photos.objects[name] = photos.objects[name] + ring.objects[name]
+    return seq, [photos], glass, centre
+
+
+@pytest.mark.parametrize("sigma", [None, 1.5])
+def test_gaussians_are_searched_where_the_box_leaves_a_blurred_footprint_unexplained(sigma, monkeypatch):
+    """Where a box explains the photographs to the noise, a Gaussian cannot be told from it: none is searched.
+    A blurred footprint the box leaves unexplained still gets its Gaussian, at its centre and sigma."""
+    searched = []
+
+    def counting(d, *args):
+        searched.append(len(d))
+        return search(d, *args)
+
+    search = gaussian.search
+    monkeypatch.setattr(gaussian, "search", counting)
+    seq, photos, glass, centre = _disc_photos(sigma, np.random.default_rng(5))
+    matte = extract_matte(seq, photos, ExtractionSettings(gaussian=True))
+    footprint = matte.footprint[0].astype(bool)
+    if sigma is None:
+        assert sum(searched) <= 0.02 * 2 * glass.sum(), searched  # two axes a pixel
+        assert not footprint.any()
+        return
+    assert sum(searched) >= 2 * 0.9 * glass.sum()
+    assert footprint[glass].mean() > 0.9 and not footprint[~glass].any()
+    A = matte.A[0][glass & footprint] * 32  # in cells
+    mid = np.stack([A[:, 0] + A[:, 1], A[:, 2] + A[:, 3]], -1) / 2
+    assert np.median(np.abs(mid - centre[glass & footprint])) < 0.1
+    assert np.median(np.abs((A[:, 1] - A[:, 0]) / 6 - sigma)) < 0.1 * sigma
