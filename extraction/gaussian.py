@@ -37,7 +37,7 @@ import math
 
 import numpy as np
 from numba import njit
-from scipy.ndimage import gaussian_filter1d
+from scipy import fft as sp_fft
 
 #: Quarter-cell grid of tabulated centres.
 STEPS_PER_CELL = 4
@@ -82,13 +82,21 @@ def blurred_table(profile: np.ndarray, ladder: np.ndarray) -> np.ndarray:
     J, n, _ = profile.shape
     s = STEPS_PER_CELL
     # Each cell repeated s times: samples at quarter-cell centres, then the grid's ends by averaging neighbours.
+    # The last column, ones, gives each centre its kernel's weight within the axis (the renormalisation).
     fine = np.repeat(np.asarray(profile, np.float64).transpose(1, 0, 2).reshape(n, J * 3), s, axis=0)
-    ones = np.ones(n * s)
+    fine = np.concatenate([fine, np.ones((n * s, 1))], axis=1)
+    radii = [int(SIDES * sigma * s + 0.5) for sigma in ladder]  # the kernel's reach, as scipy.ndimage truncates it
+    # One transform of the samples for every rung (a wide rung's direct sum costs its width per sample); zeros
+    # beyond the axis, and room for the widest kernel, so the circular convolution wraps onto zeros only.
+    size = sp_fft.next_fast_len(n * s + max(radii) + 1, real=True)
+    spectrum = sp_fft.rfft(fine, size, axis=0)
     out = np.empty((len(ladder), n * s + 1, J * 3))
-    for k, sigma in enumerate(ladder):
-        num = gaussian_filter1d(fine, sigma * s, axis=0, mode="constant", truncate=SIDES)
-        den = gaussian_filter1d(ones, sigma * s, mode="constant", truncate=SIDES)[:, None]
-        mean = num / den
+    for k, (sigma, r) in enumerate(zip(ladder, radii)):
+        kernel = np.zeros(size)
+        x = np.arange(-r, r + 1)
+        kernel[x % size] = np.exp(-0.5 * (x / (sigma * s)) ** 2)
+        blurred = sp_fft.irfft(spectrum * sp_fft.rfft(kernel)[:, None], size, axis=0)[: n * s]
+        mean = blurred[:, :-1] / blurred[:, -1:]
         out[k, 1:-1] = 0.5 * (mean[:-1] + mean[1:])
         out[k, 0], out[k, -1] = mean[0], mean[-1]
     return out
