@@ -22,9 +22,12 @@ parabolas through it and its neighbours: the table's steps (a quarter cell,
 enough to matter (``benchmarks/bench_models.py --rays``), and finer tables
 would cost four times their memory.
 
-A box narrower than :data:`MIN_CELLS` is left alone: such a footprint is
-below what the stripes resolve, and a box and a Gaussian of it composite
-alike. Nor is a Gaussian tried whose :data:`SIDES` sigmas cross either end
+Extraction searches only the pixels whose box leaves their photographs
+unexplained beyond its sides' rounding
+(:func:`extraction.tiles._gaussian_sides`): where the box fits to the
+noise, a Gaussian of the same four numbers cannot be told from it. A box
+narrower than :data:`MIN_CELLS` is left alone: such a footprint is below
+what the stripes resolve, and a box and a Gaussian of it composite alike. Nor is a Gaussian tried whose :data:`SIDES` sigmas cross either end
 of the axis: its rectangle would be cut at the texture's edge, and a
 renderer would take the cut rectangle's centre and width for the
 Gaussian's (on the glass sphere at 16 rays a pixel, such rim pixels cost
@@ -77,7 +80,8 @@ def blurred_table(profile: np.ndarray, ladder: np.ndarray) -> np.ndarray:
     (K, STEPS_PER_CELL * n + 1, J * 3) float64
         Entry ``[k, m]`` is the mean at centre ``m / STEPS_PER_CELL`` cells
         under a Gaussian of sigma ``ladder[k]`` truncated at :data:`SIDES`
-        sigmas and to the axis, renormalised.
+        sigmas and to the axis, renormalised (the samples' discrete kernel
+        of ``scipy.ndimage.gaussian_filter1d``, by FFT).
     """
     J, n, _ = profile.shape
     s = STEPS_PER_CELL
