@@ -40,6 +40,7 @@ from numba import njit, types
 from numba.core.extending import intrinsic
 
 from compositing.sat import fixed_point_rows, fixed_point_step, summable, summed_area_table, texel_bounds
+from compositing.slant import slanted
 from envmatte.errors import UsageError
 from extraction.matte import EnvironmentMatte
 
@@ -121,6 +122,11 @@ class Compositor:
         (the default); or, if False, over the whole texels of
         :func:`compositing.sat.texel_bounds`, as the GPU compositor does
         (four table reads a box instead of sixteen).
+    slant : bool, keyword-only
+        Composite each box whose neighbours' rectangles say its light lies
+        along a diagonal as the two half boxes on it
+        (:func:`compositing.slant.slanted`; the default), or, if False,
+        every box as it is.
     fixed_point : bool, keyword-only
         Sum textures in ``uint32`` fixed-point tables where that keeps their
         precision (the default; see the notes), or, if False, always in
@@ -205,6 +211,7 @@ class Compositor:
         threads: int | None = None,
         fractional: bool = True,
         fixed_point: bool = True,
+        slant: bool = True,
     ):
         self.matte = matte
         self.texture_shapes = {face: _checked_shape(matte, face, s) for face, s in texture_shapes.items()}
@@ -228,9 +235,10 @@ class Compositor:
         self._bands = np.linspace(0, h * w, -(-h * w // BAND_PIXELS) + 1).astype(np.int64)
         back = matte.faces[0]
         build = _exact_passes if self.fractional else _snapped_passes
+        boxes = slanted(matte) if slant else matte
         self._passes = {
-            face: [build(_face_rects(matte, face), shape, self._bands)
-                   + (build(_face_rects(matte, face, second=True), shape, self._bands) if matte.A2 is not None else [])]
+            face: [build(_face_rects(boxes, face), shape, self._bands)
+                   + (build(_face_rects(boxes, face, second=True), shape, self._bands) if boxes.A2 is not None else [])]
             + ([build(_background_rects(matte), shape, self._bands)] if face == back else [])
             for face, shape in self.texture_shapes.items()
         }

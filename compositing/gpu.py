@@ -42,6 +42,7 @@ import moderngl
 import numpy as np
 
 from compositing.composite import _background_rects, _checked_shape, _face_rects, _fractional_pass, _Pass, check_textures
+from compositing.slant import slanted
 from envmatte.errors import UsageError
 from envmatte.shaders import full_screen_vertex
 from extraction.matte import EnvironmentMatte
@@ -223,7 +224,8 @@ class GpuCompositor:
                 f"the textures' summed-area tables need {total * 8 / 2**20:.0f} MiB, more than this OpenGL's "
                 f"{limit / 2**20:.0f} MiB storage buffer; give smaller texture_shapes"
             )
-        layers = m + 1 + (m if matte.A2 is not None else 0)
+        boxes = slanted(matte)  # as the CPU compositor draws them
+        layers = m + 1 + (m if boxes.A2 is not None else 0)
         corners = np.zeros((layers, h, w, 4), np.int32)
         edges = np.zeros((layers, h, w, 4), np.float32)
         weights = np.zeros((layers, h, w, 3), np.float32)
@@ -233,9 +235,9 @@ class GpuCompositor:
             if face in self.texture_shapes:
                 shape = self.texture_shapes[face]
                 self._stride[i] = shape[1] + 1
-                _scatter(corners[i], edges[i], weights[i], _fractional_pass(_face_rects(matte, face), shape, whole))
-                if matte.A2 is not None:
-                    second = _fractional_pass(_face_rects(matte, face, second=True), shape, whole)
+                _scatter(corners[i], edges[i], weights[i], _fractional_pass(_face_rects(boxes, face), shape, whole))
+                if boxes.A2 is not None:
+                    second = _fractional_pass(_face_rects(boxes, face, second=True), shape, whole)
                     _scatter(corners[m + 1 + i], edges[m + 1 + i], weights[m + 1 + i], second)
         if matte.faces[0] in self.texture_shapes:
             shape = self.texture_shapes[matte.faces[0]]

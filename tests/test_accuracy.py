@@ -14,7 +14,8 @@ import pytest
 
 from drivers.virtual.backgrounds import SMOOTH
 from drivers.virtual.scenes import scene_names
-from rigd.evaluate import evaluate_scene, object_mask
+from compositing.composite import Compositor
+from rigd.evaluate import environments, evaluate_scene, finer, object_mask, psnr, truth
 
 from .conftest import ACCURACY
 
@@ -60,6 +61,19 @@ def test_glass_sphere_reaches_30_db_over_smooth_backgrounds(evaluated):
     for s in scores:
         if s.background in SMOOTH:
             assert s.matte_db >= 30.0, f"{s.background}: {s.matte_db:.1f} dB"
+
+
+def test_the_glass_spheres_slanted_rims_composite_over_the_checker_as_their_streaks(evaluated):
+    """The rims' grazing refraction is a streak along the radius, diagonal on most of the rim: its boxes split
+    along the diagonal their neighbours give (compositing.slant) score 2 dB or more above the boxes themselves
+    over the checker, whose squares are two texels (26.2 dB at the start)."""
+    scores, matte, rig = evaluated("glass-sphere")
+    env = environments(rig.faces, rig.texture_resolution)["checker"]
+    fine = finer(env)
+    boxes = Compositor(matte, {f: t.shape[:2] for f, t in fine.items()}, slant=False)(fine)
+    box_db = psnr(boxes, truth(rig, env), object_mask(rig))
+    (checker,) = (s.matte_db for s in scores if s.background == "checker")
+    assert checker >= 28.5 and checker >= box_db + 2.0, f"slanted {checker:.1f} dB, boxes {box_db:.1f} dB"
 
 
 def test_opaque_diffuse_object_comes_out_as_plain_alpha(evaluated):
