@@ -57,6 +57,14 @@ The models (:mod:`extraction.tiles`):
    the error sits (:func:`ray_counts`). The truth is traced with the same
    rays as the photographs, so a lobe of a few spikes is what the models
    must fit and what they are scored against.
+7. **Slanted footprints** (``--slant [--spp N]``, alone): where the glass
+   sphere's light comes from per region, by the surfaces its traced paths
+   met and the face they ended on; how slanted the traced backdrop
+   footprints are (their correlation) and how often the neighbours'
+   rectangles give the slant's sign; the checker's squared error per
+   region with the boxes and with the slanted ones split
+   (:func:`sphere_light`); then every scene per model, PSNR with the boxes
+   as they are and split, from the same captures (:func:`slant_table`).
 """
 
 from __future__ import annotations
@@ -85,7 +93,7 @@ from extraction.extract import extract_matte
 from extraction.matte import TWO_BOXES, UNEXPLAINED, EnvironmentMatte
 from extraction.patterns import PatternSequence, full_levels
 from extraction.settings import ExtractionSettings
-from rigd.evaluate import environments, finer, object_mask, psnr, score, truth
+from rigd.evaluate import environments, finer, footprint_correlation, object_mask, psnr, score, truth
 
 MODELS = {
     "box": ExtractionSettings(subtexel=0, select=False),
@@ -340,6 +348,110 @@ def ray_counts(scenes: Sequence[str], resolution: int, counts: Sequence[int]) ->
     return "\n".join([head, "|---|---|---|---|---|---|", *rows])
 
 
+#: What a traced path met before it ended, by the surfaces it crossed (a glass object's).
+PATHS = ("direct", "reflected", "through", "internal")
+
+
+def labelled_deposits(rig: VirtualRig) -> dict[str, np.ndarray]:
+    """Every ray end of ``rig``'s trace: ``pixel``, ``face`` (-1 the room), ``texel``, RGB ``weight`` and
+    ``path``, the index in :data:`PATHS` of the surfaces it met (none, one, two, more).
+
+    Traces the scene again with the tracer's escape step wrapped, which ends each generation's rays
+    (generation ``g`` has met ``g`` surfaces).
+    """
+    from drivers.virtual import tracer
+    from drivers.virtual.geometry import hit_monitors
+
+    ends, generation = [], [0]
+    batch, escape = tracer._trace_batch, tracer._escape
+
+    def each_batch(*args, **kwargs):
+        generation[0] = 0
+        return batch(*args, **kwargs)
+
+    def each_escape(rays, resolution, room, tally):
+        face, texel = hit_monitors(rays.o, rays.d, tally.faces, resolution, tally.shapes)
+        ends.append((np.full(len(face), min(generation[0], 3)), rays.pixel, face, texel, rays.w / rig.spp))
+        generation[0] += 1
+        return escape(rays, resolution, room, tally)
+
+    tracer._trace_batch, tracer._escape = each_batch, each_escape
+    try:
+        tracer.trace(rig.scene, rig.shape, rig.texture_resolution, rig.spp, rig.faces, rig.seed)
+    finally:
+        tracer._trace_batch, tracer._escape = batch, escape
+    return dict(zip(("path", "pixel", "face", "texel", "weight"), (np.concatenate(k) for k in zip(*ends))))
+
+
+def sphere_light(resolution: int, spp: int) -> str:
+    """Section 7: the glass sphere's light per region and path, its footprints' slant, the checker's error."""
+    from compositing.slant import slanted
+
+    rig = rig_of("glass-sphere", resolution, NOISES[0], spp)
+    sequence = PatternSequence(resolution)
+    matte = extract_matte(sequence, capture(rig, sequence).photos, MODELS["selection"])
+    parts = regions(rig)
+    ends = labelled_deposits(rig)
+    names = ("room", *rig.faces)
+    lines = ["| region | pixels | light a pixel by path and face (of 1) |", "|---|---|---|"]
+    for region, mask in parts.items():
+        inside = mask.ravel()[ends["pixel"]]
+        light = np.bincount(
+            (ends["path"] * len(names) + ends["face"] + 1)[inside], weights=ends["weight"].mean(axis=1)[inside],
+            minlength=len(PATHS) * len(names),
+        ) / mask.sum()
+        cells = [f"{PATHS[k // len(names)]} {names[k % len(names)]} {x:.3f}" for k, x in enumerate(light) if x >= 0.005]
+        lines.append(f"| {region} | {int(mask.sum())} | {', '.join(cells)} |")
+    rho = footprint_correlation(rig, rig.faces[0])
+    split = slanted(matte)
+    halves = np.zeros(rig.shape, bool) if split.A2 is None else split.A2[0, ..., 1] > split.A2[0, ..., 0]
+    down = halves & (split.A2[0, ..., 2] > split.A[0, ..., 2]) if split.A2 is not None else halves  # below the first
+    rims = parts["rims"]
+    agree = np.mean((np.sign(rho) > 0)[halves & rims] == down[halves & rims]) if np.any(halves & rims) else np.nan
+    lines += [
+        "",
+        f"rims: traced backdrop footprints' |correlation| quartiles "
+        f"{' / '.join(f'{q:.2f}' for q in np.percentile(np.abs(rho[rims]), [25, 50, 75]))}; "
+        f"{int((halves & rims).sum())} of {int(rims.sum())} split, the neighbours' diagonal the traced one's at "
+        f"{agree:.0%} of them; {int((halves & parts['interior']).sum())} of {int(parts['interior'].sum())} "
+        "interior pixels split",
+        "",
+        "| checker | PSNR (dB) | squared error: silhouette / rims / interior |",
+        "|---|---|---|",
+    ]
+    env = environments(rig.faces, rig.texture_resolution)["checker"]
+    expected = truth(rig, env)
+    for label, slant in (("boxes", False), ("slanted boxes split", True)):
+        image = render(matte, finer(env), slant=slant)
+        error = np.sum((image - expected) ** 2, axis=-1)
+        shares = " / ".join(f"{error[m].sum() / 3:.3f}" for m in parts.values())
+        lines.append(f"| {label} | {psnr(image, expected, object_mask(rig)):.2f} | {shares} |")
+    return "\n".join(lines)
+
+
+def slant_table(scenes: Sequence[str], resolution: int, spp: int | None) -> str:
+    """Section 7: per scene and model, PSNR smooth / checker with the boxes as they are and split."""
+    rows = []
+    for scene in scenes:
+        rig = rig_of(scene, resolution, NOISES[0], spp)
+        sequence = PatternSequence(resolution)
+        shots = capture(rig, sequence)
+        envs = environments(rig.faces, rig.texture_resolution)
+        truths = {name: truth(rig, env) for name, env in envs.items()}
+        mask = object_mask(rig)
+        for model in RAY_MODELS[:4]:
+            matte = extract_matte(sequence, shots.photos, MODELS[model])
+            cells = []
+            for slant in (False, True):
+                db = {name: psnr(render(matte, finer(env), slant=slant), truths[name], mask) for name, env in envs.items()}
+                cells.append((float(np.mean([db[n] for n in SMOOTH])), db["checker"]))
+            (a, b), (c, d) = cells
+            rows.append(f"| {scene} | {model} | {a:.2f} / {b:.2f} | {c:.2f} / {d:.2f} | {c - a:+.2f} / {d - b:+.2f} |")
+        print(f"slant {scene}: done", flush=True)
+    head = "| scene | model | boxes: smooth / checker (dB) | slanted split | difference |"
+    return "\n".join([head, "|---|---|---|---|---|", *rows])
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="128 x 128 timing, three scenes at 64 (a smoke check)")
@@ -350,7 +462,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--regions", action="store_true", help="only the two-region pixels of every scene (section 5)")
     parser.add_argument("--rays", action="store_true", help="only the ray-count table of rough glass and the sphere (section 6)")
+    parser.add_argument("--slant", action="store_true", help="only the glass sphere's light and slanted boxes (section 7)")
+    parser.add_argument("--spp", type=int, help=f"rays a pixel of --slant (default {SPP}, rough glass {SCENE_SPP})")
     args = parser.parse_args(argv)
+    if args.slant:
+        n, spp = args.resolution, args.spp or SPP
+        print(f"## The glass sphere at {n} x {n}, {spp} rays a pixel, camera noise {NOISES[0]}\n")
+        print(sphere_light(n, spp))
+        print(f"\n## Slanted boxes split, every scene at {n} x {n}, camera noise {NOISES[0]}\n")
+        print(slant_table(tuple(scene_names()), n, args.spp))
+        return 0
     if args.rays:
         n = args.resolution
         print(f"## Rays a pixel at {n} x {n}, camera noise {NOISES[0]}\n")

@@ -537,7 +537,7 @@ def _helpers(count: int) -> ThreadPoolExecutor:
         return _POOL[0]
 
 
-def composite(matte: EnvironmentMatte, textures: Mapping[str, np.ndarray]) -> np.ndarray:
+def composite(matte: EnvironmentMatte, textures: Mapping[str, np.ndarray], *, slant: bool = True) -> np.ndarray:
     """Composite a matte over textures once (equation 1).
 
     Parameters
@@ -546,6 +546,8 @@ def composite(matte: EnvironmentMatte, textures: Mapping[str, np.ndarray]) -> np
         The matte, ``H x W``.
     textures : Mapping[str, ndarray (Ht, Wt, 3)]
         One texture per face, any resolution; a face left out is dark.
+    slant : bool, keyword-only
+        As for :class:`Compositor`.
 
     Returns
     -------
@@ -559,7 +561,7 @@ def composite(matte: EnvironmentMatte, textures: Mapping[str, np.ndarray]) -> np
         Naming the face, as for :class:`Compositor`.
     """
     shapes = {face: _texture_shape(face, image) for face, image in textures.items()}
-    return Compositor(matte, shapes)(textures)
+    return Compositor(matte, shapes, slant=slant)(textures)
 
 
 def alpha_composite(

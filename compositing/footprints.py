@@ -46,7 +46,9 @@ def _boxes(A: np.ndarray, gaussian: np.ndarray, halves: tuple[float, ...]) -> li
     return out
 
 
-def render(matte: EnvironmentMatte, textures: Mapping[str, np.ndarray], *, renderer: str = "nested") -> np.ndarray:
+def render(
+    matte: EnvironmentMatte, textures: Mapping[str, np.ndarray], *, renderer: str = "nested", slant: bool = True
+) -> np.ndarray:
     """Equation (1) over ``textures`` with each Gaussian footprint rendered as sums of boxes.
 
     Parameters
@@ -54,13 +56,15 @@ def render(matte: EnvironmentMatte, textures: Mapping[str, np.ndarray], *, rende
     matte : EnvironmentMatte
     textures : mapping of face name to (Ht, Wt, 3) float
     renderer : {"nested", "shrunken"}
+    slant : bool
+        Split the slanted boxes (:class:`compositing.composite.Compositor`).
 
     Returns
     -------
     (H, W, 3) float32
     """
     if matte.footprint is None or not np.any(matte.footprint):
-        return composite(matte, textures)
+        return composite(matte, textures, slant=slant)
     halves = {"nested": NESTED, "shrunken": SHRUNKEN}[renderer]
     gaussian = matte.footprint.astype(bool)
     rects = _boxes(matte.A, gaussian, halves)
@@ -68,7 +72,7 @@ def render(matte: EnvironmentMatte, textures: Mapping[str, np.ndarray], *, rende
     R_gauss = np.where(gaussian[..., None], matte.R * share, 0.0).astype(np.float32)
     # The first pass carries F, alpha, the boxes and a share of each Gaussian; the others the other shares.
     first = dataclasses.replace(matte, R=np.where(gaussian[..., None], R_gauss, matte.R), A=rects[0])
-    out = composite(first, textures).astype(np.float64)
+    out = composite(first, textures, slant=slant).astype(np.float64)
     rest = dataclasses.replace(
         matte, F=np.zeros_like(matte.F), alpha=np.ones_like(matte.alpha), R=R_gauss, direct=None, A2=None, R2=None,
     )

@@ -15,9 +15,10 @@ of its rectangle; with ``J`` that map's derivative (the centres' steps
 from pixel to pixel along columns and rows), the footprint is about the
 parallelogram ``J [0, 1]^2``, whose covariance is ``J J^T / 12`` and whose
 bounding rectangle is ``|J|`` summed along each row of ``J``. Where the
-rectangle is that parallelogram's bounding rectangle (its sides within a
-factor :data:`AGREE` of ``|J|``'s) and the parallelogram's correlation is
-past :data:`LEAST_CORRELATION`, the box is composited as the two half boxes
+rectangle is that parallelogram's bounding rectangle (its sides at most
+:data:`WIDER` and at least 1 / :data:`NARROWER` times ``|J|``'s: central
+steps overshoot where the map curves, on a rim) and the parallelogram's
+correlation is past :data:`LEAST_CORRELATION`, the box is composited as the two half boxes
 on that diagonal, ``R / 2`` each:
 ``[l, m] x [t, c]`` and ``[m, r] x [c, b]`` (``m``, ``c`` the centre), or
 the other diagonal's. Both halves' marginals sum to the box's, so the
@@ -51,10 +52,11 @@ def correlation(A: np.ndarray, used: np.ndarray) -> tuple[np.ndarray, np.ndarray
 
     Returns
     -------
-    rho : ndarray of shape (H, W), float64
-        ``J J^T``'s correlation, 0 where a pixel has no neighbour with a box along an axis.
+    rho : ndarray of shape (H, W), float32
+        ``J J^T``'s correlation; 0 where ``J`` is not known (:func:`_step`).
     bounds : ndarray of shape (H, W), bool
-        Where both sides of the rectangle are within :data:`AGREE` of the parallelogram's bounding sides.
+        Where ``J`` is known and both sides of the rectangle are within :data:`WIDER` and
+        :data:`NARROWER` of the parallelogram's bounding sides.
 
     Examples
     --------
@@ -64,36 +66,40 @@ def correlation(A: np.ndarray, used: np.ndarray) -> tuple[np.ndarray, np.ndarray
     >>> u = (j[None, :] + j[:, None]) / 10
     >>> A = np.stack([u, u + 0.2, u, u + 0.2], axis=-1)
     >>> rho, bounds = correlation(A, np.ones((3, 3), bool))
-    >>> float(rho[1, 1]), bool(bounds[1, 1])
+    >>> round(float(rho[1, 1]), 6), bool(bounds[1, 1])
     (1.0, True)
     """
-    centre = np.stack([A[..., 0] + A[..., 1], A[..., 2] + A[..., 3]], axis=-1) / 2
-    steps = [_step(centre, used, axis) for axis in (1, 0)]  # along columns, along rows: J's columns
-    cov = sum(s[..., :, None] * s[..., None, :] for s in steps)
-    known = np.all([np.any(s != 0, axis=-1) for s in steps], axis=0) & used
-    rho = np.where(known, cov[..., 0, 1] / np.sqrt(cov[..., 0, 0] * cov[..., 1, 1] + 1e-30), 0.0)
-    reach = sum(np.abs(s) for s in steps)  # the parallelogram's bounding sides along u, v
-    sides = np.stack([A[..., 1] - A[..., 0], A[..., 3] - A[..., 2]], axis=-1)
-    bounds = known & np.all((sides <= WIDER * reach) & (reach <= NARROWER * sides), axis=-1)
+    A = A.astype(np.float32, copy=False)
+    cu, cv = (A[..., 0] + A[..., 1]) / 2, (A[..., 2] + A[..., 3]) / 2
+    (uj, vj), (ui, vi) = (_step(cu, cv, used, axis) for axis in (1, 0))  # along columns, along rows: J
+    known = used & ((uj != 0) | (vj != 0)) & ((ui != 0) | (vi != 0))
+    suu, svv, suv = uj * uj + ui * ui, vj * vj + vi * vi, uj * vj + ui * vi
+    rho = np.where(known, suv / np.sqrt(suu * svv + np.float32(1e-30)), np.float32(0))
+    reach_u, reach_v = np.abs(uj) + np.abs(ui), np.abs(vj) + np.abs(vi)  # the parallelogram's bounding sides
+    width, height = A[..., 1] - A[..., 0], A[..., 3] - A[..., 2]
+    bounds = known
+    for side, reach in ((width, reach_u), (height, reach_v)):
+        bounds &= (side <= WIDER * reach) & (reach <= NARROWER * side)
     return rho, bounds
 
 
-def _step(centre: np.ndarray, used: np.ndarray, axis: int) -> np.ndarray:
-    """The centres' step from pixel to pixel along ``axis``, ``(H, W, 2)``: the mean of the steps to the
-    neighbours either side, where both have boxes and the two steps agree in sign along both texture axes
-    (a smooth map); else 0."""
-    ahead = [slice(None)] * 2
-    behind = [slice(None)] * 2
-    ahead[axis], behind[axis] = slice(1, None), slice(None, -1)
-    ahead, behind = tuple(ahead), tuple(behind)
-    delta = np.where((used[ahead] & used[behind])[..., None], centre[ahead] - centre[behind], np.nan)
-    pad = [(0, 0)] * 3
-    pad[axis] = (1, 0)
-    before = np.pad(delta, pad, constant_values=np.nan)  # the step from the neighbour behind
-    pad[axis] = (0, 1)
-    after = np.pad(delta, pad, constant_values=np.nan)  # the step to the neighbour ahead
-    smooth = np.all(before * after >= 0, axis=-1)  # False where either is missing (nan)
-    return np.where(smooth[..., None], (before + after) / 2, 0.0)
+def _step(cu: np.ndarray, cv: np.ndarray, used: np.ndarray, axis: int) -> tuple[np.ndarray, np.ndarray]:
+    """The centres' step ``(u, v)`` from pixel to pixel along ``axis``, each ``(H, W)``: the mean of the steps
+    from the neighbour behind and to the neighbour ahead, where both have boxes and the two steps agree in
+    sign along both texture axes (a smooth map there); else 0."""
+    ahead = (slice(None), slice(1, None)) if axis else (slice(1, None), slice(None))
+    behind = (slice(None), slice(None, -1)) if axis else (slice(None, -1), slice(None))
+    inner = (slice(None), slice(1, -1)) if axis else (slice(1, -1), slice(None))
+    pair = used[ahead] & used[behind]
+    out = []
+    for c in (cu, cv):
+        delta = np.where(pair, c[ahead] - c[behind], np.float32(np.nan))  # pixel k to k + 1
+        before, after = delta[behind], delta[ahead]  # at each inner pixel: from the one behind, to the one ahead
+        step = np.zeros(c.shape, np.float32)
+        step[inner] = np.where(before * after >= 0, (before + after) / 2, np.nan)  # nan: missing or a turn
+        out.append(step)
+    turn = np.isnan(out[0]) | np.isnan(out[1])
+    return tuple(np.where(turn, np.float32(0), s) for s in out)
 
 
 def slanted(matte: EnvironmentMatte) -> EnvironmentMatte:
@@ -109,27 +115,27 @@ def slanted(matte: EnvironmentMatte) -> EnvironmentMatte:
     EnvironmentMatte
         ``matte`` itself where nothing is split.
     """
+    chosen = []
+    for i in range(len(matte.faces)):
+        l, r, t, b = np.moveaxis(matte.A[i], -1, 0)
+        used = (r > l) & (b > t) & np.any(matte.R[i] != 0, axis=-1)
+        if matte.A2 is not None:
+            used &= ~(matte.A2[i, ..., 1] > matte.A2[i, ..., 0])
+        if matte.footprint is not None:
+            used &= matte.footprint[i] == 0
+        rho, bounds = correlation(matte.A[i], used)
+        chosen.append((bounds & (np.abs(rho) >= LEAST_CORRELATION), rho > 0))
+    if not any(c.any() for c, _ in chosen):
+        return matte
     A, R = matte.A.copy(), matte.R.copy()
     A2 = np.zeros_like(A) if matte.A2 is None else matte.A2.copy()
     R2 = np.zeros_like(R) if matte.R2 is None else matte.R2.copy()
-    split = False
-    for i in range(len(matte.faces)):
-        l, r, t, b = np.moveaxis(A[i], -1, 0)
-        used = (r > l) & (b > t) & np.any(R[i] != 0, axis=-1) & ~(A2[i, ..., 1] > A2[i, ..., 0])
-        if matte.footprint is not None:
-            used &= matte.footprint[i] == 0
-        rho, bounds = correlation(A[i], used)
-        chosen = bounds & (np.abs(rho) >= LEAST_CORRELATION)
-        if not chosen.any():
-            continue
-        split = True
+    for i, (split, down) in enumerate(chosen):
+        l, r, t, b = A[i][split].T
         m, c = (l + r) / 2, (t + b) / 2
-        down = rho > 0  # rows grow down: u and v growing together is the diagonal from top left to bottom right
-        first = np.stack([l, m, np.where(down, t, c), np.where(down, c, b)], axis=-1)
-        second = np.stack([m, r, np.where(down, c, t), np.where(down, b, c)], axis=-1)
-        A[i][chosen], A2[i][chosen] = first[chosen], second[chosen]
-        R[i][chosen] *= 0.5
-        R2[i][chosen] = R[i][chosen]
-    if not split:
-        return matte
+        down = down[split]  # rows grow down: u and v growing together is the diagonal from top left to bottom right
+        A[i][split] = np.stack([l, m, np.where(down, t, c), np.where(down, c, b)], axis=-1)
+        A2[i][split] = np.stack([m, r, np.where(down, c, t), np.where(down, b, c)], axis=-1)
+        R[i][split] *= np.float32(0.5)
+        R2[i][split] = R[i][split]
     return dataclasses.replace(matte, A=A, R=R, A2=A2, R2=R2)

@@ -110,6 +110,26 @@ def environments(faces: tuple[str, ...], resolution: int) -> dict[str, dict[str,
     }
 
 
+def footprint_correlation(rig: VirtualRig, face: str) -> np.ndarray:
+    """The correlation of the columns and rows of each pixel's traced footprint on ``face``: its texels'
+    centres weighted by their transport (the channels' mean), ``(H, W) float64``; 0 where it has no spread
+    along either axis. Near 1 (-1) where the light lies along the diagonal from the top left (bottom left).
+    """
+    n = rig.texture_resolution
+    weight = sum(rig.transport.matrices[face]).astype(np.float64) / 3.0
+    v, u = np.divmod(np.arange(n * n, dtype=np.float64), n)
+    total = np.maximum(np.asarray(weight.sum(axis=1)).ravel(), 1e-30)
+
+    def mean(x: np.ndarray) -> np.ndarray:
+        return (weight @ x) / total
+
+    mu, mv = mean(u), mean(v)
+    cuu, cvv, cuv = mean(u * u) - mu**2, mean(v * v) - mv**2, mean(u * v) - mu * mv
+    spread = (cuu > 1e-9) & (cvv > 1e-9)
+    rho = np.where(spread, cuv / np.sqrt(np.where(spread, cuu * cvv, 1.0)), 0.0)
+    return rho.reshape(rig.shape)
+
+
 @dataclass(frozen=True)
 class Score:
     """PSNR (dB over the object's pixels) of one scene over one environment."""

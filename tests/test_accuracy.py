@@ -15,7 +15,8 @@ import pytest
 from drivers.virtual.backgrounds import SMOOTH
 from drivers.virtual.scenes import scene_names
 from compositing.composite import Compositor
-from rigd.evaluate import environments, evaluate_scene, finer, object_mask, psnr, truth
+from compositing.slant import slanted
+from rigd.evaluate import environments, evaluate_scene, finer, footprint_correlation, object_mask, psnr, truth
 
 from .conftest import ACCURACY
 
@@ -74,6 +75,19 @@ def test_the_glass_spheres_slanted_rims_composite_over_the_checker_as_their_stre
     box_db = psnr(boxes, truth(rig, env), object_mask(rig))
     (checker,) = (s.matte_db for s in scores if s.background == "checker")
     assert checker >= 28.5 and checker >= box_db + 2.0, f"slanted {checker:.1f} dB, boxes {box_db:.1f} dB"
+
+
+def test_the_neighbours_give_the_diagonal_of_the_spheres_traced_footprints(evaluated):
+    """Where a backdrop box is split, its diagonal is the one the tracer's footprint lies along, and the
+    footprints split are slanted (a traced correlation of 0.62 at the median)."""
+    _, matte, rig = evaluated("glass-sphere")
+    split = slanted(matte)
+    halves = split.A2[0, ..., 1] > split.A2[0, ..., 0]
+    down = split.A2[0, ..., 2] > split.A[0, ..., 2]  # the second half below the first: top left to bottom right
+    rho = footprint_correlation(rig, "back")
+    assert halves.sum() >= 200
+    assert np.mean((rho > 0)[halves] == down[halves]) >= 0.95
+    assert np.median(np.abs(rho[halves])) >= 0.5
 
 
 def test_opaque_diffuse_object_comes_out_as_plain_alpha(evaluated):
