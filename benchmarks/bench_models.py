@@ -57,20 +57,24 @@ The models (:mod:`extraction.tiles`):
    the error sits (:func:`ray_counts`). The truth is traced with the same
    rays as the photographs, so a lobe of a few spikes is what the models
    must fit and what they are scored against.
-7. **Slanted footprints** (``--slant [--spp N]``, alone): where the glass
-   sphere's light comes from per region, by the surfaces its traced paths
-   met and the face they ended on; how slanted the traced backdrop
-   footprints are (their correlation) and how often the neighbours'
-   rectangles give the slant's sign; the checker's squared error per
-   region with the boxes and with the slanted ones split
-   (:func:`sphere_light`); then every scene per model, PSNR with the boxes
-   as they are and split, from the same captures (:func:`slant_table`).
+7. **Slanted footprints** (``--slant``, alone): where the glass sphere's
+   light comes from per region, by the surfaces its traced paths met and
+   the face they ended on; how slanted the traced backdrop footprints are
+   (their correlation) and how often the neighbours' rectangles give the
+   slant's sign; PSNR and the checker's squared error per region with the
+   boxes, with the slanted ones split, and with the traced coverage as
+   the silhouette's alpha; the truth's own sampling against a truth of
+   :data:`REFERENCE_SPP` rays (:func:`sphere_light`); then every scene per
+   model, PSNR with the boxes as they are and split, from the same
+   captures (:func:`slant_table`). ``--spp N``: the sphere alone, at N
+   rays a pixel.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import importlib.util
 import json
 import sys
@@ -348,6 +352,8 @@ def ray_counts(scenes: Sequence[str], resolution: int, counts: Sequence[int]) ->
     return "\n".join([head, "|---|---|---|---|---|---|", *rows])
 
 
+#: Rays a pixel of the truth that section 7 holds the benchmark's truth against.
+REFERENCE_SPP = 256
 #: What a traced path met before it ended, by the surfaces it crossed (a glass object's).
 PATHS = ("direct", "reflected", "through", "internal")
 
@@ -408,32 +414,56 @@ def sphere_light(resolution: int, spp: int) -> str:
     down = halves & (split.A2[0, ..., 2] > split.A[0, ..., 2]) if split.A2 is not None else halves  # below the first
     rims = parts["rims"]
     agree = np.mean((np.sign(rho) > 0)[halves & rims] == down[halves & rims]) if np.any(halves & rims) else np.nan
+    sides = np.stack([matte.A[0, ..., 1] - matte.A[0, ..., 0], matte.A[0, ..., 3] - matte.A[0, ..., 2]], axis=-1)
     lines += [
         "",
-        f"rims: traced backdrop footprints' |correlation| quartiles "
+        f"rims: the backdrop's rectangles {' x '.join(f'{x:.2f}' for x in np.median(sides[rims], axis=0) * resolution)} "
+        f"texels at the median; their traced footprints' |correlation| quartiles "
         f"{' / '.join(f'{q:.2f}' for q in np.percentile(np.abs(rho[rims]), [25, 50, 75]))}; "
         f"{int((halves & rims).sum())} of {int(rims.sum())} split, the neighbours' diagonal the traced one's at "
         f"{agree:.0%} of them; {int((halves & parts['interior']).sum())} of {int(parts['interior'].sum())} "
         "interior pixels split",
         "",
-        "| checker | PSNR (dB) | squared error: silhouette / rims / interior |",
-        "|---|---|---|",
+        "| composite | smooth (dB) | checker (dB) | checker's squared error: silhouette / rims / interior |",
+        "|---|---|---|---|",
     ]
-    env = environments(rig.faces, rig.texture_resolution)["checker"]
-    expected = truth(rig, env)
-    for label, slant in (("boxes", False), ("slanted boxes split", True)):
-        image = render(matte, finer(env), slant=slant)
-        error = np.sum((image - expected) ** 2, axis=-1)
-        shares = " / ".join(f"{error[m].sum() / 3:.3f}" for m in parts.values())
-        lines.append(f"| {label} | {psnr(image, expected, object_mask(rig)):.2f} | {shares} |")
+    envs = environments(rig.faces, rig.texture_resolution)
+    truths = {name: truth(rig, env) for name, env in envs.items()}
+    mask = object_mask(rig)
+    traced_alpha = dataclasses.replace(matte, alpha=np.where(parts["silhouette"], rig.transport.coverage, matte.alpha))
+    errors = []
+    for label, m, slant in (
+        ("boxes", matte, False), ("slanted boxes split", matte, True),
+        ("split, alpha the traced coverage on the silhouette", traced_alpha, True),
+    ):  # fmt: skip
+        images = {name: render(m, finer(env), slant=slant) for name, env in envs.items()}
+        errors.append(np.sum((images["checker"] - truths["checker"]) ** 2, axis=-1))
+        shares = " / ".join(f"{errors[-1][r].sum() / 3:.3f}" for r in parts.values())
+        smooth = np.mean([psnr(images[name], truths[name], mask) for name in SMOOTH])
+        lines.append(f"| {label} | {smooth:.2f} | {psnr(images['checker'], truths['checker'], mask):.2f} | {shares} |")
+    tilt = np.abs(rho)
+    bands = [(0.0, 0.3), (0.3, 0.6), (0.6, 1.01)]
+    held = [errors[0][rims & (tilt >= lo) & (tilt < hi)].sum() / errors[0][rims].sum() for lo, hi in bands]
+    lines += [
+        "",
+        f"rims: `R` on the backdrop {matte.R[0][rims].mean():.3f} against the traced "
+        f"{rig.transport.face_weight(rig.faces[0])[rims].mean():.3f} (means); the boxes' checker error by the "
+        "traced |correlation| " + ", ".join(f"{lo:g} to {min(hi, 1):g}: {h:.0%}" for (lo, hi), h in zip(bands, held)),
+    ]
+    if spp < REFERENCE_SPP:  # what the truth's own sampling leaves to any model of a pixel's area
+        finer_truth = truth(rig_of("glass-sphere", resolution, NOISES[0], REFERENCE_SPP), envs["checker"])
+        lines.append(
+            f"\nthe truth at {spp} rays a pixel against the truth at {REFERENCE_SPP}, over the checker: "
+            f"{psnr(truths['checker'], finer_truth, mask):.2f} dB"
+        )
     return "\n".join(lines)
 
 
-def slant_table(scenes: Sequence[str], resolution: int, spp: int | None) -> str:
+def slant_table(scenes: Sequence[str], resolution: int) -> str:
     """Section 7: per scene and model, PSNR smooth / checker with the boxes as they are and split."""
     rows = []
     for scene in scenes:
-        rig = rig_of(scene, resolution, NOISES[0], spp)
+        rig = rig_of(scene, resolution, NOISES[0])
         sequence = PatternSequence(resolution)
         shots = capture(rig, sequence)
         envs = environments(rig.faces, rig.texture_resolution)
@@ -463,14 +493,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--regions", action="store_true", help="only the two-region pixels of every scene (section 5)")
     parser.add_argument("--rays", action="store_true", help="only the ray-count table of rough glass and the sphere (section 6)")
     parser.add_argument("--slant", action="store_true", help="only the glass sphere's light and slanted boxes (section 7)")
-    parser.add_argument("--spp", type=int, help=f"rays a pixel of --slant (default {SPP}, rough glass {SCENE_SPP})")
+    parser.add_argument("--spp", type=int, help=f"with --slant: the glass sphere alone, at SPP rays a pixel (else {SPP})")
     args = parser.parse_args(argv)
     if args.slant:
         n, spp = args.resolution, args.spp or SPP
         print(f"## The glass sphere at {n} x {n}, {spp} rays a pixel, camera noise {NOISES[0]}\n")
         print(sphere_light(n, spp))
-        print(f"\n## Slanted boxes split, every scene at {n} x {n}, camera noise {NOISES[0]}\n")
-        print(slant_table(tuple(scene_names()), n, args.spp))
+        if args.spp is None:
+            print(f"\n## Slanted boxes split, every scene at {n} x {n}, {RAYS_NOTE}, camera noise {NOISES[0]}\n")
+            print(slant_table(tuple(scene_names()), n))
         return 0
     if args.rays:
         n = args.resolution
