@@ -299,17 +299,22 @@ def noise_loss(scene: str, resolution: int) -> str:
     return loss + "\n".join([head, "|---|---|---|", *rows])
 
 
+def scored_capture(scene: str, resolution: int, spp: int | None = None):
+    """``scene``'s rig, its pattern sequence and captured photographs, the test environments and their truths."""
+    rig = rig_of(scene, resolution, NOISES[0], spp)
+    sequence = PatternSequence(resolution)
+    shots = capture(rig, sequence)
+    envs = environments(rig.faces, rig.texture_resolution)
+    return rig, sequence, shots, envs, {name: truth(rig, env) for name, env in envs.items()}
+
+
 def two_regions(scenes: Sequence[str], resolution: int) -> str:
     """Section 5: per scene and model, PSNR over the two-region pixels and over the object (a markdown table)."""
     rows = []
     for scene in scenes:
-        rig = rig_of(scene, resolution, NOISES[0])
-        sequence = PatternSequence(resolution)
-        shots = capture(rig, sequence)
+        rig, sequence, shots, envs, truths = scored_capture(scene, resolution)
         inside = object_mask(rig)
         two = inside & (rig.transport.regions(rig.faces[0]) >= 2)
-        envs = environments(rig.faces, rig.texture_resolution)
-        truths = {name: truth(rig, env) for name, env in envs.items()}
         for model in REGION_MODELS:
             start = time.process_time()
             matte = extract_matte(sequence, shots.photos, MODELS[model])
@@ -393,9 +398,8 @@ def sphere_light(resolution: int, spp: int) -> str:
     """Section 7: the glass sphere's light per region and path, its footprints' slant, the checker's error."""
     from compositing.slant import slanted
 
-    rig = rig_of("glass-sphere", resolution, NOISES[0], spp)
-    sequence = PatternSequence(resolution)
-    matte = extract_matte(sequence, capture(rig, sequence).photos, MODELS["selection"])
+    rig, sequence, shots, envs, truths = scored_capture("glass-sphere", resolution, spp)
+    matte = extract_matte(sequence, shots.photos, MODELS["selection"])
     parts = regions(rig)
     ends = labelled_deposits(rig)
     names = ("room", *rig.faces)
@@ -427,8 +431,6 @@ def sphere_light(resolution: int, spp: int) -> str:
         "| composite | smooth (dB) | checker (dB) | checker's squared error: silhouette / rims / interior |",
         "|---|---|---|---|",
     ]
-    envs = environments(rig.faces, rig.texture_resolution)
-    truths = {name: truth(rig, env) for name, env in envs.items()}
     mask = object_mask(rig)
     traced_alpha = dataclasses.replace(matte, alpha=np.where(parts["silhouette"], rig.transport.coverage, matte.alpha))
     errors = []
@@ -463,11 +465,7 @@ def slant_table(scenes: Sequence[str], resolution: int) -> str:
     """Section 7: per scene and model, PSNR smooth / checker with the boxes as they are and split."""
     rows = []
     for scene in scenes:
-        rig = rig_of(scene, resolution, NOISES[0])
-        sequence = PatternSequence(resolution)
-        shots = capture(rig, sequence)
-        envs = environments(rig.faces, rig.texture_resolution)
-        truths = {name: truth(rig, env) for name, env in envs.items()}
+        rig, sequence, shots, envs, truths = scored_capture(scene, resolution)
         mask = object_mask(rig)
         for model in RAY_MODELS[:4]:
             matte = extract_matte(sequence, shots.photos, MODELS[model])

@@ -17,6 +17,10 @@ a pixel straddling a texel edge gets both texels in proportion. Built with
 rule of :func:`compositing.sat.texel_bounds` instead, as the GPU compositor
 does. Means come from summed-area tables, so textures may have any
 resolution (higher than the matte's for objects that magnify, section 4).
+A box whose neighbours' rectangles say its light lies along one of its
+diagonals (a refraction's streak on a rim) is composited as the two half
+boxes on that diagonal, which explain the photographs exactly as the box
+does (:mod:`compositing.slant`; ``slant=False`` keeps every box whole).
 
 :class:`Compositor` does the per-matte work once and then composites frame
 after frame; :func:`composite` is the one-shot form and

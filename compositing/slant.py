@@ -17,13 +17,16 @@ parallelogram ``J [0, 1]^2``, whose covariance is ``J J^T / 12`` and whose
 bounding rectangle is ``|J|`` summed along each row of ``J``. Where the
 rectangle is that parallelogram's bounding rectangle (its sides at most
 :data:`WIDER` and at least 1 / :data:`NARROWER` times ``|J|``'s: central
-steps overshoot where the map curves, on a rim) and the parallelogram's
-correlation is past :data:`LEAST_CORRELATION`, the box is composited as the two half boxes
-on that diagonal, ``R / 2`` each:
-``[l, m] x [t, c]`` and ``[m, r] x [c, b]`` (``m``, ``c`` the centre), or
-the other diagonal's. Both halves' marginals sum to the box's, so the
-photographs are explained exactly as well; their correlation is 3/4, near
-the rims' streaks (their traced correlation is 0.6 to 0.9).
+steps overshoot where the map curves, on a rim), the map is smooth there
+(the steps to either neighbour agree in sign and differ by at most
+:data:`BEND` times their mean) and the parallelogram's
+correlation is past :data:`LEAST_CORRELATION`, the box is composited as
+the two half boxes on that diagonal, ``R / 2`` each: ``[l, m] x [t, c]``
+and ``[m, r] x [c, b]`` (``m``, ``c`` the centre), or the other
+diagonal's. Both halves' marginals sum to the box's, so the photographs
+are explained exactly as well; their correlation is 3/4, near the
+streaks' (0.55 to 0.93 between the quartiles on the glass sphere's rims,
+traced; docs/accuracy.md, "Slanted footprints").
 """
 
 from __future__ import annotations
@@ -34,10 +37,13 @@ import numpy as np
 
 from extraction.matte import EnvironmentMatte
 
-#: Correlation of the neighbours' parallelogram past which a box is split: half the split's own, 3/4.
+#: Correlation of the neighbours' parallelogram past which a box is split: halfway from the box's, 0, to the
+#: split's, 3/4.
 LEAST_CORRELATION = 0.375
 #: How much wider than its parallelogram's bounding side a rectangle's side may be, and how much narrower.
-WIDER, NARROWER = 1.5, 4.0
+WIDER, NARROWER = 2.0, 4.0
+#: How much the steps to a pixel's two neighbours may differ, in units of their mean, for the map to be smooth.
+BEND = 1.5
 
 
 def correlation(A: np.ndarray, used: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -85,21 +91,21 @@ def correlation(A: np.ndarray, used: np.ndarray) -> tuple[np.ndarray, np.ndarray
 
 def _step(cu: np.ndarray, cv: np.ndarray, used: np.ndarray, axis: int) -> tuple[np.ndarray, np.ndarray]:
     """The centres' step ``(u, v)`` from pixel to pixel along ``axis``, each ``(H, W)``: the mean of the steps
-    from the neighbour behind and to the neighbour ahead, where both have boxes and the two steps agree in
-    sign along both texture axes (a smooth map there); else 0."""
+    from the neighbour behind and to the neighbour ahead where the map is smooth there (both neighbours have
+    boxes, the two steps agree in sign along both texture axes and differ by at most :data:`BEND` times
+    their mean); else 0."""
     ahead = (slice(None), slice(1, None)) if axis else (slice(1, None), slice(None))
     behind = (slice(None), slice(None, -1)) if axis else (slice(None, -1), slice(None))
     inner = (slice(None), slice(1, -1)) if axis else (slice(1, -1), slice(None))
     pair = used[ahead] & used[behind]
-    out = []
-    for c in (cu, cv):
-        delta = np.where(pair, c[ahead] - c[behind], np.float32(np.nan))  # pixel k to k + 1
-        before, after = delta[behind], delta[ahead]  # at each inner pixel: from the one behind, to the one ahead
-        step = np.zeros(c.shape, np.float32)
-        step[inner] = np.where(before * after >= 0, (before + after) / 2, np.nan)  # nan: missing or a turn
-        out.append(step)
-    turn = np.isnan(out[0]) | np.isnan(out[1])
-    return tuple(np.where(turn, np.float32(0), s) for s in out)
+    du, dv = (np.where(pair, c[ahead] - c[behind], np.nan) for c in (cu, cv))  # pixel k to k + 1
+    # At each inner pixel the step from the one behind (b) and to the one ahead (a); nan where one has no box.
+    bu, au, bv, av = du[behind], du[ahead], dv[behind], dv[ahead]
+    mu, mv = (bu + au) / 2, (bv + av) / 2
+    smooth = (bu * au >= 0) & (bv * av >= 0) & (np.hypot(bu - au, bv - av) <= BEND * np.hypot(mu, mv))
+    steps = np.zeros((2, *cu.shape), np.float32)
+    steps[(slice(None), *inner)] = np.where(smooth, [mu, mv], 0.0)
+    return steps[0], steps[1]
 
 
 def slanted(matte: EnvironmentMatte) -> EnvironmentMatte:
@@ -108,13 +114,18 @@ def slanted(matte: EnvironmentMatte) -> EnvironmentMatte:
     The first half stays in ``A`` and ``R``, the second goes to ``A2`` and
     ``R2``, which the compositors sum as one more pass of the face. Boxes of
     pixels with a second region or a Gaussian footprint on the face are left
-    as they are, as is a matte with no slanted box.
+    as they are, as is a matte with no slanted box and one extracted with
+    whole-texel sides (``meta["settings"]["subtexel"] == 0``): its rectangles
+    are the texels that hold a footprint, up to a texel wider than it, and
+    their halves are not the footprint's.
 
     Returns
     -------
     EnvironmentMatte
         ``matte`` itself where nothing is split.
     """
+    if matte.meta.get("settings", {}).get("subtexel") == 0:
+        return matte
     chosen = []
     for i in range(len(matte.faces)):
         l, r, t, b = np.moveaxis(matte.A[i], -1, 0)

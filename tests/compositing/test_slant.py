@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -75,9 +77,12 @@ def test_the_halves_explain_the_photographs_as_the_box_does() -> None:
         np.testing.assert_allclose(split, box, atol=1e-5)
 
 
-def test_an_unsheared_grid_and_scattered_rectangles_keep_their_boxes() -> None:
+def test_an_unsheared_grid_whole_texel_sides_and_scattered_rectangles_keep_their_boxes() -> None:
     matte, _ = sheared(np.array([[2.0, 0.0], [0.0, 2.0]]))
     assert slanted(matte) is matte
+    slant, _ = sheared(np.array([[1.6, 1.2], [1.2, 1.6]]))
+    whole = dataclasses.replace(slant, meta={"settings": {"subtexel": 0}})  # rectangles snapped to texels
+    assert slanted(slant) is not slant and slanted(whole) is whole
     rng = np.random.default_rng(3)
     A = np.sort(rng.random((1, SIDE, SIDE, 2, 2)), axis=-1).reshape(1, SIDE, SIDE, 4).astype(np.float32)
     scattered = EnvironmentMatte(**{**matte.arrays(), "A": A}, faces=matte.faces)
