@@ -13,11 +13,14 @@ from drivers.virtual.backgrounds import SMOOTH
 from drivers.virtual.camera import VirtualCamera
 from drivers.virtual.rig import VirtualRig
 from envmatte.errors import MatteFormatError
-from extraction.intervals import axis_grid, face_table, interval_means, prefix_sums
+from extraction import regions as regions_module
+from extraction.extract import extract_matte
+from extraction.intervals import axis_grid, face_table, interval_error, interval_means, prefix_sums
 from extraction.matte import TWO_BOXES, EnvironmentMatte, load_matte, save_matte
 from extraction.patterns import PatternSequence
-from extraction.regions import apart, two_boxes
+from extraction.regions import apart, rounding, two_boxes
 from extraction.settings import ExtractionSettings
+from extraction.synthetic import box_photos
 from rigd.evaluate import environments, finer, object_mask, psnr, truth
 from rigd.extract import extract_session
 from rigd.session import Session
@@ -63,6 +66,39 @@ def test_two_planted_regions_of_different_colours_are_found_exactly():
     np.testing.assert_allclose(fit.R1 + fit.R2, r1 + r2)
 
 
+@pytest.mark.parametrize("texels", [32, 64])
+def test_pairs_of_one_colour_are_taken_only_where_the_photographs_tell_them(texels):
+    """Known geometry: two grey regions, 1 to 4 texels each. Each stripe photograph then says one number about the
+    pair: at 32 texels (5 a axis) no more than a pair's 9 unknowns and one, at 64 a fit to the noise must say it."""
+    seq = PatternSequence(texels)
+    prefix = prefix_sums(np.stack([seq.profile(p) for p in seq.stripes("x")]).astype(np.float64))
+    axis = (prefix, face_table(prefix), axis_grid(texels, texels=texels, coarse_cells=16, depth=None))
+    rng = np.random.default_rng(3)
+    count = 200
+
+    def planted():
+        lo = rng.integers(0, texels - 4, count)
+        return lo, lo + rng.integers(1, 5, count)
+
+    x1, x2, y1, y2 = (planted() for _ in range(4))
+    grey = rng.uniform(0.3, 0.9, (count, 1)) * np.ones(3)
+    share = rng.uniform(0.2, 0.8, (count, 1))
+    r1, r2 = share * grey, (1 - share) * grey
+    J = len(seq.stripes("x"))
+    dx = _light(prefix, x1, r1) + _light(prefix, x2, r2) + rng.normal(0, NOISE, (count, J, 3))
+    dy = _light(prefix, y1, r1) + _light(prefix, y2, r2) + rng.normal(0, NOISE, (count, J, 3))
+    variance = 2 * NOISE**2
+    fit = two_boxes([dx, dy], r1 + r2, [axis, axis], np.full(count, np.inf), variance=variance, penalty=40.0,
+                    r_min=0.01, explained=3.5 * variance)  # fmt: skip
+    one, two = np.stack([*x1, *y1], axis=1), np.stack([*x2, *y2], axis=1)
+    right = np.all(fit.bounds1 == one, axis=1) & np.all(fit.bounds2 == two, axis=1)
+    right |= np.all(fit.bounds1 == two, axis=1) & np.all(fit.bounds2 == one, axis=1)
+    if texels == 32:
+        assert not fit.take.any()
+    else:
+        assert fit.take.sum() >= 10 and np.mean(right[fit.take]) >= 0.5, (fit.take.sum(), np.mean(right[fit.take]))
+
+
 def test_a_pixel_that_sees_one_region_does_not_pay_for_a_second():
     axis = _axis()
     prefix = axis[0]
@@ -76,6 +112,46 @@ def test_a_pixel_that_sees_one_region_does_not_pay_for_a_second():
     one = np.sum((dx - _light(prefix, x, R)) ** 2, axis=(1, 2)) + np.sum((dy - _light(prefix, y, R)) ** 2, axis=(1, 2))
     fit = two_boxes([dx, dy], R, [axis, axis], one, variance=2 * NOISE**2, penalty=40.0, r_min=0.01)
     assert fit.take.mean() <= 0.02
+
+
+def test_what_rounding_a_boxs_sides_leaves_is_bounded():
+    """Known geometry: boxes with sides anywhere, stored on eighths of a cell; the bound against the error left."""
+    prefix = _axis()[0]
+    rng = np.random.default_rng(6)
+    count = 400
+    lo = rng.uniform(0, N - 6, (count, 2))
+    hi = lo + rng.uniform(0.3, 5.0, (count, 2))
+    R = rng.uniform(0.1, 0.9, (count, 3))
+    d = [_light(prefix, (lo[:, k], hi[:, k]), R) for k in range(2)]
+    stored = np.round(np.stack([lo[:, 0], hi[:, 0], lo[:, 1], hi[:, 1]], axis=1) * 8) / 8
+    left = sum(interval_error(d[k], R, prefix, stored[:, 2 * k], stored[:, 2 * k + 1]) for k in range(2))
+    bound = rounding(d, R, [prefix, prefix], stored, step=1 / 8)
+    assert np.mean(bound >= left) >= 0.95
+    assert np.median(left / np.maximum(bound, 1e-300)) > 0.05  # a bound, not a wall
+
+
+def test_a_face_of_one_box_a_pixel_searches_almost_no_second_region(monkeypatch):
+    """Noiseless photographs of one box a pixel whose sides are no eighths of a texel: every pixel's error is
+    above the variance floor, yet what its stored sides leave is all of it."""
+    n = 32
+    rng = np.random.default_rng(8)
+    width = np.exp(rng.uniform(np.log(1 / n), np.log(0.25), (2, n, n)))
+    start = rng.uniform(0.0, 1.0 - width)
+    A = np.stack([start[0], start[0] + width[0], start[1], start[1] + width[1]], axis=-1)[None]
+    R = rng.uniform(0.2, 0.8, (1, n, n, 3))
+    F = rng.uniform(0.0, 0.1, (n, n, 3))
+    seq = PatternSequence(n)
+    photos = box_photos(seq, F, np.ones((n, n)), R, A)
+    searched = []
+
+    def counted(offsets, *args, **kwargs):
+        searched.append(len(offsets[0]))
+        return two_boxes(offsets, *args, **kwargs)
+
+    monkeypatch.setattr(regions_module, "two_boxes", counted)
+    matte = extract_matte(seq, photos, ExtractionSettings(regions=True))
+    assert sum(searched) <= 0.05 * n * n, searched
+    assert np.mean((matte.model & 127) == TWO_BOXES) <= 0.005
 
 
 def test_rectangles_apart_need_a_cell_between_them_on_one_axis():
@@ -153,3 +229,17 @@ def test_two_boxes_composite_the_tilted_plates_two_region_pixels_better_than_one
         whole.append(psnr(images[True], expected, inside) - psnr(images[False], expected, inside))
     assert min(gains) > 2.0, gains
     assert min(whole) > 1.0, whole
+
+
+@pytest.mark.slow
+def test_two_boxes_cost_the_glass_sphere_nothing_at_32_texels(tmp_path):
+    """Against the tracer's truth: clear glass, its reflections and refractions of one colour, 5 stripes an axis.
+    The pairs the search found there composited 0.3 dB below one box over the smooth backgrounds."""
+    rig = VirtualRig("glass-sphere", resolution=32, spp=16, camera=VirtualCamera(noise=NOISE, gamma=2.2))
+    session = Session.open(simulate(rig, tmp_path / "sphere", sequence=PatternSequence(32)).session)
+    inside = object_mask(rig)
+    mattes = {on: extract_session(session, ExtractionSettings(regions=on)) for on in (False, True)}
+    for name, env in environments(rig.faces, rig.texture_resolution).items():
+        expected = truth(rig, env)
+        scores = {on: psnr(composite(m, finer(env)), expected, inside) for on, m in mattes.items()}
+        assert scores[True] >= scores[False] - 0.05, (name, scores)
