@@ -57,12 +57,24 @@ The models (:mod:`extraction.tiles`):
    the error sits (:func:`ray_counts`). The truth is traced with the same
    rays as the photographs, so a lobe of a few spikes is what the models
    must fit and what they are scored against.
+7. **Slanted footprints** (``--slant``, alone): where the glass sphere's
+   light comes from per region, by the surfaces its traced paths met and
+   the face they ended on; how slanted the traced backdrop footprints are
+   (their correlation) and how often the neighbours' rectangles give the
+   slant's sign; PSNR and the checker's squared error per region with the
+   boxes, with the slanted ones split, and with the traced coverage as
+   the silhouette's alpha; the truth's own sampling against a truth of
+   :data:`REFERENCE_SPP` rays (:func:`sphere_light`); then every scene per
+   model, PSNR with the boxes as they are and split, from the same
+   captures (:func:`slant_table`). ``--spp N``: the sphere alone, at N
+   rays a pixel.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import importlib.util
 import json
 import sys
@@ -85,7 +97,7 @@ from extraction.extract import extract_matte
 from extraction.matte import TWO_BOXES, UNEXPLAINED, EnvironmentMatte
 from extraction.patterns import PatternSequence, full_levels
 from extraction.settings import ExtractionSettings
-from rigd.evaluate import environments, finer, object_mask, psnr, score, truth
+from rigd.evaluate import environments, finer, footprint_correlation, object_mask, psnr, score, truth
 
 MODELS = {
     "box": ExtractionSettings(subtexel=0, select=False),
@@ -291,17 +303,22 @@ def noise_loss(scene: str, resolution: int) -> str:
     return loss + "\n".join([head, "|---|---|---|", *rows])
 
 
+def scored_capture(scene: str, resolution: int, spp: int | None = None):
+    """``scene``'s rig, its pattern sequence and captured photographs, the test environments and their truths."""
+    rig = rig_of(scene, resolution, NOISES[0], spp)
+    sequence = PatternSequence(resolution)
+    shots = capture(rig, sequence)
+    envs = environments(rig.faces, rig.texture_resolution)
+    return rig, sequence, shots, envs, {name: truth(rig, env) for name, env in envs.items()}
+
+
 def two_regions(scenes: Sequence[str], resolution: int) -> str:
     """Section 5: per scene and model, PSNR over the two-region pixels and over the object (a markdown table)."""
     rows = []
     for scene in scenes:
-        rig = rig_of(scene, resolution, NOISES[0])
-        sequence = PatternSequence(resolution)
-        shots = capture(rig, sequence)
+        rig, sequence, shots, envs, truths = scored_capture(scene, resolution)
         inside = object_mask(rig)
         two = inside & (rig.transport.regions(rig.faces[0]) >= 2)
-        envs = environments(rig.faces, rig.texture_resolution)
-        truths = {name: truth(rig, env) for name, env in envs.items()}
         for model in REGION_MODELS:
             start = time.process_time()
             matte = extract_matte(sequence, shots.photos, MODELS[model])
@@ -344,6 +361,129 @@ def ray_counts(scenes: Sequence[str], resolution: int, counts: Sequence[int]) ->
     return "\n".join([head, "|---|---|---|---|---|---|", *rows])
 
 
+#: Rays a pixel of the truth that section 7 holds the benchmark's truth against.
+REFERENCE_SPP = 256
+#: What a traced path met before it ended, by the surfaces it crossed (a glass object's).
+PATHS = ("direct", "reflected", "through", "internal")
+
+
+def labelled_deposits(rig: VirtualRig) -> dict[str, np.ndarray]:
+    """Every ray end of ``rig``'s trace: ``pixel``, ``face`` (-1 the room), ``texel``, RGB ``weight`` and
+    ``path``, the index in :data:`PATHS` of the surfaces it met (none, one, two, more).
+
+    Traces the scene again with the tracer's escape step wrapped, which ends each generation's rays
+    (generation ``g`` has met ``g`` surfaces).
+    """
+    from drivers.virtual import tracer
+    from drivers.virtual.geometry import hit_monitors
+
+    ends, generation = [], [0]
+    batch, escape = tracer._trace_batch, tracer._escape
+
+    def each_batch(*args, **kwargs):
+        generation[0] = 0
+        return batch(*args, **kwargs)
+
+    def each_escape(rays, resolution, room, tally):
+        face, texel = hit_monitors(rays.o, rays.d, tally.faces, resolution, tally.shapes)
+        ends.append((np.full(len(face), min(generation[0], 3)), rays.pixel, face, texel, rays.w / rig.spp))
+        generation[0] += 1
+        return escape(rays, resolution, room, tally)
+
+    tracer._trace_batch, tracer._escape = each_batch, each_escape
+    try:
+        tracer.trace(rig.scene, rig.shape, rig.texture_resolution, rig.spp, rig.faces, rig.seed)
+    finally:
+        tracer._trace_batch, tracer._escape = batch, escape
+    return dict(zip(("path", "pixel", "face", "texel", "weight"), (np.concatenate(k) for k in zip(*ends))))
+
+
+def sphere_light(resolution: int, spp: int) -> str:
+    """Section 7: the glass sphere's light per region and path, its footprints' slant, the checker's error."""
+    from compositing.slant import slanted
+
+    rig, sequence, shots, envs, truths = scored_capture("glass-sphere", resolution, spp)
+    matte = extract_matte(sequence, shots.photos, MODELS["selection"])
+    parts = regions(rig)
+    ends = labelled_deposits(rig)
+    names = ("room", *rig.faces)
+    lines = ["| region | pixels | light a pixel by path and face (of 1) |", "|---|---|---|"]
+    for region, mask in parts.items():
+        inside = mask.ravel()[ends["pixel"]]
+        light = np.bincount(
+            (ends["path"] * len(names) + ends["face"] + 1)[inside], weights=ends["weight"].mean(axis=1)[inside],
+            minlength=len(PATHS) * len(names),
+        ) / mask.sum()
+        cells = [f"{PATHS[k // len(names)]} {names[k % len(names)]} {x:.3f}" for k, x in enumerate(light) if x >= 0.005]
+        lines.append(f"| {region} | {int(mask.sum())} | {', '.join(cells)} |")
+    rho = footprint_correlation(rig, rig.faces[0])
+    split = slanted(matte)
+    halves = np.zeros(rig.shape, bool) if split.A2 is None else split.A2[0, ..., 1] > split.A2[0, ..., 0]
+    down = halves & (split.A2[0, ..., 2] > split.A[0, ..., 2]) if split.A2 is not None else halves  # below the first
+    rims = parts["rims"]
+    agree = np.mean((np.sign(rho) > 0)[halves & rims] == down[halves & rims]) if np.any(halves & rims) else np.nan
+    sides = np.stack([matte.A[0, ..., 1] - matte.A[0, ..., 0], matte.A[0, ..., 3] - matte.A[0, ..., 2]], axis=-1)
+    lines += [
+        "",
+        f"rims: the backdrop's rectangles {' x '.join(f'{x:.2f}' for x in np.median(sides[rims], axis=0) * resolution)} "
+        f"texels at the median; their traced footprints' |correlation| quartiles "
+        f"{' / '.join(f'{q:.2f}' for q in np.percentile(np.abs(rho[rims]), [25, 50, 75]))}; "
+        f"{int((halves & rims).sum())} of {int(rims.sum())} split, the neighbours' diagonal the traced one's at "
+        f"{agree:.0%} of them; {int((halves & parts['interior']).sum())} of {int(parts['interior'].sum())} "
+        "interior pixels split",
+        "",
+        "| composite | smooth (dB) | checker (dB) | checker's squared error: silhouette / rims / interior |",
+        "|---|---|---|---|",
+    ]
+    mask = object_mask(rig)
+    traced_alpha = dataclasses.replace(matte, alpha=np.where(parts["silhouette"], rig.transport.coverage, matte.alpha))
+    errors = []
+    for label, m, slant in (
+        ("boxes", matte, False), ("slanted boxes split", matte, True),
+        ("split, alpha the traced coverage on the silhouette", traced_alpha, True),
+    ):  # fmt: skip
+        images = {name: render(m, finer(env), slant=slant) for name, env in envs.items()}
+        errors.append(np.sum((images["checker"] - truths["checker"]) ** 2, axis=-1))
+        shares = " / ".join(f"{errors[-1][r].sum() / 3:.3f}" for r in parts.values())
+        smooth = np.mean([psnr(images[name], truths[name], mask) for name in SMOOTH])
+        lines.append(f"| {label} | {smooth:.2f} | {psnr(images['checker'], truths['checker'], mask):.2f} | {shares} |")
+    tilt = np.abs(rho)
+    bands = [(0.0, 0.3), (0.3, 0.6), (0.6, 1.01)]
+    held = [errors[0][rims & (tilt >= lo) & (tilt < hi)].sum() / errors[0][rims].sum() for lo, hi in bands]
+    lines += [
+        "",
+        f"rims: `R` on the backdrop {matte.R[0][rims].mean():.3f} against the traced "
+        f"{rig.transport.face_weight(rig.faces[0])[rims].mean():.3f} (means); the boxes' checker error by the "
+        "traced |correlation| " + ", ".join(f"{lo:g} to {min(hi, 1):g}: {h:.0%}" for (lo, hi), h in zip(bands, held)),
+    ]
+    if spp < REFERENCE_SPP:  # what the truth's own sampling leaves to any model of a pixel's area
+        finer_truth = truth(rig_of("glass-sphere", resolution, NOISES[0], REFERENCE_SPP), envs["checker"])
+        lines.append(
+            f"\nthe truth at {spp} rays a pixel against the truth at {REFERENCE_SPP}, over the checker: "
+            f"{psnr(truths['checker'], finer_truth, mask):.2f} dB"
+        )
+    return "\n".join(lines)
+
+
+def slant_table(scenes: Sequence[str], resolution: int) -> str:
+    """Section 7: per scene and model, PSNR smooth / checker with the boxes as they are and split."""
+    rows = []
+    for scene in scenes:
+        rig, sequence, shots, envs, truths = scored_capture(scene, resolution)
+        mask = object_mask(rig)
+        for model in RAY_MODELS[:4]:
+            matte = extract_matte(sequence, shots.photos, MODELS[model])
+            cells = []
+            for slant in (False, True):
+                db = {name: psnr(render(matte, finer(env), slant=slant), truths[name], mask) for name, env in envs.items()}
+                cells.append((float(np.mean([db[n] for n in SMOOTH])), db["checker"]))
+            (a, b), (c, d) = cells
+            rows.append(f"| {scene} | {model} | {a:.2f} / {b:.2f} | {c:.2f} / {d:.2f} | {c - a:+.2f} / {d - b:+.2f} |")
+        print(f"slant {scene}: done", flush=True)
+    head = "| scene | model | boxes: smooth / checker (dB) | slanted split | difference |"
+    return "\n".join([head, "|---|---|---|---|---|", *rows])
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="128 x 128 timing, three scenes at 64 (a smoke check)")
@@ -354,7 +494,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--regions", action="store_true", help="only the two-region pixels of every scene (section 5)")
     parser.add_argument("--rays", action="store_true", help="only the ray-count table of rough glass and the sphere (section 6)")
+    parser.add_argument("--slant", action="store_true", help="only the glass sphere's light and slanted boxes (section 7)")
+    parser.add_argument("--spp", type=int, help=f"with --slant: the glass sphere alone, at SPP rays a pixel (else {SPP})")
     args = parser.parse_args(argv)
+    if args.slant:
+        n, spp = args.resolution, args.spp or SPP
+        print(f"## The glass sphere at {n} x {n}, {spp} rays a pixel, camera noise {NOISES[0]}\n")
+        print(sphere_light(n, spp))
+        if args.spp is None:
+            print(f"\n## Slanted boxes split, every scene at {n} x {n}, {RAYS_NOTE}, camera noise {NOISES[0]}\n")
+            print(slant_table(tuple(scene_names()), n))
+        return 0
     if args.rays:
         n = args.resolution
         print(f"## Rays a pixel at {n} x {n}, camera noise {NOISES[0]}\n")
