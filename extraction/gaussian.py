@@ -22,9 +22,12 @@ parabolas through it and its neighbours: the table's steps (a quarter cell,
 enough to matter (``benchmarks/bench_models.py --rays``), and finer tables
 would cost four times their memory.
 
-A box narrower than :data:`MIN_CELLS` is left alone: such a footprint is
-below what the stripes resolve, and a box and a Gaussian of it composite
-alike. Nor is a Gaussian tried whose :data:`SIDES` sigmas cross either end
+Extraction searches only the pixels whose box leaves their photographs
+unexplained beyond its sides' rounding
+(:func:`extraction.tiles._gaussian_sides`): where the box fits to the
+noise, a Gaussian of the same four numbers cannot be told from it. A box
+narrower than :data:`MIN_CELLS` is left alone: such a footprint is below
+what the stripes resolve, and a box and a Gaussian of it composite alike. Nor is a Gaussian tried whose :data:`SIDES` sigmas cross either end
 of the axis: its rectangle would be cut at the texture's edge, and a
 renderer would take the cut rectangle's centre and width for the
 Gaussian's (on the glass sphere at 16 rays a pixel, such rim pixels cost
@@ -37,7 +40,7 @@ import math
 
 import numpy as np
 from numba import njit
-from scipy.ndimage import gaussian_filter1d
+from scipy import fft as sp_fft
 
 #: Quarter-cell grid of tabulated centres.
 STEPS_PER_CELL = 4
@@ -77,18 +80,27 @@ def blurred_table(profile: np.ndarray, ladder: np.ndarray) -> np.ndarray:
     (K, STEPS_PER_CELL * n + 1, J * 3) float64
         Entry ``[k, m]`` is the mean at centre ``m / STEPS_PER_CELL`` cells
         under a Gaussian of sigma ``ladder[k]`` truncated at :data:`SIDES`
-        sigmas and to the axis, renormalised.
+        sigmas and to the axis, renormalised (the samples' discrete kernel
+        of ``scipy.ndimage.gaussian_filter1d``, by FFT).
     """
     J, n, _ = profile.shape
     s = STEPS_PER_CELL
     # Each cell repeated s times: samples at quarter-cell centres, then the grid's ends by averaging neighbours.
+    # The last column, ones, gives each centre its kernel's weight within the axis (the renormalisation).
     fine = np.repeat(np.asarray(profile, np.float64).transpose(1, 0, 2).reshape(n, J * 3), s, axis=0)
-    ones = np.ones(n * s)
+    fine = np.concatenate([fine, np.ones((n * s, 1))], axis=1)
+    radii = [int(SIDES * sigma * s + 0.5) for sigma in ladder]  # the kernel's reach, as scipy.ndimage truncates it
+    # One transform of the samples for every rung (a wide rung's direct sum costs its width per sample); zeros
+    # beyond the axis, and room for the widest kernel, so the circular convolution wraps onto zeros only.
+    size = sp_fft.next_fast_len(n * s + max(radii) + 1, real=True)
+    spectrum = sp_fft.rfft(fine, size, axis=0)
     out = np.empty((len(ladder), n * s + 1, J * 3))
-    for k, sigma in enumerate(ladder):
-        num = gaussian_filter1d(fine, sigma * s, axis=0, mode="constant", truncate=SIDES)
-        den = gaussian_filter1d(ones, sigma * s, mode="constant", truncate=SIDES)[:, None]
-        mean = num / den
+    for k, (sigma, r) in enumerate(zip(ladder, radii)):
+        kernel = np.zeros(size)
+        x = np.arange(-r, r + 1)
+        kernel[x % size] = np.exp(-0.5 * (x / (sigma * s)) ** 2)
+        blurred = sp_fft.irfft(spectrum * sp_fft.rfft(kernel)[:, None], size, axis=0)[: n * s]
+        mean = blurred[:, :-1] / blurred[:, -1:]
         out[k, 1:-1] = 0.5 * (mean[:-1] + mean[1:])
         out[k, 0], out[k, -1] = mean[0], mean[-1]
     return out
