@@ -24,6 +24,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from compositing.composite import composite
+from compositing.slant import slanted
 from extraction.gaussian import SIDES
 from extraction.matte import EnvironmentMatte
 
@@ -72,10 +73,12 @@ def render(
     R_gauss = np.where(gaussian[..., None], matte.R * share, 0.0).astype(np.float32)
     # The first pass carries F, alpha, the boxes and a share of each Gaussian; the others the other shares.
     first = dataclasses.replace(matte, R=np.where(gaussian[..., None], R_gauss, matte.R), A=rects[0])
-    out = composite(first, textures, slant=slant).astype(np.float64)
     rest = dataclasses.replace(
         matte, F=np.zeros_like(matte.F), alpha=np.ones_like(matte.alpha), R=R_gauss, direct=None, A2=None, R2=None,
     )
-    for rect in rects[1:]:
-        out += composite(dataclasses.replace(rest, A=rect), textures)
+    # Every pass's boxes are split as the matte's own rectangles say (a Gaussian's as its footprint's).
+    passes = [first] + [dataclasses.replace(rest, A=rect) for rect in rects[1:]]
+    out = np.zeros((*matte.shape, 3))
+    for part in passes:
+        out += composite(slanted(part, like=matte) if slant else part, textures, slant=False)
     return out.astype(np.float32)

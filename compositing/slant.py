@@ -108,34 +108,35 @@ def _step(cu: np.ndarray, cv: np.ndarray, used: np.ndarray, axis: int) -> tuple[
     return steps[0], steps[1]
 
 
-def slanted(matte: EnvironmentMatte) -> EnvironmentMatte:
+def slanted(matte: EnvironmentMatte, *, like: EnvironmentMatte | None = None) -> EnvironmentMatte:
     """``matte`` with each slanted box split into its two half boxes on the diagonal (module notes).
 
     The first half stays in ``A`` and ``R``, the second goes to ``A2`` and
     ``R2``, which the compositors sum as one more pass of the face. Boxes of
-    pixels with a second region or a Gaussian footprint on the face are left
-    as they are, as is a matte with no slanted box and one extracted with
-    whole-texel sides (``meta["settings"]["subtexel"] == 0``): its rectangles
-    are the texels that hold a footprint, up to a texel wider than it, and
-    their halves are not the footprint's.
+    pixels with a second region on the face are left as they are, as is a
+    matte with no slanted box and one extracted with whole-texel sides
+    (``meta["settings"]["subtexel"] == 0``): its rectangles are the texels
+    that hold a footprint, up to a texel wider than it, and their halves are
+    not the footprint's. A Gaussian footprint's rectangle (3 sigma about its
+    centre) takes part like a box's: its centre is the footprint's, so it
+    tells the map as a box does, and a streak's Gaussian is as slanted as
+    its box would be.
+
+    Parameters
+    ----------
+    matte : EnvironmentMatte
+    like : EnvironmentMatte, optional
+        Whose rectangles decide which pixels are split and along which
+        diagonal (``matte`` itself by default): a renderer that draws each
+        Gaussian as several boxes (:mod:`compositing.footprints`) splits
+        every one of them as the footprint's own rectangle says.
 
     Returns
     -------
     EnvironmentMatte
         ``matte`` itself where nothing is split.
     """
-    if matte.meta.get("settings", {}).get("subtexel") == 0:
-        return matte
-    chosen = []
-    for i in range(len(matte.faces)):
-        l, r, t, b = np.moveaxis(matte.A[i], -1, 0)
-        used = (r > l) & (b > t) & np.any(matte.R[i] != 0, axis=-1)
-        if matte.A2 is not None:
-            used &= ~(matte.A2[i, ..., 1] > matte.A2[i, ..., 0])
-        if matte.footprint is not None:
-            used &= matte.footprint[i] == 0
-        rho, bounds = correlation(matte.A[i], used)
-        chosen.append((bounds & (np.abs(rho) >= LEAST_CORRELATION), rho > 0))
+    chosen = _chosen(matte if like is None else like)
     if not any(c.any() for c, _ in chosen):
         return matte
     A, R = matte.A.copy(), matte.R.copy()
@@ -150,3 +151,18 @@ def slanted(matte: EnvironmentMatte) -> EnvironmentMatte:
         R[i][split] *= np.float32(0.5)
         R2[i][split] = R[i][split]
     return dataclasses.replace(matte, A=A, R=R, A2=A2, R2=R2)
+
+
+def _chosen(matte: EnvironmentMatte) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per face, the pixels whose box is split and whether along the diagonal down to the right, ``(H, W)`` each."""
+    if matte.meta.get("settings", {}).get("subtexel") == 0:
+        return []
+    chosen = []
+    for i in range(len(matte.faces)):
+        l, r, t, b = np.moveaxis(matte.A[i], -1, 0)
+        used = (r > l) & (b > t) & np.any(matte.R[i] != 0, axis=-1)
+        if matte.A2 is not None:
+            used &= ~(matte.A2[i, ..., 1] > matte.A2[i, ..., 0])
+        rho, bounds = correlation(matte.A[i], used)
+        chosen.append((bounds & (np.abs(rho) >= LEAST_CORRELATION), rho > 0))
+    return chosen

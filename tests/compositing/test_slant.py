@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from compositing.composite import Compositor
+from compositing.footprints import render
 from compositing.slant import slanted
 from extraction.matte import EnvironmentMatte
 
@@ -87,3 +88,19 @@ def test_an_unsheared_grid_whole_texel_sides_and_scattered_rectangles_keep_their
     A = np.sort(rng.random((1, SIDE, SIDE, 2, 2)), axis=-1).reshape(1, SIDE, SIDE, 4).astype(np.float32)
     scattered = EnvironmentMatte(**{**matte.arrays(), "A": A}, faces=matte.faces)
     assert slanted(scattered) is scattered
+
+
+@pytest.mark.parametrize("renderer", ["nested", "shrunken"])
+def test_a_streaks_gaussian_is_split_as_its_box_would_be(renderer) -> None:
+    """A footprint stored as a Gaussian (its rectangle 3 sigma about the centre) tells the map and is split
+    too, each of the renderer's boxes along the diagonal its own rectangle says."""
+    matte, points = sheared(np.array([[1.6, 1.2], [1.2, 1.6]]))
+    centre = (matte.A[..., 0::2] + matte.A[..., 1::2]) / 2
+    half = (matte.A[..., 1::2] - matte.A[..., 0::2]) * np.float32(np.sqrt(3.0) / 2)  # 3 sigma of a uniform side
+    A = np.stack([centre - half, centre + half], axis=-1)[..., [0, 0, 1, 1], [0, 1, 0, 1]]
+    gauss = dataclasses.replace(matte, A=A.astype(np.float32), footprint=np.ones((1, SIDE, SIDE), np.uint8))
+    texture = checker()
+    truth = exact(texture, points)
+    inner = (slice(1, -1), slice(1, -1))
+    whole, split = (render(gauss, {"back": texture}, renderer=renderer, slant=s) for s in (False, True))
+    assert np.mean((split - truth)[inner] ** 2) < 0.8 * np.mean((whole - truth)[inner] ** 2)
