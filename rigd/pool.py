@@ -108,6 +108,19 @@ def _dask():
         ) from exc
 
 
+#: A local cluster's periodic work, made rarer: each of its processes (the scheduler and nannies in
+#: this one, each worker in its own) otherwise ticks its event loop every 20 ms, reads its own
+#: resources every 500 ms, and a worker samples its own stack every 10 ms; on a rig PC that is CPU
+#: taken from the tiles.
+_QUIET_CLUSTER = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.deploy.cluster-repr-interval": "10s",
+}
+
+
 @contextlib.contextmanager
 def make_executor(config: ExtractionPoolConfig) -> Iterator[concurrent.futures.Executor | None]:
     """The executor ``config`` asks for, shut down when the block ends.
@@ -145,7 +158,7 @@ def make_executor(config: ExtractionPoolConfig) -> Iterator[concurrent.futures.E
                     # ":0": the scheduler's HTTP server takes a free port; with None it still
                     # tries 8787 and fails to start where another cluster holds it. The workers'
                     # sampling profiler costs extraction CPU that a rig PC does not have to spare.
-                    with importlib.import_module("dask").config.set({"distributed.worker.profile.enabled": False}):
+                    with importlib.import_module("dask").config.set(_QUIET_CLUSTER):
                         cluster = stack.enter_context(
                             distributed.LocalCluster(
                                 n_workers=config.workers, threads_per_worker=1, dashboard_address=":0", processes=True
@@ -157,9 +170,34 @@ def make_executor(config: ExtractionPoolConfig) -> Iterator[concurrent.futures.E
             except OSError as exc:  # TimeoutError included: no scheduler there
                 where = config.address or "a local cluster"
                 raise UsageError(f"cannot reach the dask scheduler at {where}: {exc}") from exc
+            client.run(_warm)
             yield _ClusterExecutor(client)
     else:  # the profile's Literal makes this unreachable; kept for hand-made configs
         raise UsageError(f"unknown extraction executor {kind!r}; use serial, thread, process or dask")
+
+
+def _warm() -> None:
+    """On each worker as the pool starts: extraction imported and its compiled kernels loaded.
+
+    A tiny synthetic face extracted in memory loads every numba kernel a
+    tile calls from numba's cache (about a second a process, with the
+    imports), once per worker while the rig is still photographing, not in
+    the first tile of the session's extraction.
+    """
+    import numpy as np
+
+    from extraction.extract import extract_matte
+    from extraction.patterns import PatternSequence
+    from extraction.synthetic import box_photos
+
+    n = 16
+    y, x = np.mgrid[:n, :n]
+    inside = ((x - n / 2) ** 2 + (y - n / 2) ** 2 <= 20).astype(float)
+    A = np.stack([0.25 + 0 * inside, 0.5 + 0 * inside, 0.25 + 0 * inside, 0.75 + 0 * inside], axis=-1)
+    seq = PatternSequence(n)
+    photos = box_photos(seq, 0.1 * inside[..., None] * np.ones(3), inside, 0.5 * inside[None, ..., None] * np.ones(3),
+                        A[None] * inside[None, ..., None], noise=0.002, rng=np.random.default_rng(0))
+    extract_matte(seq, photos)
 
 
 class _Tiles:
