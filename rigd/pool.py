@@ -179,10 +179,11 @@ def make_executor(config: ExtractionPoolConfig) -> Iterator[concurrent.futures.E
 def _warm() -> None:
     """On each worker as the pool starts: extraction imported and its compiled kernels loaded.
 
-    A tiny synthetic face extracted in memory loads every numba kernel a
-    tile calls from numba's cache (about a second a process, with the
-    imports), once per worker while the rig is still photographing, not in
-    the first tile of the session's extraction.
+    A tiny synthetic face extracted in memory loads the numba kernels a tile
+    calls from numba's cache (about a second a process, with the imports),
+    while the rig is still photographing, not in the session's first tile.
+    Its photographs are clipped to the sensor's range, as a camera's are, so
+    that the kernels of the clip's read-only profiles are loaded too.
     """
     import numpy as np
 
@@ -192,11 +193,14 @@ def _warm() -> None:
 
     n = 16
     y, x = np.mgrid[:n, :n]
-    inside = ((x - n / 2) ** 2 + (y - n / 2) ** 2 <= 20).astype(float)
-    A = np.stack([0.25 + 0 * inside, 0.5 + 0 * inside, 0.25 + 0 * inside, 0.75 + 0 * inside], axis=-1)
+    inside = (x - n / 2) ** 2 + (y - n / 2) ** 2 <= 20
+    box = np.where(inside[..., None], [0.25, 0.5, 0.25, 0.75], 0.0)
     seq = PatternSequence(n)
-    photos = box_photos(seq, 0.1 * inside[..., None] * np.ones(3), inside, 0.5 * inside[None, ..., None] * np.ones(3),
-                        A[None] * inside[None, ..., None], noise=0.002, rng=np.random.default_rng(0))
+    photos = box_photos(seq, 0.1 * box[..., :3], inside * 1.0, 0.5 * box[None, ..., :3], box[None], noise=0.002,
+                        rng=np.random.default_rng(0))  # fmt: skip
+    for face in photos:
+        for images in (face.objects, face.references or {}):
+            images.update({name: np.clip(image, 0.0, 1.0) for name, image in images.items()})
     extract_matte(seq, photos)
 
 
