@@ -10,8 +10,12 @@ Sessions are stored in ``.npy`` frames (``storage.frame_files: npy``) and
 extracted from disk tile by tile (:mod:`rigd.frames`), one run per
 executor in a process of its own, so its peak memory (the resident memory
 of its whole process tree, pool workers included, sampled every 50 ms) is
-its own. ``prepare`` is the part of the seconds spent preparing the
-backdrop (coverage, profiles, residuals; band by band, over the pool).
+its own. ``seconds`` start once the pool has started (a rig starts it with
+the session, while it photographs): ``start`` is that start, for Dask the
+LocalCluster's processes and each worker's imports and compiled kernels
+(:func:`rigd.pool.make_executor`). ``prepare`` is the part of the seconds
+spent preparing the backdrop (coverage, profiles, residuals; band by band,
+over the pool).
 ``cpu s`` is the CPU time of that process tree (user and system, pool
 workers included, the session's loading and the pool's start too; sampled
 with the memory, so a process's last 50 ms are lost): on a shared machine
@@ -265,7 +269,7 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="bench-scale-") as tmp:
         data = args.data or Path(tmp)
         rows = []
-        print(f"{'data':8} {'size':>5} {'covered':>9} {'executor':10} {'seconds':>8} {'prepare':>8} {'cpu s':>8} "
+        print(f"{'data':8} {'size':>5} {'covered':>9} {'executor':10} {'start':>6} {'seconds':>8} {'prepare':>8} {'cpu s':>8} "
               f"{'covered px/s':>12} {'peak MB':>8} {'identical':>9}")
         for kind, sizes, make in (("box", args.sizes, box_session), ("virtual", args.virtual_sizes, virtual_session)):
             for n in sizes:
@@ -296,8 +300,8 @@ def _row(kind: str, n: int, executor: str, result: dict, same: bool | None) -> d
     row = {"data": kind, "size": n, "executor": executor, **result, "identical": same}
     rate = result["covered"] / result["seconds"] if result["seconds"] else float("nan")
     mark = "-" if same is None else ("yes" if same else "NO")
-    print(f"{kind:8} {n:5d} {result['covered']:9d} {executor:10} {result['seconds']:8.2f} {result['prepare_s']:8.2f} "
-          f"{result['cpu_s']:8.1f} {rate:12,.0f} {result['peak_mb']:8.0f} {mark:>9}", flush=True)
+    print(f"{kind:8} {n:5d} {result['covered']:9d} {executor:10} {result['pool_start']:6.2f} {result['seconds']:8.2f} "
+          f"{result['prepare_s']:8.2f} {result['cpu_s']:8.1f} {rate:12,.0f} {result['peak_mb']:8.0f} {mark:>9}", flush=True)
     return row
 
 

@@ -20,7 +20,9 @@ read (paths and pixel indices, :class:`extraction.windows.WindowTask`), and
 each worker reads its tile's pixels from the session's storage itself, so
 a cluster's workers must see the sessions at the same path
 (``docs/install.md``). A worker lost mid-run costs only its tiles: the
-scheduler runs them again elsewhere, and the matte is the same.
+scheduler runs them again elsewhere, and the matte is the same. As the
+pool starts, each worker imports extraction and loads its compiled kernels
+(:func:`_warm`), so the session's first tiles do not wait for that.
 
 ``process`` keeps extraction's CPU work off the rig's interpreter, as a
 pool of processes would, but its workers are threads of one process, as
@@ -108,10 +110,10 @@ def _dask():
         ) from exc
 
 
-#: A local cluster's periodic work, made rarer: each of its processes (the scheduler and nannies in
-#: this one, each worker in its own) otherwise ticks its event loop every 20 ms, reads its own
-#: resources every 500 ms, and a worker samples its own stack every 10 ms; on a rig PC that is CPU
-#: taken from the tiles.
+#: A local cluster's periodic work made rarer, as its CPU on a rig PC is the tiles': each worker's
+#: sampling profiler (every 10 ms) off; each process's event-loop tick (20 ms), resource readings
+#: (500 ms), the nannies' memory checks (100 ms) and the cluster's repr (500 ms) rarer. Measured on
+#: an idle cluster of one worker: 0.09 CPU s a second in all, 0.014 with these.
 _QUIET_CLUSTER = {
     "distributed.worker.profile.enabled": False,
     "distributed.admin.tick.interval": "1s",
@@ -156,8 +158,7 @@ def make_executor(config: ExtractionPoolConfig) -> Iterator[concurrent.futures.E
             try:
                 if config.address is None:
                     # ":0": the scheduler's HTTP server takes a free port; with None it still
-                    # tries 8787 and fails to start where another cluster holds it. The workers'
-                    # sampling profiler costs extraction CPU that a rig PC does not have to spare.
+                    # tries 8787 and fails to start where another cluster holds it.
                     with importlib.import_module("dask").config.set(_QUIET_CLUSTER):
                         cluster = stack.enter_context(
                             distributed.LocalCluster(
@@ -170,7 +171,14 @@ def make_executor(config: ExtractionPoolConfig) -> Iterator[concurrent.futures.E
             except OSError as exc:  # TimeoutError included: no scheduler there
                 where = config.address or "a local cluster"
                 raise UsageError(f"cannot reach the dask scheduler at {where}: {exc}") from exc
-            client.run(_warm)
+            try:
+                client.run(_warm)
+            except ImportError as exc:  # raised on a worker, as it was raised there
+                where = config.address or "a local cluster"
+                raise UsageError(
+                    f"the dask workers at {where} cannot import extraction ({exc}); install this package and its "
+                    "dask extra in the workers' environment (docs/install.md, section 6)"
+                ) from exc
             yield _ClusterExecutor(client)
     else:  # the profile's Literal makes this unreachable; kept for hand-made configs
         raise UsageError(f"unknown extraction executor {kind!r}; use serial, thread, process or dask")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import concurrent.futures
+import functools
 import importlib.util
 import os
 import sys
@@ -16,6 +17,7 @@ from extraction import extract as extract_module
 from extraction.extract import assemble, extract_matte, face_stacks, prepare, solve_face
 from extraction.patterns import PatternSequence
 from extraction.synthetic import box_photos
+from rigd import pool as pool_module
 from rigd.pool import describe, extraction_settings, make_executor, peak_rss_mb, pool_peak_rss_mb
 from rigd.profile import ExtractionPoolConfig
 
@@ -90,6 +92,20 @@ def test_a_dask_local_cluster_gives_the_serial_matte(scene, monkeypatch):
     with make_executor(ExtractionPoolConfig(executor="dask", workers=2)) as pool:
         clustered = extract_matte(seq, photos, executor=pool)
     _same(clustered, serial)
+
+
+@pytest.mark.skipif(importlib.util.find_spec("distributed") is None, reason="dask.distributed is not installed")
+def test_dask_workers_warm_as_the_pool_starts_and_one_that_cannot_import_extraction_says_so(monkeypatch):
+    from extraction import intervals
+
+    with make_executor(ExtractionPoolConfig(executor="dask", workers=1)) as pool:
+        # The compiled kernels were loaded at the start: the worker holds the search's machine code already.
+        assert all(pool._client.run(lambda: len(intervals._search.signatures) > 0).values())
+    # A worker environment without the package: the pool says so as it starts, not at the first tile.
+    monkeypatch.setattr(pool_module, "_warm", functools.partial(importlib.import_module, "envmatte_not_installed"))
+    with pytest.raises(UsageError, match=r"workers at a local cluster cannot import extraction .*install this package"):
+        with make_executor(ExtractionPoolConfig(executor="dask", workers=1)):
+            pass
 
 
 def test_dask_without_dask_installed_says_how_to_install_it(monkeypatch):
