@@ -189,7 +189,8 @@ def _warm() -> None:
 
     A tiny synthetic face extracted in memory loads the numba kernels a tile
     calls from numba's cache (about a second a process, with the imports),
-    while the rig is still photographing, not in the session's first tile.
+    as the session starts (the engine starts its pool before the first
+    photograph), not in its first tile while the face waits.
     Its photographs are clipped to the sensor's range, as a camera's are, so
     that the kernels of the clip's read-only profiles are loaded too.
     """
