@@ -110,16 +110,20 @@ def _dask():
         ) from exc
 
 
-#: A local cluster's periodic work made rarer, as its CPU on a rig PC is the tiles': each worker's
-#: sampling profiler (every 10 ms) off; each process's event-loop tick (20 ms), resource readings
-#: (500 ms), the nannies' memory checks (100 ms) and the cluster's repr (500 ms) rarer. Measured on
-#: an idle cluster of one worker: 0.09 CPU s a second in all, 0.014 with these.
+#: A local cluster's settings, for a rig PC whose CPU is the tiles'. Its periodic work made rarer: each
+#: worker's sampling profiler (every 10 ms) off; each process's event-loop tick (20 ms), resource
+#: readings (500 ms), the nannies' memory checks (100 ms) and the cluster's repr (500 ms) rarer
+#: (measured on an idle cluster of one worker: 0.09 CPU s a second in all, 0.014 with these). And the
+#: workers' malloc left to tune itself: Dask's MALLOC_TRIM_THRESHOLD_ (for its memory limits) also
+#: fixes glibc's mmap threshold at 128 kB, so every array a tile makes above that is mapped afresh
+#: and faulted in page by page (0.15 system CPU s a 2048² tile, a third of its user time).
 _QUIET_CLUSTER = {
     "distributed.worker.profile.enabled": False,
     "distributed.admin.tick.interval": "1s",
     "distributed.admin.system-monitor.interval": "5s",
     "distributed.worker.memory.monitor-interval": "1s",
     "distributed.deploy.cluster-repr-interval": "10s",
+    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,  # None: not set
 }
 
 

@@ -98,9 +98,12 @@ def test_a_dask_local_cluster_gives_the_serial_matte(scene, monkeypatch):
 def test_dask_workers_warm_as_the_pool_starts_and_one_that_cannot_import_extraction_says_so(monkeypatch):
     from extraction import intervals
 
+    monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)
     with make_executor(ExtractionPoolConfig(executor="dask", workers=1)) as pool:
         # The compiled kernels were loaded at the start: the worker holds the search's machine code already.
         assert all(pool._client.run(lambda: len(intervals._search.signatures) > 0).values())
+        # Its malloc tunes itself (Dask's own setting maps every array above 128 kB afresh: rigd/pool.py).
+        assert set(pool._client.run(os.environ.get, "MALLOC_TRIM_THRESHOLD_").values()) == {None}
     # A worker environment without the package: the pool says so as it starts, not at the first tile.
     monkeypatch.setattr(pool_module, "_warm", functools.partial(importlib.import_module, "envmatte_not_installed"))
     with pytest.raises(UsageError, match=r"workers at a local cluster cannot import extraction .*install this package"):
