@@ -176,7 +176,7 @@ def make_executor(config: ExtractionPoolConfig) -> Iterator[concurrent.futures.E
                 where = config.address or "a local cluster"
                 raise UsageError(f"cannot reach the dask scheduler at {where}: {exc}") from exc
             try:
-                client.run(_warm)
+                client.run(_warm, extraction_settings(config))
             except ImportError as exc:  # raised on a worker, as it was raised there
                 where = config.address or "a local cluster"
                 raise UsageError(
@@ -188,7 +188,7 @@ def make_executor(config: ExtractionPoolConfig) -> Iterator[concurrent.futures.E
         raise UsageError(f"unknown extraction executor {kind!r}; use serial, thread, process or dask")
 
 
-def _warm() -> None:
+def _warm(settings: ExtractionSettings) -> None:
     """On each worker as the pool starts: extraction imported and its compiled kernels loaded.
 
     A tiny synthetic face extracted in memory loads the numba kernels a tile
@@ -196,7 +196,9 @@ def _warm() -> None:
     as the session starts (the engine starts its pool before the first
     photograph), not in its first tile while the face waits.
     Its photographs are clipped to the sensor's range, as a camera's are, so
-    that the kernels of the clip's read-only profiles are loaded too.
+    that the kernels of the clip's read-only profiles are loaded too; the
+    profile's ``settings``, so those of its options (Gaussian footprints,
+    two regions) too.
     """
     import numpy as np
 
@@ -214,7 +216,7 @@ def _warm() -> None:
     for face in photos:
         for images in (face.objects, face.references or {}):
             images.update({name: np.clip(image, 0.0, 1.0) for name, image in images.items()})
-    extract_matte(seq, photos)
+    extract_matte(seq, photos, settings)
 
 
 class _Tiles:
