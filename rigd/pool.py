@@ -20,7 +20,9 @@ read (paths and pixel indices, :class:`extraction.windows.WindowTask`), and
 each worker reads its tile's pixels from the session's storage itself, so
 a cluster's workers must see the sessions at the same path
 (``docs/install.md``). A worker lost mid-run costs only its tiles: the
-scheduler runs them again elsewhere, and the matte is the same.
+scheduler runs them again elsewhere, and the matte is the same. As the
+pool starts, each worker imports extraction and loads its compiled kernels
+(:func:`_warm`), so the session's first tiles do not wait for that.
 
 ``process`` keeps extraction's CPU work off the rig's interpreter, as a
 pool of processes would, but its workers are threads of one process, as
@@ -108,6 +110,23 @@ def _dask():
         ) from exc
 
 
+#: A local cluster's settings, for a rig PC whose CPU is the tiles'. Its periodic work made rarer: each
+#: worker's sampling profiler (every 10 ms) off; each process's event-loop tick (20 ms), resource
+#: readings (500 ms), the nannies' memory checks (100 ms) and the cluster's repr (500 ms) rarer
+#: (measured on an idle cluster of one worker: 0.09 CPU s a second in all, 0.014 with these). And the
+#: workers' malloc left to tune itself: Dask's MALLOC_TRIM_THRESHOLD_ (for its memory limits) also
+#: fixes glibc's mmap threshold at 128 kB, so every array a tile makes above that is mapped afresh
+#: and faulted in page by page (0.15 system CPU s a 2048² tile, a third of its user time).
+_QUIET_CLUSTER = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.deploy.cluster-repr-interval": "10s",
+    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,  # None: not set
+}
+
+
 @contextlib.contextmanager
 def make_executor(config: ExtractionPoolConfig) -> Iterator[concurrent.futures.Executor | None]:
     """The executor ``config`` asks for, shut down when the block ends.
@@ -143,9 +162,8 @@ def make_executor(config: ExtractionPoolConfig) -> Iterator[concurrent.futures.E
             try:
                 if config.address is None:
                     # ":0": the scheduler's HTTP server takes a free port; with None it still
-                    # tries 8787 and fails to start where another cluster holds it. The workers'
-                    # sampling profiler costs extraction CPU that a rig PC does not have to spare.
-                    with importlib.import_module("dask").config.set({"distributed.worker.profile.enabled": False}):
+                    # tries 8787 and fails to start where another cluster holds it.
+                    with importlib.import_module("dask").config.set(_QUIET_CLUSTER):
                         cluster = stack.enter_context(
                             distributed.LocalCluster(
                                 n_workers=config.workers, threads_per_worker=1, dashboard_address=":0", processes=True
@@ -157,9 +175,48 @@ def make_executor(config: ExtractionPoolConfig) -> Iterator[concurrent.futures.E
             except OSError as exc:  # TimeoutError included: no scheduler there
                 where = config.address or "a local cluster"
                 raise UsageError(f"cannot reach the dask scheduler at {where}: {exc}") from exc
+            try:
+                client.run(_warm, extraction_settings(config))
+            except ImportError as exc:  # raised on a worker, as it was raised there
+                where = config.address or "a local cluster"
+                raise UsageError(
+                    f"the dask workers at {where} cannot import extraction ({exc}); install this package and its "
+                    "dask extra in the workers' environment (docs/install.md, section 6)"
+                ) from exc
             yield _ClusterExecutor(client)
     else:  # the profile's Literal makes this unreachable; kept for hand-made configs
         raise UsageError(f"unknown extraction executor {kind!r}; use serial, thread, process or dask")
+
+
+def _warm(settings: ExtractionSettings) -> None:
+    """On each worker as the pool starts: extraction imported and its compiled kernels loaded.
+
+    A tiny synthetic face extracted in memory loads the numba kernels a tile
+    calls from numba's cache (about a second a process, with the imports),
+    as the session starts (the engine starts its pool before the first
+    photograph), not in its first tile while the face waits.
+    Its photographs are clipped to the sensor's range, as a camera's are, so
+    that the kernels of the clip's read-only profiles are loaded too; the
+    profile's ``settings``, so those of its options (Gaussian footprints,
+    two regions) too.
+    """
+    import numpy as np
+
+    from extraction.extract import extract_matte
+    from extraction.patterns import PatternSequence
+    from extraction.synthetic import box_photos
+
+    n = 16
+    y, x = np.mgrid[:n, :n]
+    inside = (x - n / 2) ** 2 + (y - n / 2) ** 2 <= 20
+    box = np.where(inside[..., None], [0.25, 0.5, 0.25, 0.75], 0.0)
+    seq = PatternSequence(n)
+    photos = box_photos(seq, 0.1 * box[..., :3], inside * 1.0, 0.5 * box[None, ..., :3], box[None], noise=0.002,
+                        rng=np.random.default_rng(0))  # fmt: skip
+    for face in photos:
+        for images in (face.objects, face.references or {}):
+            images.update({name: np.clip(image, 0.0, 1.0) for name, image in images.items()})
+    extract_matte(seq, photos, settings)
 
 
 class _Tiles:
