@@ -11,6 +11,14 @@ frame) exactly as :func:`rigd.extract.load_face` does whole images.
 A frame's checksum covers its whole file: :func:`face_frames` checks every
 frame of the face once, reading it in pieces, before extraction reads
 windows of it; a window read later is not checked again.
+
+A tile's window of a frame is one read of the span of rows its pixels lie
+in, its pixels picked and linearised in one compiled pass through a table
+of every stored value's linear value (:func:`linear_table`, made by
+:func:`calibration.photometry.linearize` itself, so the values are those of
+the whole image linearised): a tile of a camera-sized face reads some fifty
+windows, and memory-mapping, copying, converting and dividing each one took
+as long as a sixth of the tile's solve.
 """
 
 from __future__ import annotations
@@ -24,9 +32,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 from pydantic import TypeAdapter
 
-from calibration.photometry import Response, flat_field, linearize, smoothed_solids
+from calibration.photometry import Response, TableResponse, flat_field, linearize, smoothed_solids
 from envmatte.atomic import atomic_write_bytes
 from envmatte.errors import SessionFormatError
 from extraction.patterns import FIRST_SOLID, SECOND_SOLID
@@ -124,6 +133,58 @@ class RawFrame:
             # Close together (a tile's rows): one sequential read of the span, picked in memory.
             return np.array(flat[lo:hi])[pixels - lo]
 
+    def linear_at(self, pixels: np.ndarray, table: np.ndarray) -> np.ndarray:
+        """The samples at flat pixel indices ``(P,) int``, linearised by ``table`` (:func:`linear_table`),
+        ``(P, 3) float32``: the span of rows they lie in read at once, without a memory map."""
+        lo, hi = (int(pixels.min()), int(pixels.max()) + 1) if len(pixels) else (0, 0)
+        if hi - lo > _SPAN * len(pixels):  # scattered: only those pixels' pages
+            return _lookup(self.values(pixels).reshape(-1), np.arange(len(pixels)), table)
+        from rigd.session import open_inside
+
+        itemsize = np.dtype(self.dtype).itemsize
+        fd = open_inside(self.root, self.path)
+        try:
+            data = os.pread(fd, (hi - lo) * 3 * itemsize, self.offset + lo * 3 * itemsize)
+        finally:
+            os.close(fd)
+        if len(data) != (hi - lo) * 3 * itemsize:
+            raise SessionFormatError(f"frame {self.root / self.path} is cut short; capture it again")
+        return _lookup(np.frombuffer(data, self.dtype), pixels - lo, table)
+
+
+@functools.lru_cache(maxsize=4)
+def linear_table(response: str, dtype: str) -> np.ndarray | None:
+    """Every stored value of ``dtype`` linearised per channel by ``response`` (its JSON), ``(3, levels)``
+    float32, read-only; None where the response mixes the channels (a table's ``unmix``).
+
+    :func:`~calibration.photometry.linearize` is a function of each sample and its channel alone
+    otherwise, so looking the samples up in this table gives its values to the bit.
+
+    >>> from calibration.photometry import GammaResponse
+    >>> table = linear_table(GammaResponse(gamma=2.2).model_dump_json(), "<u2")
+    >>> table.shape, bool(table[1, 65535] == 1.0)
+    ((3, 65536), True)
+    """
+    model = TypeAdapter(Response).validate_json(response)
+    if isinstance(model, TableResponse) and model.unmix is not None:
+        return None
+    levels = np.iinfo(np.dtype(dtype)).max + 1
+    samples = np.repeat(np.arange(levels, dtype=np.dtype(dtype))[:, None, None], 3, axis=2)
+    table = np.ascontiguousarray(linearize(samples, model)[:, 0].T)
+    table.setflags(write=False)
+    return table
+
+
+@njit(cache=True, nogil=True)
+def _lookup(samples, at, table):
+    """``table[c, samples[3 k + c]]`` for each pixel ``k`` of ``at`` ``(P,)``, ``(P, 3) float32``."""
+    out = np.empty((len(at), 3), np.float32)
+    for i in range(len(at)):
+        k = 3 * at[i]
+        for c in range(3):
+            out[i, c] = table[c, samples[k + c]]
+    return out
+
 
 @dataclass(frozen=True)
 class SessionFrame:
@@ -162,13 +223,20 @@ class SessionFrame:
 
     def _linear(self, pixels: np.ndarray | slice | None) -> np.ndarray:
         if self.white is None:
-            return linearize(self.raw.values(pixels), self.response)
+            return self._raw_linear(pixels)
         # The smoothed solids (rigd.extract.load_face) need whole photographs: made once per process.
         solids = _smoothed(self.white, self.black, self.response.model_dump_json(), self.guard)
         white, black = (s if pixels is None else s.reshape(-1, 3)[pixels] for s in solids)
         stand_in = {self.white: white, self.black: black}.get(self.raw)  # the backdrop's reference solids
-        image = linearize(self.raw.values(pixels), self.response) if stand_in is None else stand_in
+        image = self._raw_linear(pixels) if stand_in is None else stand_in
         return flat_field(image, white, black, guard=self.guard)
+
+    def _raw_linear(self, pixels: np.ndarray | slice | None) -> np.ndarray:
+        """The frame's own samples linearised, whole or at ``pixels``."""
+        table = None if not isinstance(pixels, np.ndarray) else linear_table(self.response.model_dump_json(), self.raw.dtype)
+        if table is None:
+            return linearize(self.raw.values(pixels), self.response)
+        return self.raw.linear_at(pixels, table)
 
 
 @functools.lru_cache(maxsize=2)

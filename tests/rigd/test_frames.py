@@ -189,3 +189,25 @@ def test_a_rig_storing_npy_frames_extracts_each_face_from_disk_while_the_next_is
     assert all(e["peak_rss_mb"] > 0 and e["pool_peak_rss_mb"] is None for e in log if e["kind"] == "extraction_done")
     in_memory = extract_matte(session.sequence, face_photos(session), ExtractionSettings(tile_pixels=64))
     _same(load_matte(result.matte), in_memory)
+
+
+@pytest.mark.parametrize("unmix", [None, ((1.0, -0.1, 0.0), (0.0, 1.0, 0.0), (0.05, 0.0, 0.9))])
+def test_a_window_of_a_frame_is_the_whole_frame_linearised_at_its_pixels(tmp_path, unmix):
+    from calibration.photometry import ChannelTable, TableResponse, linearize
+    from rigd.frames import RawFrame, _header, linear_table, write_npy
+
+    rng = np.random.default_rng(9)
+    image = rng.integers(0, 65536, (40, 24, 3)).astype(np.uint16)
+    image[0, 0] = 0, 65535, 30000  # both ends of the table, and a sample beyond its last knot
+    write_npy(tmp_path / "f.npy", image)
+    with open(tmp_path / "f.npy", "rb") as f:
+        shape, dtype, offset = _header(f, "f.npy")
+    knots = [ChannelTable(values=[500 + 100 * c, 20000, 60000], linear=[0.0, 0.3 + 0.1 * c, 1.0], black=500 + 100 * c,
+                          clip=60000, valid=(800, 59000)) for c in range(3)]
+    response = TableResponse(channels=tuple(knots), unmix=unmix)
+    frame = SessionFrame(RawFrame(tmp_path, "f.npy", shape, dtype.str, offset), response)
+    whole = linearize(image, response).reshape(-1, 3)
+    assert (linear_table(response.model_dump_json(), dtype.str) is None) == (unmix is not None)
+    for pixels in (np.arange(30, 200), np.array([5, 6, 7, 50, 51, 90]), np.array([3, 950]), np.arange(0)):
+        window = frame.at(pixels)
+        assert window.dtype == np.float32 and np.array_equal(window, whole[pixels])
