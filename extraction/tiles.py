@@ -991,14 +991,26 @@ def _uniform(prefix: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     >>> _uniform(pre, np.array([0, 1, 2.5]), np.array([2, 3, 4])).tolist()
     [[True, True, True], [False, False, False], [True, True, True]]
     """
+    prefix = np.ascontiguousarray(prefix, dtype=np.float64)
+    count = _on_counts.get([prefix], lambda: _on_count(prefix))
+    n = len(count) - 1
+    a = np.clip(np.floor(lo).astype(np.int64), 0, n)
+    b = np.clip(np.ceil(hi).astype(np.int64), 0, n)
+    return _uniform_rows(count, a, b)
+
+
+#: Every tile of a face asks for the same profiles' counts (a camera-sized face's are 4096 cells of 36
+#: values, most of :func:`_uniform`): each process keeps the last it made.
+_on_counts = KeptArrays()
+
+
+def _on_count(prefix: np.ndarray) -> np.ndarray:
+    """The running counts of cells on of each profile, ``(n + 1, J * 3) int64`` (:func:`_uniform`)."""
     cells = np.diff(prefix, axis=0)
     on = cells > (cells.max(axis=0) + cells.min(axis=0)) / 2.0
     count = np.zeros(prefix.shape, np.int64)
     count[1:] = np.cumsum(on, axis=0)
-    n = len(cells)
-    a = np.clip(np.floor(lo).astype(np.int64), 0, n)
-    b = np.clip(np.ceil(hi).astype(np.int64), 0, n)
-    return _uniform_rows(count, a, b)
+    return count
 
 
 @njit(cache=True, nogil=True)
