@@ -30,12 +30,14 @@ grid, then levels that halve the grid step and try each end within two steps
 of its best value so far (the previous step either side), down to one pixel.
 A small beam (the two best distinct intervals) is carried from level to
 level, since with noise the coarse best is not always in the basin of the
-global one. The second of the beam tries each end only one step either side
-(9 candidates, not 25): it is there for a basin the coarse levels missed,
-and a second best one step off the best is the best's candidate already
-(the search's CPU down by a quarter at 4096 cells; on the virtual rig's
-scenes at 32 texels no score moved by more than 0.02 dB, and trying only
-one step either side for the best as well lost 0.1 dB on the magnifier).
+global one. Only the best at the first level below the coarse grid (where
+the coarse best may be a whole coarse cell off) tries two steps either side;
+every other end tries one step either side (9 candidates, not 25): below
+that level an end is within a step of where the level before put it. On
+the virtual rig's scenes at 32 texels this moved no score by more than
+0.02 dB (two steps either side for the best at every level gave the same
+scores; one step at the first level as well lost 0.1 dB on the magnifier),
+and took a fifth off the search's CPU on a 4096-cell face.
 
 The coarse cells are power-of-two blocks of texels, the blocks on which the
 Gray-code stripes of the coarsest bits are constant: every coarse interval is
@@ -346,8 +348,8 @@ def _search(d, R, prefix, table, coarse, offsets, lo_out, hi_out, e_out):
                 clo, chi = centres[2 * c], centres[2 * c + 1]
                 if clo < 0:
                     break
-                # The second best tries each end one step either side only: a third of the candidates.
-                first, last = (0, nshift) if c == 0 else (WINDOW // 2, nshift - WINDOW // 2)
+                # One step either side but for the best below the coarse grid (module notes): 9 candidates, not 25.
+                first, last = (0, nshift) if c == 0 and level == 0 else (WINDOW // 2, nshift - WINDOW // 2)
                 for s in range(first, last):
                     xlo[s] = x = min(max(clo + offsets[level, s], 0), n)
                     xhi[s] = y = min(max(chi + offsets[level, s], 0), n)

@@ -660,10 +660,11 @@ def _search(
         r_t, offsets = _profile_units(tile, rows, r, offsets)
         box = np.zeros((len(rows), 4), np.int64)
         look = np.flatnonzero(~none)
+        every = len(look) == len(rows)  # every pixel searched: its d as it is, not a copy
         for k, (axis, table, d) in enumerate(zip(setup.axes, tables, offsets)):
             e_axis = np.empty(len(rows))
             e_axis[none] = _squares(d[none])  # no rectangle: all of d is left
-            lo, hi, e_look = search(d[look], r_t[look], axis.prefix, table, axis.grid)
+            lo, hi, e_look = search(d if every else d[look], r_t if every else r_t[look], axis.prefix, table, axis.grid)
             box[look, 2 * k], box[look, 2 * k + 1], e_axis[look] = lo, hi, e_look
             e += e_axis
         r2 = np.sum(r**2, axis=1)
