@@ -283,9 +283,14 @@ def _end_sums(w: np.ndarray, prefix: np.ndarray, x: int, y: int) -> tuple[float,
     return g, h
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath={"reassoc", "contract", "arcp", "nsz"})
 def _search(d, R, prefix, table, coarse, offsets, lo_out, hi_out, e_out):
     """The multiresolution search of every pixel; see :func:`search`.
+
+    Its sums may be reordered and its divisions taken as products by the
+    reciprocal (a sixth less CPU; errors off in their last bits); not
+    ``fastmath=True``, which would let the compiler take the beam's
+    infinite energies for finite ones.
 
     The beam is two scalar slots, ``(e0, lo0, hi0)`` the best; a candidate
     enters where it beats the second and is neither, and ties keep the
