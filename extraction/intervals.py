@@ -37,7 +37,7 @@ that level an end is within a step of where the level before put it. On
 the virtual rig's scenes at 32 texels this moved no score by more than
 0.02 dB (two steps either side for the best at every level gave the same
 scores; one step at the first level as well lost 0.1 dB on the magnifier),
-and took a fifth off the search's CPU on a 4096-cell face.
+and took up to a quarter off the search's CPU on a 4096-cell face.
 
 The coarse cells are power-of-two blocks of texels, the blocks on which the
 Gray-code stripes of the coarsest bits are constant: every coarse interval is
@@ -288,7 +288,7 @@ def _search(d, R, prefix, table, coarse, offsets, lo_out, hi_out, e_out):
     """The multiresolution search of every pixel; see :func:`search`.
 
     Its sums may be reordered and its divisions taken as products by the
-    reciprocal (a sixth less CPU; errors off in their last bits); not
+    reciprocal (up to a sixth less CPU; errors off in their last bits); not
     ``fastmath=True``, which would let the compiler take the beam's
     infinite energies for finite ones.
 
