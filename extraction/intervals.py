@@ -30,7 +30,14 @@ grid, then levels that halve the grid step and try each end within two steps
 of its best value so far (the previous step either side), down to one pixel.
 A small beam (the two best distinct intervals) is carried from level to
 level, since with noise the coarse best is not always in the basin of the
-global one.
+global one. Only the best at the first level below the coarse grid (where
+the coarse best may be a whole coarse cell off) tries two steps either side;
+every other end tries one step either side (9 candidates, not 25): below
+that level an end is within a step of where the level before put it. On
+the virtual rig's scenes at 32 texels this moved no score by more than
+0.02 dB (two steps either side for the best at every level gave the same
+scores; one step at the first level as well lost 0.1 dB on the magnifier),
+and took up to a quarter off the search's CPU on a 4096-cell face.
 
 The coarse cells are power-of-two blocks of texels, the blocks on which the
 Gray-code stripes of the coarsest bits are constant: every coarse interval is
@@ -276,9 +283,14 @@ def _end_sums(w: np.ndarray, prefix: np.ndarray, x: int, y: int) -> tuple[float,
     return g, h
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath={"reassoc", "contract", "arcp", "nsz"})
 def _search(d, R, prefix, table, coarse, offsets, lo_out, hi_out, e_out):
     """The multiresolution search of every pixel; see :func:`search`.
+
+    Its sums may be reordered and its divisions taken as products by the
+    reciprocal (up to a sixth less CPU; errors off in their last bits); not
+    ``fastmath=True``, which would let the compiler take the beam's
+    infinite energies for finite ones.
 
     The beam is two scalar slots, ``(e0, lo0, hi0)`` the best; a candidate
     enters where it beats the second and is neither, and ties keep the
@@ -341,7 +353,9 @@ def _search(d, R, prefix, table, coarse, offsets, lo_out, hi_out, e_out):
                 clo, chi = centres[2 * c], centres[2 * c + 1]
                 if clo < 0:
                     break
-                for s in range(nshift):
+                # One step either side but for the best below the coarse grid (module notes): 9 candidates, not 25.
+                first, last = (0, nshift) if c == 0 and level == 0 else (WINDOW // 2, nshift - WINDOW // 2)
+                for s in range(first, last):
                     xlo[s] = x = min(max(clo + offsets[level, s], 0), n)
                     xhi[s] = y = min(max(chi + offsets[level, s], 0), n)
                     if g_pixel[x] != p and g_pixel[y] != p and x != y:
@@ -354,9 +368,9 @@ def _search(d, R, prefix, table, coarse, offsets, lo_out, hi_out, e_out):
                             g_end[y], g_pixel[y] = _end_sum(w, prefix, y), p
                     glo[s] = g_end[x]
                     ghi[s] = g_end[y]
-                for a in range(nshift):
+                for a in range(first, last):
                     lo = xlo[a]
-                    for b in range(nshift):
+                    for b in range(first, last):
                         hi = xhi[b]
                         if lo >= hi:
                             continue

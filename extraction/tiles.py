@@ -659,10 +659,11 @@ def _search(
         r_t, offsets = _profile_units(tile, rows, r, offsets)
         box = np.zeros((len(rows), 4), np.int64)
         look = np.flatnonzero(~none)
+        every = len(look) == len(rows)  # every pixel searched: its d as it is, not a copy
         for k, (axis, table, d) in enumerate(zip(setup.axes, tables, offsets)):
             e_axis = np.empty(len(rows))
             e_axis[none] = _squares(d[none])  # no rectangle: all of d is left
-            lo, hi, e_look = search(d[look], r_t[look], axis.prefix, table, axis.grid)
+            lo, hi, e_look = search(d if every else d[look], r_t if every else r_t[look], axis.prefix, table, axis.grid)
             box[look, 2 * k], box[look, 2 * k + 1], e_axis[look] = lo, hi, e_look
             e += e_axis
         r2 = np.sum(r**2, axis=1)
@@ -1016,14 +1017,26 @@ def _uniform(prefix: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     >>> _uniform(pre, np.array([0, 1, 2.5]), np.array([2, 3, 4])).tolist()
     [[True, True, True], [False, False, False], [True, True, True]]
     """
+    prefix = np.ascontiguousarray(prefix, dtype=np.float64)
+    count = _on_counts.get([prefix], lambda: _on_count(prefix))
+    n = len(count) - 1
+    a = np.clip(np.floor(lo).astype(np.int64), 0, n)
+    b = np.clip(np.ceil(hi).astype(np.int64), 0, n)
+    return _uniform_rows(count, a, b)
+
+
+#: Every tile of a face asks for the same profiles' counts (a camera-sized face's are 4096 cells of 36
+#: values, most of :func:`_uniform`): each process keeps the last it made.
+_on_counts = KeptArrays()
+
+
+def _on_count(prefix: np.ndarray) -> np.ndarray:
+    """The running counts of cells on of each profile, ``(n + 1, J * 3) int64`` (:func:`_uniform`)."""
     cells = np.diff(prefix, axis=0)
     on = cells > (cells.max(axis=0) + cells.min(axis=0)) / 2.0
     count = np.zeros(prefix.shape, np.int64)
     count[1:] = np.cumsum(on, axis=0)
-    n = len(cells)
-    a = np.clip(np.floor(lo).astype(np.int64), 0, n)
-    b = np.clip(np.ceil(hi).astype(np.int64), 0, n)
-    return _uniform_rows(count, a, b)
+    return count
 
 
 @njit(cache=True, nogil=True)
