@@ -505,21 +505,23 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"\n## Slanted boxes split, every scene at {n} x {n}, {RAYS_NOTE}, camera noise {NOISES[0]}\n")
             print(slant_table(tuple(scene_names()), n))
         return 0
-    if args.rays:
-        n = args.resolution
-        print(f"## Rays a pixel at {n} x {n}, camera noise {NOISES[0]}\n")
-        print(ray_counts(RAY_SCENES, n, RAYS))
-        return 0
-    if args.regions:
-        n = args.resolution
-        print(f"## Two regions a pixel at {n} x {n}, {RAYS_NOTE}, camera noise {NOISES[0]}\n")
-        print(two_regions(tuple(scene_names()), n))
-        return 0
-    if args.noise_loss:
-        n = args.resolution
-        print(f"## {args.noise_loss} at {n} x {n}: noise {NOISES[-1]}, members from {NOISES[0]}\n")
-        print(noise_loss(args.noise_loss, args.resolution))
-        return 0
+    n = args.resolution
+    sections = {  # flag: the one table it prints, its title
+        "rays": (f"Rays a pixel at {n} x {n}, camera noise {NOISES[0]}", lambda: ray_counts(RAY_SCENES, n, RAYS)),
+        "regions": (
+            f"Two regions a pixel at {n} x {n}, {RAYS_NOTE}, camera noise {NOISES[0]}",
+            lambda: two_regions(tuple(scene_names()), n),
+        ),
+        "noise_loss": (
+            f"{args.noise_loss} at {n} x {n}: noise {NOISES[-1]}, members from {NOISES[0]}",
+            lambda: noise_loss(args.noise_loss, n),
+        ),
+    }
+    for flag, (title, make) in sections.items():
+        if getattr(args, flag):
+            print(f"## {title}\n")
+            print(make())
+            return 0
     face, resolution = (128, 64) if args.quick else (512, args.resolution)
     scenes = SWEEP_SCENES if args.quick else tuple(scene_names())
     seconds = timings(face, 1 if args.quick else 3)
