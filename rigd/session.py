@@ -22,6 +22,7 @@ import hashlib
 import json
 import os
 import stat
+import threading
 from datetime import datetime, timezone
 from pathlib import Path, PurePosixPath
 from typing import Annotated, Any, Iterator, Literal, Optional
@@ -302,6 +303,9 @@ class Session:
         self.manifest = manifest
         self.sequence = sequence
         self._frames = {(f.face, f.pass_, f.pattern): f for f in manifest.frames}
+        # The storage worker lists frames while an extraction thread may list the registration: each write
+        # dumps the manifest as it stands, so two writes interleaved could leave the older one on disk last.
+        self._manifest_lock = threading.RLock()
         #: (shape, dtype) of the manifest's first frame, which every frame must match.
         self._format: tuple[tuple[int, ...], np.dtype] | None = None
 
@@ -420,11 +424,11 @@ class Session:
         dest = make_folders(self.root, f"{face}/{pass_}") / PurePosixPath(rel).name
         digest = (write_npy if self.manifest.frame_files == "npy" else write_png)(dest, image)
         entry = FrameEntry(face=face, pass_=pass_, pattern=pattern, path=rel, sha256=digest, stage_mm=stage_mm)
-        if stage_mm is not None:
-            self.manifest.version = 3
-        self._frames[(face, pass_, pattern)] = entry
-        self.manifest.frames = list(self._frames.values())
-        self._write_manifest()
+        with self._manifest_lock:
+            if stage_mm is not None:
+                self.manifest.version = 3
+            self._frames[(face, pass_, pattern)] = entry
+            self._write_manifest()
         return entry
 
     def link_frame(self, face: str, pass_: Pass, pattern: str, source: "Session", sha256: str) -> str:
@@ -465,9 +469,11 @@ class Session:
             atomic_write_bytes(dest, data)
             method = "copy"
         _fsync_dir(dest.parent)
-        self._frames[(face, pass_, pattern)] = FrameEntry(face=face, pass_=pass_, pattern=pattern, path=rel, sha256=sha256)
-        self.manifest.frames = list(self._frames.values())
-        self._write_manifest()
+        with self._manifest_lock:
+            self._frames[(face, pass_, pattern)] = FrameEntry(
+                face=face, pass_=pass_, pattern=pattern, path=rel, sha256=sha256
+            )
+            self._write_manifest()
         return method
 
     def damaged_frames(self) -> list[tuple[tuple[str, str, str], str]]:
@@ -488,9 +494,9 @@ class Session:
 
     def forget_frame(self, face: str, pass_: Pass, pattern: str) -> None:
         """Unlist a frame (so a resumed capture takes it again); its file is left to be replaced."""
-        if self._frames.pop((face, pass_, pattern), None) is not None:
-            self.manifest.frames = list(self._frames.values())
-            self._write_manifest()
+        with self._manifest_lock:
+            if self._frames.pop((face, pass_, pattern), None) is not None:
+                self._write_manifest()
 
     # -- several stage depths (version 3) ----------------------------------------
 
@@ -617,8 +623,10 @@ class Session:
             )
 
     def _write_manifest(self) -> None:
-        text = json.dumps(self.manifest.model_dump(mode="json", by_alias=True), indent=2)
-        atomic_write_text(self.root / MANIFEST, text + "\n")
+        with self._manifest_lock:
+            self.manifest.frames = list(self._frames.values())
+            text = json.dumps(self.manifest.model_dump(mode="json", by_alias=True), indent=2)
+            atomic_write_text(self.root / MANIFEST, text + "\n")
 
 
 def _format_words(shape: tuple[int, ...], dtype: np.dtype) -> str:

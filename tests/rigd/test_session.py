@@ -46,6 +46,36 @@ def test_frames_round_trip_with_checksums(tmp_path):
     assert manifest["frames"][0]["pass"] == "reference"
 
 
+
+
+def test_a_manifest_write_that_lands_late_does_not_unlist_frames_stored_meanwhile(tmp_path, monkeypatch):
+    """The storage worker and an extraction thread both write the manifest. One thread's write, slowed
+    between its dump and its rename, must not put back a list without the frames stored in the meantime."""
+    import threading
+    import time
+
+    import rigd.session as session_module
+
+    write = session_module.atomic_write_text
+
+    def slow(path, text):
+        if threading.current_thread().name == "late":
+            time.sleep(0.3)
+        return write(path, text)
+
+    monkeypatch.setattr(session_module, "atomic_write_text", slow)
+    session = _new(tmp_path / "s")
+    first, *later = list(session.expected_frames())[:6]
+    session.add_frame(*first, _image(0))
+    late = threading.Thread(target=session.forget_frame, args=first, name="late")
+    late.start()
+    time.sleep(0.1)  # the late write has its manifest in hand
+    for i, key in enumerate(later):
+        session.add_frame(*key, _image(i + 1))
+    late.join()
+    again = Session.open(tmp_path / "s")
+    assert [k for k in later if not again.has_frame(*k)] == [] and not again.has_frame(*first)
+
 def test_an_existing_session_is_never_overwritten(tmp_path):
     _new(tmp_path / "s")
     with pytest.raises(SessionFormatError, match="already holds a session"):
