@@ -24,7 +24,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from compositing.composite import composite
-from compositing.slant import slanted
+from compositing.slant import slanted, splits
 from extraction.gaussian import SIDES
 from extraction.matte import EnvironmentMatte
 
@@ -78,7 +78,8 @@ def render(
     )
     # Every pass's boxes are split as the matte's own rectangles say (a Gaussian's as its footprint's).
     passes = [first] + [dataclasses.replace(rest, A=rect) for rect in rects[1:]]
+    chosen = splits(matte) if slant else []
     out = np.zeros((*matte.shape, 3))
     for part in passes:
-        out += composite(slanted(part, like=matte) if slant else part, textures, slant=False)
+        out += composite(slanted(part, chosen=chosen), textures, slant=False)
     return out.astype(np.float32)

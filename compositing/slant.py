@@ -108,7 +108,7 @@ def _step(cu: np.ndarray, cv: np.ndarray, used: np.ndarray, axis: int) -> tuple[
     return steps[0], steps[1]
 
 
-def slanted(matte: EnvironmentMatte, *, like: EnvironmentMatte | None = None) -> EnvironmentMatte:
+def slanted(matte: EnvironmentMatte, *, chosen: list[tuple[np.ndarray, np.ndarray]] | None = None) -> EnvironmentMatte:
     """``matte`` with each slanted box split into its two half boxes on the diagonal (module notes).
 
     The first half stays in ``A`` and ``R``, the second goes to ``A2`` and
@@ -125,9 +125,9 @@ def slanted(matte: EnvironmentMatte, *, like: EnvironmentMatte | None = None) ->
     Parameters
     ----------
     matte : EnvironmentMatte
-    like : EnvironmentMatte, optional
-        Whose rectangles decide which pixels are split and along which
-        diagonal (``matte`` itself by default): a renderer that draws each
+    chosen : list of ((H, W) bool, (H, W) bool), optional
+        Which pixels of each face are split and along which diagonal
+        (:func:`splits` of ``matte`` by default): a renderer that draws each
         Gaussian as several boxes (:mod:`compositing.footprints`) splits
         every one of them as the footprint's own rectangle says.
 
@@ -136,7 +136,7 @@ def slanted(matte: EnvironmentMatte, *, like: EnvironmentMatte | None = None) ->
     EnvironmentMatte
         ``matte`` itself where nothing is split.
     """
-    chosen = _chosen(matte if like is None else like)
+    chosen = splits(matte) if chosen is None else chosen
     if not any(c.any() for c, _ in chosen):
         return matte
     A, R = matte.A.copy(), matte.R.copy()
@@ -153,7 +153,7 @@ def slanted(matte: EnvironmentMatte, *, like: EnvironmentMatte | None = None) ->
     return dataclasses.replace(matte, A=A, R=R, A2=A2, R2=R2)
 
 
-def _chosen(matte: EnvironmentMatte) -> list[tuple[np.ndarray, np.ndarray]]:
+def splits(matte: EnvironmentMatte) -> list[tuple[np.ndarray, np.ndarray]]:
     """Per face, the pixels whose box is split and whether along the diagonal down to the right, ``(H, W)`` each."""
     if matte.meta.get("settings", {}).get("subtexel") == 0:
         return []

@@ -27,8 +27,9 @@ unexplained beyond its sides' rounding
 (:func:`extraction.tiles._gaussian_sides`): where the box fits to the
 noise, a Gaussian of the same four numbers cannot be told from it. A box
 narrower than :data:`MIN_CELLS` is left alone: such a footprint is below
-what the stripes resolve, and a box and a Gaussian of it composite alike. Nor is a Gaussian tried whose :data:`SIDES` sigmas cross either end
-of the axis: its rectangle would be cut at the texture's edge, and a
+what the stripes resolve, and a box and a Gaussian of it composite alike.
+Nor is a Gaussian tried whose :data:`SIDES` sigmas cross either end of the
+axis: its rectangle would be cut at the texture's edge, and a
 renderer would take the cut rectangle's centre and width for the
 Gaussian's (on the glass sphere at 16 rays a pixel, such rim pixels cost
 the Gaussians 0.4 dB).
